@@ -1,0 +1,43 @@
+"""``python build.py``: regenerate every registered model; ``--check`` reports missing or stale builds."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .compile import Toolchain, ensure_build, is_current, write_sources
+from .errors import CogsymError
+from .model import build_model
+from .registry import MODELS
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="build.py", description=__doc__)
+    ap.add_argument("--check", action="store_true", help="exit 1 when a registered model's build is missing or stale")
+    ap.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
+    ap.add_argument("--model", action="append", choices=sorted(MODELS), help="only this model (repeatable)")
+    ap.add_argument("--sources-only", type=Path, metavar="DIR", help="write the generated C of each model into DIR/<tag>/ without compiling")
+    args = ap.parse_args(argv)
+    names = args.model or list(MODELS)
+    toolchain = Toolchain()
+    status = 0
+    try:
+        for name in names:
+            model = build_model(MODELS[name]())
+            if args.check:
+                ok, source = is_current(model, args.build_dir, toolchain)
+                print(f"{source.tag}: {'current' if ok else 'MISSING or STALE'}")
+                status |= 0 if ok else 1
+            elif args.sources_only:
+                ok, source = is_current(model, args.build_dir, toolchain)
+                write_sources(source, args.sources_only / source.tag)
+                print(f"{source.tag}: sources written to {args.sources_only / source.tag}")
+            else:
+                info = ensure_build(model, args.build_dir, toolchain)
+                what = "reused (no compile)" if info.reused else f"compiled in {info.seconds:.2f} s"
+                print(f"{info.source.tag}: {what} -> {info.path}")
+    except CogsymError as exc:
+        print(f"build.py: error: {exc}", file=sys.stderr)
+        return 2
+    return status

@@ -1,0 +1,30 @@
+"""The exceptions cogsym raises.
+
+Every error subclasses :class:`CogsymError` and the built-in it behaves like, so
+callers can catch either ``cogsym.errors.ParameterError`` or plain
+``ValueError``. Messages say what was found, what was expected and how to fix it.
+"""
+
+
+class CogsymError(Exception):
+    """Base class of every error raised by cogsym."""
+
+
+class ParameterError(CogsymError, ValueError):
+    """A parameter value, key or file is invalid (names the field and the rule)."""
+
+
+class ModelError(CogsymError, ValueError):
+    """A robot, system or model declaration is inconsistent."""
+
+
+class BarrierError(ModelError):
+    """A barrier declaration cannot be turned into a (robust) HOCBF row."""
+
+
+class BuildError(CogsymError, RuntimeError):
+    """Generating, compiling or loading C code failed."""
+
+
+class CompilerNotFoundError(BuildError):
+    """No C compiler was found; the CasADi-interpreted backend still works."""
