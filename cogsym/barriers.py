@@ -69,9 +69,15 @@ class ClassK:
         s = cs.SX.sym("s")
         try:
             expr = self.fn(s)
-            fun = cs.Function("k", [s], [expr, cs.gradient(expr, s)])
-        except Exception as exc:  # a user function that is not expressible in SX
-            raise BarrierError(f"{owner}: class-K function {self.name!r} is not a CasADi SX expression: {exc}") from None
+            ok = isinstance(expr, cs.SX) and expr.shape == (1, 1) and cs.depends_on(expr, s)
+            fun = cs.Function("k", [s], [expr, cs.gradient(expr, s)]) if ok else None
+        except Exception:  # a user function that is not expressible in SX
+            ok = False
+        if not ok:
+            raise BarrierError(
+                f"{owner}: class-K function {self.name!r} must map an SX scalar s to an SX expression of s "
+                "(use casadi operations, not float() or numpy)"
+            )
         grid = np.linspace(-10.0, 10.0, 201)
         value0 = float(fun(0.0)[0])
         slopes = np.array([float(fun(v)[1]) for v in grid])

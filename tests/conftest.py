@@ -1,0 +1,73 @@
+"""Shared fixtures: seeded random states, one compiled build per model per session."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cogsym.model import build_model
+from cogsym.registry import MODELS
+from cogsym.runtime import load
+
+N_STATES = 200  # the issue asks for no fewer than 200 seeded random states per model
+
+
+def random_inputs(rng: np.random.Generator, model, eps: float = 0.15) -> dict[str, np.ndarray | float]:
+    """One random value for every runtime input a model Function can take."""
+    n = model.system.n
+    x = np.concatenate(
+        [rng.uniform(-np.pi, np.pi, n), rng.uniform(-3.0, 3.0, n), rng.uniform(0.0, 1.0, 2)]
+    )
+    return {
+        "x": x,
+        "u": rng.uniform(-20.0, 20.0, n + 1),
+        "tau_h": rng.uniform(-1.0, 1.0, n),
+        "alpha": rng.uniform(eps, 1.0 - eps),
+        "c_task": rng.uniform(0.0, 1.0),
+        "f_int": rng.uniform(0.0, 1.0),
+        "tau_h_max": rng.uniform(0.0, 2.0),
+        "q_d": rng.uniform(-np.pi, np.pi, n),
+        "qd_d": rng.uniform(-2.0, 2.0, n),
+        "qdd_d": rng.uniform(-5.0, 5.0, n),
+    }
+
+
+def pick(inputs: dict, fn) -> dict:
+    """The entries of ``inputs`` that ``fn`` (a casadi.Function or a cogsym NumericFunction) takes."""
+    names = fn.name_in() if hasattr(fn, "name_in") else [name for name, _, _ in fn.layout.inputs]
+    return {name: inputs[name] for name in names}
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def build_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("generated")
+
+
+@pytest.fixture(scope="session", params=sorted(MODELS))
+def model_name(request) -> str:
+    return request.param
+
+
+@pytest.fixture(scope="session")
+def model(model_name):
+    return build_model(MODELS[model_name]())
+
+
+@pytest.fixture(scope="session")
+def compiled(model, build_dir):
+    return load(model, backend="c", build_dir=build_dir)
+
+
+@pytest.fixture(scope="session")
+def interpreted(model):
+    return load(model, backend="casadi")
+
+
+@pytest.fixture(scope="session")
+def paper_model():
+    return build_model(MODELS["paper_2link"]())

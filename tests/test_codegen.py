@@ -1,0 +1,123 @@
+"""Generate -> compile -> load round trip, build reuse and failure messages."""
+
+import numpy as np
+import pytest
+
+from conftest import N_STATES, pick, random_inputs
+from cogsym import buildtool
+from cogsym.compile import CFLAGS, Toolchain, ensure_build, generate_for
+from cogsym.errors import BuildError, CompilerNotFoundError
+from cogsym.model import build_model, paper_spec
+from cogsym.params import Params
+from cogsym.runtime import load
+
+# Same expression graph, evaluated by gcc -O2 (no fast-math) and by CasADi's VM: only
+# operation order may differ, so a few ulps relative to the magnitude.
+C_VS_CASADI_RTOL = 1e-12
+
+
+def test_compiled_equals_casadi_for_every_function(model, compiled, interpreted, rng):
+    for short in model.functions:
+        c_fn, py_fn = compiled[short], interpreted[short]
+        for _ in range(N_STATES):
+            inp = pick(random_inputs(rng, model), c_fn)
+            out_c, out_py = c_fn(**inp), py_fn(**inp)
+            assert out_c.keys() == out_py.keys()
+            for k in out_c:
+                assert out_c[k].shape == out_py[k].shape, f"{short}.{k}"
+                scale = max(1.0, float(np.max(np.abs(out_py[k]))))
+                err = float(np.max(np.abs(out_c[k] - out_py[k])))
+                assert err <= C_VS_CASADI_RTOL * scale, f"{short}.{k}: {err:.2e}"
+
+
+def test_bound_call_writes_outputs_in_place(model, compiled, interpreted, rng):
+    call = compiled["rows"].bind()
+    inp = pick(random_inputs(rng, model), compiled["rows"])
+    for k, v in inp.items():
+        call.inputs[k][...] = v
+    call()
+    ref = interpreted["rows"](**inp)
+    for k in ref:
+        np.testing.assert_allclose(call.outputs[k], ref[k], rtol=C_VS_CASADI_RTOL, atol=C_VS_CASADI_RTOL)
+
+
+def test_missing_or_unknown_inputs_are_named(compiled):
+    with pytest.raises(ValueError, match="missing .*tau_h_max"):
+        compiled["rows"](x=np.zeros(compiled.model.system.nx), alpha=0.3, c_task=0.0, f_int=0.0)
+    with pytest.raises(ValueError, match="unknown alpah"):
+        compiled["g"](x=np.zeros(compiled.model.system.nx), alpah=0.3)
+    with pytest.raises(ValueError, match="expected"):
+        compiled["g"](x=np.zeros(3), alpha=0.3)
+
+
+def test_two_models_in_one_process(build_dir):
+    a = load(build_model(paper_spec("paper_2link")), build_dir=build_dir)
+    from cogsym.registry import planar_3link
+
+    b = load(build_model(planar_3link()), build_dir=build_dir)
+    ra = a["rows"](x=np.zeros(6) + 0.1, alpha=0.3, c_task=0.0, f_int=0.0, tau_h_max=1.0)
+    rb = b["rows"](x=np.zeros(8) + 0.1, alpha=0.3, c_task=0.0, f_int=0.0, tau_h_max=1.0)
+    assert ra["A"].shape == (3, 3) and rb["A"].shape == (3, 4)
+
+
+def test_edit_rebuilds_and_revert_reuses(tmp_path):
+    state = dict(x=[0.3, 0.5, 0.1, -0.2, 0.8, 0.7], alpha=0.4, c_task=0.0, f_int=0.0, tau_h_max=1.0)
+    base = build_model(paper_spec())
+    first = ensure_build(base, tmp_path)
+    assert not first.reused
+    edited = build_model(paper_spec(params=Params().override(arm={"masses_kg": (1.3, 0.5)})))
+    second = ensure_build(edited, tmp_path)
+    assert not second.reused and second.source.hash != first.source.hash
+    out_base = load(base, build_dir=tmp_path)["rows"](**state)
+    out_edit = load(edited, build_dir=tmp_path)["rows"](**state)
+    assert not np.allclose(out_base["b"], out_edit["b"]), "a heavier link must change the rows"
+    before = sorted(p.name for p in tmp_path.iterdir())
+    third = ensure_build(build_model(paper_spec()), tmp_path)
+    assert third.reused and third.path == first.path
+    assert sorted(p.name for p in tmp_path.iterdir()) == before, "reuse must not write anything"
+    assert len(before) == 2 and not any(n.startswith(".") for n in before), "no temporary build left behind"
+
+
+def test_generation_is_byte_identical(tmp_path):
+    one = generate_for(build_model(paper_spec()))
+    two = generate_for(build_model(paper_spec()))
+    assert one.hash == two.hash
+    assert one.files == two.files
+    info = ensure_build(build_model(paper_spec()), tmp_path)
+    for name, text in one.files.items():
+        assert (info.path / name).read_bytes() == text.encode()
+    for name, text in one.files.items():
+        assert str(tmp_path) not in text, f"{name} contains an absolute path"
+
+
+def test_build_check_reports_missing_then_current_then_stale(tmp_path, monkeypatch, capsys):
+    assert buildtool.main(["--check", "--build-dir", str(tmp_path), "--model", "paper_2link"]) == 1
+    assert "MISSING" in capsys.readouterr().out
+    assert buildtool.main(["--build-dir", str(tmp_path), "--model", "paper_2link"]) == 0
+    assert "compiled" in capsys.readouterr().out
+    assert buildtool.main(["--build-dir", str(tmp_path), "--model", "paper_2link"]) == 0
+    assert "reused (no compile)" in capsys.readouterr().out
+    assert buildtool.main(["--check", "--build-dir", str(tmp_path), "--model", "paper_2link"]) == 0
+    # edit the registered model: the existing build is now stale
+    heavier = lambda params=None: paper_spec(params=Params().override(arm={"masses_kg": (1.0, 0.9)}))
+    monkeypatch.setitem(buildtool.MODELS, "paper_2link", heavier)
+    assert buildtool.main(["--check", "--build-dir", str(tmp_path), "--model", "paper_2link"]) == 1
+
+
+def test_missing_compiler_is_explained_and_casadi_backend_still_works(tmp_path):
+    model = build_model(paper_spec())
+    with pytest.raises(CompilerNotFoundError) as err:
+        load(model, build_dir=tmp_path, toolchain=Toolchain(cc="cogsym-no-such-cc"))
+    assert "cogsym-no-such-cc" in str(err.value) and "backend='casadi'" in str(err.value)
+    out = load(model, backend="casadi")["rows"](x=np.zeros(6), alpha=0.3, c_task=0.0, f_int=0.0, tau_h_max=1.0)
+    assert np.all(np.isfinite(out["b"]))
+
+
+def test_failed_compile_shows_command_and_compiler_message(tmp_path):
+    bad = Toolchain(cflags=CFLAGS + ("-fcogsym-no-such-option",))
+    with pytest.raises(BuildError) as err:
+        ensure_build(build_model(paper_spec()), tmp_path, bad)
+    msg = str(err.value)
+    assert "command:" in msg and "-fcogsym-no-such-option" in msg and "compiler said" in msg
+    assert "unrecognized" in msg or "error" in msg
+    assert list(tmp_path.iterdir()) == [], "a failed build leaves nothing behind"

@@ -1,0 +1,20 @@
+"""Every example runs (with a short horizon) so that none of them rots."""
+
+import runpy
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def _main(name: str):
+    return runpy.run_path(str(EXAMPLES / name), run_name="cogsym_example")["main"]
+
+
+def test_bench_rows_runs_and_reports_every_number(capsys):
+    res = _main("bench_rows.py")(["--samples", "20", "--batch", "5"])
+    for key in ("rows_cffi_bound", "rows_casadi_function", "python_empty_call"):
+        assert res[key]["median_us"] > 0 and res[key]["p99_us"] >= res[key]["median_us"]
+    assert res["derive_generate_compile_s"] > 0
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
