@@ -1,4 +1,12 @@
-"""The ``cogsym`` command line."""
+"""The ``cogsym`` command line.
+
+    cogsym run                       the paper's study into results/ (no arguments needed)
+    cogsym simulate --scenario S --method M [--tau-h-max X] [--seed N] [--out FILE]
+    cogsym rows                      print the paper model's rows at a sample state
+
+Every command takes ``--config FILE.toml`` (any parameter; unknown keys are an
+error listing the valid ones), ``--build-dir`` and ``--backend {c,casadi}``.
+"""
 
 from __future__ import annotations
 
@@ -9,22 +17,64 @@ from pathlib import Path
 
 import numpy as np
 
+from .controller import METHODS
 from .errors import CogsymError
 from .params import Params
+from .scenarios import SCENARIOS
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
+def _params(args) -> Params:
+    return Params.from_toml(args.config) if args.config else Params()
+
+
+def _load(args, params):
     from .registry import paper_2link
     from .runtime import load
 
-    params = Params.from_toml(args.config) if args.config else Params()
     loaded = load(paper_2link(params), backend=args.backend, build_dir=args.build_dir)
     if loaded.build is not None:
         b = loaded.build
         print(f"build {b.source.tag}: {'reused (no compile)' if b.reused else f'compiled in {b.seconds:.2f} s'}")
+    return loaded
+
+
+def _cmd_run(args) -> int:
+    from .study import run_study
+
+    params = _params(args)
+    res = run_study(params, args.out, loaded=_load(args, params), seed=args.seed)
+    print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
+    print((res.out_dir / "metrics_disturbance.md").read_text())
+    print((res.out_dir / "table2.md").read_text())
+    print((res.out_dir / "claims.md").read_text())
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from .metrics import run_metrics
+    from .simulate import RunSpec, simulate
+    from .study import Progress
+
+    params = _params(args)
+    loaded = _load(args, params)
+    run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed)
+    n = int(round(params.sim.T_total_s / params.sim.dt_s))
+    bar = Progress(n)
+    tr = simulate(loaded, params, run, progress=bar.run(f"{args.scenario}/{args.method}"))
+    bar.close()
+    path = tr.write(args.out or Path(f"{RunSpec(run.scenario, run.method, tr.meta['tau_h_max_Nm'], run.seed).label()}.npz"))
+    met = run_metrics(tr)
+    print(f"wrote {path}")
+    for k, v in met.items():
+        print(f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}")
+    return 0
+
+
+def _cmd_rows(args) -> int:
+    params = _params(args)
+    loaded = _load(args, params)
     x = np.array([0.3, 0.5, 0.1, -0.2, 0.8, 0.7])
-    inputs = dict(x=x, alpha=0.4, c_task=0.0, f_int=0.0, tau_h_max=params.safety.tau_h_max_Nm)
-    out = loaded["rows"](**inputs)
+    out = loaded["rows"](x=x, alpha=0.4, c_task=0.0, f_int=0.0, tau_h_max=params.safety.tau_h_max_Nm)
     np.set_printoptions(precision=5, suppress=True)
     print(f"rows a(x) u <= b(x) of model {loaded.model.name} at x = {x}, alpha = 0.4:")
     for i, name in enumerate(loaded.model.barrier_names):
@@ -32,15 +82,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="TOML file overriding any parameter")
+    p.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
+    p.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cogsym", description="Robust CBF shared control with attention and trust in the loop.")
     ap.add_argument("-v", "--verbose", action="store_true", help="log build decisions")
     sub = ap.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="build the paper's model and print its rows at a sample state")
-    run.add_argument("--config", type=Path, help="TOML file overriding parameters")
-    run.add_argument("--build-dir", type=Path, default=Path("generated"))
-    run.add_argument("--backend", choices=("c", "casadi"), default="c")
+    run = sub.add_parser("run", help="reproduce the paper's study (both scenarios, three methods, Table 2) into results/")
+    run.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
+    run.add_argument("--seed", type=int, default=0, help="seed of the human torque (default 0)")
+    _common(run)
     run.set_defaults(func=_cmd_run)
+    sim = sub.add_parser("simulate", help="run one scenario with one method and write its trajectory")
+    sim.add_argument("--scenario", choices=SCENARIOS, default="disturbance")
+    sim.add_argument("--method", choices=METHODS, default="proposed")
+    sim.add_argument("--tau-h-max", type=float, default=None, help="human torque bound [N m] (default: safety.tau_h_max_Nm)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
+    _common(sim)
+    sim.set_defaults(func=_cmd_simulate)
+    rows = sub.add_parser("rows", help="print the paper model's HOCBF rows at a sample state")
+    _common(rows)
+    rows.set_defaults(func=_cmd_rows)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
     try:

@@ -28,3 +28,7 @@ class BuildError(CogsymError, RuntimeError):
 
 class CompilerNotFoundError(BuildError):
     """No C compiler was found; the CasADi-interpreted backend still works."""
+
+
+class ControlError(CogsymError, RuntimeError):
+    """A control step cannot produce a torque (non-finite state or input)."""

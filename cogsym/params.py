@@ -228,10 +228,16 @@ class AuthorityParams(_Section):
     adaptive_thresholds: bool = _bool(False)
     k_p1: float = _num(0.1, _nonneg, "a number >= 0")
     k_p2: float = _num(0.1, _nonneg, "a number >= 0")
+    # ASSUMPTION: the fixed-weight baseline's constant authority (not given).
+    fixed_alpha: float = _num(0.5, _unit_open, "a number in (0, 1)")
 
     def _check_cross(self) -> None:
         if not self.P2 < self.P1:
             self._fail("P2", f"must be below authority.P1 = {self.P1} (0 < P2 < P1 < 1)")
+        if self.adaptive_thresholds and not self.P2 + self.k_p2 < self.P1 + self.k_p1 < 1.0:
+            self._fail("k_p1", "with adaptive thresholds P2 + k_p2 < P1 + k_p1 < 1 must hold (at C = 1)")
+        if not self.eps <= self.fixed_alpha <= 1.0 - self.eps:
+            self._fail("fixed_alpha", f"must lie in [eps, 1 - eps] = [{self.eps}, {1 - self.eps}]")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -283,6 +289,41 @@ class SimParams(_Section):
     T_total_s: float = _num(30.0, lambda v: 0 < v < 1e6, "a number > 0 s")
 
 
+@dataclass(frozen=True, kw_only=True)
+class ScenarioParams(_Section):
+    """The simulated study of Section 4: signals, reference and initial conditions.
+
+    All of these are ASSUMPTIONS: the paper names the disturbance windows (8-10 s,
+    18-20 s) and the fault time (15 s) but not the signals' sizes, the reference
+    circle, nor the initial cognitive state.
+    """
+
+    _section = "scenario"
+    disturbance_windows_s: tuple = _vec(
+        ((8.0, 10.0), (18.0, 20.0)),
+        lambda vs: all(len(w) == 2 and 0 <= w[0] < w[1] for w in vs),
+        "a list of [start, end] windows in seconds with start < end",
+    )
+    fault_start_s: float = _num(15.0, _nonneg, "a number >= 0 s")
+    # task complexity C(t): base level, and its level inside a disturbance window / after a fault
+    c_task_base: float = _num(0.3, _unit_closed, "a number in [0, 1]")
+    c_task_disturbed: float = _num(1.0, _unit_closed, "a number in [0, 1]")
+    # composite disturbance F_int(t) inside a window / after the fault
+    f_int_disturbance: float = _num(1.0, _nonneg, "a number >= 0")
+    f_int_fault: float = _num(1.0, _nonneg, "a number >= 0")
+    # circular task-space reference p_d(t) = c + r [cos(phi0 + w t), sin(phi0 + w t)]
+    ref_center_m: tuple = _vec((0.8, 0.2), lambda v: len(v) == 2, "an [x, y] centre in metres")
+    ref_radius_m: float = _num(0.4, _positive, "a number > 0 m")
+    ref_period_s: float = _num(10.0, _positive, "a number > 0 s")
+    ref_phase_rad: float = _num(3.39, lambda v: math.isfinite(v), "a finite angle in rad")
+    elbow: str = _str("down", ("up", "down"))
+    A_init: float = _num(0.85, _unit_closed, "a number in [0, 1]")
+    T_init: float = _num(0.8, _unit_closed, "a number in [0, 1]")
+    # human torque: a sum of sinusoids per joint, scaled so max ||tau_h|| = tau_h_max
+    tau_h_harmonics: float = _num(6.0, lambda v: v >= 1 and v == int(v), "an integer >= 1")
+    tau_h_max_freq_hz: float = _num(1.0, _positive, "a number > 0 Hz")
+
+
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams,
     "safety": SafetyParams,
@@ -291,6 +332,7 @@ _SECTIONS: dict[str, type] = {
     "regulator": RegulatorParams,
     "control": ControlParams,
     "sim": SimParams,
+    "scenario": ScenarioParams,
 }
 
 
@@ -305,6 +347,7 @@ class Params:
     regulator: RegulatorParams = field(default_factory=RegulatorParams)
     control: ControlParams = field(default_factory=ControlParams)
     sim: SimParams = field(default_factory=SimParams)
+    scenario: ScenarioParams = field(default_factory=ScenarioParams)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], base: "Params | None" = None) -> "Params":

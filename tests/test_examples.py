@@ -18,3 +18,10 @@ def test_bench_rows_runs_and_reports_every_number(capsys):
         assert res[key]["median_us"] > 0 and res[key]["p99_us"] >= res[key]["median_us"]
     assert res["derive_generate_compile_s"] > 0
     assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
+
+
+def test_bench_closed_loop_runs(capsys):
+    res = _main("bench_closed_loop.py")(["--runs", "1", "--T", "0.3"])
+    assert set(res) == {"proposed", "fixed-weight", "no-cbf"}
+    assert all(r["steps"] == 30 and r["wall_median_s"] > 0 for r in res.values())
+    assert res["proposed"]["qp_median_us"] > 0 and res["no-cbf"]["qp_median_us"] == 0

@@ -1,0 +1,111 @@
+"""The CBF-QP (24), solved with clarabel.
+
+Decision variable z = [u (nu), s (m)], one independent slack per barrier row::
+
+    min  ||u - u_nom||^2 + sum_i pen_i(s_i)
+    s.t. A(x) u - s <= b(x),   s >= 0,   |tau_r,j| <= tau_r_max  (optional box)
+
+with pen_i(s) = rho_i s^2 (the paper's quadratic penalty) or rho_i s (linear,
+exact: s = 0 whenever rho_i exceeds the row's multiplier; see NOTES.md).
+The slacks are solved for in the scaled variable v_i = sqrt(rho_i) s_i, so the
+Hessian is 2 I instead of spanning 2 .. 2 rho_obs (1e6): with the raw slacks
+clarabel stopped with slacks of inactive rows near 1e-4 (its gap tolerance is
+relative to an objective of ~1e4) and failed with InsufficientProgress at
+tighter tolerances. In clarabel's form min 1/2 z'Pz + q'z s.t. Gz + r = h, r >= 0,
+with z = [u, v] and W = diag(1 / sqrt(rho))::
+
+    P = 2 diag(1_nu, 1_m) (quadratic) or 2 diag(1_nu, 0) (linear)
+    q = [-2 u_nom, 0] (quadratic) or [-2 u_nom, sqrt(rho)] (linear)
+    rows: A u - W v <= b,    -v <= 0 (linear penalty only)
+
+With the quadratic penalty the bound s >= 0 is left out: it is implied (a negative
+slack only tightens its row and costs more), and keeping it makes every inactive
+row degenerate (v = 0 with a zero multiplier), which an interior-point method
+resolves only to ~sqrt(tolerance): slacks of inactive rows came out near 1e-4.
+
+A result is accepted when clarabel reports ``Solved`` or ``AlmostSolved`` and
+every entry is finite; anything else is returned with ``ok = False`` for the
+controller's fallback.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+from scipy import sparse
+
+from .errors import ParameterError
+
+ACCEPTED = {"Solved", "AlmostSolved"}
+PENALTIES = ("quadratic", "linear")
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """One solve. ``duals`` are clarabel's multipliers of [rows, -v <= 0 (linear penalty only), box]
+    in that order; the first m are the multipliers of A u - s <= b."""
+
+    u: np.ndarray
+    s: np.ndarray
+    status: str
+    iterations: int
+    solve_time_s: float
+    duals: np.ndarray
+    ok: bool
+
+
+class CbfQp:
+    """The QP (24) for ``nu`` inputs and ``m`` rows; ``n_tau`` leading inputs are torques."""
+
+    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max: float = math.inf):
+        if penalty not in PENALTIES:
+            raise ParameterError(f"control.slack_penalty = {penalty!r}: expected one of {', '.join(PENALTIES)}")
+        rho = np.asarray(rho, float)
+        if rho.ndim != 1 or np.any(rho <= 0) or not np.all(np.isfinite(rho)):
+            raise ParameterError(f"slack weights must be finite and > 0, got {rho}")
+        self.nu, self.n_tau, self.m = nu, n_tau, len(rho)
+        self.rho, self.penalty, self.tau_r_max = rho, penalty, float(tau_r_max)
+        m = self.m
+        self.w = 1.0 / np.sqrt(rho)  # s = w * v
+        quad = np.ones(m) if penalty == "quadratic" else np.zeros(m)
+        self.P = sparse.triu(sparse.diags(np.concatenate([2.0 * np.ones(nu), 2.0 * quad]))).tocsc()
+        self.q_s = np.zeros(m) if penalty == "quadratic" else np.sqrt(rho)
+        blocks_G, blocks_h = [], []
+        if penalty == "linear":
+            blocks_G.append(sparse.hstack([sparse.csc_matrix((m, nu)), -sparse.eye(m)]))
+            blocks_h.append(np.zeros(m))
+        if math.isfinite(self.tau_r_max):
+            box = sparse.hstack([sparse.eye(n_tau, nu), sparse.csc_matrix((n_tau, m))])
+            blocks_G += [box, -box]
+            blocks_h += [np.full(n_tau, self.tau_r_max)] * 2
+        self.G_fixed = sparse.vstack(blocks_G).tocsc() if blocks_G else None
+        self.h_fixed = np.concatenate(blocks_h) if blocks_h else np.zeros(0)
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        self.settings.max_threads = 1
+
+    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray) -> QpSolution:
+        """Solve for rows ``A`` (m, nu), ``b`` (m,) and the nominal input ``u_nom`` (nu,)."""
+        m, nu = self.m, self.nu
+        G_rows = sparse.csc_matrix(np.hstack([A, -np.diag(self.w)]))
+        G = G_rows if self.G_fixed is None else sparse.vstack([G_rows, self.G_fixed]).tocsc()
+        h = np.concatenate([b, self.h_fixed])
+        q = np.concatenate([-2.0 * u_nom, self.q_s])
+        cones = [clarabel.NonnegativeConeT(G.shape[0])]
+        t0 = time.perf_counter()
+        solver = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings)
+        sol = solver.solve()
+        elapsed = time.perf_counter() - t0
+        z = np.asarray(sol.x, float)
+        status = str(sol.status)
+        ok = status in ACCEPTED and z.shape == (nu + m,) and bool(np.all(np.isfinite(z)))
+        if z.shape != (nu + m,):
+            z = np.full(nu + m, np.nan)
+        return QpSolution(
+            u=z[:nu], s=self.w * z[nu:], status=status, iterations=int(sol.iterations),
+            solve_time_s=elapsed, duals=np.asarray(sol.z, float), ok=ok,
+        )

@@ -1,0 +1,176 @@
+"""Closed-loop simulation of the augmented system under zero-order hold.
+
+At each sample t_k = k dt (k = 0 .. N-1)::
+
+    alpha_d,k  from (25)-(30) at (A_k, T_k, C(t_k))
+    u_k        = controller step at (x_k, alpha_k)            (the method decides alpha_k's law)
+    x_{k+1}    = RK4 over dt of xdot = f + g u_k + D tau_h,k with u, tau_h, alpha, C, F_int held
+    A, T       clipped to [0, 1] after each step (their model domain, Section 2.1)
+    alpha_{k+1} = alpha_d,k + (alpha_k - alpha_d,k) exp(-k_alpha dt)  (proposed, no-cbf)
+                = fixed_alpha                                      (fixed-weight)
+
+The logged sample k holds the state at t_k and the input applied over [t_k, t_k + dt).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .authority import Authority
+from .controller import METHODS, Controller
+from .errors import ControlError, ParameterError
+from .params import Params
+from .runtime import LoadedModel
+from .scenarios import Scenario, circle_reference, human_torque
+from .trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What to simulate: a scenario, a method, the human-torque bound and the seed."""
+
+    scenario: str = "disturbance"
+    method: str = "proposed"
+    tau_h_max: float | None = None  # None: params.safety.tau_h_max_Nm
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ParameterError(f"method = {self.method!r}: expected one of {', '.join(METHODS)}")
+        if self.tau_h_max is not None and not (math.isfinite(self.tau_h_max) and self.tau_h_max >= 0):
+            raise ParameterError(f"tau_h_max = {self.tau_h_max!r}: expected a finite number >= 0 N m")
+
+    def label(self) -> str:
+        return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}"
+
+
+def simulate(
+    loaded: LoadedModel,
+    params: Params,
+    run: RunSpec,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> Trajectory:
+    """Simulate one run; returns its :class:`~cogsym.trajectory.Trajectory`."""
+    if run.tau_h_max is None:
+        run = RunSpec(run.scenario, run.method, params.safety.tau_h_max_Nm, run.seed)
+    scen = Scenario.named(run.scenario, params)
+    sys = loaded.model.system
+    n, nx, nu = sys.n, sys.nx, sys.nu
+    dt = params.sim.dt_s
+    N = int(round(params.sim.T_total_s / dt))
+    t = np.arange(N) * dt
+    ref = circle_reference(params, t)
+    c_task, f_int, disturbed = scen.signals(t)
+    tau_h = human_torque(params, t, n, run.tau_h_max, run.seed)
+    auth = Authority(params.authority, params.cognitive)
+    ctrl = Controller(loaded, params, run.method, run.tau_h_max)
+    names = loaded.model.barrier_names
+    m = len(names)
+
+    log = {
+        "x": np.empty((N, nx)), "alpha": np.empty(N), "alpha_d": np.empty(N), "alpha_cog": np.empty(N),
+        "P": np.empty(N), "sigma": np.empty(N), "u": np.empty((N, nu)), "u_nom": np.empty((N, nu)),
+        "slack": np.empty((N, m)), "residual": np.empty((N, m)), "h": np.empty((N, m)), "delta": np.empty((N, m)),
+        "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "qp_status": np.empty(N, dtype="<U24"),
+        "qp_iterations": np.empty(N, dtype=np.int64), "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool),
+        "p": np.empty((N, 2)),
+    }
+    xdot = loaded["xdot"].bind()
+    kin = loaded["kinematics"].bind()
+    x = np.concatenate([ref.q_d[0], ref.qd_d[0], [params.scenario.A_init, params.scenario.T_init]])
+    target0 = auth.target(x[2 * n], x[2 * n + 1], c_task[0])
+    alpha = params.authority.fixed_alpha if run.method == "fixed-weight" else target0.alpha_d
+
+    for k in range(N):
+        target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
+        rep = ctrl.step(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k], ref.qdd_d[k])
+        kin.inputs["x"][:] = x
+        kin()
+        log["p"][k] = kin.outputs["p"][:2]
+        log["x"][k], log["alpha"][k] = x, alpha
+        log["alpha_d"][k], log["alpha_cog"][k], log["P"][k], log["sigma"][k] = (
+            target.alpha_d, target.alpha_cog, target.P, target.sigma)
+        log["u"][k], log["u_nom"][k], log["slack"][k], log["residual"][k] = rep.u, rep.u_nom, rep.slack, rep.residual
+        log["h"][k], log["delta"][k], log["rows_A"][k], log["rows_b"][k] = rep.h, rep.delta, rep.A, rep.b
+        log["qp_status"][k], log["qp_iterations"][k] = rep.status, rep.iterations
+        log["solve_time_s"][k], log["fallback"][k] = rep.solve_time_s, rep.fallback
+
+        xdot.inputs["u"][:] = rep.u
+        xdot.inputs["tau_h"][:] = tau_h[k]
+        xdot.inputs["alpha"][:] = alpha
+        xdot.inputs["c_task"][:] = c_task[k]
+        xdot.inputs["f_int"][:] = f_int[k]
+        x = _rk4(xdot, x, dt)
+        if not np.all(np.isfinite(x)):
+            raise ControlError(f"{run.label()}: the state became non-finite at t = {t[k] + dt:.2f} s")
+        x[2 * n : 2 * n + 2] = np.clip(x[2 * n : 2 * n + 2], 0.0, 1.0)
+        if run.method != "fixed-weight":
+            alpha = auth.advance(alpha, target.alpha_d, dt)
+        if progress is not None:
+            progress(k + 1, N)
+
+    return _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth)
+
+
+def _rk4(xdot, x: np.ndarray, dt: float) -> np.ndarray:
+    def f(xx):
+        xdot.inputs["x"][:] = xx
+        xdot()
+        return xdot.outputs["xdot"].copy()
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth) -> Trajectory:
+    n = loaded.model.system.n
+    names = list(loaded.model.barrier_names)
+    X, U, H, Dl = log["x"], log["u"], log["h"], log["delta"]
+    obs = [i for i, d in enumerate(loaded.model.derived) if d.name.startswith("obs")]
+    nan = np.full(len(t), np.nan)
+
+    def col(name):
+        return H[:, names.index(name)] if name in names else nan
+
+    if obs:
+        worst = np.array(obs)[np.argmin(H[:, obs], axis=1)]
+        h_obs, delta_obs = H[np.arange(len(t)), worst], Dl[np.arange(len(t)), worst]
+    else:
+        h_obs, delta_obs = nan, nan
+    arrays = {
+        "t": t, "q": X[:, :n], "qd": X[:, n : 2 * n], "A": X[:, 2 * n], "T": X[:, 2 * n + 1],
+        "alpha": log["alpha"], "alpha_d": log["alpha_d"], "alpha_cog": log["alpha_cog"], "P": log["P"], "sigma": log["sigma"],
+        "alpha_dot": (np.zeros(len(t)) if run.method == "fixed-weight" else auth.rate(log["alpha"], log["alpha_d"])),
+        "tau_r": U[:, :n], "u_A": U[:, n], "tau_h": tau_h, "u_nom": log["u_nom"],
+        "h_obs": h_obs, "h_v": col("v"), "h_A": col("A"),
+        "delta_obs": delta_obs, "delta_v": Dl[:, names.index("v")] if "v" in names else nan,
+        "slack": log["slack"], "residual": log["residual"], "h": H, "delta": Dl,
+        "rows_A": log["rows_A"], "rows_b": log["rows_b"],
+        "q_d": ref.q_d, "qd_d": ref.qd_d, "qdd_d": ref.qdd_d, "p": log["p"], "p_d": ref.p_d,
+        "c_task": c_task, "f_int": f_int, "disturbed": disturbed,
+        "qp_status": log["qp_status"], "qp_iterations": log["qp_iterations"],
+        "solve_time_s": log["solve_time_s"], "fallback": log["fallback"],
+    }
+    meta = {
+        "model": loaded.model.name,
+        "backend": loaded.backend,
+        "build": loaded.build.source.tag if loaded.build else None,
+        "scenario": run.scenario,
+        "method": run.method,
+        "tau_h_max_Nm": run.tau_h_max,
+        "seed": run.seed,
+        "dt_s": params.sim.dt_s,
+        "barriers": names,
+        "slack_penalty": params.control.slack_penalty,
+        "params": params.to_dict(),
+        "dtypes": {k: str(np.asarray(v).dtype) for k, v in arrays.items()},
+    }
+    return Trajectory(arrays, meta)

@@ -1,0 +1,141 @@
+"""A simulated run: named arrays plus JSON metadata, re-checkable without cogsym.
+
+Arrays have the time axis first (N samples). The required set (issue #3) is
+``t, q, qd, A, T, alpha, alpha_d, P, tau_r, u_A, tau_h, h_obs, h_v, h_A,
+delta_obs, delta_v, slack`` (slack has one column per barrier, in the order of
+``meta["barriers"]``); runs also carry the reference, the QP data of every step
+(``rows_A`` (N, m, nu), ``rows_b``, ``u_nom``) and the solver's report.
+
+Files: ``.npz`` (default) stores each array under its name and the metadata as
+the JSON string ``meta_json``; ``.csv`` writes one column per scalar entry
+(``q[0]``, ``rows_A[0,1]``, ...) after a first line ``# meta: {json}``.
+Both read back with :func:`read` (or numpy/pandas and ``json`` alone).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ParameterError
+
+REQUIRED = (
+    "t", "q", "qd", "A", "T", "alpha", "alpha_d", "P", "tau_r", "u_A", "tau_h",
+    "h_obs", "h_v", "h_A", "delta_obs", "delta_v", "slack",
+)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def _dumps(meta: dict) -> str:
+    # json writes inf as Infinity (read back by Python's json); keep it so.
+    return json.dumps(meta, sort_keys=True, default=_json_default)
+
+
+@dataclass
+class Trajectory:
+    arrays: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    @property
+    def dt(self) -> float:
+        return float(self.meta["dt_s"])
+
+    def write(self, path: str | Path) -> Path:
+        """Write to ``path`` (``.npz`` or ``.csv``; parent directories are created)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix == ".csv":
+            _write_csv(self, path)
+        elif path.suffix == ".npz":
+            np.savez_compressed(path, meta_json=np.array(_dumps(self.meta)), **self.arrays)
+        else:
+            raise ParameterError(f"trajectory file {path}: the name must end in .npz or .csv")
+        return path
+
+
+def read(path: str | Path) -> Trajectory:
+    """Read a trajectory written by :meth:`Trajectory.write`."""
+    path = Path(path)
+    if path.suffix == ".csv":
+        return _read_csv(path)
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta_json"]))
+        arrays = {k: data[k] for k in data.files if k != "meta_json"}
+    return Trajectory(arrays, meta)
+
+
+def _columns(name: str, arr: np.ndarray):
+    if arr.ndim == 1:
+        yield name, arr
+        return
+    for idx in np.ndindex(*arr.shape[1:]):
+        yield f"{name}[{','.join(map(str, idx))}]", arr[(slice(None), *idx)]
+
+
+def _write_csv(traj: Trajectory, path: Path) -> None:
+    cols = [c for name, arr in traj.arrays.items() for c in _columns(name, np.asarray(arr))]
+    with path.open("w", newline="") as fh:
+        fh.write(f"# meta: {_dumps(traj.meta)}\n")
+        w = csv.writer(fh)
+        w.writerow([c for c, _ in cols])
+        data = [v for _, v in cols]
+        for k in range(len(data[0]) if data else 0):
+            w.writerow([_fmt(v[k]) for v in data])
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (np.floating, float)):
+        return repr(float(v)) if math.isfinite(v) else str(float(v))
+    if isinstance(v, (np.bool_, bool)):
+        return "1" if v else "0"
+    return str(v)
+
+
+_COL = re.compile(r"^(?P<name>[^\[]+)(\[(?P<idx>[0-9,]+)\])?$")
+
+
+def _read_csv(path: Path) -> Trajectory:
+    with path.open(newline="") as fh:
+        first = fh.readline()
+        if not first.startswith("# meta: "):
+            raise ParameterError(f"{path}: not a cogsym trajectory (first line must be '# meta: {{...}}')")
+        meta = json.loads(first[len("# meta: "):])
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    columns = list(zip(*body)) if body else [()] * len(header)
+    groups: dict[str, list[tuple[tuple[int, ...], tuple[str, ...]]]] = {}
+    for col, values in zip(header, columns):
+        m = _COL.match(col)
+        idx = tuple(int(i) for i in m["idx"].split(",")) if m["idx"] else ()
+        groups.setdefault(m["name"], []).append((idx, values))
+    kinds = meta.get("dtypes", {})
+    arrays = {}
+    for name, parts in groups.items():
+        dtype = np.dtype(kinds.get(name, "float64"))
+        conv = (lambda s: s == "1") if dtype == bool else (str if dtype.kind == "U" else float)
+        if parts[0][0] == ():
+            arrays[name] = np.array([conv(v) for v in parts[0][1]], dtype=dtype)
+            continue
+        shape = tuple(max(i[d] for i, _ in parts) + 1 for d in range(len(parts[0][0])))
+        arr = np.empty((len(body), *shape), dtype=dtype)
+        for idx, values in parts:
+            arr[(slice(None), *idx)] = [conv(v) for v in values]
+        arrays[name] = arr
+    return Trajectory(arrays, meta)

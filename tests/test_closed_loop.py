@@ -1,0 +1,213 @@
+"""The closed loop of Section 4: safety, invariants, QP optimality, determinism, files."""
+
+import itertools
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cogsym.controller import Controller
+from cogsym.errors import ControlError, ParameterError
+from cogsym.params import Params
+from cogsym.qp import CbfQp, QpSolution
+from cogsym.registry import paper_2link
+from cogsym.runtime import load
+from cogsym.scenarios import human_torque
+from cogsym.simulate import RunSpec, simulate
+from cogsym.study import TABLE2_TAU
+from cogsym.trajectory import REQUIRED, read
+
+SEEDS = range(20)
+# clarabel's default tolerances (gap 1e-8, feasibility 1e-8) on a problem whose
+# inputs are O(100) N m: the KKT residuals and the distance to the exact optimum
+# stay below 1e-6 relative to max(1, ||u_nom||).
+KKT_TOL = 1e-6
+AGREE_TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def loaded(build_dir):
+    return load(paper_2link(), build_dir=build_dir)
+
+
+@pytest.mark.parametrize("scenario, method", list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight"))))
+@pytest.mark.parametrize("tau", TABLE2_TAU)
+def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau):
+    p = Params()
+    eps = p.authority.eps
+    for seed in SEEDS:
+        tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed))
+        where = f"{scenario}/{method}/tau={tau}/seed={seed}"
+        assert np.all(tr["h_obs"] >= 0.0), f"{where}: min h_obs = {tr['h_obs'].min():.3e}"
+        assert np.all((tr["alpha"] >= eps) & (tr["alpha"] <= 1 - eps)), where
+        assert np.all((tr["A"] >= 0) & (tr["A"] <= 1) & (tr["T"] >= 0) & (tr["T"] <= 1)), where
+        assert not tr["fallback"].any(), f"{where}: {tr['fallback'].sum()} fallback steps"
+        assert np.all(np.linalg.norm(tr["tau_h"], axis=1) <= tau * (1 + 1e-12)), where
+
+
+@pytest.mark.parametrize("scenario", ("disturbance", "fault"))
+def test_no_cbf_enters_the_obstacle(loaded, scenario):
+    for seed in range(3):
+        tr = simulate(loaded, Params(), RunSpec(scenario, "no-cbf", 1.0, seed))
+        assert np.sum(tr["h_obs"] < 0) > 50 and tr["h_obs"].min() < -0.05
+
+
+def test_human_torque_is_bounded_smooth_and_seeded():
+    p = Params()
+    t = np.arange(3000) * 0.01
+    a = human_torque(p, t, 2, 1.0, seed=5)
+    assert np.max(np.linalg.norm(a, axis=1)) == pytest.approx(1.0, rel=1e-12)
+    assert np.max(np.abs(np.diff(a, axis=0))) < 0.1, "a smooth signal moves little in 10 ms"
+    assert np.array_equal(a, human_torque(p, t, 2, 1.0, seed=5))
+    assert not np.array_equal(a, human_torque(p, t, 2, 1.0, seed=6))
+
+
+# ---------------------------------------------------------------- the QP against its optimality conditions
+def _enumerate_qp(H, c, G, h):
+    """Exact solution of min 1/2 z'Hz + c'z s.t. Gz <= h (H > 0) by trying every active set."""
+    best, best_obj = None, math.inf
+    n = len(c)
+    for k in range(0, min(n, len(h)) + 1):
+        for S in itertools.combinations(range(len(h)), k):
+            S = list(S)
+            K = np.block([[H, G[S].T], [G[S], np.zeros((k, k))]])
+            try:
+                sol = np.linalg.solve(K, np.concatenate([-c, h[S]]))
+            except np.linalg.LinAlgError:
+                continue
+            z, lam = sol[:n], sol[n:]
+            if np.all(lam >= -1e-9) and np.all(G @ z <= h + 1e-9):
+                obj = 0.5 * z @ H @ z + c @ z
+                if obj < best_obj:
+                    best, best_obj = z, obj
+    return best
+
+
+def _reference_qp(A, b, u_nom, rho, tau_max=math.inf):
+    m, nu = A.shape
+    H = 2 * np.diag(np.concatenate([np.ones(nu), rho]))
+    c = np.concatenate([-2 * u_nom, np.zeros(m)])
+    G = [np.hstack([A, -np.eye(m)]), np.hstack([np.zeros((m, nu)), -np.eye(m)])]
+    h = [b, np.zeros(m)]
+    if math.isfinite(tau_max):
+        box = np.hstack([np.eye(nu - 1, nu), np.zeros((nu - 1, m))])
+        G += [box, -box]
+        h += [np.full(nu - 1, tau_max)] * 2
+    z = _enumerate_qp(H, c, np.vstack(G), np.concatenate(h))
+    return z[:nu], z[nu:]
+
+
+def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(loaded):
+    p = Params()
+    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
+    rho = np.array([p.control.rho_obs, p.control.rho_v, p.control.rho_A])
+    qp = CbfQp(3, 2, rho)
+    active = np.flatnonzero(tr["residual"][:, 0] > 0)
+    assert active.size > 20, "the scenario must activate the obstacle row"
+    steps = np.unique(np.concatenate([active[:: max(1, active.size // 40)], np.arange(0, 3000, 75)]))
+    for k in steps:
+        A, b, u_nom = tr["rows_A"][k], tr["rows_b"][k], tr["u_nom"][k]
+        scale = max(1.0, np.linalg.norm(u_nom))
+        sol = qp.solve(A, b, u_nom)
+        assert sol.ok
+        np.testing.assert_array_equal(sol.u, tr["tau_r"][k].tolist() + [tr["u_A"][k]])  # the logged step is this solve
+        lam = sol.duals[:3]
+        g = A @ sol.u - sol.s - b
+        assert np.all(lam >= -KKT_TOL * scale), f"step {k}: dual infeasible {lam}"
+        assert np.all(g <= KKT_TOL * scale), f"step {k}: primal infeasible {g}"
+        assert np.max(np.abs(lam * g)) <= KKT_TOL * scale**2, f"step {k}: complementarity"
+        stat_u = 2 * (sol.u - u_nom) + A.T @ lam
+        stat_s = 2 * rho * sol.s - lam
+        assert np.max(np.abs(stat_u)) <= KKT_TOL * scale and np.max(np.abs(stat_s)) <= KKT_TOL * scale, f"step {k}"
+        u_ref, s_ref = _reference_qp(A, b, u_nom, rho)
+        assert np.max(np.abs(sol.u - u_ref)) <= AGREE_TOL * scale, f"step {k}: {sol.u} vs {u_ref}"
+        assert np.max(np.abs(sol.s - s_ref)) <= AGREE_TOL * scale, f"step {k}: {sol.s} vs {s_ref}"
+
+
+def test_linear_penalty_and_torque_box(loaded):
+    """The exact (linear) penalty keeps hard slacks at zero; the box bounds tau_r."""
+    p = Params().override(control={"slack_penalty": "linear", "tau_r_max_Nm": 60.0})
+    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
+    assert np.max(np.abs(tr["tau_r"])) <= 60.0 * (1 + 1e-7)
+    assert np.max(np.abs(tr["tau_r"])) > 55.0, "the box must be active somewhere for this test to mean anything"
+    assert np.all(tr["h_obs"] >= 0)
+    assert tr["slack"][:, 0].max() < 1e-6, "rho_obs exceeds the multiplier: the exact penalty gives s_obs = 0"
+    k = int(np.argmax(np.abs(tr["tau_r"]).max(axis=1)))
+    rho = np.array([p.control.rho_obs, p.control.rho_v, p.control.rho_A])
+    qp = CbfQp(3, 2, rho, penalty="linear", tau_r_max=60.0)
+    sol = qp.solve(tr["rows_A"][k], tr["rows_b"][k], tr["u_nom"][k])
+    assert sol.ok and np.all(np.abs(sol.u[:2]) <= 60.0 * (1 + 1e-7))
+
+
+def test_qp_rejects_bad_configuration():
+    with pytest.raises(ParameterError, match="slack_penalty"):
+        CbfQp(3, 2, [1.0], penalty="cubic")
+    with pytest.raises(ParameterError, match="slack weights"):
+        CbfQp(3, 2, [1.0, -1.0])
+
+
+# ---------------------------------------------------------------- failures are never silent
+def test_solver_failure_takes_the_flagged_fallback(loaded, monkeypatch):
+    p = Params()
+    ctrl = Controller(loaded, p, "proposed", 1.0)
+    failed = QpSolution(np.full(3, np.nan), np.full(3, np.nan), "NumericalError", 7, 1e-4, np.zeros(3), False)
+    monkeypatch.setattr(ctrl.qp, "solve", lambda A, b, u: failed)
+    x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
+    rep = ctrl.step(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
+    assert rep.fallback and rep.status == "NumericalError" and np.all(np.isfinite(rep.u))
+    brake = loaded["nominal"](x=x, alpha=0.4, q_d=x[:2], qd_d=np.zeros(2), qdd_d=np.zeros(2))["tau_r_nom"]
+    np.testing.assert_allclose(rep.u[:2], brake)
+    with pytest.raises(ControlError, match="non-finite"):
+        ctrl.step(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
+
+
+def test_fallback_steps_are_logged_in_the_trajectory(loaded, monkeypatch):
+    calls = {"n": 0}
+    real = CbfQp.solve
+
+    def flaky(self, A, b, u):
+        calls["n"] += 1
+        sol = real(self, A, b, u)
+        return sol if calls["n"] % 100 else QpSolution(sol.u, sol.s, "MaxIterations", 50, 0.0, sol.duals, False)
+
+    monkeypatch.setattr(CbfQp, "solve", flaky)
+    p = Params().override(sim={"T_total_s": 3.0})
+    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
+    assert tr["fallback"].sum() == 3 and set(tr["qp_status"][tr["fallback"]]) == {"MaxIterations"}
+
+
+# ---------------------------------------------------------------- determinism and files
+def test_same_seed_same_trajectory(loaded):
+    p = Params().override(sim={"T_total_s": 5.0})
+    a = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3))
+    b = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3))
+    for k in a.arrays:
+        if k != "solve_time_s":  # wall-clock, not state
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    c = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 4))
+    assert not np.array_equal(a["tau_h"], c["tau_h"])
+
+
+@pytest.mark.parametrize("suffix", (".npz", ".csv"))
+def test_trajectory_file_reads_back(loaded, tmp_path, suffix):
+    p = Params().override(sim={"T_total_s": 1.0})
+    tr = simulate(loaded, p, RunSpec("disturbance", "fixed-weight", 1.0, 1))
+    assert set(REQUIRED) <= set(tr.arrays)
+    assert tr["slack"].shape == (100, 3)
+    back = read(tr.write(tmp_path / f"run{suffix}"))
+    assert back.meta == json.loads(json.dumps(tr.meta))  # tuples come back as lists
+    assert back.meta["params"]["arm"]["masses_kg"] == [1.0, 0.5]
+    assert set(back.arrays) == set(tr.arrays)
+    for k in tr.arrays:
+        assert back[k].dtype == tr[k].dtype, k
+        np.testing.assert_array_equal(back[k], tr[k], err_msg=k)
+
+
+def test_bad_run_specs_are_errors():
+    with pytest.raises(ParameterError, match="method"):
+        RunSpec("disturbance", "mpcc")
+    with pytest.raises(ParameterError, match="tau_h_max"):
+        RunSpec("disturbance", "proposed", -1.0)
+    with pytest.raises(ParameterError, match="scenario"):
+        simulate(load(paper_2link(), backend="casadi"), Params(), RunSpec("storm", "proposed", 1.0))

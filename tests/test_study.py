@@ -1,0 +1,64 @@
+"""`cogsym run` and `cogsym simulate` end to end, on a short horizon."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from cogsym import cli
+from cogsym.params import Params
+from cogsym.study import run_study
+from cogsym.trajectory import read
+
+SHORT = {
+    "sim": {"T_total_s": 2.0},
+    "scenario": {"disturbance_windows_s": [[0.5, 1.0]], "fault_start_s": 1.0},
+}
+FIGURES = ("fig1_paths", "fig2_human_torque", "fig3_barriers", "fig4_authority", "fig5_torques",
+           "fig6_tracking", "fig7_fault", "fig7b_fault_paths", "fig8_metrics")
+
+
+def test_study_writes_every_figure_table_and_run(tmp_path, build_dir):
+    res = run_study(Params.from_dict(SHORT), tmp_path, build_dir=build_dir, sweep=(0.2, 1.0), show_progress=False)
+    for name in FIGURES:
+        f = tmp_path / "figures" / f"{name}.png"
+        assert f.is_file() and f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    for name in ("metrics_disturbance.md", "metrics_disturbance.csv", "metrics_fault.md", "table2.md", "table2.csv",
+                 "claims.md", "summary.json"):
+        assert (tmp_path / name).is_file(), name
+    runs = sorted((tmp_path / "runs").glob("*.npz"))
+    assert len(runs) == 7  # 2 scenarios x 3 methods + tau 0.2
+    tr = read(runs[0])
+    assert tr.meta["params"]["sim"]["T_total_s"] == 2.0
+    with (tmp_path / "metrics_disturbance.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["method"] for r in rows] == ["proposed", "fixed-weight", "no-cbf"]
+    cspi = {r["method"]: float(r["CSPI"]) for r in rows}
+    assert all(0.0 <= v <= 1.0 for v in cspi.values())
+    assert len(res.claims) >= 10 and all("evidence" in c for c in res.claims)
+
+
+def test_cli_simulate_writes_csv(tmp_path, build_dir, capsys):
+    cfg = tmp_path / "short.toml"
+    cfg.write_text("[sim]\nT_total_s = 0.5\n")
+    out = tmp_path / "one.csv"
+    rc = cli.main(["simulate", "--scenario", "fault", "--method", "no-cbf", "--tau-h-max", "0.5", "--seed", "2",
+                   "--out", str(out), "--config", str(cfg), "--build-dir", str(build_dir)])
+    assert rc == 0
+    tr = read(out)
+    assert tr.meta["method"] == "no-cbf" and tr.meta["tau_h_max_Nm"] == 0.5 and len(tr["t"]) == 50
+    assert np.max(np.linalg.norm(tr["tau_h"], axis=1)) <= 0.5 + 1e-12
+    assert "violations" in capsys.readouterr().out
+
+
+def test_cli_unknown_config_key_lists_valid_ones(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[control]\nKpp = 3\n")
+    assert cli.main(["simulate", "--config", str(cfg), "--backend", "casadi"]) == 2
+    err = capsys.readouterr().err
+    assert "control.Kpp" in err and "Kp, Kd" in err
+
+
+def test_cli_rejects_unknown_method():
+    with pytest.raises(SystemExit):
+        cli.main(["simulate", "--method", "magic"])
