@@ -18,6 +18,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
     ap.add_argument("--model", action="append", choices=sorted(MODELS), help="only this model (repeatable)")
     ap.add_argument("--sources-only", type=Path, metavar="DIR", help="write the generated C of each model into DIR/<tag>/ without compiling")
+    ap.add_argument("--export", type=Path, metavar="DIR",
+                    help="write a standalone C library of each model's fast loop into DIR/<model>/ (see its README)")
     args = ap.parse_args(argv)
     names = args.model or list(MODELS)
     toolchain = Toolchain()
@@ -29,6 +31,11 @@ def main(argv: list[str] | None = None) -> int:
                 ok, source = is_current(model, args.build_dir, toolchain)
                 print(f"{source.tag}: {'current' if ok else 'MISSING or STALE'}")
                 status |= 0 if ok else 1
+            elif args.export:
+                from .export import export
+
+                where = export(model, args.export / name)
+                print(f"{name}: standalone library written to {where}")
             elif args.sources_only:
                 ok, source = is_current(model, args.build_dir, toolchain)
                 write_sources(source, args.sources_only / source.tag)

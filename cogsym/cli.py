@@ -42,7 +42,7 @@ def _cmd_run(args) -> int:
     from .study import run_study
 
     params = _params(args)
-    res = run_study(params, args.out, loaded=_load(args, params), seed=args.seed)
+    res = run_study(params, args.out, loaded=_load(args, params), seed=args.seed, loop=args.loop)
     print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
     print((res.out_dir / "metrics_disturbance.md").read_text())
     print((res.out_dir / "table2.md").read_text())
@@ -60,8 +60,9 @@ def _cmd_simulate(args) -> int:
     run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n)
-    tr = simulate(loaded, params, run, progress=bar.run(f"{args.scenario}/{args.method}"))
+    tr = simulate(loaded, params, run, loop=args.loop, progress=bar.run(f"{args.scenario}/{args.method}"))
     bar.close()
+    print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
     path = tr.write(args.out or Path(f"{RunSpec(run.scenario, run.method, tr.meta['tau_h_max_Nm'], run.seed).label()}.npz"))
     met = run_metrics(tr)
     print(f"wrote {path}")
@@ -82,6 +83,11 @@ def _cmd_rows(args) -> int:
     return 0
 
 
+def _loop_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--loop", choices=("auto", "compiled", "python"), default="auto",
+                   help="closed loop in generated C, or the Python/clarabel reference (default auto: compiled when available)")
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="TOML file overriding any parameter")
     p.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
@@ -96,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
     run.add_argument("--seed", type=int, default=0, help="seed of the human torque (default 0)")
     _common(run)
+    _loop_option(run)
     run.set_defaults(func=_cmd_run)
     sim = sub.add_parser("simulate", help="run one scenario with one method and write its trajectory")
     sim.add_argument("--scenario", choices=SCENARIOS, default="disturbance")
@@ -104,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
     _common(sim)
+    _loop_option(sim)
     sim.set_defaults(func=_cmd_simulate)
     rows = sub.add_parser("rows", help="print the paper model's HOCBF rows at a sample state")
     _common(rows)

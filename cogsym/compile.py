@@ -126,16 +126,9 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
         with contextlib.redirect_stdout(io.StringIO()):  # cffi announces "generating ..." on stdout
             ffi.emit_c_code(str(module_c))
         out = tmp / (source.module_name + _ext_suffix())
-        cmd = [
-            cc,
-            *toolchain.cflags,
-            f"-I{sysconfig.get_paths()['include']}",
-            module_c.name,
-            f"{source.model}.c",
-            "-o",
-            out.name,
-            "-lm",
-        ]
+        sources = [f for f in source.files if f.endswith(".c")]
+        cmd = [cc, *toolchain.cflags, "-I.", f"-I{sysconfig.get_paths()['include']}", module_c.name, *sources,
+               "-o", out.name, "-lm"]
         res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
         if res.returncode != 0:
             raise BuildError(

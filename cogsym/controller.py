@@ -10,7 +10,7 @@ Every sample, with the authority alpha held::
 Methods: ``proposed`` and ``fixed-weight`` solve the QP (they differ only in how
 alpha is chosen, see :mod:`cogsym.simulate`); ``no-cbf`` applies u_nom (clipped to
 the torque box when one is set) and still evaluates the rows so that h and delta
-are logged.
+are logged; it never takes the fallback.
 
 Failure handling: a non-finite state or authority raises
 :class:`~cogsym.errors.ControlError`. A QP that clarabel does not solve, or
@@ -118,7 +118,7 @@ class Controller:
         if self.qp is None:
             u = u_nom.copy()
             u[:n] = self._clip(u[:n])
-            return StepReport(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, "nominal", 0, 0.0, not finite_rows)
+            return StepReport(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, "nominal", 0, 0.0, False)
 
         if finite_rows and np.all(np.isfinite(u_nom)):
             sol = self.qp.solve(A, b, u_nom)

@@ -22,7 +22,15 @@ margins        x, alpha, tau_h_max                                 delta (m)
 kinematics     x                                                   p, J, Jdot_qd, M, C, G
 lie_<barrier>  x, alpha, c_task, f_int, tau_h_max                  Lf_h (r), LgLf_h (nu), LdLf_h (n),
                                                                    psi (r), a (nu), b, delta
+authority      A, T, c_task, alpha, dt                             alpha_d, P, sigma, alpha_cog,
+                                                                   alpha_next
+regulator      A, disturbed                                        u_A_nom
 =============  ==================================================  =================================
+
+``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
+``regulator`` is the piecewise law (16) (``disturbed`` > 0.5 selects its second
+branch). Both are also written independently in Python (:mod:`cogsym.authority`,
+:class:`cogsym.controller.Controller`), and the tests hold them equal.
 
 The nominal law is the computed torque (17) with the authority compensation::
 
@@ -201,6 +209,8 @@ def build_model(spec: ModelSpec) -> Model:
             {"p": robot.end_effector(q), "J": robot.jacobian(q), "Jdot_qd": robot.jdot_qd(q, qd), "M": M, "C": C, "G": G},
         ),
     }
+    fns["authority"] = _authority_fn(nm, p)
+    fns["regulator"] = _regulator_fn(nm, p)
     for d in derived:
         fns[f"lie_{d.name}"] = _fn(
             nm,
@@ -217,3 +227,29 @@ def build_model(spec: ModelSpec) -> Model:
             },
         )
     return Model(spec=spec, system=sys, derived=derived, functions=fns)
+
+
+def _authority_fn(nm: str, p: Params) -> cs.Function:
+    """(25)-(31) as one SX Function (the compiled fast loop calls it)."""
+    a, cg = p.authority, p.cognitive
+    A, T, c, alpha, dt = (cs.SX.sym(k) for k in ("A", "T", "c_task", "alpha", "dt"))
+    alpha_cog = 1 / (1 + cs.exp(-a.k_A * (A - a.A0))) * (1 / (1 + cs.exp(-a.k_T * (T - a.T0))))
+    P = 1 - 0.5 * (cs.fabs(cs.tanh(a.k_a * (A - cg.A_d))) + cs.fabs(cs.tanh(a.k_t * (T - cg.T_d))))
+    P1, P2 = (a.P1 + a.k_p1 * c, a.P2 + a.k_p2 * c) if a.adaptive_thresholds else (a.P1 + 0 * c, a.P2 + 0 * c)
+    sigma = cs.if_else(P >= P1, 1, cs.if_else(P <= P2, 0, (P - P2) / (P1 - P2)))
+    alpha_d = cs.fmin(1 - a.eps, cs.fmax(a.eps, alpha_cog * sigma))
+    alpha_next = alpha_d + (alpha - alpha_d) * cs.exp(-a.k_alpha * dt)
+    return _fn(
+        nm,
+        "authority",
+        {"A": A, "T": T, "c_task": c, "alpha": alpha, "dt": dt},
+        {"alpha_d": alpha_d, "P": P, "sigma": sigma, "alpha_cog": alpha_cog, "alpha_next": alpha_next},
+    )
+
+
+def _regulator_fn(nm: str, p: Params) -> cs.Function:
+    """The cognitive regulator (16) as an SX Function."""
+    r, A_d = p.regulator, p.cognitive.A_d
+    A, disturbed = cs.SX.sym("A"), cs.SX.sym("disturbed")
+    u = cs.if_else(disturbed > 0.5, -r.k4 * (A - A_d), r.k1 * r.R_recov - r.k2 * r.F_fatig - r.k3 * r.D_distb)
+    return _fn(nm, "regulator", {"A": A, "disturbed": disturbed}, {"u_A_nom": u})

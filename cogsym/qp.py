@@ -12,11 +12,16 @@ Hessian is 2 I instead of spanning 2 .. 2 rho_obs (1e6): with the raw slacks
 clarabel stopped with slacks of inactive rows near 1e-4 (its gap tolerance is
 relative to an objective of ~1e4) and failed with InsufficientProgress at
 tighter tolerances. In clarabel's form min 1/2 z'Pz + q'z s.t. Gz + r = h, r >= 0,
-with z = [u, v] and W = diag(1 / sqrt(rho))::
+with z = [d, v], d = u - u_nom and W = diag(1 / sqrt(rho))::
 
     P = 2 diag(1_nu, 1_m) (quadratic) or 2 diag(1_nu, 0) (linear)
-    q = [-2 u_nom, 0] (quadratic) or [-2 u_nom, sqrt(rho)] (linear)
-    rows: A u - W v <= b,    -v <= 0 (linear penalty only)
+    q = [0, 0] (quadratic) or [0, sqrt(rho)] (linear)
+    rows: A d - W v <= b - A u_nom,    -v <= 0 (linear penalty only),
+    box:  +-d_j <= tau_r_max -+ u_nom,j
+
+Solving for the deviation d rather than u removes the linear term -2 u_nom, whose
+size (torques of ~100 N m) otherwise sets clarabel's stopping scale: u_A came out
+7e-3 away from the exact optimum on a state where the attention row was active.
 
 With the quadratic penalty the bound s >= 0 is left out: it is implied (a negative
 slack only tightens its row and costs more), and keeping it makes every inactive
@@ -84,17 +89,39 @@ class CbfQp:
             blocks_h += [np.full(n_tau, self.tau_r_max)] * 2
         self.G_fixed = sparse.vstack(blocks_G).tocsc() if blocks_G else None
         self.h_fixed = np.concatenate(blocks_h) if blocks_h else np.zeros(0)
+        self.box_sign = np.concatenate([np.ones(n_tau), -np.ones(n_tau)]) if math.isfinite(self.tau_r_max) else np.zeros(0)
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
         self.settings.max_threads = 1
+        # clarabel's own equilibration, with q = 0 (the quadratic case in d), stalled until
+        # MaxIterations on a problem whose optimum d = 0 was strictly inside every row; the
+        # rows are normalised here instead (row scaling leaves the solution unchanged).
+        self.settings.equilibrate_enable = False
+        # Tighter than clarabel's defaults (1e-8): with the defaults an inactive soft row
+        # kept a multiplier large enough to move u_A by 4e-5 relative to ||u_nom||; at
+        # these values the solution is within ~1e-8 of the exact optimum on 3000 random
+        # states, in 16 iterations (median) instead of 14.
+        self.settings.tol_gap_abs = 1e-12
+        self.settings.tol_gap_rel = 1e-12
+        self.settings.tol_feas = 1e-10
+        self.settings.tol_ktratio = 1e-8
 
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray) -> QpSolution:
         """Solve for rows ``A`` (m, nu), ``b`` (m,) and the nominal input ``u_nom`` (nu,)."""
         m, nu = self.m, self.nu
+        # in the shifted variable d = u - u_nom (see module docstring)
         G_rows = sparse.csc_matrix(np.hstack([A, -np.diag(self.w)]))
         G = G_rows if self.G_fixed is None else sparse.vstack([G_rows, self.G_fixed]).tocsc()
-        h = np.concatenate([b, self.h_fixed])
-        q = np.concatenate([-2.0 * u_nom, self.q_s])
+        h_box = self.h_fixed.copy()
+        if self.box_sign.size:
+            nb = len(self.box_sign)
+            h_box[-nb:] -= self.box_sign * np.tile(u_nom[: self.n_tau], 2)
+        h = np.concatenate([b - A @ u_nom, h_box])
+        norms = np.ones(G.shape[0])
+        norms[:m] = np.sqrt(np.sum(A**2, axis=1) + self.w**2)
+        G = (sparse.diags(1.0 / norms) @ G).tocsc()
+        h = h / norms
+        q = np.concatenate([np.zeros(nu), self.q_s])
         cones = [clarabel.NonnegativeConeT(G.shape[0])]
         t0 = time.perf_counter()
         solver = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings)
@@ -106,6 +133,6 @@ class CbfQp:
         if z.shape != (nu + m,):
             z = np.full(nu + m, np.nan)
         return QpSolution(
-            u=z[:nu], s=self.w * z[nu:], status=status, iterations=int(sol.iterations),
-            solve_time_s=elapsed, duals=np.asarray(sol.z, float), ok=ok,
+            u=u_nom + z[:nu], s=self.w * z[nu:], status=status, iterations=int(sol.iterations),
+            solve_time_s=elapsed, duals=np.asarray(sol.z, float) / norms, ok=ok,
         )

@@ -79,6 +79,31 @@ class CasadiFunction:
         out = self.f(**args)
         return {n: np.asarray(cs.DM(out[n])).reshape(_shape(s)) for n, s, _ in self.layout.outputs}
 
+    def bind(self) -> "CasadiBoundCall":
+        """The same buffer interface as :meth:`CompiledFunction.bind` (evaluated by CasADi)."""
+        inp = np.zeros(max(self.layout.n_in, 1))
+        out = np.zeros(max(self.layout.n_out, 1))
+        return CasadiBoundCall(self, inp, out, _views(inp, self.layout.inputs), _views(out, self.layout.outputs))
+
+
+@dataclass
+class CasadiBoundCall:
+    """Buffers of one interpreted Function; calling it evaluates with CasADi and fills ``outputs``."""
+
+    fn: CasadiFunction
+    inp: np.ndarray
+    out: np.ndarray
+    inputs: dict[str, np.ndarray]
+    outputs: dict[str, np.ndarray]
+
+    def __call__(self) -> None:
+        lay = self.fn.layout
+        args = [self.inp[off : off + s[0] * s[1]].reshape(s, order="F") for _, s, off in lay.inputs]
+        res = self.fn.f(*args)
+        res = res if isinstance(res, (list, tuple)) else [res]
+        for (_, s, off), r in zip(lay.outputs, res):
+            self.out[off : off + s[0] * s[1]] = np.asarray(r).ravel(order="F")
+
 
 @dataclass
 class BoundCall:

@@ -10,11 +10,19 @@ At each sample t_k = k dt (k = 0 .. N-1)::
                 = fixed_alpha                                      (fixed-weight)
 
 The logged sample k holds the state at t_k and the input applied over [t_k, t_k + dt).
+
+Two loops implement this: ``loop="python"`` (the reference: the controller of
+:mod:`cogsym.controller` with clarabel, numpy RK4) and ``loop="compiled"`` (the
+whole scenario inside the generated C of :mod:`cogsym.stepgen`); ``"auto"`` takes
+the compiled loop whenever the model supports it (compiled backend, quadratic
+slack penalty). Both return the same arrays; ``meta["loop"]`` says which ran.
+In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,9 +31,11 @@ import numpy as np
 from .authority import Authority
 from .controller import METHODS, Controller
 from .errors import ControlError, ParameterError
+from .fastloop import run_compiled
 from .params import Params
 from .runtime import LoadedModel
 from .scenarios import Scenario, circle_reference, human_torque
+from .stepgen import supports_fast_loop
 from .trajectory import Trajectory
 
 
@@ -48,19 +58,52 @@ class RunSpec:
         return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}"
 
 
+LOOPS = ("auto", "compiled", "python")
+#: sections (and fields) that are compiled into a model; the rest are read at run time
+RUNTIME_ONLY = {"sim": None, "scenario": None, "safety": ("tau_h_max_Nm",)}
+
+
+def check_params_match(loaded: LoadedModel, params: Params) -> None:
+    """Refuse to simulate a model with parameters other than those it was built from."""
+    built = loaded.model.spec.params.to_dict()
+    given = params.to_dict()
+    for sec, fields in given.items():
+        if sec in RUNTIME_ONLY and RUNTIME_ONLY[sec] is None:
+            continue
+        for key, value in fields.items():
+            if sec in RUNTIME_ONLY and key in RUNTIME_ONLY[sec]:
+                continue
+            if built[sec][key] != value:
+                raise ParameterError(
+                    f"{sec}.{key} = {value!r}, but model {loaded.model.name!r} was built with {built[sec][key]!r}: "
+                    "build the model from the same parameters (load(paper_2link(params)))"
+                )
+
+
+def resolve_loop(loaded: LoadedModel, loop: str) -> str:
+    """``"auto"`` -> ``"compiled"`` when the model's fast loop is available, else ``"python"``."""
+    if loop not in LOOPS:
+        raise ParameterError(f"loop = {loop!r}: expected one of {', '.join(LOOPS)}")
+    if loop == "auto":
+        return "compiled" if loaded.backend == "c" and supports_fast_loop(loaded.model) else "python"
+    return loop
+
+
 def simulate(
     loaded: LoadedModel,
     params: Params,
     run: RunSpec,
     *,
+    loop: str = "auto",
     progress: Callable[[int, int], None] | None = None,
 ) -> Trajectory:
     """Simulate one run; returns its :class:`~cogsym.trajectory.Trajectory`."""
     if run.tau_h_max is None:
         run = RunSpec(run.scenario, run.method, params.safety.tau_h_max_Nm, run.seed)
+    check_params_match(loaded, params)
+    loop = resolve_loop(loaded, loop)
     scen = Scenario.named(run.scenario, params)
-    sys = loaded.model.system
-    n, nx, nu = sys.n, sys.nx, sys.nu
+    n = loaded.model.system.n
     dt = params.sim.dt_s
     N = int(round(params.sim.T_total_s / dt))
     t = np.arange(N) * dt
@@ -68,23 +111,44 @@ def simulate(
     c_task, f_int, disturbed = scen.signals(t)
     tau_h = human_torque(params, t, n, run.tau_h_max, run.seed)
     auth = Authority(params.authority, params.cognitive)
+    x0 = np.concatenate([ref.q_d[0], ref.qd_d[0], [params.scenario.A_init, params.scenario.T_init]])
+    alpha0 = (
+        params.authority.fixed_alpha if run.method == "fixed-weight" else auth.target(x0[2 * n], x0[2 * n + 1], c_task[0]).alpha_d
+    )
+    t0 = time.perf_counter()
+    if loop == "compiled":
+        log = run_compiled(loaded, run.method, run.tau_h_max, dt, x0, alpha0, (c_task, f_int, disturbed, ref, tau_h),
+                           run.label())
+        log["alpha"] = np.concatenate([[alpha0], log.pop("alpha_next")[:-1]])
+        if progress is not None:
+            progress(N, N)
+    else:
+        log = _python_loop(loaded, params, run, auth, x0, alpha0, ref, c_task, f_int, disturbed, tau_h, progress)
+    wall = time.perf_counter() - t0
+    tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth)
+    tr.meta["loop"], tr.meta["loop_wall_s"] = loop, wall
+    return tr
+
+
+def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, disturbed, tau_h, progress) -> dict:
+    """The reference loop (see module docstring)."""
+    sys = loaded.model.system
+    n, nx, nu = sys.n, sys.nx, sys.nu
+    dt = params.sim.dt_s
+    N = len(c_task)
     ctrl = Controller(loaded, params, run.method, run.tau_h_max)
-    names = loaded.model.barrier_names
-    m = len(names)
+    m = len(loaded.model.barrier_names)
 
     log = {
         "x": np.empty((N, nx)), "alpha": np.empty(N), "alpha_d": np.empty(N), "alpha_cog": np.empty(N),
         "P": np.empty(N), "sigma": np.empty(N), "u": np.empty((N, nu)), "u_nom": np.empty((N, nu)),
         "slack": np.empty((N, m)), "residual": np.empty((N, m)), "h": np.empty((N, m)), "delta": np.empty((N, m)),
-        "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "qp_status": np.empty(N, dtype="<U24"),
+        "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "qp_status": np.empty(N, dtype="<U48"),
         "qp_iterations": np.empty(N, dtype=np.int64), "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool),
         "p": np.empty((N, 2)),
     }
     xdot = loaded["xdot"].bind()
     kin = loaded["kinematics"].bind()
-    x = np.concatenate([ref.q_d[0], ref.qd_d[0], [params.scenario.A_init, params.scenario.T_init]])
-    target0 = auth.target(x[2 * n], x[2 * n + 1], c_task[0])
-    alpha = params.authority.fixed_alpha if run.method == "fixed-weight" else target0.alpha_d
 
     for k in range(N):
         target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
@@ -107,14 +171,13 @@ def simulate(
         xdot.inputs["f_int"][:] = f_int[k]
         x = _rk4(xdot, x, dt)
         if not np.all(np.isfinite(x)):
-            raise ControlError(f"{run.label()}: the state became non-finite at t = {t[k] + dt:.2f} s")
+            raise ControlError(f"{run.label()}: the state became non-finite at t = {(k + 1) * dt:.2f} s")
         x[2 * n : 2 * n + 2] = np.clip(x[2 * n : 2 * n + 2], 0.0, 1.0)
         if run.method != "fixed-weight":
             alpha = auth.advance(alpha, target.alpha_d, dt)
         if progress is not None:
             progress(k + 1, N)
-
-    return _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth)
+    return log
 
 
 def _rk4(xdot, x: np.ndarray, dt: float) -> np.ndarray:

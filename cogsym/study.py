@@ -88,6 +88,7 @@ def run_study(
     seed: int = 0,
     sweep: tuple[float, ...] = TABLE2_TAU,
     show_progress: bool = True,
+    loop: str = "auto",
 ) -> StudyResult:
     params = params or Params()
     out = Path(out_dir)
@@ -103,7 +104,7 @@ def run_study(
     files: list[Path] = []
     for job in jobs:
         tick = bar.run(job.label()) if bar else None
-        tr = simulate(loaded, params, job, progress=tick)
+        tr = simulate(loaded, params, job, loop=loop, progress=tick)
         runs[(job.scenario, job.method, job.tau_h_max)] = tr
         files.append(tr.write(out / "runs" / f"{job.label()}.npz"))
     if bar:
@@ -137,6 +138,7 @@ def run_study(
     summary = {
         "params": params.to_dict(),
         "seed": seed,
+        "loop": next(iter(runs.values())).meta["loop"],
         "tables": tables,
         "table2": {str(k): v for k, v in table2.items()},
         "claims": claims,

@@ -1,6 +1,7 @@
 """Wall time of one 30 s closed-loop run (3000 steps) per method: median of 5.
 
-The loop is cogsym's Python reference loop (compiled rows, nominal law and
+The loop is cogsym's Python reference loop (``--loop python``; the compiled loop
+is measured by bench_fast_loop.py) (compiled rows, nominal law and
 dynamics through cffi; the QP with clarabel from Python). Per-step QP solve
 times come from the runs' own logs. The last line is one JSON object.
 
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> dict:
             walls, solves = [], []
             for _ in range(args.runs):
                 t0 = time.perf_counter()
-                tr = simulate(loaded, params, RunSpec("disturbance", method, 1.0, 0))
+                tr = simulate(loaded, params, RunSpec("disturbance", method, 1.0, 0), loop="python")
                 walls.append(time.perf_counter() - t0)
                 solves.append(tr["solve_time_s"])
             st = np.concatenate(solves) * 1e6

@@ -29,6 +29,11 @@ def random_inputs(rng: np.random.Generator, model, eps: float = 0.15) -> dict[st
         "q_d": rng.uniform(-np.pi, np.pi, n),
         "qd_d": rng.uniform(-2.0, 2.0, n),
         "qdd_d": rng.uniform(-5.0, 5.0, n),
+        # inputs of the authority and regulator Functions
+        "A": rng.uniform(0.0, 1.0),
+        "T": rng.uniform(0.0, 1.0),
+        "dt": rng.uniform(0.001, 0.1),
+        "disturbed": float(rng.integers(0, 2)),
     }
 
 

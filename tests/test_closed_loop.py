@@ -31,14 +31,16 @@ def loaded(build_dir):
     return load(paper_2link(), build_dir=build_dir)
 
 
+@pytest.mark.parametrize("loop", ("python", "compiled"))
 @pytest.mark.parametrize("scenario, method", list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight"))))
 @pytest.mark.parametrize("tau", TABLE2_TAU)
-def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau):
+def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau, loop):
     p = Params()
     eps = p.authority.eps
     for seed in SEEDS:
-        tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed))
-        where = f"{scenario}/{method}/tau={tau}/seed={seed}"
+        tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed), loop=loop)
+        assert tr.meta["loop"] == loop
+        where = f"{scenario}/{method}/tau={tau}/seed={seed}/{loop}"
         assert np.all(tr["h_obs"] >= 0.0), f"{where}: min h_obs = {tr['h_obs'].min():.3e}"
         assert np.all((tr["alpha"] >= eps) & (tr["alpha"] <= 1 - eps)), where
         assert np.all((tr["A"] >= 0) & (tr["A"] <= 1) & (tr["T"] >= 0) & (tr["T"] <= 1)), where
@@ -49,7 +51,7 @@ def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau):
 @pytest.mark.parametrize("scenario", ("disturbance", "fault"))
 def test_no_cbf_enters_the_obstacle(loaded, scenario):
     for seed in range(3):
-        tr = simulate(loaded, Params(), RunSpec(scenario, "no-cbf", 1.0, seed))
+        tr = simulate(loaded, Params(), RunSpec(scenario, "no-cbf", 1.0, seed), loop="python")
         assert np.sum(tr["h_obs"] < 0) > 50 and tr["h_obs"].min() < -0.05
 
 
@@ -100,7 +102,7 @@ def _reference_qp(A, b, u_nom, rho, tau_max=math.inf):
 
 def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(loaded):
     p = Params()
-    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
+    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
     rho = np.array([p.control.rho_obs, p.control.rho_v, p.control.rho_A])
     qp = CbfQp(3, 2, rho)
     active = np.flatnonzero(tr["residual"][:, 0] > 0)
@@ -125,10 +127,11 @@ def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(loaded):
         assert np.max(np.abs(sol.s - s_ref)) <= AGREE_TOL * scale, f"step {k}: {sol.s} vs {s_ref}"
 
 
-def test_linear_penalty_and_torque_box(loaded):
+def test_linear_penalty_and_torque_box(build_dir):
     """The exact (linear) penalty keeps hard slacks at zero; the box bounds tau_r."""
     p = Params().override(control={"slack_penalty": "linear", "tau_r_max_Nm": 60.0})
-    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
+    tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "proposed", 1.0, 0))
+    assert tr.meta["loop"] == "python"  # the compiled step implements the quadratic penalty only
     assert np.max(np.abs(tr["tau_r"])) <= 60.0 * (1 + 1e-7)
     assert np.max(np.abs(tr["tau_r"])) > 55.0, "the box must be active somewhere for this test to mean anything"
     assert np.all(tr["h_obs"] >= 0)
@@ -173,26 +176,30 @@ def test_fallback_steps_are_logged_in_the_trajectory(loaded, monkeypatch):
 
     monkeypatch.setattr(CbfQp, "solve", flaky)
     p = Params().override(sim={"T_total_s": 3.0})
-    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
+    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
     assert tr["fallback"].sum() == 3 and set(tr["qp_status"][tr["fallback"]]) == {"MaxIterations"}
 
 
 # ---------------------------------------------------------------- determinism and files
 def test_same_seed_same_trajectory(loaded):
     p = Params().override(sim={"T_total_s": 5.0})
-    a = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3))
-    b = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3))
+    a = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3), loop="python")
+    b = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3), loop="python")
     for k in a.arrays:
-        if k != "solve_time_s":  # wall-clock, not state
+        if k != "solve_time_s":  # wall clock, not state
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-    c = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 4))
+    c = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 4), loop="python")
     assert not np.array_equal(a["tau_h"], c["tau_h"])
+    d = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3), loop="compiled")
+    e = simulate(loaded, p, RunSpec("fault", "proposed", 0.5, 3), loop="compiled")
+    for k in d.arrays:
+        np.testing.assert_array_equal(d[k], e[k], err_msg=k)
 
 
 @pytest.mark.parametrize("suffix", (".npz", ".csv"))
 def test_trajectory_file_reads_back(loaded, tmp_path, suffix):
     p = Params().override(sim={"T_total_s": 1.0})
-    tr = simulate(loaded, p, RunSpec("disturbance", "fixed-weight", 1.0, 1))
+    tr = simulate(loaded, p, RunSpec("disturbance", "fixed-weight", 1.0, 1), loop="python")
     assert set(REQUIRED) <= set(tr.arrays)
     assert tr["slack"].shape == (100, 3)
     back = read(tr.write(tmp_path / f"run{suffix}"))
@@ -202,6 +209,15 @@ def test_trajectory_file_reads_back(loaded, tmp_path, suffix):
     for k in tr.arrays:
         assert back[k].dtype == tr[k].dtype, k
         np.testing.assert_array_equal(back[k], tr[k], err_msg=k)
+
+
+def test_params_must_match_the_built_model(loaded):
+    p = Params().override(control={"Kp": 50.0})
+    with pytest.raises(ParameterError, match="control.Kp = 50.0, but model 'paper_2link' was built with 100.0"):
+        simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
+    # run-time sections may differ
+    short = Params().override(sim={"T_total_s": 0.1}, safety={"tau_h_max_Nm": 0.3})
+    assert len(simulate(loaded, short, RunSpec("fault", "proposed", None, 0))["t"]) == 10
 
 
 def test_bad_run_specs_are_errors():

@@ -1,0 +1,92 @@
+"""Benchmark of the compiled fast loop of the paper's 2-link model, all in one run.
+
+(a) ``paper_2link_step`` called from C in a tight loop, each call timed inside C
+    with clock_gettime;
+(b) the same step called from Python through cffi (bound buffers, inputs already
+    in place), timed in batches;
+(c) the reference path: cogsym.controller.Controller.step (compiled rows and
+    nominal law through cffi, the QP with clarabel from Python), timed per call;
+and the wall time of one 30 s scenario (3000 steps) in the compiled loop and in
+the Python loop. The states are those of the proposed method's disturbance run,
+so the obstacle row is active where the scenario makes it so. The last line is
+one JSON object.
+
+    python examples/bench_fast_loop.py [--reps 20] [--scenario-runs 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import numpy as np
+
+from cogsym.controller import Controller
+from cogsym.fastloop import FastStep
+from cogsym.params import Params
+from cogsym.registry import paper_2link
+from cogsym.runtime import load
+from cogsym.simulate import RunSpec, simulate
+
+
+def _pct(us) -> tuple[float, float]:
+    us = np.asarray(us)
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--reps", type=int, default=20, help="C-timed calls per state")
+    ap.add_argument("--scenario-runs", type=int, default=20, help="repeats of the compiled 30 s scenario")
+    ap.add_argument("--python-runs", type=int, default=3, help="repeats of the Python-loop scenario")
+    ap.add_argument("--T", type=float, default=30.0, help="scenario horizon [s]")
+    ap.add_argument("--stride", type=int, default=1, help="use every k-th state of the scenario")
+    args = ap.parse_args(argv)
+    params = Params().override(sim={"T_total_s": args.T})
+    run = RunSpec("disturbance", "proposed", 1.0, 0)
+    with tempfile.TemporaryDirectory() as tmp:
+        loaded = load(paper_2link(params), build_dir=tmp)
+        tr = simulate(loaded, params, run, loop="python")
+        X = np.column_stack([tr["q"], tr["qd"], tr["A"], tr["T"]])
+        cases = [(X[k], tr["alpha"][k], tr["c_task"][k], tr["f_int"][k], tr["disturbed"][k], tr["q_d"][k],
+                  tr["qd_d"][k], tr["qdd_d"][k]) for k in range(0, len(X), args.stride)]
+        fast = FastStep(loaded, "proposed", 1.0, params.sim.dt_s)
+        ctrl = Controller(loaded, params, "proposed", 1.0)
+        c_us, py_us, cl_us = [], [], []
+        batch = 50
+        for case in cases:
+            fast.set(*case)
+            c_us.append(fast.bench(args.reps) / 1e3)
+            t0 = time.perf_counter_ns()
+            for _ in range(batch):
+                fast()
+            py_us.append((time.perf_counter_ns() - t0) / batch / 1e3)
+            t0 = time.perf_counter_ns()
+            ctrl.step(*case)
+            cl_us.append((time.perf_counter_ns() - t0) / 1e3)
+        c_us = np.concatenate(c_us)
+        walls_c = [simulate(loaded, params, run, loop="compiled").meta["loop_wall_s"] for _ in range(args.scenario_runs)]
+        walls_py = [simulate(loaded, params, run, loop="python").meta["loop_wall_s"] for _ in range(args.python_runs)]
+    (a_med, a_p99), (b_med, b_p99), (c_med, c_p99) = _pct(c_us), _pct(py_us), _pct(cl_us)
+    res = {
+        "step_c_median_us": a_med, "step_c_p99_us": a_p99,
+        "step_py_median_us": b_med, "step_py_p99_us": b_p99,
+        "step_clarabel_median_us": c_med, "step_clarabel_p99_us": c_p99,
+        "scenario_compiled_ms": float(np.median(walls_c)) * 1e3,
+        "scenario_python_ms": float(np.median(walls_py)) * 1e3,
+        "states": len(cases), "steps_per_scenario": int(len(X)),
+    }
+    print(f"paper_2link control step over {len(cases)} states of the disturbance scenario (proposed)")
+    print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us")
+    print(f"  (b) Python -> cffi      median {b_med:7.3f} us   p99 {b_p99:7.3f} us")
+    print(f"  (c) Python + clarabel   median {c_med:7.1f} us   p99 {c_p99:7.1f} us")
+    print(f"  {len(X)}-step scenario: compiled loop {res['scenario_compiled_ms']:.2f} ms, "
+          f"Python loop {res['scenario_python_ms']:.0f} ms (medians)")
+    print(json.dumps(res, sort_keys=True))
+    return res
+
+
+if __name__ == "__main__":
+    main()

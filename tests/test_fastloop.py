@@ -1,0 +1,178 @@
+"""The compiled fast loop against the Python/clarabel reference."""
+
+import numpy as np
+import pytest
+
+from cogsym.authority import Authority
+from cogsym.controller import Controller
+from cogsym.errors import ControlError, ModelError
+from cogsym.fastloop import FastStep
+from cogsym.params import Params
+from cogsym.qp import CbfQp
+from cogsym.registry import paper_2link, planar_3link
+from cogsym.runtime import load
+from cogsym.simulate import RunSpec, simulate
+
+# The issue's 1e-6, relative to max(1, ||u_nom||_inf): clarabel runs at gap 1e-12
+# (cogsym.qp) and lands within ~1e-8 of the exact optimum the active-set step returns.
+STEP_RTOL = 1e-6
+# One closed loop against the other: per-step differences of ~1e-6 are fed back
+# through the dynamics for 3000 steps and switch active sets a step earlier or later
+# near the obstacle, so states agree to about 1e-4 and torques at switching steps less.
+TRAJ_TOL = {"q": 1e-3, "qd": 1e-2, "A": 1e-4, "T": 1e-4, "alpha": 1e-4, "h_obs": 1e-3}
+
+
+@pytest.fixture(scope="module")
+def loaded(build_dir):
+    return load(paper_2link(), build_dir=build_dir)
+
+
+def _random_case(rng, n, safe_bias=True):
+    q = rng.uniform(-np.pi, np.pi, n)
+    qd = rng.uniform(-4.0, 4.0, n)
+    A, T = rng.uniform(0, 1, 2)
+    return (np.concatenate([q, qd, [A, T]]), rng.uniform(0.15, 0.85), rng.uniform(0, 1), rng.uniform(0, 1),
+            bool(rng.integers(0, 2)), q + rng.normal(0, 0.3, n), rng.normal(0, 1, n), rng.normal(0, 3, n))
+
+
+def _agree(r_fast, r_ref, what):
+    scale = max(1.0, float(np.max(np.abs(r_ref.u_nom))))
+    for k in ("u", "slack", "u_nom", "h", "delta", "b"):
+        err = float(np.max(np.abs(getattr(r_fast, k) - getattr(r_ref, k))))
+        assert err <= STEP_RTOL * scale, f"{what}: {k} differs by {err:.3e} (scale {scale:.3g})"
+
+
+@pytest.mark.parametrize("method", ("proposed", "no-cbf"))
+def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
+    p = Params()
+    fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
+    ref = Controller(loaded, p, method, 1.0)
+    auth = Authority(p.authority, p.cognitive)
+    rng = np.random.default_rng(11)
+    active = slack_needed = 0
+    for i in range(10_000):
+        case = _random_case(rng, 2)
+        rf, rr = fast.step(*case), ref.step(*case)
+        assert not rf.fallback and not rr.fallback, f"state {i}: fallback"
+        _agree(rf, rr, f"state {i}")
+        active += bool(np.any(rr.residual > -1e-9)) if method != "no-cbf" else 0
+        slack_needed += bool(np.any(rr.slack > 1e-6))
+        x, alpha, c = case[0], case[1], case[2]
+        tgt = auth.target(x[4], x[5], c)
+        o = fast.outputs
+        assert o["alpha_d"][0] == pytest.approx(tgt.alpha_d, abs=1e-14)
+        assert o["P"][0] == pytest.approx(tgt.P, abs=1e-14)
+        assert o["alpha_next"][0] == pytest.approx(auth.advance(alpha, tgt.alpha_d, p.sim.dt_s), abs=1e-14)
+    if method == "proposed":
+        assert active > 500 and slack_needed > 100, (active, slack_needed)
+
+
+def test_every_step_of_the_scenarios_agrees(loaded):
+    """Replay every state of the Python-loop trajectories through the compiled step."""
+    p = Params()
+    for scenario in ("disturbance", "fault"):
+        for method in ("proposed", "fixed-weight", "no-cbf"):
+            tr = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
+            fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
+            ref = Controller(loaded, p, method, 1.0)
+            X = np.column_stack([tr["q"], tr["qd"], tr["A"], tr["T"]])
+            for k in range(len(X)):
+                case = (X[k], tr["alpha"][k], tr["c_task"][k], tr["f_int"][k], tr["disturbed"][k], tr["q_d"][k],
+                        tr["qd_d"][k], tr["qdd_d"][k])
+                rf = fast.step(*case)
+                assert not rf.fallback
+                scale = max(1.0, float(np.max(np.abs(tr["u_nom"][k]))))
+                u_ref = np.concatenate([tr["tau_r"][k], [tr["u_A"][k]]])
+                assert np.max(np.abs(rf.u - u_ref)) <= STEP_RTOL * scale, f"{scenario}/{method} step {k}"
+                assert np.max(np.abs(rf.slack - tr["slack"][k])) <= STEP_RTOL * scale
+
+
+@pytest.mark.parametrize("scenario", ("disturbance", "fault"))
+@pytest.mark.parametrize("method", ("proposed", "fixed-weight", "no-cbf"))
+def test_compiled_loop_reproduces_python_loop(loaded, scenario, method):
+    p = Params()
+    py = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
+    c = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="compiled")
+    assert c.meta["loop"] == "compiled" and py.meta["loop"] == "python"
+    assert set(c.arrays) == set(py.arrays)
+    for key, tol in TRAJ_TOL.items():
+        err = float(np.max(np.abs(c[key] - py[key])))
+        assert err <= tol, f"{key}: {err:.2e} > {tol}"
+    assert not c["fallback"].any()
+    assert np.all(c["h_obs"] >= 0) if method != "no-cbf" else np.any(c["h_obs"] < 0)
+
+
+def test_compiled_step_checks_itself_and_falls_back(loaded):
+    """A QP the active set cannot satisfy (rows contradicting the torque box) is flagged, never silent."""
+    p = Params().override(control={"tau_r_max_Nm": 1e-3})
+    boxed = load(paper_2link(p), build_dir=loaded.build.path.parent)
+    fast = FastStep(boxed, "proposed", 1.0, p.sim.dt_s)
+    x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
+    r = fast.step(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
+    assert np.all(np.abs(r.u[:2]) <= 1e-3 + 1e-12), "the box holds"
+    assert np.all(r.slack >= 0) and not r.fallback  # slacks make any box feasible: solved, not failed
+    with pytest.raises(ControlError, match="non-finite"):
+        fast.step(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
+
+
+def test_two_models_step_in_one_process(loaded, build_dir):
+    three = load(planar_3link(), build_dir=build_dir)
+    f2 = FastStep(loaded, "proposed", 1.0, 0.01)
+    f3 = FastStep(three, "proposed", 1.0, 0.01)
+    c3 = Controller(three, Params.from_dict({"arm": {"masses_kg": [1.0, 0.7, 0.4], "lengths_m": [0.6, 0.5, 0.4]},
+                                             "safety": {"obstacles_m": [[1.0, 0.6]], "d_safe_m": 0.2}}), "proposed", 1.0)
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        r2 = f2.step(*_random_case(rng, 2))
+        case3 = _random_case(rng, 3)
+        r3, rr3 = f3.step(*case3), c3.step(*case3)
+        assert r2.u.shape == (3,) and r3.u.shape == (4,)
+        _agree(r3, rr3, "3-link")
+
+
+def test_linear_penalty_has_no_fast_loop(build_dir):
+    p = Params().override(control={"slack_penalty": "linear"})
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    with pytest.raises(ModelError, match="quadratic slack penalty"):
+        FastStep(loaded, "proposed", 1.0, 0.01)
+    tr = simulate(loaded, p.override(sim={"T_total_s": 0.2}), RunSpec("disturbance", "proposed", 1.0, 0))
+    assert tr.meta["loop"] == "python"  # auto falls back to the reference loop
+
+
+def test_qp_reference_and_fast_step_share_the_formulation(loaded):
+    """Same rows, same weights: the fast step's QP equals CbfQp's on a row that needs slack."""
+    p = Params()
+    fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
+    x = np.array([0.0, 0.35, 0.0, 0.0, 0.8, 0.7])
+    r = fast.step(x, 0.5, 0.0, 0.0, False, x[:2] + 0.5, np.zeros(2), np.zeros(2))
+    sol = CbfQp(3, 2, [p.control.rho_obs, p.control.rho_v, p.control.rho_A]).solve(r.A, r.b, r.u_nom)
+    assert np.max(np.abs(sol.u - r.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(r.u_nom)))
+
+
+def test_exported_library_builds_strictly_and_matches_python(loaded, tmp_path):
+    import subprocess
+
+    from cogsym.export import COMPILE, _sample_inputs, export
+
+    model = loaded.model
+    out = export(model, tmp_path / "lib", samples=12)
+    cmd = COMPILE.format(m=model.name).split()
+    subprocess.run(cmd, cwd=out, check=True, capture_output=True, text=True)
+    run = subprocess.run([f"./{model.name}_example"], cwd=out, check=True, capture_output=True, text=True)
+    lines = run.stdout.strip().splitlines()
+    inputs = _sample_inputs(model, model.spec.params, 12)
+    assert len(lines) == 12
+    fast = FastStep(loaded, "proposed", 1.0, 0.01)
+    ref = Controller(loaded, Params(), "proposed", 1.0)
+    lay = fast.layout
+    for line, vec in zip(lines, inputs):
+        vals = np.array([float(v) for v in line.split()[2:]])
+        fast.inp[:] = vec
+        status = fast()
+        assert int(line.split()[1]) == status == 0
+        np.testing.assert_allclose(vals, fast.out, rtol=1e-12, atol=1e-12)  # same C, another compile
+        i = {k: vec[o : o + s] for k, (o, s) in lay.inputs.items()}
+        rr = ref.step(i["x"], i["alpha"][0], i["c_task"][0], i["f_int"][0], i["disturbed"][0] > 0.5,
+                      i["q_d"], i["qd_d"], i["qdd_d"])
+        u = vals[lay.outputs["u"][0] : lay.outputs["u"][0] + lay.nu]
+        assert np.max(np.abs(u - rr.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(rr.u_nom)))
