@@ -87,7 +87,7 @@ class CbfQp:
             box = sparse.hstack([sparse.eye(n_tau, nu), sparse.csc_matrix((n_tau, m))])
             blocks_G += [box, -box]
             blocks_h += [np.full(n_tau, self.tau_r_max)] * 2
-        self.G_fixed = sparse.vstack(blocks_G).tocsc() if blocks_G else None
+        self.G_fixed = sparse.vstack(blocks_G).toarray() if blocks_G else None
         self.h_fixed = np.concatenate(blocks_h) if blocks_h else np.zeros(0)
         self.box_sign = np.concatenate([np.ones(n_tau), -np.ones(n_tau)]) if math.isfinite(self.tau_r_max) else np.zeros(0)
         self.settings = clarabel.DefaultSettings()
@@ -109,18 +109,20 @@ class CbfQp:
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray) -> QpSolution:
         """Solve for rows ``A`` (m, nu), ``b`` (m,) and the nominal input ``u_nom`` (nu,)."""
         m, nu = self.m, self.nu
-        # in the shifted variable d = u - u_nom (see module docstring)
-        G_rows = sparse.csc_matrix(np.hstack([A, -np.diag(self.w)]))
-        G = G_rows if self.G_fixed is None else sparse.vstack([G_rows, self.G_fixed]).tocsc()
-        h_box = self.h_fixed.copy()
-        if self.box_sign.size:
-            nb = len(self.box_sign)
-            h_box[-nb:] -= self.box_sign * np.tile(u_nom[: self.n_tau], 2)
-        h = np.concatenate([b - A @ u_nom, h_box])
-        norms = np.ones(G.shape[0])
-        norms[:m] = np.sqrt(np.sum(A**2, axis=1) + self.w**2)
-        G = (sparse.diags(1.0 / norms) @ G).tocsc()
-        h = h / norms
+        # in the shifted variable d = u - u_nom (see module docstring); rows normalised
+        norms = np.sqrt(np.sum(A**2, axis=1) + self.w**2)
+        G_rows = np.hstack([A, -np.diag(self.w)]) / norms[:, None]
+        h_rows = (b - A @ u_nom) / norms
+        if self.G_fixed is None:
+            G, h = sparse.csc_matrix(G_rows), h_rows
+        else:
+            h_box = self.h_fixed.copy()
+            if self.box_sign.size:
+                nb = len(self.box_sign)
+                h_box[-nb:] -= self.box_sign * np.tile(u_nom[: self.n_tau], 2)
+            G = sparse.csc_matrix(np.vstack([G_rows, self.G_fixed]))
+            h = np.concatenate([h_rows, h_box])
+            norms = np.concatenate([norms, np.ones(len(h_box))])
         q = np.concatenate([np.zeros(nu), self.q_s])
         cones = [clarabel.NonnegativeConeT(G.shape[0])]
         t0 = time.perf_counter()
