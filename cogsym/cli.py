@@ -1,7 +1,8 @@
 """The ``cogsym`` command line.
 
     cogsym run                       the paper's study into results/ (no arguments needed)
-    cogsym simulate --scenario S --method M [--tau-h-max X] [--seed N] [--out FILE]
+    cogsym simulate --scenario S --method M [--tau-h-max X] [--seed N] [--out FILE] [--horizon N]
+    cogsym compare                   CBF-QP against the MPC of (15), horizons 10, 20, 40
     cogsym rows                      print the paper model's rows at a sample state
 
 Every command takes ``--config FILE.toml`` (any parameter; unknown keys are an
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import METHODS
+from .simulate import SIM_METHODS
 from .errors import CogsymError
 from .params import Params
 from .scenarios import SCENARIOS
@@ -56,6 +57,8 @@ def _cmd_simulate(args) -> int:
     from .study import Progress
 
     params = _params(args)
+    if args.horizon is not None:
+        params = params.override(mpc={"horizon": args.horizon})
     loaded = _load(args, params)
     run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
@@ -68,6 +71,15 @@ def _cmd_simulate(args) -> int:
     print(f"wrote {path}")
     for k, v in met.items():
         print(f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from .compare import run_compare
+
+    res = run_compare(_params(args), args.out, horizons=tuple(args.horizons), seed=args.seed, build_dir=args.build_dir)
+    print((Path(args.out) / "compare.md").read_text())
+    print(f"wrote {len(res['files'])} files to {args.out}/")
     return 0
 
 
@@ -106,13 +118,21 @@ def main(argv: list[str] | None = None) -> int:
     run.set_defaults(func=_cmd_run)
     sim = sub.add_parser("simulate", help="run one scenario with one method and write its trajectory")
     sim.add_argument("--scenario", choices=SCENARIOS, default="disturbance")
-    sim.add_argument("--method", choices=METHODS, default="proposed")
+    sim.add_argument("--method", choices=SIM_METHODS, default="proposed")
+    sim.add_argument("--horizon", type=int, default=None, help="MPC horizon N (method mpc; default mpc.horizon)")
     sim.add_argument("--tau-h-max", type=float, default=None, help="human torque bound [N m] (default: safety.tau_h_max_Nm)")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
     _common(sim)
     _loop_option(sim)
     sim.set_defaults(func=_cmd_simulate)
+    cmp_ = sub.add_parser("compare", help="CBF-QP against the MPC of (15) on both scenarios: table and figures")
+    cmp_.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
+    cmp_.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 40], help="MPC horizons (default 10 20 40)")
+    cmp_.add_argument("--seed", type=int, default=0)
+    cmp_.add_argument("--config", type=Path, help="TOML file overriding any parameter")
+    cmp_.add_argument("--build-dir", type=Path, default=Path("generated"))
+    cmp_.set_defaults(func=_cmd_compare)
     rows = sub.add_parser("rows", help="print the paper model's HOCBF rows at a sample state")
     _common(rows)
     rows.set_defaults(func=_cmd_rows)

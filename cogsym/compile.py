@@ -184,3 +184,58 @@ def load_module(info: BuildInfo) -> ModuleType:
         )
     _MODULES[key] = module
     return module
+
+
+@dataclass(frozen=True)
+class SharedLibrary:
+    """A plain shared library (no Python module) built from generated C, named by content hash."""
+
+    path: Path
+    tag: str
+    reused: bool
+    seconds: float
+
+
+def ensure_shared_library(
+    name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
+) -> SharedLibrary:
+    """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or reuse it."""
+    import hashlib
+
+    import casadi
+
+    toolchain = toolchain or Toolchain()
+    t0 = time.perf_counter()
+    digest = hashlib.sha256()
+    for part in (toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))):
+        digest.update(part.encode())
+        digest.update(b"\0")
+    tag = f"{name}-{digest.hexdigest()[:16]}"
+    path = Path(build_dir) / tag
+    lib = path / f"{name}.so"
+    if lib.is_file():
+        log.info("build %s reused (no compile): %s", tag, path)
+        return SharedLibrary(lib, tag, True, time.perf_counter() - t0)
+    cc = toolchain.path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{tag}-", dir=path.parent))
+    try:
+        for fname, text in files.items():
+            (tmp / fname).write_text(text)
+        cmd = [cc, *toolchain.cflags, *sorted(f for f in files if f.endswith(".c")), "-o", lib.name, "-lm"]
+        res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
+        if res.returncode != 0:
+            raise BuildError(
+                f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {tmp}\n"
+                f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
+            )
+        try:
+            tmp.rename(path)
+        except OSError:
+            shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    seconds = time.perf_counter() - t0
+    log.info("build %s compiled in %.2f s: %s", tag, seconds, path)
+    return SharedLibrary(lib, tag, False, seconds)

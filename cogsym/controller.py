@@ -96,8 +96,12 @@ class Controller:
     def _clip(self, tau: np.ndarray) -> np.ndarray:
         return tau if math.isinf(self.tau_r_max) else np.clip(tau, -self.tau_r_max, self.tau_r_max)
 
-    def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> StepReport:
-        """One sample; ``x`` (nx,), references (n,), the rest scalars."""
+    def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, k: int = 0) -> StepReport:
+        """One sample; ``x`` (nx,), references (n,), the rest scalars.
+
+        ``k`` is the sample index; the CBF-QP does not need it (the MPC controller,
+        which shares this signature, reads its horizon's reference by it).
+        """
         if not (np.all(np.isfinite(x)) and math.isfinite(alpha)):
             raise ControlError(f"non-finite controller input: x = {np.asarray(x)}, alpha = {alpha}")
         n = self.n

@@ -324,6 +324,38 @@ class ScenarioParams(_Section):
     tau_h_max_freq_hz: float = _num(1.0, _positive, "a number > 0 Hz")
 
 
+@dataclass(frozen=True, kw_only=True)
+class MpcParams(_Section):
+    """The receding-horizon MPC of problem (15) (cogsym.mpc); every value is an ASSUMPTION."""
+
+    _section = "mpc"
+    horizon: float = _num(20.0, lambda v: 1 <= v <= 500 and v == int(v), "an integer in [1, 500]")
+    # stage length; equal to sim.dt_s by default so the warm start shifts by exactly one stage
+    dt_s: float = _num(0.01, lambda v: 0 < v <= 1.0, "a number in (0, 1] s")
+    # weights of (15): ||q - q_d||^2, ||qd - qd_d||^2, ||tau_r||^2, u_A^2, (A - A_d)^2
+    w_q: float = _num(100.0, _nonneg, "a number >= 0")
+    w_qd: float = _num(1.0, _nonneg, "a number >= 0")
+    # 1e-5: (15) penalises the whole torque, gravity compensation included; at 1e-3 the
+    # MPC traded 0.14 rad of steady tracking error for it (no obstacle, no disturbance)
+    w_tau: float = _num(1e-5, _nonneg, "a number >= 0")
+    w_uA: float = _num(1.0, _nonneg, "a number >= 0")
+    w_A: float = _num(1.0, _nonneg, "a number >= 0")
+    safety_form: str = _str("dcbf", ("dcbf", "state"))
+    gamma: float = _num(0.2, lambda v: 0 < v <= 1, "a number in (0, 1]")
+    # torque limit of the MPC when control.tau_r_max_Nm is inf (an NLP needs bounds)
+    tau_max_Nm: float = _num(300.0, _positive, "a number > 0 N m")
+    # the obstacle radius is tightened by 1/2 a_d T^2, the worst-case end-effector
+    # deviation after T seconds of unmodelled human torque (see cogsym.mpc)
+    tightening_time_s: float = _num(0.05, _nonneg, "a number >= 0 s")
+    # IPOPT by default: fatrop (bundled with CasADi, the issue's choice) stopped without
+    # success (return flag 2) on 518 of 3000 solves of the disturbance scenario at N = 20,
+    # all near the obstacle; IPOPT solved every one (README, "MPC").
+    solver: str = _str("ipopt", ("fatrop", "ipopt"))
+    max_iter: float = _num(100.0, lambda v: v >= 0 and v == int(v), "an integer >= 0")
+    # a solve slower than this falls back to the CBF-QP for that step
+    time_budget_s: float = _num(0.1, _positive, "a number > 0 s")
+
+
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams,
     "safety": SafetyParams,
@@ -333,6 +365,7 @@ _SECTIONS: dict[str, type] = {
     "control": ControlParams,
     "sim": SimParams,
     "scenario": ScenarioParams,
+    "mpc": MpcParams,
 }
 
 
@@ -348,6 +381,7 @@ class Params:
     control: ControlParams = field(default_factory=ControlParams)
     sim: SimParams = field(default_factory=SimParams)
     scenario: ScenarioParams = field(default_factory=ScenarioParams)
+    mpc: MpcParams = field(default_factory=MpcParams)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], base: "Params | None" = None) -> "Params":

@@ -32,6 +32,7 @@ from .authority import Authority
 from .controller import METHODS, Controller
 from .errors import ControlError, ParameterError
 from .fastloop import run_compiled
+from .mpc import MpcController
 from .params import Params
 from .runtime import LoadedModel
 from .scenarios import Scenario, circle_reference, human_torque
@@ -49,8 +50,8 @@ class RunSpec:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ParameterError(f"method = {self.method!r}: expected one of {', '.join(METHODS)}")
+        if self.method not in SIM_METHODS:
+            raise ParameterError(f"method = {self.method!r}: expected one of {', '.join(SIM_METHODS)}")
         if self.tau_h_max is not None and not (math.isfinite(self.tau_h_max) and self.tau_h_max >= 0):
             raise ParameterError(f"tau_h_max = {self.tau_h_max!r}: expected a finite number >= 0 N m")
 
@@ -59,8 +60,10 @@ class RunSpec:
 
 
 LOOPS = ("auto", "compiled", "python")
+#: the CBF-QP methods and the MPC of problem (15) (cogsym.mpc; Python loop only)
+SIM_METHODS = METHODS + ("mpc",)
 #: sections (and fields) that are compiled into a model; the rest are read at run time
-RUNTIME_ONLY = {"sim": None, "scenario": None, "safety": ("tau_h_max_Nm",)}
+RUNTIME_ONLY = {"sim": None, "scenario": None, "mpc": None, "safety": ("tau_h_max_Nm",)}
 
 
 def check_params_match(loaded: LoadedModel, params: Params) -> None:
@@ -80,12 +83,15 @@ def check_params_match(loaded: LoadedModel, params: Params) -> None:
                 )
 
 
-def resolve_loop(loaded: LoadedModel, loop: str) -> str:
-    """``"auto"`` -> ``"compiled"`` when the model's fast loop is available, else ``"python"``."""
+def resolve_loop(loaded: LoadedModel, loop: str, method: str = "proposed") -> str:
+    """``"auto"`` -> ``"compiled"`` when the model's fast loop is available for ``method``, else ``"python"``."""
     if loop not in LOOPS:
         raise ParameterError(f"loop = {loop!r}: expected one of {', '.join(LOOPS)}")
+    available = loaded.backend == "c" and supports_fast_loop(loaded.model) and method in METHODS
     if loop == "auto":
-        return "compiled" if loaded.backend == "c" and supports_fast_loop(loaded.model) else "python"
+        return "compiled" if available else "python"
+    if loop == "compiled" and method not in METHODS:
+        raise ParameterError(f"method {method!r} runs in the Python loop only (--loop python)")
     return loop
 
 
@@ -101,7 +107,7 @@ def simulate(
     if run.tau_h_max is None:
         run = RunSpec(run.scenario, run.method, params.safety.tau_h_max_Nm, run.seed)
     check_params_match(loaded, params)
-    loop = resolve_loop(loaded, loop)
+    loop = resolve_loop(loaded, loop, run.method)
     scen = Scenario.named(run.scenario, params)
     n = loaded.model.system.n
     dt = params.sim.dt_s
@@ -125,8 +131,9 @@ def simulate(
     else:
         log = _python_loop(loaded, params, run, auth, x0, alpha0, ref, c_task, f_int, disturbed, tau_h, progress)
     wall = time.perf_counter() - t0
+    extra = log.pop("_meta", {})
     tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth)
-    tr.meta["loop"], tr.meta["loop_wall_s"] = loop, wall
+    tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
     return tr
 
 
@@ -136,7 +143,19 @@ def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, distur
     n, nx, nu = sys.n, sys.nx, sys.nu
     dt = params.sim.dt_s
     N = len(c_task)
-    ctrl = Controller(loaded, params, run.method, run.tau_h_max)
+    meta = {}
+    if run.method == "mpc":
+        stride = int(round(params.mpc.dt_s / dt))
+        extra = int(params.mpc.horizon) * stride + 1
+        long_ref = circle_reference(params, np.arange(N + extra) * dt)
+        t0 = time.perf_counter()
+        ctrl = MpcController(loaded, params, run.tau_h_max, long_ref)
+        lib = ctrl.mpc.library
+        meta = {"mpc_build_s": time.perf_counter() - t0, "mpc_build": lib.tag if lib else None,
+                "mpc_build_reused": lib.reused if lib else None, "mpc_solver": ctrl.mpc.solver_name,
+                "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin}
+    else:
+        ctrl = Controller(loaded, params, run.method, run.tau_h_max)
     m = len(loaded.model.barrier_names)
 
     log = {
@@ -152,7 +171,7 @@ def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, distur
 
     for k in range(N):
         target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
-        rep = ctrl.step(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k], ref.qdd_d[k])
+        rep = ctrl.step(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k], ref.qdd_d[k], k=k)
         kin.inputs["x"][:] = x
         kin()
         log["p"][k] = kin.outputs["p"][:2]
@@ -177,6 +196,7 @@ def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, distur
             alpha = auth.advance(alpha, target.alpha_d, dt)
         if progress is not None:
             progress(k + 1, N)
+    log["_meta"] = meta
     return log
 
 
