@@ -69,6 +69,10 @@ def _cmd_simulate(args) -> int:
     path = tr.write(args.out or Path(f"{RunSpec(run.scenario, run.method, tr.meta['tau_h_max_Nm'], run.seed).label()}.npz"))
     met = run_metrics(tr)
     print(f"wrote {path}")
+    st = tr["solve_time_s"]
+    if np.all(np.isfinite(st)) and np.any(st > 0):
+        print(f"  solve time per step: median {np.median(st) * 1e6:.1f} us, p99 {np.percentile(st, 99) * 1e6:.1f} us, "
+              f"max {np.max(st) * 1e6:.1f} us")
     for k, v in met.items():
         print(f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}")
     return 0

@@ -336,7 +336,8 @@ class MpcParams(_Section):
     w_q: float = _num(100.0, _nonneg, "a number >= 0")
     w_qd: float = _num(1.0, _nonneg, "a number >= 0")
     # 1e-5: (15) penalises the whole torque, gravity compensation included; at 1e-3 the
-    # MPC traded 0.14 rad of steady tracking error for it (no obstacle, no disturbance)
+    # MPC tracked with J_e = 0.0625 rad even without obstacle or disturbance
+    # (examples/configs/mpc_tracking_wtau1e-3.toml), at 1e-5 with 7.2e-5 rad
     w_tau: float = _num(1e-5, _nonneg, "a number >= 0")
     w_uA: float = _num(1.0, _nonneg, "a number >= 0")
     w_A: float = _num(1.0, _nonneg, "a number >= 0")
@@ -348,8 +349,8 @@ class MpcParams(_Section):
     # deviation after T seconds of unmodelled human torque (see cogsym.mpc)
     tightening_time_s: float = _num(0.05, _nonneg, "a number >= 0 s")
     # IPOPT by default: fatrop (bundled with CasADi, the choice) stopped without
-    # success (return flag 2) on 518 of 3000 solves of the disturbance scenario at N = 20,
-    # all near the obstacle; IPOPT solved every one (README, "MPC").
+    # success on hundreds of the 3000 solves of the disturbance scenario at N = 20, near
+    # the obstacle (examples/configs/mpc_fatrop.toml); IPOPT solved every one (README, "MPC").
     solver: str = _str("ipopt", ("fatrop", "ipopt"))
     max_iter: float = _num(100.0, lambda v: v >= 0 and v == int(v), "an integer >= 0")
     # a solve slower than this falls back to the CBF-QP for that step

@@ -8,10 +8,7 @@ Decision variable z = [u (nu), s (m)], one independent slack per barrier row::
 with pen_i(s) = rho_i s^2 (the paper's quadratic penalty) or rho_i s (linear,
 exact: s = 0 whenever rho_i exceeds the row's multiplier; see NOTES.md).
 The slacks are solved for in the scaled variable v_i = sqrt(rho_i) s_i, so the
-Hessian is 2 I instead of spanning 2 .. 2 rho_obs (1e6): with the raw slacks
-clarabel stopped with slacks of inactive rows near 1e-4 (its gap tolerance is
-relative to an objective of ~1e4) and failed with InsufficientProgress at
-tighter tolerances. In clarabel's form min 1/2 z'Pz + q'z s.t. Gz + r = h, r >= 0,
+Hessian is 2 I instead of spanning 2 .. 2 rho_obs (1e6). In clarabel's form min 1/2 z'Pz + q'z s.t. Gz + r = h, r >= 0,
 with z = [d, v], d = u - u_nom and W = diag(1 / sqrt(rho))::
 
     P = 2 diag(1_nu, 1_m) (quadratic) or 2 diag(1_nu, 0) (linear)
@@ -20,13 +17,13 @@ with z = [d, v], d = u - u_nom and W = diag(1 / sqrt(rho))::
     box:  +-d_j <= tau_r_max -+ u_nom,j
 
 Solving for the deviation d rather than u removes the linear term -2 u_nom, whose
-size (torques of ~100 N m) otherwise sets clarabel's stopping scale: u_A came out
-7e-3 away from the exact optimum on a state where the attention row was active.
+size (torques of ~100 N m) otherwise sets clarabel's stopping scale (the "raw-u"
+formulation of examples/qp_accuracy.py: 4 of 3000 random states not Solved).
 
 With the quadratic penalty the bound s >= 0 is left out: it is implied (a negative
 slack only tightens its row and costs more), and keeping it makes every inactive
 row degenerate (v = 0 with a zero multiplier), which an interior-point method
-resolves only to ~sqrt(tolerance): slacks of inactive rows came out near 1e-4.
+resolves only to ~sqrt(tolerance) (examples/qp_accuracy.py, "s-bound").
 
 A result is accepted when clarabel reports ``Solved`` or ``AlmostSolved`` and
 every entry is finite; anything else is returned with ``ok = False`` for the
@@ -93,14 +90,12 @@ class CbfQp:
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
         self.settings.max_threads = 1
-        # clarabel's own equilibration, with q = 0 (the quadratic case in d), stalled until
-        # MaxIterations on a problem whose optimum d = 0 was strictly inside every row; the
-        # rows are normalised here instead (row scaling leaves the solution unchanged).
+        # the rows are normalised in solve(); clarabel's own equilibration on top of that
+        # changed nothing measurable ("equil" in examples/qp_accuracy.py), so it is off
         self.settings.equilibrate_enable = False
-        # Tighter than clarabel's defaults (1e-8): with the defaults an inactive soft row
-        # kept a multiplier large enough to move u_A by 4e-5 relative to ||u_nom||; at
-        # these values the solution is within ~1e-8 of the exact optimum on 3000 random
-        # states, in 16 iterations (median) instead of 14.
+        # Tighter than clarabel's defaults (1e-8): at the defaults u lands up to 3.6e-5 x
+        # max(1, |u_nom|) from the exact optimum, at these values 1.1e-8 (3000 random states,
+        # python examples/qp_accuracy.py)
         self.settings.tol_gap_abs = 1e-12
         self.settings.tol_gap_rel = 1e-12
         self.settings.tol_feas = 1e-10

@@ -81,20 +81,31 @@ class CasadiFunction:
 
     def bind(self) -> "CasadiBoundCall":
         """The same buffer interface as :meth:`CompiledFunction.bind` (evaluated by CasADi)."""
-        inp = np.zeros(max(self.layout.n_in, 1))
-        out = np.zeros(max(self.layout.n_out, 1))
-        return CasadiBoundCall(self, inp, out, _views(inp, self.layout.inputs), _views(out, self.layout.outputs))
+        return CasadiBoundCall.of(self)
 
 
 @dataclass
-class CasadiBoundCall:
-    """Buffers of one interpreted Function; calling it evaluates with CasADi and fills ``outputs``."""
+class _Buffers:
+    """Flat input/output buffers of one Function, with a numpy view per named input and output."""
 
-    fn: CasadiFunction
+    fn: Any
     inp: np.ndarray
     out: np.ndarray
     inputs: dict[str, np.ndarray]
     outputs: dict[str, np.ndarray]
+
+    def __post_init__(self) -> None:
+        """Hook for subclasses (set up once, after the buffers exist)."""
+
+    @classmethod
+    def of(cls, fn):
+        inp = np.zeros(max(fn.layout.n_in, 1))
+        out = np.zeros(max(fn.layout.n_out, 1))
+        return cls(fn, inp, out, _views(inp, fn.layout.inputs), _views(out, fn.layout.outputs))
+
+
+class CasadiBoundCall(_Buffers):
+    """Buffers of one interpreted Function; calling it evaluates with CasADi and fills ``outputs``."""
 
     def __call__(self) -> None:
         lay = self.fn.layout
@@ -105,15 +116,8 @@ class CasadiBoundCall:
             self.out[off : off + s[0] * s[1]] = np.asarray(r).ravel(order="F")
 
 
-@dataclass
-class BoundCall:
+class BoundCall(_Buffers):
     """Preallocated buffers of one compiled Function; calling it evaluates in place."""
-
-    fn: "CompiledFunction"
-    inp: np.ndarray
-    out: np.ndarray
-    inputs: dict[str, np.ndarray]
-    outputs: dict[str, np.ndarray]
 
     def __post_init__(self) -> None:
         ffi = self.fn.ffi
@@ -144,9 +148,7 @@ class CompiledFunction:
         self.layout = layout
 
     def bind(self) -> BoundCall:
-        inp = np.zeros(max(self.layout.n_in, 1))
-        out = np.zeros(max(self.layout.n_out, 1))
-        return BoundCall(self, inp, out, _views(inp, self.layout.inputs), _views(out, self.layout.outputs))
+        return BoundCall.of(self)
 
     def __call__(self, **inputs: Any) -> dict[str, np.ndarray]:
         _check_inputs(self.layout, inputs)

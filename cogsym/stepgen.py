@@ -80,7 +80,7 @@ class StepLayout:
         return StepLayout(n, nx, nu, m, ins, outs)
 
 
-def _macros(model: Model, lay: StepLayout, tau_r_max: float) -> str:
+def _macros(model: Model, lay: StepLayout) -> str:
     M = model.name.upper()
     lines = [f"#define {M}_N {lay.n}", f"#define {M}_NX {lay.nx}", f"#define {M}_NU {lay.nu}", f"#define {M}_M {lay.m}",
              f"#define {M}_STEP_N_IN {lay.n_in}", f"#define {M}_STEP_N_OUT {lay.n_out}"]
@@ -509,7 +509,7 @@ def generate_step(model: Model) -> dict[str, str]:
     )
     subs = {
         "m": m, "M": m.upper(), "barriers": ", ".join(model.barrier_names), "tau_r_max": tau, "tau_r_max_c": tau_c,
-        "macros": _macros(model, lay, tau), "casadi_decls": casadi_decls(model), **sizes,
+        "macros": _macros(model, lay), "casadi_decls": casadi_decls(model), **sizes,
         "w_list": w_list, "kin_size": sum(kin_sizes), "n_kin_res": len(kin_sizes),
         "kin_offsets": ", ".join(map(str, kin_offsets)), "work_checks": checks,
     }

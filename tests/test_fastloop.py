@@ -74,7 +74,6 @@ def test_every_step_of_the_scenarios_agrees(loaded):
         for method in ("proposed", "fixed-weight", "no-cbf"):
             tr = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
             fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
-            ref = Controller(loaded, p, method, 1.0)
             X = np.column_stack([tr["q"], tr["qd"], tr["A"], tr["T"]])
             for k in range(len(X)):
                 case = (X[k], tr["alpha"][k], tr["c_task"][k], tr["f_int"][k], tr["disturbed"][k], tr["q_d"][k],
