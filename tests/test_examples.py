@@ -24,3 +24,19 @@ def test_bench_closed_loop_runs(capsys):
     assert set(res) == {"proposed", "fixed-weight", "no-cbf"}
     assert all(r["steps"] == 30 and r["wall_median_s"] > 0 for r in res.values())
     assert res["proposed"]["qp_median_us"] > 0 and res["no-cbf"]["qp_median_us"] == 0
+
+
+def test_bench_fast_loop_prints_the_required_keys(capsys):
+    res = _main("bench_fast_loop.py")(["--reps", "2", "--scenario-runs", "1", "--python-runs", "1", "--T", "0.3",
+                                       "--stride", "5"])
+    for key in ("step_c_median_us", "step_c_p99_us", "step_py_median_us", "step_clarabel_median_us",
+                "scenario_compiled_ms", "scenario_python_ms"):
+        assert res[key] > 0, key
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("{") and "step_c_median_us" in last
+
+
+def test_qp_accuracy_runs_and_cogsym_formulation_is_accurate():
+    res = _main("qp_accuracy.py")(["--states", "60"])
+    assert res["not_solved"]["cogsym"] == 0
+    assert res["worst"]["cogsym"] <= 1e-6  # the agreement tests/test_fastloop.py relies on
