@@ -163,7 +163,6 @@ class Mpc:
         self.lbw_template = lbw
         self.ubw = np.array(ubw, float)
         self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
-        self.nw = nlp["x"].shape[0]
         common = {"print_time": False}
         if self.solver_name == "fatrop":
             opts = common | {"structure_detection": "auto", "equality": eq,
@@ -176,8 +175,10 @@ class Mpc:
         self.lam_prev: np.ndarray | None = None
 
     def _compile(self, stage: cs.Function, terminal: cs.Function, build_dir) -> tuple[cs.Function, cs.Function]:
-        """Generate the stage and terminal Functions with their first and second Jacobians as C,
-        compile them once (cached by content hash) and load them with ``casadi.external``:
+        """Generate the stage and terminal Functions, their Jacobians, reverse derivatives and
+        the Jacobians of those (CasADi's names jac_F, adj1_F, jac_adj1_F, which nlpsol uses for
+        the constraint Jacobian and the Lagrangian Hessian) as C, compile them once (cached by
+        content hash) and load them with ``casadi.external``:
         the NLP is assembled from N calls of one small compiled stage instead of one
         expanded, compiled NLP (which took minutes to build)."""
         name = f"{self.model.name}_mpc"
