@@ -69,6 +69,10 @@ def _cmd_simulate(args) -> int:
     path = tr.write(args.out or Path(f"{RunSpec(run.scenario, run.method, tr.meta['tau_h_max_Nm'], run.seed).label()}.npz"))
     met = run_metrics(tr)
     print(f"wrote {path}")
+    if "mpc_obstacle_margin_m" in tr.meta:
+        print(f"  MPC: {tr.meta['mpc_solver']}, N = {tr.meta['mpc_horizon']}, obstacle tightened by "
+              f"{tr.meta['mpc_obstacle_margin_m'] * 1e3:.2f} mm, stage functions {tr.meta['mpc_build']} "
+              f"({'reused' if tr.meta['mpc_build_reused'] else 'compiled'}, {tr.meta['mpc_build_s']:.1f} s)")
     st = tr["solve_time_s"]
     if np.all(np.isfinite(st)) and np.any(st > 0):
         print(f"  solve time per step: median {np.median(st) * 1e6:.1f} us, p99 {np.percentile(st, 99) * 1e6:.1f} us, "
