@@ -166,9 +166,11 @@ class Mpc:
         common = {"print_time": False}
         if self.solver_name == "fatrop":
             opts = common | {"structure_detection": "auto", "equality": eq,
-                             "fatrop": {"print_level": 0, "max_iter": int(mp.max_iter)}}
+                             "fatrop": {"print_level": 0, "max_iter": int(mp.max_iter), "tol": mp.tol,
+                                        "mu_init": mp.mu_init}}
         else:
-            opts = common | {"ipopt": {"print_level": 0, "max_iter": int(mp.max_iter), "sb": "yes",
+            opts = common | {"ipopt": {"print_level": 0, "max_iter": int(mp.max_iter), "sb": "yes", "tol": mp.tol,
+                                       "mu_init": mp.mu_init,
                                        "warm_start_init_point": "yes"}}
         self.solver = cs.nlpsol(f"{model.name}_mpc", self.solver_name, nlp, opts)
         self.w_prev: np.ndarray | None = None

@@ -348,11 +348,15 @@ class MpcParams(_Section):
     # the obstacle radius is tightened by 1/2 a_d T^2, the worst-case end-effector
     # deviation after T seconds of unmodelled human torque (see cogsym.mpc)
     tightening_time_s: float = _num(0.05, _nonneg, "a number >= 0 s")
-    # IPOPT by default: fatrop (bundled with CasADi, the choice) stopped without
-    # success on hundreds of the 3000 solves of the disturbance scenario at N = 20, near
-    # the obstacle (examples/configs/mpc_fatrop.toml); IPOPT solved every one (README, "MPC").
-    solver: str = _str("ipopt", ("fatrop", "ipopt"))
+    # fatrop (bundled with CasADi) by default; at its default tolerance 1e-8 it stopped
+    # without success on hundreds of solves near the obstacle, at tol = 1e-6 on none
+    # (README, "MPC"; tol = 1e-8 in examples/configs/mpc_fatrop_tol1e-8.toml)
+    solver: str = _str("fatrop", ("fatrop", "ipopt"))
     max_iter: float = _num(100.0, lambda v: v >= 0 and v == int(v), "an integer >= 0")
+    # NLP tolerance and initial barrier parameter of both solvers (warm-started solves
+    # start close to the solution, so a small mu_init saves iterations)
+    tol: float = _num(1e-6, lambda v: 0 < v < 1, "a number in (0, 1)")
+    mu_init: float = _num(1e-4, lambda v: 0 < v < 1e3, "a number > 0")
     # a solve slower than this falls back to the CBF-QP for that step
     time_budget_s: float = _num(0.1, _positive, "a number > 0 s")
 

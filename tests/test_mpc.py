@@ -26,7 +26,7 @@ def loaded(build_dir):
 @pytest.mark.parametrize("scenario", ("disturbance", "fault"))
 def test_mpc_never_enters_the_obstacle(loaded, scenario):
     tr = simulate(loaded, Params(), RunSpec(scenario, "mpc", 1.0, 0))
-    assert tr.meta["loop"] == "python" and tr.meta["mpc_solver"] == "ipopt"
+    assert tr.meta["loop"] == "python" and tr.meta["mpc_solver"] == "fatrop"
     assert np.all(tr["h_obs"] >= 0), f"min h_obs {tr['h_obs'].min():.3e}"
     assert not tr["fallback"].any(), f"{tr['fallback'].sum()} fallback steps"
 
@@ -68,7 +68,7 @@ def test_forced_solver_failure_takes_the_flagged_fallback(loaded):
     p = Params().override(mpc={"horizon": 5, "max_iter": 0}, sim={"T_total_s": 0.3})
     tr = simulate(loaded, p, RunSpec("disturbance", "mpc", 1.0, 0))
     assert tr["fallback"].all()
-    assert all(s.startswith("fallback: Maximum_Iterations") for s in tr["qp_status"])
+    assert all(s.startswith("fallback: ") and "budget" not in s for s in tr["qp_status"])
     # the fallback is the CBF-QP: the same torque as the proposed method at the first step
     cbf = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
     np.testing.assert_allclose(tr["tau_r"][0], cbf["tau_r"][0], rtol=1e-12)
@@ -83,8 +83,8 @@ def test_over_budget_solve_falls_back(loaded):
 def test_transcription_and_solver_are_choices(build_dir):
     p = Params()
     model = build_model(paper_2link(p))
-    mpc = Mpc(model, p, MultipleShooting(N=4, dt_s=0.02, substeps=2), solver="fatrop", compiled=False)
-    assert mpc.N == 4 and mpc.solver_name == "fatrop"
+    mpc = Mpc(model, p, MultipleShooting(N=4, dt_s=0.02, substeps=2), solver="ipopt", compiled=False)
+    assert mpc.N == 4 and mpc.solver_name == "ipopt"
     x = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8])
     u, ok, status, iters, wall = mpc.solve(x, 0.5, 0.3, 0.0, np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 5)))
     assert ok and u.shape == (3,)
