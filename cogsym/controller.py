@@ -96,12 +96,8 @@ class Controller:
     def _clip(self, tau: np.ndarray) -> np.ndarray:
         return tau if math.isinf(self.tau_r_max) else np.clip(tau, -self.tau_r_max, self.tau_r_max)
 
-    def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, k: int = 0) -> StepReport:
-        """One sample; ``x`` (nx,), references (n,), the rest scalars.
-
-        ``k`` is the sample index; the CBF-QP does not need it (the MPC controller,
-        which shares this signature, reads its horizon's reference by it).
-        """
+    def evaluate(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d):
+        """u_nom (nu,), A (m, nu), b, h, delta (m,) at one sample, without solving the QP."""
         if not (np.all(np.isfinite(x)) and math.isfinite(alpha)):
             raise ControlError(f"non-finite controller input: x = {np.asarray(x)}, alpha = {alpha}")
         n = self.n
@@ -114,9 +110,17 @@ class Controller:
         rows.inputs["c_task"][:] = c_task
         rows.inputs["f_int"][:] = f_int
         rows()
-        A, b = rows.outputs["A"].copy(), rows.outputs["b"].copy()
-        h, delta = rows.outputs["h"].copy(), rows.outputs["delta"].copy()
-        m = len(b)
+        out = rows.outputs
+        return u_nom, out["A"].copy(), out["b"].copy(), out["h"].copy(), out["delta"].copy()
+
+    def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, k: int = 0) -> StepReport:
+        """One sample; ``x`` (nx,), references (n,), the rest scalars.
+
+        ``k`` is the sample index; the CBF-QP does not need it (the MPC controller,
+        which shares this signature, reads its horizon's reference by it).
+        """
+        u_nom, A, b, h, delta = self.evaluate(x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)
+        n, m = self.n, len(b)
         finite_rows = bool(np.all(np.isfinite(A)) and np.all(np.isfinite(b)))
 
         if self.qp is None:

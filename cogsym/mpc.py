@@ -259,14 +259,14 @@ class MpcController:
         self.budget = params.mpc.time_budget_s
 
     def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, k: int) -> StepReport:
-        rep = self.cbf.step(x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)  # rows, h, delta, fallback input
+        refs = (x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)
+        u_nom, A, b, h, delta = self.cbf.evaluate(*refs)  # logged with every step
         idx = np.minimum(k + self.stride * np.arange(self.mpc.N + 1), len(self.ref.q_d) - 1)
         ref = np.vstack([self.ref.q_d[idx].T, self.ref.qd_d[idx].T])
         u, ok, status, iters, wall = self.mpc.solve(np.asarray(x, float), float(alpha), float(c_task), float(f_int), ref)
         if ok and wall <= self.budget:
-            m = len(rep.b)
-            return StepReport(u, rep.u_nom, np.zeros(m), rep.A @ u - rep.b, rep.h, rep.delta, rep.A, rep.b,
-                              status, iters, wall, False)
+            return StepReport(u, u_nom, np.zeros(len(b)), A @ u - b, h, delta, A, b, status, iters, wall, False)
         why = status if not ok else f"over budget ({wall * 1e3:.1f} ms)"
+        rep = self.cbf.step(*refs)  # the CBF-QP takes over this step
         return StepReport(rep.u, rep.u_nom, rep.slack, rep.residual, rep.h, rep.delta, rep.A, rep.b,
                           f"fallback: {why}"[:48], iters, wall + rep.solve_time_s, True)
