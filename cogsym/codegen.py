@@ -115,6 +115,15 @@ def _work_check(model: str, fns: list[cs.Function]) -> str:
     return "\n".join(lines)
 
 
+def content_hash(parts) -> str:
+    """SHA-256 hex digest of the strings ``parts`` (NUL-separated): names every build."""
+    digest = hashlib.sha256()
+    for part in parts:
+        digest.update(part.encode())
+        digest.update(b"\0")
+    return digest.hexdigest()
+
+
 def generate(model: Model, toolchain_id: str) -> GeneratedSource:
     """Generate the C sources of ``model`` and hash them with ``toolchain_id``."""
     name = model.name
@@ -144,17 +153,14 @@ def generate(model: Model, toolchain_id: str) -> GeneratedSource:
         cdef += "\n" + step_cdef(model)
         preamble = f'#include "{name}_step.h"\n' + "\n".join(flat_decls) + f"\nint {name}_bench_step(int reps, const double *in, double *out, {name}_work *work, double *ns);\n"
 
-    digest = hashlib.sha256()
-    for part in (
+    digest = content_hash([
         toolchain_id,
         f"casadi {cs.__version__}",
         f"cffi {cffi.__version__}",
         f"python {sys.implementation.cache_tag}",
         cdef,
         *(f"{k}\n{v}" for k, v in sorted(files.items())),
-    ):
-        digest.update(part.encode())
-        digest.update(b"\0")
+    ])
     return GeneratedSource(
-        model=name, files=files, cdef=cdef, preamble=preamble, layouts=layouts, hash=digest.hexdigest()
+        model=name, files=files, cdef=cdef, preamble=preamble, layouts=layouts, hash=digest
     )

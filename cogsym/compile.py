@@ -32,7 +32,7 @@ from types import ModuleType
 
 import cffi
 
-from .codegen import GeneratedSource, generate
+from .codegen import GeneratedSource, content_hash, generate
 from .errors import BuildError, CompilerNotFoundError
 from .model import Model
 
@@ -114,10 +114,8 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
     if (path / (source.module_name + _ext_suffix())).is_file():
         log.info("build %s reused (no compile): %s", source.tag, path)
         return BuildInfo(path, source, reused=True, seconds=time.perf_counter() - t0)
-    cc = toolchain.path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{source.tag}-", dir=path.parent))
-    try:
+
+    def prepare(tmp: Path) -> list[str]:
         write_sources(source, tmp)
         ffi = cffi.FFI()
         ffi.cdef(source.cdef)
@@ -125,19 +123,33 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
         module_c = tmp / f"{source.module_name}.c"
         with contextlib.redirect_stdout(io.StringIO()):  # cffi announces "generating ..." on stdout
             ffi.emit_c_code(str(module_c))
-        out = tmp / (source.module_name + _ext_suffix())
         sources = [f for f in source.files if f.endswith(".c")]
-        cmd = [cc, *toolchain.cflags, "-I.", f"-I{sysconfig.get_paths()['include']}", module_c.name, *sources,
-               "-o", out.name, "-lm"]
+        return ["-I.", f"-I{sysconfig.get_paths()['include']}", module_c.name, *sources,
+                "-o", source.module_name + _ext_suffix(), "-lm"]
+
+    _compile_atomically(source.tag, path, prepare, toolchain, {"hash": source.hash})
+    seconds = time.perf_counter() - t0
+    log.info("build %s compiled in %.2f s: %s", source.tag, seconds, path)
+    return BuildInfo(path, source, reused=False, seconds=seconds)
+
+
+def _compile_atomically(tag: str, path: Path, prepare, toolchain: Toolchain, info: dict) -> None:
+    """Write sources (``prepare(tmp)`` returns the compiler arguments) and compile them in a
+    temporary directory beside ``path``, then rename it to ``path``; nothing is left behind on
+    failure, and the BuildError shows the command and the compiler's message."""
+    cc = toolchain.path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{tag}-", dir=path.parent))
+    try:
+        cmd = [cc, *toolchain.cflags, *prepare(tmp)]
         res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
         if res.returncode != 0:
             raise BuildError(
-                f"compiling {source.tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {tmp}\n"
+                f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {tmp}\n"
                 f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
             )
         (tmp / "build.json").write_text(
-            json.dumps({"tag": source.tag, "hash": source.hash, "command": cmd, "toolchain": toolchain.identity}, indent=1)
-            + "\n"
+            json.dumps({"tag": tag, **info, "command": cmd, "toolchain": toolchain.identity}, indent=1) + "\n"
         )
         try:
             tmp.rename(path)
@@ -146,9 +158,6 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    seconds = time.perf_counter() - t0
-    log.info("build %s compiled in %.2f s: %s", source.tag, seconds, path)
-    return BuildInfo(path, source, reused=False, seconds=seconds)
 
 
 def write_sources(source: GeneratedSource, directory: Path) -> None:
@@ -200,42 +209,24 @@ def ensure_shared_library(
     name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
 ) -> SharedLibrary:
     """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or reuse it."""
-    import hashlib
-
     import casadi
 
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
-    digest = hashlib.sha256()
-    for part in (toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))):
-        digest.update(part.encode())
-        digest.update(b"\0")
-    tag = f"{name}-{digest.hexdigest()[:16]}"
+    digest = content_hash([toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))])
+    tag = f"{name}-{digest[:16]}"
     path = Path(build_dir) / tag
     lib = path / f"{name}.so"
     if lib.is_file():
         log.info("build %s reused (no compile): %s", tag, path)
         return SharedLibrary(lib, tag, True, time.perf_counter() - t0)
-    cc = toolchain.path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{tag}-", dir=path.parent))
-    try:
+
+    def prepare(tmp: Path) -> list[str]:
         for fname, text in files.items():
             (tmp / fname).write_text(text)
-        cmd = [cc, *toolchain.cflags, *sorted(f for f in files if f.endswith(".c")), "-o", lib.name, "-lm"]
-        res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
-        if res.returncode != 0:
-            raise BuildError(
-                f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {tmp}\n"
-                f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
-            )
-        try:
-            tmp.rename(path)
-        except OSError:
-            shutil.rmtree(tmp, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        return [*sorted(f for f in files if f.endswith(".c")), "-o", lib.name, "-lm"]
+
+    _compile_atomically(tag, path, prepare, toolchain, {"hash": digest})
     seconds = time.perf_counter() - t0
     log.info("build %s compiled in %.2f s: %s", tag, seconds, path)
     return SharedLibrary(lib, tag, False, seconds)
