@@ -37,7 +37,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 
-from .compile import ensure_shared_library
+from .compile import SharedLibrary, ensure_shared_library
 from .controller import Controller, StepReport
 from .errors import BuildError, ParameterError
 from .model import Model
@@ -71,6 +71,44 @@ class MultipleShooting:
             k4 = xdot(xk + h * k3, u, zero, alpha, c, f)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return cs.Function(f"{model.name}_mpc_step", [x, u, alpha, c, f], [xk], ["x", "u", "alpha", "c_task", "f_int"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class _StageFunctions:
+    """The MPC's stage-wise SX Functions, w = (x, u) one stage's decision variables.
+
+    stage(x, u, p) -> (x_next, cost, safety)           terminal(x, p) -> V_N
+    stage_grad(x, u, p) -> d cost/dw                   terminal_grad(x, p) -> dV_N/dx
+    stage_jac(x, u, p) -> (dF/dw, dS/dw)
+    stage_hess(x, u, p, lam_f, lambda, mu) -> d^2/dw^2 [lam_f cost - lambda' F + mu' S]
+    terminal_hess(x, p, lam_f) -> lam_f d^2 V_N/dx^2
+    """
+
+    stage: cs.Function
+    stage_grad: cs.Function
+    stage_jac: cs.Function
+    stage_hess: cs.Function
+    terminal: cs.Function
+    terminal_grad: cs.Function
+    terminal_hess: cs.Function
+
+    @classmethod
+    def declare(cls, prefix: str, x, u, p, x_next, cost, safety, p_N, V_N) -> _StageFunctions:
+        w = cs.vertcat(x, u)
+        lam_f, lam, mu = cs.SX.sym("lam_f"), cs.SX.sym("lam", x.shape[0]), cs.SX.sym("mu", safety.shape[0])
+        lagrangian = lam_f * cost - cs.dot(lam, x_next) + cs.dot(mu, safety)
+        fn = cs.Function
+        return cls(
+            fn(f"{prefix}_stage", [x, u, p], [x_next, cost, safety], ["x", "u", "p"], ["x_next", "cost", "safety"]),
+            fn(f"{prefix}_stage_grad", [x, u, p], [cs.gradient(cost, w)], ["x", "u", "p"], ["dcost"]),
+            fn(f"{prefix}_stage_jac", [x, u, p], [cs.jacobian(x_next, w), cs.jacobian(safety, w)],
+               ["x", "u", "p"], ["dF", "dS"]),
+            fn(f"{prefix}_stage_hess", [x, u, p, lam_f, lam, mu], [cs.hessian(lagrangian, w)[0]],
+               ["x", "u", "p", "lam_f", "lam", "mu"], ["H"]),
+            fn(f"{prefix}_terminal", [x, p_N], [V_N], ["x", "p"], ["cost"]),
+            fn(f"{prefix}_terminal_grad", [x, p_N], [cs.gradient(V_N, x)], ["x", "p"], ["dcost"]),
+            fn(f"{prefix}_terminal_hess", [x, p_N, lam_f], [lam_f * cs.hessian(V_N, x)[0]], ["x", "p", "lam_f"], ["H"]),
+        )
 
 
 def obstacle_tightening(model: Model, params: Params, T: float, grid: int = 24) -> float:
@@ -119,51 +157,30 @@ class Mpc:
         xn = F(xs, us, alpha, c, fi)
         hk, hn = hfun(xs), hfun(xn)
         safety = hn if mp.safety_form == "state" else hn - (1 - mp.gamma) * hk
-        stage = cs.Function(
-            f"{model.name}_mpc_stage", [xs, us, ps],
-            [xn, state_cost(xs, rq, rqd) + mp.w_tau * cs.sumsqr(us[:n]) + mp.w_uA * us[n] ** 2, safety],
-            ["x", "u", "p"], ["x_next", "cost", "safety"],
-        )
-        pt = cs.SX.sym("p", 2 * n)
-        terminal = cs.Function(f"{model.name}_mpc_terminal", [xs, pt], [state_cost(xs, pt[:n], pt[n:])],
-                               ["x", "p"], ["cost"])
-        self.stage_sx, self.terminal_sx = stage, terminal
-        self.library = None
-        if compiled:
-            stage, terminal = self._compile(stage, terminal, build_dir)
-        self.stage, self.terminal = stage, terminal
-
+        cost = state_cost(xs, rq, rqd) + mp.w_tau * cs.sumsqr(us[:n]) + mp.w_uA * us[n] ** 2
         m = safety.shape[0]
-        x0p = cs.MX.sym("x0", nx)
-        prm = cs.MX.sym("prm", 3)
-        ref = cs.MX.sym("ref", 2 * n, N + 1)
-        X = [cs.MX.sym(f"x{k}", nx) for k in range(N + 1)]
-        U = [cs.MX.sym(f"u{k}", nu) for k in range(N)]
-        J = 0
-        g, lbg, ubg, eq = [], [], [], []
-        w, lbw, ubw = [], [], []
+        pt = cs.SX.sym("p", 2 * n)
+        self.stages = _StageFunctions.declare(f"{model.name}_mpc", xs, us, ps, xn, cost, safety,
+                                              pt, state_cost(xs, pt[:n], pt[n:]))
+        self.nx, self.nu, self.n, self.N, self.m = nx, nu, n, N, m
+
+        # decision variables in stage order [x0, u0, x1, u1, ..., x_N] (fatrop's structure),
+        # constraints per stage [x_k+1 - F(x_k, u_k); safety_k], x0 pinned by its bounds
         inf = np.inf
+        lbw, ubw = [], []
         for k in range(N):
-            w += [X[k], U[k]]
-            lbw += ([None] * nx if k == 0 else [-inf] * nx) + [-tau_max] * n + [-inf]
-            ubw += ([None] * nx if k == 0 else [inf] * nx) + [tau_max] * n + [inf]
-            xn_k, cost_k, safe_k = stage(X[k], U[k], cs.vertcat(prm, ref[:, k]))
-            J += cost_k
-            g += [X[k + 1] - xn_k, safe_k]
-            lbg += [0.0] * nx + [0.0] * m
-            ubg += [0.0] * nx + [inf] * m
-            eq += [True] * nx + [False] * m
-        w.append(X[N])
+            lbw += [-inf] * nx + [-tau_max] * n + [-inf]
+            ubw += [inf] * nx + [tau_max] * n + [inf]
         lbw += [-inf] * nx
         ubw += [inf] * nx
-        J += terminal(X[N], ref[:, N])
-        P = cs.vertcat(x0p, prm, cs.vec(ref))
-        nlp = {"x": cs.vertcat(*w), "p": P, "f": J, "g": cs.vertcat(*g)}
-        self.nx, self.nu, self.n, self.N = nx, nu, n, N
-        self.lbw_template = lbw
-        self.ubw = np.array(ubw, float)
-        self.lbg, self.ubg = np.array(lbg, float), np.array(ubg, float)
-        common = {"print_time": False}
+        self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
+        self.lbg = np.array(([0.0] * nx + [0.0] * m) * N, float)
+        self.ubg = np.array(([0.0] * nx + [inf] * m) * N, float)
+        self._lbg, self._ubg = cs.DM(self.lbg), cs.DM(self.ubg)
+        eq = ([True] * nx + [False] * m) * N
+        self.nw, self.np = (nx + nu) * N + nx, nx + 3 + 2 * n * (N + 1)
+
+        common = {"print_time": False, "calc_lam_p": False}
         if self.solver_name == "fatrop":
             opts = common | {"structure_detection": "auto", "equality": eq,
                              "fatrop": {"print_level": 0, "max_iter": int(mp.max_iter), "tol": mp.tol,
@@ -172,29 +189,106 @@ class Mpc:
             opts = common | {"ipopt": {"print_level": 0, "max_iter": int(mp.max_iter), "sb": "yes", "tol": mp.tol,
                                        "mu_init": mp.mu_init,
                                        "warm_start_init_point": "yes"}}
-        self.solver = cs.nlpsol(f"{model.name}_mpc", self.solver_name, nlp, opts)
+        name = f"{model.name}_mpc"
+        # CasADi's own NLP derivatives (MX automatic differentiation through the stage calls),
+        # interpreted: the reference the compiled oracle is tested against, and the solver
+        # when compiled=False
+        self.reference = cs.nlpsol(name, self.solver_name, self._nlp(*self._symbols()), opts)
+        self.library = None
+        if compiled:
+            self.library = self._compile(build_dir)
+            self.solver = cs.nlpsol(name, self.solver_name, cs.external("nlp", str(self.library.path)), opts)
+        else:
+            self.solver = self.reference
+        self._out = {name: i for i, name in enumerate(self.solver.name_out())}
         self.w_prev: np.ndarray | None = None
         self.lam_prev: np.ndarray | None = None
 
-    def _compile(self, stage: cs.Function, terminal: cs.Function, build_dir) -> tuple[cs.Function, cs.Function]:
-        """Generate the stage and terminal Functions, their Jacobians, reverse derivatives and
-        the Jacobians of those (CasADi's names jac_F, adj1_F, jac_adj1_F, which nlpsol uses for
-        the constraint Jacobian and the Lagrangian Hessian) as C, compile them once (cached by
-        content hash) and load them with ``casadi.external``:
-        the NLP is assembled from N calls of one small compiled stage instead of one
-        expanded, compiled NLP (which took minutes to build)."""
-        name = f"{self.model.name}_mpc"
+    def _symbols(self) -> tuple[cs.MX, cs.MX]:
+        return cs.MX.sym("x", self.nw), cs.MX.sym("p", self.np)
+
+    def _split(self, w: cs.MX, P: cs.MX):
+        """Stage views of the decision vector w and the parameter vector P = [x(t), alpha, C, F_int, ref]."""
+        nx, nu, N = self.nx, self.nu, self.N
+        X = [w[k * (nx + nu) : k * (nx + nu) + nx] for k in range(N + 1)]
+        U = [w[k * (nx + nu) + nx : (k + 1) * (nx + nu)] for k in range(N)]
+        ref = cs.reshape(P[nx + 3 :], 2 * self.n, N + 1)
+        stage_p = [cs.vertcat(P[nx : nx + 3], ref[:, k]) for k in range(N)]
+        return X, U, stage_p, ref[:, N]
+
+    def _nlp(self, w: cs.MX, P: cs.MX) -> dict:
+        """The NLP of (15) as nlpsol's dict: f = sum of stage costs + terminal cost, g per stage."""
+        X, U, pk, pN = self._split(w, P)
+        J, g = 0, []
+        for k in range(self.N):
+            x_next, cost, safety = self.stages.stage(X[k], U[k], pk[k])
+            J += cost
+            g += [X[k + 1] - x_next, safety]
+        J += self.stages.terminal(X[self.N], pN)
+        return {"x": w, "p": P, "f": J, "g": cs.vertcat(*g)}
+
+    def _oracle(self) -> list[cs.Function]:
+        """The functions nlpsol evaluates (its "oracle"), assembled stage by stage.
+
+        With gamma = lam_f f + lam_g' g the Lagrangian, per stage k (w_k = (x_k, u_k)):
+
+            d g / d w   rows of stage k:   [ -dF/dw_k    I ]     (x_k+1 - F(x_k, u_k))
+                                           [  dS/dw_k    0 ]     (safety rows S_k)
+            grad gamma  = lam_f grad f + (dg/dw)' lam_g
+            hess gamma  = blockdiag_k( d^2/dw_k^2 [lam_f cost_k - lambda_k' F_k + mu_k' S_k] , lam_f d^2 V_N )
+
+        with (lambda_k, mu_k) the entries of lam_g for stage k. The Hessian is one stage
+        function (an SX Hessian of the scalar stage Lagrangian) per stage instead of CasADi's
+        Jacobian of the reverse derivative of the stage call, which also differentiates with
+        respect to the parameters and the seeds. Any oracle function whose outputs are not
+        among these (nlpsol's ``nlp_grad``, which needs d gamma / dp) is CasADi's own.
+        """
+        nx, nu, N, m, st = self.nx, self.nu, self.N, self.m, self.stages
+        w, P = self._symbols()
+        lam_f, lam_g = cs.MX.sym("lam_f"), cs.MX.sym("lam_g", N * (nx + m))
+        X, U, pk, pN = self._split(w, P)
+        grad_f, jac_rows, hess = [], [], []
+        for k in range(N):
+            dF, dS = st.stage_jac(X[k], U[k], pk[k])
+            lam, mu = lam_g[k * (nx + m) : k * (nx + m) + nx], lam_g[k * (nx + m) + nx : (k + 1) * (nx + m)]
+            col = k * (nx + nu)
+            jac_rows.append(cs.horzcat(cs.MX(nx + m, col), cs.vertcat(-dF, dS),
+                                       cs.vertcat(cs.MX.eye(nx), cs.MX(m, nx)),
+                                       cs.MX(nx + m, self.nw - col - (nx + nu) - nx)))
+            grad_f.append(st.stage_grad(X[k], U[k], pk[k]))
+            hess.append(st.stage_hess(X[k], U[k], pk[k], lam_f, lam, mu))
+        grad_f.append(st.terminal_grad(X[N], pN))
+        hess.append(st.terminal_hess(X[N], pN, lam_f))
+        nlp = self._nlp(w, P)
+        jac = cs.vertcat(*jac_rows)
+        H = cs.diagcat(*hess)
+        grad_f = cs.vertcat(*grad_f)
+        outputs = {"f": nlp["f"], "g": nlp["g"], "grad_f_x": grad_f, "jac_g_x": jac,
+                   "grad_gamma_x": lam_f * grad_f + cs.mtimes(jac.T, lam_g),
+                   "hess_gamma_x_x": H, "triu_hess_gamma_x_x": cs.triu(H)}
+        inputs = {"x": w, "p": P, "lam_f": lam_f, "lam_g": lam_g}
+        funs = [cs.Function("nlp", [w, P], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])]
+        for fname in self.reference.get_function():
+            ref = self.reference.get_function(fname)
+            if all(o in outputs for o in ref.name_out()):
+                funs.append(cs.Function(fname, [inputs[i] for i in ref.name_in()],
+                                        [outputs[o] for o in ref.name_out()], ref.name_in(), ref.name_out()))
+            else:
+                funs.append(ref)
+        return funs
+
+    def _compile(self, build_dir) -> SharedLibrary:
+        """Generate the oracle (:meth:`_oracle`) as one C file, compile it once (cached by content
+        hash) and return the library; ``casadi.external("nlp", lib)`` as the NLP makes nlpsol
+        take every oracle function from it by name instead of differentiating."""
+        name = f"{self.model.name}_mpc_{self.solver_name}_N{self.N}"
         cg = cs.CodeGenerator(f"{name}.c", {"with_header": False})
-        for f in (stage, terminal):
-            adj = f.reverse(1)  # gradients of the Lagrangian; its Jacobian gives the Hessian
-            for g in (f, f.jacobian(), adj, adj.jacobian()):
-                cg.add(g)
+        for f in self._oracle():
+            cg.add(f)
         src = cg.dump()
         if "#error" in src:
             raise BuildError(f"CasADi could not generate the MPC functions of {self.model.name!r}")
-        self.library = ensure_shared_library(name, {f"{name}.c": src}, build_dir)
-        lib = str(self.library.path)
-        return cs.external(stage.name(), lib), cs.external(terminal.name(), lib)
+        return ensure_shared_library(name, {f"{name}.c": src}, build_dir)
 
     @staticmethod
     def _barrier_function(model: Model, params: Params, margin: float) -> cs.Function:
@@ -216,10 +310,8 @@ class Mpc:
         Returns (u0, success, status text, iterations, wall seconds).
         """
         nx, nu = self.nx, self.nu
-        lbw = np.array([np.nan if v is None else v for v in self.lbw_template], float)
-        ubw = self.ubw.copy()
-        lbw[:nx] = x
-        ubw[:nx] = x
+        lbw, ubw = self.lbw.copy(), self.ubw.copy()
+        lbw[:nx] = ubw[:nx] = x  # x_0 = x(t), pinned by its bounds (fatrop's structure)
         if self.w_prev is None:
             w0 = np.concatenate([np.concatenate([x, np.zeros(nu)])] * self.N + [x])
         else:
@@ -227,18 +319,17 @@ class Mpc:
             w0 = np.concatenate([self.w_prev[stage:-nx], self.w_prev[-nx - stage : -nx], self.w_prev[-nx:]])
             w0[:nx] = x
         p = np.concatenate([x, [alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
+        lam_g0 = cs.DM(self.lam_prev) if self.lam_prev is not None and self.solver_name == "ipopt" else cs.DM()
         t0 = time.perf_counter()
-        args = dict(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
-        if self.lam_prev is not None and self.solver_name == "ipopt":
-            args["lam_g0"] = self.lam_prev
-        sol = self.solver(**args)
+        # positional DM arguments: the keyword call's conversions cost ~0.1 ms per solve
+        sol = self.solver.call([cs.DM(w0), cs.DM(p), cs.DM(lbw), cs.DM(ubw), self._lbg, self._ubg, cs.DM(), lam_g0])
         wall = time.perf_counter() - t0
         stats = self.solver.stats()
         ok = bool(stats.get("success", False))
-        wopt = np.array(sol["x"]).ravel()
+        wopt = np.array(sol[self._out["x"]]).ravel()
         if ok and np.all(np.isfinite(wopt)):
             self.w_prev = wopt
-            self.lam_prev = np.array(sol["lam_g"]).ravel()
+            self.lam_prev = np.array(sol[self._out["lam_g"]]).ravel()
         return wopt[nx : nx + nu], ok and bool(np.all(np.isfinite(wopt))), str(stats.get("return_status", "")), \
             int(stats.get("iter_count", 0)), wall
 

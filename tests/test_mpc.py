@@ -1,5 +1,6 @@
 """The MPC of problem (15): safety, tracking, compiled functions, fallback."""
 
+import casadi as cs
 import numpy as np
 import pytest
 
@@ -15,7 +16,11 @@ from cogsym.simulate import RunSpec, simulate
 # Without obstacle and disturbance both controllers follow the reference; the MPC
 # pays w_tau ||tau||^2 for gravity compensation, which costs it ~1e-4 rad.
 TRACK_TOL_RAD = 2e-3
-EXTERNAL_RTOL = 1e-12  # the same SX graph, compiled by gcc -O2
+# cogsym's oracle (an SX Jacobian and Hessian per stage, compiled by gcc -O2) against
+# CasADi's MX forward-over-reverse derivatives of the whole NLP: the same derivatives by
+# different operation orders, so they agree to rounding (observed <= 2e-15), not bitwise
+ORACLE_RTOL = 1e-12
+N_POINTS = 40  # random points per oracle function (each evaluates all N stages)
 
 
 @pytest.fixture(scope="module")
@@ -41,27 +46,34 @@ def test_both_track_without_obstacle_and_disturbance(build_dir):
         assert err.max() <= TRACK_TOL_RAD, f"{method}: max tracking error {err.max():.2e} rad"
 
 
-def test_compiled_nlp_functions_equal_casadi(build_dir, rng):
+@pytest.mark.parametrize("solver", ("fatrop", "ipopt"))
+def test_compiled_nlp_functions_equal_casadi(build_dir, rng, solver):
+    """Every function the solver evaluates is the compiled, stage-by-stage oracle, and equals
+    CasADi's own automatic derivatives of the same NLP (interpreted) at random points."""
     p = Params().override(mpc={"horizon": 5})
-    mpc = Mpc(build_model(paper_2link(p)), p, build_dir=build_dir)
-    assert mpc.library is not None
-    again = Mpc(build_model(paper_2link(p)), p, build_dir=build_dir)
+    mpc = Mpc(build_model(paper_2link(p)), p, solver=solver, build_dir=build_dir)
+    assert mpc.library is not None and mpc.library.path.is_file()
+    again = Mpc(build_model(paper_2link(p)), p, solver=solver, build_dir=build_dir)
     assert again.library.reused and again.library.path == mpc.library.path
-    for _ in range(200):
-        x = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-3, 3, 2), rng.uniform(0, 1, 2)])
-        u = rng.uniform(-50, 50, 3)
-        pr = np.concatenate([[rng.uniform(0.15, 0.85), rng.uniform(0, 1), rng.uniform(0, 1)], rng.uniform(-2, 2, 4)])
-        for f_c, f_sx in ((mpc.stage, mpc.stage_sx),):
-            for a, b in zip(f_c(x, u, pr), f_sx(x, u, pr)):
-                a, b = np.array(a), np.array(b)
-                assert np.max(np.abs(a - b)) <= EXTERNAL_RTOL * max(1.0, np.max(np.abs(b)))
-            ja, jb = f_c.jacobian(), f_sx.jacobian()
-            outs = f_sx(x, u, pr)
-            for a, b in zip(ja(x, u, pr, *outs), jb(x, u, pr, *outs)):
-                a, b = np.array(a), np.array(b)
-                assert np.max(np.abs(a - b)) <= EXTERNAL_RTOL * max(1.0, np.max(np.abs(b)))
-        a, b = mpc.terminal(x, pr[3:]), mpc.terminal_sx(x, pr[3:])
-        assert abs(float(a) - float(b)) <= EXTERNAL_RTOL * max(1.0, abs(float(b)))
+    names = mpc.reference.get_function()
+    assert {"nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l"} <= set(names)
+    nx, nu, N = mpc.nx, mpc.nu, mpc.N
+    for name in names:
+        compiled, casadi_ad = mpc.solver.get_function(name), mpc.reference.get_function(name)
+        assert compiled.class_name() == "External", f"{name} is {compiled.class_name()}, not compiled"
+        assert compiled.name_in() == casadi_ad.name_in() and compiled.name_out() == casadi_ad.name_out()
+        for _ in range(N_POINTS):
+            stage = [np.concatenate([rng.uniform(-3, 3, 4), rng.uniform(0, 1, 2), rng.uniform(-50, 50, nu)])
+                     for _ in range(N)]
+            x = np.concatenate([*stage, rng.uniform(-3, 3, nx)])
+            prm = np.concatenate([rng.uniform(-3, 3, nx), [rng.uniform(0.15, 0.85), rng.uniform(0, 1),
+                                                           rng.uniform(0, 1)], rng.uniform(-2, 2, 4 * (N + 1))])
+            values = {"x": x, "p": prm, "lam_f": rng.uniform(0.1, 2), "lam_g": rng.uniform(-10, 10, mpc.lbg.size)}
+            args = [values[i] for i in casadi_ad.name_in()]
+            for o, a, b in zip(casadi_ad.name_out(), compiled.call(args), casadi_ad.call(args)):
+                a, b = np.array(cs.densify(a)), np.array(cs.densify(b))
+                err = np.max(np.abs(a - b), initial=0.0)
+                assert err <= ORACLE_RTOL * max(1.0, np.max(np.abs(b), initial=0.0)), f"{name}.{o}: {err:.2e}"
 
 
 def test_forced_solver_failure_takes_the_flagged_fallback(loaded):
