@@ -1,4 +1,9 @@
-"""``python build.py``: regenerate every registered model; ``--check`` reports missing or stale builds."""
+"""``python build.py``: regenerate every registered model; ``--check`` reports missing or stale builds.
+
+With ``--mpc`` the same is done for each model's MPC oracle (cogsym.mpc) at the
+parameters' default horizon and solver (``mpc.horizon``, ``mpc.solver``); other
+horizons are built on first use.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .compile import Toolchain, ensure_build, is_current, write_sources
+from .compile import Toolchain, ensure_build, is_current, shared_library_current, write_sources
 from .errors import CogsymError
 from .model import build_model
 from .registry import MODELS
@@ -17,6 +22,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--check", action="store_true", help="exit 1 when a registered model's build is missing or stale")
     ap.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
     ap.add_argument("--model", action="append", choices=sorted(MODELS), help="only this model (repeatable)")
+    ap.add_argument("--mpc", action="store_true",
+                    help="also build (with --check: check) each model's MPC oracle at mpc.horizon with mpc.solver")
     ap.add_argument("--sources-only", type=Path, metavar="DIR", help="write the generated C of each model into DIR/<tag>/ without compiling")
     ap.add_argument("--export", type=Path, metavar="DIR",
                     help="write a standalone C library of each model's fast loop into DIR/<model>/ (see its README)")
@@ -44,7 +51,23 @@ def main(argv: list[str] | None = None) -> int:
                 info = ensure_build(model, args.build_dir, toolchain)
                 what = "reused (no compile)" if info.reused else f"compiled in {info.seconds:.2f} s"
                 print(f"{info.source.tag}: {what} -> {info.path}")
+            if args.mpc and not (args.export or args.sources_only):
+                status |= _mpc(model, args.build_dir, args.check)
     except CogsymError as exc:
         print(f"build.py: error: {exc}", file=sys.stderr)
         return 2
     return status
+
+
+def _mpc(model, build_dir: Path, check: bool) -> int:
+    from .mpc import Mpc
+
+    params = model.spec.params
+    if check:
+        ok, tag = shared_library_current(*Mpc(model, params, compiled=False).oracle_source(), build_dir)
+        print(f"{tag}: {'current' if ok else 'MISSING or STALE'}")
+        return 0 if ok else 1
+    lib = Mpc(model, params, build_dir=build_dir).library
+    what = "reused (no compile)" if lib.reused else f"compiled in {lib.seconds:.2f} s"
+    print(f"{lib.tag}: {what} -> {lib.path.parent}")
+    return 0

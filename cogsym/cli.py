@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .simulate import SIM_METHODS
-from .errors import CogsymError
+from .errors import CogsymError, ParameterError
 from .params import Params
 from .scenarios import SCENARIOS
 
@@ -56,6 +56,8 @@ def _cmd_simulate(args) -> int:
     from .simulate import RunSpec, simulate
     from .study import Progress
 
+    if args.out is not None and args.out.suffix not in (".npz", ".csv"):
+        raise ParameterError(f"--out {args.out}: a trajectory file must end in .npz or .csv")
     params = _params(args)
     if args.horizon is not None:
         params = params.override(mpc={"horizon": args.horizon})
@@ -71,7 +73,7 @@ def _cmd_simulate(args) -> int:
     print(f"wrote {path}")
     if "mpc_obstacle_margin_m" in tr.meta:
         print(f"  MPC: {tr.meta['mpc_solver']}, N = {tr.meta['mpc_horizon']}, obstacle tightened by "
-              f"{tr.meta['mpc_obstacle_margin_m'] * 1e3:.2f} mm, stage functions {tr.meta['mpc_build']} "
+              f"{tr.meta['mpc_obstacle_margin_m'] * 1e3:.2f} mm, oracle {tr.meta['mpc_build']} "
               f"({'reused' if tr.meta['mpc_build_reused'] else 'compiled'}, {tr.meta['mpc_build_s']:.1f} s)")
     st = tr["solve_time_s"]
     if np.all(np.isfinite(st)) and np.any(st > 0):

@@ -205,15 +205,27 @@ class SharedLibrary:
     seconds: float
 
 
+def _library_digest(files: dict[str, str], toolchain: Toolchain) -> str:
+    import casadi
+
+    return content_hash([toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))])
+
+
+def shared_library_current(
+    name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
+) -> tuple[bool, str]:
+    """(whether :func:`ensure_shared_library` would reuse a build of ``files``, its tag), compiling nothing."""
+    tag = f"{name}-{_library_digest(files, toolchain or Toolchain())[:16]}"
+    return (Path(build_dir) / tag / f"{name}.so").is_file(), tag
+
+
 def ensure_shared_library(
     name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
 ) -> SharedLibrary:
     """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or reuse it."""
-    import casadi
-
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
-    digest = content_hash([toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))])
+    digest = _library_digest(files, toolchain)
     tag = f"{name}-{digest[:16]}"
     path = Path(build_dir) / tag
     lib = path / f"{name}.so"

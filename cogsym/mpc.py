@@ -22,6 +22,15 @@ acceleration is allowed to act unobserved (the MPC re-plans every sample, so T o
 a few samples covers the prediction error between re-plans; it is not a tube
 over the whole horizon).
 
+The solver does not differentiate the NLP itself: every function nlpsol evaluates
+(its "oracle": objective, constraints, their gradient and Jacobian, the Hessian of
+the Lagrangian) is assembled stage by stage from SX Functions of one stage
+(:class:`_StageFunctions`, :meth:`Mpc._oracle`), generated as one C file, compiled
+once per (model, parameters, solver, N) and cached by content hash; passing
+``casadi.external("nlp", lib)`` as the NLP makes nlpsol load each of them from the
+library by name. ``Mpc.reference`` is the same NLP with CasADi's own automatic
+derivatives, interpreted: the tests hold the compiled oracle against it.
+
 The solution is warm-started from the previous one shifted by one stage. A solve
 that fails, or takes longer than ``mpc.time_budget_s``, is replaced by the CBF-QP
 (the proposed method's controller) for that step and flagged ``fallback``.
@@ -277,10 +286,8 @@ class Mpc:
                 funs.append(ref)
         return funs
 
-    def _compile(self, build_dir) -> SharedLibrary:
-        """Generate the oracle (:meth:`_oracle`) as one C file, compile it once (cached by content
-        hash) and return the library; ``casadi.external("nlp", lib)`` as the NLP makes nlpsol
-        take every oracle function from it by name instead of differentiating."""
+    def oracle_source(self) -> tuple[str, dict[str, str]]:
+        """The oracle (:meth:`_oracle`) as one generated C file: (library name, {file: source})."""
         name = f"{self.model.name}_mpc_{self.solver_name}_N{self.N}"
         cg = cs.CodeGenerator(f"{name}.c", {"with_header": False})
         for f in self._oracle():
@@ -288,7 +295,13 @@ class Mpc:
         src = cg.dump()
         if "#error" in src:
             raise BuildError(f"CasADi could not generate the MPC functions of {self.model.name!r}")
-        return ensure_shared_library(name, {f"{name}.c": src}, build_dir)
+        return name, {f"{name}.c": src}
+
+    def _compile(self, build_dir) -> SharedLibrary:
+        """Compile the oracle once (cached by content hash) and return the library;
+        ``casadi.external("nlp", lib)`` as the NLP makes nlpsol take every oracle
+        function from it by name instead of differentiating."""
+        return ensure_shared_library(*self.oracle_source(), build_dir)
 
     @staticmethod
     def _barrier_function(model: Model, params: Params, margin: float) -> cs.Function:

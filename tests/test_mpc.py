@@ -4,6 +4,7 @@ import casadi as cs
 import numpy as np
 import pytest
 
+from cogsym import buildtool
 from cogsym.compare import run_compare
 from cogsym.errors import ParameterError
 from cogsym.model import build_model
@@ -119,3 +120,17 @@ def test_compare_writes_table_and_figures(tmp_path, build_dir):
 @pytest.fixture
 def rng():
     return np.random.default_rng(17)
+
+
+def test_build_py_builds_and_checks_the_mpc_oracle(tmp_path, capsys):
+    args = ["--build-dir", str(tmp_path), "--model", "paper_2link", "--mpc"]
+    assert buildtool.main(["--check", *args]) == 1
+    out = capsys.readouterr().out
+    assert "paper_2link_mpc_fatrop_N20-" in out and "MISSING" in out
+    assert buildtool.main(args) == 0
+    assert "paper_2link_mpc_fatrop_N20-" in capsys.readouterr().out
+    assert buildtool.main(["--check", *args]) == 0
+    assert "MISSING" not in capsys.readouterr().out
+    # the simulator's MPC (default parameters) reuses that build
+    mpc = Mpc(build_model(paper_2link()), Params(), build_dir=tmp_path)
+    assert mpc.library.reused
