@@ -3,7 +3,8 @@
 Per run (N samples, dt, horizon T = N dt)::
 
     J_e  = sqrt(1/N sum_k ||q_k - q_d,k||^2)
-    J_s  = 1/N sum_k max(0, -h_obs,k)
+    J_s  = 1/N sum_k max(0, -h_obs,k)          (0 for a model without obstacles, whose
+                                               h_obs is NaN; min_h_obs stays NaN)
     J_u  = sum_k ||tau_r,k||^2 dt              (the robot torque; ASSUMPTION, see README)
     AAE  = 1/T sum_k |alpha_dot_k| dt          (alpha_dot from (31); 0 for fixed weight)
     CCI  = 1/N sum_k |alpha_k - alpha*_k|,     alpha* = alpha_d(A, T, P) of (29) (ASSUMPTION)
@@ -34,7 +35,7 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
     names = tr.meta["barriers"]
     out = {
         "J_e": float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
-        "J_s": float(np.mean(np.maximum(0.0, -h_obs))),
+        "J_s": float(np.mean(np.maximum(0.0, -h_obs))) if np.any(np.isfinite(h_obs)) else 0.0,
         "J_u": float(np.sum(np.sum(tr["tau_r"] ** 2, axis=1)) * dt),
         "AAE": float(np.sum(np.abs(tr["alpha_dot"])) * dt / (N * dt)),
         "CCI": float(np.mean(np.abs(tr["alpha"] - tr["alpha_d"]))),

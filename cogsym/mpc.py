@@ -177,7 +177,7 @@ class Mpc:
         # constraints per stage [x_k+1 - F(x_k, u_k); safety_k], x0 pinned by its bounds
         inf = np.inf
         lbw, ubw = [], []
-        for k in range(N):
+        for _ in range(N):
             lbw += [-inf] * nx + [-tau_max] * n + [-inf]
             ubw += [inf] * nx + [tau_max] * n + [inf]
         lbw += [-inf] * nx
@@ -187,7 +187,7 @@ class Mpc:
         self.ubg = np.array(([0.0] * nx + [inf] * m) * N, float)
         self._lbg, self._ubg = cs.DM(self.lbg), cs.DM(self.ubg)
         eq = ([True] * nx + [False] * m) * N
-        self.nw, self.np = (nx + nu) * N + nx, nx + 3 + 2 * n * (N + 1)
+        self.nw, self.npar = (nx + nu) * N + nx, 3 + 2 * n * (N + 1)
 
         common = {"print_time": False, "calc_lam_p": False}
         if self.solver_name == "fatrop":
@@ -214,15 +214,15 @@ class Mpc:
         self.lam_prev: np.ndarray | None = None
 
     def _symbols(self) -> tuple[cs.MX, cs.MX]:
-        return cs.MX.sym("x", self.nw), cs.MX.sym("p", self.np)
+        return cs.MX.sym("x", self.nw), cs.MX.sym("p", self.npar)
 
     def _split(self, w: cs.MX, P: cs.MX):
-        """Stage views of the decision vector w and the parameter vector P = [x(t), alpha, C, F_int, ref]."""
+        """Stage views of the decision vector w and the parameter vector P = [alpha, C, F_int, vec(ref)]."""
         nx, nu, N = self.nx, self.nu, self.N
         X = [w[k * (nx + nu) : k * (nx + nu) + nx] for k in range(N + 1)]
         U = [w[k * (nx + nu) + nx : (k + 1) * (nx + nu)] for k in range(N)]
-        ref = cs.reshape(P[nx + 3 :], 2 * self.n, N + 1)
-        stage_p = [cs.vertcat(P[nx : nx + 3], ref[:, k]) for k in range(N)]
+        ref = cs.reshape(P[3:], 2 * self.n, N + 1)
+        stage_p = [cs.vertcat(P[:3], ref[:, k]) for k in range(N)]
         return X, U, stage_p, ref[:, N]
 
     def _nlp(self, w: cs.MX, P: cs.MX) -> dict:
@@ -331,7 +331,7 @@ class Mpc:
             stage = nx + nu
             w0 = np.concatenate([self.w_prev[stage:-nx], self.w_prev[-nx - stage : -nx], self.w_prev[-nx:]])
             w0[:nx] = x
-        p = np.concatenate([x, [alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
+        p = np.concatenate([[alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
         lam_g0 = cs.DM(self.lam_prev) if self.lam_prev is not None and self.solver_name == "ipopt" else cs.DM()
         t0 = time.perf_counter()
         # positional DM arguments: the keyword call's conversions cost ~0.1 ms per solve

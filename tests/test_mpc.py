@@ -7,6 +7,7 @@ import pytest
 from cogsym import buildtool
 from cogsym.compare import run_compare
 from cogsym.errors import ParameterError
+from cogsym.metrics import run_metrics
 from cogsym.model import build_model
 from cogsym.mpc import Mpc, MultipleShooting
 from cogsym.params import Params
@@ -45,6 +46,8 @@ def test_both_track_without_obstacle_and_disturbance(build_dir):
         tr = simulate(loaded, p, RunSpec("disturbance", method, 0.0, 0))
         err = np.linalg.norm(tr["q"] - tr["q_d"], axis=1)
         assert err.max() <= TRACK_TOL_RAD, f"{method}: max tracking error {err.max():.2e} rad"
+        met = run_metrics(tr)  # no obstacle: nothing to violate, no distance to report
+        assert met["J_s"] == 0.0 and met["violations"] == 0 and np.isnan(met["min_h_obs"])
 
 
 @pytest.mark.parametrize("solver", ("fatrop", "ipopt"))
@@ -67,8 +70,8 @@ def test_compiled_nlp_functions_equal_casadi(build_dir, rng, solver):
             stage = [np.concatenate([rng.uniform(-3, 3, 4), rng.uniform(0, 1, 2), rng.uniform(-50, 50, nu)])
                      for _ in range(N)]
             x = np.concatenate([*stage, rng.uniform(-3, 3, nx)])
-            prm = np.concatenate([rng.uniform(-3, 3, nx), [rng.uniform(0.15, 0.85), rng.uniform(0, 1),
-                                                           rng.uniform(0, 1)], rng.uniform(-2, 2, 4 * (N + 1))])
+            prm = np.concatenate([[rng.uniform(0.15, 0.85), rng.uniform(0, 1), rng.uniform(0, 1)],
+                                  rng.uniform(-2, 2, 4 * (N + 1))])
             values = {"x": x, "p": prm, "lam_f": rng.uniform(0.1, 2), "lam_g": rng.uniform(-10, 10, mpc.lbg.size)}
             args = [values[i] for i in casadi_ad.name_in()]
             for o, a, b in zip(casadi_ad.name_out(), compiled.call(args), casadi_ad.call(args)):
