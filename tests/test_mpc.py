@@ -22,6 +22,7 @@ TRACK_TOL_RAD = 2e-3
 # CasADi's MX forward-over-reverse derivatives of the whole NLP: the same derivatives by
 # different operation orders, so they agree to rounding (observed <= 2e-15), not bitwise
 ORACLE_RTOL = 1e-12
+SOLVE_RTOL = 1e-9  # the same iterations on functions equal to rounding
 N_POINTS = 40  # random points per oracle function (each evaluates all N stages)
 
 
@@ -78,6 +79,12 @@ def test_compiled_nlp_functions_equal_casadi(build_dir, rng, solver):
                 a, b = np.array(cs.densify(a)), np.array(cs.densify(b))
                 err = np.max(np.abs(a - b), initial=0.0)
                 assert err <= ORACLE_RTOL * max(1.0, np.max(np.abs(b), initial=0.0)), f"{name}.{o}: {err:.2e}"
+    # and a solve through the compiled oracle follows the same iterates as one through CasADi's
+    interpreted = Mpc(build_model(paper_2link(p)), p, solver=solver, compiled=False)
+    x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, N + 1))
+    (u_c, ok_c, _, it_c, _), (u_r, ok_r, _, it_r, _) = (m.solve(x, 0.5, 0.3, 0.0, ref) for m in (mpc, interpreted))
+    assert ok_c and ok_r and it_c == it_r
+    assert np.max(np.abs(u_c - u_r)) <= SOLVE_RTOL * max(1.0, np.max(np.abs(u_r)))
 
 
 def test_forced_solver_failure_takes_the_flagged_fallback(loaded):
