@@ -64,7 +64,8 @@ def _mpc(model, build_dir: Path, check: bool) -> int:
 
     params = model.spec.params
     if check:
-        ok, tag = shared_library_current(*Mpc(model, params, compiled=False).oracle_source(), build_dir)
+        mpc = Mpc(model, params, compiled=False)
+        ok, tag = shared_library_current(*mpc.oracle_source(), build_dir, mpc.toolchain)
         print(f"{tag}: {'current' if ok else 'MISSING or STALE'}")
         return 0 if ok else 1
     lib = Mpc(model, params, build_dir=build_dir).library

@@ -46,7 +46,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 
-from .compile import SharedLibrary, ensure_shared_library
+from .compile import CFLAGS, Toolchain, ensure_shared_library
 from .controller import Controller, StepReport
 from .errors import BuildError, ParameterError
 from .model import Model
@@ -54,6 +54,10 @@ from .params import Params
 from .runtime import LoadedModel
 
 SOLVERS = ("fatrop", "ipopt")
+# The oracle is straight-line code of tens of thousands of operations, on which gcc
+# -O2 spends ~60% more compile time than -O1 for no measurable solve time
+# (python examples/bench_mpc.py builds and times both)
+ORACLE_TOOLCHAIN = Toolchain(cflags=("-O1", *(f for f in CFLAGS if not f.startswith("-O"))))
 
 
 @dataclass(frozen=True)
@@ -139,7 +143,8 @@ class Mpc:
     """The NLP of (15) for one model and parameter set, solved with ``nlpsol``."""
 
     def __init__(self, model: Model, params: Params, transcription: MultipleShooting | None = None,
-                 solver: str | None = None, *, compiled: bool = True, build_dir: str | Path = "generated"):
+                 solver: str | None = None, *, compiled: bool = True, build_dir: str | Path = "generated",
+                 toolchain: Toolchain | None = None):
         mp = params.mpc
         self.solver_name = solver or mp.solver
         if self.solver_name not in SOLVERS:
@@ -204,8 +209,9 @@ class Mpc:
         # when compiled=False
         self.reference = cs.nlpsol(name, self.solver_name, self._nlp(*self._symbols()), opts)
         self.library = None
+        self.toolchain = toolchain or ORACLE_TOOLCHAIN
         if compiled:
-            self.library = self._compile(build_dir)
+            self.library = ensure_shared_library(*self.oracle_source(), build_dir, self.toolchain)
             self.solver = cs.nlpsol(name, self.solver_name, cs.external("nlp", str(self.library.path)), opts)
         else:
             self.solver = self.reference
@@ -297,11 +303,6 @@ class Mpc:
             raise BuildError(f"CasADi could not generate the MPC functions of {self.model.name!r}")
         return name, {f"{name}.c": src}
 
-    def _compile(self, build_dir) -> SharedLibrary:
-        """Compile the oracle once (cached by content hash) and return the library;
-        ``casadi.external("nlp", lib)`` as the NLP makes nlpsol take every oracle
-        function from it by name instead of differentiating."""
-        return ensure_shared_library(*self.oracle_source(), build_dir)
 
     @staticmethod
     def _barrier_function(model: Model, params: Params, margin: float) -> cs.Function:

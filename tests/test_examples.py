@@ -43,12 +43,13 @@ def test_qp_accuracy_runs_and_cogsym_formulation_is_accurate():
 
 
 def test_bench_mpc_replays_both_solvers(capsys, build_dir):
-    res = _main("bench_mpc.py")(["--horizon", "5", "--T", "0.3", "--build-dir", str(build_dir)])
+    res = _main("bench_mpc.py")(["--horizon", "5", "--T", "0.3", "--opt", "O1", "--build-dir", str(build_dir)])
     assert res["steps"] == 30
-    for name in ("compiled", "reference"):
+    for name in ("compiled -O1", "reference"):
         assert res[name]["failed"] == 0 and res[name]["median_ms"] > 0, name
+    assert res["compiled -O1"]["build_s"] > 0
     # the same NLP and derivatives (to rounding) take the same iterations on the same states;
     # rounding can move one marginal solve by an iteration (1 of 3000 at N = 20, T = 30 s)
-    diff = abs(res["compiled"]["iterations_mean"] - res["reference"]["iterations_mean"]) * res["steps"]
+    diff = abs(res["compiled -O1"]["iterations_mean"] - res["reference"]["iterations_mean"]) * res["steps"]
     assert diff <= 2, f"{diff:.0f} iterations apart over {res['steps']} solves"
     assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
