@@ -39,6 +39,49 @@ def test_mpc_never_enters_the_obstacle(loaded, scenario):
     assert not tr["fallback"].any(), f"{tr['fallback'].sum()} fallback steps"
 
 
+def test_state_form_never_enters_the_obstacle(build_dir):
+    p = Params().override(mpc={"safety_form": "state"})
+    tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "mpc", 1.0, 0))
+    assert np.all(tr["h_obs"] >= 0), f"min h_obs {tr['h_obs'].min():.3e}"
+    assert not tr["fallback"].any(), f"{tr['fallback'].sum()} fallback steps"
+
+
+def _rk4(model, x, u, prm, dt):
+    """One classical RK4 step of the model's xdot with tau_h = 0, written out in numpy."""
+    def f(z):
+        return np.array(model.function("xdot")(z, u, np.zeros(2), *prm)).ravel()
+
+    k1 = f(x)
+    k2 = f(x + dt / 2 * k1)
+    k3 = f(x + dt / 2 * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def test_safety_forms_are_the_stated_rows(rng):
+    """state: h(x_k+1) >= 0; dcbf: h(x_k+1) - (1 - gamma) h(x_k) >= 0, x_k+1 = RK4 of xdot (tau_h = 0)."""
+    base = Params().override(mpc={"horizon": 3})
+    model = build_model(paper_2link(base))
+    mpcs = {form: Mpc(model, base.override(mpc={"safety_form": form}), compiled=False) for form in ("state", "dcbf")}
+    # the model's barriers, the obstacle's radius d_safe tightened to d_safe + e_p
+    d, e = base.safety.d_safe_m, mpcs["state"].margin
+    shift = np.array([d**2 - (d + e) ** 2 if name.startswith("obs") else 0.0 for name in model.barrier_names])
+
+    def h(x):
+        return np.array(model.function("barriers")(x)).ravel() + shift
+
+    gamma = base.mpc.gamma
+    for _ in range(50):
+        x = np.concatenate([rng.uniform(-3, 3, 4), rng.uniform(0, 1, 2)])
+        u, pk = rng.uniform(-50, 50, 3), np.concatenate([[0.4, 0.5, 0.2], rng.uniform(-2, 2, 4)])
+        x_next, _, s_state = (np.array(v).ravel() for v in mpcs["state"].stages.stage(x, u, pk))
+        s_dcbf = np.array(mpcs["dcbf"].stages.stage(x, u, pk)[2]).ravel()
+        h_k, h_next = h(x), h(x_next)
+        np.testing.assert_allclose(x_next, _rk4(model, x, u, pk[:3], base.mpc.dt_s), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s_state, h_next, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s_dcbf, h_next - (1 - gamma) * h_k, rtol=1e-12, atol=1e-12)
+
+
 def test_both_track_without_obstacle_and_disturbance(build_dir):
     p = Params().override(safety={"obstacles_m": [], "tau_h_max_Nm": 0.0}, scenario={"disturbance_windows_s": []},
                           sim={"T_total_s": 6.0})
