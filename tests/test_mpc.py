@@ -9,7 +9,7 @@ from cogsym.compare import run_compare
 from cogsym.errors import ParameterError
 from cogsym.metrics import run_metrics
 from cogsym.model import build_model
-from cogsym.mpc import Mpc, MultipleShooting
+from cogsym.mpc import Mpc, MultipleShooting, obstacle_tightening
 from cogsym.params import Params
 from cogsym.registry import paper_2link
 from cogsym.runtime import load
@@ -44,6 +44,28 @@ def test_state_form_never_enters_the_obstacle(build_dir):
     tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "mpc", 1.0, 0))
     assert np.all(tr["h_obs"] >= 0), f"min h_obs {tr['h_obs'].min():.3e}"
     assert not tr["fallback"].any(), f"{tr['fallback'].sum()} fallback steps"
+
+
+def test_obstacle_tightening_is_the_worst_case_deviation():
+    """e_p = 1/2 max_q sigma_max(J M^-1) (1 - eps) tau_h,max T^2, against the 2-link point-mass
+    M(q) and J(q) written out in numpy and maximised over a fine grid of (q1, q2)."""
+    p = Params()
+    (m1, m2), (l1, l2) = p.arm.masses_kg, p.arm.lengths_m
+    assert p.arm.mass_model == "point"
+    q1, q2 = np.meshgrid(np.linspace(-np.pi, np.pi, 9), np.linspace(-np.pi, np.pi, 4001))
+    worst = 0.0
+    for a, b in zip(q1.ravel(), q2.ravel()):
+        c2 = np.cos(b)
+        M = np.array([[(m1 + m2) * l1**2 + m2 * l2**2 + 2 * m2 * l1 * l2 * c2, m2 * l2**2 + m2 * l1 * l2 * c2],
+                      [m2 * l2**2 + m2 * l1 * l2 * c2, m2 * l2**2]])
+        J = np.array([[-l1 * np.sin(a) - l2 * np.sin(a + b), -l2 * np.sin(a + b)],
+                      [l1 * np.cos(a) + l2 * np.cos(a + b), l2 * np.cos(a + b)]])
+        worst = max(worst, np.linalg.norm(J @ np.linalg.inv(M), 2))
+    T = p.mpc.tightening_time_s
+    expected = 0.5 * worst * (1 - p.authority.eps) * p.safety.tau_h_max_Nm * T**2
+    got = obstacle_tightening(build_model(paper_2link(p)), p, T)
+    # cogsym refines its grid maximum, so it may only exceed the fine grid's (by its spacing)
+    assert expected * (1 - 1e-12) <= got <= expected * (1 + 1e-5), (got, expected)
 
 
 def _rk4(model, x, u, prm, dt):
