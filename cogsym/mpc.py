@@ -337,31 +337,46 @@ class Mpc:
     def solve(self, x: np.ndarray, alpha: float, c_task: float, f_int: float, ref: np.ndarray):
         """Solve from state ``x`` with reference ``ref`` (2n, N+1) = [q_d; qd_d] per stage.
 
-        Returns (u0, success, status text, iterations, wall seconds).
+        Warm-started from the previous solution shifted by one stage; if that solve fails,
+        once more from the cold start (x held over the horizon, u = 0): near a change of the
+        active set (the end effector leaving the obstacle) a warm start with the small
+        ``mpc.mu_init`` can stall where a cold start converges in a few tens of iterations.
+
+        Returns (u0, success, status text, iterations, wall seconds), iterations and wall
+        time summed over both attempts.
         """
         nx, nu = self.nx, self.nu
         lbw, ubw = self.lbw.copy(), self.ubw.copy()
         lbw[:nx] = ubw[:nx] = x  # x_0 = x(t), pinned by its bounds (fatrop's structure)
+        p = np.concatenate([[alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
+        args = [None, cs.DM(p), cs.DM(lbw), cs.DM(ubw), self._lbg, self._ubg, cs.DM(), cs.DM()]
+        cold = np.concatenate([np.concatenate([x, np.zeros(nu)])] * self.N + [x])
         if self.w_prev is None:
-            w0 = np.concatenate([np.concatenate([x, np.zeros(nu)])] * self.N + [x])
+            starts = [("", cold)]
         else:
             stage = nx + nu
-            w0 = np.concatenate([self.w_prev[stage:-nx], self.w_prev[-nx - stage : -nx], self.w_prev[-nx:]])
-            w0[:nx] = x
-        p = np.concatenate([[alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
-        lam_g0 = cs.DM(self.lam_prev) if self.lam_prev is not None and self.solver_name == "ipopt" else cs.DM()
-        t0 = time.perf_counter()
-        # positional DM arguments: the keyword call's conversions cost ~0.1 ms per solve
-        sol = self.solver.call([cs.DM(w0), cs.DM(p), cs.DM(lbw), cs.DM(ubw), self._lbg, self._ubg, cs.DM(), lam_g0])
-        wall = time.perf_counter() - t0
-        stats = self.solver.stats()
-        ok = bool(stats.get("success", False))
-        wopt = np.array(sol[self._out["x"]]).ravel()
-        if ok and np.all(np.isfinite(wopt)):
-            self.w_prev = wopt
-            self.lam_prev = np.array(sol[self._out["lam_g"]]).ravel()
-        return wopt[nx : nx + nu], ok and bool(np.all(np.isfinite(wopt))), str(stats.get("return_status", "")), \
-            int(stats.get("iter_count", 0)), wall
+            warm = np.concatenate([self.w_prev[stage:-nx], self.w_prev[-nx - stage : -nx], self.w_prev[-nx:]])
+            warm[:nx] = x
+            starts = [("", warm), ("cold restart: ", cold)]
+        iterations, wall, status = 0, 0.0, ""
+        for i, (label, w0) in enumerate(starts):
+            args[0] = cs.DM(w0)
+            args[7] = cs.DM(self.lam_prev) if i == 0 and self.lam_prev is not None and self.solver_name == "ipopt" \
+                else cs.DM()
+            t0 = time.perf_counter()
+            # positional DM arguments: the keyword call's conversions cost ~0.1 ms per solve
+            sol = self.solver.call(args)
+            wall += time.perf_counter() - t0
+            stats = self.solver.stats()
+            iterations += int(stats.get("iter_count", 0))
+            status = label + str(stats.get("return_status", ""))
+            wopt = np.array(sol[self._out["x"]]).ravel()
+            ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(wopt)))
+            if ok:
+                self.w_prev = wopt
+                self.lam_prev = np.array(sol[self._out["lam_g"]]).ravel()
+                break
+        return wopt[nx : nx + nu], ok, status, iterations, wall
 
 
 class MpcController:

@@ -209,3 +209,18 @@ def test_build_py_builds_and_checks_the_mpc_oracle(tmp_path, capsys):
     # the simulator's MPC (default parameters) reuses that build
     mpc = Mpc(build_model(paper_2link()), Params(), build_dir=tmp_path)
     assert mpc.library.reused
+
+
+def test_failed_warm_start_restarts_cold(build_dir):
+    # 8 iterations: enough for the cold start at this state (6), not from the bad warm start
+    p = Params().override(mpc={"horizon": 5, "max_iter": 8})
+    mpc = Mpc(build_model(paper_2link(p)), p, build_dir=build_dir)
+    x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))
+    u_cold, ok, status, *_ = mpc.solve(x, 0.5, 0.3, 0.0, ref)  # no previous solution: a cold start
+    assert ok and not status.startswith("cold restart")
+    # a far-off (finite) previous solution; fatrop can stall inside an iteration on extreme
+    # or non-finite starts, so the MPC only ever keeps finite converged solutions
+    mpc.w_prev = np.full_like(mpc.w_prev, 100.0)
+    u, ok, status, iters, _ = mpc.solve(x, 0.5, 0.3, 0.0, ref)
+    assert ok and status.startswith("cold restart: ") and iters > 8, (status, iters)
+    np.testing.assert_allclose(u, u_cold, rtol=1e-12, atol=1e-12)
