@@ -210,27 +210,32 @@ class Mpc:
         eq = ([True] * nx + [False] * m) * N
         self.nw, self.npar = (nx + nu) * N + nx, 3 + 2 * n * (N + 1)
 
-        common = {"print_time": False, "calc_lam_p": False}
-        if self.solver_name == "fatrop":
-            opts = common | {"structure_detection": "auto", "equality": eq,
-                             "fatrop": {"print_level": 0, "max_iter": int(mp.max_iter), "tol": mp.tol,
-                                        "mu_init": mp.mu_init}}
-        else:
-            opts = common | {"ipopt": {"print_level": 0, "max_iter": int(mp.max_iter), "sb": "yes", "tol": mp.tol,
-                                       "mu_init": mp.mu_init,
-                                       "warm_start_init_point": "yes"}}
+        def options(mu_init: float) -> dict:
+            common = {"print_time": False, "calc_lam_p": False}
+            if self.solver_name == "fatrop":
+                return common | {"structure_detection": "auto", "equality": eq,
+                                 "fatrop": {"print_level": 0, "max_iter": int(mp.max_iter), "tol": mp.tol,
+                                            "mu_init": mu_init}}
+            return common | {"ipopt": {"print_level": 0, "max_iter": int(mp.max_iter), "sb": "yes", "tol": mp.tol,
+                                       "mu_init": mu_init, "warm_start_init_point": "yes"}}
+
         name = f"{model.name}_mpc"
         # CasADi's own NLP derivatives (MX automatic differentiation through the stage calls),
         # interpreted: the reference the compiled oracle is tested against, and the solver
         # when compiled=False
-        self.reference = cs.nlpsol(name, self.solver_name, self._nlp(*self._symbols()), opts)
+        self.reference = cs.nlpsol(name, self.solver_name, self._nlp(*self._symbols()), options(mp.mu_init))
         self.library = None
         self.toolchain = toolchain or ORACLE_TOOLCHAIN
         if compiled:
             self.library = ensure_shared_library(*self.oracle_source(), build_dir, self.toolchain)
-            self.solver = cs.nlpsol(name, self.solver_name, cs.external("nlp", str(self.library.path)), opts)
+            nlp = cs.external("nlp", str(self.library.path))
+            self.solver = cs.nlpsol(name, self.solver_name, nlp, options(mp.mu_init))
         else:
+            nlp = self._nlp(*self._symbols())
             self.solver = self.reference
+        # the same NLP for cold starts, from the solvers' usual initial barrier parameter
+        self.cold_solver = cs.nlpsol(f"{name}_cold", self.solver_name, nlp, options(mp.mu_init_cold))
+        self.last_stats: dict = {}
         self._out = {name: i for i, name in enumerate(self.solver.name_out())}
         self.w_prev: np.ndarray | None = None
         self.lam_prev: np.ndarray | None = None
@@ -337,10 +342,11 @@ class Mpc:
     def solve(self, x: np.ndarray, alpha: float, c_task: float, f_int: float, ref: np.ndarray):
         """Solve from state ``x`` with reference ``ref`` (2n, N+1) = [q_d; qd_d] per stage.
 
-        Warm-started from the previous solution shifted by one stage; if that solve fails,
-        once more from the cold start (x held over the horizon, u = 0): near a change of the
-        active set (the end effector leaving the obstacle) a warm start with the small
-        ``mpc.mu_init`` can stall where a cold start converges in a few tens of iterations.
+        Warm-started from the previous solution shifted by one stage (barrier parameter
+        ``mpc.mu_init``); if that solve fails, once more from the cold start (x held over the
+        horizon, u = 0, ``mpc.mu_init_cold``), which is also the first solve's start: near a
+        change of the active set (the end effector leaving the obstacle) a warm start with
+        the small mu_init can stall where a cold start converges.
 
         Returns (u0, success, status text, iterations, wall seconds), iterations and wall
         time summed over both attempts.
@@ -352,22 +358,22 @@ class Mpc:
         args = [None, cs.DM(p), cs.DM(lbw), cs.DM(ubw), self._lbg, self._ubg, cs.DM(), cs.DM()]
         cold = np.concatenate([np.concatenate([x, np.zeros(nu)])] * self.N + [x])
         if self.w_prev is None:
-            starts = [("", cold)]
+            starts = [("", cold, self.cold_solver)]
         else:
             stage = nx + nu
             warm = np.concatenate([self.w_prev[stage:-nx], self.w_prev[-nx - stage : -nx], self.w_prev[-nx:]])
             warm[:nx] = x
-            starts = [("", warm), ("cold restart: ", cold)]
+            starts = [("", warm, self.solver), ("cold restart: ", cold, self.cold_solver)]
         iterations, wall, status = 0, 0.0, ""
-        for i, (label, w0) in enumerate(starts):
+        for label, w0, solver in starts:
             args[0] = cs.DM(w0)
-            args[7] = cs.DM(self.lam_prev) if i == 0 and self.lam_prev is not None and self.solver_name == "ipopt" \
-                else cs.DM()
+            args[7] = cs.DM(self.lam_prev) if solver is self.solver and self.lam_prev is not None \
+                and self.solver_name == "ipopt" else cs.DM()
             t0 = time.perf_counter()
             # positional DM arguments: the keyword call's conversions cost ~0.1 ms per solve
-            sol = self.solver.call(args)
+            sol = solver.call(args)
             wall += time.perf_counter() - t0
-            stats = self.solver.stats()
+            stats = self.last_stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
             status = label + str(stats.get("return_status", ""))
             wopt = np.array(sol[self._out["x"]]).ravel()

@@ -353,10 +353,13 @@ class MpcParams(_Section):
     # (README, "MPC"; tol = 1e-8 in examples/configs/mpc_fatrop_tol1e-8.toml)
     solver: str = _str("fatrop", ("fatrop", "ipopt"))
     max_iter: float = _num(100.0, lambda v: v >= 0 and v == int(v), "an integer >= 0")
-    # NLP tolerance and initial barrier parameter of both solvers (warm-started solves
-    # start close to the solution, so a small mu_init saves iterations)
+    # NLP tolerance and initial barrier parameter of warm-started solves of both solvers
+    # (they start close to the solution, so a small mu_init saves iterations)
     tol: float = _num(1e-6, lambda v: 0 < v < 1, "a number in (0, 1)")
     mu_init: float = _num(1e-4, lambda v: 0 < v < 1e3, "a number > 0")
+    # initial barrier parameter of cold starts (the first solve, and the retry after a
+    # failed warm start): the solvers' own default
+    mu_init_cold: float = _num(0.1, lambda v: 0 < v < 1e3, "a number > 0")
     # a solve slower than this falls back to the CBF-QP for that step
     time_budget_s: float = _num(0.1, _positive, "a number > 0 s")
 

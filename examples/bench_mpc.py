@@ -46,7 +46,7 @@ def replay(mpc: Mpc, tr, ref) -> dict:
         wall.append(w)
         iters.append(it)
         failed += not ok
-        stats = mpc.solver.stats().get(mpc.solver_name)
+        stats = mpc.last_stats.get(mpc.solver_name)
         inner.append(stats.get("time_total", np.nan) if isinstance(stats, dict) else np.nan)
     w, inner = np.array(wall) * 1e3, np.array(inner, float) * 1e3
     return {"median_ms": float(np.median(w)), "p99_ms": float(np.percentile(w, 99)), "max_ms": float(w.max()),
