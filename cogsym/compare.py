@@ -5,7 +5,8 @@ time is logged per step; the compiled step is timed on the same states) and the
 MPC for each horizon N, then writes into ``out_dir``::
 
     compare.md / compare.csv       violations, min h_obs, J_e, J_u, CSPI and the compute
-                                   time per step (median, p99, max), fallbacks, build time
+                                   time per step (median, p99, max), fallbacks, MPC cold
+                                   restarts (a failed warm start solved again), build time
     figures/compare_paths.png      task-space paths per scenario
     figures/compare_time.png       compute time per step
     runs/compare_*.npz             every trajectory
@@ -101,7 +102,8 @@ def run_compare(
     return {"rows": rows, "files": files}
 
 
-COLUMNS = ("violations", "min_h_obs", "J_e", "J_u", "CSPI", "t_median_us", "t_p99_us", "t_max_us", "fallbacks", "build_s")
+COLUMNS = ("violations", "min_h_obs", "J_e", "J_u", "CSPI", "t_median_us", "t_p99_us", "t_max_us", "fallbacks",
+           "cold_restarts", "build_s")
 
 
 def _write(out: Path, rows: list[dict]) -> list[Path]:

@@ -44,6 +44,8 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
         "mean_delta_obs": float(np.mean(tr["delta_obs"])),
         "max_delta_obs": float(np.max(tr["delta_obs"])),
         "fallback_steps": int(np.sum(tr["fallback"])),
+        # MPC steps whose warm-started solve failed and was solved again from the cold start
+        "cold_restarts": int(sum("cold restart" in s for s in tr["qp_status"])),
     }
     for j, name in enumerate(names):
         out[f"max_slack_{name}"] = float(np.max(tr["slack"][:, j]))
