@@ -17,8 +17,8 @@ with x_{k+1} substituted by F(x_k, u_k) so that every constraint is stage-wise
 (fatrop's structure). The obstacle barriers use a tightened radius
 d_safe + e_p, e_p = 1/2 a_d T^2: a_d bounds the end-effector acceleration the
 human can cause, sigma_max(J(q) M(q)^-1) (1 - eps) tau_h,max maximised over the
-configurations (a grid refined by a local maximisation, :func:`obstacle_tightening`), and T = ``mpc.tightening_time_s`` is how long that
-acceleration is allowed to act unobserved (the MPC re-plans every sample, so T of
+configurations (:func:`obstacle_tightening`), and T = ``mpc.tightening_time_s`` is
+how long that acceleration is allowed to act unobserved (the MPC re-plans every sample, so T of
 a few samples covers the prediction error between re-plans; it is not a tube
 over the whole horizon).
 
@@ -31,9 +31,10 @@ once per (model, parameters, solver, N) and cached by content hash; passing
 library by name. ``Mpc.reference`` is the same NLP with CasADi's own automatic
 derivatives, interpreted: the tests hold the compiled oracle against it.
 
-The solution is warm-started from the previous one shifted by one stage. A solve
-that fails, or takes longer than ``mpc.time_budget_s``, is replaced by the CBF-QP
-(the proposed method's controller) for that step and flagged ``fallback``.
+The solution is warm-started from the previous one shifted by one stage; a failed
+warm start is retried once from the cold start (:meth:`Mpc.solve`). A step whose
+solve fails, or takes longer than ``mpc.time_budget_s``, is replaced by the CBF-QP
+(the proposed method's controller) and flagged ``fallback``.
 """
 
 from __future__ import annotations
@@ -408,7 +409,8 @@ class MpcController:
         u, ok, status, iters, wall = self.mpc.solve(np.asarray(x, float), float(alpha), float(c_task), float(f_int), ref)
         if ok and wall <= self.budget:
             return StepReport(u, u_nom, np.zeros(len(b)), A @ u - b, h, delta, A, b, status, iters, wall, False)
-        why = status if not ok else f"over budget ({wall * 1e3:.1f} ms)"
+        why = status if not ok else f"over budget ({wall * 1e3:.1f} ms)" + (
+            ", cold restart" if status.startswith("cold restart") else "")
         rep = self.cbf.step(*refs)  # the CBF-QP takes over this step
         return StepReport(rep.u, rep.u_nom, rep.slack, rep.residual, rep.h, rep.delta, rep.A, rep.b,
                           f"fallback: {why}"[:48], iters, wall + rep.solve_time_s, True)
