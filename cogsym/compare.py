@@ -41,11 +41,9 @@ def _times_us(values) -> dict[str, float]:
 
 def _fast_step_times(loaded: LoadedModel, tr, reps: int = 5) -> np.ndarray:
     fast = FastStep(loaded, "proposed", tr.meta["tau_h_max_Nm"], tr.dt)
-    X = np.column_stack([tr["q"], tr["qd"], tr["A"], tr["T"]])
     out = []
-    for k in range(len(X)):
-        fast.set(X[k], tr["alpha"][k], tr["c_task"][k], tr["f_int"][k], tr["disturbed"][k], tr["q_d"][k],
-                 tr["qd_d"][k], tr["qdd_d"][k])
+    for k in range(len(tr["t"])):
+        fast.set(*tr.step_inputs(k))
         out.append(fast.bench(reps) * 1e-9)
     return np.concatenate(out)
 

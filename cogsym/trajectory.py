@@ -57,6 +57,18 @@ class Trajectory:
     def dt(self) -> float:
         return float(self.meta["dt_s"])
 
+    @property
+    def x(self) -> np.ndarray:
+        """The augmented state x = (q, qd, A, T) at every sample, (N, 2n + 2)."""
+        return np.column_stack([self["q"], self["qd"], self["A"], self["T"]])
+
+    def step_inputs(self, k: int) -> tuple:
+        """The inputs of the control step at sample k, in the order of ``Controller.step``:
+        (x, alpha, C, F_int, disturbed, q_d, qd_d, qdd_d)."""
+        x = np.concatenate([self["q"][k], self["qd"][k], [self["A"][k], self["T"][k]]])
+        return (x, self["alpha"][k], self["c_task"][k], self["f_int"][k], self["disturbed"][k],
+                self["q_d"][k], self["qd_d"][k], self["qdd_d"][k])
+
     def write(self, path: str | Path) -> Path:
         """Write to ``path`` (``.npz`` or ``.csv``; parent directories are created)."""
         path = Path(path)

@@ -49,9 +49,7 @@ def main(argv: list[str] | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         loaded = load(paper_2link(params), build_dir=tmp)
         tr = simulate(loaded, params, run, loop="python")
-        X = np.column_stack([tr["q"], tr["qd"], tr["A"], tr["T"]])
-        cases = [(X[k], tr["alpha"][k], tr["c_task"][k], tr["f_int"][k], tr["disturbed"][k], tr["q_d"][k],
-                  tr["qd_d"][k], tr["qdd_d"][k]) for k in range(0, len(X), args.stride)]
+        cases = [tr.step_inputs(k) for k in range(0, len(tr["t"]), args.stride)]
         fast = FastStep(loaded, "proposed", 1.0, params.sim.dt_s)
         ctrl = Controller(loaded, params, "proposed", 1.0)
         c_us, py_us, cl_us = [], [], []
@@ -76,13 +74,13 @@ def main(argv: list[str] | None = None) -> dict:
         "step_clarabel_median_us": c_med, "step_clarabel_p99_us": c_p99,
         "scenario_compiled_ms": float(np.median(walls_c)) * 1e3,
         "scenario_python_ms": float(np.median(walls_py)) * 1e3,
-        "states": len(cases), "steps_per_scenario": int(len(X)),
+        "states": len(cases), "steps_per_scenario": len(tr["t"]),
     }
     print(f"paper_2link control step over {len(cases)} states of the disturbance scenario (proposed)")
     print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us")
     print(f"  (b) Python -> cffi      median {b_med:7.3f} us   p99 {b_p99:7.3f} us")
     print(f"  (c) Python + clarabel   median {c_med:7.1f} us   p99 {c_p99:7.1f} us")
-    print(f"  {len(X)}-step scenario: compiled loop {res['scenario_compiled_ms']:.2f} ms, "
+    print(f"  {res['steps_per_scenario']}-step scenario: compiled loop {res['scenario_compiled_ms']:.2f} ms, "
           f"Python loop {res['scenario_python_ms']:.0f} ms (medians)")
     print(json.dumps(res, sort_keys=True))
     return res

@@ -37,7 +37,7 @@ from cogsym.simulate import RunSpec, simulate
 
 def replay(mpc: Mpc, tr, ref) -> dict:
     """Solve the MPC at each logged state, in order."""
-    X = np.column_stack([tr["q"], tr["qd"], tr["A"], tr["T"]])
+    X = tr.x
     wall, iters, inner, failed = [], [], [], 0
     for k in range(len(X)):
         idx = np.minimum(k + np.arange(mpc.N + 1), len(ref.q_d) - 1)

@@ -74,11 +74,8 @@ def test_every_step_of_the_scenarios_agrees(loaded):
         for method in ("proposed", "fixed-weight", "no-cbf"):
             tr = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
             fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
-            X = np.column_stack([tr["q"], tr["qd"], tr["A"], tr["T"]])
-            for k in range(len(X)):
-                case = (X[k], tr["alpha"][k], tr["c_task"][k], tr["f_int"][k], tr["disturbed"][k], tr["q_d"][k],
-                        tr["qd_d"][k], tr["qdd_d"][k])
-                rf = fast.step(*case)
+            for k in range(len(tr["t"])):
+                rf = fast.step(*tr.step_inputs(k))
                 assert not rf.fallback
                 scale = max(1.0, float(np.max(np.abs(tr["u_nom"][k]))))
                 u_ref = np.concatenate([tr["tau_r"][k], [tr["u_A"][k]]])
