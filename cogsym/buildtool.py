@@ -28,6 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--export", type=Path, metavar="DIR",
                     help="write a standalone C library of each model's fast loop into DIR/<model>/ (see its README)")
     args = ap.parse_args(argv)
+    if args.mpc and (args.export or args.sources_only):
+        ap.error("--mpc builds or checks the MPC oracle; it cannot be combined with --export or --sources-only")
     names = args.model or list(MODELS)
     toolchain = Toolchain()
     status = 0
@@ -51,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
                 info = ensure_build(model, args.build_dir, toolchain)
                 what = "reused (no compile)" if info.reused else f"compiled in {info.seconds:.2f} s"
                 print(f"{info.source.tag}: {what} -> {info.path}")
-            if args.mpc and not (args.export or args.sources_only):
+            if args.mpc:
                 status |= _mpc(model, args.build_dir, args.check)
     except CogsymError as exc:
         print(f"build.py: error: {exc}", file=sys.stderr)
