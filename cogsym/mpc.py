@@ -238,6 +238,8 @@ class Mpc:
         self.cold_solver = cs.nlpsol(f"{name}_cold", self.solver_name, nlp, options(mp.mu_init_cold))
         self.last_stats: dict = {}
         self._out = {name: i for i, name in enumerate(self.solver.name_out())}
+        self._g = self.solver.get_function("nlp_g")
+        self.max_start_violation = mp.max_start_violation
         self.w_prev: np.ndarray | None = None
         self.lam_prev: np.ndarray | None = None
 
@@ -349,6 +351,9 @@ class Mpc:
         change of the active set (the end effector leaving the obstacle) a warm start with
         the small mu_init can stall where a cold start converges.
 
+        A start whose constraint violation exceeds ``mpc.max_start_violation`` (or is not
+        finite) is skipped: fatrop can stall inside its first iteration from such a start.
+
         Returns (u0, success, status text, iterations, wall seconds), iterations and wall
         time summed over both attempts.
         """
@@ -365,12 +370,18 @@ class Mpc:
             warm = np.concatenate([self.w_prev[stage:-nx], self.w_prev[-nx - stage : -nx], self.w_prev[-nx:]])
             warm[:nx] = x
             starts = [("", warm, self.solver), ("cold restart: ", cold, self.cold_solver)]
-        iterations, wall, status = 0, 0.0, ""
+        iterations, wall, status, ok, wopt = 0, 0.0, "", False, cold
         for label, w0, solver in starts:
+            t0 = time.perf_counter()
             args[0] = cs.DM(w0)
+            g = np.array(self._g.call(args[:2])[0].nonzeros())
+            violation = float(np.max(np.concatenate([self.lbg - g, g - self.ubg, [0.0]])))  # NaN stays NaN
+            if not violation <= self.max_start_violation:
+                wall += time.perf_counter() - t0
+                status = f"{label}unusable start (violation {violation:.1e})"
+                continue
             args[7] = cs.DM(self.lam_prev) if solver is self.solver and self.lam_prev is not None \
                 and self.solver_name == "ipopt" else cs.DM()
-            t0 = time.perf_counter()
             # positional DM arguments: the keyword call's conversions cost ~0.1 ms per solve
             sol = solver.call(args)
             wall += time.perf_counter() - t0

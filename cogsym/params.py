@@ -360,6 +360,11 @@ class MpcParams(_Section):
     # initial barrier parameter of cold starts (the first solve, and the retry after a
     # failed warm start): the solvers' own default
     mu_init_cold: float = _num(0.1, lambda v: 0 < v < 1e3, "a number > 0")
+    # a start (warm or cold) whose constraint violation max(lbg - g, g - ubg) exceeds this
+    # is not handed to the solver: fatrop was seen to stall inside its first iteration,
+    # never returning, from starts violating the dynamics by 1e26 and 8e30, while a
+    # closed-loop start violates them by well under 1e3 (README, "MPC")
+    max_start_violation: float = _num(1e6, _positive, "a number > 0")
     # a solve slower than this falls back to the CBF-QP for that step
     time_budget_s: float = _num(0.1, _positive, "a number > 0 s")
 

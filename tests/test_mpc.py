@@ -224,3 +224,36 @@ def test_failed_warm_start_restarts_cold(build_dir):
     u, ok, status, iters, _ = mpc.solve(x, 0.5, 0.3, 0.0, ref)
     assert ok and status.startswith("cold restart: ") and iters > 8, (status, iters)
     np.testing.assert_allclose(u, u_cold, rtol=1e-12, atol=1e-12)
+
+
+UNUSABLE_STARTS = """
+import numpy as np
+from cogsym.model import build_model
+from cogsym.mpc import Mpc
+from cogsym.params import Params
+from cogsym.registry import paper_2link
+p = Params().override(mpc={"horizon": 5})
+mpc = Mpc(build_model(paper_2link(p)), p, build_dir=BUILD_DIR)
+x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))
+assert mpc.solve(x, 0.5, 0.3, 0.0, ref)[1]
+for bad in (1e4, np.nan):  # previous solutions from which fatrop stalls (1e4) or cannot start
+    mpc.w_prev = np.full_like(mpc.w_prev, bad)
+    u, ok, status, *_ = mpc.solve(x, 0.5, 0.3, 0.0, ref)
+    assert ok and status.startswith("cold restart: "), status
+wild = np.array([0.3, 0.5, 1e4, -1e4, 0.85, 0.8])  # a state whose predicted motion blows up
+u, ok, status, *_ = mpc.solve(wild, 0.5, 0.3, 0.0, ref)
+assert not ok and "unusable start" in status, status
+print("OK")
+"""
+
+
+def test_unusable_starts_are_skipped_not_solved(build_dir):
+    """Starts that violate the dynamics wildly never reach fatrop, which can stall on them
+    inside an iteration without returning: run in a child process so a regression fails
+    here on the timeout instead of hanging the suite."""
+    import subprocess
+    import sys
+
+    code = UNUSABLE_STARTS.replace("BUILD_DIR", repr(str(build_dir)))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("OK"), out.stdout + out.stderr
