@@ -56,8 +56,8 @@ from .runtime import LoadedModel
 
 SOLVERS = ("fatrop", "ipopt")
 # The oracle is straight-line code of tens of thousands of operations, on which gcc
-# -O2 spends ~60% more compile time than -O1 for no measurable solve time
-# (python examples/bench_mpc.py builds and times both)
+# -O2 spends ~60% more compile time than -O1 for solves 0-5% faster (python
+# examples/bench_mpc.py builds and times both): -O1 gets an edited model's MPC ready sooner
 ORACLE_TOOLCHAIN = Toolchain(cflags=("-O1", *(f for f in CFLAGS if not f.startswith("-O"))))
 
 
