@@ -25,7 +25,7 @@ import subprocess
 import sysconfig
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from types import ModuleType
@@ -60,6 +60,10 @@ class Toolchain:
     @property
     def identity(self) -> str:
         return _compiler_identity(self.cc) + " | " + " ".join(self.cflags)
+
+    def at_optimisation(self, level: str) -> Toolchain:
+        """The same compiler and flags with ``-O<level>`` (e.g. ``"1"``) in place of the -O flag."""
+        return replace(self, cflags=(f"-O{level}", *(f for f in self.cflags if not f.startswith("-O"))))
 
 
 @lru_cache(maxsize=8)
@@ -205,17 +209,19 @@ class SharedLibrary:
     seconds: float
 
 
-def _library_digest(files: dict[str, str], toolchain: Toolchain) -> str:
+def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain) -> tuple[str, str]:
+    """(``<name>-<hash16>``, the full content hash) of a shared library built from ``files``."""
     import casadi
 
-    return content_hash([toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))])
+    digest = content_hash([toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))])
+    return f"{name}-{digest[:16]}", digest
 
 
 def shared_library_current(
     name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
 ) -> tuple[bool, str]:
     """(whether :func:`ensure_shared_library` would reuse a build of ``files``, its tag), compiling nothing."""
-    tag = f"{name}-{_library_digest(files, toolchain or Toolchain())[:16]}"
+    tag, _ = _library_tag(name, files, toolchain or Toolchain())
     return (Path(build_dir) / tag / f"{name}.so").is_file(), tag
 
 
@@ -225,8 +231,7 @@ def ensure_shared_library(
     """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or reuse it."""
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
-    digest = _library_digest(files, toolchain)
-    tag = f"{name}-{digest[:16]}"
+    tag, digest = _library_tag(name, files, toolchain)
     path = Path(build_dir) / tag
     lib = path / f"{name}.so"
     if lib.is_file():

@@ -47,7 +47,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 
-from .compile import CFLAGS, Toolchain, ensure_shared_library
+from .compile import Toolchain, ensure_shared_library
 from .controller import Controller, StepReport
 from .errors import BuildError, ParameterError
 from .model import Model
@@ -58,7 +58,7 @@ SOLVERS = ("fatrop", "ipopt")
 # The oracle is straight-line code of tens of thousands of operations, on which gcc
 # -O2 spends ~60% more compile time than -O1 for solves 0-5% faster (python
 # examples/bench_mpc.py builds and times both): -O1 gets an edited model's MPC ready sooner
-ORACLE_TOOLCHAIN = Toolchain(cflags=("-O1", *(f for f in CFLAGS if not f.startswith("-O"))))
+ORACLE_TOOLCHAIN = Toolchain().at_optimisation("1")
 
 
 @dataclass(frozen=True)
@@ -224,7 +224,8 @@ class Mpc:
         # CasADi's own NLP derivatives (MX automatic differentiation through the stage calls),
         # interpreted: the reference the compiled oracle is tested against, and the solver
         # when compiled=False
-        self.reference = cs.nlpsol(name, self.solver_name, self._nlp(*self._symbols()), options(mp.mu_init))
+        nlp = self._nlp(*self._symbols())
+        self.reference = cs.nlpsol(name, self.solver_name, nlp, options(mp.mu_init))
         self.library = None
         self.toolchain = toolchain or ORACLE_TOOLCHAIN
         if compiled:
@@ -232,14 +233,12 @@ class Mpc:
             nlp = cs.external("nlp", str(self.library.path))
             self.solver = cs.nlpsol(name, self.solver_name, nlp, options(mp.mu_init))
         else:
-            nlp = self._nlp(*self._symbols())
             self.solver = self.reference
         # the same NLP for cold starts, from the solvers' usual initial barrier parameter
         self.cold_solver = cs.nlpsol(f"{name}_cold", self.solver_name, nlp, options(mp.mu_init_cold))
         self.last_stats: dict = {}
         self._out = {name: i for i, name in enumerate(self.solver.name_out())}
         self._g = self.solver.get_function("nlp_g")
-        self.max_start_violation = mp.max_start_violation
         self.w_prev: np.ndarray | None = None
         self.lam_prev: np.ndarray | None = None
 
@@ -376,7 +375,7 @@ class Mpc:
             args[0] = cs.DM(w0)
             g = np.array(self._g.call(args[:2])[0].nonzeros())
             violation = float(np.max(np.concatenate([self.lbg - g, g - self.ubg, [0.0]])))  # NaN stays NaN
-            if not violation <= self.max_start_violation:
+            if not violation <= self.params.mpc.max_start_violation:
                 wall += time.perf_counter() - t0
                 status = f"{label}unusable start (violation {violation:.1e})"
                 continue
@@ -397,6 +396,13 @@ class Mpc:
         return wopt[nx : nx + nu], ok, status, iterations, wall
 
 
+def horizon_reference(reference, k: int, N: int, stride: int = 1) -> np.ndarray:
+    """[q_d; qd_d] (2n, N+1) at the N+1 stages from sample k of ``reference`` (sampled at
+    sim.dt_s, stages ``stride`` samples apart), the last sample held past its end."""
+    idx = np.minimum(k + stride * np.arange(N + 1), len(reference.q_d) - 1)
+    return np.vstack([reference.q_d[idx].T, reference.qd_d[idx].T])
+
+
 class MpcController:
     """``method = "mpc"`` in the simulator: the MPC, with the CBF-QP as its fallback."""
 
@@ -415,8 +421,7 @@ class MpcController:
     def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, k: int) -> StepReport:
         refs = (x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)
         u_nom, A, b, h, delta = self.cbf.evaluate(*refs)  # logged with every step
-        idx = np.minimum(k + self.stride * np.arange(self.mpc.N + 1), len(self.ref.q_d) - 1)
-        ref = np.vstack([self.ref.q_d[idx].T, self.ref.qd_d[idx].T])
+        ref = horizon_reference(self.ref, k, self.mpc.N, self.stride)
         u, ok, status, iters, wall = self.mpc.solve(np.asarray(x, float), float(alpha), float(c_task), float(f_int), ref)
         if ok and wall <= self.budget:
             return StepReport(u, u_nom, np.zeros(len(b)), A @ u - b, h, delta, A, b, status, iters, wall, False)

@@ -26,8 +26,8 @@ import tempfile
 
 import numpy as np
 
-from cogsym.compile import CFLAGS, Toolchain
-from cogsym.mpc import Mpc
+from cogsym.compile import Toolchain
+from cogsym.mpc import Mpc, horizon_reference
 from cogsym.params import Params
 from cogsym.registry import paper_2link
 from cogsym.runtime import load
@@ -37,12 +37,10 @@ from cogsym.simulate import RunSpec, simulate
 
 def replay(mpc: Mpc, tr, ref) -> dict:
     """Solve the MPC at each logged state, in order."""
-    X = tr.x
     wall, iters, inner, failed = [], [], [], 0
-    for k in range(len(X)):
-        idx = np.minimum(k + np.arange(mpc.N + 1), len(ref.q_d) - 1)
-        r = np.vstack([ref.q_d[idx].T, ref.qd_d[idx].T])
-        _, ok, _, it, w = mpc.solve(X[k], tr["alpha"][k], tr["c_task"][k], tr["f_int"][k], r)
+    for k in range(len(tr["t"])):
+        x, alpha, c_task, f_int = tr.step_inputs(k)[:4]
+        _, ok, _, it, w = mpc.solve(x, alpha, c_task, f_int, horizon_reference(ref, k, mpc.N))
         wall.append(w)
         iters.append(it)
         failed += not ok
@@ -69,10 +67,9 @@ def main(argv: list[str] | None = None) -> dict:
     res = {"horizon": args.horizon, "steps": len(tr["t"])}
     with tempfile.TemporaryDirectory() as tmp:
         solvers = []
-        for opt in (f"-{o.lstrip('-')}" for o in args.opt):
-            tc = Toolchain(cflags=(opt, *(f for f in CFLAGS if not f.startswith("-O"))))
-            mpc = Mpc(loaded.model, params, build_dir=f"{tmp}/{opt}", toolchain=tc)
-            solvers.append((f"compiled {opt}", mpc, mpc.library.seconds))
+        for level in (o.lstrip("-O") for o in args.opt):
+            mpc = Mpc(loaded.model, params, build_dir=f"{tmp}/O{level}", toolchain=Toolchain().at_optimisation(level))
+            solvers.append((f"compiled -O{level}", mpc, mpc.library.seconds))
         if not args.no_reference:
             solvers.append(("reference", Mpc(loaded.model, params, compiled=False), 0.0))
         for name, mpc, build_s in solvers:
