@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .simulate import SIM_METHODS
-from .errors import CogsymError, ParameterError
+from .errors import CogsymError
 from .params import Params
 from .scenarios import SCENARIOS
 
@@ -55,9 +55,10 @@ def _cmd_simulate(args) -> int:
     from .metrics import run_metrics
     from .simulate import RunSpec, simulate
     from .study import Progress
+    from .trajectory import check_path
 
-    if args.out is not None and args.out.suffix not in (".npz", ".csv"):
-        raise ParameterError(f"--out {args.out}: a trajectory file must end in .npz or .csv")
+    if args.out is not None:
+        check_path(args.out)  # before the run, not after it
     params = _params(args)
     if args.horizon is not None:
         params = params.override(mpc={"horizon": args.horizon})

@@ -57,11 +57,6 @@ class Trajectory:
     def dt(self) -> float:
         return float(self.meta["dt_s"])
 
-    @property
-    def x(self) -> np.ndarray:
-        """The augmented state x = (q, qd, A, T) at every sample, (N, 2n + 2)."""
-        return np.column_stack([self["q"], self["qd"], self["A"], self["T"]])
-
     def step_inputs(self, k: int) -> tuple:
         """The inputs of the control step at sample k, in the order of ``Controller.step``:
         (x, alpha, C, F_int, disturbed, q_d, qd_d, qdd_d)."""
@@ -71,15 +66,21 @@ class Trajectory:
 
     def write(self, path: str | Path) -> Path:
         """Write to ``path`` (``.npz`` or ``.csv``; parent directories are created)."""
-        path = Path(path)
+        path = check_path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix == ".csv":
             _write_csv(self, path)
-        elif path.suffix == ".npz":
-            np.savez_compressed(path, meta_json=np.array(_dumps(self.meta)), **self.arrays)
         else:
-            raise ParameterError(f"trajectory file {path}: the name must end in .npz or .csv")
+            np.savez_compressed(path, meta_json=np.array(_dumps(self.meta)), **self.arrays)
         return path
+
+
+def check_path(path: str | Path) -> Path:
+    """``path`` as a Path if it names a trajectory file (``.npz`` or ``.csv``), else ParameterError."""
+    path = Path(path)
+    if path.suffix not in (".npz", ".csv"):
+        raise ParameterError(f"trajectory file {path}: the name must end in .npz or .csv")
+    return path
 
 
 def read(path: str | Path) -> Trajectory:
