@@ -51,8 +51,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{source.tag}: sources written to {args.sources_only / source.tag}")
             else:
                 info = ensure_build(model, args.build_dir, toolchain)
-                what = "reused (no compile)" if info.reused else f"compiled in {info.seconds:.2f} s"
-                print(f"{info.source.tag}: {what} -> {info.path}")
+                print(f"{info.source.tag}: {_outcome(info.reused, info.seconds)} -> {info.path}")
             if args.mpc:
                 status |= _mpc(model, args.build_dir, args.check)
     except CogsymError as exc:
@@ -71,6 +70,9 @@ def _mpc(model, build_dir: Path, check: bool) -> int:
         print(f"{tag}: {'current' if ok else 'MISSING or STALE'}")
         return 0 if ok else 1
     lib = Mpc(model, params, build_dir=build_dir).library
-    what = "reused (no compile)" if lib.reused else f"compiled in {lib.seconds:.2f} s"
-    print(f"{lib.tag}: {what} -> {lib.path.parent}")
+    print(f"{lib.tag}: {_outcome(lib.reused, lib.seconds)} -> {lib.path.parent}")
     return 0
+
+
+def _outcome(reused: bool, seconds: float) -> str:
+    return "reused (no compile)" if reused else f"compiled in {seconds:.2f} s"

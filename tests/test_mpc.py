@@ -18,7 +18,7 @@ from cogsym.simulate import RunSpec, simulate
 # Without obstacle and disturbance both controllers follow the reference; the MPC
 # pays w_tau ||tau||^2 for gravity compensation, which costs it ~1e-4 rad.
 TRACK_TOL_RAD = 2e-3
-# cogsym's oracle (an SX Jacobian and Hessian per stage, compiled by gcc -O2) against
+# cogsym's oracle (an SX Jacobian and Hessian per stage, compiled by gcc -O1) against
 # CasADi's MX forward-over-reverse derivatives of the whole NLP: the same derivatives by
 # different operation orders, so they agree to rounding (observed <= 2e-15), not bitwise
 ORACLE_RTOL = 1e-12
@@ -212,14 +212,14 @@ def test_build_py_builds_and_checks_the_mpc_oracle(tmp_path, capsys):
 
 
 def test_failed_warm_start_restarts_cold(build_dir):
-    # 8 iterations: enough for the cold start at this state (6), not from the bad warm start
+    # 8 iterations: enough for the cold start at this state (7), not from the bad warm start
     p = Params().override(mpc={"horizon": 5, "max_iter": 8})
     mpc = Mpc(build_model(paper_2link(p)), p, build_dir=build_dir)
     x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))
     u_cold, ok, status, *_ = mpc.solve(x, 0.5, 0.3, 0.0, ref)  # no previous solution: a cold start
     assert ok and not status.startswith("cold restart")
-    # a far-off (finite) previous solution; fatrop can stall inside an iteration on extreme
-    # or non-finite starts, so the MPC only ever keeps finite converged solutions
+    # a far-off previous solution, though not so far that the start check skips it
+    # (test_unusable_starts_are_skipped_not_solved)
     mpc.w_prev = np.full_like(mpc.w_prev, 100.0)
     u, ok, status, iters, _ = mpc.solve(x, 0.5, 0.3, 0.0, ref)
     assert ok and status.startswith("cold restart: ") and iters > 8, (status, iters)
