@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .compile import Toolchain, ensure_build, is_current, shared_library_current, write_sources
+from .compile import Toolchain, check_build, check_shared_library, ensure_build, outcome, write_sources
 from .errors import CogsymError
 from .model import build_model
 from .registry import MODELS
@@ -19,7 +19,7 @@ from .registry import MODELS
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="build.py", description=__doc__)
-    ap.add_argument("--check", action="store_true", help="exit 1 when a registered model's build is missing or stale")
+    ap.add_argument("--check", action="store_true", help="exit 1 when a registered model's build is missing, stale or corrupt")
     ap.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
     ap.add_argument("--model", action="append", choices=sorted(MODELS), help="only this model (repeatable)")
     ap.add_argument("--mpc", action="store_true",
@@ -37,21 +37,21 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             model = build_model(MODELS[name]())
             if args.check:
-                ok, source = is_current(model, args.build_dir, toolchain)
-                print(f"{source.tag}: {'current' if ok else 'MISSING or STALE'}")
-                status |= 0 if ok else 1
+                state, source = check_build(model, args.build_dir, toolchain)
+                print(f"{source.tag}: {state.describe()}")
+                status |= 0 if state.ok else 1
             elif args.export:
                 from .export import export
 
                 where = export(model, args.export / name)
                 print(f"{name}: standalone library written to {where}")
             elif args.sources_only:
-                ok, source = is_current(model, args.build_dir, toolchain)
+                _, source = check_build(model, args.build_dir, toolchain)
                 write_sources(source, args.sources_only / source.tag)
                 print(f"{source.tag}: sources written to {args.sources_only / source.tag}")
             else:
                 info = ensure_build(model, args.build_dir, toolchain)
-                print(f"{info.source.tag}: {_outcome(info.reused, info.seconds)} -> {info.path}")
+                print(f"{info.source.tag}: {outcome(info)} -> {info.path}")
             if args.mpc:
                 status |= _mpc(model, args.build_dir, args.check)
     except CogsymError as exc:
@@ -66,13 +66,10 @@ def _mpc(model, build_dir: Path, check: bool) -> int:
     params = model.spec.params
     if check:
         mpc = Mpc(model, params, compiled=False)
-        ok, tag = shared_library_current(*mpc.oracle_source(), build_dir, mpc.toolchain)
-        print(f"{tag}: {'current' if ok else 'MISSING or STALE'}")
-        return 0 if ok else 1
+        state = check_shared_library(*mpc.oracle_source(), build_dir, mpc.toolchain)
+        print(f"{state.tag}: {state.describe()}")
+        return 0 if state.ok else 1
     lib = Mpc(model, params, build_dir=build_dir).library
-    print(f"{lib.tag}: {_outcome(lib.reused, lib.seconds)} -> {lib.path.parent}")
+    print(f"{lib.tag}: {outcome(lib)} -> {lib.path.parent}")
     return 0
 
-
-def _outcome(reused: bool, seconds: float) -> str:
-    return "reused (no compile)" if reused else f"compiled in {seconds:.2f} s"

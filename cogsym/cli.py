@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .simulate import SIM_METHODS
-from .errors import CogsymError
+from .errors import CogsymError, ParameterError
 from .params import Params
 from .scenarios import SCENARIOS
 
@@ -29,19 +29,46 @@ def _params(args) -> Params:
 
 
 def _load(args, params):
+    from .compile import outcome
     from .registry import paper_2link
     from .runtime import load
 
     loaded = load(paper_2link(params), backend=args.backend, build_dir=args.build_dir)
     if loaded.build is not None:
-        b = loaded.build
-        print(f"build {b.source.tag}: {'reused (no compile)' if b.reused else f'compiled in {b.seconds:.2f} s'}")
+        print(f"build {loaded.build.source.tag}: {outcome(loaded.build)}")
     return loaded
+
+
+def _nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0 (checked before anything is built or written)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} is negative: expected an integer >= 0")
+    return v
+
+
+def _pos_int(text: str) -> int:
+    v = _nonneg_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v}: expected an integer >= 1")
+    return v
+
+
+def _check_out_dir(out: Path) -> None:
+    from .files import unwritable_reason
+
+    why = unwritable_reason(out)
+    if why is not None:
+        raise ParameterError(f"--out {out} cannot be written: {why}; choose another --out")
 
 
 def _cmd_run(args) -> int:
     from .study import run_study
 
+    _check_out_dir(args.out)
     params = _params(args)
     res = run_study(params, args.out, loaded=_load(args, params), seed=args.seed, loop=args.loop)
     print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
@@ -62,8 +89,8 @@ def _cmd_simulate(args) -> int:
     params = _params(args)
     if args.horizon is not None:
         params = params.override(mpc={"horizon": args.horizon})
+    run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed)  # checked before the build
     loaded = _load(args, params)
-    run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n)
     tr = simulate(loaded, params, run, loop=args.loop, progress=bar.run(f"{args.scenario}/{args.method}"))
@@ -88,6 +115,7 @@ def _cmd_simulate(args) -> int:
 def _cmd_compare(args) -> int:
     from .compare import run_compare
 
+    _check_out_dir(args.out)
     res = run_compare(_params(args), args.out, horizons=tuple(args.horizons), seed=args.seed, build_dir=args.build_dir)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {len(res['files'])} files to {args.out}/")
@@ -123,24 +151,24 @@ def main(argv: list[str] | None = None) -> int:
     sub = ap.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="reproduce the paper's study (both scenarios, three methods, Table 2) into results/")
     run.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
-    run.add_argument("--seed", type=int, default=0, help="seed of the human torque (default 0)")
+    run.add_argument("--seed", type=_nonneg_int, default=0, help="seed of the human torque (default 0)")
     _common(run)
     _loop_option(run)
     run.set_defaults(func=_cmd_run)
     sim = sub.add_parser("simulate", help="run one scenario with one method and write its trajectory")
     sim.add_argument("--scenario", choices=SCENARIOS, default="disturbance")
     sim.add_argument("--method", choices=SIM_METHODS, default="proposed")
-    sim.add_argument("--horizon", type=int, default=None, help="MPC horizon N (method mpc; default mpc.horizon)")
+    sim.add_argument("--horizon", type=_pos_int, default=None, help="MPC horizon N (method mpc; default mpc.horizon)")
     sim.add_argument("--tau-h-max", type=float, default=None, help="human torque bound [N m] (default: safety.tau_h_max_Nm)")
-    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--seed", type=_nonneg_int, default=0)
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
     _common(sim)
     _loop_option(sim)
     sim.set_defaults(func=_cmd_simulate)
     cmp_ = sub.add_parser("compare", help="CBF-QP against the MPC of (15) on both scenarios: table and figures")
     cmp_.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
-    cmp_.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 40], help="MPC horizons (default 10 20 40)")
-    cmp_.add_argument("--seed", type=int, default=0)
+    cmp_.add_argument("--horizons", type=_pos_int, nargs="+", default=[10, 20, 40], help="MPC horizons (default 10 20 40)")
+    cmp_.add_argument("--seed", type=_nonneg_int, default=0)
     cmp_.add_argument("--config", type=Path, help="TOML file overriding any parameter")
     cmp_.add_argument("--build-dir", type=Path, default=Path("generated"))
     cmp_.set_defaults(func=_cmd_compare)
@@ -154,6 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     except CogsymError as exc:
         print(f"cogsym: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        out = getattr(args, "out", None)
+        print("\ncogsym: interrupted" + (f"; results are moved into {out}/ only when complete, so it holds the last "
+                                         "complete run (its summary lists every file)"
+                                         if args.command in ("run", "compare") else ""), file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -10,19 +10,25 @@ MPC for each horizon N, then writes into ``out_dir``::
     figures/compare_paths.png      task-space paths per scenario
     figures/compare_time.png       compute time per step
     runs/compare_*.npz             every trajectory
+    compare.json                   the rows as numbers and the sha256 of every file above
 
-CSPI is normalised over the methods of this comparison (per scenario).
+CSPI is normalised over the methods of this comparison (per scenario). As for
+``cogsym run``, the files are staged and moved into ``out_dir`` only when the
+comparison has finished, ``compare.json`` last (:func:`cogsym.files.staged_output`).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .compile import outcome
 from .fastloop import FastStep
+from .files import atomic_open, digest_tree, staged_output, write_text
 from .metrics import compare as normalise
 from .metrics import run_metrics
 from .params import Params
@@ -59,10 +65,18 @@ def run_compare(
     log=print,
 ) -> dict:
     params = params or Params()
-    out = Path(out_dir)
+    final = Path(out_dir)
+    with staged_output(final, "compare.json") as out:
+        res = _run_compare(params, out, horizons, seed, build_dir, scenarios, log)
+    res["files"] = [final / f.relative_to(out) for f in res["files"]]
+    return res
+
+
+def _run_compare(params, out: Path, horizons, seed, build_dir, scenarios, log) -> dict:
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     loaded = load(paper_2link(params), build_dir=build_dir)
+    log(f"build {loaded.build.source.tag}: {outcome(loaded.build)}")
     tau = params.safety.tau_h_max_Nm
     rows, runs = [], {}
     for scen in scenarios:
@@ -97,6 +111,8 @@ def run_compare(
         runs[scen] = trs
     files = _write(out, rows)
     files += _figures(out, runs, rows)
+    files.append(write_text(out / "compare.json",
+                            json.dumps({"rows": rows, "files": digest_tree(out)}, indent=1, default=float) + "\n"))
     return {"rows": rows, "files": files}
 
 
@@ -109,8 +125,8 @@ def _write(out: Path, rows: list[dict]) -> list[Path]:
     for r in rows:
         cells = [f"{r[c]:d}" if isinstance(r[c], int) else f"{r[c]:.4g}" for c in COLUMNS]
         md.append(f"| {r['scenario']} | {r['method']} | " + " | ".join(cells) + f" | {r['timed']} |")
-    (out / "compare.md").write_text("\n".join(md) + "\n")
-    with (out / "compare.csv").open("w", newline="") as fh:
+    write_text(out / "compare.md", "\n".join(md) + "\n")
+    with atomic_open(out / "compare.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["scenario", "method", *COLUMNS, "timed"])
         for r in rows:
@@ -119,10 +135,9 @@ def _write(out: Path, rows: list[dict]) -> list[Path]:
 
 
 def _figures(out: Path, runs: dict, rows: list[dict]) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .figures import save_figure
 
     fig, axes = plt.subplots(1, len(runs), figsize=(6 * len(runs), 5))
     for ax, (scen, trs) in zip(np.atleast_1d(axes), runs.items()):
@@ -138,10 +153,7 @@ def _figures(out: Path, runs: dict, rows: list[dict]) -> list[Path]:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    p1 = out / "figures" / "compare_paths.png"
-    fig.savefig(p1, dpi=110)
-    plt.close(fig)
+    p1 = save_figure(fig, out / "figures" / "compare_paths.png")
 
     fig, ax = plt.subplots(figsize=(8, 4))
     labels = [f"{r['scenario']}\n{r['method']}" for r in rows]
@@ -153,8 +165,5 @@ def _figures(out: Path, runs: dict, rows: list[dict]) -> list[Path]:
     ax.set_xticks(x, labels, fontsize=7, rotation=35, ha="right")
     ax.set_title("compute time per control step")
     ax.legend()
-    fig.tight_layout()
-    p2 = out / "figures" / "compare_time.png"
-    fig.savefig(p2, dpi=110)
-    plt.close(fig)
+    p2 = save_figure(fig, out / "figures" / "compare_time.png")
     return [p1, p2]

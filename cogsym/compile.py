@@ -1,15 +1,27 @@
-"""Compile generated sources into a cffi extension and load it.
+"""Compile generated sources into a cffi extension and load it: a build is whole or absent.
 
-A build lives in ``<build_dir>/<model>-<hash16>/`` and is reused whenever a
-directory of that name holds a loadable extension: an edited model hashes
-differently and rebuilds, an unchanged one is loaded without compiling.
-Builds are written to a temporary directory and renamed into place, so an
-interrupted compile never leaves a half-written build behind.
+A build lives in ``<build_dir>/<model>-<hash16>/``; the hash covers the generated
+sources, the compiler and its flags, and the CasADi / cffi / Python versions, so an
+edited model rebuilds and an unchanged one is reused. Its record ``build.json``
+holds the hash, the compile command and the sha256 of every file, the compiled
+library included. A build is reused only when it verifies: the record names the
+hash, every file has its recorded sha256, and the sources are those the model
+generates now (:func:`verify`). A build that does not (truncated library, edited
+source, lost record) is *corrupt*: ``python build.py --check`` says so and exits
+non-zero, and the next use removes and recompiles it, saying so. An extension is
+never loaded unverified.
+
+Builds are compiled in an owned temporary directory beside the final one, loaded
+once in a child process (a library that does not load is an error, not an
+install), recorded and renamed into place; an interrupted compile leaves nothing
+under the final name, and the temporary directories of dead builds are removed
+by the next build.
 
 The compile command is ``cc -O2 -fPIC -shared`` (no ``-ffast-math``: generated
 solver code relies on inf and NaN) with Python's include directory; a missing
 compiler raises :class:`~cogsym.errors.CompilerNotFoundError`, a failed compile
-:class:`~cogsym.errors.BuildError` showing the command and the compiler's message.
+:class:`~cogsym.errors.BuildError` showing the command and the compiler's message,
+and a build directory that cannot be written a BuildError naming it and the ways out.
 """
 
 from __future__ import annotations
@@ -20,10 +32,11 @@ import importlib.util
 import io
 import json
 import logging
+import hashlib
 import shutil
 import subprocess
+import sys
 import sysconfig
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -34,6 +47,7 @@ import cffi
 
 from .codegen import GeneratedSource, content_hash, generate
 from .errors import BuildError, CompilerNotFoundError
+from .files import OWNER, TEMP_SUFFIX, discard_dir, owned_tempdir, remove_stale
 from .model import Model
 
 log = logging.getLogger("cogsym.build")
@@ -83,6 +97,8 @@ class BuildInfo:
     source: GeneratedSource
     reused: bool
     seconds: float
+    #: why an existing build was found corrupt and compiled again (None: it was not)
+    repaired: str | None = None
 
     @property
     def library(self) -> Path:
@@ -102,22 +118,93 @@ def build_path(build_dir: Path, source: GeneratedSource) -> Path:
     return Path(build_dir) / source.tag
 
 
-def is_current(model: Model, build_dir: Path, toolchain: Toolchain | None = None) -> tuple[bool, GeneratedSource]:
-    """Is there a compiled build for ``model`` as it is now?"""
+# ---------------------------------------------------------------------------- verified builds
+#: the build record: tag, hash, compile command, toolchain and the sha256 of every file
+RECORD = "build.json"
+
+
+@dataclass(frozen=True)
+class BuildStatus:
+    """What is on disk for one build: ``state`` is ``"current"``, ``"missing"`` or ``"corrupt"``."""
+
+    tag: str
+    path: Path
+    state: str
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.state == "current"
+
+    def describe(self) -> str:
+        return {"current": "current", "missing": "MISSING or STALE"}.get(self.state, f"CORRUPT ({self.reason})")
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _file_hashes(directory: Path) -> dict[str, str]:
+    """sha256 of every file of a finished build (the record and the owner note excepted)."""
+    return {
+        p.name: _sha256(p.read_bytes())
+        for p in sorted(directory.iterdir())
+        if p.is_file() and p.name not in (RECORD, OWNER)
+    }
+
+
+def verify(path: Path, tag: str, digest: str, expected: dict[str, str]) -> BuildStatus:
+    """Check the build in ``path`` against its record and against ``expected`` (file name ->
+    text: the sources the model generates now). Whole means: a record naming this hash,
+    every recorded file present with its recorded sha256 (the compiled library included),
+    and every expected source recorded with the sha256 of its expected text."""
+
+    def corrupt(why: str) -> BuildStatus:
+        return BuildStatus(tag, path, "corrupt", why)
+
+    if not path.is_dir():
+        return BuildStatus(tag, path, "missing")
+    try:
+        record = json.loads((path / RECORD).read_text())
+    except FileNotFoundError:
+        return corrupt(f"no {RECORD}")
+    except (OSError, ValueError) as exc:
+        return corrupt(f"{RECORD} unreadable: {exc}")
+    if not isinstance(record, dict) or not isinstance(record.get("files"), dict):
+        return corrupt(f"{RECORD} has no file hashes (written by an older cogsym, or edited)")
+    files = record["files"]
+    if record.get("hash") != digest:
+        return corrupt(f"{RECORD} names hash {str(record.get('hash'))[:16]}, not {digest[:16]}")
+    for name, text in expected.items():
+        if files.get(name) != _sha256(text.encode()):
+            return corrupt(f"{name} is not the source this build is named for")
+    for name, sha in files.items():
+        try:
+            data = (path / name).read_bytes()
+        except OSError:
+            return corrupt(f"{name} is missing")
+        if _sha256(data) != sha:
+            return corrupt(f"{name} was changed after the build (sha256 differs)")
+    return BuildStatus(tag, path, "current")
+
+
+def check_build(model: Model, build_dir: Path, toolchain: Toolchain | None = None) -> tuple[BuildStatus, GeneratedSource]:
+    """Is there a whole build for ``model`` as it is now? (Nothing is compiled or written.)"""
     source = generate_for(model, toolchain)
-    lib = build_path(build_dir, source) / (source.module_name + _ext_suffix())
-    return lib.is_file(), source
+    return verify(build_path(build_dir, source), source.tag, source.hash, source.files), source
 
 
 def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: Toolchain | None = None) -> BuildInfo:
-    """Reuse the build of ``model`` if its hash exists under ``build_dir``, else compile it."""
+    """Reuse the verified build of ``model`` under ``build_dir``, else compile it.
+
+    A build that fails :func:`verify` (truncated library, edited source, lost record) is
+    reported in ``BuildInfo.repaired`` and the log, removed and compiled again."""
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
-    source = generate_for(model, toolchain)
-    path = build_path(Path(build_dir), source)
-    if (path / (source.module_name + _ext_suffix())).is_file():
-        log.info("build %s reused (no compile): %s", source.tag, path)
-        return BuildInfo(path, source, reused=True, seconds=time.perf_counter() - t0)
+    status, source = check_build(model, Path(build_dir), toolchain)
+    if status.ok:
+        log.info("build %s reused (no compile): %s", source.tag, status.path)
+        return BuildInfo(status.path, source, reused=True, seconds=time.perf_counter() - t0)
 
     def prepare(tmp: Path) -> list[str]:
         write_sources(source, tmp)
@@ -131,19 +218,55 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
         return ["-I.", f"-I{sysconfig.get_paths()['include']}", module_c.name, *sources,
                 "-o", source.module_name + _ext_suffix(), "-lm"]
 
-    _compile_atomically(source.tag, path, prepare, toolchain, {"hash": source.hash})
+    probe = _PROBE_EXTENSION.format(name=source.module_name, lib=source.module_name + _ext_suffix(),
+                                    check=f"{source.model}_check_work")
+    _build(status, source.hash, source.files, prepare, toolchain, probe)
     seconds = time.perf_counter() - t0
-    log.info("build %s compiled in %.2f s: %s", source.tag, seconds, path)
-    return BuildInfo(path, source, reused=False, seconds=seconds)
+    log.info("build %s compiled in %.2f s: %s", source.tag, seconds, status.path)
+    return BuildInfo(status.path, source, reused=False, seconds=seconds, repaired=status.reason or None)
 
 
-def _compile_atomically(tag: str, path: Path, prepare, toolchain: Toolchain, info: dict) -> None:
-    """Write sources (``prepare(tmp)`` returns the compiler arguments) and compile them in a
-    temporary directory beside ``path``, then rename it to ``path``; nothing is left behind on
-    failure, and the BuildError shows the command and the compiler's message."""
+def outcome(build) -> str:
+    """How a build (BuildInfo or SharedLibrary) came to be: reused, compiled, or repaired."""
+    if build.reused:
+        return "reused (no compile)"
+    if build.repaired:
+        return f"was corrupt ({build.repaired}): rebuilt, compiled in {build.seconds:.2f} s"
+    return f"compiled in {build.seconds:.2f} s"
+
+
+# The compiled library is loaded in a child process before it is installed, so that
+# "compiled" is said only of a library that loads (and a crash cannot take the caller down).
+_PROBE_EXTENSION = (
+    "import importlib.machinery as m, importlib.util as u\n"
+    "l = m.ExtensionFileLoader({name!r}, {lib!r}); s = u.spec_from_file_location({name!r}, {lib!r}, loader=l)\n"
+    "mod = u.module_from_spec(s); l.exec_module(mod)\n"
+    "raise SystemExit(0 if mod.lib.{check}() == 0 else 3)\n"
+)
+_PROBE_LIBRARY = "import ctypes\nctypes.CDLL('./{lib}')\n"
+
+
+def _build(status: BuildStatus, digest: str, expected: dict[str, str], prepare, toolchain: Toolchain, probe: str) -> None:
+    """Compile in an owned temporary directory beside ``status.path`` and rename it into place.
+
+    ``prepare(tmp)`` writes the sources and returns the compiler arguments. Before the
+    rename the library is loaded by ``probe`` in a child process and every file is
+    recorded with its sha256; after it the installed build is verified. A corrupt build
+    in the way is removed first; the temporary directories of dead builds are removed;
+    a failure leaves nothing behind and says why (command and compiler message)."""
+    path, tag = status.path, status.tag
     cc = toolchain.path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{tag}-", dir=path.parent))
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        # dead builds of any model: ".<model>-<hash16>-<random>" and ".<tag>.discard-<pid>-<hex>"
+        remove_stale(parent, rf"\.[A-Za-z0-9_.]+-[0-9a-f]{{16}}(-{TEMP_SUFFIX}|\.discard-[0-9]+-[0-9a-f]{{8}})")
+        tmp = owned_tempdir(parent, f".{tag}-")
+    except OSError as exc:
+        raise BuildError(
+            f"cannot write builds into {parent}: {exc.strerror or exc}. Pass --build-dir DIR (build_dir=...) "
+            "to build elsewhere, or --backend casadi (backend='casadi') to run without compiling"
+        ) from None
     try:
         cmd = [cc, *toolchain.cflags, *prepare(tmp)]
         res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
@@ -152,16 +275,34 @@ def _compile_atomically(tag: str, path: Path, prepare, toolchain: Toolchain, inf
                 f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {tmp}\n"
                 f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
             )
-        (tmp / "build.json").write_text(
-            json.dumps({"tag": tag, **info, "command": cmd, "toolchain": toolchain.identity}, indent=1) + "\n"
-        )
-        try:
-            tmp.rename(path)
-        except OSError:  # another process finished the same build first: theirs is identical
-            shutil.rmtree(tmp, ignore_errors=True)
+        loaded = subprocess.run([sys.executable, "-c", probe], cwd=tmp, capture_output=True, text=True, check=False)
+        if loaded.returncode != 0:
+            raise BuildError(
+                f"build {tag} compiled but its library does not load (exit {loaded.returncode}):\n"
+                f"{loaded.stderr.strip()[-2000:]}"
+            )
+        (tmp / OWNER).unlink()
+        record = {"tag": tag, "hash": digest, "command": cmd, "toolchain": toolchain.identity, "files": _file_hashes(tmp)}
+        (tmp / RECORD).write_text(json.dumps(record, indent=1) + "\n")
+        if status.state == "corrupt":
+            log.warning("build %s was corrupt (%s): removed, rebuilding", tag, status.reason)
+            discard_dir(path)
+        _install(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    after = verify(path, tag, digest, expected)
+    if not after.ok:
+        raise BuildError(f"build {tag} was installed in {path} but does not verify: {after.reason}")
+
+
+def _install(tmp: Path, path: Path) -> None:
+    try:
+        tmp.rename(path)
+    except OSError:
+        # Another process installed the same build first: theirs is identical (same hash);
+        # the caller verifies it, so a corrupt one that appeared meanwhile is still an error.
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def write_sources(source: GeneratedSource, directory: Path) -> None:
@@ -179,6 +320,12 @@ def load_module(info: BuildInfo) -> ModuleType:
     key = str(info.library.resolve())
     if key in _MODULES:
         return _MODULES[key]
+    status = verify(info.path, info.source.tag, info.source.hash, info.source.files)
+    if not status.ok:
+        raise BuildError(
+            f"build {info.source.tag} in {info.path} is {status.describe()}: not loaded. "
+            "ensure_build (or any cogsym command) rebuilds it"
+        )
     name = info.source.module_name
     loader = importlib.machinery.ExtensionFileLoader(name, key)
     spec = importlib.util.spec_from_file_location(name, key, loader=loader)
@@ -188,7 +335,7 @@ def load_module(info: BuildInfo) -> ModuleType:
         module = importlib.util.module_from_spec(spec)
         loader.exec_module(module)
     except ImportError as exc:
-        raise BuildError(f"cannot load build {info.source.tag} from {key}: {exc}; delete the directory to rebuild") from exc
+        raise BuildError(f"cannot load build {info.source.tag} from {key}: {exc}") from exc
     bad = getattr(module.lib, f"{info.source.model}_check_work")()
     if bad != 0:
         raise BuildError(
@@ -207,6 +354,7 @@ class SharedLibrary:
     tag: str
     reused: bool
     seconds: float
+    repaired: str | None = None
 
 
 def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain) -> tuple[str, str]:
@@ -217,25 +365,26 @@ def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain) -> tupl
     return f"{name}-{digest[:16]}", digest
 
 
-def shared_library_current(
+def check_shared_library(
     name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
-) -> tuple[bool, str]:
-    """(whether :func:`ensure_shared_library` would reuse a build of ``files``, its tag), compiling nothing."""
-    tag, _ = _library_tag(name, files, toolchain or Toolchain())
-    return (Path(build_dir) / tag / f"{name}.so").is_file(), tag
+) -> BuildStatus:
+    """What :func:`ensure_shared_library` would find for ``files`` (compiling nothing)."""
+    tag, digest = _library_tag(name, files, toolchain or Toolchain())
+    return verify(Path(build_dir) / tag, tag, digest, files)
 
 
 def ensure_shared_library(
     name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
 ) -> SharedLibrary:
-    """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or reuse it."""
+    """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or
+    reuse it when it verifies (see :func:`verify`; a corrupt one is compiled again)."""
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
     tag, digest = _library_tag(name, files, toolchain)
-    path = Path(build_dir) / tag
-    lib = path / f"{name}.so"
-    if lib.is_file():
-        log.info("build %s reused (no compile): %s", tag, path)
+    status = verify(Path(build_dir) / tag, tag, digest, files)
+    lib = status.path / f"{name}.so"
+    if status.ok:
+        log.info("build %s reused (no compile): %s", tag, status.path)
         return SharedLibrary(lib, tag, True, time.perf_counter() - t0)
 
     def prepare(tmp: Path) -> list[str]:
@@ -243,7 +392,7 @@ def ensure_shared_library(
             (tmp / fname).write_text(text)
         return [*sorted(f for f in files if f.endswith(".c")), "-o", lib.name, "-lm"]
 
-    _compile_atomically(tag, path, prepare, toolchain, {"hash": digest})
+    _build(status, digest, files, prepare, toolchain, _PROBE_LIBRARY.format(lib=lib.name))
     seconds = time.perf_counter() - t0
-    log.info("build %s compiled in %.2f s: %s", tag, seconds, path)
-    return SharedLibrary(lib, tag, False, seconds)
+    log.info("build %s compiled in %.2f s: %s", tag, seconds, status.path)
+    return SharedLibrary(lib, tag, False, seconds, repaired=status.reason or None)

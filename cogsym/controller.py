@@ -12,12 +12,15 @@ alpha is chosen, see :mod:`cogsym.simulate`); ``no-cbf`` applies u_nom (clipped 
 the torque box when one is set) and still evaluates the rows so that h and delta
 are logged; it never takes the fallback.
 
-Failure handling: a non-finite state or authority raises
-:class:`~cogsym.errors.ControlError`. A QP that clarabel does not solve, or
-non-finite rows, never yields a silent torque: the step applies the documented
-fallback (a computed-torque brake to the current position, tau_nom with q_d = q,
-qd_d = qdd_d = 0, compensated by 1/(1 - alpha) and clipped to the box, with
-u_A = u_A,nom) and is flagged ``fallback = True``.
+Inputs are checked (:func:`check_step_inputs`): alpha outside [eps, 1 - eps], A or T
+outside [0, 1], or any non-finite entry raises :class:`~cogsym.errors.ControlInputError`
+naming the input. A QP that clarabel does not solve, or non-finite rows, never
+yields a silent torque: the step applies the documented fallback (a computed-torque
+brake to the current position, tau_nom with q_d = q, qd_d = qdd_d = 0, compensated
+by 1/(1 - alpha) and clipped to the box, with u_A = u_A,nom) and is flagged
+``fallback = True``. The torque is always finite: a brake that is not (a state so
+large that M, C, G overflow) is replaced by zero torque, status ``"...; brake not
+finite: zero torque"``. The compiled step (cogsym.stepgen) does the same in C.
 """
 
 from __future__ import annotations
@@ -28,12 +31,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ControlError, ParameterError
+from .errors import ControlInputError, ParameterError
 from .params import Params
 from .qp import CbfQp
 from .runtime import LoadedModel
 
 METHODS = ("proposed", "fixed-weight", "no-cbf")
+#: alpha may exceed [eps, 1 - eps] by this much: the authority law's rounding (the C step allows the same)
+ALPHA_ROUNDING = 1e-12
+
+
+def check_step_inputs(x, alpha, c_task, f_int, q_d, qd_d, qdd_d, *, n: int, eps: float) -> None:
+    """Raise :class:`~cogsym.errors.ControlInputError` naming the first input that is not
+    finite or outside the model's domain: x (2n+2,) with A, T in [0, 1]; alpha in
+    [eps, 1 - eps]; c_task, f_int scalars; references (n,)."""
+    x = np.asarray(x, dtype=float)
+    if x.shape != (2 * n + 2,):
+        raise ControlInputError(f"x has shape {x.shape}: expected ({2 * n + 2},) = [q, qd, A, T]")
+    for name, v in (("x", x), ("alpha", alpha), ("c_task", c_task), ("f_int", f_int), ("q_d", q_d),
+                    ("qd_d", qd_d), ("qdd_d", qdd_d)):
+        if not np.all(np.isfinite(v)):
+            raise ControlInputError(f"{name} = {np.asarray(v)} is not finite: every controller input must be finite")
+    if not (eps - ALPHA_ROUNDING <= alpha <= 1.0 - eps + ALPHA_ROUNDING):
+        raise ControlInputError(f"alpha = {alpha!r} is outside [eps, 1 - eps] = [{eps:g}, {1 - eps:g}] "
+                                "(authority.eps): the authority law never leaves it")
+    for name, v in (("A", x[2 * n]), ("T", x[2 * n + 1])):
+        if not 0.0 <= v <= 1.0:
+            raise ControlInputError(f"{name} = x[{2 * n + (name == 'T')}] = {v!r} is outside [0, 1], "
+                                    "the domain of attention and trust")
 
 
 @dataclass
@@ -98,8 +123,7 @@ class Controller:
 
     def evaluate(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d):
         """u_nom (nu,), A (m, nu), b, h, delta (m,) at one sample, without solving the QP."""
-        if not (np.all(np.isfinite(x)) and math.isfinite(alpha)):
-            raise ControlError(f"non-finite controller input: x = {np.asarray(x)}, alpha = {alpha}")
+        check_step_inputs(x, alpha, c_task, f_int, q_d, qd_d, qdd_d, n=self.n, eps=self.params.authority.eps)
         n = self.n
         u_nom = np.empty(self.nu)
         u_nom[:n] = self._tau_nominal(x, alpha, q_d, qd_d, qdd_d)
@@ -126,9 +150,10 @@ class Controller:
         if self.qp is None:
             u = u_nom.copy()
             u[:n] = self._clip(u[:n])
-            return StepReport(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, "nominal", 0, 0.0, False)
-
-        if finite_rows and np.all(np.isfinite(u_nom)):
+            if np.all(np.isfinite(u)):
+                return StepReport(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, "nominal", 0, 0.0, False)
+            status, iters, secs = "non-finite nominal input", 0, 0.0
+        elif finite_rows and np.all(np.isfinite(u_nom)):
             sol = self.qp.solve(A, b, u_nom)
             if sol.ok:
                 return StepReport(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, sol.status, sol.iterations,
@@ -137,8 +162,25 @@ class Controller:
         else:
             status, iters, secs = "non-finite rows", 0, 0.0
         t0 = time.perf_counter()
-        u = np.empty(self.nu)
-        u[:n] = self._clip(self._tau_nominal(x, alpha, x[:n], np.zeros(n), np.zeros(n)))
-        u[n] = u_nom[n] if math.isfinite(u_nom[n]) else 0.0
+        u, finite = self.brake(x, alpha, u_nom)
+        if not finite:
+            status += "; brake not finite: zero torque"
         secs += time.perf_counter() - t0
-        return StepReport(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, status, iters, secs, True)
+        with np.errstate(all="ignore"):  # rows that overflowed are logged as they are
+            residual = A @ u - b
+        return StepReport(u, u_nom, np.zeros(m), residual, h, delta, A, b, status, iters, secs, True)
+
+    def brake(self, x, alpha, u_nom) -> tuple[np.ndarray, bool]:
+        """The fallback input (nu,): computed torque to the current position, compensated and
+        clipped to the box, u_A = u_A,nom; and whether it was finite (zero torque if not)."""
+        n = self.n
+        u = np.zeros(self.nu)
+        with np.errstate(over="ignore", invalid="ignore"):
+            tau = self._tau_nominal(x, alpha, x[:n], np.zeros(n), np.zeros(n))
+            if not math.isinf(self.tau_r_max):
+                tau = np.where(np.isinf(tau), np.sign(tau) * self.tau_r_max, tau)
+        finite = bool(np.all(np.isfinite(tau)))
+        if finite:
+            u[:n] = self._clip(tau)
+        u[n] = u_nom[n] if math.isfinite(u_nom[n]) else 0.0
+        return u, finite

@@ -31,4 +31,8 @@ class CompilerNotFoundError(BuildError):
 
 
 class ControlError(CogsymError, RuntimeError):
-    """A control step cannot produce a torque (non-finite state or input)."""
+    """A control step or a closed loop cannot go on (a state that became non-finite)."""
+
+
+class ControlInputError(ControlError, ValueError):
+    """A control step was given an input outside the model's domain or not finite (names it)."""

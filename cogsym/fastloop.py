@@ -12,8 +12,8 @@ import math
 import numpy as np
 
 from .compile import load_module
-from .controller import StepReport
-from .errors import ControlError, ModelError
+from .controller import StepReport, check_step_inputs
+from .errors import ControlError, ControlInputError, ModelError
 from .runtime import LoadedModel
 from .stepgen import METHOD_CODES, STATUS, StepLayout, require_fast_loop
 
@@ -80,10 +80,12 @@ class FastStep(_Compiled):
         i["disturbed"][:], i["q_d"][:], i["qd_d"][:], i["qdd_d"][:] = float(disturbed), q_d, qd_d, qdd_d
 
     def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> StepReport:
+        """One sample, as :meth:`cogsym.controller.Controller.step`; an input that the C step
+        flags (non-finite, or outside the model's domain) raises ControlInputError naming it."""
         self.set(x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)
         code = self()
-        if code & STATUS["nonfinite_input"]:
-            raise ControlError(f"non-finite controller input: x = {np.asarray(x)}, alpha = {alpha}")
+        if code & (STATUS["nonfinite_input"] | STATUS["input_out_of_range"]):
+            self._explain_input(code)
         o = self.outputs
         m, nu = self.layout.m, self.layout.nu
         return StepReport(
@@ -94,8 +96,23 @@ class FastStep(_Compiled):
         )
 
 
+    def _explain_input(self, code: int):
+        """Raise ControlInputError for the inputs now in ``self.inputs`` (flagged by ``code``)."""
+        i = self.inputs
+        check_step_inputs(i["x"], float(i["alpha"][0]), float(i["c_task"][0]), float(i["f_int"][0]),
+                          i["q_d"], i["qd_d"], i["qdd_d"], n=self.layout.n, eps=self.model.spec.params.authority.eps)
+        bad = [k for k in ("disturbed", "tau_h_max", "dt", "method") if not np.all(np.isfinite(i[k]))]
+        raise ControlInputError(
+            f"the compiled step flagged its input ({status_text(code, self.method)})"
+            + (f": {', '.join(bad)} not finite" if bad else ": tau_h_max < 0, dt <= 0 or an unknown method")
+        )
+
+
 def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, x0, alpha0, signals, label: str) -> dict:
-    """Run ``<m>_simulate``; returns the per-step log of :func:`cogsym.simulate.simulate`."""
+    """Run ``<m>_simulate``; returns the per-step log of :func:`cogsym.simulate.simulate`.
+
+    If the state became non-finite after step k, the log holds steps 0..k and
+    ``log["_diverged"] = k`` (the caller explains it)."""
     c = _Compiled(loaded)
     lay = c.layout
     c_task, f_int, disturbed, ref, tau_h = signals
@@ -109,8 +126,11 @@ def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, 
         N, dt, tau_h_max, METHOD_CODES[method], c.ptr(arrays[0]), float(alpha0), *(c.ptr(a) for a in arrays[1:]),
         c.ptr(log_x), c.ptr(log_out), c.ptr(log_p), c.work,
     )
+    diverged = None
     if rc != 0:
-        raise ControlError(f"{label}: the state became non-finite at step {-rc - 1} (compiled loop)")
+        diverged = -rc - 1
+        N = diverged + 1
+        log_x, log_out, log_p = log_x[:N], log_out[:N], log_p[:N]
     o = {k: log_out[:, off : off + s] for k, (off, s) in lay.outputs.items()}
     codes = o["status"][:, 0].astype(np.int64)
     if np.any(codes & STATUS["nonfinite_input"]):
@@ -125,4 +145,4 @@ def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, 
         "qp_status": np.array([status_text(int(k), method) for k in codes], dtype="<U48"),
         "qp_iterations": o["iterations"][:, 0].astype(np.int64), "solve_time_s": np.full(N, np.nan),
         "fallback": (codes & STATUS["fallback"]).astype(bool), "p": log_p,
-    }
+    } | ({"_diverged": diverged} if diverged is not None else {})

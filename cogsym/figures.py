@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .files import atomic_open  # noqa: E402
 from .trajectory import Trajectory  # noqa: E402
 
 COLORS = {"proposed": "tab:blue", "fixed-weight": "tab:green", "no-cbf": "tab:red", "mpc": "tab:purple"}
@@ -28,10 +29,14 @@ def _shade(ax, tr: Trajectory) -> None:
         ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.85", zorder=0)
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Write ``fig`` to ``path`` atomically (the format from its suffix) and close it."""
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -54,7 +59,7 @@ def fig1_paths(runs: dict[str, Trajectory], path: Path, title: str = "Fig. 1: en
     handles, labels = ax.get_legend_handles_labels()
     uniq = dict(zip(labels, handles))
     ax.legend(uniq.values(), uniq.keys(), fontsize=8, loc="best")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig2_human_torque(tr: Trajectory, path: Path) -> Path:
@@ -69,7 +74,7 @@ def fig2_human_torque(tr: Trajectory, path: Path) -> Path:
     ax.set_ylabel("N m")
     ax.set_title("Fig. 2: bounded human input disturbance")
     ax.legend(fontsize=8, ncol=4)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig3_barriers(runs: dict[str, Trajectory], path: Path) -> Path:
@@ -84,7 +89,7 @@ def fig3_barriers(runs: dict[str, Trajectory], path: Path) -> Path:
     axes[0].legend(fontsize=8)
     axes[0].set_title("Fig. 3: safety functions (grey: cognitive disturbance)")
     axes[-1].set_xlabel("t [s]")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig4_authority(tr: Trajectory, path: Path, title: str = "Fig. 4: cognition and authority allocation") -> Path:
@@ -109,7 +114,7 @@ def fig4_authority(tr: Trajectory, path: Path, title: str = "Fig. 4: cognition a
     a2.set_xlabel("t [s]")
     for ax in (a1, a2):
         _shade(ax, tr)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig5_torques(runs: dict[str, Trajectory], path: Path) -> Path:
@@ -124,7 +129,7 @@ def fig5_torques(runs: dict[str, Trajectory], path: Path) -> Path:
     np.atleast_1d(axes)[0].legend(fontsize=8)
     np.atleast_1d(axes)[0].set_title("Fig. 5: joint control input (robot torque)")
     np.atleast_1d(axes)[-1].set_xlabel("t [s]")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig6_tracking(runs: dict[str, Trajectory], path: Path) -> Path:
@@ -137,7 +142,7 @@ def fig6_tracking(runs: dict[str, Trajectory], path: Path) -> Path:
     ax.set_ylabel("||q - q_d|| [rad]")
     ax.set_title("Fig. 6: joint position tracking error")
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig8_metrics(table: dict[str, dict[str, float]], path: Path) -> Path:
@@ -158,4 +163,4 @@ def fig8_metrics(table: dict[str, dict[str, float]], path: Path) -> Path:
     for ax in axes:
         ax.set_xticks(x, methods, fontsize=8)
     fig.suptitle("Fig. 8: safety-performance trade-off indices (disturbance scenario)")
-    return _save(fig, path)
+    return save_figure(fig, path)

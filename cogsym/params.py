@@ -36,11 +36,11 @@ from .errors import ParameterError
 
 
 def _positive(v: float) -> bool:
-    return v > 0.0
+    return math.isfinite(v) and v > 0.0
 
 
 def _nonneg(v: float) -> bool:
-    return v >= 0.0
+    return math.isfinite(v) and v >= 0.0
 
 
 def _unit_closed(v: float) -> bool:
@@ -154,6 +154,52 @@ def _finite_all(vs) -> bool:
 
 
 # ----------------------------------------------------------------------------
+# sane ranges
+
+#: a human arm exerts at most a few hundred N m; 1e4 N m leaves room for any scaled
+#: study while rejecting values whose squares overflow in the robust margins
+TAU_H_LIMIT = 1e4
+#: the largest joint-speed bound accepted (rad/s)
+V_MAX_LIMIT = 1e3
+
+
+def check_tau_h_max(v: float) -> str | None:
+    """Why ``v`` is not a usable human-torque bound, or None (shared by safety.tau_h_max_Nm
+    and the per-run --tau-h-max)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return "expected a finite number of N m"
+    if not 0.0 <= v <= TAU_H_LIMIT:
+        return f"expected a number in [0, {TAU_H_LIMIT:g}] N m (a human arm exerts at most a few hundred)"
+    return None
+
+
+def sampled_loop_radius(Kp: float, Kd: float, dt: float) -> float:
+    """Spectral radius of the computed-torque error dynamics e'' = -Kp e - Kd e' when the
+    input is held over dt (zero-order hold): e_{k+1} = (Phi - Gamma K) e_k with
+    Phi = [[1, dt], [0, 1]], Gamma = [dt^2/2, dt], K = [Kp, Kd]. Below 1 the sampled loop
+    converges on the exact model; at or above 1 it diverges whatever the barriers do."""
+    a11, a12 = 1.0 - 0.5 * dt * dt * Kp, dt - 0.5 * dt * dt * Kd
+    a21, a22 = -dt * Kp, 1.0 - dt * Kd
+    tr, det = a11 + a22, a11 * a22 - a12 * a21
+    disc = tr * tr / 4.0 - det
+    if disc >= 0.0:
+        r = math.sqrt(disc)
+        return max(abs(tr / 2.0 + r), abs(tr / 2.0 - r))
+    return math.sqrt(det)
+
+
+def largest_stable_dt(Kp: float, Kd: float) -> float:
+    """The largest dt (to 0.1%) below which :func:`sampled_loop_radius` stays under 1."""
+    lo, hi = 0.0, 1e-6
+    while hi < 10.0 and sampled_loop_radius(Kp, Kd, hi) < 1.0:
+        lo, hi = hi, hi * 1.25
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if sampled_loop_radius(Kp, Kd, mid) < 1.0 else (lo, mid)
+    return lo
+
+
+# ----------------------------------------------------------------------------
 # sections
 
 
@@ -187,9 +233,10 @@ class SafetyParams(_Section):
         "a list of [x, y] obstacle centres in metres (may be empty)",
     )
     d_safe_m: float = _num(0.3, lambda v: v > 0 and math.isfinite(v), "a finite number > 0 m")
-    v_max_rad_s: float = _num(4.0, lambda v: v > 0 and math.isfinite(v), "a finite number > 0 rad/s")
+    # 1e3 rad/s (~9,500 rpm) is beyond any arm joint; larger values only overflow v_max^2
+    v_max_rad_s: float = _num(4.0, lambda v: 0 < v <= V_MAX_LIMIT, f"a number in (0, {V_MAX_LIMIT:g}] rad/s")
     A_min: float = _num(0.4, _unit_open, "a number in (0, 1)")
-    tau_h_max_Nm: float = _num(1.0, lambda v: v >= 0 and math.isfinite(v), "a finite number >= 0 N m")
+    tau_h_max_Nm: float = _num(1.0, lambda v: check_tau_h_max(v) is None, f"a number in [0, {TAU_H_LIMIT:g}] N m")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -197,12 +244,12 @@ class CognitiveParams(_Section):
     """Attention (2) and trust (3) dynamics (Table 1)."""
 
     _section = "cognitive"
-    lambda0: float = _num(0.1, _positive, "a number > 0")
-    mu: float = _num(0.05, _positive, "a number > 0")
-    gamma: float = _num(0.15, _nonneg, "a number >= 0")
-    beta1: float = _num(0.2, _positive, "a number > 0")
-    beta2: float = _num(0.3, _positive, "a number > 0")
-    beta3: float = _num(0.5, _positive, "a number > 0")
+    lambda0: float = _num(0.1, _positive, "a finite number > 0")
+    mu: float = _num(0.05, _positive, "a finite number > 0")
+    gamma: float = _num(0.15, _nonneg, "a finite number >= 0")
+    beta1: float = _num(0.2, _positive, "a finite number > 0")
+    beta2: float = _num(0.3, _positive, "a finite number > 0")
+    beta3: float = _num(0.5, _positive, "a finite number > 0")
     T_base: float = _num(0.3, _unit_closed, "a number in [0, 1]")
     A_d: float = _num(0.85, _unit_closed, "a number in [0, 1]")
     T_d: float = _num(0.8, _unit_closed, "a number in [0, 1]")
@@ -215,19 +262,19 @@ class AuthorityParams(_Section):
     _section = "authority"
     A0: float = _num(0.6, _unit_closed, "a number in [0, 1]")
     T0: float = _num(0.5, _unit_closed, "a number in [0, 1]")
-    k_A: float = _num(10.0, _positive, "a number > 0")
-    k_T: float = _num(10.0, _positive, "a number > 0")
-    k_a: float = _num(1.0, _positive, "a number > 0")
+    k_A: float = _num(10.0, _positive, "a finite number > 0")
+    k_T: float = _num(10.0, _positive, "a finite number > 0")
+    k_a: float = _num(1.0, _positive, "a finite number > 0")
     # Table 1 calls this k_i; it is the trust sensitivity k_t of (26).
-    k_t: float = _num(2.0, _positive, "a number > 0")
-    k_alpha: float = _num(3.0, _positive, "a number > 0")
+    k_t: float = _num(2.0, _positive, "a finite number > 0")
+    k_alpha: float = _num(3.0, _positive, "a finite number > 0")
     eps: float = _num(0.15, lambda v: 0 < v < 0.5, "a number in (0, 0.5)")
     P1: float = _num(0.7, _unit_open, "a number in (0, 1)")
     P2: float = _num(0.5, _unit_open, "a number in (0, 1)")
     # Remark 12: P_i(t) = P_i0 + k_pi C(t); off by default as in the paper's study.
     adaptive_thresholds: bool = _bool(False)
-    k_p1: float = _num(0.1, _nonneg, "a number >= 0")
-    k_p2: float = _num(0.1, _nonneg, "a number >= 0")
+    k_p1: float = _num(0.1, _nonneg, "a finite number >= 0")
+    k_p2: float = _num(0.1, _nonneg, "a finite number >= 0")
     # ASSUMPTION: the fixed-weight baseline's constant authority (not given).
     fixed_alpha: float = _num(0.5, _unit_open, "a number in (0, 1)")
 
@@ -245,14 +292,14 @@ class RegulatorParams(_Section):
     """The piecewise cognitive regulator (16) (Table 1 gives k1..k4)."""
 
     _section = "regulator"
-    k1: float = _num(1.1, _nonneg, "a number >= 0")
-    k2: float = _num(1.0, _nonneg, "a number >= 0")
-    k3: float = _num(1.0, _nonneg, "a number >= 0")
-    k4: float = _num(0.2, _nonneg, "a number >= 0")
+    k1: float = _num(1.1, _nonneg, "a finite number >= 0")
+    k2: float = _num(1.0, _nonneg, "a finite number >= 0")
+    k3: float = _num(1.0, _nonneg, "a finite number >= 0")
+    k4: float = _num(0.2, _nonneg, "a finite number >= 0")
     # ASSUMPTION: the paper gives no values for R_recov, F_fatig and D_distb.
-    R_recov: float = _num(0.1, _nonneg, "a number >= 0")
-    F_fatig: float = _num(0.02, _nonneg, "a number >= 0")
-    D_distb: float = _num(0.01, _nonneg, "a number >= 0")
+    R_recov: float = _num(0.1, _nonneg, "a finite number >= 0")
+    F_fatig: float = _num(0.02, _nonneg, "a finite number >= 0")
+    D_distb: float = _num(0.01, _nonneg, "a finite number >= 0")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -261,18 +308,18 @@ class ControlParams(_Section):
 
     _section = "control"
     # ASSUMPTION: K_p = 100, K_d = 20 (critically damped error dynamics, 10 rad/s).
-    Kp: float = _num(100.0, _positive, "a number > 0")
-    Kd: float = _num(20.0, _positive, "a number > 0")
+    Kp: float = _num(100.0, _positive, "a finite number > 0")
+    Kd: float = _num(20.0, _positive, "a finite number > 0")
     # ASSUMPTION: linear class-K gains alpha_i(h) = k h for every barrier.
     class_k_obs: tuple = _vec((5.0, 5.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
-    class_k_v: float = _num(5.0, _positive, "a number > 0")
-    class_k_A: float = _num(1.0, _positive, "a number > 0")
+    class_k_v: float = _num(5.0, _positive, "a finite number > 0")
+    class_k_A: float = _num(1.0, _positive, "a finite number > 0")
     # ASSUMPTION: rho_obs >> rho_v >> rho_A with a factor 100 between them.
-    rho_obs: float = _num(1e6, _positive, "a number > 0")
-    rho_v: float = _num(1e4, _positive, "a number > 0")
-    rho_A: float = _num(1e2, _positive, "a number > 0")
+    rho_obs: float = _num(1e6, _positive, "a finite number > 0")
+    rho_v: float = _num(1e4, _positive, "a finite number > 0")
+    rho_A: float = _num(1e2, _positive, "a finite number > 0")
     # ASSUMPTION: no torque limits by default (the set T of (15) is not given).
-    tau_r_max_Nm: float = _num(math.inf, _positive, "a number > 0 N m (inf for no limit)")
+    tau_r_max_Nm: float = _num(math.inf, lambda v: v > 0, "a number > 0 N m (inf for no limit)")
     slack_penalty: str = _str("quadratic", ("quadratic", "linear"))
 
     def _check_cross(self) -> None:
@@ -287,6 +334,10 @@ class SimParams(_Section):
     _section = "sim"
     dt_s: float = _num(0.01, lambda v: 0 < v <= 1.0, "a number in (0, 1] s")
     T_total_s: float = _num(30.0, lambda v: 0 < v < 1e6, "a number > 0 s")
+
+    def _check_cross(self) -> None:
+        if self.T_total_s < self.dt_s:
+            self._fail("T_total_s", f"must be at least one sample, sim.dt_s = {self.dt_s} s")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -304,24 +355,24 @@ class ScenarioParams(_Section):
         lambda vs: all(len(w) == 2 and 0 <= w[0] < w[1] for w in vs),
         "a list of [start, end] windows in seconds with start < end",
     )
-    fault_start_s: float = _num(15.0, _nonneg, "a number >= 0 s")
+    fault_start_s: float = _num(15.0, _nonneg, "a finite number >= 0 s")
     # task complexity C(t): base level, and its level inside a disturbance window / after a fault
     c_task_base: float = _num(0.3, _unit_closed, "a number in [0, 1]")
     c_task_disturbed: float = _num(1.0, _unit_closed, "a number in [0, 1]")
     # composite disturbance F_int(t) inside a window / after the fault
-    f_int_disturbance: float = _num(1.0, _nonneg, "a number >= 0")
-    f_int_fault: float = _num(1.0, _nonneg, "a number >= 0")
+    f_int_disturbance: float = _num(1.0, _nonneg, "a finite number >= 0")
+    f_int_fault: float = _num(1.0, _nonneg, "a finite number >= 0")
     # circular task-space reference p_d(t) = c + r [cos(phi0 + w t), sin(phi0 + w t)]
     ref_center_m: tuple = _vec((0.8, 0.2), lambda v: len(v) == 2, "an [x, y] centre in metres")
-    ref_radius_m: float = _num(0.4, _positive, "a number > 0 m")
-    ref_period_s: float = _num(10.0, _positive, "a number > 0 s")
+    ref_radius_m: float = _num(0.4, _positive, "a finite number > 0 m")
+    ref_period_s: float = _num(10.0, _positive, "a finite number > 0 s")
     ref_phase_rad: float = _num(3.39, lambda v: math.isfinite(v), "a finite angle in rad")
     elbow: str = _str("down", ("up", "down"))
     A_init: float = _num(0.85, _unit_closed, "a number in [0, 1]")
     T_init: float = _num(0.8, _unit_closed, "a number in [0, 1]")
     # human torque: a sum of sinusoids per joint, scaled so max ||tau_h|| = tau_h_max
     tau_h_harmonics: float = _num(6.0, lambda v: v >= 1 and v == int(v), "an integer >= 1")
-    tau_h_max_freq_hz: float = _num(1.0, _positive, "a number > 0 Hz")
+    tau_h_max_freq_hz: float = _num(1.0, _positive, "a finite number > 0 Hz")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -333,21 +384,21 @@ class MpcParams(_Section):
     # stage length; equal to sim.dt_s by default so the warm start shifts by exactly one stage
     dt_s: float = _num(0.01, lambda v: 0 < v <= 1.0, "a number in (0, 1] s")
     # weights of (15): ||q - q_d||^2, ||qd - qd_d||^2, ||tau_r||^2, u_A^2, (A - A_d)^2
-    w_q: float = _num(100.0, _nonneg, "a number >= 0")
-    w_qd: float = _num(1.0, _nonneg, "a number >= 0")
+    w_q: float = _num(100.0, _nonneg, "a finite number >= 0")
+    w_qd: float = _num(1.0, _nonneg, "a finite number >= 0")
     # 1e-5: (15) penalises the whole torque, gravity compensation included; at 1e-3 the
     # MPC tracked with J_e = 0.0625 rad even without obstacle or disturbance
     # (examples/configs/mpc_tracking_wtau1e-3.toml), at 1e-5 with 7.2e-5 rad
-    w_tau: float = _num(1e-5, _nonneg, "a number >= 0")
-    w_uA: float = _num(1.0, _nonneg, "a number >= 0")
-    w_A: float = _num(1.0, _nonneg, "a number >= 0")
+    w_tau: float = _num(1e-5, _nonneg, "a finite number >= 0")
+    w_uA: float = _num(1.0, _nonneg, "a finite number >= 0")
+    w_A: float = _num(1.0, _nonneg, "a finite number >= 0")
     safety_form: str = _str("dcbf", ("dcbf", "state"))
     gamma: float = _num(0.2, lambda v: 0 < v <= 1, "a number in (0, 1]")
     # torque limit of the MPC when control.tau_r_max_Nm is inf (an NLP needs bounds)
-    tau_max_Nm: float = _num(300.0, _positive, "a number > 0 N m")
+    tau_max_Nm: float = _num(300.0, _positive, "a finite number > 0 N m")
     # the obstacle radius is tightened by 1/2 a_d T^2, the worst-case end-effector
     # deviation after T seconds of unmodelled human torque (see cogsym.mpc)
-    tightening_time_s: float = _num(0.05, _nonneg, "a number >= 0 s")
+    tightening_time_s: float = _num(0.05, _nonneg, "a finite number >= 0 s")
     # fatrop (bundled with CasADi) by default; at its default tolerance 1e-8 it stopped
     # without success on hundreds of solves near the obstacle, at tol = 1e-6 on none
     # (README, "MPC"; tol = 1e-8 in examples/configs/mpc_fatrop_tol1e-8.toml)
@@ -364,9 +415,9 @@ class MpcParams(_Section):
     # is not handed to the solver: fatrop was seen to stall inside its first iteration,
     # never returning, from starts violating the dynamics by 1e26 and 8e30, while a
     # closed-loop start violates them by well under 1e3 (README, "MPC")
-    max_start_violation: float = _num(1e6, _positive, "a number > 0")
+    max_start_violation: float = _num(1e6, _positive, "a finite number > 0")
     # a solve slower than this falls back to the CBF-QP for that step
-    time_budget_s: float = _num(0.1, _positive, "a number > 0 s")
+    time_budget_s: float = _num(0.1, _positive, "a finite number > 0 s")
 
 
 _SECTIONS: dict[str, type] = {
@@ -395,6 +446,16 @@ class Params:
     sim: SimParams = field(default_factory=SimParams)
     scenario: ScenarioParams = field(default_factory=ScenarioParams)
     mpc: MpcParams = field(default_factory=MpcParams)
+
+    def __post_init__(self) -> None:
+        c, dt = self.control, self.sim.dt_s
+        radius = sampled_loop_radius(c.Kp, c.Kd, dt)
+        if not radius < 1.0:
+            raise ParameterError(
+                f"control.Kp = {c.Kp:g}, control.Kd = {c.Kd:g} with sim.dt_s = {dt:g} s: the sampled computed-torque "
+                f"loop is unstable (error dynamics e'' = -Kp e - Kd e' under a zero-order hold of dt: spectral "
+                f"radius {radius:.3g} >= 1); use sim.dt_s < {largest_stable_dt(c.Kp, c.Kd):.3g} s or lower gains"
+            )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], base: "Params | None" = None) -> "Params":

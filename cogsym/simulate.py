@@ -21,7 +21,6 @@ In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ from .controller import METHODS, Controller
 from .errors import ControlError, ParameterError
 from .fastloop import run_compiled
 from .mpc import MpcController
-from .params import Params
+from .params import Params, check_tau_h_max, largest_stable_dt
 from .runtime import LoadedModel
 from .scenarios import Scenario, circle_reference, human_torque
 from .stepgen import supports_fast_loop
@@ -52,8 +51,10 @@ class RunSpec:
     def __post_init__(self) -> None:
         if self.method not in SIM_METHODS:
             raise ParameterError(f"method = {self.method!r}: expected one of {', '.join(SIM_METHODS)}")
-        if self.tau_h_max is not None and not (math.isfinite(self.tau_h_max) and self.tau_h_max >= 0):
-            raise ParameterError(f"tau_h_max = {self.tau_h_max!r}: expected a finite number >= 0 N m")
+        if self.tau_h_max is not None and (why := check_tau_h_max(self.tau_h_max)) is not None:
+            raise ParameterError(f"tau_h_max = {self.tau_h_max!r} (--tau-h-max): {why}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ParameterError(f"seed = {self.seed!r} (--seed): expected an integer >= 0")
 
     def label(self) -> str:
         return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}"
@@ -131,6 +132,8 @@ def simulate(
     else:
         log = _python_loop(loaded, params, run, auth, x0, alpha0, ref, c_task, f_int, disturbed, tau_h, progress)
     wall = time.perf_counter() - t0
+    if "_diverged" in log:
+        raise ControlError(explain_divergence(loaded, params, run, loop, log, log["_diverged"]))
     extra = log.pop("_meta", {})
     tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth)
     tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
@@ -190,7 +193,9 @@ def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, distur
         xdot.inputs["f_int"][:] = f_int[k]
         x = _rk4(xdot, x, dt)
         if not np.all(np.isfinite(x)):
-            raise ControlError(f"{run.label()}: the state became non-finite at t = {(k + 1) * dt:.2f} s")
+            log = {key: v[: k + 1] for key, v in log.items()}
+            log["_diverged"] = k
+            break
         x[2 * n : 2 * n + 2] = np.clip(x[2 * n : 2 * n + 2], 0.0, 1.0)
         if run.method != "fixed-weight":
             alpha = auth.advance(alpha, target.alpha_d, dt)
@@ -198,6 +203,46 @@ def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, distur
             progress(k + 1, N)
     log["_meta"] = meta
     return log
+
+
+def explain_divergence(loaded: LoadedModel, params: Params, run: RunSpec, loop: str, log: dict, k: int) -> str:
+    """The message of a run whose state became non-finite during step ``k``: where, what the
+    last finite sample looked like, and which of the given parameters are likely causes."""
+    n, dt = loaded.model.system.n, params.sim.dt_s
+    x, u = log["x"][k], log["u"][k]
+    with np.errstate(all="ignore"):
+        qd_max, tau_max = float(np.max(np.abs(x[n : 2 * n]))), float(np.max(np.abs(u[:n])))
+    msg = (f"{run.label()}: the state became non-finite during step {k} (t = {k * dt:.2f} -> {(k + 1) * dt:.2f} s, "
+           f"{loop} loop). At its start: max |qd| = {qd_max:.3g} rad/s, max |tau_r| = {tau_max:.3g} N m, "
+           f"{int(np.sum(log['fallback'][: k + 1]))} fallback step(s) so far.")
+    fast = np.flatnonzero(np.max(np.abs(log["x"][: k + 1, n : 2 * n]), axis=1) > 10 * params.safety.v_max_rad_s)
+    if fast.size:
+        msg += (f" |qd| first exceeded 10 v_max = {10 * params.safety.v_max_rad_s:g} rad/s at t = {fast[0] * dt:.2f} s "
+                "(the divergence started there).")
+    c = params.control
+    hints = []
+    dt_max = largest_stable_dt(c.Kp, c.Kd)
+    if dt > 0.5 * dt_max:
+        hints.append(f"sim.dt_s = {dt:g} s is more than half the largest dt at which the computed-torque loop with "
+                     f"control.Kp = {c.Kp:g}, control.Kd = {c.Kd:g} is stable ({dt_max:.3g} s): lower sim.dt_s or the gains")
+    gains = {"control.class_k_obs": max(c.class_k_obs), "control.class_k_v": c.class_k_v, "control.class_k_A": c.class_k_A}
+    name, k_max = max(gains.items(), key=lambda kv: kv[1])
+    if k_max * dt > 0.5:
+        hints.append(f"{name} = {k_max:g} with sim.dt_s = {dt:g} s (k dt = {k_max * dt:.2g} > 0.5): a barrier condition "
+                     "held over one sample overshoots; lower the class-K gain or sim.dt_s")
+    G0 = loaded["kinematics"](x=np.zeros(loaded.model.system.nx))["G"]
+    tau_g = float(np.max(np.abs(G0)))
+    if tau_g > 0 and run.tau_h_max > tau_g:
+        hints.append(f"the human-torque bound {run.tau_h_max:g} N m (--tau-h-max / safety.tau_h_max_Nm) is "
+                     f"{run.tau_h_max / tau_g:.3g} x the arm's largest gravity torque at q = 0 ({tau_g:.3g} N m): the "
+                     "robust margins delta = ||L_d psi|| tau_h_max grow with it and ask for torques that one RK4 step "
+                     "cannot integrate; lower the bound, or limit the robot's torque with control.tau_r_max_Nm")
+    if params.safety.v_max_rad_s * dt > 1.0:
+        hints.append(f"safety.v_max_rad_s = {params.safety.v_max_rad_s:g} allows more than 1 rad per sample of {dt:g} s")
+    if hints:
+        return msg + " Likely causes:\n  - " + "\n  - ".join(hints)
+    return msg + (" No parameter given stands out; rerun with --loop python and inspect the steps before it "
+                  "(qp_status, slack) in the trajectory.")
 
 
 def _rk4(xdot, x: np.ndarray, dt: float) -> np.ndarray:

@@ -9,7 +9,13 @@ sweep of the proposed method over tau_h_max in {0.2, 0.5, 1.0, 1.5}
     metrics_<scenario>.md / .csv                   Figure 8's metrics and the safety counts
     table2.md / .csv                               Table 2 next to the paper's values
     claims.md                                      each claim of Section 4: reproduced or not
-    summary.json                                   all of the above as numbers
+    summary.json                                   all of the above as numbers, and the sha256
+                                                   of every file above ("files")
+
+Everything is written into a staging directory beside ``out_dir`` and moved into
+``out_dir`` only when the whole study has finished, ``summary.json`` last
+(:func:`cogsym.files.staged_output`): an interrupted run leaves ``out_dir`` as it
+was, and a ``summary.json`` in ``out_dir`` means every file it lists is from that run.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import numpy as np
 
 from . import figures
 from .controller import METHODS
+from .files import atomic_open, digest_tree, staged_output, write_text
 from .metrics import compare, run_metrics
 from .params import Params
 from .registry import paper_2link
@@ -92,9 +99,17 @@ def run_study(
 ) -> StudyResult:
     params = params or Params()
     out = Path(out_dir)
+    with staged_output(out, "summary.json") as stage:
+        result = _run_study(params, stage, loaded or load(paper_2link(params), backend=backend, build_dir=build_dir),
+                            seed, sweep, show_progress, loop)
+    result.files = [out / f.relative_to(stage) for f in result.files]
+    result.out_dir = out
+    return result
+
+
+def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> StudyResult:
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    loaded = loaded or load(paper_2link(params), backend=backend, build_dir=build_dir)
     tau0 = params.safety.tau_h_max_Nm
     jobs = [RunSpec(s, m, tau0, seed) for s in SCENARIOS for m in METHODS]
     jobs += [RunSpec("disturbance", "proposed", tau, seed) for tau in sweep if tau != tau0]
@@ -142,9 +157,9 @@ def run_study(
         "tables": tables,
         "table2": {str(k): v for k, v in table2.items()},
         "claims": claims,
+        "files": digest_tree(out),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
-    files.append(out / "summary.json")
+    files.append(write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n"))
     return StudyResult(out, tables, table2, claims, files)
 
 
@@ -164,8 +179,8 @@ def _write_table(stem: Path, table: dict[str, dict[str, float]]) -> list[Path]:
     cols = list(METRIC_COLUMNS) + slack_cols + ["fallback_steps"]
     md = ["| method | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     md += [f"| {m} | " + " | ".join(_fmt(row[c]) for c in cols) + " |" for m, row in table.items()]
-    stem.with_suffix(".md").write_text("\n".join(md) + "\n")
-    with stem.with_suffix(".csv").open("w", newline="") as fh:
+    write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
+    with atomic_open(stem.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["method", *cols])
         for m, row in table.items():
@@ -186,8 +201,8 @@ def _write_table2(stem: Path, table2: dict[float, dict[str, float]]) -> list[Pat
             f"{r['J_e']:.3f} / {p[2]} | {r['violations']} / {p[3]} | {r['min_h_obs']:.4f} |"
         )
         rows.append([tau, r["mean_delta_obs"], p[0], r["max_delta_obs"], p[1], r["J_e"], p[2], r["violations"], p[3], r["min_h_obs"]])
-    stem.with_suffix(".md").write_text("\n".join(md) + "\n")
-    with stem.with_suffix(".csv").open("w", newline="") as fh:
+    write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
+    with atomic_open(stem.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["tau_h_max", "mean_delta_obs", "paper_mean_delta_obs", "max_delta_obs", "paper_max_delta_obs",
                     "J_e", "paper_rms_error", "violations", "paper_violations", "min_h_obs"])
@@ -282,5 +297,4 @@ def evaluate_claims(params, runs, tables, table2, tau0) -> list[dict]:
 def _write_claims(path: Path, claims: list[dict]) -> Path:
     lines = ["| claim of Section 4 | reproduced | evidence |", "|---|---|---|"]
     lines += [f"| {c['claim']} | {'yes' if c['reproduced'] else 'NO'} | {c['evidence']} |" for c in claims]
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_text(path, "\n".join(lines) + "\n")

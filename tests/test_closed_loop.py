@@ -161,7 +161,7 @@ def test_solver_failure_takes_the_flagged_fallback(loaded, monkeypatch):
     assert rep.fallback and rep.status == "NumericalError" and np.all(np.isfinite(rep.u))
     brake = loaded["nominal"](x=x, alpha=0.4, q_d=x[:2], qd_d=np.zeros(2), qdd_d=np.zeros(2))["tau_r_nom"]
     np.testing.assert_allclose(rep.u[:2], brake)
-    with pytest.raises(ControlError, match="non-finite"):
+    with pytest.raises(ControlError, match="x = .* is not finite"):
         ctrl.step(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
 
 

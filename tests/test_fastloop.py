@@ -107,7 +107,7 @@ def test_compiled_step_checks_itself_and_falls_back(loaded):
     r = fast.step(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
     assert np.all(np.abs(r.u[:2]) <= 1e-3 + 1e-12), "the box holds"
     assert np.all(r.slack >= 0) and not r.fallback  # slacks make any box feasible: solved, not failed
-    with pytest.raises(ControlError, match="non-finite"):
+    with pytest.raises(ControlError, match="x = .* is not finite"):
         fast.step(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
 
 
@@ -145,30 +145,39 @@ def test_qp_reference_and_fast_step_share_the_formulation(loaded):
     assert np.max(np.abs(sol.u - r.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(r.u_nom)))
 
 
-def test_exported_library_builds_strictly_and_matches_python(loaded, tmp_path):
+def test_export_works_for_every_registered_model(tmp_path, build_dir):
+    """`python build.py --export DIR`: every model's library builds with -Wall -Wextra -Werror,
+    runs, prints what the cffi step computes and what clarabel solves, and replaces an older export."""
     import subprocess
 
-    from cogsym.export import COMPILE, _sample_inputs, export
+    from cogsym import buildtool
+    from cogsym.export import COMPILE, _sample_inputs
+    from cogsym.registry import MODELS
 
-    model = loaded.model
-    out = export(model, tmp_path / "lib", samples=12)
-    cmd = COMPILE.format(m=model.name).split()
-    subprocess.run(cmd, cwd=out, check=True, capture_output=True, text=True)
-    run = subprocess.run([f"./{model.name}_example"], cwd=out, check=True, capture_output=True, text=True)
-    lines = run.stdout.strip().splitlines()
-    inputs = _sample_inputs(model, model.spec.params, 12)
-    assert len(lines) == 12
-    fast = FastStep(loaded, "proposed", 1.0, 0.01)
-    ref = Controller(loaded, Params(), "proposed", 1.0)
-    lay = fast.layout
-    for line, vec in zip(lines, inputs):
-        vals = np.array([float(v) for v in line.split()[2:]])
-        fast.inp[:] = vec
-        status = fast()
-        assert int(line.split()[1]) == status == 0
-        np.testing.assert_allclose(vals, fast.out, rtol=1e-12, atol=1e-12)  # same C, another compile
-        i = {k: vec[o : o + s] for k, (o, s) in lay.inputs.items()}
-        rr = ref.step(i["x"], i["alpha"][0], i["c_task"][0], i["f_int"][0], i["disturbed"][0] > 0.5,
-                      i["q_d"], i["qd_d"], i["qdd_d"])
-        u = vals[lay.outputs["u"][0] : lay.outputs["u"][0] + lay.nu]
-        assert np.max(np.abs(u - rr.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(rr.u_nom)))
+    (tmp_path / "paper_2link").mkdir()
+    (tmp_path / "paper_2link" / "stale.txt").write_text("from an older export")
+    assert buildtool.main(["--export", str(tmp_path)]) == 0
+    assert not list(tmp_path.glob(".*")), "no temporary export left"
+    for name, spec in MODELS.items():
+        out = tmp_path / name
+        assert not (out / "stale.txt").exists(), "an export replaces the old one whole"
+        subprocess.run(COMPILE.format(m=name).split(), cwd=out, check=True, capture_output=True, text=True)
+        run = subprocess.run([f"./{name}_example"], cwd=out, check=True, capture_output=True, text=True)
+        lines = run.stdout.strip().splitlines()
+        loaded = load(spec(), build_dir=build_dir)
+        inputs = _sample_inputs(loaded.model, loaded.model.spec.params, len(lines))
+        assert len(lines) == 25
+        fast = FastStep(loaded, "proposed", 1.0, 0.01)
+        ref = Controller(loaded, loaded.model.spec.params, "proposed", 1.0)
+        lay = fast.layout
+        for line, vec in zip(lines, inputs):
+            vals = np.array([float(v) for v in line.split()[2:]])
+            fast.inp[:] = vec
+            status = fast()
+            assert int(line.split()[1]) == status == 0, name
+            np.testing.assert_allclose(vals, fast.out, rtol=1e-12, atol=1e-12)  # same C, another compile
+            i = {k: vec[o : o + s] for k, (o, s) in lay.inputs.items()}
+            rr = ref.step(i["x"], i["alpha"][0], i["c_task"][0], i["f_int"][0], i["disturbed"][0] > 0.5,
+                          i["q_d"], i["qd_d"], i["qdd_d"])
+            u = vals[lay.outputs["u"][0] : lay.outputs["u"][0] + lay.nu]
+            assert np.max(np.abs(u - rr.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(rr.u_nom))), name

@@ -44,7 +44,7 @@ def test_frozen():
         ("arm", "lengths_m", [1.0, 0.0], "lengths > 0"),
         ("arm", "lengths_m", [1.0], "one length per mass"),
         ("safety", "d_safe_m", 0.0, "> 0"),
-        ("safety", "v_max_rad_s", -4.0, "> 0"),
+        ("safety", "v_max_rad_s", -4.0, "(0, 1000]"),
         ("safety", "obstacles_m", [[1.0]], "[x, y]"),
         ("cognitive", "T_base", 1.5, "[0, 1]"),
         ("cognitive", "lambda0", 0.0, "> 0"),

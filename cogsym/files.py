@@ -1,0 +1,225 @@
+"""Files that are whole or absent: atomic writes, owned temporary directories, writability probes.
+
+Every file cogsym writes goes through :func:`atomic_open` (or :func:`write_text`):
+the content is written to a hidden temporary name in the target's directory
+(``.<name>.tmp-<pid>-<token>``) and moved onto the final name with ``os.replace``,
+which POSIX makes atomic; an exception (Ctrl-C included) removes the temporary
+file. A reader therefore sees the previous file or the new one, never a part.
+
+Directories that are filled and then renamed into place (builds, the staging
+directory of ``cogsym run``, an export) are made by :func:`owned_tempdir`, which
+records the owning process (``.owner``: host and pid). :func:`remove_stale` removes
+such directories whose owner is dead (same host) or, without an owner record,
+older than :data:`STALE_AGE_S`; a live owner's directory is never touched.
+
+:func:`staged_output` gives a command (``cogsym run``, ``cogsym compare``) a staging
+directory whose files replace those of the results directory only when the command
+has finished, with a marker file (``summary.json``) that lists them, written last.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import re
+import secrets
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO
+
+from .errors import ParameterError
+
+OWNER = ".owner"
+#: a temporary directory without an owner record (an older cogsym, or an owner record
+#: that was never written) is taken for dead after this long; no build takes an hour
+STALE_AGE_S = 3600.0
+#: the random part ``tempfile.mkdtemp`` appends to a prefix
+TEMP_SUFFIX = "[a-z0-9_]{8}"
+
+
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path, mode: str = "w", **kwargs) -> Iterator[IO]:
+    """``open(path, mode)`` whose content appears under ``path`` only when the block completes."""
+    if not mode.startswith("w"):
+        raise ValueError(f"atomic_open writes whole files: mode {mode!r} must start with 'w'")
+    path = Path(path)
+    tmp = _tmp_name(path)
+    try:
+        with open(tmp, mode, **kwargs) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically; returns ``path``."""
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
+    return Path(path)
+
+
+def owned_tempdir(parent: Path, prefix: str) -> Path:
+    """A new directory ``parent/<prefix><random>`` with an owner record (this host, this pid)."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    (tmp / OWNER).write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}) + "\n")
+    return tmp
+
+
+def _owner_alive(directory: Path) -> bool:
+    try:
+        owner = json.loads((directory / OWNER).read_text())
+        host, pid = str(owner["host"]), int(owner["pid"])
+    except (OSError, ValueError, KeyError, TypeError):
+        try:
+            return time.time() - directory.stat().st_mtime < STALE_AGE_S
+        except OSError:
+            return False
+    if host != socket.gethostname():
+        # another machine's process (a shared build directory): judged by age only
+        return time.time() - directory.stat().st_mtime < STALE_AGE_S
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by another user
+        return True
+    return True
+
+
+def remove_stale(parent: Path, pattern: str) -> list[Path]:
+    """Remove the directories in ``parent`` whose names match the regular expression
+    ``pattern`` (in full) and whose owner is dead; returns them.
+
+    Only names cogsym makes should match ``pattern`` (a user may point a build directory
+    at any folder). Errors (a read-only parent, a directory removed meanwhile) are
+    ignored: cleaning up is never a reason to fail."""
+    removed = []
+    regex = re.compile(pattern)
+    with contextlib.suppress(OSError):
+        for d in Path(parent).iterdir():
+            if regex.fullmatch(d.name) and d.is_dir() and not d.is_symlink() and not _owner_alive(d):
+                shutil.rmtree(d, ignore_errors=True)
+                if not d.exists():
+                    removed.append(d)
+    return removed
+
+
+def discard_dir(path: Path) -> None:
+    """Remove the directory ``path``: renamed aside first (atomic), so that no reader ever
+    sees it half-deleted; a directory that another process removed meanwhile is no error."""
+    aside = path.with_name(f".{path.name}.discard-{os.getpid()}-{secrets.token_hex(4)}")
+    try:
+        os.rename(path, aside)
+    except FileNotFoundError:
+        return
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def first_existing(path: Path) -> Path:
+    """``path`` or its nearest existing ancestor."""
+    path = Path(os.path.abspath(path))
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def unwritable_reason(directory: str | Path) -> str | None:
+    """Why files cannot be created in ``directory`` (made on demand), or None if they can.
+
+    Nothing is created: the nearest existing ancestor must be a directory in which a
+    temporary file can be made (a real probe, since ``os.access`` says yes to root on
+    a read-only directory whatever the file system will do)."""
+    directory = Path(directory)
+    base = first_existing(directory)
+    if not base.is_dir():
+        return f"{base} is not a directory"
+    try:
+        with tempfile.TemporaryFile(dir=base):
+            pass
+    except OSError as exc:
+        return f"cannot create files in {base}: {exc.strerror or exc}"
+    return None
+
+
+# ---------------------------------------------------------------------------- staged output directories
+def digest_tree(directory: Path, exclude: tuple[str, ...] = ()) -> dict[str, str]:
+    """``{relative path: sha256}`` of every file under ``directory`` (owner records and ``exclude`` left out)."""
+    directory = Path(directory)
+    out = {}
+    for p in sorted(directory.rglob("*")):
+        rel = p.relative_to(directory).as_posix()
+        if p.is_file() and p.name != OWNER and rel not in exclude:
+            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def _listed(record_path: Path) -> set[str]:
+    """The files a marker lists (``{"files": {relative path: sha256}}``), or none if unreadable."""
+    try:
+        files = json.loads(record_path.read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return set()
+    return {f for f in files if isinstance(f, str) and not f.startswith("/") and ".." not in Path(f).parts}
+
+
+@contextlib.contextmanager
+def staged_output(out: str | Path, marker: str) -> Iterator[Path]:
+    """Yield a staging directory beside ``out``; when the block completes, install it into ``out``.
+
+    The block writes every file into the staging directory and, last, ``marker``: JSON
+    with ``"files"`` mapping every other file's relative path to its sha256
+    (:func:`digest_tree`). Installing removes ``out/marker`` first, moves each file onto
+    its final name (``os.replace``), removes the files the previous marker listed that
+    this one does not, and moves the marker in last: a directory whose marker is
+    present is one complete run, and other files in ``out`` (another command's) are
+    kept. An exception (Ctrl-C included) leaves ``out`` untouched and removes the stage.
+    """
+    out = Path(out)
+    why = unwritable_reason(out)
+    if why is not None:
+        raise ParameterError(f"output directory {out} cannot be written: {why}; choose another --out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
+    stage = owned_tempdir(out.parent, f".{out.name}.staging-")
+    try:
+        yield stage
+        _install_stage(stage, out, marker)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _install_stage(stage: Path, out: Path, marker: str) -> None:
+    new = _listed(stage / marker)
+    present = set(digest_tree(stage, exclude=(marker,)))
+    if not (stage / marker).is_file() or new != present:
+        raise RuntimeError(f"internal: the stage's {marker} must list exactly the files written "
+                           f"(unlisted: {sorted(present - new)}, absent: {sorted(new - present)})")
+    out.mkdir(parents=True, exist_ok=True)
+    old = _listed(out / marker)
+    with contextlib.suppress(FileNotFoundError):
+        (out / marker).unlink()
+    for rel in sorted(new):
+        dst = out / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(stage / rel, dst)
+    for rel in sorted(old - new - {marker}):
+        with contextlib.suppress(OSError):
+            (out / rel).unlink()
+    os.replace(stage / marker, out / marker)

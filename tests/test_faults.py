@@ -1,0 +1,384 @@
+"""Fault injection: broken builds, interrupted runs, bad input, diverging runs (issue #9).
+
+Each test does what a user's machine or a user does by accident and holds cogsym to
+its promise: a damaged build is detected and rebuilt, never loaded; a result file is
+whole under its final name or absent; a controller never returns a non-finite torque;
+a bad value or a diverging run gets a message that names its cause.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cogsym import cli
+from cogsym.compile import BuildError, check_build, ensure_build, load_module, outcome
+from cogsym.controller import Controller
+from cogsym.errors import ControlError, ControlInputError, ParameterError
+from cogsym.fastloop import FastStep
+from cogsym.files import atomic_open, digest_tree
+from cogsym.model import build_model
+from cogsym.params import Params
+from cogsym.registry import paper_2link
+from cogsym.runtime import load
+from cogsym.simulate import RunSpec, simulate
+from cogsym.stepgen import STATUS
+from cogsym.study import run_study
+from cogsym.trajectory import read
+
+ROOT = Path(__file__).resolve().parent.parent
+#: a short study: every phase of `cogsym run` (runs, tables, figures, claims) in a few seconds
+SHORT_TOML = '[sim]\nT_total_s = 1.0\n[scenario]\ndisturbance_windows_s = [[0.3, 0.6]]\nfault_start_s = 0.5\n'
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return build_model(paper_2link())
+
+
+def _extension(build_path: Path) -> Path:
+    return next(build_path.glob("_cogsym_*.so"))
+
+
+def _fresh_build(paper, directory: Path):
+    info = ensure_build(paper, directory)
+    assert not info.reused and info.repaired is None
+    return info
+
+
+# ---------------------------------------------------------------------------- builds
+@pytest.mark.parametrize("keep_bytes", [0, 50_000])
+def test_truncated_extension_is_corrupt_then_rebuilt_and_loads(paper, tmp_path, keep_bytes):
+    info = _fresh_build(paper, tmp_path)
+    lib = _extension(info.path)
+    with lib.open("r+b") as fh:  # truncate in place, as a full disk or a killed copy does
+        fh.truncate(keep_bytes)
+    status, _ = check_build(paper, tmp_path)
+    assert status.state == "corrupt" and lib.name in status.reason
+    with pytest.raises(BuildError, match="CORRUPT"):
+        load_module(info)  # never dlopen'ed unverified (a 50 KB stub died with SIGBUS)
+    again = ensure_build(paper, tmp_path)
+    assert not again.reused and "sha256 differs" in again.repaired
+    assert "was corrupt" in outcome(again) and "rebuilt" in outcome(again)
+    assert check_build(paper, tmp_path)[0].ok
+    out = load(paper, build_dir=tmp_path)["rows"](x=[0.3, 0.5, 0.1, -0.2, 0.8, 0.7], alpha=0.4, c_task=0.0,
+                                                  f_int=0.0, tau_h_max=1.0)
+    ref = load(paper, backend="casadi")["rows"](x=[0.3, 0.5, 0.1, -0.2, 0.8, 0.7], alpha=0.4, c_task=0.0,
+                                                f_int=0.0, tau_h_max=1.0)
+    np.testing.assert_allclose(out["b"], ref["b"], rtol=1e-12)
+
+
+def test_deleted_extension_is_rebuilt_and_compiled_means_installed(paper, tmp_path):
+    info = _fresh_build(paper, tmp_path)
+    _extension(info.path).unlink()
+    assert check_build(paper, tmp_path)[0].describe().startswith("CORRUPT")
+    again = ensure_build(paper, tmp_path)
+    assert "is missing" in again.repaired
+    assert again.library.is_file() and check_build(paper, tmp_path)[0].ok
+
+
+@pytest.mark.parametrize("damage", ["garbage in the CasADi C", "record deleted", "record edited"])
+def test_damaged_sources_or_record_are_corrupt(paper, tmp_path, damage):
+    info = _fresh_build(paper, tmp_path)
+    if damage == "garbage in the CasADi C":
+        c = info.path / "paper_2link.c"
+        c.write_text(c.read_text() + "\nthis is not C\n")
+    elif damage == "record deleted":
+        (info.path / "build.json").unlink()
+    else:
+        rec = json.loads((info.path / "build.json").read_text())
+        rec["files"]["paper_2link_step.c"] = "0" * 64
+        (info.path / "build.json").write_text(json.dumps(rec))
+    status, _ = check_build(paper, tmp_path)
+    assert status.state == "corrupt", damage
+    again = ensure_build(paper, tmp_path)
+    assert again.repaired and check_build(paper, tmp_path)[0].ok
+    assert (info.path / "paper_2link.c").read_text() == again.source.files["paper_2link.c"]
+
+
+def test_build_dir_that_cannot_be_written_names_it_and_the_ways_out(paper, tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    with pytest.raises(BuildError) as err:
+        ensure_build(paper, blocker / "generated")
+    msg = str(err.value)
+    assert str(blocker) in msg and "--build-dir" in msg and "--backend casadi" in msg
+    # A read-only directory: root (as CI runs) may write anywhere, so the denial is injected
+    # where the build creates its temporary directory, which is what failed for a user.
+    import cogsym.files as files
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(files.tempfile, "mkdtemp", denied)
+    with pytest.raises(BuildError) as err:
+        ensure_build(paper, tmp_path / "ro")
+    assert "Permission denied" in str(err.value) and "--backend casadi" in str(err.value)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a chmod 555 directory; covered by the injected denial")
+def test_read_only_build_dir_is_a_clear_error(paper, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        with pytest.raises(BuildError, match="--backend casadi"):
+            ensure_build(paper, ro)
+    finally:
+        ro.chmod(0o755)
+
+
+def test_build_killed_mid_compile_leaves_nothing_the_next_build_keeps(tmp_path):
+    code = ("from cogsym.compile import ensure_build; from cogsym.model import build_model; "
+            "from cogsym.registry import paper_2link; "
+            f"ensure_build(build_model(paper_2link()), {str(tmp_path)!r})")
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list(tmp_path.glob(".paper_2link-*/*_step.c")):
+        time.sleep(0.01)
+    time.sleep(0.2)  # cc is running now (writing the sources takes milliseconds)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole job, compiler included, as Ctrl-\ or an OOM kill does
+    proc.wait()
+    left = list(tmp_path.glob(".paper_2link-*"))
+    assert left, "the kill must land during the compile for this test to test anything"
+    assert not list(tmp_path.glob("paper_2link-*")), "nothing under a final name"
+    model = build_model(paper_2link())
+    info = ensure_build(model, tmp_path)
+    assert not info.reused and check_build(model, tmp_path)[0].ok
+    assert not list(tmp_path.glob(".*")), "the dead build's temporary directory was removed"
+
+
+def test_build_py_check_says_corrupt_and_cogsym_rows_rebuilds_saying_so(tmp_path):
+    env = dict(os.environ)
+    build = [sys.executable, str(ROOT / "build.py"), "--build-dir", str(tmp_path), "--model", "paper_2link"]
+    subprocess.run(build, check=True, capture_output=True, text=True, cwd=ROOT)
+    lib = next(tmp_path.glob("paper_2link-*/_cogsym_*.so"))
+    with lib.open("r+b") as fh:
+        fh.truncate(50_000)
+    check = subprocess.run([*build, "--check"], capture_output=True, text=True, cwd=ROOT, env=env)
+    assert check.returncode == 1 and "CORRUPT" in check.stdout, check.stdout + check.stderr
+    rows = subprocess.run([sys.executable, "-m", "cogsym.cli", "rows", "--build-dir", str(tmp_path)],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert rows.returncode == 0, rows.stderr
+    assert "was corrupt" in rows.stdout and "rebuilt" in rows.stdout and "obs0" in rows.stdout
+    assert subprocess.run([*build, "--check"], capture_output=True, text=True, cwd=ROOT).returncode == 0
+
+
+# ---------------------------------------------------------------------------- results
+def _study_state(out: Path) -> dict[str, str]:
+    return digest_tree(out) if out.exists() else {}
+
+
+def _assert_whole(out: Path, foreign: tuple[str, ...] = ()) -> None:
+    """Every file under its final name is whole; summary.json vouches for exactly the study's
+    files (``foreign``: another command's files, which the study leaves alone)."""
+    assert not list(out.parent.glob(f".{out.name}.staging-*")), "a staging directory was left behind"
+    assert not [p for p in out.rglob(".*")], "a temporary file was left under the results"
+    for f in out.rglob("*.npz"):
+        read(f)  # raises on a damaged or incomplete trajectory
+    for f in out.rglob("*.png"):
+        data = f.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[-8:-4] == b"IEND", f
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["files"] == digest_tree(out, exclude=("summary.json", *foreign))
+
+
+def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_path, build_dir):
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(SHORT_TOML)
+    out = tmp_path / "results"
+    params = Params.from_toml(cfg)
+    run_study(params, out, build_dir=build_dir, seed=1, show_progress=False)
+    (out / "compare.md").write_text("another command's file: kept\n")
+    pristine = tmp_path / "pristine"
+    shutil.copytree(out, pristine)
+    before = _study_state(out)
+    cmd = [sys.executable, "-m", "cogsym.cli", "run", "--seed", "0", "--config", str(cfg), "--out", str(out),
+           "--build-dir", str(build_dir)]
+    outcomes = []
+    for delay in (0.0, 0.15, 0.4, 0.8, 1.3, 2.0, 3.0):
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and not list(tmp_path.glob(".results.staging-*")) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        outcomes.append(proc.returncode)
+        _assert_whole(out, foreign=("compare.md",))
+        seed = json.loads((out / "summary.json").read_text())["seed"]
+        if seed == 1:
+            assert proc.returncode == 130 and "only when complete" in err, err
+            assert _study_state(out) == before, f"interrupted after {delay} s: the old results changed"
+        else:  # finished (the signal may still land while it prints, or after)
+            assert seed == 0 and (out / "compare.md").is_file(), "another command's file must survive"
+        shutil.rmtree(out)
+        shutil.copytree(pristine, out)
+    assert outcomes.count(130) >= 3, f"too few runs were interrupted to test anything: {outcomes}"
+
+
+def test_interrupt_while_installing_leaves_no_summary(tmp_path, build_dir, monkeypatch):
+    """The install window (files moved one by one): summary.json goes first and comes back last."""
+    import cogsym.files as files
+
+    params = Params.from_dict({"sim": {"T_total_s": 0.3}})
+    out = tmp_path / "results"
+    run_study(params, out, build_dir=build_dir, seed=1, show_progress=False)
+    real, calls = os.replace, {"n": 0}
+
+    def flaky(src, dst):
+        if Path(dst).parent in (out, out / "runs", out / "figures"):  # a move into the results: installing
+            calls["n"] += 1
+            if calls["n"] == 5:
+                raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(files.os, "replace", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(params, out, build_dir=build_dir, seed=0, show_progress=False)
+    assert calls["n"] == 5, "the interrupt must land while installing"
+    assert not (out / "summary.json").exists(), "a half-installed study must not carry the completeness marker"
+    assert not list(tmp_path.glob(".results.staging-*"))
+
+
+def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
+    target = tmp_path / "table.md"
+    target.write_text("old\n")
+    with pytest.raises(RuntimeError):
+        with atomic_open(target, "w") as fh:
+            fh.write("half of the new")
+            raise RuntimeError("disk full")
+    assert target.read_text() == "old\n" and list(tmp_path.iterdir()) == [target]
+
+
+def test_read_rejects_incomplete_and_damaged_trajectories(tmp_path, build_dir):
+    loaded = load(paper_2link(), build_dir=build_dir)
+    tr = simulate(loaded, Params.from_dict({"sim": {"T_total_s": 0.2}}), RunSpec())
+    path = tr.write(tmp_path / "run.npz")
+    with np.load(path) as data:
+        kept = {k: data[k] for k in data.files if k not in ("h_obs", "slack", "rows_A")}
+    np.savez_compressed(tmp_path / "cut.npz", **kept)
+    with pytest.raises(ParameterError, match="missing array.*h_obs.*slack.*rows_A"):
+        read(tmp_path / "cut.npz")
+    data = path.read_bytes()
+    (tmp_path / "short.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ParameterError, match="damaged"):
+        read(tmp_path / "short.npz")
+    csv = tr.write(tmp_path / "run.csv")
+    text = csv.read_text()
+    csv.write_text(text[: len(text) // 2])
+    with pytest.raises(ParameterError, match="damaged"):
+        read(csv)
+
+
+# ---------------------------------------------------------------------------- controller inputs and outputs
+@pytest.fixture(scope="module")
+def steps(build_dir):
+    loaded = load(paper_2link(), build_dir=build_dir)
+    p = Params()
+    return loaded, FastStep(loaded, "proposed", 1.0, p.sim.dt_s), Controller(loaded, p, "proposed", 1.0)
+
+
+X = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
+BAD_INPUTS = [  # (what, x, alpha, the field the error must name)
+    ("alpha = 1", X, 1.0, "alpha"), ("alpha = -0.1", X, -0.1, "alpha"), ("alpha = 2", X, 2.0, "alpha"),
+    ("alpha = 0.999999", X, 0.999999, "alpha"), ("A = 2", np.r_[X[:4], 2.0, 0.7], 0.4, "A ="),
+    ("T = -1", np.r_[X[:5], -1.0], 0.4, "T ="), ("x nan", np.r_[np.nan, X[1:]], 0.4, "x ="),
+]
+
+
+@pytest.mark.parametrize("what,x,alpha,field", BAD_INPUTS, ids=[b[0] for b in BAD_INPUTS])
+def test_bad_controller_inputs_are_named_errors_and_flagged_finite_in_c(steps, what, x, alpha, field):
+    loaded, fast, ref = steps
+    args = (x, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2))
+    for ctrl in (fast, ref):
+        with pytest.raises(ControlInputError, match=field):
+            ctrl.step(*args)
+    fast.set(*args)
+    code = fast()  # the C call itself: a status bit and a finite, documented output
+    u = fast.outputs["u"]
+    assert code & STATUS["fallback"] and np.all(np.isfinite(u)), what
+    if np.all(np.isfinite(x)):
+        assert code & STATUS["input_out_of_range"]
+        eps = Params().authority.eps
+        clamped = min(1 - eps, max(eps, alpha))
+        xc = np.r_[x[:4], np.clip(x[4:], 0, 1)]
+        brake = loaded["nominal"](x=xc, alpha=clamped, q_d=xc[:2], qd_d=np.zeros(2), qdd_d=np.zeros(2))["tau_r_nom"]
+        np.testing.assert_allclose(u[:2], brake, rtol=1e-12)  # the documented brake at the clamped inputs
+    else:
+        assert code & STATUS["nonfinite_input"] and np.all(u == 0.0)
+
+
+@pytest.mark.parametrize("alpha", [0.15, 0.85])  # eps and 1 - eps: the ends of the domain
+@pytest.mark.parametrize("tau_r_max", [np.inf, 50.0])
+def test_huge_velocity_never_gives_a_non_finite_torque(build_dir, alpha, tau_r_max):
+    p = Params().override(control={"tau_r_max_Nm": tau_r_max})
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    x = np.array([0.3, 0.5, 1e160, -1e160, 0.8, 0.7])
+    args = (x, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2))
+    for rep in (FastStep(loaded, "proposed", 1.0, 0.01).step(*args), Controller(loaded, p, "proposed", 1.0).step(*args)):
+        assert rep.fallback and np.all(np.isfinite(rep.u)), rep.status
+        assert np.all(np.abs(rep.u[:2]) <= tau_r_max)
+
+
+def test_fallback_brake_is_never_infinite_at_the_domain_edge(steps):
+    loaded, fast, ref = steps
+    eps = Params().authority.eps
+    for alpha in (eps, 1 - eps):
+        for ctrl in (fast, ref):
+            rep = ctrl.step(X, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2))
+            assert np.all(np.isfinite(rep.u)) and not rep.fallback
+
+
+# ---------------------------------------------------------------------------- messages
+@pytest.mark.parametrize("loop", ["compiled", "python"])
+def test_divergence_names_the_step_and_the_likely_cause(build_dir, loop):
+    loaded = load(paper_2link(), build_dir=build_dir)
+    with pytest.raises(ControlError) as err:
+        simulate(loaded, Params.from_dict({"sim": {"T_total_s": 3.0}}), RunSpec(tau_h_max=50.0), loop=loop)
+    msg = str(err.value)
+    assert "non-finite during step" in msg and "t = " in msg and f"{loop} loop" in msg
+    assert "human-torque bound 50 N m" in msg and "control.tau_r_max_Nm" in msg
+
+
+@pytest.mark.parametrize("section,key,value,words", [
+    ("control", "Kp", float("inf"), "finite"),
+    ("sim", "dt_s", 0.3, "unstable"),
+    ("sim", "T_total_s", 0.005, "at least one sample"),
+    ("safety", "v_max_rad_s", 1e300, "rad/s"),
+    ("safety", "tau_h_max_Nm", 1e308, "N m"),
+])
+def test_insane_values_are_rejected_naming_the_field(section, key, value, words):
+    with pytest.raises(ParameterError) as err:
+        Params.from_dict({section: {key: value}})
+    assert f"{section}.{key}" in str(err.value) and words in str(err.value)
+
+
+def test_run_spec_checks_seed_and_human_bound():
+    with pytest.raises(ParameterError, match="--seed"):
+        RunSpec(seed=-5)
+    with pytest.raises(ParameterError, match="--tau-h-max"):
+        RunSpec(tau_h_max=1e308)
+
+
+def test_cli_checks_integers_and_out_before_building_or_writing(tmp_path, capsys):
+    out = tmp_path / "res"
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["run", "--seed", "-5", "--out", str(out), "--build-dir", str(tmp_path / "gen")])
+    assert exc.value.code == 2 and "--seed" in capsys.readouterr().err
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    t0 = time.perf_counter()
+    assert cli.main(["simulate", "--out", str(blocker / "x.npz"), "--build-dir", str(tmp_path / "gen")]) == 2
+    assert "cannot be written" in capsys.readouterr().err and time.perf_counter() - t0 < 5
+    assert cli.main(["run", "--out", str(blocker / "r"), "--build-dir", str(tmp_path / "gen")]) == 2
+    assert not out.exists() and not (tmp_path / "gen").exists(), "nothing was built or made"
