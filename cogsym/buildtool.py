@@ -11,10 +11,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from .compile import Toolchain, check_build, check_shared_library, ensure_build, outcome, write_sources
-from .errors import CogsymError
-from .model import build_model
-from .registry import MODELS
+from cogsym.compile.builds import (
+    check_build,
+    check_shared_library,
+    ensure_build,
+    outcome,
+    write_sources,
+)
+from cogsym.compile.toolchain import Toolchain
+from cogsym.declare.registry import MODELS
+from cogsym.errors import CogsymError
+from cogsym.symbolic.model import build_model
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{source.tag}: {state.describe()}")
                 status |= 0 if state.ok else 1
             elif args.export:
-                from .export import export
+                from cogsym.codegen.export import export
 
                 where = export(model, args.export / name)
                 print(f"{name}: standalone library written to {where}")
@@ -61,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _mpc(model, build_dir: Path, check: bool) -> int:
-    from .mpc import Mpc
+    from cogsym.control.mpc.solver import Mpc
 
     params = model.spec.params
     if check:

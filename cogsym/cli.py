@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .simulate import SIM_METHODS
-from .errors import CogsymError, ParameterError
-from .params import Params
-from .scenarios import SCENARIOS
+from cogsym.declare.params import Params
+from cogsym.errors import CogsymError, ParameterError
+from cogsym.sim.scenarios import SCENARIOS
+from cogsym.sim.simulate import SIM_METHODS
 
 
 def _params(args) -> Params:
@@ -29,9 +29,9 @@ def _params(args) -> Params:
 
 
 def _load(args, params):
-    from .compile import outcome
-    from .registry import paper_2link
-    from .runtime import load
+    from cogsym.compile.builds import outcome
+    from cogsym.compile.runtime import load
+    from cogsym.declare.registry import paper_2link
 
     loaded = load(paper_2link(params), backend=args.backend, build_dir=args.build_dir)
     if loaded.build is not None:
@@ -58,7 +58,7 @@ def _pos_int(text: str) -> int:
 
 
 def _check_out_dir(out: Path) -> None:
-    from .files import unwritable_reason
+    from cogsym.files import unwritable_reason
 
     why = unwritable_reason(out)
     if why is not None:
@@ -66,7 +66,7 @@ def _check_out_dir(out: Path) -> None:
 
 
 def _cmd_run(args) -> int:
-    from .study import run_study
+    from cogsym.study.paper import run_study
 
     _check_out_dir(args.out)
     params = _params(args)
@@ -79,10 +79,10 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .metrics import run_metrics
-    from .simulate import RunSpec, simulate
-    from .study import Progress
-    from .trajectory import check_path
+    from cogsym.sim.simulate import RunSpec, simulate
+    from cogsym.sim.trajectory import check_path
+    from cogsym.study.metrics import run_metrics
+    from cogsym.study.paper import Progress
 
     if args.out is not None:
         check_path(args.out)  # before the run, not after it
@@ -113,7 +113,7 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    from .compare import run_compare
+    from cogsym.study.compare import run_compare
 
     _check_out_dir(args.out)
     res = run_compare(_params(args), args.out, horizons=tuple(args.horizons), seed=args.seed, build_dir=args.build_dir)

@@ -33,7 +33,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-from .errors import ParameterError
+from cogsym.errors import ParameterError
 
 OWNER = ".owner"
 #: a temporary directory without an owner record (an older cogsym, or an owner record

@@ -17,11 +17,11 @@ import time
 
 import numpy as np
 
-from cogsym.controller import METHODS
-from cogsym.params import Params
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
-from cogsym.simulate import RunSpec, simulate
+from cogsym.compile.runtime import load
+from cogsym.control.cbf_qp import METHODS
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
+from cogsym.sim.simulate import RunSpec, simulate
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -23,12 +23,12 @@ import time
 
 import numpy as np
 
-from cogsym.controller import Controller
-from cogsym.fastloop import FastStep
-from cogsym.params import Params
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
-from cogsym.simulate import RunSpec, simulate
+from cogsym.compile.runtime import load
+from cogsym.control.cbf_qp import Controller
+from cogsym.control.fast import FastStep
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
+from cogsym.sim.simulate import RunSpec, simulate
 
 
 def _pct(us) -> tuple[float, float]:

@@ -26,13 +26,14 @@ import tempfile
 
 import numpy as np
 
-from cogsym.compile import Toolchain
-from cogsym.mpc import Mpc, horizon_reference
-from cogsym.params import Params
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
-from cogsym.scenarios import circle_reference
-from cogsym.simulate import RunSpec, simulate
+from cogsym.compile.runtime import load
+from cogsym.compile.toolchain import Toolchain
+from cogsym.control.mpc.controller import horizon_reference
+from cogsym.control.mpc.solver import Mpc
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
+from cogsym.sim.references import circle_reference
+from cogsym.sim.simulate import RunSpec, simulate
 
 
 def replay(mpc: Mpc, tr, ref) -> dict:

@@ -22,9 +22,9 @@ import time
 
 import numpy as np
 
-from cogsym.model import build_model
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
+from cogsym.compile.runtime import load
+from cogsym.declare.registry import paper_2link
+from cogsym.symbolic.model import build_model
 
 
 def per_call_us(fn, samples: int, batch: int) -> np.ndarray:

@@ -27,11 +27,11 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from cogsym.controller import Controller
-from cogsym.fastloop import FastStep
-from cogsym.params import Params
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
+from cogsym.compile.runtime import load
+from cogsym.control.cbf_qp import Controller
+from cogsym.control.fast import FastStep
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
 
 
 def _raw_u(A, b, u_nom, rho):

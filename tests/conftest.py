@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cogsym.model import build_model
-from cogsym.registry import MODELS
-from cogsym.runtime import load
+from cogsym.compile.runtime import load
+from cogsym.declare.registry import MODELS
+from cogsym.symbolic.model import build_model
 
 N_STATES = 200  # the issue asks for no fewer than 200 seeded random states per model
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from cogsym.authority import Authority
-from cogsym.params import Params
+from cogsym.control.authority import Authority
+from cogsym.declare.params import Params
 
 
 @pytest.fixture

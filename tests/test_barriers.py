@@ -4,12 +4,14 @@ import casadi as cs
 import numpy as np
 import pytest
 
-from cogsym.barriers import Barrier, ClassK, derive
+from cogsym.declare.barriers import Barrier, ClassK
+from cogsym.declare.params import Params
+from cogsym.declare.robots import PlanarArm
+from cogsym.declare.spec import ModelSpec, paper_barriers
+from cogsym.declare.system import augmented_system
 from cogsym.errors import BarrierError, ModelError
-from cogsym.model import ModelSpec, build_model, paper_barriers
-from cogsym.params import Params
-from cogsym.robots import PlanarArm
-from cogsym.system import augmented_system
+from cogsym.symbolic.hocbf import derive
+from cogsym.symbolic.model import build_model
 
 
 @pytest.fixture

@@ -7,16 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from cogsym.controller import Controller
+from cogsym.compile.runtime import load
+from cogsym.control.cbf_qp import Controller
+from cogsym.control.qp import CbfQp, QpSolution
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
 from cogsym.errors import ControlError, ParameterError
-from cogsym.params import Params
-from cogsym.qp import CbfQp, QpSolution
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
-from cogsym.scenarios import human_torque
-from cogsym.simulate import RunSpec, simulate
-from cogsym.study import TABLE2_TAU
-from cogsym.trajectory import REQUIRED, read
+from cogsym.sim.scenarios import human_torque
+from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.sim.trajectory import REQUIRED, read
+from cogsym.study.paper import TABLE2_TAU
 
 SEEDS = range(20)
 # clarabel's default tolerances (gap 1e-8, feasibility 1e-8) on a problem whose

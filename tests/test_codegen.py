@@ -2,14 +2,16 @@
 
 import numpy as np
 import pytest
-
 from conftest import N_STATES, pick, random_inputs
+
 from cogsym import buildtool
-from cogsym.compile import CFLAGS, Toolchain, ensure_build, generate_for
+from cogsym.compile.builds import ensure_build, generate_for
+from cogsym.compile.runtime import load
+from cogsym.compile.toolchain import CFLAGS, Toolchain
+from cogsym.declare.params import Params
+from cogsym.declare.spec import paper_spec
 from cogsym.errors import BuildError, CompilerNotFoundError
-from cogsym.model import build_model, paper_spec
-from cogsym.params import Params
-from cogsym.runtime import load
+from cogsym.symbolic.model import build_model
 
 # Same expression graph, evaluated by gcc -O2 (no fast-math) and by CasADi's VM: only
 # operation order may differ, so a few ulps relative to the magnitude.
@@ -52,7 +54,7 @@ def test_missing_or_unknown_inputs_are_named(compiled):
 
 def test_two_models_in_one_process(build_dir):
     a = load(build_model(paper_spec("paper_2link")), build_dir=build_dir)
-    from cogsym.registry import planar_3link
+    from cogsym.declare.registry import planar_3link
 
     b = load(build_model(planar_3link()), build_dir=build_dir)
     ra = a["rows"](x=np.zeros(6) + 0.1, alpha=0.3, c_task=0.0, f_int=0.0, tau_h_max=1.0)

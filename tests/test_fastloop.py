@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from cogsym.authority import Authority
-from cogsym.controller import Controller
+from cogsym.compile.runtime import load
+from cogsym.control.authority import Authority
+from cogsym.control.cbf_qp import Controller
+from cogsym.control.fast import FastStep
+from cogsym.control.qp import CbfQp
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link, planar_3link
 from cogsym.errors import ControlError, ModelError
-from cogsym.fastloop import FastStep
-from cogsym.params import Params
-from cogsym.qp import CbfQp
-from cogsym.registry import paper_2link, planar_3link
-from cogsym.runtime import load
-from cogsym.simulate import RunSpec, simulate
+from cogsym.sim.simulate import RunSpec, simulate
 
 # The 1e-6, relative to max(1, ||u_nom||_inf): clarabel runs at gap 1e-12
 # (cogsym.qp) and lands within ~1e-8 of the exact optimum the active-set step returns.
@@ -151,8 +151,8 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
     import subprocess
 
     from cogsym import buildtool
-    from cogsym.export import COMPILE, _sample_inputs
-    from cogsym.registry import MODELS
+    from cogsym.codegen.export import COMPILE, _sample_inputs
+    from cogsym.declare.registry import MODELS
 
     (tmp_path / "paper_2link").mkdir()
     (tmp_path / "paper_2link" / "stale.txt").write_text("from an older export")

@@ -21,19 +21,25 @@ import numpy as np
 import pytest
 
 from cogsym import cli
-from cogsym.compile import BuildError, check_build, ensure_build, load_module, outcome
-from cogsym.controller import Controller
+from cogsym.codegen.step import STATUS
+from cogsym.compile.builds import (
+    BuildError,
+    check_build,
+    ensure_build,
+    load_module,
+    outcome,
+)
+from cogsym.compile.runtime import load
+from cogsym.control.cbf_qp import Controller
+from cogsym.control.fast import FastStep
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
 from cogsym.errors import ControlError, ControlInputError, ParameterError
-from cogsym.fastloop import FastStep
 from cogsym.files import atomic_open, digest_tree
-from cogsym.model import build_model
-from cogsym.params import Params
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
-from cogsym.simulate import RunSpec, simulate
-from cogsym.stepgen import STATUS
-from cogsym.study import run_study
-from cogsym.trajectory import read
+from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.sim.trajectory import read
+from cogsym.study.paper import run_study
+from cogsym.symbolic.model import build_model
 
 ROOT = Path(__file__).resolve().parent.parent
 #: a short study: every phase of `cogsym run` (runs, tables, figures, claims) in a few seconds

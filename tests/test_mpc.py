@@ -5,15 +5,17 @@ import numpy as np
 import pytest
 
 from cogsym import buildtool
-from cogsym.compare import run_compare
+from cogsym.compile.runtime import load
+from cogsym.control.mpc.solver import Mpc
+from cogsym.control.mpc.tightening import obstacle_tightening
+from cogsym.control.mpc.transcription import MultipleShooting
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
 from cogsym.errors import ParameterError
-from cogsym.metrics import run_metrics
-from cogsym.model import build_model
-from cogsym.mpc import Mpc, MultipleShooting, obstacle_tightening
-from cogsym.params import Params
-from cogsym.registry import paper_2link
-from cogsym.runtime import load
-from cogsym.simulate import RunSpec, simulate
+from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.study.compare import run_compare
+from cogsym.study.metrics import run_metrics
+from cogsym.symbolic.model import build_model
 
 # Without obstacle and disturbance both controllers follow the reference; the MPC
 # pays w_tau ||tau||^2 for gravity compensation, which costs it ~1e-4 rad.
@@ -228,10 +230,10 @@ def test_failed_warm_start_restarts_cold(build_dir):
 
 UNUSABLE_STARTS = """
 import numpy as np
-from cogsym.model import build_model
-from cogsym.mpc import Mpc
-from cogsym.params import Params
-from cogsym.registry import paper_2link
+from cogsym.symbolic.model import build_model
+from cogsym.control.mpc.solver import Mpc
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
 p = Params().override(mpc={"horizon": 5})
 mpc = Mpc(build_model(paper_2link(p)), p, build_dir=BUILD_DIR)
 x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))

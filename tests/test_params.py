@@ -4,8 +4,8 @@ import math
 
 import pytest
 
+from cogsym.declare.params import Params
 from cogsym.errors import ParameterError
-from cogsym.params import Params
 
 
 def test_defaults_are_table_1():

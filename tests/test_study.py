@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from cogsym import cli
-from cogsym.params import Params
-from cogsym.study import run_study
-from cogsym.trajectory import read
+from cogsym.declare.params import Params
+from cogsym.sim.trajectory import read
+from cogsym.study.paper import run_study
 
 SHORT = {
     "sim": {"T_total_s": 2.0},

@@ -8,7 +8,6 @@ All at N_STATES seeded random states per model.
 """
 
 import numpy as np
-
 from conftest import N_STATES, pick, random_inputs
 
 # Same quantity computed by two different formulas in double precision: values reach

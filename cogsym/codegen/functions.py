@@ -1,0 +1,171 @@
+"""Generate C for a model's Functions, and the content hash that names the build.
+
+For model ``m`` the generated sources are
+
+* ``m.c``: every Function of :class:`~cogsym.model.Model` through one
+  ``casadi.CodeGenerator`` (symbols ``m_<function>``, internal helpers prefixed ``m_``);
+* ``m_flat.c``: for every Function ``F`` a flat entry point
+  ``int F_flat(const double *in, double *out)`` that lays the inputs (in the
+  Function's input order, each dense column-major) one after another in ``in``
+  and the outputs likewise in ``out``, with ``arg``/``res``/``iw``/``w`` on the
+  stack (no allocation, no globals, reentrant), plus ``int m_check_work(void)``
+  that returns the number of Functions whose generated ``*_work`` sizes exceed
+  the stack sizes compiled in (0 when all fit);
+* the cffi ``cdef`` declaring those entry points.
+
+The build hash is SHA-256 over these sources, the compiler identity and flags,
+and the CasADi / cffi / Python versions. Nothing time- or path-dependent enters a
+generated file, so the same model gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from dataclasses import dataclass
+
+import casadi as cs
+import cffi
+
+from cogsym.codegen.step import (
+    casadi_decls,
+    generate_step,
+    step_cdef,
+    supports_fast_loop,
+)
+from cogsym.errors import BuildError
+from cogsym.symbolic.model import Model
+
+#: casadi_int stays the default ``long long`` (``casadi_int='int'`` breaks ``casadi.external``).
+CODEGEN_OPTIONS = {"with_header": False, "verbose": False, "mex": False, "cpp": False, "main": False}
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Offsets of a Function's inputs and outputs in its flat buffers."""
+
+    name: str
+    inputs: tuple[tuple[str, tuple[int, int], int], ...]  # (name, shape, offset)
+    outputs: tuple[tuple[str, tuple[int, int], int], ...]
+    n_in: int
+    n_out: int
+
+    @staticmethod
+    def of(f: cs.Function) -> "Layout":
+        def lay(names, shapes):
+            off, rows = 0, []
+            for nm, shp in zip(names, shapes):
+                rows.append((nm, shp, off))
+                off += shp[0] * shp[1]
+            return tuple(rows), off
+
+        ins, n_in = lay(f.name_in(), [f.size_in(i) for i in range(f.n_in())])
+        outs, n_out = lay(f.name_out(), [f.size_out(i) for i in range(f.n_out())])
+        return Layout(f.name(), ins, outs, n_in, n_out)
+
+
+@dataclass(frozen=True)
+class GeneratedSource:
+    """Sources of one model's build; ``files`` maps file names to their text."""
+
+    model: str
+    files: dict[str, str]
+    cdef: str
+    preamble: str
+    layouts: dict[str, Layout]
+    hash: str
+
+    @property
+    def tag(self) -> str:
+        """``<model>-<first 16 hex digits of the hash>``: the build's directory name."""
+        return f"{self.model}-{self.hash[:16]}"
+
+    @property
+    def module_name(self) -> str:
+        return f"_cogsym_{self.model}_{self.hash[:16]}"
+
+
+def _flat_wrapper(f: cs.Function, layout: Layout) -> str:
+    nm = f.name()
+    sz = {"arg": max(f.sz_arg(), 1), "res": max(f.sz_res(), 1), "iw": max(f.sz_iw(), 1), "w": max(f.sz_w(), 1)}
+    lines = [
+        f"/* {nm}: inputs {', '.join(f'{n}{s}' for n, s, _ in layout.inputs)}; "
+        f"outputs {', '.join(f'{n}{s}' for n, s, _ in layout.outputs)} */",
+        f"#define {nm.upper()}_FLAT_SZ_ARG {sz['arg']}",
+        f"#define {nm.upper()}_FLAT_SZ_RES {sz['res']}",
+        f"#define {nm.upper()}_FLAT_SZ_IW {sz['iw']}",
+        f"#define {nm.upper()}_FLAT_SZ_W {sz['w']}",
+        f"int {nm}_flat(const double *in, double *out) {{",
+        f"  const casadi_real *arg[{nm.upper()}_FLAT_SZ_ARG];",
+        f"  casadi_real *res[{nm.upper()}_FLAT_SZ_RES];",
+        f"  casadi_int iw[{nm.upper()}_FLAT_SZ_IW];",
+        f"  casadi_real w[{nm.upper()}_FLAT_SZ_W];",
+    ]
+    lines += [f"  arg[{i}] = in + {off};" for i, (_, _, off) in enumerate(layout.inputs)]
+    lines += [f"  res[{i}] = out + {off};" for i, (_, _, off) in enumerate(layout.outputs)]
+    lines += [f"  return {nm}(arg, res, iw, w, 0);", "}", ""]
+    return "\n".join(lines)
+
+
+def _work_check(model: str, fns: list[cs.Function]) -> str:
+    lines = [f"int {model}_check_work(void) {{", "  casadi_int a, r, i, w;", "  int bad = 0;"]
+    for f in fns:
+        N = f.name().upper()
+        lines += [
+            f"  if ({f.name()}_work(&a, &r, &i, &w)) return -1;",
+            f"  bad += (a > {N}_FLAT_SZ_ARG) || (r > {N}_FLAT_SZ_RES) || (i > {N}_FLAT_SZ_IW) || (w > {N}_FLAT_SZ_W);",
+        ]
+    lines += ["  return bad;", "}", ""]
+    return "\n".join(lines)
+
+
+def content_hash(parts) -> str:
+    """SHA-256 hex digest of the strings ``parts`` (NUL-separated): names every build."""
+    digest = hashlib.sha256()
+    for part in parts:
+        digest.update(part.encode())
+        digest.update(b"\0")
+    return digest.hexdigest()
+
+
+def generate(model: Model, toolchain_id: str) -> GeneratedSource:
+    """Generate the C sources of ``model`` and hash them with ``toolchain_id``."""
+    name = model.name
+    fns = list(model.functions.values())
+    # CasADi prefixes internal helpers with the file stem, i.e. the model name.
+    cg = cs.CodeGenerator(f"{name}.c", CODEGEN_OPTIONS)
+    for f in fns:
+        cg.add(f)
+    casadi_c = cg.dump()
+    if "#error" in casadi_c:
+        raise BuildError(f"CasADi could not generate every function of {name!r}: the C contains '#error'")
+
+    layouts = {short: Layout.of(f) for short, f in model.functions.items()}
+    decls = ["#ifndef casadi_real", "#define casadi_real double", "#endif",
+             "#ifndef casadi_int", "#define casadi_int long long int", "#endif", casadi_decls(model)]
+    body = [_flat_wrapper(f, layouts[short]) for short, f in model.functions.items()]
+    flat_c = "\n".join(
+        [f"/* Flat entry points of model {name}; generated by cogsym, do not edit. */", *decls, "", *body, _work_check(name, fns)]
+    )
+    flat_decls = [f"int {f.name()}_flat(const double *in, double *out);" for f in fns] + [f"int {name}_check_work(void);"]
+    cdef = "\n".join(flat_decls)
+    meta = json.dumps(model.meta(), sort_keys=True, indent=1, default=str)
+    files = {f"{name}.c": casadi_c, f"{name}_flat.c": flat_c, f"{name}.json": meta + "\n"}
+    preamble = "\n".join(decls + flat_decls)
+    if supports_fast_loop(model):
+        files |= generate_step(model)
+        cdef += "\n" + step_cdef(model)
+        preamble = f'#include "{name}_step.h"\n' + "\n".join(flat_decls) + f"\nint {name}_bench_step(int reps, const double *in, double *out, {name}_work *work, double *ns);\n"
+
+    digest = content_hash([
+        toolchain_id,
+        f"casadi {cs.__version__}",
+        f"cffi {cffi.__version__}",
+        f"python {sys.implementation.cache_tag}",
+        cdef,
+        *(f"{k}\n{v}" for k, v in sorted(files.items())),
+    ])
+    return GeneratedSource(
+        model=name, files=files, cdef=cdef, preamble=preamble, layouts=layouts, hash=digest
+    )

@@ -1,0 +1,361 @@
+"""Compile generated sources into a cffi extension and load it: a build is whole or absent.
+
+A build lives in ``<build_dir>/<model>-<hash16>/``; the hash covers the generated
+sources, the compiler and its flags, and the CasADi / cffi / Python versions, so an
+edited model rebuilds and an unchanged one is reused. Its record ``build.json``
+holds the hash, the compile command and the sha256 of every file, the compiled
+library included. A build is reused only when it verifies: the record names the
+hash, every file has its recorded sha256, and the sources are those the model
+generates now (:func:`verify`). A build that does not (truncated library, edited
+source, lost record) is *corrupt*: ``python build.py --check`` says so and exits
+non-zero, and the next use removes and recompiles it, saying so. An extension is
+never loaded unverified.
+
+Builds are compiled in an owned temporary directory beside the final one, loaded
+once in a child process (a library that does not load is an error, not an
+install), recorded and renamed into place; an interrupted compile leaves nothing
+under the final name, and the temporary directories of dead builds are removed
+by the next build.
+
+The compile command is ``cc -O2 -fPIC -shared`` (no ``-ffast-math``: generated
+solver code relies on inf and NaN) with Python's include directory; a missing
+compiler raises :class:`~cogsym.errors.CompilerNotFoundError`, a failed compile
+:class:`~cogsym.errors.BuildError` showing the command and the compiler's message,
+and a build directory that cannot be written a BuildError naming it and the ways out.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.machinery
+import importlib.util
+import io
+import json
+import logging
+import shutil
+import subprocess
+import sys
+import sysconfig
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+
+import cffi
+
+from cogsym.codegen.functions import GeneratedSource, content_hash, generate
+from cogsym.compile.toolchain import Toolchain
+from cogsym.errors import BuildError
+from cogsym.files import OWNER, TEMP_SUFFIX, discard_dir, owned_tempdir, remove_stale
+from cogsym.symbolic.model import Model
+
+log = logging.getLogger("cogsym.compile")
+
+@dataclass(frozen=True)
+class BuildInfo:
+    """Where a build is, its hash, and whether it was reused or compiled now."""
+
+    path: Path
+    source: GeneratedSource
+    reused: bool
+    seconds: float
+    #: why an existing build was found corrupt and compiled again (None: it was not)
+    repaired: str | None = None
+
+    @property
+    def library(self) -> Path:
+        return self.path / (self.source.module_name + _ext_suffix())
+
+
+def _ext_suffix() -> str:
+    return sysconfig.get_config_var("EXT_SUFFIX") or ".so"
+
+
+def generate_for(model: Model, toolchain: Toolchain | None = None) -> GeneratedSource:
+    """Generate ``model``'s sources hashed for ``toolchain`` (no files written)."""
+    return generate(model, (toolchain or Toolchain()).identity)
+
+
+def build_path(build_dir: Path, source: GeneratedSource) -> Path:
+    return Path(build_dir) / source.tag
+
+
+# ---------------------------------------------------------------------------- verified builds
+#: the build record: tag, hash, compile command, toolchain and the sha256 of every file
+RECORD = "build.json"
+
+
+@dataclass(frozen=True)
+class BuildStatus:
+    """What is on disk for one build: ``state`` is ``"current"``, ``"missing"`` or ``"corrupt"``."""
+
+    tag: str
+    path: Path
+    state: str
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.state == "current"
+
+    def describe(self) -> str:
+        return {"current": "current", "missing": "MISSING or STALE"}.get(self.state, f"CORRUPT ({self.reason})")
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _file_hashes(directory: Path) -> dict[str, str]:
+    """sha256 of every file of a finished build (the record and the owner note excepted)."""
+    return {
+        p.name: _sha256(p.read_bytes())
+        for p in sorted(directory.iterdir())
+        if p.is_file() and p.name not in (RECORD, OWNER)
+    }
+
+
+def verify(path: Path, tag: str, digest: str, expected: dict[str, str]) -> BuildStatus:
+    """Check the build in ``path`` against its record and against ``expected`` (file name ->
+    text: the sources the model generates now). Whole means: a record naming this hash,
+    every recorded file present with its recorded sha256 (the compiled library included),
+    and every expected source recorded with the sha256 of its expected text."""
+
+    def corrupt(why: str) -> BuildStatus:
+        return BuildStatus(tag, path, "corrupt", why)
+
+    if not path.is_dir():
+        return BuildStatus(tag, path, "missing")
+    try:
+        record = json.loads((path / RECORD).read_text())
+    except FileNotFoundError:
+        return corrupt(f"no {RECORD}")
+    except (OSError, ValueError) as exc:
+        return corrupt(f"{RECORD} unreadable: {exc}")
+    if not isinstance(record, dict) or not isinstance(record.get("files"), dict):
+        return corrupt(f"{RECORD} has no file hashes (written by an older cogsym, or edited)")
+    files = record["files"]
+    if record.get("hash") != digest:
+        return corrupt(f"{RECORD} names hash {str(record.get('hash'))[:16]}, not {digest[:16]}")
+    for name, text in expected.items():
+        if files.get(name) != _sha256(text.encode()):
+            return corrupt(f"{name} is not the source this build is named for")
+    for name, sha in files.items():
+        try:
+            data = (path / name).read_bytes()
+        except OSError:
+            return corrupt(f"{name} is missing")
+        if _sha256(data) != sha:
+            return corrupt(f"{name} was changed after the build (sha256 differs)")
+    return BuildStatus(tag, path, "current")
+
+
+def check_build(model: Model, build_dir: Path, toolchain: Toolchain | None = None) -> tuple[BuildStatus, GeneratedSource]:
+    """Is there a whole build for ``model`` as it is now? (Nothing is compiled or written.)"""
+    source = generate_for(model, toolchain)
+    return verify(build_path(build_dir, source), source.tag, source.hash, source.files), source
+
+
+def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: Toolchain | None = None) -> BuildInfo:
+    """Reuse the verified build of ``model`` under ``build_dir``, else compile it.
+
+    A build that fails :func:`verify` (truncated library, edited source, lost record) is
+    reported in ``BuildInfo.repaired`` and the log, removed and compiled again."""
+    toolchain = toolchain or Toolchain()
+    t0 = time.perf_counter()
+    status, source = check_build(model, Path(build_dir), toolchain)
+    if status.ok:
+        log.info("build %s reused (no compile): %s", source.tag, status.path)
+        return BuildInfo(status.path, source, reused=True, seconds=time.perf_counter() - t0)
+
+    def prepare(tmp: Path) -> list[str]:
+        write_sources(source, tmp)
+        ffi = cffi.FFI()
+        ffi.cdef(source.cdef)
+        ffi.set_source(source.module_name, source.preamble)
+        module_c = tmp / f"{source.module_name}.c"
+        with contextlib.redirect_stdout(io.StringIO()):  # cffi announces "generating ..." on stdout
+            ffi.emit_c_code(str(module_c))
+        sources = [f for f in source.files if f.endswith(".c")]
+        return ["-I.", f"-I{sysconfig.get_paths()['include']}", module_c.name, *sources,
+                "-o", source.module_name + _ext_suffix(), "-lm"]
+
+    probe = _PROBE_EXTENSION.format(name=source.module_name, lib=source.module_name + _ext_suffix(),
+                                    check=f"{source.model}_check_work")
+    _build(status, source.hash, source.files, prepare, toolchain, probe)
+    seconds = time.perf_counter() - t0
+    log.info("build %s compiled in %.2f s: %s", source.tag, seconds, status.path)
+    return BuildInfo(status.path, source, reused=False, seconds=seconds, repaired=status.reason or None)
+
+
+def outcome(build) -> str:
+    """How a build (BuildInfo or SharedLibrary) came to be: reused, compiled, or repaired."""
+    if build.reused:
+        return "reused (no compile)"
+    if build.repaired:
+        return f"was corrupt ({build.repaired}): rebuilt, compiled in {build.seconds:.2f} s"
+    return f"compiled in {build.seconds:.2f} s"
+
+
+# The compiled library is loaded in a child process before it is installed, so that
+# "compiled" is said only of a library that loads (and a crash cannot take the caller down).
+_PROBE_EXTENSION = (
+    "import importlib.machinery as m, importlib.util as u\n"
+    "l = m.ExtensionFileLoader({name!r}, {lib!r}); s = u.spec_from_file_location({name!r}, {lib!r}, loader=l)\n"
+    "mod = u.module_from_spec(s); l.exec_module(mod)\n"
+    "raise SystemExit(0 if mod.lib.{check}() == 0 else 3)\n"
+)
+_PROBE_LIBRARY = "import ctypes\nctypes.CDLL('./{lib}')\n"
+
+
+def _build(status: BuildStatus, digest: str, expected: dict[str, str], prepare, toolchain: Toolchain, probe: str) -> None:
+    """Compile in an owned temporary directory beside ``status.path`` and rename it into place.
+
+    ``prepare(tmp)`` writes the sources and returns the compiler arguments. Before the
+    rename the library is loaded by ``probe`` in a child process and every file is
+    recorded with its sha256; after it the installed build is verified. A corrupt build
+    in the way is removed first; the temporary directories of dead builds are removed;
+    a failure leaves nothing behind and says why (command and compiler message)."""
+    path, tag = status.path, status.tag
+    cc = toolchain.path()
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        # dead builds of any model: ".<model>-<hash16>-<random>" and ".<tag>.discard-<pid>-<hex>"
+        remove_stale(parent, rf"\.[A-Za-z0-9_.]+-[0-9a-f]{{16}}(-{TEMP_SUFFIX}|\.discard-[0-9]+-[0-9a-f]{{8}})")
+        tmp = owned_tempdir(parent, f".{tag}-")
+    except OSError as exc:
+        raise BuildError(
+            f"cannot write builds into {parent}: {exc.strerror or exc}. Pass --build-dir DIR (build_dir=...) "
+            "to build elsewhere, or --backend casadi (backend='casadi') to run without compiling"
+        ) from None
+    try:
+        cmd = [cc, *toolchain.cflags, *prepare(tmp)]
+        res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
+        if res.returncode != 0:
+            raise BuildError(
+                f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {tmp}\n"
+                f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
+            )
+        loaded = subprocess.run([sys.executable, "-c", probe], cwd=tmp, capture_output=True, text=True, check=False)
+        if loaded.returncode != 0:
+            raise BuildError(
+                f"build {tag} compiled but its library does not load (exit {loaded.returncode}):\n"
+                f"{loaded.stderr.strip()[-2000:]}"
+            )
+        (tmp / OWNER).unlink()
+        record = {"tag": tag, "hash": digest, "command": cmd, "toolchain": toolchain.identity, "files": _file_hashes(tmp)}
+        (tmp / RECORD).write_text(json.dumps(record, indent=1) + "\n")
+        if status.state == "corrupt":
+            log.warning("build %s was corrupt (%s): removed, rebuilding", tag, status.reason)
+            discard_dir(path)
+        _install(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    after = verify(path, tag, digest, expected)
+    if not after.ok:
+        raise BuildError(f"build {tag} was installed in {path} but does not verify: {after.reason}")
+
+
+def _install(tmp: Path, path: Path) -> None:
+    try:
+        tmp.rename(path)
+    except OSError:
+        # Another process installed the same build first: theirs is identical (same hash);
+        # the caller verifies it, so a corrupt one that appeared meanwhile is still an error.
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_sources(source: GeneratedSource, directory: Path) -> None:
+    """Write the generated files of ``source`` into ``directory``."""
+    directory.mkdir(parents=True, exist_ok=True)
+    for fname, text in source.files.items():
+        (directory / fname).write_text(text)
+
+
+_MODULES: dict[str, ModuleType] = {}
+
+
+def load_module(info: BuildInfo) -> ModuleType:
+    """Import the compiled cffi extension of a build (cached per process)."""
+    key = str(info.library.resolve())
+    if key in _MODULES:
+        return _MODULES[key]
+    status = verify(info.path, info.source.tag, info.source.hash, info.source.files)
+    if not status.ok:
+        raise BuildError(
+            f"build {info.source.tag} in {info.path} is {status.describe()}: not loaded. "
+            "ensure_build (or any cogsym command) rebuilds it"
+        )
+    name = info.source.module_name
+    loader = importlib.machinery.ExtensionFileLoader(name, key)
+    spec = importlib.util.spec_from_file_location(name, key, loader=loader)
+    if spec is None:
+        raise BuildError(f"cannot load {key}: not an extension module")
+    try:
+        module = importlib.util.module_from_spec(spec)
+        loader.exec_module(module)
+    except ImportError as exc:
+        raise BuildError(f"cannot load build {info.source.tag} from {key}: {exc}") from exc
+    bad = getattr(module.lib, f"{info.source.model}_check_work")()
+    if bad != 0:
+        raise BuildError(
+            f"build {info.source.tag}: {bad} function(s) need more work memory than the flat wrappers reserve; "
+            "this is a cogsym bug, please report it"
+        )
+    _MODULES[key] = module
+    return module
+
+
+@dataclass(frozen=True)
+class SharedLibrary:
+    """A plain shared library (no Python module) built from generated C, named by content hash."""
+
+    path: Path
+    tag: str
+    reused: bool
+    seconds: float
+    repaired: str | None = None
+
+
+def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain) -> tuple[str, str]:
+    """(``<name>-<hash16>``, the full content hash) of a shared library built from ``files``."""
+    import casadi
+
+    digest = content_hash([toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))])
+    return f"{name}-{digest[:16]}", digest
+
+
+def check_shared_library(
+    name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
+) -> BuildStatus:
+    """What :func:`ensure_shared_library` would find for ``files`` (compiling nothing)."""
+    tag, digest = _library_tag(name, files, toolchain or Toolchain())
+    return verify(Path(build_dir) / tag, tag, digest, files)
+
+
+def ensure_shared_library(
+    name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
+) -> SharedLibrary:
+    """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or
+    reuse it when it verifies (see :func:`verify`; a corrupt one is compiled again)."""
+    toolchain = toolchain or Toolchain()
+    t0 = time.perf_counter()
+    tag, digest = _library_tag(name, files, toolchain)
+    status = verify(Path(build_dir) / tag, tag, digest, files)
+    lib = status.path / f"{name}.so"
+    if status.ok:
+        log.info("build %s reused (no compile): %s", tag, status.path)
+        return SharedLibrary(lib, tag, True, time.perf_counter() - t0)
+
+    def prepare(tmp: Path) -> list[str]:
+        for fname, text in files.items():
+            (tmp / fname).write_text(text)
+        return [*sorted(f for f in files if f.endswith(".c")), "-o", lib.name, "-lm"]
+
+    _build(status, digest, files, prepare, toolchain, _PROBE_LIBRARY.format(lib=lib.name))
+    seconds = time.perf_counter() - t0
+    log.info("build %s compiled in %.2f s: %s", tag, seconds, status.path)
+    return SharedLibrary(lib, tag, False, seconds, repaired=status.reason or None)

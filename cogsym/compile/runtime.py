@@ -1,0 +1,199 @@
+"""Numeric access to a model's Functions, interpreted (CasADi) or compiled (C via cffi).
+
+Both backends expose the same :class:`NumericFunction` interface::
+
+    fn = loaded["rows"]
+    out = fn(x=x, alpha=0.3, c_task=0.0, f_int=0.0, tau_h_max=1.0)   # dict of numpy arrays
+    out["A"].shape == (m, nu)
+
+Column vectors come back with shape (k,), matrices (rows, cols). Missing inputs
+are an error naming them. For the fast loop, the compiled backend offers
+:meth:`CompiledFunction.bind`: preallocated flat buffers with numpy views of
+each input and output, and a zero-argument call that evaluates in place
+(no allocation, no argument conversion)::
+
+    call = fn.bind()
+    call.inputs["x"][:] = x
+    call()                      # writes call.outputs["A"], ...
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import casadi as cs
+import numpy as np
+
+from cogsym.codegen.functions import Layout
+from cogsym.compile.builds import BuildInfo, ensure_build, load_module
+from cogsym.compile.toolchain import Toolchain
+from cogsym.declare.spec import ModelSpec
+from cogsym.errors import BuildError, ModelError
+from cogsym.symbolic.model import Model, build_model
+
+
+def _shape(shp: tuple[int, int]) -> tuple[int, ...]:
+    return (shp[0],) if shp[1] == 1 else shp
+
+
+class NumericFunction(Protocol):
+    name: str
+    layout: Layout
+
+    def __call__(self, **inputs: Any) -> dict[str, np.ndarray]: ...
+
+
+def _check_inputs(layout: Layout, inputs: dict[str, Any]) -> None:
+    names = [n for n, _, _ in layout.inputs]
+    missing = [n for n in names if n not in inputs]
+    extra = [k for k in inputs if k not in names]
+    if missing or extra:
+        raise ModelError(
+            f"{layout.name}: inputs are {', '.join(names)}"
+            + (f"; missing {', '.join(missing)}" if missing else "")
+            + (f"; unknown {', '.join(extra)}" if extra else "")
+        )
+
+
+def _as_column_major(layout_shape, value, where: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    rows, cols = layout_shape
+    if arr.size != rows * cols:
+        raise ModelError(f"{where}: expected {rows * cols} values (shape {_shape(layout_shape)}), got shape {arr.shape}")
+    if arr.ndim == 2 and cols > 1:
+        return arr.reshape(rows, cols).ravel(order="F")
+    return arr.ravel()
+
+
+class CasadiFunction:
+    """A model Function evaluated by CasADi's interpreter (works without a compiler)."""
+
+    def __init__(self, f: cs.Function):
+        self.f = f
+        self.name = f.name()
+        self.layout = Layout.of(f)
+
+    def __call__(self, **inputs: Any) -> dict[str, np.ndarray]:
+        _check_inputs(self.layout, inputs)
+        args = {n: _as_column_major(s, inputs[n], f"{self.name}.{n}").reshape(s, order="F") for n, s, _ in self.layout.inputs}
+        out = self.f(**args)
+        return {n: np.asarray(cs.DM(out[n])).reshape(_shape(s)) for n, s, _ in self.layout.outputs}
+
+    def bind(self) -> "CasadiBoundCall":
+        """The same buffer interface as :meth:`CompiledFunction.bind` (evaluated by CasADi)."""
+        return CasadiBoundCall.of(self)
+
+
+@dataclass
+class _Buffers:
+    """Flat input/output buffers of one Function, with a numpy view per named input and output."""
+
+    fn: Any
+    inp: np.ndarray
+    out: np.ndarray
+    inputs: dict[str, np.ndarray]
+    outputs: dict[str, np.ndarray]
+
+    def __post_init__(self) -> None:
+        """Hook for subclasses (set up once, after the buffers exist)."""
+
+    @classmethod
+    def of(cls, fn):
+        inp = np.zeros(max(fn.layout.n_in, 1))
+        out = np.zeros(max(fn.layout.n_out, 1))
+        return cls(fn, inp, out, _views(inp, fn.layout.inputs), _views(out, fn.layout.outputs))
+
+
+class CasadiBoundCall(_Buffers):
+    """Buffers of one interpreted Function; calling it evaluates with CasADi and fills ``outputs``."""
+
+    def __call__(self) -> None:
+        lay = self.fn.layout
+        args = [self.inp[off : off + s[0] * s[1]].reshape(s, order="F") for _, s, off in lay.inputs]
+        res = self.fn.f(*args)
+        res = res if isinstance(res, (list, tuple)) else [res]
+        for (_, s, off), r in zip(lay.outputs, res):
+            self.out[off : off + s[0] * s[1]] = np.asarray(r).ravel(order="F")
+
+
+class BoundCall(_Buffers):
+    """Preallocated buffers of one compiled Function; calling it evaluates in place."""
+
+    def __post_init__(self) -> None:
+        ffi = self.fn.ffi
+        self._pin = ffi.cast("double *", ffi.from_buffer(self.inp))
+        self._pout = ffi.cast("double *", ffi.from_buffer(self.out))
+        self._c = self.fn.c
+
+    def __call__(self) -> None:
+        if self._c(self._pin, self._pout) != 0:
+            raise BuildError(f"{self.fn.name}: generated function returned an error")
+
+
+def _views(buf: np.ndarray, rows) -> dict[str, np.ndarray]:
+    views = {}
+    for n, s, off in rows:
+        v = buf[off : off + s[0] * s[1]]
+        views[n] = v if s[1] == 1 else v.reshape(s, order="F")
+    return views
+
+
+class CompiledFunction:
+    """A model Function evaluated by its generated C through cffi."""
+
+    def __init__(self, module, layout: Layout):
+        self.ffi = module.ffi
+        self.c = getattr(module.lib, f"{layout.name}_flat")
+        self.name = layout.name
+        self.layout = layout
+
+    def bind(self) -> BoundCall:
+        return BoundCall.of(self)
+
+    def __call__(self, **inputs: Any) -> dict[str, np.ndarray]:
+        _check_inputs(self.layout, inputs)
+        call = self.bind()
+        for n, s, off in self.layout.inputs:
+            call.inp[off : off + s[0] * s[1]] = _as_column_major(s, inputs[n], f"{self.name}.{n}")
+        call()
+        return {n: (v.copy() if v.ndim == 1 else v.copy(order="C")) for n, v in call.outputs.items()}
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A built model with numeric access to each of its Functions (by short name)."""
+
+    model: Model
+    backend: str
+    functions: dict[str, NumericFunction]
+    build: BuildInfo | None
+
+    def __getitem__(self, short: str) -> NumericFunction:
+        try:
+            return self.functions[short]
+        except KeyError:
+            raise ModelError(f"model {self.model.name!r} has no function {short!r}; it has {', '.join(self.functions)}") from None
+
+
+BACKENDS = ("c", "casadi")
+
+
+def load(
+    spec_or_model: ModelSpec | Model,
+    *,
+    backend: str = "c",
+    build_dir: str | Path = "generated",
+    toolchain: Toolchain | None = None,
+) -> LoadedModel:
+    """Build (or reuse) and load a model. ``backend``: ``"c"`` (compiled) or ``"casadi"`` (interpreted)."""
+    if backend not in BACKENDS:
+        raise ModelError(f"backend = {backend!r}: expected one of {', '.join(BACKENDS)}")
+    model = spec_or_model if isinstance(spec_or_model, Model) else build_model(spec_or_model)
+    if backend == "casadi":
+        return LoadedModel(model, backend, {k: CasadiFunction(f) for k, f in model.functions.items()}, None)
+    info = ensure_build(model, build_dir, toolchain)
+    module = load_module(info)
+    fns = {short: CompiledFunction(module, info.source.layouts[short]) for short in model.functions}
+    return LoadedModel(model, backend, fns, info)

@@ -1,0 +1,51 @@
+"""The C compiler cogsym builds with, and its identity (which enters every build hash).
+
+``cc -O2 -fPIC -shared -std=gnu11``: no ``-ffast-math`` (generated solver code relies
+on inf and NaN). A missing compiler raises :class:`~cogsym.errors.CompilerNotFoundError`
+naming the way out (install one, or the CasADi-interpreted backend).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+from cogsym.errors import CompilerNotFoundError
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=gnu11")
+
+
+@dataclass(frozen=True)
+class Toolchain:
+    """The C compiler used for builds; ``identity`` enters the build hash."""
+
+    cc: str = "cc"
+    cflags: tuple[str, ...] = CFLAGS
+
+    def path(self) -> str:
+        found = shutil.which(self.cc)
+        if found is None:
+            raise CompilerNotFoundError(
+                f"no C compiler found: {self.cc!r} is not on PATH. Install one (Debian: apt-get install gcc) "
+                "or pass backend='casadi' to use the CasADi-interpreted functions"
+            )
+        return found
+
+    @property
+    def identity(self) -> str:
+        return _compiler_identity(self.cc) + " | " + " ".join(self.cflags)
+
+    def at_optimisation(self, level: str) -> Toolchain:
+        """The same compiler and flags with ``-O<level>`` (e.g. ``"1"``) in place of the -O flag."""
+        return replace(self, cflags=(f"-O{level}", *(f for f in self.cflags if not f.startswith("-O"))))
+
+
+@lru_cache(maxsize=8)
+def _compiler_identity(cc: str) -> str:
+    found = shutil.which(cc)
+    if found is None:
+        return f"{cc}: not found"
+    out = subprocess.run([found, "--version"], capture_output=True, text=True, check=False)
+    return out.stdout.splitlines()[0] if out.stdout else cc

@@ -1,0 +1,135 @@
+"""The CBF-QP (24), solved with clarabel.
+
+Decision variable z = [u (nu), s (m)], one independent slack per barrier row::
+
+    min  ||u - u_nom||^2 + sum_i pen_i(s_i)
+    s.t. A(x) u - s <= b(x),   s >= 0,   |tau_r,j| <= tau_r_max  (optional box)
+
+with pen_i(s) = rho_i s^2 (the paper's quadratic penalty) or rho_i s (linear,
+exact: s = 0 whenever rho_i exceeds the row's multiplier; see NOTES.md).
+The slacks are solved for in the scaled variable v_i = sqrt(rho_i) s_i, so the
+Hessian is 2 I instead of spanning 2 .. 2 rho_obs (1e6). In clarabel's form min 1/2 z'Pz + q'z s.t. Gz + r = h, r >= 0,
+with z = [d, v], d = u - u_nom and W = diag(1 / sqrt(rho))::
+
+    P = 2 diag(1_nu, 1_m) (quadratic) or 2 diag(1_nu, 0) (linear)
+    q = [0, 0] (quadratic) or [0, sqrt(rho)] (linear)
+    rows: A d - W v <= b - A u_nom,    -v <= 0 (linear penalty only),
+    box:  +-d_j <= tau_r_max -+ u_nom,j
+
+Solving for the deviation d rather than u removes the linear term -2 u_nom, whose
+size (torques of ~100 N m) otherwise sets clarabel's stopping scale (the "raw-u"
+formulation of examples/qp_accuracy.py: 4 of 3000 random states not Solved).
+
+With the quadratic penalty the bound s >= 0 is left out: it is implied (a negative
+slack only tightens its row and costs more), and keeping it makes every inactive
+row degenerate (v = 0 with a zero multiplier), which an interior-point method
+resolves only to ~sqrt(tolerance) (examples/qp_accuracy.py, "s-bound").
+
+A result is accepted when clarabel reports ``Solved`` or ``AlmostSolved`` and
+every entry is finite; anything else is returned with ``ok = False`` for the
+controller's fallback.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+from scipy import sparse
+
+from cogsym.errors import ParameterError
+
+ACCEPTED = {"Solved", "AlmostSolved"}
+PENALTIES = ("quadratic", "linear")
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """One solve. ``duals`` are clarabel's multipliers of [rows, -v <= 0 (linear penalty only), box]
+    in that order; the first m are the multipliers of A u - s <= b."""
+
+    u: np.ndarray
+    s: np.ndarray
+    status: str
+    iterations: int
+    solve_time_s: float
+    duals: np.ndarray
+    ok: bool
+
+
+class CbfQp:
+    """The QP (24) for ``nu`` inputs and ``m`` rows; ``n_tau`` leading inputs are torques."""
+
+    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max: float = math.inf):
+        if penalty not in PENALTIES:
+            raise ParameterError(f"control.slack_penalty = {penalty!r}: expected one of {', '.join(PENALTIES)}")
+        rho = np.asarray(rho, float)
+        if rho.ndim != 1 or np.any(rho <= 0) or not np.all(np.isfinite(rho)):
+            raise ParameterError(f"slack weights must be finite and > 0, got {rho}")
+        self.nu, self.n_tau, self.m = nu, n_tau, len(rho)
+        self.rho, self.penalty, self.tau_r_max = rho, penalty, float(tau_r_max)
+        m = self.m
+        self.w = 1.0 / np.sqrt(rho)  # s = w * v
+        quad = np.ones(m) if penalty == "quadratic" else np.zeros(m)
+        self.P = sparse.triu(sparse.diags(np.concatenate([2.0 * np.ones(nu), 2.0 * quad]))).tocsc()
+        self.q_s = np.zeros(m) if penalty == "quadratic" else np.sqrt(rho)
+        blocks_G, blocks_h = [], []
+        if penalty == "linear":
+            blocks_G.append(sparse.hstack([sparse.csc_matrix((m, nu)), -sparse.eye(m)]))
+            blocks_h.append(np.zeros(m))
+        if math.isfinite(self.tau_r_max):
+            box = sparse.hstack([sparse.eye(n_tau, nu), sparse.csc_matrix((n_tau, m))])
+            blocks_G += [box, -box]
+            blocks_h += [np.full(n_tau, self.tau_r_max)] * 2
+        self.G_fixed = sparse.vstack(blocks_G).toarray() if blocks_G else None
+        self.h_fixed = np.concatenate(blocks_h) if blocks_h else np.zeros(0)
+        self.box_sign = np.concatenate([np.ones(n_tau), -np.ones(n_tau)]) if math.isfinite(self.tau_r_max) else np.zeros(0)
+        self.settings = clarabel.DefaultSettings()
+        self.settings.verbose = False
+        self.settings.max_threads = 1
+        # the rows are normalised in solve(); clarabel's own equilibration on top of that
+        # changed nothing measurable ("equil" in examples/qp_accuracy.py), so it is off
+        self.settings.equilibrate_enable = False
+        # Tighter than clarabel's defaults (1e-8): at the defaults u lands up to 3.6e-5 x
+        # max(1, |u_nom|) from the exact optimum, at these values 1.1e-8 (3000 random states,
+        # python examples/qp_accuracy.py)
+        self.settings.tol_gap_abs = 1e-12
+        self.settings.tol_gap_rel = 1e-12
+        self.settings.tol_feas = 1e-10
+        self.settings.tol_ktratio = 1e-8
+
+    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray) -> QpSolution:
+        """Solve for rows ``A`` (m, nu), ``b`` (m,) and the nominal input ``u_nom`` (nu,)."""
+        m, nu = self.m, self.nu
+        # in the shifted variable d = u - u_nom (see module docstring); rows normalised
+        norms = np.sqrt(np.sum(A**2, axis=1) + self.w**2)
+        G_rows = np.hstack([A, -np.diag(self.w)]) / norms[:, None]
+        h_rows = (b - A @ u_nom) / norms
+        if self.G_fixed is None:
+            G, h = sparse.csc_matrix(G_rows), h_rows
+        else:
+            h_box = self.h_fixed.copy()
+            if self.box_sign.size:
+                nb = len(self.box_sign)
+                h_box[-nb:] -= self.box_sign * np.tile(u_nom[: self.n_tau], 2)
+            G = sparse.csc_matrix(np.vstack([G_rows, self.G_fixed]))
+            h = np.concatenate([h_rows, h_box])
+            norms = np.concatenate([norms, np.ones(len(h_box))])
+        q = np.concatenate([np.zeros(nu), self.q_s])
+        cones = [clarabel.NonnegativeConeT(G.shape[0])]
+        t0 = time.perf_counter()
+        solver = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings)
+        sol = solver.solve()
+        elapsed = time.perf_counter() - t0
+        z = np.asarray(sol.x, float)
+        status = str(sol.status)
+        ok = status in ACCEPTED and z.shape == (nu + m,) and bool(np.all(np.isfinite(z)))
+        if z.shape != (nu + m,):
+            z = np.full(nu + m, np.nan)
+        return QpSolution(
+            u=u_nom + z[:nu], s=self.w * z[nu:], status=status, iterations=int(sol.iterations),
+            solve_time_s=elapsed, duals=np.asarray(sol.z, float) / norms, ok=ok,
+        )

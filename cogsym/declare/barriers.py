@@ -1,0 +1,154 @@
+"""Barrier declarations: h(x) >= 0, its class-K functions, hard or soft (Section 3.1).
+
+A :class:`Barrier` declares ``h(x)`` (a scalar SX expression built from an
+:class:`~cogsym.declare.system.AugmentedSystem`), its class-K functions, whether it
+is hard or soft, its slack weight rho of (24) and its ``kind`` (what it guards:
+``"obstacle"``, ``"velocity"``, ``"attention"`` or any other word), which the
+trajectory and the MPC use instead of guessing from names. The high-order robust
+CBF row is derived from it by :func:`cogsym.symbolic.hocbf.derive`.
+
+Naming: the human authority is ``alpha``; class-K functions are ``class_k``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import casadi as cs
+import numpy as np
+
+from cogsym.declare.system import AugmentedSystem
+from cogsym.errors import BarrierError
+
+
+@dataclass(frozen=True)
+class ClassK:
+    """An extended class-K function: smooth, class_k(0) = 0 and strictly increasing.
+
+    ``fn`` maps an SX scalar to an SX scalar. Use :meth:`linear` (the default) or
+    :meth:`linear_cubic`, or give any smooth function; :meth:`validate` checks it.
+    """
+
+    name: str
+    fn: Callable[[cs.SX], cs.SX]
+    gains: tuple[float, ...] = ()
+
+    @staticmethod
+    def linear(k: float) -> "ClassK":
+        """class_k(s) = k s."""
+        return ClassK("linear", lambda s: k * s, (float(k),))
+
+    @staticmethod
+    def linear_cubic(k1: float, k3: float) -> "ClassK":
+        """class_k(s) = k1 s + k3 s^3."""
+        return ClassK("linear_cubic", lambda s: k1 * s + k3 * s**3, (float(k1), float(k3)))
+
+    def __call__(self, s: cs.SX) -> cs.SX:
+        return self.fn(s)
+
+    def validate(self, owner: str) -> None:
+        """Check class_k(0) = 0 and a positive slope on [-10, 10]; raise :class:`BarrierError`."""
+        s = cs.SX.sym("s")
+        try:
+            expr = self.fn(s)
+            ok = isinstance(expr, cs.SX) and expr.shape == (1, 1) and cs.depends_on(expr, s)
+            fun = cs.Function("k", [s], [expr, cs.gradient(expr, s)]) if ok else None
+        except Exception:  # a user function that is not expressible in SX
+            ok = False
+        if not ok:
+            raise BarrierError(
+                f"{owner}: class-K function {self.name!r} must map an SX scalar s to an SX expression of s "
+                "(use casadi operations, not float() or numpy)"
+            )
+        grid = np.linspace(-10.0, 10.0, 201)
+        value0 = float(fun(0.0)[0])
+        slopes = np.array([float(fun(v)[1]) for v in grid])
+        if abs(value0) > 1e-12:
+            raise BarrierError(f"{owner}: class-K function {self.name!r} has class_k(0) = {value0:g}; it must be 0")
+        if not np.all(np.isfinite(slopes)) or np.any(slopes < 0) or np.all(slopes == 0):
+            raise BarrierError(
+                f"{owner}: class-K function {self.name!r} is not increasing on [-10, 10] (min slope {slopes.min():g}); "
+                "use an increasing function such as ClassK.linear(k) with k > 0"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Barrier:
+    """Declaration of a barrier h(x) >= 0.
+
+    ``class_k``: one :class:`ClassK` used at every order, or a tuple with one per
+    order (its length must equal the relative degree). ``hard`` barriers are
+    reported as violated when their slack is non-zero; ``slack_weight`` is rho of (24).
+    """
+
+    name: str
+    h: Callable[[AugmentedSystem], cs.SX]
+    class_k: ClassK | tuple[ClassK, ...] = field(default_factory=lambda: ClassK.linear(1.0))
+    hard: bool = True
+    slack_weight: float = 1e6
+    max_order: int = 4
+    #: what the barrier guards ("obstacle", "velocity", "attention", ...): read by the
+    #: trajectory (h_obs, h_v, h_A) and the MPC (which tightens obstacles)
+    kind: str = "state"
+    #: for an obstacle h = ||p - c||^2 - radius^2: its radius (the MPC tightens it)
+    radius_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.name, str) and self.name.isidentifier() and self.name.isascii()):
+            raise BarrierError(f"barrier name {self.name!r} must be an ASCII identifier (it names C symbols), e.g. 'obs0'")
+        if not callable(self.h):
+            raise BarrierError(f"barrier {self.name!r}: h must be a function of the system returning an SX scalar, got {self.h!r}")
+        ks = self.class_k if isinstance(self.class_k, tuple) else (self.class_k,)
+        if not ks or not all(isinstance(k, ClassK) for k in ks):
+            raise BarrierError(f"barrier {self.name!r}: class_k must be a ClassK or a non-empty tuple of ClassK, got {self.class_k!r}")
+        for k in ks:
+            k.validate(f"barrier {self.name!r}")
+        if not (isinstance(self.slack_weight, (int, float)) and math.isfinite(self.slack_weight) and self.slack_weight > 0):
+            raise BarrierError(f"barrier {self.name!r}: slack_weight = {self.slack_weight!r}; it must be a finite number > 0")
+        if not (isinstance(self.kind, str) and self.kind.isidentifier()):
+            raise BarrierError(f"barrier {self.name!r}: kind = {self.kind!r}; it must be a word such as 'obstacle'")
+        if self.kind == "obstacle" and not (isinstance(self.radius_m, (int, float)) and self.radius_m > 0):
+            raise BarrierError(f"barrier {self.name!r}: an obstacle needs radius_m > 0 (h = ||p - c||^2 - radius^2)")
+        if not (isinstance(self.max_order, int) and 1 <= self.max_order <= 8):
+            raise BarrierError(f"barrier {self.name!r}: max_order = {self.max_order!r}; it must be an integer in [1, 8]")
+
+    def class_k_at(self, i: int) -> ClassK:
+        """Class-K function of order i (0-based)."""
+        if isinstance(self.class_k, tuple):
+            if i >= len(self.class_k):
+                raise BarrierError(
+                    f"barrier {self.name!r}: the input does not appear in psi_0..psi_{i}, so the relative degree exceeds "
+                    f"the {len(self.class_k)} class-K function(s) given; give one per order"
+                )
+            return self.class_k[i]
+        return self.class_k
+
+
+# ----------------------------------------------------------------------------
+# the paper's barriers (12)-(14)
+
+
+def obstacle_barrier(name: str, center_m, d_safe_m: float, class_k, *, slack_weight: float) -> Barrier:
+    """(12): h_obs = ||p(q) - p_obs||^2 - d_safe^2 (relative degree 2, hard)."""
+    cx, cy = (float(c) for c in center_m)
+
+    def h(sys: AugmentedSystem) -> cs.SX:
+        p = sys.robot.end_effector(sys.q)
+        return cs.sumsqr(p[:2] - cs.vertcat(cx, cy)) - d_safe_m**2
+
+    return Barrier(name=name, h=h, class_k=class_k, hard=True, slack_weight=slack_weight, kind="obstacle",
+                   radius_m=float(d_safe_m))
+
+
+def velocity_barrier(v_max_rad_s: float, class_k, *, slack_weight: float, name: str = "v") -> Barrier:
+    """(13): h_v = v_max^2 - ||qd||^2 (relative degree 1, hard)."""
+    return Barrier(name=name, h=lambda sys: v_max_rad_s**2 - cs.sumsqr(sys.qd), class_k=class_k, hard=True,
+                   slack_weight=slack_weight, kind="velocity")
+
+
+def attention_barrier(A_min: float, class_k, *, slack_weight: float, name: str = "A") -> Barrier:
+    """(14): h_A = A - A_min (relative degree 1, soft)."""
+    return Barrier(name=name, h=lambda sys: sys.A - A_min, class_k=class_k, hard=False, slack_weight=slack_weight,
+                   kind="attention")

@@ -1,0 +1,498 @@
+"""Frozen, validated parameters: Table 1 of the paper plus every value it leaves open.
+
+Each section is a keyword-only frozen dataclass. A field's metadata carries its
+rule (``check``) and a one-line statement of what is allowed (``allowed``);
+``__post_init__`` coerces lists to tuples and ints to floats, then checks every
+field and every cross-field rule, raising :class:`~cogsym.errors.ParameterError`
+that names ``section.field``, the value found and what is allowed.
+
+Values that the paper does not give are marked ``ASSUMPTION`` next to the field;
+the README's "Assumptions" list repeats them with the reason.
+
+:class:`Params` groups the sections and loads from TOML::
+
+    [arm]
+    masses_kg = [1.0, 0.5]
+    [safety]
+    A_min = 0.45
+
+An unknown section or key is an error listing the valid ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cogsym.errors import ParameterError
+
+# ----------------------------------------------------------------------------
+# field rules
+
+
+def _positive(v: float) -> bool:
+    return math.isfinite(v) and v > 0.0
+
+
+def _nonneg(v: float) -> bool:
+    return math.isfinite(v) and v >= 0.0
+
+
+def _unit_closed(v: float) -> bool:
+    return 0.0 <= v <= 1.0
+
+
+def _unit_open(v: float) -> bool:
+    return 0.0 < v < 1.0
+
+
+def _param(default: Any, check: Callable[[Any], bool] | None, allowed: str, *, kind: str = "float"):
+    """A dataclass field with a validation rule stored in its metadata."""
+    kw = {"default_factory": lambda: default} if isinstance(default, (list, dict)) else {"default": default}
+    return field(metadata={"check": check, "allowed": allowed, "kind": kind}, **kw)
+
+
+def _num(default: float, check=None, allowed: str = "a finite number"):
+    return _param(default, check, allowed, kind="float")
+
+
+def _vec(default: tuple, check=None, allowed: str = "a list of finite numbers"):
+    return _param(default, check, allowed, kind="vec")
+
+
+def _str(default: str, choices: tuple[str, ...]):
+    return _param(default, lambda v: v in choices, "one of " + ", ".join(repr(c) for c in choices), kind="str")
+
+
+def _bool(default: bool):
+    return _param(default, None, "true or false", kind="bool")
+
+
+def _coerce(section: str, f: dataclasses.Field, value: Any) -> Any:
+    """Convert a TOML/Python value to the field's kind or raise naming the field."""
+    kind = f.metadata.get("kind", "float")
+    where = f"{section}.{f.name}"
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(f"{where} = {value!r}: expected true or false")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ParameterError(f"{where} = {value!r}: expected a string, {f.metadata['allowed']}")
+        return value
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"{where} = {value!r}: expected a number")
+        value = float(value)
+        if math.isnan(value):
+            raise ParameterError(f"{where} = nan: expected a number")
+        return value
+    # vectors (possibly nested once, e.g. a list of obstacle centres)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        raise ParameterError(f"{where} = {value!r}: expected a list, {f.metadata['allowed']}")
+
+    def conv(v):
+        if isinstance(v, (list, tuple)):
+            return tuple(conv(e) for e in v)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(float(v)):
+            raise ParameterError(f"{where} = {value!r}: every entry must be a number")
+        return float(v)
+
+    return conv(value)
+
+
+class _Section:
+    """Mixin: coercion and validation of a frozen keyword-only dataclass."""
+
+    _section: str = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = _coerce(self._section, f, getattr(self, f.name))
+            object.__setattr__(self, f.name, value)
+            check = f.metadata.get("check")
+            if check is not None and not _safe_check(check, value):
+                raise ParameterError(
+                    f"{self._section}.{f.name} = {value!r} is not allowed: expected {f.metadata['allowed']}"
+                )
+        self._check_cross()
+
+    def _check_cross(self) -> None:
+        """Rules that involve more than one field; override in sections."""
+
+    def _fail(self, name: str, msg: str) -> None:
+        raise ParameterError(f"{self._section}.{name} = {getattr(self, name)!r} is not allowed: {msg}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+def _safe_check(check, value) -> bool:
+    try:
+        return bool(check(value))
+    except (TypeError, ValueError):
+        return False
+
+
+def _plain(v):
+    if isinstance(v, tuple):
+        return [_plain(e) for e in v]
+    return v
+
+
+def _all(pred):
+    return lambda vs: len(vs) > 0 and all(pred(v) for v in vs)
+
+
+def _finite_all(vs) -> bool:
+    return all(math.isfinite(v) for v in vs)
+
+
+# ----------------------------------------------------------------------------
+# sane ranges
+
+#: a human arm exerts at most a few hundred N m; 1e4 N m leaves room for any scaled
+#: study while rejecting values whose squares overflow in the robust margins
+TAU_H_LIMIT = 1e4
+#: the largest joint-speed bound accepted (rad/s)
+V_MAX_LIMIT = 1e3
+
+
+def check_tau_h_max(v: float) -> str | None:
+    """Why ``v`` is not a usable human-torque bound, or None (shared by safety.tau_h_max_Nm
+    and the per-run --tau-h-max)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return "expected a finite number of N m"
+    if not 0.0 <= v <= TAU_H_LIMIT:
+        return f"expected a number in [0, {TAU_H_LIMIT:g}] N m (a human arm exerts at most a few hundred)"
+    return None
+
+
+def sampled_loop_radius(Kp: float, Kd: float, dt: float) -> float:
+    """Spectral radius of the computed-torque error dynamics e'' = -Kp e - Kd e' when the
+    input is held over dt (zero-order hold): e_{k+1} = (Phi - Gamma K) e_k with
+    Phi = [[1, dt], [0, 1]], Gamma = [dt^2/2, dt], K = [Kp, Kd]. Below 1 the sampled loop
+    converges on the exact model; at or above 1 it diverges whatever the barriers do."""
+    a11, a12 = 1.0 - 0.5 * dt * dt * Kp, dt - 0.5 * dt * dt * Kd
+    a21, a22 = -dt * Kp, 1.0 - dt * Kd
+    tr, det = a11 + a22, a11 * a22 - a12 * a21
+    disc = tr * tr / 4.0 - det
+    if disc >= 0.0:
+        r = math.sqrt(disc)
+        return max(abs(tr / 2.0 + r), abs(tr / 2.0 - r))
+    return math.sqrt(det)
+
+
+def largest_stable_dt(Kp: float, Kd: float) -> float:
+    """The largest dt (to 0.1%) below which :func:`sampled_loop_radius` stays under 1."""
+    lo, hi = 0.0, 1e-6
+    while hi < 10.0 and sampled_loop_radius(Kp, Kd, hi) < 1.0:
+        lo, hi = hi, hi * 1.25
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if sampled_loop_radius(Kp, Kd, mid) < 1.0 else (lo, mid)
+    return lo
+
+
+# ----------------------------------------------------------------------------
+# sections
+
+
+@dataclass(frozen=True, kw_only=True)
+class ArmParams(_Section):
+    """The planar serial arm (Table 1: m1, m2, l1, l2, g)."""
+
+    _section = "arm"
+    masses_kg: tuple = _vec((1.0, 0.5), _all(lambda v: v > 0 and math.isfinite(v)), "a list of masses > 0 kg")
+    lengths_m: tuple = _vec((1.0, 0.7), _all(lambda v: v > 0 and math.isfinite(v)), "a list of lengths > 0 m")
+    gravity_m_s2: float = _num(9.81, lambda v: v >= 0 and math.isfinite(v), "a finite number >= 0")
+    # ASSUMPTION: Table 1 gives only masses and lengths. "point": each mass sits
+    # at the distal end of its link (no rotational inertia); "rod": uniform rods
+    # with the centre of mass at mid-length and inertia m l^2 / 12.
+    mass_model: str = _str("point", ("point", "rod"))
+
+    def _check_cross(self) -> None:
+        if len(self.masses_kg) != len(self.lengths_m):
+            self._fail("lengths_m", f"needs one length per mass ({len(self.masses_kg)} masses given)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SafetyParams(_Section):
+    """The three barriers (12)-(14) and the human-torque bound (Table 1)."""
+
+    _section = "safety"
+    # Any number of circular obstacles, each [x, y] in metres; Table 1 has one.
+    obstacles_m: tuple = _vec(
+        ((1.2, 0.3),),
+        lambda vs: all(len(c) == 2 and _finite_all(c) for c in vs),
+        "a list of [x, y] obstacle centres in metres (may be empty)",
+    )
+    d_safe_m: float = _num(0.3, lambda v: v > 0 and math.isfinite(v), "a finite number > 0 m")
+    # 1e3 rad/s (~9,500 rpm) is beyond any arm joint; larger values only overflow v_max^2
+    v_max_rad_s: float = _num(4.0, lambda v: 0 < v <= V_MAX_LIMIT, f"a number in (0, {V_MAX_LIMIT:g}] rad/s")
+    A_min: float = _num(0.4, _unit_open, "a number in (0, 1)")
+    tau_h_max_Nm: float = _num(1.0, lambda v: check_tau_h_max(v) is None, f"a number in [0, {TAU_H_LIMIT:g}] N m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CognitiveParams(_Section):
+    """Attention (2) and trust (3) dynamics (Table 1)."""
+
+    _section = "cognitive"
+    lambda0: float = _num(0.1, _positive, "a finite number > 0")
+    mu: float = _num(0.05, _positive, "a finite number > 0")
+    gamma: float = _num(0.15, _nonneg, "a finite number >= 0")
+    beta1: float = _num(0.2, _positive, "a finite number > 0")
+    beta2: float = _num(0.3, _positive, "a finite number > 0")
+    beta3: float = _num(0.5, _positive, "a finite number > 0")
+    T_base: float = _num(0.3, _unit_closed, "a number in [0, 1]")
+    A_d: float = _num(0.85, _unit_closed, "a number in [0, 1]")
+    T_d: float = _num(0.8, _unit_closed, "a number in [0, 1]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AuthorityParams(_Section):
+    """Authority allocation (25)-(31) and the intervention thresholds (Table 1)."""
+
+    _section = "authority"
+    A0: float = _num(0.6, _unit_closed, "a number in [0, 1]")
+    T0: float = _num(0.5, _unit_closed, "a number in [0, 1]")
+    k_A: float = _num(10.0, _positive, "a finite number > 0")
+    k_T: float = _num(10.0, _positive, "a finite number > 0")
+    k_a: float = _num(1.0, _positive, "a finite number > 0")
+    # Table 1 calls this k_i; it is the trust sensitivity k_t of (26).
+    k_t: float = _num(2.0, _positive, "a finite number > 0")
+    k_alpha: float = _num(3.0, _positive, "a finite number > 0")
+    eps: float = _num(0.15, lambda v: 0 < v < 0.5, "a number in (0, 0.5)")
+    P1: float = _num(0.7, _unit_open, "a number in (0, 1)")
+    P2: float = _num(0.5, _unit_open, "a number in (0, 1)")
+    # Remark 12: P_i(t) = P_i0 + k_pi C(t); off by default as in the paper's study.
+    adaptive_thresholds: bool = _bool(False)
+    k_p1: float = _num(0.1, _nonneg, "a finite number >= 0")
+    k_p2: float = _num(0.1, _nonneg, "a finite number >= 0")
+    # ASSUMPTION: the fixed-weight baseline's constant authority (not given).
+    fixed_alpha: float = _num(0.5, _unit_open, "a number in (0, 1)")
+
+    def _check_cross(self) -> None:
+        if not self.P2 < self.P1:
+            self._fail("P2", f"must be below authority.P1 = {self.P1} (0 < P2 < P1 < 1)")
+        if self.adaptive_thresholds and not self.P2 + self.k_p2 < self.P1 + self.k_p1 < 1.0:
+            self._fail("k_p1", "with adaptive thresholds P2 + k_p2 < P1 + k_p1 < 1 must hold (at C = 1)")
+        if not self.eps <= self.fixed_alpha <= 1.0 - self.eps:
+            self._fail("fixed_alpha", f"must lie in [eps, 1 - eps] = [{self.eps}, {1 - self.eps}]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RegulatorParams(_Section):
+    """The piecewise cognitive regulator (16) (Table 1 gives k1..k4)."""
+
+    _section = "regulator"
+    k1: float = _num(1.1, _nonneg, "a finite number >= 0")
+    k2: float = _num(1.0, _nonneg, "a finite number >= 0")
+    k3: float = _num(1.0, _nonneg, "a finite number >= 0")
+    k4: float = _num(0.2, _nonneg, "a finite number >= 0")
+    # ASSUMPTION: the paper gives no values for R_recov, F_fatig and D_distb.
+    R_recov: float = _num(0.1, _nonneg, "a finite number >= 0")
+    F_fatig: float = _num(0.02, _nonneg, "a finite number >= 0")
+    D_distb: float = _num(0.01, _nonneg, "a finite number >= 0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControlParams(_Section):
+    """Gains the paper leaves open: computed torque (17), class-K gains, slack weights (24)."""
+
+    _section = "control"
+    # ASSUMPTION: K_p = 100, K_d = 20 (critically damped error dynamics, 10 rad/s).
+    Kp: float = _num(100.0, _positive, "a finite number > 0")
+    Kd: float = _num(20.0, _positive, "a finite number > 0")
+    # ASSUMPTION: linear class-K gains alpha_i(h) = k h for every barrier.
+    class_k_obs: tuple = _vec((5.0, 5.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
+    class_k_v: float = _num(5.0, _positive, "a finite number > 0")
+    class_k_A: float = _num(1.0, _positive, "a finite number > 0")
+    # ASSUMPTION: rho_obs >> rho_v >> rho_A with a factor 100 between them.
+    rho_obs: float = _num(1e6, _positive, "a finite number > 0")
+    rho_v: float = _num(1e4, _positive, "a finite number > 0")
+    rho_A: float = _num(1e2, _positive, "a finite number > 0")
+    # ASSUMPTION: no torque limits by default (the set T of (15) is not given).
+    tau_r_max_Nm: float = _num(math.inf, lambda v: v > 0, "a number > 0 N m (inf for no limit)")
+    slack_penalty: str = _str("quadratic", ("quadratic", "linear"))
+
+    def _check_cross(self) -> None:
+        if not (self.rho_obs > self.rho_v > self.rho_A):
+            self._fail("rho_v", f"slack weights must satisfy rho_obs > rho_v > rho_A (got {self.rho_obs}, {self.rho_v}, {self.rho_A})")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimParams(_Section):
+    """Sampling and horizon (Table 1)."""
+
+    _section = "sim"
+    dt_s: float = _num(0.01, lambda v: 0 < v <= 1.0, "a number in (0, 1] s")
+    T_total_s: float = _num(30.0, lambda v: 0 < v < 1e6, "a number > 0 s")
+
+    def _check_cross(self) -> None:
+        if self.T_total_s < self.dt_s:
+            self._fail("T_total_s", f"must be at least one sample, sim.dt_s = {self.dt_s} s")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioParams(_Section):
+    """The simulated study of Section 4: signals, reference and initial conditions.
+
+    All of these are ASSUMPTIONS: the paper names the disturbance windows (8-10 s,
+    18-20 s) and the fault time (15 s) but not the signals' sizes, the reference
+    circle, nor the initial cognitive state.
+    """
+
+    _section = "scenario"
+    disturbance_windows_s: tuple = _vec(
+        ((8.0, 10.0), (18.0, 20.0)),
+        lambda vs: all(len(w) == 2 and 0 <= w[0] < w[1] for w in vs),
+        "a list of [start, end] windows in seconds with start < end",
+    )
+    fault_start_s: float = _num(15.0, _nonneg, "a finite number >= 0 s")
+    # task complexity C(t): base level, and its level inside a disturbance window / after a fault
+    c_task_base: float = _num(0.3, _unit_closed, "a number in [0, 1]")
+    c_task_disturbed: float = _num(1.0, _unit_closed, "a number in [0, 1]")
+    # composite disturbance F_int(t) inside a window / after the fault
+    f_int_disturbance: float = _num(1.0, _nonneg, "a finite number >= 0")
+    f_int_fault: float = _num(1.0, _nonneg, "a finite number >= 0")
+    # circular task-space reference p_d(t) = c + r [cos(phi0 + w t), sin(phi0 + w t)]
+    ref_center_m: tuple = _vec((0.8, 0.2), lambda v: len(v) == 2, "an [x, y] centre in metres")
+    ref_radius_m: float = _num(0.4, _positive, "a finite number > 0 m")
+    ref_period_s: float = _num(10.0, _positive, "a finite number > 0 s")
+    ref_phase_rad: float = _num(3.39, lambda v: math.isfinite(v), "a finite angle in rad")
+    elbow: str = _str("down", ("up", "down"))
+    A_init: float = _num(0.85, _unit_closed, "a number in [0, 1]")
+    T_init: float = _num(0.8, _unit_closed, "a number in [0, 1]")
+    # human torque: a sum of sinusoids per joint, scaled so max ||tau_h|| = tau_h_max
+    tau_h_harmonics: float = _num(6.0, lambda v: v >= 1 and v == int(v), "an integer >= 1")
+    tau_h_max_freq_hz: float = _num(1.0, _positive, "a finite number > 0 Hz")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MpcParams(_Section):
+    """The receding-horizon MPC of problem (15) (cogsym.mpc); every value is an ASSUMPTION."""
+
+    _section = "mpc"
+    horizon: float = _num(20.0, lambda v: 1 <= v <= 500 and v == int(v), "an integer in [1, 500]")
+    # stage length; equal to sim.dt_s by default so the warm start shifts by exactly one stage
+    dt_s: float = _num(0.01, lambda v: 0 < v <= 1.0, "a number in (0, 1] s")
+    # weights of (15): ||q - q_d||^2, ||qd - qd_d||^2, ||tau_r||^2, u_A^2, (A - A_d)^2
+    w_q: float = _num(100.0, _nonneg, "a finite number >= 0")
+    w_qd: float = _num(1.0, _nonneg, "a finite number >= 0")
+    # 1e-5: (15) penalises the whole torque, gravity compensation included; at 1e-3 the
+    # MPC tracked with J_e = 0.0625 rad even without obstacle or disturbance
+    # (examples/configs/mpc_tracking_wtau1e-3.toml), at 1e-5 with 7.2e-5 rad
+    w_tau: float = _num(1e-5, _nonneg, "a finite number >= 0")
+    w_uA: float = _num(1.0, _nonneg, "a finite number >= 0")
+    w_A: float = _num(1.0, _nonneg, "a finite number >= 0")
+    safety_form: str = _str("dcbf", ("dcbf", "state"))
+    gamma: float = _num(0.2, lambda v: 0 < v <= 1, "a number in (0, 1]")
+    # torque limit of the MPC when control.tau_r_max_Nm is inf (an NLP needs bounds)
+    tau_max_Nm: float = _num(300.0, _positive, "a finite number > 0 N m")
+    # the obstacle radius is tightened by 1/2 a_d T^2, the worst-case end-effector
+    # deviation after T seconds of unmodelled human torque (see cogsym.mpc)
+    tightening_time_s: float = _num(0.05, _nonneg, "a finite number >= 0 s")
+    # fatrop (bundled with CasADi) by default; at its default tolerance 1e-8 it stopped
+    # without success on hundreds of solves near the obstacle, at tol = 1e-6 on none
+    # (README, "MPC"; tol = 1e-8 in examples/configs/mpc_fatrop_tol1e-8.toml)
+    solver: str = _str("fatrop", ("fatrop", "ipopt"))
+    max_iter: float = _num(100.0, lambda v: v >= 0 and v == int(v), "an integer >= 0")
+    # NLP tolerance and initial barrier parameter of warm-started solves of both solvers
+    # (they start close to the solution, so a small mu_init saves iterations)
+    tol: float = _num(1e-6, lambda v: 0 < v < 1, "a number in (0, 1)")
+    mu_init: float = _num(1e-4, lambda v: 0 < v < 1e3, "a number > 0")
+    # initial barrier parameter of cold starts (the first solve, and the retry after a
+    # failed warm start): the solvers' own default
+    mu_init_cold: float = _num(0.1, lambda v: 0 < v < 1e3, "a number > 0")
+    # a start (warm or cold) whose constraint violation max(lbg - g, g - ubg) exceeds this
+    # is not handed to the solver: fatrop was seen to stall inside its first iteration,
+    # never returning, from starts violating the dynamics by 1e26 and 8e30, while a
+    # closed-loop start violates them by well under 1e3 (README, "MPC")
+    max_start_violation: float = _num(1e6, _positive, "a finite number > 0")
+    # a solve slower than this falls back to the CBF-QP for that step
+    time_budget_s: float = _num(0.1, _positive, "a finite number > 0 s")
+
+
+_SECTIONS: dict[str, type] = {
+    "arm": ArmParams,
+    "safety": SafetyParams,
+    "cognitive": CognitiveParams,
+    "authority": AuthorityParams,
+    "regulator": RegulatorParams,
+    "control": ControlParams,
+    "sim": SimParams,
+    "scenario": ScenarioParams,
+    "mpc": MpcParams,
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Params:
+    """All parameters of a study; defaults are Table 1 plus the documented assumptions."""
+
+    arm: ArmParams = field(default_factory=ArmParams)
+    safety: SafetyParams = field(default_factory=SafetyParams)
+    cognitive: CognitiveParams = field(default_factory=CognitiveParams)
+    authority: AuthorityParams = field(default_factory=AuthorityParams)
+    regulator: RegulatorParams = field(default_factory=RegulatorParams)
+    control: ControlParams = field(default_factory=ControlParams)
+    sim: SimParams = field(default_factory=SimParams)
+    scenario: ScenarioParams = field(default_factory=ScenarioParams)
+    mpc: MpcParams = field(default_factory=MpcParams)
+
+    def __post_init__(self) -> None:
+        c, dt = self.control, self.sim.dt_s
+        radius = sampled_loop_radius(c.Kp, c.Kd, dt)
+        if not radius < 1.0:
+            raise ParameterError(
+                f"control.Kp = {c.Kp:g}, control.Kd = {c.Kd:g} with sim.dt_s = {dt:g} s: the sampled computed-torque "
+                f"loop is unstable (error dynamics e'' = -Kp e - Kd e' under a zero-order hold of dt: spectral "
+                f"radius {radius:.3g} >= 1); use sim.dt_s < {largest_stable_dt(c.Kp, c.Kd):.3g} s or lower gains"
+            )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], base: "Params | None" = None) -> "Params":
+        """Override ``base`` (default: Table 1) with a nested mapping ``{section: {key: value}}``."""
+        base = base or cls()
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"parameters must be a table of sections, got {type(data).__name__}")
+        updates = {}
+        for sec, values in data.items():
+            if sec not in _SECTIONS:
+                raise ParameterError(f"unknown parameter section [{sec}]: valid sections are {', '.join(_SECTIONS)}")
+            if not isinstance(values, Mapping):
+                raise ParameterError(f"[{sec}] must be a table of key = value pairs, got {values!r}")
+            current = getattr(base, sec)
+            valid = [f.name for f in dataclasses.fields(current)]
+            for key in values:
+                if key not in valid:
+                    raise ParameterError(f"unknown parameter {sec}.{key}: valid keys of [{sec}] are {', '.join(valid)}")
+            updates[sec] = dataclasses.replace(current, **dict(values))
+        return dataclasses.replace(base, **updates)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, base: "Params | None" = None) -> "Params":
+        """Load overrides from a TOML file (see module docstring)."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ParameterError(f"parameter file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError(f"parameter file {path} is not valid TOML: {exc}") from None
+        return cls.from_dict(data, base)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain nested dict (JSON-serialisable except ``inf``, which json writes as Infinity)."""
+        return {sec: getattr(self, sec).to_dict() for sec in _SECTIONS}
+
+    def override(self, **sections: Mapping[str, Any]) -> "Params":
+        """``params.override(arm={"masses_kg": (1.2, 0.5)})``: a validated copy."""
+        return Params.from_dict(sections, base=self)

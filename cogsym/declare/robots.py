@@ -1,0 +1,140 @@
+"""Robots: rigid-body dynamics declared symbolically in CasADi SX.
+
+A robot supplies, as SX expressions of ``q`` (n,) and ``qd`` (n,),
+
+    M(q) qdd + C(q, qd) qd + G(q) = tau,        p = p(q) (end effector, (2,) or (3,)).
+
+The Jacobian ``J(q) = dp/dq`` and the drift term ``Jdot(q, qd) qd`` are derived by
+automatic differentiation in :class:`Robot`; nothing here is differentiated by
+hand. To add a robot, subclass :class:`Robot` and implement the four abstract
+methods (or describe a planar chain with :class:`PlanarArm`).
+
+:class:`PlanarArm` builds an n-link planar arm moving in the vertical plane
+(gravity along -y): M from the link velocity Jacobians, C from the Christoffel
+symbols of M (so Mdot - 2C is skew-symmetric by construction) and G as the
+gradient of the potential energy.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import casadi as cs
+
+from cogsym.declare.params import ArmParams
+from cogsym.errors import ModelError
+
+
+class Robot(ABC):
+    """Interface of a robot model; ``n`` is the number of joints."""
+
+    name: str
+    n: int
+
+    @abstractmethod
+    def mass_matrix(self, q: cs.SX) -> cs.SX:
+        """M(q), (n, n), symmetric positive definite."""
+
+    @abstractmethod
+    def coriolis(self, q: cs.SX, qd: cs.SX) -> cs.SX:
+        """C(q, qd), (n, n), such that the Coriolis/centrifugal torque is C qd."""
+
+    @abstractmethod
+    def gravity(self, q: cs.SX) -> cs.SX:
+        """G(q), (n,)."""
+
+    @abstractmethod
+    def end_effector(self, q: cs.SX) -> cs.SX:
+        """p(q), the end-effector position in task space, (2,) or (3,)."""
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        """Plain data that identifies the model (written to build metadata)."""
+
+    # derived by automatic differentiation -------------------------------------------------
+    def jacobian(self, q: cs.SX) -> cs.SX:
+        """J(q) = dp/dq, (dim p, n)."""
+        return cs.jacobian(self.end_effector(q), q)
+
+    def jdot_qd(self, q: cs.SX, qd: cs.SX) -> cs.SX:
+        """Jdot(q, qd) qd = d(J(q) qd)/dq qd, (dim p,)."""
+        return cs.jacobian(self.jacobian(q) @ qd, q) @ qd
+
+
+class PlanarArm(Robot):
+    """An n-link planar revolute arm in the vertical plane; joint angles are relative.
+
+    Link i has mass m_i, length l_i, its centre of mass at c_i l_i along the link and
+    rotational inertia I_i about it. ``mass_model="point"`` puts each mass at the link's
+    distal end (c = 1, I = 0); ``"rod"`` uses uniform rods (c = 1/2, I = m l^2 / 12).
+    """
+
+    def __init__(self, name: str, masses_kg, lengths_m, *, gravity_m_s2: float = 9.81, mass_model: str = "point"):
+        if len(masses_kg) != len(lengths_m) or len(masses_kg) == 0:
+            raise ModelError(f"PlanarArm {name!r}: need one length per mass, got {len(masses_kg)} masses, {len(lengths_m)} lengths")
+        if any(m <= 0 for m in masses_kg) or any(l <= 0 for l in lengths_m):
+            raise ModelError(f"PlanarArm {name!r}: masses and lengths must be > 0, got {masses_kg}, {lengths_m}")
+        if mass_model not in ("point", "rod"):
+            raise ModelError(f"PlanarArm {name!r}: mass_model must be 'point' or 'rod', got {mass_model!r}")
+        self.name = name
+        self.n = len(masses_kg)
+        self.masses = tuple(float(m) for m in masses_kg)
+        self.lengths = tuple(float(l) for l in lengths_m)
+        self.g0 = float(gravity_m_s2)
+        self.mass_model = mass_model
+        self.com_fraction = 1.0 if mass_model == "point" else 0.5
+        self.inertias = tuple(0.0 if mass_model == "point" else m * l**2 / 12.0 for m, l in zip(self.masses, self.lengths))
+
+    @classmethod
+    def from_params(cls, name: str, arm: ArmParams) -> "PlanarArm":
+        return cls(name, arm.masses_kg, arm.lengths_m, gravity_m_s2=arm.gravity_m_s2, mass_model=arm.mass_model)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "type": "PlanarArm",
+            "n": self.n,
+            "masses_kg": list(self.masses),
+            "lengths_m": list(self.lengths),
+            "gravity_m_s2": self.g0,
+            "mass_model": self.mass_model,
+        }
+
+    def _link_points(self, q: cs.SX):
+        """Absolute angles, joint positions and centre-of-mass positions of every link."""
+        theta, joint, coms = 0, cs.SX.zeros(2), []
+        angles = []
+        for i in range(self.n):
+            theta = theta + q[i]
+            angles.append(theta)
+            direction = cs.vertcat(cs.cos(theta), cs.sin(theta))
+            coms.append(joint + self.com_fraction * self.lengths[i] * direction)
+            joint = joint + self.lengths[i] * direction
+        return angles, joint, coms
+
+    def end_effector(self, q: cs.SX) -> cs.SX:
+        return self._link_points(q)[1]
+
+    def mass_matrix(self, q: cs.SX) -> cs.SX:
+        angles, _, coms = self._link_points(q)
+        M = cs.SX.zeros(self.n, self.n)
+        for i in range(self.n):
+            Jv = cs.jacobian(coms[i], q)
+            Jw = cs.jacobian(angles[i], q)
+            M = M + self.masses[i] * (Jv.T @ Jv) + self.inertias[i] * (Jw.T @ Jw)
+        return M
+
+    def coriolis(self, q: cs.SX, qd: cs.SX) -> cs.SX:
+        # Christoffel symbols of the first kind: C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) qd_i
+        M = self.mass_matrix(q)
+        dM = [cs.jacobian(M[:, j], q) for j in range(self.n)]  # dM[j][k, i] = dM_kj / dq_i
+        C = cs.SX.zeros(self.n, self.n)
+        for k in range(self.n):
+            for j in range(self.n):
+                C[k, j] = sum(0.5 * (dM[j][k, i] + dM[i][k, j] - dM[j][i, k]) * qd[i] for i in range(self.n))
+        return C
+
+    def gravity(self, q: cs.SX) -> cs.SX:
+        _, _, coms = self._link_points(q)
+        potential = sum(self.masses[i] * self.g0 * coms[i][1] for i in range(self.n))
+        return cs.gradient(potential, q)

@@ -1,0 +1,305 @@
+"""Closed-loop simulation of the augmented system under zero-order hold.
+
+At each sample t_k = k dt (k = 0 .. N-1)::
+
+    alpha_d,k  from (25)-(30) at (A_k, T_k, C(t_k))
+    u_k        = controller step at (x_k, alpha_k)            (the method decides alpha_k's law)
+    x_{k+1}    = RK4 over dt of xdot = f + g u_k + D tau_h,k with u, tau_h, alpha, C, F_int held
+    A, T       clipped to [0, 1] after each step (their model domain, Section 2.1)
+    alpha_{k+1} = alpha_d,k + (alpha_k - alpha_d,k) exp(-k_alpha dt)  (proposed, no-cbf)
+                = fixed_alpha                                      (fixed-weight)
+
+The logged sample k holds the state at t_k and the input applied over [t_k, t_k + dt).
+
+Two loops implement this: ``loop="python"`` (the reference: the controller of
+:mod:`cogsym.controller` with clarabel, numpy RK4) and ``loop="compiled"`` (the
+whole scenario inside the generated C of :mod:`cogsym.stepgen`); ``"auto"`` takes
+the compiled loop whenever the model supports it (compiled backend, quadratic
+slack penalty). Both return the same arrays; ``meta["loop"]`` says which ran.
+In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from cogsym.codegen.step import supports_fast_loop
+from cogsym.compile.runtime import LoadedModel
+from cogsym.control.authority import Authority
+from cogsym.control.cbf_qp import METHODS, Controller
+from cogsym.control.mpc.controller import MpcController
+from cogsym.declare.params import Params, check_tau_h_max, largest_stable_dt
+from cogsym.errors import ControlError, ParameterError
+from cogsym.sim.compiled_loop import run_compiled
+from cogsym.sim.references import circle_reference
+from cogsym.sim.scenarios import Scenario, human_torque
+from cogsym.sim.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What to simulate: a scenario, a method, the human-torque bound and the seed."""
+
+    scenario: str = "disturbance"
+    method: str = "proposed"
+    tau_h_max: float | None = None  # None: params.safety.tau_h_max_Nm
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.method not in SIM_METHODS:
+            raise ParameterError(f"method = {self.method!r}: expected one of {', '.join(SIM_METHODS)}")
+        if self.tau_h_max is not None and (why := check_tau_h_max(self.tau_h_max)) is not None:
+            raise ParameterError(f"tau_h_max = {self.tau_h_max!r} (--tau-h-max): {why}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ParameterError(f"seed = {self.seed!r} (--seed): expected an integer >= 0")
+
+    def label(self) -> str:
+        return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}"
+
+
+LOOPS = ("auto", "compiled", "python")
+#: the CBF-QP methods and the MPC of problem (15) (cogsym.mpc; Python loop only)
+SIM_METHODS = METHODS + ("mpc",)
+#: sections (and fields) that are compiled into a model; the rest are read at run time
+RUNTIME_ONLY = {"sim": None, "scenario": None, "mpc": None, "safety": ("tau_h_max_Nm",)}
+
+
+def check_params_match(loaded: LoadedModel, params: Params) -> None:
+    """Refuse to simulate a model with parameters other than those it was built from."""
+    built = loaded.model.spec.params.to_dict()
+    given = params.to_dict()
+    for sec, fields in given.items():
+        if sec in RUNTIME_ONLY and RUNTIME_ONLY[sec] is None:
+            continue
+        for key, value in fields.items():
+            if sec in RUNTIME_ONLY and key in RUNTIME_ONLY[sec]:
+                continue
+            if built[sec][key] != value:
+                raise ParameterError(
+                    f"{sec}.{key} = {value!r}, but model {loaded.model.name!r} was built with {built[sec][key]!r}: "
+                    "build the model from the same parameters (load(paper_2link(params)))"
+                )
+
+
+def resolve_loop(loaded: LoadedModel, loop: str, method: str = "proposed") -> str:
+    """``"auto"`` -> ``"compiled"`` when the model's fast loop is available for ``method``, else ``"python"``."""
+    if loop not in LOOPS:
+        raise ParameterError(f"loop = {loop!r}: expected one of {', '.join(LOOPS)}")
+    available = loaded.backend == "c" and supports_fast_loop(loaded.model) and method in METHODS
+    if loop == "auto":
+        return "compiled" if available else "python"
+    if loop == "compiled" and method not in METHODS:
+        raise ParameterError(f"method {method!r} runs in the Python loop only (--loop python)")
+    return loop
+
+
+def simulate(
+    loaded: LoadedModel,
+    params: Params,
+    run: RunSpec,
+    *,
+    loop: str = "auto",
+    progress: Callable[[int, int], None] | None = None,
+) -> Trajectory:
+    """Simulate one run; returns its :class:`~cogsym.trajectory.Trajectory`."""
+    if run.tau_h_max is None:
+        run = RunSpec(run.scenario, run.method, params.safety.tau_h_max_Nm, run.seed)
+    check_params_match(loaded, params)
+    loop = resolve_loop(loaded, loop, run.method)
+    scen = Scenario.named(run.scenario, params)
+    n = loaded.model.system.n
+    dt = params.sim.dt_s
+    N = int(round(params.sim.T_total_s / dt))
+    t = np.arange(N) * dt
+    ref = circle_reference(params, t)
+    c_task, f_int, disturbed = scen.signals(t)
+    tau_h = human_torque(params, t, n, run.tau_h_max, run.seed)
+    auth = Authority(params.authority, params.cognitive)
+    x0 = np.concatenate([ref.q_d[0], ref.qd_d[0], [params.scenario.A_init, params.scenario.T_init]])
+    alpha0 = (
+        params.authority.fixed_alpha if run.method == "fixed-weight" else auth.target(x0[2 * n], x0[2 * n + 1], c_task[0]).alpha_d
+    )
+    t0 = time.perf_counter()
+    if loop == "compiled":
+        log = run_compiled(loaded, run.method, run.tau_h_max, dt, x0, alpha0, (c_task, f_int, disturbed, ref, tau_h),
+                           run.label())
+        log["alpha"] = np.concatenate([[alpha0], log.pop("alpha_next")[:-1]])
+        if progress is not None:
+            progress(N, N)
+    else:
+        log = _python_loop(loaded, params, run, auth, x0, alpha0, ref, c_task, f_int, disturbed, tau_h, progress)
+    wall = time.perf_counter() - t0
+    if "_diverged" in log:
+        raise ControlError(explain_divergence(loaded, params, run, loop, log, log["_diverged"]))
+    extra = log.pop("_meta", {})
+    tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth)
+    tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
+    return tr
+
+
+def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, disturbed, tau_h, progress) -> dict:
+    """The reference loop (see module docstring)."""
+    sys = loaded.model.system
+    n, nx, nu = sys.n, sys.nx, sys.nu
+    dt = params.sim.dt_s
+    N = len(c_task)
+    meta = {}
+    if run.method == "mpc":
+        stride = int(round(params.mpc.dt_s / dt))
+        extra = int(params.mpc.horizon) * stride + 1
+        long_ref = circle_reference(params, np.arange(N + extra) * dt)
+        t0 = time.perf_counter()
+        ctrl = MpcController(loaded, params, run.tau_h_max, long_ref)
+        lib = ctrl.mpc.library
+        meta = {"mpc_build_s": time.perf_counter() - t0, "mpc_build": lib.tag if lib else None,
+                "mpc_build_reused": lib.reused if lib else None, "mpc_solver": ctrl.mpc.solver_name,
+                "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin}
+    else:
+        ctrl = Controller(loaded, params, run.method, run.tau_h_max)
+    m = len(loaded.model.barrier_names)
+
+    log = {
+        "x": np.empty((N, nx)), "alpha": np.empty(N), "alpha_d": np.empty(N), "alpha_cog": np.empty(N),
+        "P": np.empty(N), "sigma": np.empty(N), "u": np.empty((N, nu)), "u_nom": np.empty((N, nu)),
+        "slack": np.empty((N, m)), "residual": np.empty((N, m)), "h": np.empty((N, m)), "delta": np.empty((N, m)),
+        "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "qp_status": np.empty(N, dtype="<U48"),
+        "qp_iterations": np.empty(N, dtype=np.int64), "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool),
+        "p": np.empty((N, 2)),
+    }
+    xdot = loaded["xdot"].bind()
+    kin = loaded["kinematics"].bind()
+
+    for k in range(N):
+        target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
+        rep = ctrl.step(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k], ref.qdd_d[k], k=k)
+        kin.inputs["x"][:] = x
+        kin()
+        log["p"][k] = kin.outputs["p"][:2]
+        log["x"][k], log["alpha"][k] = x, alpha
+        log["alpha_d"][k], log["alpha_cog"][k], log["P"][k], log["sigma"][k] = (
+            target.alpha_d, target.alpha_cog, target.P, target.sigma)
+        log["u"][k], log["u_nom"][k], log["slack"][k], log["residual"][k] = rep.u, rep.u_nom, rep.slack, rep.residual
+        log["h"][k], log["delta"][k], log["rows_A"][k], log["rows_b"][k] = rep.h, rep.delta, rep.A, rep.b
+        log["qp_status"][k], log["qp_iterations"][k] = rep.status, rep.iterations
+        log["solve_time_s"][k], log["fallback"][k] = rep.solve_time_s, rep.fallback
+
+        xdot.inputs["u"][:] = rep.u
+        xdot.inputs["tau_h"][:] = tau_h[k]
+        xdot.inputs["alpha"][:] = alpha
+        xdot.inputs["c_task"][:] = c_task[k]
+        xdot.inputs["f_int"][:] = f_int[k]
+        x = _rk4(xdot, x, dt)
+        if not np.all(np.isfinite(x)):
+            log = {key: v[: k + 1] for key, v in log.items()}
+            log["_diverged"] = k
+            break
+        x[2 * n : 2 * n + 2] = np.clip(x[2 * n : 2 * n + 2], 0.0, 1.0)
+        if run.method != "fixed-weight":
+            alpha = auth.advance(alpha, target.alpha_d, dt)
+        if progress is not None:
+            progress(k + 1, N)
+    log["_meta"] = meta
+    return log
+
+
+def explain_divergence(loaded: LoadedModel, params: Params, run: RunSpec, loop: str, log: dict, k: int) -> str:
+    """The message of a run whose state became non-finite during step ``k``: where, what the
+    last finite sample looked like, and which of the given parameters are likely causes."""
+    n, dt = loaded.model.system.n, params.sim.dt_s
+    x, u = log["x"][k], log["u"][k]
+    with np.errstate(all="ignore"):
+        qd_max, tau_max = float(np.max(np.abs(x[n : 2 * n]))), float(np.max(np.abs(u[:n])))
+    msg = (f"{run.label()}: the state became non-finite during step {k} (t = {k * dt:.2f} -> {(k + 1) * dt:.2f} s, "
+           f"{loop} loop). At its start: max |qd| = {qd_max:.3g} rad/s, max |tau_r| = {tau_max:.3g} N m, "
+           f"{int(np.sum(log['fallback'][: k + 1]))} fallback step(s) so far.")
+    fast = np.flatnonzero(np.max(np.abs(log["x"][: k + 1, n : 2 * n]), axis=1) > 10 * params.safety.v_max_rad_s)
+    if fast.size:
+        msg += (f" |qd| first exceeded 10 v_max = {10 * params.safety.v_max_rad_s:g} rad/s at t = {fast[0] * dt:.2f} s "
+                "(the divergence started there).")
+    c = params.control
+    hints = []
+    dt_max = largest_stable_dt(c.Kp, c.Kd)
+    if dt > 0.5 * dt_max:
+        hints.append(f"sim.dt_s = {dt:g} s is more than half the largest dt at which the computed-torque loop with "
+                     f"control.Kp = {c.Kp:g}, control.Kd = {c.Kd:g} is stable ({dt_max:.3g} s): lower sim.dt_s or the gains")
+    gains = {"control.class_k_obs": max(c.class_k_obs), "control.class_k_v": c.class_k_v, "control.class_k_A": c.class_k_A}
+    name, k_max = max(gains.items(), key=lambda kv: kv[1])
+    if k_max * dt > 0.5:
+        hints.append(f"{name} = {k_max:g} with sim.dt_s = {dt:g} s (k dt = {k_max * dt:.2g} > 0.5): a barrier condition "
+                     "held over one sample overshoots; lower the class-K gain or sim.dt_s")
+    G0 = loaded["kinematics"](x=np.zeros(loaded.model.system.nx))["G"]
+    tau_g = float(np.max(np.abs(G0)))
+    if tau_g > 0 and run.tau_h_max > tau_g:
+        hints.append(f"the human-torque bound {run.tau_h_max:g} N m (--tau-h-max / safety.tau_h_max_Nm) is "
+                     f"{run.tau_h_max / tau_g:.3g} x the arm's largest gravity torque at q = 0 ({tau_g:.3g} N m): the "
+                     "robust margins delta = ||L_d psi|| tau_h_max grow with it and ask for torques that one RK4 step "
+                     "cannot integrate; lower the bound, or limit the robot's torque with control.tau_r_max_Nm")
+    if params.safety.v_max_rad_s * dt > 1.0:
+        hints.append(f"safety.v_max_rad_s = {params.safety.v_max_rad_s:g} allows more than 1 rad per sample of {dt:g} s")
+    if hints:
+        return msg + " Likely causes:\n  - " + "\n  - ".join(hints)
+    return msg + (" No parameter given stands out; rerun with --loop python and inspect the steps before it "
+                  "(qp_status, slack) in the trajectory.")
+
+
+def _rk4(xdot, x: np.ndarray, dt: float) -> np.ndarray:
+    def f(xx):
+        xdot.inputs["x"][:] = xx
+        xdot()
+        return xdot.outputs["xdot"].copy()
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth) -> Trajectory:
+    n = loaded.model.system.n
+    names = list(loaded.model.barrier_names)
+    X, U, H, Dl = log["x"], log["u"], log["h"], log["delta"]
+    obs = [i for i, d in enumerate(loaded.model.derived) if d.name.startswith("obs")]
+    nan = np.full(len(t), np.nan)
+
+    def col(name):
+        return H[:, names.index(name)] if name in names else nan
+
+    if obs:
+        worst = np.array(obs)[np.argmin(H[:, obs], axis=1)]
+        h_obs, delta_obs = H[np.arange(len(t)), worst], Dl[np.arange(len(t)), worst]
+    else:
+        h_obs, delta_obs = nan, nan
+    arrays = {
+        "t": t, "q": X[:, :n], "qd": X[:, n : 2 * n], "A": X[:, 2 * n], "T": X[:, 2 * n + 1],
+        "alpha": log["alpha"], "alpha_d": log["alpha_d"], "alpha_cog": log["alpha_cog"], "P": log["P"], "sigma": log["sigma"],
+        "alpha_dot": (np.zeros(len(t)) if run.method == "fixed-weight" else auth.rate(log["alpha"], log["alpha_d"])),
+        "tau_r": U[:, :n], "u_A": U[:, n], "tau_h": tau_h, "u_nom": log["u_nom"],
+        "h_obs": h_obs, "h_v": col("v"), "h_A": col("A"),
+        "delta_obs": delta_obs, "delta_v": Dl[:, names.index("v")] if "v" in names else nan,
+        "slack": log["slack"], "residual": log["residual"], "h": H, "delta": Dl,
+        "rows_A": log["rows_A"], "rows_b": log["rows_b"],
+        "q_d": ref.q_d, "qd_d": ref.qd_d, "qdd_d": ref.qdd_d, "p": log["p"], "p_d": ref.p_d,
+        "c_task": c_task, "f_int": f_int, "disturbed": disturbed,
+        "qp_status": log["qp_status"], "qp_iterations": log["qp_iterations"],
+        "solve_time_s": log["solve_time_s"], "fallback": log["fallback"],
+    }
+    meta = {
+        "model": loaded.model.name,
+        "backend": loaded.backend,
+        "build": loaded.build.source.tag if loaded.build else None,
+        "scenario": run.scenario,
+        "method": run.method,
+        "tau_h_max_Nm": run.tau_h_max,
+        "seed": run.seed,
+        "dt_s": params.sim.dt_s,
+        "barriers": names,
+        "slack_penalty": params.control.slack_penalty,
+        "params": params.to_dict(),
+        "dtypes": {k: str(np.asarray(v).dtype) for k, v in arrays.items()},
+    }
+    return Trajectory(arrays, meta)

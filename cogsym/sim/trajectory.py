@@ -1,0 +1,201 @@
+"""A simulated run: named arrays plus JSON metadata, re-checkable without cogsym.
+
+Arrays have the time axis first (N samples). The required set (issue #3) is
+``t, q, qd, A, T, alpha, alpha_d, P, tau_r, u_A, tau_h, h_obs, h_v, h_A,
+delta_obs, delta_v, slack`` (slack has one column per barrier, in the order of
+``meta["barriers"]``); runs also carry the reference, the QP data of every step
+(``rows_A`` (N, m, nu), ``rows_b``, ``u_nom``) and the solver's report.
+
+Files: ``.npz`` (default) stores each array under its name and the metadata as
+the JSON string ``meta_json``; ``.csv`` writes one column per scalar entry
+(``q[0]``, ``rows_A[0,1]``, ...) after a first line ``# meta: {json}``.
+Both read back with :func:`read` (or numpy/pandas and ``json`` alone).
+
+A file is written atomically (:mod:`cogsym.files`): under its final name it is whole
+or absent. :func:`read` checks what it reads: a damaged file, or one missing an
+array that its metadata lists (or a required one), or arrays of different
+lengths, is a :class:`~cogsym.errors.ParameterError` naming the file and what is wrong.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import zipfile
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogsym.errors import ParameterError
+from cogsym.files import atomic_open, unwritable_reason
+
+REQUIRED = (
+    "t", "q", "qd", "A", "T", "alpha", "alpha_d", "P", "tau_r", "u_A", "tau_h",
+    "h_obs", "h_v", "h_A", "delta_obs", "delta_v", "slack",
+)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def _dumps(meta: dict) -> str:
+    # json writes inf as Infinity (read back by Python's json); keep it so.
+    return json.dumps(meta, sort_keys=True, default=_json_default)
+
+
+@dataclass
+class Trajectory:
+    arrays: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    @property
+    def dt(self) -> float:
+        return float(self.meta["dt_s"])
+
+    def step_inputs(self, k: int) -> tuple:
+        """The inputs of the control step at sample k, in the order of ``Controller.step``:
+        (x, alpha, C, F_int, disturbed, q_d, qd_d, qdd_d)."""
+        x = np.concatenate([self["q"][k], self["qd"][k], [self["A"][k], self["T"][k]]])
+        return (x, self["alpha"][k], self["c_task"][k], self["f_int"][k], self["disturbed"][k],
+                self["q_d"][k], self["qd_d"][k], self["qdd_d"][k])
+
+    def write(self, path: str | Path) -> Path:
+        """Write to ``path`` (``.npz`` or ``.csv``; parent directories are created), atomically."""
+        path = check_path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix == ".csv":
+            _write_csv(self, path)
+        else:
+            with atomic_open(path, "wb") as fh:
+                np.savez_compressed(fh, meta_json=np.array(_dumps(self.meta)), **self.arrays)
+        return path
+
+
+def check_path(path: str | Path) -> Path:
+    """``path`` as a Path if it names a trajectory file (``.npz`` or ``.csv``) that can be
+    written (its directory exists or can be made, and files can be created there), else
+    ParameterError. Nothing is created."""
+    path = Path(path)
+    if path.suffix not in (".npz", ".csv"):
+        raise ParameterError(f"trajectory file {path}: the name must end in .npz or .csv")
+    if path.is_dir():
+        raise ParameterError(f"trajectory file {path} is a directory: name a file ending in .npz or .csv")
+    why = unwritable_reason(path.parent)
+    if why is not None:
+        raise ParameterError(f"trajectory file {path} cannot be written: {why}; choose another --out")
+    return path
+
+
+def read(path: str | Path) -> Trajectory:
+    """Read a trajectory written by :meth:`Trajectory.write`, checking that it is whole."""
+    path = Path(path)
+    if path.suffix == ".csv":
+        tr = _read_csv(path)
+    else:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta_json"]))
+                arrays = {k: data[k] for k in data.files if k != "meta_json"}
+        except FileNotFoundError:
+            raise ParameterError(f"trajectory file {path} does not exist") from None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+            raise ParameterError(f"trajectory file {path} is damaged or not a cogsym trajectory: {exc}") from None
+        tr = Trajectory(arrays, meta)
+    _check_whole(path, tr)
+    return tr
+
+
+def _check_whole(path: Path, tr: Trajectory) -> None:
+    """Every array the metadata lists (``meta["dtypes"]``) and every required one is
+    present, and all have the same number of samples."""
+    listed = tr.meta.get("dtypes")
+    if not isinstance(listed, dict):
+        raise ParameterError(f"trajectory file {path}: its metadata has no list of arrays (meta['dtypes'])")
+    missing = [k for k in (*REQUIRED, *listed) if k not in tr.arrays]
+    if missing:
+        raise ParameterError(f"trajectory file {path} is incomplete: missing array(s) {', '.join(dict.fromkeys(missing))}")
+    lengths = {k: len(v) for k, v in tr.arrays.items() if np.ndim(v) > 0}
+    n = lengths.get("t")
+    short = [f"{k} ({m})" for k, m in lengths.items() if m != n]
+    if short:
+        raise ParameterError(f"trajectory file {path}: arrays of another length than t ({n} samples): {', '.join(short)}")
+
+
+def _columns(name: str, arr: np.ndarray):
+    if arr.ndim == 1:
+        yield name, arr
+        return
+    for idx in np.ndindex(*arr.shape[1:]):
+        yield f"{name}[{','.join(map(str, idx))}]", arr[(slice(None), *idx)]
+
+
+def _write_csv(traj: Trajectory, path: Path) -> None:
+    cols = [c for name, arr in traj.arrays.items() for c in _columns(name, np.asarray(arr))]
+    with atomic_open(path, "w", newline="") as fh:
+        fh.write(f"# meta: {_dumps(traj.meta)}\n")
+        w = csv.writer(fh)
+        w.writerow([c for c, _ in cols])
+        data = [v for _, v in cols]
+        for k in range(len(data[0]) if data else 0):
+            w.writerow([_fmt(v[k]) for v in data])
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (np.floating, float)):
+        return repr(float(v)) if math.isfinite(v) else str(float(v))
+    if isinstance(v, (np.bool_, bool)):
+        return "1" if v else "0"
+    return str(v)
+
+
+_COL = re.compile(r"^(?P<name>[^\[]+)(\[(?P<idx>[0-9,]+)\])?$")
+
+
+def _read_csv(path: Path) -> Trajectory:
+    try:
+        with path.open(newline="") as fh:
+            first = fh.readline()
+            if not first.startswith("# meta: "):
+                raise ParameterError(f"{path}: not a cogsym trajectory (first line must be '# meta: {{...}}')")
+            meta = json.loads(first[len("# meta: "):])
+            rows = list(csv.reader(fh))
+    except FileNotFoundError:
+        raise ParameterError(f"trajectory file {path} does not exist") from None
+    except (OSError, ValueError) as exc:
+        raise ParameterError(f"trajectory file {path} is damaged or not a cogsym trajectory: {exc}") from None
+    if not rows or any(len(r) != len(rows[0]) for r in rows):
+        raise ParameterError(f"trajectory file {path} is damaged: rows of different lengths (a cut-off file?)")
+    header, body = rows[0], rows[1:]
+    columns = list(zip(*body)) if body else [()] * len(header)
+    groups: dict[str, list[tuple[tuple[int, ...], tuple[str, ...]]]] = {}
+    for col, values in zip(header, columns):
+        m = _COL.match(col)
+        idx = tuple(int(i) for i in m["idx"].split(",")) if m["idx"] else ()
+        groups.setdefault(m["name"], []).append((idx, values))
+    kinds = meta.get("dtypes", {})
+    arrays = {}
+    for name, parts in groups.items():
+        dtype = np.dtype(kinds.get(name, "float64"))
+        conv = (lambda s: s == "1") if dtype == bool else (str if dtype.kind == "U" else float)
+        if parts[0][0] == ():
+            arrays[name] = np.array([conv(v) for v in parts[0][1]], dtype=dtype)
+            continue
+        shape = tuple(max(i[d] for i, _ in parts) + 1 for d in range(len(parts[0][0])))
+        arr = np.empty((len(body), *shape), dtype=dtype)
+        for idx, values in parts:
+            arr[(slice(None), *idx)] = [conv(v) for v in values]
+        arrays[name] = arr
+    return Trajectory(arrays, meta)

@@ -1,0 +1,73 @@
+"""Performance metrics of Section 3.4, per run and normalised over compared methods.
+
+Per run (N samples, dt, horizon T = N dt)::
+
+    J_e  = sqrt(1/N sum_k ||q_k - q_d,k||^2)
+    J_s  = 1/N sum_k max(0, -h_obs,k)          (0 for a model without obstacles, whose
+                                               h_obs is NaN; min_h_obs stays NaN)
+    J_u  = sum_k ||tau_r,k||^2 dt              (the robot torque; ASSUMPTION, see README)
+    AAE  = 1/T sum_k |alpha_dot_k| dt          (alpha_dot from (31); 0 for fixed weight)
+    CCI  = 1/N sum_k |alpha_k - alpha*_k|,     alpha* = alpha_d(A, T, P) of (29) (ASSUMPTION)
+
+Across the compared set M of methods::
+
+    J~_i = J_i / max_M J_i  (0 when the max is 0)       CSPI = 0.3 J~_e + 0.5 J~_s + 0.2 J~_u
+    AAE~ = AAE / max_M AAE   CCI~ = 1 - CCI / max_M CCI  HRAI = 0.5 AAE~ + 0.5 CCI~
+    CSPI_final = CSPI + (1 - HRAI)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cogsym.sim.trajectory import Trajectory
+
+W_CSPI = (0.3, 0.5, 0.2)
+W_HRAI = (0.5, 0.5)
+
+
+def run_metrics(tr: Trajectory) -> dict[str, float]:
+    """Raw metrics and safety counts of one run."""
+    dt = tr.dt
+    N = len(tr["t"])
+    e = tr["q"] - tr["q_d"]
+    h_obs = tr["h_obs"]
+    names = tr.meta["barriers"]
+    out = {
+        "J_e": float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
+        "J_s": float(np.mean(np.maximum(0.0, -h_obs))) if np.any(np.isfinite(h_obs)) else 0.0,
+        "J_u": float(np.sum(np.sum(tr["tau_r"] ** 2, axis=1)) * dt),
+        "AAE": float(np.sum(np.abs(tr["alpha_dot"])) * dt / (N * dt)),
+        "CCI": float(np.mean(np.abs(tr["alpha"] - tr["alpha_d"]))),
+        "violations": int(np.sum(h_obs < 0)),
+        "min_h_obs": float(np.min(h_obs)),
+        "mean_delta_obs": float(np.mean(tr["delta_obs"])),
+        "max_delta_obs": float(np.max(tr["delta_obs"])),
+        "fallback_steps": int(np.sum(tr["fallback"])),
+        # MPC steps whose warm-started solve failed and was solved again from the cold start
+        "cold_restarts": int(sum("cold restart" in s for s in tr["qp_status"])),
+    }
+    for j, name in enumerate(names):
+        out[f"max_slack_{name}"] = float(np.max(tr["slack"][:, j]))
+    return out
+
+
+def _normalise(values: list[float]) -> list[float]:
+    top = max(values)
+    return [v / top if top > 0 else 0.0 for v in values]
+
+
+def compare(raw: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Add CSPI, HRAI and CSPI_final to each method's raw metrics (``raw``: method -> metrics)."""
+    methods = list(raw)
+    norm = {k: _normalise([raw[m][k] for m in methods]) for k in ("J_e", "J_s", "J_u", "AAE", "CCI")}
+    out = {}
+    for i, m in enumerate(methods):
+        cspi = W_CSPI[0] * norm["J_e"][i] + W_CSPI[1] * norm["J_s"][i] + W_CSPI[2] * norm["J_u"][i]
+        hrai = W_HRAI[0] * norm["AAE"][i] + W_HRAI[1] * (1.0 - norm["CCI"][i])
+        out[m] = raw[m] | {
+            "J_e_n": norm["J_e"][i], "J_s_n": norm["J_s"][i], "J_u_n": norm["J_u"][i],
+            "AAE_n": norm["AAE"][i], "CCI_n": 1.0 - norm["CCI"][i],
+            "CSPI": cspi, "HRAI": hrai, "CSPI_final": cspi + (1.0 - hrai),
+        }
+    return out

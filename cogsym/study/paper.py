@@ -1,0 +1,300 @@
+"""``cogsym run``: the paper's simulation study (Section 4) end to end.
+
+Runs both scenarios x the three methods at the default tau_h_max, the Table 2
+sweep of the proposed method over tau_h_max in {0.2, 0.5, 1.0, 1.5}
+(disturbance scenario), and writes into ``out_dir``::
+
+    runs/<scenario>_<method>_tau<X>_seed<N>.npz   every trajectory (see cogsym.trajectory)
+    figures/fig1_paths.png .. fig8_metrics.png     Figures 1-8
+    metrics_<scenario>.md / .csv                   Figure 8's metrics and the safety counts
+    table2.md / .csv                               Table 2 next to the paper's values
+    claims.md                                      each claim of Section 4: reproduced or not
+    summary.json                                   all of the above as numbers, and the sha256
+                                                   of every file above ("files")
+
+Everything is written into a staging directory beside ``out_dir`` and moved into
+``out_dir`` only when the whole study has finished, ``summary.json`` last
+(:func:`cogsym.files.staged_output`): an interrupted run leaves ``out_dir`` as it
+was, and a ``summary.json`` in ``out_dir`` means every file it lists is from that run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cogsym.compile.runtime import LoadedModel, load
+from cogsym.control.cbf_qp import METHODS
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
+from cogsym.files import atomic_open, digest_tree, staged_output, write_text
+from cogsym.sim.scenarios import SCENARIOS
+from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.sim.trajectory import Trajectory
+from cogsym.study import figures
+from cogsym.study.metrics import compare, run_metrics
+
+TABLE2_TAU = (0.2, 0.5, 1.0, 1.5)
+#: Table 2 of the paper: tau_h_max -> (mean delta_obs, max delta_obs, RMS error, violations)
+PAPER_TABLE2 = {0.2: (0.65, 2.91, 1.27, 0), 0.5: (1.41, 6.69, 1.95, 0), 1.0: (2.01, 10.24, 2.39, 0), 1.5: (2.83, 11.95, 2.43, 0)}
+
+
+class Progress:
+    """A text progress bar over simulated steps, on stderr."""
+
+    def __init__(self, total_steps: int, stream=None):
+        self.total, self.done, self.stream = total_steps, 0, stream or sys.stderr
+        self.t0 = time.perf_counter()
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self._last = -1
+
+    def run(self, label: str):
+        base = self.done
+
+        def tick(k: int, n: int) -> None:
+            self.done = base + k
+            pct = int(100 * self.done / self.total)
+            if self.tty and (pct != self._last or k == n):
+                bar = "#" * (pct // 4) + "." * (25 - pct // 4)
+                self.stream.write(f"\r[{bar}] {pct:3d}% {label:<42}")
+                self.stream.flush()
+            self._last = pct
+            if k == n and not self.tty:
+                self.stream.write(f"[{pct:3d}%] {label} done ({time.perf_counter() - self.t0:.1f} s)\n")
+                self.stream.flush()
+
+        return tick
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+
+
+@dataclass
+class StudyResult:
+    out_dir: Path
+    tables: dict[str, dict[str, dict[str, float]]]
+    table2: dict[float, dict[str, float]]
+    claims: list[dict]
+    files: list[Path]
+
+
+def run_study(
+    params: Params | None = None,
+    out_dir: str | Path = "results",
+    *,
+    loaded: LoadedModel | None = None,
+    build_dir: str | Path = "generated",
+    backend: str = "c",
+    seed: int = 0,
+    sweep: tuple[float, ...] = TABLE2_TAU,
+    show_progress: bool = True,
+    loop: str = "auto",
+) -> StudyResult:
+    params = params or Params()
+    out = Path(out_dir)
+    with staged_output(out, "summary.json") as stage:
+        result = _run_study(params, stage, loaded or load(paper_2link(params), backend=backend, build_dir=build_dir),
+                            seed, sweep, show_progress, loop)
+    result.files = [out / f.relative_to(stage) for f in result.files]
+    result.out_dir = out
+    return result
+
+
+def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> StudyResult:
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    tau0 = params.safety.tau_h_max_Nm
+    jobs = [RunSpec(s, m, tau0, seed) for s in SCENARIOS for m in METHODS]
+    jobs += [RunSpec("disturbance", "proposed", tau, seed) for tau in sweep if tau != tau0]
+    n_steps = int(round(params.sim.T_total_s / params.sim.dt_s))
+    bar = Progress(n_steps * len(jobs)) if show_progress else None
+    runs: dict[tuple[str, str, float], Trajectory] = {}
+    files: list[Path] = []
+    for job in jobs:
+        tick = bar.run(job.label()) if bar else None
+        tr = simulate(loaded, params, job, loop=loop, progress=tick)
+        runs[(job.scenario, job.method, job.tau_h_max)] = tr
+        files.append(tr.write(out / "runs" / f"{job.label()}.npz"))
+    if bar:
+        bar.close()
+
+    tables = {
+        s: compare({m: run_metrics(runs[(s, m, tau0)]) for m in METHODS}) for s in SCENARIOS
+    }
+    table2 = {tau: run_metrics(runs[("disturbance", "proposed", tau)]) for tau in sweep}
+    for s, tab in tables.items():
+        files += _write_table(out / f"metrics_{s}", tab)
+    files += _write_table2(out / "table2", table2)
+
+    fig = out / "figures"
+    dist = {m: runs[("disturbance", m, tau0)] for m in METHODS}
+    fault = {m: runs[("fault", m, tau0)] for m in METHODS}
+    files += [
+        figures.fig1_paths(dist, fig / "fig1_paths.png"),
+        figures.fig2_human_torque(dist["proposed"], fig / "fig2_human_torque.png"),
+        figures.fig3_barriers(dist, fig / "fig3_barriers.png"),
+        figures.fig4_authority(dist["proposed"], fig / "fig4_authority.png"),
+        figures.fig5_torques(dist, fig / "fig5_torques.png"),
+        figures.fig6_tracking(dist, fig / "fig6_tracking.png"),
+        figures.fig4_authority(fault["proposed"], fig / "fig7_fault.png",
+                               title="Fig. 7: fault at 15 s: performance and authority (proposed)"),
+        figures.fig1_paths(fault, fig / "fig7b_fault_paths.png", title="Fig. 7b: end-effector paths"),
+        figures.fig8_metrics(tables["disturbance"], fig / "fig8_metrics.png"),
+    ]
+    claims = evaluate_claims(params, runs, tables, table2, tau0)
+    files.append(_write_claims(out / "claims.md", claims))
+    summary = {
+        "params": params.to_dict(),
+        "seed": seed,
+        "loop": next(iter(runs.values())).meta["loop"],
+        "tables": tables,
+        "table2": {str(k): v for k, v in table2.items()},
+        "claims": claims,
+        "files": digest_tree(out),
+    }
+    files.append(write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n"))
+    return StudyResult(out, tables, table2, claims, files)
+
+
+# ---------------------------------------------------------------------------- tables
+METRIC_COLUMNS = (
+    "J_e", "J_s", "J_u", "CSPI", "AAE", "CCI", "HRAI", "CSPI_final",
+    "violations", "min_h_obs", "mean_delta_obs", "max_delta_obs",
+)
+
+
+def _fmt(v) -> str:
+    return f"{v:d}" if isinstance(v, int) else f"{v:.4g}"
+
+
+def _write_table(stem: Path, table: dict[str, dict[str, float]]) -> list[Path]:
+    slack_cols = sorted({k for row in table.values() for k in row if k.startswith("max_slack_")})
+    cols = list(METRIC_COLUMNS) + slack_cols + ["fallback_steps"]
+    md = ["| method | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    md += [f"| {m} | " + " | ".join(_fmt(row[c]) for c in cols) + " |" for m, row in table.items()]
+    write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
+    with atomic_open(stem.with_suffix(".csv"), "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["method", *cols])
+        for m, row in table.items():
+            w.writerow([m, *(row[c] for c in cols)])
+    return [stem.with_suffix(".md"), stem.with_suffix(".csv")]
+
+
+def _write_table2(stem: Path, table2: dict[float, dict[str, float]]) -> list[Path]:
+    md = [
+        "| tau_h_max [N m] | mean delta_obs (cogsym / paper) | max delta_obs (cogsym / paper) | RMS error J_e [rad] (cogsym / paper) | violations (cogsym / paper) | min h_obs |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = []
+    for tau, r in table2.items():
+        p = PAPER_TABLE2.get(tau, (float("nan"),) * 4)
+        md.append(
+            f"| {tau:g} | {r['mean_delta_obs']:.3f} / {p[0]} | {r['max_delta_obs']:.3f} / {p[1]} | "
+            f"{r['J_e']:.3f} / {p[2]} | {r['violations']} / {p[3]} | {r['min_h_obs']:.4f} |"
+        )
+        rows.append([tau, r["mean_delta_obs"], p[0], r["max_delta_obs"], p[1], r["J_e"], p[2], r["violations"], p[3], r["min_h_obs"]])
+    write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
+    with atomic_open(stem.with_suffix(".csv"), "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["tau_h_max", "mean_delta_obs", "paper_mean_delta_obs", "max_delta_obs", "paper_max_delta_obs",
+                    "J_e", "paper_rms_error", "violations", "paper_violations", "min_h_obs"])
+        w.writerows(rows)
+    return [stem.with_suffix(".md"), stem.with_suffix(".csv")]
+
+
+# ---------------------------------------------------------------------------- claims
+def _claim(text: str, ok: bool, evidence: str) -> dict:
+    return {"claim": text, "reproduced": bool(ok), "evidence": evidence}
+
+
+def evaluate_claims(params, runs, tables, table2, tau0) -> list[dict]:
+    """Each claim of Section 4, checked on the numbers of this study."""
+    claims = []
+    v = {(s, m): tables[s][m]["violations"] for s in SCENARIOS for m in METHODS}
+    ok = all(v[(s, "no-cbf")] > 0 and v[(s, "proposed")] == 0 and v[(s, "fixed-weight")] == 0 for s in SCENARIOS)
+    claims.append(_claim(
+        "no-CBF violates the obstacle constraint while proposed and fixed-weight do not", ok,
+        "; ".join(f"{s}: violating steps no-cbf {v[(s, 'no-cbf')]}, proposed {v[(s, 'proposed')]}, "
+                  f"fixed-weight {v[(s, 'fixed-weight')]}" for s in SCENARIOS),
+    ))
+    taus = sorted(table2)
+    for key, label in (("mean_delta_obs", "mean delta_obs"), ("max_delta_obs", "max delta_obs"), ("J_e", "RMS error J_e")):
+        vals = [table2[t][key] for t in taus]
+        claims.append(_claim(
+            f"{label} grows with tau_h_max (Table 2)", all(b > a for a, b in zip(vals, vals[1:])),
+            ", ".join(f"{t:g}: {x:.4g}" for t, x in zip(taus, vals)),
+        ))
+    viol = [table2[t]["violations"] for t in taus]
+    claims.append(_claim("no safety violation at any tau_h_max of Table 2", all(x == 0 for x in viol),
+                         ", ".join(f"{t:g}: {x}" for t, x in zip(taus, viol))))
+    tab = tables["disturbance"]
+    best = min(tab, key=lambda m: tab[m]["CSPI_final"])
+    claims.append(_claim(
+        "the proposed method has the lowest CSPI_final (Fig. 8C)", best == "proposed",
+        ", ".join(f"{m}: {tab[m]['CSPI_final']:.4f}" for m in tab),
+    ))
+    best_cspi = min(tab, key=lambda m: tab[m]["CSPI"])
+    claims.append(_claim(
+        "fixed-weight has the lowest CSPI, proposed slightly higher (Fig. 8B)", best_cspi == "fixed-weight",
+        ", ".join(f"{m}: {tab[m]['CSPI']:.4f}" for m in tab),
+    ))
+    claims.append(_claim(
+        "proposed has a higher AAE and a lower CCI than fixed-weight (Fig. 8A)",
+        tab["proposed"]["AAE"] > tab["fixed-weight"]["AAE"] and tab["proposed"]["CCI"] < tab["fixed-weight"]["CCI"],
+        f"AAE proposed {tab['proposed']['AAE']:.4f} vs fixed {tab['fixed-weight']['AAE']:.4f}; "
+        f"CCI proposed {tab['proposed']['CCI']:.4f} vs fixed {tab['fixed-weight']['CCI']:.4f}",
+    ))
+    tr = runs[("disturbance", "proposed", tau0)]
+    t, alpha = tr["t"], tr["alpha"]
+    parts, falls = [], []
+    for a, b in params.scenario.disturbance_windows_s:
+        if a >= t[-1]:
+            parts.append(f"window {a:g}-{b:g} s lies beyond the simulated horizon")
+            falls.append(False)
+            continue
+        k0 = int(np.searchsorted(t, a))
+        sl = (t >= a) & (t <= b + 1.0)
+        drop = alpha[k0] - alpha[sl].min()
+        falls.append(drop > 0.1)
+        parts.append(f"window {a:g}-{b:g} s: alpha {alpha[k0]:.3f} -> min {alpha[sl].min():.3f}")
+    claims.append(_claim("alpha falls during the disturbance windows (by more than 0.1)", all(falls), "; ".join(parts)))
+    trf = runs[("fault", "proposed", tau0)]
+    eps, t0f = params.authority.eps, params.scenario.fault_start_s
+    after = trf["t"] >= t0f
+    reach = np.flatnonzero(after & (trf["alpha"] <= eps + 1e-3))
+    claims.append(_claim(
+        "the fault drives alpha to eps", reach.size > 0,
+        f"eps = {eps}; min alpha after {t0f:g} s = {trf['alpha'][after].min() if after.any() else float('nan'):.4f}"
+        + (f", within 1e-3 of eps from t = {trf['t'][reach[0]]:.2f} s" if reach.size else ""),
+    ))
+    if not after.any():
+        claims.append(_claim("after the fault trust falls sharply and attention gradually", False,
+                             f"the fault at {t0f:g} s lies beyond the simulated horizon"))
+        return claims
+    k0 = int(np.searchsorted(trf["t"], t0f))
+    k2 = min(int(np.searchsorted(trf["t"], t0f + 2.0)), len(trf["t"]) - 1)
+    dT = trf["T"][k0] - trf["T"][k2]
+    dA = trf["A"][k0] - trf["A"][k2]
+    dT_end = trf["T"][k0] - trf["T"][after].min()
+    dA_end = trf["A"][k0] - trf["A"][after].min()
+    claims.append(_claim(
+        "after the fault trust falls sharply and attention gradually",
+        dT > 0 and dA > 0 and dT > 2 * dA and (dT / max(dT_end, 1e-12)) > (dA / max(dA_end, 1e-12)),
+        f"in the first 2 s: T falls by {dT:.3f} ({100 * dT / max(dT_end, 1e-12):.0f}% of its total drop {dT_end:.3f}), "
+        f"A by {dA:.3f} ({100 * dA / max(dA_end, 1e-12):.0f}% of {dA_end:.3f})",
+    ))
+    return claims
+
+
+def _write_claims(path: Path, claims: list[dict]) -> Path:
+    lines = ["| claim of Section 4 | reproduced | evidence |", "|---|---|---|"]
+    lines += [f"| {c['claim']} | {'yes' if c['reproduced'] else 'NO'} | {c['evidence']} |" for c in claims]
+    return write_text(path, "\n".join(lines) + "\n")

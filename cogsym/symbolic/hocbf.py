@@ -1,0 +1,135 @@
+"""The automatic high-order robust CBF row of a declared barrier (Section 3.1).
+
+For a :class:`~cogsym.declare.barriers.Barrier`, :func:`derive` finds the relative degree r of h with respect to u
+from the symbolic dependency structure and builds the chain
+
+    psi_0 = h,        psi_i = Lf psi_{i-1} + class_k_i(psi_{i-1}),   i = 1 .. r-1,
+
+where Lg psi_i = 0 (structurally) for i < r - 1. The robust HOCBF condition on the
+last element,
+
+    Lf psi_{r-1} + Lg psi_{r-1} u + Ld psi_{r-1} tau_h + class_k_r(psi_{r-1}) >= 0
+    for every ||tau_h|| <= tau_h_max,
+
+is written as one affine row ``a(x) u <= b(x)`` with
+
+    a = -Lg psi_{r-1},   delta = ||Ld psi_{r-1}||_2 tau_h_max,
+    b = Lf psi_{r-1} + class_k_r(psi_{r-1}) - delta.
+
+For r = 2 and linear class-K this is eq. (18)-(19) of the paper; for r = 1, (20)-(23).
+Lie derivatives treat alpha, C(t) and F_int(t) as constant parameters, as the paper
+does. A barrier whose input never appears up to ``max_order`` derivatives, or whose
+disturbance appears before its input (no robust HOCBF exists), is an error.
+
+Naming: the human authority is ``alpha``; class-K functions are ``class_k``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as cs
+
+from cogsym.declare.barriers import Barrier
+from cogsym.declare.system import AugmentedSystem
+from cogsym.errors import BarrierError
+
+
+@dataclass(frozen=True)
+class DerivedBarrier:
+    """The HOCBF row of one barrier; every field is an SX expression of the system's symbols.
+
+    ``Lf_h[k-1]`` = Lf^k h for k = 1..r; ``LgLf_h`` = Lg Lf^{r-1} h (1, nu);
+    ``LdLf_h`` = Ld Lf^{r-1} h (1, n); ``psi`` = (psi_0, .., psi_{r-1});
+    ``a`` (1, nu), ``b``, ``delta`` as in the module docstring (delta uses the symbol ``tau_h_max``).
+    """
+
+    barrier: Barrier
+    relative_degree: int
+    h: cs.SX
+    psi: tuple
+    Lf_h: tuple
+    LgLf_h: cs.SX
+    LdLf_h: cs.SX
+    a: cs.SX
+    b: cs.SX
+    delta: cs.SX
+
+    @property
+    def name(self) -> str:
+        return self.barrier.name
+
+
+def _lie(expr: cs.SX, sys: AugmentedSystem, field_: cs.SX) -> cs.SX:
+    return cs.jacobian(expr, sys.x) @ field_
+
+
+def _enters(row: cs.SX, var: cs.SX) -> bool:
+    """Does ``var`` appear structurally in ``row @ var``?"""
+    return bool(cs.depends_on(row @ var, var))
+
+
+def derive(barrier: Barrier, sys: AugmentedSystem, tau_h_max: cs.SX) -> DerivedBarrier:
+    """Relative degree, HOCBF chain and the robust row of ``barrier`` (see module docstring)."""
+    name = barrier.name
+    try:
+        h = barrier.h(sys)
+    except Exception as exc:
+        raise BarrierError(f"barrier {name!r}: evaluating h(system) failed: {exc}") from exc
+    if not isinstance(h, cs.SX) or h.shape != (1, 1):
+        shape = getattr(h, "shape", type(h).__name__)
+        raise BarrierError(f"barrier {name!r}: h must be a scalar casadi.SX expression of system.x, got {shape}")
+    if not cs.depends_on(h, sys.x):
+        raise BarrierError(f"barrier {name!r}: h does not depend on the state x; it cannot be a barrier")
+    others = (
+        (sys.u, "the input u"),
+        (sys.tau_h, "the human torque tau_h"),
+        (cs.vertcat(sys.alpha, sys.c_task, sys.f_int), "a time-varying parameter (alpha, c_task or f_int)"),
+    )
+    for sym, label in others:
+        if cs.depends_on(h, sym):
+            raise BarrierError(f"barrier {name!r}: h must be a function of the state only, but it depends on {label}")
+
+    psi = [h]
+    for i in range(barrier.max_order):
+        Lg = _lie(psi[-1], sys, sys.g)
+        if _enters(Lg, sys.u):
+            r = i + 1
+            break
+        if _enters(_lie(psi[-1], sys, sys.D), sys.tau_h):
+            raise BarrierError(
+                f"barrier {name!r}: the human torque enters derivative {i + 1} of h before the input does; "
+                "no robust HOCBF row exists for this barrier"
+            )
+        psi.append(_lie(psi[-1], sys, sys.f) + barrier.class_k_at(i)(psi[-1]))
+    else:
+        raise BarrierError(
+            f"barrier {name!r}: the input u does not appear in the first {barrier.max_order} time derivatives of h; "
+            "check that h depends on states the input drives, or raise max_order"
+        )
+    if isinstance(barrier.class_k, tuple) and len(barrier.class_k) != r:
+        raise BarrierError(
+            f"barrier {name!r} has relative degree {r} but {len(barrier.class_k)} class-K functions were given; give {r}"
+        )
+
+    last = psi[-1]
+    Lf_psi, Lg_psi, Ld_psi = (_lie(last, sys, v) for v in (sys.f, sys.g, sys.D))
+    delta = cs.norm_2(Ld_psi) * tau_h_max
+    a = -Lg_psi
+    b = Lf_psi + barrier.class_k_at(r - 1)(last) - delta
+
+    lf = [h]
+    for _ in range(r):
+        lf.append(_lie(lf[-1], sys, sys.f))
+    return DerivedBarrier(
+        barrier=barrier,
+        relative_degree=r,
+        h=h,
+        psi=tuple(psi),
+        Lf_h=tuple(lf[1:]),
+        LgLf_h=_lie(lf[r - 1], sys, sys.g),
+        LdLf_h=_lie(lf[r - 1], sys, sys.D),
+        a=a,
+        b=b,
+        delta=delta,
+    )

@@ -1,0 +1,176 @@
+"""From a declaration to named CasADi Functions: the contract of every numeric path.
+
+A :class:`ModelSpec` is a plain declaration (a name, a robot, the parameters and
+the barriers). :func:`build_model` turns it into an immutable :class:`Model`
+whose ``functions`` are ``casadi.Function`` objects with named inputs and
+outputs. The interpreted backend, the compiled C backend and the MPC all call
+these signatures; each output is dense, column-major.
+
+Functions (``<name>_`` prefix omitted; m rows, nx = 2n+2, nu = n+1):
+
+=============  ==================================================  =================================
+function       inputs                                              outputs
+=============  ==================================================  =================================
+f              x, c_task, f_int                                    f (nx)
+g              x, alpha                                            g (nx, nu)
+disturbance    x, alpha                                            D (nx, n)
+xdot           x, u, tau_h, alpha, c_task, f_int                   xdot (nx)
+nominal        x, alpha, q_d, qd_d, qdd_d                          tau_nom (n), tau_r_nom (n)
+rows           x, alpha, c_task, f_int, tau_h_max                  A (m, nu), b (m), delta (m), h (m)
+barriers       x                                                   h (m)
+margins        x, alpha, tau_h_max                                 delta (m)
+kinematics     x                                                   p, J, Jdot_qd, M, C, G
+lie_<barrier>  x, alpha, c_task, f_int, tau_h_max                  Lf_h (r), LgLf_h (nu), LdLf_h (n),
+                                                                   psi (r), a (nu), b, delta
+authority      A, T, c_task, alpha, dt                             alpha_d, P, sigma, alpha_cog,
+                                                                   alpha_next
+regulator      A, disturbed                                        u_A_nom
+=============  ==================================================  =================================
+
+``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
+``regulator`` is the piecewise law (16) (``disturbed`` > 0.5 selects its second
+branch). Both are also written independently in Python (:mod:`cogsym.authority`,
+:class:`cogsym.controller.Controller`), and the tests hold them equal.
+
+The nominal law is the computed torque (17) with the authority compensation::
+
+    tau_nom = M (qdd_d - Kp e - Kd edot) + C qd + G,   e = q - q_d,   tau_r_nom = tau_nom / (1 - alpha)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as cs
+
+from cogsym.declare.spec import ModelSpec
+from cogsym.declare.system import AugmentedSystem, augmented_system
+from cogsym.errors import ModelError
+from cogsym.symbolic.functions import named_function
+from cogsym.symbolic.hocbf import DerivedBarrier, derive
+from cogsym.symbolic.laws import authority_function, regulator_function
+
+
+@dataclass(frozen=True)
+class Model:
+    """The built model: the system, its derived barriers and its named Functions."""
+
+    spec: ModelSpec
+    system: AugmentedSystem
+    derived: tuple[DerivedBarrier, ...]
+    functions: dict[str, cs.Function] = field(repr=False)
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def barrier_names(self) -> tuple[str, ...]:
+        return tuple(d.name for d in self.derived)
+
+    def function(self, short: str) -> cs.Function:
+        """The Function ``<model>_<short>``."""
+        try:
+            return self.functions[short]
+        except KeyError:
+            raise ModelError(f"model {self.name!r} has no function {short!r}; it has {', '.join(self.functions)}") from None
+
+    def meta(self) -> dict[str, Any]:
+        """Plain description written beside each build (what the generated code contains)."""
+        sys = self.system
+        return {
+            "model": self.name,
+            "robot": self.spec.robot.describe(),
+            "n": sys.n,
+            "nx": sys.nx,
+            "nu": sys.nu,
+            "barriers": [
+                {
+                    "name": d.name,
+                    "relative_degree": d.relative_degree,
+                    "hard": d.barrier.hard,
+                    "slack_weight": d.barrier.slack_weight,
+                    "class_k": [
+                        {"name": d.barrier.class_k_at(i).name, "gains": list(d.barrier.class_k_at(i).gains)}
+                        for i in range(d.relative_degree)
+                    ],
+                }
+                for d in self.derived
+            ],
+            "functions": {
+                short: {"inputs": f.name_in(), "outputs": f.name_out()} for short, f in self.functions.items()
+            },
+        }
+
+
+def build_model(spec: ModelSpec) -> Model:
+    """Derive every barrier row and build the Functions listed in the module docstring."""
+    p = spec.params
+    sys = augmented_system(spec.robot, p.cognitive)
+    n = sys.n
+    tau_h_max = cs.SX.sym("tau_h_max")
+    q_d, qd_d, qdd_d = cs.SX.sym("q_d", n), cs.SX.sym("qd_d", n), cs.SX.sym("qdd_d", n)
+    derived = tuple(derive(b, sys, tau_h_max) for b in spec.barriers)
+
+    robot = spec.robot
+    q, qd = sys.q, sys.qd
+    M, C, G = robot.mass_matrix(q), robot.coriolis(q, qd), robot.gravity(q)
+    e, edot = q - q_d, qd - qd_d
+    tau_nom = M @ (qdd_d - p.control.Kp * e - p.control.Kd * edot) + C @ qd + G
+
+    X = {"x": sys.x}
+    W = {"alpha": sys.alpha, "c_task": sys.c_task, "f_int": sys.f_int, "tau_h_max": tau_h_max}
+    row_in = X | W
+    A = cs.vertcat(*(d.a for d in derived))
+    b = cs.vertcat(*(d.b for d in derived))
+    delta = cs.vertcat(*(d.delta for d in derived))
+    h = cs.vertcat(*(d.h for d in derived))
+
+    nm = spec.name
+    fns = {
+        "f": named_function(nm, "f", X | {"c_task": sys.c_task, "f_int": sys.f_int}, {"f": sys.f}),
+        "g": named_function(nm, "g", X | {"alpha": sys.alpha}, {"g": sys.g}),
+        "disturbance": named_function(nm, "disturbance", X | {"alpha": sys.alpha}, {"D": sys.D}),
+        "xdot": named_function(
+            nm,
+            "xdot",
+            X | {"u": sys.u, "tau_h": sys.tau_h, "alpha": sys.alpha, "c_task": sys.c_task, "f_int": sys.f_int},
+            {"xdot": sys.xdot()},
+        ),
+        "nominal": named_function(
+            nm,
+            "nominal",
+            X | {"alpha": sys.alpha, "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d},
+            {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - sys.alpha)},
+        ),
+        "rows": named_function(nm, "rows", row_in, {"A": A, "b": b, "delta": delta, "h": h}),
+        "barriers": named_function(nm, "barriers", X, {"h": h}),
+        "margins": named_function(nm, "margins", X | {"alpha": sys.alpha, "tau_h_max": tau_h_max}, {"delta": delta}),
+        "kinematics": named_function(
+            nm,
+            "kinematics",
+            X,
+            {"p": robot.end_effector(q), "J": robot.jacobian(q), "Jdot_qd": robot.jdot_qd(q, qd), "M": M, "C": C, "G": G},
+        ),
+    }
+    fns["authority"] = authority_function(nm, p)
+    fns["regulator"] = regulator_function(nm, p)
+    for d in derived:
+        fns[f"lie_{d.name}"] = named_function(
+            nm,
+            f"lie_{d.name}",
+            row_in,
+            {
+                "Lf_h": cs.vertcat(*d.Lf_h),
+                "LgLf_h": d.LgLf_h.T,
+                "LdLf_h": d.LdLf_h.T,
+                "psi": cs.vertcat(*d.psi),
+                "a": d.a.T,
+                "b": d.b,
+                "delta": d.delta,
+            },
+        )
+    return Model(spec=spec, system=sys, derived=derived, functions=fns)
+
+
