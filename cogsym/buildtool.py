@@ -1,6 +1,6 @@
 """``python build.py``: regenerate every registered model; ``--check`` reports missing or stale builds.
 
-With ``--mpc`` the same is done for each model's MPC oracle (cogsym.mpc) at the
+With ``--mpc`` the same is done for each model's MPC oracle (cogsym.control.mpc) at the
 parameters' default horizon and solver (``mpc.horizon``, ``mpc.solver``); other
 horizons are built on first use.
 """

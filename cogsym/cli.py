@@ -3,10 +3,13 @@
     cogsym run                       the paper's study into results/ (no arguments needed)
     cogsym simulate --scenario S --method M [--tau-h-max X] [--seed N] [--out FILE] [--horizon N]
     cogsym compare                   CBF-QP against the MPC of (15), horizons 10, 20, 40
-    cogsym rows                      print the paper model's rows at a sample state
+    cogsym rows                      print a model's rows at a sample state
 
-Every command takes ``--config FILE.toml`` (any parameter; unknown keys are an
-error listing the valid ones), ``--build-dir`` and ``--backend {c,casadi}``.
+Every command takes ``--model NAME`` (a registered model, default ``paper_2link``,
+or ``package.module:function`` for a factory of your own), ``--config FILE.toml``
+(any parameter; unknown keys are an error listing the valid ones), ``--build-dir``
+and ``--backend {c,casadi}``. The model's factory turns the parameters given into
+its own (``planar_3link`` sets its arm and obstacle), which the command then uses.
 """
 
 from __future__ import annotations
@@ -19,21 +22,25 @@ from pathlib import Path
 import numpy as np
 
 from cogsym.declare.params import Params
+from cogsym.declare.registry import DEFAULT_MODEL, MODELS, model_spec
 from cogsym.errors import CogsymError, ParameterError
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
 
 
-def _params(args) -> Params:
-    return Params.from_toml(args.config) if args.config else Params()
+def _params(args, **overrides) -> Params:
+    """The model's parameters: ``--config`` (and ``overrides``) through the model's factory."""
+    base = Params.from_toml(args.config) if args.config else Params()
+    if overrides:
+        base = base.override(**overrides)
+    return model_spec(args.model, base).params
 
 
 def _load(args, params):
     from cogsym.compile.builds import outcome
     from cogsym.compile.runtime import load
-    from cogsym.declare.registry import paper_2link
 
-    loaded = load(paper_2link(params), backend=args.backend, build_dir=args.build_dir)
+    loaded = load(model_spec(args.model, params), backend=args.backend, build_dir=args.build_dir)
     if loaded.build is not None:
         print(f"build {loaded.build.source.tag}: {outcome(loaded.build)}")
     return loaded
@@ -86,9 +93,7 @@ def _cmd_simulate(args) -> int:
 
     if args.out is not None:
         check_path(args.out)  # before the run, not after it
-    params = _params(args)
-    if args.horizon is not None:
-        params = params.override(mpc={"horizon": args.horizon})
+    params = _params(args, **({"mpc": {"horizon": args.horizon}} if args.horizon is not None else {}))
     run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed)  # checked before the build
     loaded = _load(args, params)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
@@ -116,7 +121,8 @@ def _cmd_compare(args) -> int:
     from cogsym.study.compare import run_compare
 
     _check_out_dir(args.out)
-    res = run_compare(_params(args), args.out, horizons=tuple(args.horizons), seed=args.seed, build_dir=args.build_dir)
+    res = run_compare(_params(args), args.out, model=args.model, horizons=tuple(args.horizons), seed=args.seed,
+                      build_dir=args.build_dir)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {len(res['files'])} files to {args.out}/")
     return 0
@@ -125,7 +131,8 @@ def _cmd_compare(args) -> int:
 def _cmd_rows(args) -> int:
     params = _params(args)
     loaded = _load(args, params)
-    x = np.array([0.3, 0.5, 0.1, -0.2, 0.8, 0.7])
+    n = loaded.model.system.n
+    x = np.concatenate([np.linspace(0.3, 0.5, n), np.linspace(0.1, -0.2, n), [0.8, 0.7]])
     out = loaded["rows"](x=x, alpha=0.4, c_task=0.0, f_int=0.0, tau_h_max=params.safety.tau_h_max_Nm)
     np.set_printoptions(precision=5, suppress=True)
     print(f"rows a(x) u <= b(x) of model {loaded.model.name} at x = {x}, alpha = 0.4:")
@@ -139,10 +146,14 @@ def _loop_option(p: argparse.ArgumentParser) -> None:
                    help="closed loop in generated C, or the Python/clarabel reference (default auto: compiled when available)")
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _common(p: argparse.ArgumentParser, backend: bool = True) -> None:
+    p.add_argument("--model", default=DEFAULT_MODEL,
+                   help=f"a registered model ({', '.join(MODELS)}), path/file.py:function or package.module:function "
+                        f"(default {DEFAULT_MODEL})")
     p.add_argument("--config", type=Path, help="TOML file overriding any parameter")
     p.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
-    p.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")
+    if backend:
+        p.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -169,10 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     cmp_.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
     cmp_.add_argument("--horizons", type=_pos_int, nargs="+", default=[10, 20, 40], help="MPC horizons (default 10 20 40)")
     cmp_.add_argument("--seed", type=_nonneg_int, default=0)
-    cmp_.add_argument("--config", type=Path, help="TOML file overriding any parameter")
-    cmp_.add_argument("--build-dir", type=Path, default=Path("generated"))
+    _common(cmp_, backend=False)
     cmp_.set_defaults(func=_cmd_compare)
-    rows = sub.add_parser("rows", help="print the paper model's HOCBF rows at a sample state")
+    rows = sub.add_parser("rows", help="print a model's HOCBF rows at a sample state")
     _common(rows)
     rows.set_defaults(func=_cmd_rows)
     args = ap.parse_args(argv)

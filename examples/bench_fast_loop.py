@@ -4,8 +4,11 @@
     with clock_gettime;
 (b) the same step called from Python through cffi (bound buffers, inputs already
     in place), timed in batches;
-(c) the reference path: cogsym.controller.Controller.step (compiled rows and
-    nominal law through cffi, the QP with clarabel from Python), timed per call;
+(c) the reference path: CbfQpController.step (compiled rows and nominal law
+    through cffi, the QP with clarabel from Python), timed per call;
+(d) the Python user's call ``u = fast.u(x, alpha, c_task, f_int, disturbed, q_d,
+    qd_d, qdd_d)`` (inputs copied in, u returned), timed in batches;
+(e) the batched call ``fast.batch(...)``: every state in one C call, per state;
 and the wall time of one 30 s scenario (3000 steps) in the compiled loop and in
 the Python loop. The states are those of the proposed method's disturbance run,
 so the obstacle row is active where the scenario makes it so. The last line is
@@ -24,7 +27,7 @@ import time
 import numpy as np
 
 from cogsym.compile.runtime import load
-from cogsym.control.cbf_qp import Controller
+from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -51,26 +54,42 @@ def main(argv: list[str] | None = None) -> dict:
         tr = simulate(loaded, params, run, loop="python")
         cases = [tr.step_inputs(k) for k in range(0, len(tr["t"]), args.stride)]
         fast = FastStep(loaded, "proposed", 1.0, params.sim.dt_s)
-        ctrl = Controller(loaded, params, "proposed", 1.0)
-        c_us, py_us, cl_us = [], [], []
+        ctrl = CbfQpController(loaded, params, "proposed", 1.0)
+        c_us, py_us, cl_us, call_us = [], [], [], []
         batch = 50
+        u = fast.u
         for case in cases:
-            fast.set(*case)
+            fast.set(case)
             c_us.append(fast.bench(args.reps) / 1e3)
             t0 = time.perf_counter_ns()
             for _ in range(batch):
                 fast()
             py_us.append((time.perf_counter_ns() - t0) / batch / 1e3)
+            x, alpha, c, f, d, q_d, qd_d, qdd_d = (case.x, case.alpha, case.c_task, case.f_int, case.disturbed,
+                                                   case.q_d, case.qd_d, case.qdd_d)
             t0 = time.perf_counter_ns()
-            ctrl.step(*case)
+            for _ in range(batch):
+                u(x, alpha, c, f, d, q_d, qd_d, qdd_d)
+            call_us.append((time.perf_counter_ns() - t0) / batch / 1e3)
+            t0 = time.perf_counter_ns()
+            ctrl.step(case)
             cl_us.append((time.perf_counter_ns() - t0) / 1e3)
         c_us = np.concatenate(c_us)
+        cols = [np.array([getattr(c, k) for c in cases]) for k in
+                ("x", "alpha", "c_task", "f_int", "disturbed", "q_d", "qd_d", "qdd_d")]
+        batch_us = []
+        for _ in range(max(3, args.reps // 4)):
+            t0 = time.perf_counter_ns()
+            fast.batch(*cols)
+            batch_us.append((time.perf_counter_ns() - t0) / len(cases) / 1e3)
         walls_c = [simulate(loaded, params, run, loop="compiled").meta["loop_wall_s"] for _ in range(args.scenario_runs)]
         walls_py = [simulate(loaded, params, run, loop="python").meta["loop_wall_s"] for _ in range(args.python_runs)]
     (a_med, a_p99), (b_med, b_p99), (c_med, c_p99) = _pct(c_us), _pct(py_us), _pct(cl_us)
+    (d_med, d_p99), e_med = _pct(call_us), float(np.median(batch_us))
     res = {
         "step_c_median_us": a_med, "step_c_p99_us": a_p99,
         "step_py_median_us": b_med, "step_py_p99_us": b_p99,
+        "step_py_call_median_us": d_med, "step_py_call_p99_us": d_p99, "step_batch_per_state_us": e_med,
         "step_clarabel_median_us": c_med, "step_clarabel_p99_us": c_p99,
         "scenario_compiled_ms": float(np.median(walls_c)) * 1e3,
         "scenario_python_ms": float(np.median(walls_py)) * 1e3,
@@ -80,6 +99,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us")
     print(f"  (b) Python -> cffi      median {b_med:7.3f} us   p99 {b_p99:7.3f} us")
     print(f"  (c) Python + clarabel   median {c_med:7.1f} us   p99 {c_p99:7.1f} us")
+    print(f"  (d) fast.u(x, ...)      median {d_med:7.3f} us   p99 {d_p99:7.3f} us")
+    print(f"  (e) fast.batch, /state  median {e_med:7.3f} us   ({len(cases)} states per call)")
     print(f"  {res['steps_per_scenario']}-step scenario: compiled loop {res['scenario_compiled_ms']:.2f} ms, "
           f"Python loop {res['scenario_python_ms']:.0f} ms (medians)")
     print(json.dumps(res, sort_keys=True))

@@ -40,8 +40,10 @@ def replay(mpc: Mpc, tr, ref) -> dict:
     """Solve the MPC at each logged state, in order."""
     wall, iters, inner, failed = [], [], [], 0
     for k in range(len(tr["t"])):
-        x, alpha, c_task, f_int = tr.step_inputs(k)[:4]
-        _, ok, _, it, w = mpc.solve(x, alpha, c_task, f_int, horizon_reference(ref, k, mpc.N))
+        inp = tr.step_inputs(k)
+        x, alpha, c_task, f_int = inp.x, inp.alpha, inp.c_task, inp.f_int
+        sol = mpc.solve(x, alpha, c_task, f_int, horizon_reference(ref, k, mpc.N))
+        ok, it, w = sol.ok, sol.iterations, sol.wall_s
         wall.append(w)
         iters.append(it)
         failed += not ok

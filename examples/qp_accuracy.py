@@ -28,7 +28,8 @@ import numpy as np
 from scipy import sparse
 
 from cogsym.compile.runtime import load
-from cogsym.control.cbf_qp import Controller
+from cogsym.control.base import StepInputs
+from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -73,9 +74,9 @@ def main(argv: list[str] | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         loaded = load(paper_2link(p), build_dir=tmp)
         fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
-        tight = Controller(loaded, p, "proposed", 1.0)
-        loose = Controller(loaded, p, "proposed", 1.0)
-        equil = Controller(loaded, p, "proposed", 1.0)
+        tight = CbfQpController(loaded, p, "proposed", 1.0)
+        loose = CbfQpController(loaded, p, "proposed", 1.0)
+        equil = CbfQpController(loaded, p, "proposed", 1.0)
         for ctrl in (loose, equil):
             for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
                 setattr(ctrl.qp.settings, name, 1e-8)
@@ -90,10 +91,10 @@ def main(argv: list[str] | None = None) -> dict:
             x = np.concatenate([q, rng.uniform(-4, 4, n), rng.uniform(0, 1, 2)])
             case = (x, rng.uniform(0.15, 0.85), rng.uniform(0, 1), rng.uniform(0, 1), bool(rng.integers(0, 2)),
                     q + rng.normal(0, 0.3, n), rng.normal(0, 1, n), rng.normal(0, 3, n))
-            exact = fast.step(*case)
+            exact = fast.step(StepInputs(*case))
             scale = max(1.0, float(np.max(np.abs(exact.u_nom))))
             for label, ctrl in (("cogsym", tight), ("defaults", loose), ("equil", equil)):
-                r = ctrl.step(*case)
+                r = ctrl.step(StepInputs(*case))
                 if r.fallback:
                     failed[label] += 1
                 else:
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> dict:
             else:
                 worst["raw-u"] = max(worst["raw-u"], float(np.max(np.abs(u - exact.u))) / scale)
             inactive = exact.residual < -1e-6  # rows the exact optimum satisfies without slack
-            r = tight.step(*case)
+            r = tight.step(StepInputs(*case))
             if inactive.any():
                 inactive_slack["cogsym"] = max(inactive_slack["cogsym"], float(np.max(r.slack[inactive])))
             u, sl, status = _with_slack_bound(exact.A, exact.b, exact.u_nom, rho)

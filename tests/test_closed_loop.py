@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from cogsym.compile.runtime import load
-from cogsym.control.cbf_qp import Controller
+from cogsym.control.base import StepInputs
+from cogsym.status import Status
+from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.qp import CbfQp, QpSolution
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -31,13 +33,20 @@ def loaded(build_dir):
     return load(paper_2link(), build_dir=build_dir)
 
 
-@pytest.mark.parametrize("loop", ("python", "compiled"))
+# The compiled loop runs every seed; the Python (clarabel) loop, ~0.7 s a run, runs the
+# first 3 in the default test run and all 20 under `python -m pytest -m slow` (~200 s).
+# The two loops are held to each other step by step in tests/test_fastloop.py.
+LOOP_SEEDS = [("compiled", SEEDS), ("python", SEEDS[:3]),
+              pytest.param("python", SEEDS, marks=pytest.mark.slow, id="python-every-seed")]
+
+
+@pytest.mark.parametrize("loop, seeds", LOOP_SEEDS)
 @pytest.mark.parametrize("scenario, method", list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight"))))
 @pytest.mark.parametrize("tau", TABLE2_TAU)
-def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau, loop):
+def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau, loop, seeds):
     p = Params()
     eps = p.authority.eps
-    for seed in SEEDS:
+    for seed in seeds:
         tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed), loop=loop)
         assert tr.meta["loop"] == loop
         where = f"{scenario}/{method}/tau={tau}/seed={seed}/{loop}"
@@ -153,16 +162,17 @@ def test_qp_rejects_bad_configuration():
 # ---------------------------------------------------------------- failures are never silent
 def test_solver_failure_takes_the_flagged_fallback(loaded, monkeypatch):
     p = Params()
-    ctrl = Controller(loaded, p, "proposed", 1.0)
+    ctrl = CbfQpController(loaded, p, "proposed", 1.0)
     failed = QpSolution(np.full(3, np.nan), np.full(3, np.nan), "NumericalError", 7, 1e-4, np.zeros(3), False)
     monkeypatch.setattr(ctrl.qp, "solve", lambda A, b, u: failed)
     x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
-    rep = ctrl.step(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
-    assert rep.fallback and rep.status == "NumericalError" and np.all(np.isfinite(rep.u))
+    rep = ctrl.step(StepInputs(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
+    assert rep.fallback and rep.message == "NumericalError" and np.all(np.isfinite(rep.u))
+    assert rep.status == Status.QP_NOT_CONVERGED | Status.FALLBACK
     brake = loaded["nominal"](x=x, alpha=0.4, q_d=x[:2], qd_d=np.zeros(2), qdd_d=np.zeros(2))["tau_r_nom"]
     np.testing.assert_allclose(rep.u[:2], brake)
     with pytest.raises(ControlError, match="x = .* is not finite"):
-        ctrl.step(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
+        ctrl.step(StepInputs(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
 
 
 def test_fallback_steps_are_logged_in_the_trajectory(loaded, monkeypatch):
@@ -177,7 +187,7 @@ def test_fallback_steps_are_logged_in_the_trajectory(loaded, monkeypatch):
     monkeypatch.setattr(CbfQp, "solve", flaky)
     p = Params().override(sim={"T_total_s": 3.0})
     tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
-    assert tr["fallback"].sum() == 3 and set(tr["qp_status"][tr["fallback"]]) == {"MaxIterations"}
+    assert tr["fallback"].sum() == 3 and set(tr["qp_status"][tr["fallback"]]) == {"qp_not_converged+fallback: MaxIterations"}
 
 
 # ---------------------------------------------------------------- determinism and files

@@ -29,7 +29,7 @@ def test_bench_fast_loop_prints_the_required_keys(capsys):
     res = _main("bench_fast_loop.py")(["--reps", "2", "--scenario-runs", "1", "--python-runs", "1", "--T", "0.3",
                                        "--stride", "5"])
     for key in ("step_c_median_us", "step_c_p99_us", "step_py_median_us", "step_clarabel_median_us",
-                "scenario_compiled_ms", "scenario_python_ms"):
+                "step_py_call_median_us", "step_batch_per_state_us", "scenario_compiled_ms", "scenario_python_ms"):
         assert res[key] > 0, key
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last.startswith("{") and "step_c_median_us" in last

@@ -5,12 +5,13 @@ import pytest
 
 from cogsym.compile.runtime import load
 from cogsym.control.authority import Authority
-from cogsym.control.cbf_qp import Controller
+from cogsym.control.base import StepInputs
+from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.fast import FastStep
 from cogsym.control.qp import CbfQp
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link, planar_3link
-from cogsym.errors import ControlError, ModelError
+from cogsym.errors import ControlError, ControlInputError, ModelError
 from cogsym.sim.simulate import RunSpec, simulate
 
 # The issue's 1e-6, relative to max(1, ||u_nom||_inf): clarabel runs at gap 1e-12
@@ -46,13 +47,13 @@ def _agree(r_fast, r_ref, what):
 def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
     p = Params()
     fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
-    ref = Controller(loaded, p, method, 1.0)
+    ref = CbfQpController(loaded, p, method, 1.0)
     auth = Authority(p.authority, p.cognitive)
     rng = np.random.default_rng(11)
     active = slack_needed = 0
     for i in range(10_000):
         case = _random_case(rng, 2)
-        rf, rr = fast.step(*case), ref.step(*case)
+        rf, rr = fast.step(StepInputs(*case)), ref.step(StepInputs(*case))
         assert not rf.fallback and not rr.fallback, f"state {i}: fallback"
         _agree(rf, rr, f"state {i}")
         active += bool(np.any(rr.residual > -1e-9)) if method != "no-cbf" else 0
@@ -75,7 +76,7 @@ def test_every_step_of_the_scenarios_agrees(loaded):
             tr = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
             fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
             for k in range(len(tr["t"])):
-                rf = fast.step(*tr.step_inputs(k))
+                rf = fast.step(tr.step_inputs(k))
                 assert not rf.fallback
                 scale = max(1.0, float(np.max(np.abs(tr["u_nom"][k]))))
                 u_ref = np.concatenate([tr["tau_r"][k], [tr["u_A"][k]]])
@@ -104,24 +105,24 @@ def test_compiled_step_checks_itself_and_falls_back(loaded):
     boxed = load(paper_2link(p), build_dir=loaded.build.path.parent)
     fast = FastStep(boxed, "proposed", 1.0, p.sim.dt_s)
     x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
-    r = fast.step(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
+    r = fast.step(StepInputs(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
     assert np.all(np.abs(r.u[:2]) <= 1e-3 + 1e-12), "the box holds"
     assert np.all(r.slack >= 0) and not r.fallback  # slacks make any box feasible: solved, not failed
     with pytest.raises(ControlError, match="x = .* is not finite"):
-        fast.step(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2))
+        fast.step(StepInputs(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
 
 
 def test_two_models_step_in_one_process(loaded, build_dir):
     three = load(planar_3link(), build_dir=build_dir)
     f2 = FastStep(loaded, "proposed", 1.0, 0.01)
     f3 = FastStep(three, "proposed", 1.0, 0.01)
-    c3 = Controller(three, Params.from_dict({"arm": {"masses_kg": [1.0, 0.7, 0.4], "lengths_m": [0.6, 0.5, 0.4]},
+    c3 = CbfQpController(three, Params.from_dict({"arm": {"masses_kg": [1.0, 0.7, 0.4], "lengths_m": [0.6, 0.5, 0.4]},
                                              "safety": {"obstacles_m": [[1.0, 0.6]], "d_safe_m": 0.2}}), "proposed", 1.0)
     rng = np.random.default_rng(5)
     for _ in range(200):
-        r2 = f2.step(*_random_case(rng, 2))
+        r2 = f2.step(StepInputs(*_random_case(rng, 2)))
         case3 = _random_case(rng, 3)
-        r3, rr3 = f3.step(*case3), c3.step(*case3)
+        r3, rr3 = f3.step(StepInputs(*case3)), c3.step(StepInputs(*case3))
         assert r2.u.shape == (3,) and r3.u.shape == (4,)
         _agree(r3, rr3, "3-link")
 
@@ -140,7 +141,7 @@ def test_qp_reference_and_fast_step_share_the_formulation(loaded):
     p = Params()
     fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
     x = np.array([0.0, 0.35, 0.0, 0.0, 0.8, 0.7])
-    r = fast.step(x, 0.5, 0.0, 0.0, False, x[:2] + 0.5, np.zeros(2), np.zeros(2))
+    r = fast.step(StepInputs(x, 0.5, 0.0, 0.0, False, x[:2] + 0.5, np.zeros(2), np.zeros(2)))
     sol = CbfQp(3, 2, [p.control.rho_obs, p.control.rho_v, p.control.rho_A]).solve(r.A, r.b, r.u_nom)
     assert np.max(np.abs(sol.u - r.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(r.u_nom)))
 
@@ -168,7 +169,7 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
         inputs = _sample_inputs(loaded.model, loaded.model.spec.params, len(lines))
         assert len(lines) == 25
         fast = FastStep(loaded, "proposed", 1.0, 0.01)
-        ref = Controller(loaded, loaded.model.spec.params, "proposed", 1.0)
+        ref = CbfQpController(loaded, loaded.model.spec.params, "proposed", 1.0)
         lay = fast.layout
         for line, vec in zip(lines, inputs):
             vals = np.array([float(v) for v in line.split()[2:]])
@@ -177,7 +178,45 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
             assert int(line.split()[1]) == status == 0, name
             np.testing.assert_allclose(vals, fast.out, rtol=1e-12, atol=1e-12)  # same C, another compile
             i = {k: vec[o : o + s] for k, (o, s) in lay.inputs.items()}
-            rr = ref.step(i["x"], i["alpha"][0], i["c_task"][0], i["f_int"][0], i["disturbed"][0] > 0.5,
-                          i["q_d"], i["qd_d"], i["qdd_d"])
+            rr = ref.step(StepInputs(i["x"], i["alpha"][0], i["c_task"][0], i["f_int"][0], i["disturbed"][0] > 0.5,
+                                     i["q_d"], i["qd_d"], i["qdd_d"]))
             u = vals[lay.outputs["u"][0] : lay.outputs["u"][0] + lay.nu]
             assert np.max(np.abs(u - rr.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(rr.u_nom))), name
+
+
+def test_plain_call_and_batch_equal_the_full_step(loaded):
+    p = Params()
+    fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
+    rng = np.random.default_rng(3)
+    cases = [_random_case(rng, 2) for _ in range(200)]
+    for case in cases:
+        u = fast.u(*case)
+        full = fast.step(StepInputs(*case))
+        np.testing.assert_array_equal(u, full.u)  # the same C on the same inputs: bit for bit
+        assert fast.status == full.status
+    # a list or a strided view takes the checked path and gives the same numbers
+    x, *rest = cases[0]
+    np.testing.assert_array_equal(fast.u(list(x), *rest), fast.u(x, *rest))
+    np.testing.assert_array_equal(fast.u(np.repeat(x, 2)[::2], *rest), fast.u(x, *rest))
+    cols = [np.array([c[i] for c in cases]) for i in range(8)]
+    batch = fast.batch(*cols)
+    for k, case in enumerate(cases):
+        full = fast.step(StepInputs(*case))
+        np.testing.assert_array_equal(batch["u"][k], full.u)
+        np.testing.assert_array_equal(batch["slack"][k], full.slack)
+        assert batch["status"][k] == int(full.status)
+    with pytest.raises(ControlInputError, match="alpha"):
+        fast.u(cases[0][0], 1.0, *cases[0][2:])
+
+
+def test_any_controller_runs_in_the_python_loop(loaded):
+    """The simulator does not know which controller it runs: the C step as a Controller in the
+    Python loop reproduces the compiled closed loop."""
+    p = Params().override(sim={"T_total_s": 5.0})
+    run = RunSpec("disturbance", "proposed", 1.0, 0)
+    c = simulate(loaded, p, run, loop="compiled")
+    py = simulate(loaded, p, run, controller=FastStep(loaded, "proposed", 1.0, p.sim.dt_s))
+    assert py.meta["loop"] == "python"
+    for key in ("q", "qd", "A", "T", "alpha", "tau_r", "h_obs"):
+        np.testing.assert_allclose(py[key], c[key], rtol=0, atol=1e-9, err_msg=key)  # numpy RK4 vs C RK4
+    assert np.array_equal(py["status"], c["status"])

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from cogsym import cli
-from cogsym.codegen.step import STATUS
+from cogsym.status import Status
 from cogsym.compile.builds import (
     BuildError,
     check_build,
@@ -30,7 +30,8 @@ from cogsym.compile.builds import (
     outcome,
 )
 from cogsym.compile.runtime import load
-from cogsym.control.cbf_qp import Controller
+from cogsym.control.base import StepInputs
+from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -144,12 +145,13 @@ def test_read_only_build_dir_is_a_clear_error(paper, tmp_path):
 
 
 def test_build_killed_mid_compile_leaves_nothing_the_next_build_keeps(tmp_path):
-    code = ("from cogsym.compile import ensure_build; from cogsym.model import build_model; "
-            "from cogsym.registry import paper_2link; "
+    code = ("from cogsym.compile.builds import ensure_build; from cogsym.symbolic.model import build_model; "
+            "from cogsym.declare.registry import paper_2link; "
             f"ensure_build(build_model(paper_2link()), {str(tmp_path)!r})")
-    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not list(tmp_path.glob(".paper_2link-*/*_step.c")):
+        assert proc.poll() is None, f"the build ended before it could be killed: {proc.stderr.read()}"
         time.sleep(0.01)
     time.sleep(0.2)  # cc is running now (writing the sources takes milliseconds)
     os.killpg(proc.pid, signal.SIGKILL)  # the whole job, compiler included, as Ctrl-\ or an OOM kill does
@@ -291,7 +293,7 @@ def test_read_rejects_incomplete_and_damaged_trajectories(tmp_path, build_dir):
 def steps(build_dir):
     loaded = load(paper_2link(), build_dir=build_dir)
     p = Params()
-    return loaded, FastStep(loaded, "proposed", 1.0, p.sim.dt_s), Controller(loaded, p, "proposed", 1.0)
+    return loaded, FastStep(loaded, "proposed", 1.0, p.sim.dt_s), CbfQpController(loaded, p, "proposed", 1.0)
 
 
 X = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
@@ -308,20 +310,20 @@ def test_bad_controller_inputs_are_named_errors_and_flagged_finite_in_c(steps, w
     args = (x, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2))
     for ctrl in (fast, ref):
         with pytest.raises(ControlInputError, match=field):
-            ctrl.step(*args)
-    fast.set(*args)
+            ctrl.step(StepInputs(*args))
+    fast.set(StepInputs(*args))
     code = fast()  # the C call itself: a status bit and a finite, documented output
     u = fast.outputs["u"]
-    assert code & STATUS["fallback"] and np.all(np.isfinite(u)), what
+    assert code & Status.FALLBACK and np.all(np.isfinite(u)), what
     if np.all(np.isfinite(x)):
-        assert code & STATUS["input_out_of_range"]
+        assert code & Status.INPUT_OUT_OF_RANGE
         eps = Params().authority.eps
         clamped = min(1 - eps, max(eps, alpha))
         xc = np.r_[x[:4], np.clip(x[4:], 0, 1)]
         brake = loaded["nominal"](x=xc, alpha=clamped, q_d=xc[:2], qd_d=np.zeros(2), qdd_d=np.zeros(2))["tau_r_nom"]
         np.testing.assert_allclose(u[:2], brake, rtol=1e-12)  # the documented brake at the clamped inputs
     else:
-        assert code & STATUS["nonfinite_input"] and np.all(u == 0.0)
+        assert code & Status.NONFINITE_INPUT and np.all(u == 0.0)
 
 
 @pytest.mark.parametrize("alpha", [0.15, 0.85])  # eps and 1 - eps: the ends of the domain
@@ -331,7 +333,8 @@ def test_huge_velocity_never_gives_a_non_finite_torque(build_dir, alpha, tau_r_m
     loaded = load(paper_2link(p), build_dir=build_dir)
     x = np.array([0.3, 0.5, 1e160, -1e160, 0.8, 0.7])
     args = (x, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2))
-    for rep in (FastStep(loaded, "proposed", 1.0, 0.01).step(*args), Controller(loaded, p, "proposed", 1.0).step(*args)):
+    inp = StepInputs(*args)
+    for rep in (FastStep(loaded, "proposed", 1.0, 0.01).step(inp), CbfQpController(loaded, p, "proposed", 1.0).step(inp)):
         assert rep.fallback and np.all(np.isfinite(rep.u)), rep.status
         assert np.all(np.abs(rep.u[:2]) <= tau_r_max)
 
@@ -341,7 +344,7 @@ def test_fallback_brake_is_never_infinite_at_the_domain_edge(steps):
     eps = Params().authority.eps
     for alpha in (eps, 1 - eps):
         for ctrl in (fast, ref):
-            rep = ctrl.step(X, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2))
+            rep = ctrl.step(StepInputs(X, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2)))
             assert np.all(np.isfinite(rep.u)) and not rep.fallback
 
 

@@ -7,6 +7,7 @@ import pytest
 from cogsym import buildtool
 from cogsym.compile.runtime import load
 from cogsym.control.mpc.solver import Mpc
+from cogsym.status import Status
 from cogsym.control.mpc.tightening import obstacle_tightening
 from cogsym.control.mpc.transcription import MultipleShooting
 from cogsym.declare.params import Params
@@ -98,8 +99,8 @@ def test_safety_forms_are_the_stated_rows(rng):
     for _ in range(50):
         x = np.concatenate([rng.uniform(-3, 3, 4), rng.uniform(0, 1, 2)])
         u, pk = rng.uniform(-50, 50, 3), np.concatenate([[0.4, 0.5, 0.2], rng.uniform(-2, 2, 4)])
-        x_next, _, s_state = (np.array(v).ravel() for v in mpcs["state"].stages.stage(x, u, pk))
-        s_dcbf = np.array(mpcs["dcbf"].stages.stage(x, u, pk)[2]).ravel()
+        x_next, _, s_state = (np.array(v).ravel() for v in mpcs["state"].problem.stages.stage(x, u, pk))
+        s_dcbf = np.array(mpcs["dcbf"].problem.stages.stage(x, u, pk)[2]).ravel()
         h_k, h_next = h(x), h(x_next)
         np.testing.assert_allclose(x_next, _rk4(model, x, u, pk[:3], base.mpc.dt_s), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(s_state, h_next, rtol=1e-12, atol=1e-12)
@@ -149,16 +150,16 @@ def test_compiled_nlp_functions_equal_casadi(build_dir, rng, solver):
     # and a solve through the compiled oracle follows the same iterates as one through CasADi's
     interpreted = Mpc(build_model(paper_2link(p)), p, solver=solver, compiled=False)
     x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, N + 1))
-    (u_c, ok_c, _, it_c, _), (u_r, ok_r, _, it_r, _) = (m.solve(x, 0.5, 0.3, 0.0, ref) for m in (mpc, interpreted))
-    assert ok_c and ok_r and it_c == it_r
-    assert np.max(np.abs(u_c - u_r)) <= SOLVE_RTOL * max(1.0, np.max(np.abs(u_r)))
+    c, r = (m.solve(x, 0.5, 0.3, 0.0, ref) for m in (mpc, interpreted))
+    assert c.ok and r.ok and c.iterations == r.iterations
+    assert np.max(np.abs(c.u - r.u)) <= SOLVE_RTOL * max(1.0, np.max(np.abs(r.u)))
 
 
 def test_forced_solver_failure_takes_the_flagged_fallback(loaded):
     p = Params().override(mpc={"horizon": 5, "max_iter": 0}, sim={"T_total_s": 0.3})
     tr = simulate(loaded, p, RunSpec("disturbance", "mpc", 1.0, 0))
     assert tr["fallback"].all()
-    assert all(s.startswith("fallback: ") and "budget" not in s for s in tr["qp_status"])
+    assert np.all(tr["status"] & Status.MPC_FAILED) and not np.any(tr["status"] & Status.OVER_BUDGET)
     # the fallback is the CBF-QP: the same torque as the proposed method at the first step
     cbf = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
     np.testing.assert_allclose(tr["tau_r"][0], cbf["tau_r"][0], rtol=1e-12)
@@ -167,7 +168,7 @@ def test_forced_solver_failure_takes_the_flagged_fallback(loaded):
 def test_over_budget_solve_falls_back(loaded):
     p = Params().override(mpc={"horizon": 5, "time_budget_s": 1e-9}, sim={"T_total_s": 0.2})
     tr = simulate(loaded, p, RunSpec("fault", "mpc", 1.0, 0))
-    assert tr["fallback"].all() and all("over budget" in s for s in tr["qp_status"])
+    assert tr["fallback"].all() and np.all(tr["status"] & Status.OVER_BUDGET)
 
 
 def test_transcription_and_solver_are_choices(build_dir):
@@ -176,8 +177,8 @@ def test_transcription_and_solver_are_choices(build_dir):
     mpc = Mpc(model, p, MultipleShooting(N=4, dt_s=0.02, substeps=2), solver="ipopt", compiled=False)
     assert mpc.N == 4 and mpc.solver_name == "ipopt"
     x = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8])
-    u, ok, status, iters, wall = mpc.solve(x, 0.5, 0.3, 0.0, np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 5)))
-    assert ok and u.shape == (3,)
+    sol = mpc.solve(x, 0.5, 0.3, 0.0, np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 5)))
+    assert sol.ok and sol.u.shape == (3,)
     with pytest.raises(ParameterError, match="mpc.solver"):
         Mpc(model, p, solver="snopt", compiled=False)
     with pytest.raises(ParameterError, match="loop python"):
@@ -218,14 +219,14 @@ def test_failed_warm_start_restarts_cold(build_dir):
     p = Params().override(mpc={"horizon": 5, "max_iter": 8})
     mpc = Mpc(build_model(paper_2link(p)), p, build_dir=build_dir)
     x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))
-    u_cold, ok, status, *_ = mpc.solve(x, 0.5, 0.3, 0.0, ref)  # no previous solution: a cold start
-    assert ok and not status.startswith("cold restart")
+    cold = mpc.solve(x, 0.5, 0.3, 0.0, ref)  # no previous solution: a cold start
+    assert cold.ok and not cold.cold_restart
     # a far-off previous solution, though not so far that the start check skips it
     # (test_unusable_starts_are_skipped_not_solved)
-    mpc.w_prev = np.full_like(mpc.w_prev, 100.0)
-    u, ok, status, iters, _ = mpc.solve(x, 0.5, 0.3, 0.0, ref)
-    assert ok and status.startswith("cold restart: ") and iters > 8, (status, iters)
-    np.testing.assert_allclose(u, u_cold, rtol=1e-12, atol=1e-12)
+    mpc.set_warm_start(np.full_like(mpc.warm_start, 100.0))
+    sol = mpc.solve(x, 0.5, 0.3, 0.0, ref)
+    assert sol.ok and sol.cold_restart and sol.message.startswith("cold restart: ") and sol.iterations > 8, sol
+    np.testing.assert_allclose(sol.u, cold.u, rtol=1e-12, atol=1e-12)
 
 
 UNUSABLE_STARTS = """
@@ -237,14 +238,14 @@ from cogsym.declare.registry import paper_2link
 p = Params().override(mpc={"horizon": 5})
 mpc = Mpc(build_model(paper_2link(p)), p, build_dir=BUILD_DIR)
 x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))
-assert mpc.solve(x, 0.5, 0.3, 0.0, ref)[1]
+assert mpc.solve(x, 0.5, 0.3, 0.0, ref).ok
 for bad in (1e4, np.nan):  # previous solutions from which fatrop stalls (1e4) or cannot start
-    mpc.w_prev = np.full_like(mpc.w_prev, bad)
-    u, ok, status, *_ = mpc.solve(x, 0.5, 0.3, 0.0, ref)
-    assert ok and status.startswith("cold restart: "), status
+    mpc.set_warm_start(np.full_like(mpc.warm_start, bad))
+    sol = mpc.solve(x, 0.5, 0.3, 0.0, ref)
+    assert sol.ok and sol.message.startswith("cold restart: "), sol
 wild = np.array([0.3, 0.5, 1e4, -1e4, 0.85, 0.8])  # a state whose predicted motion blows up
-u, ok, status, *_ = mpc.solve(wild, 0.5, 0.3, 0.0, ref)
-assert not ok and "unusable start" in status, status
+sol = mpc.solve(wild, 0.5, 0.3, 0.0, ref)
+assert not sol.ok and "unusable start" in sol.message, sol
 print("OK")
 """
 

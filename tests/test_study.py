@@ -62,3 +62,29 @@ def test_cli_unknown_config_key_lists_valid_ones(tmp_path, capsys):
 def test_cli_rejects_unknown_method():
     with pytest.raises(SystemExit):
         cli.main(["simulate", "--method", "magic"])
+
+
+def test_every_command_takes_a_registered_or_a_users_model(tmp_path, build_dir, capsys):
+    cfg = tmp_path / "short.toml"
+    cfg.write_text("[sim]\nT_total_s = 0.5\n")
+    out = tmp_path / "three.npz"
+    assert cli.main(["simulate", "--model", "planar_3link", "--config", str(cfg), "--out", str(out),
+                     "--build-dir", str(build_dir)]) == 0
+    tr = read(out)
+    assert tr.meta["model"] == "planar_3link" and tr["q"].shape == (50, 3) and np.all(tr["h_obs"] >= 0)
+    # a user's own arm in a file of their own, with every command
+    user = tmp_path / "myarm.py"
+    user.write_text(
+        "from cogsym.declare.params import Params\n"
+        "from cogsym.declare.spec import paper_spec\n"
+        "def arm(params=None):\n"
+        "    return paper_spec('myarm', Params.from_dict({'arm': {'masses_kg': [1.2, 0.4]}}, base=params))\n"
+    )
+    model = f"{user}:arm"
+    assert cli.main(["rows", "--model", model, "--build-dir", str(build_dir)]) == 0
+    assert "model myarm" in capsys.readouterr().out
+    assert cli.main(["simulate", "--model", model, "--config", str(cfg), "--out", str(tmp_path / "u.npz"),
+                     "--build-dir", str(build_dir)]) == 0
+    assert read(tmp_path / "u.npz").meta["params"]["arm"]["masses_kg"] == [1.2, 0.4]
+    assert cli.main(["rows", "--model", "nosuch", "--backend", "casadi"]) == 2
+    assert "registered models are paper_2link, planar_3link" in capsys.readouterr().err

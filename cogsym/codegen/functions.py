@@ -2,7 +2,7 @@
 
 For model ``m`` the generated sources are
 
-* ``m.c``: every Function of :class:`~cogsym.model.Model` through one
+* ``m.c``: every Function of :class:`~cogsym.symbolic.model.Model` through one
   ``casadi.CodeGenerator`` (symbols ``m_<function>``, internal helpers prefixed ``m_``);
 * ``m_flat.c``: for every Function ``F`` a flat entry point
   ``int F_flat(const double *in, double *out)`` that lays the inputs (in the

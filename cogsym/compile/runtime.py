@@ -30,7 +30,8 @@ from cogsym.codegen.functions import Layout
 from cogsym.compile.builds import BuildInfo, ensure_build, load_module
 from cogsym.compile.toolchain import Toolchain
 from cogsym.declare.spec import ModelSpec
-from cogsym.errors import BuildError, ModelError
+from cogsym.declare.params import Params
+from cogsym.errors import BuildError, ModelError, ParameterError
 from cogsym.symbolic.model import Model, build_model
 
 
@@ -169,6 +170,20 @@ class LoadedModel:
     backend: str
     functions: dict[str, NumericFunction]
     build: BuildInfo | None
+    #: where this model's builds (and its MPC oracles) live
+    build_dir: Path = Path("generated")
+
+    def check_params(self, params: Params) -> None:
+        """Refuse parameters other than those the model was built from, except the ones
+        read at run time (:data:`~cogsym.declare.params.RUNTIME_ONLY`)."""
+        built = self.model.spec.params.compiled_part()
+        for sec, fields in params.compiled_part().items():
+            for key, value in fields.items():
+                if built[sec][key] != value:
+                    raise ParameterError(
+                        f"{sec}.{key} = {value!r}, but model {self.model.name!r} was built with {built[sec][key]!r}: "
+                        "build the model from the same parameters (load(<model factory>(params)))"
+                    )
 
     def __getitem__(self, short: str) -> NumericFunction:
         try:
@@ -192,8 +207,9 @@ def load(
         raise ModelError(f"backend = {backend!r}: expected one of {', '.join(BACKENDS)}")
     model = spec_or_model if isinstance(spec_or_model, Model) else build_model(spec_or_model)
     if backend == "casadi":
-        return LoadedModel(model, backend, {k: CasadiFunction(f) for k, f in model.functions.items()}, None)
+        return LoadedModel(model, backend, {k: CasadiFunction(f) for k, f in model.functions.items()}, None,
+                           Path(build_dir))
     info = ensure_build(model, build_dir, toolchain)
     module = load_module(info)
     fns = {short: CompiledFunction(module, info.source.layouts[short]) for short in model.functions}
-    return LoadedModel(model, backend, fns, info)
+    return LoadedModel(model, backend, fns, info, Path(build_dir))

@@ -8,85 +8,46 @@ Every sample, with the authority alpha held::
     u         = argmin (24) over the stacked rows A(x) u <= b(x) + s
 
 Methods: ``proposed`` and ``fixed-weight`` solve the QP (they differ only in how
-alpha is chosen, see :mod:`cogsym.simulate`); ``no-cbf`` applies u_nom (clipped to
+alpha is chosen, see :mod:`cogsym.sim.simulate`); ``no-cbf`` applies u_nom (clipped to
 the torque box when one is set) and still evaluates the rows so that h and delta
 are logged; it never takes the fallback.
 
-Inputs are checked (:func:`check_step_inputs`): alpha outside [eps, 1 - eps], A or T
+Inputs are checked (:func:`~cogsym.control.base.check_step_inputs`): alpha outside [eps, 1 - eps], A or T
 outside [0, 1], or any non-finite entry raises :class:`~cogsym.errors.ControlInputError`
 naming the input. A QP that clarabel does not solve, or non-finite rows, never
 yields a silent torque: the step applies the documented fallback (a computed-torque
 brake to the current position, tau_nom with q_d = q, qd_d = qdd_d = 0, compensated
-by 1/(1 - alpha) and clipped to the box, with u_A = u_A,nom) and is flagged
-``fallback = True``. The torque is always finite: a brake that is not (a state so
-large that M, C, G overflow) is replaced by zero torque, status ``"...; brake not
-finite: zero torque"``. The compiled step (cogsym.stepgen) does the same in C.
+by 1/(1 - alpha) and clipped to the box, with u_A = u_A,nom), flagged
+``Status.FALLBACK`` with the reason's bit. The torque is always finite: a brake
+that is not (a state so large that M, C, G overflow) is replaced by zero torque,
+``Status.BRAKE_NOT_FINITE``. The compiled step (:mod:`cogsym.codegen.step`) does the
+same in C.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
+from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.qp import CbfQp
 from cogsym.declare.params import Params
-from cogsym.errors import ControlInputError, ParameterError
+from cogsym.errors import ParameterError
+from cogsym.status import Status
 
 METHODS = ("proposed", "fixed-weight", "no-cbf")
-#: alpha may exceed [eps, 1 - eps] by this much: the authority law's rounding (the C step allows the same)
-ALPHA_ROUNDING = 1e-12
 
 
-def check_step_inputs(x, alpha, c_task, f_int, q_d, qd_d, qdd_d, *, n: int, eps: float) -> None:
-    """Raise :class:`~cogsym.errors.ControlInputError` naming the first input that is not
-    finite or outside the model's domain: x (2n+2,) with A, T in [0, 1]; alpha in
-    [eps, 1 - eps]; c_task, f_int scalars; references (n,)."""
-    x = np.asarray(x, dtype=float)
-    if x.shape != (2 * n + 2,):
-        raise ControlInputError(f"x has shape {x.shape}: expected ({2 * n + 2},) = [q, qd, A, T]")
-    for name, v in (("x", x), ("alpha", alpha), ("c_task", c_task), ("f_int", f_int), ("q_d", q_d),
-                    ("qd_d", qd_d), ("qdd_d", qdd_d)):
-        if not np.all(np.isfinite(v)):
-            raise ControlInputError(f"{name} = {np.asarray(v)} is not finite: every controller input must be finite")
-    if not (eps - ALPHA_ROUNDING <= alpha <= 1.0 - eps + ALPHA_ROUNDING):
-        raise ControlInputError(f"alpha = {alpha!r} is outside [eps, 1 - eps] = [{eps:g}, {1 - eps:g}] "
-                                "(authority.eps): the authority law never leaves it")
-    for name, v in (("A", x[2 * n]), ("T", x[2 * n + 1])):
-        if not 0.0 <= v <= 1.0:
-            raise ControlInputError(f"{name} = x[{2 * n + (name == 'T')}] = {v!r} is outside [0, 1], "
-                                    "the domain of attention and trust")
-
-
-@dataclass
-class StepReport:
-    """Everything one control step decided, for logging (shapes: nu, m, (m, nu))."""
-
-    u: np.ndarray
-    u_nom: np.ndarray
-    slack: np.ndarray
-    residual: np.ndarray  # a_i u - b_i: > 0 means the row needed slack
-    h: np.ndarray
-    delta: np.ndarray
-    A: np.ndarray
-    b: np.ndarray
-    status: str
-    iterations: int
-    solve_time_s: float
-    fallback: bool
-
-
-class Controller:
-    """The shared controller of one model and method."""
+class CbfQpController(Controller):
+    """The CBF-QP shared controller of one model and method, clarabel solving (24)."""
 
     def __init__(self, loaded: LoadedModel, params: Params, method: str, tau_h_max: float):
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
-        sys = loaded.model.system
-        self.n, self.nu, self.method = sys.n, sys.nu, method
+        system = loaded.model.system
+        self.n, self.nu, self.method = system.n, system.nu, method
         self.params = params
         self.tau_h_max = float(tau_h_max)
         self.tau_r_max = params.control.tau_r_max_Nm
@@ -121,9 +82,11 @@ class Controller:
     def _clip(self, tau: np.ndarray) -> np.ndarray:
         return tau if math.isinf(self.tau_r_max) else np.clip(tau, -self.tau_r_max, self.tau_r_max)
 
-    def evaluate(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d):
+    def evaluate(self, inp: StepInputs):
         """u_nom (nu,), A (m, nu), b, h, delta (m,) at one sample, without solving the QP."""
-        check_step_inputs(x, alpha, c_task, f_int, q_d, qd_d, qdd_d, n=self.n, eps=self.params.authority.eps)
+        check_step_inputs(inp, n=self.n, eps=self.params.authority.eps)
+        x, alpha, c_task, f_int = inp.x, inp.alpha, inp.c_task, inp.f_int
+        q_d, qd_d, qdd_d, disturbed = inp.q_d, inp.qd_d, inp.qdd_d, inp.disturbed
         n = self.n
         u_nom = np.empty(self.nu)
         u_nom[:n] = self._tau_nominal(x, alpha, q_d, qd_d, qdd_d)
@@ -137,13 +100,9 @@ class Controller:
         out = rows.outputs
         return u_nom, out["A"].copy(), out["b"].copy(), out["h"].copy(), out["delta"].copy()
 
-    def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, k: int = 0) -> StepReport:
-        """One sample; ``x`` (nx,), references (n,), the rest scalars.
-
-        ``k`` is the sample index; the CBF-QP does not need it (the MPC controller,
-        which shares this signature, reads its horizon's reference by it).
-        """
-        u_nom, A, b, h, delta = self.evaluate(x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)
+    def step(self, inp: StepInputs) -> StepResult:
+        """One sample: the QP's solution, or the flagged brake (see the module docstring)."""
+        u_nom, A, b, h, delta = self.evaluate(inp)
         n, m = self.n, len(b)
         finite_rows = bool(np.all(np.isfinite(A)) and np.all(np.isfinite(b)))
 
@@ -151,24 +110,23 @@ class Controller:
             u = u_nom.copy()
             u[:n] = self._clip(u[:n])
             if np.all(np.isfinite(u)):
-                return StepReport(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, "nominal", 0, 0.0, False)
-            status, iters, secs = "non-finite nominal input", 0, 0.0
+                return StepResult(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, Status.OK, "nominal", 0, 0.0)
+            status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         elif finite_rows and np.all(np.isfinite(u_nom)):
             sol = self.qp.solve(A, b, u_nom)
             if sol.ok:
-                return StepReport(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, sol.status, sol.iterations,
-                                  sol.solve_time_s, False)
-            status, iters, secs = sol.status, sol.iterations, sol.solve_time_s
+                return StepResult(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, Status.OK, sol.status,
+                                  sol.iterations, sol.solve_time_s)
+            status, message, iters, secs = Status.QP_NOT_CONVERGED, sol.status, sol.iterations, sol.solve_time_s
         else:
-            status, iters, secs = "non-finite rows", 0, 0.0
+            status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         t0 = time.perf_counter()
-        u, finite = self.brake(x, alpha, u_nom)
-        if not finite:
-            status += "; brake not finite: zero torque"
+        u, finite = self.brake(inp.x, inp.alpha, u_nom)
+        status |= Status.FALLBACK if finite else Status.FALLBACK | Status.BRAKE_NOT_FINITE
         secs += time.perf_counter() - t0
         with np.errstate(all="ignore"):  # rows that overflowed are logged as they are
             residual = A @ u - b
-        return StepReport(u, u_nom, np.zeros(m), residual, h, delta, A, b, status, iters, secs, True)
+        return StepResult(u, u_nom, np.zeros(m), residual, h, delta, A, b, status, message, iters, secs)
 
     def brake(self, x, alpha, u_nom) -> tuple[np.ndarray, bool]:
         """The fallback input (nu,): computed torque to the current position, compensated and

@@ -1,31 +1,50 @@
 """The compiled control step of a model, called from Python (see :mod:`cogsym.codegen.step`).
 
 :class:`FastStep` calls ``<m>_step`` through cffi with preallocated buffers and a
-caller-owned work struct. (The C closed loop ``<m>_simulate`` is run by
-:mod:`cogsym.sim.compiled_loop`.)
+caller-owned work struct. It is a :class:`~cogsym.control.base.Controller`
+(``step(StepInputs) -> StepResult``, with every diagnostic), and it has two faster
+calls for code that steps often:
+
+* ``u = fast.u(x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)``: the plain
+  call; arrays are copied into the C input buffer with one ``memmove`` each and only
+  u is returned (a new array); everything else the step computed is in
+  ``fast.outputs`` and ``fast.status`` until the next call;
+* ``out = fast.batch(x, alpha, ...)``: many states (first axis) in one C call
+  (``<m>_step_batch``), for campaigns and tests; returns a :class:`StepBatch`.
+
+The C closed loop ``<m>_simulate`` is run by :mod:`cogsym.sim.compiled_loop`.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from cogsym.codegen.step import METHOD_CODES, STATUS, StepLayout, require_fast_loop
+from cogsym.codegen.step import METHOD_CODES, StepLayout, require_fast_loop
 from cogsym.compile.builds import load_module
 from cogsym.compile.runtime import LoadedModel
-from cogsym.control.cbf_qp import StepReport, check_step_inputs
-from cogsym.errors import ControlInputError, ModelError
+from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
+from cogsym.control.cbf_qp import METHODS
+from cogsym.errors import ControlInputError, ModelError, ParameterError
+from cogsym.status import Status
+
+_F64 = np.dtype(np.float64)
+_OK = Status.OK
+_INPUT_BITS = Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE
 
 
 def status_text(code: int, method: str) -> str:
-    """The qp_status string of a compiled step (matches the Python loop's for success)."""
+    """The log's words for a compiled step's status (the clarabel path's for success)."""
     if code == 0:
         return "nominal" if method == "no-cbf" else "Solved"
-    return "+".join(name for name, bit in STATUS.items() if bit and code & bit)
+    return Status(code).describe()
 
 
-class _Compiled:
+class CompiledModel:
+    """A model's compiled extension, checked, with one work struct (shared by the step and the C loop)."""
+
     def __init__(self, loaded: LoadedModel):
         if loaded.backend != "c" or loaded.build is None:
             raise ModelError("the fast loop needs the compiled backend (backend='c'); use the Python loop otherwise")
@@ -46,12 +65,31 @@ class _Compiled:
         return self.ffi.cast("double *", self.ffi.from_buffer(arr))
 
 
-class FastStep(_Compiled):
-    """One compiled control step; ``step`` mirrors :meth:`cogsym.controller.Controller.step`."""
+@dataclass(frozen=True)
+class StepBatch:
+    """The outputs of many steps: ``out`` (count, STEP_N_OUT) and named views of it."""
+
+    out: np.ndarray
+    layout: StepLayout
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """``batch["u"]`` (count, nu), ``batch["h"]`` (count, m), ..., ``batch["status"]`` (count,) ints."""
+        off, size = self.layout.outputs[name]
+        v = self.out[:, off : off + size]
+        if name in ("status", "iterations"):
+            return v[:, 0].astype(np.int64)
+        return v[:, 0] if size == 1 else v
+
+
+class FastStep(CompiledModel, Controller):
+    """The compiled control step of one model and method (see the module docstring)."""
 
     def __init__(self, loaded: LoadedModel, method: str, tau_h_max: float, dt: float):
+        if method not in METHODS:
+            raise ParameterError(f"method = {method!r}: the compiled step runs {', '.join(METHODS)}")
         super().__init__(loaded)
         self.method = method
+        self.tau_h_max, self.dt = float(tau_h_max), float(dt)
         lay = self.layout
         self.inp = np.zeros(lay.n_in)
         self.out = np.zeros(lay.n_out)
@@ -60,12 +98,22 @@ class FastStep(_Compiled):
         self.inp[lay.inputs["dt"][0]] = dt
         self._pin, self._pout = self.ptr(self.inp), self.ptr(self.out)
         self._c = getattr(self.lib, f"{self.name}_step")
+        self._batch = getattr(self.lib, f"{self.name}_step_batch")
         self._bench = getattr(self.lib, f"{self.name}_bench_step")
         self.inputs = {k: self.inp[o : o + s] for k, (o, s) in lay.inputs.items()}
         self.outputs = {k: self.out[o : o + s] for k, (o, s) in lay.outputs.items()}
+        # the plain call's destinations in the input buffer, and its output
+        i = lay.inputs
+        self._nx, self._n, self._bytes = lay.nx, lay.n, (8 * lay.nx, 8 * lay.n)
+        self._p_x, self._p_q_d = self._pin + i["x"][0], self._pin + i["q_d"][0]
+        self._p_qd_d, self._p_qdd_d = self._pin + i["qd_d"][0], self._pin + i["qdd_d"][0]
+        self._memmove = self.ffi.memmove
+        self._o_alpha, self._o_c, self._o_f, self._o_dist = (i[k][0] for k in ("alpha", "c_task", "f_int", "disturbed"))
+        self._out_u = self.outputs["u"]
+        self.status = Status.OK
 
     def __call__(self) -> int:
-        """Evaluate in place (inputs in ``self.inputs``, results in ``self.outputs``)."""
+        """Evaluate in place (inputs in ``self.inputs``, results in ``self.outputs``); returns the status bits."""
         return self._c(self._pin, self._pout, self.work)
 
     def bench(self, reps: int) -> np.ndarray:
@@ -74,35 +122,98 @@ class FastStep(_Compiled):
         self._bench(reps, self._pin, self._pout, self.work, self.ptr(ns))
         return ns
 
-    def set(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> None:
+    def set(self, inp: StepInputs) -> None:
+        """Copy ``inp`` into the input buffer."""
         i = self.inputs
-        i["x"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = x, alpha, c_task, f_int
-        i["disturbed"][:], i["q_d"][:], i["qd_d"][:], i["qdd_d"][:] = float(disturbed), q_d, qd_d, qdd_d
+        i["x"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = inp.x, inp.alpha, inp.c_task, inp.f_int
+        i["disturbed"][:], i["q_d"][:], i["qd_d"][:], i["qdd_d"][:] = float(inp.disturbed), inp.q_d, inp.qd_d, inp.qdd_d
 
-    def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> StepReport:
-        """One sample, as :meth:`cogsym.controller.Controller.step`; an input that the C step
-        flags (non-finite, or outside the model's domain) raises ControlInputError naming it."""
-        self.set(x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)
+    def u(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> np.ndarray:
+        """The plain call: u = [tau_r, u_A] (nu,) for one sample. The step's diagnostics stay in
+        ``self.outputs`` and ``self.status``; an input the step flags raises ControlInputError.
+
+        Contiguous float64 arrays of the right size are copied into the input buffer by one
+        ``memmove`` each (a non-contiguous one fails that copy and takes the checked path);
+        anything else goes through numpy, which checks the shape."""
+        nd, f64, nx, n = np.ndarray, _F64, self._nx, self._n
+        if (type(x) is nd and x.dtype is f64 and x.size == nx and type(q_d) is nd and q_d.dtype is f64
+                and q_d.size == n and type(qd_d) is nd and qd_d.dtype is f64 and qd_d.size == n
+                and type(qdd_d) is nd and qdd_d.dtype is f64 and qdd_d.size == n):
+            try:
+                mm, b = self._memmove, self._bytes
+                mm(self._p_x, x, b[0])
+                mm(self._p_q_d, q_d, b[1])
+                mm(self._p_qd_d, qd_d, b[1])
+                mm(self._p_qdd_d, qdd_d, b[1])
+            except (BufferError, ValueError, TypeError):
+                self._put_checked(x, q_d, qd_d, qdd_d)
+        else:
+            self._put_checked(x, q_d, qd_d, qdd_d)
+        pin = self._pin
+        pin[self._o_alpha] = alpha
+        pin[self._o_c] = c_task
+        pin[self._o_f] = f_int
+        pin[self._o_dist] = 1.0 if disturbed else 0.0
+        code = self._c(pin, self._pout, self.work)
+        if code:
+            self.status = Status(code)
+            if code & _INPUT_BITS:
+                self._explain_input(code)
+        else:
+            self.status = _OK
+        return self._out_u.copy()
+
+    def _put_checked(self, x, q_d, qd_d, qdd_d) -> None:
+        i = self.inputs
+        i["x"][:], i["q_d"][:], i["qd_d"][:], i["qdd_d"][:] = x, q_d, qd_d, qdd_d
+
+    def step(self, inp: StepInputs) -> StepResult:
+        """One sample with every diagnostic; an input that the C step flags (non-finite, or
+        outside the model's domain) raises ControlInputError naming it."""
+        self.set(inp)
         code = self()
-        if code & (STATUS["nonfinite_input"] | STATUS["input_out_of_range"]):
+        if code & (Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE):
             self._explain_input(code)
         o = self.outputs
         m, nu = self.layout.m, self.layout.nu
-        return StepReport(
+        return StepResult(
             u=o["u"].copy(), u_nom=o["u_nom"].copy(), slack=o["slack"].copy(), residual=o["residual"].copy(),
             h=o["h"].copy(), delta=o["delta"].copy(), A=o["rows_A"].reshape((m, nu), order="F").copy(),
-            b=o["rows_b"].copy(), status=status_text(code, self.method), iterations=int(o["iterations"][0]),
-            solve_time_s=math.nan, fallback=bool(code & STATUS["fallback"]),
+            b=o["rows_b"].copy(), status=Status(code), message=status_text(code, self.method) if code == 0 else "",
+            iterations=int(o["iterations"][0]), solve_time_s=math.nan,
         )
 
+    def batch(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> StepBatch:
+        """Many samples in one C call: x (count, nx), q_d, qd_d, qdd_d (count, n), the rest
+        (count,) or scalars. No input is checked in Python: read ``batch["status"]``, whose
+        INPUT_OUT_OF_RANGE and NONFINITE_INPUT bits mark the rows the step refused."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        count, lay = x.shape[0], self.layout
+        inp = np.empty((count, lay.n_in))
+        inp[:] = self.inp  # method, tau_h_max, dt
+        cols = {"x": x, "alpha": alpha, "c_task": c_task, "f_int": f_int, "disturbed": np.asarray(disturbed, float),
+                "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d}
+        for name, value in cols.items():
+            off, size = lay.inputs[name]
+            v = np.asarray(value, dtype=float)
+            if v.ndim == 0 or (v.ndim == 1 and size > 1):  # one value for every row
+                inp[:, off : off + size] = v
+            elif v.ndim == 1:  # one scalar per row
+                inp[:, off] = v
+            else:
+                inp[:, off : off + size] = v.reshape(count, size)
+        out = np.empty((count, lay.n_out))
+        self._batch(count, self.ptr(inp), self.ptr(out), self.work)
+        return StepBatch(out, lay)
 
     def _explain_input(self, code: int):
         """Raise ControlInputError for the inputs now in ``self.inputs`` (flagged by ``code``)."""
         i = self.inputs
-        check_step_inputs(i["x"], float(i["alpha"][0]), float(i["c_task"][0]), float(i["f_int"][0]),
-                          i["q_d"], i["qd_d"], i["qdd_d"], n=self.layout.n, eps=self.model.spec.params.authority.eps)
+        check_step_inputs(StepInputs(i["x"], float(i["alpha"][0]), float(i["c_task"][0]), float(i["f_int"][0]),
+                                     bool(i["disturbed"][0]), i["q_d"], i["qd_d"], i["qdd_d"]),
+                          n=self.layout.n, eps=self.model.spec.params.authority.eps)
         bad = [k for k in ("disturbed", "tau_h_max", "dt", "method") if not np.all(np.isfinite(i[k]))]
         raise ControlInputError(
-            f"the compiled step flagged its input ({status_text(code, self.method)})"
+            f"the compiled step flagged its input ({Status(code).describe()})"
             + (f": {', '.join(bad)} not finite" if bad else ": tau_h_max < 0, dt <= 0 or an unknown method")
         )

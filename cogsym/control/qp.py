@@ -6,7 +6,7 @@ Decision variable z = [u (nu), s (m)], one independent slack per barrier row::
     s.t. A(x) u - s <= b(x),   s >= 0,   |tau_r,j| <= tau_r_max  (optional box)
 
 with pen_i(s) = rho_i s^2 (the paper's quadratic penalty) or rho_i s (linear,
-exact: s = 0 whenever rho_i exceeds the row's multiplier; see NOTES.md).
+exact: s = 0 whenever rho_i exceeds the row's multiplier; README, "Assumptions").
 The slacks are solved for in the scaled variable v_i = sqrt(rho_i) s_i, so the
 Hessian is 2 I instead of spanning 2 .. 2 rho_obs (1e6). In clarabel's form min 1/2 z'Pz + q'z s.t. Gz + r = h, r >= 0,
 with z = [d, v], d = u - u_nom and W = diag(1 / sqrt(rho))::

@@ -134,8 +134,8 @@ def obstacle_barrier(name: str, center_m, d_safe_m: float, class_k, *, slack_wei
     """(12): h_obs = ||p(q) - p_obs||^2 - d_safe^2 (relative degree 2, hard)."""
     cx, cy = (float(c) for c in center_m)
 
-    def h(sys: AugmentedSystem) -> cs.SX:
-        p = sys.robot.end_effector(sys.q)
+    def h(system: AugmentedSystem) -> cs.SX:
+        p = system.robot.end_effector(system.q)
         return cs.sumsqr(p[:2] - cs.vertcat(cx, cy)) - d_safe_m**2
 
     return Barrier(name=name, h=h, class_k=class_k, hard=True, slack_weight=slack_weight, kind="obstacle",
@@ -144,11 +144,11 @@ def obstacle_barrier(name: str, center_m, d_safe_m: float, class_k, *, slack_wei
 
 def velocity_barrier(v_max_rad_s: float, class_k, *, slack_weight: float, name: str = "v") -> Barrier:
     """(13): h_v = v_max^2 - ||qd||^2 (relative degree 1, hard)."""
-    return Barrier(name=name, h=lambda sys: v_max_rad_s**2 - cs.sumsqr(sys.qd), class_k=class_k, hard=True,
+    return Barrier(name=name, h=lambda system: v_max_rad_s**2 - cs.sumsqr(system.qd), class_k=class_k, hard=True,
                    slack_weight=slack_weight, kind="velocity")
 
 
 def attention_barrier(A_min: float, class_k, *, slack_weight: float, name: str = "A") -> Barrier:
     """(14): h_A = A - A_min (relative degree 1, soft)."""
-    return Barrier(name=name, h=lambda sys: sys.A - A_min, class_k=class_k, hard=False, slack_weight=slack_weight,
+    return Barrier(name=name, h=lambda system: system.A - A_min, class_k=class_k, hard=False, slack_weight=slack_weight,
                    kind="attention")

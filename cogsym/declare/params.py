@@ -377,7 +377,7 @@ class ScenarioParams(_Section):
 
 @dataclass(frozen=True, kw_only=True)
 class MpcParams(_Section):
-    """The receding-horizon MPC of problem (15) (cogsym.mpc); every value is an ASSUMPTION."""
+    """The receding-horizon MPC of problem (15) (cogsym.control.mpc); every value is an ASSUMPTION."""
 
     _section = "mpc"
     horizon: float = _num(20.0, lambda v: 1 <= v <= 500 and v == int(v), "an integer in [1, 500]")
@@ -397,7 +397,7 @@ class MpcParams(_Section):
     # torque limit of the MPC when control.tau_r_max_Nm is inf (an NLP needs bounds)
     tau_max_Nm: float = _num(300.0, _positive, "a finite number > 0 N m")
     # the obstacle radius is tightened by 1/2 a_d T^2, the worst-case end-effector
-    # deviation after T seconds of unmodelled human torque (see cogsym.mpc)
+    # deviation after T seconds of unmodelled human torque (see cogsym.control.mpc.tightening)
     tightening_time_s: float = _num(0.05, _nonneg, "a finite number >= 0 s")
     # fatrop (bundled with CasADi) by default; at its default tolerance 1e-8 it stopped
     # without success on hundreds of solves near the obstacle, at tol = 1e-6 on none
@@ -419,6 +419,10 @@ class MpcParams(_Section):
     # a solve slower than this falls back to the CBF-QP for that step
     time_budget_s: float = _num(0.1, _positive, "a finite number > 0 s")
 
+
+#: sections (None: the whole section) and fields that are read at run time; everything
+#: else is compiled into a model, so a model must be built from the same values
+RUNTIME_ONLY: dict[str, tuple[str, ...] | None] = {"sim": None, "scenario": None, "mpc": None, "safety": ("tau_h_max_Nm",)}
 
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams,
@@ -492,6 +496,16 @@ class Params:
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain nested dict (JSON-serialisable except ``inf``, which json writes as Infinity)."""
         return {sec: getattr(self, sec).to_dict() for sec in _SECTIONS}
+
+    def compiled_part(self) -> dict[str, dict[str, Any]]:
+        """:meth:`to_dict` without what is read at run time (:data:`RUNTIME_ONLY`)."""
+        out = {}
+        for sec, fields in self.to_dict().items():
+            skip = RUNTIME_ONLY.get(sec, ())
+            if skip is None:
+                continue
+            out[sec] = {k: v for k, v in fields.items() if k not in skip}
+        return out
 
     def override(self, **sections: Mapping[str, Any]) -> "Params":
         """``params.override(arm={"masses_kg": (1.2, 0.5)})``: a validated copy."""

@@ -2,14 +2,18 @@
 
 ``paper_2link`` is the paper's study (Table 1); ``planar_3link`` is a 3-link arm
 that keeps every part of cogsym honest about n != 2. To register another model,
-add an entry whose function returns a :class:`~cogsym.model.ModelSpec`.
+add an entry whose function returns a :class:`~cogsym.declare.spec.ModelSpec`.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 from collections.abc import Callable
+from pathlib import Path
 
 from cogsym.declare.params import Params
+from cogsym.errors import ModelError
 from cogsym.declare.spec import ModelSpec, paper_spec
 
 
@@ -32,3 +36,45 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 
 
 MODELS: dict[str, Callable[..., ModelSpec]] = {"paper_2link": paper_2link, "planar_3link": planar_3link}
+#: the model every command uses unless told otherwise: the paper's
+DEFAULT_MODEL = "paper_2link"
+
+
+def model_factory(name: str) -> Callable[..., ModelSpec]:
+    """The factory of model ``name``: a registered name (:data:`MODELS`), or a user's own
+    factory ``function(params) -> ModelSpec`` named ``package.module:function`` (an
+    importable module) or ``path/to/file.py:function`` (a file, loaded without touching
+    ``sys.path``)."""
+    if ":" in name:
+        module_name, _, attr = name.rpartition(":")
+        try:
+            if module_name.endswith(".py"):
+                path = Path(module_name)
+                spec = importlib.util.spec_from_file_location(f"cogsym_user_model_{path.stem}", path)
+                if spec is None or not path.is_file():
+                    raise ImportError(f"no file {path}")
+                module = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(module)
+            else:
+                module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ModelError(f"--model {name}: cannot import {module_name!r} ({exc}); give package.module:function "
+                             "for an importable module, or path/to/file.py:function") from None
+        factory = getattr(module, attr, None)
+        if not callable(factory):
+            raise ModelError(f"--model {name}: {module_name!r} has no function {attr!r}")
+        return factory
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise ModelError(f"--model {name}: unknown model; registered models are {', '.join(MODELS)}, "
+                         "or give package.module:function for your own") from None
+
+
+def model_spec(name: str, params: Params | None = None) -> ModelSpec:
+    """Model ``name`` (see :func:`model_factory`) declared from the base parameters ``params``;
+    its own parameters (``spec.params``) are what every command then uses."""
+    spec = model_factory(name)(params)
+    if not isinstance(spec, ModelSpec):
+        raise ModelError(f"--model {name}: the factory returned {type(spec).__name__}, not a ModelSpec")
+    return spec

@@ -8,18 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from cogsym.codegen.step import METHOD_CODES, STATUS
+from cogsym.codegen.step import METHOD_CODES
 from cogsym.compile.runtime import LoadedModel
-from cogsym.control.fast import _Compiled, status_text
+from cogsym.control.fast import CompiledModel, status_text
 from cogsym.errors import ControlError
+from cogsym.status import Status
 
 
 def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, x0, alpha0, signals, label: str) -> dict:
-    """Run ``<m>_simulate``; returns the per-step log of :func:`cogsym.simulate.simulate`.
+    """Run ``<m>_simulate``; returns the per-step log of :func:`cogsym.sim.simulate.simulate`.
 
     If the state became non-finite after step k, the log holds steps 0..k and
     ``log["_diverged"] = k`` (the caller explains it)."""
-    c = _Compiled(loaded)
+    c = CompiledModel(loaded)
     lay = c.layout
     c_task, f_int, disturbed, ref, tau_h = signals
     N = len(c_task)
@@ -39,7 +40,7 @@ def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, 
         log_x, log_out, log_p = log_x[:N], log_out[:N], log_p[:N]
     o = {k: log_out[:, off : off + s] for k, (off, s) in lay.outputs.items()}
     codes = o["status"][:, 0].astype(np.int64)
-    if np.any(codes & STATUS["nonfinite_input"]):
+    if np.any(codes & Status.NONFINITE_INPUT):
         raise ControlError(f"{label}: a step got a non-finite input (compiled loop)")
     m, nu = lay.m, lay.nu
     return {
@@ -48,7 +49,7 @@ def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, 
         "rows_A": o["rows_A"].reshape(N, nu, m).transpose(0, 2, 1).copy(), "rows_b": o["rows_b"].copy(),
         "alpha_d": o["alpha_d"][:, 0].copy(), "alpha_cog": o["alpha_cog"][:, 0].copy(), "P": o["P"][:, 0].copy(),
         "sigma": o["sigma"][:, 0].copy(), "alpha_next": o["alpha_next"][:, 0].copy(),
-        "qp_status": np.array([status_text(int(k), method) for k in codes], dtype="<U48"),
+        "status": codes, "qp_status": np.array([status_text(int(k), method) for k in codes]),
         "qp_iterations": o["iterations"][:, 0].astype(np.int64), "solve_time_s": np.full(N, np.nan),
-        "fallback": (codes & STATUS["fallback"]).astype(bool), "p": log_p,
+        "fallback": (codes & Status.FALLBACK).astype(bool), "p": log_p,
     } | ({"_diverged": diverged} if diverged is not None else {})

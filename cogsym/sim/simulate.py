@@ -12,8 +12,8 @@ At each sample t_k = k dt (k = 0 .. N-1)::
 The logged sample k holds the state at t_k and the input applied over [t_k, t_k + dt).
 
 Two loops implement this: ``loop="python"`` (the reference: the controller of
-:mod:`cogsym.controller` with clarabel, numpy RK4) and ``loop="compiled"`` (the
-whole scenario inside the generated C of :mod:`cogsym.stepgen`); ``"auto"`` takes
+:mod:`cogsym.control.cbf_qp` with clarabel, numpy RK4) and ``loop="compiled"`` (the
+whole scenario inside the generated C of :mod:`cogsym.codegen.step`); ``"auto"`` takes
 the compiled loop whenever the model supports it (compiled backend, quadratic
 slack penalty). Both return the same arrays; ``meta["loop"]`` says which ran.
 In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
@@ -30,12 +30,14 @@ import numpy as np
 from cogsym.codegen.step import supports_fast_loop
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.authority import Authority
-from cogsym.control.cbf_qp import METHODS, Controller
+from cogsym.control.base import Controller, StepInputs
+from cogsym.control.cbf_qp import METHODS, CbfQpController
 from cogsym.control.mpc.controller import MpcController
 from cogsym.declare.params import Params, check_tau_h_max, largest_stable_dt
 from cogsym.errors import ControlError, ParameterError
 from cogsym.sim.compiled_loop import run_compiled
-from cogsym.sim.references import circle_reference
+from cogsym.sim.plants import ModelPlant
+from cogsym.sim.references import Reference, reference_for
 from cogsym.sim.scenarios import Scenario, human_torque
 from cogsym.sim.trajectory import Trajectory
 
@@ -62,29 +64,8 @@ class RunSpec:
 
 
 LOOPS = ("auto", "compiled", "python")
-#: the CBF-QP methods and the MPC of problem (15) (cogsym.mpc; Python loop only)
+#: the CBF-QP methods and the MPC of problem (15) (cogsym.control.mpc; Python loop only)
 SIM_METHODS = METHODS + ("mpc",)
-#: sections (and fields) that are compiled into a model; the rest are read at run time
-RUNTIME_ONLY = {"sim": None, "scenario": None, "mpc": None, "safety": ("tau_h_max_Nm",)}
-
-
-def check_params_match(loaded: LoadedModel, params: Params) -> None:
-    """Refuse to simulate a model with parameters other than those it was built from."""
-    built = loaded.model.spec.params.to_dict()
-    given = params.to_dict()
-    for sec, fields in given.items():
-        if sec in RUNTIME_ONLY and RUNTIME_ONLY[sec] is None:
-            continue
-        for key, value in fields.items():
-            if sec in RUNTIME_ONLY and key in RUNTIME_ONLY[sec]:
-                continue
-            if built[sec][key] != value:
-                raise ParameterError(
-                    f"{sec}.{key} = {value!r}, but model {loaded.model.name!r} was built with {built[sec][key]!r}: "
-                    "build the model from the same parameters (load(paper_2link(params)))"
-                )
-
-
 def resolve_loop(loaded: LoadedModel, loop: str, method: str = "proposed") -> str:
     """``"auto"`` -> ``"compiled"`` when the model's fast loop is available for ``method``, else ``"python"``."""
     if loop not in LOOPS:
@@ -104,18 +85,28 @@ def simulate(
     *,
     loop: str = "auto",
     progress: Callable[[int, int], None] | None = None,
+    controller: Controller | None = None,
+    plant=None,
 ) -> Trajectory:
-    """Simulate one run; returns its :class:`~cogsym.trajectory.Trajectory`."""
+    """Simulate one run; returns its :class:`~cogsym.sim.trajectory.Trajectory`.
+
+    ``loop="compiled"`` runs controller and plant in generated C; the Python loop takes
+    any ``controller`` (default: :func:`make_controller` for ``run.method``) and any
+    ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant`, the model's own RK4)."""
+    if (controller is not None or plant is not None) and loop == "compiled":
+        raise ParameterError("a controller or plant of your own runs in the Python loop: pass loop='python'")
+    if controller is not None or plant is not None:
+        loop = "python"
     if run.tau_h_max is None:
         run = RunSpec(run.scenario, run.method, params.safety.tau_h_max_Nm, run.seed)
-    check_params_match(loaded, params)
+    loaded.check_params(params)
     loop = resolve_loop(loaded, loop, run.method)
     scen = Scenario.named(run.scenario, params)
     n = loaded.model.system.n
     dt = params.sim.dt_s
     N = int(round(params.sim.T_total_s / dt))
     t = np.arange(N) * dt
-    ref = circle_reference(params, t)
+    ref = reference_for(loaded, params, t)
     c_task, f_int, disturbed = scen.signals(t)
     tau_h = human_torque(params, t, n, run.tau_h_max, run.seed)
     auth = Authority(params.authority, params.cognitive)
@@ -131,7 +122,15 @@ def simulate(
         if progress is not None:
             progress(N, N)
     else:
-        log = _python_loop(loaded, params, run, auth, x0, alpha0, ref, c_task, f_int, disturbed, tau_h, progress)
+        extra_samples = int(params.mpc.horizon) * max(1, int(round(params.mpc.dt_s / dt))) + 1
+        long_ref = reference_for(loaded, params, np.arange(N + extra_samples) * dt) if run.method == "mpc" else ref
+        t_build = time.perf_counter()
+        ctrl = controller or make_controller(loaded, params, run, long_ref)
+        meta = controller_meta(ctrl, time.perf_counter() - t_build)
+        t0 = time.perf_counter()
+        log = run_loop(ctrl, plant or ModelPlant(loaded), auth, run.method, x0, alpha0, ref, c_task, f_int, disturbed,
+                       tau_h, dt, len(loaded.model.derived), progress)
+        log["_meta"] = meta
     wall = time.perf_counter() - t0
     if "_diverged" in log:
         raise ControlError(explain_divergence(loaded, params, run, loop, log, log["_diverged"]))
@@ -141,68 +140,53 @@ def simulate(
     return tr
 
 
-def _python_loop(loaded, params, run, auth, x, alpha, ref, c_task, f_int, disturbed, tau_h, progress) -> dict:
-    """The reference loop (see module docstring)."""
-    sys = loaded.model.system
-    n, nx, nu = sys.n, sys.nx, sys.nu
-    dt = params.sim.dt_s
-    N = len(c_task)
-    meta = {}
+def make_controller(loaded: LoadedModel, params: Params, run: RunSpec, reference: Reference) -> Controller:
+    """The reference loop's controller for ``run.method``: the CBF-QP with clarabel, or the MPC
+    (which reads the reference past the last sample, up to its horizon)."""
     if run.method == "mpc":
-        stride = int(round(params.mpc.dt_s / dt))
-        extra = int(params.mpc.horizon) * stride + 1
-        long_ref = circle_reference(params, np.arange(N + extra) * dt)
-        t0 = time.perf_counter()
-        ctrl = MpcController(loaded, params, run.tau_h_max, long_ref)
-        lib = ctrl.mpc.library
-        meta = {"mpc_build_s": time.perf_counter() - t0, "mpc_build": lib.tag if lib else None,
-                "mpc_build_reused": lib.reused if lib else None, "mpc_solver": ctrl.mpc.solver_name,
-                "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin}
-    else:
-        ctrl = Controller(loaded, params, run.method, run.tau_h_max)
-    m = len(loaded.model.barrier_names)
+        return MpcController(loaded, params, run.tau_h_max, reference)
+    return CbfQpController(loaded, params, run.method, run.tau_h_max)
 
+
+def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alpha, ref, c_task, f_int, disturbed,
+             tau_h, dt: float, m: int, progress=None) -> dict:
+    """The closed loop of the module docstring for any controller and any plant; returns the
+    per-step log (``log["_diverged"] = k`` when the state became non-finite during step k)."""
+    N, nx = len(c_task), len(x)
+    n = (nx - 2) // 2
+    nu = n + 1
     log = {
         "x": np.empty((N, nx)), "alpha": np.empty(N), "alpha_d": np.empty(N), "alpha_cog": np.empty(N),
         "P": np.empty(N), "sigma": np.empty(N), "u": np.empty((N, nu)), "u_nom": np.empty((N, nu)),
         "slack": np.empty((N, m)), "residual": np.empty((N, m)), "h": np.empty((N, m)), "delta": np.empty((N, m)),
-        "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "qp_status": np.empty(N, dtype="<U48"),
-        "qp_iterations": np.empty(N, dtype=np.int64), "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool),
-        "p": np.empty((N, 2)),
+        "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "status": np.empty(N, dtype=np.int64),
+        "qp_status": np.empty(N, dtype=object), "qp_iterations": np.empty(N, dtype=np.int64),
+        "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool), "p": np.empty((N, 2)),
     }
-    xdot = loaded["xdot"].bind()
-    kin = loaded["kinematics"].bind()
-
+    controller.reset()
     for k in range(N):
         target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
-        rep = ctrl.step(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k], ref.qdd_d[k], k=k)
-        kin.inputs["x"][:] = x
-        kin()
-        log["p"][k] = kin.outputs["p"][:2]
+        rep = controller.step(StepInputs(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k],
+                                         ref.qdd_d[k], k))
+        log["p"][k] = plant.end_effector(x)[:2]
         log["x"][k], log["alpha"][k] = x, alpha
         log["alpha_d"][k], log["alpha_cog"][k], log["P"][k], log["sigma"][k] = (
             target.alpha_d, target.alpha_cog, target.P, target.sigma)
         log["u"][k], log["u_nom"][k], log["slack"][k], log["residual"][k] = rep.u, rep.u_nom, rep.slack, rep.residual
         log["h"][k], log["delta"][k], log["rows_A"][k], log["rows_b"][k] = rep.h, rep.delta, rep.A, rep.b
-        log["qp_status"][k], log["qp_iterations"][k] = rep.status, rep.iterations
+        log["status"][k], log["qp_status"][k], log["qp_iterations"][k] = int(rep.status), rep.status_text, rep.iterations
         log["solve_time_s"][k], log["fallback"][k] = rep.solve_time_s, rep.fallback
-
-        xdot.inputs["u"][:] = rep.u
-        xdot.inputs["tau_h"][:] = tau_h[k]
-        xdot.inputs["alpha"][:] = alpha
-        xdot.inputs["c_task"][:] = c_task[k]
-        xdot.inputs["f_int"][:] = f_int[k]
-        x = _rk4(xdot, x, dt)
+        x = plant.step(x, rep.u, tau_h[k], alpha, c_task[k], f_int[k], dt)
         if not np.all(np.isfinite(x)):
             log = {key: v[: k + 1] for key, v in log.items()}
             log["_diverged"] = k
             break
         x[2 * n : 2 * n + 2] = np.clip(x[2 * n : 2 * n + 2], 0.0, 1.0)
-        if run.method != "fixed-weight":
+        if method != "fixed-weight":
             alpha = auth.advance(alpha, target.alpha_d, dt)
         if progress is not None:
             progress(k + 1, N)
-    log["_meta"] = meta
+    log["qp_status"] = log["qp_status"].astype(str)
     return log
 
 
@@ -246,28 +230,26 @@ def explain_divergence(loaded: LoadedModel, params: Params, run: RunSpec, loop: 
                   "(qp_status, slack) in the trajectory.")
 
 
-def _rk4(xdot, x: np.ndarray, dt: float) -> np.ndarray:
-    def f(xx):
-        xdot.inputs["x"][:] = xx
-        xdot()
-        return xdot.outputs["xdot"].copy()
-
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
-    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+def controller_meta(ctrl: Controller, build_s: float) -> dict:
+    """What the trajectory records about the controller (the MPC's solver and oracle)."""
+    if not isinstance(ctrl, MpcController):
+        return {}
+    lib = ctrl.mpc.library
+    return {"mpc_build_s": build_s, "mpc_build": lib.tag if lib else None, "mpc_build_reused": lib.reused if lib else None,
+            "mpc_solver": ctrl.mpc.solver_name, "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin}
 
 
 def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth) -> Trajectory:
     n = loaded.model.system.n
     names = list(loaded.model.barrier_names)
     X, U, H, Dl = log["x"], log["u"], log["h"], log["delta"]
-    obs = [i for i, d in enumerate(loaded.model.derived) if d.name.startswith("obs")]
+    kinds = [d.barrier.kind for d in loaded.model.derived]
+    obs = [i for i, kind in enumerate(kinds) if kind == "obstacle"]
     nan = np.full(len(t), np.nan)
 
-    def col(name):
-        return H[:, names.index(name)] if name in names else nan
+    def col(values, kind):
+        """The first barrier of ``kind``'s column of ``values`` (NaN if the model has none)."""
+        return values[:, kinds.index(kind)] if kind in kinds else nan
 
     if obs:
         worst = np.array(obs)[np.argmin(H[:, obs], axis=1)]
@@ -279,13 +261,13 @@ def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, lo
         "alpha": log["alpha"], "alpha_d": log["alpha_d"], "alpha_cog": log["alpha_cog"], "P": log["P"], "sigma": log["sigma"],
         "alpha_dot": (np.zeros(len(t)) if run.method == "fixed-weight" else auth.rate(log["alpha"], log["alpha_d"])),
         "tau_r": U[:, :n], "u_A": U[:, n], "tau_h": tau_h, "u_nom": log["u_nom"],
-        "h_obs": h_obs, "h_v": col("v"), "h_A": col("A"),
-        "delta_obs": delta_obs, "delta_v": Dl[:, names.index("v")] if "v" in names else nan,
+        "h_obs": h_obs, "h_v": col(H, "velocity"), "h_A": col(H, "attention"),
+        "delta_obs": delta_obs, "delta_v": col(Dl, "velocity"),
         "slack": log["slack"], "residual": log["residual"], "h": H, "delta": Dl,
         "rows_A": log["rows_A"], "rows_b": log["rows_b"],
         "q_d": ref.q_d, "qd_d": ref.qd_d, "qdd_d": ref.qdd_d, "p": log["p"], "p_d": ref.p_d,
         "c_task": c_task, "f_int": f_int, "disturbed": disturbed,
-        "qp_status": log["qp_status"], "qp_iterations": log["qp_iterations"],
+        "status": log["status"], "qp_status": log["qp_status"], "qp_iterations": log["qp_iterations"],
         "solve_time_s": log["solve_time_s"], "fallback": log["fallback"],
     }
     meta = {

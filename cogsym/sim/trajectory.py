@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from cogsym.control.base import StepInputs
 from cogsym.errors import ParameterError
 from cogsym.files import atomic_open, unwritable_reason
 
@@ -65,12 +66,11 @@ class Trajectory:
     def dt(self) -> float:
         return float(self.meta["dt_s"])
 
-    def step_inputs(self, k: int) -> tuple:
-        """The inputs of the control step at sample k, in the order of ``Controller.step``:
-        (x, alpha, C, F_int, disturbed, q_d, qd_d, qdd_d)."""
+    def step_inputs(self, k: int) -> StepInputs:
+        """The inputs of the control step at sample k."""
         x = np.concatenate([self["q"][k], self["qd"][k], [self["A"][k], self["T"][k]]])
-        return (x, self["alpha"][k], self["c_task"][k], self["f_int"][k], self["disturbed"][k],
-                self["q_d"][k], self["qd_d"][k], self["qdd_d"][k])
+        return StepInputs(x, float(self["alpha"][k]), float(self["c_task"][k]), float(self["f_int"][k]),
+                          bool(self["disturbed"][k]), self["q_d"][k], self["qd_d"][k], self["qdd_d"][k], k)
 
     def write(self, path: str | Path) -> Path:
         """Write to ``path`` (``.npz`` or ``.csv``; parent directories are created), atomically."""

@@ -30,7 +30,7 @@ from cogsym.compile.builds import outcome
 from cogsym.compile.runtime import LoadedModel, load
 from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
+from cogsym.declare.registry import DEFAULT_MODEL, model_spec
 from cogsym.files import atomic_open, digest_tree, staged_output, write_text
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
@@ -49,7 +49,7 @@ def _fast_step_times(loaded: LoadedModel, tr, reps: int = 5) -> np.ndarray:
     fast = FastStep(loaded, "proposed", tr.meta["tau_h_max_Nm"], tr.dt)
     out = []
     for k in range(len(tr["t"])):
-        fast.set(*tr.step_inputs(k))
+        fast.set(tr.step_inputs(k))
         out.append(fast.bench(reps) * 1e-9)
     return np.concatenate(out)
 
@@ -58,24 +58,26 @@ def run_compare(
     params: Params | None = None,
     out_dir: str | Path = "results",
     *,
+    model: str = DEFAULT_MODEL,
     horizons: tuple[int, ...] = HORIZONS,
     seed: int = 0,
     build_dir: str | Path = "generated",
     scenarios: tuple[str, ...] = SCENARIOS,
     log=print,
 ) -> dict:
-    params = params or Params()
+    spec = model_spec(model, params or Params())
     final = Path(out_dir)
     with staged_output(final, "compare.json") as out:
-        res = _run_compare(params, out, horizons, seed, build_dir, scenarios, log)
+        res = _run_compare(spec, out, horizons, seed, build_dir, scenarios, log)
     res["files"] = [final / f.relative_to(out) for f in res["files"]]
     return res
 
 
-def _run_compare(params, out: Path, horizons, seed, build_dir, scenarios, log) -> dict:
+def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log) -> dict:
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    loaded = load(paper_2link(params), build_dir=build_dir)
+    params = spec.params
+    loaded = load(spec, build_dir=build_dir)
     log(f"build {loaded.build.source.tag}: {outcome(loaded.build)}")
     tau = params.safety.tau_h_max_Nm
     rows, runs = [], {}

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from cogsym.status import Status
+
 from cogsym.sim.trajectory import Trajectory
 
 W_CSPI = (0.3, 0.5, 0.2)
@@ -45,7 +47,7 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
         "max_delta_obs": float(np.max(tr["delta_obs"])),
         "fallback_steps": int(np.sum(tr["fallback"])),
         # MPC steps whose warm-started solve failed and was solved again from the cold start
-        "cold_restarts": int(sum("cold restart" in s for s in tr["qp_status"])),
+        "cold_restarts": int(np.sum((tr["status"] & Status.COLD_RESTART) != 0)) if "status" in tr.arrays else 0,
     }
     for j, name in enumerate(names):
         out[f"max_slack_{name}"] = float(np.max(tr["slack"][:, j]))

@@ -4,7 +4,7 @@ Runs both scenarios x the three methods at the default tau_h_max, the Table 2
 sweep of the proposed method over tau_h_max in {0.2, 0.5, 1.0, 1.5}
 (disturbance scenario), and writes into ``out_dir``::
 
-    runs/<scenario>_<method>_tau<X>_seed<N>.npz   every trajectory (see cogsym.trajectory)
+    runs/<scenario>_<method>_tau<X>_seed<N>.npz   every trajectory (see cogsym.sim.trajectory)
     figures/fig1_paths.png .. fig8_metrics.png     Figures 1-8
     metrics_<scenario>.md / .csv                   Figure 8's metrics and the safety counts
     table2.md / .csv                               Table 2 next to the paper's values
@@ -32,7 +32,7 @@ import numpy as np
 from cogsym.compile.runtime import LoadedModel, load
 from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
+from cogsym.declare.registry import DEFAULT_MODEL, model_spec
 from cogsym.files import atomic_open, digest_tree, staged_output, write_text
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
@@ -90,6 +90,7 @@ def run_study(
     out_dir: str | Path = "results",
     *,
     loaded: LoadedModel | None = None,
+    model: str = DEFAULT_MODEL,
     build_dir: str | Path = "generated",
     backend: str = "c",
     seed: int = 0,
@@ -97,10 +98,14 @@ def run_study(
     show_progress: bool = True,
     loop: str = "auto",
 ) -> StudyResult:
-    params = params or Params()
+    if loaded is None:
+        spec = model_spec(model, params or Params())
+        params = spec.params
+    else:
+        params = params or loaded.model.spec.params
     out = Path(out_dir)
     with staged_output(out, "summary.json") as stage:
-        result = _run_study(params, stage, loaded or load(paper_2link(params), backend=backend, build_dir=build_dir),
+        result = _run_study(params, stage, loaded or load(spec, backend=backend, build_dir=build_dir),
                             seed, sweep, show_progress, loop)
     result.files = [out / f.relative_to(stage) for f in result.files]
     result.out_dir = out

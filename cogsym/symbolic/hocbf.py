@@ -60,8 +60,8 @@ class DerivedBarrier:
         return self.barrier.name
 
 
-def _lie(expr: cs.SX, sys: AugmentedSystem, field_: cs.SX) -> cs.SX:
-    return cs.jacobian(expr, sys.x) @ field_
+def _lie(expr: cs.SX, system: AugmentedSystem, field_: cs.SX) -> cs.SX:
+    return cs.jacobian(expr, system.x) @ field_
 
 
 def _enters(row: cs.SX, var: cs.SX) -> bool:
@@ -69,22 +69,22 @@ def _enters(row: cs.SX, var: cs.SX) -> bool:
     return bool(cs.depends_on(row @ var, var))
 
 
-def derive(barrier: Barrier, sys: AugmentedSystem, tau_h_max: cs.SX) -> DerivedBarrier:
+def derive(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> DerivedBarrier:
     """Relative degree, HOCBF chain and the robust row of ``barrier`` (see module docstring)."""
     name = barrier.name
     try:
-        h = barrier.h(sys)
+        h = barrier.h(system)
     except Exception as exc:
         raise BarrierError(f"barrier {name!r}: evaluating h(system) failed: {exc}") from exc
     if not isinstance(h, cs.SX) or h.shape != (1, 1):
         shape = getattr(h, "shape", type(h).__name__)
         raise BarrierError(f"barrier {name!r}: h must be a scalar casadi.SX expression of system.x, got {shape}")
-    if not cs.depends_on(h, sys.x):
+    if not cs.depends_on(h, system.x):
         raise BarrierError(f"barrier {name!r}: h does not depend on the state x; it cannot be a barrier")
     others = (
-        (sys.u, "the input u"),
-        (sys.tau_h, "the human torque tau_h"),
-        (cs.vertcat(sys.alpha, sys.c_task, sys.f_int), "a time-varying parameter (alpha, c_task or f_int)"),
+        (system.u, "the input u"),
+        (system.tau_h, "the human torque tau_h"),
+        (cs.vertcat(system.alpha, system.c_task, system.f_int), "a time-varying parameter (alpha, c_task or f_int)"),
     )
     for sym, label in others:
         if cs.depends_on(h, sym):
@@ -92,16 +92,16 @@ def derive(barrier: Barrier, sys: AugmentedSystem, tau_h_max: cs.SX) -> DerivedB
 
     psi = [h]
     for i in range(barrier.max_order):
-        Lg = _lie(psi[-1], sys, sys.g)
-        if _enters(Lg, sys.u):
+        Lg = _lie(psi[-1], system, system.g)
+        if _enters(Lg, system.u):
             r = i + 1
             break
-        if _enters(_lie(psi[-1], sys, sys.D), sys.tau_h):
+        if _enters(_lie(psi[-1], system, system.D), system.tau_h):
             raise BarrierError(
                 f"barrier {name!r}: the human torque enters derivative {i + 1} of h before the input does; "
                 "no robust HOCBF row exists for this barrier"
             )
-        psi.append(_lie(psi[-1], sys, sys.f) + barrier.class_k_at(i)(psi[-1]))
+        psi.append(_lie(psi[-1], system, system.f) + barrier.class_k_at(i)(psi[-1]))
     else:
         raise BarrierError(
             f"barrier {name!r}: the input u does not appear in the first {barrier.max_order} time derivatives of h; "
@@ -113,22 +113,22 @@ def derive(barrier: Barrier, sys: AugmentedSystem, tau_h_max: cs.SX) -> DerivedB
         )
 
     last = psi[-1]
-    Lf_psi, Lg_psi, Ld_psi = (_lie(last, sys, v) for v in (sys.f, sys.g, sys.D))
+    Lf_psi, Lg_psi, Ld_psi = (_lie(last, system, v) for v in (system.f, system.g, system.D))
     delta = cs.norm_2(Ld_psi) * tau_h_max
     a = -Lg_psi
     b = Lf_psi + barrier.class_k_at(r - 1)(last) - delta
 
     lf = [h]
     for _ in range(r):
-        lf.append(_lie(lf[-1], sys, sys.f))
+        lf.append(_lie(lf[-1], system, system.f))
     return DerivedBarrier(
         barrier=barrier,
         relative_degree=r,
         h=h,
         psi=tuple(psi),
         Lf_h=tuple(lf[1:]),
-        LgLf_h=_lie(lf[r - 1], sys, sys.g),
-        LdLf_h=_lie(lf[r - 1], sys, sys.D),
+        LgLf_h=_lie(lf[r - 1], system, system.g),
+        LdLf_h=_lie(lf[r - 1], system, system.D),
         a=a,
         b=b,
         delta=delta,

@@ -29,8 +29,8 @@ regulator      A, disturbed                                        u_A_nom
 
 ``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
 ``regulator`` is the piecewise law (16) (``disturbed`` > 0.5 selects its second
-branch). Both are also written independently in Python (:mod:`cogsym.authority`,
-:class:`cogsym.controller.Controller`), and the tests hold them equal.
+branch). Both are also written independently in Python (:mod:`cogsym.control.authority`,
+:class:`cogsym.control.cbf_qp.CbfQpController`), and the tests hold them equal.
 
 The nominal law is the computed torque (17) with the authority compensation::
 
@@ -78,13 +78,13 @@ class Model:
 
     def meta(self) -> dict[str, Any]:
         """Plain description written beside each build (what the generated code contains)."""
-        sys = self.system
+        system = self.system
         return {
             "model": self.name,
             "robot": self.spec.robot.describe(),
-            "n": sys.n,
-            "nx": sys.nx,
-            "nu": sys.nu,
+            "n": system.n,
+            "nx": system.nx,
+            "nu": system.nu,
             "barriers": [
                 {
                     "name": d.name,
@@ -107,20 +107,20 @@ class Model:
 def build_model(spec: ModelSpec) -> Model:
     """Derive every barrier row and build the Functions listed in the module docstring."""
     p = spec.params
-    sys = augmented_system(spec.robot, p.cognitive)
-    n = sys.n
+    system = augmented_system(spec.robot, p.cognitive)
+    n = system.n
     tau_h_max = cs.SX.sym("tau_h_max")
     q_d, qd_d, qdd_d = cs.SX.sym("q_d", n), cs.SX.sym("qd_d", n), cs.SX.sym("qdd_d", n)
-    derived = tuple(derive(b, sys, tau_h_max) for b in spec.barriers)
+    derived = tuple(derive(b, system, tau_h_max) for b in spec.barriers)
 
     robot = spec.robot
-    q, qd = sys.q, sys.qd
+    q, qd = system.q, system.qd
     M, C, G = robot.mass_matrix(q), robot.coriolis(q, qd), robot.gravity(q)
     e, edot = q - q_d, qd - qd_d
     tau_nom = M @ (qdd_d - p.control.Kp * e - p.control.Kd * edot) + C @ qd + G
 
-    X = {"x": sys.x}
-    W = {"alpha": sys.alpha, "c_task": sys.c_task, "f_int": sys.f_int, "tau_h_max": tau_h_max}
+    X = {"x": system.x}
+    W = {"alpha": system.alpha, "c_task": system.c_task, "f_int": system.f_int, "tau_h_max": tau_h_max}
     row_in = X | W
     A = cs.vertcat(*(d.a for d in derived))
     b = cs.vertcat(*(d.b for d in derived))
@@ -129,24 +129,24 @@ def build_model(spec: ModelSpec) -> Model:
 
     nm = spec.name
     fns = {
-        "f": named_function(nm, "f", X | {"c_task": sys.c_task, "f_int": sys.f_int}, {"f": sys.f}),
-        "g": named_function(nm, "g", X | {"alpha": sys.alpha}, {"g": sys.g}),
-        "disturbance": named_function(nm, "disturbance", X | {"alpha": sys.alpha}, {"D": sys.D}),
+        "f": named_function(nm, "f", X | {"c_task": system.c_task, "f_int": system.f_int}, {"f": system.f}),
+        "g": named_function(nm, "g", X | {"alpha": system.alpha}, {"g": system.g}),
+        "disturbance": named_function(nm, "disturbance", X | {"alpha": system.alpha}, {"D": system.D}),
         "xdot": named_function(
             nm,
             "xdot",
-            X | {"u": sys.u, "tau_h": sys.tau_h, "alpha": sys.alpha, "c_task": sys.c_task, "f_int": sys.f_int},
-            {"xdot": sys.xdot()},
+            X | {"u": system.u, "tau_h": system.tau_h, "alpha": system.alpha, "c_task": system.c_task, "f_int": system.f_int},
+            {"xdot": system.xdot()},
         ),
         "nominal": named_function(
             nm,
             "nominal",
-            X | {"alpha": sys.alpha, "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d},
-            {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - sys.alpha)},
+            X | {"alpha": system.alpha, "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d},
+            {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - system.alpha)},
         ),
         "rows": named_function(nm, "rows", row_in, {"A": A, "b": b, "delta": delta, "h": h}),
         "barriers": named_function(nm, "barriers", X, {"h": h}),
-        "margins": named_function(nm, "margins", X | {"alpha": sys.alpha, "tau_h_max": tau_h_max}, {"delta": delta}),
+        "margins": named_function(nm, "margins", X | {"alpha": system.alpha, "tau_h_max": tau_h_max}, {"delta": delta}),
         "kinematics": named_function(
             nm,
             "kinematics",
@@ -171,6 +171,6 @@ def build_model(spec: ModelSpec) -> Model:
                 "delta": d.delta,
             },
         )
-    return Model(spec=spec, system=sys, derived=derived, functions=fns)
+    return Model(spec=spec, system=system, derived=derived, functions=fns)
 
 

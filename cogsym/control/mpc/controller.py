@@ -1,15 +1,24 @@
-"""``method = "mpc"``: the MPC of (15) as a controller, with the CBF-QP as its fallback."""
+"""``method = "mpc"``: the MPC of (15) as a :class:`~cogsym.control.base.Controller`.
+
+Each step solves the NLP from the current state over the reference of the next N
+stages (read from the step's sample index ``k``). A step whose solve fails, or takes
+longer than ``mpc.time_budget_s``, is replaced by the CBF-QP (the proposed method's
+controller) and flagged ``FALLBACK`` with ``MPC_FAILED`` or ``OVER_BUDGET``; a warm
+start that failed and was solved again cold sets ``COLD_RESTART``.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
-from cogsym.control.cbf_qp import Controller, StepReport
+from cogsym.control.base import Controller, StepInputs, StepResult
+from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.mpc.solver import Mpc
 from cogsym.control.mpc.transcription import MultipleShooting
 from cogsym.declare.params import Params
 from cogsym.errors import ParameterError
+from cogsym.status import Status
 
 
 def horizon_reference(reference, k: int, N: int, stride: int = 1) -> np.ndarray:
@@ -19,30 +28,38 @@ def horizon_reference(reference, k: int, N: int, stride: int = 1) -> np.ndarray:
     return np.vstack([reference.q_d[idx].T, reference.qd_d[idx].T])
 
 
-class MpcController:
-    """``method = "mpc"`` in the simulator: the MPC, with the CBF-QP as its fallback."""
+class MpcController(Controller):
+    """The MPC, with the CBF-QP as its fallback; ``reference`` has ``q_d``, ``qd_d`` sampled at
+    sim.dt_s, long enough for the horizon after the last sample (N stages more)."""
+
+    method = "mpc"
 
     def __init__(self, loaded: LoadedModel, params: Params, tau_h_max: float, reference, *,
                  transcription: MultipleShooting | None = None, solver: str | None = None):
-        build_dir = loaded.build.path.parent if loaded.build is not None else "generated"
-        self.mpc = Mpc(loaded.model, params, transcription, solver, compiled=loaded.backend == "c", build_dir=build_dir)
-        if abs(self.mpc.tr.dt_s - params.sim.dt_s) > 1e-12 and abs(
-                self.mpc.tr.dt_s / params.sim.dt_s - round(self.mpc.tr.dt_s / params.sim.dt_s)) > 1e-9:
+        self.mpc = Mpc(loaded.model, params, transcription, solver, compiled=loaded.backend == "c",
+                       build_dir=loaded.build_dir)
+        ratio = self.mpc.tr.dt_s / params.sim.dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ParameterError(f"mpc.dt_s = {self.mpc.tr.dt_s} must be a multiple of sim.dt_s = {params.sim.dt_s}")
-        self.stride = int(round(self.mpc.tr.dt_s / params.sim.dt_s))
-        self.ref = reference  # sampled at sim.dt_s, long enough for the horizon
-        self.cbf = Controller(loaded, params, "proposed", tau_h_max)
+        self.stride = int(round(ratio))
+        self.ref = reference
+        self.cbf = CbfQpController(loaded, params, "proposed", tau_h_max)
         self.budget = params.mpc.time_budget_s
 
-    def step(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, k: int) -> StepReport:
-        refs = (x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)
-        u_nom, A, b, h, delta = self.cbf.evaluate(*refs)  # logged with every step
-        ref = horizon_reference(self.ref, k, self.mpc.N, self.stride)
-        u, ok, status, iters, wall = self.mpc.solve(np.asarray(x, float), float(alpha), float(c_task), float(f_int), ref)
-        if ok and wall <= self.budget:
-            return StepReport(u, u_nom, np.zeros(len(b)), A @ u - b, h, delta, A, b, status, iters, wall, False)
-        why = status if not ok else f"over budget ({wall * 1e3:.1f} ms)" + (
-            ", cold restart" if status.startswith("cold restart") else "")
-        rep = self.cbf.step(*refs)  # the CBF-QP takes over this step
-        return StepReport(rep.u, rep.u_nom, rep.slack, rep.residual, rep.h, rep.delta, rep.A, rep.b,
-                          f"fallback: {why}"[:48], iters, wall + rep.solve_time_s, True)
+    def reset(self) -> None:
+        self.mpc.reset()
+
+    def step(self, inp: StepInputs) -> StepResult:
+        u_nom, A, b, h, delta = self.cbf.evaluate(inp)  # logged with every step
+        ref = horizon_reference(self.ref, inp.k, self.mpc.N, self.stride)
+        sol = self.mpc.solve(np.asarray(inp.x, float), float(inp.alpha), float(inp.c_task), float(inp.f_int), ref)
+        flags = Status.COLD_RESTART if sol.cold_restart else Status.OK
+        if sol.ok and sol.wall_s <= self.budget:
+            u = sol.u
+            return StepResult(u, u_nom, np.zeros(len(b)), A @ u - b, h, delta, A, b, flags, sol.message,
+                              sol.iterations, sol.wall_s)
+        flags |= Status.FALLBACK | (Status.OVER_BUDGET if sol.ok else Status.MPC_FAILED)
+        message = sol.message if not sol.ok else f"{sol.message} in {sol.wall_s * 1e3:.1f} ms"
+        rep = self.cbf.step(inp)  # the CBF-QP takes over this step
+        return StepResult(rep.u, rep.u_nom, rep.slack, rep.residual, rep.h, rep.delta, rep.A, rep.b,
+                          flags | rep.status, message, sol.iterations, sol.wall_s + rep.solve_time_s)

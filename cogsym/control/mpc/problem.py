@@ -1,10 +1,38 @@
-"""The MPC's stage-wise SX Functions: the pieces its NLP and the NLP's derivatives are assembled from."""
+"""The NLP of problem (15) for one model, parameters and transcription (no solver here).
+
+Per solve, with the authority, C(t) and F_int(t) held at their current values over
+the horizon::
+
+    min  sum_{k=0}^{N-1} w_q ||q_k - q_d,k||^2 + w_qd ||qd_k - qd_d,k||^2 + w_tau ||tau_k||^2
+                         + w_uA u_A,k^2 + w_A (A_k - A_d)^2   + (the same state terms at k = N)
+    s.t. x_0 = x(t),  x_{k+1} = F(x_k, u_k)   (the transcription: RK4 multiple shooting),
+         |tau_k| <= tau_max,
+         safety, one of
+           "state": h_i(x_{k+1}) >= 0                               for every barrier i,
+           "dcbf":  h_i(x_{k+1}) >= (1 - gamma) h_i(x_k)             (discrete-time CBF)
+
+with x_{k+1} substituted by F(x_k, u_k) so that every constraint is stage-wise
+(fatrop's structure). Barriers of kind ``"obstacle"`` use the radius tightened by
+:func:`~cogsym.control.mpc.tightening.obstacle_tightening`.
+
+:class:`MpcProblem` holds the stage-wise SX Functions (:class:`StageFunctions`), the
+bounds, the NLP as nlpsol's dict (:meth:`MpcProblem.nlp`) and its oracle assembled
+stage by stage (:meth:`MpcProblem.oracle`, :meth:`MpcProblem.oracle_source`).
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as cs
+import numpy as np
+
+from cogsym.control.mpc.tightening import obstacle_tightening
+from cogsym.control.mpc.transcription import MultipleShooting
+from cogsym.declare.params import Params
+from cogsym.errors import BuildError
+from cogsym.symbolic.model import Model
 
 
 @dataclass(frozen=True)
@@ -43,3 +71,151 @@ class StageFunctions:
             fn(f"{prefix}_terminal_grad", [x, p_N], [cs.gradient(V_N, x)], ["x", "p"], ["dcost"]),
             fn(f"{prefix}_terminal_hess", [x, p_N, lam_f], [lam_f * cs.hessian(V_N, x)[0]], ["x", "p", "lam_f"], ["H"]),
         )
+
+
+class MpcProblem:
+    """The NLP of (15): stage functions, bounds and the assembled oracle (see the module docstring).
+
+    Decision variables are in stage order w = [x0, u0, x1, u1, ..., x_N] (fatrop's
+    structure), constraints per stage [x_k+1 - F(x_k, u_k); safety_k], x0 pinned by
+    its bounds; the parameter vector is P = [alpha, C, F_int, vec([q_d; qd_d] per stage)].
+    """
+
+    def __init__(self, model: Model, params: Params, transcription: MultipleShooting):
+        mp = params.mpc
+        self.model, self.params, self.tr = model, params, transcription
+        system = model.system
+        n, nx, nu, N = system.n, system.nx, system.nu, transcription.N
+        F = transcription.step_function(model)
+        self.margin = obstacle_tightening(model, params, mp.tightening_time_s)
+        hfun = self.barrier_function(model, self.margin)
+        tau_max = params.control.tau_r_max_Nm if math.isfinite(params.control.tau_r_max_Nm) else mp.tau_max_Nm
+
+        # one stage: (x_k, u_k, [alpha, C, F_int, q_d,k, qd_d,k]) -> (x_k+1, stage cost, safety rows)
+        xs, us = cs.SX.sym("x", nx), cs.SX.sym("u", nu)
+        ps = cs.SX.sym("p", 3 + 2 * n)
+        alpha, c, fi, rq, rqd = ps[0], ps[1], ps[2], ps[3 : 3 + n], ps[3 + n :]
+        A_d = params.cognitive.A_d
+
+        def state_cost(x, q_d, qd_d):
+            return (mp.w_q * cs.sumsqr(x[:n] - q_d) + mp.w_qd * cs.sumsqr(x[n : 2 * n] - qd_d)
+                    + mp.w_A * (x[2 * n] - A_d) ** 2)
+
+        xn = F(xs, us, alpha, c, fi)
+        hk, hn = hfun(xs), hfun(xn)
+        safety = hn if mp.safety_form == "state" else hn - (1 - mp.gamma) * hk
+        cost = state_cost(xs, rq, rqd) + mp.w_tau * cs.sumsqr(us[:n]) + mp.w_uA * us[n] ** 2
+        m = safety.shape[0]
+        pt = cs.SX.sym("p", 2 * n)
+        self.stages = StageFunctions.declare(f"{model.name}_mpc", xs, us, ps, xn, cost, safety,
+                                             pt, state_cost(xs, pt[:n], pt[n:]))
+        self.nx, self.nu, self.n, self.N, self.m = nx, nu, n, N, m
+
+        inf = np.inf
+        lbw, ubw = [], []
+        for _ in range(N):
+            lbw += [-inf] * nx + [-tau_max] * n + [-inf]
+            ubw += [inf] * nx + [tau_max] * n + [inf]
+        lbw += [-inf] * nx
+        ubw += [inf] * nx
+        self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
+        self.lbg = np.array(([0.0] * nx + [0.0] * m) * N, float)
+        self.ubg = np.array(([0.0] * nx + [inf] * m) * N, float)
+        #: which constraints are equalities (fatrop's ``equality`` option)
+        self.equality = ([True] * nx + [False] * m) * N
+        self.nw, self.npar = (nx + nu) * N + nx, 3 + 2 * n * (N + 1)
+
+    @staticmethod
+    def barrier_function(model: Model, margin: float) -> cs.Function:
+        """h(x) of every barrier; an obstacle's radius r is tightened to r + margin:
+        h_tight = h + r^2 - (r + margin)^2."""
+        hs = []
+        for d in model.derived:
+            r = d.barrier.radius_m
+            hs.append(d.h + r**2 - (r + margin) ** 2 if d.barrier.kind == "obstacle" else d.h)
+        return cs.Function(f"{model.name}_mpc_h", [model.system.x], [cs.vertcat(*hs)])
+
+    def symbols(self) -> tuple[cs.MX, cs.MX]:
+        return cs.MX.sym("x", self.nw), cs.MX.sym("p", self.npar)
+
+    def split(self, w: cs.MX, P: cs.MX):
+        """Stage views of the decision vector w and the parameter vector P = [alpha, C, F_int, vec(ref)]."""
+        nx, nu, N = self.nx, self.nu, self.N
+        X = [w[k * (nx + nu) : k * (nx + nu) + nx] for k in range(N + 1)]
+        U = [w[k * (nx + nu) + nx : (k + 1) * (nx + nu)] for k in range(N)]
+        ref = cs.reshape(P[3:], 2 * self.n, N + 1)
+        stage_p = [cs.vertcat(P[:3], ref[:, k]) for k in range(N)]
+        return X, U, stage_p, ref[:, N]
+
+    def nlp(self, w: cs.MX, P: cs.MX) -> dict:
+        """The NLP of (15) as nlpsol's dict: f = sum of stage costs + terminal cost, g per stage."""
+        X, U, pk, pN = self.split(w, P)
+        J, g = 0, []
+        for k in range(self.N):
+            x_next, cost, safety = self.stages.stage(X[k], U[k], pk[k])
+            J += cost
+            g += [X[k + 1] - x_next, safety]
+        J += self.stages.terminal(X[self.N], pN)
+        return {"x": w, "p": P, "f": J, "g": cs.vertcat(*g)}
+
+    def oracle(self, reference: cs.Function) -> list[cs.Function]:
+        """The functions nlpsol evaluates (its "oracle"), assembled stage by stage.
+
+        With gamma = lam_f f + lam_g' g the Lagrangian, per stage k (w_k = (x_k, u_k)):
+
+            d g / d w   rows of stage k:   [ -dF/dw_k    I ]     (x_k+1 - F(x_k, u_k))
+                                           [  dS/dw_k    0 ]     (safety rows S_k)
+            grad gamma  = lam_f grad f + (dg/dw)' lam_g
+            hess gamma  = blockdiag_k( d^2/dw_k^2 [lam_f cost_k - lambda_k' F_k + mu_k' S_k] , lam_f d^2 V_N )
+
+        with (lambda_k, mu_k) the entries of lam_g for stage k. The Hessian is one stage
+        function (an SX Hessian of the scalar stage Lagrangian) per stage instead of CasADi's
+        Jacobian of the reverse derivative of the stage call, which also differentiates with
+        respect to the parameters and the seeds. Any oracle function whose outputs are not
+        among these (nlpsol's ``nlp_grad``, which needs d gamma / dp) is CasADi's own, taken
+        from ``reference``: the solver with CasADi's derivatives, which lists what the solver asks for.
+        """
+        nx, nu, N, m, st = self.nx, self.nu, self.N, self.m, self.stages
+        w, P = self.symbols()
+        lam_f, lam_g = cs.MX.sym("lam_f"), cs.MX.sym("lam_g", N * (nx + m))
+        X, U, pk, pN = self.split(w, P)
+        grad_f, jac_rows, hess = [], [], []
+        for k in range(N):
+            dF, dS = st.stage_jac(X[k], U[k], pk[k])
+            lam, mu = lam_g[k * (nx + m) : k * (nx + m) + nx], lam_g[k * (nx + m) + nx : (k + 1) * (nx + m)]
+            col = k * (nx + nu)
+            jac_rows.append(cs.horzcat(cs.MX(nx + m, col), cs.vertcat(-dF, dS),
+                                       cs.vertcat(cs.MX.eye(nx), cs.MX(m, nx)),
+                                       cs.MX(nx + m, self.nw - col - (nx + nu) - nx)))
+            grad_f.append(st.stage_grad(X[k], U[k], pk[k]))
+            hess.append(st.stage_hess(X[k], U[k], pk[k], lam_f, lam, mu))
+        grad_f.append(st.terminal_grad(X[N], pN))
+        hess.append(st.terminal_hess(X[N], pN, lam_f))
+        nlp = self.nlp(w, P)
+        jac = cs.vertcat(*jac_rows)
+        H = cs.diagcat(*hess)
+        grad_f = cs.vertcat(*grad_f)
+        outputs = {"f": nlp["f"], "g": nlp["g"], "grad_f_x": grad_f, "jac_g_x": jac,
+                   "grad_gamma_x": lam_f * grad_f + cs.mtimes(jac.T, lam_g),
+                   "hess_gamma_x_x": H, "triu_hess_gamma_x_x": cs.triu(H)}
+        inputs = {"x": w, "p": P, "lam_f": lam_f, "lam_g": lam_g}
+        funs = [cs.Function("nlp", [w, P], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])]
+        for fname in reference.get_function():
+            ref = reference.get_function(fname)
+            if all(o in outputs for o in ref.name_out()):
+                funs.append(cs.Function(fname, [inputs[i] for i in ref.name_in()],
+                                        [outputs[o] for o in ref.name_out()], ref.name_in(), ref.name_out()))
+            else:
+                funs.append(ref)
+        return funs
+
+    def oracle_source(self, solver_name: str, reference: cs.Function) -> tuple[str, dict[str, str]]:
+        """The oracle (:meth:`oracle`) as one generated C file: (library name, {file: source})."""
+        name = f"{self.model.name}_mpc_{solver_name}_N{self.N}"
+        cg = cs.CodeGenerator(f"{name}.c", {"with_header": False})
+        for f in self.oracle(reference):
+            cg.add(f)
+        src = cg.dump()
+        if "#error" in src:
+            raise BuildError(f"CasADi could not generate the MPC functions of {self.model.name!r}")
+        return name, {f"{name}.c": src}

@@ -19,11 +19,11 @@ class MultipleShooting:
 
     def step_function(self, model: Model) -> cs.Function:
         """F(x, u, alpha, c_task, f_int) -> x_next over one stage, tau_h = 0."""
-        sys = model.system
+        system = model.system
         xdot = model.function("xdot")
-        x, u = cs.SX.sym("x", sys.nx), cs.SX.sym("u", sys.nu)
+        x, u = cs.SX.sym("x", system.nx), cs.SX.sym("u", system.nu)
         alpha, c, f = cs.SX.sym("alpha"), cs.SX.sym("c_task"), cs.SX.sym("f_int")
-        zero = cs.SX.zeros(sys.n)
+        zero = cs.SX.zeros(system.n)
         h = self.dt_s / self.substeps
         xk = x
         for _ in range(self.substeps):
