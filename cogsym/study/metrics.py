@@ -43,6 +43,8 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
         "CCI": float(np.mean(np.abs(tr["alpha"] - tr["alpha_d"]))),
         "violations": int(np.sum(h_obs < 0)),
         "min_h_obs": float(np.min(h_obs)),
+        # the velocity barrier h_v = v_max^2 - ||qd||^2 (NaN for a model without one)
+        "min_h_v": float(np.min(tr["h_v"])),
         "mean_delta_obs": float(np.mean(tr["delta_obs"])),
         "max_delta_obs": float(np.max(tr["delta_obs"])),
         "fallback_steps": int(np.sum(tr["fallback"])),
