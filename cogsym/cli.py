@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -192,6 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     except CogsymError as exc:
         print(f"cogsym: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (cogsym rows | head): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         out = getattr(args, "out", None)
         print("\ncogsym: interrupted" + (f"; results are moved into {out}/ only when complete, so it holds the last "

@@ -52,3 +52,24 @@ def test_bench_mpc_replays_both_solvers(capsys, build_dir):
     diff = abs(res["compiled -O1"]["iterations_mean"] - res["reference"]["iterations_mean"]) * res["steps"]
     assert diff <= 2, f"{diff:.0f} iterations apart over {res['steps']} solves"
     assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
+
+
+def test_compare_runs_finds_equal_and_different_studies(tmp_path, build_dir, capsys):
+    import numpy as np
+
+    from cogsym.declare.params import Params
+    from cogsym.study.paper import run_study
+
+    p = Params.from_dict({"sim": {"T_total_s": 0.3}})
+    for name in ("a", "b"):
+        run_study(p, tmp_path / name, build_dir=build_dir, sweep=(1.0,), show_progress=False)
+    compare_runs = _main("compare_runs.py")
+    assert compare_runs([str(tmp_path / "a"), str(tmp_path / "b")]) == 0
+    assert capsys.readouterr().out.strip().endswith(" same, 0 different")
+    run = next((tmp_path / "b" / "runs").glob("*.npz"))
+    with np.load(run) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["q"] = arrays["q"] + 1e-15
+    np.savez_compressed(run, **arrays)
+    assert compare_runs([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
+    assert "arrays differ: q" in capsys.readouterr().out
