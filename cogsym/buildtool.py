@@ -19,7 +19,7 @@ from cogsym.compile.builds import (
     write_sources,
 )
 from cogsym.compile.toolchain import Toolchain
-from cogsym.declare.registry import MODELS
+from cogsym.declare.registry import MODELS, model_spec
 from cogsym.errors import CogsymError
 from cogsym.symbolic.model import build_model
 
@@ -28,7 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="build.py", description=__doc__)
     ap.add_argument("--check", action="store_true", help="exit 1 when a registered model's build is missing, stale or corrupt")
     ap.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
-    ap.add_argument("--model", action="append", choices=sorted(MODELS), help="only this model (repeatable)")
+    ap.add_argument("--model", action="append",
+                    help=f"only this model (repeatable): {', '.join(MODELS)}, path/file.py:function or "
+                         "package.module:function")
     ap.add_argument("--mpc", action="store_true",
                     help="also build (with --check: check) each model's MPC oracle at mpc.horizon with mpc.solver")
     ap.add_argument("--sources-only", type=Path, metavar="DIR", help="write the generated C of each model into DIR/<tag>/ without compiling")
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     status = 0
     try:
         for name in names:
-            model = build_model(MODELS[name]())
+            model = build_model(model_spec(name))
             if args.check:
                 state, source = check_build(model, args.build_dir, toolchain)
                 print(f"{source.tag}: {state.describe()}")
@@ -50,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
             elif args.export:
                 from cogsym.codegen.export import export
 
-                where = export(model, args.export / name)
-                print(f"{name}: standalone library written to {where}")
+                where = export(model, args.export / model.name)
+                print(f"{model.name}: standalone library written to {where}")
             elif args.sources_only:
                 _, source = check_build(model, args.build_dir, toolchain)
                 write_sources(source, args.sources_only / source.tag)

@@ -73,6 +73,23 @@ def write_text(path: str | Path, text: str) -> Path:
     return Path(path)
 
 
+@contextlib.contextmanager
+def locked(lock_path: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``lock_path`` (created if need be) for the block.
+
+    The kernel releases it when the process dies, so a killed holder never blocks the
+    next one. The lock file itself stays (a few bytes, hidden): removing it while another
+    process waits on it would let two processes hold "the" lock at once."""
+    import fcntl
+
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
 def owned_tempdir(parent: Path, prefix: str) -> Path:
     """A new directory ``parent/<prefix><random>`` with an owner record (this host, this pid)."""
     tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
@@ -189,18 +206,29 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Path]:
     its final name (``os.replace``), removes the files the previous marker listed that
     this one does not, and moves the marker in last: a directory whose marker is
     present is one complete run, and other files in ``out`` (another command's) are
-    kept. An exception (Ctrl-C included) leaves ``out`` untouched and removes the stage.
+    kept. An exception (Ctrl-C included) before the install leaves ``out`` untouched and
+    removes the stage; one during the install (a few renames) leaves ``out`` without its
+    marker, so that it does not pass for a complete run. Installs into one directory
+    are serialised by a lock (``.<name>.lock`` beside it).
     """
-    out = Path(out)
-    why = unwritable_reason(out)
-    if why is not None:
-        raise ParameterError(f"output directory {out} cannot be written: {why}; choose another --out")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
-    stage = owned_tempdir(out.parent, f".{out.name}.staging-")
+    given = Path(out)
+    out = given.resolve()  # a symlinked --out: stage beside its target, on the same file system
+    for where in (out, out.parent):
+        why = unwritable_reason(where)
+        if why is not None:
+            raise ParameterError(f"output directory {given} cannot be written: {why}; choose another --out")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
+        stage = owned_tempdir(out.parent, f".{out.name}.staging-")
+    except OSError as exc:
+        raise ParameterError(f"output directory {given} cannot be written: {exc.strerror or exc}; "
+                             "choose another --out") from None
     try:
         yield stage
-        _install_stage(stage, out, marker)
+        # one install at a time into one directory: two runs into the same --out never interleave
+        with locked(out.parent / f".{out.name}.lock"):
+            _install_stage(stage, out, marker)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
 

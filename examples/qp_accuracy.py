@@ -5,7 +5,7 @@ tests/test_closed_loop.py and tests/test_fastloop.py hold against an enumeration
 of active sets). On random states of the paper's 2-link model, the same rows
 A, b and nominal input u_nom are solved by clarabel in three formulations:
 
-  cogsym     d = u - u_nom, rows normalised, equilibration off, gaps 1e-12 (cogsym.qp)
+  cogsym     d = u - u_nom, rows normalised, equilibration off, gaps 1e-12 (cogsym.control.qp)
   defaults   the same with clarabel's default tolerances (1e-8)
   equil      defaults with clarabel's own equilibration switched back on
   raw-u      variable u (linear term -2 u_nom), clarabel's defaults and equilibration

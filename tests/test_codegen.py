@@ -73,10 +73,10 @@ def test_edit_rebuilds_and_revert_reuses(tmp_path):
     out_base = load(base, build_dir=tmp_path)["rows"](**state)
     out_edit = load(edited, build_dir=tmp_path)["rows"](**state)
     assert not np.allclose(out_base["b"], out_edit["b"]), "a heavier link must change the rows"
-    before = sorted(p.name for p in tmp_path.iterdir())
+    before = sorted(p.name for p in tmp_path.iterdir() if p.suffix != ".lock")  # each build's lock file stays
     third = ensure_build(build_model(paper_spec()), tmp_path)
     assert third.reused and third.path == first.path
-    assert sorted(p.name for p in tmp_path.iterdir()) == before, "reuse must not write anything"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix != ".lock") == before, "reuse must not write anything"
     assert len(before) == 2 and not any(n.startswith(".") for n in before), "no temporary build left behind"
 
 
@@ -122,4 +122,5 @@ def test_failed_compile_shows_command_and_compiler_message(tmp_path):
     msg = str(err.value)
     assert "command:" in msg and "-fcogsym-no-such-option" in msg and "compiler said" in msg
     assert "unrecognized" in msg or "error" in msg
-    assert list(tmp_path.iterdir()) == [], "a failed build leaves nothing behind"
+    # (only the build's lock file stays, by design: removing it could let two processes hold it)
+    assert [p for p in tmp_path.iterdir() if p.suffix != ".lock"] == [], "a failed build leaves nothing behind"

@@ -15,7 +15,7 @@ from cogsym.errors import ControlError, ControlInputError, ModelError
 from cogsym.sim.simulate import RunSpec, simulate
 
 # The 1e-6, relative to max(1, ||u_nom||_inf): clarabel runs at gap 1e-12
-# (cogsym.qp) and lands within ~1e-8 of the exact optimum the active-set step returns.
+# (cogsym.control.qp) and lands within ~1e-8 of the exact optimum the active-set step returns.
 STEP_RTOL = 1e-6
 # One closed loop against the other: per-step differences of ~1e-6 are fed back
 # through the dynamics for 3000 steps and switch active sets a step earlier or later
@@ -156,6 +156,11 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
     from cogsym.declare.registry import MODELS
 
     (tmp_path / "paper_2link").mkdir()
+    (tmp_path / "paper_2link" / "notes.txt").write_text("a user's directory, not an export")
+    assert buildtool.main(["--export", str(tmp_path), "--model", "paper_2link"]) == 2, "never replaces a non-export"
+    (tmp_path / "paper_2link" / "notes.txt").unlink()
+    (tmp_path / "paper_2link").rmdir()
+    assert buildtool.main(["--export", str(tmp_path), "--model", "paper_2link"]) == 0
     (tmp_path / "paper_2link" / "stale.txt").write_text("from an older export")
     assert buildtool.main(["--export", str(tmp_path)]) == 0
     assert not list(tmp_path.glob(".*")), "no temporary export left"

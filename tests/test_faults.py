@@ -162,7 +162,23 @@ def test_build_killed_mid_compile_leaves_nothing_the_next_build_keeps(tmp_path):
     model = build_model(paper_2link())
     info = ensure_build(model, tmp_path)
     assert not info.reused and check_build(model, tmp_path)[0].ok
-    assert not list(tmp_path.glob(".*")), "the dead build's temporary directory was removed"
+    left = [p for p in tmp_path.glob(".*") if p.is_dir()]  # (the build's lock file stays, by design)
+    assert not left, f"the dead build's temporary directory was removed: {left}"
+
+
+def test_concurrent_repairs_compile_once_and_never_remove_a_good_build(paper, tmp_path):
+    info = _fresh_build(paper, tmp_path)
+    _extension(info.path).write_bytes(b"")  # corrupt: both processes below find it so
+    code = ("import sys; from cogsym.compile.builds import ensure_build, outcome; "
+            "from cogsym.symbolic.model import build_model; from cogsym.declare.registry import paper_2link; "
+            f"print(outcome(ensure_build(build_model(paper_2link()), {str(tmp_path)!r})))")
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    said = sorted(o.strip().splitlines()[-1] for o, _ in outs)
+    assert said[0].startswith("reused") and said[1].startswith("was corrupt"), said  # one compiles, one reuses
+    assert check_build(paper, tmp_path)[0].ok
 
 
 def test_build_py_check_says_corrupt_and_cogsym_rows_rebuilds_saying_so(tmp_path):

@@ -80,6 +80,9 @@ def export(model: Model, directory: str | Path, *, samples: int = 25) -> Path:
     if why is not None:
         raise ParameterError(f"cannot export into {out}: {why}; choose another --export DIR")
     m, M = model.name, model.name.upper()
+    if out.exists() and not (out / f"{m}_step.h").is_file():
+        raise ParameterError(f"{out} exists and is not an export of {m!r} (no {m}_step.h): the export replaces its "
+                             "directory whole, so choose a new or an export's directory")
     src = generate(model, "standalone export")  # the hash names builds; an export needs none
     subs = {"m": m, "M": M, "compile": COMPILE.format(m=m)}
     files = {

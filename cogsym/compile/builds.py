@@ -17,7 +17,7 @@ install), recorded and renamed into place; an interrupted compile leaves nothing
 under the final name, and the temporary directories of dead builds are removed
 by the next build.
 
-The compile command is ``cc -O2 -fPIC -shared`` (no ``-ffast-math``: generated
+The compile command is ``cc -O2 -fPIC -shared -std=gnu11`` (no ``-ffast-math``: generated
 solver code relies on inf and NaN) with Python's include directory; a missing
 compiler raises :class:`~cogsym.errors.CompilerNotFoundError`, a failed compile
 :class:`~cogsym.errors.BuildError` showing the command and the compiler's message,
@@ -47,7 +47,7 @@ import cffi
 from cogsym.codegen.functions import GeneratedSource, content_hash, generate
 from cogsym.compile.toolchain import Toolchain
 from cogsym.errors import BuildError
-from cogsym.files import OWNER, TEMP_SUFFIX, discard_dir, owned_tempdir, remove_stale
+from cogsym.files import OWNER, TEMP_SUFFIX, discard_dir, locked, owned_tempdir, remove_stale
 from cogsym.symbolic.model import Model
 
 log = logging.getLogger("cogsym.compile")
@@ -183,10 +183,13 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
 
     probe = _PROBE_EXTENSION.format(name=source.module_name, lib=source.module_name + _ext_suffix(),
                                     check=f"{source.model}_check_work")
-    _build(status, source.hash, source.files, prepare, toolchain, probe)
+    repaired = _build(status, source.hash, source.files, prepare, toolchain, probe)
     seconds = time.perf_counter() - t0
+    if repaired is None:  # another process installed it while this one waited for the lock
+        log.info("build %s reused (another process compiled it): %s", source.tag, status.path)
+        return BuildInfo(status.path, source, reused=True, seconds=seconds)
     log.info("build %s compiled in %.2f s: %s", source.tag, seconds, status.path)
-    return BuildInfo(status.path, source, reused=False, seconds=seconds, repaired=status.reason or None)
+    return BuildInfo(status.path, source, reused=False, seconds=seconds, repaired=repaired or None)
 
 
 def outcome(build) -> str:
@@ -209,27 +212,52 @@ _PROBE_EXTENSION = (
 _PROBE_LIBRARY = "import ctypes\nctypes.CDLL('./{lib}')\n"
 
 
-def _build(status: BuildStatus, digest: str, expected: dict[str, str], prepare, toolchain: Toolchain, probe: str) -> None:
+def _build(status: BuildStatus, digest: str, expected: dict[str, str], prepare, toolchain: Toolchain,
+           probe: str) -> str | None:
     """Compile in an owned temporary directory beside ``status.path`` and rename it into place.
 
-    ``prepare(tmp)`` writes the sources and returns the compiler arguments. Before the
-    rename the library is loaded by ``probe`` in a child process and every file is
-    recorded with its sha256; after it the installed build is verified. A corrupt build
-    in the way is removed first; the temporary directories of dead builds are removed;
-    a failure leaves nothing behind and says why (command and compiler message)."""
+    ``prepare(tmp)`` writes the sources and returns the compiler arguments. The whole of
+    it runs under an exclusive lock on ``.<tag>.lock``, and the build is verified again
+    once the lock is held: concurrent users of one build compile it once, and a good
+    build is never removed (only one found corrupt under the lock). Before the rename
+    the library is loaded by ``probe`` in a child process and every file is recorded
+    with its sha256; after it the installed build is verified. The temporary
+    directories of dead builds are removed; a failure leaves nothing behind and says
+    why (command and compiler message).
+
+    Returns None if a whole build was found once the lock was held (nothing compiled),
+    else the reason the previous build was corrupt ("" if there was none)."""
     path, tag = status.path, status.tag
     cc = toolchain.path()
-    parent = path.parent
+    with contextlib.ExitStack() as stack:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(locked(path.parent / f".{tag}.lock"))
+        except OSError as exc:
+            raise _unwritable(path.parent, exc) from None
+        status = verify(path, tag, digest, expected)
+        if status.ok:
+            return None
+        _compile_and_install(status, digest, expected, prepare, toolchain, probe, cc)
+        return status.reason
+
+
+def _unwritable(parent: Path, exc: OSError) -> BuildError:
+    return BuildError(
+        f"cannot write builds into {parent}: {exc.strerror or exc}. Pass --build-dir DIR (build_dir=...) "
+        "to build elsewhere, or --backend casadi (backend='casadi') to run without compiling"
+    )
+
+
+def _compile_and_install(status: BuildStatus, digest: str, expected, prepare, toolchain: Toolchain, probe: str,
+                         cc: str) -> None:
+    path, tag, parent = status.path, status.tag, status.path.parent
+    # dead builds of any model: ".<model>-<hash16>-<random>" and ".<tag>.discard-<pid>-<hex>"
+    remove_stale(parent, rf"\.[A-Za-z0-9_.]+-[0-9a-f]{{16}}(-{TEMP_SUFFIX}|\.discard-[0-9]+-[0-9a-f]{{8}})")
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        # dead builds of any model: ".<model>-<hash16>-<random>" and ".<tag>.discard-<pid>-<hex>"
-        remove_stale(parent, rf"\.[A-Za-z0-9_.]+-[0-9a-f]{{16}}(-{TEMP_SUFFIX}|\.discard-[0-9]+-[0-9a-f]{{8}})")
         tmp = owned_tempdir(parent, f".{tag}-")
     except OSError as exc:
-        raise BuildError(
-            f"cannot write builds into {parent}: {exc.strerror or exc}. Pass --build-dir DIR (build_dir=...) "
-            "to build elsewhere, or --backend casadi (backend='casadi') to run without compiling"
-        ) from None
+        raise _unwritable(parent, exc) from None
     try:
         cmd = [cc, *toolchain.cflags, *prepare(tmp)]
         res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
@@ -250,22 +278,13 @@ def _build(status: BuildStatus, digest: str, expected: dict[str, str], prepare, 
         if status.state == "corrupt":
             log.warning("build %s was corrupt (%s): removed, rebuilding", tag, status.reason)
             discard_dir(path)
-        _install(tmp, path)
+        tmp.rename(path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     after = verify(path, tag, digest, expected)
     if not after.ok:
-        raise BuildError(f"build {tag} was installed in {path} but does not verify: {after.reason}")
-
-
-def _install(tmp: Path, path: Path) -> None:
-    try:
-        tmp.rename(path)
-    except OSError:
-        # Another process installed the same build first: theirs is identical (same hash);
-        # the caller verifies it, so a corrupt one that appeared meanwhile is still an error.
-        shutil.rmtree(tmp, ignore_errors=True)
+        raise BuildError(f"build {tag} was installed in {path} but does not verify: {after.describe()}")
 
 
 def write_sources(source: GeneratedSource, directory: Path) -> None:
@@ -355,7 +374,9 @@ def ensure_shared_library(
             (tmp / fname).write_text(text)
         return [*sorted(f for f in files if f.endswith(".c")), "-o", lib.name, "-lm"]
 
-    _build(status, digest, files, prepare, toolchain, _PROBE_LIBRARY.format(lib=lib.name))
+    repaired = _build(status, digest, files, prepare, toolchain, _PROBE_LIBRARY.format(lib=lib.name))
     seconds = time.perf_counter() - t0
+    if repaired is None:
+        return SharedLibrary(lib, tag, True, seconds)
     log.info("build %s compiled in %.2f s: %s", tag, seconds, status.path)
-    return SharedLibrary(lib, tag, False, seconds, repaired=status.reason or None)
+    return SharedLibrary(lib, tag, False, seconds, repaired=repaired or None)

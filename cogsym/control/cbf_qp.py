@@ -10,7 +10,7 @@ Every sample, with the authority alpha held::
 Methods: ``proposed`` and ``fixed-weight`` solve the QP (they differ only in how
 alpha is chosen, see :mod:`cogsym.sim.simulate`); ``no-cbf`` applies u_nom (clipped to
 the torque box when one is set) and still evaluates the rows so that h and delta
-are logged; it never takes the fallback.
+are logged; it takes the fallback only when u_nom itself is not finite.
 
 Inputs are checked (:func:`~cogsym.control.base.check_step_inputs`): alpha outside [eps, 1 - eps], A or T
 outside [0, 1], or any non-finite entry raises :class:`~cogsym.errors.ControlInputError`

@@ -27,6 +27,7 @@ from cogsym.compile.builds import load_module
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.cbf_qp import METHODS
+from cogsym.declare.params import check_tau_h_max
 from cogsym.errors import ControlInputError, ModelError, ParameterError
 from cogsym.status import Status
 
@@ -87,6 +88,10 @@ class FastStep(CompiledModel, Controller):
     def __init__(self, loaded: LoadedModel, method: str, tau_h_max: float, dt: float):
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: the compiled step runs {', '.join(METHODS)}")
+        if (why := check_tau_h_max(tau_h_max)) is not None:
+            raise ParameterError(f"tau_h_max = {tau_h_max!r}: {why}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ParameterError(f"dt = {dt!r}: expected the sample time, a finite number > 0 s")
         super().__init__(loaded)
         self.method = method
         self.tau_h_max, self.dt = float(tau_h_max), float(dt)
@@ -123,10 +128,11 @@ class FastStep(CompiledModel, Controller):
         return ns
 
     def set(self, inp: StepInputs) -> None:
-        """Copy ``inp`` into the input buffer."""
+        """Copy ``inp`` into the input buffer (arrays of the wrong shape are a ControlInputError)."""
         i = self.inputs
-        i["x"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = inp.x, inp.alpha, inp.c_task, inp.f_int
-        i["disturbed"][:], i["q_d"][:], i["qd_d"][:], i["qdd_d"][:] = float(inp.disturbed), inp.q_d, inp.qd_d, inp.qdd_d
+        self._put_checked(inp.x, inp.q_d, inp.qd_d, inp.qdd_d)
+        i["alpha"][:], i["c_task"][:], i["f_int"][:] = inp.alpha, inp.c_task, inp.f_int
+        i["disturbed"][:] = 1.0 if inp.disturbed else 0.0
 
     def u(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> np.ndarray:
         """The plain call: u = [tau_r, u_A] (nu,) for one sample. The step's diagnostics stay in
@@ -134,7 +140,8 @@ class FastStep(CompiledModel, Controller):
 
         Contiguous float64 arrays of the right size are copied into the input buffer by one
         ``memmove`` each (a non-contiguous one fails that copy and takes the checked path);
-        anything else goes through numpy, which checks the shape."""
+        anything else is converted by numpy and must have the slot's shape. ``disturbed``
+        is read as a truth value, as by every controller."""
         nd, f64, nx, n = np.ndarray, _F64, self._nx, self._n
         if (type(x) is nd and x.dtype is f64 and x.size == nx and type(q_d) is nd and q_d.dtype is f64
                 and q_d.size == n and type(qd_d) is nd and qd_d.dtype is f64 and qd_d.size == n
@@ -165,7 +172,11 @@ class FastStep(CompiledModel, Controller):
 
     def _put_checked(self, x, q_d, qd_d, qdd_d) -> None:
         i = self.inputs
-        i["x"][:], i["q_d"][:], i["qd_d"][:], i["qdd_d"][:] = x, q_d, qd_d, qdd_d
+        for name, value in (("x", x), ("q_d", q_d), ("qd_d", qd_d), ("qdd_d", qdd_d)):
+            v = np.asarray(value, dtype=float)
+            if v.shape != i[name].shape:  # no broadcasting of a scalar across the slot
+                raise ControlInputError(f"{name} has shape {v.shape}: expected {i[name].shape}")
+            i[name][:] = v
 
     def step(self, inp: StepInputs) -> StepResult:
         """One sample with every diagnostic; an input that the C step flags (non-finite, or
@@ -191,7 +202,8 @@ class FastStep(CompiledModel, Controller):
         count, lay = x.shape[0], self.layout
         inp = np.empty((count, lay.n_in))
         inp[:] = self.inp  # method, tau_h_max, dt
-        cols = {"x": x, "alpha": alpha, "c_task": c_task, "f_int": f_int, "disturbed": np.asarray(disturbed, float),
+        cols = {"x": x, "alpha": alpha, "c_task": c_task, "f_int": f_int,
+                "disturbed": np.asarray(disturbed).astype(bool).astype(float),
                 "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d}
         for name, value in cols.items():
             off, size = lay.inputs[name]

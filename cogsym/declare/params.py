@@ -489,8 +489,10 @@ class Params:
             data = tomllib.loads(path.read_text())
         except FileNotFoundError:
             raise ParameterError(f"parameter file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ParameterError(f"parameter file {path} is not valid TOML: {exc}") from None
+        except OSError as exc:
+            raise ParameterError(f"parameter file {path} cannot be read: {exc.strerror or exc}") from None
         return cls.from_dict(data, base)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:

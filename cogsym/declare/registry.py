@@ -60,6 +60,8 @@ def model_factory(name: str) -> Callable[..., ModelSpec]:
         except ImportError as exc:
             raise ModelError(f"--model {name}: cannot import {module_name!r} ({exc}); give package.module:function "
                              "for an importable module, or path/to/file.py:function") from None
+        except Exception as exc:  # the user's module itself failed: say where, not a traceback of ours
+            raise ModelError(f"--model {name}: importing {module_name!r} failed: {type(exc).__name__}: {exc}") from exc
         factory = getattr(module, attr, None)
         if not callable(factory):
             raise ModelError(f"--model {name}: {module_name!r} has no function {attr!r}")
@@ -74,7 +76,13 @@ def model_factory(name: str) -> Callable[..., ModelSpec]:
 def model_spec(name: str, params: Params | None = None) -> ModelSpec:
     """Model ``name`` (see :func:`model_factory`) declared from the base parameters ``params``;
     its own parameters (``spec.params``) are what every command then uses."""
-    spec = model_factory(name)(params)
+    factory = model_factory(name)
+    try:
+        spec = factory(params)
+    except (ModelError, ValueError):  # cogsym's own errors (a bad declaration) say what is wrong already
+        raise
+    except Exception as exc:
+        raise ModelError(f"--model {name}: the factory raised {type(exc).__name__}: {exc}") from exc
     if not isinstance(spec, ModelSpec):
         raise ModelError(f"--model {name}: the factory returned {type(spec).__name__}, not a ModelSpec")
     return spec

@@ -11,7 +11,7 @@ import numpy as np
 from cogsym.codegen.step import METHOD_CODES
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.fast import CompiledModel, status_text
-from cogsym.errors import ControlError
+from cogsym.errors import ControlInputError
 from cogsym.status import Status
 
 
@@ -40,8 +40,10 @@ def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, 
         log_x, log_out, log_p = log_x[:N], log_out[:N], log_p[:N]
     o = {k: log_out[:, off : off + s] for k, (off, s) in lay.outputs.items()}
     codes = o["status"][:, 0].astype(np.int64)
-    if np.any(codes & Status.NONFINITE_INPUT):
-        raise ControlError(f"{label}: a step got a non-finite input (compiled loop)")
+    bad = np.flatnonzero(codes & (Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE))
+    if bad.size:
+        raise ControlInputError(f"{label}: step {bad[0]} of the compiled loop refused its input "
+                                f"({Status(int(codes[bad[0]])).describe()})")
     m, nu = lay.m, lay.nu
     return {
         "x": log_x, "u": o["u"].copy(), "u_nom": o["u_nom"].copy(), "slack": o["slack"].copy(),

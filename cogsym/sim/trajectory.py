@@ -121,6 +121,8 @@ def read(path: str | Path) -> Trajectory:
 def _check_whole(path: Path, tr: Trajectory) -> None:
     """Every array the metadata lists (``meta["dtypes"]``) and every required one is
     present, and all have the same number of samples."""
+    if not isinstance(tr.meta, dict):
+        raise ParameterError(f"trajectory file {path}: its metadata is not a JSON object")
     listed = tr.meta.get("dtypes")
     if not isinstance(listed, dict):
         raise ParameterError(f"trajectory file {path}: its metadata has no list of arrays (meta['dtypes'])")
@@ -178,11 +180,22 @@ def _read_csv(path: Path) -> Trajectory:
         raise ParameterError(f"trajectory file {path} is damaged or not a cogsym trajectory: {exc}") from None
     if not rows or any(len(r) != len(rows[0]) for r in rows):
         raise ParameterError(f"trajectory file {path} is damaged: rows of different lengths (a cut-off file?)")
+    if not isinstance(meta, dict):
+        raise ParameterError(f"trajectory file {path}: its metadata is not a JSON object")
+    try:
+        return Trajectory(_csv_arrays(rows, meta), meta)
+    except (ValueError, TypeError, KeyError, IndexError) as exc:
+        raise ParameterError(f"trajectory file {path} is damaged or not a cogsym trajectory: {exc}") from None
+
+
+def _csv_arrays(rows: list[list[str]], meta: dict) -> dict[str, np.ndarray]:
     header, body = rows[0], rows[1:]
     columns = list(zip(*body)) if body else [()] * len(header)
     groups: dict[str, list[tuple[tuple[int, ...], tuple[str, ...]]]] = {}
     for col, values in zip(header, columns):
         m = _COL.match(col)
+        if m is None:
+            raise ValueError(f"column {col!r} is not a name or name[i,j]")
         idx = tuple(int(i) for i in m["idx"].split(",")) if m["idx"] else ()
         groups.setdefault(m["name"], []).append((idx, values))
     kinds = meta.get("dtypes", {})
@@ -198,4 +211,4 @@ def _read_csv(path: Path) -> Trajectory:
         for idx, values in parts:
             arr[(slice(None), *idx)] = [conv(v) for v in values]
         arrays[name] = arr
-    return Trajectory(arrays, meta)
+    return arrays

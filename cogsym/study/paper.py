@@ -14,8 +14,10 @@ sweep of the proposed method over tau_h_max in {0.2, 0.5, 1.0, 1.5}
 
 Everything is written into a staging directory beside ``out_dir`` and moved into
 ``out_dir`` only when the whole study has finished, ``summary.json`` last
-(:func:`cogsym.files.staged_output`): an interrupted run leaves ``out_dir`` as it
-was, and a ``summary.json`` in ``out_dir`` means every file it lists is from that run.
+(:func:`cogsym.files.staged_output`): a run interrupted before that leaves ``out_dir``
+as it was, one interrupted while the files are moved in (milliseconds) leaves it
+without ``summary.json``, and a ``summary.json`` in ``out_dir`` means every file it
+lists is from that run.
 """
 
 from __future__ import annotations
