@@ -29,7 +29,8 @@ class Toolchain:
         if found is None:
             raise CompilerNotFoundError(
                 f"no C compiler found: {self.cc!r} is not on PATH. Install one (Debian: apt-get install gcc) "
-                "or pass backend='casadi' to use the CasADi-interpreted functions"
+                "or use the CasADi-interpreted functions: --backend casadi on cogsym run, simulate and rows, "
+                "backend='casadi' in load() (cogsym compare times the compiled step, so it needs the compiler)"
             )
         return found
 
