@@ -24,7 +24,8 @@ import numpy as np
 
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, MODELS, model_spec
-from cogsym.errors import CogsymError, ParameterError
+from cogsym.errors import CogsymError
+from cogsym.files import check_output_dir
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
 
@@ -65,18 +66,10 @@ def _pos_int(text: str) -> int:
     return v
 
 
-def _check_out_dir(out: Path) -> None:
-    from cogsym.files import unwritable_reason
-
-    why = unwritable_reason(out)
-    if why is not None:
-        raise ParameterError(f"--out {out} cannot be written: {why}; choose another --out")
-
-
 def _cmd_run(args) -> int:
     from cogsym.study.paper import run_study
 
-    _check_out_dir(args.out)
+    check_output_dir(args.out)  # before anything is built
     params = _params(args)
     res = run_study(params, args.out, loaded=_load(args, params), seed=args.seed, loop=args.loop)
     print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
@@ -121,7 +114,7 @@ def _cmd_simulate(args) -> int:
 def _cmd_compare(args) -> int:
     from cogsym.study.compare import run_compare
 
-    _check_out_dir(args.out)
+    check_output_dir(args.out)  # before anything is built
     res = run_compare(_params(args), args.out, model=args.model, horizons=tuple(args.horizons), seed=args.seed,
                       build_dir=args.build_dir)
     print((Path(args.out) / "compare.md").read_text())

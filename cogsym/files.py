@@ -30,6 +30,7 @@ import socket
 import tempfile
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
@@ -97,18 +98,22 @@ def owned_tempdir(parent: Path, prefix: str) -> Path:
     return tmp
 
 
+def _young(directory: Path) -> bool:
+    try:
+        return time.time() - directory.stat().st_mtime < STALE_AGE_S
+    except OSError:
+        return False
+
+
 def _owner_alive(directory: Path) -> bool:
     try:
         owner = json.loads((directory / OWNER).read_text())
         host, pid = str(owner["host"]), int(owner["pid"])
     except (OSError, ValueError, KeyError, TypeError):
-        try:
-            return time.time() - directory.stat().st_mtime < STALE_AGE_S
-        except OSError:
-            return False
+        return _young(directory)
     if host != socket.gethostname():
         # another machine's process (a shared build directory): judged by age only
-        return time.time() - directory.stat().st_mtime < STALE_AGE_S
+        return _young(directory)
     if pid == os.getpid():
         return True
     try:
@@ -147,6 +152,15 @@ def discard_dir(path: Path) -> None:
     except FileNotFoundError:
         return
     shutil.rmtree(aside, ignore_errors=True)
+
+
+def install_dir(tmp: Path, path: Path) -> None:
+    """Put the filled :func:`owned_tempdir` ``tmp`` in place as ``path``: its owner record
+    goes, a directory already at ``path`` is discarded (:func:`discard_dir`), and ``tmp``
+    is renamed to ``path``, so ``path`` is the old directory, absent, or the new one."""
+    (tmp / OWNER).unlink()
+    discard_dir(path)
+    tmp.rename(path)
 
 
 def first_existing(path: Path) -> Path:
@@ -196,12 +210,31 @@ def _listed(record_path: Path) -> set[str]:
     return {f for f in files if isinstance(f, str) and not f.startswith("/") and ".." not in Path(f).parts}
 
 
-@contextlib.contextmanager
-def staged_output(out: str | Path, marker: str) -> Iterator[Path]:
-    """Yield a staging directory beside ``out``; when the block completes, install it into ``out``.
+@dataclass
+class Stage:
+    """A staging directory (``path``) and what its marker will say besides the files (``summary``)."""
 
-    The block writes every file into the staging directory and, last, ``marker``: JSON
-    with ``"files"`` mapping every other file's relative path to its sha256
+    path: Path
+    summary: dict = field(default_factory=dict)
+
+
+def check_output_dir(out: str | Path) -> None:
+    """ParameterError unless results can be staged beside ``out`` and moved into it (both
+    ``out``, followed if it is a symlink, and its parent must take new files). Nothing is created."""
+    real = Path(out).resolve()
+    for where in (real, real.parent):
+        why = unwritable_reason(where)
+        if why is not None:
+            raise ParameterError(f"output directory {out} cannot be written: {why}; choose another --out")
+
+
+@contextlib.contextmanager
+def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
+    """Yield a :class:`Stage` beside ``out``; when the block completes, install it into ``out``.
+
+    The block writes every file into ``stage.path`` and puts what the marker should
+    record in ``stage.summary``. When it completes, the marker is written: the summary
+    with ``"files"`` mapping every file's relative path to its sha256
     (:func:`digest_tree`). Installing removes ``out/marker`` first, moves each file onto
     its final name (``os.replace``), removes the files the previous marker listed that
     this one does not, and moves the marker in last: a directory whose marker is
@@ -212,33 +245,27 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Path]:
     are serialised by a lock (``.<name>.lock`` beside it).
     """
     given = Path(out)
+    check_output_dir(given)
     out = given.resolve()  # a symlinked --out: stage beside its target, on the same file system
-    for where in (out, out.parent):
-        why = unwritable_reason(where)
-        if why is not None:
-            raise ParameterError(f"output directory {given} cannot be written: {why}; choose another --out")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
-        stage = owned_tempdir(out.parent, f".{out.name}.staging-")
+        stage = Stage(owned_tempdir(out.parent, f".{out.name}.staging-"))
     except OSError as exc:
         raise ParameterError(f"output directory {given} cannot be written: {exc.strerror or exc}; "
                              "choose another --out") from None
     try:
         yield stage
+        files = digest_tree(stage.path)
+        write_text(stage.path / marker, json.dumps(stage.summary | {"files": files}, indent=1, default=float) + "\n")
         # one install at a time into one directory: two runs into the same --out never interleave
         with locked(out.parent / f".{out.name}.lock"):
-            _install_stage(stage, out, marker)
+            _install_stage(stage.path, out, marker, set(files))
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        shutil.rmtree(stage.path, ignore_errors=True)
 
 
-def _install_stage(stage: Path, out: Path, marker: str) -> None:
-    new = _listed(stage / marker)
-    present = set(digest_tree(stage, exclude=(marker,)))
-    if not (stage / marker).is_file() or new != present:
-        raise RuntimeError(f"internal: the stage's {marker} must list exactly the files written "
-                           f"(unlisted: {sorted(present - new)}, absent: {sorted(new - present)})")
+def _install_stage(stage: Path, out: Path, marker: str, new: set[str]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     old = _listed(out / marker)
     with contextlib.suppress(FileNotFoundError):

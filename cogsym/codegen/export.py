@@ -30,14 +30,7 @@ from cogsym.codegen.functions import generate
 from cogsym.codegen.step import METHOD_CODES, StepLayout, require_fast_loop, template
 from cogsym.declare.params import Params
 from cogsym.errors import ParameterError
-from cogsym.files import (
-    OWNER,
-    TEMP_SUFFIX,
-    discard_dir,
-    owned_tempdir,
-    remove_stale,
-    unwritable_reason,
-)
+from cogsym.files import TEMP_SUFFIX, install_dir, owned_tempdir, remove_stale, unwritable_reason
 from cogsym.symbolic.model import Model
 
 COMPILE = "cc -std=c99 -O2 -Wall -Wextra -Werror -o {m}_example main.c {m}_step.c {m}_casadi.c -lm"
@@ -107,10 +100,7 @@ def export(model: Model, directory: str | Path, *, samples: int = 25) -> Path:
     try:
         for name, text in files.items():
             (tmp / name).write_text(text)
-        (tmp / OWNER).unlink()
-        if out.exists():
-            discard_dir(out)
-        tmp.rename(out)
+        install_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

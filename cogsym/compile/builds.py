@@ -47,7 +47,7 @@ import cffi
 from cogsym.codegen.functions import GeneratedSource, content_hash, generate
 from cogsym.compile.toolchain import Toolchain
 from cogsym.errors import BuildError
-from cogsym.files import OWNER, TEMP_SUFFIX, discard_dir, locked, owned_tempdir, remove_stale
+from cogsym.files import TEMP_SUFFIX, digest_tree, install_dir, locked, owned_tempdir, remove_stale
 from cogsym.symbolic.model import Model
 
 log = logging.getLogger("cogsym.compile")
@@ -105,15 +105,6 @@ class BuildStatus:
 
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
-
-
-def _file_hashes(directory: Path) -> dict[str, str]:
-    """sha256 of every file of a finished build (the record and the owner note excepted)."""
-    return {
-        p.name: _sha256(p.read_bytes())
-        for p in sorted(directory.iterdir())
-        if p.is_file() and p.name not in (RECORD, OWNER)
-    }
 
 
 def verify(path: Path, tag: str, digest: str, expected: dict[str, str]) -> BuildStatus:
@@ -272,13 +263,12 @@ def _compile_and_install(status: BuildStatus, digest: str, expected, prepare, to
                 f"build {tag} compiled but its library does not load (exit {loaded.returncode}):\n"
                 f"{loaded.stderr.strip()[-2000:]}"
             )
-        (tmp / OWNER).unlink()
-        record = {"tag": tag, "hash": digest, "command": cmd, "toolchain": toolchain.identity, "files": _file_hashes(tmp)}
+        record = {"tag": tag, "hash": digest, "command": cmd, "toolchain": toolchain.identity,
+                  "files": digest_tree(tmp, exclude=(RECORD,))}
         (tmp / RECORD).write_text(json.dumps(record, indent=1) + "\n")
         if status.state == "corrupt":
             log.warning("build %s was corrupt (%s): removed, rebuilding", tag, status.reason)
-            discard_dir(path)
-        tmp.rename(path)
+        install_dir(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

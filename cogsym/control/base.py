@@ -70,10 +70,16 @@ class StepResult:
 
     @property
     def status_text(self) -> str:
-        """The log's words for this step: the message when it solved, else the flags (and message)."""
-        if self.status == Status.OK:
-            return self.message or "ok"
-        return self.status.describe() + (f": {self.message}" if self.message else "")
+        """The log's words for this step (:func:`status_text`)."""
+        return status_text(self.status, self.message)
+
+
+def status_text(status: Status, message: str = "") -> str:
+    """The log's words for a step: the message when it solved (``"ok"`` without one), else
+    the flags, followed by the message if there is one."""
+    if status == Status.OK:
+        return message or "ok"
+    return status.describe() + (f": {message}" if message else "")
 
 
 class Controller(abc.ABC):

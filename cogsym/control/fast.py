@@ -36,11 +36,9 @@ _OK = Status.OK
 _INPUT_BITS = Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE
 
 
-def status_text(code: int, method: str) -> str:
-    """The log's words for a compiled step's status (the clarabel path's for success)."""
-    if code == 0:
-        return "nominal" if method == "no-cbf" else "Solved"
-    return Status(code).describe()
+def solved_message(method: str) -> str:
+    """What a compiled step that solved says: the clarabel path's words for the same step."""
+    return "nominal" if method == "no-cbf" else "Solved"
 
 
 class CompiledModel:
@@ -190,7 +188,7 @@ class FastStep(CompiledModel, Controller):
         return StepResult(
             u=o["u"].copy(), u_nom=o["u_nom"].copy(), slack=o["slack"].copy(), residual=o["residual"].copy(),
             h=o["h"].copy(), delta=o["delta"].copy(), A=o["rows_A"].reshape((m, nu), order="F").copy(),
-            b=o["rows_b"].copy(), status=Status(code), message=status_text(code, self.method) if code == 0 else "",
+            b=o["rows_b"].copy(), status=Status(code), message="" if code else solved_message(self.method),
             iterations=int(o["iterations"][0]), solve_time_s=math.nan,
         )
 

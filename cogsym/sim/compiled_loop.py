@@ -10,7 +10,8 @@ import numpy as np
 
 from cogsym.codegen.step import METHOD_CODES
 from cogsym.compile.runtime import LoadedModel
-from cogsym.control.fast import CompiledModel, status_text
+from cogsym.control.base import status_text
+from cogsym.control.fast import CompiledModel, solved_message
 from cogsym.errors import ControlInputError
 from cogsym.status import Status
 
@@ -51,7 +52,8 @@ def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, 
         "rows_A": o["rows_A"].reshape(N, nu, m).transpose(0, 2, 1).copy(), "rows_b": o["rows_b"].copy(),
         "alpha_d": o["alpha_d"][:, 0].copy(), "alpha_cog": o["alpha_cog"][:, 0].copy(), "P": o["P"][:, 0].copy(),
         "sigma": o["sigma"][:, 0].copy(), "alpha_next": o["alpha_next"][:, 0].copy(),
-        "status": codes, "qp_status": np.array([status_text(int(k), method) for k in codes]),
+        "status": codes,
+        "qp_status": np.array([status_text(Status(int(k)), "" if k else solved_message(method)) for k in codes]),
         "qp_iterations": o["iterations"][:, 0].astype(np.int64), "solve_time_s": np.full(N, np.nan),
         "fallback": (codes & Status.FALLBACK).astype(bool), "p": log_p,
     } | ({"_diverged": diverged} if diverged is not None else {})

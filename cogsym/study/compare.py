@@ -20,7 +20,6 @@ comparison has finished, ``compare.json`` last (:func:`cogsym.files.staged_outpu
 from __future__ import annotations
 
 import csv
-import json
 import time
 from pathlib import Path
 
@@ -31,7 +30,7 @@ from cogsym.compile.runtime import LoadedModel, load
 from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, model_spec
-from cogsym.files import atomic_open, digest_tree, staged_output, write_text
+from cogsym.files import atomic_open, staged_output, write_text
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.metrics import compare as normalise
@@ -67,9 +66,10 @@ def run_compare(
 ) -> dict:
     spec = model_spec(model, params or Params())
     final = Path(out_dir)
-    with staged_output(final, "compare.json") as out:
-        res = _run_compare(spec, out, horizons, seed, build_dir, scenarios, log)
-    res["files"] = [final / f.relative_to(out) for f in res["files"]]
+    with staged_output(final, "compare.json") as stage:
+        res = _run_compare(spec, stage.path, horizons, seed, build_dir, scenarios, log)
+        stage.summary = {"rows": res["rows"]}
+    res["files"] = [final / f.relative_to(stage.path) for f in res["files"]] + [final / "compare.json"]
     return res
 
 
@@ -113,8 +113,6 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log) -> 
         runs[scen] = trs
     files = _write(out, rows)
     files += _figures(out, runs, rows)
-    files.append(write_text(out / "compare.json",
-                            json.dumps({"rows": rows, "files": digest_tree(out)}, indent=1, default=float) + "\n"))
     return {"rows": rows, "files": files}
 
 

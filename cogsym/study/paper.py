@@ -23,7 +23,6 @@ lists is from that run.
 from __future__ import annotations
 
 import csv
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -35,7 +34,7 @@ from cogsym.compile.runtime import LoadedModel, load
 from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, model_spec
-from cogsym.files import atomic_open, digest_tree, staged_output, write_text
+from cogsym.files import atomic_open, staged_output, write_text
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import Trajectory
@@ -107,14 +106,16 @@ def run_study(
         params = params or loaded.model.spec.params
     out = Path(out_dir)
     with staged_output(out, "summary.json") as stage:
-        result = _run_study(params, stage, loaded or load(spec, backend=backend, build_dir=build_dir),
-                            seed, sweep, show_progress, loop)
-    result.files = [out / f.relative_to(stage) for f in result.files]
+        result, stage.summary = _run_study(params, stage.path, loaded or load(spec, backend=backend,
+                                                                              build_dir=build_dir),
+                                           seed, sweep, show_progress, loop)
+    result.files = [out / f.relative_to(stage.path) for f in result.files] + [out / "summary.json"]
     result.out_dir = out
     return result
 
 
-def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> StudyResult:
+def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> tuple[StudyResult, dict]:
+    """Every run, table, figure and claim into ``out``; returns them and what summary.json records."""
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     tau0 = params.safety.tau_h_max_Nm
@@ -164,10 +165,8 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> S
         "tables": tables,
         "table2": {str(k): v for k, v in table2.items()},
         "claims": claims,
-        "files": digest_tree(out),
     }
-    files.append(write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n"))
-    return StudyResult(out, tables, table2, claims, files)
+    return StudyResult(out, tables, table2, claims, files), summary
 
 
 # ---------------------------------------------------------------------------- tables
