@@ -9,7 +9,7 @@
  *    working set, so its round-off grows with their condition number: these rows are
  *    denser than cogsym's (every row touches every input), and a few intermediate
  *    working sets reach cond ~1e7, where a working row drifts off its bound by up to
- *    ~1e-9 relative. Measured (gcc 12, -O2): 90.5% meet the KKT conditions to 1e-12,
+ *    ~1e-9 relative. Measured (gcc 12, -O2; the program prints these counts): 90.5% meet the KKT conditions to 1e-12,
  *    95.5% to 1e-11, 99.0% to 1e-10, all to 1e-7; 99.88% pass cogsym_qp_check at the
  *    step's 1e-9 (the rest the step flags and brakes, never applies). Required, with
  *    margin for other compilers: 98% to KKT_STRICT, 99.5% passing the check, all to
@@ -66,7 +66,7 @@ static void halfspace(void) {
 
 static void random_qps(int count) {
   static const double rho_sqrt_inv[MR] = {1e-3, 1e-2, 1e-1};
-  int c, i, k, active_cases = 0, strict = 0, checked = 0;
+  int c, i, k, active_cases = 0, strict = 0, checked = 0, within_1e12 = 0, within_1e11 = 0;
   for (c = 0; c < count; ++c) {
     double G[NC * NZ], h[NC], z0[NZ], z[NZ], lam[NC], r[NZ], scale = 1.0, tau_max = uniform(0.5, 50.0), worst = 0.0;
     int it = 0, any_active = 0;
@@ -105,10 +105,12 @@ static void random_qps(int count) {
     active_cases += any_active;
     expect(worst <= KKT_LOOSE * scale, "random QP meets the KKT conditions to KKT_LOOSE", c);
     strict += worst <= KKT_STRICT * scale;
+    within_1e12 += worst <= 1e-12 * scale;
+    within_1e11 += worst <= 1e-11 * scale;
     checked += cogsym_qp_check(NZ, NC, G, h, z, lam, KKT_TOL) == 0;
   }
-  printf("random QPs: %d, with active rows %d, KKT to 1e-10: %d, passing the step's check: %d\n", count,
-         active_cases, strict, checked);
+  printf("random QPs: %d, with active rows %d, KKT to 1e-12: %d, to 1e-11: %d, to 1e-10: %d, "
+         "passing the step's check: %d\n", count, active_cases, within_1e12, within_1e11, strict, checked);
   expect(active_cases > count / 2, "most random QPs have active constraints (the test is not trivial)", active_cases);
   expect(strict >= count - count / 50, "at least 98% meet the KKT conditions to KKT_STRICT", strict);
   expect(checked >= count - count / 200, "at least 99.5% pass the step's own check", checked);
