@@ -1,8 +1,9 @@
 """The ``cogsym`` command line.
 
     cogsym run                       the paper's study into results/ (no arguments needed)
-    cogsym simulate --scenario S --method M [--tau-h-max X] [--seed N] [--out FILE] [--horizon N]
-    cogsym compare                   CBF-QP against the MPC of (15), horizons 10, 20, 40
+    cogsym simulate --scenario S --method M [--tau-h-max X] [--seed N] [--human H] [--plant-config F]
+                    [--out FILE] [--horizon N]
+    cogsym compare [--human H] [--plant-config F]   CBF-QP against the MPC of (15), horizons 10, 20, 40
     cogsym rows                      print a model's rows at a sample state
 
 Every command takes ``--model NAME`` (a registered model, default ``paper_2link``,
@@ -15,6 +16,7 @@ its own (``planar_3link`` sets its arm and obstacle), which the command then use
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
@@ -26,6 +28,7 @@ from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, MODELS, model_spec
 from cogsym.errors import CogsymError
 from cogsym.files import check_output_dir
+from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
 
@@ -88,14 +91,16 @@ def _cmd_simulate(args) -> int:
     if args.out is not None:
         check_path(args.out)  # before the run, not after it
     params = _params(args, **({"mpc": {"horizon": args.horizon}} if args.horizon is not None else {}))
-    run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed)  # checked before the build
+    run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed, human=args.human)  # checked before the build
     loaded = _load(args, params)
+    run, plant = _plant(args, loaded, params, run)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n)
-    tr = simulate(loaded, params, run, loop=args.loop, progress=bar.run(f"{args.scenario}/{args.method}"))
+    tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,
+                  progress=bar.run(f"{args.scenario}/{args.method}"))
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
-    path = tr.write(args.out or Path(f"{RunSpec(run.scenario, run.method, tr.meta['tau_h_max_Nm'], run.seed).label()}.npz"))
+    path = tr.write(args.out or Path(f"{dataclasses.replace(run, tau_h_max=tr.meta['tau_h_max_Nm']).label()}.npz"))
     met = run_metrics(tr)
     print(f"wrote {path}")
     if "mpc_obstacle_margin_m" in tr.meta:
@@ -111,12 +116,30 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _plant(args, loaded, params, run):
+    """``--plant-config``: (run with the plant's mass scale, None) or (run, a plant of its own)."""
+    if args.plant_config is None:
+        return run, None
+    import dataclasses as dc
+
+    from cogsym.sim.plants import plant_from_config
+
+    scale, plant = plant_from_config(loaded, params, args.plant_config, lambda p: model_spec(args.model, p),
+                                     backend=getattr(args, "backend", "c"), build_dir=args.build_dir)
+    if plant is not None and args.loop == "compiled":
+        raise CogsymError(f"--plant-config {args.plant_config} changes more than the masses, so the plant is a model "
+                          "of its own, which runs in the Python loop (--loop python)")
+    print(f"plant: {args.plant_config} (" + (f"link masses x {', '.join(f'{v:g}' for v in scale)})"
+                                              if scale else "a model of its own)" if plant else "as the model)"))
+    return dc.replace(run, mass_scale=scale), plant
+
+
 def _cmd_compare(args) -> int:
     from cogsym.study.compare import run_compare
 
     check_output_dir(args.out)  # before anything is built
     res = run_compare(_params(args), args.out, model=args.model, horizons=tuple(args.horizons), seed=args.seed,
-                      build_dir=args.build_dir)
+                      build_dir=args.build_dir, human=args.human, plant_config=args.plant_config)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {len(res['files'])} files to {args.out}/")
     return 0
@@ -133,6 +156,14 @@ def _cmd_rows(args) -> int:
     for i, name in enumerate(loaded.model.barrier_names):
         print(f"  {name:>5}: a = {out['A'][i]}, b = {out['b'][i]: .5f}, delta = {out['delta'][i]:.5f}, h = {out['h'][i]: .5f}")
     return 0
+
+
+def _human_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--human", choices=HUMANS, default="sine",
+                   help="the human-torque family (cogsym.sim.humans; default sine, the paper's)")
+    p.add_argument("--plant-config", type=Path, default=None,
+                   help="TOML with an [arm] table: the simulated arm's values where they differ from the "
+                        "controller's model (masses, lengths, mass model)")
 
 
 def _loop_option(p: argparse.ArgumentParser) -> None:
@@ -166,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--horizon", type=_pos_int, default=None, help="MPC horizon N (method mpc; default mpc.horizon)")
     sim.add_argument("--tau-h-max", type=float, default=None, help="human torque bound [N m] (default: safety.tau_h_max_Nm)")
     sim.add_argument("--seed", type=_nonneg_int, default=0)
+    _human_options(sim)
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
     _common(sim)
     _loop_option(sim)
@@ -174,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     cmp_.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
     cmp_.add_argument("--horizons", type=_pos_int, nargs="+", default=[10, 20, 40], help="MPC horizons (default 10 20 40)")
     cmp_.add_argument("--seed", type=_nonneg_int, default=0)
+    _human_options(cmp_)
     _common(cmp_, backend=False)
     cmp_.set_defaults(func=_cmd_compare)
     rows = sub.add_parser("rows", help="print a model's HOCBF rows at a sample state")

@@ -38,6 +38,9 @@ class Status(IntFlag):
     OVER_BUDGET = 1024
     #: the MPC's warm start failed and it was solved again from the cold start
     COLD_RESTART = 2048
+    #: the input after the last re-solve still fails its own sampled-data / uncertainty
+    #: margins (cogsym.symbolic.margins): applied, but the margin's guarantee does not hold
+    MARGIN_UNMET = 4096
 
     def describe(self) -> str:
         """``"ok"`` or the set bits' names joined by ``+`` (lower case)."""
@@ -49,4 +52,4 @@ class Status(IntFlag):
 #: the bits the C step can set (the others are Python controllers' own)
 C_STEP_BITS = (Status.QP_NOT_CONVERGED | Status.KKT_CHECK_FAILED | Status.FALLBACK | Status.NONFINITE_INPUT
                | Status.INPUT_OUT_OF_RANGE | Status.BRAKE_NOT_FINITE | Status.ROWS_NOT_FINITE
-               | Status.FUNCTION_FAILED | Status.QP_DEGENERATE)
+               | Status.FUNCTION_FAILED | Status.QP_DEGENERATE | Status.MARGIN_UNMET)

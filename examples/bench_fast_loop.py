@@ -1,7 +1,9 @@
 """Benchmark of the compiled fast loop of the paper's 2-link model, all in one run.
 
 (a) ``paper_2link_step`` called from C in a tight loop, each call timed inside C
-    with clock_gettime;
+    with clock_gettime, with the default margins (the sampled-data margin on) and, on
+    the same states, with the paper's rows alone (``safety.sampled_data_margin = false``)
+    and with the mass-uncertainty margin too (``uncertainty.masses_rel = 0.3``);
 (b) the same step called from Python through cffi (bound buffers, inputs already
     in place), timed in batches;
 (c) the reference path: CbfQpController.step (compiled rows and nominal law
@@ -55,12 +57,22 @@ def main(argv: list[str] | None = None) -> dict:
         cases = [tr.step_inputs(k) for k in range(0, len(tr["t"]), args.stride)]
         fast = FastStep(loaded, "proposed", 1.0, params.sim.dt_s)
         ctrl = CbfQpController(loaded, params, "proposed", 1.0)
+        others = {
+            "off": params.override(safety={"sampled_data_margin": False}),
+            "unc": params.override(uncertainty={"masses_rel": 0.3}),
+        }
+        other_fast = {k: FastStep(load(paper_2link(p), build_dir=tmp), "proposed", 1.0, p.sim.dt_s)
+                      for k, p in others.items()}
+        other_us = {k: [] for k in others}
         c_us, py_us, cl_us, call_us = [], [], [], []
         batch = 50
         u = fast.u
         for case in cases:
             fast.set(case)
             c_us.append(fast.bench(args.reps) / 1e3)
+            for k, f in other_fast.items():  # interleaved with (a), so that drift hits all alike
+                f.set(case)
+                other_us[k].append(f.bench(args.reps) / 1e3)
             t0 = time.perf_counter_ns()
             for _ in range(batch):
                 fast()
@@ -75,6 +87,7 @@ def main(argv: list[str] | None = None) -> dict:
             ctrl.step(case)
             cl_us.append((time.perf_counter_ns() - t0) / 1e3)
         c_us = np.concatenate(c_us)
+        other_us = {k: np.concatenate(v) for k, v in other_us.items()}
         cols = [np.array([getattr(c, k) for c in cases]) for k in
                 ("x", "alpha", "c_task", "f_int", "disturbed", "q_d", "qd_d", "qdd_d")]
         batch_us = []
@@ -88,6 +101,8 @@ def main(argv: list[str] | None = None) -> dict:
     (d_med, d_p99), e_med = _pct(call_us), float(np.median(batch_us))
     res = {
         "step_c_median_us": a_med, "step_c_p99_us": a_p99,
+        "step_c_margins_off_median_us": _pct(other_us["off"])[0], "step_c_margins_off_p99_us": _pct(other_us["off"])[1],
+        "step_c_uncertainty_median_us": _pct(other_us["unc"])[0], "step_c_uncertainty_p99_us": _pct(other_us["unc"])[1],
         "step_py_median_us": b_med, "step_py_p99_us": b_p99,
         "step_py_call_median_us": d_med, "step_py_call_p99_us": d_p99, "step_batch_per_state_us": e_med,
         "step_clarabel_median_us": c_med, "step_clarabel_p99_us": c_p99,
@@ -96,7 +111,11 @@ def main(argv: list[str] | None = None) -> dict:
         "states": len(cases), "steps_per_scenario": len(tr["t"]),
     }
     print(f"paper_2link control step over {len(cases)} states of the disturbance scenario (proposed)")
-    print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us")
+    print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us   (sampled-data margin on, the default)")
+    print(f"      paper's rows alone  median {res['step_c_margins_off_median_us']:7.3f} us   "
+          f"p99 {res['step_c_margins_off_p99_us']:7.3f} us")
+    print(f"      + masses_rel = 0.3  median {res['step_c_uncertainty_median_us']:7.3f} us   "
+          f"p99 {res['step_c_uncertainty_p99_us']:7.3f} us")
     print(f"  (b) Python -> cffi      median {b_med:7.3f} us   p99 {b_p99:7.3f} us")
     print(f"  (c) Python + clarabel   median {c_med:7.1f} us   p99 {c_p99:7.1f} us")
     print(f"  (d) fast.u(x, ...)      median {d_med:7.3f} us   p99 {d_p99:7.3f} us")

@@ -34,6 +34,8 @@ def random_inputs(rng: np.random.Generator, model, eps: float = 0.15) -> dict[st
         "T": rng.uniform(0.0, 1.0),
         "dt": rng.uniform(0.001, 0.1),
         "disturbed": float(rng.integers(0, 2)),
+        # the plant's link masses relative to the model's
+        "mass_scale": rng.uniform(0.7, 1.3, n),
     }
 
 

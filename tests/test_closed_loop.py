@@ -15,7 +15,7 @@ from cogsym.control.qp import CbfQp, QpSolution
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
 from cogsym.errors import ControlError, ParameterError
-from cogsym.sim.scenarios import human_torque
+from cogsym.sim.humans import human_series
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import REQUIRED, read
 from cogsym.study.paper import TABLE2_TAU
@@ -67,11 +67,11 @@ def test_no_cbf_enters_the_obstacle(loaded, scenario):
 def test_human_torque_is_bounded_smooth_and_seeded():
     p = Params()
     t = np.arange(3000) * 0.01
-    a = human_torque(p, t, 2, 1.0, seed=5)
+    a = human_series("sine", p, t, 2, 1.0, seed=5)
     assert np.max(np.linalg.norm(a, axis=1)) == pytest.approx(1.0, rel=1e-12)
     assert np.max(np.abs(np.diff(a, axis=0))) < 0.1, "a smooth signal moves little in 10 ms"
-    assert np.array_equal(a, human_torque(p, t, 2, 1.0, seed=5))
-    assert not np.array_equal(a, human_torque(p, t, 2, 1.0, seed=6))
+    assert np.array_equal(a, human_series("sine", p, t, 2, 1.0, seed=5))
+    assert not np.array_equal(a, human_series("sine", p, t, 2, 1.0, seed=6))
 
 
 # ---------------------------------------------------------------- the QP against its optimality conditions
@@ -109,9 +109,11 @@ def _reference_qp(A, b, u_nom, rho, tau_max=math.inf):
     return z[:nu], z[nu:]
 
 
-def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(loaded):
-    p = Params()
-    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
+def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(build_dir):
+    # the paper's rows alone, so that each logged step is one solve of its logged rows (with the
+    # sampled-data margin a step may add margin rows; tests/test_worst_case.py holds those)
+    p = Params().override(safety={"sampled_data_margin": False})
+    tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
     rho = np.array([p.control.rho_obs, p.control.rho_v, p.control.rho_A])
     qp = CbfQp(3, 2, rho)
     active = np.flatnonzero(tr["residual"][:, 0] > 0)
@@ -164,7 +166,7 @@ def test_solver_failure_takes_the_flagged_fallback(loaded, monkeypatch):
     p = Params()
     ctrl = CbfQpController(loaded, p, "proposed", 1.0)
     failed = QpSolution(np.full(3, np.nan), np.full(3, np.nan), "NumericalError", 7, 1e-4, np.zeros(3), False)
-    monkeypatch.setattr(ctrl.qp, "solve", lambda A, b, u: failed)
+    monkeypatch.setattr(ctrl.qp, "solve", lambda A, b, u, extra=None: failed)
     x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
     rep = ctrl.step(StepInputs(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
     assert rep.fallback and rep.message == "NumericalError" and np.all(np.isfinite(rep.u))
@@ -179,9 +181,9 @@ def test_fallback_steps_are_logged_in_the_trajectory(loaded, monkeypatch):
     calls = {"n": 0}
     real = CbfQp.solve
 
-    def flaky(self, A, b, u):
+    def flaky(self, A, b, u, extra=None):
         calls["n"] += 1
-        sol = real(self, A, b, u)
+        sol = real(self, A, b, u, extra)
         return sol if calls["n"] % 100 else QpSolution(sol.u, sol.s, "MaxIterations", 50, 0.0, sol.duals, False)
 
     monkeypatch.setattr(CbfQp, "solve", flaky)

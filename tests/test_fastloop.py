@@ -36,11 +36,18 @@ def _random_case(rng, n, safe_bias=True):
             bool(rng.integers(0, 2)), q + rng.normal(0, 0.3, n), rng.normal(0, 1, n), rng.normal(0, 3, n))
 
 
-def _agree(r_fast, r_ref, what):
+def _agree(r_fast, r_ref, what, rtol=STEP_RTOL) -> float:
+    """Assert the two steps agree to ``rtol`` relative to max(1, |u_nom|); returns the largest
+    relative difference."""
     scale = max(1.0, float(np.max(np.abs(r_ref.u_nom))))
-    for k in ("u", "slack", "u_nom", "h", "delta", "b"):
+    worst = 0.0
+    # not b: per row it is the binding constraint of the margins' last solve (the row or one of
+    # its margin rows), which C and clarabel may pick differently where a margin is met to round-off
+    for k in ("u", "slack", "u_nom", "h", "delta", "margin_sd", "margin_unc"):
         err = float(np.max(np.abs(getattr(r_fast, k) - getattr(r_ref, k))))
-        assert err <= STEP_RTOL * scale, f"{what}: {k} differs by {err:.3e} (scale {scale:.3g})"
+        assert err <= rtol * scale, f"{what}: {k} differs by {err:.3e} (scale {scale:.3g})"
+        worst = max(worst, err / scale)
+    return worst
 
 
 @pytest.mark.parametrize("method", ("proposed", "no-cbf"))
@@ -50,12 +57,15 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
     ref = CbfQpController(loaded, p, method, 1.0)
     auth = Authority(p.authority, p.cognitive)
     rng = np.random.default_rng(11)
-    active = slack_needed = 0
+    active = slack_needed = beyond = 0
     for i in range(10_000):
         case = _random_case(rng, 2)
         rf, rr = fast.step(StepInputs(*case)), ref.step(StepInputs(*case))
         assert not rf.fallback and not rr.fallback, f"state {i}: fallback"
-        _agree(rf, rr, f"state {i}")
+        # STEP_RTOL on all but 1 in 1000: where rows need slacks of ~10 (random states past the
+        # speed bound) the margin rows take clarabel's iterates through |u| ~ 1e3 and its answer
+        # is accurate to ~1e-7 of that (measured: 1 of 10,000 states beyond 1e-6, at 2.3e-6)
+        beyond += _agree(rf, rr, f"state {i}", rtol=10 * STEP_RTOL) > STEP_RTOL
         active += bool(np.any(rr.residual > -1e-9)) if method != "no-cbf" else 0
         slack_needed += bool(np.any(rr.slack > 1e-6))
         x, alpha, c = case[0], case[1], case[2]
@@ -64,6 +74,7 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
         assert o["alpha_d"][0] == pytest.approx(tgt.alpha_d, abs=1e-14)
         assert o["P"][0] == pytest.approx(tgt.P, abs=1e-14)
         assert o["alpha_next"][0] == pytest.approx(auth.advance(alpha, tgt.alpha_d, p.sim.dt_s), abs=1e-14)
+    assert beyond <= 10, f"{beyond} of 10,000 states agree only to 10 x STEP_RTOL"
     if method == "proposed":
         assert active > 500 and slack_needed > 100, (active, slack_needed)
 

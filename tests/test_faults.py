@@ -367,9 +367,12 @@ def test_fallback_brake_is_never_infinite_at_the_domain_edge(steps):
 # ---------------------------------------------------------------------------- messages
 @pytest.mark.parametrize("loop", ["compiled", "python"])
 def test_divergence_names_the_step_and_the_likely_cause(build_dir, loop):
-    loaded = load(paper_2link(), build_dir=build_dir)
+    # the paper's rows alone: with the sampled-data margin the loop does not diverge at 50 N m
+    # (it violates the velocity bound instead, which tests/test_worst_case.py reports)
+    p = Params.from_dict({"sim": {"T_total_s": 3.0}, "safety": {"sampled_data_margin": False}})
+    loaded = load(paper_2link(p), build_dir=build_dir)
     with pytest.raises(ControlError) as err:
-        simulate(loaded, Params.from_dict({"sim": {"T_total_s": 3.0}}), RunSpec(tau_h_max=50.0), loop=loop)
+        simulate(loaded, p, RunSpec(tau_h_max=50.0), loop=loop)
     msg = str(err.value)
     assert "non-finite during step" in msg and "t = " in msg and f"{loop} loop" in msg
     assert "human-torque bound 50 N m" in msg and "control.tau_r_max_Nm" in msg

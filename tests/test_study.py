@@ -27,7 +27,9 @@ def test_study_writes_every_figure_table_and_run(tmp_path, build_dir):
                  "claims.md", "summary.json"):
         assert (tmp_path / name).is_file(), name
     runs = sorted((tmp_path / "runs").glob("*.npz"))
-    assert len(runs) == 7  # 2 scenarios x 3 methods + tau 0.2
+    assert len(runs) == 9  # 2 scenarios x 3 methods + tau 0.2, and the sweep with the paper's margin alone
+    assert len([r for r in runs if r.name.endswith("_paper_margin_only.npz")]) == 2
+    assert "paper's margin alone" in (tmp_path / "table2.md").read_text()
     tr = read(runs[0])
     assert tr.meta["params"]["sim"]["T_total_s"] == 2.0
     with (tmp_path / "metrics_disturbance.csv").open() as fh:

@@ -23,9 +23,13 @@ where it is the Euclidean projection of z0 = [u_nom, 0] onto {z : G z <= h}::
 
     min 1/2 ||z - z0||^2   s.t.   a_i u - v_i / sqrt(rho_i) <= b_i,   |tau_j| <= tau_max
 
-``<m>_simulate`` runs a whole scenario in C: the step, RK4 over dt with the
-``xdot`` Function under zero-order hold, A and T clipped to [0, 1], alpha advanced
-by the step, exactly as :func:`cogsym.sim.simulate.simulate` does in Python.
+The rows' margins (``hold_margin``) are re-evaluated at each QP solution, as in
+:meth:`cogsym.control.cbf_qp.CbfQpController.solve`.
+
+``<m>_simulate`` runs a whole scenario in C: the step, the human torque (a given series
+or the worst case from ``human_directions``), RK4 of ``plant_xdot`` over ``substeps``
+sub-steps of the hold with every barrier's minimum over them, A and T clipped to [0, 1],
+alpha advanced by the step, exactly as :func:`cogsym.sim.simulate.simulate` does in Python.
 The status word is :class:`cogsym.status.Status`, emitted as the header's enum.
 """
 
@@ -37,10 +41,14 @@ from string import Template
 
 from cogsym.errors import ModelError
 from cogsym.status import C_STEP_BITS, Status
+from cogsym.symbolic.margins import MARGIN_OVERSHOOT, MARGIN_RTOL, MARGIN_SOLVES
 from cogsym.symbolic.model import Model
 
 METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2}
-STEP_FUNCTIONS = ("authority", "nominal", "regulator", "rows", "xdot", "kinematics")
+#: how ``<m>_simulate`` gets the human torque: a given series, or the worst case computed in C
+HUMAN_CODES = {"series": 0, "worst-case": 1}
+STEP_FUNCTIONS = ("authority", "nominal", "regulator", "rows", "hold_margin", "human_directions", "plant_xdot",
+                  "barriers", "kinematics")
 
 
 @dataclass(frozen=True)
@@ -78,7 +86,7 @@ class StepLayout:
                    ("qdd_d", n), ("tau_h_max", 1), ("dt", 1), ("method", 1)])
         outs = lay([("u", nu), ("u_nom", nu), ("slack", m), ("residual", m), ("h", m), ("delta", m), ("rows_A", m * nu),
                     ("rows_b", m), ("alpha_next", 1), ("alpha_d", 1), ("P", 1), ("sigma", 1), ("alpha_cog", 1),
-                    ("status", 1), ("iterations", 1)])
+                    ("status", 1), ("iterations", 1), ("margin_sd", m), ("margin_unc", m)])
         return StepLayout(n, nx, nu, m, ins, outs)
 
 
@@ -92,10 +100,13 @@ def _macros(model: Model, lay: StepLayout, kin_size: int) -> str:
         lines.append(f"#define {M}_OUT_{name.upper()} {off}")
     for meth, code in METHOD_CODES.items():
         lines.append(f"#define {M}_METHOD_{meth.upper().replace('-', '_')} {code}")
-    nz, nc = lay.nu + lay.m, lay.m + 2 * lay.n
-    lines += ["/* the QP: z = [u, v] (NZ), rows and box (NC), and its scratch (cogsym_qp.h) */",
+    for human, code in HUMAN_CODES.items():
+        lines.append(f"#define {M}_HUMAN_{human.upper().replace('-', '_')} {code}")
+    nz, nc = lay.nu + lay.m, lay.m * MARGIN_SOLVES + 2 * lay.n
+    lines += ["/* the QP: z = [u, v] (NZ), rows, box and up to MARGIN_SOLVES - 1 margin rows per row (NC), and its scratch */",
               f"#define {M}_QP_NZ {nz}", f"#define {M}_QP_NC {nc}", f"#define {M}_QP_DWORK {4 * nz + nz * nz}",
-              f"#define {M}_QP_IWORK {nz + nc}", f"#define {M}_KIN_SIZE {kin_size}"]
+              f"#define {M}_QP_IWORK {nz + nc}", f"#define {M}_KIN_SIZE {kin_size}",
+              f"#define {M}_MARGIN_SOLVES {MARGIN_SOLVES}"]
     return "\n".join(lines)
 
 
@@ -160,6 +171,9 @@ def generate_step(model: Model) -> dict[str, str]:
         "w_list": w_list, "eps": eps, "one_minus_eps": 1.0 - eps, "eps_c": repr(float(eps)),
         "n_kin_res": len(kin_sizes), "kin_offsets": ", ".join(map(str, kin_offsets)), "work_checks": checks,
         "status_enum": _status_enum(m.upper()),
+        "hard_list": ", ".join("1" if d.barrier.hard else "0" for d in model.derived),
+        "margin_solves": MARGIN_SOLVES, "margin_rtol": repr(MARGIN_RTOL),
+        "margin_overshoot": repr(MARGIN_OVERSHOOT),
     }
     return {
         "cogsym_qp.h": template("cogsym_qp.h"),
@@ -176,10 +190,11 @@ def step_cdef(model: Model) -> str:
         f"int {m}_step(const double *in, double *out, {m}_work *work);",
         f"int {m}_step_batch(int count, const double *in, double *out, {m}_work *work);",
         f"size_t {m}_work_size(void);",
-        f"int {m}_simulate(int N, double dt, double tau_h_max, int method, const double *x0, double alpha0,"
-        " const double *c_task, const double *f_int, const double *disturbed, const double *q_d,"
-        " const double *qd_d, const double *qdd_d, const double *tau_h, double *log_x, double *log_out,"
-        f" double *log_p, {m}_work *work);",
+        f"int {m}_simulate(int N, double dt, double tau_h_max, int method, int human, int substeps,"
+        " const double *mass_scale, const double *x0, double alpha0, const double *c_task, const double *f_int,"
+        " const double *disturbed, const double *q_d, const double *qd_d, const double *qdd_d,"
+        " const double *tau_h, double *log_x, double *log_out, double *log_p, double *log_tau_h,"
+        f" double *log_h_sub, {m}_work *work);",
         f"int {m}_check_step_work(void);",
         f"int {m}_bench_step(int reps, const double *in, double *out, {m}_work *work, double *ns);",
     ])

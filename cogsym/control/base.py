@@ -63,6 +63,9 @@ class StepResult:
     message: str
     iterations: int
     solve_time_s: float
+    #: the sampled-data and mass-uncertainty margins of each row at u (zeros: none)
+    margin_sd: np.ndarray | None = None
+    margin_unc: np.ndarray | None = None
 
     @property
     def fallback(self) -> bool:

@@ -5,7 +5,16 @@ Every sample, with the authority alpha held::
     tau_r,nom = tau_nom / (1 - alpha)                         (17) and its compensation
     u_A,nom   = k1 R_recov - k2 F_fatig - k3 D_distb          (16), no disturbance
               = -k4 (A - A_d)                                 (16), disturbance occurs
-    u         = argmin (24) over the stacked rows A(x) u <= b(x) + s
+    u         = argmin (24) over the stacked rows A(x) u <= b(x) - nu + s
+
+where nu >= 0 are the hard rows' sampled-data and mass-uncertainty margins
+(:mod:`cogsym.symbolic.margins`, the model's ``hold_margin`` Function). They depend on
+u, so the step solves with nu = 0, evaluates the margins at the solution, and, while
+some row's own margin is not met (b_i - a_i u + s_i < nu_i(u)), sets that row's nu to
+nu_i(u) plus MARGIN_OVERSHOOT times the shortfall and solves again, at most
+MARGIN_SOLVES times; an input still short after that is applied and flagged
+``Status.MARGIN_UNMET``. The
+returned ``b`` is the row actually enforced, b - nu.
 
 Methods: ``proposed`` and ``fixed-weight`` solve the QP (they differ only in how
 alpha is chosen, see :mod:`cogsym.sim.simulate`); ``no-cbf`` applies u_nom (clipped to
@@ -35,9 +44,13 @@ from cogsym.control.base import Controller, StepInputs, StepResult, check_step_i
 from cogsym.control.qp import CbfQp
 from cogsym.declare.params import Params
 from cogsym.errors import ParameterError
+from cogsym.symbolic.margins import MARGIN_OVERSHOOT, MARGIN_SOLVES
 from cogsym.status import Status
 
 METHODS = ("proposed", "fixed-weight", "no-cbf")
+#: a row meets its margin within this tolerance relative to max(1, |a| |u| + |b|): clarabel's
+#: answer is accurate to ~1e-8 of that scale (cogsym.control.qp), the C step's to round-off
+QP_MARGIN_RTOL = 1e-7
 
 
 class CbfQpController(Controller):
@@ -55,6 +68,9 @@ class CbfQpController(Controller):
         self._nominal = loaded["nominal"].bind()
         self._rows = loaded["rows"].bind()
         self._rows.inputs["tau_h_max"][:] = self.tau_h_max
+        self._hold = loaded["hold_margin"].bind()
+        self._hold.inputs["tau_h_max"][:] = self.tau_h_max
+        self._hold.inputs["dt"][:] = params.sim.dt_s
         rho = [d.barrier.slack_weight for d in self.barriers]
         self.qp = (
             None
@@ -98,7 +114,48 @@ class CbfQpController(Controller):
         rows.inputs["f_int"][:] = f_int
         rows()
         out = rows.outputs
+        hold = self._hold.inputs
+        hold["x"][:], hold["alpha"][:], hold["c_task"][:], hold["f_int"][:] = x, alpha, c_task, f_int
         return u_nom, out["A"].copy(), out["b"].copy(), out["h"].copy(), out["delta"].copy()
+
+    def margins(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(nu_sd, nu_unc, d(nu_sd + nu_unc)/du) at input ``u`` and the state of the last :meth:`evaluate`."""
+        self._hold.inputs["u"][:] = u
+        self._hold()
+        out = self._hold.outputs
+        return out["nu_sd"].copy(), out["nu_unc"].copy(), out["dnu_du"].copy()
+
+    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray):
+        """The QP with the margins (module docstring): the last solution, per row its binding
+        constraint in the last solve (the row or one of its margin rows), the margins at the
+        solution, whether they were met, and the iterations."""
+        m = len(b)
+        cuts_A, cuts_b, owners = [], [], []
+        iterations = 0
+        for _ in range(MARGIN_SOLVES):
+            extra = (np.array(cuts_A).reshape(-1, A.shape[1]), np.array(cuts_b), np.array(owners, int))
+            sol = self.qp.solve(A, b, u_nom, extra=extra)
+            iterations += sol.iterations
+            if not sol.ok:
+                return sol, A, b, (np.zeros(m), np.zeros(m)), True, iterations
+            nu_sd, nu_unc, dnu = self.margins(sol.u)
+            need = nu_sd + nu_unc
+            have = b - A @ sol.u + sol.s
+            tol = QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(sol.u) + np.abs(b))
+            short = need > have + tol
+            if not short.any():
+                break
+            for i in np.flatnonzero(short):
+                cuts_A.append(A[i] + dnu[i])
+                cuts_b.append(b[i] - (need[i] - dnu[i] @ sol.u + MARGIN_OVERSHOOT * (need[i] - have[i])))
+                owners.append(i)
+        else:
+            short = np.ones(1, bool)
+        A_eff, b_eff = A.copy(), b.copy()
+        for a_c, b_c, i in zip(extra[0], extra[1], extra[2]):
+            if b_c - a_c @ sol.u < b_eff[i] - A_eff[i] @ sol.u:
+                A_eff[i], b_eff[i] = a_c, b_c
+        return sol, A_eff, b_eff, (nu_sd, nu_unc), not short.any(), iterations
 
     def step(self, inp: StepInputs) -> StepResult:
         """One sample: the QP's solution, or the flagged brake (see the module docstring)."""
@@ -110,14 +167,18 @@ class CbfQpController(Controller):
             u = u_nom.copy()
             u[:n] = self._clip(u[:n])
             if np.all(np.isfinite(u)):
-                return StepResult(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, Status.OK, "nominal", 0, 0.0)
+                return StepResult(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, Status.OK, "nominal", 0, 0.0,
+                                  *self.margins(u)[:2])
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         elif finite_rows and np.all(np.isfinite(u_nom)):
-            sol = self.qp.solve(A, b, u_nom)
+            t0 = time.perf_counter()
+            sol, A, b, (nu_sd, nu_unc), met, iters = self.solve(A, b, u_nom)
+            secs = time.perf_counter() - t0
             if sol.ok:
-                return StepResult(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, Status.OK, sol.status,
-                                  sol.iterations, sol.solve_time_s)
-            status, message, iters, secs = Status.QP_NOT_CONVERGED, sol.status, sol.iterations, sol.solve_time_s
+                status = Status.OK if met else Status.MARGIN_UNMET
+                return StepResult(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, status, sol.status,
+                                  iters, secs, nu_sd, nu_unc)
+            status, message = Status.QP_NOT_CONVERGED, sol.status
         else:
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         t0 = time.perf_counter()
@@ -126,7 +187,8 @@ class CbfQpController(Controller):
         secs += time.perf_counter() - t0
         with np.errstate(all="ignore"):  # rows that overflowed are logged as they are
             residual = A @ u - b
-        return StepResult(u, u_nom, np.zeros(m), residual, h, delta, A, b, status, message, iters, secs)
+        zeros = np.zeros(m)
+        return StepResult(u, u_nom, zeros, residual, h, delta, A, b, status, message, iters, secs, zeros, zeros)
 
     def brake(self, x, alpha, u_nom) -> tuple[np.ndarray, bool]:
         """The fallback input (nu,): computed torque to the current position, compensated and

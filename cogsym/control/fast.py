@@ -190,6 +190,7 @@ class FastStep(CompiledModel, Controller):
             h=o["h"].copy(), delta=o["delta"].copy(), A=o["rows_A"].reshape((m, nu), order="F").copy(),
             b=o["rows_b"].copy(), status=Status(code), message="" if code else solved_message(self.method),
             iterations=int(o["iterations"][0]), solve_time_s=math.nan,
+            margin_sd=o["margin_sd"].copy(), margin_unc=o["margin_unc"].copy(),
         )
 
     def batch(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> StepBatch:

@@ -100,29 +100,56 @@ class CbfQp:
         self.settings.tol_gap_rel = 1e-12
         self.settings.tol_feas = 1e-10
         self.settings.tol_ktratio = 1e-8
+        self.settings_short_step = clarabel.DefaultSettings()
+        for name in ("verbose", "max_threads", "equilibrate_enable", "tol_gap_abs", "tol_gap_rel", "tol_feas",
+                     "tol_ktratio"):
+            setattr(self.settings_short_step, name, getattr(self.settings, name))
+        self.settings_short_step.max_step_fraction = 0.9
 
-    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray) -> QpSolution:
-        """Solve for rows ``A`` (m, nu), ``b`` (m,) and the nominal input ``u_nom`` (nu,)."""
+    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, extra=None) -> QpSolution:
+        """Solve for rows ``A`` (m, nu), ``b`` (m,) and the nominal input ``u_nom`` (nu,).
+
+        ``extra = (A_x (k, nu), b_x (k,), owner (k,))`` adds rows A_x u - s_owner <= b_x that
+        share the slack of row ``owner`` (the margin rows of :mod:`cogsym.control.cbf_qp`);
+        their multipliers come last in ``duals``."""
         m, nu = self.m, self.nu
         # in the shifted variable d = u - u_nom (see module docstring); rows normalised
-        norms = np.sqrt(np.sum(A**2, axis=1) + self.w**2)
-        G_rows = np.hstack([A, -np.diag(self.w)]) / norms[:, None]
-        h_rows = (b - A @ u_nom) / norms
-        if self.G_fixed is None:
-            G, h = sparse.csc_matrix(G_rows), h_rows
-        else:
+        A_all, b_all, owners = A, b, np.arange(m)
+        if extra is not None and len(extra[1]):
+            A_all = np.vstack([A, extra[0]])
+            b_all = np.concatenate([b, extra[1]])
+            owners = np.concatenate([owners, np.asarray(extra[2], int)])
+        k = len(b_all)
+        W = np.zeros((k, m))
+        W[np.arange(k), owners] = self.w[owners]
+        norms = np.sqrt(np.sum(A_all**2, axis=1) + self.w[owners] ** 2)
+        G_rows = np.hstack([A_all, -W]) / norms[:, None]
+        h_rows = (b_all - A_all @ u_nom) / norms
+        blocks_G, blocks_h, scale = [G_rows], [h_rows], [norms]
+        if self.G_fixed is not None:
             h_box = self.h_fixed.copy()
             if self.box_sign.size:
                 nb = len(self.box_sign)
                 h_box[-nb:] -= self.box_sign * np.tile(u_nom[: self.n_tau], 2)
-            G = sparse.csc_matrix(np.vstack([G_rows, self.G_fixed]))
-            h = np.concatenate([h_rows, h_box])
-            norms = np.concatenate([norms, np.ones(len(h_box))])
+            blocks_G.insert(1, self.G_fixed)
+            blocks_h.insert(1, h_box)
+            scale.insert(1, np.ones(len(h_box)))
+        if len(blocks_G) > 1:
+            # keep the order rows, fixed blocks, extra rows for the duals
+            G = sparse.csc_matrix(np.vstack([G_rows[:m], *blocks_G[1:], G_rows[m:]]))
+            h = np.concatenate([h_rows[:m], *blocks_h[1:], h_rows[m:]])
+            norms = np.concatenate([norms[:m], *scale[1:], norms[m:]])
+        else:
+            G, h = sparse.csc_matrix(G_rows), h_rows
         q = np.concatenate([np.zeros(nu), self.q_s])
         cones = [clarabel.NonnegativeConeT(G.shape[0])]
         t0 = time.perf_counter()
-        solver = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings)
-        sol = solver.solve()
+        sol = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings).solve()
+        if str(sol.status) not in ACCEPTED and k > m:
+            # clarabel was seen to cycle (gap stuck near 1e-2, k/t ~ 1, 200 iterations) on a
+            # row and its margin row, nearly parallel and sharing a slack; a shorter step
+            # (0.9 of the way to the boundary instead of 0.99) solved it in 17 iterations
+            sol = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings_short_step).solve()
         elapsed = time.perf_counter() - t0
         z = np.asarray(sol.x, float)
         status = str(sol.status)

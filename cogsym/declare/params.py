@@ -237,6 +237,28 @@ class SafetyParams(_Section):
     v_max_rad_s: float = _num(4.0, lambda v: 0 < v <= V_MAX_LIMIT, f"a number in (0, {V_MAX_LIMIT:g}] rad/s")
     A_min: float = _num(0.4, _unit_open, "a number in (0, 1)")
     tau_h_max_Nm: float = _num(1.0, lambda v: check_tau_h_max(v) is None, f"a number in [0, {TAU_H_LIMIT:g}] N m")
+    # The paper's robust margin covers the human torque in continuous time only; the
+    # sampled-data margin (cogsym.symbolic.margins) also covers the zero-order hold of dt.
+    # On by default; false gives the paper's rows alone (README, "Safety in the worst case").
+    sampled_data_margin: bool = _bool(True)
+
+
+#: the largest relative mass error accepted: the uncertainty margin scales with r / (1 - r)
+MASSES_REL_LIMIT = 0.5
+
+
+@dataclass(frozen=True, kw_only=True)
+class UncertaintyParams(_Section):
+    """How wrong the controller's model may be (cogsym.symbolic.margins).
+
+    ``masses_rel = r``: every link mass of the true arm is anywhere in [1 - r, 1 + r]
+    times the model's (each link independently; its inertia scales with it). The rows
+    get a margin that holds for every arm in that box. 0 is the paper's assumption (an
+    exact model)."""
+
+    _section = "uncertainty"
+    masses_rel: float = _num(0.0, lambda v: 0.0 <= v < MASSES_REL_LIMIT,
+                             f"a number in [0, {MASSES_REL_LIMIT:g}) (0: the model is exact)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -334,6 +356,9 @@ class SimParams(_Section):
     _section = "sim"
     dt_s: float = _num(0.01, lambda v: 0 < v <= 1.0, "a number in (0, 1] s")
     T_total_s: float = _num(30.0, lambda v: 0 < v < 1e6, "a number > 0 s")
+    # the plant integrates each hold with this many RK4 sub-steps, and every barrier's
+    # minimum over them is logged (h_substep_min): the safety check between samples
+    substeps: float = _num(10.0, lambda v: 1 <= v <= 1000 and v == int(v), "an integer in [1, 1000]")
 
     def _check_cross(self) -> None:
         if self.T_total_s < self.dt_s:
@@ -373,6 +398,13 @@ class ScenarioParams(_Section):
     # human torque: a sum of sinusoids per joint, scaled so max ||tau_h|| = tau_h_max
     tau_h_harmonics: float = _num(6.0, lambda v: v >= 1 and v == int(v), "an integer >= 1")
     tau_h_max_freq_hz: float = _num(1.0, _positive, "a finite number > 0 Hz")
+    # the other human families of cogsym.sim.humans (all ASSUMPTIONS, the paper has only
+    # "bounded randomness"): bang-bang switching times (exponential, this mean), the noise's
+    # cut-off, and impulses of this length at exponential gaps of this mean
+    human_switch_mean_s: float = _num(0.5, _positive, "a finite number > 0 s")
+    human_noise_cutoff_hz: float = _num(2.0, _positive, "a finite number > 0 Hz")
+    human_pulse_s: float = _num(0.1, _positive, "a finite number > 0 s")
+    human_pulse_gap_mean_s: float = _num(2.0, _positive, "a finite number > 0 s")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -427,6 +459,7 @@ RUNTIME_ONLY: dict[str, tuple[str, ...] | None] = {"sim": None, "scenario": None
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams,
     "safety": SafetyParams,
+    "uncertainty": UncertaintyParams,
     "cognitive": CognitiveParams,
     "authority": AuthorityParams,
     "regulator": RegulatorParams,
@@ -443,6 +476,7 @@ class Params:
 
     arm: ArmParams = field(default_factory=ArmParams)
     safety: SafetyParams = field(default_factory=SafetyParams)
+    uncertainty: UncertaintyParams = field(default_factory=UncertaintyParams)
     cognitive: CognitiveParams = field(default_factory=CognitiveParams)
     authority: AuthorityParams = field(default_factory=AuthorityParams)
     regulator: RegulatorParams = field(default_factory=RegulatorParams)

@@ -52,6 +52,19 @@ class Robot(ABC):
     def describe(self) -> dict[str, Any]:
         """Plain data that identifies the model (written to build metadata)."""
 
+    def link_dynamics(self, q: cs.SX, qd: cs.SX) -> tuple[tuple[cs.SX, cs.SX], ...]:
+        """Each link's share (M_i, n_i) of the dynamics, M = sum M_i and C qd + G = sum n_i,
+        with M_i positive semidefinite and (M_i, n_i) linear in link i's mass (its inertia
+        scaled with it). The mass-uncertainty margin and the plant's mass scales need it;
+        a robot without it supports neither."""
+        raise ModelError(
+            f"robot {self.name!r} ({type(self).__name__}) does not give its per-link dynamics (Robot.link_dynamics), "
+            "which uncertainty.masses_rel > 0 and a plant with other masses need"
+        )
+
+    def has_link_dynamics(self) -> bool:
+        return type(self).link_dynamics is not Robot.link_dynamics
+
     # derived by automatic differentiation -------------------------------------------------
     def jacobian(self, q: cs.SX) -> cs.SX:
         """J(q) = dp/dq, (dim p, n)."""
@@ -115,26 +128,39 @@ class PlanarArm(Robot):
     def end_effector(self, q: cs.SX) -> cs.SX:
         return self._link_points(q)[1]
 
-    def mass_matrix(self, q: cs.SX) -> cs.SX:
+    def _link_mass_matrix(self, q: cs.SX, i: int) -> cs.SX:
         angles, _, coms = self._link_points(q)
-        M = cs.SX.zeros(self.n, self.n)
-        for i in range(self.n):
-            Jv = cs.jacobian(coms[i], q)
-            Jw = cs.jacobian(angles[i], q)
-            M = M + self.masses[i] * (Jv.T @ Jv) + self.inertias[i] * (Jw.T @ Jw)
-        return M
+        Jv, Jw = cs.jacobian(coms[i], q), cs.jacobian(angles[i], q)
+        return self.masses[i] * (Jv.T @ Jv) + self.inertias[i] * (Jw.T @ Jw)
+
+    def _link_gravity(self, q: cs.SX, i: int) -> cs.SX:
+        _, _, coms = self._link_points(q)
+        return cs.gradient(self.masses[i] * self.g0 * coms[i][1], q)
+
+    def mass_matrix(self, q: cs.SX) -> cs.SX:
+        return sum((self._link_mass_matrix(q, i) for i in range(self.n)), cs.SX.zeros(self.n, self.n))
 
     def coriolis(self, q: cs.SX, qd: cs.SX) -> cs.SX:
-        # Christoffel symbols of the first kind: C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) qd_i
-        M = self.mass_matrix(q)
-        dM = [cs.jacobian(M[:, j], q) for j in range(self.n)]  # dM[j][k, i] = dM_kj / dq_i
-        C = cs.SX.zeros(self.n, self.n)
-        for k in range(self.n):
-            for j in range(self.n):
-                C[k, j] = sum(0.5 * (dM[j][k, i] + dM[i][k, j] - dM[j][i, k]) * qd[i] for i in range(self.n))
-        return C
+        return christoffel(self.mass_matrix(q), q, qd)
 
     def gravity(self, q: cs.SX) -> cs.SX:
-        _, _, coms = self._link_points(q)
-        potential = sum(self.masses[i] * self.g0 * coms[i][1] for i in range(self.n))
-        return cs.gradient(potential, q)
+        return sum((self._link_gravity(q, i) for i in range(self.n)), cs.SX.zeros(self.n))
+
+    def link_dynamics(self, q: cs.SX, qd: cs.SX) -> tuple[tuple[cs.SX, cs.SX], ...]:
+        out = []
+        for i in range(self.n):
+            Mi = self._link_mass_matrix(q, i)
+            out.append((Mi, christoffel(Mi, q, qd) @ qd + self._link_gravity(q, i)))
+        return tuple(out)
+
+
+def christoffel(M: cs.SX, q: cs.SX, qd: cs.SX) -> cs.SX:
+    """C(q, qd) from the Christoffel symbols of the first kind of M (linear in M):
+    C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) qd_i, so Mdot - 2C is skew-symmetric."""
+    n = q.shape[0]
+    dM = [cs.jacobian(M[:, j], q) for j in range(n)]  # dM[j][k, i] = dM_kj / dq_i
+    C = cs.SX.zeros(n, n)
+    for k in range(n):
+        for j in range(n):
+            C[k, j] = sum(0.5 * (dM[j][k, i] + dM[i][k, j] - dM[j][i, k]) * qd[i] for i in range(n))
+    return C

@@ -8,37 +8,45 @@ from __future__ import annotations
 
 import numpy as np
 
-from cogsym.codegen.step import METHOD_CODES
+from cogsym.codegen.step import HUMAN_CODES, METHOD_CODES
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import status_text
 from cogsym.control.fast import CompiledModel, solved_message
 from cogsym.errors import ControlInputError
+from cogsym.sim.humans import FEEDBACK_HUMANS
 from cogsym.status import Status
 
 
-def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, x0, alpha0, signals, label: str) -> dict:
-    """Run ``<m>_simulate``; returns the per-step log of :func:`cogsym.sim.simulate.simulate`.
+def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0, signals) -> dict:
+    """Run ``<m>_simulate`` for ``run`` (a :class:`~cogsym.sim.simulate.RunSpec`); returns the
+    per-step log of :func:`cogsym.sim.simulate.simulate`.
 
     If the state became non-finite after step k, the log holds steps 0..k and
     ``log["_diverged"] = k`` (the caller explains it)."""
     c = CompiledModel(loaded)
     lay = c.layout
     c_task, f_int, disturbed, ref, tau_h = signals
-    N = len(c_task)
+    N, n = len(c_task), lay.n
+    scale = np.ones(n) if run.mass_scale is None else np.asarray(run.mass_scale, float)
     arrays = [np.ascontiguousarray(a, dtype=float) for a in
-              (x0, c_task, f_int, disturbed, ref.q_d, ref.qd_d, ref.qdd_d, tau_h)]
+              (scale, x0, c_task, f_int, disturbed, ref.q_d, ref.qd_d, ref.qdd_d, tau_h)]
     log_x = np.zeros((N, lay.nx))
     log_out = np.zeros((N, lay.n_out))
     log_p = np.zeros((N, 2))
+    log_tau_h = np.zeros((N, n))
+    log_h_sub = np.zeros((N, lay.m))
+    human = HUMAN_CODES["worst-case" if run.human in FEEDBACK_HUMANS else "series"]
     rc = getattr(c.lib, f"{c.name}_simulate")(
-        N, dt, tau_h_max, METHOD_CODES[method], c.ptr(arrays[0]), float(alpha0), *(c.ptr(a) for a in arrays[1:]),
-        c.ptr(log_x), c.ptr(log_out), c.ptr(log_p), c.work,
+        N, dt, run.tau_h_max, METHOD_CODES[run.method], human, substeps, c.ptr(arrays[0]), c.ptr(arrays[1]),
+        float(alpha0), *(c.ptr(a) for a in arrays[2:]), c.ptr(log_x), c.ptr(log_out), c.ptr(log_p), c.ptr(log_tau_h),
+        c.ptr(log_h_sub), c.work,
     )
+    label = run.label()
     diverged = None
     if rc != 0:
         diverged = -rc - 1
         N = diverged + 1
-        log_x, log_out, log_p = log_x[:N], log_out[:N], log_p[:N]
+        log_x, log_out, log_p, log_tau_h, log_h_sub = log_x[:N], log_out[:N], log_p[:N], log_tau_h[:N], log_h_sub[:N]
     o = {k: log_out[:, off : off + s] for k, (off, s) in lay.outputs.items()}
     codes = o["status"][:, 0].astype(np.int64)
     bad = np.flatnonzero(codes & (Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE))
@@ -53,7 +61,8 @@ def run_compiled(loaded: LoadedModel, method: str, tau_h_max: float, dt: float, 
         "alpha_d": o["alpha_d"][:, 0].copy(), "alpha_cog": o["alpha_cog"][:, 0].copy(), "P": o["P"][:, 0].copy(),
         "sigma": o["sigma"][:, 0].copy(), "alpha_next": o["alpha_next"][:, 0].copy(),
         "status": codes,
-        "qp_status": np.array([status_text(Status(int(k)), "" if k else solved_message(method)) for k in codes]),
+        "qp_status": np.array([status_text(Status(int(k)), "" if k else solved_message(run.method)) for k in codes]),
         "qp_iterations": o["iterations"][:, 0].astype(np.int64), "solve_time_s": np.full(N, np.nan),
-        "fallback": (codes & Status.FALLBACK).astype(bool), "p": log_p,
+        "fallback": (codes & Status.FALLBACK).astype(bool), "p": log_p, "tau_h": log_tau_h,
+        "h_substep_min": log_h_sub, "margin_sd": o["margin_sd"].copy(), "margin_unc": o["margin_unc"].copy(),
     } | ({"_diverged": diverged} if diverged is not None else {})

@@ -1,10 +1,13 @@
 """Plants: what the simulated arm does with the held input over one sample.
 
-A plant is any object with ``step(x, u, tau_h, alpha, c_task, f_int, dt) -> x_next``
-(arrays of shape (nx,), (nu,), (n,)) and ``end_effector(x) -> p`` (at least x, y).
-:class:`ModelPlant` integrates the model's own ``xdot`` Function by one RK4 step
-under zero-order hold (the simulator of the paper's study); a user's plant (another
-arm, another integrator) is passed to :func:`cogsym.sim.simulate.simulate` instead.
+A plant is any object with ``path(x, u, tau_h, alpha, c_task, f_int, dt, substeps) -> X``,
+the states (substeps, nx) at t_k + j dt / substeps, j = 1 .. substeps, with u and tau_h
+held (the last row is the next sample's state), and ``end_effector(x) -> p`` (at least
+x, y). :class:`ModelPlant` integrates the model's ``plant_xdot`` Function with one RK4
+step per sub-step; its ``mass_scale`` makes it an arm whose link masses (and inertias)
+are that many times the model's, which is how a plant differs from the controller's
+model (``cogsym simulate --plant-config``). A user's plant (another arm, another
+integrator) is passed to :func:`cogsym.sim.simulate.simulate` instead.
 """
 
 from __future__ import annotations
@@ -12,13 +15,19 @@ from __future__ import annotations
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
+from cogsym.declare.params import ArmParams, Params
+from cogsym.errors import ParameterError
 
 
 class ModelPlant:
-    """RK4 over dt of xdot = f + g u + D tau_h of the loaded model, u, tau_h, alpha, C, F_int held."""
+    """RK4 of the loaded model's ``plant_xdot`` (link masses ``mass_scale`` times the model's),
+    u, tau_h, alpha, C, F_int held over the sample."""
 
-    def __init__(self, loaded: LoadedModel):
-        self._xdot = loaded["xdot"].bind()
+    def __init__(self, loaded: LoadedModel, mass_scale=None):
+        n = loaded.model.system.n
+        self.mass_scale = check_mass_scale(loaded, mass_scale)
+        self._xdot = loaded["plant_xdot"].bind()
+        self._xdot.inputs["mass_scale"][:] = self.mass_scale if self.mass_scale is not None else np.ones(n)
         self._kin = loaded["kinematics"].bind()
 
     def _f(self, x: np.ndarray) -> np.ndarray:
@@ -26,16 +35,79 @@ class ModelPlant:
         self._xdot()
         return self._xdot.outputs["xdot"].copy()
 
-    def step(self, x, u, tau_h, alpha, c_task, f_int, dt: float) -> np.ndarray:
+    def path(self, x, u, tau_h, alpha, c_task, f_int, dt: float, substeps: int) -> np.ndarray:
         i = self._xdot.inputs
         i["u"][:], i["tau_h"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = u, tau_h, alpha, c_task, f_int
-        k1 = self._f(x)
-        k2 = self._f(x + 0.5 * dt * k1)
-        k3 = self._f(x + 0.5 * dt * k2)
-        k4 = self._f(x + dt * k3)
-        return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        h = dt / substeps
+        out = np.empty((substeps, len(x)))
+        for j in range(substeps):
+            k1 = self._f(x)
+            k2 = self._f(x + 0.5 * h * k1)
+            k3 = self._f(x + 0.5 * h * k2)
+            k4 = self._f(x + h * k3)
+            x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            out[j] = x
+        return out
 
     def end_effector(self, x) -> np.ndarray:
         self._kin.inputs["x"][:] = x
         self._kin()
         return self._kin.outputs["p"].copy()
+
+
+def check_mass_scale(loaded: LoadedModel, mass_scale) -> tuple[float, ...] | None:
+    """``mass_scale`` as a tuple of n positive factors (None: the model's masses)."""
+    if mass_scale is None:
+        return None
+    n = loaded.model.system.n
+    scale = np.asarray(mass_scale, dtype=float).ravel()
+    if scale.shape != (n,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+        raise ParameterError(f"mass_scale = {mass_scale!r}: expected {n} finite factors > 0, one per link")
+    if not loaded.model.spec.robot.has_link_dynamics() and np.any(scale != 1.0):
+        raise ParameterError(f"mass_scale = {mass_scale!r}: robot {loaded.model.spec.robot.name!r} does not give "
+                             "its per-link dynamics (Robot.link_dynamics), so its plant cannot change the masses")
+    return tuple(float(v) for v in scale)
+
+
+def plant_arm(params: Params, plant_params: Params) -> tuple[tuple[float, ...] | None, bool]:
+    """How a plant declared by ``plant_params`` (``--plant-config``) differs from the controller's
+    arm: (mass_scale, same_otherwise). When only ``arm.masses_kg`` differ, the plant is the
+    controller's model with mass_scale = plant masses / model masses (both loops); any other
+    [arm] difference (lengths, gravity, mass model) needs a plant model of its own."""
+    a, b = params.arm, plant_params.arm
+    if len(a.masses_kg) != len(b.masses_kg):
+        raise ParameterError(f"--plant-config: arm.masses_kg has {len(b.masses_kg)} links, the controller's model "
+                             f"{len(a.masses_kg)}; the plant must have the same joints")
+    scale = tuple(pb / pa for pa, pb in zip(a.masses_kg, b.masses_kg))
+    rest = [f for f in ArmParams.__dataclass_fields__ if f != "masses_kg" and getattr(a, f) != getattr(b, f)]
+    return (None if all(s == 1.0 for s in scale) else scale), not rest
+
+
+def plant_from_config(loaded: LoadedModel, params: Params, path, factory, *, backend: str = "c",
+                      build_dir="generated"):
+    """The plant of ``--plant-config FILE.toml`` (an ``[arm]`` table overriding the controller's
+    arm values for the plant only): ``(mass_scale, None)`` when only the masses differ (the
+    controller's own model with other masses, both loops), else ``(None, ModelPlant)`` of a
+    model built from ``factory`` with the plant's arm (Python loop). ``factory(params)`` is the
+    model's factory (a ModelSpec from parameters)."""
+    import tomllib
+    from pathlib import Path
+
+    from cogsym.compile.runtime import load
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"--plant-config {path}: the file does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as exc:
+        raise ParameterError(f"--plant-config {path}: not a readable TOML file: {exc}") from None
+    other = sorted(set(data) - {"arm"})
+    if other:
+        raise ParameterError(f"--plant-config {path}: only an [arm] table is allowed (the plant's masses, lengths, "
+                             f"gravity, mass model); found [{'], ['.join(other)}]")
+    plant_params = Params.from_dict(data, base=params)
+    scale, same_otherwise = plant_arm(params, plant_params)
+    if same_otherwise:
+        return scale, None
+    return None, ModelPlant(load(factory(plant_params), backend=backend, build_dir=build_dir))

@@ -1,4 +1,4 @@
-"""Scenarios of Section 4 as data: cognitive signals, the reference and the human torque.
+"""Scenarios of Section 4 as data: the cognitive signals.
 
 A :class:`Scenario` says when the operator is disturbed. Inside a disturbance
 window (``disturbance``: 8-10 s and 18-20 s) or after the fault (``fault``: from
@@ -7,11 +7,8 @@ disturbance F_int is ``f_int_disturbance`` / ``f_int_fault``; elsewhere
 C(t) = ``c_task_base`` and F_int = 0. The regulator (16) switches to its
 "disturbance occurs" branch on the same indicator.
 
-The reference is in :mod:`cogsym.sim.references`.
-
-The human torque is, per joint, a sum of sinusoids with seeded random amplitudes,
-frequencies in [0.05, f_max] Hz and phases, scaled so that the largest ||tau_h||_2
-over the sampled horizon equals tau_h_max: smooth, and never above the bound.
+The reference is in :mod:`cogsym.sim.references`, the human torque in
+:mod:`cogsym.sim.humans`.
 """
 
 from __future__ import annotations
@@ -58,16 +55,3 @@ class Scenario:
         """C(t), F_int(t) and the disturbance indicator at the sample times ``t``."""
         on = self.disturbed(t)
         return np.where(on, self.c_disturbed, self.c_base), np.where(on, self.f_int_level, 0.0), on
-
-
-def human_torque(params: Params, t: np.ndarray, n: int, tau_h_max: float, seed: int) -> np.ndarray:
-    """Seeded smooth random human torque, (N, n), with max_k ||tau_h(t_k)||_2 = tau_h_max."""
-    s = params.scenario
-    rng = np.random.default_rng(seed)
-    k = int(s.tau_h_harmonics)
-    amp = rng.uniform(0.2, 1.0, (n, k))
-    freq = rng.uniform(0.05, s.tau_h_max_freq_hz, (n, k))
-    phase = rng.uniform(0.0, 2 * np.pi, (n, k))
-    raw = np.einsum("jk,tjk->tj", amp, np.sin(2 * np.pi * freq[None] * t[:, None, None] + phase[None]))
-    peak = float(np.max(np.linalg.norm(raw, axis=1)))
-    return raw * (tau_h_max / peak) if peak > 0 else raw

@@ -4,7 +4,10 @@ At each sample t_k = k dt (k = 0 .. N-1)::
 
     alpha_d,k  from (25)-(30) at (A_k, T_k, C(t_k))
     u_k        = controller step at (x_k, alpha_k)            (the method decides alpha_k's law)
-    x_{k+1}    = RK4 over dt of xdot = f + g u_k + D tau_h,k with u, tau_h, alpha, C, F_int held
+    tau_h,k    = the human (cogsym.sim.humans): a series, or the worst case given x_k and u_k
+    x_{k+1}    = the plant over dt with u_k, tau_h,k, alpha, C, F_int held: ``sim.substeps`` RK4
+                 sub-steps of the model's dynamics (its link masses ``RunSpec.mass_scale``
+                 times the model's), every barrier's minimum over them logged (h_substep_min)
     A, T       clipped to [0, 1] after each step (their model domain, Section 2.1)
     alpha_{k+1} = alpha_d,k + (alpha_k - alpha_d,k) exp(-k_alpha dt)  (proposed, no-cbf)
                 = fixed_alpha                                      (fixed-weight)
@@ -21,6 +24,8 @@ In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,22 +41,33 @@ from cogsym.control.mpc.controller import MpcController
 from cogsym.declare.params import Params, check_tau_h_max, largest_stable_dt
 from cogsym.errors import ControlError, ParameterError
 from cogsym.sim.compiled_loop import run_compiled
-from cogsym.sim.plants import ModelPlant
+from cogsym.sim.humans import FEEDBACK_HUMANS, WorstCaseHuman, check_human, human_series
+from cogsym.sim.plants import ModelPlant, check_mass_scale
 from cogsym.sim.references import Reference, reference_for
-from cogsym.sim.scenarios import Scenario, human_torque
+from cogsym.sim.scenarios import Scenario
 from cogsym.sim.trajectory import Trajectory
 
 
 @dataclass(frozen=True)
 class RunSpec:
-    """What to simulate: a scenario, a method, the human-torque bound and the seed."""
+    """What to simulate: a scenario, a method, the human-torque bound, the seed, the human
+    family (:mod:`cogsym.sim.humans`) and the plant's link masses relative to the model's
+    (``mass_scale``, one factor per link; None: the model's own)."""
 
     scenario: str = "disturbance"
     method: str = "proposed"
     tau_h_max: float | None = None  # None: params.safety.tau_h_max_Nm
     seed: int = 0
+    human: str = "sine"
+    mass_scale: tuple | None = None
 
     def __post_init__(self) -> None:
+        check_human(self.human)
+        if self.mass_scale is not None:
+            scale = tuple(float(v) for v in self.mass_scale)
+            if not scale or not all(math.isfinite(v) and v > 0 for v in scale):
+                raise ParameterError(f"mass_scale = {self.mass_scale!r}: expected finite factors > 0, one per link")
+            object.__setattr__(self, "mass_scale", scale)
         if self.method not in SIM_METHODS:
             raise ParameterError(f"method = {self.method!r}: expected one of {', '.join(SIM_METHODS)}")
         if self.tau_h_max is not None and (why := check_tau_h_max(self.tau_h_max)) is not None:
@@ -60,7 +76,9 @@ class RunSpec:
             raise ParameterError(f"seed = {self.seed!r} (--seed): expected an integer >= 0")
 
     def label(self) -> str:
-        return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}"
+        human = "" if self.human == "sine" else f"_{self.human}"
+        plant = "" if self.mass_scale is None else "_masses" + "x".join(f"{v:g}" for v in self.mass_scale)
+        return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}{human}{plant}"
 
 
 LOOPS = ("auto", "compiled", "python")
@@ -92,14 +110,18 @@ def simulate(
 
     ``loop="compiled"`` runs controller and plant in generated C; the Python loop takes
     any ``controller`` (default: :func:`make_controller` for ``run.method``) and any
-    ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant`, the model's own RK4)."""
+    ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant` with ``run.mass_scale``)."""
     if (controller is not None or plant is not None) and loop == "compiled":
         raise ParameterError("a controller or plant of your own runs in the Python loop: pass loop='python'")
+    if plant is not None and run.mass_scale is not None:
+        raise ParameterError("give the plant's masses either as run.mass_scale or in a plant of your own, not both")
     if controller is not None or plant is not None:
         loop = "python"
     if run.tau_h_max is None:
-        run = RunSpec(run.scenario, run.method, params.safety.tau_h_max_Nm, run.seed)
+        run = dataclasses.replace(run, tau_h_max=params.safety.tau_h_max_Nm)
     loaded.check_params(params)
+    check_mass_scale(loaded, run.mass_scale)
+    substeps = int(params.sim.substeps)
     loop = resolve_loop(loaded, loop, run.method)
     scen = Scenario.named(run.scenario, params)
     n = loaded.model.system.n
@@ -108,7 +130,7 @@ def simulate(
     t = np.arange(N) * dt
     ref = reference_for(loaded, params, t)
     c_task, f_int, disturbed = scen.signals(t)
-    tau_h = human_torque(params, t, n, run.tau_h_max, run.seed)
+    tau_h = human_series(run.human, params, t, n, run.tau_h_max, run.seed)
     auth = Authority(params.authority, params.cognitive)
     x0 = np.concatenate([ref.q_d[0], ref.qd_d[0], [params.scenario.A_init, params.scenario.T_init]])
     alpha0 = (
@@ -116,8 +138,7 @@ def simulate(
     )
     t0 = time.perf_counter()
     if loop == "compiled":
-        log = run_compiled(loaded, run.method, run.tau_h_max, dt, x0, alpha0, (c_task, f_int, disturbed, ref, tau_h),
-                           run.label())
+        log = run_compiled(loaded, run, dt, substeps, x0, alpha0, (c_task, f_int, disturbed, ref, tau_h))
         log["alpha"] = np.concatenate([[alpha0], log.pop("alpha_next")[:-1]])
         if progress is not None:
             progress(N, N)
@@ -128,14 +149,16 @@ def simulate(
         ctrl = controller or make_controller(loaded, params, run, long_ref)
         meta = controller_meta(ctrl, time.perf_counter() - t_build)
         t0 = time.perf_counter()
-        log = run_loop(ctrl, plant or ModelPlant(loaded), auth, run.method, x0, alpha0, ref, c_task, f_int, disturbed,
-                       tau_h, dt, len(loaded.model.derived), progress)
+        human = WorstCaseHuman(loaded, run.tau_h_max) if run.human in FEEDBACK_HUMANS else None
+        log = run_loop(ctrl, plant or ModelPlant(loaded, run.mass_scale), auth, run.method, x0, alpha0, ref, c_task,
+                       f_int, disturbed, tau_h, dt, len(loaded.model.derived), progress, human=human,
+                       barriers=loaded["barriers"].bind(), substeps=substeps)
         log["_meta"] = meta
     wall = time.perf_counter() - t0
     if "_diverged" in log:
         raise ControlError(explain_divergence(loaded, params, run, loop, log, log["_diverged"]))
     extra = log.pop("_meta", {})
-    tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth)
+    tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth)
     tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
     return tr
 
@@ -149,9 +172,12 @@ def make_controller(loaded: LoadedModel, params: Params, run: RunSpec, reference
 
 
 def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alpha, ref, c_task, f_int, disturbed,
-             tau_h, dt: float, m: int, progress=None) -> dict:
+             tau_h, dt: float, m: int, progress=None, *, human: WorstCaseHuman | None = None, barriers=None,
+             substeps: int = 1) -> dict:
     """The closed loop of the module docstring for any controller and any plant; returns the
-    per-step log (``log["_diverged"] = k`` when the state became non-finite during step k)."""
+    per-step log (``log["_diverged"] = k`` when the state became non-finite during step k).
+    ``human`` (feedback) replaces the series ``tau_h``; ``barriers`` (the model's bound
+    ``barriers`` Function) gives each barrier's minimum over the plant's sub-steps."""
     N, nx = len(c_task), len(x)
     n = (nx - 2) // 2
     nu = n + 1
@@ -162,7 +188,15 @@ def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alp
         "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "status": np.empty(N, dtype=np.int64),
         "qp_status": np.empty(N, dtype=object), "qp_iterations": np.empty(N, dtype=np.int64),
         "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool), "p": np.empty((N, 2)),
+        "tau_h": np.empty((N, n)), "h_substep_min": np.full((N, m), np.nan), "margin_sd": np.zeros((N, m)),
+        "margin_unc": np.zeros((N, m)),
     }
+
+    def h_of(state):
+        barriers.inputs["x"][:] = state
+        barriers()
+        return barriers.outputs["h"].copy()
+
     controller.reset()
     for k in range(N):
         target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
@@ -176,7 +210,14 @@ def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alp
         log["h"][k], log["delta"][k], log["rows_A"][k], log["rows_b"][k] = rep.h, rep.delta, rep.A, rep.b
         log["status"][k], log["qp_status"][k], log["qp_iterations"][k] = int(rep.status), rep.status_text, rep.iterations
         log["solve_time_s"][k], log["fallback"][k] = rep.solve_time_s, rep.fallback
-        x = plant.step(x, rep.u, tau_h[k], alpha, c_task[k], f_int[k], dt)
+        if rep.margin_sd is not None:
+            log["margin_sd"][k], log["margin_unc"][k] = rep.margin_sd, rep.margin_unc
+        th = tau_h[k] if human is None else human.torque(x, alpha, rep.delta, rep.residual)
+        log["tau_h"][k] = th
+        path = plant.path(x, rep.u, th, alpha, c_task[k], f_int[k], dt, substeps)
+        if barriers is not None:
+            log["h_substep_min"][k] = np.min([h_of(state) for state in (x, *path)], axis=0)
+        x = path[-1].copy()
         if not np.all(np.isfinite(x)):
             log = {key: v[: k + 1] for key, v in log.items()}
             log["_diverged"] = k
@@ -239,7 +280,7 @@ def controller_meta(ctrl: Controller, build_s: float) -> dict:
             "mpc_solver": ctrl.mpc.solver_name, "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin}
 
 
-def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, log, auth) -> Trajectory:
+def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth) -> Trajectory:
     n = loaded.model.system.n
     names = list(loaded.model.barrier_names)
     X, U, H, Dl = log["x"], log["u"], log["h"], log["delta"]
@@ -251,17 +292,21 @@ def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, lo
         """The first barrier of ``kind``'s column of ``values`` (NaN if the model has none)."""
         return values[:, kinds.index(kind)] if kind in kinds else nan
 
+    Hs = log["h_substep_min"]
     if obs:
         worst = np.array(obs)[np.argmin(H[:, obs], axis=1)]
         h_obs, delta_obs = H[np.arange(len(t)), worst], Dl[np.arange(len(t)), worst]
+        h_obs_sub = np.min(Hs[:, obs], axis=1)
     else:
-        h_obs, delta_obs = nan, nan
+        h_obs, delta_obs, h_obs_sub = nan, nan, nan
     arrays = {
         "t": t, "q": X[:, :n], "qd": X[:, n : 2 * n], "A": X[:, 2 * n], "T": X[:, 2 * n + 1],
         "alpha": log["alpha"], "alpha_d": log["alpha_d"], "alpha_cog": log["alpha_cog"], "P": log["P"], "sigma": log["sigma"],
         "alpha_dot": (np.zeros(len(t)) if run.method == "fixed-weight" else auth.rate(log["alpha"], log["alpha_d"])),
-        "tau_r": U[:, :n], "u_A": U[:, n], "tau_h": tau_h, "u_nom": log["u_nom"],
+        "tau_r": U[:, :n], "u_A": U[:, n], "tau_h": log["tau_h"], "u_nom": log["u_nom"],
         "h_obs": h_obs, "h_v": col(H, "velocity"), "h_A": col(H, "attention"),
+        "h_obs_substep_min": h_obs_sub, "h_v_substep_min": col(Hs, "velocity"), "h_substep_min": Hs,
+        "margin_sd": log["margin_sd"], "margin_unc": log["margin_unc"],
         "delta_obs": delta_obs, "delta_v": col(Dl, "velocity"),
         "slack": log["slack"], "residual": log["residual"], "h": H, "delta": Dl,
         "rows_A": log["rows_A"], "rows_b": log["rows_b"],
@@ -278,8 +323,14 @@ def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, tau_h, lo
         "method": run.method,
         "tau_h_max_Nm": run.tau_h_max,
         "seed": run.seed,
+        "human": run.human,
+        "mass_scale": list(run.mass_scale) if run.mass_scale is not None else None,
+        "substeps": int(params.sim.substeps),
+        "sampled_data_margin": params.safety.sampled_data_margin,
+        "masses_rel": params.uncertainty.masses_rel,
         "dt_s": params.sim.dt_s,
         "barriers": names,
+        "hard": [bool(d.barrier.hard) for d in loaded.model.derived],
         "slack_penalty": params.control.slack_penalty,
         "params": params.to_dict(),
         "dtypes": {k: str(np.asarray(v).dtype) for k, v in arrays.items()},

@@ -37,7 +37,7 @@ from cogsym.files import atomic_open, unwritable_reason
 
 REQUIRED = (
     "t", "q", "qd", "A", "T", "alpha", "alpha_d", "P", "tau_r", "u_A", "tau_h",
-    "h_obs", "h_v", "h_A", "delta_obs", "delta_v", "slack",
+    "h_obs", "h_v", "h_A", "delta_obs", "delta_v", "slack", "h_substep_min", "h_obs_substep_min",
 )
 
 

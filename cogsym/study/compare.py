@@ -4,7 +4,9 @@ For each scenario it runs the proposed CBF-QP (Python loop, so clarabel's solve
 time is logged per step; the compiled step is timed on the same states) and the
 MPC for each horizon N, then writes into ``out_dir``::
 
-    compare.md / compare.csv       violations, min h_obs, J_e, J_u, CSPI and the compute
+    compare.md / compare.csv       violations (at samples, and over the holds' sub-steps, of the
+                                   obstacle and of any hard barrier), the minimum of h_obs and
+                                   h_v over the sub-steps, J_e, J_u, CSPI and the compute
                                    time per step (median, p99, max), fallbacks, MPC cold
                                    restarts (a failed warm start solved again), build time
     figures/compare_paths.png      task-space paths per scenario
@@ -31,6 +33,7 @@ from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, model_spec
 from cogsym.files import atomic_open, staged_output, write_text
+from cogsym.sim.plants import plant_from_config
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.metrics import compare as normalise
@@ -62,29 +65,42 @@ def run_compare(
     seed: int = 0,
     build_dir: str | Path = "generated",
     scenarios: tuple[str, ...] = SCENARIOS,
+    human: str = "sine",
+    plant_config: str | Path | None = None,
     log=print,
 ) -> dict:
+    """Every method under the same human family (``human``) and the same simulated arm
+    (``plant_config``: an ``[arm]`` TOML, as for ``cogsym simulate --plant-config``)."""
     spec = model_spec(model, params or Params())
     final = Path(out_dir)
     with staged_output(final, "compare.json") as stage:
-        res = _run_compare(spec, stage.path, horizons, seed, build_dir, scenarios, log)
-        stage.summary = {"rows": res["rows"]}
+        res = _run_compare(spec, stage.path, horizons, seed, build_dir, scenarios, log, human, plant_config, model)
+        stage.summary = {"rows": res["rows"], "human": human,
+                         "plant_config": str(plant_config) if plant_config else None}
     res["files"] = [final / f.relative_to(stage.path) for f in res["files"]] + [final / "compare.json"]
     return res
 
 
-def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log) -> dict:
+def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log, human, plant_config, model) -> dict:
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     params = spec.params
     loaded = load(spec, build_dir=build_dir)
     log(f"build {loaded.build.source.tag}: {outcome(loaded.build)}")
     tau = params.safety.tau_h_max_Nm
+    scale, plant = None, None
+    if plant_config is not None:
+        scale, plant = plant_from_config(loaded, params, plant_config, lambda p: model_spec(model, p),
+                                         build_dir=build_dir)
+
+    def run_spec(scen: str, method: str) -> RunSpec:
+        return RunSpec(scen, method, tau, seed, human=human, mass_scale=scale)
+
     rows, runs = [], {}
     for scen in scenarios:
         raw, extra, trs = {}, {}, {}
         t0 = time.perf_counter()
-        tr = simulate(loaded, params, RunSpec(scen, "proposed", tau, seed), loop="python")
+        tr = simulate(loaded, params, run_spec(scen, "proposed"), loop="python", plant=plant)
         log(f"{scen}: CBF-QP done ({time.perf_counter() - t0:.1f} s)")
         trs["cbf-qp"] = tr
         raw["cbf-qp"] = run_metrics(tr)
@@ -97,7 +113,7 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log) -> 
         for N in horizons:
             p = params.override(mpc={"horizon": N})
             t0 = time.perf_counter()
-            tr = simulate(loaded, p, RunSpec(scen, "mpc", tau, seed), loop="python")
+            tr = simulate(loaded, p, run_spec(scen, "mpc"), loop="python", plant=plant)
             label = f"mpc N={N}"
             log(f"{scen}: {label} done ({time.perf_counter() - t0:.1f} s)")
             trs[label] = tr
@@ -116,8 +132,8 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log) -> 
     return {"rows": rows, "files": files}
 
 
-COLUMNS = ("violations", "min_h_obs", "J_e", "J_u", "CSPI", "t_median_us", "t_p99_us", "t_max_us", "fallbacks",
-           "cold_restarts", "build_s")
+COLUMNS = ("violations", "violations_substep", "hard_violations_substep", "min_h_obs_substep", "min_h_v_substep",
+           "J_e", "J_u", "CSPI", "t_median_us", "t_p99_us", "t_max_us", "fallbacks", "cold_restarts", "build_s")
 
 
 def _write(out: Path, rows: list[dict]) -> list[Path]:

@@ -3,6 +3,9 @@
 Per run (N samples, dt, horizon T = N dt)::
 
     J_e  = sqrt(1/N sum_k ||q_k - q_d,k||^2)
+    violations          samples with h_obs < 0; ``_substep``: holds whose minimum over the
+                        sample and its sub-steps is < 0 (h_obs_substep_min)
+    hard_violations     samples with any hard barrier < 0; ``_substep`` likewise over the holds
     J_s  = 1/N sum_k max(0, -h_obs,k)          (0 for a model without obstacles, whose
                                                h_obs is NaN; min_h_obs stays NaN)
     J_u  = sum_k ||tau_r,k||^2 dt              (the robot torque; ASSUMPTION, see README)
@@ -20,9 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cogsym.status import Status
-
 from cogsym.sim.trajectory import Trajectory
+from cogsym.status import Status
 
 W_CSPI = (0.3, 0.5, 0.2)
 W_HRAI = (0.5, 0.5)
@@ -51,8 +53,21 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
         # MPC steps whose warm-started solve failed and was solved again from the cold start
         "cold_restarts": int(np.sum((tr["status"] & Status.COLD_RESTART) != 0)) if "status" in tr.arrays else 0,
     }
+    hard = np.array(tr.meta.get("hard", [True] * len(names)), bool)
+    H, Hs = tr["h"][:, hard], tr["h_substep_min"][:, hard]
+    out |= {
+        "violations_substep": int(np.sum(tr["h_obs_substep_min"] < 0)),
+        "min_h_obs_substep": float(np.min(tr["h_obs_substep_min"])),
+        "min_h_v_substep": float(np.min(tr["h_v_substep_min"])) if "h_v_substep_min" in tr.arrays else float("nan"),
+        "hard_violations": int(np.sum(np.any(H < 0, axis=1))),
+        "hard_violations_substep": int(np.sum(np.any(Hs < 0, axis=1))),
+        "margin_unmet": int(np.sum((tr["status"] & Status.MARGIN_UNMET) != 0)) if "status" in tr.arrays else 0,
+    }
     for j, name in enumerate(names):
         out[f"max_slack_{name}"] = float(np.max(tr["slack"][:, j]))
+        for kind in ("sd", "unc"):
+            key = f"margin_{kind}"
+            out[f"mean_{key}_{name}"] = float(np.mean(tr[key][:, j])) if key in tr.arrays else 0.0
     return out
 
 

@@ -7,7 +7,9 @@ sweep of the proposed method over tau_h_max in {0.2, 0.5, 1.0, 1.5}
     runs/<scenario>_<method>_tau<X>_seed<N>.npz   every trajectory (see cogsym.sim.trajectory)
     figures/fig1_paths.png .. fig8_metrics.png     Figures 1-8
     metrics_<scenario>.md / .csv                   Figure 8's metrics and the safety counts
-    table2.md / .csv                               Table 2 next to the paper's values
+    table2.md / .csv                               Table 2 next to the paper's values, and beside it
+                                                   what the paper's margin alone gives (the same
+                                                   sweep with safety.sampled_data_margin = false)
     claims.md                                      each claim of Section 4: reproduced or not
     summary.json                                   all of the above as numbers, and the sha256
                                                    of every file above ("files")
@@ -122,7 +124,8 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> t
     jobs = [RunSpec(s, m, tau0, seed) for s in SCENARIOS for m in METHODS]
     jobs += [RunSpec("disturbance", "proposed", tau, seed) for tau in sweep if tau != tau0]
     n_steps = int(round(params.sim.T_total_s / params.sim.dt_s))
-    bar = Progress(n_steps * len(jobs)) if show_progress else None
+    extra_runs = len(sweep) if params.safety.sampled_data_margin else 0
+    bar = Progress(n_steps * (len(jobs) + extra_runs)) if show_progress else None
     runs: dict[tuple[str, str, float], Trajectory] = {}
     files: list[Path] = []
     for job in jobs:
@@ -130,6 +133,7 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> t
         tr = simulate(loaded, params, job, loop=loop, progress=tick)
         runs[(job.scenario, job.method, job.tau_h_max)] = tr
         files.append(tr.write(out / "runs" / f"{job.label()}.npz"))
+    paper_only = _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) if extra_runs else {}
     if bar:
         bar.close()
 
@@ -137,9 +141,11 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> t
         s: compare({m: run_metrics(runs[(s, m, tau0)]) for m in METHODS}) for s in SCENARIOS
     }
     table2 = {tau: run_metrics(runs[("disturbance", "proposed", tau)]) for tau in sweep}
+    files += [p for _, p in paper_only.values()]
+    paper_only = {tau: run_metrics(tr) for tau, (tr, _) in paper_only.items()}
     for s, tab in tables.items():
         files += _write_table(out / f"metrics_{s}", tab)
-    files += _write_table2(out / "table2", table2)
+    files += _write_table2(out / "table2", table2, paper_only)
 
     fig = out / "figures"
     dist = {m: runs[("disturbance", m, tau0)] for m in METHODS}
@@ -164,6 +170,7 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> t
         "loop": next(iter(runs.values())).meta["loop"],
         "tables": tables,
         "table2": {str(k): v for k, v in table2.items()},
+        "table2_paper_margin_only": {str(k): v for k, v in paper_only.items()},
         "claims": claims,
     }
     return StudyResult(out, tables, table2, claims, files), summary
@@ -194,24 +201,52 @@ def _write_table(stem: Path, table: dict[str, dict[str, float]]) -> list[Path]:
     return [stem.with_suffix(".md"), stem.with_suffix(".csv")]
 
 
-def _write_table2(stem: Path, table2: dict[float, dict[str, float]]) -> list[Path]:
+def _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) -> dict:
+    """The Table 2 sweep with the paper's robust margin alone (safety.sampled_data_margin = false):
+    tau -> (trajectory, its file)."""
+    import dataclasses
+
+    paper = params.override(safety={"sampled_data_margin": False})
+    spec = dataclasses.replace(loaded.model.spec, params=paper)
+    other = load(spec, backend=loaded.backend, build_dir=loaded.build_dir)
+    res = {}
+    for tau in sweep:
+        job = RunSpec("disturbance", "proposed", tau, seed)
+        tr = simulate(other, paper, job, loop=loop, progress=bar.run(f"{job.label()} (paper's margin alone)")
+                      if bar else None)
+        res[tau] = (tr, tr.write(out / "runs" / f"{job.label()}_paper_margin_only.npz"))
+    return res
+
+
+def _write_table2(stem: Path, table2: dict[float, dict[str, float]], paper_only: dict) -> list[Path]:
     md = [
-        "| tau_h_max [N m] | mean delta_obs (cogsym / paper) | max delta_obs (cogsym / paper) | RMS error J_e [rad] (cogsym / paper) | violations (cogsym / paper) | min h_obs |",
-        "|---|---|---|---|---|---|",
+        "| tau_h_max [N m] | mean delta_obs (cogsym / paper) | max delta_obs (cogsym / paper) | RMS error J_e [rad] "
+        "(cogsym / paper) | violations (cogsym / paper) | min h_obs | violating holds (sub-steps) | min h_obs "
+        "(sub-steps) | paper's margin alone: J_e, violations, violating holds, min h_obs (sub-steps) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     rows = []
+    nan = float("nan")
     for tau, r in table2.items():
-        p = PAPER_TABLE2.get(tau, (float("nan"),) * 4)
+        p = PAPER_TABLE2.get(tau, (nan,) * 4)
+        q = paper_only.get(tau)
+        alone = (f"{q['J_e']:.3f}, {q['violations']}, {q['violations_substep']}, {q['min_h_obs_substep']:.3g}"
+                 if q else "not run (the margin is off)")
         md.append(
             f"| {tau:g} | {r['mean_delta_obs']:.3f} / {p[0]} | {r['max_delta_obs']:.3f} / {p[1]} | "
-            f"{r['J_e']:.3f} / {p[2]} | {r['violations']} / {p[3]} | {r['min_h_obs']:.4f} |"
+            f"{r['J_e']:.3f} / {p[2]} | {r['violations']} / {p[3]} | {r['min_h_obs']:.4f} | "
+            f"{r['violations_substep']} | {r['min_h_obs_substep']:.4f} | {alone} |"
         )
-        rows.append([tau, r["mean_delta_obs"], p[0], r["max_delta_obs"], p[1], r["J_e"], p[2], r["violations"], p[3], r["min_h_obs"]])
+        rows.append([tau, r["mean_delta_obs"], p[0], r["max_delta_obs"], p[1], r["J_e"], p[2], r["violations"], p[3],
+                     r["min_h_obs"], r["violations_substep"], r["min_h_obs_substep"],
+                     *((q["J_e"], q["violations"], q["violations_substep"], q["min_h_obs_substep"]) if q else (nan,) * 4)])
     write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
     with atomic_open(stem.with_suffix(".csv"), "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["tau_h_max", "mean_delta_obs", "paper_mean_delta_obs", "max_delta_obs", "paper_max_delta_obs",
-                    "J_e", "paper_rms_error", "violations", "paper_violations", "min_h_obs"])
+                    "J_e", "paper_rms_error", "violations", "paper_violations", "min_h_obs", "violations_substep",
+                    "min_h_obs_substep", "paper_margin_only_J_e", "paper_margin_only_violations",
+                    "paper_margin_only_violations_substep", "paper_margin_only_min_h_obs_substep"])
         w.writerows(rows)
     return [stem.with_suffix(".md"), stem.with_suffix(".csv")]
 

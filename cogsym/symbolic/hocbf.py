@@ -41,6 +41,7 @@ class DerivedBarrier:
 
     ``Lf_h[k-1]`` = Lf^k h for k = 1..r; ``LgLf_h`` = Lg Lf^{r-1} h (1, nu);
     ``LdLf_h`` = Ld Lf^{r-1} h (1, n); ``psi`` = (psi_0, .., psi_{r-1});
+    ``Ld_psi`` = Ld psi_{r-1} (1, n), the direction in which the human torque moves the last psi;
     ``a`` (1, nu), ``b``, ``delta`` as in the module docstring (delta uses the symbol ``tau_h_max``).
     """
 
@@ -51,6 +52,7 @@ class DerivedBarrier:
     Lf_h: tuple
     LgLf_h: cs.SX
     LdLf_h: cs.SX
+    Ld_psi: cs.SX
     a: cs.SX
     b: cs.SX
     delta: cs.SX
@@ -129,6 +131,7 @@ def derive(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> Deriv
         Lf_h=tuple(lf[1:]),
         LgLf_h=_lie(lf[r - 1], system, system.g),
         LdLf_h=_lie(lf[r - 1], system, system.D),
+        Ld_psi=Ld_psi,
         a=a,
         b=b,
         delta=delta,

@@ -22,13 +22,21 @@ margins        x, alpha, tau_h_max                                 delta (m)
 kinematics     x                                                   p, J, Jdot_qd, M, C, G
 lie_<barrier>  x, alpha, c_task, f_int, tau_h_max                  Lf_h (r), LgLf_h (nu), LdLf_h (n),
                                                                    psi (r), a (nu), b, delta
+hold_margin    x, u, alpha, c_task, f_int, tau_h_max, dt           nu_sd (m), nu_unc (m), dnu_du (m, nu)
+human_directions x, alpha                                          Ld (m, n)
+plant_xdot     x, u, tau_h, alpha, c_task, f_int, mass_scale (n)   xdot (nx)
 authority      A, T, c_task, alpha, dt                             alpha_d, P, sigma, alpha_cog,
                                                                    alpha_next
 regulator      A, disturbed                                        u_A_nom
 =============  ==================================================  =================================
 
 ``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
-``regulator`` is the piecewise law (16) (``disturbed`` > 0.5 selects its second
+``hold_margin`` gives the sampled-data and mass-uncertainty margins of every row at an
+input u (:mod:`cogsym.symbolic.margins`; zero for soft rows and for margins switched off);
+``human_directions`` the rows Ld psi_{r-1} along which the human torque moves each last psi
+(the worst-case human of :mod:`cogsym.sim.humans`); ``plant_xdot`` the dynamics of an arm
+whose link masses are ``mass_scale`` times the model's (the simulated plant; all ones is
+the model). ``regulator`` is the piecewise law (16) (``disturbed`` > 0.5 selects its second
 branch). Both are also written independently in Python (:mod:`cogsym.control.authority`,
 :class:`cogsym.control.cbf_qp.CbfQpController`), and the tests hold them equal.
 
@@ -50,6 +58,7 @@ from cogsym.errors import ModelError
 from cogsym.symbolic.functions import named_function
 from cogsym.symbolic.hocbf import DerivedBarrier, derive
 from cogsym.symbolic.laws import authority_function, regulator_function
+from cogsym.symbolic.margins import hold_margins
 
 
 @dataclass(frozen=True)
@@ -154,6 +163,22 @@ def build_model(spec: ModelSpec) -> Model:
             {"p": robot.end_effector(q), "J": robot.jacobian(q), "Jdot_qd": robot.jdot_qd(q, qd), "M": M, "C": C, "G": G},
         ),
     }
+    dt = cs.SX.sym("dt")
+    nu_sd, nu_unc = hold_margins(derived, system, tau_h_max, dt, sampled=p.safety.sampled_data_margin,
+                                 masses_rel=p.uncertainty.masses_rel)
+    fns["hold_margin"] = named_function(
+        nm, "hold_margin", X | {"u": system.u} | W | {"dt": dt},
+        {"nu_sd": nu_sd, "nu_unc": nu_unc, "dnu_du": cs.jacobian(nu_sd + nu_unc, system.u)}, cse=True)
+    fns["human_directions"] = named_function(
+        nm, "human_directions", X | {"alpha": system.alpha}, {"Ld": cs.vertcat(*(d.Ld_psi for d in derived))})
+    mass_scale = cs.SX.sym("mass_scale", n)
+    fns["plant_xdot"] = named_function(
+        nm,
+        "plant_xdot",
+        X | {"u": system.u, "tau_h": system.tau_h, "alpha": system.alpha, "c_task": system.c_task,
+             "f_int": system.f_int, "mass_scale": mass_scale},
+        {"xdot": plant_xdot(system, mass_scale)},
+    )
     fns["authority"] = authority_function(nm, p)
     fns["regulator"] = regulator_function(nm, p)
     for d in derived:
@@ -172,5 +197,22 @@ def build_model(spec: ModelSpec) -> Model:
             },
         )
     return Model(spec=spec, system=system, derived=derived, functions=fns)
+
+
+def plant_xdot(system: AugmentedSystem, mass_scale: cs.SX) -> cs.SX:
+    """xdot of an arm whose link i has ``mass_scale[i]`` times the model's mass (and inertia):
+    qdd = (sum s_i M_i)^-1 ((1 - alpha) tau_r + alpha tau_h - sum s_i n_i). A robot without
+    per-link dynamics gives the model's xdot (and :func:`cogsym.sim.plants` refuses other scales)."""
+    xdot = system.xdot()
+    robot = system.robot
+    if not robot.has_link_dynamics():
+        return xdot
+    links = robot.link_dynamics(system.q, system.qd)
+    n = system.n
+    M = sum((s * Mi for s, (Mi, _) in zip(cs.vertsplit(mass_scale), links)), cs.SX.zeros(n, n))
+    bias = sum((s * ni for s, (_, ni) in zip(cs.vertsplit(mass_scale), links)), cs.SX.zeros(n))
+    tau = (1 - system.alpha) * system.tau_r + system.alpha * system.tau_h
+    xdot[n : 2 * n] = cs.solve(M, tau - bias)
+    return xdot
 
 

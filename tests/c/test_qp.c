@@ -107,7 +107,7 @@ static void random_qps(int count) {
     strict += worst <= KKT_STRICT * scale;
     within_1e12 += worst <= 1e-12 * scale;
     within_1e11 += worst <= 1e-11 * scale;
-    checked += cogsym_qp_check(NZ, NC, G, h, z, lam, KKT_TOL) == 0;
+    checked += cogsym_qp_check(NZ, NC, G, h, z0, z, lam, KKT_TOL) == 0;
   }
   printf("random QPs: %d, with active rows %d, KKT to 1e-12: %d, to 1e-11: %d, to 1e-10: %d, "
          "passing the step's check: %d\n", count, active_cases, within_1e12, within_1e11, strict, checked);
@@ -127,11 +127,11 @@ static void failures(void) {
   expect(cogsym_qp_solve(NZ, 2, G, h, z0, z, lam, 50, &it, dwork, iwork) == COGSYM_QP_SOLVED && z[0] == -1.0
          && lam[0] + lam[1] == 1.0, "a duplicated row is solved, one copy carrying the multiplier", 0);
   z[0] = 0.0; lam[0] = lam[1] = 0.0;
-  expect(cogsym_qp_check(NZ, 2, G, h, z, lam, KKT_TOL) == 1, "the check flags a violated row", 0);
+  expect(cogsym_qp_check(NZ, 2, G, h, z0, z, lam, KKT_TOL) == 1, "the check flags a violated row", 0);
   z[0] = -1.0; lam[0] = -1.0;
-  expect(cogsym_qp_check(NZ, 2, G, h, z, lam, KKT_TOL) == 1, "the check flags a negative multiplier", 0);
+  expect(cogsym_qp_check(NZ, 2, G, h, z0, z, lam, KKT_TOL) == 1, "the check flags a negative multiplier", 0);
   z[0] = NAN; lam[0] = 0.0;
-  expect(cogsym_qp_check(NZ, 2, G, h, z, lam, KKT_TOL) == 1, "the check flags a non-finite solution", 0);
+  expect(cogsym_qp_check(NZ, 2, G, h, z0, z, lam, KKT_TOL) == 1, "the check flags a non-finite solution", 0);
 }
 
 int main(void) {

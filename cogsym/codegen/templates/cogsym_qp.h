@@ -24,6 +24,8 @@
  *      the objective strictly decreases at every step of positive length, and no
  *      working set repeats: the method terminates at the exact optimum after finitely
  *      many iterations (at most a few per active row in practice: 1-6 for cogsym's).
+ * At the optimum's working set, z is recomputed from z0 directly (the "polish" in the code),
+ * so what remains is the round-off of that one projection, not of the path to it.
  * The iteration cap only guards against round-off cycling; reaching it returns
  * COGSYM_QP_MAX_ITER, and a working set found dependent returns COGSYM_QP_DEGENERATE.
  * A caller must still check the result (cogsym's step checks every row, the box and
@@ -122,7 +124,24 @@ static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const d
           if (-mu[i] < lmin) { lmin = -mu[i]; worst = i; }
         }
         if (worst < 0 || lmin >= -COGSYM_QP_MULT_TOL * scale) {
-          for (i = 0; i < nW; ++i) lam[W[i]] = -mu[i];
+          /* polish: the working set's minimiser from z0 directly, z = z0 - G_W' lam_W with
+             (G_W G_W') lam_W = G_W z0 - h_W (L is its Cholesky factor), so the round-off of
+             the path (long steps from a start with large slacks) does not stay in z */
+          for (i = 0; i < nW; ++i) {
+            double s = cogsym_qp_dot(G + W[i] * nz, z0, nz) - h_qp[W[i]];
+            for (k = 0; k < i; ++k) s -= L[i * nz + k] * y[k];
+            y[i] = s / L[i * nz + i];
+          }
+          for (i = nW - 1; i >= 0; --i) {
+            double s = y[i];
+            for (k = i + 1; k < nW; ++k) s -= L[k * nz + i] * mu[k];
+            mu[i] = s / L[i * nz + i];
+          }
+          for (k = 0; k < nz; ++k) z[k] = z0[k];
+          for (i = 0; i < nW; ++i) {
+            for (k = 0; k < nz; ++k) z[k] -= mu[i] * G[W[i] * nz + k];
+            lam[W[i]] = mu[i];
+          }
           *iterations = it + 1;
           return COGSYM_QP_SOLVED;
         }
@@ -159,14 +178,16 @@ static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const d
 }
 
 /* The caller's check of a solution: 0 when every constraint holds (G z - h_qp <= tol scale),
- * every multiplier is >= -tol scale and z is finite; 1 otherwise. scale = max(1, |z|_inf). */
-static int cogsym_qp_check(int nz, int nc, const double *G, const double *h_qp, const double *z, const double *lam,
-                           double tol) {
+ * every multiplier is >= -tol scale and z is finite; 1 otherwise. scale = max(1, |z0|_inf,
+ * |z|_inf), the scale the method's round-off grows with (a start far from the solution
+ * takes long steps whose round-off stays in z). */
+static int cogsym_qp_check(int nz, int nc, const double *G, const double *h_qp, const double *z0, const double *z,
+                           const double *lam, double tol) {
   double scale = 1.0;
   int i, k;
   for (k = 0; k < nz; ++k) {
     if (!isfinite(z[k])) return 1;
-    scale = fmax(scale, fabs(z[k]));
+    scale = fmax(scale, fmax(fabs(z[k]), fabs(z0[k])));
   }
   for (i = 0; i < nc; ++i) {
     if (cogsym_qp_dot(G + i * nz, z, nz) - h_qp[i] > tol * scale || lam[i] < -tol * scale) return 1;

@@ -62,4 +62,5 @@ class MpcController(Controller):
         message = sol.message if not sol.ok else f"{sol.message} in {sol.wall_s * 1e3:.1f} ms"
         rep = self.cbf.step(inp)  # the CBF-QP takes over this step
         return StepResult(rep.u, rep.u_nom, rep.slack, rep.residual, rep.h, rep.delta, rep.A, rep.b,
-                          flags | rep.status, message, sol.iterations, sol.wall_s + rep.solve_time_s)
+                          flags | rep.status, message, sol.iterations, sol.wall_s + rep.solve_time_s,
+                          rep.margin_sd, rep.margin_unc)

@@ -1,0 +1,196 @@
+"""Margins that make each hard row hold between samples and for a wrong model.
+
+The paper's robust row (:mod:`cogsym.symbolic.hocbf`) asks, at the sample t_k,
+
+    r(x, u) = Lf psi + Lg psi u + class_k(psi) - ||Ld psi|| tau_h_max >= 0,
+
+which keeps psi = psi_{r-1} (and so h) non-negative only if it holds at every
+instant, for the true arm. Two margins nu(x, u) >= 0 are subtracted from b so that it
+does, with u held over [t_k, t_k + dt] (zero-order hold) and any human torque
+||tau_h(t)|| <= tau_h_max, even one that jumps inside the hold.
+
+Mass uncertainty (``uncertainty.masses_rel = r``). The true arm has
+M_t = sum_i s_i M_i, n_t = sum_i s_i n_i with s_i in [1 - r, 1 + r] (``Robot.link_dynamics``:
+M_i >= 0, sum M_i = M, sum n_i = C qd + G). With tau = (1 - alpha) tau_r + alpha tau_h and
+the model's acceleration qdd_m = M^-1 (tau - n), the true one differs by
+
+    M_t (qdd_t - qdd_m) = -sum_i eps_i w_i,   eps_i = s_i - 1,   w_i = n_i + M_i qdd_m.
+
+With E = M^-1/2 (M_t - M) M^-1/2, ||E|| <= r (because -r M <= sum eps_i M_i <= r M), and
+P_i = M^-1/2 M_i M^-1/2 (P_i >= 0, sum P_i = I, so ||sum eps_i P_i|| <= r):
+
+    ||M^1/2 (qdd_t - qdd_m)|| <= K = r / (1 - r) [ W + alpha tau_h_max sqrt(tr M^-1) ],
+
+    W = sum_i ||c_i||_{M^-1} + ||(1 - alpha) tau_r||_{M^-1},   c_i = n_i - M_i M^-1 n,
+
+where ||y||_{M^-1} = sqrt(y' M^-1 y) and sqrt(tr M^-1) bounds ||M^-1/2|| (w_i split into c_i and
+its torque part, on which ||sum eps_i P_i|| <= r acts). A row vector y then sees
+|y (qdd_t - qdd_m)| <= ||y||_{M^-1} K. For the row itself a sharper bound is used: with
+j = d psi / d qd and y = j M^-1, M_t^-1 = M^-1 - M^-1 (M_t - M) M_t^-1 gives
+
+    |j (qdd_t - qdd_m)| <= r [ sum_i |y c_i| + ||j||_{M^-1} ||(1 - alpha) tau_r||_{M^-1}
+                               + alpha tau_h_max sum_i ||M^-1 M_i y'|| ]          (first order, sharp)
+                         + r^2 / (1 - r) ||j||_{M^-1} [ W + alpha tau_h_max sqrt(tr M^-1) ]   (the rest)
+
+and the mass error enters psi's derivative only through qdd (psi_0 .. psi_{r-2} must not
+depend on qd, checked), so nu_unc is this bound. It is convex in u (a sum of norms and
+absolute values of affine functions of tau_r), grows with the torque at r / (1 - r) of the
+row's own gain at most (so for r < 1/2 a larger torque always gains more than its margin
+costs), and needs no torque bound.
+
+Sampled data (``safety.sampled_data_margin``). Along the hold, u fixed, r changes. With
+rtilde = r + ||Ld psi|| tau_h_max (the row without its robust term, smooth), L = Ld psi,
+F = f + g u + D tau_h and the Lie derivative along F written as a dot, Taylor's theorem gives
+r(t_k + t) >= r(t_k) + t a + t^2 / 2 b with, at x_k and over every human torque in the ball,
+
+    a = rtilde' (f + g u) - ||rtilde' D|| tau_h_max - tau_h_max (||L' (f + g u)|| + ||L' D||_F tau_h_max)
+        - K ( ||drtilde/dqd||_{M^-1} + tau_h_max sum_k ||dL_k/dqd||_{M^-1} )
+
+(|d/dt ||L||| <= ||dL/dt|| handles the norm; the K term is the true arm's extra rate) and b
+the same kind of lower bound of the second derivative (rtilde'' and L'' along f + g u, each
+term in tau_h bounded by norms; see ``_rate_bounds``). The smallest value over [0, dt] is
+then at least dt min(0, a) + dt^2 / 2 min(0, b), so
+
+    nu_sd = dt max(0, -a) + REMAINDER_FACTOR dt^2 / 2 max(0, -b),   REMAINDER_FACTOR = 3.
+
+The argument takes a, b at x_k for the whole hold; the third-order remainder (the change of
+b over dt) is covered by taking the second-order term three times, which assumes it is at
+most twice that term (|d3r/dt3| dt / 3 <= 2 |b|): an assumption, checked, not proved. The
+second-order effect of the mass error and the change of nu_unc over the hold are not
+bounded either. The tests check the margin against dense sub-step
+simulation at random states and inputs (tests/test_worst_case.py).
+
+Both margins depend on u (through the state's rate and the torque); the
+controllers solve first without them, evaluate them at the solution and re-solve while
+the input does not satisfy its own margins (:mod:`cogsym.control.cbf_qp`, the C step).
+Soft rows get none.
+"""
+
+from __future__ import annotations
+
+import casadi as cs
+
+from cogsym.declare.system import AugmentedSystem
+from cogsym.errors import ModelError
+from cogsym.symbolic.hocbf import DerivedBarrier
+
+#: the second-order term of the sampled-data margin is taken this many times, to cover the
+#: third-order remainder that a, b at x_k leave out (assumed at most twice the second-order
+#: term: |d3r/dt3| dt / 3 <= 2 |b|). The dense sub-step check (tests/test_worst_case.py: 200
+#: random states, |qd| <= v_max, |tau_r| <= 60 N m, 11 held human torques each) found, at 1,
+#: 226 of 4400 row-holds beyond the margin (by up to 4%), at 2, 9 (by up to 0.6%), at 3 none
+REMAINDER_FACTOR = 3.0
+#: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
+MARGIN_SOLVES = 8
+#: a margin counts as met within this relative tolerance (round-off of the QP's answer)
+MARGIN_RTOL = 1e-9
+#: a row short of its margin is re-solved with need + MARGIN_OVERSHOOT (need - enforced):
+#: the next solution meets it at once when the margin grows by at most 0.2 per unit of
+#: enforced margin (its rate in u times dt is small), and converges otherwise
+MARGIN_OVERSHOOT = 0.25
+
+
+def _mnorm(y: cs.SX, Minv: cs.SX) -> cs.SX:
+    """||y||_{M^-1} = sqrt(y M^-1 y') of a row vector y."""
+    return cs.sqrt(cs.fmax(y @ Minv @ y.T, 0.0))
+
+
+def _uncertain_links(system: AugmentedSystem, Minv: cs.SX):
+    """Per link (M_i, n_i, c_i = n_i - M_i M^-1 n, wbar_i) and (1 - alpha) tau_r."""
+    links = system.robot.link_dynamics(system.q, system.qd)
+    n_all = sum((ni for _, ni in links), cs.SX.zeros(system.n))
+    tau_r = (1 - system.alpha) * system.tau_r
+    qdd_r = Minv @ (tau_r - n_all)
+    return [(Mi, ni, ni - Mi @ Minv @ n_all, ni + Mi @ qdd_r) for Mi, ni in links], tau_r
+
+
+def mass_error_bound(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, masses_rel: float) -> cs.SX:
+    """K of the module docstring: a bound on ||M^1/2 (qdd_true - qdd_model)|| (0 when r = 0)."""
+    if masses_rel == 0.0:
+        return cs.SX(0.0)
+    links, tau_r = _uncertain_links(system, Minv)
+    return masses_rel / (1.0 - masses_rel) * _spread(links, tau_r, Minv, tau_h_max, system.alpha)
+
+
+def _spread(links, tau_r, Minv, tau_h_max, alpha) -> cs.SX:
+    """W + alpha tau_h_max sqrt(tr M^-1) of the module docstring (convex in u)."""
+    W = sum(_mnorm(c.T, Minv) for _, _, c, _ in links) + _mnorm(tau_r.T, Minv)
+    return W + alpha * tau_h_max * cs.sqrt(cs.fmax(cs.trace(Minv), 0.0))
+
+
+def row_mass_margin(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, masses_rel: float, j: cs.SX) -> cs.SX:
+    """nu_unc of a row whose last psi has d psi / d qd = j (1, n): a bound on |j (qdd_true - qdd_model)|
+    over the mass box, first order sharp plus a bounded second-order remainder (module docstring)."""
+    links, tau_r = _uncertain_links(system, Minv)
+    y = j @ Minv  # (1, n)
+    r = masses_rel
+    jn = _mnorm(j, Minv)
+    first = sum(cs.fabs(y @ c) for _, _, c, _ in links) + jn * _mnorm(tau_r.T, Minv)
+    human = system.alpha * tau_h_max * sum(cs.norm_2(Minv @ Mi @ y.T) for Mi, _, _, _ in links)
+    return r * (first + human) + r * r / (1.0 - r) * jn * _spread(links, tau_r, Minv, tau_h_max, system.alpha)
+
+
+def _rate_bounds(r_smooth: cs.SX, L: cs.SX, system: AugmentedSystem, drift: cs.SX, tau_h_max: cs.SX):
+    """(a, b): lower bounds at x of the first and second time derivative of r = rtilde - tau_h_max ||L||
+    along the hold, over every human torque in the ball (held over the hold), module docstring."""
+    x, D = system.x, system.D
+
+    def rate(e, v):
+        return cs.jtimes(e, x, v)
+
+    r1, rD = rate(r_smooth, drift), rate(r_smooth, D)  # rtilde's rate: r1 + rD tau
+    L1, LD = rate(L, drift), rate(L, D)  # L's rate: L1 + LD tau (n,), (n, n)
+    a = r1 - cs.norm_2(rD) * tau_h_max - tau_h_max * (cs.norm_2(L1) + cs.norm_fro(LD) * tau_h_max)
+    # second derivatives with tau held: d/dt (r1 + rD tau) = rate(r1, F) + rate(rD tau, F), F = drift + D tau
+    r2 = rate(r1, drift)
+    r2_tau = cs.norm_2(rate(r1, D)) + cs.norm_2(rate(rD.T, drift))
+    r2_tau2 = cs.norm_fro(rate(rD.T, D))
+    L2 = cs.norm_2(rate(L1, drift))
+    L2_tau = cs.norm_fro(rate(L1, D)) + sum(cs.norm_fro(rate(LD[:, j], drift)) for j in range(system.n))
+    L2_tau2 = sum(cs.norm_fro(rate(LD[:, j], D)) for j in range(system.n))
+    b = (r2 - r2_tau * tau_h_max - r2_tau2 * tau_h_max**2
+         - tau_h_max * (L2 + L2_tau * tau_h_max + L2_tau2 * tau_h_max**2))
+    return a, b
+
+
+def hold_margins(
+    derived: tuple[DerivedBarrier, ...],
+    system: AugmentedSystem,
+    tau_h_max: cs.SX,
+    dt: cs.SX,
+    *,
+    sampled: bool,
+    masses_rel: float,
+) -> tuple[cs.SX, cs.SX]:
+    """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row."""
+    u, qd = system.u, system.qd
+    Minv = cs.inv(system.robot.mass_matrix(system.q))
+    K = mass_error_bound(system, Minv, tau_h_max, masses_rel)
+    drift = system.f + system.g @ u
+    nu_sd, nu_unc = [], []
+    for d in derived:
+        if not d.barrier.hard or (not sampled and masses_rel == 0.0):
+            nu_sd.append(cs.SX(0.0))
+            nu_unc.append(cs.SX(0.0))
+            continue
+        psi = d.psi[-1]
+        if masses_rel > 0.0 and any(cs.depends_on(p, qd) for p in d.psi[:-1]):
+            raise ModelError(
+                f"barrier {d.name!r}: psi_0 .. psi_{d.relative_degree - 2} depend on the joint speeds, so the mass "
+                "error enters before the last derivative; the uncertainty margin (uncertainty.masses_rel > 0) "
+                "does not cover this barrier"
+            )
+        L = d.Ld_psi  # (1, n)
+        jq = cs.jacobian(psi, qd)
+        nu_unc.append(row_mass_margin(system, Minv, tau_h_max, masses_rel, jq) if masses_rel > 0.0 else cs.SX(0.0))
+        if not sampled:
+            nu_sd.append(cs.SX(0.0))
+            continue
+        r_smooth = d.b + d.delta - d.a @ u
+        a, b = _rate_bounds(r_smooth, L.T, system, drift, tau_h_max)
+        if masses_rel > 0.0:
+            dL = cs.jacobian(L.T, qd)  # (n, n): row k is dL_k / dqd
+            a -= K * (_mnorm(cs.jacobian(r_smooth, qd), Minv)
+                      + tau_h_max * sum(_mnorm(dL[k, :], Minv) for k in range(system.n)))
+        nu_sd.append(dt * cs.fmax(0.0, -a) + REMAINDER_FACTOR * 0.5 * dt * dt * cs.fmax(0.0, -b))
+    return cs.vertcat(*nu_sd), cs.vertcat(*nu_unc)

@@ -1,0 +1,302 @@
+"""Safety in the worst case: the human families, the sampled-data margin, a wrong model."""
+
+import itertools
+import subprocess
+import sys
+
+import casadi as cs
+import numpy as np
+import pytest
+
+from cogsym.compile.runtime import load
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
+from cogsym.errors import ParameterError
+from cogsym.sim.humans import FEEDBACK_HUMANS, HUMANS, human_series, worst_case_torque
+from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.study.metrics import run_metrics
+from cogsym.study.worst_case import mass_corners, safety_matrix, summarise
+
+#: the controller of the matrix: it declares the +-30% mass box; 150 N m is a torque bound an
+#: arm of this size would have (the margins do not need one: the same matrix runs without)
+ROBUST = {"uncertainty": {"masses_rel": 0.3}, "control": {"tau_r_max_Nm": 150.0}}
+OFF = {"uncertainty": {"masses_rel": 0.0}, "control": {"tau_r_max_Nm": 150.0}, "safety": {"sampled_data_margin": False}}
+BOUND_RTOL = 1e-12  # ||tau_h|| <= tau_h_max up to the rounding of a scaled unit vector
+
+
+@pytest.fixture(scope="module")
+def robust(build_dir):
+    p = Params().override(**ROBUST)
+    return load(paper_2link(p), build_dir=build_dir), p
+
+
+@pytest.fixture(scope="module")
+def default(build_dir):
+    return load(paper_2link(), build_dir=build_dir), Params()
+
+
+def test_every_series_family_respects_the_bound_and_is_seeded():
+    p, t = Params(), np.arange(3000) * 0.01
+    for name in HUMANS:
+        if name in FEEDBACK_HUMANS:
+            continue
+        for tau in (0.2, 1.0, 5.0):
+            a = human_series(name, p, t, 2, tau, seed=3)
+            norms = np.linalg.norm(a, axis=1)
+            assert a.shape == (3000, 2) and np.all(norms <= tau * (1 + BOUND_RTOL)), name
+            assert norms.max() >= tau * (1 - 1e-9), f"{name} never reaches its bound"
+            assert np.array_equal(a, human_series(name, p, t, 2, tau, seed=3)), name
+            assert not np.array_equal(a, human_series(name, p, t, 2, tau, seed=4)), name
+    bang = human_series("bang-bang", p, t, 2, 1.0, 0)
+    assert np.allclose(np.linalg.norm(bang, axis=1), 1.0) and len(np.unique(bang, axis=0)) > 1
+    imp = np.linalg.norm(human_series("impulse", p, t, 2, 1.0, 0), axis=1)
+    assert 0 < np.mean(imp > 0) < 0.5 and np.allclose(imp[imp > 0], 1.0)
+    with pytest.raises(ParameterError, match="--human"):
+        RunSpec(human="adversary")
+
+
+def _closed_form(loaded, tr, k):
+    """The worst-case torque at sample k written out from the lie_<barrier> Functions (not from
+    human_directions, which the loops use)."""
+    model = loaded.model
+    x = np.concatenate([tr["q"][k], tr["qd"][k], [tr["A"][k], tr["T"][k]]])
+    args = dict(x=x, alpha=tr["alpha"][k], c_task=tr["c_task"][k], f_int=tr["f_int"][k], tau_h_max=tr.meta["tau_h_max_Nm"])
+    Ld = np.array([np.asarray(loaded[f"lie_{name}"](**args)["LdLf_h"]).ravel() for name in model.barrier_names])
+    best, tau = np.inf, np.zeros(model.system.n)
+    for i, d in enumerate(model.derived):
+        norm = float(np.sqrt(np.sum(Ld[i] ** 2)))
+        if not d.barrier.hard or norm == 0:
+            continue
+        crit = (tr["delta"][k, i] - tr["residual"][k, i]) / norm
+        if crit < best:
+            best, tau = crit, -tr.meta["tau_h_max_Nm"] * Ld[i] / norm
+    return tau
+
+
+@pytest.mark.parametrize("loop", ["compiled", "python"])
+def test_worst_case_torque_equals_its_closed_form(default, loop):
+    loaded, _ = default
+    p = Params().override(sim={"T_total_s": 4.0})
+    tr = simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0, human="worst-case"), loop=loop)
+    for k in range(0, len(tr["t"]), 7):
+        np.testing.assert_allclose(tr["tau_h"][k], _closed_form(loaded, tr, k), rtol=0, atol=1e-12)
+    assert np.all(np.linalg.norm(tr["tau_h"], axis=1) <= 1.0 * (1 + BOUND_RTOL))
+    # and the helper the Python loop uses is the same formula
+    Ld = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0]])
+    hard = np.array([True, True, False])
+    np.testing.assert_allclose(worst_case_torque(Ld, hard, np.ones(3), np.zeros(3), 2.0), [-1.2, -1.6])
+
+
+def test_both_loops_run_the_same_worst_case_human(default):
+    loaded, _ = default
+    p = Params().override(sim={"T_total_s": 3.0})
+    run = RunSpec("fault", "fixed-weight", 1.0, 0, human="worst-case", mass_scale=(1.1, 0.9))
+    a, b = (simulate(loaded, p, run, loop=loop) for loop in ("compiled", "python"))
+    for key in ("tau_h", "q", "h_substep_min", "margin_sd"):
+        np.testing.assert_allclose(a[key], b[key], rtol=1e-6, atol=1e-6, err_msg=key)
+
+
+@pytest.mark.parametrize("scenario", ["disturbance", "fault"])
+def test_the_worst_case_family_is_adversarial(default, scenario):
+    loaded, p = default
+    paper = Params().override(safety={"sampled_data_margin": False})
+    for lp, pp in ((loaded, p), (load(paper_2link(paper), build_dir=loaded.build_dir), paper)):
+        h = {human: run_metrics(simulate(lp, pp, RunSpec(scenario, "proposed", 1.0, 0, human=human)))["min_h_obs_substep"]
+             for human in ("sine", "worst-case")}
+        assert h["worst-case"] < h["sine"], h
+
+
+def _report(label, rows):
+    s = summarise(rows)
+    print(f"\n{label}: {s}")
+    for r in rows:
+        if r.hard_violations or r.hard_violations_substep or r.infeasible:
+            print(f"  {r.run.label()}: {r.hard_violations} samples, {r.hard_violations_substep} holds below 0, "
+                  f"{r.infeasible} infeasible steps, min h_v {r.min_h_v_substep:.3g}")
+    return s
+
+
+def test_safety_matrix_in_the_compiled_loop(robust, build_dir):
+    """Both scenarios x proposed, fixed-weight x every human x tau_h_max 0.2, 1, 5 x the four mass
+    corners of +-30%, the controller at masses_rel = 0.3. Where the rows stay feasible no hard barrier
+    goes below 0 at a sample or a sub-step; the runs that meet an infeasible QP (the proposed method
+    gives the human up to 1 - eps = 85% authority, and at 5 N m the obstacle and speed rows cannot
+    both hold with the margins) are counted. The same matrix with the paper's rows alone violates."""
+    loaded, p = robust
+    rows = safety_matrix(loaded, p, scales=mass_corners(2, 0.3))
+    s = _report("margins on", rows)
+    assert s["runs"] == 240 and s["fallbacks"] == 0
+    assert s["max_tau_h_over_bound"] <= 1 + BOUND_RTOL
+    assert s["runs_violating_while_feasible"] == 0
+    assert s["min_h_obs_substep"] > 0, "the obstacle holds in every run, feasible or not"
+    for r in rows:
+        if r.run.tau_h_max < 5.0 or r.run.method == "fixed-weight":
+            assert r.hard_violations == r.hard_violations_substep == 0, r.run.label()
+        if r.run.tau_h_max < 5.0:
+            assert r.infeasible == 0, r.run.label()
+    p_off = Params().override(**OFF)
+    off = _report("margins off", safety_matrix(load(paper_2link(p_off), build_dir=build_dir), p_off,
+                                                 scales=mass_corners(2, 0.3)))
+    assert off["runs_violating"] > 100 and off["min_h_obs_substep"] < -0.01
+
+
+def test_exact_model_matrix_holds_with_the_default_margin_and_not_without(default, build_dir):
+    loaded, p = default
+    s = _report("exact model, defaults", safety_matrix(loaded, p, scales=[None]))
+    assert s["violating_samples"] == s["violating_holds"] == 0 and s["min_h_v_substep"] > 0
+    paper = Params().override(safety={"sampled_data_margin": False})
+    off = _report("exact model, paper's margin alone",
+                  safety_matrix(load(paper_2link(paper), build_dir=build_dir), paper, scales=[None]))
+    assert off["violating_holds"] > 0 and off["min_h_obs_substep"] < 0
+
+
+def test_safety_matrix_subset_in_the_python_loop(robust):
+    loaded, p = robust
+    runs = [("disturbance", "proposed", "worst-case", (0.7, 1.3)), ("fault", "fixed-weight", "bang-bang", (1.3, 0.7)),
+            ("disturbance", "fixed-weight", "impulse", (1.3, 1.3)), ("fault", "proposed", "noise", (0.7, 0.7))]
+    for scen, method, human, scale in runs:
+        tr = simulate(loaded, p, RunSpec(scen, method, 1.0, 0, human=human, mass_scale=scale), loop="python")
+        m = run_metrics(tr)
+        assert tr.meta["loop"] == "python" and m["hard_violations"] == m["hard_violations_substep"] == 0, tr.meta
+        assert not tr["fallback"].any() and m["min_h_v_substep"] > 0
+
+
+def _psi_gradient(model):
+    s = model.system
+    return cs.Function("g", [s.x, s.alpha, s.c_task, s.f_int], [cs.vertcat(*(cs.jacobian(d.psi[-1], s.x) for d in model.derived))])
+
+
+def test_uncertainty_margin_covers_the_mass_box_at_200_states(robust):
+    """At 200 seeded random states and inputs, the true last-psi rate of arms sampled densely in the
+    mass box (its 4 corners and 28 uniform points) under 9 human torques (0 and 8 on the bound's
+    circle) never differs from the model's by more than nu_unc (tolerance: 1e-9 relative)."""
+    loaded, _ = robust
+    model = loaded.model
+    grad = _psi_gradient(model)
+    F = model.functions
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for _ in range(200):
+        x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-3, 3, 2), rng.uniform(0, 1, 2)])
+        u = np.concatenate([rng.uniform(-60, 60, 2), [rng.uniform(-1, 1)]])
+        alpha, tau, c = rng.uniform(0.15, 0.85), float(rng.choice([0.2, 1.0, 5.0])), rng.uniform(0, 1)
+        nu = np.asarray(F["hold_margin"](x=x, u=u, alpha=alpha, c_task=c, f_int=0.0, tau_h_max=tau, dt=0.01)["nu_unc"]).ravel()
+        scales = np.vstack([mass_corners(2, 0.3), rng.uniform(0.7, 1.3, (28, 2))])
+        humans = np.vstack([[0.0, 0.0]] + [tau * np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)])
+        S, H = (np.repeat(scales, len(humans), axis=0), np.tile(humans, (len(scales), 1)))
+        K = len(S)
+        xt = np.asarray(F["plant_xdot"].map(K)(np.tile(x, (K, 1)).T, np.tile(u, (K, 1)).T, H.T, alpha, c, 0.0, S.T))
+        xm = np.asarray(F["xdot"].map(K)(np.tile(x, (K, 1)).T, np.tile(u, (K, 1)).T, H.T, alpha, c, 0.0))
+        g = np.asarray(grad(x, alpha, c, 0.0))
+        diff = np.max(np.abs(g @ (xt - xm)), axis=1)
+        hard = np.array([d.barrier.hard for d in model.derived])
+        assert np.all(diff[hard] <= nu[hard] * (1 + 1e-9) + 1e-12), (diff, nu)
+        worst = max(worst, float(np.max(diff[hard] / np.maximum(nu[hard], 1e-300))))
+    print(f"\nlargest |true - model| / nu_unc over 200 states: {worst:.4f}")
+    assert worst > 0.5, "the sampling must come near the bound for the check to mean something"
+
+
+def test_sampled_data_margin_covers_dense_sub_steps_at_200_states(default):
+    """At 200 seeded random states (|qd| <= v_max), inputs (|tau_r| <= 60 N m) and tau_h_max in
+    {0.2, 1, 5}, for 11 human torques held over the sample (0, +-the worst direction of each hard
+    row, 6 random on the bound), the robust row r = b - a u integrated densely (100 RK4 sub-steps of
+    the model) never falls below r(x_k) - nu_sd (tolerance 1e-12 relative)."""
+    loaded, _ = default
+    rows, hold, f, dirs = (loaded[k].bind() for k in ("rows", "hold_margin", "plant_xdot", "human_directions"))
+    f.inputs["mass_scale"][:] = 1.0
+    rng = np.random.default_rng(0)
+    dt, S = 0.01, 100
+    checks, worst = 0, 0.0
+
+    def row_value(x, u, alpha, tau):
+        rows.inputs["x"][:], rows.inputs["alpha"][:], rows.inputs["tau_h_max"][:] = x, alpha, tau
+        rows.inputs["c_task"][:], rows.inputs["f_int"][:] = 0.3, 0.0
+        rows()
+        return rows.outputs["b"] - rows.outputs["A"] @ u
+
+    def xdot(x):
+        f.inputs["x"][:] = x
+        f()
+        return f.outputs["xdot"].copy()
+
+    for _ in range(200):
+        x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-4, 4, 2) / np.sqrt(2), rng.uniform(0, 1, 2)])
+        u = np.concatenate([rng.uniform(-60, 60, 2), [rng.uniform(-1, 1)]])
+        alpha, tau = rng.uniform(0.15, 0.85), float(rng.choice([0.2, 1.0, 5.0]))
+        for key, v in (("x", x), ("u", u), ("alpha", alpha), ("c_task", 0.3), ("f_int", 0.0), ("tau_h_max", tau), ("dt", dt)):
+            hold.inputs[key][:] = v
+        hold()
+        nu = hold.outputs["nu_sd"].copy()
+        dirs.inputs["x"][:], dirs.inputs["alpha"][:] = x, alpha
+        dirs()
+        Ld = dirs.outputs["Ld"][:2]
+        humans = [np.zeros(2)] + [s * tau * v / np.linalg.norm(v) for v in Ld if np.linalg.norm(v) > 0 for s in (1, -1)]
+        humans += [tau * np.array([np.cos(a), np.sin(a)]) for a in rng.uniform(0, 2 * np.pi, 6)]
+        r0 = row_value(x, u, alpha, tau)
+        for th in humans:
+            i = f.inputs
+            i["u"][:], i["tau_h"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = u, th, alpha, 0.3, 0.0
+            xs, r_min, h = x.copy(), r0.copy(), dt / S
+            for _ in range(S):
+                k1 = xdot(xs)
+                k2 = xdot(xs + h / 2 * k1)
+                k3 = xdot(xs + h / 2 * k2)
+                k4 = xdot(xs + h * k3)
+                xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                r_min = np.minimum(r_min, row_value(xs, u, alpha, tau))
+            drop = (r0 - r_min)[:2]
+            assert np.all(drop <= nu[:2] + 1e-12 * np.maximum(1, np.abs(r0[:2]))), (x, u, th, drop, nu)
+            worst = max(worst, float(np.max(drop / np.maximum(nu[:2], 1e-300))))
+            checks += 2
+    print(f"\n{checks} row-holds: largest drop / nu_sd = {worst:.4f}")
+    assert worst > 0.3, "the sampling must come near the bound for the check to mean something"
+
+
+def test_margins_off_give_the_papers_rows(build_dir):
+    p = Params().override(safety={"sampled_data_margin": False})
+    f = load(paper_2link(p), build_dir=build_dir)["hold_margin"]
+    out = f(x=[0.3, 0.5, 1.0, -2.0, 0.5, 0.5], u=[40.0, -30.0, 0.1], alpha=0.5, c_task=0.3, f_int=0.0, tau_h_max=1.0, dt=0.01)
+    assert np.all(out["nu_sd"] == 0) and np.all(out["nu_unc"] == 0) and np.all(out["dnu_du"] == 0)
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "cogsym.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_plant_config_changes_the_plant_only(tmp_path, build_dir):
+    heavy = tmp_path / "heavy.toml"
+    heavy.write_text("[arm]\nmasses_kg = [1.3, 0.35]\n")
+    rod = tmp_path / "rod.toml"
+    rod.write_text('[arm]\nmass_model = "rod"\n')
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[control]\nKp = 10.0\n")
+    common = ["simulate", "--build-dir", str(build_dir), "--config", str(tmp_path / "short.toml")]
+    (tmp_path / "short.toml").write_text("[sim]\nT_total_s = 1.0\n")
+    r = _cli(*common, "--plant-config", str(heavy), "--human", "worst-case", "--out", "h.npz", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "link masses x 1.3, 0.7" in r.stdout
+    from cogsym.sim.trajectory import read
+
+    tr = read(tmp_path / "h.npz")
+    assert tr.meta["mass_scale"] == pytest.approx([1.3, 0.7]) and tr.meta["human"] == "worst-case"
+    assert tr.meta["loop"] == "compiled"
+    r = _cli(*common, "--plant-config", str(rod), "--out", "r.npz", cwd=tmp_path)
+    assert r.returncode == 0 and "a model of its own" in r.stdout, r.stderr
+    assert read(tmp_path / "r.npz").meta["loop"] == "python"
+    r = _cli(*common, "--plant-config", str(rod), "--loop", "compiled", cwd=tmp_path)
+    assert r.returncode == 2 and "--loop python" in r.stderr
+    r = _cli(*common, "--plant-config", str(bad), cwd=tmp_path)
+    assert r.returncode == 2 and "only an [arm] table" in r.stderr and "[control]" in r.stderr
+
+
+def test_mass_scale_is_checked():
+    with pytest.raises(ParameterError, match="mass_scale"):
+        RunSpec(mass_scale=(1.0, -1.0))
+    with pytest.raises(ParameterError, match="uncertainty.masses_rel"):
+        Params().override(uncertainty={"masses_rel": 0.5})
+
+
+def test_every_matrix_combination_is_distinct():
+    combos = list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight"), HUMANS, (0.2, 1.0, 5.0),
+                                    mass_corners(2, 0.3)))
+    assert len({RunSpec(s, m, t, 0, human=h, mass_scale=c).label() for s, m, h, t, c in combos}) == 240
