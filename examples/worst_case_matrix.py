@@ -9,7 +9,7 @@ the exact-model plant with the paper's defaults (margins on / off), and J_e and 
 margins of the proposed method's disturbance run (the price). The last line is one JSON
 object.
 
-    python examples/worst_case_matrix.py [--tau-r-max 150] [--masses-rel 0.3]
+    python examples/worst_case_matrix.py [--tau-r-max 150] [--masses-rel 0.3] [--no-sampled-data-margin]
 """
 
 from __future__ import annotations
@@ -33,9 +33,12 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tau-r-max", type=float, default=150.0, help="the controller's torque bound [N m]")
     ap.add_argument("--masses-rel", type=float, default=0.3, help="the declared (and simulated) mass error")
+    ap.add_argument("--no-sampled-data-margin", action="store_true",
+                    help="the robust controller with the mass margin only (the sampled-data margin off)")
     args = ap.parse_args(argv)
     r = args.masses_rel
-    robust = Params().override(uncertainty={"masses_rel": r}, control={"tau_r_max_Nm": args.tau_r_max})
+    robust = Params().override(uncertainty={"masses_rel": r}, control={"tau_r_max_Nm": args.tau_r_max},
+                               safety={"sampled_data_margin": not args.no_sampled_data_margin})
     off = robust.override(uncertainty={"masses_rel": 0.0}, safety={"sampled_data_margin": False})
     defaults, paper = Params(), Params().override(safety={"sampled_data_margin": False})
     out = {}
@@ -55,11 +58,11 @@ def main(argv=None) -> dict:
             s = summarise(rows)
             wall = time.perf_counter() - t0
             out[label] = s
-            for r in rows:
-                if r.hard_violations or r.hard_violations_substep or r.infeasible:
+            for row in rows:
+                if row.hard_violations or row.hard_violations_substep or row.infeasible:
                     out.setdefault(f"{label}: runs violating or infeasible", []).append(
-                        f"{r.run.label()}: {r.hard_violations} samples, {r.hard_violations_substep} holds, "
-                        f"{r.infeasible} infeasible steps, min h_v {r.min_h_v_substep:.3g}")
+                        f"{row.run.label()}: {row.hard_violations} samples, {row.hard_violations_substep} holds, "
+                        f"{row.infeasible} infeasible steps, min h_v {row.min_h_v_substep:.3g}")
             print(f"| {label} | {s['runs']} | {s['violating_samples']} | {s['violating_holds']} | {s['runs_violating']} "
                   f"| {s['runs_infeasible']} | {s['runs_violating_while_feasible']} | {s['fallbacks']} | {s['margin_unmet']} | {s['min_h_obs_substep']:.4g} | {s['min_h_v_substep']:.4g} "
                   f"| {s['max_tau_h_over_bound']:.12g} | {wall:.1f} s |")

@@ -254,9 +254,12 @@ def test_sampled_data_margin_covers_dense_sub_steps_at_200_states(default):
 
 def test_margins_off_give_the_papers_rows(build_dir):
     p = Params().override(safety={"sampled_data_margin": False})
-    f = load(paper_2link(p), build_dir=build_dir)["hold_margin"]
-    out = f(x=[0.3, 0.5, 1.0, -2.0, 0.5, 0.5], u=[40.0, -30.0, 0.1], alpha=0.5, c_task=0.3, f_int=0.0, tau_h_max=1.0, dt=0.01)
-    assert np.all(out["nu_sd"] == 0) and np.all(out["nu_unc"] == 0) and np.all(out["dnu_du"] == 0)
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    args = dict(x=[0.3, 0.5, 1.0, -2.0, 0.5, 0.5], u=[40.0, -30.0, 0.1], alpha=0.5, c_task=0.3, f_int=0.0, tau_h_max=1.0,
+                dt=0.01)
+    out = loaded["hold_margin"](**args)
+    assert np.all(out["nu_sd"] == 0) and np.all(out["nu_unc"] == 0)
+    assert np.all(loaded["hold_margin_jacobian"](**args)["dnu_du"] == 0)
 
 
 def _cli(*args, cwd):

@@ -47,8 +47,8 @@ from cogsym.symbolic.model import Model
 METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2}
 #: how ``<m>_simulate`` gets the human torque: a given series, or the worst case computed in C
 HUMAN_CODES = {"series": 0, "worst-case": 1}
-STEP_FUNCTIONS = ("authority", "nominal", "regulator", "rows", "hold_margin", "human_directions", "plant_xdot",
-                  "barriers", "kinematics")
+STEP_FUNCTIONS = ("authority", "nominal", "regulator", "rows", "hold_margin", "hold_margin_jacobian",
+                  "human_directions", "plant_xdot", "barriers", "kinematics")
 
 
 @dataclass(frozen=True)

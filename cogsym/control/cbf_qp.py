@@ -71,6 +71,7 @@ class CbfQpController(Controller):
         self._hold = loaded["hold_margin"].bind()
         self._hold.inputs["tau_h_max"][:] = self.tau_h_max
         self._hold.inputs["dt"][:] = params.sim.dt_s
+        self._hold_jac = loaded["hold_margin_jacobian"].bind()
         rho = [d.barrier.slack_weight for d in self.barriers]
         self.qp = (
             None
@@ -118,12 +119,20 @@ class CbfQpController(Controller):
         hold["x"][:], hold["alpha"][:], hold["c_task"][:], hold["f_int"][:] = x, alpha, c_task, f_int
         return u_nom, out["A"].copy(), out["b"].copy(), out["h"].copy(), out["delta"].copy()
 
-    def margins(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(nu_sd, nu_unc, d(nu_sd + nu_unc)/du) at input ``u`` and the state of the last :meth:`evaluate`."""
+    def margins(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(nu_sd, nu_unc) at input ``u`` and the state of the last :meth:`evaluate`."""
         self._hold.inputs["u"][:] = u
         self._hold()
-        out = self._hold.outputs
-        return out["nu_sd"].copy(), out["nu_unc"].copy(), out["dnu_du"].copy()
+        return self._hold.outputs["nu_sd"].copy(), self._hold.outputs["nu_unc"].copy()
+
+    def margin_jacobian(self, u: np.ndarray) -> np.ndarray:
+        """d(nu_sd + nu_unc)/du (m, nu) at ``u`` and the state of the last :meth:`evaluate`."""
+        jac = self._hold_jac
+        for k, v in self._hold.inputs.items():
+            jac.inputs[k][:] = v
+        jac.inputs["u"][:] = u
+        jac()
+        return jac.outputs["dnu_du"].copy()
 
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray):
         """The QP with the margins (module docstring): the last solution, per row its binding
@@ -138,13 +147,14 @@ class CbfQpController(Controller):
             iterations += sol.iterations
             if not sol.ok:
                 return sol, A, b, (np.zeros(m), np.zeros(m)), True, iterations
-            nu_sd, nu_unc, dnu = self.margins(sol.u)
+            nu_sd, nu_unc = self.margins(sol.u)
             need = nu_sd + nu_unc
             have = b - A @ sol.u + sol.s
             tol = QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(sol.u) + np.abs(b))
             short = need > have + tol
             if not short.any():
                 break
+            dnu = self.margin_jacobian(sol.u)
             for i in np.flatnonzero(short):
                 cuts_A.append(A[i] + dnu[i])
                 cuts_b.append(b[i] - (need[i] - dnu[i] @ sol.u + MARGIN_OVERSHOOT * (need[i] - have[i])))
@@ -168,7 +178,7 @@ class CbfQpController(Controller):
             u[:n] = self._clip(u[:n])
             if np.all(np.isfinite(u)):
                 return StepResult(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, Status.OK, "nominal", 0, 0.0,
-                                  *self.margins(u)[:2])
+                                  *self.margins(u))
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         elif finite_rows and np.all(np.isfinite(u_nom)):
             t0 = time.perf_counter()

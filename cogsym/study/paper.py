@@ -179,7 +179,8 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> t
 # ---------------------------------------------------------------------------- tables
 METRIC_COLUMNS = (
     "J_e", "J_s", "J_u", "CSPI", "AAE", "CCI", "HRAI", "CSPI_final",
-    "violations", "min_h_obs", "mean_delta_obs", "max_delta_obs",
+    "violations", "min_h_obs", "violations_substep", "min_h_obs_substep", "hard_violations_substep", "min_h_v_substep",
+    "mean_delta_obs", "max_delta_obs",
 )
 
 

@@ -22,7 +22,8 @@ margins        x, alpha, tau_h_max                                 delta (m)
 kinematics     x                                                   p, J, Jdot_qd, M, C, G
 lie_<barrier>  x, alpha, c_task, f_int, tau_h_max                  Lf_h (r), LgLf_h (nu), LdLf_h (n),
                                                                    psi (r), a (nu), b, delta
-hold_margin    x, u, alpha, c_task, f_int, tau_h_max, dt           nu_sd (m), nu_unc (m), dnu_du (m, nu)
+hold_margin    x, u, alpha, c_task, f_int, tau_h_max, dt           nu_sd (m), nu_unc (m)
+hold_margin_jacobian  (the same inputs)                            dnu_du (m, nu), of nu_sd + nu_unc
 human_directions x, alpha                                          Ld (m, n)
 plant_xdot     x, u, tau_h, alpha, c_task, f_int, mass_scale (n)   xdot (nx)
 authority      A, T, c_task, alpha, dt                             alpha_d, P, sigma, alpha_cog,
@@ -166,9 +167,11 @@ def build_model(spec: ModelSpec) -> Model:
     dt = cs.SX.sym("dt")
     nu_sd, nu_unc = hold_margins(derived, system, tau_h_max, dt, sampled=p.safety.sampled_data_margin,
                                  masses_rel=p.uncertainty.masses_rel)
-    fns["hold_margin"] = named_function(
-        nm, "hold_margin", X | {"u": system.u} | W | {"dt": dt},
-        {"nu_sd": nu_sd, "nu_unc": nu_unc, "dnu_du": cs.jacobian(nu_sd + nu_unc, system.u)}, cse=True)
+    hold_in = X | {"u": system.u} | W | {"dt": dt}
+    fns["hold_margin"] = named_function(nm, "hold_margin", hold_in, {"nu_sd": nu_sd, "nu_unc": nu_unc}, cse=True)
+    # its Jacobian in u, a Function of its own: a step needs it only for a row short of its margin
+    fns["hold_margin_jacobian"] = named_function(
+        nm, "hold_margin_jacobian", hold_in, {"dnu_du": cs.jacobian(nu_sd + nu_unc, system.u)}, cse=True)
     fns["human_directions"] = named_function(
         nm, "human_directions", X | {"alpha": system.alpha}, {"Ld": cs.vertcat(*(d.Ld_psi for d in derived))})
     mass_scale = cs.SX.sym("mass_scale", n)

@@ -8,12 +8,13 @@
  *    SOLVED. The method works with the normal equations G_W G_W' of each intermediate
  *    working set, so its round-off grows with their condition number: these rows are
  *    denser than cogsym's (every row touches every input), and a few intermediate
- *    working sets reach cond ~1e7, where a working row drifts off its bound by up to
- *    ~1e-9 relative. Measured (gcc 12, -O2; the program prints these counts): 90.5% meet the KKT conditions to 1e-12,
- *    95.5% to 1e-11, 99.0% to 1e-10, all to 1e-7; 99.88% pass cogsym_qp_check at the
- *    step's 1e-9 (the rest the step flags and brakes, never applies). Required, with
- *    margin for other compilers: 98% to KKT_STRICT, 99.5% passing the check, all to
- *    KKT_LOOSE. The rates are printed.
+ *    working sets reach cond ~1e7. The method recomputes z from z0 on its final working
+ *    set (the polish), so only that set's conditioning is left in the answer. Measured
+ *    (gcc 12, -O2; the program prints these counts): 97.5% meet the KKT conditions to
+ *    1e-12, 98.6% to 1e-11, 99.8% to 1e-10, all to 1e-7; all pass cogsym_qp_check at the
+ *    step's 1e-9 (relative to max(1, |z0|, |z|)). Required, with margin for other
+ *    compilers: 98% to KKT_STRICT, 99.5% passing the check, all to KKT_LOOSE. The rates
+ *    are printed.
  * 3. The iteration cap returns COGSYM_QP_MAX_ITER; a duplicated row is solved (a
  *    dependent row is never added: its g'p is 0 along a working-set step, which is why
  *    COGSYM_QP_DEGENERATE is a guard no test can reach); cogsym_qp_check flags a
