@@ -7,7 +7,7 @@ The pipeline, one subpackage per stage (a lower stage never imports a higher one
     codegen    functions (CasADi C), step (the C step from templates/), export
     compile    toolchain, builds (hashed, verified), runtime (C or CasADi backend)
     control    base (the Controller interface), cbf_qp (clarabel), fast (the C step), mpc/
-    sim        scenarios, references, plants, simulate, compiled_loop, trajectory
+    sim        scenarios, humans, references, plants, simulate, compiled_loop, trajectory
     study      metrics, figures, paper (`cogsym run`), compare
 
 The names a user needs are here, imported on first use (``import cogsym`` itself

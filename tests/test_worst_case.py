@@ -303,3 +303,17 @@ def test_every_matrix_combination_is_distinct():
     combos = list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight"), HUMANS, (0.2, 1.0, 5.0),
                                     mass_corners(2, 0.3)))
     assert len({RunSpec(s, m, t, 0, human=h, mass_scale=c).label() for s, m, h, t, c in combos}) == 240
+
+
+def test_plant_config_refuses_a_factory_that_overrides_the_arm(default, tmp_path):
+    from cogsym.sim.plants import plant_from_config
+
+    loaded, p = default
+    rod = tmp_path / "rod.toml"
+    rod.write_text('[arm]\nmass_model = "rod"\n')
+    with pytest.raises(ParameterError, match="sets its own"):
+        plant_from_config(loaded, p, rod, lambda _: paper_2link(Params()), build_dir=loaded.build_dir)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[arm]\nmasses = [1.0, 0.5]\n")
+    with pytest.raises(ParameterError, match=f"--plant-config {bad}: unknown parameter arm.masses"):
+        plant_from_config(loaded, p, bad, paper_2link, build_dir=loaded.build_dir)

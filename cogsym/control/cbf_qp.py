@@ -5,16 +5,28 @@ Every sample, with the authority alpha held::
     tau_r,nom = tau_nom / (1 - alpha)                         (17) and its compensation
     u_A,nom   = k1 R_recov - k2 F_fatig - k3 D_distb          (16), no disturbance
               = -k4 (A - A_d)                                 (16), disturbance occurs
-    u         = argmin (24) over the stacked rows A(x) u <= b(x) - nu + s
+    u         = argmin (24) over the stacked rows A(x) u + nu(u) <= b(x) + s
 
-where nu >= 0 are the hard rows' sampled-data and mass-uncertainty margins
+where nu(u) >= 0 are the hard rows' sampled-data and mass-uncertainty margins
 (:mod:`cogsym.symbolic.margins`, the model's ``hold_margin`` Function). They depend on
-u, so the step solves with nu = 0, evaluates the margins at the solution, and, while
-some row's own margin is not met (b_i - a_i u + s_i < nu_i(u)), sets that row's nu to
-nu_i(u) plus MARGIN_OVERSHOOT times the shortfall and solves again, at most
-MARGIN_SOLVES times; an input still short after that is applied and flagged
-``Status.MARGIN_UNMET``. The
-returned ``b`` is the row actually enforced, b - nu.
+u, so the step solves the paper's QP, evaluates the margins at its solution u_j and,
+while some row's own margin is not met (b_i - a_i u_j + s_i < nu_i(u_j)), adds for that
+row a margin row, its linearisation at u_j sharing the row's slack,
+
+    (a_i + dnu_i/du) u <= b_i - nu_i(u_j) + dnu_i/du u_j - MARGIN_OVERSHOOT * shortfall,
+
+(the row and its earlier margin rows stay; the Jacobian is the ``hold_margin_jacobian``
+Function) and solves again, at most MARGIN_SOLVES times: a cutting-plane iteration in
+which the QP sees that a smaller torque needs a smaller margin. For a margin convex in u
+(the mass margin always is; the sampled-data margin is for the paper's barriers at the
+states tested, not in general) every margin row is a valid cut; either way the final
+input is re-checked against its own margins. An input still short after MARGIN_SOLVES
+solves is applied and flagged ``Status.MARGIN_UNMET``; a margin that is not finite takes
+the fallback (``Status.ROWS_NOT_FINITE``). The returned A and b are, per row, its binding
+constraint in the last solve (the row or one of its margin rows, whichever leaves the
+least room at u); the margins returned are those at u. The C step does the same, with its
+own tolerance (MARGIN_RTOL, round-off of an exact solver) where this one allows
+QP_MARGIN_RTOL (clarabel's accuracy).
 
 Methods: ``proposed`` and ``fixed-weight`` solve the QP (they differ only in how
 alpha is chosen, see :mod:`cogsym.sim.simulate`); ``no-cbf`` applies u_nom (clipped to
@@ -137,7 +149,7 @@ class CbfQpController(Controller):
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray):
         """The QP with the margins (module docstring): the last solution, per row its binding
         constraint in the last solve (the row or one of its margin rows), the margins at the
-        solution, whether they were met, and the iterations."""
+        solution, whether they were met (None: a margin was not finite), and the iterations."""
         m = len(b)
         cuts_A, cuts_b, owners = [], [], []
         iterations = 0
@@ -149,6 +161,8 @@ class CbfQpController(Controller):
                 return sol, A, b, (np.zeros(m), np.zeros(m)), True, iterations
             nu_sd, nu_unc = self.margins(sol.u)
             need = nu_sd + nu_unc
+            if not np.all(np.isfinite(need)):  # as the C step: rows not finite, the fallback
+                return sol, A, b, (np.zeros(m), np.zeros(m)), None, iterations
             have = b - A @ sol.u + sol.s
             tol = QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(sol.u) + np.abs(b))
             short = need > have + tol
@@ -184,11 +198,14 @@ class CbfQpController(Controller):
             t0 = time.perf_counter()
             sol, A, b, (nu_sd, nu_unc), met, iters = self.solve(A, b, u_nom)
             secs = time.perf_counter() - t0
-            if sol.ok:
+            if met is None:
+                status, message = Status.ROWS_NOT_FINITE, "margins not finite"
+            elif sol.ok:
                 status = Status.OK if met else Status.MARGIN_UNMET
                 return StepResult(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, status, sol.status,
                                   iters, secs, nu_sd, nu_unc)
-            status, message = Status.QP_NOT_CONVERGED, sol.status
+            else:
+                status, message = Status.QP_NOT_CONVERGED, sol.status
         else:
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         t0 = time.perf_counter()

@@ -8,8 +8,10 @@
                tau_h = -tau_h_max Ld_i / ||Ld_i||, Ld_i = Ld psi_{r-1} of row i, where i
                minimises (delta_i - residual_i) / ||Ld_i|| (how much human torque, in N m, the
                row can still take: delta_i = ||Ld_i|| tau_h_max is what its margin covers,
-               -residual_i = b_i - a_i u what the input leaves); zero when no hard row feels
-               the human (every Ld_i = 0) or the bound is 0
+               -residual_i = b_i - a_i u what the input leaves, for the row as the step
+               enforced it: its binding margin row when it has one, so a row with margins
+               counts as more critical); zero when no hard row feels the human (every
+               Ld_i = 0) or the bound is 0
 ``bang-bang``  the bound along a seeded sign vector, tau_h = tau_h_max s / sqrt(n),
                s in {-1, 1}^n redrawn at seeded switching times (exponential gaps of mean
                ``scenario.human_switch_mean_s``)

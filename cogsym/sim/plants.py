@@ -106,8 +106,16 @@ def plant_from_config(loaded: LoadedModel, params: Params, path, factory, *, bac
     if other:
         raise ParameterError(f"--plant-config {path}: only an [arm] table is allowed (the plant's masses, lengths, "
                              f"gravity, mass model); found [{'], ['.join(other)}]")
-    plant_params = Params.from_dict(data, base=params)
+    try:
+        plant_params = Params.from_dict(data, base=params)
+    except ParameterError as exc:
+        raise ParameterError(f"--plant-config {path}: {exc}") from None
     scale, same_otherwise = plant_arm(params, plant_params)
     if same_otherwise:
         return scale, None
-    return None, ModelPlant(load(factory(plant_params), backend=backend, build_dir=build_dir))
+    spec = factory(plant_params)
+    if spec.params.arm != plant_params.arm:
+        raise ParameterError(f"--plant-config {path}: the model's factory sets its own [arm] (for example "
+                             "planar_3link's), so it cannot build a plant with other lengths or another mass "
+                             "model; give only arm.masses_kg, or a model factory of your own")
+    return None, ModelPlant(load(spec, backend=backend, build_dir=build_dir))

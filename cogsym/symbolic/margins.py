@@ -82,7 +82,8 @@ from cogsym.symbolic.hocbf import DerivedBarrier
 REMAINDER_FACTOR = 3.0
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
 MARGIN_SOLVES = 8
-#: a margin counts as met within this relative tolerance (round-off of the QP's answer)
+#: the C step's tolerance for a margin met (round-off of its exact QP's answer; the Python
+#: controller allows clarabel's accuracy instead, cogsym.control.cbf_qp.QP_MARGIN_RTOL)
 MARGIN_RTOL = 1e-9
 #: a row short of its margin is re-solved with need + MARGIN_OVERSHOOT (need - enforced):
 #: the next solution meets it at once when the margin grows by at most 0.2 per unit of
@@ -132,7 +133,8 @@ def row_mass_margin(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, mass
 
 def _rate_bounds(r_smooth: cs.SX, L: cs.SX, system: AugmentedSystem, drift: cs.SX, tau_h_max: cs.SX):
     """(a, b): lower bounds at x of the first and second time derivative of r = rtilde - tau_h_max ||L||
-    along the hold, over every human torque in the ball (held over the hold), module docstring."""
+    along the hold, over every human torque in the ball (each term in tau_h bounded by norms, so
+    also for a torque that changes inside the hold), module docstring."""
     x, D = system.x, system.D
 
     def rate(e, v):

@@ -20,6 +20,11 @@
  *   2. Every working set is linearly independent: each CBF row has its own slack
  *      column, and a box row touches a single torque, so no row of W is a combination
  *      of the others; G_W G_W' is positive definite and the Cholesky factor exists.
+ *      (cogsym's margin rows share their row's slack column; a margin row differs from
+ *      its row by the margin's gradient, so the two are dependent only where that
+ *      gradient vanishes, which the step's cut never makes active together with its row
+ *      in exact arithmetic. A dependent working set is caught by the pivot test and
+ *      returns COGSYM_QP_DEGENERATE, which the step flags and brakes.)
  *   3. The objective is strictly convex, so each working set's minimiser is unique,
  *      the objective strictly decreases at every step of positive length, and no
  *      working set repeats: the method terminates at the exact optimum after finitely
