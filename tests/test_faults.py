@@ -410,3 +410,28 @@ def test_cli_checks_integers_and_out_before_building_or_writing(tmp_path, capsys
     assert "cannot be written" in capsys.readouterr().err and time.perf_counter() - t0 < 5
     assert cli.main(["run", "--out", str(blocker / "r"), "--build-dir", str(tmp_path / "gen")]) == 2
     assert not out.exists() and not (tmp_path / "gen").exists(), "nothing was built or made"
+
+
+# the half-written ZipFile's own __del__ then fails to close a closed file: numpy's object, not ours
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_an_interrupt_inside_the_npz_writer_stays_an_interrupt(tmp_path, monkeypatch):
+    """numpy's zip cleanup turns a Ctrl-C inside savez into a ValueError ("Can't close the ZIP
+    file while there is an open writing handle"), which made `cogsym run` exit 1 with a traceback
+    instead of 130 (seen once in CI); the write gives the interrupt back and leaves no file."""
+    import zipfile
+
+    from cogsym.sim.trajectory import REQUIRED, Trajectory
+
+    tr = Trajectory({k: np.zeros(3) for k in REQUIRED}, {"dtypes": {}})
+    real = zipfile.ZipFile.open
+
+    def interrupted(self, name, *args, **kwargs):
+        handle = real(self, name, *args, **kwargs)
+        if str(name).startswith("h_"):
+            raise KeyboardInterrupt
+        return handle
+
+    monkeypatch.setattr(zipfile.ZipFile, "open", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        tr.write(tmp_path / "run.npz")
+    assert list(tmp_path.iterdir()) == []

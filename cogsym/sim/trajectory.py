@@ -80,8 +80,26 @@ class Trajectory:
             _write_csv(self, path)
         else:
             with atomic_open(path, "wb") as fh:
-                np.savez_compressed(fh, meta_json=np.array(_dumps(self.meta)), **self.arrays)
+                try:
+                    np.savez_compressed(fh, meta_json=np.array(_dumps(self.meta)), **self.arrays)
+                except ValueError as exc:
+                    # an interrupt inside numpy's zip writer surfaces as the ValueError of its
+                    # cleanup ("Can't close the ZIP file while there is an open writing handle"),
+                    # which would hide the Ctrl-C from the caller: give the interrupt back
+                    if _interrupted(exc):
+                        raise KeyboardInterrupt from exc
+                    raise
         return path
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Did a KeyboardInterrupt cause ``exc`` (anywhere in its chain of contexts)?"""
+    seen = exc.__context__
+    while seen is not None:
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        seen = seen.__context__
+    return False
 
 
 def check_path(path: str | Path) -> Path:
