@@ -79,6 +79,22 @@ static double cogsym_qp_dot(const double *a, const double *b, int n) {
   return s;
 }
 
+/* mu = (L L')^-1 y for the nW x nW Cholesky factor L (row stride nz); y: in, the right-hand
+ * side, out, L^-1 of it. */
+static void cogsym_qp_chol_solve(const double *L, int nz, int nW, double *y, double *mu) {
+  int i, k;
+  for (i = 0; i < nW; ++i) {
+    double s = y[i];
+    for (k = 0; k < i; ++k) s -= L[i * nz + k] * y[k];
+    y[i] = s / L[i * nz + i];
+  }
+  for (i = nW - 1; i >= 0; --i) {
+    double s = y[i];
+    for (k = i + 1; k < nW; ++k) s -= L[k * nz + i] * mu[k];
+    mu[i] = s / L[i * nz + i];
+  }
+}
+
 /* Solve the QP. z: in, a feasible start (G z <= h_qp); out, the solution. lam: out, nc
  * multipliers (0 off the working set). iterations: out. Returns the status. */
 static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const double *h_qp, const double *z0,
@@ -105,16 +121,8 @@ static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const d
         }
       }
     }
-    for (i = 0; i < nW; ++i) {
-      double s = cogsym_qp_dot(G + W[i] * nz, g, nz);
-      for (k = 0; k < i; ++k) s -= L[i * nz + k] * y[k];
-      y[i] = s / L[i * nz + i];
-    }
-    for (i = nW - 1; i >= 0; --i) {
-      double s = y[i];
-      for (k = i + 1; k < nW; ++k) s -= L[k * nz + i] * mu[k];
-      mu[i] = s / L[i * nz + i];
-    }
+    for (i = 0; i < nW; ++i) y[i] = cogsym_qp_dot(G + W[i] * nz, g, nz);
+    cogsym_qp_chol_solve(L, nz, nW, y, mu);
     for (k = 0; k < nz; ++k) p[k] = -g[k];
     for (i = 0; i < nW; ++i)
       for (k = 0; k < nz; ++k) p[k] += mu[i] * G[W[i] * nz + k];
@@ -132,16 +140,8 @@ static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const d
           /* polish: the working set's minimiser from z0 directly, z = z0 - G_W' lam_W with
              (G_W G_W') lam_W = G_W z0 - h_W (L is its Cholesky factor), so the round-off of
              the path (long steps from a start with large slacks) does not stay in z */
-          for (i = 0; i < nW; ++i) {
-            double s = cogsym_qp_dot(G + W[i] * nz, z0, nz) - h_qp[W[i]];
-            for (k = 0; k < i; ++k) s -= L[i * nz + k] * y[k];
-            y[i] = s / L[i * nz + i];
-          }
-          for (i = nW - 1; i >= 0; --i) {
-            double s = y[i];
-            for (k = i + 1; k < nW; ++k) s -= L[k * nz + i] * mu[k];
-            mu[i] = s / L[i * nz + i];
-          }
+          for (i = 0; i < nW; ++i) y[i] = cogsym_qp_dot(G + W[i] * nz, z0, nz) - h_qp[W[i]];
+          cogsym_qp_chol_solve(L, nz, nW, y, mu);
           for (k = 0; k < nz; ++k) z[k] = z0[k];
           for (i = 0; i < nW; ++i) {
             for (k = 0; k < nz; ++k) z[k] -= mu[i] * G[W[i] * nz + k];
