@@ -68,6 +68,8 @@ Soft rows get none.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as cs
 
 from cogsym.declare.system import AugmentedSystem
@@ -96,39 +98,43 @@ def _mnorm(y: cs.SX, Minv: cs.SX) -> cs.SX:
     return cs.sqrt(cs.fmax(y @ Minv @ y.T, 0.0))
 
 
-def _uncertain_links(system: AugmentedSystem, Minv: cs.SX):
-    """Per link (M_i, n_i, c_i = n_i - M_i M^-1 n, wbar_i) and (1 - alpha) tau_r."""
-    links = system.robot.link_dynamics(system.q, system.qd)
-    n_all = sum((ni for _, ni in links), cs.SX.zeros(system.n))
-    tau_r = (1 - system.alpha) * system.tau_r
-    qdd_r = Minv @ (tau_r - n_all)
-    return [(Mi, ni, ni - Mi @ Minv @ n_all, ni + Mi @ qdd_r) for Mi, ni in links], tau_r
+@dataclass(frozen=True)
+class _MassBox:
+    """What every row's mass bound shares (module docstring): per link (M_i, c_i), with
+    c_i = n_i - M_i M^-1 n, the torque part (1 - alpha) tau_r, and the spread
+    S = W + alpha tau_h_max sqrt(tr M^-1), convex in u."""
 
+    r: float
+    Minv: cs.SX
+    links: tuple
+    tau_r: cs.SX
+    spread: cs.SX
 
-def mass_error_bound(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, masses_rel: float) -> cs.SX:
-    """K of the module docstring: a bound on ||M^1/2 (qdd_true - qdd_model)|| (0 when r = 0)."""
-    if masses_rel == 0.0:
-        return cs.SX(0.0)
-    links, tau_r = _uncertain_links(system, Minv)
-    return masses_rel / (1.0 - masses_rel) * _spread(links, tau_r, Minv, tau_h_max, system.alpha)
+    @staticmethod
+    def of(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, r: float) -> "_MassBox":
+        pairs = system.robot.link_dynamics(system.q, system.qd)
+        n_all = sum((ni for _, ni in pairs), cs.SX.zeros(system.n))
+        links = tuple((Mi, ni - Mi @ Minv @ n_all) for Mi, ni in pairs)
+        tau_r = (1 - system.alpha) * system.tau_r
+        W = sum(_mnorm(c.T, Minv) for _, c in links) + _mnorm(tau_r.T, Minv)
+        spread = W + system.alpha * tau_h_max * cs.sqrt(cs.fmax(cs.trace(Minv), 0.0))
+        return _MassBox(r, Minv, links, tau_r, spread)
 
+    @property
+    def K(self) -> cs.SX:
+        """A bound on ||M^1/2 (qdd_true - qdd_model)||."""
+        return self.r / (1.0 - self.r) * self.spread
 
-def _spread(links, tau_r, Minv, tau_h_max, alpha) -> cs.SX:
-    """W + alpha tau_h_max sqrt(tr M^-1) of the module docstring (convex in u)."""
-    W = sum(_mnorm(c.T, Minv) for _, _, c, _ in links) + _mnorm(tau_r.T, Minv)
-    return W + alpha * tau_h_max * cs.sqrt(cs.fmax(cs.trace(Minv), 0.0))
-
-
-def row_mass_margin(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, masses_rel: float, j: cs.SX) -> cs.SX:
-    """nu_unc of a row whose last psi has d psi / d qd = j (1, n): a bound on |j (qdd_true - qdd_model)|
-    over the mass box, first order sharp plus a bounded second-order remainder (module docstring)."""
-    links, tau_r = _uncertain_links(system, Minv)
-    y = j @ Minv  # (1, n)
-    r = masses_rel
-    jn = _mnorm(j, Minv)
-    first = sum(cs.fabs(y @ c) for _, _, c, _ in links) + jn * _mnorm(tau_r.T, Minv)
-    human = system.alpha * tau_h_max * sum(cs.norm_2(Minv @ Mi @ y.T) for Mi, _, _, _ in links)
-    return r * (first + human) + r * r / (1.0 - r) * jn * _spread(links, tau_r, Minv, tau_h_max, system.alpha)
+    def row_margin(self, j: cs.SX, alpha: cs.SX, tau_h_max: cs.SX) -> cs.SX:
+        """nu_unc of a row whose last psi has d psi / d qd = j (1, n): a bound on
+        |j (qdd_true - qdd_model)| over the mass box, first order sharp plus a bounded
+        second-order remainder (module docstring)."""
+        Minv, r = self.Minv, self.r
+        y = j @ Minv  # (1, n)
+        jn = _mnorm(j, Minv)
+        first = sum(cs.fabs(y @ c) for _, c in self.links) + jn * _mnorm(self.tau_r.T, Minv)
+        human = alpha * tau_h_max * sum(cs.norm_2(Minv @ Mi @ y.T) for Mi, _ in self.links)
+        return r * (first + human) + r * r / (1.0 - r) * jn * self.spread
 
 
 def _rate_bounds(r_smooth: cs.SX, L: cs.SX, system: AugmentedSystem, drift: cs.SX, tau_h_max: cs.SX):
@@ -167,7 +173,7 @@ def hold_margins(
     """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row."""
     u, qd = system.u, system.qd
     Minv = cs.inv(system.robot.mass_matrix(system.q))
-    K = mass_error_bound(system, Minv, tau_h_max, masses_rel)
+    box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
     drift = system.f + system.g @ u
     nu_sd, nu_unc = [], []
     for d in derived:
@@ -184,15 +190,15 @@ def hold_margins(
             )
         L = d.Ld_psi  # (1, n)
         jq = cs.jacobian(psi, qd)
-        nu_unc.append(row_mass_margin(system, Minv, tau_h_max, masses_rel, jq) if masses_rel > 0.0 else cs.SX(0.0))
+        nu_unc.append(box.row_margin(jq, system.alpha, tau_h_max) if box is not None else cs.SX(0.0))
         if not sampled:
             nu_sd.append(cs.SX(0.0))
             continue
         r_smooth = d.b + d.delta - d.a @ u
         a, b = _rate_bounds(r_smooth, L.T, system, drift, tau_h_max)
-        if masses_rel > 0.0:
+        if box is not None:
             dL = cs.jacobian(L.T, qd)  # (n, n): row k is dL_k / dqd
-            a -= K * (_mnorm(cs.jacobian(r_smooth, qd), Minv)
-                      + tau_h_max * sum(_mnorm(dL[k, :], Minv) for k in range(system.n)))
+            a -= box.K * (_mnorm(cs.jacobian(r_smooth, qd), Minv)
+                          + tau_h_max * sum(_mnorm(dL[k, :], Minv) for k in range(system.n)))
         nu_sd.append(dt * cs.fmax(0.0, -a) + REMAINDER_FACTOR * 0.5 * dt * dt * cs.fmax(0.0, -b))
     return cs.vertcat(*nu_sd), cs.vertcat(*nu_unc)
