@@ -153,6 +153,20 @@ def _finite_all(vs) -> bool:
     return all(math.isfinite(v) for v in vs)
 
 
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML parameter file; a missing, unreadable or invalid file is a
+    ParameterError naming it."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"parameter file {path} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"parameter file {path} is not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ParameterError(f"parameter file {path} cannot be read: {exc.strerror or exc}") from None
+
+
 # ----------------------------------------------------------------------------
 # sane ranges
 
@@ -518,16 +532,7 @@ class Params:
     @classmethod
     def from_toml(cls, path: str | Path, base: "Params | None" = None) -> "Params":
         """Load overrides from a TOML file (see module docstring)."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParameterError(f"parameter file {path} does not exist") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ParameterError(f"parameter file {path} is not valid TOML: {exc}") from None
-        except OSError as exc:
-            raise ParameterError(f"parameter file {path} cannot be read: {exc.strerror or exc}") from None
-        return cls.from_dict(data, base)
+        return cls.from_dict(read_toml(path), base)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain nested dict (JSON-serialisable except ``inf``, which json writes as Infinity)."""

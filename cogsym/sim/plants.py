@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
-from cogsym.declare.params import ArmParams, Params
+from cogsym.declare.params import ArmParams, Params, read_toml
 from cogsym.errors import ParameterError
 
 
@@ -55,18 +55,29 @@ class ModelPlant:
         return self._kin.outputs["p"].copy()
 
 
+def mass_factors(mass_scale, n: int | None = None) -> tuple[float, ...]:
+    """``mass_scale`` as a tuple of finite factors > 0, one per link (``n`` of them if given),
+    or a ParameterError naming it."""
+    try:
+        scale = np.asarray(mass_scale, dtype=float)
+    except (TypeError, ValueError):
+        scale = np.array([np.nan])
+    if (scale.ndim != 1 or scale.size == 0 or (n is not None and scale.size != n)
+            or not np.all(np.isfinite(scale)) or np.any(scale <= 0)):
+        count = f"{n} " if n is not None else ""
+        raise ParameterError(f"mass_scale = {mass_scale!r}: expected {count}finite factors > 0, one per link")
+    return tuple(float(v) for v in scale)
+
+
 def check_mass_scale(loaded: LoadedModel, mass_scale) -> tuple[float, ...] | None:
-    """``mass_scale`` as a tuple of n positive factors (None: the model's masses)."""
+    """``mass_scale`` as a tuple of n positive factors for ``loaded``'s robot (None: the model's masses)."""
     if mass_scale is None:
         return None
-    n = loaded.model.system.n
-    scale = np.asarray(mass_scale, dtype=float).ravel()
-    if scale.shape != (n,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
-        raise ParameterError(f"mass_scale = {mass_scale!r}: expected {n} finite factors > 0, one per link")
-    if not loaded.model.spec.robot.has_link_dynamics() and np.any(scale != 1.0):
+    scale = mass_factors(mass_scale, loaded.model.system.n)
+    if not loaded.model.spec.robot.has_link_dynamics() and any(v != 1.0 for v in scale):
         raise ParameterError(f"mass_scale = {mass_scale!r}: robot {loaded.model.spec.robot.name!r} does not give "
                              "its per-link dynamics (Robot.link_dynamics), so its plant cannot change the masses")
-    return tuple(float(v) for v in scale)
+    return scale
 
 
 def plant_arm(params: Params, plant_params: Params) -> tuple[tuple[float, ...] | None, bool]:
@@ -90,18 +101,12 @@ def plant_from_config(loaded: LoadedModel, params: Params, path, factory, *, bac
     controller's own model with other masses, both loops), else ``(None, ModelPlant)`` of a
     model built from ``factory`` with the plant's arm (Python loop). ``factory(params)`` is the
     model's factory (a ModelSpec from parameters)."""
-    import tomllib
-    from pathlib import Path
-
     from cogsym.compile.runtime import load
 
-    path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"--plant-config {path}: the file does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError, OSError) as exc:
-        raise ParameterError(f"--plant-config {path}: not a readable TOML file: {exc}") from None
+        data = read_toml(path)
+    except ParameterError as exc:
+        raise ParameterError(f"--plant-config: {exc}") from None
     other = sorted(set(data) - {"arm"})
     if other:
         raise ParameterError(f"--plant-config {path}: only an [arm] table is allowed (the plant's masses, lengths, "

@@ -25,7 +25,6 @@ In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,7 +41,7 @@ from cogsym.declare.params import Params, check_tau_h_max, largest_stable_dt
 from cogsym.errors import ControlError, ParameterError
 from cogsym.sim.compiled_loop import run_compiled
 from cogsym.sim.humans import FEEDBACK_HUMANS, WorstCaseHuman, check_human, human_series
-from cogsym.sim.plants import ModelPlant, check_mass_scale
+from cogsym.sim.plants import ModelPlant, check_mass_scale, mass_factors
 from cogsym.sim.references import Reference, reference_for
 from cogsym.sim.scenarios import Scenario
 from cogsym.sim.trajectory import Trajectory
@@ -64,10 +63,7 @@ class RunSpec:
     def __post_init__(self) -> None:
         check_human(self.human)
         if self.mass_scale is not None:
-            scale = tuple(float(v) for v in self.mass_scale)
-            if not scale or not all(math.isfinite(v) and v > 0 for v in scale):
-                raise ParameterError(f"mass_scale = {self.mass_scale!r}: expected finite factors > 0, one per link")
-            object.__setattr__(self, "mass_scale", scale)
+            object.__setattr__(self, "mass_scale", mass_factors(self.mass_scale))
         if self.method not in SIM_METHODS:
             raise ParameterError(f"method = {self.method!r}: expected one of {', '.join(SIM_METHODS)}")
         if self.tau_h_max is not None and (why := check_tau_h_max(self.tau_h_max)) is not None:
