@@ -61,9 +61,15 @@ def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0,
         "alpha_d": o["alpha_d"][:, 0].copy(), "alpha_cog": o["alpha_cog"][:, 0].copy(), "P": o["P"][:, 0].copy(),
         "sigma": o["sigma"][:, 0].copy(), "alpha_next": o["alpha_next"][:, 0].copy(),
         "status": codes,
-        "qp_status": np.array([status_text(Status(int(k)), "" if k & ~Status.MARGIN_UNMET else solved_message(run.method))
-                               for k in codes]),
+        "qp_status": _status_texts(codes, solved_message(run.method)),
         "qp_iterations": o["iterations"][:, 0].astype(np.int64), "solve_time_s": np.full(N, np.nan),
         "fallback": (codes & Status.FALLBACK).astype(bool), "p": log_p, "tau_h": log_tau_h,
         "h_substep_min": log_h_sub, "margin_sd": o["margin_sd"].copy(), "margin_unc": o["margin_unc"].copy(),
     } | ({"_diverged": diverged} if diverged is not None else {})
+
+
+def _status_texts(codes: np.ndarray, solved: str) -> np.ndarray:
+    """The log's words for every step's status code (each distinct code is described once)."""
+    unique, inverse = np.unique(codes, return_inverse=True)
+    words = [status_text(Status(int(k)), "" if k & ~Status.MARGIN_UNMET else solved) for k in unique]
+    return np.array(words)[inverse.reshape(-1)]

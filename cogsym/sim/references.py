@@ -119,22 +119,21 @@ def circle_reference(params: Params, t: np.ndarray, lengths_m=None) -> Reference
     q2 = sign * np.arccos(cos2)
     q1 = np.arctan2(p[:, 1], p[:, 0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
     q = np.unwrap(np.stack([q1, q2], axis=1), axis=0)
-    qd = np.empty_like(q)
-    qdd = np.empty_like(q)
-    for k in range(len(t)):
-        J, _ = _jacobians(q[k], None, l1, l2)
-        qd[k] = np.linalg.solve(J, pd[k])
-        _, Jdot = _jacobians(q[k], qd[k], l1, l2)
-        qdd[k] = np.linalg.solve(J, pdd[k] - Jdot @ qd[k])
+    J, _ = _jacobians(q, None, l1, l2)
+    qd = np.linalg.solve(J, pd[..., None])[..., 0]
+    _, Jdot = _jacobians(q, qd, l1, l2)
+    qdd = np.linalg.solve(J, (pdd[..., None] - Jdot @ qd[..., None]))[..., 0]
     return Reference(q, qd, qdd, p)
 
 
 def _jacobians(q, qd, l1, l2):
-    s1, c1 = np.sin(q[0]), np.cos(q[0])
-    s12, c12 = np.sin(q[0] + q[1]), np.cos(q[0] + q[1])
-    J = np.array([[-l1 * s1 - l2 * s12, -l2 * s12], [l1 * c1 + l2 * c12, l2 * c12]])
+    """J(q) and Jdot(q, qd) of the 2-link arm at every sample: q, qd (N, 2) -> (N, 2, 2)."""
+    s1, c1 = np.sin(q[:, 0]), np.cos(q[:, 0])
+    s12, c12 = np.sin(q[:, 0] + q[:, 1]), np.cos(q[:, 0] + q[:, 1])
+    J = np.stack([np.stack([-l1 * s1 - l2 * s12, -l2 * s12], -1), np.stack([l1 * c1 + l2 * c12, l2 * c12], -1)], -2)
     if qd is None:
         return J, None
-    w1, w12 = qd[0], qd[0] + qd[1]
-    Jdot = np.array([[-l1 * c1 * w1 - l2 * c12 * w12, -l2 * c12 * w12], [-l1 * s1 * w1 - l2 * s12 * w12, -l2 * s12 * w12]])
+    w1, w12 = qd[:, 0], qd[:, 0] + qd[:, 1]
+    Jdot = np.stack([np.stack([-l1 * c1 * w1 - l2 * c12 * w12, -l2 * c12 * w12], -1),
+                     np.stack([-l1 * s1 * w1 - l2 * s12 * w12, -l2 * s12 * w12], -1)], -2)
     return J, Jdot
