@@ -5,8 +5,11 @@
                     [--out FILE] [--horizon N]
     cogsym compare [--human H] [--plant-config F]   CBF-QP against the MPC of (15), horizons 10, 20, 40
     cogsym rows                      print a model's rows at a sample state
+    cogsym campaign FILE.toml --out DIR [--workers N | --scheduler ADDRESS] [--retry-errors]
+                                     many runs on Dask into DIR/runs.parquet, resumable; DIR/summary.md
+    cogsym simulate --from-row DIR/runs.parquet:RUN   re-run one row of a campaign
 
-Every command takes ``--model NAME`` (a registered model, default ``paper_2link``,
+Every command but ``campaign`` (whose file names its models) takes ``--model NAME`` (a registered model, default ``paper_2link``,
 or ``package.module:function`` for a factory of your own), ``--config FILE.toml``
 (any parameter; unknown keys are an error listing the valid ones), ``--build-dir``
 and ``--backend {c,casadi}``. The model's factory turns the parameters given into
@@ -90,6 +93,8 @@ def _cmd_simulate(args) -> int:
 
     if args.out is not None:
         check_path(args.out)  # before the run, not after it
+    if args.from_row is not None:
+        return _simulate_row(args)
     params = _params(args, **({"mpc": {"horizon": args.horizon}} if args.horizon is not None else {}))
     run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed, human=args.human)  # checked before the build
     loaded = _load(args, params)
@@ -113,6 +118,71 @@ def _cmd_simulate(args) -> int:
               f"max {np.max(st) * 1e6:.1f} us")
     for k, v in met.items():
         print(f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}")
+    return 0
+
+
+#: simulate's options that a --from-row row gives instead (option -> its default)
+_ROW_GIVES = {"scenario": "disturbance", "method": "proposed", "horizon": None, "tau_h_max": None, "seed": 0,
+              "human": "sine", "plant_config": None, "model": DEFAULT_MODEL, "config": None}
+
+
+def _simulate_row(args) -> int:
+    """``simulate --from-row DIR/runs.parquet:RUN``: the row's run again, and whether it matches the row."""
+    from cogsym.campaign.runner import outcomes, rerun_label, simulate_row
+    from cogsym.campaign.store import read_row
+
+    given = [f"--{k.replace('_', '-')}" for k, v in _ROW_GIVES.items() if getattr(args, k) != v]
+    if given:
+        raise CogsymError(f"--from-row gives the run's {', '.join(given)}: drop {'them' if len(given) > 1 else 'it'}")
+    row = read_row(args.from_row)
+    print(f"row {row['run']} of {args.from_row.rpartition(':')[0]}: {row['model']}, {row['point']}, {row['scenario']}, "
+          f"{row['method']}, human {row['human']}, tau_h_max {row['tau_h_max']:g}, seed {row['seed']}, masses "
+          + ("as the model" if row["mass_scale"] is None else " x ".join(f"{v:.4f}" for v in row["mass_scale"])))
+    tr = simulate_row(row, args.build_dir, args.backend)
+    path = tr.write(args.out or Path(f"{rerun_label(row)}.npz"))
+    print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms; wrote {path}")
+    now = outcomes(tr)
+    if row["error"]:
+        print(f"the row recorded an error ({row['error']}); this time the run finished")
+        return 0
+    diff = [k for k, v in now.items() if k in row and not _same(v, row[k])]
+    for k, v in now.items():
+        print(f"  {k:<22} {v:.6g}" if isinstance(v, float) else f"  {k:<22} {v}")
+    if diff:
+        print("differs from the row in " + ", ".join(f"{k} ({row[k]!r} then, {now[k]!r} now)" for k in diff)
+              + (": the build differs" if "build" in diff else ""))
+        return 1
+    print(f"matches the row ({len(now)} outcome columns)")
+    return 0
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (np.isnan(a) and np.isnan(b))
+    return a == b
+
+
+def _cmd_campaign(args) -> int:
+    from cogsym.campaign.engine import run_campaign
+    from cogsym.campaign.spec import load_campaign
+    from cogsym.declare.params import read_toml
+
+    if args.workers is not None and args.scheduler is not None:
+        raise CogsymError("give --workers (a LocalCluster of this machine) or --scheduler (an existing cluster), not both")
+    check_output_dir(args.out)
+    campaign = load_campaign(args.file, read_toml(args.config) if args.config else {})  # every check, before any run
+    session = run_campaign(campaign, args.out, workers=args.workers, scheduler=args.scheduler,
+                           build_dir=args.build_dir, backend=args.backend, retry_errors=args.retry_errors)
+    if session.skipped == session.total:
+        print(f"nothing to run: all {session.total} runs are in {args.out}/runs.parquet (the report is rewritten)")
+    else:
+        print(f"ran {session.ran} runs in {session.wall_s:.1f} s ({session.runs_per_s:.1f} runs/s), "
+              f"{session.errors} errors")
+    if not session.complete:
+        print(f"incomplete: run the same command again to run the rest into {args.out}/")
+        return 1
+    print((Path(args.out) / "summary.md").read_text().split("\n### ")[0])
+    print(f"report: {args.out}/summary.md, {args.out}/figures/")
     return 0
 
 
@@ -199,6 +269,8 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--seed", type=_nonneg_int, default=0)
     _human_options(sim)
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
+    sim.add_argument("--from-row", metavar="DIR/runs.parquet:RUN", default=None,
+                     help="re-run row RUN of a campaign (its model, parameters, run and plant) and compare")
     _common(sim)
     _loop_option(sim)
     sim.set_defaults(func=_cmd_simulate)
@@ -209,6 +281,18 @@ def main(argv: list[str] | None = None) -> int:
     _human_options(cmp_)
     _common(cmp_, backend=False)
     cmp_.set_defaults(func=_cmd_compare)
+    camp = sub.add_parser("campaign", help="many runs (a TOML product) on Dask into DIR/runs.parquet, with a report")
+    camp.add_argument("file", type=Path, metavar="CAMPAIGN.toml", help="the campaign (examples/campaigns/*.toml)")
+    camp.add_argument("--out", type=Path, required=True, help="campaign directory (rerun to resume)")
+    camp.add_argument("--config", type=Path, help="TOML file of base parameters (the campaign's sweep overrides it)")
+    camp.add_argument("--workers", type=_nonneg_int, default=None,
+                      help="LocalCluster worker processes (default: one per core; 0: this process, no Dask)")
+    camp.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on the Dask cluster at ADDRESS "
+                      "(tcp://host:8786) instead of a LocalCluster; its workers need cogsym installed")
+    camp.add_argument("--retry-errors", action="store_true", help="run the rows that recorded an error again")
+    camp.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
+    camp.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")
+    camp.set_defaults(func=_cmd_campaign)
     rows = sub.add_parser("rows", help="print a model's HOCBF rows at a sample state")
     _common(rows)
     rows.set_defaults(func=_cmd_rows)
@@ -226,7 +310,9 @@ def main(argv: list[str] | None = None) -> int:
         out = getattr(args, "out", None)
         print("\ncogsym: interrupted" + (f"; results are moved into {out}/ only when complete, so it holds the last "
                                          "complete run (its summary lists every file)"
-                                         if args.command in ("run", "compare") else ""), file=sys.stderr)
+                                         if args.command in ("run", "compare") else
+                                         f"; every finished run is in {out}/runs.parquet: run the same command again "
+                                         "to run the rest" if args.command == "campaign" else ""), file=sys.stderr)
         return 130
 
 

@@ -73,3 +73,10 @@ def test_compare_runs_finds_equal_and_different_studies(tmp_path, build_dir, cap
     np.savez_compressed(run, **arrays)
     assert compare_runs([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
     assert "arrays differ: q" in capsys.readouterr().out
+
+
+def test_bench_campaign_times_every_way(capsys, build_dir):
+    res = _main("bench_campaign.py")(["--runs", "6", "--repeats", "1", "--build-dir", str(build_dir)])
+    assert res["runs"] == 6
+    assert all(res[f"{w}_runs_per_s"] > 0 for w in ("plain", "dask1", "dask2"))
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")

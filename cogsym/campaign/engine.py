@@ -1,0 +1,283 @@
+"""Running a campaign into ``DIR``: resumable, in one process or on Dask.
+
+:func:`run_campaign` lists the campaign's runs, skips those already in
+``DIR/runs.parquet`` (:mod:`cogsym.campaign.store`), cuts the rest into batches of
+runs that share a build, and runs them with :func:`cogsym.campaign.runner.run_batch`:
+
+- ``workers=0``: in this process, one batch after another (the plain loop);
+- otherwise on Dask: a ``distributed.LocalCluster`` of ``workers`` single-threaded
+  worker processes (default: one per core), or the existing cluster at ``scheduler``.
+
+Each finished batch is written as its own part at once, so an interrupt (Ctrl-C, a
+killed client, a lost worker or node) loses only runs that had not finished; running the
+same command again runs only what is missing. Dask reschedules the batch of a worker that
+died (up to its ``distributed.scheduler.allowed-failures``); a batch that still kills its
+workers is split into single runs, and a run that kills its worker on its own is recorded
+as an error row. A finished campaign gets its parts compacted and its report
+(:mod:`cogsym.campaign.report`).
+
+``DIR/campaign.json`` records the campaign (its identity, a digest of every run's spec)
+and each session's throughput; a different campaign is refused in the same ``DIR``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import importlib.util
+import json
+import logging
+import math
+import os
+import secrets
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cogsym.campaign.runner import run_batch
+from cogsym.campaign.spec import Campaign
+from cogsym.campaign.store import RunStore, schema
+from cogsym.errors import CogsymError, ParameterError
+from cogsym.files import check_output_dir, write_text
+
+RECORD = "campaign.json"
+#: a batch is at most this many runs (a few seconds of work in the compiled loop), so a
+#: kill loses little and the progress bar moves
+MAX_BATCH = 100
+#: and there are at least this many batches per worker, so that the workers stay busy to the end
+BATCHES_PER_WORKER = 8
+
+
+@dataclass
+class Session:
+    """What one invocation did: runs already there, runs it ran, errors among them, its wall time."""
+
+    workers: str
+    total: int
+    skipped: int
+    ran: int = 0
+    errors: int = 0
+    wall_s: float = 0.0
+    complete: bool = False
+
+    @property
+    def runs_per_s(self) -> float:
+        return self.ran / self.wall_s if self.wall_s > 0 else math.nan
+
+    def record(self) -> dict[str, Any]:
+        return {"workers": self.workers, "total": self.total, "skipped": self.skipped, "ran": self.ran,
+                "errors": self.errors, "wall_s": round(self.wall_s, 3), "runs_per_s": round(self.runs_per_s, 3),
+                "complete": self.complete, "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+
+
+def default_workers() -> int:
+    """One worker per core this process may use."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def batches_of(specs: list[dict], workers: int, batch_size: int | None = None) -> list[list[dict]]:
+    """``specs`` cut into batches of one build each (see :data:`MAX_BATCH`)."""
+    by_build: dict[tuple, list[dict]] = defaultdict(list)
+    for s in specs:
+        by_build[(s["model"], s["params"])].append(s)
+    size = batch_size or max(1, min(MAX_BATCH, math.ceil(len(specs) / (max(1, workers) * BATCHES_PER_WORKER))))
+    return [group[i : i + size] for group in by_build.values() for i in range(0, len(group), size)]
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """One campaign process per directory (the lock dies with its process)."""
+    fd = os.open(out / ".campaign.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ParameterError(f"another cogsym campaign is writing into {out}: wait for it, or use another "
+                                 "--out") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _check_record(out: Path, campaign: Campaign, identity: str) -> dict:
+    path = out / RECORD
+    if not path.exists():
+        if (out / "runs.parquet").exists():
+            raise ParameterError(f"{out}/runs.parquet exists without {RECORD}: it is not a campaign cogsym can "
+                                 "resume; use another --out, or remove the directory")
+        return {"sessions": []}
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ParameterError(f"{path} cannot be read ({exc}): use another --out, or remove the directory") from None
+    if rec.get("identity") != identity:
+        raise ParameterError(
+            f"{out} holds another campaign ({rec.get('name')!r} from {rec.get('source')}, {rec.get('runs')} runs, "
+            f"identity {rec.get('identity')}); this one ({campaign.name!r}, {campaign.size} runs, identity "
+            f"{identity}) would mix rows with it: use another --out, or remove {out} to start over")
+    return rec
+
+
+def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+                 build_dir: str | Path = "generated", backend: str = "c", retry_errors: bool = False,
+                 stream=None, report: bool = True) -> Session:
+    """Run what is missing of ``campaign`` into ``out`` (see the module docstring)."""
+    stream = stream or sys.stderr
+    out = Path(out)
+    check_output_dir(out)
+    out.mkdir(parents=True, exist_ok=True)
+    build_dir = str(Path(build_dir).resolve())
+    with _exclusive(out):
+        specs = campaign.runs()
+        identity = campaign.identity(specs)
+        rec = _check_record(out, campaign, identity)
+        store = RunStore(out, schema(campaign.barriers))
+        done = {r["run"]: r["error"] for r in store.read(["run", "error"]).to_pylist()}
+        pending = [s for s in specs if s["run"] not in done or (retry_errors and done[s["run"]])]
+        n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
+        where = "this process" if n_workers == 0 else scheduler or f"LocalCluster, {n_workers} workers"
+        session = Session(where, len(specs), len(specs) - len(pending))
+        rec |= {"name": campaign.name, "source": str(campaign.source), "identity": identity, "runs": len(specs),
+                "barriers": list(campaign.barriers), "hard": campaign.hard_barriers()}
+        write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")  # before any row: a killed campaign resumes
+        print(f"campaign {campaign.name}: {len(specs)} runs, {session.skipped} already in {store.path}, "
+              f"{len(pending)} to run ({where})", file=stream)
+        bar = Progress(len(specs), session.skipped, stream)
+
+        def finished(rows: list[dict]) -> None:
+            store.append(rows)
+            session.ran += len(rows)
+            session.errors += sum(1 for r in rows if r["error"])
+            bar.update(session.ran + session.skipped, session.errors)
+
+        t0 = time.perf_counter()
+        try:
+            if pending:
+                batches = batches_of(pending, max(1, n_workers), campaign.batch_size)
+                if n_workers == 0:
+                    for batch in batches:
+                        finished(run_batch(batch, build_dir, backend))
+                else:
+                    run_on_dask(batches, finished, workers=n_workers, scheduler=scheduler, build_dir=build_dir,
+                                backend=backend, stream=stream)
+        finally:
+            bar.close()
+            session.wall_s = time.perf_counter() - t0
+            present = {r["run"] for r in store.read(["run"]).to_pylist()}
+            session.complete = all(s["run"] in present for s in specs)
+            rec["sessions"] = rec.get("sessions", []) + ([session.record()] if pending else [])
+            write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")
+        if session.complete:
+            store.compact()
+            if report:
+                from cogsym.campaign.report import write_report
+
+                write_report(campaign, store.read(), out, rec["sessions"])
+        return session
+
+
+def run_on_dask(batches: list[list[dict]], finished: Callable[[list[dict]], None], *, workers: int,
+                scheduler: str | None, build_dir: str, backend: str, stream) -> None:
+    """Run ``batches`` on a Dask cluster, handing each batch's rows to ``finished`` as it completes."""
+    from distributed import Client, LocalCluster, as_completed
+    from distributed.scheduler import KilledWorker
+
+    with contextlib.ExitStack() as stack:
+        quiet = logging.getLogger("distributed")  # its INFO lines (scheduler, nannies) would bury the progress bar
+        stack.callback(quiet.setLevel, quiet.level)
+        quiet.setLevel(logging.ERROR)
+        if scheduler is None:
+            dashboard = ":0" if importlib.util.find_spec("bokeh") else None
+            cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                       dashboard_address=dashboard, silence_logs=logging.ERROR))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout="30s"))
+            except (OSError, TimeoutError) as exc:
+                raise CogsymError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+            _check_workers(client, scheduler)
+        print(f"Dask dashboard: {client.dashboard_link}" if importlib.util.find_spec("bokeh") else
+              "Dask dashboard: not available (pip install 'bokeh>=3.1' to get one)", file=stream)
+        token = secrets.token_hex(4)
+        of = {}
+
+        def submit(batch: list[dict], tag: str):
+            fut = client.submit(run_batch, batch, build_dir, backend, pure=False, key=f"cogsym-batch-{tag}-{token}")
+            of[fut.key] = batch
+            return fut
+
+        pending = as_completed([submit(b, str(i)) for i, b in enumerate(batches)])
+        for fut in pending:
+            batch = of.pop(fut.key)
+            try:
+                rows = fut.result()
+            except KilledWorker as exc:
+                if len(batch) > 1:  # find the run that kills its workers: each alone
+                    for spec in batch:
+                        pending.add(submit([spec], f"run{spec['run']}"))
+                    continue
+                rows = [dict(batch[0]) | {"error": f"KilledWorker: the run killed every worker that ran it ({exc})",
+                                          "wall_s": math.nan}]
+            except Exception as exc:  # the worker could not run the batch at all (say, cannot import cogsym)
+                rows = [dict(s) | {"error": f"{type(exc).__name__} on the worker: {exc}", "wall_s": math.nan}
+                        for s in batch]
+            finished(rows)
+
+
+def _worker_version() -> str:
+    """Run on a worker: unpickling this function imports cogsym there; returns its version."""
+    from importlib.metadata import version
+
+    return version("cogsym")
+
+
+def _check_workers(client, scheduler: str) -> None:
+    """Fail early, naming the fix, when the cluster's workers cannot run cogsym."""
+    try:
+        n = len(client.scheduler_info()["workers"])
+        if n == 0:
+            raise CogsymError(f"--scheduler {scheduler} has no workers: start some (dask worker {scheduler})")
+        client.submit(_worker_version, pure=False).result(timeout=60)
+    except CogsymError:
+        raise
+    except Exception as exc:
+        raise CogsymError(f"--scheduler {scheduler}: its workers cannot run cogsym ({type(exc).__name__}: {exc}); "
+                          "install cogsym (pip install -e .) where they run") from None
+
+
+class Progress:
+    """Runs done of a campaign, runs/s and the estimated time to finish, on ``stream``."""
+
+    def __init__(self, total: int, done: int, stream):
+        self.total, self.start, self.stream = total, done, stream
+        self.t0 = time.perf_counter()
+        self.tty = getattr(stream, "isatty", lambda: False)()
+        self._last_line = self.t0
+        self._text = ""
+
+    def update(self, done: int, errors: int) -> None:
+        elapsed = time.perf_counter() - self.t0
+        rate = (done - self.start) / elapsed if elapsed > 0 else math.nan
+        left = (self.total - done) / rate if rate > 0 else math.nan
+        frac = done / self.total if self.total else 1.0
+        bar = "#" * int(25 * frac) + "." * (25 - int(25 * frac))
+        eta = "--" if not math.isfinite(left) else f"{int(left // 60)}m{int(left % 60):02d}s"
+        self._text = (f"[{bar}] {done}/{self.total} runs  {rate:.1f} runs/s  ETA {eta}"
+                      + (f"  errors {errors}" if errors else ""))
+        now = time.perf_counter()
+        if self.tty:
+            self.stream.write("\r" + self._text)
+            self.stream.flush()
+        elif now - self._last_line >= 10.0 or done == self.total:
+            self.stream.write(self._text + "\n")
+            self.stream.flush()
+            self._last_line = now
+
+    def close(self) -> None:
+        if self.tty and self._text:
+            self.stream.write("\n")

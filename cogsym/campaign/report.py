@@ -1,0 +1,287 @@
+"""A finished campaign's report: ``DIR/summary.md``, ``DIR/summary.json`` and ``DIR/figures/``.
+
+From the rows of ``runs.parquet`` alone (so it can be rebuilt by running the same
+command again):
+
+- the hard-barrier violations per parameter point, and per human family x method x
+  tau_h_max: runs violating at samples and at sub-steps, the counts, the runs with
+  infeasible steps (where Theorem 1's premise fails) and those violating while feasible;
+- the distribution of each hard barrier's minimum (an ECDF per human family,
+  ``figures/min_h_<b>.png``) and the share of runs violating (``figures/violations.png``);
+- the 10 worst runs of each hard barrier with the command that re-runs each;
+- the errors, grouped by message;
+- when the campaign holds the paper's Table 2 runs (disturbance, proposed, sine human,
+  tau_h_max 0.2 / 0.5 / 1 / 1.5 N m), each parameter point's distance to the paper's
+  Table 2 (:func:`table2_distance`);
+- the throughput of every session.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from matplotlib.figure import Figure
+
+from cogsym.campaign.spec import Campaign
+from cogsym.campaign.store import RUNS
+from cogsym.files import write_text
+from cogsym.study.figures import save_figure
+from cogsym.study.paper import PAPER_TABLE2
+
+WORST = 10
+#: Table 2's columns that the distance compares: (cogsym's outcome column, index in PAPER_TABLE2's tuples)
+TABLE2_COLUMNS = (("mean_delta_obs", 0), ("max_delta_obs", 1), ("J_e", 2))
+
+
+def rerun_command(out: Path, run: int) -> str:
+    return f"cogsym simulate --from-row {out}/{RUNS}:{run}"
+
+
+def _violating(r: dict) -> bool:
+    return bool(r["violating_samples"] or r["violating_substeps"])
+
+
+def _group_stats(rows: list[dict], hard: list[str]) -> dict[str, Any]:
+    ok = [r for r in rows if not r["error"]]
+    out = {
+        "runs": len(rows),
+        "errors": len(rows) - len(ok),
+        "runs_violating_samples": sum(1 for r in ok if r["violating_samples"]),
+        "runs_violating_substeps": sum(1 for r in ok if r["violating_substeps"]),
+        "violating_samples": sum(r["violating_samples"] for r in ok),
+        "violating_substeps": sum(r["violating_substeps"] for r in ok),
+        "runs_infeasible": sum(1 for r in ok if r["infeasible_steps"]),
+        "runs_violating_while_feasible": sum(1 for r in ok if _violating(r) and not r["infeasible_steps"]),
+        "fallbacks": sum(r["fallbacks"] for r in ok),
+    }
+    for b in hard:
+        vals = [r[f"min_h_{b}"] for r in ok if r[f"min_h_{b}"] is not None]
+        out[f"min_h_{b}"] = min(vals) if vals else math.nan
+    return out
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.4g}"
+    return str(v)
+
+
+def table2_distance(rows: list[dict]) -> dict[str, Any] | None:
+    """The distance of one parameter point's Table 2 runs (``rows``: the point's runs of the
+    disturbance scenario, proposed method, sine human, one seed) to the paper's Table 2.
+
+    d = sqrt(mean over tau in {0.2, 0.5, 1, 1.5} and the columns mean delta_obs, max delta_obs,
+    RMS error of ln(cogsym / paper)^2): 0 is the paper's table, ln 2 = 0.69 a factor 2 on
+    average. None if a run is missing or failed."""
+    by_tau = {r["tau_h_max"]: r for r in rows}
+    if any(t not in by_tau or by_tau[t]["error"] for t in PAPER_TABLE2):
+        return None
+    logs, ratios = [], {c: [] for c, _ in TABLE2_COLUMNS}
+    for tau, paper in PAPER_TABLE2.items():
+        for col, i in TABLE2_COLUMNS:
+            ratio = by_tau[tau][col] / paper[i]
+            ratios[col].append(ratio)
+            logs.append(math.log(ratio) if ratio > 0 else math.inf)
+    return {
+        "distance": math.sqrt(float(np.mean(np.square(logs)))),
+        **{f"ratio_{c}": float(np.exp(np.mean(np.log(v)))) if min(v) > 0 else math.nan for c, v in ratios.items()},
+        "violations": sum(by_tau[t]["violating_samples"] for t in PAPER_TABLE2),
+        "table": {str(t): [by_tau[t][c] for c, _ in TABLE2_COLUMNS] for t in PAPER_TABLE2},
+    }
+
+
+def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict]) -> list[Path]:
+    """Write the report of the finished campaign whose rows are ``table`` into ``out``; returns its files."""
+    rows = table.to_pylist()
+    hard = campaign.hard_barriers()
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    points = [p.label() for p in campaign.points]
+    by_point = defaultdict(list)
+    for r in rows:
+        by_point[(r["model"], r["point"])].append(r)
+    keys = [(m, p) for m in campaign.models for p in points]
+    ok = [r for r in rows if not r["error"]]
+    builds = sorted({r["build"] for r in rows if r["build"]})
+
+    md = [f"# Campaign {campaign.name}", "",
+          f"{len(rows)} runs from `{campaign.source}` ({len(rows) - len(ok)} errors); models {', '.join(campaign.models)}; "
+          f"{len(points)} parameter point(s); builds: {', '.join(f'`{b}`' for b in builds) or 'none'}.",
+          f"Rows: `{out}/{RUNS}`. Re-run any row with `cogsym simulate --from-row {out}/{RUNS}:RUN`.", ""]
+    if len(builds) > len(keys):
+        md += [f"**Note**: {len(builds)} builds for {len(keys)} model x point combinations: rows from an older "
+               "cogsym are mixed in (the `build` column says which); remove the directory to run them all again.", ""]
+    md += ["## Hard-barrier violations", "",
+           f"Hard barriers: {', '.join(hard)}. A run violates at samples (sub-steps) if a hard barrier is below 0 "
+           "at a sample (anywhere in a hold, sub-steps included). Infeasible: a step whose QP needed slack "
+           "above 0.1 on a hard row, where no input satisfies every row.", ""]
+    cols = ["runs", "errors", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
+            "violating_substeps", "runs_infeasible", "runs_violating_while_feasible", "fallbacks"]
+    cols += [f"min_h_{b}" for b in hard]
+    md += ["| model | parameter point | " + " | ".join(cols) + " |", "|---|---" + "|---" * len(cols) + "|"]
+    totals = {}
+    for key in keys:
+        st = _group_stats(by_point[key], hard)
+        totals[" / ".join(key)] = st
+        md.append(f"| {key[0]} | {key[1]} | " + " | ".join(_fmt(st[c]) for c in cols) + " |")
+    md.append("")
+
+    detail = {}
+    for key in keys:
+        md += [f"### {key[0]}, {key[1]}: per human family x method x tau_h_max", ""]
+        dcols = ["runs", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
+                 "violating_substeps", "runs_infeasible", "runs_violating_while_feasible"] + [f"min_h_{b}" for b in hard]
+        md += ["| human | method | tau_h_max | " + " | ".join(dcols) + " |", "|---|---|---" + "|---" * len(dcols) + "|"]
+        groups = defaultdict(list)
+        for r in by_point[key]:
+            groups[(r["human"], r["method"], r["tau_h_max"])].append(r)
+        for h in campaign.humans:
+            for m in campaign.methods:
+                for t in campaign.tau_h_max:
+                    if (h, m, t) in groups:
+                        st = _group_stats(groups[(h, m, t)], hard)
+                        detail[f"{' / '.join(key)} / {h} / {m} / {t:g}"] = st
+                        md.append(f"| {h} | {m} | {t:g} | " + " | ".join(_fmt(st[c]) for c in dcols) + " |")
+        md.append("")
+
+    files = [_violations_figure(campaign, by_point, keys, fig_dir / "violations.png")]
+    md += ["## Distribution of min h", ""]
+    for b in hard:
+        files.append(_ecdf_figure(campaign, by_point, keys, b, fig_dir / f"min_h_{b}.png"))
+        md.append(f"![min h_{b}](figures/min_h_{b}.png)")
+    md += ["", "![runs violating](figures/violations.png)", ""]
+
+    worst = {}
+    md += ["## The worst runs", ""]
+    for b in hard:
+        ranked = sorted((r for r in ok if r[f"min_h_{b}"] is not None), key=lambda r: r[f"min_h_{b}"])[:WORST]
+        worst[b] = [{"run": r["run"], f"min_h_{b}": r[f"min_h_{b}"], "command": rerun_command(out, r["run"])}
+                    for r in ranked]
+        md += [f"### min h_{b} (over samples and sub-steps)", "",
+               "| run | model | point | scenario | method | human | tau_h_max | seed | masses | min h | violating "
+               "samples / sub-steps | infeasible steps | re-run |", "|---" * 13 + "|"]
+        for r in ranked:
+            masses = "model" if r["mass_scale"] is None else " x ".join(f"{v:.3f}" for v in r["mass_scale"])
+            md.append(f"| {r['run']} | {r['model']} | {r['point']} | {r['scenario']} | {r['method']} | {r['human']} | "
+                      f"{r['tau_h_max']:g} | {r['seed']} | {masses} | {r[f'min_h_{b}']:.4g} | "
+                      f"{r['violating_samples']} / {r['violating_substeps']} | {r['infeasible_steps']} | "
+                      f"`{rerun_command(out, r['run'])}` |")
+        md.append("")
+
+    errors = [r for r in rows if r["error"]]
+    if errors:
+        kinds = defaultdict(list)
+        for r in errors:
+            kinds[r["error"].splitlines()[0][:200]].append(r["run"])
+        md += ["## Errors", "", f"{len(errors)} runs raised (rerun with `--retry-errors` after a fix):", ""]
+        md += [f"- {len(v)} x `{k}` (runs {', '.join(map(str, v[:10]))}{', ...' if len(v) > 10 else ''}); "
+               f"first: `{rerun_command(out, v[0])}`" for k, v in kinds.items()]
+        md.append("")
+
+    t2 = _table2_section(campaign, by_point, keys)
+    md += t2[0]
+
+    md += ["## Throughput", "", "| session | where | runs run | wall [s] | runs/s | errors | complete |",
+           "|---|---|---|---|---|---|---|"]
+    md += [f"| {i + 1} | {s['workers']} | {s['ran']} | {s['wall_s']:.1f} | {s['runs_per_s']:.1f} | {s['errors']} | "
+           f"{s['complete']} |" for i, s in enumerate(sessions)]
+    walls = [r["wall_s"] for r in rows if r["wall_s"] is not None and math.isfinite(r["wall_s"])]
+    if walls:
+        md += ["", f"Per run (in its worker): median {np.median(walls) * 1e3:.1f} ms, p99 "
+               f"{np.percentile(walls, 99) * 1e3:.1f} ms, total {sum(walls):.1f} s."]
+    write_text(out / "summary.md", "\n".join(md) + "\n")
+    summary = {"name": campaign.name, "source": str(campaign.source), "runs": len(rows), "errors": len(errors),
+               "hard_barriers": hard, "builds": builds, "points": totals, "groups": detail, "worst": worst,
+               "table2_distance": t2[1], "sessions": sessions}
+    write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
+    return files + [out / "summary.md", out / "summary.json"]
+
+
+def _table2_section(campaign: Campaign, by_point, keys) -> tuple[list[str], list[dict]]:
+    results = []
+    for key in keys:
+        sel = defaultdict(list)
+        for r in by_point[key]:
+            if (r["scenario"], r["method"], r["human"]) == ("disturbance", "proposed", "sine"):
+                sel[(r["seed"], None if r["mass_scale"] is None else tuple(r["mass_scale"]))].append(r)
+        for (seed, _), runs in sel.items():
+            d = table2_distance(runs)
+            if d is not None:
+                results.append({"model": key[0], "point": key[1], "seed": seed, **d})
+    if not results:
+        return [], []
+    results.sort(key=lambda d: d["distance"])
+    md = ["## Distance to the paper's Table 2", "",
+          "Per parameter point: the disturbance scenario, proposed method, sine human at tau_h_max = 0.2, 0.5, 1, "
+          "1.5 N m. distance = sqrt(mean of ln(cogsym / paper)^2) over the 4 bounds and 3 columns (mean delta_obs, "
+          "max delta_obs, RMS error); the ratios are geometric means of cogsym / paper per column.", "",
+          "| rank | model | parameter point | seed | distance | x factor | mean delta_obs ratio | max delta_obs ratio | "
+          "RMS error ratio | violations |", "|---" * 10 + "|"]
+    for i, d in enumerate(results):
+        md.append(f"| {i + 1} | {d['model']} | {d['point']} | {d['seed']} | {d['distance']:.3f} | "
+                  f"{math.exp(d['distance']):.2f} | {d['ratio_mean_delta_obs']:.3g} | {d['ratio_max_delta_obs']:.3g} | "
+                  f"{d['ratio_J_e']:.3g} | {d['violations']} |")
+    best = results[0]
+    md += ["", f"Closest: {best['point']} ({best['model']}), distance {best['distance']:.3f}: cogsym's values are on "
+           f"average a factor {math.exp(best['distance']):.2f} from the paper's. Its table (cogsym / paper):", "",
+           "| tau_h_max | mean delta_obs | max delta_obs | RMS error |", "|---|---|---|---|"]
+    for tau, vals in best["table"].items():
+        paper = PAPER_TABLE2[float(tau)]
+        md.append(f"| {tau} | " + " | ".join(f"{v:.3f} / {paper[i]}" for (_, i), v in zip(TABLE2_COLUMNS, vals)) + " |")
+    md.append("")
+    return md, results
+
+
+def _violations_figure(campaign: Campaign, by_point, keys, path: Path) -> Path:
+    """Share of runs violating at sub-steps, per human family x tau_h_max, one panel per (point, method)."""
+    panels = [(k, m) for k in keys for m in campaign.methods]
+    cols = min(len(panels), 4)
+    nrows = math.ceil(len(panels) / cols)
+    fig = Figure(figsize=(3.4 * cols, 2.6 * nrows + 0.4))
+    for i, (key, method) in enumerate(panels):
+        ax = fig.add_subplot(nrows, cols, i + 1)
+        share = np.full((len(campaign.humans), len(campaign.tau_h_max)), np.nan)
+        for a, h in enumerate(campaign.humans):
+            for b, t in enumerate(campaign.tau_h_max):
+                sel = [r for r in by_point[key] if r["human"] == h and r["method"] == method and r["tau_h_max"] == t
+                       and not r["error"]]
+                if sel:
+                    share[a, b] = sum(1 for r in sel if r["violating_substeps"] or r["violating_samples"]) / len(sel)
+        ax.imshow(share, vmin=0, vmax=1, cmap="Reds", aspect="auto")
+        for a in range(share.shape[0]):
+            for b in range(share.shape[1]):
+                if np.isfinite(share[a, b]):
+                    ax.text(b, a, f"{share[a, b]:.2f}", ha="center", va="center", fontsize=7)
+        ax.set_xticks(range(len(campaign.tau_h_max)), [f"{t:g}" for t in campaign.tau_h_max], fontsize=7)
+        ax.set_yticks(range(len(campaign.humans)), campaign.humans, fontsize=7)
+        ax.set_xlabel("tau_h_max [N m]", fontsize=7)
+        ax.set_title(f"{method}\n{key[1][:48]}", fontsize=7)
+    fig.suptitle(f"{campaign.name}: runs with a hard barrier < 0 (samples or sub-steps)", fontsize=9)
+    return save_figure(fig, path)
+
+
+def _ecdf_figure(campaign: Campaign, by_point, keys, barrier: str, path: Path) -> Path:
+    """ECDF of min h_<barrier> per human family, one panel per parameter point."""
+    cols = min(len(keys), 3)
+    nrows = math.ceil(len(keys) / cols)
+    fig = Figure(figsize=(4.2 * cols, 3.0 * nrows + 0.3))
+    for i, key in enumerate(keys):
+        ax = fig.add_subplot(nrows, cols, i + 1)
+        for h in campaign.humans:
+            v = np.sort([r[f"min_h_{barrier}"] for r in by_point[key] if r["human"] == h and not r["error"]
+                         and r[f"min_h_{barrier}"] is not None])
+            if v.size:
+                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=h)
+        ax.axvline(0.0, color="k", lw=0.8, ls="--")
+        ax.set_xlabel(f"min h_{barrier} over samples and sub-steps", fontsize=8)
+        ax.set_ylabel("share of runs", fontsize=8)
+        ax.set_title(f"{key[0]}, {key[1][:60]}", fontsize=8)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{campaign.name}: distribution of min h_{barrier} per human family", fontsize=9)
+    return save_figure(fig, path)

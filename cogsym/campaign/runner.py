@@ -1,0 +1,121 @@
+"""Running a campaign's runs: one batch at a time, in whichever process holds it.
+
+:func:`run_batch` is the whole of a worker's job, the same function in the
+single-process loop and in a Dask worker: for each run spec (a row of
+:meth:`~cogsym.campaign.spec.Campaign.runs`) it loads the model for the run's
+parameters (each distinct build once per process: content-hash builds under a lock,
+so concurrent workers compile a build once and reuse it), simulates the run
+(:func:`cogsym.sim.simulate.simulate`, ``loop="auto"``: the compiled loop where the
+method has one, the Python loop otherwise) and returns the spec with its outcomes
+(:func:`outcomes`). A run that raises is returned with ``error`` set and its outcomes
+empty; it never takes the batch down. Only an interrupt escapes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import OrderedDict
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from cogsym.compile.runtime import LoadedModel, load
+from cogsym.declare.params import Params
+from cogsym.declare.registry import model_spec
+from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.sim.trajectory import Trajectory
+from cogsym.study.metrics import run_metrics
+from cogsym.study.worst_case import INFEASIBLE_SLACK
+
+#: outcome columns of every run, in order (then min_h_<barrier>, max_slack_<barrier>)
+OUTCOMES = ("violating_samples", "violating_substeps", "infeasible_steps", "margin_unmet", "fallbacks", "J_e", "J_u",
+            "mean_delta_obs", "max_delta_obs", "max_tau_h", "loop", "wall_s", "build", "error")
+INT_OUTCOMES = ("violating_samples", "violating_substeps", "infeasible_steps", "margin_unmet", "fallbacks")
+STR_OUTCOMES = ("loop", "build", "error")
+
+#: models loaded in this process, by build (model name and compiled parameters), the most
+#: recently used last; runs whose parameters differ only in what is read at run time share one
+_LOADED: OrderedDict[tuple, LoadedModel] = OrderedDict()
+#: at most this many stay loaded (a sweep of compiled parameters loads one per point)
+MAX_LOADED = 8
+
+
+def model_for(model: str, overrides: Mapping[str, Any], build_dir: str, backend: str) -> tuple[LoadedModel, Params]:
+    """The loaded model and its parameters for ``overrides`` (each build loaded once per process)."""
+    spec = model_spec(model, Params.from_dict(overrides))
+    key = (model, json.dumps(spec.params.compiled_part(), sort_keys=True), str(build_dir), backend)
+    if key in _LOADED:
+        _LOADED.move_to_end(key)
+    else:
+        _LOADED[key] = load(spec, backend=backend, build_dir=build_dir)
+        while len(_LOADED) > MAX_LOADED:
+            _LOADED.popitem(last=False)
+    return _LOADED[key], spec.params
+
+
+def run_spec(spec: Mapping[str, Any]) -> RunSpec:
+    """The :class:`RunSpec` of a campaign row."""
+    scale = spec.get("mass_scale")
+    return RunSpec(spec["scenario"], spec["method"], float(spec["tau_h_max"]), int(spec["seed"]), human=spec["human"],
+                   mass_scale=None if scale is None else tuple(float(v) for v in scale))
+
+
+def simulate_row(spec: Mapping[str, Any], build_dir: str = "generated", backend: str = "c") -> Trajectory:
+    """Simulate the run a campaign row describes (what ``cogsym simulate --from-row`` does)."""
+    loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
+    return simulate(loaded, params, run_spec(spec), loop="auto")
+
+
+def outcomes(tr: Trajectory) -> dict[str, Any]:
+    """A run's outcome columns (all but ``wall_s`` and ``error``).
+
+    ``violating_samples`` / ``violating_substeps``: samples / holds with a hard barrier
+    below 0 (a hold: the sample and the plant's sub-steps after it); ``min_h_<b>``: the
+    barrier's minimum over every sample and sub-step; ``infeasible_steps``: steps whose
+    QP needed more than :data:`~cogsym.study.worst_case.INFEASIBLE_SLACK` of slack on a
+    hard row (there the rows cannot all hold, Theorem 1's premise fails)."""
+    m = run_metrics(tr)
+    hard = np.array(tr.meta["hard"], bool)
+    out = {
+        "violating_samples": m["hard_violations"],
+        "violating_substeps": m["hard_violations_substep"],
+        "infeasible_steps": int(np.sum(np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1))),
+        "margin_unmet": m["margin_unmet"],
+        "fallbacks": m["fallback_steps"],
+        "J_e": m["J_e"],
+        "J_u": m["J_u"],
+        "mean_delta_obs": m["mean_delta_obs"],
+        "max_delta_obs": m["max_delta_obs"],
+        "max_tau_h": float(np.max(np.linalg.norm(tr["tau_h"], axis=1))),
+        "loop": tr.meta["loop"],
+        "build": tr.meta["build"] or "",
+    }
+    for j, name in enumerate(tr.meta["barriers"]):
+        out[f"min_h_{name}"] = float(np.min(tr["h_substep_min"][:, j]))
+        out[f"max_slack_{name}"] = m[f"max_slack_{name}"]
+    return out
+
+
+def run_batch(specs: list[dict[str, Any]], build_dir: str = "generated", backend: str = "c") -> list[dict[str, Any]]:
+    """Every run of ``specs`` with its outcomes (see the module docstring)."""
+    rows = []
+    for spec in specs:
+        t0 = time.perf_counter()
+        loaded = None
+        try:
+            loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
+            tr = simulate(loaded, params, run_spec(spec), loop="auto")
+            row = dict(spec) | outcomes(tr) | {"error": ""}
+        except Exception as exc:  # recorded, not raised: one bad run must not lose the batch
+            build = loaded.build.source.tag if loaded is not None and loaded.build is not None else ""
+            row = dict(spec) | {"error": f"{type(exc).__name__}: {exc}", "build": build}
+        row["wall_s"] = time.perf_counter() - t0
+        rows.append(row)
+    return rows
+
+
+def rerun_label(spec: Mapping[str, Any]) -> str:
+    """The trajectory file name ``cogsym simulate --from-row`` gives a row's re-run."""
+    return f"run{spec['run']}_{run_spec(spec).label()}"

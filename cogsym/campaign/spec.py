@@ -1,0 +1,348 @@
+"""A campaign as a declaration: the TOML file, validated, and the runs it stands for.
+
+A campaign file has one ``[campaign]`` table of lists whose product gives the runs::
+
+    [campaign]
+    models    = ["paper_2link"]            # registered names or path/file.py:function
+    scenarios = ["disturbance", "fault"]
+    methods   = ["proposed", "fixed-weight"]
+    tau_h_max = [0.2, 1.0, 5.0]            # N m
+    humans    = ["sine", "worst-case"]     # cogsym.sim.humans
+    seeds     = 20                         # a count (0 .. 19) or a list
+    samples   = 500                        # optional: a seeded random sample of the product
+    seed      = 0                          # the seed of that sample and of the plants
+
+    [campaign.plant]                       # how the simulated arm differs from the model
+    masses_rel = 0.3                       # each link mass x U(1 - r, 1 + r), per run
+    masses     = "uniform"                 # or "corners": each factor 1 - r or 1 + r
+
+    [campaign.params]                      # parameter overrides to sweep ("section.field")
+    "safety.sampled_data_margin" = [true, false]
+    "control.Kp" = [50.0, 100.0]
+
+The product is taken in the order model x parameter point x scenario x method x human x
+tau_h_max x seed; a run's ``run`` number is its position in it (with ``samples``, the
+position in the whole product, so a sample's runs keep their numbers). The plant a run
+gets is drawn from the campaign's ``seed`` and the run's model, scenario, method, human,
+bound and seed, not from its parameter point: every point of a sweep meets the same
+plants, so points are compared on the same arms.
+
+Everything is validated before any run: unknown keys and tables, empty lists, values
+outside their ranges, and every parameter point through the model's own factory (as
+``--config`` is). :func:`load_campaign` raises :class:`~cogsym.errors.ParameterError`
+naming the key and the fix.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogsym.declare.params import Params, check_tau_h_max, read_toml
+from cogsym.declare.registry import model_spec
+from cogsym.errors import CogsymError, ParameterError
+from cogsym.sim.humans import HUMANS
+from cogsym.sim.scenarios import SCENARIOS
+from cogsym.sim.simulate import SIM_METHODS
+
+CAMPAIGN_KEYS = ("models", "scenarios", "methods", "tau_h_max", "humans", "seeds", "samples", "seed", "batch_size",
+                 "plant", "params")
+PLANT_KEYS = ("masses_rel", "masses")
+#: how a plant's link-mass factors are drawn from [1 - r, 1 + r]
+MASSES_SAMPLING = ("uniform", "corners")
+#: the order of the product (and of :attr:`Campaign.axes`)
+AXES = ("model", "point", "scenario", "method", "human", "tau_h_max", "seed")
+
+
+@dataclass(frozen=True)
+class Point:
+    """One point of the ``[campaign.params]`` sweep: ``(("section.field", value), ...)``."""
+
+    items: tuple[tuple[str, Any], ...]
+
+    def label(self) -> str:
+        """``section.field=value, ...`` ("defaults" for the empty point)."""
+        return ", ".join(f"{k}={_show(v)}" for k, v in self.items) or "defaults"
+
+    def nested(self) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        for key, value in self.items:
+            sec, field = key.split(".", 1)
+            out.setdefault(sec, {})[field] = value
+        return out
+
+
+@dataclass(frozen=True)
+class Build:
+    """What the campaign knows of one (model, point) before anything is built: its
+    parameter overrides (base config merged with the point), its barriers, its links."""
+
+    model: str
+    point: Point
+    overrides: dict[str, dict[str, Any]]
+    barriers: tuple[str, ...]
+    hard: tuple[bool, ...]
+    n: int
+
+    @property
+    def key(self) -> str:
+        """Runs with the same key load the same build (one model, one set of parameters)."""
+        return self.model + "|" + canonical(self.overrides)
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A validated campaign (see the module docstring); :meth:`runs` lists its runs."""
+
+    name: str
+    source: Path
+    models: tuple[str, ...]
+    points: tuple[Point, ...]
+    scenarios: tuple[str, ...]
+    methods: tuple[str, ...]
+    humans: tuple[str, ...]
+    tau_h_max: tuple[float, ...]
+    seeds: tuple[int, ...]
+    samples: int | None
+    seed: int
+    batch_size: int | None
+    masses_rel: float
+    masses: str
+    base: dict[str, dict[str, Any]]  # the --config overrides
+    builds: tuple[Build, ...]  # one per (model, point), in the product's order
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return (len(self.models), len(self.points), len(self.scenarios), len(self.methods), len(self.humans),
+                len(self.tau_h_max), len(self.seeds))
+
+    @property
+    def product_size(self) -> int:
+        return math.prod(self.shape)
+
+    @property
+    def barriers(self) -> tuple[str, ...]:
+        """Every barrier of every model of the campaign (the per-barrier columns)."""
+        return tuple(dict.fromkeys(b for build in self.builds for b in build.barriers))
+
+    def indices(self) -> np.ndarray:
+        """The run numbers: the whole product, or the seeded sample of ``samples`` of it (sorted)."""
+        P = self.product_size
+        if self.samples is None:
+            return np.arange(P)
+        rng = np.random.default_rng(self.seed)
+        return np.sort(rng.choice(P, size=self.samples, replace=False))
+
+    def runs(self) -> list[dict[str, Any]]:
+        """One spec per run (the spec columns of ``runs.parquet``), in run order."""
+        out = []
+        for run in self.indices():
+            i_model, i_point, i_scen, i_method, i_human, i_tau, i_seed = np.unravel_index(int(run), self.shape)
+            build = self.builds[i_model * len(self.points) + i_point]
+            spec = {
+                "run": int(run),
+                "model": build.model,
+                "point": build.point.label(),
+                "scenario": self.scenarios[i_scen],
+                "method": self.methods[i_method],
+                "human": self.humans[i_human],
+                "tau_h_max": float(self.tau_h_max[i_tau]),
+                "seed": int(self.seeds[i_seed]),
+            }
+            spec["mass_scale"] = self.plant_of(spec, build.n)
+            spec["params"] = canonical(build.overrides)
+            spec["run_id"] = run_id(spec)
+            out.append(spec)
+        return out
+
+    def plant_of(self, spec: Mapping[str, Any], n: int) -> list[float] | None:
+        """The run's link-mass factors (None: the model's own arm); see the module docstring."""
+        r = self.masses_rel
+        if r == 0.0:
+            return None
+        key = "|".join(str(spec[k]) for k in ("model", "scenario", "method", "human", "tau_h_max", "seed"))
+        rng = np.random.default_rng([self.seed, int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little")])
+        if self.masses == "corners":
+            return [float(v) for v in np.where(rng.random(n) < 0.5, 1.0 - r, 1.0 + r)]
+        return [float(v) for v in rng.uniform(1.0 - r, 1.0 + r, n)]
+
+    @property
+    def size(self) -> int:
+        """The number of runs."""
+        return self.product_size if self.samples is None else self.samples
+
+    def hard_barriers(self) -> list[str]:
+        """The barriers that are hard in the models that have them."""
+        return [b for b in self.barriers if any(h for build in self.builds for n, h in zip(build.barriers, build.hard)
+                                                if n == b)]
+
+    def identity(self, specs: list[dict[str, Any]] | None = None) -> str:
+        """A digest of every run's number and spec (``specs``: :meth:`runs`, if already listed):
+        two campaigns with the same identity have the same runs."""
+        h = hashlib.sha256()
+        for spec in specs if specs is not None else self.runs():
+            h.update(f"{spec['run']}:{spec['run_id']};".encode())
+        return h.hexdigest()[:16]
+
+
+def canonical(value: Any) -> str:
+    """The JSON text of ``value`` with sorted keys (inf as Infinity, read back by json)."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def run_id(spec: Mapping[str, Any]) -> str:
+    """A run's identity: a digest of what it simulates (not of its number or outcomes)."""
+    keys = ("model", "scenario", "method", "human", "tau_h_max", "seed", "mass_scale", "params")
+    return hashlib.sha256(canonical({k: spec[k] for k in keys}).encode()).hexdigest()[:20]
+
+
+def _show(v: Any) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    return f"{v:g}" if isinstance(v, float) else json.dumps(v) if isinstance(v, (list, tuple)) else str(v)
+
+
+def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"control": {"Kp": [..]}}`` (an unquoted dotted key in TOML) -> ``{"control.Kp": [..]}``."""
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out |= _flatten(v, key + ".")
+        else:
+            out[key] = v
+    return out
+
+
+def _list(table: Mapping[str, Any], key: str, default: list, where: str) -> list:
+    value = table.get(key, default)
+    if not isinstance(value, list):
+        raise ParameterError(f"{where}.{key} = {value!r}: expected a list (write [{value!r}] for one value)")
+    if not value:
+        raise ParameterError(f"{where}.{key} is empty, so the campaign has no runs: give at least one value")
+    if len(set(map(canonical, value))) != len(value):
+        raise ParameterError(f"{where}.{key} = {value!r} repeats a value: each run would be simulated twice")
+    return value
+
+
+def _choices(values: list, allowed: tuple[str, ...], where: str) -> tuple[str, ...]:
+    for v in values:
+        if v not in allowed:
+            raise ParameterError(f"{where}: {v!r} is not one of {', '.join(allowed)}")
+    return tuple(values)
+
+
+def _int(value: Any, where: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ParameterError(f"{where} = {value!r}: expected an integer >= {low}")
+    return value
+
+
+def load_campaign(path: str | Path, base: Mapping[str, Any] | None = None) -> Campaign:
+    """Read and validate the campaign file ``path`` on the base overrides ``base`` (the
+    ``--config`` file's tables); see the module docstring."""
+    path = Path(path)
+    data = read_toml(path)
+    return campaign_from_dict(data, base or {}, name=path.stem, source=path)
+
+
+def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name: str = "campaign",
+                       source: Path = Path("<dict>")) -> Campaign:
+    """:func:`load_campaign` for a parsed file (``data``: its tables)."""
+    extra = sorted(set(data) - {"campaign"})
+    if extra:
+        raise ParameterError(f"{source}: unknown table [{extra[0]}]: a campaign file has one [campaign] table (with "
+                             "[campaign.plant] and [campaign.params]); base parameters go in --config FILE.toml")
+    c = data.get("campaign")
+    if not isinstance(c, Mapping):
+        raise ParameterError(f"{source}: no [campaign] table: declare the runs as in examples/campaigns/safety.toml")
+    unknown = sorted(set(c) - set(CAMPAIGN_KEYS))
+    if unknown:
+        raise ParameterError(f"unknown key campaign.{unknown[0]}: valid keys are {', '.join(CAMPAIGN_KEYS)}")
+    defaults = Params.from_dict(base)  # the base config must itself be valid
+    models = tuple(_list(c, "models", ["paper_2link"], "campaign"))
+    for m in models:
+        if not isinstance(m, str):
+            raise ParameterError(f"campaign.models: {m!r} is not a model name")
+    scenarios = _choices(_list(c, "scenarios", list(SCENARIOS), "campaign"), SCENARIOS, "campaign.scenarios")
+    methods = _choices(_list(c, "methods", ["proposed"], "campaign"), SIM_METHODS, "campaign.methods")
+    humans = _choices(_list(c, "humans", ["sine"], "campaign"), HUMANS, "campaign.humans")
+    taus = _list(c, "tau_h_max", [defaults.safety.tau_h_max_Nm], "campaign")
+    for tau in taus:
+        why = check_tau_h_max(tau) if isinstance(tau, (int, float)) and not isinstance(tau, bool) else "not a number"
+        if why is not None:
+            raise ParameterError(f"campaign.tau_h_max: {tau!r}: {why}")
+    seeds_value = c.get("seeds", 1)
+    if isinstance(seeds_value, list):
+        seeds = tuple(_int(s, "campaign.seeds[]", 0) for s in _list(c, "seeds", [], "campaign"))
+    else:
+        seeds = tuple(range(_int(seeds_value, "campaign.seeds", 1)))
+    samples = None if c.get("samples") is None else _int(c["samples"], "campaign.samples", 1)
+    seed = _int(c.get("seed", 0), "campaign.seed", 0)
+    batch_size = None if c.get("batch_size") is None else _int(c["batch_size"], "campaign.batch_size", 1)
+
+    plant = c.get("plant", {})
+    if not isinstance(plant, Mapping):
+        raise ParameterError("campaign.plant must be a table ([campaign.plant])")
+    unknown = sorted(set(plant) - set(PLANT_KEYS))
+    if unknown:
+        raise ParameterError(f"unknown key campaign.plant.{unknown[0]}: valid keys are {', '.join(PLANT_KEYS)}")
+    masses_rel = plant.get("masses_rel", 0.0)
+    if isinstance(masses_rel, bool) or not isinstance(masses_rel, (int, float)) or not 0.0 <= masses_rel < 1.0:
+        raise ParameterError(f"campaign.plant.masses_rel = {masses_rel!r}: expected a number in [0, 1) (each link "
+                             "mass is drawn from [1 - r, 1 + r] times the model's)")
+    masses_rel = float(masses_rel)
+    masses = plant.get("masses", "uniform")
+    if masses not in MASSES_SAMPLING:
+        raise ParameterError(f"campaign.plant.masses = {masses!r}: expected one of {', '.join(MASSES_SAMPLING)}")
+
+    sweep = c.get("params", {})
+    if not isinstance(sweep, Mapping):
+        raise ParameterError("campaign.params must be a table ([campaign.params]) of \"section.field\" = [values]")
+    sweep = _flatten(sweep)
+    axes = []
+    for key in sweep:
+        if key.count(".") != 1:
+            raise ParameterError(f"campaign.params: {key!r} is not \"section.field\" (for example \"control.Kp\")")
+        values = _list(sweep, key, [], "campaign.params")
+        sec, field = key.split(".")
+        for v in values:  # each value alone, so the error names it
+            try:
+                defaults.override(**{sec: {field: v}})
+            except ParameterError as exc:
+                raise ParameterError(f"campaign.params.\"{key}\" = {v!r}: {exc}") from None
+        axes.append([(key, v) for v in values])
+    points = tuple(Point(items) for items in itertools.product(*axes))
+
+    builds = []
+    for model in models:
+        for point in points:
+            overrides = _merge(base, point.nested())
+            try:
+                spec = model_spec(model, Params.from_dict(overrides))
+            except CogsymError as exc:
+                raise ParameterError(f"campaign: model {model!r} at {point.label()}: {exc}") from None
+            builds.append(Build(model, point, overrides, tuple(b.name for b in spec.barriers),
+                                tuple(bool(b.hard) for b in spec.barriers), spec.robot.n))
+    camp = Campaign(name, source, models, points, scenarios, methods, humans, tuple(float(t) for t in taus), seeds,
+                    samples, seed, batch_size, masses_rel, masses, {k: dict(v) for k, v in base.items()},
+                    tuple(builds))
+    if samples is not None and samples > camp.product_size:
+        raise ParameterError(f"campaign.samples = {samples} is more than the product's {camp.product_size} runs: "
+                             "lower it, or remove it to run the whole product")
+    return camp
+
+
+def _merge(base: Mapping[str, Any], point: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    out = {sec: dict(values) for sec, values in base.items()}
+    for sec, values in point.items():
+        out.setdefault(sec, {}).update(values)
+    return out

@@ -1,0 +1,277 @@
+"""Campaigns (cogsym.campaign): the declaration, Dask against the plain loop, resuming, errors, the report.
+
+Runs here last 1 s of simulated time (base config ``sim.T_total_s = 1``) so that a
+campaign of a hundred runs takes a second or two; the shipped campaigns run in
+``examples/bench_campaign.py`` and ``cogsym campaign examples/campaigns/*.toml``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from cogsym.campaign.engine import run_campaign
+from cogsym.campaign.spec import campaign_from_dict, load_campaign
+from cogsym.campaign.store import RUNS
+from cogsym.cli import main
+from cogsym.errors import ParameterError
+
+ROOT = Path(__file__).resolve().parent.parent
+BASE = {"sim": {"T_total_s": 1.0}}
+SMALL = {
+    "campaign": {
+        "scenarios": ["disturbance", "fault"], "methods": ["proposed", "fixed-weight"], "tau_h_max": [0.5, 5.0],
+        "humans": ["sine", "worst-case", "bang-bang"], "seeds": 2,
+        "plant": {"masses_rel": 0.3},
+        # a runtime parameter: two points, one build
+        "params": {"scenario.tau_h_max_freq_hz": [1.0, 0.5]},
+    }
+}
+N_SMALL = 2 * 2 * 2 * 3 * 2 * 2
+
+
+def _toml(data: dict) -> str:
+    """The few TOML shapes these tests need (tables of scalars and lists)."""
+    lines = []
+
+    def table(name, t):
+        lines.append(f"[{name}]")
+        sub = []
+        for k, v in t.items():
+            if isinstance(v, dict):
+                sub.append((f"{name}.{k}", v))
+            else:
+                lines.append(f"{json.dumps(k)} = {json.dumps(v)}")
+        for n, s in sub:
+            table(n, s)
+
+    for name, t in data.items():
+        table(name, t)
+    return "\n".join(lines) + "\n"
+
+
+def _rows(out: Path) -> list[dict]:
+    t = pq.read_table(out / RUNS)
+    return sorted(t.drop(["wall_s"]).to_pylist(), key=lambda r: r["run"])
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, build_dir):
+    """The small campaign in this process (no Dask): the rows every other path must give."""
+    out = tmp_path_factory.mktemp("campaign") / "ref"
+    camp = campaign_from_dict(SMALL, BASE, name="small")
+    session = run_campaign(camp, out, workers=0, build_dir=build_dir, stream=io.StringIO())
+    assert session.complete and session.ran == N_SMALL and session.errors == 0
+    return out
+
+
+def test_a_campaign_declares_its_product_and_plants():
+    camp = campaign_from_dict(SMALL, BASE, name="small")
+    runs = camp.runs()
+    assert camp.size == len(runs) == N_SMALL
+    assert [r["run"] for r in runs] == list(range(N_SMALL))
+    assert len({r["run_id"] for r in runs}) == N_SMALL
+    scales = np.array([r["mass_scale"] for r in runs])
+    assert scales.shape == (N_SMALL, 2) and np.all((scales >= 0.7) & (scales <= 1.3)) and np.std(scales) > 0.1
+    # both points meet the same plants: the plant does not depend on the parameter point
+    by_point = {}
+    for r in runs:
+        by_point.setdefault(r["point"], []).append(r["mass_scale"])
+    a, b = by_point.values()
+    assert a == b
+    # a sample keeps the runs' numbers and specs (the seed draws the sample and the plants)
+    sampled = campaign_from_dict({"campaign": SMALL["campaign"] | {"samples": 10, "seed": 3}}, BASE).runs()
+    full = campaign_from_dict({"campaign": SMALL["campaign"] | {"seed": 3}}, BASE).runs()
+    assert len(sampled) == 10 and all(s == full[s["run"]] for s in sampled)
+    assert full != runs
+    corners = campaign_from_dict({"campaign": SMALL["campaign"] | {"plant": {"masses_rel": 0.3, "masses": "corners"}}},
+                                 BASE).runs()
+    assert {v for r in corners for v in r["mass_scale"]} == {0.7, 1.3}
+
+
+BAD = [
+    ({"campaign": {"model": ["paper_2link"]}}, "unknown key campaign.model"),
+    ({"campaign": {"methods": []}}, "campaign.methods is empty"),
+    ({"campaign": {"humans": ["sine", "nobody"]}}, "'nobody' is not one of"),
+    ({"campaign": {"tau_h_max": [1.0, -2.0]}}, "campaign.tau_h_max: -2.0"),
+    ({"campaign": {"seeds": 0}}, "campaign.seeds = 0"),
+    ({"campaign": {"params": {"control.Kpp": [1.0]}}}, "unknown parameter control.Kpp"),
+    ({"campaign": {"params": {"control.Kp": [100.0, -1.0]}}}, "campaign.params.\"control.Kp\" = -1.0"),
+    ({"campaign": {"params": {"control.Kp": 100.0}}}, "expected a list"),
+    ({"campaign": {"plant": {"masses_rel": 1.5}}}, "campaign.plant.masses_rel = 1.5"),
+    ({"campaign": {"samples": 100000}}, "campaign.samples = 100000 is more than"),
+    ({"campaign": {}, "control": {"Kp": 1.0}}, "unknown table [control]"),
+    ({"campaign": {"params": {"control.Kp": [1e5]}}}, "the sampled computed-torque loop is unstable"),
+    # each value valid alone, but not together (P2 < P1): the point is checked whole
+    ({"campaign": {"params": {"authority.P1": [0.7, 0.6], "authority.P2": [0.5, 0.65]}}},
+     "model 'paper_2link' at authority.P1=0.6, authority.P2=0.65"),
+]
+
+
+@pytest.mark.parametrize("data, message", BAD, ids=[m for _, m in BAD])
+def test_a_bad_campaign_fails_before_any_run(tmp_path, capsys, data, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(_toml(data))
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "0"]) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert not out.exists(), "nothing may be created before the campaign is valid"
+
+
+def test_dask_on_a_local_cluster_gives_the_rows_of_the_plain_loop(reference, tmp_path, build_dir):
+    from distributed import LocalCluster
+
+    camp = campaign_from_dict(SMALL, BASE, name="small")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        s = run_campaign(camp, tmp_path / "dask", scheduler=cluster.scheduler_address, build_dir=build_dir,
+                         stream=io.StringIO())
+    assert s.complete and s.ran == N_SMALL and s.errors == 0
+    assert _rows(tmp_path / "dask") == _rows(reference)
+    rows = _rows(reference)
+    assert all(r["error"] == "" and r["loop"] == "compiled" and r["build"].startswith("paper_2link-") for r in rows)
+    assert any(r["violating_substeps"] for r in rows) or all(r["min_h_v"] >= 0 for r in rows)
+
+
+def test_a_killed_campaign_resumes_with_one_row_per_run(reference, tmp_path, build_dir):
+    """SIGKILL (no chance to clean up) part-way, then the same command: every run once, the same results."""
+    spec = tmp_path / "small.toml"
+    spec.write_text(_toml({"campaign": SMALL["campaign"] | {"batch_size": 1}}))
+    base = tmp_path / "base.toml"
+    base.write_text(_toml(BASE))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cogsym.cli", "campaign", str(spec), "--out", str(out), "--config", str(base),
+           "--workers", "0", "--build-dir", str(build_dir)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and len(list((out / RUNS).glob("part-*"))) < 10 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    done = len(pq.read_table(out / RUNS)) if (out / RUNS).exists() else 0
+    assert proc.returncode == -signal.SIGKILL and 10 <= done < N_SMALL, (proc.returncode, done)
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"{done} already in" in res.stderr
+    rows = _rows(out)
+    assert [r["run"] for r in rows] == list(range(N_SMALL))
+    assert rows == _rows(reference)
+    assert len(list((out / RUNS).glob("part-*"))) == 1, "a finished campaign is compacted into one part"
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "nothing to run" in again.stdout and _rows(out) == rows
+
+
+def test_a_run_that_raises_is_an_error_row_and_retry_errors_reruns_it(reference, tmp_path, build_dir, monkeypatch):
+    import cogsym.campaign.runner as runner
+
+    real = runner.simulate
+
+    def flaky(loaded, params, run, **kw):
+        if run.seed == 1 and run.human == "bang-bang":
+            raise RuntimeError("injected failure")
+        return real(loaded, params, run, **kw)
+
+    camp = campaign_from_dict(SMALL, BASE, name="small")
+    monkeypatch.setattr(runner, "simulate", flaky)
+    s = run_campaign(camp, tmp_path / "out", workers=0, build_dir=build_dir, stream=io.StringIO())
+    bad = [r for r in _rows(tmp_path / "out") if r["error"]]
+    assert s.complete and s.errors == len(bad) == N_SMALL // 6
+    assert all(r["error"] == "RuntimeError: injected failure" and r["J_e"] is None and r["build"] for r in bad)
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert f"{len(bad)} runs raised" in summary and "RuntimeError: injected failure" in summary
+    monkeypatch.setattr(runner, "simulate", real)
+    s = run_campaign(camp, tmp_path / "out", workers=0, build_dir=build_dir, stream=io.StringIO(), retry_errors=True)
+    assert s.ran == len(bad) and s.errors == 0
+    assert _rows(tmp_path / "out") == _rows(reference)
+
+
+def test_a_worker_that_dies_is_replaced_and_its_runs_retried(tmp_path, build_dir):
+    from distributed import LocalCluster
+
+    marker = tmp_path / "die-once"
+    marker.write_text("")
+    factory = tmp_path / "fragile.py"
+    factory.write_text(textwrap.dedent(f"""
+        import os
+        from cogsym.declare.registry import paper_2link
+
+        def arm(params=None):
+            try:
+                from distributed import get_worker
+                get_worker()
+            except ValueError:  # not in a worker: the campaign's own checks
+                return paper_2link(params)
+            if os.path.exists({str(marker)!r}):
+                os.remove({str(marker)!r})
+                os._exit(1)  # the worker process dies while loading the model
+            return paper_2link(params)
+    """))
+    data = {"campaign": {"models": [f"{factory}:arm"], "scenarios": ["disturbance"], "seeds": 4,
+                         "humans": ["sine", "noise"]}}
+    camp = campaign_from_dict(data, BASE, name="fragile")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        s = run_campaign(camp, tmp_path / "out", scheduler=cluster.scheduler_address, build_dir=build_dir,
+                         stream=io.StringIO())
+    assert not marker.exists(), "the worker never died: the test tested nothing"
+    rows = _rows(tmp_path / "out")
+    assert s.complete and len(rows) == 8 and all(r["error"] == "" for r in rows)
+
+
+def test_from_row_reruns_a_row_and_says_it_matches(reference, tmp_path, capsys, build_dir):
+    worst = min(_rows(reference), key=lambda r: r["min_h_v"])
+    code = main(["simulate", "--from-row", f"{reference / RUNS}:{worst['run']}", "--build-dir", str(build_dir),
+                 "--out", str(tmp_path / "again.npz")])
+    out = capsys.readouterr().out
+    assert code == 0 and "matches the row (18 outcome columns)" in out, out
+    assert (tmp_path / "again.npz").is_file()
+    assert main(["simulate", "--from-row", f"{reference / RUNS}:{worst['run']}", "--human", "noise"]) == 2
+    assert "--from-row gives the run's --human" in capsys.readouterr().err
+    assert main(["simulate", "--from-row", f"{reference / RUNS}:{N_SMALL}"]) == 2
+    assert f"has no run {N_SMALL}" in capsys.readouterr().err
+
+
+def test_the_report_counts_what_the_rows_say(reference):
+    rows = _rows(reference)
+    summary = json.loads((reference / "summary.json").read_text())
+    total = sum(p["runs_violating_substeps"] for p in summary["points"].values())
+    assert total == sum(1 for r in rows if r["violating_substeps"])
+    assert sum(g["runs"] for g in summary["groups"].values()) == N_SMALL
+    worst = summary["worst"]["v"]
+    assert [w["run"] for w in worst] == [r["run"] for r in sorted(rows, key=lambda r: r["min_h_v"])[:10]]
+    md = (reference / "summary.md").read_text()
+    for section in ("## Hard-barrier violations", "## Distribution of min h", "## The worst runs", "## Throughput"):
+        assert section in md
+    assert f"cogsym simulate --from-row {reference}/{RUNS}:{worst[0]['run']}" in md
+    for fig in ("violations.png", "min_h_obs0.png", "min_h_v.png"):
+        assert (reference / "figures" / fig).stat().st_size > 1000
+
+
+def test_another_campaign_is_refused_in_the_same_directory(reference, capsys, tmp_path):
+    other = tmp_path / "other.toml"
+    other.write_text(_toml({"campaign": SMALL["campaign"] | {"seeds": 3}}))
+    base = tmp_path / "base.toml"
+    base.write_text(_toml(BASE))
+    before = _rows(reference)
+    assert main(["campaign", str(other), "--out", str(reference), "--config", str(base), "--workers", "0"]) == 2
+    assert "holds another campaign" in capsys.readouterr().err
+    assert _rows(reference) == before
+
+
+def test_the_shipped_campaigns_are_valid():
+    for path in sorted((ROOT / "examples" / "campaigns").glob("*.toml")):
+        camp = load_campaign(path)
+        assert camp.size >= 1, path
+    safety = load_campaign(ROOT / "examples" / "campaigns" / "safety.toml")
+    assert safety.size >= 10_000 and set(safety.tau_h_max) == {0.2, 0.5, 1.0, 1.5, 2.0, 5.0}
+    with pytest.raises(ParameterError):
+        load_campaign(ROOT / "examples" / "campaigns" / "missing.toml")
