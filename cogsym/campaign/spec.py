@@ -268,10 +268,7 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
     if unknown:
         raise ParameterError(f"unknown key campaign.{unknown[0]}: valid keys are {', '.join(CAMPAIGN_KEYS)}")
     defaults = Params.from_dict(base)  # the base config must itself be valid
-    models = tuple(_list(c, "models", ["paper_2link"], "campaign"))
-    for m in models:
-        if not isinstance(m, str):
-            raise ParameterError(f"campaign.models: {m!r} is not a model name")
+    models = tuple(_model_name(m) for m in _list(c, "models", ["paper_2link"], "campaign"))
     scenarios = _choices(_list(c, "scenarios", list(SCENARIOS), "campaign"), SCENARIOS, "campaign.scenarios")
     methods = _choices(_list(c, "methods", ["proposed"], "campaign"), SIM_METHODS, "campaign.methods")
     humans = _choices(_list(c, "humans", ["sine"], "campaign"), HUMANS, "campaign.humans")
@@ -339,6 +336,17 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
         raise ParameterError(f"campaign.samples = {samples} is more than the product's {camp.product_size} runs: "
                              "lower it, or remove it to run the whole product")
     return camp
+
+
+def _model_name(m: Any) -> str:
+    """A registered name as it is; ``path/file.py:function`` with an absolute path (the runs
+    may load it in worker processes started elsewhere)."""
+    if not isinstance(m, str):
+        raise ParameterError(f"campaign.models: {m!r} is not a model name")
+    module, sep, attr = m.rpartition(":")
+    if sep and module.endswith(".py"):
+        return f"{Path(module).resolve()}:{attr}"
+    return m
 
 
 def _merge(base: Mapping[str, Any], point: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
