@@ -13,7 +13,7 @@ build compiled beforehand and each way loading it afresh. Printed: runs/s per wa
 speed-up at 2 workers, and the time 10^4 runs take at 2 workers at that rate. The last
 line is one JSON object.
 
-    python examples/bench_campaign.py [--runs 600] [--repeats 3] [--campaign FILE.toml]
+    python examples/bench_campaign.py [--runs 1000] [--repeats 3] [--campaign FILE.toml]
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--campaign", type=Path, default=ROOT / "examples" / "campaigns" / "safety.toml")
-    ap.add_argument("--runs", type=int, default=600, help="runs sampled from the campaign (default 600)")
+    ap.add_argument("--runs", type=int, default=1000, help="runs sampled from the campaign (default 1000)")
     ap.add_argument("--repeats", type=int, default=3, help="times each way is run (default 3)")
     ap.add_argument("--build-dir", type=Path, default=ROOT / "generated")
     args = ap.parse_args(argv)

@@ -183,6 +183,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
 def run_on_dask(batches: list[list[dict]], finished: Callable[[list[dict]], None], *, workers: int,
                 scheduler: str | None, build_dir: str, backend: str, stream) -> None:
     """Run ``batches`` on a Dask cluster, handing each batch's rows to ``finished`` as it completes."""
+    import dask
     from distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
 
@@ -192,8 +193,15 @@ def run_on_dask(batches: list[list[dict]], finished: Callable[[list[dict]], None
         quiet.setLevel(logging.ERROR)
         if scheduler is None:
             dashboard = ":0" if importlib.util.find_spec("bokeh") else None
-            cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                       dashboard_address=dashboard, silence_logs=logging.ERROR))
+            # the workers' statistical profiler samples every thread's stack every 10 ms: it slowed
+            # each run by 3-10% (examples/bench_campaign.py); nothing of cogsym's reads it
+            try:
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                               dashboard_address=dashboard, silence_logs=logging.ERROR))
+            except (OSError, RuntimeError, TimeoutError) as exc:
+                raise CogsymError(f"could not start a LocalCluster of {workers} workers ({type(exc).__name__}: {exc}); "
+                                  "--workers 0 runs the campaign in this process") from None
             client = stack.enter_context(Client(cluster))
         else:
             try:
