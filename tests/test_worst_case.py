@@ -196,12 +196,18 @@ def test_uncertainty_margin_covers_the_mass_box_at_200_states(robust):
     assert worst > 0.5, "the sampling must come near the bound for the check to mean something"
 
 
-def test_sampled_data_margin_covers_dense_sub_steps_at_200_states(default):
+@pytest.mark.parametrize("form", ["pointwise", "integral"])
+def test_sampled_data_margin_covers_dense_sub_steps_at_200_states(form, build_dir):
     """At 200 seeded random states (|qd| <= v_max), inputs (|tau_r| <= 60 N m) and tau_h_max in
     {0.2, 1, 5}, for 11 human torques held over the sample (0, +-the worst direction of each hard
     row, 6 random on the bound), the robust row r = b - a u integrated densely (100 RK4 sub-steps of
-    the model) never falls below r(x_k) - nu_sd (tolerance 1e-12 relative)."""
-    loaded, _ = default
+    the model) never falls below r(x_k) - nu_sd ("pointwise", the default), or, for the "integral" form
+    (both hard rows have a linear last class-K, gain kappa), its loss int_0^t exp(kappa s) (r(x_k) - r(s)) ds
+    never exceeds nu_sd int_0^t exp(kappa s) ds at any sub-step t, which is what keeps psi >= 0
+    (tolerance 1e-12 relative)."""
+    p = Params().override(safety={"sampled_data_form": form})
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    kappa = np.array([d.barrier.class_k_at(d.relative_degree - 1).gains[0] for d in loaded.model.derived[:2]])
     rows, hold, f, dirs = (loaded[k].bind() for k in ("rows", "hold_margin", "plant_xdot", "human_directions"))
     f.inputs["mass_scale"][:] = 1.0
     rng = np.random.default_rng(0)
@@ -237,18 +243,31 @@ def test_sampled_data_margin_covers_dense_sub_steps_at_200_states(default):
             i = f.inputs
             i["u"][:], i["tau_h"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = u, th, alpha, 0.3, 0.0
             xs, r_min, h = x.copy(), r0.copy(), dt / S
-            for _ in range(S):
+            loss, prev, ratio = np.zeros(2), np.zeros(2), np.zeros(2)
+            for j in range(S):
                 k1 = xdot(xs)
                 k2 = xdot(xs + h / 2 * k1)
                 k3 = xdot(xs + h / 2 * k2)
                 k4 = xdot(xs + h * k3)
                 xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                r_min = np.minimum(r_min, row_value(xs, u, alpha, tau))
+                r = row_value(xs, u, alpha, tau)
+                r_min = np.minimum(r_min, r)
+                t = (j + 1) * h
+                cur = np.exp(kappa * t) * (r0 - r)[:2]
+                loss += h / 2 * (prev + cur)  # trapezoid: int_0^t exp(kappa s) (r0 - r(s)) ds
+                prev = cur
+                allowed = nu[:2] * np.expm1(kappa * t) / kappa
+                tol = 1e-12 * np.maximum(1, np.abs(r0[:2])) * t
+                if form == "integral":
+                    assert np.all(loss <= allowed + tol), (x, u, th, t, loss, allowed)
+                    ratio = np.maximum(ratio, loss / np.maximum(allowed, 1e-300))
             drop = (r0 - r_min)[:2]
-            assert np.all(drop <= nu[:2] + 1e-12 * np.maximum(1, np.abs(r0[:2]))), (x, u, th, drop, nu)
-            worst = max(worst, float(np.max(drop / np.maximum(nu[:2], 1e-300))))
+            if form == "pointwise":
+                assert np.all(drop <= nu[:2] + 1e-12 * np.maximum(1, np.abs(r0[:2]))), (x, u, th, drop, nu)
+                ratio = drop / np.maximum(nu[:2], 1e-300)
+            worst = max(worst, float(np.max(ratio)))
             checks += 2
-    print(f"\n{checks} row-holds: largest drop / nu_sd = {worst:.4f}")
+    print(f"\n{form}: {checks} row-holds: largest loss / allowed = {worst:.4f}")
     assert worst > 0.3, "the sampling must come near the bound for the check to mean something"
 
 

@@ -255,6 +255,11 @@ class SafetyParams(_Section):
     # sampled-data margin (cogsym.symbolic.margins) also covers the zero-order hold of dt.
     # On by default; false gives the paper's rows alone (README, "Safety in the worst case").
     sampled_data_margin: bool = _bool(True)
+    # "pointwise": the row itself holds at every instant of the hold; "integral": only its
+    # exp(kappa t)-weighted integral over the hold, for a row whose last class-K is linear, which
+    # keeps psi >= 0 with about half the margin (cogsym.symbolic.margins). Both rest on the same
+    # assumptions. The default stays pointwise (README, "Campaigns": what integral changes)
+    sampled_data_form: str = _str("pointwise", ("pointwise", "integral"))
 
 
 #: the largest relative mass error accepted: the uncertainty margin scales with r / (1 - r)

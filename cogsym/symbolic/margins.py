@@ -53,6 +53,21 @@ then at least dt min(0, a) + dt^2 / 2 min(0, b), so
 
     nu_sd = dt max(0, -a) + REMAINDER_FACTOR dt^2 / 2 max(0, -b),   REMAINDER_FACTOR = 3.
 
+This keeps the row itself >= 0 at every instant of the hold (``safety.sampled_data_form =
+"pointwise"``). Safety needs less: with the last class-K linear, class_k(psi) = kappa psi, the row
+r(s) bounds psi' + kappa psi from below, so d/ds (exp(kappa s) psi) >= exp(kappa s) r(s) and psi(t) >=
+exp(-kappa t) psi(t_k) >= 0 on the hold as soon as the weighted integral int_0^t exp(kappa s) r(s) ds
+is >= 0 for every t in [0, dt] (and the next sample starts from psi >= 0). With r(s) >= c + s a +
+REMAINDER_FACTOR s^2 b / 2, c = r(t_k) - nu_unc, and int_0^t exp(kappa s) ds >= t, that holds when
+
+    c >= nu_sd = exp(kappa dt) [ dt / 2 max(0, -a) + REMAINDER_FACTOR dt^2 / 6 max(0, -b) ]
+
+(``"integral"``; a row whose last class-K is not linear keeps the pointwise form, which is the
+default for every row). It is
+about half the pointwise margin: a hard braking torque makes the row fall fast within the hold (for
+h_v the row holds -2 ||qdd||^2 dt) while psi itself barely moves, and the pointwise form charged
+that fall in full. Same assumptions (a, b at x_k, the factor 3, nu_unc constant over the hold).
+
 The argument takes a, b at x_k for the whole hold; the third-order remainder (the change of
 b over dt) is covered by taking the second-order term three times, which assumes it is at
 most twice that term (|d3r/dt3| dt / 3 <= 2 |b|): an assumption, checked, not proved. The
@@ -91,6 +106,11 @@ MARGIN_RTOL = 1e-9
 #: the next solution meets it at once when the margin grows by at most 0.2 per unit of
 #: enforced margin (its rate in u times dt is small), and converges otherwise
 MARGIN_OVERSHOOT = 0.25
+
+
+def _linear_gain(k) -> float | None:
+    """The gain of a linear class-K function, None for any other."""
+    return float(k.gains[0]) if k.name == "linear" and len(k.gains) == 1 else None
 
 
 def _mnorm(y: cs.SX, Minv: cs.SX) -> cs.SX:
@@ -169,8 +189,10 @@ def hold_margins(
     *,
     sampled: bool,
     masses_rel: float,
+    form: str = "pointwise",
 ) -> tuple[cs.SX, cs.SX]:
-    """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row."""
+    """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row; ``form``
+    (``safety.sampled_data_form``) "integral" or "pointwise" (module docstring)."""
     u, qd = system.u, system.qd
     Minv = cs.inv(system.robot.mass_matrix(system.q))
     box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
@@ -200,5 +222,10 @@ def hold_margins(
             dL = cs.jacobian(L.T, qd)  # (n, n): row k is dL_k / dqd
             a -= box.K * (_mnorm(cs.jacobian(r_smooth, qd), Minv)
                           + tau_h_max * sum(_mnorm(dL[k, :], Minv) for k in range(system.n)))
-        nu_sd.append(dt * cs.fmax(0.0, -a) + REMAINDER_FACTOR * 0.5 * dt * dt * cs.fmax(0.0, -b))
+        kappa = _linear_gain(d.barrier.class_k_at(d.relative_degree - 1)) if form == "integral" else None
+        if kappa is None:  # the row itself must hold at every instant of the hold
+            nu_sd.append(dt * cs.fmax(0.0, -a) + REMAINDER_FACTOR * 0.5 * dt * dt * cs.fmax(0.0, -b))
+        else:  # only its exp(kappa t)-weighted integral over [0, t] must stay >= 0 (module docstring)
+            nu_sd.append(cs.exp(kappa * dt) * (0.5 * dt * cs.fmax(0.0, -a)
+                                               + REMAINDER_FACTOR * dt * dt / 6.0 * cs.fmax(0.0, -b)))
     return cs.vertcat(*nu_sd), cs.vertcat(*nu_unc)
