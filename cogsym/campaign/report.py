@@ -35,6 +35,10 @@ from cogsym.study.figures import save_figure
 from cogsym.study.paper import PAPER_TABLE2
 
 WORST = 10
+#: with more parameter points than this, the figures pool the points into one panel and
+#: summary.md leaves the per-point detail to summary.json (a sweep of 648 points would draw
+#: 648 panels)
+MAX_POINT_PANELS = 12
 #: Table 2's columns that the distance compares: (cogsym's outcome column, index in PAPER_TABLE2's tuples)
 TABLE2_COLUMNS = (("mean_delta_obs", 0), ("max_delta_obs", 1), ("J_e", 2))
 
@@ -64,6 +68,13 @@ def _group_stats(rows: list[dict], hard: list[str]) -> dict[str, Any]:
         vals = [r[f"min_h_{b}"] for r in ok if r[f"min_h_{b}"] is not None]
         out[f"min_h_{b}"] = min(vals) if vals else math.nan
     return out
+
+
+def _base(campaign: Campaign) -> str:
+    """The --config overrides as ``section.field = value``, or "the defaults"."""
+    items = [f"`{sec}.{k} = {json.dumps(v)}`" for sec, values in sorted(campaign.base.items())
+             for k, v in sorted(values.items())]
+    return ", ".join(items) or "the defaults"
 
 
 def _fmt(v: Any) -> str:
@@ -113,6 +124,7 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
     md = [f"# Campaign {campaign.name}", "",
           f"{len(rows)} runs from `{campaign.source}` ({len(rows) - len(ok)} errors); models {', '.join(campaign.models)}; "
           f"{len(points)} parameter point(s); builds: {', '.join(f'`{b}`' for b in builds) or 'none'}.",
+          f"Base parameters (`--config`): {_base(campaign)}.",
           f"Rows: `{out}/{RUNS}`. Re-run any row with `cogsym simulate --from-row {out}/{RUNS}:RUN`.", ""]
     if len(builds) > len(keys):
         md += [f"**Note**: {len(builds)} builds for {len(keys)} model x point combinations: rows from an older "
@@ -133,11 +145,18 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
     md.append("")
 
     detail = {}
+    if len(keys) > MAX_POINT_PANELS:
+        md += [f"{len(keys)} model x point combinations: the per human family x method x tau_h_max tables of each "
+               "are in summary.json (`groups`); the figures pool the points.", ""]
     for key in keys:
-        md += [f"### {key[0]}, {key[1]}: per human family x method x tau_h_max", ""]
+        brief = len(keys) > MAX_POINT_PANELS
+        if not brief:
+            md += [f"### {key[0]}, {key[1]}: per human family x method x tau_h_max", ""]
         dcols = ["runs", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
                  "violating_substeps", "runs_infeasible", "runs_violating_while_feasible"] + [f"min_h_{b}" for b in hard]
-        md += ["| human | method | tau_h_max | " + " | ".join(dcols) + " |", "|---|---|---" + "|---" * len(dcols) + "|"]
+        if not brief:
+            md += ["| human | method | tau_h_max | " + " | ".join(dcols) + " |",
+                   "|---|---|---" + "|---" * len(dcols) + "|"]
         groups = defaultdict(list)
         for r in by_point[key]:
             groups[(r["human"], r["method"], r["tau_h_max"])].append(r)
@@ -147,13 +166,19 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
                     if (h, m, t) in groups:
                         st = _group_stats(groups[(h, m, t)], hard)
                         detail[f"{' / '.join(key)} / {h} / {m} / {t:g}"] = st
-                        md.append(f"| {h} | {m} | {t:g} | " + " | ".join(_fmt(st[c]) for c in dcols) + " |")
-        md.append("")
+                        if not brief:
+                            md.append(f"| {h} | {m} | {t:g} | " + " | ".join(_fmt(st[c]) for c in dcols) + " |")
+        if not brief:
+            md.append("")
 
-    files = [_violations_figure(campaign, by_point, keys, fig_dir / "violations.png")]
+    panels, panel_keys = by_point, keys
+    if len(keys) > MAX_POINT_PANELS:  # one pooled panel
+        panel_keys = [("all", f"{len(keys)} points pooled")]
+        panels = {panel_keys[0]: rows}
+    files = [_violations_figure(campaign, panels, panel_keys, fig_dir / "violations.png")]
     md += ["## Distribution of min h", ""]
     for b in hard:
-        files.append(_ecdf_figure(campaign, by_point, keys, b, fig_dir / f"min_h_{b}.png"))
+        files.append(_ecdf_figure(campaign, panels, panel_keys, b, fig_dir / f"min_h_{b}.png"))
         md.append(f"![min h_{b}](figures/min_h_{b}.png)")
     md += ["", "![runs violating](figures/violations.png)", ""]
 
@@ -196,7 +221,8 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
         md += ["", f"Per run (in its worker): median {np.median(walls) * 1e3:.1f} ms, p99 "
                f"{np.percentile(walls, 99) * 1e3:.1f} ms, total {sum(walls):.1f} s."]
     write_text(out / "summary.md", "\n".join(md) + "\n")
-    summary = {"name": campaign.name, "source": str(campaign.source), "runs": len(rows), "errors": len(errors),
+    summary = {"name": campaign.name, "source": str(campaign.source), "base": campaign.base, "runs": len(rows),
+               "errors": len(errors),
                "hard_barriers": hard, "builds": builds, "points": totals, "groups": detail, "worst": worst,
                "table2_distance": t2[1], "sessions": sessions}
     write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
