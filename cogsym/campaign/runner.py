@@ -24,6 +24,7 @@ import numpy as np
 from cogsym.compile.runtime import LoadedModel, load
 from cogsym.declare.params import Params
 from cogsym.declare.registry import model_spec
+from cogsym.declare.spec import ModelSpec
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import Trajectory
 from cogsym.study.metrics import run_metrics
@@ -42,9 +43,17 @@ _LOADED: OrderedDict[tuple, LoadedModel] = OrderedDict()
 MAX_LOADED = 8
 
 
+#: the declaration of each (model, overrides) met in this process: declaring one checks every
+#: barrier and class-K function, which costs more than a short run
+_SPECS: dict[tuple[str, str], ModelSpec] = {}
+
+
 def model_for(model: str, overrides: Mapping[str, Any], build_dir: str, backend: str) -> tuple[LoadedModel, Params]:
     """The loaded model and its parameters for ``overrides`` (each build loaded once per process)."""
-    spec = model_spec(model, Params.from_dict(overrides))
+    text = json.dumps(overrides, sort_keys=True)
+    if (model, text) not in _SPECS:
+        _SPECS[(model, text)] = model_spec(model, Params.from_dict(overrides))
+    spec = _SPECS[(model, text)]
     key = (model, json.dumps(spec.params.compiled_part(), sort_keys=True), str(build_dir), backend)
     if key in _LOADED:
         _LOADED.move_to_end(key)

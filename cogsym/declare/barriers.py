@@ -64,7 +64,7 @@ class ClassK:
             )
         grid = np.linspace(-10.0, 10.0, 201)
         value0 = float(fun(0.0)[0])
-        slopes = np.array([float(fun(v)[1]) for v in grid])
+        slopes = np.asarray(fun.map(grid.size)(grid.reshape(1, -1))[1]).ravel()  # one call, not 201
         if abs(value0) > 1e-12:
             raise BarrierError(f"{owner}: class-K function {self.name!r} has class_k(0) = {value0:g}; it must be 0")
         if not np.all(np.isfinite(slopes)) or np.any(slopes < 0) or np.all(slopes == 0):
