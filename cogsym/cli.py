@@ -123,7 +123,7 @@ def _cmd_simulate(args) -> int:
 
 #: simulate's options that a --from-row row gives instead (option -> its default)
 _ROW_GIVES = {"scenario": "disturbance", "method": "proposed", "horizon": None, "tau_h_max": None, "seed": 0,
-              "human": "sine", "plant_config": None, "model": DEFAULT_MODEL, "config": None}
+              "human": "sine", "plant_config": None, "model": DEFAULT_MODEL, "config": None, "loop": "auto"}
 
 
 def _simulate_row(args) -> int:

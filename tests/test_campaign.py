@@ -110,6 +110,9 @@ BAD = [
     ({"campaign": {"params": {"control.Kp": 100.0}}}, "expected a list"),
     ({"campaign": {"plant": {"masses_rel": 1.5}}}, "campaign.plant.masses_rel = 1.5"),
     ({"campaign": {"samples": 100000}}, "campaign.samples = 100000 is more than"),
+    ({"campaign": {"tau_h_max": [1, 1.0]}}, "campaign.tau_h_max lists 1.0 twice"),
+    ({"campaign": {"params": {"control.Kp": [100, 100.0]}}}, "lists 100.0 twice"),
+    ({"campaign": {"params": {"safety.tau_h_max_Nm": [1.0, 2.0]}}}, "list the bounds there"),
     ({"campaign": {}, "control": {"Kp": 1.0}}, "unknown table [control]"),
     ({"campaign": {"params": {"control.Kp": [1e5]}}}, "the sampled computed-torque loop is unstable"),
     # each value valid alone, but not together (P2 < P1): the point is checked whole
@@ -143,29 +146,55 @@ def test_dask_on_a_local_cluster_gives_the_rows_of_the_plain_loop(reference, tmp
     assert any(r["violating_substeps"] for r in rows) or all(r["min_h_v"] >= 0 for r in rows)
 
 
-def test_a_killed_campaign_resumes_with_one_row_per_run(reference, tmp_path, build_dir):
-    """SIGKILL (no chance to clean up) part-way, then the same command: every run once, the same results."""
-    spec = tmp_path / "small.toml"
-    spec.write_text(_toml({"campaign": SMALL["campaign"] | {"batch_size": 1}}))
+def test_a_killed_campaign_resumes_with_one_row_per_run(tmp_path, build_dir):
+    """SIGKILL (no chance to clean up) part-way, then the same command: every run once, the same results.
+
+    The campaign's second model blocks while a marker file exists, so the kill lands, deterministically,
+    once the first model's 12 runs are written and before any of the second's."""
+    marker, calls = tmp_path / "block", tmp_path / "calls"
+    factory = tmp_path / "blocker.py"
+    factory.write_text(textwrap.dedent(f"""
+        import os, time
+        from pathlib import Path
+        from cogsym.declare.registry import paper_2link
+
+        def arm(params=None):
+            counter = Path({str(calls)!r})
+            n = int(counter.read_text() or 0) + 1 if counter.exists() else 1
+            counter.write_text(str(n))
+            if n > 1 and os.path.exists({str(marker)!r}):  # call 1 is the campaign's own check, before any run
+                time.sleep(3600)
+            return paper_2link(params)
+    """))
+    data = {"campaign": {"models": ["paper_2link", f"{factory}:arm"], "scenarios": ["disturbance"],
+                         "humans": ["sine", "bang-bang"], "seeds": 6, "batch_size": 1, "plant": {"masses_rel": 0.3}}}
+    spec = tmp_path / "two.toml"
+    spec.write_text(_toml(data))
     base = tmp_path / "base.toml"
     base.write_text(_toml(BASE))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cogsym.cli", "campaign", str(spec), "--out", str(out), "--config", str(base),
            "--workers", "0", "--build-dir", str(build_dir)]
+    marker.write_text("")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
-    while proc.poll() is None and len(list((out / RUNS).glob("part-*"))) < 10 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    while proc.poll() is None and len(list((out / RUNS).glob("part-*"))) < 12 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    while proc.poll() is None and not (calls.exists() and calls.read_text() == "2") and time.monotonic() < deadline:
+        time.sleep(0.05)  # the second model's first run has started, and blocks
+    assert proc.poll() is None, proc.stderr.read()
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
-    done = len(pq.read_table(out / RUNS)) if (out / RUNS).exists() else 0
-    assert proc.returncode == -signal.SIGKILL and 10 <= done < N_SMALL, (proc.returncode, done)
+    assert len(pq.read_table(out / RUNS)) == 12
+    marker.unlink()
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert f"{done} already in" in res.stderr
+    assert "24 runs, 12 already in" in res.stderr
     rows = _rows(out)
-    assert [r["run"] for r in rows] == list(range(N_SMALL))
-    assert rows == _rows(reference)
+    assert [r["run"] for r in rows] == list(range(24))
+    ref = tmp_path / "ref"
+    run_campaign(campaign_from_dict(data, BASE, name="two"), ref, workers=0, build_dir=build_dir, stream=io.StringIO())
+    assert rows == _rows(ref)
     assert len(list((out / RUNS).glob("part-*"))) == 1, "a finished campaign is compacted into one part"
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "nothing to run" in again.stdout and _rows(out) == rows
@@ -225,6 +254,42 @@ def test_a_worker_that_dies_is_replaced_and_its_runs_retried(tmp_path, build_dir
     assert not marker.exists(), "the worker never died: the test tested nothing"
     rows = _rows(tmp_path / "out")
     assert s.complete and len(rows) == 8 and all(r["error"] == "" for r in rows)
+
+
+def test_a_run_that_kills_every_worker_is_an_error_row_and_the_rest_finish(tmp_path, build_dir):
+    import dask
+    from distributed import LocalCluster
+
+    factory = tmp_path / "deadly.py"
+    factory.write_text(textwrap.dedent("""
+        import os
+        from cogsym.declare.registry import paper_2link
+
+        def arm(params=None):
+            try:
+                from distributed import get_worker
+                get_worker()
+            except ValueError:  # not in a worker: the campaign's own checks
+                return paper_2link(params)
+            if params.control.Kp == 77.0:
+                os._exit(1)  # every worker that loads this point dies
+            return paper_2link(params)
+    """))
+    data = {"campaign": {"models": [f"{factory}:arm"], "scenarios": ["disturbance"], "seeds": 2,
+                         "params": {"control.Kp": [100.0, 77.0]}}}
+    camp = campaign_from_dict(data, BASE, name="deadly")
+    # a task may take part in no worker death before Dask gives up on it (default 3: the test would take 4x as long)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+            s = run_campaign(camp, tmp_path / "out", scheduler=cluster.scheduler_address, build_dir=build_dir,
+                             stream=io.StringIO())
+    rows = _rows(tmp_path / "out")
+    assert s.complete and len(rows) == 4
+    for r in rows:
+        if "Kp=77" in r["point"]:
+            assert r["error"].startswith("KilledWorker: the run killed every worker that ran it, alone"), r["error"]
+        else:
+            assert r["error"] == "" and r["J_e"] > 0
 
 
 def test_from_row_reruns_a_row_and_says_it_matches(reference, tmp_path, capsys, build_dir):

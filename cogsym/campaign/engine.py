@@ -136,6 +136,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
         identity = campaign.identity(specs)
         rec = _check_record(out, campaign, identity)
         store = RunStore(out, schema(campaign.barriers))
+        store.check()  # every part has this campaign's columns, before any run
         done = {r["run"]: r["error"] for r in store.read(["run", "error"]).to_pylist()}
         pending = [s for s in specs if s["run"] not in done or (retry_errors and done[s["run"]])]
         n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
@@ -220,20 +221,29 @@ def run_on_dask(batches: list[list[dict]], finished: Callable[[list[dict]], None
             return fut
 
         pending = as_completed([submit(b, str(i)) for i, b in enumerate(batches)])
+        suspects = []
         for fut in pending:
             batch = of.pop(fut.key)
             try:
                 rows = fut.result()
-            except KilledWorker as exc:
-                if len(batch) > 1:  # find the run that kills its workers: each alone
+            except KilledWorker:
+                if len(batch) > 1:  # find the run that kills its workers: each on its own
                     for spec in batch:
                         pending.add(submit([spec], f"run{spec['run']}"))
-                    continue
-                rows = [dict(batch[0]) | {"error": f"KilledWorker: the run killed every worker that ran it ({exc})",
-                                          "wall_s": math.nan}]
-            except Exception as exc:  # the worker could not run the batch at all (say, cannot import cogsym)
-                rows = [dict(s) | {"error": f"{type(exc).__name__} on the worker: {exc}", "wall_s": math.nan}
-                        for s in batch]
+                else:  # Dask also charges a death to the runs queued beside the culprit: try it alone, later
+                    suspects.append(batch[0])
+                continue
+            except Exception as exc:  # not a run's failure (run_batch records those): the cluster's
+                raise CogsymError(f"the cluster failed while running a batch ({type(exc).__name__}: {exc}); the "
+                                  "finished runs are kept: run the same command again to run the rest") from None
+            finished(rows)
+        for spec in suspects:  # one at a time, nothing else on the cluster: a death now is this run's own
+            fut = submit([spec], f"alone{spec['run']}")
+            try:
+                rows = fut.result()
+            except KilledWorker as exc:
+                rows = [dict(spec) | {"error": f"KilledWorker: the run killed every worker that ran it, alone ({exc})",
+                                      "wall_s": math.nan}]
             finished(rows)
 
 

@@ -85,7 +85,8 @@ def _fmt(v: Any) -> str:
 
 def table2_distance(rows: list[dict]) -> dict[str, Any] | None:
     """The distance of one parameter point's Table 2 runs (``rows``: the point's runs of the
-    disturbance scenario, proposed method, sine human, one seed) to the paper's Table 2.
+    disturbance scenario, proposed method, sine human, one seed, the model's own arm) to the
+    paper's Table 2.
 
     d = sqrt(mean over tau in {0.2, 0.5, 1, 1.5} and the columns mean delta_obs, max delta_obs,
     RMS error of ln(cogsym / paper)^2): 0 is the paper's table, ln 2 = 0.69 a factor 2 on
@@ -234,9 +235,10 @@ def _table2_section(campaign: Campaign, by_point, keys) -> tuple[list[str], list
     for key in keys:
         sel = defaultdict(list)
         for r in by_point[key]:
-            if (r["scenario"], r["method"], r["human"]) == ("disturbance", "proposed", "sine"):
-                sel[(r["seed"], None if r["mass_scale"] is None else tuple(r["mass_scale"]))].append(r)
-        for (seed, _), runs in sel.items():
+            # the paper's sweep: on the model's own arm (a perturbed plant differs per bound)
+            if (r["scenario"], r["method"], r["human"], r["mass_scale"]) == ("disturbance", "proposed", "sine", None):
+                sel[r["seed"]].append(r)
+        for seed, runs in sel.items():
             d = table2_distance(runs)
             if d is not None:
                 results.append({"model": key[0], "point": key[1], "seed": seed, **d})
@@ -299,15 +301,18 @@ def _ecdf_figure(campaign: Campaign, by_point, keys, barrier: str, path: Path) -
     fig = Figure(figsize=(4.2 * cols, 3.0 * nrows + 0.3))
     for i, key in enumerate(keys):
         ax = fig.add_subplot(nrows, cols, i + 1)
+        drawn = False
         for h in campaign.humans:
             v = np.sort([r[f"min_h_{barrier}"] for r in by_point[key] if r["human"] == h and not r["error"]
                          and r[f"min_h_{barrier}"] is not None])
             if v.size:
                 ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=h)
+                drawn = True
         ax.axvline(0.0, color="k", lw=0.8, ls="--")
         ax.set_xlabel(f"min h_{barrier} over samples and sub-steps", fontsize=8)
         ax.set_ylabel("share of runs", fontsize=8)
         ax.set_title(f"{key[0]}, {key[1][:60]}", fontsize=8)
-        ax.legend(fontsize=7)
+        if drawn:
+            ax.legend(fontsize=7)
     fig.suptitle(f"{campaign.name}: distribution of min h_{barrier} per human family", fontsize=9)
     return save_figure(fig, path)

@@ -205,9 +205,12 @@ def run_id(spec: Mapping[str, Any]) -> str:
 
 
 def _show(v: Any) -> str:
+    """A value as a label shows it: short, and never the same for two different values."""
     if isinstance(v, bool):
         return str(v).lower()
-    return f"{v:g}" if isinstance(v, float) else json.dumps(v) if isinstance(v, (list, tuple)) else str(v)
+    if isinstance(v, float):
+        return f"{v:g}" if float(f"{v:g}") == v else repr(v)
+    return json.dumps(v) if isinstance(v, (list, tuple)) else str(v)
 
 
 def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -222,14 +225,28 @@ def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _plain(v: Any) -> Any:
+    """A parameter's value as TOML and JSON write it (tuples as lists)."""
+    return [_plain(x) for x in v] if isinstance(v, (list, tuple)) else v
+
+
+def _distinct(values: list, where: str) -> list:
+    """``values``, unless two of them are equal once read (1 and 1.0): each run would be simulated twice."""
+    seen = set()
+    for v in values:
+        key = canonical(_plain(v))
+        if key in seen:
+            raise ParameterError(f"{where} lists {v!r} twice (as read: {key}): each run would be simulated twice")
+        seen.add(key)
+    return values
+
+
 def _list(table: Mapping[str, Any], key: str, default: list, where: str) -> list:
     value = table.get(key, default)
     if not isinstance(value, list):
         raise ParameterError(f"{where}.{key} = {value!r}: expected a list (write [{value!r}] for one value)")
     if not value:
         raise ParameterError(f"{where}.{key} is empty, so the campaign has no runs: give at least one value")
-    if len(set(map(canonical, value))) != len(value):
-        raise ParameterError(f"{where}.{key} = {value!r} repeats a value: each run would be simulated twice")
     return value
 
 
@@ -237,7 +254,7 @@ def _choices(values: list, allowed: tuple[str, ...], where: str) -> tuple[str, .
     for v in values:
         if v not in allowed:
             raise ParameterError(f"{where}: {v!r} is not one of {', '.join(allowed)}")
-    return tuple(values)
+    return tuple(_distinct(values, where))
 
 
 def _int(value: Any, where: str, low: int) -> int:
@@ -268,7 +285,8 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
     if unknown:
         raise ParameterError(f"unknown key campaign.{unknown[0]}: valid keys are {', '.join(CAMPAIGN_KEYS)}")
     defaults = Params.from_dict(base)  # the base config must itself be valid
-    models = tuple(_model_name(m) for m in _list(c, "models", ["paper_2link"], "campaign"))
+    models = tuple(_distinct([_model_name(m) for m in _list(c, "models", ["paper_2link"], "campaign")],
+                             "campaign.models"))
     scenarios = _choices(_list(c, "scenarios", list(SCENARIOS), "campaign"), SCENARIOS, "campaign.scenarios")
     methods = _choices(_list(c, "methods", ["proposed"], "campaign"), SIM_METHODS, "campaign.methods")
     humans = _choices(_list(c, "humans", ["sine"], "campaign"), HUMANS, "campaign.humans")
@@ -277,9 +295,11 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
         why = check_tau_h_max(tau) if isinstance(tau, (int, float)) and not isinstance(tau, bool) else "not a number"
         if why is not None:
             raise ParameterError(f"campaign.tau_h_max: {tau!r}: {why}")
+    taus = _distinct([float(t) for t in taus], "campaign.tau_h_max")
     seeds_value = c.get("seeds", 1)
     if isinstance(seeds_value, list):
-        seeds = tuple(_int(s, "campaign.seeds[]", 0) for s in _list(c, "seeds", [], "campaign"))
+        seeds = tuple(_distinct([_int(s, "campaign.seeds[]", 0) for s in _list(c, "seeds", [], "campaign")],
+                                "campaign.seeds"))
     else:
         seeds = tuple(range(_int(seeds_value, "campaign.seeds", 1)))
     samples = None if c.get("samples") is None else _int(c["samples"], "campaign.samples", 1)
@@ -311,12 +331,16 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
             raise ParameterError(f"campaign.params: {key!r} is not \"section.field\" (for example \"control.Kp\")")
         values = _list(sweep, key, [], "campaign.params")
         sec, field = key.split(".")
-        for v in values:  # each value alone, so the error names it
+        if key == "safety.tau_h_max_Nm":
+            raise ParameterError("campaign.params.\"safety.tau_h_max_Nm\": every run's bound is its campaign.tau_h_max; "
+                                 "list the bounds there")
+        coerced = []
+        for v in values:  # each value alone, so the error names it; as the parameters hold it (100 -> 100.0)
             try:
-                defaults.override(**{sec: {field: v}})
+                coerced.append(getattr(getattr(defaults.override(**{sec: {field: v}}), sec), field))
             except ParameterError as exc:
                 raise ParameterError(f"campaign.params.\"{key}\" = {v!r}: {exc}") from None
-        axes.append([(key, v) for v in values])
+        axes.append([(key, _plain(v)) for v in _distinct(coerced, f"campaign.params.\"{key}\"")])
     points = tuple(Point(items) for items in itertools.product(*axes))
 
     builds = []
@@ -327,6 +351,9 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
                 spec = model_spec(model, Params.from_dict(overrides))
             except CogsymError as exc:
                 raise ParameterError(f"campaign: model {model!r} at {point.label()}: {exc}") from None
+            if masses_rel and not spec.robot.has_link_dynamics():
+                raise ParameterError(f"campaign.plant.masses_rel = {masses_rel:g}: model {model!r} does not give its "
+                                     "links' dynamics (Robot.link_dynamics), so its plant's masses cannot be scaled")
             builds.append(Build(model, point, overrides, tuple(b.name for b in spec.barriers),
                                 tuple(bool(b.hard) for b in spec.barriers), spec.robot.n))
     camp = Campaign(name, source, models, points, scenarios, methods, humans, tuple(float(t) for t in taus), seeds,

@@ -62,6 +62,19 @@ class RunStore:
         found = [(int(m.group(1)), p) for p in self.path.iterdir() if (m := _PART.fullmatch(p.name))]
         return [p for _, p in sorted(found)]
 
+    def check(self) -> None:
+        """ParameterError unless every part has this campaign's columns; removes the temporary
+        files of writes that were killed (the caller holds the campaign's lock, so no write of
+        another process is under way)."""
+        if not self.path.is_dir():
+            return
+        for tmp in self.path.glob(".part-*.tmp-*"):
+            tmp.unlink(missing_ok=True)
+        for p in self.parts():
+            if pq.read_schema(p) != self.schema:
+                raise ParameterError(f"{p} has other columns than this campaign's (an older cogsym wrote it, or "
+                                     f"another campaign): use another --out, or remove {self.path.parent}")
+
     def append(self, rows: list[dict[str, Any]]) -> Path | None:
         """Write ``rows`` as one new part; returns its path (None for no rows)."""
         if not rows:
@@ -82,14 +95,8 @@ class RunStore:
         parts = self.parts()
         if not parts:
             return self.schema.empty_table() if columns is None else self.schema.empty_table().select(columns)
-        tables = []
-        for p in parts:
-            t = pq.read_table(p, columns=None if columns is None else sorted(set(columns) | {"run"}))
-            if columns is None and t.schema != self.schema:
-                raise ParameterError(f"{p} has other columns than this campaign's (another campaign, or an older "
-                                     "cogsym wrote it): use another --out, or remove the directory")
-            tables.append(t)
-        table = pa.concat_tables(tables)
+        table = pa.concat_tables([pq.read_table(p, columns=None if columns is None else sorted(set(columns) | {"run"}))
+                                  for p in parts])
         runs = table.column("run").to_pylist()
         last = {r: i for i, r in enumerate(runs)}  # the last-written row of each run
         keep = sorted(last.values(), key=lambda i: runs[i])
@@ -103,6 +110,11 @@ class RunStore:
         if len(old) <= 1:
             return
         new = self._write(self.read())
+        fd = os.open(self.path, os.O_RDONLY)  # the new part's name is on disk before the old ones go
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         for p in old:
             if p != new:
                 os.unlink(p)
