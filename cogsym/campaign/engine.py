@@ -157,14 +157,12 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
 
         t0 = time.perf_counter()
         try:
-            if pending:
-                batches = batches_of(pending, max(1, n_workers), campaign.batch_size)
-                if n_workers == 0:
-                    for batch in batches:
-                        finished(run_batch(batch, build_dir, backend))
-                else:
-                    run_on_dask(batches, finished, workers=n_workers, scheduler=scheduler, build_dir=build_dir,
-                                backend=backend, stream=stream)
+            if pending and n_workers == 0:
+                for batch in batches_of(pending, 1, campaign.batch_size):
+                    finished(run_batch(batch, build_dir, backend))
+            elif pending:
+                run_on_dask(pending, finished, workers=n_workers, scheduler=scheduler, build_dir=build_dir,
+                            backend=backend, stream=stream, batch_size=campaign.batch_size)
         finally:
             bar.close()
             session.wall_s = time.perf_counter() - t0
@@ -181,9 +179,10 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
         return session
 
 
-def run_on_dask(batches: list[list[dict]], finished: Callable[[list[dict]], None], *, workers: int,
-                scheduler: str | None, build_dir: str, backend: str, stream) -> None:
-    """Run ``batches`` on a Dask cluster, handing each batch's rows to ``finished`` as it completes."""
+def run_on_dask(specs: list[dict], finished: Callable[[list[dict]], None], *, workers: int,
+                scheduler: str | None, build_dir: str, backend: str, stream, batch_size: int | None = None) -> None:
+    """Run ``specs`` on a Dask cluster in batches sized for its workers, handing each batch's rows to
+    ``finished`` as it completes."""
     import dask
     from distributed import Client, LocalCluster, as_completed
     from distributed.scheduler import KilledWorker
@@ -212,6 +211,7 @@ def run_on_dask(batches: list[list[dict]], finished: Callable[[list[dict]], None
             _check_workers(client, scheduler)
         print(f"Dask dashboard: {client.dashboard_link}" if importlib.util.find_spec("bokeh") else
               "Dask dashboard: not available (pip install 'bokeh>=3.1' to get one)", file=stream)
+        batches = batches_of(specs, sum(client.nthreads().values()) or workers, batch_size)  # the cluster's threads
         token = secrets.token_hex(4)
         of = {}
 
