@@ -75,8 +75,9 @@ def write_text(path: str | Path, text: str) -> Path:
 
 
 @contextlib.contextmanager
-def locked(lock_path: Path) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on ``lock_path`` (created if need be) for the block.
+def locked(lock_path: Path, wait: bool = True) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``lock_path`` (created if need be) for the block;
+    ``wait=False``: raise BlockingIOError at once if another process holds it.
 
     The kernel releases it when the process dies, so a killed holder never blocks the
     next one. The lock file itself stays (a few bytes, hidden): removing it while another
@@ -85,7 +86,7 @@ def locked(lock_path: Path) -> Iterator[None]:
 
     fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
+        fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         yield
     finally:
         os.close(fd)

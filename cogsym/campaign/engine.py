@@ -23,7 +23,6 @@ and each session's throughput; a different campaign is refused in the same ``DIR
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import importlib.util
 import json
 import logging
@@ -42,7 +41,7 @@ from cogsym.campaign.runner import run_batch
 from cogsym.campaign.spec import Campaign
 from cogsym.campaign.store import RunStore, schema
 from cogsym.errors import CogsymError, ParameterError
-from cogsym.files import check_output_dir, write_text
+from cogsym.files import check_output_dir, locked, write_text
 
 RECORD = "campaign.json"
 #: a batch is at most this many runs (a few seconds of work in the compiled loop), so a
@@ -91,16 +90,13 @@ def batches_of(specs: list[dict], workers: int, batch_size: int | None = None) -
 @contextlib.contextmanager
 def _exclusive(out: Path) -> Iterator[None]:
     """One campaign process per directory (the lock dies with its process)."""
-    fd = os.open(out / ".campaign.lock", os.O_RDWR | os.O_CREAT, 0o644)
-    try:
+    with contextlib.ExitStack() as stack:
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            stack.enter_context(locked(out / ".campaign.lock", wait=False))
         except BlockingIOError:
             raise ParameterError(f"another cogsym campaign is writing into {out}: wait for it, or use another "
                                  "--out") from None
         yield
-    finally:
-        os.close(fd)
 
 
 def _check_record(out: Path, campaign: Campaign, identity: str) -> dict:

@@ -280,7 +280,7 @@ def _violations_figure(campaign: Campaign, by_point, keys, path: Path) -> Path:
                 sel = [r for r in by_point[key] if r["human"] == h and r["method"] == method and r["tau_h_max"] == t
                        and not r["error"]]
                 if sel:
-                    share[a, b] = sum(1 for r in sel if r["violating_substeps"] or r["violating_samples"]) / len(sel)
+                    share[a, b] = sum(1 for r in sel if _violating(r)) / len(sel)
         ax.imshow(share, vmin=0, vmax=1, cmap="Reds", aspect="auto")
         for a in range(share.shape[0]):
             for b in range(share.shape[1]):

@@ -28,7 +28,7 @@ from cogsym.declare.spec import ModelSpec
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import Trajectory
 from cogsym.study.metrics import run_metrics
-from cogsym.study.worst_case import INFEASIBLE_SLACK
+from cogsym.study.worst_case import infeasible_steps, max_human_torque
 
 #: outcome columns of every run, in order (then min_h_<barrier>, max_slack_<barrier>)
 OUTCOMES = ("violating_samples", "violating_substeps", "infeasible_steps", "margin_unmet", "fallbacks", "J_e", "J_u",
@@ -86,18 +86,17 @@ def outcomes(tr: Trajectory) -> dict[str, Any]:
     QP needed more than :data:`~cogsym.study.worst_case.INFEASIBLE_SLACK` of slack on a
     hard row (there the rows cannot all hold, Theorem 1's premise fails)."""
     m = run_metrics(tr)
-    hard = np.array(tr.meta["hard"], bool)
     out = {
         "violating_samples": m["hard_violations"],
         "violating_substeps": m["hard_violations_substep"],
-        "infeasible_steps": int(np.sum(np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1))),
+        "infeasible_steps": infeasible_steps(tr),
         "margin_unmet": m["margin_unmet"],
         "fallbacks": m["fallback_steps"],
         "J_e": m["J_e"],
         "J_u": m["J_u"],
         "mean_delta_obs": m["mean_delta_obs"],
         "max_delta_obs": m["max_delta_obs"],
-        "max_tau_h": float(np.max(np.linalg.norm(tr["tau_h"], axis=1))),
+        "max_tau_h": max_human_torque(tr),
         "loop": tr.meta["loop"],
         "build": tr.meta["build"] or "",
     }

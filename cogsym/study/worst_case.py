@@ -32,6 +32,17 @@ MATRIX_METHODS = ("proposed", "fixed-weight")
 INFEASIBLE_SLACK = 0.1
 
 
+def infeasible_steps(tr) -> int:
+    """Steps of a trajectory whose QP needed more than :data:`INFEASIBLE_SLACK` of slack on a hard row."""
+    hard = np.array(tr.meta["hard"], bool)
+    return int(np.sum(np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)))
+
+
+def max_human_torque(tr) -> float:
+    """The largest ||tau_h|| a trajectory applied."""
+    return float(np.max(np.linalg.norm(tr["tau_h"], axis=1)))
+
+
 def mass_corners(n: int, r: float) -> list[tuple[float, ...]]:
     """Every corner of [1 - r, 1 + r]^n."""
     return [tuple(c) for c in itertools.product((1.0 - r, 1.0 + r), repeat=n)]
@@ -63,11 +74,9 @@ def safety_matrix(loaded: LoadedModel, params: Params, *, scales, humans=HUMANS,
         run = RunSpec(scen, method, tau, seed, human=human, mass_scale=scale)
         tr = simulate(loaded, params, run, loop=loop)
         m = run_metrics(tr)
-        hard = np.array(tr.meta["hard"], bool)
-        infeasible = int(np.sum(np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)))
         rows.append(MatrixRow(run, m["hard_violations"], m["hard_violations_substep"], m["min_h_obs_substep"],
-                              m["min_h_v_substep"], m["fallback_steps"], m["margin_unmet"], infeasible, m["J_e"],
-                              float(np.max(np.linalg.norm(tr["tau_h"], axis=1)))))
+                              m["min_h_v_substep"], m["fallback_steps"], m["margin_unmet"], infeasible_steps(tr),
+                              m["J_e"], max_human_torque(tr)))
         if progress is not None:
             progress(i + 1, len(combos))
     return rows
