@@ -96,12 +96,13 @@ def _cmd_simulate(args) -> int:
     if args.from_row is not None:
         return _simulate_row(args)
     params = _params(args, **({"mpc": {"horizon": args.horizon}} if args.horizon is not None else {}))
-    run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed, human=args.human)  # checked before the build
+    run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed, human=args.human,
+                  plant=args.plant)  # checked before the build
     loaded = _load(args, params)
     run, plant = _plant(args, loaded, params, run)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n)
-    tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,
+    tr = simulate(loaded, params, run, loop="python" if plant or run.plant != "model" else args.loop, plant=plant,
                   progress=bar.run(f"{args.scenario}/{args.method}"))
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
@@ -268,6 +269,9 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--tau-h-max", type=float, default=None, help="human torque bound [N m] (default: safety.tau_h_max_Nm)")
     sim.add_argument("--seed", type=_nonneg_int, default=0)
     _human_options(sim)
+    sim.add_argument("--plant", choices=("model", "mujoco"), default="model",
+                   help="what integrates the arm: the model's own dynamics (default) or MuJoCo's, loaded from "
+                        "the model's URDF (models from a URDF, e.g. --model panda; the Python loop)")
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
     sim.add_argument("--from-row", metavar="DIR/runs.parquet:RUN", default=None,
                      help="re-run row RUN of a campaign (its model, parameters, run and plant) and compare")

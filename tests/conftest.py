@@ -55,7 +55,13 @@ def build_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("generated")
 
 
-@pytest.fixture(scope="session", params=sorted(MODELS))
+#: the models every generic test runs on: the planar arms. The real arms (panda, ur5) have tests
+#: of their own (test_urdf.py against Pinocchio, test_mujoco_plant.py, test_arms.py): a build of each
+#: takes ~25 s, and their barriers are another set (sphere obstacles, joint limits)
+GENERIC_MODELS = ("paper_2link", "planar_3link")
+
+
+@pytest.fixture(scope="session", params=GENERIC_MODELS)
 def model_name(request) -> str:
     return request.param
 

@@ -51,9 +51,11 @@ def test_kinematics_and_dynamics_match_hand_formulas(paper_model, rng):
     for _ in range(N_STATES):
         inp = random_inputs(rng, paper_model)
         x = inp["x"]
-        out = kin(x=x)
+        out = kin(x=x) | paper_model.function("coriolis")(x=x)
         ref = arm2(x[:2], x[2:4])
-        for name, r in zip(("p", "J", "Jdot_qd", "M", "C", "G"), ref):
+        p, J, Jdot_qd, M, C, G = ref
+        ref = ref + (C @ x[2:4] + G,)
+        for name, r in zip(("p", "J", "Jdot_qd", "M", "C", "G", "bias"), ref):
             close(np.array(out[name]).reshape(r.shape, order="F") if r.ndim > 1 else np.array(out[name]).ravel(), r, HAND_RTOL, name)
 
 
@@ -167,7 +169,7 @@ def test_mass_matrix_spd_and_skew_symmetry(model, rng):
     for _ in range(N_STATES):
         x = random_inputs(rng, model)["x"]
         q, qd = x[:n], x[n : 2 * n]
-        M, C = np.array(kin(x)[3]), np.array(kin(x)[4])
+        M, C = np.array(kin(x)[3]), np.array(model.function("coriolis")(x))
         scale = np.linalg.norm(M)
         assert np.linalg.norm(M - M.T) <= SYM_TOL * scale
         assert np.linalg.eigvalsh(M).min() > 0.0

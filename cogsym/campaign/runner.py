@@ -68,7 +68,8 @@ def run_spec(spec: Mapping[str, Any]) -> RunSpec:
     """The :class:`RunSpec` of a campaign row."""
     scale = spec.get("mass_scale")
     return RunSpec(spec["scenario"], spec["method"], float(spec["tau_h_max"]), int(spec["seed"]), human=spec["human"],
-                   mass_scale=None if scale is None else tuple(float(v) for v in scale))
+                   mass_scale=None if scale is None else tuple(float(v) for v in scale),
+                   plant=spec.get("plant") or "model")
 
 
 def simulate_row(spec: Mapping[str, Any], build_dir: str = "generated", backend: str = "c") -> Trajectory:

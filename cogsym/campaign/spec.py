@@ -14,6 +14,7 @@ A campaign file has one ``[campaign]`` table of lists whose product gives the ru
 
     [campaign.plant]                       # how the simulated arm differs from the model
     masses_rel = 0.3                       # each link mass x U(1 - r, 1 + r), per run
+    engine = "model"                       # or "mujoco": MuJoCo integrates the arm (URDF models)
     masses     = "uniform"                 # or "corners": each factor 1 - r or 1 + r
 
     [campaign.params]                      # parameter overrides to sweep ("section.field")
@@ -51,11 +52,11 @@ from cogsym.declare.registry import model_spec
 from cogsym.errors import CogsymError, ParameterError
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
-from cogsym.sim.simulate import SIM_METHODS
+from cogsym.sim.simulate import PLANTS, SIM_METHODS
 
 CAMPAIGN_KEYS = ("models", "scenarios", "methods", "tau_h_max", "humans", "seeds", "samples", "seed", "batch_size",
                  "plant", "params")
-PLANT_KEYS = ("masses_rel", "masses")
+PLANT_KEYS = ("masses_rel", "masses", "engine")
 #: how a plant's link-mass factors are drawn from [1 - r, 1 + r]
 MASSES_SAMPLING = ("uniform", "corners")
 #: the order of the product (and of :attr:`Campaign.axes`)
@@ -116,6 +117,7 @@ class Campaign:
     batch_size: int | None
     masses_rel: float
     masses: str
+    engine: str  # the plant that integrates the arm: "model" or "mujoco" (RunSpec.plant)
     base: dict[str, dict[str, Any]]  # the --config overrides
     builds: tuple[Build, ...]  # one per (model, point), in the product's order
 
@@ -158,6 +160,7 @@ class Campaign:
                 "seed": int(self.seeds[i_seed]),
             }
             spec["mass_scale"] = self.plant_of(spec, build.n)
+            spec["plant"] = self.engine
             spec["params"] = canonical(build.overrides)
             spec["run_id"] = run_id(spec)
             out.append(spec)
@@ -201,7 +204,10 @@ def canonical(value: Any) -> str:
 def run_id(spec: Mapping[str, Any]) -> str:
     """A run's identity: a digest of what it simulates (not of its number or outcomes)."""
     keys = ("model", "scenario", "method", "human", "tau_h_max", "seed", "mass_scale", "params")
-    return hashlib.sha256(canonical({k: spec[k] for k in keys}).encode()).hexdigest()[:20]
+    what = {k: spec[k] for k in keys}
+    if spec.get("plant", "model") != "model":  # runs on the model's own plant keep their earlier identity
+        what["plant"] = spec["plant"]
+    return hashlib.sha256(canonical(what).encode()).hexdigest()[:20]
 
 
 def _show(v: Any) -> str:
@@ -320,6 +326,10 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
     masses = plant.get("masses", "uniform")
     if masses not in MASSES_SAMPLING:
         raise ParameterError(f"campaign.plant.masses = {masses!r}: expected one of {', '.join(MASSES_SAMPLING)}")
+    engine = plant.get("engine", "model")
+    if engine not in PLANTS:
+        raise ParameterError(f"campaign.plant.engine = {engine!r}: expected one of {', '.join(PLANTS)} (\"mujoco\": "
+                             "MuJoCo integrates the arm, for models from a URDF)")
 
     sweep = c.get("params", {})
     if not isinstance(sweep, Mapping):
@@ -351,13 +361,16 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
                 spec = model_spec(model, Params.from_dict(overrides))
             except CogsymError as exc:
                 raise ParameterError(f"campaign: model {model!r} at {point.label()}: {exc}") from None
+            if engine == "mujoco" and not hasattr(spec.robot, "urdf_text"):
+                raise ParameterError(f"campaign.plant.engine = \"mujoco\": model {model!r} is not declared from a URDF "
+                                     "(Robot.from_urdf), so MuJoCo cannot load it")
             if masses_rel and not spec.robot.has_link_dynamics():
                 raise ParameterError(f"campaign.plant.masses_rel = {masses_rel:g}: model {model!r} does not give its "
                                      "links' dynamics (Robot.link_dynamics), so its plant's masses cannot be scaled")
             builds.append(Build(model, point, overrides, tuple(b.name for b in spec.barriers),
                                 tuple(bool(b.hard) for b in spec.barriers), spec.robot.n))
     camp = Campaign(name, source, models, points, scenarios, methods, humans, tuple(float(t) for t in taus), seeds,
-                    samples, seed, batch_size, masses_rel, masses, {k: dict(v) for k, v in base.items()},
+                    samples, seed, batch_size, masses_rel, masses, engine, {k: dict(v) for k, v in base.items()},
                     tuple(builds))
     if samples is not None and samples > camp.product_size:
         raise ParameterError(f"campaign.samples = {samples} is more than the product's {camp.product_size} runs: "

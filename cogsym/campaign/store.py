@@ -33,7 +33,7 @@ RUNS = "runs.parquet"
 SPEC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
     ("run", pa.int64()), ("run_id", pa.string()), ("model", pa.string()), ("point", pa.string()),
     ("scenario", pa.string()), ("method", pa.string()), ("human", pa.string()), ("tau_h_max", pa.float64()),
-    ("seed", pa.int64()), ("mass_scale", pa.list_(pa.float64())), ("params", pa.string()),
+    ("seed", pa.int64()), ("mass_scale", pa.list_(pa.float64())), ("plant", pa.string()), ("params", pa.string()),
 )
 _PART = re.compile(r"part-(\d+)-[0-9a-f]+\.parquet")
 

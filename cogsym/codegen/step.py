@@ -59,6 +59,7 @@ class StepLayout:
     nx: int
     nu: int
     m: int
+    dim_p: int  # the end effector's position: 2 (planar) or 3
     inputs: dict[str, tuple[int, int]]  # name -> (offset, size)
     outputs: dict[str, tuple[int, int]]
 
@@ -87,12 +88,13 @@ class StepLayout:
         outs = lay([("u", nu), ("u_nom", nu), ("slack", m), ("residual", m), ("h", m), ("delta", m), ("rows_A", m * nu),
                     ("rows_b", m), ("alpha_next", 1), ("alpha_d", 1), ("P", 1), ("sigma", 1), ("alpha_cog", 1),
                     ("status", 1), ("iterations", 1), ("margin_sd", m), ("margin_unc", m)])
-        return StepLayout(n, nx, nu, m, ins, outs)
+        dim_p = model.functions["kinematics"].size1_out("p")
+        return StepLayout(n, nx, nu, m, dim_p, ins, outs)
 
 
 def _macros(model: Model, lay: StepLayout, kin_size: int) -> str:
     M = model.name.upper()
-    lines = [f"#define {M}_N {lay.n}", f"#define {M}_NX {lay.nx}", f"#define {M}_NU {lay.nu}", f"#define {M}_M {lay.m}",
+    lines = [f"#define {M}_N {lay.n}", f"#define {M}_NX {lay.nx}", f"#define {M}_NU {lay.nu}", f"#define {M}_M {lay.m}", f"#define {M}_DIM_P {lay.dim_p}",
              f"#define {M}_STEP_N_IN {lay.n_in}", f"#define {M}_STEP_N_OUT {lay.n_out}"]
     for name, (off, _) in lay.inputs.items():
         lines.append(f"#define {M}_IN_{name.upper()} {off}")
@@ -153,8 +155,10 @@ def generate_step(model: Model) -> dict[str, str]:
     }
     lay = StepLayout.of(model)
     m = model.name
-    tau = model.spec.params.control.tau_r_max_Nm
-    tau_c = "INFINITY" if tau == float("inf") else repr(float(tau))
+    cap = model.spec.params.control.tau_r_max_Nm
+    motors = model.motor_limits
+    tau_c = "INFINITY" if cap == float("inf") else repr(float(cap))
+    motor_c = ", ".join("INFINITY" if t == float("inf") else repr(float(t)) for t in motors)
     eps = model.spec.params.authority.eps
     w_list = ", ".join(repr(1.0 / d.barrier.slack_weight**0.5) for d in model.derived)
     kin = model.functions["kinematics"]
@@ -166,7 +170,8 @@ def generate_step(model: Model) -> dict[str, str]:
         for f in fns
     )
     subs = {
-        "m": m, "M": m.upper(), "barriers": ", ".join(model.barrier_names), "tau_r_max": tau, "tau_r_max_c": tau_c,
+        "m": m, "M": m.upper(), "barriers": ", ".join(model.barrier_names), "tau_r_max": f"{cap:g}", "tau_r_max_c": tau_c,
+        "motor_limits": ", ".join(f"{t:g}" for t in motors), "motor_limits_c": motor_c,
         "macros": _macros(model, lay, sum(kin_sizes)), "casadi_decls": casadi_decls(model), **sizes,
         "w_list": w_list, "eps": eps, "one_minus_eps": 1.0 - eps, "eps_c": repr(float(eps)),
         "n_kin_res": len(kin_sizes), "kin_offsets": ", ".join(map(str, kin_offsets)), "work_checks": checks,

@@ -75,7 +75,7 @@ class CbfQpController(Controller):
         self.n, self.nu, self.method = system.n, system.nu, method
         self.params = params
         self.tau_h_max = float(tau_h_max)
-        self.tau_r_max = params.control.tau_r_max_Nm
+        self.tau_r_max = loaded.model.tau_r_max  # per joint at an authority alpha, inf where there is none
         self.barriers = loaded.model.derived
         self._nominal = loaded["nominal"].bind()
         self._rows = loaded["rows"].bind()
@@ -88,7 +88,7 @@ class CbfQpController(Controller):
         self.qp = (
             None
             if method == "no-cbf"
-            else CbfQp(self.nu, self.n, rho, penalty=params.control.slack_penalty, tau_r_max=self.tau_r_max)
+            else CbfQp(self.nu, self.n, rho, penalty=params.control.slack_penalty, tau_r_max=self.tau_r_max(0.5))
         )
 
     def u_A_nominal(self, A: float, disturbed: bool) -> float:
@@ -108,8 +108,9 @@ class CbfQpController(Controller):
         nom()
         return nom.outputs["tau_r_nom"].copy()
 
-    def _clip(self, tau: np.ndarray) -> np.ndarray:
-        return tau if math.isinf(self.tau_r_max) else np.clip(tau, -self.tau_r_max, self.tau_r_max)
+    def _clip(self, tau: np.ndarray, alpha: float) -> np.ndarray:
+        limit = self.tau_r_max(alpha)
+        return np.clip(tau, -limit, limit)
 
     def evaluate(self, inp: StepInputs):
         """u_nom (nu,), A (m, nu), b, h, delta (m,) at one sample, without solving the QP."""
@@ -146,7 +147,7 @@ class CbfQpController(Controller):
         jac()
         return jac.outputs["dnu_du"].copy()
 
-    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray):
+    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, alpha: float):
         """The QP with the margins (module docstring): the last solution, per row its binding
         constraint in the last solve (the row or one of its margin rows), the margins at the
         solution, whether they were met (None: a margin was not finite), and the iterations."""
@@ -155,7 +156,7 @@ class CbfQpController(Controller):
         iterations = 0
         for _ in range(MARGIN_SOLVES):
             extra = (np.array(cuts_A).reshape(-1, A.shape[1]), np.array(cuts_b), np.array(owners, int))
-            sol = self.qp.solve(A, b, u_nom, extra=extra)
+            sol = self.qp.solve(A, b, u_nom, extra=extra, tau_r_max=self.tau_r_max(alpha))
             iterations += sol.iterations
             if not sol.ok:
                 return sol, A, b, (np.zeros(m), np.zeros(m)), True, iterations
@@ -189,14 +190,14 @@ class CbfQpController(Controller):
 
         if self.qp is None:
             u = u_nom.copy()
-            u[:n] = self._clip(u[:n])
+            u[:n] = self._clip(u[:n], inp.alpha)
             if np.all(np.isfinite(u)):
                 return StepResult(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, Status.OK, "nominal", 0, 0.0,
                                   *self.margins(u))
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         elif finite_rows and np.all(np.isfinite(u_nom)):
             t0 = time.perf_counter()
-            sol, A, b, (nu_sd, nu_unc), met, iters = self.solve(A, b, u_nom)
+            sol, A, b, (nu_sd, nu_unc), met, iters = self.solve(A, b, u_nom, inp.alpha)
             secs = time.perf_counter() - t0
             if met is None:
                 status, message = Status.ROWS_NOT_FINITE, "margins not finite"
@@ -224,10 +225,10 @@ class CbfQpController(Controller):
         u = np.zeros(self.nu)
         with np.errstate(over="ignore", invalid="ignore"):
             tau = self._tau_nominal(x, alpha, x[:n], np.zeros(n), np.zeros(n))
-            if not math.isinf(self.tau_r_max):
-                tau = np.where(np.isinf(tau), np.sign(tau) * self.tau_r_max, tau)
+            limit = self.tau_r_max(alpha)
+            tau = np.where(np.isinf(tau) & np.isfinite(limit), np.sign(tau) * limit, tau)
         finite = bool(np.all(np.isfinite(tau)))
         if finite:
-            u[:n] = self._clip(tau)
+            u[:n] = self._clip(tau, alpha)
         u[n] = u_nom[n] if math.isfinite(u_nom[n]) else 0.0
         return u, finite

@@ -63,14 +63,18 @@ class QpSolution:
 class CbfQp:
     """The QP (24) for ``nu`` inputs and ``m`` rows; ``n_tau`` leading inputs are torques."""
 
-    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max: float = math.inf):
+    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max=math.inf):
         if penalty not in PENALTIES:
             raise ParameterError(f"control.slack_penalty = {penalty!r}: expected one of {', '.join(PENALTIES)}")
         rho = np.asarray(rho, float)
         if rho.ndim != 1 or np.any(rho <= 0) or not np.all(np.isfinite(rho)):
             raise ParameterError(f"slack weights must be finite and > 0, got {rho}")
         self.nu, self.n_tau, self.m = nu, n_tau, len(rho)
-        self.rho, self.penalty, self.tau_r_max = rho, penalty, float(tau_r_max)
+        # one limit per torque (a number: the same for all); the box has rows for the finite ones
+        self.tau_r_max = np.broadcast_to(np.asarray(tau_r_max, float), (n_tau,)).copy()
+        self.rho, self.penalty = rho, penalty
+        boxed = np.flatnonzero(np.isfinite(self.tau_r_max))
+        self.boxed = boxed
         m = self.m
         self.w = 1.0 / np.sqrt(rho)  # s = w * v
         quad = np.ones(m) if penalty == "quadratic" else np.zeros(m)
@@ -80,13 +84,13 @@ class CbfQp:
         if penalty == "linear":
             blocks_G.append(sparse.hstack([sparse.csc_matrix((m, nu)), -sparse.eye(m)]))
             blocks_h.append(np.zeros(m))
-        if math.isfinite(self.tau_r_max):
-            box = sparse.hstack([sparse.eye(n_tau, nu), sparse.csc_matrix((n_tau, m))])
+        if boxed.size:
+            box = sparse.hstack([sparse.eye(nu, format="csr")[boxed], sparse.csc_matrix((boxed.size, m))])
             blocks_G += [box, -box]
-            blocks_h += [np.full(n_tau, self.tau_r_max)] * 2
+            blocks_h += [self.tau_r_max[boxed]] * 2
         self.G_fixed = sparse.vstack(blocks_G).toarray() if blocks_G else None
         self.h_fixed = np.concatenate(blocks_h) if blocks_h else np.zeros(0)
-        self.box_sign = np.concatenate([np.ones(n_tau), -np.ones(n_tau)]) if math.isfinite(self.tau_r_max) else np.zeros(0)
+        self.box_sign = np.concatenate([np.ones(boxed.size), -np.ones(boxed.size)])
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
         self.settings.max_threads = 1
@@ -106,12 +110,13 @@ class CbfQp:
             setattr(self.settings_short_step, name, getattr(self.settings, name))
         self.settings_short_step.max_step_fraction = 0.9
 
-    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, extra=None) -> QpSolution:
+    def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, extra=None, tau_r_max=None) -> QpSolution:
         """Solve for rows ``A`` (m, nu), ``b`` (m,) and the nominal input ``u_nom`` (nu,).
 
         ``extra = (A_x (k, nu), b_x (k,), owner (k,))`` adds rows A_x u - s_owner <= b_x that
         share the slack of row ``owner`` (the margin rows of :mod:`cogsym.control.cbf_qp`);
-        their multipliers come last in ``duals``."""
+        their multipliers come last in ``duals``. ``tau_r_max`` (n_tau,) replaces the box's
+        limits for this solve (finite where the constructor's are)."""
         m, nu = self.m, self.nu
         # in the shifted variable d = u - u_nom (see module docstring); rows normalised
         A_all, b_all, owners = A, b, np.arange(m)
@@ -128,9 +133,11 @@ class CbfQp:
         blocks_G, blocks_h, scale = [G_rows], [h_rows], [norms]
         if self.G_fixed is not None:
             h_box = self.h_fixed.copy()
+            if tau_r_max is not None and self.boxed.size:
+                h_box[-len(self.box_sign):] = np.tile(np.asarray(tau_r_max, float)[self.boxed], 2)
             if self.box_sign.size:
                 nb = len(self.box_sign)
-                h_box[-nb:] -= self.box_sign * np.tile(u_nom[: self.n_tau], 2)
+                h_box[-nb:] -= self.box_sign * np.tile(u_nom[self.boxed], 2)
             blocks_G.insert(1, self.G_fixed)
             blocks_h.insert(1, h_box)
             scale.insert(1, np.ones(len(h_box)))

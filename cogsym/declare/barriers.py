@@ -152,3 +152,66 @@ def attention_barrier(A_min: float, class_k, *, slack_weight: float, name: str =
     """(14): h_A = A - A_min (relative degree 1, soft)."""
     return Barrier(name=name, h=lambda system: system.A - A_min, class_k=class_k, hard=False, slack_weight=slack_weight,
                    kind="attention")
+
+
+# ----------------------------------------------------------------------------
+# barriers of real arms (a robot from a URDF: cogsym.declare.urdf)
+
+
+@dataclass(frozen=True)
+class ControlSphere:
+    """A sphere fixed to a link: centre ``offset`` (m, in the link's axes) from the origin of
+    link ``frame``, radius ``radius_m``. Obstacles are kept away from every control sphere."""
+
+    name: str
+    frame: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radius_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.name, str) and self.name.isidentifier() and self.name.isascii()):
+            raise BarrierError(f"control sphere name {self.name!r} must be an ASCII identifier (it names C symbols)")
+        offset = tuple(float(v) for v in self.offset)
+        if len(offset) != 3 or not all(math.isfinite(v) for v in offset):
+            raise BarrierError(f"control sphere {self.name!r}: offset = {self.offset!r}; expected three finite numbers (m)")
+        object.__setattr__(self, "offset", offset)
+        if not (isinstance(self.radius_m, (int, float)) and math.isfinite(self.radius_m) and self.radius_m >= 0):
+            raise BarrierError(f"control sphere {self.name!r}: radius_m = {self.radius_m!r}; expected a number >= 0 m")
+
+
+def sphere_obstacle_barrier(name: str, sphere: ControlSphere, center_m, radius_m: float, class_k, *,
+                            slack_weight: float) -> Barrier:
+    """A sphere obstacle of radius R at c against a control sphere s of radius r_s on a link:
+    h = ||p_s(q) - c||^2 - (R + r_s)^2 (relative degree 2, hard)."""
+    center = np.asarray(center_m, float).reshape(-1)
+    if center.size != 3 or not np.all(np.isfinite(center)):
+        raise BarrierError(f"barrier {name!r}: an obstacle sphere's centre must be [x, y, z] in metres, got {center_m!r}")
+    clearance = float(radius_m) + sphere.radius_m
+
+    def h(system: AugmentedSystem) -> cs.SX:
+        p = system.robot.frame_position(sphere.frame, system.q, sphere.offset)
+        return cs.sumsqr(p - cs.DM(center)) - clearance**2
+
+    return Barrier(name=name, h=h, class_k=class_k, hard=True, slack_weight=slack_weight, kind="obstacle",
+                   radius_m=clearance)
+
+
+def joint_limit_barrier(name: str, joint: int, lower: float, upper: float, class_k, *, slack_weight: float) -> Barrier:
+    """Joint ``joint`` within [lower, upper]: h = (upper - q_j)(q_j - lower) (relative degree 2, hard),
+    positive inside the range and zero at either end."""
+    if not (math.isfinite(lower) and math.isfinite(upper) and lower < upper):
+        raise BarrierError(f"barrier {name!r}: joint limits [{lower}, {upper}] must be finite with lower < upper")
+    return Barrier(name=name, h=lambda system: (upper - system.q[joint]) * (system.q[joint] - lower), class_k=class_k,
+                   hard=True, slack_weight=slack_weight, kind="joint_limit")
+
+
+def joint_speed_barrier(v_max_rad_s, class_k, *, slack_weight: float, name: str = "v") -> Barrier:
+    """Every joint below its own speed limit v_j, as one row: h_v = 1 - sum_j (qd_j / v_j)^2
+    (relative degree 1, hard). The ellipsoid lies inside the box |qd_j| <= v_j; with every
+    v_j equal to v_max it is (13) divided by v_max^2."""
+    v = np.asarray(v_max_rad_s, float).reshape(-1)
+    if not np.all(np.isfinite(v) & (v > 0)):
+        raise BarrierError(f"barrier {name!r}: joint speed limits {list(v)} must be finite and > 0 rad/s")
+    w = cs.DM(1.0 / v**2)
+    return Barrier(name=name, h=lambda system: 1.0 - cs.dot(w, system.qd**2), class_k=class_k, hard=True,
+                   slack_weight=slack_weight, kind="velocity")

@@ -240,11 +240,12 @@ class SafetyParams(_Section):
     """The three barriers (12)-(14) and the human-torque bound (Table 1)."""
 
     _section = "safety"
-    # Any number of circular obstacles, each [x, y] in metres; Table 1 has one.
+    # Any number of circular obstacles, each [x, y] in metres; Table 1 has one. An arm that
+    # moves in 3-D (a URDF model) takes spheres [x, y, z] of radius d_safe_m instead.
     obstacles_m: tuple = _vec(
         ((1.2, 0.3),),
-        lambda vs: all(len(c) == 2 and _finite_all(c) for c in vs),
-        "a list of [x, y] obstacle centres in metres (may be empty)",
+        lambda vs: len({len(c) for c in vs}) <= 1 and all(len(c) in (2, 3) and _finite_all(c) for c in vs),
+        "a list of obstacle centres in metres, all [x, y] or all [x, y, z] (may be empty)",
     )
     d_safe_m: float = _num(0.3, lambda v: v > 0 and math.isfinite(v), "a finite number > 0 m")
     # 1e3 rad/s (~9,500 rpm) is beyond any arm joint; larger values only overflow v_max^2
@@ -355,6 +356,8 @@ class ControlParams(_Section):
     class_k_obs: tuple = _vec((5.0, 5.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
     class_k_v: float = _num(5.0, _positive, "a finite number > 0")
     class_k_A: float = _num(1.0, _positive, "a finite number > 0")
+    # ASSUMPTION: the joint-limit barriers of a URDF arm (not in the paper) use the obstacle's gains
+    class_k_joint: tuple = _vec((5.0, 5.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
     # ASSUMPTION: rho_obs >> rho_v >> rho_A with a factor 100 between them.
     rho_obs: float = _num(1e6, _positive, "a finite number > 0")
     rho_v: float = _num(1e4, _positive, "a finite number > 0")
@@ -406,8 +409,17 @@ class ScenarioParams(_Section):
     # composite disturbance F_int(t) inside a window / after the fault
     f_int_disturbance: float = _num(1.0, _nonneg, "a finite number >= 0")
     f_int_fault: float = _num(1.0, _nonneg, "a finite number >= 0")
-    # circular task-space reference p_d(t) = c + r [cos(phi0 + w t), sin(phi0 + w t)]
-    ref_center_m: tuple = _vec((0.8, 0.2), lambda v: len(v) == 2, "an [x, y] centre in metres")
+    # "circle": the task-space circle p_d(t) = c + r [cos(phi0 + w t) e1 + sin(phi0 + w t) e2] mapped to
+    # joint space by inverse kinematics (cogsym.sim.references); "joint": a joint-space sine about
+    # the robot's home posture, q_d = q_home + a sin(w t) on every joint, w = 2 pi / ref_period_s
+    reference: str = _str("circle", ("circle", "joint"))
+    # the circle's centre: [x, y] for a planar arm, [x, y, z] for an arm in 3-D
+    ref_center_m: tuple = _vec((0.8, 0.2), lambda v: len(v) in (2, 3), "an [x, y] or [x, y, z] centre in metres")
+    # the normal of the circle's plane (3-D arms); e1, e2 are the plane's axes (cogsym.sim.references.plane_axes):
+    # for the default z, e1 = x and e2 = y, the planar arm's circle
+    ref_normal: tuple = _vec((0.0, 0.0, 1.0), lambda v: len(v) == 3 and _finite_all(v) and sum(x * x for x in v) > 0,
+                             "a non-zero [x, y, z] vector")
+    ref_joint_amplitude_rad: float = _num(0.3, _nonneg, "a finite number >= 0 rad")
     ref_radius_m: float = _num(0.4, _positive, "a finite number > 0 m")
     ref_period_s: float = _num(10.0, _positive, "a finite number > 0 s")
     ref_phase_rad: float = _num(3.39, lambda v: math.isfinite(v), "a finite angle in rad")

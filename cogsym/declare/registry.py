@@ -1,8 +1,11 @@
 """The models that ``build.py`` regenerates: name -> function returning a :class:`ModelSpec`.
 
 ``paper_2link`` is the paper's study (Table 1); ``planar_3link`` is a 3-link arm
-that keeps every part of cogsym honest about n != 2. To register another model,
-add an entry whose function returns a :class:`~cogsym.declare.spec.ModelSpec`.
+that keeps every part of cogsym honest about n != 2; ``panda`` (Franka Emika Panda,
+7 DOF) and ``ur5`` (Universal Robots UR5, 6 DOF) are real arms read from the URDFs of
+the installed ``example-robot-data`` package (``pip install cogsym[robots]``), with their
+joint position, speed and torque limits from the URDF. To register another model, add an
+entry whose function returns a :class:`~cogsym.declare.spec.ModelSpec`.
 """
 
 from __future__ import annotations
@@ -12,9 +15,11 @@ import importlib.util
 from collections.abc import Callable
 from pathlib import Path
 
+from cogsym.declare.barriers import ControlSphere
 from cogsym.declare.params import Params
+from cogsym.declare.robots import Robot
 from cogsym.errors import ModelError
-from cogsym.declare.spec import ModelSpec, paper_spec
+from cogsym.declare.spec import ModelSpec, arm_spec, paper_spec
 
 
 def paper_2link(params: Params | None = None) -> ModelSpec:
@@ -35,7 +40,71 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
     return paper_spec("planar_3link", Params.from_dict(PLANAR_3LINK, base=params))
 
 
-MODELS: dict[str, Callable[..., ModelSpec]] = {"paper_2link": paper_2link, "planar_3link": planar_3link}
+# ASSUMPTION (real arms, not in the paper): the paper's study carried to 3-D. The end effector
+# follows a horizontal circle of 0.15 m radius (period 10 s, as the paper's) that crosses a sphere
+# obstacle of 0.05 m radius; it starts on the far side (phase pi). The control spheres cover the
+# tool centre point and the hand (gripper); the postures are the makers' usual "ready" poses.
+# The sampled-data margin is off: its symbolic second-order rate bounds (cogsym.symbolic.margins)
+# take 66 s to derive for the Panda and 347,464 instructions per call (README, "Real arms"); set
+# safety.sampled_data_margin = true to have it at that cost. The loop runs at 500 Hz (sim.dt_s = 0.002):
+# the wrists' inertia is ~0.01 kg m^2, and at 100 Hz a torque held over one sample (the robust speed
+# row's answer to a 1 N m human) spun the Panda's joint 5 past its speed limit within the hold.
+ARMS = {
+    "panda": {
+        "urdf": "panda_description/urdf/panda.urdf",
+        "joints": [f"panda_joint{i}" for i in range(1, 8)],
+        "end_effector": "panda_hand_tcp",
+        "home": [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
+        "spheres": [ControlSphere("ee", "panda_hand_tcp", (0.0, 0.0, 0.0), 0.02),
+                    ControlSphere("hand", "panda_hand", (0.0, 0.0, 0.06), 0.05)],
+        "params": {
+            "safety": {"obstacles_m": [[0.60, 0.03, 0.40]], "d_safe_m": 0.05, "sampled_data_margin": False},
+            "scenario": {"ref_center_m": [0.45, 0.0, 0.40], "ref_radius_m": 0.15, "ref_normal": [0.0, 0.0, 1.0],
+                         "ref_phase_rad": 3.14159},
+            "sim": {"dt_s": 0.002},
+        },
+    },
+    "ur5": {
+        "urdf": "ur_description/urdf/ur5_robot.urdf",
+        "joints": ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
+                   "wrist_3_joint"],
+        "end_effector": "tool0",
+        "home": [0.0, -1.571, 1.571, -1.571, -1.571, 0.0],
+        "spheres": [ControlSphere("ee", "tool0", (0.0, 0.0, 0.0), 0.03),
+                    ControlSphere("wrist", "wrist_3_link", (0.0, 0.0, 0.0), 0.05)],
+        "params": {
+            "safety": {"obstacles_m": [[0.60, 0.14, 0.35]], "d_safe_m": 0.05, "sampled_data_margin": False},
+            "scenario": {"ref_center_m": [0.45, 0.11, 0.35], "ref_radius_m": 0.15, "ref_normal": [0.0, 0.0, 1.0],
+                         "ref_phase_rad": 3.14159},
+            "sim": {"dt_s": 0.002},
+        },
+    },
+}
+
+
+def urdf_arm(name: str, params: Params | None = None) -> ModelSpec:
+    """The arm ``name`` of :data:`ARMS` from the installed example-robot-data URDF."""
+    from cogsym.declare.urdf import example_robot_urdf
+
+    arm = ARMS[name]
+    params = Params.from_dict(arm["params"], base=params)
+    robot = Robot.from_urdf(example_robot_urdf(arm["urdf"]), arm["joints"], arm["end_effector"], name=name,
+                            gravity=params.arm.gravity_m_s2, home=arm["home"])
+    return arm_spec(name, robot, params, tuple(arm["spheres"]))
+
+
+def panda(params: Params | None = None) -> ModelSpec:
+    """The Franka Emika Panda (7 DOF) with sphere obstacles, joint limits, joint speeds and attention."""
+    return urdf_arm("panda", params)
+
+
+def ur5(params: Params | None = None) -> ModelSpec:
+    """The Universal Robots UR5 (6 DOF) with sphere obstacles, joint limits, joint speeds and attention."""
+    return urdf_arm("ur5", params)
+
+
+MODELS: dict[str, Callable[..., ModelSpec]] = {"paper_2link": paper_2link, "planar_3link": planar_3link,
+                                               "panda": panda, "ur5": ur5}
 #: the model every command uses unless told otherwise: the paper's
 DEFAULT_MODEL = "paper_2link"
 

@@ -65,6 +65,33 @@ class Robot(ABC):
     def has_link_dynamics(self) -> bool:
         return type(self).link_dynamics is not Robot.link_dynamics
 
+    def bias(self, q: cs.SX, qd: cs.SX) -> cs.SX:
+        """C(q, qd) qd + G(q), (n,): what every dynamics expression uses (a robot may give it
+        more cheaply than from C, as :class:`~cogsym.declare.urdf.UrdfArm` does by RNEA)."""
+        return self.coriolis(q, qd) @ qd + self.gravity(q)
+
+    def frame_position(self, frame: str, q: cs.SX, offset=(0.0, 0.0, 0.0)) -> cs.SX:
+        """The world position of a point of link ``frame`` (sphere obstacles on links need it)."""
+        raise ModelError(f"robot {self.name!r} ({type(self).__name__}) has no named frames; declare it from a URDF "
+                         "(Robot.from_urdf) to put control spheres on its links")
+
+    def joint_limits(self):
+        """The joints' position, speed and torque limits (:class:`~cogsym.declare.urdf.JointLimits`),
+        or None for a robot that has none."""
+        return None
+
+    @staticmethod
+    def from_urdf(urdf, joints, end_effector: str, *, name: str | None = None, gravity: float = 9.81, home=None):
+        """A fixed-base arm from a URDF file (:class:`~cogsym.declare.urdf.UrdfArm`): ``joints`` are
+        the controlled joints base to tip, ``end_effector`` the link whose origin is p(q),
+        ``gravity`` along -z in m/s^2."""
+        from pathlib import Path
+
+        from cogsym.declare.urdf import UrdfArm
+
+        label = name or Path(urdf).stem.replace("-", "_").lower()
+        return UrdfArm(label, urdf, joints, end_effector, gravity_m_s2=gravity, home=home)
+
     # derived by automatic differentiation -------------------------------------------------
     def jacobian(self, q: cs.SX) -> cs.SX:
         """J(q) = dp/dq, (dim p, n)."""

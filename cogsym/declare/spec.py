@@ -11,8 +11,12 @@ from dataclasses import dataclass
 from cogsym.declare.barriers import (
     Barrier,
     ClassK,
+    ControlSphere,
     attention_barrier,
+    joint_limit_barrier,
+    joint_speed_barrier,
     obstacle_barrier,
+    sphere_obstacle_barrier,
     velocity_barrier,
 )
 from cogsym.declare.params import Params
@@ -43,6 +47,8 @@ class ModelSpec:
 def paper_barriers(params: Params) -> tuple[Barrier, ...]:
     """The paper's barriers (12)-(14): one obstacle row per obstacle, velocity, attention."""
     c, s = params.control, params.safety
+    if any(len(center) != 2 for center in s.obstacles_m):
+        raise ModelError(f"safety.obstacles_m = {s.obstacles_m}: a planar arm takes [x, y] centres")
     obstacles = tuple(
         obstacle_barrier(
             f"obs{i}",
@@ -63,3 +69,35 @@ def paper_spec(name: str = "paper_2link", params: Params | None = None) -> Model
     """The paper's study model: a planar arm from ``params.arm`` (Table 1 by default)."""
     params = params or Params()
     return ModelSpec(name, PlanarArm.from_params(name, params.arm), params, paper_barriers(params))
+
+
+def arm_barriers(robot: Robot, params: Params, spheres: tuple[ControlSphere, ...]) -> tuple[Barrier, ...]:
+    """The barriers of an arm in 3-D: every obstacle sphere (``safety.obstacles_m``, radius
+    ``safety.d_safe_m``) against every control sphere, each finite joint range (URDF), every
+    joint's speed below min(URDF limit, ``safety.v_max_rad_s``) as one row, and attention (14)."""
+    c, s = params.control, params.safety
+    if not spheres:
+        raise ModelError(f"robot {robot.name!r}: declare at least one control sphere (the end effector's)")
+    if any(len(center) != 3 for center in s.obstacles_m):
+        raise ModelError(f"safety.obstacles_m = {s.obstacles_m}: an arm in 3-D takes [x, y, z] sphere centres")
+    limits = robot.joint_limits()
+    if limits is None:
+        raise ModelError(f"robot {robot.name!r} gives no joint limits (Robot.joint_limits); declare it from a URDF")
+    names = [sp.name for sp in spheres]
+    if len(set(names)) != len(names):
+        raise ModelError(f"robot {robot.name!r}: control sphere names must be unique, got {names}")
+    k_obs = (ClassK.linear(c.class_k_obs[0]), ClassK.linear(c.class_k_obs[1]))
+    k_joint = (ClassK.linear(c.class_k_joint[0]), ClassK.linear(c.class_k_joint[1]))
+    out = [sphere_obstacle_barrier(f"obs{i}_{sp.name}", sp, center, s.d_safe_m, k_obs, slack_weight=c.rho_obs)
+           for i, center in enumerate(s.obstacles_m) for sp in spheres]
+    out += [joint_limit_barrier(f"q{j}", j, lo, hi, k_joint, slack_weight=c.rho_obs)
+            for j, (lo, hi) in enumerate(zip(limits.lower, limits.upper)) if lo > -float("inf") and hi < float("inf")]
+    speeds = [min(v, s.v_max_rad_s) for v in limits.velocity]
+    out.append(joint_speed_barrier(speeds, ClassK.linear(c.class_k_v), slack_weight=c.rho_v))
+    out.append(attention_barrier(s.A_min, ClassK.linear(c.class_k_A), slack_weight=c.rho_A))
+    return tuple(out)
+
+
+def arm_spec(name: str, robot: Robot, params: Params, spheres: tuple[ControlSphere, ...]) -> ModelSpec:
+    """A controller model of an arm in 3-D (a robot from a URDF) with :func:`arm_barriers`."""
+    return ModelSpec(name, robot, params, arm_barriers(robot, params, tuple(spheres)))

@@ -32,7 +32,7 @@ def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0,
               (scale, x0, c_task, f_int, disturbed, ref.q_d, ref.qd_d, ref.qdd_d, tau_h)]
     log_x = np.zeros((N, lay.nx))
     log_out = np.zeros((N, lay.n_out))
-    log_p = np.zeros((N, 2))
+    log_p = np.zeros((N, lay.dim_p))
     log_tau_h = np.zeros((N, n))
     log_h_sub = np.zeros((N, lay.m))
     human = HUMAN_CODES["worst-case" if run.human in FEEDBACK_HUMANS else "series"]

@@ -51,7 +51,10 @@ from cogsym.sim.trajectory import Trajectory
 class RunSpec:
     """What to simulate: a scenario, a method, the human-torque bound, the seed, the human
     family (:mod:`cogsym.sim.humans`) and the plant's link masses relative to the model's
-    (``mass_scale``, one factor per link; None: the model's own)."""
+    (``mass_scale``, one factor per link; None: the model's own), and which plant integrates
+    the arm: ``"model"`` (the model's own dynamics, RK4: :class:`~cogsym.sim.plants.ModelPlant`)
+    or ``"mujoco"`` (MuJoCo's, from the URDF: :class:`~cogsym.sim.mujoco_plant.MujocoPlant`;
+    the Python loop)."""
 
     scenario: str = "disturbance"
     method: str = "proposed"
@@ -59,9 +62,12 @@ class RunSpec:
     seed: int = 0
     human: str = "sine"
     mass_scale: tuple | None = None
+    plant: str = "model"
 
     def __post_init__(self) -> None:
         check_human(self.human)
+        if self.plant not in PLANTS:
+            raise ParameterError(f"plant = {self.plant!r} (--plant): expected one of {', '.join(PLANTS)}")
         if self.mass_scale is not None:
             object.__setattr__(self, "mass_scale", mass_factors(self.mass_scale))
         if self.method not in SIM_METHODS:
@@ -74,10 +80,13 @@ class RunSpec:
     def label(self) -> str:
         human = "" if self.human == "sine" else f"_{self.human}"
         plant = "" if self.mass_scale is None else "_masses" + "x".join(f"{v:g}" for v in self.mass_scale)
-        return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}{human}{plant}"
+        engine = "" if self.plant == "model" else f"_{self.plant}"
+        return f"{self.scenario}_{self.method}_tau{self.tau_h_max:g}_seed{self.seed}{human}{plant}{engine}"
 
 
 LOOPS = ("auto", "compiled", "python")
+#: the plants a run can use (RunSpec.plant)
+PLANTS = ("model", "mujoco")
 #: the CBF-QP methods and the MPC of problem (15) (cogsym.control.mpc; Python loop only)
 SIM_METHODS = METHODS + ("mpc",)
 def resolve_loop(loaded: LoadedModel, loop: str, method: str = "proposed") -> str:
@@ -109,8 +118,14 @@ def simulate(
     ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant` with ``run.mass_scale``)."""
     if (controller is not None or plant is not None) and loop == "compiled":
         raise ParameterError("a controller or plant of your own runs in the Python loop: pass loop='python'")
-    if plant is not None and run.mass_scale is not None:
-        raise ParameterError("give the plant's masses either as run.mass_scale or in a plant of your own, not both")
+    if plant is not None and (run.mass_scale is not None or run.plant != "model"):
+        raise ParameterError("give the plant either as run.mass_scale / run.plant or as a plant of your own, not both")
+    if run.plant == "mujoco":
+        if loop == "compiled":
+            raise ParameterError("the MuJoCo plant runs in the Python loop (--loop python or auto)")
+        from cogsym.sim.mujoco_plant import MujocoPlant
+
+        plant = MujocoPlant(loaded, run.mass_scale)
     if controller is not None or plant is not None:
         loop = "python"
     if run.tau_h_max is None:
@@ -146,7 +161,7 @@ def simulate(
         meta = controller_meta(ctrl, time.perf_counter() - t_build)
         t0 = time.perf_counter()
         human = WorstCaseHuman(loaded, run.tau_h_max) if run.human in FEEDBACK_HUMANS else None
-        log = run_loop(ctrl, plant or ModelPlant(loaded, run.mass_scale), auth, run.method, x0, alpha0, ref, c_task,
+        log = run_loop(ctrl, plant if plant is not None else ModelPlant(loaded, run.mass_scale), auth, run.method, x0, alpha0, ref, c_task,
                        f_int, disturbed, tau_h, dt, len(loaded.model.derived), progress, human=human,
                        barriers=loaded["barriers"].bind(), substeps=substeps)
         log["_meta"] = meta
@@ -177,13 +192,14 @@ def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alp
     N, nx = len(c_task), len(x)
     n = (nx - 2) // 2
     nu = n + 1
+    dim_p = ref.p_d.shape[1]
     log = {
         "x": np.empty((N, nx)), "alpha": np.empty(N), "alpha_d": np.empty(N), "alpha_cog": np.empty(N),
         "P": np.empty(N), "sigma": np.empty(N), "u": np.empty((N, nu)), "u_nom": np.empty((N, nu)),
         "slack": np.empty((N, m)), "residual": np.empty((N, m)), "h": np.empty((N, m)), "delta": np.empty((N, m)),
         "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "status": np.empty(N, dtype=np.int64),
         "qp_status": np.empty(N, dtype=object), "qp_iterations": np.empty(N, dtype=np.int64),
-        "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool), "p": np.empty((N, 2)),
+        "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool), "p": np.empty((N, dim_p)),
         "tau_h": np.empty((N, n)), "h_substep_min": np.full((N, m), np.nan), "margin_sd": np.zeros((N, m)),
         "margin_unc": np.zeros((N, m)),
     }
@@ -198,7 +214,7 @@ def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alp
         target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
         rep = controller.step(StepInputs(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k],
                                          ref.qdd_d[k], k))
-        log["p"][k] = plant.end_effector(x)[:2]
+        log["p"][k] = plant.end_effector(x)[:dim_p]
         log["x"][k], log["alpha"][k] = x, alpha
         log["alpha_d"][k], log["alpha_cog"][k], log["P"][k], log["sigma"][k] = (
             target.alpha_d, target.alpha_cog, target.P, target.sigma)
@@ -321,6 +337,7 @@ def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth
         "seed": run.seed,
         "human": run.human,
         "mass_scale": list(run.mass_scale) if run.mass_scale is not None else None,
+        "plant": run.plant,
         "substeps": int(params.sim.substeps),
         "sampled_data_margin": params.safety.sampled_data_margin,
         "masses_rel": params.uncertainty.masses_rel,

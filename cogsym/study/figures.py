@@ -168,3 +168,52 @@ def fig8_metrics(table: dict[str, dict[str, float]], path: Path) -> Path:
         ax.set_xticks(x, methods, fontsize=8)
     fig.suptitle("Fig. 8: safety-performance trade-off indices (disturbance scenario)")
     return save_figure(fig, path)
+
+
+def arm_figure(runs: dict[str, Trajectory], path: Path, title: str = "arm in 3-D") -> Path:
+    """An arm in 3-D (a URDF model): the end-effector path in the x-y and x-z projections with
+    the obstacle spheres (radius d_safe) and the reference, every hard barrier's minimum over
+    the sub-steps, and the authority alpha. ``runs`` maps a label (a method, a plant) to its run."""
+    fig, axes = subplots(2, 2, figsize=(11, 8.5))
+    any_tr = next(iter(runs.values()))
+    prm = any_tr.meta["params"]["safety"]
+    colors = iter(["tab:blue", "tab:orange", "tab:red", "tab:green", "tab:purple", "tab:brown"])
+    for ax, (i, j) in zip(axes[0], ((0, 1), (0, 2))):
+        for c in prm["obstacles_m"]:
+            ax.add_patch(Circle((c[i], c[j]), prm["d_safe_m"], color="0.6", alpha=0.5, label="obstacle"))
+        ax.plot(any_tr["p_d"][:, i], any_tr["p_d"][:, j], "k--", lw=1, label="reference")
+        for label, tr in runs.items():
+            ax.plot(tr["p"][:, i], tr["p"][:, j], lw=1.1, label=label, color=COLORS.get(label))
+        ax.set_aspect("equal")
+        ax.set_xlabel("xyz"[i] + " [m]")
+        ax.set_ylabel("xyz"[j] + " [m]")
+        ax.set_title(f"end effector, {'xyz'[i]}-{'xyz'[j]} view")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    uniq = dict(zip(labels, handles))
+    axes[0][0].legend(uniq.values(), uniq.keys(), fontsize=8)
+    ax = axes[1][0]
+    for label, tr in runs.items():
+        color = COLORS.get(label) or next(colors)
+        hard = np.array(tr.meta["hard"], bool)
+        names = np.array(tr.meta["barriers"])
+        Hs = tr["h_substep_min"][:, hard]
+        for k, name in enumerate(names[hard]):
+            if name.startswith("obs") or name == "v":
+                ax.plot(tr["t"], Hs[:, k], lw=0.9, color=color, ls="-" if name.startswith("obs") else ":",
+                        label=f"{label}: {name}")
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.set_xlabel("t [s]")
+    ax.set_title("hard barriers (min over sub-steps): obstacles -, speed :")
+    ax.legend(fontsize=6, ncol=2)
+    _shade(ax, any_tr)
+    ax = axes[1][1]
+    for label, tr in runs.items():
+        ax.plot(tr["t"], tr["alpha"], lw=1.0, label=label, color=COLORS.get(label))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("alpha")
+    ax.set_title("authority")
+    ax.legend(fontsize=8)
+    _shade(ax, any_tr)
+    fig.suptitle(title)
+    return save_figure(fig, path)

@@ -19,7 +19,8 @@ nominal        x, alpha, q_d, qd_d, qdd_d                          tau_nom (n), 
 rows           x, alpha, c_task, f_int, tau_h_max                  A (m, nu), b (m), delta (m), h (m)
 barriers       x                                                   h (m)
 margins        x, alpha, tau_h_max                                 delta (m)
-kinematics     x                                                   p, J, Jdot_qd, M, C, G
+kinematics     x                                                   p, J, Jdot_qd, M, bias, G
+coriolis       x                                                   C (n, n)
 lie_<barrier>  x, alpha, c_task, f_int, tau_h_max                  Lf_h (r), LgLf_h (nu), LdLf_h (n),
                                                                    psi (r), a (nu), b, delta
 hold_margin    x, u, alpha, c_task, f_int, tau_h_max, dt           nu_sd (m), nu_unc (m)
@@ -52,6 +53,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as cs
+import numpy as np
 
 from cogsym.declare.spec import ModelSpec
 from cogsym.declare.system import AugmentedSystem, augmented_system
@@ -74,6 +76,22 @@ class Model:
     @property
     def name(self) -> str:
         return self.spec.name
+
+    def tau_r_max(self, alpha: float) -> np.ndarray:
+        """Each joint's bound on tau_r (N m; inf: none) at authority ``alpha``: ``control.tau_r_max_Nm``,
+        and where the robot gives its motors' limits e_j (a URDF's effort), also e_j / (1 - alpha):
+        the motor applies (1 - alpha) tau_r (eqs. (6)-(9)), so its limit bounds that product."""
+        cap = self.spec.params.control.tau_r_max_Nm
+        limits = self.spec.robot.joint_limits()
+        if limits is None:
+            return np.full(self.system.n, cap)
+        return np.minimum(cap, np.asarray(limits.effort, float) / (1.0 - alpha))
+
+    @property
+    def motor_limits(self) -> tuple[float, ...]:
+        """The motors' torque limits e_j (N m, inf: none) of :meth:`tau_r_max`."""
+        limits = self.spec.robot.joint_limits()
+        return tuple(limits.effort) if limits is not None else (float("inf"),) * self.system.n
 
     @property
     def barrier_names(self) -> tuple[str, ...]:
@@ -125,9 +143,9 @@ def build_model(spec: ModelSpec) -> Model:
 
     robot = spec.robot
     q, qd = system.q, system.qd
-    M, C, G = robot.mass_matrix(q), robot.coriolis(q, qd), robot.gravity(q)
+    M, bias, G = robot.mass_matrix(q), robot.bias(q, qd), robot.gravity(q)
     e, edot = q - q_d, qd - qd_d
-    tau_nom = M @ (qdd_d - p.control.Kp * e - p.control.Kd * edot) + C @ qd + G
+    tau_nom = M @ (qdd_d - p.control.Kp * e - p.control.Kd * edot) + bias
 
     X = {"x": system.x}
     W = {"alpha": system.alpha, "c_task": system.c_task, "f_int": system.f_int, "tau_h_max": tau_h_max}
@@ -161,8 +179,11 @@ def build_model(spec: ModelSpec) -> Model:
             nm,
             "kinematics",
             X,
-            {"p": robot.end_effector(q), "J": robot.jacobian(q), "Jdot_qd": robot.jdot_qd(q, qd), "M": M, "C": C, "G": G},
+            {"p": robot.end_effector(q), "J": robot.jacobian(q), "Jdot_qd": robot.jdot_qd(q, qd), "M": M, "bias": bias,
+             "G": G},
         ),
+        # C(q, qd) of M's Christoffel symbols (Mdot - 2C skew-symmetric), for analysis: no loop needs it
+        "coriolis": named_function(nm, "coriolis", X, {"C": robot.coriolis(q, qd)}),
     }
     dt = cs.SX.sym("dt")
     nu_sd, nu_unc = hold_margins(derived, system, tau_h_max, dt, sampled=p.safety.sampled_data_margin,

@@ -22,7 +22,6 @@ stage by stage (:meth:`MpcProblem.oracle`, :meth:`MpcProblem.oracle_source`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as cs
@@ -89,7 +88,10 @@ class MpcProblem:
         F = transcription.step_function(model)
         self.margin = obstacle_tightening(model, params, mp.tightening_time_s)
         hfun = self.barrier_function(model, self.margin)
-        tau_max = params.control.tau_r_max_Nm if math.isfinite(params.control.tau_r_max_Nm) else mp.tau_max_Nm
+        # the bounds of tau_r at authority alpha (Model.tau_r_max; mpc.tau_max_Nm where there is none),
+        # set per solve by the solver (torque_bounds)
+        self.tau_max_default = mp.tau_max_Nm
+        tau_max = self.torque_bounds(0.5)
 
         # one stage: (x_k, u_k, [alpha, C, F_int, q_d,k, qd_d,k]) -> (x_k+1, stage cost, safety rows)
         xs, us = cs.SX.sym("x", nx), cs.SX.sym("u", nu)
@@ -114,16 +116,23 @@ class MpcProblem:
         inf = np.inf
         lbw, ubw = [], []
         for _ in range(N):
-            lbw += [-inf] * nx + [-tau_max] * n + [-inf]
-            ubw += [inf] * nx + [tau_max] * n + [inf]
+            lbw += [-inf] * nx + list(-tau_max) + [-inf]
+            ubw += [inf] * nx + list(tau_max) + [inf]
         lbw += [-inf] * nx
         ubw += [inf] * nx
         self.lbw, self.ubw = np.array(lbw, float), np.array(ubw, float)
+        #: where the torques are in w: stage k's tau_r at k (nx + nu) + nx + j
+        self.tau_index = np.array([k * (nx + nu) + nx + j for k in range(N) for j in range(n)], int)
         self.lbg = np.array(([0.0] * nx + [0.0] * m) * N, float)
         self.ubg = np.array(([0.0] * nx + [inf] * m) * N, float)
         #: which constraints are equalities (fatrop's ``equality`` option)
         self.equality = ([True] * nx + [False] * m) * N
         self.nw, self.npar = (nx + nu) * N + nx, 3 + 2 * n * (N + 1)
+
+    def torque_bounds(self, alpha: float) -> np.ndarray:
+        """Each joint's bound on tau_r at authority ``alpha`` (``mpc.tau_max_Nm`` where the model has none)."""
+        limit = self.model.tau_r_max(alpha)
+        return np.where(np.isfinite(limit), limit, self.tau_max_default)
 
     @staticmethod
     def barrier_function(model: Model, margin: float) -> cs.Function:

@@ -132,6 +132,8 @@ class Mpc:
         nx, nu = self.nx, self.nu
         lbw, ubw = self.problem.lbw.copy(), self.problem.ubw.copy()
         lbw[:nx] = ubw[:nx] = x  # x_0 = x(t), pinned by its bounds (fatrop's structure)
+        bounds = np.tile(self.problem.torque_bounds(alpha), self.N)
+        lbw[self.problem.tau_index], ubw[self.problem.tau_index] = -bounds, bounds
         p = np.concatenate([[alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
         args = [None, cs.DM(p), cs.DM(lbw), cs.DM(ubw), self._lbg, self._ubg, cs.DM(), cs.DM()]
         cold = np.concatenate([np.concatenate([x, np.zeros(nu)])] * self.N + [x])

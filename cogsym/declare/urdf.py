@@ -1,0 +1,278 @@
+"""Robots from a URDF: rigid-body dynamics and kinematics as CasADi SX, by adam.
+
+:class:`UrdfArm` reads a fixed-base serial arm from a URDF file and gives, as SX
+expressions of the joint positions ``q`` (n,) and speeds ``qd`` (n,),
+
+    M(q) qdd + bias(q, qd) = tau,   bias = C(q, qd) qd + G(q),   p_F(q), J_F(q) = dp_F/dq
+
+for the end effector and any other link frame F (positions in the world frame, the
+Jacobian of the frame origin's velocity in world axes: Pinocchio's
+LOCAL_WORLD_ALIGNED). M, bias and G come from adam (``adam-robotics[casadi]``: CRBA and
+RNEA written in CasADi); adam is floating-base, so the base pose is the identity, its
+velocity zero, and the joint blocks ``[6:]`` are taken. adam gives no C matrix; where
+the theory needs one (Mdot - 2C skew-symmetric) it is the Christoffel C of M
+(:func:`cogsym.declare.robots.christoffel`).
+
+The URDF text is prepared before adam (and the MuJoCo plant) read it:
+
+* every joint not in ``joints`` becomes ``fixed`` (adam 0.5.0 fails on any prismatic
+  joint in the file, even one it is not asked about, such as the Panda's fingers);
+* ``<visual>``, ``<collision>``, ``<dynamics>`` (damping and friction: not modelled),
+  ``<transmission>`` and ``<gazebo>`` elements are dropped.
+
+Per-link dynamics (``link_dynamics``, which the mass-uncertainty margin and a plant with
+other masses need): link i is every body that moves rigidly with joint i (its child link
+and the links fixed to it). (M_i, n_i) is the dynamics of the same arm with every other
+body's inertia set to zero: M and bias are linear in the bodies' inertial parameters, so
+M = sum M_i and bias = sum n_i exactly, and scaling link i's mass with its inertia scales
+(M_i, n_i).
+
+Limits come from each joint's ``<limit>``: ``lower``/``upper`` (a ``continuous`` joint
+has none), ``velocity`` and ``effort`` (missing or 0: no limit).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import casadi as cs
+import numpy as np
+
+from cogsym.declare.robots import Robot, christoffel
+from cogsym.errors import ModelError
+
+#: the joint types cogsym controls (adam's fixed-base revolute chain)
+REVOLUTE = ("revolute", "continuous")
+#: elements dropped from the URDF text (see the module docstring)
+DROPPED = ("visual", "collision", "dynamics", "transmission", "gazebo", "safety_controller", "calibration", "mimic")
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits read from the URDF, each (n,); inf where the URDF gives none."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLimits, dict[str, str], dict[str, str]]:
+    """The prepared URDF text, the joints' limits, each link's parent joint and each joint's
+    parent link (see the module docstring)."""
+    try:
+        root = ET.fromstring(path.read_text())
+    except FileNotFoundError:
+        raise ModelError(f"URDF {path} does not exist") from None
+    except OSError as exc:
+        raise ModelError(f"URDF {path} cannot be read: {exc.strerror or exc}") from None
+    except (ET.ParseError, UnicodeDecodeError) as exc:
+        raise ModelError(f"URDF {path} is not valid XML: {exc}") from None
+    if root.tag != "robot":
+        raise ModelError(f"URDF {path}: the root element is <{root.tag}>, not <robot>")
+    found = {j.get("name"): j for j in root.findall("joint")}
+    missing = [j for j in joints if j not in found]
+    if missing:
+        movable = [n for n, j in found.items() if j.get("type") in REVOLUTE]
+        raise ModelError(f"URDF {path}: no joint named {', '.join(map(repr, missing))}; its revolute joints are "
+                         f"{', '.join(movable) or '(none)'}")
+    for name in joints:
+        kind = found[name].get("type")
+        if kind not in REVOLUTE:
+            raise ModelError(f"URDF {path}: joint {name!r} is {kind!r}; cogsym controls revolute and continuous "
+                             "joints only (leave it out of joints=, and it is fixed)")
+    for name, joint in found.items():
+        if name not in joints:
+            joint.set("type", "fixed")
+    for parent in root.iter():
+        for child in list(parent):
+            if child.tag in DROPPED:
+                parent.remove(child)
+    lower, upper, velocity, effort = [], [], [], []
+    for name in joints:
+        joint = found[name]
+        limit = joint.find("limit")
+
+        def read(key: str, default: float) -> float:
+            value = limit.get(key) if limit is not None else None
+            try:
+                v = float(value) if value is not None else default
+            except ValueError:
+                raise ModelError(f"URDF {path}: joint {name!r} has <limit {key}={value!r}>, not a number") from None
+            return v
+
+        if joint.get("type") == "continuous":
+            lo, hi = -math.inf, math.inf
+        else:
+            lo, hi = read("lower", -math.inf), read("upper", math.inf)
+            if not lo < hi:
+                raise ModelError(f"URDF {path}: joint {name!r} has lower = {lo} >= upper = {hi}")
+        v, e = read("velocity", math.inf), read("effort", math.inf)
+        lower.append(lo)
+        upper.append(hi)
+        velocity.append(v if v > 0 else math.inf)
+        effort.append(e if e > 0 else math.inf)
+    link_parent_joint = {j.find("child").get("link"): n for n, j in found.items() if j.find("child") is not None}
+    joint_parent_link = {n: j.find("parent").get("link") for n, j in found.items() if j.find("parent") is not None}
+    text = ET.tostring(root, encoding="unicode")
+    return text, JointLimits(*(tuple(v) for v in (lower, upper, velocity, effort))), link_parent_joint, joint_parent_link
+
+
+class UrdfArm(Robot):
+    """A fixed-base arm read from a URDF (see the module docstring).
+
+    ``joints``: the controlled joints, base to tip (every other joint is fixed);
+    ``end_effector``: the link whose origin is p(q); ``gravity_m_s2``: gravity along -z
+    (9.81 by default, as Pinocchio and MuJoCo use; adam's own default is 9.80665);
+    ``home``: a posture inside the limits (default: the middle of each joint's range,
+    0 for a continuous joint), where references start their inverse kinematics.
+    """
+
+    def __init__(self, name: str, urdf, joints, end_effector: str, *, gravity_m_s2: float = 9.81, home=None):
+        try:
+            from adam.casadi import KinDynComputations
+        except ImportError as exc:
+            raise ModelError(f"robot {name!r} from a URDF needs adam: pip install 'adam-robotics[casadi]' "
+                             f"(or cogsym[robots]) ({exc})") from None
+        self._kdc = KinDynComputations
+        self.name = name
+        self.urdf_path = Path(urdf)
+        self.joints = tuple(str(j) for j in joints)
+        if not self.joints or len(set(self.joints)) != len(self.joints):
+            raise ModelError(f"robot {name!r}: joints = {list(self.joints)}; give each controlled joint once")
+        self.n = len(self.joints)
+        self.ee_frame = str(end_effector)
+        if not (isinstance(gravity_m_s2, (int, float)) and math.isfinite(gravity_m_s2) and gravity_m_s2 >= 0):
+            raise ModelError(f"robot {name!r}: gravity_m_s2 = {gravity_m_s2!r}; expected a finite number >= 0")
+        self.g0 = float(gravity_m_s2)
+        self.urdf_text, self.limits, self._link_joint, self._joint_link = _fixed_base_urdf(self.urdf_path, self.joints)
+        links = {link.get("name") for link in ET.fromstring(self.urdf_text).findall("link")}
+        self.frames = tuple(sorted(links))
+        if self.ee_frame not in links:
+            raise ModelError(f"robot {name!r}: end_effector = {self.ee_frame!r} is not a link of {self.urdf_path}; "
+                             f"its links are {', '.join(self.frames)}")
+        lo, hi = np.array(self.limits.lower), np.array(self.limits.upper)
+        mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+        self.home = tuple(float(v) for v in (mid if home is None else np.asarray(home, float)))
+        if len(self.home) != self.n or not np.all((np.array(self.home) >= lo) & (np.array(self.home) <= hi)):
+            raise ModelError(f"robot {name!r}: home = {list(self.home)} must have {self.n} angles within the joint "
+                             f"limits [{list(lo)}, {list(hi)}]")
+        self._q, self._qd = cs.SX.sym("q", self.n), cs.SX.sym("qd", self.n)
+        self._frame_fns: dict[str, cs.Function] = {}
+
+    # adam, once per text -------------------------------------------------------------
+    def _adam(self, text: str):
+        gravity = np.array([0.0, 0.0, -self.g0, 0.0, 0.0, 0.0])
+        return self._kdc(text, list(self.joints), gravity=gravity)
+
+    def _dynamics_of(self, text: str) -> cs.Function:
+        """(q, qd) -> (M, bias, G) of the arm described by ``text``, as one SX Function."""
+        kd = self._adam(text)
+        H, v0 = cs.SX.eye(4), cs.SX.zeros(6)
+        q, qd = self._q, self._qd
+        M = kd.mass_matrix(H, q)[6:, 6:]
+        bias = kd.bias_force(H, q, v0, qd)[6:]
+        G = kd.gravity_term(H, q)[6:]
+        return cs.Function("dynamics", [q, qd], [M, bias, G])
+
+    @cached_property
+    def _dynamics(self) -> cs.Function:
+        return self._dynamics_of(self.urdf_text)
+
+    @cached_property
+    def _links(self) -> tuple[cs.Function, ...]:
+        out = []
+        for group in self.link_groups():
+            mine = set(group)
+            part = ET.fromstring(self.urdf_text)
+            for link in part.findall("link"):
+                inertial = link.find("inertial")
+                if inertial is not None and link.get("name") not in mine:
+                    link.remove(inertial)
+            out.append(self._dynamics_of(ET.tostring(part, encoding="unicode")))
+        return tuple(out)
+
+    def link_groups(self) -> tuple[tuple[str, ...], ...]:
+        """For each joint i, the links that move rigidly with it (its child and the links fixed
+        to that child), which make up "link i"; links before the first joint move with none."""
+        groups: list[list[str]] = [[] for _ in self.joints]
+        index = {j: i for i, j in enumerate(self.joints)}
+        for link in self.frames:
+            at, seen = link, set()
+            while at in self._link_joint and at not in seen:
+                seen.add(at)
+                joint = self._link_joint[at]
+                if joint in index:
+                    groups[index[joint]].append(link)
+                    break
+                at = self._joint_link[joint]
+        return tuple(tuple(g) for g in groups)
+
+    def _frame(self, frame: str) -> cs.Function:
+        if frame not in self._frame_fns:
+            if frame not in self.frames:
+                raise ModelError(f"robot {self.name!r}: no frame {frame!r}; its links are {', '.join(self.frames)}")
+            kd = self._adam(self.urdf_text)
+            H, q = cs.SX.eye(4), self._q
+            T = kd.forward_kinematics(frame, H, q)
+            self._frame_fns[frame] = cs.Function(f"frame_{frame}", [q], [T[:3, 3], T[:3, :3]])
+        return self._frame_fns[frame]
+
+    # the Robot interface ---------------------------------------------------------------
+    def mass_matrix(self, q: cs.SX) -> cs.SX:
+        return self._dynamics(q, cs.SX.zeros(self.n))[0]
+
+    def bias(self, q: cs.SX, qd: cs.SX) -> cs.SX:
+        return self._dynamics(q, qd)[1]
+
+    def gravity(self, q: cs.SX) -> cs.SX:
+        return self._dynamics(q, cs.SX.zeros(self.n))[2]
+
+    def coriolis(self, q: cs.SX, qd: cs.SX) -> cs.SX:
+        return christoffel(self.mass_matrix(q), q, qd)
+
+    def end_effector(self, q: cs.SX) -> cs.SX:
+        return self.frame_position(self.ee_frame, q)
+
+    def frame_position(self, frame: str, q: cs.SX, offset=(0.0, 0.0, 0.0)) -> cs.SX:
+        """The world position of the point ``offset`` (in the frame's own axes) of link ``frame``."""
+        p, R = self._frame(frame)(q)
+        return p + R @ cs.DM(np.asarray(offset, float).reshape(3, 1))
+
+    def link_dynamics(self, q: cs.SX, qd: cs.SX) -> tuple[tuple[cs.SX, cs.SX], ...]:
+        return tuple(tuple(f(q, qd)[:2]) for f in self._links)
+
+    def joint_limits(self) -> JointLimits:
+        return self.limits
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "type": "UrdfArm",
+            "n": self.n,
+            "urdf": str(self.urdf_path),
+            "urdf_sha256": hashlib.sha256(self.urdf_text.encode()).hexdigest(),
+            "joints": list(self.joints),
+            "end_effector": self.ee_frame,
+            "gravity_m_s2": self.g0,
+            "home": list(self.home),
+        }
+
+
+def example_robot_urdf(relative: str) -> Path:
+    """A URDF of the installed ``example-robot-data`` package (``pip install cogsym[robots]``),
+    e.g. ``"panda_description/urdf/panda.urdf"``; read in place, never copied."""
+    import sysconfig
+
+    roots = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")}
+    for root in sorted(roots):
+        path = Path(root) / "cmeel.prefix" / "share" / "example-robot-data" / "robots" / relative
+        if path.is_file():
+            return path
+    raise ModelError(f"the URDF {relative} of example-robot-data is not installed: pip install 'cogsym[robots]' "
+                     "(or pip install example-robot-data), or give the path of your own URDF")

@@ -1,0 +1,144 @@
+"""How cogsym scales from the paper's 2-link arm to real arms: one run, every model in turn.
+
+Per model (paper_2link, planar_3link, ur5, panda; each with its registered defaults):
+
+    derive     build_model: the declarations differentiated into every named Function
+    generate   the C sources of the Functions and the fast loop (no compiling)
+    compile    cc of those sources into the model's library (a fresh build directory)
+    step       <m>_step timed inside C (clock_gettime per call), at the states of one proposed
+               closed-loop run (disturbance scenario, seed 0): median and p99 over every call
+    python     FastStep.step(StepInputs) from Python at the same states: median and p99
+    mpc        the MPC of (15), horizon N = 20: the oracle's build time, and the median / p99
+               solve time replayed at the closed loop's first --mpc-states states, in a child
+               process stopped after --mpc-timeout seconds (then reported as null, "timeout")
+
+The last line is one JSON object with, per model, ``<model>_build_s`` (derive + generate +
+compile), ``<model>_step_c_median_us``, ``<model>_step_c_p99_us``, ``<model>_mpc_median_ms``,
+``<model>_mpc_build_s`` and the parts.
+
+    python examples/bench_scaling.py [--models paper_2link panda] [--reps 5] [--mpc-timeout 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import tempfile
+import time
+
+import numpy as np
+
+MODELS = ("paper_2link", "planar_3link", "ur5", "panda")
+
+
+def _pct(values) -> tuple[float, float]:
+    v = np.asarray(values, float)
+    return float(np.median(v)), float(np.percentile(v, 99))
+
+
+def _mpc_child(name: str, build_dir: str, states: int, queue) -> None:
+    """Build the model's MPC (N = 20) and replay it at the first ``states`` states of a run."""
+    from cogsym.compile.runtime import load
+    from cogsym.control.mpc.controller import horizon_reference
+    from cogsym.control.mpc.solver import Mpc
+    from cogsym.declare.registry import model_spec
+    from cogsym.sim.references import reference_for
+    from cogsym.sim.simulate import RunSpec, simulate
+
+    spec = model_spec(name)
+    params = spec.params.override(mpc={"horizon": 20})
+    loaded = load(spec, build_dir=build_dir)
+    tr = simulate(loaded, params, RunSpec("disturbance", "proposed"))
+    t0 = time.perf_counter()
+    mpc = Mpc(loaded.model, params, build_dir=build_dir)
+    build_s = time.perf_counter() - t0
+    ref = reference_for(loaded, params, np.arange(len(tr["t"]) + 21) * params.sim.dt_s)
+    wall, failed = [], 0
+    for k in range(min(states, len(tr["t"]))):
+        inp = tr.step_inputs(k)
+        sol = mpc.solve(inp.x, inp.alpha, inp.c_task, inp.f_int, horizon_reference(ref, k, mpc.N))
+        wall.append(sol.wall_s * 1e3)
+        failed += not sol.ok
+    med, p99 = _pct(wall)
+    queue.put({"mpc_build_s": build_s, "mpc_median_ms": med, "mpc_p99_ms": p99, "mpc_failed": failed,
+               "mpc_states": len(wall)})
+
+
+def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float) -> dict:
+    from cogsym.compile.builds import check_build, ensure_build
+    from cogsym.compile.runtime import load
+    from cogsym.control.fast import FastStep
+    from cogsym.declare.registry import model_spec
+    from cogsym.sim.simulate import RunSpec, simulate
+    from cogsym.symbolic.model import build_model
+
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = model_spec(name)
+        t0 = time.perf_counter()
+        model = build_model(spec)
+        out["derive_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        check_build(model, tmp)  # generates the sources (and finds no build)
+        out["generate_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ensure_build(model, tmp)  # generates again, then compiles
+        out["compile_s"] = time.perf_counter() - t0 - out["generate_s"]
+        out["build_s"] = out["derive_s"] + out["generate_s"] + out["compile_s"]
+        loaded = load(spec, build_dir=tmp)
+        params = spec.params
+        tr = simulate(loaded, params, RunSpec("disturbance", "proposed"))
+        states = [tr.step_inputs(k) for k in range(len(tr["t"]))]
+        fast = FastStep(loaded, "proposed", params.safety.tau_h_max_Nm, params.sim.dt_s)
+        ns = []
+        for inp in states:
+            fast.set(inp)
+            ns.append(fast.bench(reps))
+        out["step_c_median_us"], out["step_c_p99_us"] = (v / 1e3 for v in _pct(np.concatenate(ns)))
+        py = []
+        for inp in states:
+            t0 = time.perf_counter()
+            fast.step(inp)
+            py.append(time.perf_counter() - t0)
+        out["step_python_median_us"], out["step_python_p99_us"] = (v * 1e6 for v in _pct(py))
+        out["n"], out["rows"], out["steps"] = loaded.model.system.n, len(loaded.model.derived), len(states)
+        queue = mp.get_context("spawn").Queue()
+        child = mp.get_context("spawn").Process(target=_mpc_child, args=(name, tmp, mpc_states, queue))
+        child.start()
+        child.join(mpc_timeout)
+        if child.is_alive():
+            child.kill()
+            child.join()
+            out |= {"mpc_build_s": None, "mpc_median_ms": None, "mpc_p99_ms": None,
+                    "mpc_note": f"timeout: no result within {mpc_timeout:g} s"}
+        elif not queue.empty():
+            out |= queue.get()
+        else:
+            out |= {"mpc_build_s": None, "mpc_median_ms": None, "mpc_note": f"failed (exit {child.exitcode})"}
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--models", nargs="+", default=list(MODELS))
+    ap.add_argument("--reps", type=int, default=5, help="C-timed calls per state")
+    ap.add_argument("--mpc-states", type=int, default=300, help="states at which the MPC is replayed")
+    ap.add_argument("--mpc-timeout", type=float, default=300.0, help="seconds for the MPC's build and replay")
+    args = ap.parse_args(argv)
+    res: dict = {}
+    for name in args.models:
+        r = bench_model(name, args.reps, args.mpc_states, args.mpc_timeout)
+        mpc = (f"MPC N=20 build {r['mpc_build_s']:.1f} s, solve median {r['mpc_median_ms']:.2f} ms, "
+               f"p99 {r['mpc_p99_ms']:.2f} ms" if r.get("mpc_median_ms") is not None else f"MPC {r.get('mpc_note')}")
+        print(f"{name:>12} (n = {r['n']}, {r['rows']} rows): derive {r['derive_s']:.2f} s, generate "
+              f"{r['generate_s']:.2f} s, compile {r['compile_s']:.2f} s (build {r['build_s']:.1f} s); C step median "
+              f"{r['step_c_median_us']:.2f} us, p99 {r['step_c_p99_us']:.2f} us; Python call median "
+              f"{r['step_python_median_us']:.1f} us; {mpc}", flush=True)
+        res |= {f"{name}_{k}": v for k, v in r.items()}
+    print(json.dumps(res))
+    return res
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,283 @@
+"""Arms from a URDF (Panda, UR5) held against Pinocchio and against finite differences.
+
+(a) M, bias, G, p, J, Jdot qd of ``kinematics`` and every control sphere's centre against
+    Pinocchio (an independent rigid-body library reading the same prepared URDF);
+(b) the Christoffel C (not unique, so not compared with Pinocchio's): C qd = bias - G and
+    Mdot - 2C skew-symmetric;
+(c) the HOCBF chain and row of the barriers obs0_ee, q1 and v against central differences;
+(d) ``UrdfArm.link_dynamics`` sums to M and bias, each M_i positive semidefinite;
+(e) bad declarations raise ModelError naming the bad thing.
+States: q uniform within the URDF's joint limits (cut to [-pi, pi]), qd uniform in [-QD_MAX, QD_MAX].
+"""
+
+from __future__ import annotations
+
+import re
+from types import SimpleNamespace
+
+import casadi as cs
+import numpy as np
+import pytest
+from conftest import N_STATES, pick, random_inputs
+
+pin = pytest.importorskip("pinocchio")
+pytest.importorskip("adam")
+
+from cogsym.declare.params import Params  # noqa: E402
+from cogsym.declare.registry import ARMS, model_spec  # noqa: E402
+from cogsym.declare.urdf import UrdfArm, example_robot_urdf  # noqa: E402
+from cogsym.errors import ModelError  # noqa: E402
+from cogsym.symbolic.model import build_model  # noqa: E402
+
+try:
+    example_robot_urdf(ARMS["panda"]["urdf"])
+except ModelError as exc:
+    pytest.skip(str(exc), allow_module_level=True)
+
+#: M, bias, G: adam and Pinocchio run different recursions (CRBA/RNEA in other frames) in double
+#: precision: measured <= 3e-14 N m, <= 3e-15 of max(1, |value|); 1e-12 leaves room for other
+#: platforms and still fails on any modelling difference (gravity 9.80665 instead of 9.81: 3e-4)
+PIN_RTOL = 1e-12
+#: p, J, Jdot qd, the sphere centres and h: products of a few 4x4 transforms of O(1 m) values (<= 7e-15)
+KIN_RTOL = 1e-12
+#: the same quantity by two exact routes in double precision (Christoffel C qd vs RNEA bias - G,
+#: sum of per-link models vs the arm's, `rows` vs `lie_<barrier>`): measured <= 3e-14 of the magnitude
+ID_RTOL = 1e-11
+#: central differences with step EPS: truncation ~EPS^2 |psi'''| |v|^3, round-off ~1e-16 |psi| / EPS;
+#: with EPS = 1e-5 both stay below ~1e-6 of the magnitude (as in tests/test_symbolic.py; measured <= 8e-9)
+FD_EPS = 1e-5
+FD_RTOL = 1e-6
+#: Mdot - 2C: Mdot by central differences of M along qd (|qd| <= 2 sqrt(n) ~ 5 rad/s), truncation
+#: ~EPS^2 |qd|^3 |d3M| ~ 1e-8 |M|, round-off ~1e-16 |M| / EPS = 1e-11 |M|: 1e-6 of max(1, ||Mdot||)
+#: (measured <= 2e-9; C 1e-6 too large already fails it)
+SKEW_RTOL = 1e-6
+#: M_i has rank < n, so its zero eigenvalues come out as round-off of ||M||: allow -1e-12 ||M||
+PSD_RTOL = 1e-12
+#: joint speeds sampled uniformly in [-QD_MAX, QD_MAX] rad/s
+QD_MAX = 2.0
+#: states of the link-dynamics check
+N_LINK_STATES = 20
+#: the spec of every arm: no sampled-data margin (the arms' default, and cheap to build)
+PARAMS = {"safety": {"sampled_data_margin": False}}
+
+
+def close(a, b, rtol, what, scale=None):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    scale = max(1.0, float(np.max(np.abs(b)))) if scale is None else scale
+    err = float(np.max(np.abs(a - b))) if a.size else 0.0
+    assert err <= rtol * scale, f"{what}: max error {err:.3e} > {rtol:g} x {scale:.3g}"
+
+
+def vec(v) -> np.ndarray:
+    return np.array(v, float).ravel()
+
+
+# ---------------------------------------------------------------- fixtures and references
+@pytest.fixture(scope="module", params=("panda", "ur5"))
+def arm(request):
+    """The arm's model (built once per module) and its Pinocchio model of the same prepared URDF."""
+    spec = model_spec(request.param, Params.from_dict(PARAMS))
+    robot = spec.robot
+    pm = pin.buildModelFromXML(robot.urdf_text)
+    pm.gravity.linear = np.array([0.0, 0.0, -robot.g0])
+    assert pm.nq == pm.nv == robot.n, "every controlled joint should be one revolute DOF in Pinocchio too"
+    ids = [pm.getJointId(j) for j in robot.joints]
+    assert all(i < pm.njoints for i in ids), f"Pinocchio lacks a joint of {robot.joints}"
+    iq = np.array([pm.joints[i].idx_q for i in ids])  # cogsym's joint k is Pinocchio's coordinate iq[k]
+    assert sorted(iq) == list(range(robot.n))
+    lo = np.maximum(np.array(robot.limits.lower), -np.pi)
+    hi = np.minimum(np.array(robot.limits.upper), np.pi)
+    return SimpleNamespace(name=request.param, spec=spec, robot=robot, model=build_model(spec), pin=pm,
+                           data=pm.createData(), iq=iq, lo=lo, hi=hi, spheres=tuple(ARMS[request.param]["spheres"]))
+
+
+def random_state(rng, arm) -> np.ndarray:
+    n = arm.robot.n
+    return np.concatenate([rng.uniform(arm.lo, arm.hi), rng.uniform(-QD_MAX, QD_MAX, n), rng.uniform(0.0, 1.0, 2)])
+
+
+def pin_reference(arm, q, qd) -> dict[str, np.ndarray]:
+    """Pinocchio's p, J (LOCAL_WORLD_ALIGNED rows 0:3), Jdot qd, M, bias, G and sphere centres, in cogsym's joint order."""
+    pm, data, iq, n = arm.pin, arm.data, arm.iq, arm.robot.n
+    qp, vp, zero = np.zeros(n), np.zeros(n), np.zeros(n)
+    qp[iq], vp[iq] = q, qd
+    M = pin.crba(pm, data, qp)
+    M = np.triu(M) + np.triu(M, 1).T  # crba fills the upper triangle only
+    bias = pin.rnea(pm, data, qp, vp, zero)
+    G = pin.computeGeneralizedGravity(pm, data, qp)
+    pin.computeJointJacobians(pm, data, qp)
+    pin.forwardKinematics(pm, data, qp, vp, zero)
+    pin.updateFramePlacements(pm, data)
+    ee = pm.getFrameId(arm.robot.ee_frame, pin.BODY)
+    out = {
+        "p": data.oMf[ee].translation.copy(),
+        "J": pin.getFrameJacobian(pm, data, ee, pin.LOCAL_WORLD_ALIGNED)[:3][:, iq],
+        "Jdot_qd": pin.getFrameClassicalAcceleration(pm, data, ee, pin.LOCAL_WORLD_ALIGNED).linear.copy(),
+        "M": M[np.ix_(iq, iq)],
+        "bias": bias[iq],
+        "G": G[iq],
+    }
+    for sp in arm.spheres:
+        oMf = data.oMf[pm.getFrameId(sp.frame, pin.BODY)]
+        out[f"sphere {sp.name}"] = oMf.translation + oMf.rotation @ np.array(sp.offset)
+    return out
+
+
+# ---------------------------------------------------------------- (a) against Pinocchio
+def test_dynamics_and_kinematics_match_pinocchio(arm, rng):
+    robot, n = arm.robot, arm.robot.n
+    kin = arm.model.function("kinematics")
+    q_sym = cs.SX.sym("q", n)
+    centres = cs.Function("centres", [q_sym], [cs.horzcat(*(robot.frame_position(sp.frame, q_sym, sp.offset)
+                                                            for sp in arm.spheres))])
+    tols = {"p": KIN_RTOL, "J": KIN_RTOL, "Jdot_qd": KIN_RTOL, "M": PIN_RTOL, "bias": PIN_RTOL, "G": PIN_RTOL}
+    for _ in range(N_STATES):
+        x = random_state(rng, arm)
+        q, qd = x[:n], x[n : 2 * n]
+        ref = pin_reference(arm, q, qd)
+        out = kin(x=x)
+        for key, tol in tols.items():
+            close(np.array(out[key]).reshape(ref[key].shape), ref[key], tol, f"{arm.name}: {key}")
+        for sp, c in zip(arm.spheres, np.array(centres(q)).T):
+            close(c, ref[f"sphere {sp.name}"], KIN_RTOL, f"{arm.name}: sphere {sp.name}")
+
+
+# ---------------------------------------------------------------- (b) the Coriolis matrix
+def test_coriolis_gives_bias_and_skew_symmetry(arm, rng):
+    n = arm.robot.n
+    kin, cor = arm.model.function("kinematics"), arm.model.function("coriolis")
+
+    def M_of(q):
+        return np.array(kin(x=np.concatenate([q, np.zeros(n + 2)]))["M"])
+
+    for _ in range(N_STATES):
+        x = random_state(rng, arm)
+        q, qd = x[:n], x[n : 2 * n]
+        out = kin(x=x)
+        C = np.array(cor(x=x)["C"])
+        close(C @ qd, vec(out["bias"]) - vec(out["G"]), ID_RTOL, f"{arm.name}: C qd = bias - G")
+        Mdot = (M_of(q + FD_EPS * qd) - M_of(q - FD_EPS * qd)) / (2 * FD_EPS)
+        N = Mdot - 2 * C
+        close(N + N.T, 0.0, SKEW_RTOL, f"{arm.name}: Mdot - 2C skew", scale=max(1.0, np.linalg.norm(Mdot)))
+
+
+# ---------------------------------------------------------------- (c) HOCBF rows by finite differences
+def _numeric(class_k):
+    s = cs.SX.sym("s")
+    fn = cs.Function("class_k", [s], [class_k(s)])
+    return lambda v: float(fn(v))
+
+
+def _h_reference(arm, barrier, x):
+    """h from the declaration's formula with Pinocchio's geometry and the URDF's limits."""
+    n, robot, safety = arm.robot.n, arm.robot, arm.spec.params.safety
+    q, qd = x[:n], x[n : 2 * n]
+    if barrier == "obs0_ee":
+        sphere = next(sp for sp in arm.spheres if sp.name == "ee")
+        centre = pin_reference(arm, q, qd)["sphere ee"]
+        return np.sum((centre - np.array(safety.obstacles_m[0])) ** 2) - (safety.d_safe_m + sphere.radius_m) ** 2
+    if barrier == "q1":
+        return (robot.limits.upper[1] - q[1]) * (q[1] - robot.limits.lower[1])
+    v = np.minimum(np.array(robot.limits.velocity), safety.v_max_rad_s)
+    return 1.0 - np.sum((qd / v) ** 2)
+
+
+# all N_STATES = 200 states: each is 2 (1 + nu + n) + 1 lie calls, < 1 s per arm and barrier here
+@pytest.mark.parametrize("barrier, degree", [("obs0_ee", 2), ("q1", 2), ("v", 1)])
+def test_hocbf_rows_equal_finite_differences(arm, barrier, degree, rng):
+    model = arm.model
+    d = next(d for d in model.derived if d.name == barrier)
+    r = d.relative_degree
+    assert r == degree
+    lie, rows = model.function(f"lie_{barrier}"), model.function("rows")
+    row = model.barrier_names.index(barrier)
+    f_fn, g_fn, D_fn = (model.function(k) for k in ("f", "g", "disturbance"))
+    ks = [_numeric(d.barrier.class_k_at(i)) for i in range(r)]
+    what = f"{arm.name}, {barrier}"
+    for _ in range(N_STATES):
+        inp = random_inputs(rng, model) | {"x": random_state(rng, arm)}
+        x, w = inp["x"], pick(inp, lie)
+        fx = vec(f_fn(**pick(inp, f_fn))["f"])
+        gx = np.array(g_fn(**pick(inp, g_fn))["g"])
+        Dx = np.array(D_fn(**pick(inp, D_fn))["D"])
+
+        def chain(xx):
+            """[h, Lf h, .., Lf^{r-1} h, psi_0, .., psi_{r-1}] at xx (parameters fixed)."""
+            out = lie(**(w | {"x": xx}))
+            psi = vec(out["psi"])
+            return np.concatenate([[psi[0]], vec(out["Lf_h"])[: r - 1], psi])
+
+        def fd(v):
+            return (chain(x + FD_EPS * v) - chain(x - FD_EPS * v)) / (2 * FD_EPS)
+
+        dF = fd(fx)
+        dG = np.column_stack([fd(gx[:, j]) for j in range(gx.shape[1])])
+        dD = np.column_stack([fd(Dx[:, j]) for j in range(Dx.shape[1])])
+        out = lie(**w)
+        psi = vec(out["psi"])
+        close(psi[0], _h_reference(arm, barrier, x), KIN_RTOL, f"{what}: h")
+        # Lf^k h (k = 1..r), Lg Lf^{r-1} h and Ld Lf^{r-1} h, as in tests/test_symbolic.py
+        close(vec(out["Lf_h"]), dF[:r], FD_RTOL, f"{what}: Lf^k h")
+        close(vec(out["LgLf_h"]), dG[r - 1], FD_RTOL, f"{what}: Lg Lf^{r - 1} h")
+        close(vec(out["LdLf_h"]), dD[r - 1], FD_RTOL, f"{what}: Ld Lf^{r - 1} h")
+        # the chain psi_i = Lf psi_{i-1} + class_k_{i-1}(psi_{i-1})
+        for i in range(1, r):
+            close(psi[i], dF[r + i - 1] + ks[i - 1](psi[i - 1]), FD_RTOL, f"{what}: psi_{i}")
+        # the row: a = -Lg psi_{r-1}, delta = ||Ld psi_{r-1}|| tau_h_max, b = Lf psi_{r-1} + class_k(psi_{r-1}) - delta
+        last = 2 * r - 1
+        delta = np.linalg.norm(dD[last]) * inp["tau_h_max"]
+        close(vec(out["a"]), -dG[last], FD_RTOL, f"{what}: a")
+        close(float(out["delta"]), delta, FD_RTOL, f"{what}: delta")
+        close(float(out["b"]), dF[last] + ks[r - 1](psi[r - 1]) - delta, FD_RTOL, f"{what}: b")
+        # and `rows` stacks this very row
+        ro = rows(**pick(inp, rows))
+        for key, mine in (("A", out["a"]), ("b", out["b"]), ("delta", out["delta"]), ("h", psi[0])):
+            close(np.array(ro[key])[row], vec(mine), ID_RTOL, f"{what}: rows {key}")
+
+
+# ---------------------------------------------------------------- (d) per-link dynamics
+def test_link_dynamics_sum_to_the_arm(arm, rng):
+    robot, n = arm.robot, arm.robot.n
+    q, qd = cs.SX.sym("q", n), cs.SX.sym("qd", n)
+    links = robot.link_dynamics(q, qd)
+    assert len(links) == n
+    fn = cs.Function("links", [q, qd], [e for pair in links for e in pair])
+    kin = arm.model.function("kinematics")
+    for _ in range(N_LINK_STATES):
+        x = random_state(rng, arm)
+        out = kin(x=x)
+        M, bias = np.array(out["M"]), vec(out["bias"])
+        parts = fn(x[:n], x[n : 2 * n])
+        Ms, ns = [np.array(p) for p in parts[0::2]], [vec(p) for p in parts[1::2]]
+        close(sum(Ms), M, ID_RTOL, f"{arm.name}: sum M_i")
+        close(sum(ns), bias, ID_RTOL, f"{arm.name}: sum n_i")
+        for i, Mi in enumerate(Ms):
+            close(Mi, Mi.T, ID_RTOL, f"{arm.name}: M_{i} symmetric")
+            assert np.trace(Mi) > 0.0, f"{arm.name}: link {i} contributes no inertia"
+            close(min(np.linalg.eigvalsh(Mi).min(), 0.0), 0.0, PSD_RTOL, f"{arm.name}: M_{i} PSD",
+                  scale=np.linalg.norm(M))
+
+
+# ---------------------------------------------------------------- (e) bad declarations
+PANDA = ARMS["panda"]
+
+
+@pytest.mark.parametrize("bad, named", [
+    ("urdf", ["{missing}"]),
+    ("joint", ["'panda_joint9'"]),
+    ("prismatic", ["'panda_finger_joint1'", "prismatic"]),
+    ("end_effector", ["'panda_joint7'"]),
+])
+def test_bad_declarations_raise_model_error_naming_it(bad, named, tmp_path):
+    missing = tmp_path / "no_such_robot.urdf"
+    urdf = missing if bad == "urdf" else example_robot_urdf(PANDA["urdf"])
+    joints = list(PANDA["joints"])
+    if bad == "joint":
+        joints[-1] = "panda_joint9"
+    if bad == "prismatic":
+        joints.append("panda_finger_joint1")
+    end_effector = "panda_joint7" if bad == "end_effector" else PANDA["end_effector"]  # a joint, not a link
+    with pytest.raises(ModelError) as info:
+        UrdfArm("panda", urdf, joints, end_effector)
+    for word in named:
+        assert re.search(re.escape(word.format(missing=missing)), str(info.value)), str(info.value)
