@@ -166,7 +166,7 @@ def test_solver_failure_takes_the_flagged_fallback(loaded, monkeypatch):
     p = Params()
     ctrl = CbfQpController(loaded, p, "proposed", 1.0)
     failed = QpSolution(np.full(3, np.nan), np.full(3, np.nan), "NumericalError", 7, 1e-4, np.zeros(3), False)
-    monkeypatch.setattr(ctrl.qp, "solve", lambda A, b, u, extra=None: failed)
+    monkeypatch.setattr(ctrl.qp, "solve", lambda A, b, u, extra=None, tau_r_max=None: failed)
     x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
     rep = ctrl.step(StepInputs(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
     assert rep.fallback and rep.message == "NumericalError" and np.all(np.isfinite(rep.u))
@@ -181,9 +181,9 @@ def test_fallback_steps_are_logged_in_the_trajectory(loaded, monkeypatch):
     calls = {"n": 0}
     real = CbfQp.solve
 
-    def flaky(self, A, b, u, extra=None):
+    def flaky(self, A, b, u, extra=None, tau_r_max=None):
         calls["n"] += 1
-        sol = real(self, A, b, u, extra)
+        sol = real(self, A, b, u, extra, tau_r_max)
         return sol if calls["n"] % 100 else QpSolution(sol.u, sol.s, "MaxIterations", 50, 0.0, sol.duals, False)
 
     monkeypatch.setattr(CbfQp, "solve", flaky)
