@@ -102,7 +102,7 @@ def _cmd_simulate(args) -> int:
     run, plant = _plant(args, loaded, params, run)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n)
-    tr = simulate(loaded, params, run, loop="python" if plant or run.plant != "model" else args.loop, plant=plant,
+    tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,
                   progress=bar.run(f"{args.scenario}/{args.method}"))
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")

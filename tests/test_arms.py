@@ -22,8 +22,8 @@ from cogsym.study.figures import arm_figure  # noqa: E402
 #: the nominal controller alone (no barrier) on the two plants: both integrate the same dynamics
 #: with RK4 at the same sub-steps (cogsym's plant_xdot, MuJoCo's own M and bias, equal to 2e-15
 #: in tests/test_mujoco_plant.py), so the runs differ by round-off grown by the closed loop; 1e-8 rad
-#: over 5 s leaves room for that and fails on any modelling difference (gravity 9.80665 instead of
-#: 9.81 moves q by 1e-6 rad in the first second)
+#: over 5 s leaves room for that and fails on a modelling difference (MuJoCo's gravity or a link's mass
+#: off moved the dynamics by 4e-4 and the path by 2e-3 in the one-off checks noted in tests/test_mujoco_plant.py)
 PLANTS_AGREE_RAD = 1e-8
 #: seconds of each scenario run in the agreement check (the nominal tracks the same circle throughout)
 AGREEMENT_T_S = 5.0

@@ -115,6 +115,10 @@ BAD = [
     ({"campaign": {"params": {"safety.tau_h_max_Nm": [1.0, 2.0]}}}, "list the bounds there"),
     ({"campaign": {}, "control": {"Kp": 1.0}}, "unknown table [control]"),
     ({"campaign": {"params": {"control.Kp": [1e5]}}}, "the sampled computed-torque loop is unstable"),
+    # planar_3link's factory sets its own obstacle radius: a sweep of it would run 0.2 every time
+    ({"campaign": {"models": ["planar_3link"], "params": {"safety.d_safe_m": [0.25, 0.3]}}},
+     "model 'planar_3link' sets safety.d_safe_m itself (0.2)"),
+    ({"campaign": {"plant": {"engine": "mujoco"}}}, "model 'paper_2link' is not declared from a URDF"),
     # each value valid alone, but not together (P2 < P1): the point is checked whole
     ({"campaign": {"params": {"authority.P1": [0.7, 0.6], "authority.P2": [0.5, 0.65]}}},
      "model 'paper_2link' at authority.P1=0.6, authority.P2=0.65"),

@@ -6,6 +6,7 @@ Nothing is derived here: :func:`cogsym.symbolic.model.build_model` turns a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from cogsym.declare.barriers import (
@@ -91,7 +92,7 @@ def arm_barriers(robot: Robot, params: Params, spheres: tuple[ControlSphere, ...
     out = [sphere_obstacle_barrier(f"obs{i}_{sp.name}", sp, center, s.d_safe_m, k_obs, slack_weight=c.rho_obs)
            for i, center in enumerate(s.obstacles_m) for sp in spheres]
     out += [joint_limit_barrier(f"q{j}", j, lo, hi, k_joint, slack_weight=c.rho_obs)
-            for j, (lo, hi) in enumerate(zip(limits.lower, limits.upper)) if lo > -float("inf") and hi < float("inf")]
+            for j, (lo, hi) in enumerate(zip(limits.lower, limits.upper)) if math.isfinite(lo) and math.isfinite(hi)]
     speeds = [min(v, s.v_max_rad_s) for v in limits.velocity]
     out.append(joint_speed_barrier(speeds, ClassK.linear(c.class_k_v), slack_weight=c.rho_v))
     out.append(attention_barrier(s.A_min, ClassK.linear(c.class_k_A), slack_weight=c.rho_A))

@@ -173,13 +173,18 @@ class UrdfArm(Robot):
 
     def _dynamics_of(self, text: str) -> cs.Function:
         """(q, qd) -> (M, bias, G) of the arm described by ``text``, as one SX Function."""
-        kd = self._adam(text)
+        kd = self._kinematics if text == self.urdf_text else self._adam(text)
         H, v0 = cs.SX.eye(4), cs.SX.zeros(6)
         q, qd = self._q, self._qd
         M = kd.mass_matrix(H, q)[6:, 6:]
         bias = kd.bias_force(H, q, v0, qd)[6:]
         G = kd.gravity_term(H, q)[6:]
         return cs.Function("dynamics", [q, qd], [M, bias, G])
+
+    @cached_property
+    def _kinematics(self):
+        """adam's model of the whole arm (frames and dynamics)."""
+        return self._adam(self.urdf_text)
 
     @cached_property
     def _dynamics(self) -> cs.Function:
@@ -218,9 +223,8 @@ class UrdfArm(Robot):
         if frame not in self._frame_fns:
             if frame not in self.frames:
                 raise ModelError(f"robot {self.name!r}: no frame {frame!r}; its links are {', '.join(self.frames)}")
-            kd = self._adam(self.urdf_text)
             H, q = cs.SX.eye(4), self._q
-            T = kd.forward_kinematics(frame, H, q)
+            T = self._kinematics.forward_kinematics(frame, H, q)
             self._frame_fns[frame] = cs.Function(f"frame_{frame}", [q], [T[:3, 3], T[:3, :3]])
         return self._frame_fns[frame]
 

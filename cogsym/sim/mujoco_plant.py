@@ -6,7 +6,7 @@ declared from a URDF (:meth:`cogsym.declare.robots.Robot.from_urdf`). Over one s
 with h = dt / substeps and the inputs held,
 
     M(q) qdd + bias(q, qd) = (1 - alpha) tau_r + alpha tau_h           (MuJoCo: qfrc_applied)
-    A_dot = -(lambda0 + mu C) A + gamma T (1 - A) + u_A                 (numpy, as system.py)
+    A_dot = -(lambda0 + mu C) A + gamma T (1 - A) + u_A                 (the model's xdot Function)
     T_dot = -beta1 (T - T_base) + beta2 A (1 - T) - beta3 F_int
 
 each integrated by one classical RK4 step per sub-step, and p(q) = the world position of
@@ -16,8 +16,8 @@ Independent of cogsym (computed by MuJoCo from the URDF text): the mass matrix M
 (CRBA), the bias C qd + G (RNE), the link masses of ``mass_scale`` (MuJoCo's own bodies),
 the integration (``mj_step``, integrator RK4) and the forward kinematics p
 (``mj_kinematics``). Not independent: the attention and trust states A, T (they are not
-part of the arm: the formulas above, with ``params.cognitive``, C and F_int held, are
-cogsym's equations (2)-(3) written again in numpy); the URDF preparation (``urdf_text``
+part of the arm: their rows of the model's ``xdot`` Function, equations (2)-(3) with C and
+F_int held, which depend on A, T and u_A alone); the URDF preparation (``urdf_text``
 of :class:`~cogsym.declare.urdf.UrdfArm`: uncontrolled joints fixed, visuals, collisions,
 dynamics and transmissions dropped), which MuJoCo and adam both read; and which bodies
 make up "link i" for ``mass_scale`` (``UrdfArm.link_groups``, checked here against
@@ -60,7 +60,7 @@ def mujoco_urdf_text(urdf_text: str) -> str:
 
 class MujocoPlant:
     """The arm of ``loaded``'s URDF robot simulated by MuJoCo, link masses (and inertias)
-    ``mass_scale`` times the URDF's; A and T by RK4 in numpy (see the module docstring)."""
+    ``mass_scale`` times the URDF's; A and T by RK4 of the model's own (2)-(3) (see the module docstring)."""
 
     def __init__(self, loaded: LoadedModel, mass_scale=None):
         from cogsym.declare.urdf import UrdfArm
@@ -77,7 +77,7 @@ class MujocoPlant:
         self._mj = mujoco
         self.robot = robot
         self.mass_scale = check_mass_scale(loaded, mass_scale)
-        self._cog = loaded.model.spec.params.cognitive
+        self._xdot = loaded["xdot"].bind()  # only its A, T rows are used: (2)-(3)
         n = self.n = robot.n
         try:
             m = mujoco.MjModel.from_xml_string(mujoco_urdf_text(robot.urdf_text))
@@ -141,11 +141,12 @@ class MujocoPlant:
         self.data.qpos[self._qadr] = x[:n]
         self.data.qvel[self._dadr] = x[n : 2 * n]
 
-    def _cognitive(self, s: np.ndarray, u_A: float, c_task: float, f_int: float) -> np.ndarray:
-        c = self._cog
-        A, T = s
-        return np.array([-(c.lambda0 + c.mu * c_task) * A + c.gamma * T * (1.0 - A) + u_A,
-                         -c.beta1 * (T - c.T_base) + c.beta2 * A * (1.0 - T) - c.beta3 * f_int])
+    def _cognitive(self, s: np.ndarray) -> np.ndarray:
+        """(A_dot, T_dot) at (A, T) = s: the model's (2)-(3), the other inputs as set by :meth:`path`."""
+        n = self.n
+        self._xdot.inputs["x"][2 * n :] = s
+        self._xdot()
+        return self._xdot.outputs["xdot"][2 * n :].copy()
 
     def path(self, x, u, tau_h, alpha, c_task, f_int, dt: float, substeps: int) -> np.ndarray:
         n, m, d = self.n, self.model, self.data
@@ -156,14 +157,16 @@ class MujocoPlant:
         h = dt / substeps
         m.opt.timestep = h
         s = x[2 * n : 2 * n + 2].copy()
-        u_A = float(u[n])
+        i = self._xdot.inputs
+        i["x"][:], i["u"][:], i["tau_h"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = (
+            x, u, tau_h, alpha, c_task, f_int)
         out = np.empty((substeps, 2 * n + 2))
         for j in range(substeps):
             self._mj.mj_step(m, d)
-            k1 = self._cognitive(s, u_A, c_task, f_int)
-            k2 = self._cognitive(s + 0.5 * h * k1, u_A, c_task, f_int)
-            k3 = self._cognitive(s + 0.5 * h * k2, u_A, c_task, f_int)
-            k4 = self._cognitive(s + h * k3, u_A, c_task, f_int)
+            k1 = self._cognitive(s)
+            k2 = self._cognitive(s + 0.5 * h * k1)
+            k3 = self._cognitive(s + 0.5 * h * k2)
+            k4 = self._cognitive(s + h * k3)
             s = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             out[j, :n] = d.qpos[self._qadr]
             out[j, n : 2 * n] = d.qvel[self._dadr]
