@@ -12,11 +12,16 @@ Per model (paper_2link, planar_3link, ur5, panda; each with its registered defau
                solve time replayed at the closed loop's first --mpc-states states, in a child
                process stopped after --mpc-timeout seconds (then reported as null, "timeout")
 
+With ``--sampled-data-margin`` the arms' models (whose default has it off) are also derived
+with ``safety.sampled_data_margin = true``: the derive time and the instruction counts of
+``rows``, ``hold_margin`` and ``hold_margin_jacobian`` (neither generated nor compiled).
+
 The last line is one JSON object with, per model, ``<model>_build_s`` (derive + generate +
 compile), ``<model>_step_c_median_us``, ``<model>_step_c_p99_us``, ``<model>_mpc_median_ms``,
 ``<model>_mpc_build_s`` and the parts.
 
     python examples/bench_scaling.py [--models paper_2link panda] [--reps 5] [--mpc-timeout 300]
+                                     [--sampled-data-margin]
 """
 
 from __future__ import annotations
@@ -79,6 +84,8 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float) -> di
         t0 = time.perf_counter()
         model = build_model(spec)
         out["derive_s"] = time.perf_counter() - t0
+        out |= {f"{f}_instructions": model.function(f).n_instructions()
+                for f in ("rows", "hold_margin", "hold_margin_jacobian")}
         t0 = time.perf_counter()
         check_build(model, tmp)  # generates the sources (and finds no build)
         out["generate_s"] = time.perf_counter() - t0
@@ -119,12 +126,30 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float) -> di
     return out
 
 
+def bench_sampled_data_margin(name: str) -> dict:
+    """Derive an arm's model with the sampled-data margin on (its registered default is off)."""
+    from cogsym.declare.registry import ARMS, model_spec
+    from cogsym.declare.spec import arm_spec
+    from cogsym.symbolic.model import build_model
+
+    base = model_spec(name)
+    spec = arm_spec(name, base.robot, base.params.override(safety={"sampled_data_margin": True}),
+                    tuple(ARMS[name]["spheres"]))
+    t0 = time.perf_counter()
+    model = build_model(spec)
+    out = {"sd_derive_s": time.perf_counter() - t0}
+    return out | {f"sd_{f}_instructions": model.function(f).n_instructions()
+                  for f in ("rows", "hold_margin", "hold_margin_jacobian")}
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--models", nargs="+", default=list(MODELS))
     ap.add_argument("--reps", type=int, default=5, help="C-timed calls per state")
     ap.add_argument("--mpc-states", type=int, default=300, help="states at which the MPC is replayed")
     ap.add_argument("--mpc-timeout", type=float, default=300.0, help="seconds for the MPC's build and replay")
+    ap.add_argument("--sampled-data-margin", action="store_true",
+                    help="also derive the arms with safety.sampled_data_margin = true (time and sizes only)")
     args = ap.parse_args(argv)
     res: dict = {}
     for name in args.models:
@@ -134,8 +159,18 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{name:>12} (n = {r['n']}, {r['rows']} rows): derive {r['derive_s']:.2f} s, generate "
               f"{r['generate_s']:.2f} s, compile {r['compile_s']:.2f} s (build {r['build_s']:.1f} s); C step median "
               f"{r['step_c_median_us']:.2f} us, p99 {r['step_c_p99_us']:.2f} us; Python call median "
-              f"{r['step_python_median_us']:.1f} us; {mpc}", flush=True)
+              f"{r['step_python_median_us']:.1f} us; instructions rows {r['rows_instructions']}, hold_margin "
+              f"{r['hold_margin_instructions']}; {mpc}", flush=True)
         res |= {f"{name}_{k}": v for k, v in r.items()}
+    if args.sampled_data_margin:
+        from cogsym.declare.registry import ARMS
+
+        for name in (m for m in args.models if m in ARMS):
+            r = bench_sampled_data_margin(name)
+            print(f"{name:>12} with the sampled-data margin: derive {r['sd_derive_s']:.1f} s; instructions rows "
+                  f"{r['sd_rows_instructions']}, hold_margin {r['sd_hold_margin_instructions']}, its Jacobian "
+                  f"{r['sd_hold_margin_jacobian_instructions']}", flush=True)
+            res |= {f"{name}_{k}": v for k, v in r.items()}
     print(json.dumps(res))
     return res
 
