@@ -8,9 +8,10 @@ Per model (paper_2link, planar_3link, ur5, panda; each with its registered defau
     step       <m>_step timed inside C (clock_gettime per call), at the states of one proposed
                closed-loop run (disturbance scenario, seed 0): median and p99 over every call
     python     FastStep.step(StepInputs) from Python at the same states: median and p99
-    mpc        the MPC of (15), horizon N = 20: the oracle's build time, and the median / p99
-               solve time replayed at the closed loop's first --mpc-states states, in a child
-               process stopped after --mpc-timeout seconds (then reported as null, "timeout")
+    mpc        the MPC of (15), horizon N = 20, its Hessian exact or Gauss-Newton (``--mpc-hessian``):
+               the oracle's build time, and the median / p99 solve time replayed at the closed loop's
+               first --mpc-states states, in a child process stopped after --mpc-timeout seconds
+               (then reported as null, "timeout")
 
 With ``--sampled-data-margin`` the arms' models (whose default has it off) are also derived
 with ``safety.sampled_data_margin = true``: the derive time and the instruction counts of
@@ -42,7 +43,7 @@ def _pct(values) -> tuple[float, float]:
     return float(np.median(v)), float(np.percentile(v, 99))
 
 
-def _mpc_child(name: str, build_dir: str, states: int, queue) -> None:
+def _mpc_child(name: str, build_dir: str, states: int, hessian: str, queue) -> None:
     """Build the model's MPC (N = 20) and replay it at the first ``states`` states of a run."""
     from cogsym.compile.runtime import load
     from cogsym.control.mpc.controller import horizon_reference
@@ -52,7 +53,7 @@ def _mpc_child(name: str, build_dir: str, states: int, queue) -> None:
     from cogsym.sim.simulate import RunSpec, simulate
 
     spec = model_spec(name)
-    params = spec.params.override(mpc={"horizon": 20})
+    params = spec.params.override(mpc={"horizon": 20, "hessian": hessian})
     loaded = load(spec, build_dir=build_dir)
     tr = simulate(loaded, params, RunSpec("disturbance", "proposed"))
     t0 = time.perf_counter()
@@ -70,7 +71,7 @@ def _mpc_child(name: str, build_dir: str, states: int, queue) -> None:
                "mpc_states": len(wall)})
 
 
-def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float) -> dict:
+def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessian: str = "exact") -> dict:
     from cogsym.compile.builds import check_build, ensure_build
     from cogsym.compile.runtime import load
     from cogsym.control.fast import FastStep
@@ -111,7 +112,7 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float) -> di
         out["step_python_median_us"], out["step_python_p99_us"] = (v * 1e6 for v in _pct(py))
         out["n"], out["rows"], out["steps"] = loaded.model.system.n, len(loaded.model.derived), len(states)
         queue = mp.get_context("spawn").Queue()
-        child = mp.get_context("spawn").Process(target=_mpc_child, args=(name, tmp, mpc_states, queue))
+        child = mp.get_context("spawn").Process(target=_mpc_child, args=(name, tmp, mpc_states, hessian, queue))
         child.start()
         child.join(mpc_timeout)
         if child.is_alive():
@@ -148,12 +149,14 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--reps", type=int, default=5, help="C-timed calls per state")
     ap.add_argument("--mpc-states", type=int, default=300, help="states at which the MPC is replayed")
     ap.add_argument("--mpc-timeout", type=float, default=300.0, help="seconds for the MPC's build and replay")
+    ap.add_argument("--mpc-hessian", choices=("exact", "gauss-newton"), default="exact",
+                    help="the MPC oracle's Hessian (mpc.hessian; default exact)")
     ap.add_argument("--sampled-data-margin", action="store_true",
                     help="also derive the arms with safety.sampled_data_margin = true (time and sizes only)")
     args = ap.parse_args(argv)
-    res: dict = {}
+    res: dict = {"mpc_hessian": args.mpc_hessian}
     for name in args.models:
-        r = bench_model(name, args.reps, args.mpc_states, args.mpc_timeout)
+        r = bench_model(name, args.reps, args.mpc_states, args.mpc_timeout, args.mpc_hessian)
         mpc = (f"MPC N=20 build {r['mpc_build_s']:.1f} s, solve median {r['mpc_median_ms']:.2f} ms, "
                f"p99 {r['mpc_p99_ms']:.2f} ms" if r.get("mpc_median_ms") is not None else f"MPC {r.get('mpc_note')}")
         print(f"{name:>12} (n = {r['n']}, {r['rows']} rows): derive {r['derive_s']:.2f} s, generate "

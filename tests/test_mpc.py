@@ -260,3 +260,35 @@ def test_unusable_starts_are_skipped_not_solved(build_dir):
     code = UNUSABLE_STARTS.replace("BUILD_DIR", repr(str(build_dir)))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("OK"), out.stdout + out.stderr
+
+
+#: the Gauss-Newton and the exact solver stop at the same KKT point within mpc.tol = 1e-6 of the
+#: NLP's optimality conditions; the inputs they return (torques of tens of N m) agree to that
+#: tolerance's order relative to the largest torque
+GN_SOLVE_RTOL = 1e-4
+
+
+def test_gauss_newton_hessian_is_the_costs_and_finds_the_same_optimum(build_dir, rng):
+    """mpc.hessian = "gauss-newton": the compiled Hessian of the Lagrangian is the costs' alone
+    (CasADi's exact one at lam_g = 0, not at lam_g != 0), and a solve reaches the exact one's optimum."""
+    exact_p = Params().override(mpc={"horizon": 5})
+    gn_p = exact_p.override(mpc={"hessian": "gauss-newton"})
+    gn = Mpc(build_model(paper_2link(gn_p)), gn_p, build_dir=build_dir)
+    exact = Mpc(build_model(paper_2link(exact_p)), exact_p, build_dir=build_dir)
+    assert gn.library.tag != exact.library.tag
+    compiled, casadi_ad = gn.solver.get_function("nlp_hess_l"), exact.reference.get_function("nlp_hess_l")
+    nx, nu, N = gn.nx, gn.nu, gn.N
+    for lam_scale, same in ((0.0, True), (1.0, False)):
+        stage = [np.concatenate([rng.uniform(-3, 3, 4), rng.uniform(0, 1, 2), rng.uniform(-50, 50, nu)]) for _ in range(N)]
+        values = {"x": np.concatenate([*stage, rng.uniform(-3, 3, nx)]),
+                  "p": np.concatenate([[0.5, 0.3, 0.0], rng.uniform(-2, 2, 4 * (N + 1))]),
+                  "lam_f": 1.0, "lam_g": lam_scale * rng.uniform(-10, 10, gn.lbg.size)}
+        args = [values[i] for i in casadi_ad.name_in()]
+        out = casadi_ad.name_out().index("hess_gamma_x_x")
+        a, b = (np.array(cs.densify(f.call(args)[out])) for f in (compiled, casadi_ad))
+        err = np.max(np.abs(a - b))
+        assert (err <= ORACLE_RTOL * max(1.0, np.max(np.abs(b)))) == same, f"lam_g x {lam_scale}: {err:.2e}"
+    x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, N + 1))
+    g, e = (m.solve(x, 0.5, 0.3, 0.0, ref) for m in (gn, exact))
+    assert g.ok and e.ok
+    assert np.max(np.abs(g.u - e.u)) <= GN_SOLVE_RTOL * max(1.0, np.max(np.abs(e.u)))

@@ -466,6 +466,11 @@ class MpcParams(_Section):
     # without success on hundreds of solves near the obstacle, at tol = 1e-6 on none
     # (README, "MPC"; tol = 1e-8 in examples/configs/mpc_fatrop_tol1e-8.toml)
     solver: str = _str("fatrop", ("fatrop", "ipopt"))
+    # the Hessian of the compiled oracle: "exact" (of the Lagrangian, through RK4 of the dynamics),
+    # or "gauss-newton" (the costs' own, which are sums of squares: the dynamics' and the safety
+    # rows' curvature left out), whose oracle builds in a fraction of the time for a 6- or 7-DOF arm
+    # (README, "Real arms from a URDF"); the interpreted reference (compiled = False) stays exact
+    hessian: str = _str("exact", ("exact", "gauss-newton"))
     max_iter: float = _num(100.0, lambda v: v >= 0 and v == int(v), "an integer >= 0")
     # NLP tolerance and initial barrier parameter of warm-started solves of both solvers
     # (they start close to the solution, so a small mu_init saves iterations)

@@ -42,7 +42,13 @@ class StageFunctions:
     stage_grad(x, u, p) -> d cost/dw                   terminal_grad(x, p) -> dV_N/dx
     stage_jac(x, u, p) -> (dF/dw, dS/dw)
     stage_hess(x, u, p, lam_f, lambda, mu) -> d^2/dw^2 [lam_f cost - lambda' F + mu' S]
+                                                (``hessian="gauss-newton"``: lam_f d^2 cost/dw^2 only)
     terminal_hess(x, p, lam_f) -> lam_f d^2 V_N/dx^2
+
+    The costs of (15) are sums of squares of affine functions of w, so the Gauss-Newton Hessian
+    is their exact Hessian: what it leaves out is the curvature of the dynamics F (through RK4
+    of M(q)^-1) and of the safety rows, whose second derivatives are most of the exact
+    Hessian's size (``mpc.hessian``).
     """
 
     stage: cs.Function
@@ -54,10 +60,12 @@ class StageFunctions:
     terminal_hess: cs.Function
 
     @classmethod
-    def declare(cls, prefix: str, x, u, p, x_next, cost, safety, p_N, V_N) -> StageFunctions:
+    def declare(cls, prefix: str, x, u, p, x_next, cost, safety, p_N, V_N, hessian: str = "exact") -> StageFunctions:
         w = cs.vertcat(x, u)
         lam_f, lam, mu = cs.SX.sym("lam_f"), cs.SX.sym("lam", x.shape[0]), cs.SX.sym("mu", safety.shape[0])
-        lagrangian = lam_f * cost - cs.dot(lam, x_next) + cs.dot(mu, safety)
+        lagrangian = lam_f * cost
+        if hessian == "exact":
+            lagrangian += - cs.dot(lam, x_next) + cs.dot(mu, safety)
         fn = cs.Function
         return cls(
             fn(f"{prefix}_stage", [x, u, p], [x_next, cost, safety], ["x", "u", "p"], ["x_next", "cost", "safety"]),
@@ -110,7 +118,7 @@ class MpcProblem:
         m = safety.shape[0]
         pt = cs.SX.sym("p", 2 * n)
         self.stages = StageFunctions.declare(f"{model.name}_mpc", xs, us, ps, xn, cost, safety,
-                                             pt, state_cost(xs, pt[:n], pt[n:]))
+                                             pt, state_cost(xs, pt[:n], pt[n:]), hessian=mp.hessian)
         self.nx, self.nu, self.n, self.N, self.m = nx, nu, n, N, m
 
         inf = np.inf
