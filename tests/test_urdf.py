@@ -12,6 +12,7 @@ States: q uniform within the URDF's joint limits (cut to [-pi, pi]), qd uniform 
 
 from __future__ import annotations
 
+import itertools
 import re
 from types import SimpleNamespace
 
@@ -256,6 +257,57 @@ def test_link_dynamics_sum_to_the_arm(arm, rng):
             assert np.trace(Mi) > 0.0, f"{arm.name}: link {i} contributes no inertia"
             close(min(np.linalg.eigvalsh(Mi).min(), 0.0), 0.0, PSD_RTOL, f"{arm.name}: M_{i} PSD",
                   scale=np.linalg.norm(M))
+
+
+#: states of the mass-margin check, and human torques per state (0 and on the bound's sphere)
+N_MARGIN_STATES, N_MARGIN_HUMANS = 12, 6
+#: the mass box of the check, the safety campaigns' +-30%
+MARGIN_R = 0.3
+
+
+def test_mass_margin_covers_every_corner_of_the_box(arm, rng):
+    """(d') The mass-uncertainty margin nu_unc (cogsym.symbolic.margins) of every hard row bounds
+    |j (qdd_true - qdd_model)|, j = d psi_last / d qd, at every corner of the +-30% box of the link
+    scales (2^n arms, solved in numpy from the per-link M_i, n_i) under 7 human torques, at seeded
+    states with the torque near what holds the arm (a_k in [-5, 5] rad/s^2) or uniform within the
+    motors' efforts (tolerance 1e-9 relative, round-off). Prints the largest and median ratio
+    true / nu over the rows, which shows how far the bound is from the corners' worst case."""
+    robot, n = arm.robot, arm.robot.n
+    spec = model_spec(arm.name, Params.from_dict({**PARAMS, "uncertainty": {"masses_rel": MARGIN_R}}))
+    model = build_model(spec)
+    s = model.system
+    hard = [i for i, d in enumerate(model.derived) if d.barrier.hard]
+    jac = cs.Function("j", [s.x, s.alpha, s.c_task, s.f_int],
+                      [cs.vertcat(*(cs.jacobian(model.derived[i].psi[-1], s.qd) for i in hard))])
+    q, qd = cs.SX.sym("q", n), cs.SX.sym("qd", n)
+    links = cs.Function("links", [q, qd], [e for pair in robot.link_dynamics(q, qd) for e in pair])
+    hold = model.function("hold_margin")
+    effort = np.array(robot.limits.effort)
+    corners = np.array(list(itertools.product((1.0 - MARGIN_R, 1.0 + MARGIN_R), repeat=n)))
+    ratios = []
+    for k in range(N_MARGIN_STATES):
+        x = random_state(rng, arm)
+        alpha, c, tau_h_max = rng.uniform(0.15, 0.85), rng.uniform(0.0, 1.0), float(rng.choice([0.2, 1.0]))
+        parts = links(x[:n], x[n : 2 * n])
+        Ms, ns = np.array([np.array(p) for p in parts[0::2]]), np.array([vec(p) for p in parts[1::2]])
+        M, bias = Ms.sum(0), ns.sum(0)
+        motor = bias + M @ rng.uniform(-5.0, 5.0, n) if k % 2 == 0 else rng.uniform(-effort, effort)
+        u = np.concatenate([motor / (1.0 - alpha), [0.0]])
+        nu = vec(hold(x=x, u=u, alpha=alpha, c_task=c, f_int=0.0, tau_h_max=tau_h_max, dt=0.001)["nu_unc"])[hard]
+        J = np.array(jac(x, alpha, c, 0.0))
+        humans = [np.zeros(n)] + [tau_h_max * v / np.linalg.norm(v) for v in rng.normal(size=(N_MARGIN_HUMANS, n))]
+        worst = np.zeros(len(hard))
+        for tau_h in humans:
+            tau = motor + alpha * tau_h
+            qdd_m = np.linalg.solve(M, tau - bias)
+            for sc in corners:
+                qdd_t = np.linalg.solve(np.tensordot(sc, Ms, 1), tau - sc @ ns)
+                worst = np.maximum(worst, np.abs(J @ (qdd_t - qdd_m)))
+        assert np.all(worst <= nu * (1 + 1e-9) + 1e-12), f"{arm.name} state {k}: true {worst} > nu_unc {nu}"
+        ratios.extend(worst / np.maximum(nu, 1e-300))
+    print(f"\n{arm.name}: true / nu_unc over {N_MARGIN_STATES} states x {len(hard)} rows: largest "
+          f"{max(ratios):.3f}, median {np.median(ratios):.3f}")
+    assert max(ratios) > 0.3, "the corners must come near the bound for the check to mean something"
 
 
 # ---------------------------------------------------------------- (e) bad declarations

@@ -47,9 +47,12 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # The sampled-data margin is off: its symbolic second-order rate bounds (cogsym.symbolic.margins)
 # took 65.4 s to derive for the Panda and 347,464 instructions per call (python
 # examples/bench_scaling.py --sampled-data-margin; README, "Real arms from a URDF"); declare the arm
-# with arm_spec and safety.sampled_data_margin = true to have it at that cost. The loop runs at 500 Hz (sim.dt_s = 0.002):
-# the wrists' inertia is small, and at 100 Hz a torque held over one sample (the robust speed row's
-# answer to a 1 N m human) spun the Panda's joint 5 past its speed limit within the hold.
+# with arm_spec and safety.sampled_data_margin = true to have it at that cost. The UR5's loop runs at 500 Hz (sim.dt_s
+# = 0.002) and the Panda's at 1 kHz, its controller's own rate (FCI): the wrists' inertia is small,
+# and at 100 Hz a torque held over one sample (the robust speed row's answer to a 1 N m human) spun
+# the Panda's joint 5 past its speed limit within the hold; at 500 Hz with the mass margin on
+# (uncertainty.masses_rel = 0.3) its joint 7 torque alternated in sign each sample and the speed
+# bound was crossed at 0.2 N m on the exact arm (58 samples), at 1 kHz not (README, "Real arms").
 ARMS = {
     "panda": {
         "urdf": "panda_description/urdf/panda.urdf",
@@ -62,7 +65,7 @@ ARMS = {
             "safety": {"obstacles_m": [[0.60, 0.03, 0.40]], "d_safe_m": 0.05, "sampled_data_margin": False},
             "scenario": {"ref_center_m": [0.45, 0.0, 0.40], "ref_radius_m": 0.15, "ref_normal": [0.0, 0.0, 1.0],
                          "ref_phase_rad": 3.14159},
-            "sim": {"dt_s": 0.002},
+            "sim": {"dt_s": 0.001},
         },
     },
     "ur5": {

@@ -24,19 +24,31 @@ P_i = M^-1/2 M_i M^-1/2 (P_i >= 0, sum P_i = I, so ||sum eps_i P_i|| <= r):
     W = sum_i ||c_i||_{M^-1} + ||(1 - alpha) tau_r||_{M^-1},   c_i = n_i - M_i M^-1 n,
 
 where ||y||_{M^-1} = sqrt(y' M^-1 y) and sqrt(tr M^-1) bounds ||M^-1/2|| (w_i split into c_i and
-its torque part, on which ||sum eps_i P_i|| <= r acts). A row vector y then sees
-|y (qdd_t - qdd_m)| <= ||y||_{M^-1} K. For the row itself a sharper bound is used: with
-j = d psi / d qd and y = j M^-1, M_t^-1 = M^-1 - M^-1 (M_t - M) M_t^-1 gives
+its torque part, on which ||sum eps_i P_i|| <= r acts). For the row itself a sharper bound is used.
+With j = d psi / d qd, y = j M^-1, e = sum_i eps_i w_i (so qdd_t - qdd_m = -M_t^-1 e), Delta M =
+sum_i eps_i M_i and M_t^-1 = M^-1 - M^-1 Delta M M^-1 + M^-1 Delta M M^-1 Delta M M_t^-1,
 
-    |j (qdd_t - qdd_m)| <= r [ sum_i |y c_i| + ||j||_{M^-1} ||(1 - alpha) tau_r||_{M^-1}
-                               + alpha tau_h_max sum_i ||M^-1 M_i y'|| ]          (first order, sharp)
-                         + r^2 / (1 - r) ||j||_{M^-1} [ W + alpha tau_h_max sqrt(tr M^-1) ]   (the rest)
+    j (qdd_t - qdd_m) = -y e + y Delta M M^-1 e + y Delta M M^-1 Delta M (qdd_t - qdd_m).
 
-and the mass error enters psi's derivative only through qdd (psi_0 .. psi_{r-2} must not
-depend on qd, checked), so nu_unc is this bound. It is convex in u (a sum of norms and
-absolute values of affine functions of tau_r), grows with the torque at r / (1 - r) of the
-row's own gain at most (so for r < 1/2 a larger torque always gains more than its margin
-costs), and needs no torque bound.
+Split the torque part of w_i into the robot's, w_i^u = c_i + Q_i (1 - alpha) tau_r = n_i + M_i
+M^-1 ((1 - alpha) tau_r - n) with Q_i = M_i M^-1, and the human's, Q_i alpha tau_h; with z_i =
+y Q_i (so ||z_i|| = ||M^-1 M_i y'||) and ||M^-1/2 Delta M M^-1/2|| <= r, term by term:
+
+    |j (qdd_t - qdd_m)| <= r [ sum_i |y w_i^u| + alpha tau_h_max sum_i ||z_i|| ]          (first order, sharp)
+                         + r^2 [ sum_i sum_k |z_i w_k^u| + alpha tau_h_max ||j||_{M^-1} sqrt(tr M^-1) ]
+                                                                             (second order, sharp in the robot's part)
+                         + r^2 ||j||_{M^-1} K = r^3 / (1 - r) ||j||_{M^-1} [ W + alpha tau_h_max sqrt(tr M^-1) ]   (the rest)
+
+(each robot term keeps w_i^u whole: the bias and the torque that holds it against gravity cancel
+in it, where a bound of each alone, c_i and (1 - alpha) tau_r, would add two large numbers; on the
+Panda holding its weight the split bound was several times this one, which
+tests/test_urdf.py holds against the box's corners).  The mass error enters psi's derivative only
+through qdd (psi_0 .. psi_{r-2} must not depend on qd, checked), so nu_unc is this bound. It is
+convex in u (a sum of norms and absolute values of affine functions of tau_r) and needs no
+torque bound. Along the direction of tau_r that raises the row most, the row gains ||j||_{M^-1}
+per unit of ||M^-1/2 (1 - alpha) d tau_r|| and the margin at most r + r^2 sqrt(N) + r^3 / (1 - r)
+of that (N links: sum_i ||P_i a|| <= sqrt(N) ||a||), which is below 1 for r = 0.3 up to
+N = 54 links, so a larger torque still gains more than its margin costs.
 
 Sampled data (``safety.sampled_data_margin``). Along the hold, u fixed, r changes. With
 rtilde = r + ||Ld psi|| tau_h_max (the row without its robust term, smooth), L = Ld psi,
@@ -120,25 +132,27 @@ def _mnorm(y: cs.SX, Minv: cs.SX) -> cs.SX:
 
 @dataclass(frozen=True)
 class _MassBox:
-    """What every row's mass bound shares (module docstring): per link (M_i, c_i), with
-    c_i = n_i - M_i M^-1 n, the torque part (1 - alpha) tau_r, and the spread
+    """What every row's mass bound shares (module docstring): per link (Q_i, w_i^u), with Q_i =
+    M_i M^-1 and w_i^u = c_i + Q_i (1 - alpha) tau_r, c_i = n_i - M_i M^-1 n, and the spread
     S = W + alpha tau_h_max sqrt(tr M^-1), convex in u."""
 
     r: float
     Minv: cs.SX
     links: tuple
-    tau_r: cs.SX
     spread: cs.SX
+    root_tr: cs.SX
 
     @staticmethod
     def of(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, r: float) -> "_MassBox":
         pairs = system.robot.link_dynamics(system.q, system.qd)
         n_all = sum((ni for _, ni in pairs), cs.SX.zeros(system.n))
-        links = tuple((Mi, ni - Mi @ Minv @ n_all) for Mi, ni in pairs)
         tau_r = (1 - system.alpha) * system.tau_r
-        W = sum(_mnorm(c.T, Minv) for _, c in links) + _mnorm(tau_r.T, Minv)
-        spread = W + system.alpha * tau_h_max * cs.sqrt(cs.fmax(cs.trace(Minv), 0.0))
-        return _MassBox(r, Minv, links, tau_r, spread)
+        c = [ni - Mi @ Minv @ n_all for Mi, ni in pairs]
+        Q = [Mi @ Minv for Mi, _ in pairs]
+        links = tuple((Qi, ci + Qi @ tau_r) for Qi, ci in zip(Q, c))
+        W = sum(_mnorm(ci.T, Minv) for ci in c) + _mnorm(tau_r.T, Minv)
+        root_tr = cs.sqrt(cs.fmax(cs.trace(Minv), 0.0))
+        return _MassBox(r, Minv, links, W + system.alpha * tau_h_max * root_tr, root_tr)
 
     @property
     def K(self) -> cs.SX:
@@ -147,14 +161,17 @@ class _MassBox:
 
     def row_margin(self, j: cs.SX, alpha: cs.SX, tau_h_max: cs.SX) -> cs.SX:
         """nu_unc of a row whose last psi has d psi / d qd = j (1, n): a bound on
-        |j (qdd_true - qdd_model)| over the mass box, first order sharp plus a bounded
-        second-order remainder (module docstring)."""
-        Minv, r = self.Minv, self.r
-        y = j @ Minv  # (1, n)
-        jn = _mnorm(j, Minv)
-        first = sum(cs.fabs(y @ c) for _, c in self.links) + jn * _mnorm(self.tau_r.T, Minv)
-        human = alpha * tau_h_max * sum(cs.norm_2(Minv @ Mi @ y.T) for Mi, _ in self.links)
-        return r * (first + human) + r * r / (1.0 - r) * jn * self.spread
+        |j (qdd_true - qdd_model)| over the mass box, sharp to first order and in the robot's part
+        of the second, plus a bounded third-order rest (module docstring)."""
+        r = self.r
+        y = j @ self.Minv  # (1, n)
+        jn = _mnorm(j, self.Minv)
+        z = [y @ Qi for Qi, _ in self.links]
+        w = [wi for _, wi in self.links]
+        first = sum(cs.fabs(y @ wi) for wi in w) + alpha * tau_h_max * sum(cs.norm_2(zi) for zi in z)
+        second = (sum(cs.fabs(zi @ wk) for zi in z for wk in w)
+                  + alpha * tau_h_max * jn * self.root_tr)
+        return r * first + r * r * second + r ** 3 / (1.0 - r) * jn * self.spread
 
 
 def _rate_bounds(r_smooth: cs.SX, L: cs.SX, system: AugmentedSystem, drift: cs.SX, tau_h_max: cs.SX):
