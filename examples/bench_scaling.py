@@ -86,7 +86,7 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessi
         model = build_model(spec)
         out["derive_s"] = time.perf_counter() - t0
         out |= {f"{f}_instructions": model.function(f).n_instructions()
-                for f in ("rows", "hold_margin", "hold_margin_jacobian")}
+                for f in ("nominal", "rows", "control", "hold_margin", "hold_margin_jacobian")}
         t0 = time.perf_counter()
         check_build(model, tmp)  # generates the sources (and finds no build)
         out["generate_s"] = time.perf_counter() - t0
@@ -162,7 +162,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{name:>12} (n = {r['n']}, {r['rows']} rows): derive {r['derive_s']:.2f} s, generate "
               f"{r['generate_s']:.2f} s, compile {r['compile_s']:.2f} s (build {r['build_s']:.1f} s); C step median "
               f"{r['step_c_median_us']:.2f} us, p99 {r['step_c_p99_us']:.2f} us; Python call median "
-              f"{r['step_python_median_us']:.1f} us; instructions rows {r['rows_instructions']}, hold_margin "
+              f"{r['step_python_median_us']:.1f} us; instructions nominal {r['nominal_instructions']} + rows "
+              f"{r['rows_instructions']} as one control {r['control_instructions']}, hold_margin "
               f"{r['hold_margin_instructions']}; {mpc}", flush=True)
         res |= {f"{name}_{k}": v for k, v in r.items()}
     if args.sampled_data_margin:

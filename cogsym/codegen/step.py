@@ -4,8 +4,8 @@
 allocation and no globals (all scratch lives in the caller's ``<m>_work``)::
 
     authority   (25)-(31)                      the model's ``authority`` Function
-    nominal     tau_r,nom (17), u_A,nom (16)   ``nominal`` and ``regulator`` Functions
-    rows        A(x), b(x), delta, h           ``rows`` Function
+    nominal     tau_r,nom (17), u_A,nom (16)   ``control`` and ``regulator`` Functions
+    rows        A(x), b(x), delta, h           ``control`` (``nominal`` and ``rows`` as one)
     QP (24)     quadratic slack penalty, optional torque box, solved by cogsym_qp.h
     check       converged, every row A u - s <= b + tol, multipliers >= -tol
     fallback    the computed-torque brake of cogsym.control.cbf_qp if the check fails
@@ -47,7 +47,7 @@ from cogsym.symbolic.model import Model
 METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2}
 #: how ``<m>_simulate`` gets the human torque: a given series, or the worst case computed in C
 HUMAN_CODES = {"series": 0, "worst-case": 1}
-STEP_FUNCTIONS = ("authority", "nominal", "regulator", "rows", "hold_margin", "hold_margin_jacobian",
+STEP_FUNCTIONS = ("authority", "control", "nominal", "regulator", "hold_margin", "hold_margin_jacobian",
                   "human_directions", "plant_xdot", "barriers", "kinematics")
 
 
@@ -107,7 +107,7 @@ def _macros(model: Model, lay: StepLayout, kin_size: int) -> str:
     nz, nc = lay.nu + lay.m, lay.m * MARGIN_SOLVES + 2 * lay.n
     lines += ["/* the QP: z = [u, v] (NZ), rows, box and up to MARGIN_SOLVES - 1 margin rows per row (NC), and its scratch */",
               f"#define {M}_QP_NZ {nz}", f"#define {M}_QP_NC {nc}", f"#define {M}_QP_DWORK {4 * nz + nz * nz}",
-              f"#define {M}_QP_IWORK {nz + nc}", f"#define {M}_KIN_SIZE {kin_size}",
+              f"#define {M}_QP_IWORK {nz + 2 * nc + nc * nz}", f"#define {M}_KIN_SIZE {kin_size}",
               f"#define {M}_MARGIN_SOLVES {MARGIN_SOLVES}"]
     return "\n".join(lines)
 

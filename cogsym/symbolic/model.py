@@ -17,6 +17,8 @@ disturbance    x, alpha                                            D (nx, n)
 xdot           x, u, tau_h, alpha, c_task, f_int                   xdot (nx)
 nominal        x, alpha, q_d, qd_d, qdd_d                          tau_nom (n), tau_r_nom (n)
 rows           x, alpha, c_task, f_int, tau_h_max                  A (m, nu), b (m), delta (m), h (m)
+control        x, alpha, q_d, qd_d, qdd_d, c_task, f_int,          nominal's and rows' outputs, in
+               tau_h_max                                           that order (one evaluation)
 barriers       x                                                   h (m)
 margins        x, alpha, tau_h_max                                 delta (m)
 kinematics     x                                                   p, J, Jdot_qd, M, bias, G
@@ -32,6 +34,9 @@ authority      A, T, c_task, alpha, dt                             alpha_d, P, s
 regulator      A, disturbed                                        u_A_nom
 =============  ==================================================  =================================
 
+``control`` is ``nominal`` and ``rows`` as one Function with its common subexpressions merged,
+so that M(q) and the bias, which both need, are computed once per step (the C step calls it;
+on the Panda it has 9,573 instructions against 4,645 + 10,471, ``examples/bench_scaling.py``).
 ``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
 ``hold_margin`` gives the sampled-data and mass-uncertainty margins of every row at an
 input u (:mod:`cogsym.symbolic.margins`; zero for soft rows and for margins switched off);
@@ -173,6 +178,13 @@ def build_model(spec: ModelSpec) -> Model:
             {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - system.alpha)},
         ),
         "rows": named_function(nm, "rows", row_in, {"A": A, "b": b, "delta": delta, "h": h}),
+        "control": named_function(
+            nm,
+            "control",
+            X | {"alpha": system.alpha, "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d} | W,
+            {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - system.alpha), "A": A, "b": b, "delta": delta, "h": h},
+            cse=True,
+        ),
         "barriers": named_function(nm, "barriers", X, {"h": h}),
         "margins": named_function(nm, "margins", X | {"alpha": system.alpha, "tau_h_max": tau_h_max}, {"delta": delta}),
         "kinematics": named_function(
