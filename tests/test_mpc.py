@@ -171,6 +171,32 @@ def test_over_budget_solve_falls_back(loaded):
     assert tr["fallback"].all() and np.all(tr["status"] & Status.OVER_BUDGET)
 
 
+#: the stage Jacobian by the chain rule through RK4 and CasADi's SX Jacobian of the inlined
+#: stage: the same derivative by different operation orders (observed <= 3e-15 relative)
+STAGE_JAC_RTOL = 1e-12
+
+
+@pytest.mark.parametrize("model_name, substeps", [("paper_2link", 1), ("paper_2link", 3), ("planar_3link", 1)])
+def test_stage_jacobian_is_casadis_jacobian_of_the_stage(model_name, substeps, rng):
+    """MultipleShooting.step_jacobian (the chain rule through RK4 of the inverse dynamics'
+    derivative, cogsym.control.mpc.transcription) equals CasADi's Jacobian of step_function's
+    inlined SX in (x, u) at 50 random states and inputs."""
+    from cogsym.declare.registry import model_spec
+
+    model = build_model(model_spec(model_name))
+    s = model.system
+    tr = MultipleShooting(N=5, dt_s=0.05, substeps=substeps)
+    F, J = tr.step_function(model), tr.step_jacobian(model)
+    x, u, a, c, f = (cs.SX.sym(k, n) for k, n in (("x", s.nx), ("u", s.nu), ("a", 1), ("c", 1), ("f", 1)))
+    ref = cs.Function("ref", [x, u, a, c, f], [cs.jacobian(F(x, u, a, c, f), cs.vertcat(x, u))])
+    for _ in range(50):
+        args = (np.r_[rng.uniform(-2, 2, 2 * s.n), rng.uniform(0, 1, 2)], rng.uniform(-40, 40, s.nu),
+                rng.uniform(0.15, 0.85), rng.uniform(0, 1), rng.uniform(0, 1))
+        got, want = np.array(J(*args)), np.array(ref(*args))
+        err = np.max(np.abs(got - want))
+        assert err <= STAGE_JAC_RTOL * max(1.0, np.max(np.abs(want))), f"{model_name}: {err:.2e}"
+
+
 def test_transcription_and_solver_are_choices(build_dir):
     p = Params()
     model = build_model(paper_2link(p))

@@ -40,7 +40,7 @@ class StageFunctions:
 
     stage(x, u, p) -> (x_next, cost, safety)           terminal(x, p) -> V_N
     stage_grad(x, u, p) -> d cost/dw                   terminal_grad(x, p) -> dV_N/dx
-    stage_jac(x, u, p) -> (dF/dw, dS/dw)
+    stage_jac(x, u, p) -> (dF/dw, dS/dw)               (given: MpcProblem's chain rule through RK4)
     stage_hess(x, u, p, lam_f, lambda, mu) -> d^2/dw^2 [lam_f cost - lambda' F + mu' S]
                                                 (``hessian="gauss-newton"``: lam_f d^2 cost/dw^2 only)
     terminal_hess(x, p, lam_f) -> lam_f d^2 V_N/dx^2
@@ -60,7 +60,8 @@ class StageFunctions:
     terminal_hess: cs.Function
 
     @classmethod
-    def declare(cls, prefix: str, x, u, p, x_next, cost, safety, p_N, V_N, hessian: str = "exact") -> StageFunctions:
+    def declare(cls, prefix: str, x, u, p, x_next, cost, safety, p_N, V_N, stage_jac: cs.Function,
+                hessian: str = "exact") -> StageFunctions:
         w = cs.vertcat(x, u)
         lam_f, lam, mu = cs.SX.sym("lam_f"), cs.SX.sym("lam", x.shape[0]), cs.SX.sym("mu", safety.shape[0])
         lagrangian = lam_f * cost
@@ -70,8 +71,7 @@ class StageFunctions:
         return cls(
             fn(f"{prefix}_stage", [x, u, p], [x_next, cost, safety], ["x", "u", "p"], ["x_next", "cost", "safety"]),
             fn(f"{prefix}_stage_grad", [x, u, p], [cs.gradient(cost, w)], ["x", "u", "p"], ["dcost"]),
-            fn(f"{prefix}_stage_jac", [x, u, p], [cs.jacobian(x_next, w), cs.jacobian(safety, w)],
-               ["x", "u", "p"], ["dF", "dS"]),
+            stage_jac,
             fn(f"{prefix}_stage_hess", [x, u, p, lam_f, lam, mu], [cs.hessian(lagrangian, w)[0]],
                ["x", "u", "p", "lam_f", "lam", "mu"], ["H"]),
             fn(f"{prefix}_terminal", [x, p_N], [V_N], ["x", "p"], ["cost"]),
@@ -112,13 +112,19 @@ class MpcProblem:
                     + mp.w_A * (x[2 * n] - A_d) ** 2)
 
         xn = F(xs, us, alpha, c, fi)
-        hk, hn = hfun(xs), hfun(xn)
-        safety = hn if mp.safety_form == "state" else hn - (1 - mp.gamma) * hk
+
+        def safety_rows(x_next):
+            hn = hfun(x_next)
+            return hn if mp.safety_form == "state" else hn - (1 - mp.gamma) * hfun(xs)
+
+        safety = safety_rows(xn)
         cost = state_cost(xs, rq, rqd) + mp.w_tau * cs.sumsqr(us[:n]) + mp.w_uA * us[n] ** 2
         m = safety.shape[0]
         pt = cs.SX.sym("p", 2 * n)
+        jac = self.stage_jacobian(f"{model.name}_mpc", transcription.step_jacobian(model), F, safety_rows,
+                                  xs, us, ps)
         self.stages = StageFunctions.declare(f"{model.name}_mpc", xs, us, ps, xn, cost, safety,
-                                             pt, state_cost(xs, pt[:n], pt[n:]), hessian=mp.hessian)
+                                             pt, state_cost(xs, pt[:n], pt[n:]), jac, hessian=mp.hessian)
         self.nx, self.nu, self.n, self.N, self.m = nx, nu, n, N, m
 
         inf = np.inf
@@ -136,6 +142,22 @@ class MpcProblem:
         #: which constraints are equalities (fatrop's ``equality`` option)
         self.equality = ([True] * nx + [False] * m) * N
         self.nw, self.npar = (nx + nu) * N + nx, 3 + 2 * n * (N + 1)
+
+    @staticmethod
+    def stage_jacobian(prefix: str, F_jac: cs.Function, F: cs.Function, safety_rows, xs, us, ps) -> cs.Function:
+        """stage_jac(x, u, p) -> (dF/dw, dS/dw) with dF/dw the transcription's (``F_jac``) and, for
+        safety rows S(w, x_next) (``safety_rows`` of an x_next symbol), dS/dw = dS/dx_next dF/dw +
+        dS/dw|_(x_next held): an MX Function that calls the SX ones."""
+        x_next = cs.SX.sym("x_next", xs.shape[0])
+        S = safety_rows(x_next)
+        w = cs.vertcat(xs, us)
+        S_parts = cs.Function(f"{prefix}_safety_parts", [xs, us, ps, x_next],
+                              [cs.jacobian(S, x_next), cs.jacobian(S, w)])
+        x, u, p = cs.MX.sym("x", xs.shape[0]), cs.MX.sym("u", us.shape[0]), cs.MX.sym("p", ps.shape[0])
+        dF = F_jac(x, u, p[0], p[1], p[2])
+        dS_dxn, dS_dw = S_parts(x, u, p, F(x, u, p[0], p[1], p[2]))
+        return cs.Function(f"{prefix}_stage_jac", [x, u, p], [dF, cs.mtimes(dS_dxn, dF) + dS_dw],
+                           ["x", "u", "p"], ["dF", "dS"])
 
     def torque_bounds(self, alpha: float) -> np.ndarray:
         """Each joint's bound on tau_r at authority ``alpha`` (``mpc.tau_max_Nm`` where the model has none)."""

@@ -1,4 +1,18 @@
-"""How the MPC discretises the dynamics: a transcription object passed to :class:`~cogsym.control.mpc.solver.Mpc`."""
+"""How the MPC discretises the dynamics: a transcription object passed to :class:`~cogsym.control.mpc.solver.Mpc`.
+
+Its stage Jacobian is the chain rule through RK4 of xdot's Jacobian without the human
+(:func:`xdot_jacobian`), whose qdd rows come from the derivative of the inverse dynamics rather
+than of M^-1: with qdd = M^-1 ((1 - alpha) tau_r - n), ID(q, qd, a) = M(q) a + n(q, qd) and
+ID(q, qd, qdd) = (1 - alpha) tau_r,
+
+    d qdd / d(q, qd) = -M^-1 d ID / d(q, qd) |_(a = qdd),   d qdd / d tau_r = (1 - alpha) M^-1.
+
+On the Panda that Jacobian has 30,287 instructions against 43,733 for CasADi's Jacobian of xdot
+(tests/test_urdf.py prints both), and the stage Jacobian calls it four times instead of being
+one SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built and
+replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
+tests/test_mpc.py holds the stage Jacobian against CasADi's.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +20,28 @@ from dataclasses import dataclass
 
 import casadi as cs
 
+from cogsym.declare.system import AugmentedSystem
 from cogsym.symbolic.model import Model
+
+
+def xdot_jacobian(system: AugmentedSystem) -> tuple[cs.SX, cs.SX]:
+    """(d xdot / dx, d xdot / du) at tau_h = 0, the qdd rows by the inverse dynamics' derivative
+    (the module docstring), the others (qd, A, T) by CasADi's Jacobian of their few operations."""
+    robot, n, x, u = system.robot, system.n, system.x, system.u
+    q, qd = system.q, system.qd
+    xdot = cs.substitute(system.xdot(), system.tau_h, cs.SX.zeros(n))
+    M = robot.mass_matrix(q)
+    Minv = cs.inv(M)
+    qdd = xdot[n : 2 * n]
+    a = cs.SX.sym("a", n)
+    dID = cs.substitute(cs.jacobian(M @ a + robot.bias(q, qd), cs.vertcat(q, qd)), a, qdd)
+    rest = cs.vertcat(xdot[:n], xdot[2 * n :])
+    d_rest_dx, d_rest_du = cs.jacobian(rest, x), cs.jacobian(rest, u)
+    dqdd_dx = cs.horzcat(-Minv @ dID, cs.SX.zeros(n, system.nx - 2 * n))
+    dqdd_du = cs.horzcat((1 - system.alpha) * Minv, cs.SX.zeros(n, system.nu - n))
+    dx = cs.vertcat(d_rest_dx[:n, :], dqdd_dx, d_rest_dx[n:, :])
+    du = cs.vertcat(d_rest_du[:n, :], dqdd_du, d_rest_du[n:, :])
+    return dx, du
 
 
 @dataclass(frozen=True)
@@ -33,3 +68,39 @@ class MultipleShooting:
             k4 = xdot(xk + h * k3, u, zero, alpha, c, f)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return cs.Function(f"{model.name}_mpc_step", [x, u, alpha, c, f], [xk], ["x", "u", "alpha", "c_task", "f_int"], ["x_next"])
+
+    def step_jacobian(self, model: Model) -> cs.Function:
+        """dF/dw (nx, nx + nu), w = (x, u), of :meth:`step_function` by the chain rule through RK4,
+
+            dk1 = J(x_k) [I 0; 0 I],   dk2 = J(x_k + h/2 k1) ([I 0] + h/2 dk1, [0 I]),  ...,
+            dF  = [I 0] + h/6 (dk1 + 2 dk2 + 2 dk3 + dk4),
+
+        J = (d xdot/dx, d xdot/du) of :func:`xdot_jacobian`: an MX Function whose calls to ``xdot``
+        and J stay calls (each generated once in the oracle), instead of one SX Jacobian of the
+        four inlined stages (module docstring)."""
+        system = model.system
+        nx, nu = system.nx, system.nu
+        xdot = model.function("xdot")
+        xs, us = system.x, system.u
+        jac = cs.Function(f"{model.name}_mpc_xdot_jac", [xs, us, system.alpha, system.c_task, system.f_int],
+                          list(xdot_jacobian(system)), ["x", "u", "alpha", "c_task", "f_int"],
+                          ["dxdot_dx", "dxdot_du"], {"cse": True})
+        x, u = cs.MX.sym("x", nx), cs.MX.sym("u", nu)
+        alpha, c, f = cs.MX.sym("alpha"), cs.MX.sym("c_task"), cs.MX.sym("f_int")
+        zero = cs.MX.zeros(system.n)
+        E = cs.MX(cs.DM.eye(nx + nu)[:nx, :])  # d x / dw
+        Eu = cs.MX(cs.DM.eye(nx + nu)[nx:, :])  # d u / dw
+        h = self.dt_s / self.substeps
+        xk, dxk = x, E
+        for _ in range(self.substeps):
+            ks, dks = [], []
+            for frac, prev in ((0.0, None), (0.5, 0), (0.5, 1), (1.0, 2)):
+                xs = xk if prev is None else xk + frac * h * ks[prev]
+                dxs = dxk if prev is None else dxk + frac * h * dks[prev]
+                Jx, Ju = jac(xs, u, alpha, c, f)
+                ks.append(xdot(xs, u, zero, alpha, c, f))
+                dks.append(cs.mtimes(Jx, dxs) + cs.mtimes(Ju, Eu))
+            xk = xk + h / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+            dxk = dxk + h / 6 * (dks[0] + 2 * dks[1] + 2 * dks[2] + dks[3])
+        return cs.Function(f"{model.name}_mpc_step_jac", [x, u, alpha, c, f], [dxk],
+                           ["x", "u", "alpha", "c_task", "f_int"], ["dF"])
