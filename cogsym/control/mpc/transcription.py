@@ -8,9 +8,9 @@ ID(q, qd, qdd) = (1 - alpha) tau_r,
     d qdd / d(q, qd) = -M^-1 d ID / d(q, qd) |_(a = qdd),   d qdd / d tau_r = (1 - alpha) M^-1.
 
 On the Panda that Jacobian has 30,287 instructions against 43,733 for CasADi's Jacobian of xdot
-(tests/test_urdf.py prints both), and the stage Jacobian calls it four times instead of being
-one SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built and
-replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
+(tests/test_urdf.py prints both), and the stage Jacobian composed of four of them replaces
+CasADi's SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built
+and replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
 tests/test_mpc.py holds the stage Jacobian against CasADi's.
 """
 
@@ -75,9 +75,9 @@ class MultipleShooting:
             dk1 = J(x_k) [I 0; 0 I],   dk2 = J(x_k + h/2 k1) ([I 0] + h/2 dk1, [0 I]),  ...,
             dF  = [I 0] + h/6 (dk1 + 2 dk2 + 2 dk3 + dk4),
 
-        J = (d xdot/dx, d xdot/du) of :func:`xdot_jacobian`: an MX Function whose calls to ``xdot``
-        and J stay calls (each generated once in the oracle), instead of one SX Jacobian of the
-        four inlined stages (module docstring)."""
+        J = (d xdot/dx, d xdot/du) of :func:`xdot_jacobian`: an MX Function calling ``xdot`` and J
+        (the MPC expands it into SX, cogsym.control.mpc.problem), instead of CasADi's Jacobian of
+        the four inlined stages (module docstring)."""
         system = model.system
         nx, nu = system.nx, system.nu
         xdot = model.function("xdot")
