@@ -80,3 +80,18 @@ def test_bench_campaign_times_every_way(capsys, build_dir):
     assert res["runs"] == 6
     assert all(res[f"{w}_runs_per_s"] > 0 for w in ("plain", "dask1", "dask2"))
     assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
+
+
+def test_shipped_configs_are_valid():
+    """Every examples/configs/*.toml reads as parameters (a --config or a --plant-config); the
+    plant configs change only the masses of the default model's arm."""
+    from cogsym.declare.params import Params
+    from cogsym.sim.plants import plant_arm
+
+    configs = sorted((EXAMPLES / "configs").glob("*.toml"))
+    assert configs
+    for path in configs:
+        params = Params.from_toml(path)
+        if path.name.startswith("plant_"):
+            scale, same_otherwise = plant_arm(Params(), params)
+            assert scale is not None and same_otherwise, path
