@@ -1,6 +1,7 @@
 """Every example runs (with a short horizon) so that none of them rots."""
 
 import runpy
+import tomllib
 from pathlib import Path
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -93,5 +94,6 @@ def test_shipped_configs_are_valid():
     for path in configs:
         params = Params.from_toml(path)
         if path.name.startswith("plant_"):
+            assert set(tomllib.loads(path.read_text())) == {"arm"}, f"{path}: a --plant-config has only [arm]"
             scale, same_otherwise = plant_arm(Params(), params)
             assert scale is not None and same_otherwise, path

@@ -34,9 +34,9 @@ Split the torque part of w_i into the robot's, w_i^u = c_i + Q_i (1 - alpha) tau
 M^-1 ((1 - alpha) tau_r - n) with Q_i = M_i M^-1, and the human's, Q_i alpha tau_h; with z_i =
 y Q_i (so ||z_i|| = ||M^-1 M_i y'||) and ||M^-1/2 Delta M M^-1/2|| <= r, term by term:
 
-    |j (qdd_t - qdd_m)| <= r [ sum_i |y w_i^u| + alpha tau_h_max sum_i ||z_i|| ]          (first order, sharp)
+    |j (qdd_t - qdd_m)| <= r [ sum_i |y w_i^u| + alpha tau_h_max sum_i ||z_i|| ]  (first order, sharp in the robot's part)
                          + r^2 [ sum_i sum_k |z_i w_k^u| + alpha tau_h_max ||j||_{M^-1} sqrt(tr M^-1) ]
-                                                                             (second order, sharp in the robot's part)
+                                          (second order; each eps_i eps_k taken with either sign, so a bound)
                          + r^2 ||j||_{M^-1} K = r^3 / (1 - r) ||j||_{M^-1} [ W + alpha tau_h_max sqrt(tr M^-1) ]   (the rest)
 
 (each robot term keeps w_i^u whole: the bias and the torque that holds it against gravity cancel
@@ -48,7 +48,9 @@ convex in u (a sum of norms and absolute values of affine functions of tau_r) an
 torque bound. Along the direction of tau_r that raises the row most, the row gains ||j||_{M^-1}
 per unit of ||M^-1/2 (1 - alpha) d tau_r|| and the margin at most r + r^2 sqrt(N) + r^3 / (1 - r)
 of that (N links: sum_i ||P_i a|| <= sqrt(N) ||a||), which is below 1 for r = 0.3 up to
-N = 54 links, so a larger torque still gains more than its margin costs.
+N = 54 links, so a larger torque still gains more than its margin costs. Above it (r > 0.47 for
+2 links, r > 0.41 for 7; uncertainty.masses_rel allows up to 0.5) the bound still holds but that
+argument does not.
 
 Sampled data (``safety.sampled_data_margin``). Along the hold, u fixed, r changes. With
 rtilde = r + ||Ld psi|| tau_h_max (the row without its robust term, smooth), L = Ld psi,
@@ -161,8 +163,8 @@ class _MassBox:
 
     def row_margin(self, j: cs.SX, alpha: cs.SX, tau_h_max: cs.SX) -> cs.SX:
         """nu_unc of a row whose last psi has d psi / d qd = j (1, n): a bound on
-        |j (qdd_true - qdd_model)| over the mass box, sharp to first order and in the robot's part
-        of the second, plus a bounded third-order rest (module docstring)."""
+        |j (qdd_true - qdd_model)| over the mass box, sharp to first order, a bound of the second, plus
+        a bounded third-order rest (module docstring)."""
         r = self.r
         y = j @ self.Minv  # (1, n)
         jn = _mnorm(j, self.Minv)

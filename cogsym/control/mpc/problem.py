@@ -147,9 +147,10 @@ class MpcProblem:
     def stage_jacobian(prefix: str, F_jac: cs.Function, F: cs.Function, safety_rows, xs, us, ps) -> cs.Function:
         """stage_jac(x, u, p) -> (dF/dw, dS/dw) with dF/dw the transcription's (``F_jac``) and, for
         safety rows S(w, x_next) (``safety_rows`` of an x_next symbol), dS/dw = dS/dx_next dF/dw +
-        dS/dw|_(x_next held): composed in MX and expanded into one SX Function (the calls inlined:
-        no MX call overhead per product, and still smaller than the SX Jacobian of the inlined
-        RK4 stage, whose shared work the composition keeps shared)."""
+        dS/dw|_(x_next held): composed in MX and expanded into one SX Function with its common
+        subexpressions merged (the calls inlined, so no MX call overhead per product, and the RK4
+        stages that dF and x_next both evaluate computed once; still smaller than CasADi's SX
+        Jacobian of the inlined RK4 stage)."""
         x_next = cs.SX.sym("x_next", xs.shape[0])
         S = safety_rows(x_next)
         w = cs.vertcat(xs, us)
@@ -158,8 +159,10 @@ class MpcProblem:
         x, u, p = cs.MX.sym("x", xs.shape[0]), cs.MX.sym("u", us.shape[0]), cs.MX.sym("p", ps.shape[0])
         dF = F_jac(x, u, p[0], p[1], p[2])
         dS_dxn, dS_dw = S_parts(x, u, p, F(x, u, p[0], p[1], p[2]))
-        return cs.Function(f"{prefix}_stage_jac", [x, u, p], [dF, cs.mtimes(dS_dxn, dF) + dS_dw],
-                           ["x", "u", "p"], ["dF", "dS"]).expand()
+        composed = cs.Function("composed", [x, u, p], [dF, cs.mtimes(dS_dxn, dF) + dS_dw]).expand()
+        ins = composed.sx_in()
+        return cs.Function(f"{prefix}_stage_jac", ins, composed.call(ins), ["x", "u", "p"], ["dF", "dS"],
+                           {"cse": True})
 
     def torque_bounds(self, alpha: float) -> np.ndarray:
         """Each joint's bound on tau_r at authority ``alpha`` (``mpc.tau_max_Nm`` where the model has none)."""
