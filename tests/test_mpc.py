@@ -192,9 +192,11 @@ def test_stage_jacobian_is_casadis_jacobian_of_the_stage(model_name, substeps, r
     for _ in range(50):
         args = (np.r_[rng.uniform(-2, 2, 2 * s.n), rng.uniform(0, 1, 2)], rng.uniform(-40, 40, s.nu),
                 rng.uniform(0.15, 0.85), rng.uniform(0, 1), rng.uniform(0, 1))
-        got, want = np.array(J(*args)), np.array(ref(*args))
+        x_next, dF = J(*args)
+        got, want = np.array(dF), np.array(ref(*args))
         err = np.max(np.abs(got - want))
         assert err <= STAGE_JAC_RTOL * max(1.0, np.max(np.abs(want))), f"{model_name}: {err:.2e}"
+        assert np.array_equal(np.array(x_next), np.array(F(*args))), "step_jacobian's x_next is step_function's"
 
 
 @pytest.mark.parametrize("form", ["dcbf", "state"])

@@ -160,6 +160,9 @@ def build_model(spec: ModelSpec) -> Model:
     delta = cs.vertcat(*(d.delta for d in derived))
     h = cs.vertcat(*(d.h for d in derived))
 
+    nominal_out = {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - system.alpha)}
+    rows_out = {"A": A, "b": b, "delta": delta, "h": h}
+    nominal_in = X | {"alpha": system.alpha, "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d}
     nm = spec.name
     fns = {
         "f": named_function(nm, "f", X | {"c_task": system.c_task, "f_int": system.f_int}, {"f": system.f}),
@@ -171,20 +174,9 @@ def build_model(spec: ModelSpec) -> Model:
             X | {"u": system.u, "tau_h": system.tau_h, "alpha": system.alpha, "c_task": system.c_task, "f_int": system.f_int},
             {"xdot": system.xdot()},
         ),
-        "nominal": named_function(
-            nm,
-            "nominal",
-            X | {"alpha": system.alpha, "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d},
-            {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - system.alpha)},
-        ),
-        "rows": named_function(nm, "rows", row_in, {"A": A, "b": b, "delta": delta, "h": h}),
-        "control": named_function(
-            nm,
-            "control",
-            X | {"alpha": system.alpha, "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d} | W,
-            {"tau_nom": tau_nom, "tau_r_nom": tau_nom / (1 - system.alpha), "A": A, "b": b, "delta": delta, "h": h},
-            cse=True,
-        ),
+        "nominal": named_function(nm, "nominal", nominal_in, nominal_out),
+        "rows": named_function(nm, "rows", row_in, rows_out),
+        "control": named_function(nm, "control", nominal_in | W, nominal_out | rows_out, cse=True),
         "barriers": named_function(nm, "barriers", X, {"h": h}),
         "margins": named_function(nm, "margins", X | {"alpha": system.alpha, "tau_h_max": tau_h_max}, {"delta": delta}),
         "kinematics": named_function(

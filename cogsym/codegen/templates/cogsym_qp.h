@@ -79,17 +79,22 @@ typedef enum {
   COGSYM_QP_DEGENERATE = 2  /* a dependent working set (the rows violate point 2 above) */
 } cogsym_qp_status;
 
-/* sum_t row[idx[t]] v[idx[t]] over a row's cnt non-zero columns idx */
-static double cogsym_qp_sdot(const double *row, const int *idx, int cnt, const double *v) {
+/* row r of G (nz columns, its cnt[r] non-zeros listed in idx + r nz) times v */
+static double cogsym_qp_row_dot(const double *G, const int *idx, const int *cnt, int nz, int r, const double *v) {
+  const double *row = G + r * nz;
+  const int *ix = idx + r * nz;
   double s = 0.0;
   int t;
-  for (t = 0; t < cnt; ++t) s += row[idx[t]] * v[idx[t]];
+  for (t = 0; t < cnt[r]; ++t) s += row[ix[t]] * v[ix[t]];
   return s;
 }
 
-/* row r of G (nz columns, its non-zeros listed in idx, cnt) times v */
-static double cogsym_qp_row_dot(const double *G, const int *idx, const int *cnt, int nz, int r, const double *v) {
-  return cogsym_qp_sdot(G + r * nz, idx + r * nz, cnt[r], v);
+/* v += a G_r over row r's non-zeros */
+static void cogsym_qp_row_axpy(const double *G, const int *idx, const int *cnt, int nz, int r, double a, double *v) {
+  const double *row = G + r * nz;
+  const int *ix = idx + r * nz;
+  int t;
+  for (t = 0; t < cnt[r]; ++t) v[ix[t]] += a * row[ix[t]];
 }
 
 static double cogsym_qp_dot(const double *a, const double *b, int n) {
@@ -153,10 +158,7 @@ static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const d
     for (i = 0; i < nW; ++i) y[i] = cogsym_qp_row_dot(G, idx, cnt, nz, W[i], g);
     cogsym_qp_chol_solve(L, nz, nW, y, mu);
     for (k = 0; k < nz; ++k) p[k] = -g[k];
-    for (i = 0; i < nW; ++i) {
-      const int *ix = idx + W[i] * nz;
-      for (j = 0; j < cnt[W[i]]; ++j) p[ix[j]] += mu[i] * G[W[i] * nz + ix[j]];
-    }
+    for (i = 0; i < nW; ++i) cogsym_qp_row_axpy(G, idx, cnt, nz, W[i], mu[i], p);
     {
       double pmax = 0.0;
       for (k = 0; k < nz; ++k) pmax = fmax(pmax, fabs(p[k]));
@@ -175,8 +177,7 @@ static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const d
           cogsym_qp_chol_solve(L, nz, nW, y, mu);
           for (k = 0; k < nz; ++k) z[k] = z0[k];
           for (i = 0; i < nW; ++i) {
-            const int *ix = idx + W[i] * nz;
-            for (j = 0; j < cnt[W[i]]; ++j) z[ix[j]] -= mu[i] * G[W[i] * nz + ix[j]];
+            cogsym_qp_row_axpy(G, idx, cnt, nz, W[i], -mu[i], z);
             lam[W[i]] = mu[i];
           }
           *iterations = it + 1;

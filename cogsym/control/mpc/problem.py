@@ -121,8 +121,7 @@ class MpcProblem:
         cost = state_cost(xs, rq, rqd) + mp.w_tau * cs.sumsqr(us[:n]) + mp.w_uA * us[n] ** 2
         m = safety.shape[0]
         pt = cs.SX.sym("p", 2 * n)
-        jac = self.stage_jacobian(f"{model.name}_mpc", transcription.step_jacobian(model), F, safety_rows,
-                                  xs, us, ps)
+        jac = self.stage_jacobian(f"{model.name}_mpc", transcription.step_jacobian(model), safety_rows, xs, us, ps)
         self.stages = StageFunctions.declare(f"{model.name}_mpc", xs, us, ps, xn, cost, safety,
                                              pt, state_cost(xs, pt[:n], pt[n:]), jac, hessian=mp.hessian)
         self.nx, self.nu, self.n, self.N, self.m = nx, nu, n, N, m
@@ -144,21 +143,20 @@ class MpcProblem:
         self.nw, self.npar = (nx + nu) * N + nx, 3 + 2 * n * (N + 1)
 
     @staticmethod
-    def stage_jacobian(prefix: str, F_jac: cs.Function, F: cs.Function, safety_rows, xs, us, ps) -> cs.Function:
-        """stage_jac(x, u, p) -> (dF/dw, dS/dw) with dF/dw the transcription's (``F_jac``) and, for
-        safety rows S(w, x_next) (``safety_rows`` of an x_next symbol), dS/dw = dS/dx_next dF/dw +
-        dS/dw|_(x_next held): composed in MX and expanded into one SX Function with its common
-        subexpressions merged (the calls inlined, so no MX call overhead per product, and the RK4
-        stages that dF and x_next both evaluate computed once; still smaller than CasADi's SX
-        Jacobian of the inlined RK4 stage)."""
+    def stage_jacobian(prefix: str, F_jac: cs.Function, safety_rows, xs, us, ps) -> cs.Function:
+        """stage_jac(x, u, p) -> (dF/dw, dS/dw) with x_next and dF/dw the transcription's (``F_jac``)
+        and, for safety rows S(w, x_next) (``safety_rows`` of an x_next symbol), dS/dw = dS/dx_next
+        dF/dw + dS/dw|_(x_next held): composed in MX and expanded into one SX Function with its
+        common subexpressions merged (the calls inlined, so no MX call overhead per product; still
+        smaller than CasADi's SX Jacobian of the inlined RK4 stage)."""
         x_next = cs.SX.sym("x_next", xs.shape[0])
         S = safety_rows(x_next)
         w = cs.vertcat(xs, us)
         S_parts = cs.Function(f"{prefix}_safety_parts", [xs, us, ps, x_next],
                               [cs.jacobian(S, x_next), cs.jacobian(S, w)])
         x, u, p = cs.MX.sym("x", xs.shape[0]), cs.MX.sym("u", us.shape[0]), cs.MX.sym("p", ps.shape[0])
-        dF = F_jac(x, u, p[0], p[1], p[2])
-        dS_dxn, dS_dw = S_parts(x, u, p, F(x, u, p[0], p[1], p[2]))
+        x_next_mx, dF = F_jac(x, u, p[0], p[1], p[2])
+        dS_dxn, dS_dw = S_parts(x, u, p, x_next_mx)
         composed = cs.Function("composed", [x, u, p], [dF, cs.mtimes(dS_dxn, dF) + dS_dw]).expand()
         ins = composed.sx_in()
         return cs.Function(f"{prefix}_stage_jac", ins, composed.call(ins), ["x", "u", "p"], ["dF", "dS"],

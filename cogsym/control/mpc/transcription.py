@@ -7,7 +7,7 @@ ID(q, qd, qdd) = (1 - alpha) tau_r,
 
     d qdd / d(q, qd) = -M^-1 d ID / d(q, qd) |_(a = qdd),   d qdd / d tau_r = (1 - alpha) M^-1.
 
-On the Panda that Jacobian has 30,287 instructions against 43,733 for CasADi's Jacobian of xdot
+On the Panda that Jacobian has 30,231 instructions against 43,733 for CasADi's Jacobian of xdot
 (tests/test_urdf.py prints both), and the stage Jacobian composed of four of them replaces
 CasADi's SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built
 and replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
@@ -27,21 +27,16 @@ from cogsym.symbolic.model import Model
 def xdot_jacobian(system: AugmentedSystem) -> tuple[cs.SX, cs.SX]:
     """(d xdot / dx, d xdot / du) at tau_h = 0, the qdd rows by the inverse dynamics' derivative
     (the module docstring), the others (qd, A, T) by CasADi's Jacobian of their few operations."""
-    robot, n, x, u = system.robot, system.n, system.x, system.u
+    robot, n, x = system.robot, system.n, system.x
     q, qd = system.q, system.qd
     xdot = cs.substitute(system.xdot(), system.tau_h, cs.SX.zeros(n))
     M = robot.mass_matrix(q)
-    Minv = cs.inv(M)
-    qdd = xdot[n : 2 * n]
     a = cs.SX.sym("a", n)
-    dID = cs.substitute(cs.jacobian(M @ a + robot.bias(q, qd), cs.vertcat(q, qd)), a, qdd)
-    rest = cs.vertcat(xdot[:n], xdot[2 * n :])
-    d_rest_dx, d_rest_du = cs.jacobian(rest, x), cs.jacobian(rest, u)
-    dqdd_dx = cs.horzcat(-Minv @ dID, cs.SX.zeros(n, system.nx - 2 * n))
-    dqdd_du = cs.horzcat((1 - system.alpha) * Minv, cs.SX.zeros(n, system.nu - n))
-    dx = cs.vertcat(d_rest_dx[:n, :], dqdd_dx, d_rest_dx[n:, :])
-    du = cs.vertcat(d_rest_du[:n, :], dqdd_du, d_rest_du[n:, :])
-    return dx, du
+    dID = cs.substitute(cs.jacobian(M @ a + robot.bias(q, qd), cs.vertcat(q, qd)), a, xdot[n : 2 * n])
+    d_rest_dx = cs.jacobian(cs.vertcat(xdot[:n], xdot[2 * n :]), x)
+    dqdd_dx = cs.horzcat(-cs.inv(M) @ dID, cs.SX.zeros(n, system.nx - 2 * n))
+    # xdot is affine in u: its Jacobian in u is g, whose qdd block is (1 - alpha) M^-1
+    return cs.vertcat(d_rest_dx[:n, :], dqdd_dx, d_rest_dx[n:, :]), system.g
 
 
 @dataclass(frozen=True)
@@ -70,7 +65,8 @@ class MultipleShooting:
         return cs.Function(f"{model.name}_mpc_step", [x, u, alpha, c, f], [xk], ["x", "u", "alpha", "c_task", "f_int"], ["x_next"])
 
     def step_jacobian(self, model: Model) -> cs.Function:
-        """dF/dw (nx, nx + nu), w = (x, u), of :meth:`step_function` by the chain rule through RK4,
+        """(x_next, dF/dw (nx, nx + nu)), w = (x, u): :meth:`step_function` and, by the chain rule
+        through the same RK4 stages, its Jacobian,
 
             dk1 = J(x_k) [I 0; 0 I],   dk2 = J(x_k + h/2 k1) ([I 0] + h/2 dk1, [0 I]),  ...,
             dF  = [I 0] + h/6 (dk1 + 2 dk2 + 2 dk3 + dk4),
@@ -102,5 +98,5 @@ class MultipleShooting:
                 dks.append(cs.mtimes(Jx, dxs) + cs.mtimes(Ju, Eu))
             xk = xk + h / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
             dxk = dxk + h / 6 * (dks[0] + 2 * dks[1] + 2 * dks[2] + dks[3])
-        return cs.Function(f"{model.name}_mpc_step_jac", [x, u, alpha, c, f], [dxk],
-                           ["x", "u", "alpha", "c_task", "f_int"], ["dF"])
+        return cs.Function(f"{model.name}_mpc_step_jac", [x, u, alpha, c, f], [xk, dxk],
+                           ["x", "u", "alpha", "c_task", "f_int"], ["x_next", "dF"])
