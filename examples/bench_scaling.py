@@ -8,7 +8,8 @@ Per model (paper_2link, planar_3link, ur5, panda; each with its registered defau
     step       <m>_step timed inside C (clock_gettime per call), at the states of one proposed
                closed-loop run (disturbance scenario, seed 0): median and p99 over every call
     python     FastStep.step(StepInputs) from Python at the same states: median and p99
-    mpc        the MPC of (15), horizon N = 20, its Hessian exact or Gauss-Newton (``--mpc-hessian``):
+    mpc        the MPC of (15), horizon N = 20, with the model's own Hessian (mpc.hessian: exact for
+               the planar arms, Gauss-Newton for the URDF arms) or the one ``--mpc-hessian`` names:
                the oracle's build time, and the median / p99 solve time replayed at the closed loop's
                first --mpc-states states, in a child process stopped after --mpc-timeout seconds
                (then reported as null, "timeout")
@@ -43,7 +44,7 @@ def _pct(values) -> tuple[float, float]:
     return float(np.median(v)), float(np.percentile(v, 99))
 
 
-def _mpc_child(name: str, build_dir: str, states: int, hessian: str, queue) -> None:
+def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, queue) -> None:
     """Build the model's MPC (N = 20) and replay it at the first ``states`` states of a run."""
     from cogsym.compile.runtime import load
     from cogsym.control.mpc.controller import horizon_reference
@@ -53,7 +54,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str, queue) -> N
     from cogsym.sim.simulate import RunSpec, simulate
 
     spec = model_spec(name)
-    params = spec.params.override(mpc={"horizon": 20, "hessian": hessian})
+    params = spec.params.override(mpc={"horizon": 20} | ({"hessian": hessian} if hessian else {}))
     loaded = load(spec, build_dir=build_dir)
     tr = simulate(loaded, params, RunSpec("disturbance", "proposed"))
     t0 = time.perf_counter()
@@ -67,11 +68,12 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str, queue) -> N
         wall.append(sol.wall_s * 1e3)
         failed += not sol.ok
     med, p99 = _pct(wall)
-    queue.put({"mpc_build_s": build_s, "mpc_median_ms": med, "mpc_p99_ms": p99, "mpc_failed": failed,
+    queue.put({"mpc_hessian": params.mpc.hessian, "mpc_build_s": build_s, "mpc_median_ms": med, "mpc_p99_ms": p99,
+               "mpc_failed": failed,
                "mpc_states": len(wall)})
 
 
-def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessian: str = "exact") -> dict:
+def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessian: str | None = None) -> dict:
     from cogsym.compile.builds import check_build, ensure_build
     from cogsym.compile.runtime import load
     from cogsym.control.fast import FastStep
@@ -149,15 +151,17 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--reps", type=int, default=5, help="C-timed calls per state")
     ap.add_argument("--mpc-states", type=int, default=300, help="states at which the MPC is replayed")
     ap.add_argument("--mpc-timeout", type=float, default=300.0, help="seconds for the MPC's build and replay")
-    ap.add_argument("--mpc-hessian", choices=("exact", "gauss-newton"), default="exact",
-                    help="the MPC oracle's Hessian (mpc.hessian; default exact)")
+    ap.add_argument("--mpc-hessian", choices=("exact", "gauss-newton"), default=None,
+                    help="the MPC oracle's Hessian for every model (mpc.hessian; default: each model's own, "
+                         "exact for the planar arms, Gauss-Newton for the URDF arms)")
     ap.add_argument("--sampled-data-margin", action="store_true",
                     help="also derive the arms with safety.sampled_data_margin = true (time and sizes only)")
     args = ap.parse_args(argv)
-    res: dict = {"mpc_hessian": args.mpc_hessian}
+    res: dict = {}
     for name in args.models:
         r = bench_model(name, args.reps, args.mpc_states, args.mpc_timeout, args.mpc_hessian)
-        mpc = (f"MPC N=20 build {r['mpc_build_s']:.1f} s, solve median {r['mpc_median_ms']:.2f} ms, "
+        mpc = (f"MPC N=20 ({r['mpc_hessian']} Hessian) build {r['mpc_build_s']:.1f} s, solve median "
+               f"{r['mpc_median_ms']:.2f} ms, "
                f"p99 {r['mpc_p99_ms']:.2f} ms" if r.get("mpc_median_ms") is not None else f"MPC {r.get('mpc_note')}")
         print(f"{name:>12} (n = {r['n']}, {r['rows']} rows): derive {r['derive_s']:.2f} s, generate "
               f"{r['generate_s']:.2f} s, compile {r['compile_s']:.2f} s (build {r['build_s']:.1f} s); C step median "

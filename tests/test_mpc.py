@@ -201,20 +201,22 @@ def test_stage_jacobian_is_casadis_jacobian_of_the_stage(model_name, substeps, r
 
 @pytest.mark.parametrize("form", ["dcbf", "state"])
 def test_stage_jac_is_casadis_jacobian_of_the_stage_outputs(form, rng):
-    """The MPC's stage_jac (dF/dw and the safety rows' dS/dw by the chain rule through x_next,
-    cogsym.control.mpc.problem) equals CasADi's SX Jacobian of the stage's x_next and safety rows,
-    for both safety forms, at 50 random points."""
+    """The MPC's stage_jac (x_next, the safety rows, dF/dw and the safety rows' dS/dw by the chain
+    rule through x_next, cogsym.control.mpc.problem) equals the stage's x_next and safety rows and
+    CasADi's SX Jacobian of them, for both safety forms, at 50 random points."""
     p = Params().override(mpc={"horizon": 5, "safety_form": form})
     pb = Mpc(build_model(paper_2link(p)), p, compiled=False).problem
     st = pb.stages
     x, u, prm = (cs.SX.sym(k, n) for k, n in (("x", pb.nx), ("u", pb.nu), ("p", 3 + 2 * pb.n)))
     x_next, _, safety = st.stage(x, u, prm)
     w = cs.vertcat(x, u)
-    ref = cs.Function("ref", [x, u, prm], [cs.jacobian(x_next, w), cs.jacobian(safety, w)])
+    ref = cs.Function("ref", [x, u, prm], [x_next, safety, cs.jacobian(x_next, w), cs.jacobian(safety, w)])
     for _ in range(50):
         args = (np.r_[rng.uniform(-2, 2, 2 * pb.n), rng.uniform(0, 1, 2)], rng.uniform(-40, 40, pb.nu),
                 np.r_[rng.uniform(0.15, 0.85), rng.uniform(0, 1, 2), rng.uniform(-2, 2, 2 * pb.n)])
-        for got, want in zip(st.stage_jac(*args), ref(*args)):
+        got_all, want_all = st.stage_jac(*args), ref(*args)
+        assert len(got_all) == len(want_all) == 4
+        for got, want in zip(got_all, want_all):
             got, want = np.array(got), np.array(want)
             err = np.max(np.abs(got - want))
             assert err <= STAGE_JAC_RTOL * max(1.0, np.max(np.abs(want))), f"{form}: {err:.2e}"

@@ -2,6 +2,8 @@
 
 (a) M, bias, G, p, J, Jdot qd of ``kinematics`` and every control sphere's centre against
     Pinocchio (an independent rigid-body library reading the same prepared URDF);
+(a') cogsym's RNEA ID(q, qd, a) and its Jacobian in (q, qd) against Pinocchio's rnea and
+    computeRNEADerivatives;
 (b) the Christoffel C (not unique, so not compared with Pinocchio's): C qd = bias - G and
     Mdot - 2C skew-symmetric;
 (c) the HOCBF chain and row of the barriers obs0_ee, q1 and v against central differences;
@@ -141,6 +143,28 @@ def test_dynamics_and_kinematics_match_pinocchio(arm, rng):
             close(np.array(out[key]).reshape(ref[key].shape), ref[key], tol, f"{arm.name}: {key}")
         for sp, c in zip(arm.spheres, np.array(centres(q)).T):
             close(c, ref[f"sphere {sp.name}"], KIN_RTOL, f"{arm.name}: sphere {sp.name}")
+
+
+def test_inverse_dynamics_and_its_derivative_match_pinocchio(arm, rng):
+    """(a') ``UrdfArm.inverse_dynamics`` (cogsym's RNEA, whose Jacobian the MPC's stage Jacobian
+    uses) against Pinocchio's rnea, and CasADi's Jacobian of it in (q, qd) against Pinocchio's
+    analytic RNEA derivatives, at N_STATES states with accelerations uniform in +-20 rad/s^2.
+    Tolerance PIN_RTOL: the same double-precision comparison of two recursions as for M and bias."""
+    robot, n, pm, data, iq = arm.robot, arm.robot.n, arm.pin, arm.data, arm.iq
+    q, qd, a = (cs.SX.sym(k, n) for k in ("q", "qd", "a"))
+    ID = robot.inverse_dynamics(q, qd, a)
+    f = cs.Function("ID", [q, qd, a], [ID, cs.jacobian(ID, cs.vertcat(q, qd))])
+    for _ in range(N_STATES):
+        x = random_state(rng, arm)
+        qv, qdv, av = x[:n], x[n : 2 * n], rng.uniform(-20.0, 20.0, n)
+        qp, vp, ap = np.zeros(n), np.zeros(n), np.zeros(n)
+        qp[iq], vp[iq], ap[iq] = qv, qdv, av
+        tau = pin.rnea(pm, data, qp, vp, ap)[iq]
+        dq, dv, _ = pin.computeRNEADerivatives(pm, data, qp, vp, ap)
+        ours, dours = f(qv, qdv, av)
+        close(vec(ours), tau, PIN_RTOL, f"{arm.name}: ID")
+        close(np.array(dours), np.hstack([dq[np.ix_(iq, iq)], dv[np.ix_(iq, iq)]]), PIN_RTOL,
+              f"{arm.name}: dID/d(q, qd)")
 
 
 # ---------------------------------------------------------------- (b) the Coriolis matrix

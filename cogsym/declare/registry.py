@@ -53,6 +53,9 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # the Panda's joint 5 past its speed limit within the hold; at 500 Hz with the mass margin on
 # (uncertainty.masses_rel = 0.3) its joint 7 torque alternated in sign each sample and the speed
 # bound was crossed at 0.2 N m on the exact arm (58 samples), at 1 kHz not (README, "Real arms").
+# Their MPC's Hessian is the Gauss-Newton one (mpc.hessian): with the exact Hessian (the SX Hessian
+# through RK4) neither arm's MPC had built and replayed within 300 s (python examples/bench_scaling.py
+# --mpc-hessian exact --models ur5 panda); with it the Panda's N = 20 MPC builds in ~36 s.
 ARMS = {
     "panda": {
         "urdf": "panda_description/urdf/panda.urdf",
@@ -66,6 +69,7 @@ ARMS = {
             "scenario": {"ref_center_m": [0.45, 0.0, 0.40], "ref_radius_m": 0.15, "ref_normal": [0.0, 0.0, 1.0],
                          "ref_phase_rad": 3.14159},
             "sim": {"dt_s": 0.001},
+            "mpc": {"hessian": "gauss-newton"},
         },
     },
     "ur5": {
@@ -81,6 +85,7 @@ ARMS = {
             "scenario": {"ref_center_m": [0.45, 0.11, 0.35], "ref_radius_m": 0.15, "ref_normal": [0.0, 0.0, 1.0],
                          "ref_phase_rad": 3.14159},
             "sim": {"dt_s": 0.002},
+            "mpc": {"hessian": "gauss-newton"},
         },
     },
 }

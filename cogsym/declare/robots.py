@@ -70,6 +70,12 @@ class Robot(ABC):
         more cheaply than from C, as :class:`~cogsym.declare.urdf.UrdfArm` does by RNEA)."""
         return self.coriolis(q, qd) @ qd + self.gravity(q)
 
+    def inverse_dynamics(self, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
+        """ID(q, qd, a) = M(q) a + bias(q, qd), (n,): the torque that gives acceleration ``a``
+        (the MPC differentiates it; a robot may give it by a cheaper recursion, as
+        :class:`~cogsym.declare.urdf.UrdfArm` does)."""
+        return self.mass_matrix(q) @ a + self.bias(q, qd)
+
     def frame_position(self, frame: str, q: cs.SX, offset=(0.0, 0.0, 0.0)) -> cs.SX:
         """The world position of a point of link ``frame`` (sphere obstacles on links need it)."""
         raise ModelError(f"robot {self.name!r} ({type(self).__name__}) has no named frames; declare it from a URDF "

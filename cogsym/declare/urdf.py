@@ -27,6 +27,13 @@ body's inertia set to zero: M and bias are linear in the bodies' inertial parame
 M = sum M_i and bias = sum n_i exactly, and scaling link i's mass with its inertia scales
 (M_i, n_i).
 
+The inverse dynamics ID(q, qd, a) = M(q) a + bias(q, qd) (``inverse_dynamics``, whose
+derivative the MPC's stage Jacobian needs) is cogsym's own recursive Newton-Euler pass over
+the URDF's tree (:func:`rnea`), with the joint accelerations as an input, which adam's RNEA
+does not take: on the Panda it has 1,327 instructions against 4,211 for adam's M a + bias,
+and its Jacobian in (q, qd) 12,878 against 27,446 (tests/test_urdf.py checks it against
+Pinocchio's rnea and its derivatives).
+
 Limits come from each joint's ``<limit>``: ``lower``/``upper`` (a ``continuous`` joint
 has none), ``velocity`` and ``effort`` (missing or 0: no limit).
 """
@@ -61,6 +68,91 @@ class JointLimits:
     upper: tuple[float, ...]
     velocity: tuple[float, ...]
     effort: tuple[float, ...]
+
+
+def _xyz(element, key: str, default) -> np.ndarray:
+    value = element.get(key) if element is not None else None
+    return np.array([float(v) for v in value.split()]) if value else np.array(default, float)
+
+
+def _rpy_matrix(rpy) -> np.ndarray:
+    """URDF's fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    (cr, cp, cy), (sr, sp, sy) = np.cos(rpy), np.sin(rpy)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
+    """ID(q, qd, a) = M(q) a + C(q, qd) qd + G(q) of the tree in ``urdf_text`` (joints outside
+    ``joints`` fixed), gravity g0 along -z, by the recursive Newton-Euler algorithm in each
+    link's own axes (Craig's form). Outward, for joint k from link P to link L with origin
+    (p, R0) and unit axis e, R = R0 Rot(e, q_k):
+
+        w_L  = R' w_P + e qd_k
+        dw_L = R' dw_P + e a_k + (R' w_P) x (e qd_k)
+        a_L  = R' (a_P + dw_P x p + w_P x (w_P x p)),        a_base = (0, 0, g0)
+
+    (a fixed joint has no e terms); each link with mass m, centre c and inertia I about c:
+    F = m (a_L + dw_L x c + w_L x (w_L x c)), N = I dw_L + w_L x I w_L + c x F. Inward, each
+    link's (F, N) is moved to its parent, (R F, R N + p x R F), and tau_k = e . N_L."""
+    root = ET.fromstring(urdf_text)
+    index = {name: k for k, name in enumerate(joints)}
+    children: dict[str, list] = {}
+    for joint in root.findall("joint"):
+        children.setdefault(joint.find("parent").get("link"), []).append(joint)
+    child_links = {j.find("child").get("link") for js in children.values() for j in js}
+    links = {link.get("name"): link for link in root.findall("link")}
+    base = next(name for name in links if name not in child_links)
+    zero = cs.SX.zeros(3)
+    motion = {base: (zero, zero, cs.SX(cs.DM([0.0, 0.0, g0])))}
+    passes, todo = [], [base]
+    while todo:  # outward, breadth first from the base
+        parent = todo.pop(0)
+        for joint in children.get(parent, []):
+            origin, child = joint.find("origin"), joint.find("child").get("link")
+            p = cs.DM(_xyz(origin, "xyz", [0.0, 0.0, 0.0]))
+            R = cs.SX(cs.DM(_rpy_matrix(_xyz(origin, "rpy", [0.0, 0.0, 0.0]))))
+            k, e = index.get(joint.get("name")), None
+            if k is not None:
+                e = _xyz(joint.find("axis"), "xyz", [1.0, 0.0, 0.0])
+                e = cs.DM(e / np.linalg.norm(e))
+                c, s = cs.cos(q[k]), cs.sin(q[k])
+                R = R @ (c * cs.DM.eye(3) + (1 - c) * (e @ e.T) + s * cs.skew(e))  # Rodrigues
+            w, dw, acc = motion[parent]
+            acc = R.T @ (acc + cs.cross(dw, p) + cs.cross(w, cs.cross(w, p)))
+            w, dw = R.T @ w, R.T @ dw
+            if e is not None:
+                dw = dw + e * a[k] + cs.cross(w, e * qd[k])
+                w = w + e * qd[k]
+            motion[child] = (w, dw, acc)
+            passes.append((parent, child, R, p, e, k))
+            todo.append(child)
+    wrench = {}
+    for name, link in links.items():
+        inertial = link.find("inertial")
+        if inertial is None or name not in motion:
+            wrench[name] = (zero, zero)
+            continue
+        w, dw, acc = motion[name]
+        origin = inertial.find("origin")
+        c = cs.DM(_xyz(origin, "xyz", [0.0, 0.0, 0.0]))
+        Ri = _rpy_matrix(_xyz(origin, "rpy", [0.0, 0.0, 0.0]))
+        el = inertial.find("inertia")
+        i = {key: float(el.get(key, 0.0)) for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+        I = cs.DM(Ri @ np.array([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
+                                 [i["ixz"], i["iyz"], i["izz"]]]) @ Ri.T)
+        F = float(inertial.find("mass").get("value")) * (acc + cs.cross(dw, c) + cs.cross(w, cs.cross(w, c)))
+        wrench[name] = (F, I @ dw + cs.cross(w, I @ w) + cs.cross(c, F))
+    tau = [cs.SX(0)] * len(joints)
+    for parent, child, R, p, e, k in reversed(passes):  # inward
+        F, N = wrench[child]
+        if k is not None:
+            tau[k] = cs.dot(e, N)
+        RF = R @ F
+        Fp, Np = wrench[parent]
+        wrench[parent] = (Fp + RF, Np + R @ N + cs.cross(p, RF))
+    return cs.vertcat(*tau)
 
 
 def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLimits, dict[str, str], dict[str, str]]:
@@ -251,6 +343,10 @@ class UrdfArm(Robot):
 
     def link_dynamics(self, q: cs.SX, qd: cs.SX) -> tuple[tuple[cs.SX, cs.SX], ...]:
         return tuple(tuple(f(q, qd)[:2]) for f in self._links)
+
+    def inverse_dynamics(self, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
+        """M(q) a + bias(q, qd) by cogsym's RNEA of the prepared URDF (:func:`rnea`)."""
+        return rnea(self.urdf_text, self.joints, self.g0, q, qd, a)
 
     def joint_limits(self) -> JointLimits:
         return self.limits

@@ -40,7 +40,7 @@ class StageFunctions:
 
     stage(x, u, p) -> (x_next, cost, safety)           terminal(x, p) -> V_N
     stage_grad(x, u, p) -> d cost/dw                   terminal_grad(x, p) -> dV_N/dx
-    stage_jac(x, u, p) -> (dF/dw, dS/dw)               (given: MpcProblem's chain rule through RK4)
+    stage_jac(x, u, p) -> (x_next, safety, dF/dw, dS/dw)   (given: MpcProblem's chain rule through RK4)
     stage_hess(x, u, p, lam_f, lambda, mu) -> d^2/dw^2 [lam_f cost - lambda' F + mu' S]
                                                 (``hessian="gauss-newton"``: lam_f d^2 cost/dw^2 only)
     terminal_hess(x, p, lam_f) -> lam_f d^2 V_N/dx^2
@@ -144,23 +144,25 @@ class MpcProblem:
 
     @staticmethod
     def stage_jacobian(prefix: str, F_jac: cs.Function, safety_rows, xs, us, ps) -> cs.Function:
-        """stage_jac(x, u, p) -> (dF/dw, dS/dw) with x_next and dF/dw the transcription's (``F_jac``)
-        and, for safety rows S(w, x_next) (``safety_rows`` of an x_next symbol), dS/dw = dS/dx_next
-        dF/dw + dS/dw|_(x_next held): composed in MX and expanded into one SX Function with its
-        common subexpressions merged (the calls inlined, so no MX call overhead per product; still
-        smaller than CasADi's SX Jacobian of the inlined RK4 stage)."""
+        """stage_jac(x, u, p) -> (x_next, S, dF/dw, dS/dw) with x_next and dF/dw the transcription's
+        (``F_jac``) and, for safety rows S(w, x_next) (``safety_rows`` of an x_next symbol), dS/dw =
+        dS/dx_next dF/dw + dS/dw|_(x_next held): composed in MX and expanded into one SX Function with
+        its common subexpressions merged (the calls inlined, so no MX call overhead per product; still
+        smaller than CasADi's SX Jacobian of the inlined RK4 stage). It returns x_next and S, which it
+        evaluates on the way, so that ``nlp_jac_g`` takes g from the same call (:meth:`oracle`)."""
         x_next = cs.SX.sym("x_next", xs.shape[0])
         S = safety_rows(x_next)
         w = cs.vertcat(xs, us)
         S_parts = cs.Function(f"{prefix}_safety_parts", [xs, us, ps, x_next],
-                              [cs.jacobian(S, x_next), cs.jacobian(S, w)])
+                              [S, cs.jacobian(S, x_next), cs.jacobian(S, w)])
         x, u, p = cs.MX.sym("x", xs.shape[0]), cs.MX.sym("u", us.shape[0]), cs.MX.sym("p", ps.shape[0])
         x_next_mx, dF = F_jac(x, u, p[0], p[1], p[2])
-        dS_dxn, dS_dw = S_parts(x, u, p, x_next_mx)
-        composed = cs.Function("composed", [x, u, p], [dF, cs.mtimes(dS_dxn, dF) + dS_dw]).expand()
+        S_mx, dS_dxn, dS_dw = S_parts(x, u, p, x_next_mx)
+        composed = cs.Function("composed", [x, u, p],
+                               [x_next_mx, S_mx, dF, cs.mtimes(dS_dxn, dF) + dS_dw]).expand()
         ins = composed.sx_in()
-        return cs.Function(f"{prefix}_stage_jac", ins, composed.call(ins), ["x", "u", "p"], ["dF", "dS"],
-                           {"cse": True})
+        return cs.Function(f"{prefix}_stage_jac", ins, composed.call(ins), ["x", "u", "p"],
+                           ["x_next", "safety", "dF", "dS"], {"cse": True})
 
     def torque_bounds(self, alpha: float) -> np.ndarray:
         """Each joint's bound on tau_r at authority ``alpha`` (``mpc.tau_max_Nm`` where the model has none)."""
@@ -213,7 +215,10 @@ class MpcProblem:
         with (lambda_k, mu_k) the entries of lam_g for stage k. The Hessian is one stage
         function (an SX Hessian of the scalar stage Lagrangian) per stage instead of CasADi's
         Jacobian of the reverse derivative of the stage call, which also differentiates with
-        respect to the parameters and the seeds. Any oracle function whose outputs are not
+        respect to the parameters and the seeds. ``nlp_jac_g`` returns g beside the Jacobian: it
+        takes g from the x_next and S that the stage Jacobian computes, rather than evaluating
+        each stage once more (on the Panda, 23,979 instructions per stage beside the Jacobian's
+        79,748). Any oracle function whose outputs are not
         among these (nlpsol's ``nlp_grad``, which needs d gamma / dp) is CasADi's own, taken
         from ``reference``: the solver with CasADi's derivatives, which lists what the solver asks for.
         """
@@ -221,9 +226,10 @@ class MpcProblem:
         w, P = self.symbols()
         lam_f, lam_g = cs.MX.sym("lam_f"), cs.MX.sym("lam_g", N * (nx + m))
         X, U, pk, pN = self.split(w, P)
-        grad_f, jac_rows, hess = [], [], []
+        grad_f, jac_rows, hess, g_of_jac = [], [], [], []
         for k in range(N):
-            dF, dS = st.stage_jac(X[k], U[k], pk[k])
+            x_next, safety, dF, dS = st.stage_jac(X[k], U[k], pk[k])
+            g_of_jac += [X[k + 1] - x_next, safety]
             lam, mu = lam_g[k * (nx + m) : k * (nx + m) + nx], lam_g[k * (nx + m) + nx : (k + 1) * (nx + m)]
             col = k * (nx + nu)
             jac_rows.append(cs.horzcat(cs.MX(nx + m, col), cs.vertcat(-dF, dS),
@@ -245,8 +251,9 @@ class MpcProblem:
         for fname in reference.get_function():
             ref = reference.get_function(fname)
             if all(o in outputs for o in ref.name_out()):
+                mine = outputs | {"g": cs.vertcat(*g_of_jac)} if "jac_g_x" in ref.name_out() else outputs
                 funs.append(cs.Function(fname, [inputs[i] for i in ref.name_in()],
-                                        [outputs[o] for o in ref.name_out()], ref.name_in(), ref.name_out()))
+                                        [mine[o] for o in ref.name_out()], ref.name_in(), ref.name_out()))
             else:
                 funs.append(ref)
         return funs

@@ -7,8 +7,10 @@ ID(q, qd, qdd) = (1 - alpha) tau_r,
 
     d qdd / d(q, qd) = -M^-1 d ID / d(q, qd) |_(a = qdd),   d qdd / d tau_r = (1 - alpha) M^-1.
 
-On the Panda that Jacobian has 30,231 instructions against 43,733 for CasADi's Jacobian of xdot
-(tests/test_urdf.py prints both), and the stage Jacobian composed of four of them replaces
+ID is the robot's ``inverse_dynamics`` (for an arm from a URDF, cogsym's RNEA with the
+accelerations as an input, 1,327 instructions on the Panda, whose Jacobian is half the size of
+that of adam's M a + bias). On the Panda the xdot Jacobian has 19,562 instructions against 43,733
+for CasADi's Jacobian of xdot (tests/test_urdf.py prints both), and the stage Jacobian composed of four of them replaces
 CasADi's SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built
 and replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
 tests/test_mpc.py holds the stage Jacobian against CasADi's.
@@ -32,7 +34,10 @@ def xdot_jacobian(system: AugmentedSystem) -> tuple[cs.SX, cs.SX]:
     xdot = cs.substitute(system.xdot(), system.tau_h, cs.SX.zeros(n))
     M = robot.mass_matrix(q)
     a = cs.SX.sym("a", n)
-    dID = cs.substitute(cs.jacobian(M @ a + robot.bias(q, qd), cs.vertcat(q, qd)), a, xdot[n : 2 * n])
+    # by reverse mode, n adjoint sweeps of ID rather than 2n forward ones (Panda: 10,009 instructions
+    # against 12,878)
+    dID = cs.jtimes(robot.inverse_dynamics(q, qd, a), cs.vertcat(q, qd), cs.SX.eye(n), True).T
+    dID = cs.substitute(dID, a, xdot[n : 2 * n])
     d_rest_dx = cs.jacobian(cs.vertcat(xdot[:n], xdot[2 * n :]), x)
     dqdd_dx = cs.horzcat(-cs.inv(M) @ dID, cs.SX.zeros(n, system.nx - 2 * n))
     # xdot is affine in u: its Jacobian in u is g, whose qdd block is (1 - alpha) M^-1
