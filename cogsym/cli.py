@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cogsym.declare.params import Params
-from cogsym.declare.registry import DEFAULT_MODEL, MODELS, model_spec
+from cogsym.declare.params import Params, read_toml
+from cogsym.declare.registry import DEFAULT_MODEL, MODELS, checked_model_spec, model_spec
 from cogsym.errors import CogsymError
 from cogsym.files import check_output_dir
 from cogsym.sim.humans import HUMANS
@@ -37,11 +37,13 @@ from cogsym.sim.simulate import SIM_METHODS
 
 
 def _params(args, **overrides) -> Params:
-    """The model's parameters: ``--config`` (and ``overrides``) through the model's factory."""
-    base = Params.from_toml(args.config) if args.config else Params()
-    if overrides:
-        base = base.override(**overrides)
-    return model_spec(args.model, base).params
+    """The model's parameters: ``--config`` (and ``overrides``) through the model's factory, which
+    must not replace any of them with its own (checked_model_spec refuses that, naming the value)."""
+    tables = read_toml(args.config) if args.config else {}
+    for sec, values in overrides.items():
+        mine = tables.get(sec, {})
+        tables = tables | {sec: (dict(mine) if isinstance(mine, dict) else {}) | dict(values)}
+    return checked_model_spec(args.model, tables).params
 
 
 def _load(args, params):

@@ -136,6 +136,19 @@ def test_a_bad_campaign_fails_before_any_run(tmp_path, capsys, data, message):
     assert not out.exists(), "nothing may be created before the campaign is valid"
 
 
+@pytest.mark.parametrize("command, out", ((["simulate"], "run.npz"), (["compare", "--horizons", "5"], "cmp")))
+def test_a_config_value_the_factory_replaces_is_refused_by_every_command(tmp_path, capsys, command, out):
+    """cogsym simulate and compare refuse a --config value the model's factory sets itself (here
+    planar_3link's obstacle radius), as campaigns do, instead of silently running the factory's."""
+    path = tmp_path / "radius.toml"
+    path.write_text("[safety]\nd_safe_m = 0.25\n")
+    out = tmp_path / out
+    assert main([*command, "--model", "planar_3link", "--config", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "model 'planar_3link' sets safety.d_safe_m itself (0.2), so 0.25 would not be run" in err, err
+    assert not out.exists()
+
+
 def test_dask_on_a_local_cluster_gives_the_rows_of_the_plain_loop(reference, tmp_path, build_dir):
     from distributed import LocalCluster
 

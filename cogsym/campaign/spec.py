@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from cogsym.declare.params import Params, check_tau_h_max, read_toml
-from cogsym.declare.registry import model_spec
+from cogsym.declare.registry import checked_model_spec
 from cogsym.declare.urdf import UrdfArm
 from cogsym.errors import CogsymError, ParameterError
 from cogsym.sim.humans import HUMANS
@@ -358,18 +358,10 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
     for model in models:
         for point in points:
             overrides = _merge(base, point.nested())
-            try:
-                asked = Params.from_dict(overrides)
-                spec = model_spec(model, asked)
+            try:  # a factory that sets a value itself would run another one: refused
+                spec = checked_model_spec(model, overrides)
             except CogsymError as exc:
                 raise ParameterError(f"campaign: model {model!r} at {point.label()}: {exc}") from None
-            for sec, values in overrides.items():  # a factory that sets a value itself would run another one
-                for key in values:
-                    got, want = getattr(getattr(spec.params, sec), key), getattr(getattr(asked, sec), key)
-                    if got != want:
-                        raise ParameterError(f"campaign: model {model!r} sets {sec}.{key} itself ({got!r}), so "
-                                             f"{want!r} from the campaign or --config would not be run; declare a "
-                                             "model of your own (a factory path/file.py:function) to vary it")
             if engine == "mujoco" and not isinstance(spec.robot, UrdfArm):
                 raise ParameterError(f"campaign.plant.engine = \"mujoco\": model {model!r} is not declared from a URDF "
                                      "(Robot.from_urdf), so MuJoCo cannot load it")

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from cogsym.declare.barriers import ControlSphere
 from cogsym.declare.params import Params
 from cogsym.declare.robots import Robot
-from cogsym.errors import ModelError
+from cogsym.errors import ModelError, ParameterError
 from cogsym.declare.spec import ModelSpec, arm_spec, paper_spec
 
 
@@ -163,4 +163,21 @@ def model_spec(name: str, params: Params | None = None) -> ModelSpec:
         raise ModelError(f"--model {name}: the factory raised {type(exc).__name__}: {exc}") from exc
     if not isinstance(spec, ModelSpec):
         raise ModelError(f"--model {name}: the factory returned {type(spec).__name__}, not a ModelSpec")
+    return spec
+
+
+def checked_model_spec(name: str, overrides: Mapping[str, Mapping], base: Params | None = None) -> ModelSpec:
+    """:func:`model_spec` of ``overrides`` (tables of parameter values, e.g. a ``--config`` file's)
+    on ``base``, refusing any value the model's factory replaces with its own (a registered arm's
+    obstacles, circle, ``sim.dt_s`` or ``mpc.hessian``, planar_3link's obstacle radius): a run
+    would silently use the factory's value instead. The error names the value and the way out."""
+    asked = Params.from_dict(overrides, base)
+    spec = model_spec(name, asked)
+    for sec, values in overrides.items():
+        for key in values:
+            got, want = getattr(getattr(spec.params, sec), key), getattr(getattr(asked, sec), key)
+            if got != want:
+                raise ParameterError(f"model {name!r} sets {sec}.{key} itself ({got!r}), so {want!r} would not be "
+                                     "run; declare a model of your own (a factory path/file.py:function, for an "
+                                     "arm with cogsym.arm_spec) to vary it")
     return spec
