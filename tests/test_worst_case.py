@@ -15,7 +15,7 @@ from cogsym.errors import ParameterError
 from cogsym.sim.humans import FEEDBACK_HUMANS, HUMANS, human_series, worst_case_torque
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.metrics import run_metrics
-from cogsym.study.worst_case import mass_corners, safety_matrix, summarise
+from cogsym.study.worst_case import CAUSE_WINDOW_S, mass_corners, safety_matrix, summarise, violating_while_feasible
 
 #: the controller of the matrix: it declares the +-30% mass box; 150 N m is a torque bound an
 #: arm of this size would have (the margins do not need one: the same matrix runs without)
@@ -114,6 +114,31 @@ def _report(label, rows):
             print(f"  {r.run.label()}: {r.hard_violations} samples, {r.hard_violations_substep} holds below 0, "
                   f"{r.infeasible} infeasible steps, min h_v {r.min_h_v_substep:.3g}")
     return s
+
+
+class _Run(dict):
+    """The few arrays and meta of a trajectory that violating_while_feasible reads."""
+
+    def __init__(self, h, slack, dt):
+        super().__init__(h=h, h_substep_min=h, slack=slack)
+        self.meta = {"hard": [True, False], "dt_s": dt}
+
+
+def test_violating_while_feasible_counts_episodes_with_no_infeasible_step_before_them():
+    """An episode of violating holds counts unless a step within it or in the CAUSE_WINDOW_S before
+    it was infeasible (hard slack > 0.1); a soft row's slack or violation counts for nothing."""
+    dt, K = 0.01, 200
+    w = int(round(CAUSE_WINDOW_S / dt))
+    h, slack = np.ones((K, 2)), np.zeros((K, 2))
+    h[50:55, 0] = -0.1  # episode 1 (5 holds): infeasible step w - 1 steps before it -> caused
+    slack[50 - (w - 1), 0] = 1.0
+    h[120:123, 0] = -0.1  # episode 2 (3 holds): infeasible w + 5 steps before it -> counted
+    slack[120 - (w + 5), 0] = 1.0
+    h[180:182, 0] = -0.1  # episode 3 (2 holds): no infeasible step near, only a soft row's slack -> counted
+    slack[175, 1], h[170, 1] = 5.0, -1.0
+    assert violating_while_feasible(_Run(h, slack, dt)) == 3 + 2
+    slack[181, 0] = 0.2  # an infeasible step inside episode 3 makes it caused too
+    assert violating_while_feasible(_Run(h, slack, dt)) == 3
 
 
 def test_safety_matrix_in_the_compiled_loop(robust, build_dir):

@@ -33,6 +33,7 @@ from cogsym.campaign.store import RUNS
 from cogsym.files import write_text
 from cogsym.study.figures import save_figure
 from cogsym.study.paper import PAPER_TABLE2
+from cogsym.study.worst_case import CAUSE_WINDOW_S
 
 WORST = 10
 #: with more parameter points than this, the figures pool the points into one panel and
@@ -61,7 +62,7 @@ def _group_stats(rows: list[dict], hard: list[str]) -> dict[str, Any]:
         "violating_samples": sum(r["violating_samples"] for r in ok),
         "violating_substeps": sum(r["violating_substeps"] for r in ok),
         "runs_infeasible": sum(1 for r in ok if r["infeasible_steps"]),
-        "runs_violating_while_feasible": sum(1 for r in ok if _violating(r) and not r["infeasible_steps"]),
+        "runs_violating_while_feasible": sum(1 for r in ok if r["violating_while_feasible"]),
         "fallbacks": sum(r["fallbacks"] for r in ok),
     }
     for b in hard:
@@ -133,7 +134,9 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
     md += ["## Hard-barrier violations", "",
            f"Hard barriers: {', '.join(hard)}. A run violates at samples (sub-steps) if a hard barrier is below 0 "
            "at a sample (anywhere in a hold, sub-steps included). Infeasible: a step whose QP needed slack "
-           "above 0.1 on a hard row, where no input satisfies every row.", ""]
+           "above 0.1 on a hard row, where no input satisfies every row. Violating while feasible: a run with "
+           "a violation episode (consecutive violating holds) that had no infeasible step within it or in the "
+           f"{CAUSE_WINDOW_S:g} s before it.", ""]
     cols = ["runs", "errors", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
             "violating_substeps", "runs_infeasible", "runs_violating_while_feasible", "fallbacks"]
     cols += [f"min_h_{b}" for b in hard]

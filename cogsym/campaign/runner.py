@@ -28,12 +28,13 @@ from cogsym.declare.spec import ModelSpec
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import Trajectory
 from cogsym.study.metrics import run_metrics
-from cogsym.study.worst_case import infeasible_steps, max_human_torque
+from cogsym.study.worst_case import infeasible_steps, max_human_torque, violating_while_feasible
 
 #: outcome columns of every run, in order (then min_h_<barrier>, max_slack_<barrier>)
-OUTCOMES = ("violating_samples", "violating_substeps", "infeasible_steps", "margin_unmet", "fallbacks", "J_e", "J_u",
-            "mean_delta_obs", "max_delta_obs", "max_tau_h", "loop", "wall_s", "build", "error")
-INT_OUTCOMES = ("violating_samples", "violating_substeps", "infeasible_steps", "margin_unmet", "fallbacks")
+OUTCOMES = ("violating_samples", "violating_substeps", "violating_while_feasible", "infeasible_steps", "margin_unmet",
+            "fallbacks", "J_e", "J_u", "mean_delta_obs", "max_delta_obs", "max_tau_h", "loop", "wall_s", "build", "error")
+INT_OUTCOMES = ("violating_samples", "violating_substeps", "violating_while_feasible", "infeasible_steps", "margin_unmet",
+                "fallbacks")
 STR_OUTCOMES = ("loop", "build", "error")
 
 #: models loaded in this process, by build (model name and compiled parameters), the most
@@ -85,11 +86,14 @@ def outcomes(tr: Trajectory) -> dict[str, Any]:
     below 0 (a hold: the sample and the plant's sub-steps after it); ``min_h_<b>``: the
     barrier's minimum over every sample and sub-step; ``infeasible_steps``: steps whose
     QP needed more than :data:`~cogsym.study.worst_case.INFEASIBLE_SLACK` of slack on a
-    hard row (there the rows cannot all hold, Theorem 1's premise fails)."""
+    hard row (there the rows cannot all hold, Theorem 1's premise fails);
+    ``violating_while_feasible``: the violating holds with no infeasible step in their episode
+    or just before it (:func:`~cogsym.study.worst_case.violating_while_feasible`)."""
     m = run_metrics(tr)
     out = {
         "violating_samples": m["hard_violations"],
         "violating_substeps": m["hard_violations_substep"],
+        "violating_while_feasible": violating_while_feasible(tr),
         "infeasible_steps": infeasible_steps(tr),
         "margin_unmet": m["margin_unmet"],
         "fallbacks": m["fallback_steps"],

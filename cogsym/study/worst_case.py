@@ -38,6 +38,35 @@ def infeasible_steps(tr) -> int:
     return int(np.sum(np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)))
 
 
+#: an infeasible step up to this long before a barrier went below 0 counts as the violation's cause:
+#: 1 / 5 s^-1, the time constant of the class-K gains of every shipped model's hard rows
+CAUSE_WINDOW_S = 0.2
+
+
+def violating_while_feasible(tr) -> int:
+    """Violating holds (a hard barrier below 0 at the sample or in the sub-steps after it) of the
+    violation episodes (runs of consecutive violating holds) with no infeasible step within them
+    or in the :data:`CAUSE_WINDOW_S` before them: violations the margins should have prevented.
+    A run-level count (a run with any infeasible step) would hide such an episode when the run
+    was infeasible elsewhere, as the Panda's were at their start."""
+    hard = np.array(tr.meta["hard"], bool)
+    bad = np.any(tr["h_substep_min"][:, hard] < 0, axis=1) | np.any(tr["h"][:, hard] < 0, axis=1)
+    infeasible = np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)
+    window = int(round(CAUSE_WINDOW_S / float(tr.meta["dt_s"])))
+    count, k, K = 0, 0, len(bad)
+    while k < K:
+        if not bad[k]:
+            k += 1
+            continue
+        end = k
+        while end < K and bad[end]:
+            end += 1
+        if not infeasible[max(0, k - window) : end].any():
+            count += end - k
+        k = end
+    return count
+
+
 def max_human_torque(tr) -> float:
     """The largest ||tau_h|| a trajectory applied."""
     return float(np.max(np.linalg.norm(tr["tau_h"], axis=1)))
