@@ -314,7 +314,7 @@ def test_from_row_reruns_a_row_and_says_it_matches(reference, tmp_path, capsys, 
     code = main(["simulate", "--from-row", f"{reference / RUNS}:{worst['run']}", "--build-dir", str(build_dir),
                  "--out", str(tmp_path / "again.npz")])
     out = capsys.readouterr().out
-    assert code == 0 and "matches the row (18 outcome columns)" in out, out
+    assert code == 0 and "matches the row (19 outcome columns)" in out, out
     assert (tmp_path / "again.npz").is_file()
     assert main(["simulate", "--from-row", f"{reference / RUNS}:{worst['run']}", "--human", "noise"]) == 2
     assert "--from-row gives the run's --human" in capsys.readouterr().err

@@ -79,6 +79,31 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
         assert active > 500 and slack_needed > 100, (active, slack_needed)
 
 
+def test_inertia_metric_steps_agree_with_clarabel_and_change_the_answer(loaded, build_dir):
+    """control.qp_metric = "inertia": the weights are min_k M_kk / M_jj at q = 0 (1 for u_A), the C
+    step (which solves in z = u / QP_SCALE) and clarabel (P = 2 diag(w)) agree at 2,000 random states
+    as in the paper's metric, and where a row is active the answer differs from that metric's."""
+    p = Params().override(control={"qp_metric": "inertia"})
+    heavy = load(paper_2link(p), build_dir=build_dir)
+    (m1, m2), (l1, l2) = p.arm.masses_kg, p.arm.lengths_m
+    d = np.array([m1 * l1**2 + m2 * (l1 + l2) ** 2, m2 * l2**2])  # point masses, q = 0
+    assert np.allclose(heavy.model.qp_weights, np.r_[d.min() / d, 1.0], rtol=1e-12, atol=0)
+    assert np.array_equal(loaded.model.qp_weights, np.ones(3))
+    fast, ref = FastStep(heavy, "proposed", 1.0, p.sim.dt_s), CbfQpController(heavy, p, "proposed", 1.0)
+    paper = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
+    rng = np.random.default_rng(12)
+    beyond = differ = 0
+    for i in range(2_000):
+        case = StepInputs(*_random_case(rng, 2))
+        rf, rr = fast.step(case), ref.step(case)
+        assert not rf.fallback and not rr.fallback, f"state {i}: fallback"
+        beyond += _agree(rf, rr, f"state {i}", rtol=10 * STEP_RTOL) > STEP_RTOL
+        if np.any(rr.residual > -1e-9):
+            differ += np.max(np.abs(paper.step(case).u - rf.u)) > 1e-3 * max(1.0, np.max(np.abs(rf.u_nom)))
+    assert beyond <= 2, f"{beyond} of 2,000 states agree only to 10 x STEP_RTOL"
+    assert differ > 100, f"the metric changed the answer at only {differ} states with an active row"
+
+
 def test_every_step_of_the_scenarios_agrees(loaded):
     """Replay every state of the Python-loop trajectories through the compiled step."""
     p = Params()

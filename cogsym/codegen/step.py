@@ -161,6 +161,7 @@ def generate_step(model: Model) -> dict[str, str]:
     motor_c = ", ".join("INFINITY" if t == float("inf") else repr(float(t)) for t in motors)
     eps = model.spec.params.authority.eps
     w_list = ", ".join(repr(1.0 / d.barrier.slack_weight**0.5) for d in model.derived)
+    qp_scale_list = ", ".join(repr(float(1.0 / w**0.5)) for w in model.qp_weights)
     kin = model.functions["kinematics"]
     kin_sizes = [kin.nnz_out(i) for i in range(kin.n_out())]
     kin_offsets = [sum(kin_sizes[:i]) for i in range(len(kin_sizes))]
@@ -173,7 +174,7 @@ def generate_step(model: Model) -> dict[str, str]:
         "m": m, "M": m.upper(), "barriers": ", ".join(model.barrier_names), "tau_r_max": f"{cap:g}", "tau_r_max_c": tau_c,
         "motor_limits": ", ".join(f"{t:g}" for t in motors), "motor_limits_c": motor_c,
         "macros": _macros(model, lay, sum(kin_sizes)), "casadi_decls": casadi_decls(model), **sizes,
-        "w_list": w_list, "eps": eps, "one_minus_eps": 1.0 - eps, "eps_c": repr(float(eps)),
+        "w_list": w_list, "qp_scale_list": qp_scale_list, "eps": eps, "one_minus_eps": 1.0 - eps, "eps_c": repr(float(eps)),
         "n_kin_res": len(kin_sizes), "kin_offsets": ", ".join(map(str, kin_offsets)), "work_checks": checks,
         "status_enum": _status_enum(m.upper()),
         "hard_list": ", ".join("1" if d.barrier.hard else "0" for d in model.derived),

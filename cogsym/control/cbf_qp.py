@@ -88,7 +88,8 @@ class CbfQpController(Controller):
         self.qp = (
             None
             if method == "no-cbf"
-            else CbfQp(self.nu, self.n, rho, penalty=params.control.slack_penalty, tau_r_max=self.tau_r_max(0.5))
+            else CbfQp(self.nu, self.n, rho, penalty=params.control.slack_penalty, tau_r_max=self.tau_r_max(0.5),
+                    weights=loaded.model.qp_weights)
         )
 
     def u_A_nominal(self, A: float, disturbed: bool) -> float:

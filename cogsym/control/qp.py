@@ -2,19 +2,20 @@
 
 Decision variable z = [u (nu), s (m)], one independent slack per barrier row::
 
-    min  ||u - u_nom||^2 + sum_i pen_i(s_i)
+    min  sum_k w_k (u_k - u_nom,k)^2 + sum_i pen_i(s_i)       (w = 1: the paper's ||u - u_nom||^2)
     s.t. A(x) u - s <= b(x),   s >= 0,   |tau_r,j| <= tau_r_max  (optional box)
 
 with pen_i(s) = rho_i s^2 (the paper's quadratic penalty) or rho_i s (linear,
 exact: s = 0 whenever rho_i exceeds the row's multiplier; README, "Assumptions").
 The slacks are solved for in the scaled variable v_i = sqrt(rho_i) s_i, so the
 Hessian is 2 I instead of spanning 2 .. 2 rho_obs (1e6). In clarabel's form min 1/2 z'Pz + q'z s.t. Gz + r = h, r >= 0,
-with z = [d, v], d = u - u_nom and W = diag(1 / sqrt(rho))::
+with z = [d~, v], d = u - u_nom = S d~ (S = diag(1 / sqrt(w)), the weights in the variable, as the
+C step has them; S = I in the paper's metric) and W = diag(1 / sqrt(rho))::
 
     P = 2 diag(1_nu, 1_m) (quadratic) or 2 diag(1_nu, 0) (linear)
     q = [0, 0] (quadratic) or [0, sqrt(rho)] (linear)
-    rows: A d - W v <= b - A u_nom,    -v <= 0 (linear penalty only),
-    box:  +-d_j <= tau_r_max -+ u_nom,j
+    rows: A S d~ - W v <= b - A u_nom,    -v <= 0 (linear penalty only),
+    box:  +-d~_j <= (tau_r_max -+ u_nom,j) / S_jj
 
 Solving for the deviation d rather than u removes the linear term -2 u_nom, whose
 size (torques of ~100 N m) otherwise sets clarabel's stopping scale (the "raw-u"
@@ -63,7 +64,7 @@ class QpSolution:
 class CbfQp:
     """The QP (24) for ``nu`` inputs and ``m`` rows; ``n_tau`` leading inputs are torques."""
 
-    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max=math.inf):
+    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max=math.inf, weights=None):
         if penalty not in PENALTIES:
             raise ParameterError(f"control.slack_penalty = {penalty!r}: expected one of {', '.join(PENALTIES)}")
         rho = np.asarray(rho, float)
@@ -78,6 +79,12 @@ class CbfQp:
         m = self.m
         self.w = 1.0 / np.sqrt(rho)  # s = w * v
         quad = np.ones(m) if penalty == "quadratic" else np.zeros(m)
+        # the inputs' weights (control.qp_metric; cogsym.symbolic.model.Model.qp_weights), solved for
+        # in d~ = d / scale, scale = 1 / sqrt(w), as the C step does: the Hessian stays 2 I
+        weights = np.ones(nu) if weights is None else np.asarray(weights, float)
+        if weights.shape != (nu,) or not np.all(np.isfinite(weights) & (weights > 0)):
+            raise ParameterError(f"QP weights must be {nu} finite numbers > 0, got {weights}")
+        self.scale = 1.0 / np.sqrt(weights)
         self.P = sparse.triu(sparse.diags(np.concatenate([2.0 * np.ones(nu), 2.0 * quad]))).tocsc()
         self.q_s = np.zeros(m) if penalty == "quadratic" else np.sqrt(rho)
         blocks_G, blocks_h = [], []
@@ -127,8 +134,9 @@ class CbfQp:
         k = len(b_all)
         W = np.zeros((k, m))
         W[np.arange(k), owners] = self.w[owners]
-        norms = np.sqrt(np.sum(A_all**2, axis=1) + self.w[owners] ** 2)
-        G_rows = np.hstack([A_all, -W]) / norms[:, None]
+        A_scaled = A_all * self.scale
+        norms = np.sqrt(np.sum(A_scaled**2, axis=1) + self.w[owners] ** 2)
+        G_rows = np.hstack([A_scaled, -W]) / norms[:, None]
         h_rows = (b_all - A_all @ u_nom) / norms
         blocks_G, blocks_h, scale = [G_rows], [h_rows], [norms]
         if self.G_fixed is not None:
@@ -138,9 +146,11 @@ class CbfQp:
             if self.box_sign.size:
                 nb = len(self.box_sign)
                 h_box[-nb:] -= self.box_sign * np.tile(u_nom[self.boxed], 2)
+            # a box row +-d_j <= c is +-scale_j d~_j <= c divided by scale_j
+            box_scale = np.concatenate([np.ones(len(h_box) - len(self.box_sign)), np.tile(self.scale[self.boxed], 2)])
             blocks_G.insert(1, self.G_fixed)
-            blocks_h.insert(1, h_box)
-            scale.insert(1, np.ones(len(h_box)))
+            blocks_h.insert(1, h_box / box_scale)
+            scale.insert(1, box_scale)
         if len(blocks_G) > 1:
             # keep the order rows, fixed blocks, extra rows for the duals
             G = sparse.csc_matrix(np.vstack([G_rows[:m], *blocks_G[1:], G_rows[m:]]))
@@ -164,6 +174,6 @@ class CbfQp:
         if z.shape != (nu + m,):
             z = np.full(nu + m, np.nan)
         return QpSolution(
-            u=u_nom + z[:nu], s=self.w * z[nu:], status=status, iterations=int(sol.iterations),
+            u=u_nom + self.scale * z[:nu], s=self.w * z[nu:], status=status, iterations=int(sol.iterations),
             solve_time_s=elapsed, duals=np.asarray(sol.z, float) / norms, ok=ok,
         )

@@ -365,6 +365,11 @@ class ControlParams(_Section):
     # ASSUMPTION: no torque limits by default (the set T of (15) is not given).
     tau_r_max_Nm: float = _num(math.inf, lambda v: v > 0, "a number > 0 N m (inf for no limit)")
     slack_penalty: str = _str("quadratic", ("quadratic", "linear"))
+    # the QP's cost on the torques: "torque", the paper's ||tau_r - tau_nom||^2; "inertia",
+    # sum_j w_j (tau_r,j - tau_nom,j)^2 with w_j = min_k M_kk / M_jj at the robot's reference
+    # posture, the diagonal of Gauss's acceleration metric (tau' M^-1 tau), scaled so that no torque
+    # costs more than in the paper's metric (cogsym.symbolic.model.Model.qp_weights)
+    qp_metric: str = _str("torque", ("torque", "inertia"))
 
     def _check_cross(self) -> None:
         if not (self.rho_obs > self.rho_v > self.rho_A):

@@ -56,6 +56,11 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # Their MPC's Hessian is the Gauss-Newton one (mpc.hessian): with the exact Hessian (the SX Hessian
 # through RK4) neither arm's MPC had built and replayed within 300 s (python examples/bench_scaling.py
 # --mpc-hessian exact --models ur5 panda); with it the Panda's N = 20 MPC builds in ~36 s.
+# Their QP weighs the torques by the inertia they move (control.qp_metric = "inertia",
+# cogsym.symbolic.model.Model.qp_weights): in the paper's metric the cheapest correction of the
+# speed row went through the Panda's wrist (M_77 ~ 0.007 kg m^2), whose torque then alternated in
+# sign from sample to sample and whose accelerations carried h_v below 0 within the holds
+# (README, "Real arms from a URDF": the Panda campaign).
 ARMS = {
     "panda": {
         "urdf": "panda_description/urdf/panda.urdf",
@@ -70,6 +75,7 @@ ARMS = {
                          "ref_phase_rad": 3.14159},
             "sim": {"dt_s": 0.001},
             "mpc": {"hessian": "gauss-newton"},
+            "control": {"qp_metric": "inertia"},
         },
     },
     "ur5": {
@@ -86,6 +92,7 @@ ARMS = {
                          "ref_phase_rad": 3.14159},
             "sim": {"dt_s": 0.002},
             "mpc": {"hessian": "gauss-newton"},
+            "control": {"qp_metric": "inertia"},
         },
     },
 }

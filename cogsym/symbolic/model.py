@@ -99,6 +99,24 @@ class Model:
         return tuple(limits.effort) if limits is not None else (float("inf"),) * self.system.n
 
     @property
+    def qp_weights(self) -> np.ndarray:
+        """The QP's weight of each input (nu,) in sum_k w_k (u_k - u_nom,k)^2 (``control.qp_metric``):
+        1 for every input in the paper's "torque" metric; for "inertia", w_j = min_k M_kk / M_jj for
+        the torques, M at the robot's reference posture (a URDF arm's ``home``, else q = 0), and 1
+        for u_A. Diagonal of Gauss's metric tau' M^-1 tau: a torque that moves a light joint (the
+        Panda's wrist, M_77 ~ 0.007 kg m^2 against M_22 ~ 1.6) costs as much as the acceleration it
+        gives, so the QP no longer favours it for every correction; no torque costs more than in
+        the paper's metric, so slack stays as dear relative to torque as there."""
+        w = np.ones(self.system.nu)
+        if self.spec.params.control.qp_metric == "inertia":
+            robot, n = self.spec.robot, self.system.n
+            q = cs.SX.sym("q", n)
+            q_ref = np.asarray(getattr(robot, "home", np.zeros(n)), float)
+            d = np.diag(np.array(cs.Function("M", [q], [robot.mass_matrix(q)])(q_ref)))
+            w[:n] = d.min() / d
+        return w
+
+    @property
     def barrier_names(self) -> tuple[str, ...]:
         return tuple(d.name for d in self.derived)
 
