@@ -29,7 +29,7 @@ import numpy as np
 
 from cogsym.declare.params import Params, read_toml
 from cogsym.declare.registry import DEFAULT_MODEL, MODELS, checked_model_spec, model_spec
-from cogsym.errors import CogsymError
+from cogsym.errors import CogsymError, ParameterError
 from cogsym.files import check_output_dir
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
@@ -42,7 +42,9 @@ def _params(args, **overrides) -> Params:
     tables = read_toml(args.config) if args.config else {}
     for sec, values in overrides.items():
         mine = tables.get(sec, {})
-        tables = tables | {sec: (dict(mine) if isinstance(mine, dict) else {}) | dict(values)}
+        if not isinstance(mine, dict):
+            raise ParameterError(f"--config {args.config}: [{sec}] must be a table of values, not {mine!r}")
+        tables = tables | {sec: dict(mine) | dict(values)}
     return checked_model_spec(args.model, tables).params
 
 

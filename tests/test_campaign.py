@@ -149,6 +149,15 @@ def test_a_config_value_the_factory_replaces_is_refused_by_every_command(tmp_pat
     assert not out.exists()
 
 
+def test_arm_values_a_urdf_arm_does_not_use_are_refused(tmp_path, capsys):
+    """[arm] masses for a URDF arm (whose masses are the URDF's) are refused; its gravity is used."""
+    pytest.importorskip("adam")
+    path = tmp_path / "arm.toml"
+    path.write_text("[arm]\nmasses_kg = [2.0, 1.0]\n")
+    assert main(["simulate", "--model", "panda", "--config", str(path), "--out", str(tmp_path / "r.npz")]) == 2
+    assert "so arm.masses_kg would not be used" in capsys.readouterr().err
+
+
 def test_dask_on_a_local_cluster_gives_the_rows_of_the_plain_loop(reference, tmp_path, build_dir):
     from distributed import LocalCluster
 

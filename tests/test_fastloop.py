@@ -81,7 +81,7 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
 
 def test_inertia_metric_steps_agree_with_clarabel_and_change_the_answer(loaded, build_dir):
     """control.qp_metric = "inertia": the weights are min_k M_kk / M_jj at q = 0 (1 for u_A), the C
-    step (which solves in z = u / QP_SCALE) and clarabel (P = 2 diag(w)) agree at 2,000 random states
+    step and clarabel (both solve in d~ = (u - u_nom) / QP_SCALE, Hessian 2 I) agree at 2,000 random states
     as in the paper's metric, and where a row is active the answer differs from that metric's."""
     p = Params().override(control={"qp_metric": "inertia"})
     heavy = load(paper_2link(p), build_dir=build_dir)

@@ -18,10 +18,11 @@ substituted only for names, sizes and compiled-in numbers:
     step.c.in     the step, its batched form, the closed loop ``<m>_simulate``
     bench.c.in    a timing harness (benchmarks only, not exported)
 
-The QP is solved, as in :mod:`cogsym.control.qp`, in scaled slacks v = sqrt(rho) s,
-where it is the Euclidean projection of z0 = [u_nom, 0] onto {z : G z <= h}::
+The QP is solved, as in :mod:`cogsym.control.qp`, in scaled slacks v = sqrt(rho) s and scaled
+inputs u / QP_SCALE (QP_SCALE = 1 / sqrt(w), ``Model.qp_scale``; 1 in the paper's metric), where it
+is the Euclidean projection of z0 = [u_nom / QP_SCALE, 0] onto {z : G z <= h}::
 
-    min 1/2 ||z - z0||^2   s.t.   a_i u - v_i / sqrt(rho_i) <= b_i,   |tau_j| <= tau_max
+    min 1/2 ||z - z0||^2   s.t.   a_i u - v_i / sqrt(rho_i) <= b_i,   |tau_j| <= tau_max,   u = QP_SCALE z_u
 
 The rows' margins (``hold_margin``) are re-evaluated at each QP solution, as in
 :meth:`cogsym.control.cbf_qp.CbfQpController.solve`.
@@ -161,7 +162,7 @@ def generate_step(model: Model) -> dict[str, str]:
     motor_c = ", ".join("INFINITY" if t == float("inf") else repr(float(t)) for t in motors)
     eps = model.spec.params.authority.eps
     w_list = ", ".join(repr(1.0 / d.barrier.slack_weight**0.5) for d in model.derived)
-    qp_scale_list = ", ".join(repr(float(1.0 / w**0.5)) for w in model.qp_weights)
+    qp_scale_list = ", ".join(repr(float(v)) for v in model.qp_scale)
     kin = model.functions["kinematics"]
     kin_sizes = [kin.nnz_out(i) for i in range(kin.n_out())]
     kin_offsets = [sum(kin_sizes[:i]) for i in range(len(kin_sizes))]

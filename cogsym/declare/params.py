@@ -367,7 +367,7 @@ class ControlParams(_Section):
     slack_penalty: str = _str("quadratic", ("quadratic", "linear"))
     # the QP's cost on the torques: "torque", the paper's ||tau_r - tau_nom||^2; "inertia",
     # sum_j w_j (tau_r,j - tau_nom,j)^2 with w_j = min_k M_kk / M_jj at the robot's reference
-    # posture, the diagonal of Gauss's acceleration metric (tau' M^-1 tau), scaled so that no torque
+    # posture, a diagonal approximation of Gauss's acceleration metric (tau' M^-1 tau), scaled so that no torque
     # costs more than in the paper's metric (cogsym.symbolic.model.Model.qp_weights)
     qp_metric: str = _str("torque", ("torque", "inertia"))
 

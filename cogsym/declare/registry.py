@@ -17,7 +17,7 @@ from pathlib import Path
 
 from cogsym.declare.barriers import ControlSphere
 from cogsym.declare.params import Params
-from cogsym.declare.robots import Robot
+from cogsym.declare.robots import PlanarArm, Robot
 from cogsym.errors import ModelError, ParameterError
 from cogsym.declare.spec import ModelSpec, arm_spec, paper_spec
 
@@ -58,7 +58,7 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # --mpc-hessian exact --models ur5 panda); with it the Panda's N = 20 MPC builds in ~36 s.
 # Their QP weighs the torques by the inertia they move (control.qp_metric = "inertia",
 # cogsym.symbolic.model.Model.qp_weights): in the paper's metric the cheapest correction of the
-# speed row went through the Panda's wrist (M_77 ~ 0.007 kg m^2), whose torque then alternated in
+# speed row went through the Panda's wrist (M_77 = 0.0043 M_22 at home), whose torque then alternated in
 # sign from sample to sample and whose accelerations carried h_v below 0 within the holds
 # (README, "Real arms from a URDF": the Panda campaign).
 ARMS = {
@@ -176,10 +176,19 @@ def model_spec(name: str, params: Params | None = None) -> ModelSpec:
 def checked_model_spec(name: str, overrides: Mapping[str, Mapping], base: Params | None = None) -> ModelSpec:
     """:func:`model_spec` of ``overrides`` (tables of parameter values, e.g. a ``--config`` file's)
     on ``base``, refusing any value the model's factory replaces with its own (a registered arm's
-    obstacles, circle, ``sim.dt_s`` or ``mpc.hessian``, planar_3link's obstacle radius): a run
-    would silently use the factory's value instead. The error names the value and the way out."""
+    obstacles, circle, ``sim.dt_s``, ``mpc.hessian`` or ``control.qp_metric``, planar_3link's obstacle
+    radius): a run
+    would silently use the factory's value instead; and any [arm] value but ``gravity_m_s2`` for a
+    robot that is not a PlanarArm (a URDF arm's masses and lengths are the URDF's). The error names
+    the value and the way out."""
     asked = Params.from_dict(overrides, base)
     spec = model_spec(name, asked)
+    if not isinstance(spec.robot, PlanarArm):
+        unused = sorted(set(overrides.get("arm", {})) - {"gravity_m_s2"})
+        if unused:
+            raise ParameterError(f"model {name!r} is not a planar arm (its robot is a {type(spec.robot).__name__}), "
+                                 f"so arm.{unused[0]} would not be used: its masses and lengths come from its own "
+                                 "declaration (a URDF's); only arm.gravity_m_s2 applies")
     for sec, values in overrides.items():
         for key in values:
             got, want = getattr(getattr(spec.params, sec), key), getattr(getattr(asked, sec), key)

@@ -103,7 +103,10 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
         children.setdefault(joint.find("parent").get("link"), []).append(joint)
     child_links = {j.find("child").get("link") for js in children.values() for j in js}
     links = {link.get("name"): link for link in root.findall("link")}
-    base = next(name for name in links if name not in child_links)
+    roots = [name for name in links if name not in child_links]
+    if len(roots) != 1:
+        raise ModelError(f"URDF: {len(roots)} root links ({', '.join(roots) or 'none'}); a fixed-base arm has one")
+    base = roots[0]
     zero = cs.SX.zeros(3)
     motion = {base: (zero, zero, cs.SX(cs.DM([0.0, 0.0, g0])))}
     passes, todo = [], [base]
@@ -128,6 +131,9 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
             motion[child] = (w, dw, acc)
             passes.append((parent, child, R, p, e, k))
             todo.append(child)
+    unreached = [j for j in joints if not any(k == index[j] for *_, k in passes)]
+    if unreached:
+        raise ModelError(f"URDF: joint {unreached[0]!r} is not reached from the root link {base!r}")
     wrench = {}
     for name, link in links.items():
         inertial = link.find("inertial")
@@ -138,11 +144,13 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
         origin = inertial.find("origin")
         c = cs.DM(_xyz(origin, "xyz", [0.0, 0.0, 0.0]))
         Ri = _rpy_matrix(_xyz(origin, "rpy", [0.0, 0.0, 0.0]))
-        el = inertial.find("inertia")
+        el, mass = inertial.find("inertia"), inertial.find("mass")
+        if el is None or mass is None:
+            raise ModelError(f"URDF: link {name!r} has an <inertial> without <mass> or <inertia>")
         i = {key: float(el.get(key, 0.0)) for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
         I = cs.DM(Ri @ np.array([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
                                  [i["ixz"], i["iyz"], i["izz"]]]) @ Ri.T)
-        F = float(inertial.find("mass").get("value")) * (acc + cs.cross(dw, c) + cs.cross(w, cs.cross(w, c)))
+        F = float(mass.get("value")) * (acc + cs.cross(dw, c) + cs.cross(w, cs.cross(w, c)))
         wrench[name] = (F, I @ dw + cs.cross(w, I @ w) + cs.cross(c, F))
     tau = [cs.SX(0)] * len(joints)
     for parent, child, R, p, e, k in reversed(passes):  # inward

@@ -91,6 +91,8 @@ class MatrixRow:
     infeasible: int
     J_e: float
     max_tau_h: float  # the largest ||tau_h|| applied
+    #: violating holds of episodes with no infeasible step in or just before them (violating_while_feasible)
+    violating_while_feasible: int
 
 
 def safety_matrix(loaded: LoadedModel, params: Params, *, scales, humans=HUMANS, taus=MATRIX_TAU,
@@ -105,7 +107,7 @@ def safety_matrix(loaded: LoadedModel, params: Params, *, scales, humans=HUMANS,
         m = run_metrics(tr)
         rows.append(MatrixRow(run, m["hard_violations"], m["hard_violations_substep"], m["min_h_obs_substep"],
                               m["min_h_v_substep"], m["fallback_steps"], m["margin_unmet"], infeasible_steps(tr),
-                              m["J_e"], max_human_torque(tr)))
+                              m["J_e"], max_human_torque(tr), violating_while_feasible(tr)))
         if progress is not None:
             progress(i + 1, len(combos))
     return rows
@@ -119,8 +121,7 @@ def summarise(rows: list[MatrixRow]) -> dict:
         "violating_holds": sum(r.hard_violations_substep for r in rows),
         "runs_violating": sum(1 for r in rows if r.hard_violations or r.hard_violations_substep),
         "runs_infeasible": sum(1 for r in rows if r.infeasible),
-        "runs_violating_while_feasible": sum(1 for r in rows if (r.hard_violations or r.hard_violations_substep)
-                                             and not r.infeasible),
+        "runs_violating_while_feasible": sum(1 for r in rows if r.violating_while_feasible),
         "fallbacks": sum(r.fallbacks for r in rows),
         "margin_unmet": sum(r.margin_unmet for r in rows),
         "min_h_obs_substep": min(r.min_h_obs_substep for r in rows),

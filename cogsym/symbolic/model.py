@@ -103,10 +103,11 @@ class Model:
         """The QP's weight of each input (nu,) in sum_k w_k (u_k - u_nom,k)^2 (``control.qp_metric``):
         1 for every input in the paper's "torque" metric; for "inertia", w_j = min_k M_kk / M_jj for
         the torques, M at the robot's reference posture (a URDF arm's ``home``, else q = 0), and 1
-        for u_A. Diagonal of Gauss's metric tau' M^-1 tau: a torque that moves a light joint (the
-        Panda's wrist, M_77 ~ 0.007 kg m^2 against M_22 ~ 1.6) costs as much as the acceleration it
+        for u_A. A diagonal approximation of Gauss's metric tau' M^-1 tau (exact where M is diagonal;
+        1 / M_jj is not (M^-1)_jj on a coupled arm): a torque that moves a light joint (the
+        Panda's wrist, M_77 = 0.0043 M_22 at home) costs as much as the acceleration it
         gives, so the QP no longer favours it for every correction; no torque costs more than in
-        the paper's metric, so slack stays as dear relative to torque as there."""
+        the paper's metric, so slack is at least as dear relative to torque as there."""
         w = np.ones(self.system.nu)
         if self.spec.params.control.qp_metric == "inertia":
             robot, n = self.spec.robot, self.system.n
@@ -115,6 +116,12 @@ class Model:
             d = np.diag(np.array(cs.Function("M", [q], [robot.mass_matrix(q)])(q_ref)))
             w[:n] = d.min() / d
         return w
+
+    @property
+    def qp_scale(self) -> np.ndarray:
+        """1 / sqrt(qp_weights): the QP's variable is (u - u_nom) / qp_scale, in the C step and in
+        :class:`~cogsym.control.qp.CbfQp` alike (one expression, the same bits)."""
+        return 1.0 / np.sqrt(self.qp_weights)
 
     @property
     def barrier_names(self) -> tuple[str, ...]:
