@@ -177,8 +177,7 @@ def checked_model_spec(name: str, overrides: Mapping[str, Mapping], base: Params
     """:func:`model_spec` of ``overrides`` (tables of parameter values, e.g. a ``--config`` file's)
     on ``base``, refusing any value the model's factory replaces with its own (a registered arm's
     obstacles, circle, ``sim.dt_s``, ``mpc.hessian`` or ``control.qp_metric``, planar_3link's obstacle
-    radius): a run
-    would silently use the factory's value instead; and any [arm] value but ``gravity_m_s2`` for a
+    radius), which a run would silently replace with the factory's; and any [arm] value but ``gravity_m_s2`` for a
     robot that is not a PlanarArm (a URDF arm's masses and lengths are the URDF's). The error names
     the value and the way out."""
     asked = Params.from_dict(overrides, base)

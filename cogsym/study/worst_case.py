@@ -32,10 +32,15 @@ MATRIX_METHODS = ("proposed", "fixed-weight")
 INFEASIBLE_SLACK = 0.1
 
 
+def _infeasible(tr) -> np.ndarray:
+    """Per step: its QP needed more than :data:`INFEASIBLE_SLACK` of slack on a hard row."""
+    hard = np.array(tr.meta["hard"], bool)
+    return np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)
+
+
 def infeasible_steps(tr) -> int:
     """Steps of a trajectory whose QP needed more than :data:`INFEASIBLE_SLACK` of slack on a hard row."""
-    hard = np.array(tr.meta["hard"], bool)
-    return int(np.sum(np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)))
+    return int(np.sum(_infeasible(tr)))
 
 
 #: an infeasible step up to this long before a barrier went below 0 counts as the violation's cause:
@@ -51,7 +56,7 @@ def violating_while_feasible(tr) -> int:
     was infeasible elsewhere, as the Panda's were at their start."""
     hard = np.array(tr.meta["hard"], bool)
     bad = np.any(tr["h_substep_min"][:, hard] < 0, axis=1) | np.any(tr["h"][:, hard] < 0, axis=1)
-    infeasible = np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)
+    infeasible = _infeasible(tr)
     window = int(round(CAUSE_WINDOW_S / float(tr.meta["dt_s"])))
     count, k, K = 0, 0, len(bad)
     while k < K:
