@@ -12,7 +12,8 @@ Per model (paper_2link, planar_3link, ur5, panda; each with its registered defau
                the planar arms, Gauss-Newton for the URDF arms) or the one ``--mpc-hessian`` names:
                the oracle's build time, and the median / p99 solve time replayed at the closed loop's
                first --mpc-states states, in a child process stopped after --mpc-timeout seconds
-               (then reported as null, "timeout")
+               (then reported as null, "timeout"); the instructions of its stage Jacobian (nlp_jac_g's)
+               and stage adjoint (the gradient of the Lagrangian in nlp_hess_l)
 
 With ``--sampled-data-margin`` the arms' models (whose default has it off) are also derived
 with ``safety.sampled_data_margin = true``: the derive time and the instruction counts of
@@ -68,9 +69,11 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, queu
         wall.append(sol.wall_s * 1e3)
         failed += not sol.ok
     med, p99 = _pct(wall)
+    st = mpc.problem.stages
     queue.put({"mpc_hessian": params.mpc.hessian, "mpc_build_s": build_s, "mpc_median_ms": med, "mpc_p99_ms": p99,
-               "mpc_failed": failed,
-               "mpc_states": len(wall)})
+               "mpc_failed": failed, "mpc_states": len(wall),
+               "mpc_stage_jac_instructions": st.stage_jac.n_instructions(),
+               "mpc_stage_vjp_instructions": st.stage_vjp.n_instructions()})
 
 
 def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessian: str | None = None) -> dict:
@@ -162,7 +165,9 @@ def main(argv: list[str] | None = None) -> dict:
         r = bench_model(name, args.reps, args.mpc_states, args.mpc_timeout, args.mpc_hessian)
         mpc = (f"MPC N=20 ({r['mpc_hessian']} Hessian) build {r['mpc_build_s']:.1f} s, solve median "
                f"{r['mpc_median_ms']:.2f} ms, "
-               f"p99 {r['mpc_p99_ms']:.2f} ms" if r.get("mpc_median_ms") is not None else f"MPC {r.get('mpc_note')}")
+               f"p99 {r['mpc_p99_ms']:.2f} ms (stage Jacobian {r['mpc_stage_jac_instructions']} instructions, "
+               f"stage adjoint {r['mpc_stage_vjp_instructions']})"
+               if r.get("mpc_median_ms") is not None else f"MPC {r.get('mpc_note')}")
         print(f"{name:>12} (n = {r['n']}, {r['rows']} rows): derive {r['derive_s']:.2f} s, generate "
               f"{r['generate_s']:.2f} s, compile {r['compile_s']:.2f} s (build {r['build_s']:.1f} s); C step median "
               f"{r['step_c_median_us']:.2f} us, p99 {r['step_c_p99_us']:.2f} us; Python call median "

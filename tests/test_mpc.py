@@ -180,13 +180,14 @@ STAGE_JAC_RTOL = 1e-12
 def test_stage_jacobian_is_casadis_jacobian_of_the_stage(model_name, substeps, rng):
     """MultipleShooting.step_jacobian (the chain rule through RK4 of the inverse dynamics'
     derivative, cogsym.control.mpc.transcription) equals CasADi's Jacobian of step_function's
-    inlined SX in (x, u) at 50 random states and inputs."""
+    inlined SX in (x, u) at 50 random states and inputs, and step_vjp (the adjoint through RK4)
+    equals a random seed times that Jacobian."""
     from cogsym.declare.registry import model_spec
 
     model = build_model(model_spec(model_name))
     s = model.system
     tr = MultipleShooting(N=5, dt_s=0.05, substeps=substeps)
-    F, J = tr.step_function(model), tr.step_jacobian(model)
+    F, J, V = tr.step_function(model), tr.step_jacobian(model), tr.step_vjp(model)
     x, u, a, c, f = (cs.SX.sym(k, n) for k, n in (("x", s.nx), ("u", s.nu), ("a", 1), ("c", 1), ("f", 1)))
     ref = cs.Function("ref", [x, u, a, c, f], [cs.jacobian(F(x, u, a, c, f), cs.vertcat(x, u))])
     for _ in range(50):
@@ -197,13 +198,18 @@ def test_stage_jacobian_is_casadis_jacobian_of_the_stage(model_name, substeps, r
         err = np.max(np.abs(got - want))
         assert err <= STAGE_JAC_RTOL * max(1.0, np.max(np.abs(want))), f"{model_name}: {err:.2e}"
         assert np.array_equal(np.array(x_next), np.array(F(*args))), "step_jacobian's x_next is step_function's"
+        seed = rng.uniform(-10, 10, s.nx)
+        got, want = np.array(V(*args, seed)).ravel(), want.T @ seed
+        err = np.max(np.abs(got - want))
+        assert err <= STAGE_JAC_RTOL * max(1.0, np.max(np.abs(want))), f"{model_name} adjoint: {err:.2e}"
 
 
 @pytest.mark.parametrize("form", ["dcbf", "state"])
 def test_stage_jac_is_casadis_jacobian_of_the_stage_outputs(form, rng):
     """The MPC's stage_jac (x_next, the safety rows, dF/dw and the safety rows' dS/dw by the chain
     rule through x_next, cogsym.control.mpc.problem) equals the stage's x_next and safety rows and
-    CasADi's SX Jacobian of them, for both safety forms, at 50 random points."""
+    CasADi's SX Jacobian of them, for both safety forms, at 50 random points; its stage_vjp
+    (the adjoint through RK4) is -lambda' dF/dw + mu' dS/dw of that Jacobian at random multipliers."""
     p = Params().override(mpc={"horizon": 5, "safety_form": form})
     pb = Mpc(build_model(paper_2link(p)), p, compiled=False).problem
     st = pb.stages
@@ -220,6 +226,11 @@ def test_stage_jac_is_casadis_jacobian_of_the_stage_outputs(form, rng):
             got, want = np.array(got), np.array(want)
             err = np.max(np.abs(got - want))
             assert err <= STAGE_JAC_RTOL * max(1.0, np.max(np.abs(want))), f"{form}: {err:.2e}"
+        lam, mu = rng.uniform(-10, 10, pb.nx), rng.uniform(-10, 10, pb.m)
+        want = -np.array(want_all[2]).T @ lam + np.array(want_all[3]).T @ mu
+        got = np.array(st.stage_vjp(*args, lam, mu)).ravel()
+        err = np.max(np.abs(got - want))
+        assert err <= STAGE_JAC_RTOL * max(1.0, np.max(np.abs(want))), f"{form} adjoint: {err:.2e}"
 
 
 def test_transcription_and_solver_are_choices(build_dir):

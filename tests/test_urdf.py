@@ -286,23 +286,31 @@ def test_link_dynamics_sum_to_the_arm(arm, rng):
 def test_mpc_xdot_jacobian_is_casadis(arm, rng):
     """(c') The MPC's xdot Jacobian (cogsym.control.mpc.transcription.xdot_jacobian: its qdd rows
     by the inverse dynamics' derivative) equals CasADi's Jacobian of xdot at tau_h = 0 at 20 random
-    states; prints both sizes. Tolerance ID_RTOL x ||M^-1||: the routes differ by a solve with M,
-    whose round-off the wrists' small inertia amplifies."""
-    from cogsym.control.mpc.transcription import xdot_jacobian
+    states, and its adjoint (xdot_vjp: one reverse sweep of the inverse dynamics) a random seed
+    times that Jacobian; prints the sizes. Tolerance ID_RTOL x ||M^-1|| (x the seed's norm for the
+    adjoint): the routes differ by a solve with M, whose round-off the wrists' small inertia amplifies."""
+    from cogsym.control.mpc.transcription import xdot_jacobian, xdot_vjp
 
     s = arm.model.system
     xdot = cs.substitute(s.xdot(), s.tau_h, cs.SX.zeros(s.n))
     ins = [s.x, s.u, s.alpha, s.c_task, s.f_int]
+    v = cs.SX.sym("v", s.nx)
     ours = cs.Function("ours", ins, list(xdot_jacobian(s)), {"cse": True})
+    adjoint = cs.Function("adjoint", [*ins, v], list(xdot_vjp(s, v)), {"cse": True})
     ref = cs.Function("ref", ins, [cs.jacobian(xdot, s.x), cs.jacobian(xdot, s.u)], {"cse": True})
     kin = arm.model.function("kinematics")
     for _ in range(20):
         x = random_state(rng, arm)
         args = (x, np.r_[rng.uniform(-40, 40, s.n), 0.3], rng.uniform(0.15, 0.85), 0.4, 0.2)
         minv = np.linalg.norm(np.linalg.inv(np.array(kin(x=x)["M"])), 2)
-        for a, b in zip(ours(*args), ref(*args)):
+        want = ref(*args)
+        for a, b in zip(ours(*args), want):
             close(a, b, ID_RTOL * minv, f"{arm.name}: xdot Jacobian")
-    print(f"\n{arm.name}: xdot Jacobian {ours.n_instructions()} instructions, CasADi's {ref.n_instructions()}")
+        seed = rng.uniform(-1, 1, s.nx)
+        for a, b in zip(adjoint(*args, seed), want):
+            close(vec(a), np.array(b).T @ seed, ID_RTOL * minv * np.linalg.norm(seed), f"{arm.name}: xdot adjoint")
+    print(f"\n{arm.name}: xdot Jacobian {ours.n_instructions()} instructions, CasADi's {ref.n_instructions()}, "
+          f"xdot adjoint {adjoint.n_instructions()}")
 
 
 #: states of the mass-margin check, and human torques per state (0 and on the bound's sphere)

@@ -39,8 +39,10 @@ class StageFunctions:
     """The MPC's stage-wise SX Functions, w = (x, u) one stage's decision variables.
 
     stage(x, u, p) -> (x_next, cost, safety)           terminal(x, p) -> V_N
+    stage_cost(x, u, p) -> cost                        (the objective without evaluating F)
     stage_grad(x, u, p) -> d cost/dw                   terminal_grad(x, p) -> dV_N/dx
     stage_jac(x, u, p) -> (x_next, safety, dF/dw, dS/dw)   (given: MpcProblem's chain rule through RK4)
+    stage_vjp(x, u, p, lambda, mu) -> d/dw [-lambda' F + mu' S]   (given: MpcProblem's adjoint of RK4)
     stage_hess(x, u, p, lam_f, lambda, mu) -> d^2/dw^2 [lam_f cost - lambda' F + mu' S]
                                                 (``hessian="gauss-newton"``: lam_f d^2 cost/dw^2 only)
     terminal_hess(x, p, lam_f) -> lam_f d^2 V_N/dx^2
@@ -52,8 +54,10 @@ class StageFunctions:
     """
 
     stage: cs.Function
+    stage_cost: cs.Function
     stage_grad: cs.Function
     stage_jac: cs.Function
+    stage_vjp: cs.Function
     stage_hess: cs.Function
     terminal: cs.Function
     terminal_grad: cs.Function
@@ -61,7 +65,7 @@ class StageFunctions:
 
     @classmethod
     def declare(cls, prefix: str, x, u, p, x_next, cost, safety, p_N, V_N, stage_jac: cs.Function,
-                hessian: str = "exact") -> StageFunctions:
+                stage_vjp: cs.Function, hessian: str = "exact") -> StageFunctions:
         w = cs.vertcat(x, u)
         lam_f, lam, mu = cs.SX.sym("lam_f"), cs.SX.sym("lam", x.shape[0]), cs.SX.sym("mu", safety.shape[0])
         lagrangian = lam_f * cost
@@ -70,8 +74,10 @@ class StageFunctions:
         fn = cs.Function
         return cls(
             fn(f"{prefix}_stage", [x, u, p], [x_next, cost, safety], ["x", "u", "p"], ["x_next", "cost", "safety"]),
+            fn(f"{prefix}_stage_cost", [x, u, p], [cost], ["x", "u", "p"], ["cost"]),
             fn(f"{prefix}_stage_grad", [x, u, p], [cs.gradient(cost, w)], ["x", "u", "p"], ["dcost"]),
             stage_jac,
+            stage_vjp,
             fn(f"{prefix}_stage_hess", [x, u, p, lam_f, lam, mu], [cs.hessian(lagrangian, w)[0]],
                ["x", "u", "p", "lam_f", "lam", "mu"], ["H"]),
             fn(f"{prefix}_terminal", [x, p_N], [V_N], ["x", "p"], ["cost"]),
@@ -121,9 +127,11 @@ class MpcProblem:
         cost = state_cost(xs, rq, rqd) + mp.w_tau * cs.sumsqr(us[:n]) + mp.w_uA * us[n] ** 2
         m = safety.shape[0]
         pt = cs.SX.sym("p", 2 * n)
-        jac = self.stage_jacobian(f"{model.name}_mpc", transcription.step_jacobian(model), safety_rows, xs, us, ps)
-        self.stages = StageFunctions.declare(f"{model.name}_mpc", xs, us, ps, xn, cost, safety,
-                                             pt, state_cost(xs, pt[:n], pt[n:]), jac, hessian=mp.hessian)
+        prefix = f"{model.name}_mpc"
+        jac = self.stage_jacobian(prefix, transcription.step_jacobian(model), safety_rows, xs, us, ps)
+        vjp = self.stage_adjoint(prefix, F, transcription.step_vjp(model), safety_rows, xs, us, ps)
+        self.stages = StageFunctions.declare(prefix, xs, us, ps, xn, cost, safety,
+                                             pt, state_cost(xs, pt[:n], pt[n:]), jac, vjp, hessian=mp.hessian)
         self.nx, self.nu, self.n, self.N, self.m = nx, nu, n, N, m
 
         inf = np.inf
@@ -163,6 +171,31 @@ class MpcProblem:
         ins = composed.sx_in()
         return cs.Function(f"{prefix}_stage_jac", ins, composed.call(ins), ["x", "u", "p"],
                            ["x_next", "safety", "dF", "dS"], {"cse": True})
+
+    @staticmethod
+    def stage_adjoint(prefix: str, F: cs.Function, F_vjp: cs.Function, safety_rows, xs, us, ps) -> cs.Function:
+        """stage_vjp(x, u, p, lambda, mu) -> d/dw [-lambda' F + mu' S] (nx + nu,): the stage's part of
+        (dg/dw)' lam_g without the x_k+1 identity block, by the transcription's adjoint ``F_vjp``
+        seeded with -lambda + (dS/dx_next)' mu, plus (dS/dw|_(x_next held))' mu. Expanded into one
+        SX Function with its common subexpressions merged, like :meth:`stage_jacobian` (on the
+        Panda 35,832 instructions against the stage Jacobian's 79,907: ``python
+        examples/bench_scaling.py`` prints both)."""
+        nx = xs.shape[0]
+        x_next = cs.SX.sym("x_next", nx)
+        S = safety_rows(x_next)
+        m = S.shape[0]
+        w = cs.vertcat(xs, us)
+        mu_s = cs.SX.sym("mu", m)
+        S_adj = cs.Function(f"{prefix}_safety_adjoint", [xs, us, ps, x_next, mu_s],
+                            [cs.jtimes(S, x_next, mu_s, True), cs.jtimes(S, w, mu_s, True)])
+        x, u, p = cs.MX.sym("x", nx), cs.MX.sym("u", us.shape[0]), cs.MX.sym("p", ps.shape[0])
+        lam, mu = cs.MX.sym("lam", nx), cs.MX.sym("mu", m)
+        mu_dxn, mu_dw = S_adj(x, u, p, F(x, u, p[0], p[1], p[2]), mu)
+        composed = cs.Function("composed", [x, u, p, lam, mu],
+                               [F_vjp(x, u, p[0], p[1], p[2], mu_dxn - lam) + mu_dw]).expand()
+        ins = composed.sx_in()
+        return cs.Function(f"{prefix}_stage_vjp", ins, composed.call(ins), ["x", "u", "p", "lam", "mu"],
+                           ["w_bar"], {"cse": True})
 
     def torque_bounds(self, alpha: float) -> np.ndarray:
         """Each joint's bound on tau_r at authority ``alpha`` (``mpc.tau_max_Nm`` where the model has none)."""
@@ -209,16 +242,21 @@ class MpcProblem:
 
             d g / d w   rows of stage k:   [ -dF/dw_k    I ]     (x_k+1 - F(x_k, u_k))
                                            [  dS/dw_k    0 ]     (safety rows S_k)
-            grad gamma  = lam_f grad f + (dg/dw)' lam_g
+            grad gamma  = lam_f grad f + (dg/dw)' lam_g,  stage k's part  d/dw_k [-lambda_k' F_k + mu_k' S_k]
+                                                        + [lambda_(k-1); 0]  (the gap's identity block)
             hess gamma  = blockdiag_k( d^2/dw_k^2 [lam_f cost_k - lambda_k' F_k + mu_k' S_k] , lam_f d^2 V_N )
 
-        with (lambda_k, mu_k) the entries of lam_g for stage k. The Hessian is one stage
+        with (lambda_k, mu_k) the entries of lam_g for stage k. The gradient's constraint part is
+        the stage's adjoint (``stage_vjp``), not the transposed Jacobian times lam_g: ``nlp_hess_l``,
+        which returns it beside the Hessian, then never evaluates a stage Jacobian (on the Panda,
+        35,832 instructions per stage against 79,907), and ``nlp_f`` evaluates the costs alone,
+        not F. The Hessian is one stage
         function (an SX Hessian of the scalar stage Lagrangian) per stage instead of CasADi's
         Jacobian of the reverse derivative of the stage call, which also differentiates with
         respect to the parameters and the seeds. ``nlp_jac_g`` returns g beside the Jacobian: it
         takes g from the x_next and S that the stage Jacobian computes, rather than evaluating
         each stage once more (on the Panda, 23,979 instructions per stage beside the Jacobian's
-        79,748). Any oracle function whose outputs are not
+        79,907). Any oracle function whose outputs are not
         among these (nlpsol's ``nlp_grad``, which needs d gamma / dp) is CasADi's own, taken
         from ``reference``: the solver with CasADi's derivatives, which lists what the solver asks for.
         """
@@ -226,7 +264,9 @@ class MpcProblem:
         w, P = self.symbols()
         lam_f, lam_g = cs.MX.sym("lam_f"), cs.MX.sym("lam_g", N * (nx + m))
         X, U, pk, pN = self.split(w, P)
-        grad_f, jac_rows, hess, g_of_jac = [], [], [], []
+        grad_f, jac_rows, hess, g_of_jac, adjoint = [], [], [], [], []
+        cost = st.terminal(X[N], pN)
+        lam_prev = cs.MX.zeros(nx)  # the multiplier of the gap x_k - F(x_k-1, u_k-1) (none at k = 0)
         for k in range(N):
             x_next, safety, dF, dS = st.stage_jac(X[k], U[k], pk[k])
             g_of_jac += [X[k + 1] - x_next, safety]
@@ -235,16 +275,20 @@ class MpcProblem:
             jac_rows.append(cs.horzcat(cs.MX(nx + m, col), cs.vertcat(-dF, dS),
                                        cs.vertcat(cs.MX.eye(nx), cs.MX(m, nx)),
                                        cs.MX(nx + m, self.nw - col - (nx + nu) - nx)))
+            adjoint.append(st.stage_vjp(X[k], U[k], pk[k], lam, mu) + cs.vertcat(lam_prev, cs.MX.zeros(nu)))
+            lam_prev = lam
+            cost += st.stage_cost(X[k], U[k], pk[k])
             grad_f.append(st.stage_grad(X[k], U[k], pk[k]))
             hess.append(st.stage_hess(X[k], U[k], pk[k], lam_f, lam, mu))
         grad_f.append(st.terminal_grad(X[N], pN))
+        adjoint.append(lam_prev)
         hess.append(st.terminal_hess(X[N], pN, lam_f))
         nlp = self.nlp(w, P)
         jac = cs.vertcat(*jac_rows)
         H = cs.diagcat(*hess)
         grad_f = cs.vertcat(*grad_f)
-        outputs = {"f": nlp["f"], "g": nlp["g"], "grad_f_x": grad_f, "jac_g_x": jac,
-                   "grad_gamma_x": lam_f * grad_f + cs.mtimes(jac.T, lam_g),
+        outputs = {"f": cost, "g": nlp["g"], "grad_f_x": grad_f, "jac_g_x": jac,
+                   "grad_gamma_x": lam_f * grad_f + cs.vertcat(*adjoint),
                    "hess_gamma_x_x": H, "triu_hess_gamma_x_x": cs.triu(H)}
         inputs = {"x": w, "p": P, "lam_f": lam_f, "lam_g": lam_g}
         funs = [cs.Function("nlp", [w, P], [nlp["f"], nlp["g"]], ["x", "p"], ["f", "g"])]

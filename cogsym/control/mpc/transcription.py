@@ -9,7 +9,7 @@ ID(q, qd, qdd) = (1 - alpha) tau_r,
 
 ID is the robot's ``inverse_dynamics`` (for an arm from a URDF, cogsym's RNEA with the
 accelerations as an input, 1,327 instructions on the Panda, whose Jacobian is half the size of
-that of adam's M a + bias). On the Panda the xdot Jacobian has 19,562 instructions against 43,733
+that of adam's M a + bias). On the Panda the xdot Jacobian has 16,654 instructions against 43,733
 for CasADi's Jacobian of xdot (tests/test_urdf.py prints both), and the stage Jacobian composed of four of them replaces
 CasADi's SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built
 and replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
@@ -42,6 +42,29 @@ def xdot_jacobian(system: AugmentedSystem) -> tuple[cs.SX, cs.SX]:
     dqdd_dx = cs.horzcat(-cs.inv(M) @ dID, cs.SX.zeros(n, system.nx - 2 * n))
     # xdot is affine in u: its Jacobian in u is g, whose qdd block is (1 - alpha) M^-1
     return cs.vertcat(d_rest_dx[:n, :], dqdd_dx, d_rest_dx[n:, :]), system.g
+
+
+def xdot_vjp(system: AugmentedSystem, v: cs.SX) -> tuple[cs.SX, cs.SX]:
+    """(v' d xdot / dx, v' d xdot / du) at tau_h = 0 for a seed ``v`` (nx,), as columns: one
+    reverse sweep of the inverse dynamics instead of :func:`xdot_jacobian`'s n. With s = M^-1 v_qd
+    (v_qd the seed of the qdd rows; M is symmetric),
+
+        v_qd' d qdd / d(q, qd) = -s' d ID / d(q, qd) |_(a = qdd),   v_qd' d qdd / d tau_r = (1 - alpha) s',
+
+    and the few other rows (qd, A, T) by CasADi's reverse mode (on the Panda 8,549 instructions with
+    the xdot it needs, against 16,654 for the Jacobian; tests/test_urdf.py prints both and holds
+    them against CasADi's Jacobian)."""
+    robot, n, x = system.robot, system.n, system.x
+    q, qd = system.q, system.qd
+    xdot = cs.substitute(system.xdot(), system.tau_h, cs.SX.zeros(n))
+    a = cs.SX.sym("a", n)
+    s = cs.solve(robot.mass_matrix(q), v[n : 2 * n])
+    sID = cs.substitute(cs.jtimes(robot.inverse_dynamics(q, qd, a), cs.vertcat(q, qd), s, True), a, xdot[n : 2 * n])
+    rest, v_rest = cs.vertcat(xdot[:n], xdot[2 * n :]), cs.vertcat(v[:n], v[2 * n :])
+    vx = cs.jtimes(rest, x, v_rest, True) + cs.vertcat(-sID, cs.SX.zeros(system.nx - 2 * n))
+    # xdot is affine in u, with g's qdd block (1 - alpha) M^-1 (cogsym.declare.system)
+    vu = cs.jtimes(rest, system.u, v_rest, True) + cs.vertcat((1 - system.alpha) * s, cs.SX.zeros(system.nu - n))
+    return vx, vu
 
 
 @dataclass(frozen=True)
@@ -105,3 +128,43 @@ class MultipleShooting:
             dxk = dxk + h / 6 * (dks[0] + 2 * dks[1] + 2 * dks[2] + dks[3])
         return cs.Function(f"{model.name}_mpc_step_jac", [x, u, alpha, c, f], [xk, dxk],
                            ["x", "u", "alpha", "c_task", "f_int"], ["x_next", "dF"])
+
+    def step_vjp(self, model: Model) -> cs.Function:
+        """F_vjp(x, u, alpha, c_task, f_int, seed) -> seed' dF/dw (nx + nu,), w = (x, u): the
+        adjoint of :meth:`step_function`'s RK4 stages (what the gradient of the Lagrangian needs,
+        without the whole Jacobian). Per substep, from the seed x_bar of its end state,
+
+            k_bar = h/6 (1, 2, 2, 1) x_bar;   for i = 4, 3, 2, 1 (x_i the stage's state, x_1 = x_k):
+                (a, b) = (J_x(x_i)' k_bar_i, J_u(x_i)' k_bar_i),  x_bar += a,  u_bar += b,
+                k_bar_(i-1) += c_i h a   (c = 1/2, 1/2, 1 for i = 2, 3, 4),
+
+        the products J' k by :func:`xdot_vjp`; an MX Function, expanded into SX by the MPC."""
+        system = model.system
+        nx, nu = system.nx, system.nu
+        xdot = model.function("xdot")
+        v = cs.SX.sym("v", nx)
+        vjp = cs.Function(f"{model.name}_mpc_xdot_vjp", [system.x, system.u, system.alpha, system.c_task,
+                          system.f_int, v], list(xdot_vjp(system, v)), {"cse": True})
+        x, u, seed = cs.MX.sym("x", nx), cs.MX.sym("u", nu), cs.MX.sym("seed", nx)
+        alpha, c, f = cs.MX.sym("alpha"), cs.MX.sym("c_task"), cs.MX.sym("f_int")
+        zero = cs.MX.zeros(system.n)
+        h = self.dt_s / self.substeps
+        fracs = (0.0, 0.5, 0.5, 1.0)
+        stages, xk = [], x  # the forward pass: each substep's four stage states
+        for _ in range(self.substeps):
+            xs, ks = [], []
+            for i, frac in enumerate(fracs):
+                xs.append(xk if i == 0 else xk + frac * h * ks[i - 1])
+                ks.append(xdot(xs[i], u, zero, alpha, c, f))
+            stages.append(xs)
+            xk = xk + h / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+        x_bar, u_bar = seed, cs.MX.zeros(nu)
+        for xs in reversed(stages):
+            k_bar = [h / 6 * x_bar, h / 3 * x_bar, h / 3 * x_bar, h / 6 * x_bar]
+            for i in (3, 2, 1, 0):
+                a, b = vjp(xs[i], u, alpha, c, f, k_bar[i])
+                x_bar, u_bar = x_bar + a, u_bar + b
+                if i:
+                    k_bar[i - 1] = k_bar[i - 1] + fracs[i] * h * a
+        return cs.Function(f"{model.name}_mpc_step_vjp", [x, u, alpha, c, f, seed], [cs.vertcat(x_bar, u_bar)],
+                           ["x", "u", "alpha", "c_task", "f_int", "seed"], ["w_bar"])
