@@ -26,8 +26,10 @@ import os
 import re
 import secrets
 import shutil
+import signal
 import socket
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -248,14 +250,18 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
     given = Path(out)
     check_output_dir(given)
     out = given.resolve()  # a symlinked --out: stage beside its target, on the same file system
+    stage = None
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
-        stage = Stage(owned_tempdir(out.parent, f".{out.name}.staging-"))
-    except OSError as exc:
-        raise ParameterError(f"output directory {given} cannot be written: {exc.strerror or exc}; "
-                             "choose another --out") from None
-    try:
+        # a Ctrl-C between the stage's mkdir and this try would leave the stage behind: held back
+        # while it is made, it lands after, inside the try, whose finally removes the stage
+        with _sigint_held():
+            try:
+                out.parent.mkdir(parents=True, exist_ok=True)
+                remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
+                stage = Stage(owned_tempdir(out.parent, f".{out.name}.staging-"))
+            except OSError as exc:
+                raise ParameterError(f"output directory {given} cannot be written: {exc.strerror or exc}; "
+                                     "choose another --out") from None
         yield stage
         files = digest_tree(stage.path)
         write_text(stage.path / marker, json.dumps(stage.summary | {"files": files}, indent=1, default=float) + "\n")
@@ -263,7 +269,22 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
         with locked(out.parent / f".{out.name}.lock"):
             _install_stage(stage.path, out, marker, set(files))
     finally:
-        shutil.rmtree(stage.path, ignore_errors=True)
+        if stage is not None:
+            shutil.rmtree(stage.path, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _sigint_held() -> Iterator[None]:
+    """SIGINT blocked for the block (delivered when it ends) in the main thread of a POSIX
+    process; elsewhere nothing is held (Python delivers signals to the main thread only)."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _install_stage(stage: Path, out: Path, marker: str, new: set[str]) -> None:

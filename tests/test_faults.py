@@ -228,13 +228,27 @@ def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_pat
     before = _study_state(out)
     cmd = [sys.executable, "-m", "cogsym.cli", "run", "--seed", "0", "--config", str(cfg), "--out", str(out),
            "--build-dir", str(build_dir)]
-    outcomes = []
-    for delay in (0.0, 0.15, 0.4, 0.8, 1.3, 2.0, 3.0):
+    def start():
+        """The child, once its stage exists (or it has ended); and when that was."""
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 60
         while proc.poll() is None and not list(tmp_path.glob(".results.staging-*")) and time.monotonic() < deadline:
             time.sleep(0.005)
-        time.sleep(delay)
+        return proc, time.monotonic()
+
+    # how long the child runs once its stage exists, on this machine now (a loaded machine, as in the
+    # full suite, runs it faster or slower than fixed delays assumed): the interrupts land across that
+    proc, staged = start()
+    _, err = proc.communicate(timeout=120)
+    window = time.monotonic() - staged
+    assert proc.returncode == 0, err
+    assert json.loads((out / "summary.json").read_text())["seed"] == 0 and (out / "compare.md").is_file()
+    shutil.rmtree(out)
+    shutil.copytree(pristine, out)
+    outcomes = []
+    for fraction in (0.0, 0.1, 0.2, 0.35, 0.5, 0.65):
+        proc, _ = start()
+        time.sleep(fraction * window)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
         outcomes.append(proc.returncode)
@@ -242,12 +256,32 @@ def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_pat
         seed = json.loads((out / "summary.json").read_text())["seed"]
         if seed == 1:
             assert proc.returncode == 130 and "only when complete" in err, err
-            assert _study_state(out) == before, f"interrupted after {delay} s: the old results changed"
+            assert _study_state(out) == before, f"interrupted after {fraction * window:.2f} s: the old results changed"
         else:  # finished (the signal may still land while it prints, or after)
             assert seed == 0 and (out / "compare.md").is_file(), "another command's file must survive"
         shutil.rmtree(out)
         shutil.copytree(pristine, out)
-    assert outcomes.count(130) >= 3, f"too few runs were interrupted to test anything: {outcomes}"
+    assert outcomes.count(130) >= 3, f"too few runs were interrupted to test anything: {outcomes} ({window:.2f} s staged)"
+
+
+def test_ctrl_c_the_moment_the_stage_exists_leaves_no_stage(tmp_path, monkeypatch):
+    """A real SIGINT right after the stage's mkdir (before the block that removes it is entered):
+    held back while the stage is made, it lands inside that block, which removes the stage."""
+    import cogsym.files as files
+
+    real = files.owned_tempdir
+
+    def made_then_interrupted(parent, prefix):
+        path = real(parent, prefix)
+        os.kill(os.getpid(), signal.SIGINT)
+        return path
+
+    monkeypatch.setattr(files, "owned_tempdir", made_then_interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with files.staged_output(tmp_path / "results", "summary.json") as stage:
+            (stage.path / "table.md").write_text("never installed\n")
+    assert not list(tmp_path.glob(".results.staging-*")), "the stage was left behind"
+    assert not (tmp_path / "results" / "summary.json").exists()
 
 
 def test_interrupt_while_installing_leaves_no_summary(tmp_path, build_dir, monkeypatch):
