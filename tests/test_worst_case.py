@@ -221,6 +221,23 @@ def test_uncertainty_margin_covers_the_mass_box_at_200_states(robust):
     assert worst > 0.5, "the sampling must come near the bound for the check to mean something"
 
 
+def test_margin_jacobian_is_finite_at_rest_and_at_zero_torque(robust):
+    """Where a norm in the margins is 0 (the speed row's human direction at rest, the torque's
+    norm at tau_r = 0) its derivative is a subgradient (0), not sqrt's infinity times 0 (NaN,
+    which the cutting planes cannot use); the margins there are those of a state nearby."""
+    loaded, _ = robust
+    F = loaded.model.functions
+    for qd, tau in (((0.0, 0.0), (0.0, 0.0)), ((0.0, 0.0), (3.0, -2.0)), ((0.4, -0.2), (0.0, 0.0))):
+        x = np.array([0.3, 0.5, *qd, 0.85, 0.8])
+        args = dict(x=x, u=np.array([*tau, 0.0]), alpha=0.5, c_task=0.3, f_int=0.0, tau_h_max=1.0, dt=0.01)
+        jac = np.asarray(F["hold_margin_jacobian"](**args)["dnu_du"])
+        assert np.all(np.isfinite(jac)), (qd, tau, jac)
+        near = dict(args, x=x + 1e-7, u=args["u"] + 1e-7)
+        for name in ("nu_sd", "nu_unc"):
+            at, by = (np.asarray(F["hold_margin"](**a)[name]).ravel() for a in (args, near))
+            assert np.allclose(at, by, rtol=1e-5, atol=1e-5), (name, at, by)
+
+
 @pytest.mark.parametrize("form", ["pointwise", "integral"])
 def test_sampled_data_margin_covers_dense_sub_steps_at_200_states(form, build_dir):
     """At 200 seeded random states (|qd| <= v_max), inputs (|tau_r| <= 60 N m) and tau_h_max in

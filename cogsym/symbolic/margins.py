@@ -111,6 +111,9 @@ from cogsym.symbolic.hocbf import DerivedBarrier
 #: random states, |qd| <= v_max, |tau_r| <= 60 N m, 11 held human torques each) found, at 1,
 #: 226 of 4400 row-holds beyond the margin (by up to 4%), at 2, 9 (by up to 0.6%), at 3 none
 REMAINDER_FACTOR = 3.0
+#: the smallest square a norm of the margins takes the root of: far below any square that matters
+#: (1e-300, root 1e-150), so that the margins' values are unchanged and their Jacobian finite
+NORM_FLOOR = 1e-300
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
 MARGIN_SOLVES = 8
 #: the C step's tolerance for a margin met (round-off of its exact QP's answer; the Python
@@ -127,9 +130,21 @@ def _linear_gain(k) -> float | None:
     return float(k.gains[0]) if k.name == "linear" and len(k.gains) == 1 else None
 
 
+def _root(square: cs.SX) -> cs.SX:
+    """sqrt(max(square, NORM_FLOOR)): the value sqrt(square) above the floor (so still a bound),
+    and a finite derivative where square = 0 (sqrt's is infinite there, and times a zero
+    derivative of the square, NaN: the margin Jacobian at rest or at a zero torque)."""
+    return cs.sqrt(cs.fmax(square, NORM_FLOOR))
+
+
+def _norm(v: cs.SX) -> cs.SX:
+    """The 2-norm of a vector, the Frobenius norm of a matrix, by :func:`_root`."""
+    return _root(cs.sumsqr(v))
+
+
 def _mnorm(y: cs.SX, Minv: cs.SX) -> cs.SX:
-    """||y||_{M^-1} = sqrt(y M^-1 y') of a row vector y."""
-    return cs.sqrt(cs.fmax(y @ Minv @ y.T, 0.0))
+    """||y||_{M^-1} = sqrt(y M^-1 y') of a row vector y, by :func:`_root`."""
+    return _root(y @ Minv @ y.T)
 
 
 @dataclass(frozen=True)
@@ -170,7 +185,7 @@ class _MassBox:
         jn = _mnorm(j, self.Minv)
         z = [y @ Qi for Qi, _ in self.links]
         w = [wi for _, wi in self.links]
-        first = sum(cs.fabs(y @ wi) for wi in w) + alpha * tau_h_max * sum(cs.norm_2(zi) for zi in z)
+        first = sum(cs.fabs(y @ wi) for wi in w) + alpha * tau_h_max * sum(_norm(zi) for zi in z)
         second = (sum(cs.fabs(zi @ wk) for zi in z for wk in w)
                   + alpha * tau_h_max * jn * self.root_tr)
         return r * first + r * r * second + r ** 3 / (1.0 - r) * jn * self.spread
@@ -187,14 +202,14 @@ def _rate_bounds(r_smooth: cs.SX, L: cs.SX, system: AugmentedSystem, drift: cs.S
 
     r1, rD = rate(r_smooth, drift), rate(r_smooth, D)  # rtilde's rate: r1 + rD tau
     L1, LD = rate(L, drift), rate(L, D)  # L's rate: L1 + LD tau (n,), (n, n)
-    a = r1 - cs.norm_2(rD) * tau_h_max - tau_h_max * (cs.norm_2(L1) + cs.norm_fro(LD) * tau_h_max)
+    a = r1 - _norm(rD) * tau_h_max - tau_h_max * (_norm(L1) + _norm(LD) * tau_h_max)
     # second derivatives with tau held: d/dt (r1 + rD tau) = rate(r1, F) + rate(rD tau, F), F = drift + D tau
     r2 = rate(r1, drift)
-    r2_tau = cs.norm_2(rate(r1, D)) + cs.norm_2(rate(rD.T, drift))
-    r2_tau2 = cs.norm_fro(rate(rD.T, D))
-    L2 = cs.norm_2(rate(L1, drift))
-    L2_tau = cs.norm_fro(rate(L1, D)) + sum(cs.norm_fro(rate(LD[:, j], drift)) for j in range(system.n))
-    L2_tau2 = sum(cs.norm_fro(rate(LD[:, j], D)) for j in range(system.n))
+    r2_tau = _norm(rate(r1, D)) + _norm(rate(rD.T, drift))
+    r2_tau2 = _norm(rate(rD.T, D))
+    L2 = _norm(rate(L1, drift))
+    L2_tau = _norm(rate(L1, D)) + sum(_norm(rate(LD[:, j], drift)) for j in range(system.n))
+    L2_tau2 = sum(_norm(rate(LD[:, j], D)) for j in range(system.n))
     b = (r2 - r2_tau * tau_h_max - r2_tau2 * tau_h_max**2
          - tau_h_max * (L2 + L2_tau * tau_h_max + L2_tau2 * tau_h_max**2))
     return a, b
