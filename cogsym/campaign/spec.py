@@ -361,7 +361,8 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
             try:  # a factory that sets a value itself would run another one: refused
                 spec = checked_model_spec(model, overrides)
             except CogsymError as exc:
-                raise ParameterError(f"campaign: model {model!r} at {point.label()}: {exc}") from None
+                where = f"parameter point {point.label()}" if model in str(exc) else f"model {model!r} at {point.label()}"
+                raise ParameterError(f"campaign, {where}: {exc}") from None
             if engine == "mujoco" and not isinstance(spec.robot, UrdfArm):
                 raise ParameterError(f"campaign.plant.engine = \"mujoco\": model {model!r} is not declared from a URDF "
                                      "(Robot.from_urdf), so MuJoCo cannot load it")

@@ -89,7 +89,7 @@ class CbfQpController(Controller):
             None
             if method == "no-cbf"
             else CbfQp(self.nu, self.n, rho, penalty=params.control.slack_penalty, tau_r_max=self.tau_r_max(0.5),
-                    weights=loaded.model.qp_weights)
+                    scale=loaded.model.qp_scale)
         )
 
     def u_A_nominal(self, A: float, disturbed: bool) -> float:

@@ -64,7 +64,7 @@ class QpSolution:
 class CbfQp:
     """The QP (24) for ``nu`` inputs and ``m`` rows; ``n_tau`` leading inputs are torques."""
 
-    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max=math.inf, weights=None):
+    def __init__(self, nu: int, n_tau: int, rho, *, penalty: str = "quadratic", tau_r_max=math.inf, scale=None):
         if penalty not in PENALTIES:
             raise ParameterError(f"control.slack_penalty = {penalty!r}: expected one of {', '.join(PENALTIES)}")
         rho = np.asarray(rho, float)
@@ -79,12 +79,12 @@ class CbfQp:
         m = self.m
         self.w = 1.0 / np.sqrt(rho)  # s = w * v
         quad = np.ones(m) if penalty == "quadratic" else np.zeros(m)
-        # the inputs' weights (control.qp_metric; cogsym.symbolic.model.Model.qp_weights), solved for
-        # in d~ = d / scale, scale = 1 / sqrt(w), as the C step does: the Hessian stays 2 I
-        weights = np.ones(nu) if weights is None else np.asarray(weights, float)
-        if weights.shape != (nu,) or not np.all(np.isfinite(weights) & (weights > 0)):
-            raise ParameterError(f"QP weights must be {nu} finite numbers > 0, got {weights}")
-        self.scale = 1.0 / np.sqrt(weights)
+        # the inputs' weights w (control.qp_metric), solved for in d~ = d / scale, scale = 1 / sqrt(w)
+        # (cogsym.symbolic.model.Model.qp_scale, the C step's QP_SCALE): the Hessian stays 2 I
+        scale = np.ones(nu) if scale is None else np.asarray(scale, float)
+        if scale.shape != (nu,) or not np.all(np.isfinite(scale) & (scale > 0)):
+            raise ParameterError(f"QP input scales must be {nu} finite numbers > 0, got {scale}")
+        self.scale = scale
         self.P = sparse.triu(sparse.diags(np.concatenate([2.0 * np.ones(nu), 2.0 * quad]))).tocsc()
         self.q_s = np.zeros(m) if penalty == "quadratic" else np.sqrt(rho)
         blocks_G, blocks_h = [], []
