@@ -4,6 +4,8 @@ import runpy
 import tomllib
 from pathlib import Path
 
+import pytest
+
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
@@ -97,3 +99,18 @@ def test_shipped_configs_are_valid():
             assert set(tomllib.loads(path.read_text())) == {"arm"}, f"{path}: a --plant-config has only [arm]"
             scale, same_otherwise = plant_arm(Params(), params)
             assert scale is not None and same_otherwise, path
+
+
+def test_robust_budget_finds_the_panda_rows_the_paper_gains_leave_short(capsys):
+    """The reason the Panda's class-K gains are 20 (cogsym/declare/registry.py:ARMS): with the
+    human at 1 N m and +-30% masses, the paper's 5 leave rows short where the study starts, 20 none."""
+    budget = _main("robust_budget.py")
+    ours = {r["row"]: r for r in budget(["--model", "panda"])}
+    paper = {r["row"]: r for r in budget(["--model", "panda", "--class-k", "5"])}
+    assert min(r["left"] for r in ours.values()) > 0.0, ours
+    short = {name for name, r in paper.items() if r["left"] < 0.0}
+    assert {"obs0_ee", "obs0_hand", "q6"} <= short, short
+    # the same state and torque: only the class-K part of each row differs
+    for name, r in ours.items():
+        assert r["human"] == pytest.approx(paper[name]["human"]) and r["masses"] == pytest.approx(paper[name]["masses"])
+    assert "rows with left < 0: 0 of 10" in capsys.readouterr().out

@@ -61,6 +61,14 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # speed row went through the Panda's wrist (M_77 = 0.0043 M_22 at home), whose torque then alternated in
 # sign from sample to sample and whose accelerations carried h_v below 0 within the holds
 # (README, "Real arms from a URDF": the Panda campaign).
+# The Panda's class-K gains are 20 (obstacles, joint limits, joint speed), not the paper's 5: with the
+# human's robust term at 1 N m and the mass margin of +-30% link masses, the paper's gains leave four
+# hard rows short where the study starts (the tool centre point's obstacle row: 2.24 against 2.84 + 4.58; the
+# joint-7 limit row: 194 against 205 + 127; python examples/robust_budget.py --class-k 5), so the QP
+# was infeasible from the first sample, paid slack on the speed row, and at 1 N m every run of the
+# Panda campaign violated h_v; with 20 none is short (python examples/robust_budget.py) and no run
+# violated (README, "Real arms from a URDF": the Panda campaign). The UR5 keeps 5: none of its rows is
+# short with them (python examples/robust_budget.py --model ur5).
 ARMS = {
     "panda": {
         "urdf": "panda_description/urdf/panda.urdf",
@@ -75,7 +83,8 @@ ARMS = {
                          "ref_phase_rad": 3.14159},
             "sim": {"dt_s": 0.001},
             "mpc": {"hessian": "gauss-newton"},
-            "control": {"qp_metric": "inertia"},
+            "control": {"qp_metric": "inertia", "class_k_obs": [20.0, 20.0], "class_k_joint": [20.0, 20.0],
+                        "class_k_v": 20.0},
         },
     },
     "ur5": {

@@ -14,6 +14,11 @@ for CasADi's Jacobian of xdot (tests/test_urdf.py prints both), and the stage Ja
 CasADi's SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built
 and replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
 tests/test_mpc.py holds the stage Jacobian against CasADi's.
+
+A transcription is any object with ``N``, ``dt_s`` and three methods of a model, which the MPC
+(:class:`~cogsym.control.mpc.problem.MpcProblem`) calls: ``step_function`` (F: x_next),
+``step_jacobian`` (x_next and dF/dw, for ``nlp_jac_g``) and ``step_vjp`` (seed' dF/dw, for the
+gradient of the Lagrangian in ``nlp_hess_l``). :class:`MultipleShooting` is the one cogsym has.
 """
 
 from __future__ import annotations
