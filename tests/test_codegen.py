@@ -92,6 +92,27 @@ def test_generation_is_byte_identical(tmp_path):
         assert str(tmp_path) not in text, f"{name} contains an absolute path"
 
 
+def test_a_large_model_is_generated_in_balanced_parts_and_a_small_one_in_one():
+    """The Panda's Functions go into MAX_PARTS files, each Function once, the parts within one
+    Function's size of each other (the greedy deal), the same bytes on every generation; the
+    2-link arm's stay in one file (its hash, and so its builds, as before the split)."""
+    from cogsym.codegen.functions import MAX_PARTS, split_functions
+    from cogsym.declare.registry import model_spec
+
+    small = generate_for(build_model(paper_spec()))
+    assert [f for f in small.files if f.endswith(".c") and "_part" in f] == []
+    panda = build_model(model_spec("panda"))
+    fns = list(panda.functions.values())
+    parts = split_functions(fns)
+    assert len(parts) == MAX_PARTS
+    assert sorted(f.name() for p in parts for f in p) == sorted(f.name() for f in fns)
+    loads = [sum(f.n_instructions() for f in p) for p in parts]
+    assert max(loads) - min(loads) <= max(f.n_instructions() for f in fns), loads
+    one, two = generate_for(panda), generate_for(build_model(model_spec("panda")))
+    assert one.files == two.files and one.hash == two.hash
+    assert sum(name.startswith("panda_part") for name in one.files) == MAX_PARTS - 1
+
+
 def test_build_check_reports_missing_then_current_then_stale(tmp_path, monkeypatch, capsys):
     assert buildtool.main(["--check", "--build-dir", str(tmp_path), "--model", "paper_2link"]) == 1
     assert "MISSING" in capsys.readouterr().out

@@ -2,8 +2,13 @@
 
 For model ``m`` the generated sources are
 
-* ``m.c``: every Function of :class:`~cogsym.symbolic.model.Model` through one
-  ``casadi.CodeGenerator`` (symbols ``m_<function>``, internal helpers prefixed ``m_``);
+* ``m.c``, and ``m_part1.c``, ``m_part2.c``, ... for a large model: every Function of
+  :class:`~cogsym.symbolic.model.Model`, each file through its own ``casadi.CodeGenerator``
+  (symbols ``m_<function>``, internal helpers prefixed with the file's stem). A model of more than
+  PART_INSTRUCTIONS instructions in all is split into that many parts (at most MAX_PARTS), the
+  Functions dealt largest first to the part with the fewest instructions, so that the compiler
+  runs on the parts in parallel (:mod:`cogsym.compile.builds`); the split depends on the model
+  alone, never on the machine;
 * ``m_flat.c``: for every Function ``F`` a flat entry point
   ``int F_flat(const double *in, double *out)`` that lays the inputs (in the
   Function's input order, each dense column-major) one after another in ``in``
@@ -39,6 +44,24 @@ from cogsym.symbolic.model import Model
 
 #: casadi_int stays the default ``long long`` (``casadi_int='int'`` breaks ``casadi.external``).
 CODEGEN_OPTIONS = {"with_header": False, "verbose": False, "mex": False, "cpp": False, "main": False}
+#: a model's Functions are split into one C file per this many instructions (the Panda's 171,902
+#: into 4 files, the 2-link arm's stay in one), at most MAX_PARTS: gcc compiles a file on one core
+PART_INSTRUCTIONS = 40_000
+MAX_PARTS = 4
+
+
+def split_functions(fns: list[cs.Function]) -> list[list[cs.Function]]:
+    """The Functions in ceil(total / PART_INSTRUCTIONS) parts (1 .. MAX_PARTS), each dealt, largest
+    first (ties in the model's order), to the part with the fewest instructions so far; each part
+    keeps the model's order."""
+    sizes = [f.n_instructions() for f in fns]
+    parts = max(1, min(MAX_PARTS, -(-sum(sizes) // PART_INSTRUCTIONS)))
+    load, members = [0] * parts, [[] for _ in range(parts)]
+    for i in sorted(range(len(fns)), key=lambda i: (-sizes[i], i)):
+        k = min(range(parts), key=lambda k: (load[k], k))
+        load[k] += sizes[i]
+        members[k].append(i)
+    return [[fns[i] for i in sorted(m)] for m in members if m]
 
 
 @dataclass(frozen=True)
@@ -133,13 +156,16 @@ def generate(model: Model, toolchain_id: str) -> GeneratedSource:
     """Generate the C sources of ``model`` and hash them with ``toolchain_id``."""
     name = model.name
     fns = list(model.functions.values())
-    # CasADi prefixes internal helpers with the file stem, i.e. the model name.
-    cg = cs.CodeGenerator(f"{name}.c", CODEGEN_OPTIONS)
-    for f in fns:
-        cg.add(f)
-    casadi_c = cg.dump()
-    if "#error" in casadi_c:
-        raise BuildError(f"CasADi could not generate every function of {name!r}: the C contains '#error'")
+    files = {}
+    for k, part in enumerate(split_functions(fns)):
+        # CasADi prefixes internal helpers with the file stem: the parts' helpers never clash
+        stem = name if k == 0 else f"{name}_part{k}"
+        cg = cs.CodeGenerator(f"{stem}.c", CODEGEN_OPTIONS)
+        for f in part:
+            cg.add(f)
+        files[f"{stem}.c"] = cg.dump()
+        if "#error" in files[f"{stem}.c"]:
+            raise BuildError(f"CasADi could not generate every function of {name!r}: the C contains '#error'")
 
     layouts = {short: Layout.of(f) for short, f in model.functions.items()}
     decls = ["#ifndef casadi_real", "#define casadi_real double", "#endif",
@@ -151,7 +177,7 @@ def generate(model: Model, toolchain_id: str) -> GeneratedSource:
     flat_decls = [f"int {f.name()}_flat(const double *in, double *out);" for f in fns] + [f"int {name}_check_work(void);"]
     cdef = "\n".join(flat_decls)
     meta = json.dumps(model.meta(), sort_keys=True, indent=1, default=str)
-    files = {f"{name}.c": casadi_c, f"{name}_flat.c": flat_c, f"{name}.json": meta + "\n"}
+    files |= {f"{name}_flat.c": flat_c, f"{name}.json": meta + "\n"}
     preamble = "\n".join(decls + flat_decls)
     if supports_fast_loop(model):
         files |= generate_step(model)

@@ -3,7 +3,7 @@
 A build lives in ``<build_dir>/<model>-<hash16>/``; the hash covers the generated
 sources, the compiler and its flags, and the CasADi / cffi / Python versions, so an
 edited model rebuilds and an unchanged one is reused. Its record ``build.json``
-holds the hash, the compile command and the sha256 of every file, the compiled
+holds the hash, the compile commands and the sha256 of every file, the compiled
 library included. A build is reused only when it verifies: the record names the
 hash, every file has its recorded sha256, and the sources are those the model
 generates now (:func:`verify`). A build that does not (truncated library, edited
@@ -17,8 +17,11 @@ install), recorded and renamed into place; an interrupted compile leaves nothing
 under the final name, and the temporary directories of dead builds are removed
 by the next build.
 
-The compile command is ``cc -O2 -fPIC -shared -std=gnu11`` (no ``-ffast-math``: generated
-solver code relies on inf and NaN) with Python's include directory; a missing
+Each C source is compiled to an object by ``cc -O2 -fPIC -shared -std=gnu11 -c`` (no
+``-ffast-math``: generated solver code relies on inf and NaN) with Python's include directory, up
+to one per core at a time (a large model's Functions come in several files,
+:func:`cogsym.codegen.functions.split_functions`: the Panda's compile took 25-34 s in one file and
+takes about half in four, ``python examples/bench_scaling.py --models panda``), then linked; a missing
 compiler raises :class:`~cogsym.errors.CompilerNotFoundError`, a failed compile
 :class:`~cogsym.errors.BuildError` showing the command and the compiler's message,
 and a build directory that cannot be written a BuildError naming it and the ways out.
@@ -33,11 +36,13 @@ import importlib.util
 import io
 import json
 import logging
+import os
 import shutil
 import subprocess
 import sys
 import sysconfig
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -51,6 +56,45 @@ from cogsym.files import TEMP_SUFFIX, digest_tree, install_dir, locked, owned_te
 from cogsym.symbolic.model import Model
 
 log = logging.getLogger("cogsym.compile")
+
+@dataclass(frozen=True)
+class CompileJob:
+    """What a build compiles (files in its temporary directory): each C source to an object file,
+    in parallel on up to every core, then one link into the shared library ``output``."""
+
+    sources: tuple[str, ...]
+    output: str
+    includes: tuple[str, ...] = ()
+    libs: tuple[str, ...] = ("-lm",)
+
+    def commands(self, cc: str, cflags: tuple[str, ...]) -> tuple[list[list[str]], list[str]]:
+        """(one compile command per source, the link command)."""
+        objects = [Path(src).with_suffix(".o").name for src in self.sources]
+        compiles = [[cc, *cflags, "-c", *self.includes, src, "-o", obj] for src, obj in zip(self.sources, objects)]
+        return compiles, [cc, *cflags, *objects, "-o", self.output, *self.libs]
+
+
+def _compile(job: CompileJob, cc: str, cflags: tuple[str, ...], cwd: Path, tag: str) -> list[list[str]]:
+    """Run ``job`` in ``cwd`` (the compiles side by side, one per core); its commands, or
+    BuildError naming the first that failed and what the compiler said. Objects are removed."""
+    compiles, link = job.commands(cc, cflags)
+
+    def run(cmd: list[str]) -> subprocess.CompletedProcess:
+        return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, check=False)
+
+    with ThreadPoolExecutor(max_workers=max(1, min(len(compiles), os.cpu_count() or 1))) as pool:
+        results = list(pool.map(run, compiles))
+    for cmd, res in [*zip(compiles, results), (link, None)]:
+        res = res if res is not None else run(link)
+        if res.returncode != 0:
+            raise BuildError(
+                f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {cwd}\n"
+                f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
+            )
+    for cmd in compiles:
+        (cwd / cmd[-1]).unlink(missing_ok=True)
+    return [*compiles, link]
+
 
 @dataclass(frozen=True)
 class BuildInfo:
@@ -160,7 +204,7 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
         log.info("build %s reused (no compile): %s", source.tag, status.path)
         return BuildInfo(status.path, source, reused=True, seconds=time.perf_counter() - t0)
 
-    def prepare(tmp: Path) -> list[str]:
+    def prepare(tmp: Path) -> CompileJob:
         write_sources(source, tmp)
         ffi = cffi.FFI()
         ffi.cdef(source.cdef)
@@ -169,8 +213,8 @@ def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: T
         with contextlib.redirect_stdout(io.StringIO()):  # cffi announces "generating ..." on stdout
             ffi.emit_c_code(str(module_c))
         sources = [f for f in source.files if f.endswith(".c")]
-        return ["-I.", f"-I{sysconfig.get_paths()['include']}", module_c.name, *sources,
-                "-o", source.module_name + _ext_suffix(), "-lm"]
+        return CompileJob((module_c.name, *sources), source.module_name + _ext_suffix(),
+                          ("-I.", f"-I{sysconfig.get_paths()['include']}"))
 
     probe = _PROBE_EXTENSION.format(name=source.module_name, lib=source.module_name + _ext_suffix(),
                                     check=f"{source.model}_check_work")
@@ -207,7 +251,7 @@ def _build(status: BuildStatus, digest: str, expected: dict[str, str], prepare, 
            probe: str) -> str | None:
     """Compile in an owned temporary directory beside ``status.path`` and rename it into place.
 
-    ``prepare(tmp)`` writes the sources and returns the compiler arguments. The whole of
+    ``prepare(tmp)`` writes the sources and returns the :class:`CompileJob`. The whole of
     it runs under an exclusive lock on ``.<tag>.lock``, and the build is verified again
     once the lock is held: concurrent users of one build compile it once, and a good
     build is never removed (only one found corrupt under the lock). Before the rename
@@ -250,20 +294,14 @@ def _compile_and_install(status: BuildStatus, digest: str, expected, prepare, to
     except OSError as exc:
         raise _unwritable(parent, exc) from None
     try:
-        cmd = [cc, *toolchain.cflags, *prepare(tmp)]
-        res = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
-        if res.returncode != 0:
-            raise BuildError(
-                f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {tmp}\n"
-                f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
-            )
+        cmds = _compile(prepare(tmp), cc, toolchain.cflags, tmp, tag)
         loaded = subprocess.run([sys.executable, "-c", probe], cwd=tmp, capture_output=True, text=True, check=False)
         if loaded.returncode != 0:
             raise BuildError(
                 f"build {tag} compiled but its library does not load (exit {loaded.returncode}):\n"
                 f"{loaded.stderr.strip()[-2000:]}"
             )
-        record = {"tag": tag, "hash": digest, "command": cmd, "toolchain": toolchain.identity,
+        record = {"tag": tag, "hash": digest, "commands": cmds, "toolchain": toolchain.identity,
                   "files": digest_tree(tmp, exclude=(RECORD,))}
         (tmp / RECORD).write_text(json.dumps(record, indent=1) + "\n")
         if status.state == "corrupt":
@@ -359,10 +397,10 @@ def ensure_shared_library(
         log.info("build %s reused (no compile): %s", tag, status.path)
         return SharedLibrary(lib, tag, True, time.perf_counter() - t0)
 
-    def prepare(tmp: Path) -> list[str]:
+    def prepare(tmp: Path) -> CompileJob:
         for fname, text in files.items():
             (tmp / fname).write_text(text)
-        return [*sorted(f for f in files if f.endswith(".c")), "-o", lib.name, "-lm"]
+        return CompileJob(tuple(sorted(f for f in files if f.endswith(".c"))), lib.name)
 
     repaired = _build(status, digest, files, prepare, toolchain, _PROBE_LIBRARY.format(lib=lib.name))
     seconds = time.perf_counter() - t0
