@@ -108,6 +108,7 @@ def test_a_large_model_is_generated_in_balanced_parts_and_a_small_one_in_one():
     assert sorted(f.name() for p in parts for f in p) == sorted(f.name() for f in fns)
     loads = [sum(f.n_instructions() for f in p) for p in parts]
     assert max(loads) - min(loads) <= max(f.n_instructions() for f in fns), loads
+    print(f"\npanda: {sum(loads)} instructions in {len(parts)} parts of {loads}")
     one, two = generate_for(panda), generate_for(build_model(model_spec("panda")))
     assert one.files == two.files and one.hash == two.hash
     assert sum(name.startswith("panda_part") for name in one.files) == MAX_PARTS - 1
