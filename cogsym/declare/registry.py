@@ -55,7 +55,7 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # bound was crossed at 0.2 N m on the exact arm (58 samples), at 1 kHz not (README, "Real arms").
 # Their MPC's Hessian is the Gauss-Newton one (mpc.hessian): with the exact Hessian (the SX Hessian
 # through RK4) neither arm's MPC had built and replayed within 300 s (python examples/bench_scaling.py
-# --mpc-hessian exact --models ur5 panda); with it the Panda's N = 20 MPC builds in ~36 s.
+# --mpc-hessian exact --models ur5 panda); with it the Panda's N = 20 MPC builds in 44-49 s (the same script).
 # Their QP weighs the torques by the inertia they move (control.qp_metric = "inertia",
 # cogsym.symbolic.model.Model.qp_weights): in the paper's metric the cheapest correction of the
 # speed row went through the Panda's wrist (M_77 = 0.0043 M_22 at home), whose torque then alternated in
