@@ -32,11 +32,11 @@ import numpy as np
 
 def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[dict]:
     from cogsym.compile.runtime import load
-    from cogsym.control.authority import Authority
     from cogsym.declare.registry import ARMS, checked_model_spec
     from cogsym.declare.spec import arm_spec
     from cogsym.sim.references import reference_for
     from cogsym.sim.scenarios import Scenario
+    from cogsym.sim.simulate import initial_state
 
     spec = checked_model_spec(model_name, tables)
     if class_k is not None:  # the registered arm's robot and spheres declared again with other gains
@@ -51,9 +51,7 @@ def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[
     t = np.zeros(1)
     ref = reference_for(loaded, params, t)
     c_task, f_int, _ = Scenario.named("disturbance", params).signals(t)
-    A0, T0 = params.scenario.A_init, params.scenario.T_init
-    alpha = Authority(params.authority, params.cognitive).target(A0, T0, c_task[0]).alpha_d
-    x = np.concatenate([ref.q_d[0], ref.qd_d[0], [A0, T0]])
+    x, alpha = initial_state(params, ref, c_task[0])
     bias = np.array(model.function("kinematics")(x=x)["bias"]).ravel()
     u0 = np.concatenate([bias / (1.0 - alpha), [0.0]])
     tau_h_max = params.safety.tau_h_max_Nm

@@ -82,15 +82,17 @@ def _compile(job: CompileJob, cc: str, cflags: tuple[str, ...], cwd: Path, tag: 
     def run(cmd: list[str]) -> subprocess.CompletedProcess:
         return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, check=False)
 
-    with ThreadPoolExecutor(max_workers=max(1, min(len(compiles), os.cpu_count() or 1))) as pool:
-        results = list(pool.map(run, compiles))
-    for cmd, res in [*zip(compiles, results), (link, None)]:
-        res = res if res is not None else run(link)
+    def check(cmd: list[str], res: subprocess.CompletedProcess) -> None:
         if res.returncode != 0:
             raise BuildError(
                 f"compiling {tag} failed (exit {res.returncode})\n  command: {' '.join(cmd)}\n  in: {cwd}\n"
                 f"  compiler said:\n{res.stderr.strip() or res.stdout.strip()}"
             )
+
+    with ThreadPoolExecutor(max_workers=max(1, min(len(compiles), os.cpu_count() or 1))) as pool:
+        for cmd, res in zip(compiles, list(pool.map(run, compiles))):
+            check(cmd, res)
+    check(link, run(link))
     for cmd in compiles:
         (cwd / cmd[-1]).unlink(missing_ok=True)
     return [*compiles, link]

@@ -143,10 +143,7 @@ def simulate(
     c_task, f_int, disturbed = scen.signals(t)
     tau_h = human_series(run.human, params, t, n, run.tau_h_max, run.seed)
     auth = Authority(params.authority, params.cognitive)
-    x0 = np.concatenate([ref.q_d[0], ref.qd_d[0], [params.scenario.A_init, params.scenario.T_init]])
-    alpha0 = (
-        params.authority.fixed_alpha if run.method == "fixed-weight" else auth.target(x0[2 * n], x0[2 * n + 1], c_task[0]).alpha_d
-    )
+    x0, alpha0 = initial_state(params, ref, c_task[0], run.method)
     t0 = time.perf_counter()
     if loop == "compiled":
         log = run_compiled(loaded, run, dt, substeps, x0, alpha0, (c_task, f_int, disturbed, ref, tau_h))
@@ -172,6 +169,16 @@ def simulate(
     tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth)
     tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
     return tr
+
+
+def initial_state(params: Params, ref: Reference, c_task0: float, method: str = "proposed") -> tuple[np.ndarray, float]:
+    """Where a run starts: x0 = [q_d(0), qd_d(0), A_init, T_init] and the first authority alpha0
+    (``authority.fixed_alpha`` for "fixed-weight", else the authority law's alpha_d at x0)."""
+    A0, T0 = params.scenario.A_init, params.scenario.T_init
+    x0 = np.concatenate([ref.q_d[0], ref.qd_d[0], [A0, T0]])
+    if method == "fixed-weight":
+        return x0, params.authority.fixed_alpha
+    return x0, Authority(params.authority, params.cognitive).target(A0, T0, c_task0).alpha_d
 
 
 def make_controller(loaded: LoadedModel, params: Params, run: RunSpec, reference: Reference) -> Controller:
