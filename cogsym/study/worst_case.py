@@ -32,7 +32,7 @@ MATRIX_METHODS = ("proposed", "fixed-weight")
 INFEASIBLE_SLACK = 0.1
 
 
-def _infeasible(tr) -> np.ndarray:
+def infeasible_mask(tr) -> np.ndarray:
     """Per step: its QP needed more than :data:`INFEASIBLE_SLACK` of slack on a hard row."""
     hard = np.array(tr.meta["hard"], bool)
     return np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)
@@ -40,36 +40,32 @@ def _infeasible(tr) -> np.ndarray:
 
 def infeasible_steps(tr) -> int:
     """Steps of a trajectory whose QP needed more than :data:`INFEASIBLE_SLACK` of slack on a hard row."""
-    return int(np.sum(_infeasible(tr)))
+    return int(np.sum(infeasible_mask(tr)))
 
 
 #: an infeasible step up to this long before a barrier went below 0 counts as the violation's cause:
-#: 1 / 5 s^-1, the time constant of the class-K gains of every shipped model's hard rows
+#: 1 / 5 s^-1, the time constant of the paper's class-K gains (the Panda's 20 and 40 are faster, so
+#: for it the window is longer than the rows' own time constant)
 CAUSE_WINDOW_S = 0.2
 
 
+def violation_episodes(tr) -> list[tuple[int, int]]:
+    """(first, end) samples of every episode: a run of consecutive holds with a hard barrier below 0
+    at the sample or in the sub-steps after it."""
+    hard = np.array(tr.meta["hard"], bool)
+    bad = np.any(tr["h_substep_min"][:, hard] < 0, axis=1) | np.any(tr["h"][:, hard] < 0, axis=1)
+    edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(np.int8), 0]))
+    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2])]
+
+
 def violating_while_feasible(tr) -> int:
-    """Violating holds (a hard barrier below 0 at the sample or in the sub-steps after it) of the
-    violation episodes (runs of consecutive violating holds) with no infeasible step within them
+    """Violating holds of the :func:`violation_episodes` with no infeasible step within them
     or in the :data:`CAUSE_WINDOW_S` before them: violations the margins should have prevented.
     A run-level count (a run with any infeasible step) would hide such an episode when the run
     was infeasible elsewhere, as the Panda's were at their start."""
-    hard = np.array(tr.meta["hard"], bool)
-    bad = np.any(tr["h_substep_min"][:, hard] < 0, axis=1) | np.any(tr["h"][:, hard] < 0, axis=1)
-    infeasible = _infeasible(tr)
+    infeasible = infeasible_mask(tr)
     window = int(round(CAUSE_WINDOW_S / float(tr.meta["dt_s"])))
-    count, k, K = 0, 0, len(bad)
-    while k < K:
-        if not bad[k]:
-            k += 1
-            continue
-        end = k
-        while end < K and bad[end]:
-            end += 1
-        if not infeasible[max(0, k - window) : end].any():
-            count += end - k
-        k = end
-    return count
+    return sum(end - k for k, end in violation_episodes(tr) if not infeasible[max(0, k - window) : end].any())
 
 
 def max_human_torque(tr) -> float:
