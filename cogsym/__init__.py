@@ -6,7 +6,8 @@ The pipeline, one subpackage per stage (a lower stage never imports a higher one
     symbolic   hocbf (the HOCBF rows), laws (authority, regulator), model (the Function table)
     codegen    functions (CasADi C), step (the C step from templates/), export
     compile    toolchain, builds (hashed, verified), runtime (C or CasADi backend)
-    control    base (the Controller interface), cbf_qp (clarabel), fast (the C step), mpc/
+    control    base (the Controller interface), cbf_qp (clarabel), fast (the C step), mpc/,
+               feasibility (whether any input meets the hard rows)
     sim        scenarios, humans, references, plants, simulate, compiled_loop, trajectory
     study      metrics, figures, paper (`cogsym run`), compare
 
@@ -48,6 +49,7 @@ _API = {
     "Status": "cogsym.status",
     "CbfQpController": "cogsym.control.cbf_qp",
     "FastStep": "cogsym.control.fast",
+    "robust_feasibility": "cogsym.control.feasibility",
     "MpcController": "cogsym.control.mpc.controller",
     "RunSpec": "cogsym.sim.simulate",
     "simulate": "cogsym.sim.simulate",

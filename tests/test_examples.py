@@ -114,3 +114,31 @@ def test_robust_budget_finds_the_panda_rows_the_paper_gains_leave_short(capsys):
     for name, r in ours.items():
         assert r["human"] == pytest.approx(paper[name]["human"]) and r["masses"] == pytest.approx(paper[name]["masses"])
     assert "rows with left < 0: 0 of 10" in capsys.readouterr().out
+
+
+def test_feasibility_certificate_sorts_a_runs_infeasible_steps(build_dir, capsys):
+    """The 2-link arm against the worst-case human at 10 N m, +-30% masses (the mass margin only):
+    of its steps that paid slack, the script proves some infeasible for every input in the box and
+    finds an input meeting every row at others, where the step's QP had not."""
+    import json
+
+    from cogsym.compile.runtime import load
+    from cogsym.declare.params import Params
+    from cogsym.declare.registry import paper_2link
+    from cogsym.sim.simulate import RunSpec, simulate
+
+    tables = {"uncertainty": {"masses_rel": 0.3}, "control": {"tau_r_max_Nm": 150.0},
+              "safety": {"sampled_data_margin": False}}
+    p = Params().override(**tables)
+    tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "proposed", 10.0, 0,
+                                                                          human="worst-case"))
+    script = runpy.run_path(str(EXAMPLES / "feasibility_certificate.py"), run_name="cogsym_example")
+    row = {"model": "paper_2link", "params": json.dumps(tables), "method": "proposed", "tau_h_max": 10.0}
+    result = script["certify"](row, tr, str(build_dir), stride=50)
+    verdicts = [b.verdict for b in result["boxed"].values()]
+    assert result["infeasible"] > len(result["steps"]) > 0 and result["certified"]
+    assert "infeasible" in verdicts and "feasible" in verdicts and "undecided" not in verdicts, verdicts
+    assert all(b.lower <= b.upper for b in result["boxed"].values())
+    script["report"](result, tr)
+    out = capsys.readouterr().out
+    assert f"{result['infeasible']} infeasible steps" in out and f"proved infeasible {verdicts.count('infeasible')}," in out

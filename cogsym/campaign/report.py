@@ -134,7 +134,9 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
     md += ["## Hard-barrier violations", "",
            f"Hard barriers: {', '.join(hard)}. A run violates at samples (sub-steps) if a hard barrier is below 0 "
            "at a sample (anywhere in a hold, sub-steps included). Infeasible: a step whose QP needed slack "
-           "above 0.1 on a hard row, where no input satisfies every row. Violating while feasible: a run with "
+           "above 0.1 on a hard row: the step found no input that meets every row (`python "
+           f"examples/feasibility_certificate.py --from-row {out}/{RUNS}:RUN` proves, step by step, whether none exists). "
+           "Violating while feasible: a run with "
            "a violation episode (consecutive violating holds) that had no infeasible step within it or in the "
            f"{CAUSE_WINDOW_S:g} s before it.", ""]
     cols = ["runs", "errors", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
