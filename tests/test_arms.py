@@ -15,6 +15,7 @@ pytest.importorskip("adam")
 pytest.importorskip("mujoco")
 
 from cogsym.compile.runtime import load  # noqa: E402
+from cogsym.declare.params import Params  # noqa: E402
 from cogsym.declare.registry import model_spec  # noqa: E402
 from cogsym.sim.simulate import RunSpec, simulate  # noqa: E402
 from cogsym.study.figures import arm_figure  # noqa: E402
@@ -67,3 +68,47 @@ def test_panda_plants_agree_while_no_barrier_acts(panda):
     gap = float(np.max(np.abs(own["q"] - mj["q"])))
     assert gap <= PLANTS_AGREE_RAD, f"the plants' joint paths differ by {gap:g} rad"
     assert float(np.max(np.abs(own["q"][-1] - own["q"][0]))) > 0.05  # the arm did move
+
+
+#: run 18 of the Panda campaign with joint-limit gains of 20 (fault, worst-case human at 1 N m, +-30%
+#: masses; `python examples/feasibility_certificate.py --from-row ...:18`) at t = 3.181 s: the wrist
+#: (joint 7) at 2.106 rad, 0.79 rad from its upper limit, turning away from it at 1.18 rad/s
+RUN18_STATE = {
+    "q": [-0.1841030648585057, -0.18280727181691808, -0.04061323267396223, -2.1659843053763916, -0.370095796427194,
+          2.0602706005494653, 2.1056856897570384],
+    "qd": [0.009824091498816873, 0.03315248688622193, 0.08554041081278424, -0.07935052750275891,
+           -0.02523719743065882, 0.20346357683262503, -1.1838400069789172],
+    "A": 0.8477313030554633, "T": 0.7174848322825804, "alpha": 0.8322898409674135, "c_task": 0.3, "f_int": 0.0,
+}
+
+
+def test_panda_joint_limit_gains_of_40_leave_room_for_the_speed_row_where_20_did_not():
+    """The reason for the Panda's joint-limit gains of 40 (cogsym/declare/registry.py:ARMS): at a
+    state of the campaign's run that violated h_v with gains of 20, no input meets every hard row
+    with the 1 N m human and the +-30% mass margin, even with no torque limit, and only the joint-7
+    limit row and the speed row conflict (either left out, the rest can be met). With 40, the
+    registered gains, the same state's rows are met by an input the bound exhibits. The reference
+    is the current position at rest: it only sets u_nom, where the bound starts and its scales."""
+    from cogsym.control.base import StepInputs
+    from cogsym.control.cbf_qp import CbfQpController
+    from cogsym.control.feasibility import robust_feasibility
+    from cogsym.declare.registry import ARMS
+    from cogsym.declare.spec import arm_spec
+
+    spec = model_spec("panda", Params.from_dict({"uncertainty": {"masses_rel": 0.3}}))
+    gains_20 = spec.params.override(control={"class_k_joint": [20.0, 20.0]})
+    s = RUN18_STATE
+    q = np.array(s["q"])
+    inp = StepInputs(np.concatenate([q, s["qd"], [s["A"], s["T"]]]), s["alpha"], s["c_task"], s["f_int"], False,
+                     q, np.zeros(7), np.zeros(7))
+    before = CbfQpController(load(arm_spec("panda", spec.robot, gains_20, tuple(ARMS["panda"]["spheres"])),
+                                  backend="casadi"), gains_20, "proposed", 1.0)
+    for box in (True, False):
+        bound = robust_feasibility(before, inp, box=box)
+        assert bound.verdict == "infeasible" and bound.certified, (box, bound)
+    for row in ("q6", "v"):
+        assert robust_feasibility(before, inp, without=(row,)).verdict == "feasible", row
+    assert robust_feasibility(before, inp, without=("obs0_hand",)).verdict == "infeasible"
+    now = CbfQpController(load(spec, backend="casadi"), spec.params, "proposed", 1.0)
+    assert now.params.control.class_k_joint == (40.0, 40.0)
+    assert robust_feasibility(now, inp).verdict == "feasible"

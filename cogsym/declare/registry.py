@@ -61,13 +61,20 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # speed row went through the Panda's wrist (M_77 = 0.0043 M_22 at home), whose torque then alternated in
 # sign from sample to sample and whose accelerations carried h_v below 0 within the holds
 # (README, "Real arms from a URDF": the Panda campaign).
-# The Panda's class-K gains are 20 (obstacles, joint limits, joint speed), not the paper's 5: with the
+# The Panda's class-K gains are 20 for its obstacles and joint speed, 40 for its joint limits, not the
+# paper's 5. First all three to 20: with the
 # human's robust term at 1 N m and the mass margin of +-30% link masses, the paper's gains leave four
 # hard rows short where the study starts (the tool centre point's obstacle row: 2.24 against 2.84 + 4.58; the
 # joint-7 limit row: 194 against 205 + 127; python examples/robust_budget.py --class-k 5), so the QP
 # was infeasible from the first sample, paid slack on the speed row, and at 1 N m every run of the
 # Panda campaign violated h_v; with 20 none is short (python examples/robust_budget.py) and no run
-# violated (README, "Real arms from a URDF": the Panda campaign). The UR5 keeps 5: none of its rows is
+# violated at 0.2 N m (README, "Real arms from a URDF": the Panda campaign). Then the joint
+# limits' to 40: with 20, one worst-case run at 1 N m (the campaign's run 18) turned the wrist away from its upper
+# limit at 1.2 rad/s, and there no input met every hard row, with any torque: the joint-7 limit row
+# (its class-K budget k1 k2 h against the human's term on the light wrist) and the speed row (which
+# must brake the wrist against that human) asked for opposite accelerations (python
+# examples/feasibility_certificate.py; tests/test_arms.py holds one such state); with 40 the same
+# states are feasible and no run violated (the campaign again). The UR5 keeps 5: none of its rows is
 # short with them (python examples/robust_budget.py --model ur5).
 ARMS = {
     "panda": {
@@ -83,7 +90,7 @@ ARMS = {
                          "ref_phase_rad": 3.14159},
             "sim": {"dt_s": 0.001},
             "mpc": {"hessian": "gauss-newton"},
-            "control": {"qp_metric": "inertia", "class_k_obs": [20.0, 20.0], "class_k_joint": [20.0, 20.0],
+            "control": {"qp_metric": "inertia", "class_k_obs": [20.0, 20.0], "class_k_joint": [40.0, 40.0],
                         "class_k_v": 20.0},
         },
     },
