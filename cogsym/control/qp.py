@@ -162,10 +162,12 @@ class CbfQp:
         cones = [clarabel.NonnegativeConeT(G.shape[0])]
         t0 = time.perf_counter()
         sol = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings).solve()
-        if str(sol.status) not in ACCEPTED and k > m:
+        if str(sol.status) not in ACCEPTED:
             # clarabel was seen to cycle (gap stuck near 1e-2, k/t ~ 1, 200 iterations) on a
-            # row and its margin row, nearly parallel and sharing a slack; a shorter step
-            # (0.9 of the way to the boundary instead of 0.99) solved it in 17 iterations
+            # row and its margin row, nearly parallel and sharing a slack, and to stop with
+            # InsufficientProgress after 18 iterations on the Panda's rows alone, no margin row
+            # yet (its campaign's run 21 at t = 7.671 s, joint-limit gains 40); a shorter step
+            # (0.9 of the way to the boundary instead of 0.99) solved them in 17 and 29 iterations
             sol = clarabel.DefaultSolver(self.P, q, G, h, cones, self.settings_short_step).solve()
         elapsed = time.perf_counter() - t0
         z = np.asarray(sol.x, float)
