@@ -42,6 +42,22 @@ from cogsym.sim.trajectory import read
 from cogsym.study.paper import run_study
 from cogsym.symbolic.model import build_model
 
+
+def _sigint_as_a_terminal_sends_it() -> None:
+    """SIGINT's default disposition, in a child before it runs (``preexec_fn``): a shell starts
+    background jobs (``cmd &`` without job control, ``nohup``) with SIGINT ignored, which Python
+    then keeps, and the child would not see the test's Ctrl-C at all."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture
+def sigint_raises():
+    """This process turns SIGINT into KeyboardInterrupt, whatever it inherited (see above)."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 ROOT = Path(__file__).resolve().parent.parent
 #: a short study: every phase of `cogsym run` (runs, tables, figures, claims) in a few seconds
 SHORT_TOML = '[sim]\nT_total_s = 1.0\n[scenario]\ndisturbance_windows_s = [[0.3, 0.6]]\nfault_start_s = 0.5\n'
@@ -230,7 +246,8 @@ def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_pat
            "--build-dir", str(build_dir)]
     def start():
         """The child, once its stage exists (or it has ended); and when that was."""
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_sigint_as_a_terminal_sends_it)
         deadline = time.monotonic() + 60
         while proc.poll() is None and not list(tmp_path.glob(".results.staging-*")) and time.monotonic() < deadline:
             time.sleep(0.005)
@@ -264,7 +281,7 @@ def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_pat
     assert outcomes.count(130) >= 3, f"too few runs were interrupted to test anything: {outcomes} ({window:.2f} s staged)"
 
 
-def test_ctrl_c_the_moment_the_stage_exists_leaves_no_stage(tmp_path, monkeypatch):
+def test_ctrl_c_the_moment_the_stage_exists_leaves_no_stage(tmp_path, monkeypatch, sigint_raises):
     """A real SIGINT right after the stage's mkdir (before the block that removes it is entered):
     held back while the stage is made, it lands inside that block, which removes the stage."""
     import cogsym.files as files
