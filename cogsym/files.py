@@ -275,16 +275,30 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
 
 @contextlib.contextmanager
 def _sigint_held() -> Iterator[None]:
-    """SIGINT blocked for the block (delivered when it ends) in the main thread of a POSIX
-    process; elsewhere nothing is held (Python delivers signals to the main thread only)."""
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+    """A SIGINT during the block is recorded and delivered when the block ends (the previous
+    handler is called then), in the main thread; elsewhere nothing is held (Python runs signal
+    handlers in the main thread only, and only it may set them). A handler, not a blocked signal
+    mask: a process-directed SIGINT goes to any thread that does not block it (numpy's BLAS
+    threads, a Dask client's), whose C handler then has the main thread raise at once, so a mask
+    on the main thread held nothing (tests/test_faults.py, the Ctrl-C the moment the stage exists)."""
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is None:  # a handler set outside Python: it cannot be put back, so leave it
+        yield
+        return
+    caught = []
+    signal.signal(signal.SIGINT, lambda signum, frame: caught.append(frame))
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        signal.signal(signal.SIGINT, previous)
+        if caught:
+            if callable(previous):
+                previous(signal.SIGINT, caught[0])
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)
 
 
 def _install_stage(stage: Path, out: Path, marker: str, new: set[str]) -> None:

@@ -281,22 +281,39 @@ def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_pat
     assert outcomes.count(130) >= 3, f"too few runs were interrupted to test anything: {outcomes} ({window:.2f} s staged)"
 
 
-def test_ctrl_c_the_moment_the_stage_exists_leaves_no_stage(tmp_path, monkeypatch, sigint_raises):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_ctrl_c_the_moment_the_stage_exists_leaves_no_stage(tmp_path, monkeypatch, sigint_raises, threads):
     """A real SIGINT right after the stage's mkdir (before the block that removes it is entered):
-    held back while the stage is made, it lands inside that block, which removes the stage."""
+    held back while the stage is made, it lands inside that block, which removes the stage. With a
+    second thread running (as a campaign's Dask client or the full suite has), the process-directed
+    signal may go to that thread: holding it must not depend on which thread receives it."""
+    import threading
+
     import cogsym.files as files
+
+    done = threading.Event()
+    other = threading.Thread(target=done.wait, daemon=True)
+    if threads == 2:
+        other.start()
+        request_stop = done.set
+    else:
+        request_stop = lambda: None  # noqa: E731
 
     real = files.owned_tempdir
 
     def made_then_interrupted(parent, prefix):
         path = real(parent, prefix)
         os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)  # time for another thread to take the signal while this one is still here
         return path
 
     monkeypatch.setattr(files, "owned_tempdir", made_then_interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        with files.staged_output(tmp_path / "results", "summary.json") as stage:
-            (stage.path / "table.md").write_text("never installed\n")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with files.staged_output(tmp_path / "results", "summary.json") as stage:
+                (stage.path / "table.md").write_text("never installed\n")
+    finally:
+        request_stop()
     assert not list(tmp_path.glob(".results.staging-*")), "the stage was left behind"
     assert not (tmp_path / "results" / "summary.json").exists()
 
