@@ -7,8 +7,8 @@ which POSIX makes atomic; an exception (Ctrl-C included) removes the temporary
 file. A reader therefore sees the previous file or the new one, never a part.
 
 Directories that are filled and then renamed into place (builds, the staging
-directory of ``cogsym run``, an export) are made by :func:`owned_tempdir`, which
-records the owning process (``.owner``: host and pid). :func:`remove_stale` removes
+directory of ``cogsym run``, an export) are made by :func:`owned_workdir` (an
+:func:`owned_tempdir` removed if the block that fills it raises), which records the owning process (``.owner``: host and pid). :func:`remove_stale` removes
 such directories whose owner is dead (same host) or, without an owner record,
 older than :data:`STALE_AGE_S`; a live owner's directory is never touched.
 
@@ -31,7 +31,7 @@ import socket
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -99,6 +99,28 @@ def owned_tempdir(parent: Path, prefix: str) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
     (tmp / OWNER).write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}) + "\n")
     return tmp
+
+
+@contextlib.contextmanager
+def owned_workdir(parent: Path, prefix: str, unwritable: Callable[[OSError], Exception] | None = None) -> Iterator[Path]:
+    """An :func:`owned_tempdir` for the block, removed if the block raises, Ctrl-C included: SIGINT
+    is held while the directory is made (:func:`_sigint_held`), so one that comes the moment it
+    exists lands inside the block. A block that renames it into place (:func:`install_dir`) leaves
+    nothing to remove. ``unwritable`` maps an OSError of the creation to the error to raise."""
+    path = None
+    try:
+        with _sigint_held():
+            try:
+                path = owned_tempdir(parent, prefix)
+            except OSError as exc:
+                if unwritable is None:
+                    raise
+                raise unwritable(exc) from None
+        yield path
+    except BaseException:
+        if path is not None:
+            shutil.rmtree(path, ignore_errors=True)
+        raise
 
 
 def _young(directory: Path) -> bool:
@@ -250,26 +272,25 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
     given = Path(out)
     check_output_dir(given)
     out = given.resolve()  # a symlinked --out: stage beside its target, on the same file system
-    stage = None
+
+    def unwritable(exc: OSError) -> ParameterError:
+        return ParameterError(f"output directory {given} cannot be written: {exc.strerror or exc}; choose another --out")
+
     try:
-        # a Ctrl-C between the stage's mkdir and this try would leave the stage behind: held back
-        # while it is made, it lands after, inside the try, whose finally removes the stage
-        with _sigint_held():
-            try:
-                out.parent.mkdir(parents=True, exist_ok=True)
-                remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
-                stage = Stage(owned_tempdir(out.parent, f".{out.name}.staging-"))
-            except OSError as exc:
-                raise ParameterError(f"output directory {given} cannot be written: {exc.strerror or exc}; "
-                                     "choose another --out") from None
-        yield stage
-        files = digest_tree(stage.path)
-        write_text(stage.path / marker, json.dumps(stage.summary | {"files": files}, indent=1, default=float) + "\n")
-        # one install at a time into one directory: two runs into the same --out never interleave
-        with locked(out.parent / f".{out.name}.lock"):
-            _install_stage(stage.path, out, marker, set(files))
-    finally:
-        if stage is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise unwritable(exc) from None
+    remove_stale(out.parent, rf"\.{re.escape(out.name)}\.staging-{TEMP_SUFFIX}")
+    with owned_workdir(out.parent, f".{out.name}.staging-", unwritable) as path:
+        stage = Stage(path)
+        try:
+            yield stage
+            files = digest_tree(stage.path)
+            write_text(stage.path / marker, json.dumps(stage.summary | {"files": files}, indent=1, default=float) + "\n")
+            # one install at a time into one directory: two runs into the same --out never interleave
+            with locked(out.parent / f".{out.name}.lock"):
+                _install_stage(stage.path, out, marker, set(files))
+        finally:
             shutil.rmtree(stage.path, ignore_errors=True)
 
 

@@ -281,24 +281,45 @@ def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_pat
     assert outcomes.count(130) >= 3, f"too few runs were interrupted to test anything: {outcomes} ({window:.2f} s staged)"
 
 
+def _staged_run(tmp_path, paper_model):
+    import cogsym.files as files
+
+    with files.staged_output(tmp_path / "results", "summary.json") as stage:
+        (stage.path / "table.md").write_text("never installed\n")
+
+
+def _build(tmp_path, paper_model):
+    load(paper_model, build_dir=tmp_path)
+
+
+def _export(tmp_path, paper_model):
+    from cogsym.codegen.export import export
+
+    export(paper_model, tmp_path / "exported")
+
+
+#: every user of files.owned_workdir: what it makes, and the directories it must not leave
+WORKDIR_USERS = {"staged output": (_staged_run, ".results.staging-*"), "build": (_build, ".paper_2link-*"),
+                 "export": (_export, ".exported.export-*")}
+
+
+@pytest.mark.parametrize("user", WORKDIR_USERS)
 @pytest.mark.parametrize("threads", [1, 2])
-def test_ctrl_c_the_moment_the_stage_exists_leaves_no_stage(tmp_path, monkeypatch, sigint_raises, threads):
-    """A real SIGINT right after the stage's mkdir (before the block that removes it is entered):
-    held back while the stage is made, it lands inside that block, which removes the stage. With a
-    second thread running (as a campaign's Dask client or the full suite has), the process-directed
-    signal may go to that thread: holding it must not depend on which thread receives it."""
+def test_ctrl_c_the_moment_the_workdir_exists_leaves_none(tmp_path, monkeypatch, sigint_raises, threads, user,
+                                                          paper_model):
+    """A real SIGINT right after a work directory's mkdir (a run's stage, a build's, an export's),
+    before the block that removes it is entered: held back while it is made, it lands inside that
+    block, which removes it. With a second thread running (as a campaign's Dask client has; numpy's
+    BLAS thread is always there), the process-directed signal may go to that thread: holding it
+    must not depend on which thread receives it."""
     import threading
 
     import cogsym.files as files
 
+    make, leftovers = WORKDIR_USERS[user]
     done = threading.Event()
-    other = threading.Thread(target=done.wait, daemon=True)
     if threads == 2:
-        other.start()
-        request_stop = done.set
-    else:
-        request_stop = lambda: None  # noqa: E731
-
+        threading.Thread(target=done.wait, daemon=True).start()
     real = files.owned_tempdir
 
     def made_then_interrupted(parent, prefix):
@@ -310,12 +331,12 @@ def test_ctrl_c_the_moment_the_stage_exists_leaves_no_stage(tmp_path, monkeypatc
     monkeypatch.setattr(files, "owned_tempdir", made_then_interrupted)
     try:
         with pytest.raises(KeyboardInterrupt):
-            with files.staged_output(tmp_path / "results", "summary.json") as stage:
-                (stage.path / "table.md").write_text("never installed\n")
+            make(tmp_path, paper_model)
     finally:
-        request_stop()
-    assert not list(tmp_path.glob(".results.staging-*")), "the stage was left behind"
-    assert not (tmp_path / "results" / "summary.json").exists()
+        done.set()
+    left = [p for p in tmp_path.glob(leftovers) if p.is_dir()]  # a build's lock file stays, by design
+    assert not left, f"the {user}'s work directory was left behind: {left}"
+    assert not (tmp_path / "results").exists() and not (tmp_path / "exported").exists()
 
 
 def test_interrupt_while_installing_leaves_no_summary(tmp_path, build_dir, monkeypatch):

@@ -20,7 +20,6 @@ renamed into place when complete; an existing export of the model is replaced.
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 from string import Template
 
@@ -30,7 +29,7 @@ from cogsym.codegen.functions import generate
 from cogsym.codegen.step import METHOD_CODES, StepLayout, require_fast_loop, template
 from cogsym.declare.params import Params
 from cogsym.errors import ParameterError
-from cogsym.files import TEMP_SUFFIX, install_dir, owned_tempdir, remove_stale, unwritable_reason
+from cogsym.files import TEMP_SUFFIX, install_dir, owned_workdir, remove_stale, unwritable_reason
 from cogsym.symbolic.model import Model
 
 COMPILE = "cc -std=c99 -O2 -Wall -Wextra -Werror -o {m}_example main.c {m}_step.c {m}_casadi.c -lm"
@@ -96,12 +95,8 @@ def export(model: Model, directory: str | Path, *, samples: int = 25) -> Path:
     files["example_data.h"] = "\n".join(data)
     out.parent.mkdir(parents=True, exist_ok=True)
     remove_stale(out.parent, rf"\.{re.escape(out.name)}\.export-{TEMP_SUFFIX}")
-    tmp = owned_tempdir(out.parent, f".{out.name}.export-")
-    try:
+    with owned_workdir(out.parent, f".{out.name}.export-") as tmp:
         for name, text in files.items():
             (tmp / name).write_text(text)
         install_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

@@ -37,7 +37,6 @@ import io
 import json
 import logging
 import os
-import shutil
 import subprocess
 import sys
 import sysconfig
@@ -52,7 +51,7 @@ import cffi
 from cogsym.codegen.functions import GeneratedSource, content_hash, generate
 from cogsym.compile.toolchain import Toolchain
 from cogsym.errors import BuildError
-from cogsym.files import TEMP_SUFFIX, digest_tree, install_dir, locked, owned_tempdir, remove_stale
+from cogsym.files import TEMP_SUFFIX, digest_tree, install_dir, locked, owned_workdir, remove_stale
 from cogsym.symbolic.model import Model
 
 log = logging.getLogger("cogsym.compile")
@@ -291,11 +290,7 @@ def _compile_and_install(status: BuildStatus, digest: str, expected, prepare, to
     path, tag, parent = status.path, status.tag, status.path.parent
     # dead builds of any model: ".<model>-<hash16>-<random>" and ".<tag>.discard-<pid>-<hex>"
     remove_stale(parent, rf"\.[A-Za-z0-9_.]+-[0-9a-f]{{16}}(-{TEMP_SUFFIX}|\.discard-[0-9]+-[0-9a-f]{{8}})")
-    try:
-        tmp = owned_tempdir(parent, f".{tag}-")
-    except OSError as exc:
-        raise _unwritable(parent, exc) from None
-    try:
+    with owned_workdir(parent, f".{tag}-", lambda exc: _unwritable(parent, exc)) as tmp:
         cmds = _compile(prepare(tmp), cc, toolchain.cflags, tmp, tag)
         loaded = subprocess.run([sys.executable, "-c", probe], cwd=tmp, capture_output=True, text=True, check=False)
         if loaded.returncode != 0:
@@ -309,9 +304,6 @@ def _compile_and_install(status: BuildStatus, digest: str, expected, prepare, to
         if status.state == "corrupt":
             log.warning("build %s was corrupt (%s): removed, rebuilding", tag, status.reason)
         install_dir(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     after = verify(path, tag, digest, expected)
     if not after.ok:
         raise BuildError(f"build {tag} was installed in {path} but does not verify: {after.describe()}")
