@@ -8,8 +8,8 @@ file. A reader therefore sees the previous file or the new one, never a part.
 
 Directories that are filled and then renamed into place (builds, the staging
 directory of ``cogsym run``, an export) are made by :func:`owned_workdir` (an
-:func:`owned_tempdir` removed if the block that fills it raises), which records the owning process (``.owner``: host and pid). :func:`remove_stale` removes
-such directories whose owner is dead (same host) or, without an owner record,
+:func:`owned_tempdir`, removed if the block that fills it raises), which records the
+owning process (``.owner``: host and pid). :func:`remove_stale` removes such directories whose owner is dead (same host) or, without an owner record,
 older than :data:`STALE_AGE_S`; a live owner's directory is never touched.
 
 :func:`staged_output` gives a command (``cogsym run``, ``cogsym compare``) a staging

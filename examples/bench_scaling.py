@@ -134,13 +134,11 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessi
 
 def bench_sampled_data_margin(name: str) -> dict:
     """Derive an arm's model with the sampled-data margin on (its registered default is off)."""
-    from cogsym.declare.registry import ARMS, model_spec
-    from cogsym.declare.spec import arm_spec
+    from cogsym.declare.registry import model_spec, redeclared_arm
     from cogsym.symbolic.model import build_model
 
     base = model_spec(name)
-    spec = arm_spec(name, base.robot, base.params.override(safety={"sampled_data_margin": True}),
-                    tuple(ARMS[name]["spheres"]))
+    spec = redeclared_arm(base, base.params.override(safety={"sampled_data_margin": True}))
     t0 = time.perf_counter()
     model = build_model(spec)
     out = {"sd_derive_s": time.perf_counter() - t0}

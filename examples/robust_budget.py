@@ -32,8 +32,7 @@ import numpy as np
 
 def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[dict]:
     from cogsym.compile.runtime import load
-    from cogsym.declare.registry import ARMS, checked_model_spec
-    from cogsym.declare.spec import arm_spec
+    from cogsym.declare.registry import ARMS, checked_model_spec, redeclared_arm
     from cogsym.sim.references import reference_for
     from cogsym.sim.scenarios import Scenario
     from cogsym.sim.simulate import initial_state
@@ -44,7 +43,7 @@ def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[
             raise SystemExit(f"--class-k redeclares a registered URDF arm ({', '.join(ARMS)}), not {model_name!r}")
         gains = spec.params.override(control={"class_k_obs": [class_k] * 2, "class_k_joint": [class_k] * 2,
                                               "class_k_v": class_k})
-        spec = arm_spec(model_name, spec.robot, gains, tuple(ARMS[model_name]["spheres"]))
+        spec = redeclared_arm(spec, gains)
     params = spec.params
     loaded = load(spec, backend="casadi")
     model = loaded.model

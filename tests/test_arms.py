@@ -92,8 +92,7 @@ def test_panda_joint_limit_gains_of_40_leave_room_for_the_speed_row_where_20_did
     from cogsym.control.base import StepInputs
     from cogsym.control.cbf_qp import CbfQpController
     from cogsym.control.feasibility import robust_feasibility
-    from cogsym.declare.registry import ARMS
-    from cogsym.declare.spec import arm_spec
+    from cogsym.declare.registry import redeclared_arm
 
     spec = model_spec("panda", Params.from_dict({"uncertainty": {"masses_rel": 0.3}}))
     gains_20 = spec.params.override(control={"class_k_joint": [20.0, 20.0]})
@@ -101,8 +100,7 @@ def test_panda_joint_limit_gains_of_40_leave_room_for_the_speed_row_where_20_did
     q = np.array(s["q"])
     inp = StepInputs(np.concatenate([q, s["qd"], [s["A"], s["T"]]]), s["alpha"], s["c_task"], s["f_int"], False,
                      q, np.zeros(7), np.zeros(7))
-    before = CbfQpController(load(arm_spec("panda", spec.robot, gains_20, tuple(ARMS["panda"]["spheres"])),
-                                  backend="casadi"), gains_20, "proposed", 1.0)
+    before = CbfQpController(load(redeclared_arm(spec, gains_20), backend="casadi"), gains_20, "proposed", 1.0)
     for box in (True, False):
         bound = robust_feasibility(before, inp, box=box)
         assert bound.verdict == "infeasible" and bound.certified, (box, bound)
@@ -112,3 +110,14 @@ def test_panda_joint_limit_gains_of_40_leave_room_for_the_speed_row_where_20_did
     now = CbfQpController(load(spec, backend="casadi"), spec.params, "proposed", 1.0)
     assert now.params.control.class_k_joint == (40.0, 40.0)
     assert robust_feasibility(now, inp).verdict == "feasible"
+
+
+def test_only_a_registered_arm_is_redeclared():
+    from cogsym.declare.registry import redeclared_arm
+    from cogsym.errors import ParameterError
+
+    spec = model_spec("panda")
+    again = redeclared_arm(spec, spec.params.override(control={"class_k_joint": [20.0, 20.0]}))
+    assert again.params.control.class_k_joint == (20.0, 20.0) and again.robot is spec.robot
+    with pytest.raises(ParameterError, match="'paper_2link' is not a registered URDF arm"):
+        redeclared_arm(model_spec("paper_2link"), Params())

@@ -125,6 +125,16 @@ def urdf_arm(name: str, params: Params | None = None) -> ModelSpec:
     return arm_spec(name, robot, params, tuple(arm["spheres"]))
 
 
+def redeclared_arm(spec: ModelSpec, params: Params) -> ModelSpec:
+    """The registered URDF arm ``spec`` declared again with ``params`` as they are, the values its
+    factory sets included (its robot and control spheres reused): how a study varies what the
+    factory fixes, such as the class-K gains or the sampled-data margin."""
+    if spec.name not in ARMS:
+        raise ParameterError(f"model {spec.name!r} is not a registered URDF arm ({', '.join(ARMS)}); "
+                             "declare it with cogsym.arm_spec and your own parameters")
+    return arm_spec(spec.name, spec.robot, params, tuple(ARMS[spec.name]["spheres"]))
+
+
 def panda(params: Params | None = None) -> ModelSpec:
     """The Franka Emika Panda (7 DOF) with sphere obstacles, joint limits, joint speeds and attention."""
     return urdf_arm("panda", params)
