@@ -45,9 +45,9 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # obstacle of 0.05 m radius; it starts on the far side (phase pi). The control spheres cover the
 # tool centre point and the hand (gripper); the postures are the makers' usual "ready" poses.
 # The sampled-data margin is off: its symbolic second-order rate bounds (cogsym.symbolic.margins)
-# took 65.4 s to derive for the Panda and 347,464 instructions per call (python
+# took 65-79 s to derive for the Panda and 347,576 instructions per call (python
 # examples/bench_scaling.py --sampled-data-margin; README, "Real arms from a URDF"); declare the arm
-# with arm_spec and safety.sampled_data_margin = true to have it at that cost. The UR5's loop runs at 500 Hz (sim.dt_s
+# again (redeclared_arm) with safety.sampled_data_margin = true to have it at that cost. The UR5's loop runs at 500 Hz (sim.dt_s
 # = 0.002) and the Panda's at 1 kHz, its controller's own rate (FCI): the wrists' inertia is small,
 # and at 100 Hz a torque held over one sample (the robust speed row's answer to a 1 N m human) spun
 # the Panda's joint 5 past its speed limit within the hold; at 500 Hz with the mass margin on
