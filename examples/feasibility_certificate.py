@@ -33,6 +33,7 @@ def certify(row: dict, tr, build_dir: str = "generated", stride: int = 1) -> dic
     from cogsym.campaign.runner import model_for
     from cogsym.control.cbf_qp import CbfQpController
     from cogsym.control.feasibility import robust_feasibility
+    from cogsym.study.metrics import true_runs
     from cogsym.study.worst_case import infeasible_mask
 
     loaded, params = model_for(row["model"], json.loads(row["params"]), build_dir, "c")
@@ -42,7 +43,8 @@ def certify(row: dict, tr, build_dir: str = "generated", stride: int = 1) -> dic
         print(f"the rows are those of build {build}; the run was made with {tr.meta.get('build')}: the model differs "
               "(a factory value or the code changed), so the bounds are this build's at the run's states", flush=True)
     infeasible = infeasible_mask(tr)
-    starts = infeasible & ~np.r_[False, infeasible[:-1]]
+    starts = np.zeros(len(infeasible), bool)
+    starts[[s for s, _ in true_runs(infeasible)]] = True
     every = np.flatnonzero(infeasible)
     steps = np.union1d(every[::stride], np.flatnonzero(starts))
     boxed, free, conflicts = {}, {}, {}

@@ -14,16 +14,14 @@ from matplotlib.patches import Circle
 
 from cogsym.files import atomic_open
 from cogsym.sim.trajectory import Trajectory
+from cogsym.study.metrics import true_runs
 
 COLORS = {"proposed": "tab:blue", "fixed-weight": "tab:green", "no-cbf": "tab:red", "mpc": "tab:purple"}
 
 
 def _shade(ax, tr: Trajectory) -> None:
-    t, on = tr["t"], tr["disturbed"].astype(bool)
-    if not on.any():
-        return
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
-    for a, b in zip(edges[::2], edges[1::2]):
+    t = tr["t"]
+    for a, b in true_runs(tr["disturbed"]):
         ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.85", zorder=0)
 
 

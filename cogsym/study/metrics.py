@@ -30,6 +30,12 @@ W_CSPI = (0.3, 0.5, 0.2)
 W_HRAI = (0.5, 0.5)
 
 
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) of every run of consecutive True entries of ``mask``: mask[start:end] is True."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask, bool).astype(np.int8), [0]])))
+    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2])]
+
+
 def run_metrics(tr: Trajectory) -> dict[str, float]:
     """Raw metrics and safety counts of one run."""
     dt = tr.dt

@@ -22,7 +22,7 @@ from cogsym.declare.params import Params
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
-from cogsym.study.metrics import run_metrics
+from cogsym.study.metrics import run_metrics, true_runs
 
 MATRIX_TAU = (0.2, 1.0, 5.0)
 MATRIX_METHODS = ("proposed", "fixed-weight")
@@ -54,8 +54,7 @@ def violation_episodes(tr) -> list[tuple[int, int]]:
     at the sample or in the sub-steps after it."""
     hard = np.array(tr.meta["hard"], bool)
     bad = np.any(tr["h_substep_min"][:, hard] < 0, axis=1) | np.any(tr["h"][:, hard] < 0, axis=1)
-    edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(np.int8), 0]))
-    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2])]
+    return true_runs(bad)
 
 
 def violating_while_feasible(tr) -> int:
