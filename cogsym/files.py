@@ -104,12 +104,12 @@ def owned_tempdir(parent: Path, prefix: str) -> Path:
 @contextlib.contextmanager
 def owned_workdir(parent: Path, prefix: str, unwritable: Callable[[OSError], Exception] | None = None) -> Iterator[Path]:
     """An :func:`owned_tempdir` for the block, removed if the block raises, Ctrl-C included: SIGINT
-    is held while the directory is made (:func:`_sigint_held`), so one that comes the moment it
+    is held while the directory is made (:func:`sigint_held`), so one that comes the moment it
     exists lands inside the block. A block that renames it into place (:func:`install_dir`) leaves
     nothing to remove. ``unwritable`` maps an OSError of the creation to the error to raise."""
     path = None
     try:
-        with _sigint_held():
+        with sigint_held():
             try:
                 path = owned_tempdir(parent, prefix)
             except OSError as exc:
@@ -295,7 +295,7 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
 
 
 @contextlib.contextmanager
-def _sigint_held() -> Iterator[None]:
+def sigint_held() -> Iterator[None]:
     """A SIGINT during the block is recorded and delivered when the block ends (the previous
     handler is called then), in the main thread; elsewhere nothing is held (Python runs signal
     handlers in the main thread only, and only it may set them). A handler, not a blocked signal

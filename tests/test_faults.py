@@ -339,6 +339,47 @@ def test_ctrl_c_the_moment_the_workdir_exists_leaves_none(tmp_path, monkeypatch,
     assert not (tmp_path / "results").exists() and not (tmp_path / "exported").exists()
 
 
+def test_ctrl_c_while_a_figure_is_drawn_comes_after_the_draw(tmp_path, sigint_raises):
+    """A SIGINT while a figure is drawn is held until the draw ends and then raised as
+    KeyboardInterrupt (not left to matplotlib's compiled code, which once turned it into a
+    TypeError); the part-written file is removed. The first artist sends the signal, and the one
+    drawn after it must still be drawn (unheld, the interrupt stops the draw at the first)."""
+    from matplotlib.artist import Artist
+
+    from cogsym.study.figures import save_figure, subplots
+
+    drawn, armed = [], []
+
+    class Marker(Artist):
+        def __init__(self, name, interrupt):
+            super().__init__()
+            self.name, self.interrupt = name, interrupt
+
+        def draw(self, renderer):
+            if self.interrupt and armed:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # a signal not held is raised here, before the next artist
+            if armed:
+                drawn.append(self.name)
+
+    fig, ax = subplots(figsize=(2, 2))
+    ax.plot([0, 1], [0, 1])
+    fig.add_artist(Marker("first", True))
+    fig.add_artist(Marker("second", False))
+    layout = fig.tight_layout  # which draws the figure too: the signal is sent in savefig's draw only
+
+    def layout_then_arm():
+        layout()
+        armed.append(True)
+
+    fig.tight_layout = layout_then_arm
+    with pytest.raises(KeyboardInterrupt):
+        save_figure(fig, tmp_path / "fig.png")
+    # savefig may draw more than once (its layout pass): every draw it made ran to its end
+    assert drawn and drawn == ["first", "second"] * (len(drawn) // 2), drawn
+    assert list(tmp_path.iterdir()) == [], "the part-written figure was left"
+
+
 def test_interrupt_while_installing_leaves_no_summary(tmp_path, build_dir, monkeypatch):
     """The install window (files moved one by one): summary.json goes first and comes back last."""
     import cogsym.files as files

@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from cogsym.files import atomic_open
+from cogsym.files import atomic_open, sigint_held
 from cogsym.sim.trajectory import Trajectory
 from cogsym.study.metrics import true_runs
 
@@ -29,9 +29,15 @@ def save_figure(fig, path: Path) -> Path:
     """Write ``fig`` to ``path`` atomically (the format from its suffix).
 
     Figures are ``matplotlib.figure.Figure`` objects, not pyplot's: nothing global (no
-    backend switch, no figure registry) is touched, so importing cogsym changes nothing."""
+    backend switch, no figure registry) is touched, so importing cogsym changes nothing.
+
+    A Ctrl-C while the figure is drawn is held until the draw ends (:func:`cogsym.files.sigint_held`)
+    and then raised, which removes the part-written file. Unheld, an interrupt that came while one of
+    matplotlib's compiled transforms converted its arguments came out as a TypeError
+    ("affine_transform(): incompatible function arguments" for valid arguments; seen once in CI, in
+    tests/test_faults.py's SIGINT test), and ``cogsym run`` printed a crash, not "interrupted"."""
     fig.tight_layout()
-    with atomic_open(path, "wb") as fh:
+    with atomic_open(path, "wb") as fh, sigint_held():
         fig.savefig(fh, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
     return path
 
