@@ -5,6 +5,8 @@
                     [--out FILE] [--horizon N]
     cogsym compare [--human H] [--plant-config F]   CBF-QP against the MPC of (15), horizons 10, 20, 40
     cogsym rows                      print a model's rows at a sample state
+    cogsym envelope [--tau-h-max X]  the human-torque bound up to which every step is feasible and every
+                                     hard barrier holds (computed once per build), and what limits it
     cogsym campaign FILE.toml --out DIR [--workers N | --scheduler ADDRESS] [--retry-errors]
                                      many runs on Dask into DIR/runs.parquet, resumable; DIR/summary.md
     cogsym simulate --from-row DIR/runs.parquet:RUN   re-run one row of a campaign
@@ -69,6 +71,19 @@ def _nonneg_int(text: str) -> int:
     return v
 
 
+def _tau_h_max(text: str) -> float:
+    """argparse type: a human-torque bound [N m] (finite, >= 0)."""
+    from cogsym.declare.params import check_tau_h_max
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of N m") from None
+    if (why := check_tau_h_max(v)) is not None:
+        raise argparse.ArgumentTypeError(f"{text}: {why}")
+    return v
+
+
 def _pos_int(text: str) -> int:
     v = _nonneg_int(text)
     if v < 1:
@@ -76,12 +91,67 @@ def _pos_int(text: str) -> int:
     return v
 
 
+def _envelope(args, loaded, params, taus: tuple[float, ...], method: str = "proposed", mass_scale=None):
+    """The model's envelope (``cogsym envelope``, computed once per build and kept beside it), and a line
+    before the run saying where it holds and whether the run lies inside; None with --no-envelope."""
+    from cogsym.control.envelope import envelope_for, inside_envelope
+
+    if args.no_envelope:
+        return None
+    if loaded.backend != "c":
+        print("envelope: not searched (the CasADi backend has no compiled step); no guarantee is stated")
+        return None
+    env, cached = envelope_for(loaded, params, progress=lambda msg: print(f"envelope: {msg}", flush=True))
+    print(f"envelope{' (kept from an earlier search)' if cached else ''}: every step feasible and every hard "
+          f"barrier held for tau_h_max <= {env.tau_h_max_guaranteed:g} N m (masses within "
+          f"+-{100 * params.uncertainty.masses_rel:g}%, dt = {params.sim.dt_s:g} s; limited by "
+          f"{'; '.join(env.limited_by)})")
+    for tau in taus:
+        inside, why = inside_envelope(env, params, tau, method, mass_scale)
+        if not inside:
+            print(f"warning: {why}: outside the envelope the step does its best (the hard rows relaxed in "
+                  "order: obstacles, joint limits, speed) and nothing is guaranteed", file=sys.stderr)
+    return env
+
+
+def _cmd_envelope(args) -> int:
+    import json
+
+    from cogsym.control.envelope import envelope_for, inside_envelope
+
+    params = _params(args)
+    loaded = _load(args, params)
+    env, cached = envelope_for(loaded, params, progress=lambda msg: print(msg, flush=True))
+    print(f"model {env.model} ({env.build}){', kept from an earlier search' if cached else ''}:")
+    print(f"  tau_h_max guaranteed: {env.tau_h_max_guaranteed:g} N m at dt = {env.dt:g} s, link masses within "
+          f"+-{100 * env.masses_rel:g}% of the model's")
+    print(f"  limited by: {'; '.join(env.limited_by)}")
+    w = env.witness
+    print(f"  where: x = {np.round(w['x'], 4).tolist()}, alpha = {w['alpha']:.4g} (rows above it: {w['verdict_above']})")
+    print(f"  searched: {env.states} states of the operating set; hold certificate: {env.hold_checks} holds, least "
+          f"psi {env.hold_psi_min:.3g} (relative), margin's claim used up to {env.hold_ratio:.3g}")
+    if not env.valid:
+        print("  NOT VALID: a checked hold took a row below 0 (the sampled-data margin is short there): no guarantee")
+    if args.tau_h_max is not None:
+        inside, why = inside_envelope(env, params, args.tau_h_max, "proposed")
+        print(f"  tau_h_max = {args.tau_h_max:g} N m: {why}")
+    if args.json_out is not None:
+        from cogsym.files import write_text
+
+        write_text(args.json_out, json.dumps(env.to_dict(), indent=1) + "\n")
+        print(f"wrote {args.json_out}")
+    print(json.dumps(env.summary()))
+    return 0 if env.valid else 1
+
+
 def _cmd_run(args) -> int:
-    from cogsym.study.paper import run_study
+    from cogsym.study.paper import TABLE2_TAU, run_study
 
     check_output_dir(args.out)  # before anything is built
     params = _params(args)
-    res = run_study(params, args.out, loaded=_load(args, params), seed=args.seed, loop=args.loop)
+    loaded = _load(args, params)
+    env = _envelope(args, loaded, params, tuple(sorted({params.safety.tau_h_max_Nm, *TABLE2_TAU})))
+    res = run_study(params, args.out, loaded=loaded, seed=args.seed, loop=args.loop, envelope=env)
     print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
     print((res.out_dir / "metrics_disturbance.md").read_text())
     print((res.out_dir / "table2.md").read_text())
@@ -104,12 +174,16 @@ def _cmd_simulate(args) -> int:
                   plant=args.plant)  # checked before the build
     loaded = _load(args, params)
     run, plant = _plant(args, loaded, params, run)
+    env = _envelope(args, loaded, params, (run.tau_h_max if run.tau_h_max is not None else params.safety.tau_h_max_Nm,),
+                    run.method, run.mass_scale)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n)
     tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,
-                  progress=bar.run(f"{args.scenario}/{args.method}"))
+                  progress=bar.run(f"{args.scenario}/{args.method}"), envelope=env)
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
+    if env is not None:
+        print(f"inside the envelope: {'yes' if tr.meta['inside_envelope'] else 'no'} ({tr.meta['envelope_reason']})")
     path = tr.write(args.out or Path(f"{dataclasses.replace(run, tau_h_max=tr.meta['tau_h_max_Nm']).label()}.npz"))
     met = run_metrics(tr)
     print(f"wrote {path}")
@@ -246,12 +320,15 @@ def _loop_option(p: argparse.ArgumentParser) -> None:
                    help="closed loop in generated C, or the Python/clarabel reference (default auto: compiled when available)")
 
 
-def _common(p: argparse.ArgumentParser, backend: bool = True) -> None:
+def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = False) -> None:
     p.add_argument("--model", default=DEFAULT_MODEL,
                    help=f"a registered model ({', '.join(MODELS)}), path/file.py:function or package.module:function "
                         f"(default {DEFAULT_MODEL})")
     p.add_argument("--config", type=Path, help="TOML file overriding any parameter")
     p.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
+    if envelope:
+        p.add_argument("--no-envelope", action="store_true",
+                       help="skip the envelope (cogsym envelope): no warning, no inside_envelope in the output")
     if backend:
         p.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")
 
@@ -263,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="reproduce the paper's study (both scenarios, three methods, Table 2) into results/")
     run.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results/)")
     run.add_argument("--seed", type=_nonneg_int, default=0, help="seed of the human torque (default 0)")
-    _common(run)
+    _common(run, envelope=True)
     _loop_option(run)
     run.set_defaults(func=_cmd_run)
     sim = sub.add_parser("simulate", help="run one scenario with one method and write its trajectory")
@@ -279,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
     sim.add_argument("--from-row", metavar="DIR/runs.parquet:RUN", default=None,
                      help="re-run row RUN of a campaign (its model, parameters, run and plant) and compare")
-    _common(sim)
+    _common(sim, envelope=True)
     _loop_option(sim)
     sim.set_defaults(func=_cmd_simulate)
     cmp_ = sub.add_parser("compare", help="CBF-QP against the MPC of (15) on both scenarios: table and figures")
@@ -301,6 +378,12 @@ def main(argv: list[str] | None = None) -> int:
     camp.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
     camp.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")
     camp.set_defaults(func=_cmd_campaign)
+    env = sub.add_parser("envelope", help="the largest human-torque bound at which every step is feasible and every "
+                         "hard barrier holds (a search of the operating set), and what limits it")
+    env.add_argument("--tau-h-max", type=_tau_h_max, default=None, help="also say whether this bound [N m] is inside")
+    env.add_argument("--json-out", type=Path, default=None, help="write the whole result (witness included) as JSON")
+    _common(env, backend=False)
+    env.set_defaults(func=_cmd_envelope, backend="c")
     rows = sub.add_parser("rows", help="print a model's HOCBF rows at a sample state")
     _common(rows)
     rows.set_defaults(func=_cmd_rows)

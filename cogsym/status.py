@@ -30,8 +30,6 @@ class Status(IntFlag):
     ROWS_NOT_FINITE = 64
     #: a generated function returned an error code
     FUNCTION_FAILED = 128
-    #: the active-set QP met a linearly dependent working set (cannot happen with one slack per row)
-    QP_DEGENERATE = 256
     #: the MPC's NLP solve failed
     MPC_FAILED = 512
     #: the MPC's solve took longer than mpc.time_budget_s
@@ -41,6 +39,13 @@ class Status(IntFlag):
     #: the input after the last re-solve still fails its own sampled-data / uncertainty
     #: margins (cogsym.symbolic.margins): applied, but the margin's guarantee does not hold
     MARGIN_UNMET = 4096
+    #: the hard rows admitted no input together: the lexicographic relaxation (obstacles, then joint
+    #: limits, then speed) paid the least slack it could on them, logged per row in ``slack``;
+    #: outside the guarantee, the step's best effort
+    HARD_RELAXED = 8192
+    #: not a failure: the QP's input stayed short of its margins after the last re-solve, and the
+    #: applied input is the one nearest it on the segment toward the brake that meets them
+    MARGIN_BLENDED = 16384
 
     def describe(self) -> str:
         """``"ok"`` or the set bits' names joined by ``+`` (lower case)."""
@@ -49,7 +54,11 @@ class Status(IntFlag):
         return "+".join(f.name.lower() for f in Status if f and f in self)
 
 
+#: the bits a step whose QP solved may carry (its message is the solver's)
+SOLVED_BITS = Status.MARGIN_UNMET | Status.HARD_RELAXED | Status.MARGIN_BLENDED
+
 #: the bits the C step can set (the others are Python controllers' own)
 C_STEP_BITS = (Status.QP_NOT_CONVERGED | Status.KKT_CHECK_FAILED | Status.FALLBACK | Status.NONFINITE_INPUT
                | Status.INPUT_OUT_OF_RANGE | Status.BRAKE_NOT_FINITE | Status.ROWS_NOT_FINITE
-               | Status.FUNCTION_FAILED | Status.QP_DEGENERATE | Status.MARGIN_UNMET)
+               | Status.FUNCTION_FAILED | Status.MARGIN_UNMET | Status.HARD_RELAXED
+               | Status.MARGIN_BLENDED)

@@ -2,8 +2,10 @@
 
 The exact optimum comes from the generated C step's active-set solver (which
 tests/test_closed_loop.py and tests/test_fastloop.py hold against an enumeration
-of active sets). On random states of the paper's 2-link model, the same rows
-A, b and nominal input u_nom are solved by clarabel in three formulations:
+of active sets). On random states of the paper's 2-link model (its rows without the
+sampled-data margin, so that a step is one QP) where the step solves
+its hard rows exactly (no relaxation), the same rows A, b and nominal input u_nom are
+solved by clarabel in these formulations (a hard row without slack):
 
   cogsym     d = u - u_nom, rows normalised, equilibration off, gaps 1e-12 (cogsym.control.qp)
   defaults   the same with clarabel's default tolerances (1e-8)
@@ -11,8 +13,8 @@ A, b and nominal input u_nom are solved by clarabel in three formulations:
   raw-u      variable u (linear term -2 u_nom), clarabel's defaults and equilibration
   s-bound    cogsym's formulation plus the bound s >= 0 that the quadratic penalty implies
 
-and the worst distance |u_clarabel - u_exact|_inf / max(1, |u_nom|_inf) is printed
-with the number of solves clarabel did not report Solved. The last line is JSON.
+and the worst distance |u_clarabel - u_exact|_inf / max(1, |u_nom|_inf, |u_exact|_inf) is
+printed with the number of solves clarabel did not report Solved. The last line is JSON.
 
     python examples/qp_accuracy.py [--states 3000]
 """
@@ -33,12 +35,17 @@ from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
+from cogsym.status import Status
 
 
-def _raw_u(A, b, u_nom, rho):
+def _slack_scale(rho, hard):
+    """s = w z_s: 1 / sqrt(rho) for a soft row, 0 for a hard one (its slack enters no row)."""
+    return np.where(hard, 0.0, 1 / np.sqrt(rho))
+
+
+def _raw_u(A, b, u_nom, w):
     """(24) in the variable z = [u, sqrt(rho) s], clarabel's defaults: the first formulation tried."""
     m, nu = A.shape
-    w = 1 / np.sqrt(rho)
     P = sparse.triu(sparse.diags(2.0 * np.ones(nu + m))).tocsc()
     q = np.concatenate([-2 * u_nom, np.zeros(m)])
     G = sparse.csc_matrix(np.hstack([A, -np.diag(w)]))
@@ -48,10 +55,9 @@ def _raw_u(A, b, u_nom, rho):
     return np.array(sol.x[:nu]), str(sol.status)
 
 
-def _with_slack_bound(A, b, u_nom, rho):
+def _with_slack_bound(A, b, u_nom, w):
     """cogsym's formulation with the (implied) bound s >= 0 kept: returns u and s."""
     m, nu = A.shape
-    w = 1 / np.sqrt(rho)
     norms = np.sqrt(np.sum(A**2, axis=1) + w**2)
     G = np.vstack([np.hstack([A, -np.diag(w)]) / norms[:, None], np.hstack([np.zeros((m, nu)), -np.eye(m)])])
     h = np.concatenate([(b - A @ u_nom) / norms, np.zeros(m)])
@@ -69,10 +75,14 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--states", type=int, default=3000)
     args = ap.parse_args(argv)
-    p = Params()
-    rho = np.array([p.control.rho_obs, p.control.rho_v, p.control.rho_A])
+    # the paper's rows alone: with the sampled-data margin a step may end with several margin rows of one
+    # row active, and its logged A, b (one constraint per row) would not be the QP it solved
+    p = Params().override(safety={"sampled_data_margin": False})
     with tempfile.TemporaryDirectory() as tmp:
         loaded = load(paper_2link(p), build_dir=tmp)
+        barriers = [d.barrier for d in loaded.model.derived]
+        w = _slack_scale(np.array([b.slack_weight for b in barriers]), np.array([b.hard for b in barriers]))
+        relaxed = 0
         fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
         tight = CbfQpController(loaded, p, "proposed", 1.0)
         loose = CbfQpController(loaded, p, "proposed", 1.0)
@@ -92,14 +102,17 @@ def main(argv: list[str] | None = None) -> dict:
             case = (x, rng.uniform(0.15, 0.85), rng.uniform(0, 1), rng.uniform(0, 1), bool(rng.integers(0, 2)),
                     q + rng.normal(0, 0.3, n), rng.normal(0, 1, n), rng.normal(0, 3, n))
             exact = fast.step(StepInputs(*case))
-            scale = max(1.0, float(np.max(np.abs(exact.u_nom))))
+            if exact.status & (Status.HARD_RELAXED | Status.MARGIN_UNMET | Status.MARGIN_BLENDED):  # not one QP's optimum
+                relaxed += 1
+                continue
+            scale = max(1.0, float(np.max(np.abs(exact.u_nom))), float(np.max(np.abs(exact.u))))
             for label, ctrl in (("cogsym", tight), ("defaults", loose), ("equil", equil)):
                 r = ctrl.step(StepInputs(*case))
                 if r.fallback:
                     failed[label] += 1
                 else:
                     worst[label] = max(worst[label], float(np.max(np.abs(r.u - exact.u))) / scale)
-            u, status = _raw_u(exact.A, exact.b, exact.u_nom, rho)
+            u, status = _raw_u(exact.A, exact.b, exact.u_nom, w)
             if status != "Solved":
                 failed["raw-u"] += 1
             else:
@@ -108,19 +121,20 @@ def main(argv: list[str] | None = None) -> dict:
             r = tight.step(StepInputs(*case))
             if inactive.any():
                 inactive_slack["cogsym"] = max(inactive_slack["cogsym"], float(np.max(r.slack[inactive])))
-            u, sl, status = _with_slack_bound(exact.A, exact.b, exact.u_nom, rho)
+            u, sl, status = _with_slack_bound(exact.A, exact.b, exact.u_nom, w)
             if status != "Solved":
                 failed["s-bound"] += 1
             else:
                 worst["s-bound"] = max(worst["s-bound"], float(np.max(np.abs(u - exact.u))) / scale)
                 if inactive.any():
                     inactive_slack["s-bound"] = max(inactive_slack["s-bound"], float(np.max(sl[inactive])))
-    print(f"clarabel vs the exact optimum on {args.states} random states (worst |du| / max(1, |u_nom|))")
+    print(f"clarabel vs the exact optimum on {args.states - relaxed} of {args.states} random states (the rest relaxed, "
+          "blended or short of their margins), worst |du| / max(1, |u_nom|, |u|)")
     for k in worst:
         print(f"  {k:<9} worst {worst[k]:.2e}   not Solved: {failed[k]}")
     for k, v in inactive_slack.items():
         print(f"  largest slack on a row the optimum leaves inactive, {k}: {v:.2e}")
-    res = {"states": args.states, "worst": worst, "not_solved": failed, "inactive_row_slack": inactive_slack}
+    res = {"states": args.states, "compared": args.states - relaxed, "worst": worst, "not_solved": failed, "inactive_row_slack": inactive_slack}
     print(json.dumps(res, sort_keys=True))
     return res
 

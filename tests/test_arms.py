@@ -46,6 +46,8 @@ def _obstacle_min(tr) -> float:
     return float(np.min(tr["h_substep_min"][:, obs]))
 
 
+#: 30 s of the Panda in MuJoCo's Python loop at 1 ms take 75-110 s a scenario: left to the slow run
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["disturbance", "fault"])
 def test_panda_proposed_is_safe_on_both_plants_and_the_nominal_is_not(panda, scenario, tmp_path):
     spec, loaded = panda

@@ -27,7 +27,8 @@ from cogsym.cli import main
 from cogsym.errors import ParameterError
 
 ROOT = Path(__file__).resolve().parent.parent
-BASE = {"sim": {"T_total_s": 1.0}}
+#: 1 s runs and a small envelope search (each run's inside_envelope is recorded, not what these tests check)
+BASE = {"sim": {"T_total_s": 1.0}, "envelope": {"samples": 500, "refine_rounds": 1, "hold_states": 10}}
 SMALL = {
     "campaign": {
         "scenarios": ["disturbance", "fault"], "methods": ["proposed", "fixed-weight"], "tau_h_max": [0.5, 5.0],
@@ -323,7 +324,7 @@ def test_from_row_reruns_a_row_and_says_it_matches(reference, tmp_path, capsys, 
     code = main(["simulate", "--from-row", f"{reference / RUNS}:{worst['run']}", "--build-dir", str(build_dir),
                  "--out", str(tmp_path / "again.npz")])
     out = capsys.readouterr().out
-    assert code == 0 and "matches the row (19 outcome columns)" in out, out
+    assert code == 0 and "matches the row (25 outcome columns)" in out, out  # 15 + min_h, max_slack of 5 rows
     assert (tmp_path / "again.npz").is_file()
     assert main(["simulate", "--from-row", f"{reference / RUNS}:{worst['run']}", "--human", "noise"]) == 2
     assert "--from-row gives the run's --human" in capsys.readouterr().err

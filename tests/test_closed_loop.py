@@ -12,6 +12,7 @@ from cogsym.control.base import StepInputs
 from cogsym.status import Status
 from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.qp import CbfQp, QpSolution
+from cogsym.declare.barriers import relaxation_levels
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
 from cogsym.errors import ControlError, ParameterError
@@ -33,28 +34,39 @@ def loaded(build_dir):
     return load(paper_2link(), build_dir=build_dir)
 
 
-# The compiled loop runs every seed; the Python (clarabel) loop, ~0.7 s a run, runs the
-# first 3 in the default test run and all 20 under `python -m pytest -m slow` (~200 s).
+# The compiled loop runs every seed; the Python (clarabel) loop, ~7 s a run, runs one seed at the
+# largest bound in the default test run and all 20 at every bound under `python -m pytest -m slow`.
 # The two loops are held to each other step by step in tests/test_fastloop.py.
-LOOP_SEEDS = [("compiled", SEEDS), ("python", SEEDS[:3]),
-              pytest.param("python", SEEDS, marks=pytest.mark.slow, id="python-every-seed")]
+LOOP_SEEDS = [("compiled", SEEDS), pytest.param("python", SEEDS, marks=pytest.mark.slow, id="python-every-seed")]
+SCENARIO_METHODS = list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight")))
+
+
+def _assert_safe_and_invariant(tr, where: str, tau: float, eps: float) -> None:
+    hard = np.array(tr.meta["hard"])
+    assert np.all(tr["h"][:, hard] >= 0.0), f"{where}: min hard h = {tr['h'][:, hard].min():.3e}"
+    assert np.all((tr["alpha"] >= eps) & (tr["alpha"] <= 1 - eps)), where
+    assert np.all((tr["A"] >= 0) & (tr["A"] <= 1) & (tr["T"] >= 0) & (tr["T"] <= 1)), where
+    assert not tr["fallback"].any(), f"{where}: {tr['fallback'].sum()} fallback steps"
+    assert np.all(np.linalg.norm(tr["tau_h"], axis=1) <= tau * (1 + 1e-12)), where
 
 
 @pytest.mark.parametrize("loop, seeds", LOOP_SEEDS)
-@pytest.mark.parametrize("scenario, method", list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight"))))
+@pytest.mark.parametrize("scenario, method", SCENARIO_METHODS)
 @pytest.mark.parametrize("tau", TABLE2_TAU)
 def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau, loop, seeds):
     p = Params()
-    eps = p.authority.eps
     for seed in seeds:
         tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed), loop=loop)
         assert tr.meta["loop"] == loop
-        where = f"{scenario}/{method}/tau={tau}/seed={seed}/{loop}"
-        assert np.all(tr["h_obs"] >= 0.0), f"{where}: min h_obs = {tr['h_obs'].min():.3e}"
-        assert np.all((tr["alpha"] >= eps) & (tr["alpha"] <= 1 - eps)), where
-        assert np.all((tr["A"] >= 0) & (tr["A"] <= 1) & (tr["T"] >= 0) & (tr["T"] <= 1)), where
-        assert not tr["fallback"].any(), f"{where}: {tr['fallback'].sum()} fallback steps"
-        assert np.all(np.linalg.norm(tr["tau_h"], axis=1) <= tau * (1 + 1e-12)), where
+        _assert_safe_and_invariant(tr, f"{scenario}/{method}/tau={tau}/seed={seed}/{loop}", tau, p.authority.eps)
+
+
+@pytest.mark.parametrize("scenario, method", SCENARIO_METHODS)
+def test_python_loop_safe_and_invariant_at_the_largest_bound(loaded, scenario, method):
+    p, tau = Params(), max(TABLE2_TAU)
+    tr = simulate(loaded, p, RunSpec(scenario, method, tau, SEEDS[0]), loop="python")
+    assert tr.meta["loop"] == "python"
+    _assert_safe_and_invariant(tr, f"{scenario}/{method}/tau={tau}/seed={SEEDS[0]}/python", tau, p.authority.eps)
 
 
 @pytest.mark.parametrize("scenario", ("disturbance", "fault"))
@@ -95,11 +107,12 @@ def _enumerate_qp(H, c, G, h):
     return best
 
 
-def _reference_qp(A, b, u_nom, rho, tau_max=math.inf):
+def _reference_qp(A, b, u_nom, rho, hard, tau_max=math.inf):
+    """(24) with the hard rows as constraints: a hard row's slack enters no row, so it is 0."""
     m, nu = A.shape
     H = 2 * np.diag(np.concatenate([np.ones(nu), rho]))
     c = np.concatenate([-2 * u_nom, np.zeros(m)])
-    G = [np.hstack([A, -np.eye(m)]), np.hstack([np.zeros((m, nu)), -np.eye(m)])]
+    G = [np.hstack([A, -np.diag(~hard * 1.0)]), np.hstack([np.zeros((m, nu)), -np.eye(m)])]
     h = [b, np.zeros(m)]
     if math.isfinite(tau_max):
         box = np.hstack([np.eye(nu - 1, nu), np.zeros((nu - 1, m))])
@@ -113,11 +126,15 @@ def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(build_dir):
     # the paper's rows alone, so that each logged step is one solve of its logged rows (with the
     # sampled-data margin a step may add margin rows; tests/test_worst_case.py holds those)
     p = Params().override(safety={"sampled_data_margin": False})
-    tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
-    rho = np.array([p.control.rho_obs, p.control.rho_v, p.control.rho_A])
-    qp = CbfQp(3, 2, rho)
-    active = np.flatnonzero(tr["residual"][:, 0] > 0)
+    model = load(paper_2link(p), build_dir=build_dir)
+    tr = simulate(model, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
+    barriers = [d.barrier for d in model.model.derived]
+    rho = np.array([b.slack_weight for b in barriers])
+    hard = np.array(tr.meta["hard"])
+    qp = CbfQp(3, 2, rho, levels=relaxation_levels(barriers))
+    active = np.flatnonzero(tr["residual"][:, 0] > -1e-9)
     assert active.size > 20, "the scenario must activate the obstacle row"
+    assert np.all(tr["slack"][:, hard] == 0.0), "a hard row is a constraint: no slack while feasible"
     steps = np.unique(np.concatenate([active[:: max(1, active.size // 40)], np.arange(0, 3000, 75)]))
     for k in steps:
         A, b, u_nom = tr["rows_A"][k], tr["rows_b"][k], tr["u_nom"][k]
@@ -125,15 +142,15 @@ def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(build_dir):
         sol = qp.solve(A, b, u_nom)
         assert sol.ok
         np.testing.assert_array_equal(sol.u, tr["tau_r"][k].tolist() + [tr["u_A"][k]])  # the logged step is this solve
-        lam = sol.duals[:3]
+        lam = sol.duals[: len(rho)]
         g = A @ sol.u - sol.s - b
         assert np.all(lam >= -KKT_TOL * scale), f"step {k}: dual infeasible {lam}"
         assert np.all(g <= KKT_TOL * scale), f"step {k}: primal infeasible {g}"
         assert np.max(np.abs(lam * g)) <= KKT_TOL * scale**2, f"step {k}: complementarity"
         stat_u = 2 * (sol.u - u_nom) + A.T @ lam
-        stat_s = 2 * rho * sol.s - lam
+        stat_s = (2 * rho * sol.s - lam)[~hard]
         assert np.max(np.abs(stat_u)) <= KKT_TOL * scale and np.max(np.abs(stat_s)) <= KKT_TOL * scale, f"step {k}"
-        u_ref, s_ref = _reference_qp(A, b, u_nom, rho)
+        u_ref, s_ref = _reference_qp(A, b, u_nom, rho, hard)
         assert np.max(np.abs(sol.u - u_ref)) <= AGREE_TOL * scale, f"step {k}: {sol.u} vs {u_ref}"
         assert np.max(np.abs(sol.s - s_ref)) <= AGREE_TOL * scale, f"step {k}: {sol.s} vs {s_ref}"
 
@@ -141,14 +158,15 @@ def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(build_dir):
 def test_linear_penalty_and_torque_box(build_dir):
     """The exact (linear) penalty keeps hard slacks at zero; the box bounds tau_r."""
     p = Params().override(control={"slack_penalty": "linear", "tau_r_max_Nm": 60.0})
-    tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "proposed", 1.0, 0))
+    model = load(paper_2link(p), build_dir=build_dir)
+    tr = simulate(model, p, RunSpec("disturbance", "proposed", 1.0, 0))
     assert tr.meta["loop"] == "python"  # the compiled step implements the quadratic penalty only
     assert np.max(np.abs(tr["tau_r"])) <= 60.0 * (1 + 1e-7)
     assert np.max(np.abs(tr["tau_r"])) > 55.0, "the box must be active somewhere for this test to mean anything"
     assert np.all(tr["h_obs"] >= 0)
     assert tr["slack"][:, 0].max() < 1e-6, "rho_obs exceeds the multiplier: the exact penalty gives s_obs = 0"
     k = int(np.argmax(np.abs(tr["tau_r"]).max(axis=1)))
-    rho = np.array([p.control.rho_obs, p.control.rho_v, p.control.rho_A])
+    rho = np.array([d.barrier.slack_weight for d in model.model.derived])
     qp = CbfQp(3, 2, rho, penalty="linear", tau_r_max=60.0)
     sol = qp.solve(tr["rows_A"][k], tr["rows_b"][k], tr["u_nom"][k])
     assert sol.ok and np.all(np.abs(sol.u[:2]) <= 60.0 * (1 + 1e-7))
@@ -213,7 +231,7 @@ def test_trajectory_file_reads_back(loaded, tmp_path, suffix):
     p = Params().override(sim={"T_total_s": 1.0})
     tr = simulate(loaded, p, RunSpec("disturbance", "fixed-weight", 1.0, 1), loop="python")
     assert set(REQUIRED) <= set(tr.arrays)
-    assert tr["slack"].shape == (100, 3)
+    assert tr["slack"].shape == (100, len(loaded.model.barrier_names))
     back = read(tr.write(tmp_path / f"run{suffix}"))
     assert back.meta == json.loads(json.dumps(tr.meta))  # tuples come back as lists
     assert back.meta["params"]["arm"]["masses_kg"] == [1.0, 0.5]

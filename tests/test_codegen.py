@@ -59,7 +59,7 @@ def test_two_models_in_one_process(build_dir):
     b = load(build_model(planar_3link()), build_dir=build_dir)
     ra = a["rows"](x=np.zeros(6) + 0.1, alpha=0.3, c_task=0.0, f_int=0.0, tau_h_max=1.0)
     rb = b["rows"](x=np.zeros(8) + 0.1, alpha=0.3, c_task=0.0, f_int=0.0, tau_h_max=1.0)
-    assert ra["A"].shape == (3, 3) and rb["A"].shape == (3, 4)
+    assert ra["A"].shape == (len(a.model.barrier_names), 3) and rb["A"].shape == (len(b.model.barrier_names), 4)
 
 
 def test_edit_rebuilds_and_revert_reuses(tmp_path):

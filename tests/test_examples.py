@@ -44,6 +44,25 @@ def test_qp_accuracy_runs_and_cogsym_formulation_is_accurate():
     assert res["worst"]["cogsym"] <= 1e-6  # the agreement tests/test_fastloop.py relies on
 
 
+def test_envelope_sweep_prints_a_line_per_box_and_seed(capsys, build_dir):
+    rows = _main("envelope_sweep.py")(["--masses-rel", "0", "0.1", "--seeds", "0", "--samples", "300", "--rounds", "1",
+                                       "--hold-states", "10", "--build-dir", str(build_dir)])
+    assert [r["masses_rel"] for r in rows] == [0.0, 0.1]
+    assert all(r["valid"] and 0 <= r["tau_h_max_guaranteed"] < 20 for r in rows), rows
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[-1].startswith("[{") and len(out) == 4
+
+
+def test_envelope_edge_steps_the_state_that_closes_the_envelope(capsys, build_dir):
+    """At +-30% masses the step finds no input meeting every hard row with its margins at the
+    witness (docs/theory/safety.md, "Measured envelopes"), and with the sampled-data margin off it does."""
+    rows = _main("envelope_edge.py")(["--masses-rel", "0.3", "--obstacle-points", "end_effector",
+                                      "--build-dir", str(build_dir)])
+    on, off = rows
+    assert on["sampled_data_margin"] and on["status"] != 0 and not off["sampled_data_margin"] and off["status"] == 0
+    assert "MARGIN_UNMET" in capsys.readouterr().out
+
+
 def test_bench_mpc_replays_both_solvers(capsys, build_dir):
     res = _main("bench_mpc.py")(["--horizon", "5", "--T", "0.3", "--opt", "O1", "--build-dir", str(build_dir)])
     assert res["steps"] == 30
@@ -78,8 +97,13 @@ def test_compare_runs_finds_equal_and_different_studies(tmp_path, build_dir, cap
     assert "arrays differ: q" in capsys.readouterr().out
 
 
-def test_bench_campaign_times_every_way(capsys, build_dir):
-    res = _main("bench_campaign.py")(["--runs", "6", "--repeats", "1", "--build-dir", str(build_dir)])
+def test_bench_campaign_times_every_way(capsys, build_dir, tmp_path):
+    # the shipped campaign with a small envelope search (its [campaign.params] is the file's last table)
+    campaign = tmp_path / "safety.toml"
+    campaign.write_text((EXAMPLES / "campaigns" / "safety.toml").read_text()
+                        + '"envelope.samples" = [500]\n"envelope.refine_rounds" = [1]\n"envelope.hold_states" = [10]\n')
+    res = _main("bench_campaign.py")(["--campaign", str(campaign), "--runs", "6", "--repeats", "1",
+                                      "--build-dir", str(build_dir)])
     assert res["runs"] == 6
     assert all(res[f"{w}_runs_per_s"] > 0 for w in ("plain", "dask1", "dask2"))
     assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
@@ -117,9 +141,9 @@ def test_robust_budget_finds_the_panda_rows_the_paper_gains_leave_short(capsys):
 
 
 def test_feasibility_certificate_sorts_a_runs_infeasible_steps(build_dir, capsys):
-    """The 2-link arm against the worst-case human at 10 N m, +-30% masses (the mass margin only):
-    of its steps that paid slack, the script proves some infeasible for every input in the box and
-    finds an input meeting every row at others, where the step's QP had not."""
+    """The 2-link arm against the worst-case human at 10 N m, +-30% masses (the mass margin only,
+    convex in u): every step that relaxed its hard rows is proved infeasible for every input in the
+    box by the script's certificate; the step never relaxes rows that an input could meet."""
     import json
 
     from cogsym.compile.runtime import load
@@ -137,7 +161,7 @@ def test_feasibility_certificate_sorts_a_runs_infeasible_steps(build_dir, capsys
     result = script["certify"](row, tr, str(build_dir), stride=50)
     verdicts = [b.verdict for b in result["boxed"].values()]
     assert result["infeasible"] > len(result["steps"]) > 0 and result["certified"]
-    assert "infeasible" in verdicts and "feasible" in verdicts and "undecided" not in verdicts, verdicts
+    assert verdicts and set(verdicts) == {"infeasible"}, verdicts
     assert all(b.lower <= b.upper for b in result["boxed"].values())
     script["report"](result, tr)
     out = capsys.readouterr().out

@@ -9,14 +9,25 @@ from cogsym.control.base import StepInputs
 from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.fast import FastStep
 from cogsym.control.qp import CbfQp
+from cogsym.declare.barriers import relaxation_levels
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link, planar_3link
 from cogsym.errors import ControlError, ControlInputError, ModelError
 from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.status import Status
 
-# The issue's 1e-6, relative to max(1, ||u_nom||_inf): clarabel runs at gap 1e-12
-# (cogsym.control.qp) and lands within ~1e-8 of the exact optimum the active-set step returns.
+# The issue's 1e-6, relative to max(1, ||u_nom||_inf, ||u||_inf) (a solver is accurate relative to
+# the size of its answer, which at random states past the bounds is 100 x u_nom's): clarabel runs at
+# gap 1e-12 (cogsym.control.qp) and lands within ~1e-8 of the exact optimum the active-set step returns.
 STEP_RTOL = 1e-6
+# One step of a closed loop replayed: the margins' iteration stops at the first solve that meets them,
+# which with the overshoot lies inside them by up to MARGIN_OVERSHOOT x the last shortfall, and the two
+# solvers' stopping tolerances (MARGIN_RTOL 1e-9, QP_MARGIN_RTOL 1e-7) can end it on different cuts:
+# both inputs meet every margin, 3.4e-6 apart at most on the paper's runs (measured).
+REPLAY_RTOL = 1e-5
+#: steps with no guarantee to agree on: the hierarchy relaxed the hard rows and still no solve met the
+#: margins, so the input is the iteration's least-short solve, which depends on the solver's path
+GAVE_UP = Status.HARD_RELAXED | Status.MARGIN_UNMET
 # One closed loop against the other: per-step differences of ~1e-6 are fed back
 # through the dynamics for 3000 steps and switch active sets a step earlier or later
 # near the obstacle, so states agree to about 1e-4 and torques at switching steps less.
@@ -39,15 +50,28 @@ def _random_case(rng, n, safe_bias=True):
 def _agree(r_fast, r_ref, what, rtol=STEP_RTOL) -> float:
     """Assert the two steps agree to ``rtol`` relative to max(1, |u_nom|); returns the largest
     relative difference."""
-    scale = max(1.0, float(np.max(np.abs(r_ref.u_nom))))
+    scale = max(1.0, float(np.max(np.abs(r_ref.u_nom))), float(np.max(np.abs(r_ref.u))))
     worst = 0.0
     # not b: per row it is the binding constraint of the margins' last solve (the row or one of
     # its margin rows), which C and clarabel may pick differently where a margin is met to round-off
     for k in ("u", "slack", "u_nom", "h", "delta", "margin_sd", "margin_unc"):
         err = float(np.max(np.abs(getattr(r_fast, k) - getattr(r_ref, k))))
-        assert err <= rtol * scale, f"{what}: {k} differs by {err:.3e} (scale {scale:.3g})"
-        worst = max(worst, err / scale)
+        # a margin is a function of u, so it differs by its slope times u's difference: held to its
+        # own size where that exceeds u_nom's (1e5 at random states far past the speed bound)
+        field_scale = max(scale, float(np.max(np.abs(getattr(r_ref, k))))) if k.startswith("margin") else scale
+        assert err <= rtol * field_scale, f"{what}: {k} differs by {err:.3e} (scale {field_scale:.3g})"
+        worst = max(worst, err / field_scale)
     return worst
+
+
+def _no_guarantee(r_fast, r_ref, what) -> bool:
+    """Whether the reference gave up (GAVE_UP) or fell back (clarabel's own failure at such states), in
+    which case the C step must say it gave up too; otherwise both report the same status."""
+    if Status(int(r_ref.status)) & GAVE_UP == GAVE_UP or r_ref.fallback:
+        assert Status(int(r_fast.status)) & GAVE_UP == GAVE_UP, f"{what}: {Status(int(r_fast.status))!r}"
+        return True
+    assert int(r_fast.status) == int(r_ref.status), f"{what}: {Status(int(r_fast.status))!r}"
+    return False
 
 
 @pytest.mark.parametrize("method", ("proposed", "no-cbf"))
@@ -57,11 +81,14 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
     ref = CbfQpController(loaded, p, method, 1.0)
     auth = Authority(p.authority, p.cognitive)
     rng = np.random.default_rng(11)
-    active = slack_needed = beyond = 0
+    active = slack_needed = beyond = gave_up = 0
     for i in range(10_000):
         case = _random_case(rng, 2)
         rf, rr = fast.step(StepInputs(*case)), ref.step(StepInputs(*case))
-        assert not rf.fallback and not rr.fallback, f"state {i}: fallback"
+        assert not rf.fallback, f"state {i}: fallback"
+        if _no_guarantee(rf, rr, f"state {i}"):
+            gave_up += 1
+            continue
         # STEP_RTOL on all but 1 in 1000: where rows need slacks of ~10 (random states past the
         # speed bound) the margin rows take clarabel's iterates through |u| ~ 1e3 and its answer
         # is accurate to ~1e-7 of that (measured: 1 of 10,000 states beyond 1e-6, at 2.3e-6)
@@ -75,6 +102,7 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
         assert o["P"][0] == pytest.approx(tgt.P, abs=1e-14)
         assert o["alpha_next"][0] == pytest.approx(auth.advance(alpha, tgt.alpha_d, p.sim.dt_s), abs=1e-14)
     assert beyond <= 10, f"{beyond} of 10,000 states agree only to 10 x STEP_RTOL"
+    assert gave_up <= 100, f"{gave_up} of 10,000 states compared on their status only"
     if method == "proposed":
         assert active > 500 and slack_needed > 100, (active, slack_needed)
 
@@ -96,7 +124,9 @@ def test_inertia_metric_steps_agree_with_clarabel_and_change_the_answer(loaded, 
     for i in range(2_000):
         case = StepInputs(*_random_case(rng, 2))
         rf, rr = fast.step(case), ref.step(case)
-        assert not rf.fallback and not rr.fallback, f"state {i}: fallback"
+        assert not rf.fallback, f"state {i}: fallback"
+        if _no_guarantee(rf, rr, f"state {i}"):
+            continue
         beyond += _agree(rf, rr, f"state {i}", rtol=10 * STEP_RTOL) > STEP_RTOL
         if np.any(rr.residual > -1e-9):
             differ += np.max(np.abs(paper.step(case).u - rf.u)) > 1e-3 * max(1.0, np.max(np.abs(rf.u_nom)))
@@ -104,27 +134,35 @@ def test_inertia_metric_steps_agree_with_clarabel_and_change_the_answer(loaded, 
     assert differ > 100, f"the metric changed the answer at only {differ} states with an active row"
 
 
-def test_every_step_of_the_scenarios_agrees(loaded):
+@pytest.fixture(scope="module")
+def python_runs(loaded):
+    """The Python loop's run of each scenario and method (seed 0, 1 N m), shared by the tests below."""
+    p = Params()
+    return {(scenario, method): simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
+            for scenario in ("disturbance", "fault") for method in ("proposed", "fixed-weight", "no-cbf")}
+
+
+def test_every_step_of_the_scenarios_agrees(loaded, python_runs):
     """Replay every state of the Python-loop trajectories through the compiled step."""
     p = Params()
     for scenario in ("disturbance", "fault"):
         for method in ("proposed", "fixed-weight", "no-cbf"):
-            tr = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
+            tr = python_runs[scenario, method]
             fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
             for k in range(len(tr["t"])):
                 rf = fast.step(tr.step_inputs(k))
                 assert not rf.fallback
-                scale = max(1.0, float(np.max(np.abs(tr["u_nom"][k]))))
                 u_ref = np.concatenate([tr["tau_r"][k], [tr["u_A"][k]]])
-                assert np.max(np.abs(rf.u - u_ref)) <= STEP_RTOL * scale, f"{scenario}/{method} step {k}"
-                assert np.max(np.abs(rf.slack - tr["slack"][k])) <= STEP_RTOL * scale
+                scale = max(1.0, float(np.max(np.abs(tr["u_nom"][k]))), float(np.max(np.abs(u_ref))))
+                assert np.max(np.abs(rf.u - u_ref)) <= REPLAY_RTOL * scale, f"{scenario}/{method} step {k}"
+                assert np.max(np.abs(rf.slack - tr["slack"][k])) <= REPLAY_RTOL * scale
 
 
 @pytest.mark.parametrize("scenario", ("disturbance", "fault"))
 @pytest.mark.parametrize("method", ("proposed", "fixed-weight", "no-cbf"))
-def test_compiled_loop_reproduces_python_loop(loaded, scenario, method):
+def test_compiled_loop_reproduces_python_loop(loaded, python_runs, scenario, method):
     p = Params()
-    py = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="python")
+    py = python_runs[scenario, method]
     c = simulate(loaded, p, RunSpec(scenario, method, 1.0, 0), loop="compiled")
     assert c.meta["loop"] == "compiled" and py.meta["loop"] == "python"
     assert set(c.arrays) == set(py.arrays)
@@ -173,13 +211,24 @@ def test_linear_penalty_has_no_fast_loop(build_dir):
 
 
 def test_qp_reference_and_fast_step_share_the_formulation(loaded):
-    """Same rows, same weights: the fast step's QP equals CbfQp's on a row that needs slack."""
+    """Same rows, same weights, hard rows exact: the fast step's QP equals CbfQp's where a hard row
+    binds, and the paper's QP (24) with every row soft pays slack there instead."""
     p = Params()
     fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
     x = np.array([0.0, 0.35, 0.0, 0.0, 0.8, 0.7])
     r = fast.step(StepInputs(x, 0.5, 0.0, 0.0, False, x[:2] + 0.5, np.zeros(2), np.zeros(2)))
-    sol = CbfQp(3, 2, [p.control.rho_obs, p.control.rho_v, p.control.rho_A]).solve(r.A, r.b, r.u_nom)
+    barriers = [d.barrier for d in loaded.model.derived]
+    rho = [b.slack_weight for b in barriers]
+    hard = np.array([b.hard for b in barriers])
+    levels = relaxation_levels(barriers)
+    kinds = [b.kind for b in barriers]
+    assert levels == tuple(0 if k == "obstacle" else 1 if k == "velocity" else -1 for k in kinds)
+    sol = CbfQp(3, 2, rho, levels=levels).solve(r.A, r.b, r.u_nom)
     assert np.max(np.abs(sol.u - r.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(r.u_nom)))
+    assert np.max(r.residual[hard]) > -1e-9 and np.all(r.slack[hard] == 0.0), "a hard row binds, with no slack"
+    soft = CbfQp(3, 2, rho).solve(r.A, r.b, r.u_nom)
+    assert np.max(soft.s[hard]) > 1e-4, "the paper's quadratic penalty pays slack on the binding row"
+    assert np.max(np.abs(soft.u - r.u)) > 1e-3
 
 
 def test_export_works_for_every_registered_model(tmp_path, build_dir):
@@ -188,7 +237,7 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
     import subprocess
 
     from cogsym import buildtool
-    from cogsym.codegen.export import COMPILE, _sample_inputs
+    from cogsym.codegen.export import _sample_inputs
     from cogsym.declare.registry import MODELS
 
     (tmp_path / "paper_2link").mkdir()
@@ -203,7 +252,9 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
     for name, spec in ((k, MODELS[k]) for k in ("paper_2link", "planar_3link")):  # the arms: test_arms.py
         out = tmp_path / name
         assert not (out / "stale.txt").exists(), "an export replaces the old one whole"
-        subprocess.run(COMPILE.format(m=name).split(), cwd=out, check=True, capture_output=True, text=True)
+        readme = (out / "README.md").read_text().splitlines()
+        command = next(line.strip() for line in readme if line.strip().startswith("cc "))  # as a user reads it
+        subprocess.run(command.split(), cwd=out, check=True, capture_output=True, text=True)
         run = subprocess.run([f"./{name}_example"], cwd=out, check=True, capture_output=True, text=True)
         lines = run.stdout.strip().splitlines()
         loaded = load(spec(), build_dir=build_dir)
@@ -212,17 +263,22 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
         fast = FastStep(loaded, "proposed", 1.0, 0.01)
         ref = CbfQpController(loaded, loaded.model.spec.params, "proposed", 1.0)
         lay = fast.layout
+        solved = 0
         for line, vec in zip(lines, inputs):
             vals = np.array([float(v) for v in line.split()[2:]])
             fast.inp[:] = vec
             status = fast()
-            assert int(line.split()[1]) == status == 0, name
+            assert int(line.split()[1]) == status, name
             np.testing.assert_allclose(vals, fast.out, rtol=1e-12, atol=1e-12)  # same C, another compile
+            if status != 0:  # a sample state inside a link point's safety distance: no guarantee to compare
+                continue
+            solved += 1
             i = {k: vec[o : o + s] for k, (o, s) in lay.inputs.items()}
             rr = ref.step(StepInputs(i["x"], i["alpha"][0], i["c_task"][0], i["f_int"][0], i["disturbed"][0] > 0.5,
                                      i["q_d"], i["qd_d"], i["qdd_d"]))
             u = vals[lay.outputs["u"][0] : lay.outputs["u"][0] + lay.nu]
             assert np.max(np.abs(u - rr.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(rr.u_nom))), name
+        assert solved >= 20, f"{name}: {solved} of 25 sample steps solved"
 
 
 def test_plain_call_and_batch_equal_the_full_step(loaded):

@@ -60,7 +60,9 @@ def sigint_raises():
 
 ROOT = Path(__file__).resolve().parent.parent
 #: a short study: every phase of `cogsym run` (runs, tables, figures, claims) in a few seconds
-SHORT_TOML = '[sim]\nT_total_s = 1.0\n[scenario]\ndisturbance_windows_s = [[0.3, 0.6]]\nfault_start_s = 0.5\n'
+#: a short study with a small envelope search (the envelope is not what these tests are about)
+SHORT_TOML = ('[sim]\nT_total_s = 1.0\n[scenario]\ndisturbance_windows_s = [[0.3, 0.6]]\nfault_start_s = 0.5\n'
+              '[envelope]\nsamples = 500\nrefine_rounds = 1\nhold_states = 10\n')
 
 
 @pytest.fixture(scope="module")

@@ -55,33 +55,36 @@ def test_a_feasible_state_gets_an_input_that_meets_every_row(two_link):
 
 
 def test_an_infeasible_state_is_proved_so_and_no_input_in_the_box_meets_the_rows(two_link, rng):
-    """At 10 N m of human torque the obstacle row and the speed row, moving at 1 rad/s, cannot both
+    """At 15 N m of human torque the obstacle rows and the speed row, moving at 1 rad/s, cannot all
     be met: the lower bound is positive, and neither the QP's own answer nor any of SAMPLES inputs
     drawn in the box meets every row (a wrong plane would let the bound pass above a point that
-    does). Each row alone can be met: the bound without the other finds the input."""
+    does). The obstacle rows alone, and the speed row alone, can be met: the bound without the others
+    finds the input."""
     loaded, p = two_link
-    controller = CbfQpController(loaded, p, "proposed", 10.0)
+    controller = CbfQpController(loaded, p, "proposed", 15.0)
     inp = _start(loaded, p)
     bound = robust_feasibility(controller, inp)
     assert bound.verdict == "infeasible" and bound.lower > 0 and bound.lower <= bound.upper
     limit = controller.tau_r_max(inp.alpha)
     tried = [controller.step(inp).u] + [np.r_[rng.uniform(-limit, limit), rng.uniform(-5, 5)] for _ in range(SAMPLES)]
     assert min(_worst_violation(controller, inp, u) for u in tried) > 0
-    for row in ("obs0", "v"):
-        alone = robust_feasibility(controller, inp, without=(row,))
-        assert alone.verdict == "feasible" and alone.upper <= 0, row
+    obstacles = tuple(n for n in loaded.model.barrier_names if n.startswith("obs"))
+    for without in (("v",), obstacles):
+        alone = robust_feasibility(controller, inp, without=without)
+        assert alone.verdict == "feasible" and alone.upper <= 0, without
     # with the sampled-data margin on (not convex in u) a bound is computed but is no proof
     p_sd = p.override(safety={"sampled_data_margin": True})
-    sd = CbfQpController(load(paper_2link(p_sd), build_dir=loaded.build_dir), p_sd, "proposed", 10.0)
+    sd = CbfQpController(load(paper_2link(p_sd), build_dir=loaded.build_dir), p_sd, "proposed", 15.0)
     assert not robust_feasibility(sd, inp).certified
 
 
 def test_bad_requests_name_the_field(two_link):
     loaded, p = two_link
     inp = _start(loaded, p)
-    with pytest.raises(ParameterError, match="without = \\['hv'\\]: no such row; the rows are obs0, v, A"):
+    names = ", ".join(loaded.model.barrier_names)
+    with pytest.raises(ParameterError, match=f"without = \\['hv'\\]: no such row; the rows are {names}"):
         robust_feasibility(CbfQpController(loaded, p, "proposed", 0.2), inp, without=("hv",))
     with pytest.raises(ParameterError, match="leaves no hard row"):
-        robust_feasibility(CbfQpController(loaded, p, "proposed", 0.2), inp, without=("obs0", "v"))
+        robust_feasibility(CbfQpController(loaded, p, "proposed", 0.2), inp, without=loaded.model.barrier_names[:-1])
     with pytest.raises(ParameterError, match="'no-cbf', which has no QP rows"):
         robust_feasibility(CbfQpController(loaded, p, "no-cbf", 0.2), inp)

@@ -34,7 +34,8 @@ def loaded(build_dir):
     return load(paper_2link(), build_dir=build_dir)
 
 
-@pytest.mark.parametrize("scenario", ("disturbance", "fault"))
+#: the fault scenario is left to the slow run (20 s; the state form's test runs the disturbance one too)
+@pytest.mark.parametrize("scenario", ("disturbance", pytest.param("fault", marks=pytest.mark.slow)))
 def test_mpc_never_enters_the_obstacle(loaded, scenario):
     tr = simulate(loaded, Params(), RunSpec(scenario, "mpc", 1.0, 0))
     assert tr.meta["loop"] == "python" and tr.meta["mpc_solver"] == "fatrop"
@@ -149,7 +150,7 @@ def test_compiled_nlp_functions_equal_casadi(build_dir, rng, solver):
                 assert err <= ORACLE_RTOL * max(1.0, np.max(np.abs(b), initial=0.0)), f"{name}.{o}: {err:.2e}"
     # and a solve through the compiled oracle follows the same iterates as one through CasADi's
     interpreted = Mpc(build_model(paper_2link(p)), p, solver=solver, compiled=False)
-    x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, N + 1))
+    x, ref = np.array([0.6, 0.3, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.6], [0.3], [0.0], [0.0]], (1, N + 1))
     c, r = (m.solve(x, 0.5, 0.3, 0.0, ref) for m in (mpc, interpreted))
     assert c.ok and r.ok and c.iterations == r.iterations
     assert np.max(np.abs(c.u - r.u)) <= SOLVE_RTOL * max(1.0, np.max(np.abs(r.u)))
@@ -238,8 +239,8 @@ def test_transcription_and_solver_are_choices(build_dir):
     model = build_model(paper_2link(p))
     mpc = Mpc(model, p, MultipleShooting(N=4, dt_s=0.02, substeps=2), solver="ipopt", compiled=False)
     assert mpc.N == 4 and mpc.solver_name == "ipopt"
-    x = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8])
-    sol = mpc.solve(x, 0.5, 0.3, 0.0, np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 5)))
+    x = np.array([0.6, 0.3, 0.0, 0.0, 0.85, 0.8])
+    sol = mpc.solve(x, 0.5, 0.3, 0.0, np.tile([[0.6], [0.3], [0.0], [0.0]], (1, 5)))
     assert sol.ok and sol.u.shape == (3,)
     with pytest.raises(ParameterError, match="mpc.solver"):
         Mpc(model, p, solver="snopt", compiled=False)
@@ -280,7 +281,7 @@ def test_failed_warm_start_restarts_cold(build_dir):
     # 8 iterations: enough for the cold start at this state (7), not from the bad warm start
     p = Params().override(mpc={"horizon": 5, "max_iter": 8})
     mpc = Mpc(build_model(paper_2link(p)), p, build_dir=build_dir)
-    x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))
+    x, ref = np.array([0.6, 0.3, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.6], [0.3], [0.0], [0.0]], (1, 6))
     cold = mpc.solve(x, 0.5, 0.3, 0.0, ref)  # no previous solution: a cold start
     assert cold.ok and not cold.cold_restart
     # a far-off previous solution, though not so far that the start check skips it
@@ -299,13 +300,13 @@ from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
 p = Params().override(mpc={"horizon": 5})
 mpc = Mpc(build_model(paper_2link(p)), p, build_dir=BUILD_DIR)
-x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, 6))
+x, ref = np.array([0.6, 0.3, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.6], [0.3], [0.0], [0.0]], (1, 6))
 assert mpc.solve(x, 0.5, 0.3, 0.0, ref).ok
 for bad in (1e4, np.nan):  # previous solutions from which fatrop stalls (1e4) or cannot start
     mpc.set_warm_start(np.full_like(mpc.warm_start, bad))
     sol = mpc.solve(x, 0.5, 0.3, 0.0, ref)
     assert sol.ok and sol.message.startswith("cold restart: "), sol
-wild = np.array([0.3, 0.5, 1e4, -1e4, 0.85, 0.8])  # a state whose predicted motion blows up
+wild = np.array([0.6, 0.3, 1e4, -1e4, 0.85, 0.8])  # a state whose predicted motion blows up
 sol = mpc.solve(wild, 0.5, 0.3, 0.0, ref)
 assert not sol.ok and "unusable start" in sol.message, sol
 print("OK")
@@ -350,7 +351,7 @@ def test_gauss_newton_hessian_is_the_costs_and_finds_the_same_optimum(build_dir,
         a, b = (np.array(cs.densify(f.call(args)[out])) for f in (compiled, casadi_ad))
         err = np.max(np.abs(a - b))
         assert (err <= ORACLE_RTOL * max(1.0, np.max(np.abs(b)))) == same, f"lam_g x {lam_scale}: {err:.2e}"
-    x, ref = np.array([0.3, 0.5, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.3], [0.5], [0.0], [0.0]], (1, N + 1))
+    x, ref = np.array([0.6, 0.3, 0.0, 0.0, 0.85, 0.8]), np.tile([[0.6], [0.3], [0.0], [0.0]], (1, N + 1))
     g, e = (m.solve(x, 0.5, 0.3, 0.0, ref) for m in (gn, exact))
     assert g.ok and e.ok
     assert np.max(np.abs(g.u - e.u)) <= GN_SOLVE_RTOL * max(1.0, np.max(np.abs(e.u)))

@@ -68,7 +68,8 @@ def test_cli_rejects_unknown_method():
 
 def test_every_command_takes_a_registered_or_a_users_model(tmp_path, build_dir, capsys):
     cfg = tmp_path / "short.toml"
-    cfg.write_text("[sim]\nT_total_s = 0.5\n")
+    # a small envelope search: what is tested here is that each command takes the model
+    cfg.write_text("[sim]\nT_total_s = 0.5\n[envelope]\nsamples = 500\nrefine_rounds = 1\nhold_states = 10\n")
     out = tmp_path / "three.npz"
     assert cli.main(["simulate", "--model", "planar_3link", "--config", str(cfg), "--out", str(out),
                      "--build-dir", str(build_dir)]) == 0

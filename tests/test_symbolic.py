@@ -102,6 +102,8 @@ def test_rows_match_section_3_1_hand_derivation(paper_model, rng):
 
         # the stacked rows (19), (21), (23) with linear class-K functions
         out = rows(**pick(inp, rows))
+        paper_rows = [paper_model.barrier_names.index(b) for b in ("obs0", "v", "A")]
+        out = {k: np.array(v)[paper_rows] for k, v in out.items() if k in ("A", "b", "delta", "h")}
         A_ref = np.array([[*(-LgLf_h_obs), 0.0], [*(-Lg_h_v), 0.0], [0.0, 0.0, -1.0]])
         psi1 = Lf_h_obs + k1 * h_obs
         b_ref = np.array([
@@ -180,4 +182,6 @@ def test_mass_matrix_spd_and_skew_symmetry(model, rng):
 
 def test_relative_degrees_found_from_structure(model):
     degrees = {d.name: d.relative_degree for d in model.derived}
-    assert degrees == {"obs0": 2, "v": 1, "A": 1}
+    assert {n: r for n, r in degrees.items() if not n.startswith("obs")} == {"v": 1, "A": 1}
+    assert {r for n, r in degrees.items() if n.startswith("obs")} == {2}
+    assert len(degrees) == len(model.barrier_names)

@@ -14,6 +14,8 @@ from cogsym.declare.registry import paper_2link
 from cogsym.errors import ParameterError
 from cogsym.sim.humans import FEEDBACK_HUMANS, HUMANS, human_series, worst_case_torque
 from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.status import Status
+from cogsym.control.envelope import hold_certificate, sample_operating_set
 from cogsym.study.metrics import run_metrics
 from cogsym.study.worst_case import CAUSE_WINDOW_S, mass_corners, safety_matrix, summarise, violating_while_feasible
 
@@ -119,26 +121,27 @@ def _report(label, rows):
 class _Run(dict):
     """The few arrays and meta of a trajectory that violating_while_feasible reads."""
 
-    def __init__(self, h, slack, dt):
-        super().__init__(h=h, h_substep_min=h, slack=slack)
+    def __init__(self, h, status, dt):
+        super().__init__(h=h, h_substep_min=h, status=status)
         self.meta = {"hard": [True, False], "dt_s": dt}
 
 
 def test_violating_while_feasible_counts_episodes_with_no_infeasible_step_before_them():
     """An episode of violating holds counts unless a step within it or in the CAUSE_WINDOW_S before
-    it was infeasible (hard slack > 0.1); a soft row's slack or violation counts for nothing."""
+    it was infeasible (HARD_RELAXED, or the fallback); a soft row's violation or a step short of its
+    margins counts for nothing."""
     dt, K = 0.01, 200
     w = int(round(CAUSE_WINDOW_S / dt))
-    h, slack = np.ones((K, 2)), np.zeros((K, 2))
+    h, status = np.ones((K, 2)), np.zeros(K, int)
     h[50:55, 0] = -0.1  # episode 1 (5 holds): infeasible step w - 1 steps before it -> caused
-    slack[50 - (w - 1), 0] = 1.0
+    status[50 - (w - 1)] = Status.HARD_RELAXED
     h[120:123, 0] = -0.1  # episode 2 (3 holds): infeasible w + 5 steps before it -> counted
-    slack[120 - (w + 5), 0] = 1.0
-    h[180:182, 0] = -0.1  # episode 3 (2 holds): no infeasible step near, only a soft row's slack -> counted
-    slack[175, 1], h[170, 1] = 5.0, -1.0
-    assert violating_while_feasible(_Run(h, slack, dt)) == 3 + 2
-    slack[181, 0] = 0.2  # an infeasible step inside episode 3 makes it caused too
-    assert violating_while_feasible(_Run(h, slack, dt)) == 3
+    status[120 - (w + 5)] = Status.HARD_RELAXED
+    h[180:182, 0] = -0.1  # episode 3 (2 holds): no infeasible step near, a soft row's violation -> counted
+    h[170, 1], status[175] = -1.0, Status.MARGIN_UNMET
+    assert violating_while_feasible(_Run(h, status, dt)) == 3 + 2
+    status[181] = Status.FALLBACK | Status.QP_NOT_CONVERGED  # a fallback inside episode 3 makes it caused too
+    assert violating_while_feasible(_Run(h, status, dt)) == 3
 
 
 def test_safety_matrix_in_the_compiled_loop(robust, build_dir):
@@ -166,9 +169,17 @@ def test_safety_matrix_in_the_compiled_loop(robust, build_dir):
 
 
 def test_exact_model_matrix_holds_with_the_default_margin_and_not_without(default, build_dir):
+    """On the exact model with the default margins no hard barrier goes below 0 in a run whose rows
+    stay feasible, and the obstacle holds in every run; where the rows conflict (the proposed method at
+    5 N m) the relaxation keeps the obstacle and gives way on the speed bound. With the paper's
+    continuous-time margin alone the obstacle is entered between samples."""
     loaded, p = default
-    s = _report("exact model, defaults", safety_matrix(loaded, p, scales=[None]))
-    assert s["violating_samples"] == s["violating_holds"] == 0 and s["min_h_v_substep"] > 0
+    rows = safety_matrix(loaded, p, scales=[None])
+    s = _report("exact model, defaults", rows)
+    assert s["runs_violating_while_feasible"] == 0 and s["min_h_obs_substep"] > 0
+    for r in rows:
+        if r.run.tau_h_max < 5.0:
+            assert r.infeasible == 0 and r.hard_violations == r.hard_violations_substep == 0, r.run.label()
     paper = Params().override(safety={"sampled_data_margin": False})
     off = _report("exact model, paper's margin alone",
                   safety_matrix(load(paper_2link(paper), build_dir=build_dir), paper, scales=[None]))
@@ -177,8 +188,8 @@ def test_exact_model_matrix_holds_with_the_default_margin_and_not_without(defaul
 
 def test_safety_matrix_subset_in_the_python_loop(robust):
     loaded, p = robust
-    runs = [("disturbance", "proposed", "worst-case", (0.7, 1.3)), ("fault", "fixed-weight", "bang-bang", (1.3, 0.7)),
-            ("disturbance", "fixed-weight", "impulse", (1.3, 1.3)), ("fault", "proposed", "noise", (0.7, 0.7))]
+    # two of the compiled matrix's runs, each method and scenario once (the matrix covers the rest)
+    runs = [("disturbance", "proposed", "worst-case", (0.7, 1.3)), ("fault", "fixed-weight", "bang-bang", (1.3, 0.7))]
     for scen, method, human, scale in runs:
         tr = simulate(loaded, p, RunSpec(scen, method, 1.0, 0, human=human, mass_scale=scale), loop="python")
         m = run_metrics(tr)
@@ -224,7 +235,9 @@ def test_uncertainty_margin_covers_the_mass_box_at_200_states(robust):
 def test_margin_jacobian_is_finite_at_rest_and_at_zero_torque(robust):
     """Where a norm in the margins is 0 (the speed row's human direction at rest, the torque's
     norm at tau_r = 0) its derivative is a subgradient (0), not sqrt's infinity times 0 (NaN,
-    which the cutting planes cannot use); the margins there are those of a state nearby."""
+    which the cutting planes cannot use); the margins there are no smaller than a nearby state's
+    (the speed row's is larger at rest: the rate of its human direction's norm jumps there, and the
+    two-point bound on the hold pays the jump)."""
     loaded, _ = robust
     F = loaded.model.functions
     for qd, tau in (((0.0, 0.0), (0.0, 0.0)), ((0.0, 0.0), (3.0, -2.0)), ((0.4, -0.2), (0.0, 0.0))):
@@ -235,82 +248,24 @@ def test_margin_jacobian_is_finite_at_rest_and_at_zero_torque(robust):
         near = dict(args, x=x + 1e-7, u=args["u"] + 1e-7)
         for name in ("nu_sd", "nu_unc"):
             at, by = (np.asarray(F["hold_margin"](**a)[name]).ravel() for a in (args, near))
-            assert np.allclose(at, by, rtol=1e-5, atol=1e-5), (name, at, by)
+            assert np.all(at >= by - 1e-5 * (1.0 + np.abs(by))), (name, at, by)
 
 
-@pytest.mark.parametrize("form", ["pointwise", "integral"])
-def test_sampled_data_margin_covers_dense_sub_steps_at_200_states(form, build_dir):
-    """At 200 seeded random states (|qd| <= v_max), inputs (|tau_r| <= 60 N m) and tau_h_max in
-    {0.2, 1, 5}, for 11 human torques held over the sample (0, +-the worst direction of each hard
-    row, 6 random on the bound), the robust row r = b - a u integrated densely (100 RK4 sub-steps of
-    the model) never falls below r(x_k) - nu_sd ("pointwise", the default), or, for the "integral" form
-    (both hard rows have a linear last class-K, gain kappa), its loss int_0^t exp(kappa s) (r(x_k) - r(s)) ds
-    never exceeds nu_sd int_0^t exp(kappa s) ds at any sub-step t, which is what keeps psi >= 0
-    (tolerance 1e-12 relative)."""
-    p = Params().override(safety={"sampled_data_form": form})
+def test_hold_certificate_keeps_every_chain_nonnegative_at_boundary_states(build_dir):
+    """At 80 seeded states of the operating set (half on the speed bound, a third on psi_1 = 0 of a
+    position row, alpha at eps or 1 - eps for two thirds) with random references, the hold certificate
+    integrates the compiled step's held input on the model and the four corners of +-30% masses under
+    the worst human at every sub-step, a held and a reversed one, at 1 N m: no row's last chain element
+    goes below 0 over any hold that started it >= 0, and the certificate is not trivial (some holds come
+    within 1% of their psi's scale of 0, and the margin's first-order claim is used by some hold)."""
+    p = Params().override(uncertainty={"masses_rel": 0.3})
     loaded = load(paper_2link(p), build_dir=build_dir)
-    kappa = np.array([d.barrier.class_k_at(d.relative_degree - 1).gains[0] for d in loaded.model.derived[:2]])
-    rows, hold, f, dirs = (loaded[k].bind() for k in ("rows", "hold_margin", "plant_xdot", "human_directions"))
-    f.inputs["mass_scale"][:] = 1.0
-    rng = np.random.default_rng(0)
-    dt, S = 0.01, 100
-    checks, worst = 0, 0.0
-
-    def row_value(x, u, alpha, tau):
-        rows.inputs["x"][:], rows.inputs["alpha"][:], rows.inputs["tau_h_max"][:] = x, alpha, tau
-        rows.inputs["c_task"][:], rows.inputs["f_int"][:] = 0.3, 0.0
-        rows()
-        return rows.outputs["b"] - rows.outputs["A"] @ u
-
-    def xdot(x):
-        f.inputs["x"][:] = x
-        f()
-        return f.outputs["xdot"].copy()
-
-    for _ in range(200):
-        x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-4, 4, 2) / np.sqrt(2), rng.uniform(0, 1, 2)])
-        u = np.concatenate([rng.uniform(-60, 60, 2), [rng.uniform(-1, 1)]])
-        alpha, tau = rng.uniform(0.15, 0.85), float(rng.choice([0.2, 1.0, 5.0]))
-        for key, v in (("x", x), ("u", u), ("alpha", alpha), ("c_task", 0.3), ("f_int", 0.0), ("tau_h_max", tau), ("dt", dt)):
-            hold.inputs[key][:] = v
-        hold()
-        nu = hold.outputs["nu_sd"].copy()
-        dirs.inputs["x"][:], dirs.inputs["alpha"][:] = x, alpha
-        dirs()
-        Ld = dirs.outputs["Ld"][:2]
-        humans = [np.zeros(2)] + [s * tau * v / np.linalg.norm(v) for v in Ld if np.linalg.norm(v) > 0 for s in (1, -1)]
-        humans += [tau * np.array([np.cos(a), np.sin(a)]) for a in rng.uniform(0, 2 * np.pi, 6)]
-        r0 = row_value(x, u, alpha, tau)
-        for th in humans:
-            i = f.inputs
-            i["u"][:], i["tau_h"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = u, th, alpha, 0.3, 0.0
-            xs, r_min, h = x.copy(), r0.copy(), dt / S
-            loss, prev, ratio = np.zeros(2), np.zeros(2), np.zeros(2)
-            for j in range(S):
-                k1 = xdot(xs)
-                k2 = xdot(xs + h / 2 * k1)
-                k3 = xdot(xs + h / 2 * k2)
-                k4 = xdot(xs + h * k3)
-                xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                r = row_value(xs, u, alpha, tau)
-                r_min = np.minimum(r_min, r)
-                t = (j + 1) * h
-                cur = np.exp(kappa * t) * (r0 - r)[:2]
-                loss += h / 2 * (prev + cur)  # trapezoid: int_0^t exp(kappa s) (r0 - r(s)) ds
-                prev = cur
-                allowed = nu[:2] * np.expm1(kappa * t) / kappa
-                tol = 1e-12 * np.maximum(1, np.abs(r0[:2])) * t
-                if form == "integral":
-                    assert np.all(loss <= allowed + tol), (x, u, th, t, loss, allowed)
-                    ratio = np.maximum(ratio, loss / np.maximum(allowed, 1e-300))
-            drop = (r0 - r_min)[:2]
-            if form == "pointwise":
-                assert np.all(drop <= nu[:2] + 1e-12 * np.maximum(1, np.abs(r0[:2]))), (x, u, th, drop, nu)
-                ratio = drop / np.maximum(nu[:2], 1e-300)
-            worst = max(worst, float(np.max(ratio)))
-            checks += 2
-    print(f"\n{form}: {checks} row-holds: largest loss / allowed = {worst:.4f}")
-    assert worst > 0.3, "the sampling must come near the bound for the check to mean something"
+    states = sample_operating_set(loaded, p, 80, np.random.default_rng(4))
+    cert = hold_certificate(loaded, p, states, 1.0, p.sim.dt_s)
+    print(f"\n{cert.checks} holds: least psi / (1 + |psi_k|) = {cert.psi_min:.3g}, largest share of nu_1 used = "
+          f"{cert.ratio:.3g}")
+    assert cert.checks > 80 * 5 * 3 and cert.holds, cert.worst
+    assert cert.psi_min < 0.01 and cert.ratio > 0.1
 
 
 def test_margins_off_give_the_papers_rows(build_dir):
@@ -335,7 +290,8 @@ def test_plant_config_changes_the_plant_only(tmp_path, build_dir):
     bad = tmp_path / "bad.toml"
     bad.write_text("[control]\nKp = 10.0\n")
     common = ["simulate", "--build-dir", str(build_dir), "--config", str(tmp_path / "short.toml")]
-    (tmp_path / "short.toml").write_text("[sim]\nT_total_s = 1.0\n")
+    (tmp_path / "short.toml").write_text("[sim]\nT_total_s = 1.0\n[envelope]\nsamples = 500\nrefine_rounds = 1\n"
+                                         "hold_states = 10\n")
     r = _cli(*common, "--plant-config", str(heavy), "--human", "worst-case", "--out", "h.npz", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "link masses x 1.3, 0.7" in r.stdout

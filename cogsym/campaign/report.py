@@ -133,10 +133,10 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
                "cogsym are mixed in (the `build` column says which); remove the directory to run them all again.", ""]
     md += ["## Hard-barrier violations", "",
            f"Hard barriers: {', '.join(hard)}. A run violates at samples (sub-steps) if a hard barrier is below 0 "
-           "at a sample (anywhere in a hold, sub-steps included). Infeasible: a step whose QP needed slack "
-           "above 0.1 on a hard row: the step found no input that meets every row (`python "
-           f"examples/feasibility_certificate.py --from-row {out}/{RUNS}:RUN` proves, step by step, whether none exists). "
-           "Violating while feasible: a run with "
+           "at a sample (anywhere in a hold, sub-steps included). Infeasible: a step whose hard rows admitted no "
+           "input together, so that it relaxed them (obstacles kept first, then joint limits, then speed) or braked "
+           f"(`python examples/feasibility_certificate.py --from-row {out}/{RUNS}:RUN` bounds, step by step, "
+           "whether any input meets them with their margins). Violating while feasible: a run with "
            "a violation episode (consecutive violating holds) that had no infeasible step within it or in the "
            f"{CAUSE_WINDOW_S:g} s before it.", ""]
     cols = ["runs", "errors", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
@@ -149,6 +149,8 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
         totals[" / ".join(key)] = st
         md.append(f"| {key[0]} | {key[1]} | " + " | ".join(_fmt(st[c]) for c in cols) + " |")
     md.append("")
+    envelope_md, envelope = _envelope_section(by_point, keys)
+    md += envelope_md
 
     detail = {}
     if len(keys) > MAX_POINT_PANELS:
@@ -230,9 +232,42 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
     summary = {"name": campaign.name, "source": str(campaign.source), "base": campaign.base, "runs": len(rows),
                "errors": len(errors),
                "hard_barriers": hard, "builds": builds, "points": totals, "groups": detail, "worst": worst,
-               "table2_distance": t2[1], "sessions": sessions}
+               "envelope": envelope, "table2_distance": t2[1], "sessions": sessions}
     write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
     return files + [out / "summary.md", out / "summary.json"]
+
+
+def _envelope_section(by_point, keys) -> tuple[list[str], dict]:
+    """Per model and point: its envelope's bound (``cogsym envelope``), the runs inside and outside it,
+    and what the runs inside it did (the guarantee is that they violate nothing, are never infeasible
+    and always meet their margins)."""
+    md = ["## Inside the envelope", "",
+          "The envelope (`cogsym envelope`) is the largest human-torque bound at which the model's step met every "
+          "hard row with its margins at every state its search of the operating set visited; a run is inside it if "
+          "its bound is at most that, its plant's link masses lie in the declared box and its method is the CBF-QP. "
+          "Inside, the guarantee is no violation, no infeasible step and no unmet margin.", "",
+          "| model | parameter point | guaranteed tau_h_max | runs inside | violating | infeasible | margin unmet | "
+          "fallbacks | runs outside | violating |", "|---|---|---|---|---|---|---|---|---|---|"]
+    out = {}
+    for key in keys:
+        ok = [r for r in by_point[key] if not r["error"] and r.get("inside_envelope") is not None]
+        if not ok:
+            continue
+        inside = [r for r in ok if r["inside_envelope"]]
+        outside = [r for r in ok if not r["inside_envelope"]]
+        bounds = sorted({r["envelope_tau_h_max"] for r in ok})
+        st = {"tau_h_max_guaranteed": bounds, "runs_inside": len(inside),
+              "inside_violating": sum(1 for r in inside if _violating(r)),
+              "inside_infeasible": sum(1 for r in inside if r["infeasible_steps"]),
+              "inside_margin_unmet": sum(r["margin_unmet"] for r in inside),
+              "inside_fallbacks": sum(r["fallbacks"] for r in inside), "runs_outside": len(outside),
+              "outside_violating": sum(1 for r in outside if _violating(r))}
+        out[" / ".join(key)] = st
+        md.append(f"| {key[0]} | {key[1]} | {', '.join(f'{b:g}' for b in bounds)} N m | {st['runs_inside']} | "
+                  f"{st['inside_violating']} | {st['inside_infeasible']} | {st['inside_margin_unmet']} | "
+                  f"{st['inside_fallbacks']} | {st['runs_outside']} | {st['outside_violating']} |")
+    md.append("")
+    return (md if out else []), out
 
 
 def _table2_section(campaign: Campaign, by_point, keys) -> tuple[list[str], list[dict]]:

@@ -32,9 +32,11 @@ from cogsym.study.worst_case import infeasible_steps, max_human_torque, violatin
 
 #: outcome columns of every run, in order (then min_h_<barrier>, max_slack_<barrier>)
 OUTCOMES = ("violating_samples", "violating_substeps", "violating_while_feasible", "infeasible_steps", "margin_unmet",
-            "fallbacks", "J_e", "J_u", "mean_delta_obs", "max_delta_obs", "max_tau_h", "loop", "wall_s", "build", "error")
+            "fallbacks", "J_e", "J_u", "mean_delta_obs", "max_delta_obs", "max_tau_h", "inside_envelope",
+            "envelope_tau_h_max", "loop", "wall_s", "build", "error")
 INT_OUTCOMES = ("violating_samples", "violating_substeps", "violating_while_feasible", "infeasible_steps", "margin_unmet",
                 "fallbacks")
+BOOL_OUTCOMES = ("inside_envelope",)
 STR_OUTCOMES = ("loop", "build", "error")
 
 #: models loaded in this process, by build (model name and compiled parameters), the most
@@ -73,10 +75,18 @@ def run_spec(spec: Mapping[str, Any]) -> RunSpec:
                    plant=spec.get("plant") or "model")
 
 
+def envelope_of(loaded: LoadedModel, params: Params):
+    """The envelope of a run's build (computed once per build, sample time and search, and kept beside
+    the builds: :func:`cogsym.control.envelope.envelope_for`); None for the CasADi backend."""
+    from cogsym.control.envelope import envelope_for
+
+    return envelope_for(loaded, params)[0] if loaded.backend == "c" else None
+
+
 def simulate_row(spec: Mapping[str, Any], build_dir: str = "generated", backend: str = "c") -> Trajectory:
     """Simulate the run a campaign row describes (what ``cogsym simulate --from-row`` does)."""
     loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
-    return simulate(loaded, params, run_spec(spec), loop="auto")
+    return simulate(loaded, params, run_spec(spec), loop="auto", envelope=envelope_of(loaded, params))
 
 
 def outcomes(tr: Trajectory) -> dict[str, Any]:
@@ -84,11 +94,14 @@ def outcomes(tr: Trajectory) -> dict[str, Any]:
 
     ``violating_samples`` / ``violating_substeps``: samples / holds with a hard barrier
     below 0 (a hold: the sample and the plant's sub-steps after it); ``min_h_<b>``: the
-    barrier's minimum over every sample and sub-step; ``infeasible_steps``: steps whose
-    QP needed more than :data:`~cogsym.study.worst_case.INFEASIBLE_SLACK` of slack on a
-    hard row (there the rows cannot all hold, Theorem 1's premise fails);
+    barrier's minimum over every sample and sub-step; ``infeasible_steps``: steps whose hard
+    rows admitted no input together, so that the step relaxed them or braked
+    (:func:`~cogsym.study.worst_case.infeasible_mask`: there the rows cannot all hold, Theorem 1's
+    premise fails);
     ``violating_while_feasible``: the violating holds with no infeasible step in their episode
-    or just before it (:func:`~cogsym.study.worst_case.violating_while_feasible`)."""
+    or just before it (:func:`~cogsym.study.worst_case.violating_while_feasible`);
+    ``inside_envelope``: whether the run lay inside its build's envelope (``cogsym envelope``), whose
+    bound is ``envelope_tau_h_max`` (null for the CasADi backend)."""
     m = run_metrics(tr)
     out = {
         "violating_samples": m["hard_violations"],
@@ -102,6 +115,8 @@ def outcomes(tr: Trajectory) -> dict[str, Any]:
         "mean_delta_obs": m["mean_delta_obs"],
         "max_delta_obs": m["max_delta_obs"],
         "max_tau_h": max_human_torque(tr),
+        "inside_envelope": tr.meta.get("inside_envelope"),
+        "envelope_tau_h_max": tr.meta.get("envelope_tau_h_max_Nm", float("nan")),
         "loop": tr.meta["loop"],
         "build": tr.meta["build"] or "",
     }
@@ -119,7 +134,7 @@ def run_batch(specs: list[dict[str, Any]], build_dir: str = "generated", backend
         loaded = None
         try:
             loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
-            tr = simulate(loaded, params, run_spec(spec), loop="auto")
+            tr = simulate(loaded, params, run_spec(spec), loop="auto", envelope=envelope_of(loaded, params))
             row = dict(spec) | outcomes(tr) | {"error": ""}
         except Exception as exc:  # recorded, not raised: one bad run must not lose the batch
             build = loaded.build.source.tag if loaded is not None and loaded.build is not None else ""

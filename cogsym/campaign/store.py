@@ -25,7 +25,7 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from cogsym.campaign.runner import INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
+from cogsym.campaign.runner import BOOL_OUTCOMES, INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
 from cogsym.errors import ParameterError
 from cogsym.files import atomic_open
 
@@ -41,7 +41,8 @@ _PART = re.compile(r"part-(\d+)-[0-9a-f]+\.parquet")
 def schema(barriers: tuple[str, ...]) -> pa.Schema:
     """The columns of a campaign whose models have ``barriers``."""
     def kind(name: str) -> pa.DataType:
-        return pa.int64() if name in INT_OUTCOMES else pa.string() if name in STR_OUTCOMES else pa.float64()
+        return (pa.int64() if name in INT_OUTCOMES else pa.bool_() if name in BOOL_OUTCOMES
+                else pa.string() if name in STR_OUTCOMES else pa.float64())
 
     fields = [pa.field(n, t) for n, t in SPEC_COLUMNS] + [pa.field(n, kind(n)) for n in OUTCOMES]
     fields += [pa.field(f"{k}_{b}", pa.float64()) for b in barriers for k in ("min_h", "max_slack")]

@@ -6,8 +6,10 @@ allocation and no globals (all scratch lives in the caller's ``<m>_work``)::
     authority   (25)-(31)                      the model's ``authority`` Function
     nominal     tau_r,nom (17), u_A,nom (16)   ``control`` and ``regulator`` Functions
     rows        A(x), b(x), delta, h           ``control`` (``nominal`` and ``rows`` as one)
-    QP (24)     quadratic slack penalty, optional torque box, solved by cogsym_qp.h
-    check       converged, every row A u - s <= b + tol, multipliers >= -tol
+    QP (24)     hard rows exact, soft rows with the quadratic slack penalty, optional torque box,
+                solved by cogsym_qp.h; when the hard rows admit no input, the lexicographic
+                relaxation (obstacles, joint limits, speed) first, flagged HARD_RELAXED
+    check       solved, every row A u - s <= b + tol, multipliers >= 0
     fallback    the computed-torque brake of cogsym.control.cbf_qp if the check fails
 
 The C is written as C: template files in ``cogsym/codegen/templates/`` (package data),
@@ -18,11 +20,12 @@ substituted only for names, sizes and compiled-in numbers:
     step.c.in     the step, its batched form, the closed loop ``<m>_simulate``
     bench.c.in    a timing harness (benchmarks only, not exported)
 
-The QP is solved, as in :mod:`cogsym.control.qp`, in scaled slacks v = sqrt(rho) s and scaled
-inputs u / QP_SCALE (QP_SCALE = 1 / sqrt(w), ``Model.qp_scale``; 1 in the paper's metric), where it
-is the Euclidean projection of z0 = [u_nom / QP_SCALE, 0] onto {z : G z <= h}::
+The QP is solved, as in :mod:`cogsym.control.qp`, in scaled slacks v = sqrt(rho) s of the soft rows
+and scaled inputs u / QP_SCALE (QP_SCALE = 1 / sqrt(w), ``Model.qp_scale``; 1 in the paper's metric),
+where it is the Euclidean projection of z0 = [u_nom / QP_SCALE, 0] onto {z : G z <= h}::
 
-    min 1/2 ||z - z0||^2   s.t.   a_i u - v_i / sqrt(rho_i) <= b_i,   |tau_j| <= tau_max,   u = QP_SCALE z_u
+    min 1/2 ||z - z0||^2   s.t.   a_i u <= b_i (hard),   a_i u - v_i / sqrt(rho_i) <= b_i (soft),
+                                  |tau_j| <= tau_max,   u = QP_SCALE z_u
 
 The rows' margins (``hold_margin``) are re-evaluated at each QP solution, as in
 :meth:`cogsym.control.cbf_qp.CbfQpController.solve`.
@@ -40,9 +43,10 @@ from dataclasses import dataclass
 from importlib import resources
 from string import Template
 
+from cogsym.declare.barriers import LEVEL_WEIGHT, RELAX_CUSHION, relaxation_levels
 from cogsym.errors import ModelError
 from cogsym.status import C_STEP_BITS, Status
-from cogsym.symbolic.margins import MARGIN_OVERSHOOT, MARGIN_RTOL, MARGIN_SOLVES
+from cogsym.symbolic.margins import BLEND_STEPS, MARGIN_OVERSHOOT, MARGIN_RTOL, MARGIN_SOLVES
 from cogsym.symbolic.model import Model
 
 METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2}
@@ -107,8 +111,8 @@ def _macros(model: Model, lay: StepLayout, kin_size: int) -> str:
         lines.append(f"#define {M}_HUMAN_{human.upper().replace('-', '_')} {code}")
     nz, nc = lay.nu + lay.m, lay.m * MARGIN_SOLVES + 2 * lay.n
     lines += ["/* the QP: z = [u, v] (NZ), rows, box and up to MARGIN_SOLVES - 1 margin rows per row (NC), and its scratch */",
-              f"#define {M}_QP_NZ {nz}", f"#define {M}_QP_NC {nc}", f"#define {M}_QP_DWORK {4 * nz + nz * nz}",
-              f"#define {M}_QP_IWORK {nz + 2 * nc + nc * nz}", f"#define {M}_KIN_SIZE {kin_size}",
+              f"#define {M}_QP_NZ {nz}", f"#define {M}_QP_NC {nc}", f"#define {M}_QP_DWORK {2 * nz * nz + 4 * nz + nc}",
+              f"#define {M}_QP_IWORK {nz + nc}", f"#define {M}_KIN_SIZE {kin_size}",
               f"#define {M}_MARGIN_SOLVES {MARGIN_SOLVES}"]
     return "\n".join(lines)
 
@@ -161,6 +165,7 @@ def generate_step(model: Model) -> dict[str, str]:
     tau_c = "INFINITY" if cap == float("inf") else repr(float(cap))
     motor_c = ", ".join("INFINITY" if t == float("inf") else repr(float(t)) for t in motors)
     eps = model.spec.params.authority.eps
+    levels = relaxation_levels([d.barrier for d in model.derived])
     w_list = ", ".join(repr(1.0 / d.barrier.slack_weight**0.5) for d in model.derived)
     qp_scale_list = ", ".join(repr(float(v)) for v in model.qp_scale)
     kin = model.functions["kinematics"]
@@ -179,8 +184,10 @@ def generate_step(model: Model) -> dict[str, str]:
         "n_kin_res": len(kin_sizes), "kin_offsets": ", ".join(map(str, kin_offsets)), "work_checks": checks,
         "status_enum": _status_enum(m.upper()),
         "hard_list": ", ".join("1" if d.barrier.hard else "0" for d in model.derived),
+        "level_list": ", ".join(str(v) for v in levels), "levels": max(levels, default=-1) + 1,
+        "level_w": repr(LEVEL_WEIGHT), "relax_cushion": repr(RELAX_CUSHION),
         "margin_solves": MARGIN_SOLVES, "margin_rtol": repr(MARGIN_RTOL),
-        "margin_overshoot": repr(MARGIN_OVERSHOOT),
+        "margin_overshoot": repr(MARGIN_OVERSHOOT), "blend_steps": BLEND_STEPS,
     }
     return {
         "cogsym_qp.h": template("cogsym_qp.h"),

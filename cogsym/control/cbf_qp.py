@@ -16,12 +16,16 @@ row a margin row, its linearisation at u_j sharing the row's slack,
     (a_i + dnu_i/du) u <= b_i - nu_i(u_j) + dnu_i/du u_j - MARGIN_OVERSHOOT * shortfall,
 
 (the row and its earlier margin rows stay; the Jacobian is the ``hold_margin_jacobian``
-Function) and solves again, at most MARGIN_SOLVES times: a cutting-plane iteration in
+Function; where with the overshoot the rows admit no input, without it) and solves again, at most
+MARGIN_SOLVES times: a cutting-plane iteration in
 which the QP sees that a smaller torque needs a smaller margin. For a margin convex in u
 (the mass margin always is; the sampled-data margin is for the paper's barriers at the
 states tested, not in general) every margin row is a valid cut; either way the final
-input is re-checked against its own margins. An input still short after MARGIN_SOLVES
-solves is applied and flagged ``Status.MARGIN_UNMET``; a margin that is not finite takes
+input is re-checked against its own margins. Where no solve meets them in MARGIN_SOLVES, the
+solution least short of them (largest shortfall relative to max(1, |b| + |A| |u|)) is moved toward
+an anchor that meets every hard row with its margins (:meth:`CbfQpController.solve`), to the
+nearest point of that segment that does (BLEND_STEPS halvings; ``Status.MARGIN_BLENDED``, not a
+failure), and without an anchor applied and flagged ``Status.MARGIN_UNMET``; a margin that is not finite takes
 the fallback (``Status.ROWS_NOT_FINITE``). The returned A and b are, per row, its binding
 constraint in the last solve (the row or one of its margin rows, whichever leaves the
 least room at u); the margins returned are those at u. The C step does the same, with its
@@ -47,6 +51,7 @@ same in C.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import numpy as np
@@ -54,9 +59,10 @@ import numpy as np
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.qp import CbfQp
+from cogsym.declare.barriers import relaxation_levels
 from cogsym.declare.params import Params
 from cogsym.errors import ParameterError
-from cogsym.symbolic.margins import MARGIN_OVERSHOOT, MARGIN_SOLVES
+from cogsym.symbolic.margins import BLEND_STEPS, MARGIN_OVERSHOOT, MARGIN_SOLVES
 from cogsym.status import Status
 
 METHODS = ("proposed", "fixed-weight", "no-cbf")
@@ -88,8 +94,8 @@ class CbfQpController(Controller):
         self.qp = (
             None
             if method == "no-cbf"
-            else CbfQp(self.nu, self.n, rho, penalty=params.control.slack_penalty, tau_r_max=self.tau_r_max(0.5),
-                    scale=loaded.model.qp_scale)
+            else CbfQp(self.nu, self.n, rho, levels=relaxation_levels([d.barrier for d in self.barriers]),
+                       penalty=params.control.slack_penalty, tau_r_max=self.tau_r_max(0.5), scale=loaded.model.qp_scale)
         )
 
     def u_A_nominal(self, A: float, disturbed: bool) -> float:
@@ -151,37 +157,111 @@ class CbfQpController(Controller):
     def solve(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, alpha: float):
         """The QP with the margins (module docstring): the last solution, per row its binding
         constraint in the last solve (the row or one of its margin rows), the margins at the
-        solution, whether they were met (None: a margin was not finite), and the iterations."""
+        solution, whether they were met (True, False, "blended"; None: a margin was not finite), the
+        iterations, and whether a QP relaxed the hard rows (:class:`~cogsym.control.qp.CbfQp`).
+
+        While the iteration from u_nom is short of the margins, an anchor that meets them is looked
+        for: the iteration again from the hold input (:meth:`brake` at fraction 0: zero commanded
+        acceleration, where its QPs move just as far as the rows ask and the sampled-data margin is
+        smallest), or else, if the rows admitted an input, the brake; the input is the one nearest the
+        first iteration's solution least short of the margins on the segment toward the anchor that meets
+        them ("blended")."""
+        first = self._iterate(A, b, u_nom, alpha)
+        sol, _, _, _, met, iterations, relaxed = first
+        if met is not False or not sol.ok:
+            return first
+        x = self._hold.inputs["x"].copy()
+        anchor = None
+        u_hold, finite = self.brake(x, alpha, u_nom, 0.0)
+        if finite:
+            second = self._iterate(A, b, u_hold, alpha)
+            iterations += second[5]
+            if second[4] is True and not second[6] and second[0].ok:
+                anchor = second[0].u
+        if anchor is None and not relaxed:
+            u_b, finite = self.brake(x, alpha, u_nom)
+            if finite and self._margins_met(A, b, np.zeros(len(b)), u_b)[0]:
+                anchor = u_b
+        relax = np.where(self.qp.hard, sol.s, 0.0)
+        blended = self._blend_toward(A, b, sol.u, anchor) if anchor is not None else None
+        soft = ~self.qp.hard
+        if blended is not None:
+            u, margins = blended
+            s = np.where(soft, np.maximum(0.0, A @ u - b), 0.0)
+            return (dataclasses.replace(sol, u=u, s=s, relaxed=False), A.copy(), b.copy(), margins, "blended",
+                    iterations, False)
+        s = np.where(soft, np.maximum(0.0, A @ sol.u - b), relax)
+        return dataclasses.replace(sol, s=s), A.copy(), b.copy(), self.margins(sol.u), False, iterations, relaxed
+
+    def _iterate(self, A: np.ndarray, b: np.ndarray, u_nom: np.ndarray, alpha: float):
+        """Kelley's iteration of the margins from ``u_nom`` (module docstring); what :meth:`solve` returns."""
         m = len(b)
-        cuts_A, cuts_b, owners = [], [], []
-        iterations = 0
+        cuts_A, cuts_b, owners, overshoots = [], [], [], []
+        iterations, relaxed = 0, False
+        best = None  # (shortfall, solution, margins): the solution least short of its margins
         for _ in range(MARGIN_SOLVES):
-            extra = (np.array(cuts_A).reshape(-1, A.shape[1]), np.array(cuts_b), np.array(owners, int))
+            extra = (np.array(cuts_A).reshape(-1, A.shape[1]), np.array(cuts_b), np.array(owners, int),
+                     np.array(overshoots))
             sol = self.qp.solve(A, b, u_nom, extra=extra, tau_r_max=self.tau_r_max(alpha))
             iterations += sol.iterations
+            relaxed = sol.relaxed
             if not sol.ok:
-                return sol, A, b, (np.zeros(m), np.zeros(m)), True, iterations
+                return sol, A, b, (np.zeros(m), np.zeros(m)), True, iterations, relaxed
             nu_sd, nu_unc = self.margins(sol.u)
             need = nu_sd + nu_unc
             if not np.all(np.isfinite(need)):  # as the C step: rows not finite, the fallback
-                return sol, A, b, (np.zeros(m), np.zeros(m)), None, iterations
+                return sol, A, b, (np.zeros(m), np.zeros(m)), None, iterations, relaxed
             have = b - A @ sol.u + sol.s
             tol = QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(sol.u) + np.abs(b))
             short = need > have + tol
             if not short.any():
                 break
+            shortfall = float(np.max((need - have) / (tol / QP_MARGIN_RTOL)))
+            if best is None or shortfall < best[0]:
+                best = (shortfall, sol, (nu_sd, nu_unc))
             dnu = self.margin_jacobian(sol.u)
             for i in np.flatnonzero(short):
                 cuts_A.append(A[i] + dnu[i])
-                cuts_b.append(b[i] - (need[i] - dnu[i] @ sol.u + MARGIN_OVERSHOOT * (need[i] - have[i])))
+                cuts_b.append(b[i] - (need[i] - dnu[i] @ sol.u))
+                overshoots.append(MARGIN_OVERSHOOT * (need[i] - have[i]))
                 owners.append(i)
         else:
             short = np.ones(1, bool)
+            _, sol, (nu_sd, nu_unc) = best
+            relaxed = sol.relaxed
         A_eff, b_eff = A.copy(), b.copy()
-        for a_c, b_c, i in zip(extra[0], extra[1], extra[2]):
+        last = {int(i): k for k, i in enumerate(extra[2])}
+        for k, (a_c, b_c, i, over) in enumerate(zip(*extra)):
+            if sol.latest_only and last[int(i)] != k:
+                continue
+            b_c = b_c - over if sol.overshoot else b_c
             if b_c - a_c @ sol.u < b_eff[i] - A_eff[i] @ sol.u:
                 A_eff[i], b_eff[i] = a_c, b_c
-        return sol, A_eff, b_eff, (nu_sd, nu_unc), not short.any(), iterations
+        return sol, A_eff, b_eff, (nu_sd, nu_unc), not short.any(), iterations, relaxed
+
+    def _margins_met(self, A: np.ndarray, b: np.ndarray, relax: np.ndarray, u: np.ndarray):
+        """(whether u meets every hard row with its margins, b + relax - A u >= nu(u); the margins at u)."""
+        nu_sd, nu_unc = self.margins(u)
+        need, hard = nu_sd + nu_unc, self.qp.hard
+        have = b + relax - A @ u
+        tol = QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(u) + np.abs(b))
+        met = bool(np.all(np.isfinite(need[hard])) and np.all(need[hard] <= have[hard] + tol[hard]))
+        return met, (nu_sd, nu_unc)
+
+    def _blend_toward(self, A, b, u, anchor):
+        """(the input nearest ``u`` on the segment toward ``anchor`` that meets every hard row with its
+        margins, its margins), or None if not even its end found does (BLEND_STEPS halvings)."""
+        relax = np.zeros(len(b))
+        lo, hi = 0.0, 1.0
+        for _ in range(BLEND_STEPS):
+            mid = 0.5 * (lo + hi)
+            if self._margins_met(A, b, relax, u + mid * (anchor - u))[0]:
+                hi = mid
+            else:
+                lo = mid
+        v = u + hi * (anchor - u)
+        met, margins = self._margins_met(A, b, relax, v)
+        return (v, margins) if met else None
 
     def step(self, inp: StepInputs) -> StepResult:
         """One sample: the QP's solution, or the flagged brake (see the module docstring)."""
@@ -198,12 +278,13 @@ class CbfQpController(Controller):
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         elif finite_rows and np.all(np.isfinite(u_nom)):
             t0 = time.perf_counter()
-            sol, A, b, (nu_sd, nu_unc), met, iters = self.solve(A, b, u_nom, inp.alpha)
+            sol, A, b, (nu_sd, nu_unc), met, iters, relaxed = self.solve(A, b, u_nom, inp.alpha)
             secs = time.perf_counter() - t0
             if met is None:
                 status, message = Status.ROWS_NOT_FINITE, "margins not finite"
             elif sol.ok:
-                status = Status.OK if met else Status.MARGIN_UNMET
+                status = ({True: Status.OK, False: Status.MARGIN_UNMET, "blended": Status.MARGIN_BLENDED}[met]
+                          | (Status.HARD_RELAXED if relaxed else Status.OK))
                 return StepResult(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, status, sol.status,
                                   iters, secs, nu_sd, nu_unc)
             else:
@@ -219,13 +300,15 @@ class CbfQpController(Controller):
         zeros = np.zeros(m)
         return StepResult(u, u_nom, zeros, residual, h, delta, A, b, status, message, iters, secs, zeros, zeros)
 
-    def brake(self, x, alpha, u_nom) -> tuple[np.ndarray, bool]:
+    def brake(self, x, alpha, u_nom, fraction: float = 1.0) -> tuple[np.ndarray, bool]:
         """The fallback input (nu,): computed torque to the current position, compensated and
-        clipped to the box, u_A = u_A,nom; and whether it was finite (zero torque if not)."""
+        clipped to the box, u_A = u_A,nom; and whether it was finite (zero torque if not). With
+        ``fraction`` < 1 it brakes at that fraction of its rate (q_d = q, qd_d = (1 - fraction) qd):
+        0 is the hold input, which commands no acceleration."""
         n = self.n
         u = np.zeros(self.nu)
         with np.errstate(over="ignore", invalid="ignore"):
-            tau = self._tau_nominal(x, alpha, x[:n], np.zeros(n), np.zeros(n))
+            tau = self._tau_nominal(x, alpha, x[:n], (1.0 - fraction) * x[n : 2 * n], np.zeros(n))
             limit = self.tau_r_max(alpha)
             tau = np.where(np.isinf(tau) & np.isfinite(limit), np.sign(tau) * limit, tau)
         finite = bool(np.all(np.isfinite(tau)))

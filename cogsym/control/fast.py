@@ -29,7 +29,7 @@ from cogsym.control.base import Controller, StepInputs, StepResult, check_step_i
 from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import check_tau_h_max
 from cogsym.errors import ControlInputError, ModelError, ParameterError
-from cogsym.status import Status
+from cogsym.status import SOLVED_BITS, Status
 
 _F64 = np.dtype(np.float64)
 _OK = Status.OK
@@ -188,7 +188,7 @@ class FastStep(CompiledModel, Controller):
         return StepResult(
             u=o["u"].copy(), u_nom=o["u_nom"].copy(), slack=o["slack"].copy(), residual=o["residual"].copy(),
             h=o["h"].copy(), delta=o["delta"].copy(), A=o["rows_A"].reshape((m, nu), order="F").copy(),
-            b=o["rows_b"].copy(), status=Status(code), message="" if code & ~Status.MARGIN_UNMET else solved_message(self.method),
+            b=o["rows_b"].copy(), status=Status(code), message="" if code & ~SOLVED_BITS else solved_message(self.method),
             iterations=int(o["iterations"][0]), solve_time_s=math.nan,
             margin_sd=o["margin_sd"].copy(), margin_unc=o["margin_unc"].copy(),
         )

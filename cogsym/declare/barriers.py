@@ -126,16 +126,45 @@ class Barrier:
         return self.class_k
 
 
+#: the order in which hard rows give way when together they admit no input: the step's
+#: lexicographic relaxation (cogsym.control.qp, the C step) keeps the obstacles first, then the joint
+#: limits, then the speed bound, then a hard row of any other kind, paying on each level the least
+#: slack that the levels before it allow
+RELAXATION_ORDER = ("obstacle", "joint_limit", "velocity")
+#: the slack coefficient of the level being relaxed, in the QP's scaled variables: a slack s of that
+#: level costs (s / LEVEL_WEIGHT)^2 against the inputs' ||u - u_nom||^2, so the least slack is paid
+#: first, within LEVEL_WEIGHT^2 of the deviation's cost
+LEVEL_WEIGHT = 1e-4
+#: added to each relaxation found, relative to 1 + |b_i|: the QP solvers meet a row to ~1e-10 of its
+#: scale (clarabel's tolerance), so a row held exactly at the level QP's slack could read as
+#: infeasible in the next QP
+RELAX_CUSHION = 1e-9
+
+
+def relaxation_levels(barriers) -> tuple[int, ...]:
+    """Each barrier's level in :data:`RELAXATION_ORDER` (0 first kept), numbered 0, 1, .. over the
+    levels the model has; -1 for a soft barrier (it has its slack in every QP)."""
+    rank = [RELAXATION_ORDER.index(b.kind) if b.kind in RELAXATION_ORDER else len(RELAXATION_ORDER)
+            for b in barriers]
+    present = sorted({r for r, b in zip(rank, barriers) if b.hard})
+    return tuple(present.index(r) if b.hard else -1 for r, b in zip(rank, barriers))
+
+
 # ----------------------------------------------------------------------------
 # the paper's barriers (12)-(14)
 
 
-def obstacle_barrier(name: str, center_m, d_safe_m: float, class_k, *, slack_weight: float) -> Barrier:
-    """(12): h_obs = ||p(q) - p_obs||^2 - d_safe^2 (relative degree 2, hard)."""
+def obstacle_barrier(name: str, center_m, d_safe_m: float, class_k, *, slack_weight: float,
+                     point: tuple[int, float] | None = None) -> Barrier:
+    """(12): h_obs = ||p(q) - p_obs||^2 - d_safe^2 (relative degree 2, hard), for the end effector p, or
+    for ``point = (link, fraction)``, the point that far along a planar arm's link (``PlanarArm.link_point``)."""
     cx, cy = (float(c) for c in center_m)
 
     def h(system: AugmentedSystem) -> cs.SX:
-        p = system.robot.end_effector(system.q)
+        if point is None:
+            p = system.robot.end_effector(system.q)
+        else:
+            p = system.robot.link_point(system.q, *point)
         return cs.sumsqr(p[:2] - cs.vertcat(cx, cy)) - d_safe_m**2
 
     return Barrier(name=name, h=h, class_k=class_k, hard=True, slack_weight=slack_weight, kind="obstacle",

@@ -229,10 +229,22 @@ class ArmParams(_Section):
     # at the distal end of its link (no rotational inertia); "rod": uniform rods
     # with the centre of mass at mid-length and inertia m l^2 / 12.
     mass_model: str = _str("point", ("point", "rod"))
+    # ASSUMPTION: no motor limits by default (Table 1 gives none). Each joint's limit on the torque its
+    # motor applies, (1 - alpha) tau_r, as a URDF's <limit effort> (empty: none)
+    effort_Nm: tuple = _vec((), lambda v: all(e > 0 for e in v), "a list of motor limits > 0 N m, one per joint (or [])")
+    # each joint's range [lower, upper] in rad (-inf, inf: none), kept by a joint-limit barrier of its own
+    # (empty, the default: none, as in the paper)
+    joint_limits_rad: tuple = _vec((),
+                                   lambda vs: all(len(v) == 2 and v[0] < v[1] for v in vs),
+                                   "a list of [lower, upper] per joint with lower < upper (-inf, inf for none), or []")
 
     def _check_cross(self) -> None:
         if len(self.masses_kg) != len(self.lengths_m):
             self._fail("lengths_m", f"needs one length per mass ({len(self.masses_kg)} masses given)")
+        if self.effort_Nm and len(self.effort_Nm) != len(self.masses_kg):
+            self._fail("effort_Nm", f"needs one motor limit per joint ({len(self.masses_kg)}), or none")
+        if self.joint_limits_rad and len(self.joint_limits_rad) != len(self.masses_kg):
+            self._fail("joint_limits_rad", f"needs one [lower, upper] per joint ({len(self.masses_kg)}), or none")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -248,6 +260,12 @@ class SafetyParams(_Section):
         "a list of obstacle centres in metres, all [x, y] or all [x, y, z] (may be empty)",
     )
     d_safe_m: float = _num(0.3, lambda v: v > 0 and math.isfinite(v), "a finite number > 0 m")
+    # ASSUMPTION: the paper keeps the end effector out of the obstacle; a planar arm's links are kept out
+    # too ("links": each joint after the base and the midpoint of each link after the first get an
+    # obstacle row of their own), so that no link passes through an obstacle, which the stretched arm
+    # would otherwise do with its end effector on the obstacle's far side, where the rows conflict
+    # (cogsym envelope); "end_effector" is the paper's rows alone
+    obstacle_points: str = _str("links", ("links", "end_effector"))
     # 1e3 rad/s (~9,500 rpm) is beyond any arm joint; larger values only overflow v_max^2
     v_max_rad_s: float = _num(4.0, lambda v: 0 < v <= V_MAX_LIMIT, f"a number in (0, {V_MAX_LIMIT:g}] rad/s")
     A_min: float = _num(0.4, _unit_open, "a number in (0, 1)")
@@ -256,11 +274,10 @@ class SafetyParams(_Section):
     # sampled-data margin (cogsym.symbolic.margins) also covers the zero-order hold of dt.
     # On by default; false gives the paper's rows alone (README, "Safety in the worst case").
     sampled_data_margin: bool = _bool(True)
-    # "pointwise": the row itself holds at every instant of the hold; "integral": only its
-    # exp(kappa t)-weighted integral over the hold, for a row whose last class-K is linear, which
-    # keeps psi >= 0 with about half the margin (cogsym.symbolic.margins). Both rest on the same
-    # assumptions. The default stays pointwise (README, "Campaigns": what integral changes)
-    sampled_data_form: str = _str("pointwise", ("pointwise", "integral"))
+    # ASSUMPTION: the sampled-data margin takes its first-order estimate of a hold's loss this many
+    # times, for what the estimate leaves out (the change of the row's rate along the hold, cogsym.symbolic.
+    # margins); `cogsym envelope`'s hold certificate checks that it covers every hold it integrates
+    sampled_data_factor: float = _num(1.0, lambda v: 1.0 <= v <= 100.0, "a number in [1, 100]")
 
 
 #: the largest relative mass error accepted: the uncertainty margin scales with r / (1 - r)
@@ -352,8 +369,10 @@ class ControlParams(_Section):
     # ASSUMPTION: K_p = 100, K_d = 20 (critically damped error dynamics, 10 rad/s).
     Kp: float = _num(100.0, _positive, "a finite number > 0")
     Kd: float = _num(20.0, _positive, "a finite number > 0")
-    # ASSUMPTION: linear class-K gains alpha_i(h) = k h for every barrier.
-    class_k_obs: tuple = _vec((5.0, 5.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
+    # ASSUMPTION: linear class-K gains alpha_i(h) = k h for every barrier. The obstacle's second gain,
+    # 20, sets how fast psi_1 = hdot + k1 h may fall, which must leave room for the speed row's braking
+    # at the speed bound (a smaller one makes the two rows conflict there: cogsym envelope)
+    class_k_obs: tuple = _vec((5.0, 20.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
     class_k_v: float = _num(5.0, _positive, "a finite number > 0")
     class_k_A: float = _num(1.0, _positive, "a finite number > 0")
     # ASSUMPTION: the joint-limit barriers of a URDF arm (not in the paper) use the obstacle's gains
@@ -493,9 +512,24 @@ class MpcParams(_Section):
     time_budget_s: float = _num(0.1, _positive, "a finite number > 0 s")
 
 
+@dataclass(frozen=True, kw_only=True)
+class EnvelopeParams(_Section):
+    """How hard ``cogsym envelope`` (cogsym.control.envelope) searches the operating set: ``samples``
+    states, ``refine_rounds`` rounds of a local search around the ``refine_states`` worst, and the hold
+    certificate at ``hold_states`` states, from ``seed``."""
+
+    _section = "envelope"
+    samples: float = _num(50_000.0, lambda v: 100 <= v <= 1e8 and v == int(v), "an integer in [100, 1e8]")
+    refine_states: float = _num(200.0, lambda v: 0 <= v <= 1e6 and v == int(v), "an integer in [0, 1e6]")
+    refine_rounds: float = _num(40.0, lambda v: 0 <= v <= 100 and v == int(v), "an integer in [0, 100]")
+    hold_states: float = _num(300.0, lambda v: 0 <= v <= 1e6 and v == int(v), "an integer in [0, 1e6]")
+    seed: float = _num(0.0, lambda v: 0 <= v < 2**63 and v == int(v), "an integer >= 0")
+
+
 #: sections (None: the whole section) and fields that are read at run time; everything
 #: else is compiled into a model, so a model must be built from the same values
-RUNTIME_ONLY: dict[str, tuple[str, ...] | None] = {"sim": None, "scenario": None, "mpc": None, "safety": ("tau_h_max_Nm",)}
+RUNTIME_ONLY: dict[str, tuple[str, ...] | None] = {"sim": None, "scenario": None, "mpc": None, "envelope": None,
+                                                   "safety": ("tau_h_max_Nm",)}
 
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams,
@@ -508,6 +542,7 @@ _SECTIONS: dict[str, type] = {
     "sim": SimParams,
     "scenario": ScenarioParams,
     "mpc": MpcParams,
+    "envelope": EnvelopeParams,
 }
 
 
@@ -525,6 +560,7 @@ class Params:
     sim: SimParams = field(default_factory=SimParams)
     scenario: ScenarioParams = field(default_factory=ScenarioParams)
     mpc: MpcParams = field(default_factory=MpcParams)
+    envelope: EnvelopeParams = field(default_factory=EnvelopeParams)
 
     def __post_init__(self) -> None:
         c, dt = self.control, self.sim.dt_s

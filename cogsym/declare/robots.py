@@ -17,13 +17,26 @@ gradient of the potential energy.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as cs
 
 from cogsym.declare.params import ArmParams
 from cogsym.errors import ModelError
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits, each (n,); inf where there is none: positions, speeds and the motors'
+    efforts (the torque a motor applies, (1 - alpha) tau_r)."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
 
 
 class Robot(ABC):
@@ -82,8 +95,8 @@ class Robot(ABC):
                          "(Robot.from_urdf) to put control spheres on its links")
 
     def joint_limits(self):
-        """The joints' position, speed and torque limits (:class:`~cogsym.declare.urdf.JointLimits`),
-        or None for a robot that has none."""
+        """The joints' position, speed and torque limits (:class:`JointLimits`), or None for a robot
+        that has none."""
         return None
 
     @staticmethod
@@ -114,9 +127,12 @@ class PlanarArm(Robot):
     Link i has mass m_i, length l_i, its centre of mass at c_i l_i along the link and
     rotational inertia I_i about it. ``mass_model="point"`` puts each mass at the link's
     distal end (c = 1, I = 0); ``"rod"`` uses uniform rods (c = 1/2, I = m l^2 / 12).
+    ``effort_Nm``: each joint's motor limit on the torque it applies, (1 - alpha) tau_r (empty:
+    none).
     """
 
-    def __init__(self, name: str, masses_kg, lengths_m, *, gravity_m_s2: float = 9.81, mass_model: str = "point"):
+    def __init__(self, name: str, masses_kg, lengths_m, *, gravity_m_s2: float = 9.81, mass_model: str = "point",
+                 effort_Nm=(), joint_limits_rad=()):
         if len(masses_kg) != len(lengths_m) or len(masses_kg) == 0:
             raise ModelError(f"PlanarArm {name!r}: need one length per mass, got {len(masses_kg)} masses, {len(lengths_m)} lengths")
         if any(m <= 0 for m in masses_kg) or any(l <= 0 for l in lengths_m):
@@ -131,10 +147,30 @@ class PlanarArm(Robot):
         self.mass_model = mass_model
         self.com_fraction = 1.0 if mass_model == "point" else 0.5
         self.inertias = tuple(0.0 if mass_model == "point" else m * l**2 / 12.0 for m, l in zip(self.masses, self.lengths))
+        effort = tuple(float(e) for e in effort_Nm)
+        if effort and (len(effort) != self.n or not all(e > 0 for e in effort)):
+            raise ModelError(f"PlanarArm {name!r}: effort_Nm must give one motor limit > 0 N m per joint ({self.n}), "
+                             f"got {list(effort)}")
+        self.effort = effort
+        ranges = tuple((float(lo), float(hi)) for lo, hi in joint_limits_rad)
+        if ranges and (len(ranges) != self.n or not all(lo < hi for lo, hi in ranges)):
+            raise ModelError(f"PlanarArm {name!r}: joint_limits_rad must give one [lower, upper] with lower < upper per "
+                             f"joint ({self.n}), got {list(ranges)}")
+        self.ranges = ranges
 
     @classmethod
     def from_params(cls, name: str, arm: ArmParams) -> "PlanarArm":
-        return cls(name, arm.masses_kg, arm.lengths_m, gravity_m_s2=arm.gravity_m_s2, mass_model=arm.mass_model)
+        return cls(name, arm.masses_kg, arm.lengths_m, gravity_m_s2=arm.gravity_m_s2, mass_model=arm.mass_model,
+                   effort_Nm=arm.effort_Nm, joint_limits_rad=arm.joint_limits_rad)
+
+    def joint_limits(self) -> JointLimits | None:
+        """The joints' ranges and motor efforts where given (no speed limits: the speed barrier is
+        declared apart), None where neither is."""
+        if not self.effort and not self.ranges:
+            return None
+        free = (math.inf,) * self.n
+        ranges = self.ranges or tuple((-math.inf, math.inf) for _ in range(self.n))
+        return JointLimits(tuple(lo for lo, _ in ranges), tuple(hi for _, hi in ranges), free, self.effort or free)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -144,6 +180,8 @@ class PlanarArm(Robot):
             "lengths_m": list(self.lengths),
             "gravity_m_s2": self.g0,
             "mass_model": self.mass_model,
+            "effort_Nm": list(self.effort),
+            "joint_limits_rad": [list(r) for r in self.ranges],
         }
 
     def _link_points(self, q: cs.SX):
@@ -160,6 +198,15 @@ class PlanarArm(Robot):
 
     def end_effector(self, q: cs.SX) -> cs.SX:
         return self._link_points(q)[1]
+
+    def link_point(self, q: cs.SX, link: int, fraction: float) -> cs.SX:
+        """The point ``fraction`` of the way along link ``link`` (0-based) from its joint, (2,)."""
+        theta, joint = 0, cs.SX.zeros(2)
+        for i in range(link + 1):
+            theta = theta + q[i]
+            direction = cs.vertcat(cs.cos(theta), cs.sin(theta))
+            joint = joint + (fraction if i == link else 1.0) * self.lengths[i] * direction
+        return joint
 
     def _link_mass_matrix(self, q: cs.SX, i: int) -> cs.SX:
         angles, _, coms = self._link_points(q)

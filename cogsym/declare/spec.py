@@ -45,22 +45,33 @@ class ModelSpec:
             raise ModelError(f"model {self.name!r}: declare at least one barrier")
 
 
+def link_points(n: int, which: str) -> tuple[tuple[int, float], ...]:
+    """The points (link, fraction along it) of an n-link planar arm that ``safety.obstacle_points``
+    keeps out of the obstacles besides the end effector: for "links", each joint after the base and
+    the midpoint of each link after the first; none for "end_effector"."""
+    if which == "end_effector":
+        return ()
+    return tuple((i, 1.0) for i in range(n - 1)) + tuple((i, 0.5) for i in range(1, n))
+
+
 def paper_barriers(params: Params) -> tuple[Barrier, ...]:
-    """The paper's barriers (12)-(14): one obstacle row per obstacle, velocity, attention."""
+    """The paper's barriers (12)-(14): one obstacle row per obstacle (and per point of
+    :func:`link_points`, ``obs<i>_l<link>_<percent>``), a joint-limit row per finite range of
+    ``arm.joint_limits_rad`` (``q<j>``), velocity, attention."""
     c, s = params.control, params.safety
     if any(len(center) != 2 for center in s.obstacles_m):
         raise ModelError(f"safety.obstacles_m = {s.obstacles_m}: a planar arm takes [x, y] centres")
-    obstacles = tuple(
-        obstacle_barrier(
-            f"obs{i}",
-            center,
-            s.d_safe_m,
-            (ClassK.linear(c.class_k_obs[0]), ClassK.linear(c.class_k_obs[1])),
-            slack_weight=c.rho_obs,
-        )
-        for i, center in enumerate(s.obstacles_m)
-    )
-    return obstacles + (
+    k_obs = (ClassK.linear(c.class_k_obs[0]), ClassK.linear(c.class_k_obs[1]))
+    points = link_points(len(params.arm.masses_kg), s.obstacle_points)
+    obstacles = ()
+    for i, center in enumerate(s.obstacles_m):
+        obstacles += (obstacle_barrier(f"obs{i}", center, s.d_safe_m, k_obs, slack_weight=c.rho_obs),)
+        obstacles += tuple(obstacle_barrier(f"obs{i}_l{link}_{round(100 * frac)}", center, s.d_safe_m, k_obs,
+                                            slack_weight=c.rho_obs, point=(link, frac)) for link, frac in points)
+    k_joint = (ClassK.linear(c.class_k_joint[0]), ClassK.linear(c.class_k_joint[1]))
+    joints = tuple(joint_limit_barrier(f"q{j}", j, lo, hi, k_joint, slack_weight=c.rho_obs)
+                   for j, (lo, hi) in enumerate(params.arm.joint_limits_rad) if math.isfinite(lo) and math.isfinite(hi))
+    return obstacles + joints + (
         velocity_barrier(s.v_max_rad_s, ClassK.linear(c.class_k_v), slack_weight=c.rho_v),
         attention_barrier(s.A_min, ClassK.linear(c.class_k_A), slack_weight=c.rho_A),
     )

@@ -51,23 +51,13 @@ from typing import Any
 import casadi as cs
 import numpy as np
 
-from cogsym.declare.robots import Robot, christoffel
+from cogsym.declare.robots import JointLimits, Robot, christoffel
 from cogsym.errors import ModelError
 
 #: the joint types cogsym controls (adam's fixed-base revolute chain)
 REVOLUTE = ("revolute", "continuous")
 #: elements dropped from the URDF text (see the module docstring)
 DROPPED = ("visual", "collision", "dynamics", "transmission", "gazebo", "safety_controller", "calibration", "mimic")
-
-
-@dataclass(frozen=True)
-class JointLimits:
-    """Per-joint limits read from the URDF, each (n,); inf where the URDF gives none."""
-
-    lower: tuple[float, ...]
-    upper: tuple[float, ...]
-    velocity: tuple[float, ...]
-    effort: tuple[float, ...]
 
 
 def _xyz(element, key: str, default) -> np.ndarray:

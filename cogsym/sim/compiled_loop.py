@@ -14,7 +14,7 @@ from cogsym.control.base import status_text
 from cogsym.control.fast import CompiledModel, solved_message
 from cogsym.errors import ControlInputError
 from cogsym.sim.humans import FEEDBACK_HUMANS
-from cogsym.status import Status
+from cogsym.status import SOLVED_BITS, Status
 
 
 def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0, signals) -> dict:
@@ -71,5 +71,5 @@ def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0,
 def _status_texts(codes: np.ndarray, solved: str) -> np.ndarray:
     """The log's words for every step's status code (each distinct code is described once)."""
     unique, inverse = np.unique(codes, return_inverse=True)
-    words = [status_text(Status(int(k)), "" if k & ~Status.MARGIN_UNMET else solved) for k in unique]
+    words = [status_text(Status(int(k)), "" if k & ~SOLVED_BITS else solved) for k in unique]
     return np.array(words)[inverse.reshape(-1)]

@@ -110,12 +110,16 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     controller: Controller | None = None,
     plant=None,
+    envelope=None,
 ) -> Trajectory:
     """Simulate one run; returns its :class:`~cogsym.sim.trajectory.Trajectory`.
 
     ``loop="compiled"`` runs controller and plant in generated C; the Python loop takes
     any ``controller`` (default: :func:`make_controller` for ``run.method``) and any
-    ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant` with ``run.mass_scale``)."""
+    ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant` with ``run.mass_scale``).
+    With ``envelope`` (:class:`cogsym.control.envelope.Envelope` of the model), the trajectory's
+    metadata records whether the run lay inside it (``inside_envelope``, ``envelope_tau_h_max_Nm``,
+    ``envelope_reason``; a plant of one's own or the MPC is not inside)."""
     if (controller is not None or plant is not None) and loop == "compiled":
         raise ParameterError("a controller or plant of your own runs in the Python loop: pass loop='python'")
     if plant is not None and (run.mass_scale is not None or run.plant != "model"):
@@ -168,7 +172,21 @@ def simulate(
     extra = log.pop("_meta", {})
     tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth)
     tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
+    if envelope is not None:
+        tr.meta |= envelope_meta(envelope, params, run, custom=controller is not None or (plant is not None
+                                                                                         and run.plant == "model"))
     return tr
+
+
+def envelope_meta(envelope, params: Params, run: RunSpec, *, custom: bool = False) -> dict:
+    """The trajectory's record of whether ``run`` lies inside ``envelope``."""
+    from cogsym.control.envelope import inside_envelope
+
+    inside, why = inside_envelope(envelope, params, run.tau_h_max, run.method, run.mass_scale)
+    if custom:
+        inside, why = False, "a controller or plant of one's own: the envelope does not cover it"
+    return {"inside_envelope": inside, "envelope_tau_h_max_Nm": envelope.tau_h_max_guaranteed, "envelope_reason": why,
+            "label": run.label()}
 
 
 def initial_state(params: Params, ref: Reference, c_task0: float, method: str = "proposed") -> tuple[np.ndarray, float]:

@@ -100,6 +100,7 @@ def run_study(
     sweep: tuple[float, ...] = TABLE2_TAU,
     show_progress: bool = True,
     loop: str = "auto",
+    envelope=None,
 ) -> StudyResult:
     if loaded is None:
         spec = model_spec(model, params or Params())
@@ -110,14 +111,15 @@ def run_study(
     with staged_output(out, "summary.json") as stage:
         result, stage.summary = _run_study(params, stage.path, loaded or load(spec, backend=backend,
                                                                               build_dir=build_dir),
-                                           seed, sweep, show_progress, loop)
+                                           seed, sweep, show_progress, loop, envelope)
     result.files = [out / f.relative_to(stage.path) for f in result.files] + [out / "summary.json"]
     result.out_dir = out
     return result
 
 
-def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> tuple[StudyResult, dict]:
-    """Every run, table, figure and claim into ``out``; returns them and what summary.json records."""
+def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop, envelope) -> tuple[StudyResult, dict]:
+    """Every run, table, figure and claim into ``out``; returns them and what summary.json records
+    (with ``envelope``, whether each run lay inside it)."""
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     tau0 = params.safety.tau_h_max_Nm
@@ -130,7 +132,7 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> t
     files: list[Path] = []
     for job in jobs:
         tick = bar.run(job.label()) if bar else None
-        tr = simulate(loaded, params, job, loop=loop, progress=tick)
+        tr = simulate(loaded, params, job, loop=loop, progress=tick, envelope=envelope)
         runs[(job.scenario, job.method, job.tau_h_max)] = tr
         files.append(tr.write(out / "runs" / f"{job.label()}.npz"))
     paper_only = _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) if extra_runs else {}
@@ -173,6 +175,9 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop) -> t
         "table2_paper_margin_only": {str(k): v for k, v in paper_only.items()},
         "claims": claims,
     }
+    if envelope is not None:
+        summary["envelope"] = envelope.summary() | {"runs_inside": {tr.meta["label"]: tr.meta["inside_envelope"]
+                                                                    for tr in runs.values()}}
     return StudyResult(out, tables, table2, claims, files), summary
 
 

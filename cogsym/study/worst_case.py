@@ -4,7 +4,7 @@
 method x human family x tau_h_max x plant (link masses at the corners of the box
 [1 - r, 1 + r]^n, and optionally the model itself) and counts, per run, the samples and
 the holds (sub-steps) with a hard barrier below 0, the fallbacks, the steps whose margins
-were not met and the steps whose QP was infeasible (a hard row needed slack): the
+were not met and the steps whose QP was infeasible (the hard rows relaxed): the
 guarantee holds only where the rows are feasible, so a violation in a run with no
 infeasible step would be a failure of the margins themselves. ``python examples/worst_case_matrix.py`` prints it with the
 margins on and off; ``tests/test_worst_case.py`` asserts on it.
@@ -14,32 +14,31 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.declare.params import Params
+from cogsym.sim.compiled_loop import run_compiled
 from cogsym.sim.humans import HUMANS
+from cogsym.sim.references import Reference
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.status import Status
 from cogsym.study.metrics import run_metrics, true_runs
 
 MATRIX_TAU = (0.2, 1.0, 5.0)
 MATRIX_METHODS = ("proposed", "fixed-weight")
-#: a hard row's slack above this (in the row's units) means its QP was infeasible: the quadratic
-#: penalty leaves slacks of lambda / (2 rho) on feasible active rows, at most 0.009 in this matrix at
-#: tau_h_max <= 1, while the rows the margins make infeasible at 5 N m need slacks of 2 to 1760
-INFEASIBLE_SLACK = 0.1
-
-
 def infeasible_mask(tr) -> np.ndarray:
-    """Per step: its QP needed more than :data:`INFEASIBLE_SLACK` of slack on a hard row."""
-    hard = np.array(tr.meta["hard"], bool)
-    return np.any(tr["slack"][:, hard] > INFEASIBLE_SLACK, axis=1)
+    """Per step: the hard rows admitted no input together, so the step relaxed them
+    (:attr:`Status.HARD_RELAXED <cogsym.status.Status.HARD_RELAXED>`; a fallback step, which has no
+    QP solution, counts too)."""
+    return (np.asarray(tr["status"]) & (Status.HARD_RELAXED | Status.FALLBACK)) != 0
 
 
 def infeasible_steps(tr) -> int:
-    """Steps of a trajectory whose QP needed more than :data:`INFEASIBLE_SLACK` of slack on a hard row."""
+    """Steps of a trajectory whose hard rows admitted no input (:func:`infeasible_mask`)."""
     return int(np.sum(infeasible_mask(tr)))
 
 
@@ -86,8 +85,8 @@ class MatrixRow:
     min_h_v_substep: float
     fallbacks: int
     margin_unmet: int
-    #: steps whose QP had no solution without slack on a hard row (a slack above INFEASIBLE_SLACK):
-    #: the barrier rows cannot all hold there, so the guarantee's premise (Theorem 1: s = 0) fails
+    #: steps whose hard rows admitted no input together (relaxed, or the fallback): the barrier rows
+    #: cannot all hold there, so the guarantee's premise (Theorem 1: s = 0) fails
     infeasible: int
     J_e: float
     max_tau_h: float  # the largest ||tau_h|| applied
@@ -128,3 +127,45 @@ def summarise(rows: list[MatrixRow]) -> dict:
         "min_h_v_substep": min(r.min_h_v_substep for r in rows),
         "max_tau_h_over_bound": max(r.max_tau_h / r.run.tau_h_max for r in rows),
     }
+
+
+# ----------------------------------------------------------------------------------------------
+# a closed loop from one state
+
+
+@dataclass(frozen=True)
+class LoopCheck:
+    """What :func:`closed_loop_check` saw: ``infeasible`` steps (relaxed, short of their margins or
+    braking), ``violating`` holds (a hard barrier below 0 at a sample or sub-step), the least hard h."""
+
+    steps: int
+    infeasible: int
+    violating: int
+    h_min: float
+
+
+def closed_loop_check(loaded: LoadedModel, params: Params, x0, alpha0: float, tau: float, *, steps: int,
+                      mass_scale=None, reference=None, c_task: float | None = None,
+                      disturbed: bool = False) -> LoopCheck:
+    """The compiled closed loop for ``steps`` samples from the state ``x0`` and authority ``alpha0``,
+    the worst-case human at ``tau`` (computed in C at every sample), the plant's link masses ``mass_scale``
+    times the model's, the proposed method. The reference starts at ``reference = (q_d, qd_d, qdd_d)`` and
+    keeps its acceleration, q_d(t) = q_d + qd_d t + qdd_d t^2 / 2 (default: held still at x0's angles); the
+    task load is ``c_task`` (default scenario.c_task_base) and the regulator's disturbed flag ``disturbed``."""
+    n = loaded.model.system.n
+    x0 = np.asarray(x0, float)
+    if reference is None:
+        reference = (x0[:n], np.zeros(n), np.zeros(n))
+    q0, qd0, qdd0 = (np.asarray(r, float) for r in reference)
+    t = (np.arange(steps) * params.sim.dt_s)[:, None]
+    p = np.zeros((steps, loaded.model.functions["kinematics"].size1_out("p")))
+    ref = Reference(q0 + qd0 * t + 0.5 * qdd0 * t**2, qd0 + qdd0 * t, np.tile(qdd0, (steps, 1)), p)
+    c = params.scenario.c_task_base if c_task is None else float(c_task)
+    run = SimpleNamespace(mass_scale=mass_scale, human="worst-case", tau_h_max=float(tau), method="proposed",
+                          label=lambda: "closed-loop check")
+    signals = (np.full(steps, c), np.zeros(steps), np.full(steps, float(disturbed)), ref, np.zeros((steps, n)))
+    log = run_compiled(loaded, run, params.sim.dt_s, int(params.sim.substeps), x0, float(alpha0), signals)
+    hard = np.array([d.barrier.hard for d in loaded.model.derived])
+    bad = (log["status"] & ~int(Status.MARGIN_BLENDED)) != 0
+    h = np.minimum(log["h"][:, hard], log["h_substep_min"][:, hard])
+    return LoopCheck(len(log["status"]), int(bad.sum()), int(np.sum(np.any(h < 0, axis=1))), float(h.min()))

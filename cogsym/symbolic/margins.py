@@ -52,42 +52,46 @@ N = 54 links, so a larger torque still gains more than its margin costs. Above i
 2 links, r > 0.41 for 7; uncertainty.masses_rel allows up to 0.5) the bound still holds but that
 argument does not.
 
-Sampled data (``safety.sampled_data_margin``). Along the hold, u fixed, r changes. With
-rtilde = r + ||Ld psi|| tau_h_max (the row without its robust term, smooth), L = Ld psi,
-F = f + g u + D tau_h and the Lie derivative along F written as a dot, Taylor's theorem gives
-r(t_k + t) >= r(t_k) + t a + t^2 / 2 b with, at x_k and over every human torque in the ball,
+Sampled data (``safety.sampled_data_margin``). Along the hold [t_k, t_k + dt] the input u is
+fixed and the state moves. Write psi for the row's last chain element psi_{r-1} and
 
-    a = rtilde' (f + g u) - ||rtilde' D|| tau_h_max - tau_h_max (||L' (f + g u)|| + ||L' D||_F tau_h_max)
-        - K ( ||drtilde/dqd||_{M^-1} + tau_h_max sum_k ||dL_k/dqd||_{M^-1} )
+    R(x, u) = Lf psi + Lg psi u - ||Ld psi|| tau_h_max - nu_unc(x, u)
 
-(|d/dt ||L||| <= ||dL/dt|| handles the norm; the K term is the true arm's extra rate) and b
-the same kind of lower bound of the second derivative (rtilde'' and L'' along f + g u, each
-term in tau_h bounded by norms; see ``_rate_bounds``). The smallest value over [0, dt] is
-then at least dt min(0, a) + dt^2 / 2 min(0, b), so
+for the slowest rate of psi at the state x: psi' >= R(x(t), u) at every instant, whatever the human
+torque in the ball does (it may jump inside the hold) and for every arm in the model-error box. The
+QP's row with its margins reads R(x_k, u) + class_k(psi_k) >= nu_sd. Along the hold R itself moves,
+at a rate no less than
 
-    nu_sd = dt max(0, -a) + REMAINDER_FACTOR dt^2 / 2 max(0, -b),   REMAINDER_FACTOR = 3.
+    S(x, u) = dR/dx (f + g u) - alpha tau_h_max ||M^-1 dR/dqd'|| - K ||dR/dqd||_{M^-1}
 
-This keeps the row itself >= 0 at every instant of the hold (``safety.sampled_data_form =
-"pointwise"``). Safety needs less: with the last class-K linear, class_k(psi) = kappa psi, the row
-r(s) bounds psi' + kappa psi from below, so d/ds (exp(kappa s) psi) >= exp(kappa s) r(s) and psi(t) >=
-exp(-kappa t) psi(t_k) >= 0 on the hold as soon as the weighted integral int_0^t exp(kappa s) r(s) ds
-is >= 0 for every t in [0, dt] (and the next sample starts from psi >= 0). With r(s) >= c + s a +
-REMAINDER_FACTOR s^2 b / 2, c = r(t_k) - nu_unc, and int_0^t exp(kappa s) ds >= t, that holds when
+(the human's share of the state's rate bounded by its norm, the true arm's extra acceleration by
+K, as in the mass bound above; R is Lipschitz, its derivative exists almost everywhere). If S >= S_min
+on the hold, then psi(s) >= psi_k + s R(x_k, u) + s^2 S_min / 2, and with the row,
 
-    c >= nu_sd = exp(kappa dt) [ dt / 2 max(0, -a) + REMAINDER_FACTOR dt^2 / 6 max(0, -b) ]
+    psi(s) >= psi_k - s class_k(psi_k) + s nu_sd + s^2 S_min / 2   for 0 <= s <= dt,
 
-(``"integral"``; a row whose last class-K is not linear keeps the pointwise form, which is the
-default for every row). It is
-about half the pointwise margin: a hard braking torque makes the row fall fast within the hold (for
-h_v the row holds -2 ||qdd||^2 dt) while psi itself barely moves, and the pointwise form charged
-that fall in full. Same assumptions (a, b at x_k, the factor 3, nu_unc constant over the hold).
+which is >= 0 when psi_k >= 0 and
 
-The argument takes a, b at x_k for the whole hold; the third-order remainder (the change of
-b over dt) is covered by taking the second-order term three times, which assumes it is at
-most twice that term (|d3r/dt3| dt / 3 <= 2 |b|): an assumption, checked, not proved. The
-second-order effect of the mass error and the change of nu_unc over the hold are not
-bounded either. The tests check the margin against dense sub-step
-simulation at random states and inputs (tests/test_worst_case.py).
+    nu_sd = dt / 2 max(0, -S_min) + max(0, class_k(psi_k+) - psi_k+ / dt),   psi_k+ = max(psi_k, 0).
+
+The second term is 0 for a linear last class-K with gain kappa dt <= 1 (every row cogsym declares);
+it makes the argument hold for any class-K and sample time. The earlier chain elements psi_0 ..
+psi_{r-2} follow from psi >= 0 in continuous time (the chain's identities), so h >= 0 on the hold and
+the next sample starts inside.
+
+S_min, the least rate over the hold, is taken from S at two states: x_k and the state the model
+reaches by the end of the hold at its own rate, x_e = x_k + dt (f + g u), as
+
+    S_min = min(S(x_k), S(x_e)) - |S(x_e) - S(x_k)|,
+
+the least of the two less their difference once more, and the first term of nu_sd is taken
+F = ``safety.sampled_data_factor`` times. S at x_k is exact (a lower bound there); the variation
+of S over the hold, which S_min extrapolates from its ends, is not bounded symbolically: the true
+arm and the human move the state off the model's path (on an ill-conditioned M a 30% mass error
+can turn the light joint's acceleration around), and S with it. That F covers it is checked, not
+proved, by the hold certificate of :func:`cogsym.control.envelope.hold_certificate` (dense
+integration of the hold on plants at the model-error box's corners, against the worst human
+feedback at every sub-step and held torques) over the states ``cogsym envelope`` visits.
 
 Both margins depend on u (through the state's rate and the torque); the
 controllers solve first without them, evaluate them at the solution and re-solve while
@@ -105,17 +109,16 @@ from cogsym.declare.system import AugmentedSystem
 from cogsym.errors import ModelError
 from cogsym.symbolic.hocbf import DerivedBarrier
 
-#: the second-order term of the sampled-data margin is taken this many times, to cover the
-#: third-order remainder that a, b at x_k leave out (assumed at most twice the second-order
-#: term: |d3r/dt3| dt / 3 <= 2 |b|). The dense sub-step check (tests/test_worst_case.py: 200
-#: random states, |qd| <= v_max, |tau_r| <= 60 N m, 11 held human torques each) found, at 1,
-#: 226 of 4400 row-holds beyond the margin (by up to 4%), at 2, 9 (by up to 0.6%), at 3 none
-REMAINDER_FACTOR = 3.0
 #: the smallest square a norm of the margins takes the root of: far below any square that matters
 #: (1e-300, root 1e-150), so that the margins' values are unchanged and their Jacobian finite
 NORM_FLOOR = 1e-300
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
 MARGIN_SOLVES = 8
+#: halvings of the segment from a QP input still short of its margins toward the brake, when the
+#: brake meets them (both controllers): the blended input is within 2^-12 of the segment's length of
+#: the nearest that meets them
+BLEND_STEPS = 12
+
 #: the C step's tolerance for a margin met (round-off of its exact QP's answer; the Python
 #: controller allows clarabel's accuracy instead, cogsym.control.cbf_qp.QP_MARGIN_RTOL)
 MARGIN_RTOL = 1e-9
@@ -191,28 +194,16 @@ class _MassBox:
         return r * first + r * r * second + r ** 3 / (1.0 - r) * jn * self.spread
 
 
-def _rate_bounds(r_smooth: cs.SX, L: cs.SX, system: AugmentedSystem, drift: cs.SX, tau_h_max: cs.SX):
-    """(a, b): lower bounds at x of the first and second time derivative of r = rtilde - tau_h_max ||L||
-    along the hold, over every human torque in the ball (each term in tau_h bounded by norms, so
-    also for a torque that changes inside the hold), module docstring."""
-    x, D = system.x, system.D
-
-    def rate(e, v):
-        return cs.jtimes(e, x, v)
-
-    r1, rD = rate(r_smooth, drift), rate(r_smooth, D)  # rtilde's rate: r1 + rD tau
-    L1, LD = rate(L, drift), rate(L, D)  # L's rate: L1 + LD tau (n,), (n, n)
-    a = r1 - _norm(rD) * tau_h_max - tau_h_max * (_norm(L1) + _norm(LD) * tau_h_max)
-    # second derivatives with tau held: d/dt (r1 + rD tau) = rate(r1, F) + rate(rD tau, F), F = drift + D tau
-    r2 = rate(r1, drift)
-    r2_tau = _norm(rate(r1, D)) + _norm(rate(rD.T, drift))
-    r2_tau2 = _norm(rate(rD.T, D))
-    L2 = _norm(rate(L1, drift))
-    L2_tau = _norm(rate(L1, D)) + sum(_norm(rate(LD[:, j], drift)) for j in range(system.n))
-    L2_tau2 = sum(_norm(rate(LD[:, j], D)) for j in range(system.n))
-    b = (r2 - r2_tau * tau_h_max - r2_tau2 * tau_h_max**2
-         - tau_h_max * (L2 + L2_tau * tau_h_max + L2_tau2 * tau_h_max**2))
-    return a, b
+def _slowest_rate(R: cs.SX, system: AugmentedSystem, Minv: cs.SX, drift: cs.SX, tau_h_max: cs.SX,
+                  K: cs.SX | None) -> cs.SX:
+    """S: the least rate of R along the true arm's motion at x (module docstring), over every human
+    torque in the ball and every arm in the box (``K``: the box's bound on ||M^1/2 (qdd_t - qdd_m)||,
+    None for an exact model)."""
+    jR = cs.jacobian(R, system.qd)  # (1, n)
+    S = cs.jtimes(R, system.x, drift) - system.alpha * tau_h_max * _norm(Minv @ jR.T)
+    if K is not None:
+        S -= K * _mnorm(jR, Minv)
+    return S
 
 
 def hold_margins(
@@ -223,14 +214,15 @@ def hold_margins(
     *,
     sampled: bool,
     masses_rel: float,
-    form: str = "pointwise",
+    factor: float = 1.0,
 ) -> tuple[cs.SX, cs.SX]:
-    """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row; ``form``
-    (``safety.sampled_data_form``) "integral" or "pointwise" (module docstring)."""
-    u, qd = system.u, system.qd
+    """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row, the
+    sampled-data margin's first-order term taken ``factor`` times (``safety.sampled_data_factor``)."""
+    u, qd, x = system.u, system.qd, system.x
     Minv = cs.inv(system.robot.mass_matrix(system.q))
     box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
     drift = system.f + system.g @ u
+    x_end = x + dt * drift
     nu_sd, nu_unc = [], []
     for d in derived:
         if not d.barrier.hard or (not sampled and masses_rel == 0.0):
@@ -244,22 +236,17 @@ def hold_margins(
                 "error enters before the last derivative; the uncertainty margin (uncertainty.masses_rel > 0) "
                 "does not cover this barrier"
             )
-        L = d.Ld_psi  # (1, n)
-        jq = cs.jacobian(psi, qd)
-        nu_unc.append(box.row_margin(jq, system.alpha, tau_h_max) if box is not None else cs.SX(0.0))
+        unc = box.row_margin(cs.jacobian(psi, qd), system.alpha, tau_h_max) if box is not None else cs.SX(0.0)
+        nu_unc.append(unc)
         if not sampled:
             nu_sd.append(cs.SX(0.0))
             continue
-        r_smooth = d.b + d.delta - d.a @ u
-        a, b = _rate_bounds(r_smooth, L.T, system, drift, tau_h_max)
-        if box is not None:
-            dL = cs.jacobian(L.T, qd)  # (n, n): row k is dL_k / dqd
-            a -= box.K * (_mnorm(cs.jacobian(r_smooth, qd), Minv)
-                          + tau_h_max * sum(_mnorm(dL[k, :], Minv) for k in range(system.n)))
-        kappa = _linear_gain(d.barrier.class_k_at(d.relative_degree - 1)) if form == "integral" else None
-        if kappa is None:  # the row itself must hold at every instant of the hold
-            nu_sd.append(dt * cs.fmax(0.0, -a) + REMAINDER_FACTOR * 0.5 * dt * dt * cs.fmax(0.0, -b))
-        else:  # only its exp(kappa t)-weighted integral over [0, t] must stay >= 0 (module docstring)
-            nu_sd.append(cs.exp(kappa * dt) * (0.5 * dt * cs.fmax(0.0, -a)
-                                               + REMAINDER_FACTOR * dt * dt / 6.0 * cs.fmax(0.0, -b)))
+        class_k = d.barrier.class_k_at(d.relative_degree - 1)
+        # the slowest rate of psi at x, its robustness term ||Ld psi|| tau_h_max by _norm (differentiable at 0)
+        R = d.b + d.delta - tau_h_max * _norm(d.Ld_psi) - d.a @ u - class_k(psi) - unc
+        S_k = _slowest_rate(R, system, Minv, drift, tau_h_max, box.K if box is not None else None)
+        S_e = cs.substitute(S_k, x, x_end)
+        S_min = cs.fmin(S_k, S_e) - cs.fabs(S_e - S_k)
+        psi_plus = cs.fmax(psi, 0.0)
+        nu_sd.append(factor * 0.5 * dt * cs.fmax(0.0, -S_min) + cs.fmax(0.0, class_k(psi_plus) - psi_plus / dt))
     return cs.vertcat(*nu_sd), cs.vertcat(*nu_unc)

@@ -216,8 +216,7 @@ def build_model(spec: ModelSpec) -> Model:
     }
     dt = cs.SX.sym("dt")
     nu_sd, nu_unc = hold_margins(derived, system, tau_h_max, dt, sampled=p.safety.sampled_data_margin,
-                                 masses_rel=p.uncertainty.masses_rel,
-                                 form=p.safety.sampled_data_form)
+                                 masses_rel=p.uncertainty.masses_rel, factor=p.safety.sampled_data_factor)
     hold_in = X | {"u": system.u} | W | {"dt": dt}
     fns["hold_margin"] = named_function(nm, "hold_margin", hold_in, {"nu_sd": nu_sd, "nu_unc": nu_unc}, cse=True)
     # its Jacobian in u, a Function of its own: a step needs it only for a row short of its margin

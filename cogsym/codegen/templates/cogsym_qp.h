@@ -2,100 +2,70 @@
  *
  *   minimise 1/2 ||z - z0||^2   subject to   G z <= h_qp       (G: nc x nz, row-major)
  *
- * cogsym's QP (24) with the quadratic slack penalty, in scaled slacks v = sqrt(rho) s,
- * is exactly this problem for z = [u, v]: the Euclidean projection of [u_nom, 0] onto
- * the polyhedron of the CBF rows a_i u - v_i / sqrt(rho_i) <= b_i and the torque box.
+ * cogsym's step solves this for z = [u / QP_SCALE, v]: the hard CBF rows as they are, each
+ * soft row with its own scaled slack v_i = sqrt(rho_i) s_i, and the torque box. The solver
+ * either returns the exact optimum or proves that no z satisfies every row.
  *
- * Method: the primal active-set method of Nocedal & Wright, Numerical Optimization
- * (2nd ed.), Algorithm 16.3, for a Hessian equal to the identity. Each iteration solves
- * the equality-constrained problem on the working set W by a Cholesky factor of
- * G_W G_W' (kept across iterations row by row; mu = (G_W G_W')^-1 G_W g, step p = -g + G_W' mu, multipliers -mu), then
- * either takes the longest feasible step along p (adding the blocking constraint to
- * W) or, at the working set's minimiser, drops the constraint with the most negative
- * multiplier, or stops when all are >= 0.
+ * Method: the dual active-set method of Goldfarb and Idnani (Math. Programming 27, 1983),
+ * for a Hessian equal to the identity. It starts at the unconstrained minimiser z = z0 with
+ * an empty active set A and keeps, at every iterate, z = z0 - G_A' lam_A with lam_A >= 0 (the
+ * optimum of the problem with the constraints of A as equalities). Each outer iteration adds
+ * the most violated constraint p (violation relative to ||G_p||): with the QR factorisation
+ * G_A' = J1 R (J = [J1 J2] orthogonal) and d = J' G_p',
  *
- * Why it is exact here (the argument the step relies on):
- *   1. The start is feasible: the caller passes a z with G z <= h_qp (cogsym's step clips
- *      the torques into the box and makes each slack just large enough).
- *   2. Every working set is linearly independent: each CBF row has its own slack
- *      column, and a box row touches a single torque, so no row of W is a combination
- *      of the others; G_W G_W' is positive definite and the Cholesky factor exists.
- *      (cogsym's margin rows share their row's slack column; a margin row differs from
- *      its row by the margin's gradient, so the two are dependent only where that
- *      gradient vanishes, which the step's cut never makes active together with its row
- *      in exact arithmetic. A dependent working set is caught by the pivot test and
- *      returns COGSYM_QP_DEGENERATE, which the step flags and brakes.)
- *   3. The objective is strictly convex, so each working set's minimiser is unique,
- *      the objective strictly decreases at every step of positive length, and no
- *      working set repeats: the method terminates at the exact optimum after finitely
- *      many iterations (at most a few per active row in practice: 1-6 for cogsym's).
- * At the optimum's working set, z is recomputed from z0 directly (the "polish" in the code),
- * so what remains is the round-off of that one projection, not of the path to it.
+ *   primal direction   dz = -J2 d2          (lowers G_p z, keeps G_A z)
+ *   dual direction     r  = R^-1 d1         (lam_A moves by -t r when lam_p grows by t)
+ *   full step          t2 = (G_p z - h_p) / ||d2||^2       (p becomes tight: add it to A)
+ *   partial step       t1 = min_{l in A, r_l > 0} lam_l / r_l  (lam_l reaches 0: drop l, retry p)
+ *
+ * and takes t = min(t1, t2). If d2 = 0 (G_p lies in the span of G_A) and no r_l > 0, no
+ * z satisfies G_A z <= h_A and G_p z <= h_p together: G_p' = G_A' r with r <= 0 is a Farkas
+ * certificate, and the solver returns COGSYM_QP_INFEASIBLE. Why the answer is exact:
+ *   1. Every full step raises the dual objective strictly and no active set repeats, so in
+ *      exact arithmetic the method stops after finitely many steps, at the optimum (no row
+ *      violated) or with the certificate above; it needs no feasible start.
+ *   2. Linear dependence is handled by the method itself: a constraint is only added when
+ *      d2 != 0, so the active normals are always independent and R is non-singular.
+ *   3. The iterate z is kept, not recomputed as z0 - G_A' lam_A: each full step makes its row
+ *      tight up to round-off, while the multipliers of rows whose slack costs much (cogsym's
+ *      lexicographic relaxation) reach 1e10 and more, and the product would lose their digits.
  * The iteration cap only guards against round-off cycling; reaching it returns
- * COGSYM_QP_MAX_ITER, and a working set found dependent returns COGSYM_QP_DEGENERATE.
- * A caller must still check the result (cogsym's step checks every row, the box and
- * every multiplier, and falls back to a brake otherwise).
+ * COGSYM_QP_MAX_ITER. A caller must still check the result (cogsym's step checks every row,
+ * the box and every multiplier, and falls back to a brake otherwise).
  *
- * Sparsity: cogsym's rows touch few columns (a CBF row its nu torques and its own slack, a box
- * row one torque), so each row's non-zero columns are listed once per solve and every product
- * with a row of G runs over them only. A skipped term is an exact zero times a finite number,
- * whose sum with the rest changes at most the sign of a zero: for finite G, z0 and h the same
- * values as the dense sums up to the sign of a zero result (a dense 0 * inf would give NaN).
+ * The QR factors are updated by Givens rotations when a constraint is added or dropped
+ * (Golub & Van Loan, 12.5), at O(nz^2) each.
  *
- * Memory: none is allocated. The caller passes dwork (COGSYM_QP_DWORK(nz) doubles) and
- * iwork (COGSYM_QP_IWORK(nz, nc) ints). Generated by nothing: this file is cogsym's
- * own C, shipped as package data, compiled into each model's step and tested on its
- * own (tests/test_qp_c.py).
+ * Memory: none is allocated. The caller passes dwork (COGSYM_QP_DWORK(nz, nc) doubles) and
+ * iwork (COGSYM_QP_IWORK(nz, nc) ints). Generated by nothing: this file is cogsym's own C,
+ * shipped as package data, compiled into each model's step and tested on its own
+ * (tests/test_qp_c.py).
  */
 #ifndef COGSYM_QP_H
 #define COGSYM_QP_H
 
 #include <math.h>
 
-/* Tolerances, each relative to scale = max(1, max_k |z0_k|):
- * COGSYM_QP_STEP_TOL: after a full (unblocked) step z minimises the working-set problem;
- *   what is left of p there is round-off of an ill-conditioned G_W G_W' (nearly parallel
- *   rows whose slack columns are scaled by 1/sqrt(rho) ~ 1e-3), so |p| below it is zero.
- * COGSYM_QP_MULT_TOL: a multiplier above -tol counts as non-negative (round-off of mu).
- * COGSYM_QP_DIR_TOL: a constraint with g_i' p below tol is not approached by the step
- *   (moving along p does not reduce its slack beyond round-off).
- * COGSYM_QP_PIVOT_TOL: an absolute pivot of G_W G_W' below it means a dependent working
- *   set (cannot happen when each row owns a slack column, point 2 above). */
-#define COGSYM_QP_STEP_TOL 1e-13
-#define COGSYM_QP_MULT_TOL 1e-12
-#define COGSYM_QP_DIR_TOL 1e-15
-#define COGSYM_QP_PIVOT_TOL 1e-14
+/* Tolerances, each relative to scale = max(1, max_k |z0_k|) (rows are measured per unit of ||G_j||):
+ * COGSYM_QP_FEAS_TOL: a row violated by less than this is satisfied (the optimum's own
+ *   round-off: a few operations on numbers of size scale).
+ * COGSYM_QP_DEP_TOL: d2 with ||d2|| below this times ||G_p|| means G_p lies in the span of the
+ *   active normals (round-off of the orthogonal factor J, a few machine epsilons per update). */
+#define COGSYM_QP_FEAS_TOL 1e-12
+#define COGSYM_QP_DEP_TOL 1e-11
 
-/* scratch sizes: g, p, mu, y (nz each) and L (nz x nz); W (nz), inW (nc), and per row its count
-   of non-zero columns (nc) and their indices (nc x nz) */
-#define COGSYM_QP_DWORK(nz) (4 * (nz) + (nz) * (nz))
-#define COGSYM_QP_IWORK(nz, nc) ((nz) + 2 * (nc) + (nc) * (nz))
-/* the default iteration cap of cogsym's step: generous against round-off cycling */
-#define COGSYM_QP_MAXIT(nz, nc) (4 * ((nc) + (nz)) + 8)
+/* scratch: J and R (nz x nz each), d, dz, r, lam_A (nz each), the row norms (nc); the active
+   set (nz) and each row's membership (nc) */
+#define COGSYM_QP_DWORK(nz, nc) (2 * (nz) * (nz) + 4 * (nz) + (nc))
+#define COGSYM_QP_IWORK(nz, nc) ((nz) + (nc))
+/* the default iteration cap (additions and drops): generous against round-off cycling */
+#define COGSYM_QP_MAXIT(nz, nc) (6 * ((nc) + (nz)) + 20)
 
 typedef enum {
   COGSYM_QP_SOLVED = 0,     /* z is the optimum, lam its multipliers */
   COGSYM_QP_MAX_ITER = 1,   /* the iteration cap was reached */
-  COGSYM_QP_DEGENERATE = 2  /* a dependent working set (the rows violate point 2 above) */
+  COGSYM_QP_INFEASIBLE = 2  /* no z satisfies every row (a Farkas certificate was found) */
 } cogsym_qp_status;
-
-/* row r of G (nz columns, its cnt[r] non-zeros listed in idx + r nz) times v */
-static double cogsym_qp_row_dot(const double *G, const int *idx, const int *cnt, int nz, int r, const double *v) {
-  const double *row = G + r * nz;
-  const int *ix = idx + r * nz;
-  double s = 0.0;
-  int t;
-  for (t = 0; t < cnt[r]; ++t) s += row[ix[t]] * v[ix[t]];
-  return s;
-}
-
-/* v += a G_r over row r's non-zeros */
-static void cogsym_qp_row_axpy(const double *G, const int *idx, const int *cnt, int nz, int r, double a, double *v) {
-  const double *row = G + r * nz;
-  const int *ix = idx + r * nz;
-  int t;
-  for (t = 0; t < cnt[r]; ++t) v[ix[t]] += a * row[ix[t]];
-}
 
 static double cogsym_qp_dot(const double *a, const double *b, int n) {
   double s = 0.0;
@@ -104,122 +74,128 @@ static double cogsym_qp_dot(const double *a, const double *b, int n) {
   return s;
 }
 
-/* mu = (L L')^-1 y for the nW x nW Cholesky factor L (row stride nz); y: in, the right-hand
- * side, out, L^-1 of it. */
-static void cogsym_qp_chol_solve(const double *L, int nz, int nW, double *y, double *mu) {
-  int i, k;
-  for (i = 0; i < nW; ++i) {
-    double s = y[i];
-    for (k = 0; k < i; ++k) s -= L[i * nz + k] * y[k];
-    y[i] = s / L[i * nz + i];
-  }
-  for (i = nW - 1; i >= 0; --i) {
-    double s = y[i];
-    for (k = i + 1; k < nW; ++k) s -= L[k * nz + i] * mu[k];
-    mu[i] = s / L[i * nz + i];
+/* c, s of the rotation taking (a, b) to (hypot(a, b), 0) */
+static void cogsym_qp_givens(double a, double b, double *c, double *s) {
+  double r = hypot(a, b);
+  if (r == 0.0) { *c = 1.0; *s = 0.0; return; }
+  *c = a / r;
+  *s = b / r;
+}
+
+/* columns i and k of the nz x nz row-major J rotated by (c, s): J <- J Gv' */
+static void cogsym_qp_rotate_columns(double *J, int nz, int i, int k, double c, double s) {
+  int t;
+  for (t = 0; t < nz; ++t) {
+    double a = J[t * nz + i], b = J[t * nz + k];
+    J[t * nz + i] = c * a + s * b;
+    J[t * nz + k] = -s * a + c * b;
   }
 }
 
-/* Solve the QP. z: in, a feasible start (G z <= h_qp); out, the solution. lam: out, nc
- * multipliers (0 off the working set). iterations: out. Returns the status. */
+/* Solve the QP. z: out, the solution (or the last iterate). lam: out, nc multipliers (0 off
+ * the active set). iterations: out, the additions and drops made. Returns the status. */
 static cogsym_qp_status cogsym_qp_solve(int nz, int nc, const double *G, const double *h_qp, const double *z0,
                                         double *z, double *lam, int max_iter, int *iterations,
                                         double *dwork, int *iwork) {
-  double *g = dwork, *p = dwork + nz, *mu = dwork + 2 * nz, *y = dwork + 3 * nz, *L = dwork + 4 * nz;
-  int *W = iwork, *inW = iwork + nz, *cnt = iwork + nz + nc, *idx = iwork + nz + 2 * nc;
-  int nW = 0, nL = 0, it, i, j, k, at_eqp_minimum = 0;
+  double *J = dwork, *R = dwork + nz * nz, *d = dwork + 2 * nz * nz, *dz = d + nz, *r = dz + nz, *lamA = r + nz;
+  double *norm = lamA + nz;
+  int *A = iwork, *inA = iwork + nz;
+  int q = 0, it = 0, i, k, t;
   double scale = 1.0;
+  for (k = 0; k < nz; ++k) {
+    z[k] = z0[k];
+    scale = fmax(scale, fabs(z0[k]));
+    for (t = 0; t < nz; ++t) J[k * nz + t] = k == t ? 1.0 : 0.0;
+  }
   for (i = 0; i < nc; ++i) {
-    inW[i] = 0;
     lam[i] = 0.0;
-    cnt[i] = 0;
-    for (k = 0; k < nz; ++k) if (G[i * nz + k] != 0.0) idx[i * nz + cnt[i]++] = k;
+    inA[i] = 0;
+    norm[i] = sqrt(cogsym_qp_dot(G + i * nz, G + i * nz, nz));
+    if (norm[i] == 0.0 && h_qp[i] < -COGSYM_QP_FEAS_TOL * scale) { *iterations = 0; return COGSYM_QP_INFEASIBLE; }
   }
-  for (k = 0; k < nz; ++k) scale = fmax(scale, fabs(z0[k]));
-  for (it = 0; it < max_iter; ++it) {
-    for (k = 0; k < nz; ++k) g[k] = z[k] - z0[k];
-    /* mu = (G_W G_W')^-1 G_W g by Cholesky; p = -g + G_W' mu; multipliers lam_W = -mu. Row i of
-       the factor depends only on W[0..i], so the first nL rows, computed for the same prefix of W
-       in an earlier iteration (all but the added row, or the rows before a dropped one), are kept:
-       the same operations in the same order, so the same bits as a factor from scratch */
-    for (i = nL; i < nW; ++i) {
-      for (j = 0; j <= i; ++j) {
-        double s = cogsym_qp_row_dot(G, idx, cnt, nz, W[i], G + W[j] * nz);
-        for (k = 0; k < j; ++k) s -= L[i * nz + k] * L[j * nz + k];
-        if (i == j) {
-          if (s <= COGSYM_QP_PIVOT_TOL) return COGSYM_QP_DEGENERATE;
-          L[i * nz + i] = sqrt(s);
-        } else {
-          L[i * nz + j] = s / L[j * nz + j];
-        }
-      }
+  for (;;) {
+    int p = -1;
+    double worst = COGSYM_QP_FEAS_TOL * scale, lam_p = 0.0;
+    for (i = 0; i < nc; ++i) {
+      double v;
+      if (inA[i] || norm[i] == 0.0) continue;
+      v = (cogsym_qp_dot(G + i * nz, z, nz) - h_qp[i]) / norm[i];
+      if (v > worst) { worst = v; p = i; }
     }
-    nL = nW;
-    for (i = 0; i < nW; ++i) y[i] = cogsym_qp_row_dot(G, idx, cnt, nz, W[i], g);
-    cogsym_qp_chol_solve(L, nz, nW, y, mu);
-    for (k = 0; k < nz; ++k) p[k] = -g[k];
-    for (i = 0; i < nW; ++i) cogsym_qp_row_axpy(G, idx, cnt, nz, W[i], mu[i], p);
-    {
-      double pmax = 0.0;
-      for (k = 0; k < nz; ++k) pmax = fmax(pmax, fabs(p[k]));
-      if (pmax <= COGSYM_QP_STEP_TOL * scale || at_eqp_minimum) {
-        int worst = -1;
-        double lmin = 0.0;
-        at_eqp_minimum = 0;
-        for (i = 0; i < nW; ++i) {
-          if (-mu[i] < lmin) { lmin = -mu[i]; worst = i; }
-        }
-        if (worst < 0 || lmin >= -COGSYM_QP_MULT_TOL * scale) {
-          /* polish: the working set's minimiser from z0 directly, z = z0 - G_W' lam_W with
-             (G_W G_W') lam_W = G_W z0 - h_W (L is its Cholesky factor), so the round-off of
-             the path (long steps from a start with large slacks) does not stay in z */
-          for (i = 0; i < nW; ++i) y[i] = cogsym_qp_row_dot(G, idx, cnt, nz, W[i], z0) - h_qp[W[i]];
-          cogsym_qp_chol_solve(L, nz, nW, y, mu);
-          for (k = 0; k < nz; ++k) z[k] = z0[k];
-          for (i = 0; i < nW; ++i) {
-            cogsym_qp_row_axpy(G, idx, cnt, nz, W[i], -mu[i], z);
-            lam[W[i]] = mu[i];
-          }
-          *iterations = it + 1;
-          return COGSYM_QP_SOLVED;
-        }
-        inW[W[worst]] = 0;
-        for (i = worst; i < nW - 1; ++i) W[i] = W[i + 1];
-        --nW;
-        nL = worst;  /* the factor's rows after the dropped one change */
-        continue;
+    if (p < 0) break;  /* no row violated: optimal */
+    for (;;) {  /* raise lam_p until p is tight, dropping the constraints whose multiplier reaches 0 */
+      const double *g = G + p * nz;
+      double d2sq = 0.0, t1 = INFINITY, t2 = INFINITY, step;
+      int drop = -1;
+      if (++it > max_iter) { *iterations = max_iter; return COGSYM_QP_MAX_ITER; }
+      for (k = 0; k < nz; ++k) {  /* d = J' g */
+        double s = 0.0;
+        for (t = 0; t < nz; ++t) s += J[t * nz + k] * g[t];
+        d[k] = s;
       }
-    }
-    {
-      double step = 1.0;
-      int block = -1;
-      for (i = 0; i < nc; ++i) {
-        double gp;
-        if (inW[i]) continue;
-        gp = cogsym_qp_row_dot(G, idx, cnt, nz, i, p);
-        if (gp > COGSYM_QP_DIR_TOL * scale) {
-          double r = (h_qp[i] - cogsym_qp_row_dot(G, idx, cnt, nz, i, z)) / gp;
-          if (r < 0.0) r = 0.0;
-          if (r < step) { step = r; block = i; }
-        }
+      for (k = q; k < nz; ++k) d2sq += d[k] * d[k];
+      for (k = 0; k < nz; ++k) {  /* dz = -J2 d2 */
+        double s = 0.0;
+        for (t = q; t < nz; ++t) s += J[k * nz + t] * d[t];
+        dz[k] = -s;
       }
-      for (k = 0; k < nz; ++k) z[k] += step * p[k];
-      at_eqp_minimum = block < 0;
-      if (block >= 0) {
-        if (nW >= nz) return COGSYM_QP_DEGENERATE;
-        W[nW++] = block;
-        inW[block] = 1;
+      for (i = q - 1; i >= 0; --i) {  /* r = R^-1 d1 */
+        double s = d[i];
+        for (t = i + 1; t < q; ++t) s -= R[i * nz + t] * r[t];
+        r[i] = s / R[i * nz + i];
+      }
+      for (i = 0; i < q; ++i) {
+        if (r[i] > 0.0 && lamA[i] / r[i] < t1) { t1 = lamA[i] / r[i]; drop = i; }
+      }
+      if (sqrt(d2sq) > COGSYM_QP_DEP_TOL * norm[p]) t2 = (cogsym_qp_dot(g, z, nz) - h_qp[p]) / d2sq;
+      step = fmin(t1, t2);
+      if (!(step < INFINITY)) { *iterations = it; return COGSYM_QP_INFEASIBLE; }
+      if (t2 < INFINITY) for (k = 0; k < nz; ++k) z[k] += step * dz[k];
+      for (i = 0; i < q; ++i) lamA[i] -= step * r[i];
+      lam_p += step;
+      if (t2 <= t1) {  /* full step: add p, zeroing d[q+1..] into d[q] */
+        for (k = nz - 1; k > q; --k) {
+          double c, s;
+          cogsym_qp_givens(d[k - 1], d[k], &c, &s);
+          d[k - 1] = c * d[k - 1] + s * d[k];
+          d[k] = 0.0;
+          cogsym_qp_rotate_columns(J, nz, k - 1, k, c, s);
+        }
+        for (i = 0; i <= q; ++i) R[i * nz + q] = d[i];
+        A[q] = p;
+        lamA[q] = lam_p;
+        inA[p] = 1;
+        ++q;
+        break;
+      }
+      /* partial step: drop A[drop], restoring R to triangular form */
+      inA[A[drop]] = 0;
+      for (k = drop; k < q - 1; ++k) {
+        A[k] = A[k + 1];
+        lamA[k] = lamA[k + 1];
+        for (i = 0; i < q; ++i) R[i * nz + k] = R[i * nz + k + 1];
+      }
+      --q;
+      for (k = drop; k < q; ++k) {
+        double c, s;
+        cogsym_qp_givens(R[k * nz + k], R[(k + 1) * nz + k], &c, &s);
+        for (t = k; t < q; ++t) {
+          double a = R[k * nz + t], b = R[(k + 1) * nz + t];
+          R[k * nz + t] = c * a + s * b;
+          R[(k + 1) * nz + t] = -s * a + c * b;
+        }
+        cogsym_qp_rotate_columns(J, nz, k, k + 1, c, s);
       }
     }
   }
-  *iterations = max_iter;
-  return COGSYM_QP_MAX_ITER;
+  for (i = 0; i < q; ++i) lam[A[i]] = fmax(0.0, lamA[i]);
+  *iterations = it;
+  return COGSYM_QP_SOLVED;
 }
 
-/* The caller's check of a solution: 0 when every constraint holds (G z - h_qp <= tol scale),
- * every multiplier is >= -tol scale and z is finite; 1 otherwise. scale = max(1, |z0|_inf,
- * |z|_inf), the scale the method's round-off grows with (a start far from the solution
- * takes long steps whose round-off stays in z). */
+/* The caller's check of a solution: 0 when every constraint holds (G z - h_qp <= tol scale
+ * ||G_i||), every multiplier is >= 0 and z is finite; 1 otherwise. scale = max(1, |z0|_inf,
+ * |z|_inf), the scale the method's round-off grows with. */
 static int cogsym_qp_check(int nz, int nc, const double *G, const double *h_qp, const double *z0, const double *z,
                            const double *lam, double tol) {
   double scale = 1.0;
@@ -229,7 +205,8 @@ static int cogsym_qp_check(int nz, int nc, const double *G, const double *h_qp, 
     scale = fmax(scale, fmax(fabs(z[k]), fabs(z0[k])));
   }
   for (i = 0; i < nc; ++i) {
-    if (cogsym_qp_dot(G + i * nz, z, nz) - h_qp[i] > tol * scale || lam[i] < -tol * scale) return 1;
+    double g = sqrt(cogsym_qp_dot(G + i * nz, G + i * nz, nz));
+    if (cogsym_qp_dot(G + i * nz, z, nz) - h_qp[i] > tol * scale * fmax(g, 1e-300) || !(lam[i] >= 0.0)) return 1;
   }
   return 0;
 }

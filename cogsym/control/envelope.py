@@ -1,0 +1,652 @@
+"""The envelope: the largest human-torque bound at which every step is feasible, and why.
+
+The guarantee cogsym states for a compiled model (its barriers, class-K gains, margins, torque
+limits), its sample time dt and its declared model-error box, at a human-torque bound tau:
+
+    Inside the envelope (tau <= tau_h_max_guaranteed), from every state of the operating set
+    C = {x : psi_ij(x) >= 0 for every hard barrier i and chain element j < r_i, A, T in [0, 1]}
+    with alpha in [eps, 1 - eps], for every human torque with ||tau_h(t)|| <= tau, every arm in
+    the box and the input held over dt, every step meets every hard row with its margins (no
+    relaxation, no fallback, no MARGIN_UNMET), and every hard barrier h_i stays >= 0 at every
+    instant.
+
+The argument (docs/theory/safety.md):
+
+1. A step's input meets each hard row with its margins (cogsym.symbolic.margins): then every
+   chain element stays >= 0 over the hold, for every arm in the box and every human torque, so
+   the next sample starts in C (the margins' argument; the sampled-data margin's remainder is
+   checked by :func:`hold_certificate`, not proved).
+2. At every state of C the step finds such an input (feasibility): checked by this module's
+   search over C, not proved.
+3. By induction over the samples, every step of every run that starts in C is feasible and
+   every hard barrier holds.
+
+:func:`compute_envelope` checks 2 numerically: it samples C (uniformly, and on its boundary where
+rows bind: the speed bound, psi_1 = 0 of every position barrier, alpha at eps and 1 - eps, with
+random references so that the nominal input varies), finds by bisection each state's largest
+bound at which the compiled step succeeds, then refines the worst states by a local search that
+stays in C. The envelope is the least of those bounds; the worst state (the witness) is kept, with
+the hard rows that conflict there and whether the torque limit binds
+(:func:`cogsym.control.feasibility.robust_feasibility`). It then runs :func:`hold_certificate` at
+the envelope over the witness, the worst states and random ones, which checks 1 for the sampled-data
+margin. Both checks are a finite search, stated as such: an envelope is evidence, not a proof.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import casadi as cs
+import numpy as np
+
+from cogsym.compile.runtime import LoadedModel
+from cogsym.control.fast import FastStep
+from cogsym.declare.params import Params
+from cogsym.errors import ControlError, ModelError, ParameterError
+from cogsym.files import locked, write_text
+from cogsym.status import Status
+
+#: the bisection's cap (N m): a bound above it is reported as "at least" the cap
+TAU_CAP = 20.0
+#: the bisection's resolution (N m)
+RESOLUTION = 0.01
+#: sub-steps of a hold in the hold certificate (RK4): its integration error is below 1e-9 of a
+#: row's scale at the models' rates, far below the margins it checks
+CERT_SUBSTEPS = 40
+#: a hold uses its margin when its loss exceeds this tolerance (relative to 1 + |psi_k|): the
+#: certificate's own RK4 error
+CERT_TOL = 1e-9
+#: the local search's step, relative to the joints' ranges and the speed bound, and its decay per round
+REFINE_SIGMA, REFINE_DECAY = 0.05, 0.8
+#: the local search refines the worst states of three strata of alpha: within this of eps, of 1 - eps, between
+ALPHA_STRATUM = 0.05
+#: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
+ACTIVE_TOL = 1e-6
+#: the version of the search: a cached envelope from another version is computed again
+SEARCH_VERSION = 3
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """What :func:`compute_envelope` found (module docstring). ``hold_ratio``: the largest share of
+    its sampled-data margin that a checked hold used (<= 1: the margin covered every checked hold)."""
+
+    model: str
+    build: str
+    tau_h_max_guaranteed: float
+    masses_rel: float
+    dt: float
+    limited_by: list[str]
+    witness: dict
+    states: int
+    hold_psi_min: float
+    hold_ratio: float
+    hold_checks: int
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def valid(self) -> bool:
+        """The hold certificate found every checked hold keeping its rows' chains >= 0."""
+        return self.hold_psi_min >= -CERT_TOL
+
+    def contains(self, tau_h_max: float) -> bool:
+        """Whether a human-torque bound lies inside the envelope (and the envelope holds at all)."""
+        return self.valid and tau_h_max <= self.tau_h_max_guaranteed
+
+    def summary(self) -> dict:
+        """The JSON line ``cogsym envelope`` ends with."""
+        return {"model": self.model, "tau_h_max_guaranteed": self.tau_h_max_guaranteed, "masses_rel": self.masses_rel,
+                "dt": self.dt, "limited_by": self.limited_by, "states": self.states,
+                "hold_psi_min": self.hold_psi_min, "hold_ratio": self.hold_ratio, "valid": self.valid,
+                "build": self.build}
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# ----------------------------------------------------------------------------------------------
+# the operating set and the model's pieces the search needs
+
+
+@dataclass(frozen=True)
+class _Pieces:
+    """Casadi Functions of the model that the search evaluates on many states at once."""
+
+    chain: cs.Function  # x, alpha -> every hard row's chain elements (>= 0 in C), stacked
+    last: cs.Function  # x, alpha -> psi_last (mh), Ld (mh, n), class_k(psi_last) (mh)
+    speed: cs.Function | None  # qd -> h of the speed barrier (to find the speed bound along a direction)
+    position: tuple  # (row index in hard rows, psi_1 gradient in qd and value Function) of rel-degree-2 rows
+    hard: np.ndarray  # indices of the hard rows among all rows
+
+
+def _pieces(loaded: LoadedModel) -> _Pieces:
+    model = loaded.model
+    system = model.system
+    x, alpha = system.x, system.alpha
+    hard = [i for i, d in enumerate(model.derived) if d.barrier.hard]
+    if not hard:
+        raise ModelError(f"model {model.name!r} has no hard barrier: there is no guarantee to state, so no envelope")
+    derived = [model.derived[i] for i in hard]
+    chain = cs.vertcat(*[p for d in derived for p in d.psi])
+    s = cs.SX.sym("s")
+    class_k = cs.vertcat(*[cs.substitute(d.barrier.class_k_at(d.relative_degree - 1)(s), s, d.psi[-1])
+                           for d in derived])
+    last = cs.Function("last", [x, alpha], [cs.vertcat(*[d.psi[-1] for d in derived]),
+                                            cs.vertcat(*[d.Ld_psi for d in derived]), class_k])
+    speeds = [d for d in derived if d.barrier.kind == "velocity"]
+    if not speeds:
+        raise ModelError(f"model {model.name!r} has no hard speed barrier (kind 'velocity'): its operating set is "
+                         "unbounded in the joint speeds, so no envelope can be searched; declare a speed bound")
+    qd = system.qd
+    speed = cs.Function("speed", [qd], [cs.substitute(speeds[0].h, x[: system.n], cs.DM.zeros(system.n))])
+    position = []
+    for k, d in enumerate(derived):
+        if d.relative_degree == 2:
+            psi1 = d.psi[1]
+            position.append((k, cs.Function(f"psi1_{d.name}", [x, alpha], [cs.jacobian(psi1, qd), psi1])))
+    return _Pieces(cs.Function("chain", [x, alpha], [chain]), last, speed, tuple(position), np.array(hard))
+
+
+def _speed_bound(pieces: _Pieces, directions: np.ndarray) -> np.ndarray:
+    """For unit directions d (count, n), the speed s with h_v(s d) = 0 (h_v decreasing in s)."""
+    count = len(directions)
+    f = pieces.speed.map(count)
+    lo, hi = np.zeros(count), np.ones(count)
+    for _ in range(60):  # grow until outside
+        out = np.asarray(f(hi[None, :] * directions.T)).ravel()
+        if np.all(out < 0):
+            break
+        hi = np.where(out >= 0, hi * 2.0, hi)
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        inside = np.asarray(f(mid[None, :] * directions.T)).ravel() >= 0
+        lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
+    return lo
+
+
+def _psi1(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per position row, psi_1's gradient in qd (rows, count, n) and value (rows, count) at the states."""
+    m = len(alpha)
+    grads, values = [], []
+    for _, fn in pieces.position:
+        g, v = (np.asarray(o) for o in fn.map(m)(x.T, alpha[None, :]))
+        grads.append(g.reshape(n, m).T)
+        values.append(v.ravel())
+    return np.array(grads).reshape(-1, m, n), np.array(values).reshape(-1, m)
+
+
+def _onto(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+    """x with each state's speeds moved, by the least change, onto psi_1 = 0 of the position rows
+    ``rows[:, k]`` says (psi_1 is affine in qd, so one least-squares step lands on every one at once)."""
+    if not pieces.position or not rows.any():
+        return x
+    g, v = _psi1(pieces, x, alpha, n)
+    x = x.copy()
+    for i in np.flatnonzero(rows.any(axis=0)):
+        on = np.flatnonzero(rows[:, i])
+        x[i, n : 2 * n] -= np.linalg.lstsq(g[on, i], v[on, i], rcond=None)[0]
+    return x
+
+
+def _joint_box(loaded: LoadedModel) -> tuple[np.ndarray, np.ndarray]:
+    n = loaded.model.system.n
+    limits = loaded.model.spec.robot.joint_limits()
+    lo, hi = np.full(n, -np.pi), np.full(n, np.pi)
+    if limits is not None:
+        lower, upper = np.array(limits.lower, float), np.array(limits.upper, float)
+        lo, hi = np.where(np.isfinite(lower), lower, lo), np.where(np.isfinite(upper), upper, hi)
+    return lo, hi
+
+
+@dataclass
+class _States:
+    """A batch of step inputs: x (count, nx), alpha (count,), the references and the other inputs."""
+
+    x: np.ndarray
+    alpha: np.ndarray
+    q_d: np.ndarray
+    qd_d: np.ndarray
+    qdd_d: np.ndarray
+    c_task: np.ndarray
+    disturbed: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.alpha)
+
+    def take(self, idx) -> "_States":
+        return _States(*(getattr(self, f)[idx] for f in ("x", "alpha", "q_d", "qd_d", "qdd_d", "c_task", "disturbed")))
+
+    @staticmethod
+    def concat(parts: list["_States"]) -> "_States":
+        return _States(*(np.concatenate([getattr(p, f) for p in parts])
+                         for f in ("x", "alpha", "q_d", "qd_d", "qdd_d", "c_task", "disturbed")))
+
+
+def _in_operating_set(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    out = np.asarray(pieces.chain.map(len(alpha))(x.T, alpha[None, :]))
+    return np.all(out >= 0, axis=0)
+
+
+def _with_references(rng, x: np.ndarray, alpha: np.ndarray, n: int, params: Params) -> _States:
+    count = len(alpha)
+    q, qd = x[:, :n], x[:, n : 2 * n]
+    return _States(x, alpha, q + rng.normal(0.0, 0.3, (count, n)), qd + rng.normal(0.0, 1.0, (count, n)),
+                   rng.normal(0.0, 3.0, (count, n)), rng.uniform(0.0, 1.0, count), rng.integers(0, 2, count) > 0)
+
+
+def sample_operating_set(loaded: LoadedModel, params: Params, count: int, rng) -> _States:
+    """About ``count`` states of the operating set C with step inputs (module docstring): joint
+    angles uniform in the joints' ranges (+-pi where a joint has none), speed directions uniform on
+    the sphere at the speed bound (half of them) or inside it, a third of them moved onto psi_1 = 0 of
+    a random position barrier; alpha at eps, at 1 - eps or uniform between; only states of C kept."""
+    pieces = _pieces(loaded)
+    n = loaded.model.system.n
+    eps = params.authority.eps
+    lo, hi = _joint_box(loaded)
+    parts, total, tries = [], 0, 0
+    while total < count and tries < 50:
+        tries += 1
+        m = max(2 * (count - total), 1000)
+        q = rng.uniform(lo, hi, (m, n))
+        d = rng.normal(size=(m, n))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        vmax = _speed_bound(pieces, d)
+        scale = np.where(rng.uniform(size=m) < 0.5, 1.0, rng.uniform(size=m) ** (1.0 / n))
+        qd = d * (vmax * scale)[:, None]
+        A = rng.uniform(params.safety.A_min, 1.0, m)
+        T = rng.uniform(0.0, 1.0, m)
+        x = np.concatenate([q, qd, A[:, None], T[:, None]], axis=1)
+        alpha = np.select([rng.uniform(size=m) < 1 / 3, rng.uniform(size=m) < 0.5], [1.0 - eps, eps],
+                          rng.uniform(eps, 1.0 - eps, m))
+        if pieces.position:
+            k = len(pieces.position)
+            rows = np.zeros((k, m), bool)
+            onto = np.flatnonzero(rng.uniform(size=m) < 1 / 3)
+            rows[rng.integers(0, k, onto.size), onto] = True
+            if k > 1:  # a third of those onto two rows at once, the corners of C where rows meet
+                pair = onto[rng.uniform(size=onto.size) < 1 / 3]
+                rows[rng.integers(0, k, pair.size), pair] = True
+            x = _onto(pieces, x, alpha, rows, n)
+        keep = _in_operating_set(pieces, x, alpha)
+        parts.append(_with_references(rng, x[keep], alpha[keep], n, params))
+        total += int(keep.sum())
+    states = _States.concat(parts)
+    return states.take(np.arange(min(count, len(states))))
+
+
+# ----------------------------------------------------------------------------------------------
+# the compiled step on many states at once
+
+
+class _Stepper:
+    """The compiled step (proposed method) at many states, with a bound per state."""
+
+    def __init__(self, loaded: LoadedModel, dt: float):
+        self.fast = FastStep(loaded, "proposed", 0.0, dt)
+        self.layout = self.fast.layout
+
+    def outputs(self, states: _States, tau: np.ndarray) -> np.ndarray:
+        lay = self.layout
+        count = len(states)
+        inp = np.empty((count, lay.n_in))
+        inp[:] = self.fast.inp
+        cols = {"x": states.x, "alpha": states.alpha, "c_task": states.c_task, "f_int": np.zeros(count),
+                "disturbed": states.disturbed.astype(float), "q_d": states.q_d, "qd_d": states.qd_d,
+                "qdd_d": states.qdd_d, "tau_h_max": np.broadcast_to(tau, (count,))}
+        for name, value in cols.items():
+            off, size = lay.inputs[name]
+            inp[:, off : off + size] = np.asarray(value, float).reshape(count, size)
+        out = np.empty((count, lay.n_out))
+        self.fast._batch(count, self.fast.ptr(inp), self.fast.ptr(out), self.fast.work)
+        return out
+
+    def feasible(self, states: _States, tau: np.ndarray) -> np.ndarray:
+        """Per state: the step met every hard row with its margins (its status is OK, or MARGIN_BLENDED)."""
+        off, _ = self.layout.outputs["status"]
+        return _succeeded(self.outputs(states, tau)[:, off])
+
+
+def _succeeded(status: np.ndarray) -> np.ndarray:
+    return (np.asarray(status).astype(np.int64) & ~int(Status.MARGIN_BLENDED)) == 0
+
+
+def _bisect(stepper: _Stepper, states: _States, hi_cap: float) -> np.ndarray:
+    """Per state, the largest bound (to RESOLUTION, at most ``hi_cap``) at which the step succeeds
+    (0 where it fails at 0)."""
+    count = len(states)
+    ok0 = stepper.feasible(states, np.zeros(count))
+    okc = stepper.feasible(states, np.full(count, hi_cap))
+    lo = np.where(ok0, 0.0, -1.0)
+    lo[okc] = hi_cap
+    hi = np.full(count, hi_cap)
+    active = ok0 & ~okc
+    while active.any() and np.max(hi[active] - lo[active]) > RESOLUTION:
+        idx = np.flatnonzero(active)
+        mid = 0.5 * (lo[idx] + hi[idx])
+        ok = stepper.feasible(states.take(idx), mid)
+        lo[idx[ok]], hi[idx[~ok]] = mid[ok], mid[~ok]
+        active = active & (hi - lo > RESOLUTION)
+    return np.maximum(lo, 0.0) * (lo >= 0)
+
+
+def _perturb(loaded: LoadedModel, params: Params, pieces: _Pieces, base: _States, sigma: float, rng) -> _States:
+    """Nearby states of C: angles and speeds moved by ``sigma`` (relative to their ranges), alpha moved
+    by sigma / 2 within [eps, 1 - eps]; a state's speeds are put back onto the boundaries of C its base
+    state lies on (the speed bound, psi_1 = 0 of a position row), where bounds are least at such states."""
+    n = loaded.model.system.n
+    eps = params.authority.eps
+    lo, hi = _joint_box(loaded)
+    x = base.x.copy()
+    m = len(base)
+    x[:, :n] += rng.normal(0.0, sigma, (m, n)) * (hi - lo) / 2
+    vmax = np.max(np.linalg.norm(base.x[:, n : 2 * n], axis=1)) + 1e-9
+    x[:, n : 2 * n] += rng.normal(0.0, sigma, (m, n)) * vmax
+    d = x[:, n : 2 * n] / np.maximum(np.linalg.norm(x[:, n : 2 * n], axis=1, keepdims=True), 1e-12)
+    bound = _speed_bound(pieces, d)
+    speed = np.linalg.norm(x[:, n : 2 * n], axis=1)
+    base_d = base.x[:, n : 2 * n] / np.maximum(np.linalg.norm(base.x[:, n : 2 * n], axis=1, keepdims=True), 1e-12)
+    on_bound = np.linalg.norm(base.x[:, n : 2 * n], axis=1) >= (1.0 - ACTIVE_TOL) * _speed_bound(pieces, base_d)
+    x[:, n : 2 * n] = d * np.where(on_bound, bound, np.minimum(speed, bound))[:, None]
+    alpha = np.clip(base.alpha + rng.normal(0.0, sigma / 2, m), eps, 1.0 - eps)
+    if pieces.position:  # back onto psi_1 = 0 of the rows the base state lies on
+        _, v0 = _psi1(pieces, base.x, base.alpha, n)
+        x = _onto(pieces, x, alpha, np.abs(v0) <= ACTIVE_TOL * (1.0 + np.abs(v0).max(axis=0)), n)
+    keep = _in_operating_set(pieces, x, alpha)
+    moved = _with_references(rng, x[keep], alpha[keep], n, params)
+    return moved
+
+
+# ----------------------------------------------------------------------------------------------
+# the hold certificate
+
+
+@dataclass(frozen=True)
+class HoldCertificate:
+    """The hold certificate's result. ``psi_min``: the least last chain element that a checked hold
+    reached, relative to 1 + |psi| at its start, over the rows that started it >= 0 (>= -CERT_TOL: every
+    checked hold kept its rows' chains >= 0, which the guarantee's induction needs); ``ratio``: the
+    largest share of the sampled-data margin's first-order term that a hold's loss used (how tight the
+    margin's own claim is; above 1 the claim failed there, though psi may still have stayed >= 0);
+    ``checks`` the (state, plant, human program, row) holds integrated, ``worst`` the one of psi_min."""
+
+    psi_min: float
+    ratio: float
+    checks: int
+    worst: dict
+
+    @property
+    def holds(self) -> bool:
+        return self.psi_min >= -CERT_TOL
+
+
+def _plants(loaded: LoadedModel, params: Params, rng, limit: int = 16) -> np.ndarray:
+    """The plants a hold is checked on: the model, and the corners of the mass box (all of them up to
+    ``limit``, else the two uniform ones and random others)."""
+    n, r = loaded.model.system.n, params.uncertainty.masses_rel
+    if r == 0.0 or not loaded.model.spec.robot.has_link_dynamics():
+        return np.ones((1, n))
+    corners = np.array(list(itertools.product((1.0 - r, 1.0 + r), repeat=n))) if 2**n <= limit else np.vstack(
+        [np.full(n, 1.0 - r), np.full(n, 1.0 + r), 1.0 + r * rng.choice((-1.0, 1.0), (limit - 2, n))])
+    return np.vstack([np.ones(n), corners])
+
+
+def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: float, dt: float,
+                     *, seed: int = 0, substeps: int = CERT_SUBSTEPS) -> HoldCertificate:
+    """Integrate the hold from each state with the compiled step's input held, on the model and the
+    corners of its mass box, under three human programs per hard row i (the torque that lowers psi_i
+    fastest at every sub-step, -tau Ld_i / ||Ld_i||; the same direction held from x_k; and that
+    direction reversed halfway through the hold), and check that each row's last chain element keeps
+
+        psi_i(t_k + s) >= psi_i(x_k) + s R_i(x_k, u) - s nu_1,i       for every sub-step s in (0, dt]
+
+    (R: the row's slowest rate, nu_1: the first term of its sampled-data margin, module
+    :mod:`cogsym.symbolic.margins`), the claim from which psi_i >= 0 over the hold follows. Returns
+    the largest share of nu_1 a hold used."""
+    rng = np.random.default_rng(seed)
+    model = loaded.model
+    F = model.functions
+    n, nx = model.system.n, model.system.nx
+    pieces = _pieces(loaded)
+    hard = pieces.hard
+    stepper = _Stepper(loaded, dt)
+    K = len(states)
+    out = stepper.outputs(states, np.full(K, tau))
+    lay = stepper.layout
+    u = out[:, slice(lay.outputs["u"][0], lay.outputs["u"][0] + lay.outputs["u"][1])]
+    ok = _succeeded(out[:, lay.outputs["status"][0]])
+    states, u, K = states.take(np.flatnonzero(ok)), u[ok], int(ok.sum())
+    if K == 0:
+        return HoldCertificate(0.0, 0.0, 0, {})
+    zeros = np.zeros(K)
+    rows = F["rows"].map(K)(states.x.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau)
+    A = np.asarray(rows[0]).reshape(len(model.derived), model.system.nu, K, order="F")
+    b = np.asarray(rows[1])
+    hold = F["hold_margin"].map(K)(states.x.T, u.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau, dt)
+    nu_sd, nu_unc = np.asarray(hold[0])[hard], np.asarray(hold[1])[hard]
+    psi_k, L_k, class_k = (np.asarray(v) for v in pieces.last.map(K)(states.x.T, states.alpha[None, :]))
+    L_k = L_k.reshape(len(hard), n, K, order="F")
+    room = b[hard] - np.einsum("ijk,kj->ik", A[hard], u)  # b - a u (robust to the human), per hard row
+    R_k = room - class_k - nu_unc
+    psi_plus = np.maximum(psi_k, 0.0)
+    nu_1 = nu_sd - np.maximum(0.0, class_k - psi_plus / dt)  # F dt / 2 max(0, -S_min)
+    plants = _plants(loaded, params, rng)
+    programs = ("worst", "held", "reversed")
+    P = len(plants) * len(programs) * len(hard)
+    # every (state, plant, program, row) is a column of one batch
+    idx_state = np.repeat(np.arange(K), P)
+    combo = np.tile(np.arange(P), K)
+    plant_of = combo // (len(programs) * len(hard))
+    prog_of = (combo // len(hard)) % len(programs)
+    row_of = combo % len(hard)
+    C = K * P
+    xs = states.x[idx_state].T.copy()  # (nx, C)
+    us = u[idx_state].T
+    al = states.alpha[idx_state][None, :]
+    ct = states.c_task[idx_state][None, :]
+    fz = np.zeros((1, C))
+    scale = plants[plant_of].T
+    L0 = L_k[row_of, :, idx_state]  # (C, n)
+    d0 = -tau * L0 / np.maximum(np.linalg.norm(L0, axis=1, keepdims=True), 1e-300)
+    xdot = F["plant_xdot"].map(C)
+    last = pieces.last.map(C)
+    cols = np.arange(C)
+
+    def human(x, s_frac):
+        if tau == 0.0:
+            return np.zeros((n, C))
+        L = np.asarray(last(x, al)[1]).reshape(len(hard), n, C, order="F")[row_of, :, cols]  # (C, n)
+        worst = -tau * L / np.maximum(np.linalg.norm(L, axis=1, keepdims=True), 1e-300)
+        th = np.where((prog_of == 0)[:, None], worst, np.where(((prog_of == 2) & (s_frac >= 0.5))[:, None], -d0, d0))
+        return th.T
+
+    def f(x, s_frac):
+        return np.asarray(xdot(x, us, human(x, s_frac), al, ct, fz, scale))
+
+    h = dt / substeps
+    psi0 = psi_k[row_of, idx_state]
+    R0, n1 = R_k[row_of, idx_state], nu_1[row_of, idx_state]
+    worst_ratio, worst_at = 0.0, -1
+    started = psi0 >= 0.0
+    psi_low, low_at = np.inf, -1
+    for j in range(substeps):
+        frac = j / substeps
+        k1 = f(xs, frac)
+        k2 = f(xs + 0.5 * h * k1, frac)
+        k3 = f(xs + 0.5 * h * k2, frac)
+        k4 = f(xs + h * k3, frac)
+        xs = xs + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        s = (j + 1) * h
+        psi = np.asarray(last(xs, al)[0])[row_of, cols]
+        loss = psi0 + s * R0 - psi - CERT_TOL * (1.0 + np.abs(psi0))
+        ratio = np.where(loss > 0, loss / np.maximum(s * n1, 1e-300), 0.0)
+        ratio = np.where((loss > 0) & (n1 <= 0), np.inf, ratio)
+        k = int(np.argmax(ratio))
+        if ratio[k] > worst_ratio:
+            worst_ratio, worst_at = float(ratio[k]), k
+        rel = np.where(started, psi / (1.0 + np.abs(psi0)), np.inf)
+        k = int(np.argmin(rel))
+        if rel[k] < psi_low:
+            psi_low, low_at = float(rel[k]), k
+    worst = {}
+    if low_at >= 0:
+        i = idx_state[low_at]
+        worst = {"x": states.x[i].tolist(), "alpha": float(states.alpha[i]), "u": u[i].tolist(),
+                 "row": model.derived[hard[row_of[low_at]]].name, "program": programs[prog_of[low_at]],
+                 "mass_scale": plants[plant_of[low_at]].tolist(), "psi_start": float(psi0[low_at])}
+    return HoldCertificate(psi_low, worst_ratio, C, worst)
+
+
+# ----------------------------------------------------------------------------------------------
+# the search
+
+
+def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau: float, dt: float) -> tuple[list, dict]:
+    """What limits the envelope at state k just above ``tau``: the hard rows that conflict there and
+    whether the torque limit binds (robust_feasibility), as parameters a user can change."""
+    from cogsym.control.base import StepInputs
+    from cogsym.control.cbf_qp import CbfQpController
+    from cogsym.control.feasibility import robust_feasibility
+
+    above = tau + 2 * RESOLUTION
+    ctrl = CbfQpController(loaded, params, "proposed", above)
+    inp = StepInputs(states.x[k], float(states.alpha[k]), float(states.c_task[k]), 0.0, bool(states.disturbed[k]),
+                     states.q_d[k], states.qd_d[k], states.qdd_d[k])
+    hard = [d for d in loaded.model.derived if d.barrier.hard]
+    names = [d.name for d in hard]
+
+    def verdict(**kw) -> str:
+        try:
+            return robust_feasibility(ctrl, inp, **kw).verdict
+        except ControlError:  # the cutting-plane LP's numerics at the box's far corners
+            return "undecided"
+
+    full = verdict()
+    conflict = []
+    if len(names) > 1:
+        conflict = [name for name in names if verdict(without=(name,)) == "feasible"]
+    torque = full != "feasible" and verdict(box=False) == "feasible"
+    kinds = {d.name: d.barrier.kind for d in hard}
+    limited = [f"rows {' + '.join(conflict)}" if conflict else f"rows {', '.join(names)} together"]
+    knobs = {"obstacle": "control.class_k_obs", "joint_limit": "control.class_k_joint", "velocity": "control.class_k_v"}
+    limited += sorted({knobs[kinds[c]] for c in conflict if kinds[c] in knobs})
+    if any(kinds[c] == "velocity" for c in conflict):
+        limited.append("safety.v_max_rad_s")
+    if torque:
+        limited.append("the torque limit (control.tau_r_max_Nm, the motors' efforts)")
+    if params.uncertainty.masses_rel > 0:
+        limited.append("uncertainty.masses_rel")
+    if tau > 0 or full != "feasible":
+        limited.append("the human's authority alpha = %.3g" % states.alpha[k])
+    witness = {"x": states.x[k].tolist(), "alpha": float(states.alpha[k]), "q_d": states.q_d[k].tolist(),
+               "qd_d": states.qd_d[k].tolist(), "qdd_d": states.qdd_d[k].tolist(), "c_task": float(states.c_task[k]),
+               "disturbed": bool(states.disturbed[k]), "tau_h_max": tau, "verdict_above": full,
+               "conflicting_rows": conflict, "torque_limit_binds": bool(torque)}
+    return limited, witness
+
+
+def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[[str], None] | None = None) -> Envelope:
+    """The envelope of ``loaded`` at ``params.sim.dt_s``, searched as ``params.envelope`` says (module
+    docstring)."""
+    if loaded.backend != "c" or loaded.build is None:
+        raise ModelError("the envelope is searched with the compiled step: load the model with backend='c'")
+    say = progress or (lambda msg: None)
+    dt = params.sim.dt_s
+    settings = params.envelope
+    samples, refine_states, refine_rounds = int(settings.samples), int(settings.refine_states), int(settings.refine_rounds)
+    rng = np.random.default_rng(int(settings.seed))
+    pieces = _pieces(loaded)
+    stepper = _Stepper(loaded, dt)
+    say(f"sampling {samples} states of the operating set")
+    states = sample_operating_set(loaded, params, samples, rng)
+    say(f"bisecting the bound at {len(states)} states")
+    best = _bisect(stepper, states, TAU_CAP)
+    visited = len(states)
+    sigma = REFINE_SIGMA
+    eps = params.authority.eps
+    for round_ in range(refine_rounds):
+        # the worst states of each stratum of alpha (near eps, between, near 1 - eps), whose valleys differ
+        strata = np.digitize(states.alpha, [eps + ALPHA_STRATUM, 1.0 - eps - ALPHA_STRATUM])
+        worst = np.concatenate([np.flatnonzero(strata == k)[np.argsort(best[strata == k])[: refine_states // 3 + 1]]
+                                for k in range(3)])
+        moved = _perturb(loaded, params, pieces, states.take(worst), sigma, rng)
+        if len(moved):
+            found = _bisect(stepper, moved, min(TAU_CAP, float(best.max())))
+            states, best = _States.concat([states, moved]), np.concatenate([best, found])
+            visited += len(moved)
+        say(f"refinement round {round_ + 1}/{refine_rounds}: least bound {best.min():.3f} N m")
+        sigma *= REFINE_DECAY
+    tau_env = float(best.min())
+    k = int(np.argmin(best))
+    limited, witness = _diagnose(loaded, params, states, k, tau_env, dt)
+    witness["tau_star"] = tau_env
+    say(f"hold certificate at {tau_env:.3f} N m")
+    worst = np.argsort(best)[: min(len(best), 50)]
+    rand = rng.choice(len(best), size=min(len(best), int(settings.hold_states)), replace=False)
+    cert = hold_certificate(loaded, params, states.take(np.unique(np.concatenate([worst, rand]))), tau_env, dt,
+                            seed=int(settings.seed))
+    if not cert.holds:
+        limited = limited + [f"the sampled-data margin: a checked hold took a row's psi to {cert.psi_min:.3g} "
+                             f"(relative; {cert.worst}); raise safety.sampled_data_factor or lower sim.dt_s"]
+    return Envelope(model=loaded.model.name, build=loaded.build.source.tag, tau_h_max_guaranteed=round(tau_env, 6),
+                    masses_rel=params.uncertainty.masses_rel, dt=dt, limited_by=limited, witness=witness,
+                    states=visited, hold_psi_min=cert.psi_min, hold_ratio=cert.ratio, hold_checks=cert.checks,
+                    settings=settings.to_dict() | {"tau_cap": TAU_CAP, "resolution": RESOLUTION,
+                                                   "version": SEARCH_VERSION})
+
+
+# ----------------------------------------------------------------------------------------------
+# the cache: one envelope per build, sample time and settings
+
+
+def envelope_path(loaded: LoadedModel, params: Params) -> Path:
+    """Where the envelope of this build, sample time and search is kept (beside the builds)."""
+    key = json.dumps({"dt": params.sim.dt_s, "envelope": params.envelope.to_dict(), "version": SEARCH_VERSION},
+                     sort_keys=True)
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    return Path(loaded.build_dir) / "envelopes" / f"{loaded.build.source.tag}-{digest}.json"
+
+
+def envelope_for(loaded: LoadedModel, params: Params, *,
+                 progress: Callable[[str], None] | None = None) -> tuple[Envelope, bool]:
+    """The envelope of ``loaded`` (computed, or read from :func:`envelope_path`) and whether it was read.
+    Concurrent callers (a campaign's workers) compute it once: the first holds a lock while it does."""
+    if loaded.backend != "c" or loaded.build is None:
+        raise ModelError("the envelope is searched with the compiled step: load the model with backend='c'")
+    path = envelope_path(loaded, params)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with locked(path.with_suffix(".lock")):
+        if path.is_file():
+            try:
+                return Envelope(**json.loads(path.read_text())), True
+            except (json.JSONDecodeError, TypeError, OSError):
+                pass  # a damaged or older record is computed again
+        env = compute_envelope(loaded, params, progress=progress)
+        write_text(path, json.dumps(env.to_dict(), indent=1) + "\n")
+    return env, False
+
+
+def inside_envelope(env: Envelope, params: Params, tau_h_max: float, method: str, mass_scale=None) -> tuple[bool, str]:
+    """Whether a run lies inside the envelope, and if not, why (one line)."""
+    if method not in ("proposed", "fixed-weight"):
+        return False, f"method {method!r} is not the CBF-QP the envelope covers"
+    if not env.valid:
+        return False, f"the envelope's hold certificate failed (a row's psi reached {env.hold_psi_min:.3g}): no guarantee"
+    if mass_scale is not None:
+        r = params.uncertainty.masses_rel
+        off = max(abs(float(s) - 1.0) for s in mass_scale)
+        if off > r + 1e-12:
+            return False, (f"the plant's link masses are up to {off:.3g} off the model's, outside the declared box "
+                           f"uncertainty.masses_rel = {r:g}")
+    if tau_h_max > env.tau_h_max_guaranteed:
+        return False, (f"tau_h_max = {tau_h_max:g} N m is above the envelope's {env.tau_h_max_guaranteed:g} N m "
+                       f"(limited by {'; '.join(env.limited_by)})")
+    return True, f"inside the envelope (guaranteed up to {env.tau_h_max_guaranteed:g} N m)"
+
+
+__all__ = ["Envelope", "HoldCertificate", "compute_envelope", "envelope_for",
+           "envelope_path", "hold_certificate", "inside_envelope", "sample_operating_set"]

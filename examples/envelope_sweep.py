@@ -1,0 +1,58 @@
+"""The paper's arm's envelope across model-error boxes and search seeds.
+
+For each ``uncertainty.masses_rel`` and seed this runs ``cogsym envelope``'s search
+(:func:`cogsym.control.envelope.compute_envelope`) and prints one line: the bound, what limits it,
+and the hold certificate's result. The search is a finite search (docs/theory/safety.md): a bound
+that differs between seeds has not converged, and the least over the seeds is the one to trust.
+
+    python examples/envelope_sweep.py [--masses-rel 0 0.1 0.2 0.3] [--seeds 0 1] [--dt 0.01]
+        [--obstacle-points links] [--samples 50000] [--rounds 40] [--hold-states 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from cogsym.compile.runtime import load
+from cogsym.control.envelope import compute_envelope
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--masses-rel", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--dt", type=float, default=0.01)
+    ap.add_argument("--obstacle-points", default="links", choices=["links", "end_effector"])
+    ap.add_argument("--samples", type=int, default=50000)
+    ap.add_argument("--rounds", type=int, default=40)
+    ap.add_argument("--hold-states", type=int, default=300)
+    ap.add_argument("--build-dir", default="generated", help="where builds live (default: generated/)")
+    args = ap.parse_args(argv)
+    rows = []
+    print(f"{'masses_rel':>10} {'seed':>4} {'tau_h_max (N m)':>15} {'hold ratio':>10} {'time':>6}  limited by")
+    for r in args.masses_rel:
+        for seed in args.seeds:
+            p = Params().override(uncertainty={"masses_rel": r}, sim={"dt_s": args.dt},
+                                  safety={"obstacle_points": args.obstacle_points},
+                                  envelope={"samples": args.samples, "refine_states": 200,
+                                            "refine_rounds": args.rounds, "hold_states": args.hold_states,
+                                            "seed": seed})
+            loaded = load(paper_2link(p), build_dir=args.build_dir)
+            t0 = time.perf_counter()
+            env = compute_envelope(loaded, p)
+            took = time.perf_counter() - t0
+            print(f"{r:>10.2f} {seed:>4d} {env.tau_h_max_guaranteed:>15.2f} {env.hold_ratio:>10.3f} {took:>5.0f}s  "
+                  f"{'; '.join(env.limited_by)}{'' if env.valid else '  (hold certificate FAILED)'}", flush=True)
+            rows.append({"masses_rel": r, "seed": seed, "tau_h_max_guaranteed": env.tau_h_max_guaranteed,
+                         "valid": env.valid, "hold_ratio": env.hold_ratio, "limited_by": env.limited_by,
+                         "witness_x": env.witness["x"], "witness_alpha": env.witness["alpha"]})
+    print(json.dumps(rows))
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,108 @@
+"""The envelope: its search, its tightness, its records, and the errors of a request it cannot serve."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cogsym import cli
+from cogsym.compile.runtime import load
+from cogsym.control.envelope import (RESOLUTION, _States, _Stepper, compute_envelope, envelope_for, inside_envelope,
+                                     sample_operating_set)
+from cogsym.declare.barriers import Barrier, ClassK
+from cogsym.declare.params import Params
+from cogsym.declare.registry import paper_2link
+from cogsym.declare.robots import PlanarArm
+from cogsym.declare.spec import ModelSpec
+from cogsym.errors import ModelError, ParameterError
+from cogsym.sim.simulate import RunSpec, simulate
+from cogsym.study.worst_case import closed_loop_check, mass_corners
+
+#: a search small enough for the test suite (the command's default searches 50,000 states)
+QUICK = {"samples": 4000, "refine_states": 100, "refine_rounds": 4, "hold_states": 40}
+#: +-10% masses: a box where the paper's arm has an envelope above zero (at +-30% a state near the speed bound has
+#: no input meeting the speed row even at tau_h = 0, see docs/theory/safety.md)
+MASSES_REL = 0.1
+BOX = {"uncertainty": {"masses_rel": MASSES_REL}}
+
+
+@pytest.fixture(scope="module")
+def robust(build_dir):
+    p = Params().override(envelope=QUICK, **BOX)
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    env, cached = envelope_for(loaded, p)
+    return loaded, p, env
+
+
+def _witness(env) -> tuple[_States, int]:
+    w = env.witness
+    one = _States(np.array([w["x"]]), np.array([w["alpha"]]), np.array([w["q_d"]]), np.array([w["qd_d"]]),
+                  np.array([w["qdd_d"]]), np.array([w["c_task"]]), np.array([w["disturbed"]]))
+    return one, 0
+
+
+def test_the_envelope_is_tight_found_infeasible_just_above_and_clean_just_below(robust):
+    """Just above the reported bound the witness state's step is not feasible and a worst-case closed loop from
+    it meets infeasible steps on a plant at a mass corner; just below, a second search of the operating set
+    (another seed, as many states) finds no state where the step fails, and the closed loops from the witness
+    on the model and every mass corner meet no infeasible step and no violation."""
+    loaded, p, env = robust
+    tau = env.tau_h_max_guaranteed
+    assert env.valid and tau > 0, env.summary()
+    stepper = _Stepper(loaded, p.sim.dt_s)
+    one, _ = _witness(env)
+    above, below = tau + 2 * RESOLUTION, max(0.0, tau - 2 * RESOLUTION)
+    assert not stepper.feasible(one, np.array([above]))[0] and stepper.feasible(one, np.array([below]))[0]
+    corners = [None] + mass_corners(2, MASSES_REL)
+    w = env.witness
+    start = dict(steps=100, reference=(w["q_d"], w["qd_d"], w["qdd_d"]), c_task=w["c_task"], disturbed=w["disturbed"])
+    x0, a0 = np.array(w["x"]), w["alpha"]
+    outside = [closed_loop_check(loaded, p, x0, a0, above, mass_scale=s, **start) for s in corners]
+    assert any(c.infeasible for c in outside), outside
+    inside = [closed_loop_check(loaded, p, x0, a0, below, mass_scale=s, **start) for s in corners]
+    assert all(c.infeasible == 0 and c.violating == 0 for c in inside), inside
+    other = sample_operating_set(loaded, p, QUICK["samples"], np.random.default_rng(99))
+    ok = stepper.feasible(other, np.full(len(other), below))
+    assert ok.all(), f"{np.sum(~ok)} of {len(other)} states fail below the envelope"
+
+
+def test_the_envelope_is_kept_and_runs_record_it(robust, build_dir):
+    """A second request reads the kept envelope; a run records whether it lay inside it (its bound, its
+    plant's masses, its method)."""
+    loaded, p, env = robust
+    again, cached = envelope_for(loaded, p)
+    assert cached and again == env
+    tau = env.tau_h_max_guaranteed
+    short = p.override(sim={"T_total_s": 0.5})
+    assert simulate(loaded, short, RunSpec(tau_h_max=tau), envelope=env).meta["inside_envelope"]
+    out = simulate(loaded, short, RunSpec(tau_h_max=tau + 0.5), envelope=env).meta
+    assert not out["inside_envelope"] and "above the envelope" in out["envelope_reason"]
+    assert not inside_envelope(env, p, 0.2, "proposed", (1.15, 1.0))[0], "a plant outside the mass box is outside"
+    assert not inside_envelope(env, p, 0.2, "no-cbf")[0]
+    assert inside_envelope(env, p, 0.2, "fixed-weight", (0.91, 1.09))[0]
+
+
+def test_envelope_command_prints_its_json_last_and_refuses_bad_requests(robust, build_dir, tmp_path, capsys):
+    loaded, p, env = robust
+    cfg = tmp_path / "box.toml"
+    cfg.write_text(f"[uncertainty]\nmasses_rel = {MASSES_REL}\n[envelope]\n" + "".join(f"{k} = {v}\n" for k, v in QUICK.items()))
+    assert cli.main(["envelope", "--config", str(cfg), "--build-dir", str(build_dir), "--tau-h-max", "0.5"]) == 0
+    out = capsys.readouterr().out
+    last = json.loads(out.strip().splitlines()[-1])
+    assert last["model"] == "paper_2link" and last["tau_h_max_guaranteed"] == env.tau_h_max_guaranteed
+    assert {"masses_rel", "dt", "limited_by"} <= set(last) and "inside the envelope" in out
+    for bad in ("-1", "nan", "inf"):
+        with pytest.raises(SystemExit):
+            cli.main(["envelope", "--tau-h-max", bad])
+        assert "--tau-h-max" in capsys.readouterr().err
+    cfg.write_text("[uncertainty]\nmasses_rel = 1.2\n")
+    assert cli.main(["envelope", "--config", str(cfg), "--build-dir", str(build_dir)]) == 2
+    assert "uncertainty.masses_rel" in capsys.readouterr().err
+
+
+def test_a_model_without_a_hard_barrier_has_no_envelope(build_dir):
+    p = Params().override(envelope=QUICK)
+    soft = Barrier(name="A", h=lambda s: s.A - 0.4, class_k=ClassK.linear(1.0), hard=False, kind="attention")
+    loaded = load(ModelSpec("soft_only", PlanarArm.from_params("soft_only", p.arm), p, (soft,)), build_dir=build_dir)
+    with pytest.raises(ModelError, match="no hard barrier"):
+        compute_envelope(loaded, p)
