@@ -102,12 +102,16 @@ def _envelope(args, loaded, params, taus: tuple[float, ...], method: str = "prop
         print("envelope: not searched (the CasADi backend has no compiled step); no guarantee is stated")
         return None
     env, cached = envelope_for(loaded, params, progress=lambda msg: print(f"envelope: {msg}", flush=True))
-    print(f"envelope{' (kept from an earlier search)' if cached else ''}: every step feasible and every hard "
-          f"barrier held for tau_h_max <= {env.tau_h_max_guaranteed:g} N m (masses within "
-          f"+-{100 * params.uncertainty.masses_rel:g}%, dt = {params.sim.dt_s:g} s; limited by "
-          f"{'; '.join(env.limited_by)})")
+    kept = " (kept from an earlier search)" if cached else ""
+    if env.valid and env.tau_h_max_guaranteed > 0:
+        print(f"envelope{kept}: at every state its search visited, every step feasible and every hard barrier held "
+              f"for tau_h_max <= {env.tau_h_max_guaranteed:g} N m (masses within "
+              f"+-{100 * params.uncertainty.masses_rel:g}%, dt = {params.sim.dt_s:g} s; limited by "
+              f"{'; '.join(env.limited_by)}; docs/theory/safety.md)")
+    else:
+        print(f"envelope{kept}: none, no guarantee is stated ({inside_envelope(env, params, 0.0, 'proposed')[1]})")
     for tau in taus:
-        inside, why = inside_envelope(env, params, tau, method, mass_scale)
+        inside, why = inside_envelope(env, params, tau, method, mass_scale, build=loaded.build.source.tag)
         if not inside:
             print(f"warning: {why}: outside the envelope the step does its best (the hard rows relaxed in "
                   "order: obstacles, joint limits, speed) and nothing is guaranteed", file=sys.stderr)
@@ -131,7 +135,11 @@ def _cmd_envelope(args) -> int:
     print(f"  searched: {env.states} states of the operating set; hold certificate: {env.hold_checks} holds, least "
           f"psi {env.hold_psi_min:.3g} (relative), margin's claim used up to {env.hold_ratio:.3g}")
     if not env.valid:
-        print("  NOT VALID: a checked hold took a row below 0 (the sampled-data margin is short there): no guarantee")
+        print("  NOT VALID: " + ("the hold certificate checked no hold" if env.hold_checks == 0 else
+                                 "a checked hold took a row below 0 (the sampled-data margin is short there)")
+              + ": no guarantee")
+    elif env.tau_h_max_guaranteed <= 0:
+        print("  EMPTY: the step meets its rows at no bound above 0 at the state above: no guarantee")
     if args.tau_h_max is not None:
         inside, why = inside_envelope(env, params, args.tau_h_max, "proposed")
         print(f"  tau_h_max = {args.tau_h_max:g} N m: {why}")

@@ -1,7 +1,8 @@
-"""The state that closes the paper's arm's envelope at +-30% masses, stepped with each margin on and off.
+"""A state that closes the paper's arm's envelope at +-30% masses, stepped with each margin on and off.
 
-``cogsym envelope --config examples/configs/envelope_edge_masses30.toml`` reports 0 N m at the state
-below (alpha = 0.15). This script steps the compiled controller there at tau_h_max = 0 for each
+``cogsym envelope --config examples/configs/envelope_edge_masses30.toml`` reports 0 N m; the state
+below (alpha = 0.15) is one where the step meets its rows at no bound. This script steps the
+compiled controller there at tau_h_max = 0 for each
 ``uncertainty.masses_rel``, obstacle-point mode and sampled-data margin setting, and prints the
 step's status and input: a status other than OK (MARGIN_UNMET, HARD_RELAXED, ...) means the step
 found no input meeting every hard row with its margins (docs/theory/safety.md).
@@ -24,7 +25,7 @@ from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
 from cogsym.status import Status
 
-#: the witness of `cogsym envelope --config examples/configs/envelope_edge_masses30.toml` (seed 0)
+#: a state of the operating set where, at +-30% masses, the step meets its hard rows at no human-torque bound
 X = [0.7455693709190947, -0.6672550131896342, -1.7637202492682595, 1.4617616849395245, 0.8316500573639056,
      0.05940061745434122]
 ALPHA = 0.15

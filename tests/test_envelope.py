@@ -1,5 +1,6 @@
 """The envelope: its search, its tightness, its records, and the errors of a request it cannot serve."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -80,6 +81,15 @@ def test_the_envelope_is_kept_and_runs_record_it(robust, build_dir):
     assert not inside_envelope(env, p, 0.2, "proposed", (1.15, 1.0))[0], "a plant outside the mass box is outside"
     assert not inside_envelope(env, p, 0.2, "no-cbf")[0]
     assert inside_envelope(env, p, 0.2, "fixed-weight", (0.91, 1.09))[0]
+    # the envelope holds for its own build, sample time and declared box, and only when it is not empty
+    for other, field in ((p.override(sim={"dt_s": 0.005}), "sim.dt_s"),
+                         (p.override(uncertainty={"masses_rel": 0.05}), "uncertainty.masses_rel")):
+        inside, why = inside_envelope(env, other, 0.2, "proposed")
+        assert not inside and field in why, why
+    assert "build" in inside_envelope(env, p, 0.2, "proposed", build="paper_2link-0000")[1]
+    assert not inside_envelope(dataclasses.replace(env, tau_h_max_guaranteed=0.0), p, 0.0, "proposed")[0]
+    unchecked = dataclasses.replace(env, hold_checks=0)
+    assert not unchecked.valid and "checked no hold" in inside_envelope(unchecked, p, 0.2, "proposed")[1]
 
 
 def test_envelope_command_prints_its_json_last_and_refuses_bad_requests(robust, build_dir, tmp_path, capsys):

@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -68,7 +69,7 @@ ALPHA_STRATUM = 0.05
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 3
+SEARCH_VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -91,12 +92,9 @@ class Envelope:
 
     @property
     def valid(self) -> bool:
-        """The hold certificate found every checked hold keeping its rows' chains >= 0."""
-        return self.hold_psi_min >= -CERT_TOL
-
-    def contains(self, tau_h_max: float) -> bool:
-        """Whether a human-torque bound lies inside the envelope (and the envelope holds at all)."""
-        return self.valid and tau_h_max <= self.tau_h_max_guaranteed
+        """The hold certificate checked some holds and found every one keeping its rows' last chain
+        element >= 0."""
+        return self.hold_checks > 0 and self.hold_psi_min >= -CERT_TOL
 
     def summary(self) -> dict:
         """The JSON line ``cogsym envelope`` ends with."""
@@ -152,19 +150,26 @@ def _pieces(loaded: LoadedModel) -> _Pieces:
     return _Pieces(cs.Function("chain", [x, alpha], [chain]), last, speed, tuple(position), np.array(hard))
 
 
-def _speed_bound(pieces: _Pieces, directions: np.ndarray) -> np.ndarray:
-    """For unit directions d (count, n), the speed s with h_v(s d) = 0 (h_v decreasing in s)."""
+def _speed_bound(pieces: _Pieces, directions: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+    """For unit directions d (count, n) from speeds ``base`` (count, n, inside the speed bound; zero
+    by default), the step s >= 0 with h_v(base + s d) = 0 (the bound's set is convex, so each ray
+    leaves it once)."""
     count = len(directions)
+    base = np.zeros_like(directions) if base is None else base
     f = pieces.speed.map(count)
+
+    def h(s):
+        return np.asarray(f((base + s[:, None] * directions).T)).ravel()
+
     lo, hi = np.zeros(count), np.ones(count)
     for _ in range(60):  # grow until outside
-        out = np.asarray(f(hi[None, :] * directions.T)).ravel()
+        out = h(hi)
         if np.all(out < 0):
             break
         hi = np.where(out >= 0, hi * 2.0, hi)
     for _ in range(50):
         mid = 0.5 * (lo + hi)
-        inside = np.asarray(f(mid[None, :] * directions.T)).ravel() >= 0
+        inside = h(mid) >= 0
         lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
     return lo
 
@@ -175,7 +180,7 @@ def _psi1(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, n: int) -> tuple[np
     grads, values = [], []
     for _, fn in pieces.position:
         g, v = (np.asarray(o) for o in fn.map(m)(x.T, alpha[None, :]))
-        grads.append(g.reshape(n, m).T)
+        grads.append(g.reshape(m, n))
         values.append(v.ravel())
     return np.array(grads).reshape(-1, m, n), np.array(values).reshape(-1, m)
 
@@ -190,6 +195,34 @@ def _onto(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, rows: np.ndarray, n
     for i in np.flatnonzero(rows.any(axis=0)):
         on = np.flatnonzero(rows[:, i])
         x[i, n : 2 * n] -= np.linalg.lstsq(g[on, i], v[on, i], rcond=None)[0]
+    return x
+
+
+def _onto_bound(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, rows: np.ndarray, at_bound: np.ndarray, n: int,
+                rng) -> np.ndarray:
+    """x (its speeds on psi_1 = 0 of ``rows``, by :func:`_onto`) with the speeds of the states ``at_bound``
+    moved along a random direction that keeps those psi_1 (their gradients' null space) onto the speed
+    bound: the corners of C where position rows meet the speed bound. A state whose rows leave no such
+    direction, or whose speeds are already past the bound, is left as it is."""
+    idx, dirs = [], []
+    g = _psi1(pieces, x, alpha, n)[0] if pieces.position and rows.any() else None
+    for i in np.flatnonzero(at_bound & rows.any(axis=0)):
+        on = np.flatnonzero(rows[:, i])
+        _, sv, vt = np.linalg.svd(g[on, i])
+        null = vt[int(np.sum(sv > 1e-12 * max(sv.max(), 1.0))):]
+        if len(null):
+            d = rng.normal(size=len(null)) @ null
+            idx.append(i)
+            dirs.append(d / np.linalg.norm(d))
+    if not idx:
+        return x
+    idx = np.array(idx)
+    qd = x[idx, n : 2 * n]
+    inside = np.asarray(pieces.speed.map(len(idx))(qd.T)).ravel() >= 0
+    idx, qd, dirs = idx[inside], qd[inside], np.array(dirs)[inside]
+    if len(idx):
+        x = x.copy()
+        x[idx, n : 2 * n] = qd + _speed_bound(pieces, dirs, qd)[:, None] * dirs
     return x
 
 
@@ -243,7 +276,9 @@ def sample_operating_set(loaded: LoadedModel, params: Params, count: int, rng) -
     """About ``count`` states of the operating set C with step inputs (module docstring): joint
     angles uniform in the joints' ranges (+-pi where a joint has none), speed directions uniform on
     the sphere at the speed bound (half of them) or inside it, a third of them moved onto psi_1 = 0 of
-    a random position barrier; alpha at eps, at 1 - eps or uniform between; only states of C kept."""
+    a random position barrier (a third of those onto two), those at the speed bound kept on it where
+    the rows leave a direction to (:func:`_onto_bound`); alpha at eps, at 1 - eps or uniform between;
+    only states of C kept."""
     pieces = _pieces(loaded)
     n = loaded.model.system.n
     eps = params.authority.eps
@@ -271,7 +306,7 @@ def sample_operating_set(loaded: LoadedModel, params: Params, count: int, rng) -
             if k > 1:  # a third of those onto two rows at once, the corners of C where rows meet
                 pair = onto[rng.uniform(size=onto.size) < 1 / 3]
                 rows[rng.integers(0, k, pair.size), pair] = True
-            x = _onto(pieces, x, alpha, rows, n)
+            x = _onto_bound(pieces, _onto(pieces, x, alpha, rows, n), alpha, rows, scale == 1.0, n, rng)
         keep = _in_operating_set(pieces, x, alpha)
         parts.append(_with_references(rng, x[keep], alpha[keep], n, params))
         total += int(keep.sum())
@@ -353,9 +388,10 @@ def _perturb(loaded: LoadedModel, params: Params, pieces: _Pieces, base: _States
     on_bound = np.linalg.norm(base.x[:, n : 2 * n], axis=1) >= (1.0 - ACTIVE_TOL) * _speed_bound(pieces, base_d)
     x[:, n : 2 * n] = d * np.where(on_bound, bound, np.minimum(speed, bound))[:, None]
     alpha = np.clip(base.alpha + rng.normal(0.0, sigma / 2, m), eps, 1.0 - eps)
-    if pieces.position:  # back onto psi_1 = 0 of the rows the base state lies on
+    if pieces.position:  # back onto psi_1 = 0 of the rows the base state lies on, and the speed bound
         _, v0 = _psi1(pieces, base.x, base.alpha, n)
-        x = _onto(pieces, x, alpha, np.abs(v0) <= ACTIVE_TOL * (1.0 + np.abs(v0).max(axis=0)), n)
+        rows = np.abs(v0) <= ACTIVE_TOL * (1.0 + np.abs(v0).max(axis=0))
+        x = _onto_bound(pieces, _onto(pieces, x, alpha, rows, n), alpha, rows, on_bound, n, rng)
     keep = _in_operating_set(pieces, x, alpha)
     moved = _with_references(rng, x[keep], alpha[keep], n, params)
     return moved
@@ -630,18 +666,32 @@ def envelope_for(loaded: LoadedModel, params: Params, *,
     return env, False
 
 
-def inside_envelope(env: Envelope, params: Params, tau_h_max: float, method: str, mass_scale=None) -> tuple[bool, str]:
-    """Whether a run lies inside the envelope, and if not, why (one line)."""
+def inside_envelope(env: Envelope, params: Params, tau_h_max: float, method: str, mass_scale=None, *,
+                    build: str | None = None) -> tuple[bool, str]:
+    """Whether a run (of the build ``build``, with ``params``) lies inside the envelope, and if not,
+    why (one line)."""
     if method not in ("proposed", "fixed-weight"):
         return False, f"method {method!r} is not the CBF-QP the envelope covers"
     if not env.valid:
-        return False, f"the envelope's hold certificate failed (a row's psi reached {env.hold_psi_min:.3g}): no guarantee"
+        return False, ("the envelope's hold certificate checked no hold" if env.hold_checks == 0 else
+                       f"the envelope's hold certificate failed (a row's psi reached {env.hold_psi_min:.3g})") + \
+            ": no guarantee"
+    if build is not None and build != env.build:
+        return False, f"the envelope is of the build {env.build}, the run's is {build}"
+    if not math.isclose(env.dt, params.sim.dt_s, rel_tol=1e-12):
+        return False, f"the envelope was found at sim.dt_s = {env.dt:g} s, the run's is {params.sim.dt_s:g} s"
+    r = env.masses_rel
+    if not math.isclose(r, params.uncertainty.masses_rel, rel_tol=1e-12, abs_tol=1e-15):
+        return False, (f"the envelope was found for uncertainty.masses_rel = {r:g}, the run's controller "
+                       f"declares {params.uncertainty.masses_rel:g}")
     if mass_scale is not None:
-        r = params.uncertainty.masses_rel
         off = max(abs(float(s) - 1.0) for s in mass_scale)
         if off > r + 1e-12:
             return False, (f"the plant's link masses are up to {off:.3g} off the model's, outside the declared box "
                            f"uncertainty.masses_rel = {r:g}")
+    if env.tau_h_max_guaranteed <= 0.0:
+        return False, (f"the envelope is empty: at a state of the operating set the step meets its rows at no "
+                       f"human-torque bound above 0 (limited by {'; '.join(env.limited_by)})")
     if tau_h_max > env.tau_h_max_guaranteed:
         return False, (f"tau_h_max = {tau_h_max:g} N m is above the envelope's {env.tau_h_max_guaranteed:g} N m "
                        f"(limited by {'; '.join(env.limited_by)})")

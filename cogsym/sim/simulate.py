@@ -119,11 +119,12 @@ def simulate(
     ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant` with ``run.mass_scale``).
     With ``envelope`` (:class:`cogsym.control.envelope.Envelope` of the model), the trajectory's
     metadata records whether the run lay inside it (``inside_envelope``, ``envelope_tau_h_max_Nm``,
-    ``envelope_reason``; a plant of one's own or the MPC is not inside)."""
+    ``envelope_reason``; a controller or plant of one's own, the MuJoCo plant or the MPC is not inside)."""
     if (controller is not None or plant is not None) and loop == "compiled":
         raise ParameterError("a controller or plant of your own runs in the Python loop: pass loop='python'")
     if plant is not None and (run.mass_scale is not None or run.plant != "model"):
         raise ParameterError("give the plant either as run.mass_scale / run.plant or as a plant of your own, not both")
+    own = controller is not None or plant is not None
     if run.plant == "mujoco":
         if loop == "compiled":
             raise ParameterError("the MuJoCo plant runs in the Python loop (--loop python or auto)")
@@ -173,18 +174,20 @@ def simulate(
     tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth)
     tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
     if envelope is not None:
-        tr.meta |= envelope_meta(envelope, params, run, custom=controller is not None or (plant is not None
-                                                                                         and run.plant == "model"))
+        tr.meta |= envelope_meta(envelope, params, run, build=loaded.build.source.tag, custom=own)
     return tr
 
 
-def envelope_meta(envelope, params: Params, run: RunSpec, *, custom: bool = False) -> dict:
-    """The trajectory's record of whether ``run`` lies inside ``envelope``."""
+def envelope_meta(envelope, params: Params, run: RunSpec, *, build: str | None = None, custom: bool = False) -> dict:
+    """The trajectory's record of whether ``run`` (of the build ``build``) lies inside ``envelope``."""
     from cogsym.control.envelope import inside_envelope
 
-    inside, why = inside_envelope(envelope, params, run.tau_h_max, run.method, run.mass_scale)
+    inside, why = inside_envelope(envelope, params, run.tau_h_max, run.method, run.mass_scale, build=build)
     if custom:
         inside, why = False, "a controller or plant of one's own: the envelope does not cover it"
+    elif run.plant != "model":
+        inside, why = False, (f"the {run.plant} plant: the envelope's holds were checked on cogsym's own plant "
+                              "(plant_xdot), not on it")
     return {"inside_envelope": inside, "envelope_tau_h_max_Nm": envelope.tau_h_max_guaranteed, "envelope_reason": why,
             "label": run.label()}
 
