@@ -94,12 +94,13 @@ def _pos_int(text: str) -> int:
 def _envelope(args, loaded, params, taus: tuple[float, ...], method: str = "proposed", mass_scale=None):
     """The model's envelope (``cogsym envelope``, computed once per build and kept beside it), and a line
     before the run saying where it holds and whether the run lies inside; None with --no-envelope."""
-    from cogsym.control.envelope import envelope_for, inside_envelope
+    from cogsym.control.envelope import envelope_for, inside_envelope, why_no_envelope
 
     if args.no_envelope:
         return None
-    if loaded.backend != "c":
-        print("envelope: not searched (the CasADi backend has no compiled step); no guarantee is stated")
+    reason = why_no_envelope(loaded)
+    if reason is not None:
+        print(f"envelope: not searched ({reason}); no guarantee is stated")
         return None
     env, cached = envelope_for(loaded, params, progress=lambda msg: print(f"envelope: {msg}", flush=True))
     kept = " (kept from an earlier search)" if cached else ""

@@ -9,7 +9,7 @@ import pytest
 from cogsym import cli
 from cogsym.compile.runtime import load
 from cogsym.control.envelope import (RESOLUTION, _States, _Stepper, compute_envelope, envelope_for, inside_envelope,
-                                     sample_operating_set)
+                                     sample_operating_set, why_no_envelope)
 from cogsym.declare.barriers import Barrier, ClassK
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -116,3 +116,6 @@ def test_a_model_without_a_hard_barrier_has_no_envelope(build_dir):
     loaded = load(ModelSpec("soft_only", PlanarArm.from_params("soft_only", p.arm), p, (soft,)), build_dir=build_dir)
     with pytest.raises(ModelError, match="no hard barrier"):
         compute_envelope(loaded, p)
+    # a run of it states no guarantee and still runs
+    assert "no hard barrier" in why_no_envelope(loaded)
+    assert why_no_envelope(load(paper_2link(p), build_dir=build_dir)) is None

@@ -585,6 +585,20 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     return limited, witness
 
 
+def why_no_envelope(loaded: LoadedModel) -> str | None:
+    """Why no envelope can be searched for ``loaded`` (None when one can): a model loaded with the
+    CasADi backend, or one with no hard barrier or no hard speed barrier (:func:`compute_envelope`
+    raises ModelError for each)."""
+    if loaded.backend != "c" or loaded.build is None:
+        return "the CasADi backend has no compiled step to search with"
+    hard = [d.barrier for d in loaded.model.derived if d.barrier.hard]
+    if not hard:
+        return f"model {loaded.model.name!r} has no hard barrier"
+    if not any(b.kind == "velocity" for b in hard):
+        return f"model {loaded.model.name!r} has no hard speed barrier, so its operating set is unbounded in the speeds"
+    return None
+
+
 def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[[str], None] | None = None) -> Envelope:
     """The envelope of ``loaded`` at ``params.sim.dt_s``, searched as ``params.envelope`` says (module
     docstring)."""
@@ -699,4 +713,4 @@ def inside_envelope(env: Envelope, params: Params, tau_h_max: float, method: str
 
 
 __all__ = ["Envelope", "HoldCertificate", "compute_envelope", "envelope_for",
-           "envelope_path", "hold_certificate", "inside_envelope", "sample_operating_set"]
+           "envelope_path", "hold_certificate", "inside_envelope", "sample_operating_set", "why_no_envelope"]
