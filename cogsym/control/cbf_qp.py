@@ -71,6 +71,12 @@ METHODS = ("proposed", "fixed-weight", "no-cbf")
 QP_MARGIN_RTOL = 1e-7
 
 
+def _margin_tol(A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Per row, how far short of its margin a row may be and still count as met: QP_MARGIN_RTOL of
+    the row's scale max(1, |A| |u| + |b|)."""
+    return QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(u) + np.abs(b))
+
+
 class CbfQpController(Controller):
     """The CBF-QP shared controller of one model and method, clarabel solving (24)."""
 
@@ -212,7 +218,7 @@ class CbfQpController(Controller):
             if not np.all(np.isfinite(need)):  # as the C step: rows not finite, the fallback
                 return sol, A, b, (np.zeros(m), np.zeros(m)), None, iterations, relaxed
             have = b - A @ sol.u + sol.s
-            tol = QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(sol.u) + np.abs(b))
+            tol = _margin_tol(A, b, sol.u)
             short = need > have + tol
             if not short.any():
                 break
@@ -244,7 +250,7 @@ class CbfQpController(Controller):
         nu_sd, nu_unc = self.margins(u)
         need, hard = nu_sd + nu_unc, self.qp.hard
         have = b + relax - A @ u
-        tol = QP_MARGIN_RTOL * np.maximum(1.0, np.abs(A) @ np.abs(u) + np.abs(b))
+        tol = _margin_tol(A, b, u)
         met = bool(np.all(np.isfinite(need[hard])) and np.all(need[hard] <= have[hard] + tol[hard]))
         return met, (nu_sd, nu_unc)
 

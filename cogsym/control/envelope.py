@@ -122,13 +122,29 @@ class _Pieces:
     hard: np.ndarray  # indices of the hard rows among all rows
 
 
+def why_no_envelope(loaded: LoadedModel) -> str | None:
+    """Why no envelope can be searched for ``loaded`` (None when one can): a model loaded with the
+    CasADi backend, or one with no hard barrier or no hard speed barrier (the search raises
+    ModelError with this reason)."""
+    model = loaded.model
+    if loaded.backend != "c" or loaded.build is None:
+        return "the envelope is searched with the compiled step: load the model with backend='c'"
+    hard = [d.barrier for d in model.derived if d.barrier.hard]
+    if not hard:
+        return f"model {model.name!r} has no hard barrier: there is no guarantee to state, so no envelope"
+    if not any(b.kind == "velocity" for b in hard):
+        return (f"model {model.name!r} has no hard speed barrier (kind 'velocity'): its operating set is unbounded "
+                "in the joint speeds, so no envelope can be searched; declare a speed bound")
+    return None
+
+
 def _pieces(loaded: LoadedModel) -> _Pieces:
     model = loaded.model
     system = model.system
     x, alpha = system.x, system.alpha
+    if (reason := why_no_envelope(loaded)) is not None:
+        raise ModelError(reason)
     hard = [i for i, d in enumerate(model.derived) if d.barrier.hard]
-    if not hard:
-        raise ModelError(f"model {model.name!r} has no hard barrier: there is no guarantee to state, so no envelope")
     derived = [model.derived[i] for i in hard]
     chain = cs.vertcat(*[p for d in derived for p in d.psi])
     s = cs.SX.sym("s")
@@ -137,9 +153,6 @@ def _pieces(loaded: LoadedModel) -> _Pieces:
     last = cs.Function("last", [x, alpha], [cs.vertcat(*[d.psi[-1] for d in derived]),
                                             cs.vertcat(*[d.Ld_psi for d in derived]), class_k])
     speeds = [d for d in derived if d.barrier.kind == "velocity"]
-    if not speeds:
-        raise ModelError(f"model {model.name!r} has no hard speed barrier (kind 'velocity'): its operating set is "
-                         "unbounded in the joint speeds, so no envelope can be searched; declare a speed bound")
     qd = system.qd
     speed = cs.Function("speed", [qd], [cs.substitute(speeds[0].h, x[: system.n], cs.DM.zeros(system.n))])
     position = []
@@ -326,19 +339,9 @@ class _Stepper:
         self.layout = self.fast.layout
 
     def outputs(self, states: _States, tau: np.ndarray) -> np.ndarray:
-        lay = self.layout
-        count = len(states)
-        inp = np.empty((count, lay.n_in))
-        inp[:] = self.fast.inp
-        cols = {"x": states.x, "alpha": states.alpha, "c_task": states.c_task, "f_int": np.zeros(count),
-                "disturbed": states.disturbed.astype(float), "q_d": states.q_d, "qd_d": states.qd_d,
-                "qdd_d": states.qdd_d, "tau_h_max": np.broadcast_to(tau, (count,))}
-        for name, value in cols.items():
-            off, size = lay.inputs[name]
-            inp[:, off : off + size] = np.asarray(value, float).reshape(count, size)
-        out = np.empty((count, lay.n_out))
-        self.fast._batch(count, self.fast.ptr(inp), self.fast.ptr(out), self.fast.work)
-        return out
+        """The step's outputs (count, n_out) at the states, each at its own bound ``tau`` (count,)."""
+        return self.fast.batch(states.x, states.alpha, states.c_task, 0.0, states.disturbed, states.q_d,
+                               states.qd_d, states.qdd_d, tau_h_max=tau).out
 
     def feasible(self, states: _States, tau: np.ndarray) -> np.ndarray:
         """Per state: the step met every hard row with its margins (its status is OK, or MARGIN_BLENDED)."""
@@ -585,31 +588,15 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     return limited, witness
 
 
-def why_no_envelope(loaded: LoadedModel) -> str | None:
-    """Why no envelope can be searched for ``loaded`` (None when one can): a model loaded with the
-    CasADi backend, or one with no hard barrier or no hard speed barrier (:func:`compute_envelope`
-    raises ModelError for each)."""
-    if loaded.backend != "c" or loaded.build is None:
-        return "the CasADi backend has no compiled step to search with"
-    hard = [d.barrier for d in loaded.model.derived if d.barrier.hard]
-    if not hard:
-        return f"model {loaded.model.name!r} has no hard barrier"
-    if not any(b.kind == "velocity" for b in hard):
-        return f"model {loaded.model.name!r} has no hard speed barrier, so its operating set is unbounded in the speeds"
-    return None
-
-
 def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[[str], None] | None = None) -> Envelope:
     """The envelope of ``loaded`` at ``params.sim.dt_s``, searched as ``params.envelope`` says (module
     docstring)."""
-    if loaded.backend != "c" or loaded.build is None:
-        raise ModelError("the envelope is searched with the compiled step: load the model with backend='c'")
+    pieces = _pieces(loaded)
     say = progress or (lambda msg: None)
     dt = params.sim.dt_s
     settings = params.envelope
     samples, refine_states, refine_rounds = int(settings.samples), int(settings.refine_states), int(settings.refine_rounds)
     rng = np.random.default_rng(int(settings.seed))
-    pieces = _pieces(loaded)
     stepper = _Stepper(loaded, dt)
     say(f"sampling {samples} states of the operating set")
     states = sample_operating_set(loaded, params, samples, rng)
@@ -665,8 +652,8 @@ def envelope_for(loaded: LoadedModel, params: Params, *,
                  progress: Callable[[str], None] | None = None) -> tuple[Envelope, bool]:
     """The envelope of ``loaded`` (computed, or read from :func:`envelope_path`) and whether it was read.
     Concurrent callers (a campaign's workers) compute it once: the first holds a lock while it does."""
-    if loaded.backend != "c" or loaded.build is None:
-        raise ModelError("the envelope is searched with the compiled step: load the model with backend='c'")
+    if (reason := why_no_envelope(loaded)) is not None:
+        raise ModelError(reason)
     path = envelope_path(loaded, params)
     path.parent.mkdir(parents=True, exist_ok=True)
     with locked(path.with_suffix(".lock")):

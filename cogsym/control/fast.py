@@ -193,9 +193,10 @@ class FastStep(CompiledModel, Controller):
             margin_sd=o["margin_sd"].copy(), margin_unc=o["margin_unc"].copy(),
         )
 
-    def batch(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> StepBatch:
+    def batch(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, tau_h_max=None) -> StepBatch:
         """Many samples in one C call: x (count, nx), q_d, qd_d, qdd_d (count, n), the rest
-        (count,) or scalars. No input is checked in Python: read ``batch["status"]``, whose
+        (count,) or scalars; ``tau_h_max`` (count,) or a scalar replaces the step's own bound for
+        the call. No input is checked in Python: read ``batch["status"]``, whose
         INPUT_OUT_OF_RANGE and NONFINITE_INPUT bits mark the rows the step refused."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         count, lay = x.shape[0], self.layout
@@ -204,6 +205,8 @@ class FastStep(CompiledModel, Controller):
         cols = {"x": x, "alpha": alpha, "c_task": c_task, "f_int": f_int,
                 "disturbed": np.asarray(disturbed).astype(bool).astype(float),
                 "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d}
+        if tau_h_max is not None:
+            cols["tau_h_max"] = tau_h_max
         for name, value in cols.items():
             off, size = lay.inputs[name]
             v = np.asarray(value, dtype=float)

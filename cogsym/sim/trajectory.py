@@ -1,6 +1,6 @@
 """A simulated run: named arrays plus JSON metadata, re-checkable without cogsym.
 
-Arrays have the time axis first (N samples). The required set (issue #3) is
+Arrays have the time axis first (N samples). The required set is
 ``t, q, qd, A, T, alpha, alpha_d, P, tau_r, u_A, tau_h, h_obs, h_v, h_A,
 delta_obs, delta_v, slack`` (slack has one column per barrier, in the order of
 ``meta["barriers"]``); runs also carry the reference, the QP data of every step
