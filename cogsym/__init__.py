@@ -17,7 +17,7 @@ imports nothing heavy, builds nothing and reads no environment)::
     import cogsym
     params = cogsym.Params()
     loaded = cogsym.load(cogsym.model_spec("paper_2link", params))
-    step = cogsym.FastStep(loaded, "proposed", tau_h_max=1.0, dt=params.sim.dt_s)
+    step = cogsym.FastStep(loaded, params, method="proposed", tau_h_max=1.0)
     tr = cogsym.simulate(loaded, params, cogsym.RunSpec("fault", "proposed"))
 """
 
@@ -27,43 +27,87 @@ import importlib
 
 __version__ = "0.1.0"
 
-#: public name -> the module that defines it
-_API = {
-    "Params": "cogsym.declare.params",
-    "Robot": "cogsym.declare.robots",
-    "PlanarArm": "cogsym.declare.robots",
-    "Barrier": "cogsym.declare.barriers",
-    "ClassK": "cogsym.declare.barriers",
-    "ControlSphere": "cogsym.declare.barriers",
-    "UrdfArm": "cogsym.declare.urdf",
-    "example_robot_urdf": "cogsym.declare.urdf",
-    "ModelSpec": "cogsym.declare.spec",
-    "arm_spec": "cogsym.declare.spec",
-    "MODELS": "cogsym.declare.registry",
-    "model_spec": "cogsym.declare.registry",
-    "build_model": "cogsym.symbolic.model",
-    "load": "cogsym.compile.runtime",
-    "Controller": "cogsym.control.base",
-    "StepInputs": "cogsym.control.base",
-    "StepResult": "cogsym.control.base",
-    "Status": "cogsym.status",
-    "CbfQpController": "cogsym.control.cbf_qp",
-    "FastStep": "cogsym.control.fast",
-    "robust_feasibility": "cogsym.control.feasibility",
-    "MpcController": "cogsym.control.mpc.controller",
-    "RunSpec": "cogsym.sim.simulate",
-    "simulate": "cogsym.sim.simulate",
-    "read_trajectory": "cogsym.sim.trajectory",
-    "run_study": "cogsym.study.paper",
-}
+#: public name -> (the module that defines it, its name there)
+_API = {name: (module, attr or name) for name, module, attr in (
+    # declare: parameters, robots, barriers, model declarations
+    ("Params", "cogsym.declare.params", None),
+    ("read_toml", "cogsym.declare.params", None),
+    ("Robot", "cogsym.declare.robots", None),
+    ("PlanarArm", "cogsym.declare.robots", None),
+    ("Barrier", "cogsym.declare.barriers", None),
+    ("ClassK", "cogsym.declare.barriers", None),
+    ("ControlSphere", "cogsym.declare.barriers", None),
+    ("UrdfArm", "cogsym.declare.urdf", None),
+    ("example_robot_urdf", "cogsym.declare.urdf", None),
+    ("ModelSpec", "cogsym.declare.spec", None),
+    ("arm_spec", "cogsym.declare.spec", None),
+    ("MODELS", "cogsym.declare.registry", None),
+    ("ARMS", "cogsym.declare.registry", None),
+    ("model_spec", "cogsym.declare.registry", None),
+    ("checked_model_spec", "cogsym.declare.registry", None),
+    ("paper_2link", "cogsym.declare.registry", None),
+    ("redeclared_arm", "cogsym.declare.registry", None),
+    # differentiate, generate, compile, load
+    ("build_model", "cogsym.symbolic.model", None),
+    ("Toolchain", "cogsym.compile.toolchain", None),
+    ("check_build", "cogsym.compile.builds", None),
+    ("ensure_build", "cogsym.compile.builds", None),
+    ("default_build_dir", "cogsym.compile.builds", None),
+    ("load", "cogsym.compile.runtime", None),
+    # control
+    ("Controller", "cogsym.control.base", None),
+    ("StepInputs", "cogsym.control.base", None),
+    ("StepResult", "cogsym.control.base", None),
+    ("Status", "cogsym.status", None),
+    ("METHODS", "cogsym.control.cbf_qp", None),
+    ("CbfQpController", "cogsym.control.cbf_qp", None),
+    ("FastStep", "cogsym.control.fast", None),
+    ("robust_feasibility", "cogsym.control.feasibility", None),
+    ("compute_envelope", "cogsym.control.envelope", None),
+    ("Mpc", "cogsym.control.mpc.solver", None),
+    ("MpcController", "cogsym.control.mpc.controller", None),
+    ("horizon_reference", "cogsym.control.mpc.controller", None),
+    # simulate
+    ("HUMANS", "cogsym.sim.humans", None),
+    ("circle_reference", "cogsym.sim.references", None),
+    ("reference_for", "cogsym.sim.references", None),
+    ("Scenario", "cogsym.sim.scenarios", None),
+    ("initial_state", "cogsym.sim.simulate", None),
+    ("RunSpec", "cogsym.sim.simulate", None),
+    ("simulate", "cogsym.sim.simulate", None),
+    ("read_trajectory", "cogsym.sim.trajectory", "read"),
+    # measure
+    ("run_metrics", "cogsym.study.metrics", None),
+    ("true_runs", "cogsym.study.metrics", None),
+    ("run_figures", "cogsym.study.figures", None),
+    ("arm_figure", "cogsym.study.figures", None),
+    ("infeasible_mask", "cogsym.study.worst_case", None),
+    ("violation_episodes", "cogsym.study.worst_case", None),
+    ("mass_corners", "cogsym.study.worst_case", None),
+    ("safety_matrix", "cogsym.study.worst_case", None),
+    ("summarise_safety", "cogsym.study.worst_case", "summarise"),
+    ("run_study", "cogsym.study.paper", None),
+    # campaigns (the [campaign] extra)
+    ("campaign_from_dict", "cogsym.campaign.spec", None),
+    ("load_campaign", "cogsym.campaign.spec", None),
+    ("run_campaign", "cogsym.campaign.engine", None),
+    ("campaign_model", "cogsym.campaign.runner", "model_for"),
+    ("simulate_campaign_row", "cogsym.campaign.runner", "simulate_row"),
+    ("read_campaign_row", "cogsym.campaign.store", "read_row"),
+    ("forget_campaign_models", "cogsym.campaign.runner", "forget_models"),
+)}
 __all__ = sorted(_API)
 
 
 def __getattr__(name: str):
     if name not in _API:
         raise AttributeError(f"module 'cogsym' has no attribute {name!r}; the public names are {', '.join(__all__)}")
-    module = importlib.import_module(_API[name])
-    value = getattr(module, "read" if name == "read_trajectory" else name)
+    module, attr = _API[name]
+    if module.startswith("cogsym.campaign."):
+        from cogsym.errors import require_extra
+
+        require_extra("campaign", f"cogsym.{name}")
+    value = getattr(importlib.import_module(module), attr)
     globals()[name] = value
     return value
 

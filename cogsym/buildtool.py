@@ -14,6 +14,7 @@ from pathlib import Path
 from cogsym.compile.builds import (
     check_build,
     check_shared_library,
+    default_build_dir,
     ensure_build,
     outcome,
     write_sources,
@@ -27,7 +28,8 @@ from cogsym.symbolic.model import build_model
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="build.py", description=__doc__)
     ap.add_argument("--check", action="store_true", help="exit 1 when a registered model's build is missing, stale or corrupt")
-    ap.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
+    ap.add_argument("--build-dir", type=Path, default=None,
+                    help="where builds live (default: generated/ in a cogsym checkout, else the user cache; $COGSYM_BUILD_DIR)")
     ap.add_argument("--model", action="append",
                     help=f"only this model (repeatable): {', '.join(MODELS)}, path/file.py:function or "
                          "package.module:function")
@@ -37,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--export", type=Path, metavar="DIR",
                     help="write a standalone C library of each model's fast loop into DIR/<model>/ (see its README)")
     args = ap.parse_args(argv)
+    args.build_dir = default_build_dir(args.build_dir)
     if args.mpc and (args.export or args.sources_only):
         ap.error("--mpc builds or checks the MPC oracle; it cannot be combined with --export or --sources-only")
     names = args.model or list(MODELS)

@@ -5,6 +5,8 @@
                     [--out FILE] [--horizon N]
     cogsym compare [--human H] [--plant-config F]   CBF-QP against the MPC of (15), horizons 10, 20, 40
     cogsym rows                      print a model's rows at a sample state
+    cogsym plot RUN.npz [--out DIR]  the figures of a run (simulate --plot writes them too)
+    cogsym params [--model M]        every parameter with its value, unit and rule, as TOML
     cogsym envelope [--tau-h-max X]  the human-torque bound up to which every step is feasible and every
                                      hard barrier holds (computed once per build), and what limits it
     cogsym campaign FILE.toml --out DIR [--workers N | --scheduler ADDRESS] [--retry-errors]
@@ -31,7 +33,7 @@ import numpy as np
 
 from cogsym.declare.params import Params, read_toml
 from cogsym.declare.registry import DEFAULT_MODEL, MODELS, checked_model_spec, model_spec
-from cogsym.errors import CogsymError, ParameterError
+from cogsym.errors import CogsymError, ParameterError, require_extra
 from cogsym.files import check_output_dir
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
@@ -172,7 +174,7 @@ def _cmd_simulate(args) -> int:
     from cogsym.sim.simulate import RunSpec, simulate
     from cogsym.sim.trajectory import check_path
     from cogsym.study.metrics import run_metrics
-    from cogsym.study.paper import Progress
+    from cogsym.progress import Progress
 
     if args.out is not None:
         check_path(args.out)  # before the run, not after it
@@ -186,9 +188,9 @@ def _cmd_simulate(args) -> int:
     env = _envelope(args, loaded, params, (run.tau_h_max if run.tau_h_max is not None else params.safety.tau_h_max_Nm,),
                     run.method, run.mass_scale)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
-    bar = Progress(n)
+    bar = Progress(n, rate=False)
     tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,
-                  progress=bar.run(f"{args.scenario}/{args.method}"), envelope=env)
+                  progress=bar.task(f"{args.scenario}/{args.method}"), envelope=env)
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
     if env is not None:
@@ -206,6 +208,33 @@ def _cmd_simulate(args) -> int:
               f"max {np.max(st) * 1e6:.1f} us")
     for k, v in met.items():
         print(f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}")
+    if args.plot:
+        _plot(tr, path.parent, path.stem)
+    return 0
+
+
+def _plot(tr, out: Path, stem: str | None = None) -> None:
+    from cogsym.study.figures import run_figures
+
+    for f in run_figures(tr, out, stem):
+        print(f"wrote {f}")
+
+
+def _cmd_plot(args) -> int:
+    from cogsym.sim.trajectory import read
+
+    for path in args.runs:
+        tr = read(path)
+        _plot(tr, args.out if args.out is not None else Path(path).parent, Path(path).stem)
+    return 0
+
+
+def _cmd_params(args) -> int:
+    params = _params(args)
+    print(f"# every parameter of model {args.model}" + (f" with {args.config}" if args.config else "") +
+          ": its value, what it means, its unit and rule.\n# Save as FILE.toml, keep what you change and "
+          "pass --config FILE.toml.")
+    print(params.to_toml(), end="")
     return 0
 
 
@@ -216,6 +245,7 @@ _ROW_GIVES = {"scenario": "disturbance", "method": "proposed", "horizon": None, 
 
 def _simulate_row(args) -> int:
     """``simulate --from-row DIR/runs.parquet:RUN``: the row's run again, and whether it matches the row."""
+    require_extra("campaign", "cogsym simulate --from-row")
     from cogsym.campaign.runner import outcomes, rerun_label, simulate_row
     from cogsym.campaign.store import read_row
 
@@ -251,6 +281,7 @@ def _same(a, b) -> bool:
 
 
 def _cmd_campaign(args) -> int:
+    require_extra("campaign", "cogsym campaign")
     from cogsym.campaign.engine import run_campaign
     from cogsym.campaign.spec import load_campaign
     from cogsym.declare.params import read_toml
@@ -334,7 +365,8 @@ def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = F
                    help=f"a registered model ({', '.join(MODELS)}), path/file.py:function or package.module:function "
                         f"(default {DEFAULT_MODEL})")
     p.add_argument("--config", type=Path, help="TOML file overriding any parameter")
-    p.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
+    p.add_argument("--build-dir", type=Path, default=None,
+                   help="where builds live (default: generated/ in a cogsym checkout, else the user cache; $COGSYM_BUILD_DIR)")
     if envelope:
         p.add_argument("--no-envelope", action="store_true",
                        help="skip the envelope (cogsym envelope): no warning, no inside_envelope in the output")
@@ -363,6 +395,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="what integrates the arm: the model's own dynamics (default) or MuJoCo's, loaded from "
                         "the model's URDF (models from a URDF, e.g. --model panda; the Python loop)")
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
+    sim.add_argument("--plot", action="store_true",
+                     help="also write the run's figures (cogsym plot) beside the trajectory")
     sim.add_argument("--from-row", metavar="DIR/runs.parquet:RUN", default=None,
                      help="re-run row RUN of a campaign (its model, parameters, run and plant) and compare")
     _common(sim, envelope=True)
@@ -384,7 +418,8 @@ def main(argv: list[str] | None = None) -> int:
     camp.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on the Dask cluster at ADDRESS "
                       "(tcp://host:8786) instead of a LocalCluster; its workers need cogsym installed")
     camp.add_argument("--retry-errors", action="store_true", help="run the rows that recorded an error again")
-    camp.add_argument("--build-dir", type=Path, default=Path("generated"), help="where builds live (default: generated/)")
+    camp.add_argument("--build-dir", type=Path, default=None,
+                   help="where builds live (default: generated/ in a cogsym checkout, else the user cache; $COGSYM_BUILD_DIR)")
     camp.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")
     camp.set_defaults(func=_cmd_campaign)
     env = sub.add_parser("envelope", help="the largest human-torque bound at which every step is feasible and every "
@@ -393,6 +428,15 @@ def main(argv: list[str] | None = None) -> int:
     env.add_argument("--json-out", type=Path, default=None, help="write the whole result (witness included) as JSON")
     _common(env, backend=False)
     env.set_defaults(func=_cmd_envelope, backend="c")
+    plot = sub.add_parser("plot", help="figures of runs (barriers, authority, torques, human torque, path) as PNGs")
+    plot.add_argument("runs", type=Path, nargs="+", metavar="RUN.npz", help="trajectory files (.npz or .csv)")
+    plot.add_argument("--out", type=Path, default=None, help="directory of the figures (default: beside each run)")
+    plot.set_defaults(func=_cmd_plot)
+    prm = sub.add_parser("params", help="print every parameter of a model with its value, unit and rule, as TOML")
+    prm.add_argument("--model", default=DEFAULT_MODEL, help=f"a registered model ({', '.join(MODELS)}) or a factory "
+                     f"(default {DEFAULT_MODEL})")
+    prm.add_argument("--config", type=Path, help="TOML file overriding any parameter")
+    prm.set_defaults(func=_cmd_params)
     rows = sub.add_parser("rows", help="print a model's HOCBF rows at a sample state")
     _common(rows)
     rows.set_defaults(func=_cmd_rows)

@@ -36,3 +36,25 @@ class ControlError(CogsymError, RuntimeError):
 
 class ControlInputError(ControlError, ValueError):
     """A control step was given an input outside the model's domain or not finite (names it)."""
+
+
+class MissingExtraError(CogsymError, ImportError):
+    """A command needs an optional part of cogsym that is not installed (names the extra)."""
+
+
+#: what each optional extra brings (pyproject.toml's [project.optional-dependencies])
+EXTRAS = {
+    "campaign": ("dask", "distributed", "pyarrow"),
+    "robots": ("adam", "mujoco", "example_robot_data"),
+}
+
+
+def require_extra(extra: str, what: str) -> None:
+    """Raise :class:`MissingExtraError` unless every module of ``extra`` imports; ``what`` names the
+    feature that needs it (a command, a plant)."""
+    import importlib.util
+
+    missing = [m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None]
+    if missing:
+        raise MissingExtraError(f"{what} needs the [{extra}] extra ({', '.join(missing)} not installed): "
+                                f"pip install 'cogsym[{extra}]' (in a checkout: pip install -e '.[{extra}]')")

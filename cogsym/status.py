@@ -13,6 +13,9 @@ from enum import IntFlag
 
 
 class Status(IntFlag):
+    """The status word of a control step (bit flags; ``Status.OK`` is 0). ``Status(word)`` names
+    the bits that are set."""
+
     OK = 0
     #: the QP solver stopped without a solution (iteration cap, or clarabel not "Solved")
     QP_NOT_CONVERGED = 1

@@ -25,10 +25,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-import cogsym.campaign.runner as runner
-from cogsym.campaign.engine import run_campaign
-from cogsym.campaign.spec import campaign_from_dict
-from cogsym.declare.params import read_toml
+from cogsym import campaign_from_dict, campaign_model, forget_campaign_models, read_toml, run_campaign
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -38,20 +35,20 @@ def main(argv=None) -> dict:
     ap.add_argument("--campaign", type=Path, default=ROOT / "examples" / "campaigns" / "safety.toml")
     ap.add_argument("--runs", type=int, default=1000, help="runs sampled from the campaign (default 1000)")
     ap.add_argument("--repeats", type=int, default=3, help="times each way is run (default 3)")
-    ap.add_argument("--build-dir", type=Path, default=ROOT / "generated")
+    ap.add_argument("--build-dir", type=Path, default=None, help="where builds live (default: cogsym.default_build_dir())")
     args = ap.parse_args(argv)
     data = read_toml(args.campaign)
     data["campaign"] = data["campaign"] | {"samples": args.runs, "seed": 1}
     camp = campaign_from_dict(data, {}, name=args.campaign.stem, source=args.campaign)
     specs = camp.runs()
     for spec in {s["params"]: s for s in specs}.values():  # compile every build once, before any timing
-        runner.model_for(spec["model"], json.loads(spec["params"]), str(args.build_dir), "c")
+        campaign_model(spec["model"], json.loads(spec["params"]), str(args.build_dir), "c")
     ways = {"plain": 0, "dask-1": 1, "dask-2": 2}
     rates: dict[str, list[float]] = {w: [] for w in ways}
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeats):
             for way, workers in ways.items():
-                runner._LOADED.clear()  # every way loads its builds itself
+                forget_campaign_models()  # every way loads its builds itself
                 s = run_campaign(camp, Path(tmp) / f"{way}-{rep}", workers=workers, build_dir=args.build_dir,
                                  stream=io.StringIO(), report=False)
                 assert s.complete and s.ran == len(specs), (way, s)

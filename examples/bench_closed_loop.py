@@ -17,11 +17,7 @@ import time
 
 import numpy as np
 
-from cogsym.compile.runtime import load
-from cogsym.control.cbf_qp import METHODS
-from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
-from cogsym.sim.simulate import RunSpec, simulate
+from cogsym import load, METHODS, paper_2link, Params, RunSpec, simulate
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -28,12 +28,7 @@ import time
 
 import numpy as np
 
-from cogsym.compile.runtime import load
-from cogsym.control.cbf_qp import CbfQpController
-from cogsym.control.fast import FastStep
-from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
-from cogsym.sim.simulate import RunSpec, simulate
+from cogsym import CbfQpController, FastStep, load, paper_2link, Params, RunSpec, simulate
 
 
 def _pct(us) -> tuple[float, float]:
@@ -55,13 +50,13 @@ def main(argv: list[str] | None = None) -> dict:
         loaded = load(paper_2link(params), build_dir=tmp)
         tr = simulate(loaded, params, run, loop="python")
         cases = [tr.step_inputs(k) for k in range(0, len(tr["t"]), args.stride)]
-        fast = FastStep(loaded, "proposed", 1.0, params.sim.dt_s)
-        ctrl = CbfQpController(loaded, params, "proposed", 1.0)
+        fast = FastStep(loaded, tau_h_max=1.0, dt=params.sim.dt_s)
+        ctrl = CbfQpController(loaded, params, tau_h_max=1.0)
         others = {
             "off": params.override(safety={"sampled_data_margin": False}),
             "unc": params.override(uncertainty={"masses_rel": 0.3}),
         }
-        other_fast = {k: FastStep(load(paper_2link(p), build_dir=tmp), "proposed", 1.0, p.sim.dt_s)
+        other_fast = {k: FastStep(load(paper_2link(p), build_dir=tmp), tau_h_max=1.0, dt=p.sim.dt_s)
                       for k, p in others.items()}
         other_us = {k: [] for k in others}
         c_us, py_us, cl_us, call_us = [], [], [], []

@@ -26,14 +26,10 @@ import tempfile
 
 import numpy as np
 
-from cogsym.compile.runtime import load
-from cogsym.compile.toolchain import Toolchain
-from cogsym.control.mpc.controller import horizon_reference
-from cogsym.control.mpc.solver import Mpc
-from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
-from cogsym.sim.references import circle_reference
-from cogsym.sim.simulate import RunSpec, simulate
+from cogsym import (
+    circle_reference, horizon_reference, load, Mpc, paper_2link, Params, RunSpec, simulate,
+    Toolchain,
+)
 
 
 def replay(mpc: Mpc, tr, ref) -> dict:
@@ -61,7 +57,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--T", type=float, default=30.0, help="simulated horizon [s] (3000 steps by default)")
     ap.add_argument("--opt", nargs="+", default=["O1", "O2"], help="gcc optimisation levels of the oracle (O1 O2 ...)")
     ap.add_argument("--no-reference", action="store_true", help="skip the interpreted CasADi derivatives")
-    ap.add_argument("--build-dir", default="generated", help="for the closed-loop run (the oracles build afresh)")
+    ap.add_argument("--build-dir", default=None, help="for the closed-loop run (the oracles build afresh)")
     args = ap.parse_args(argv)
     params = Params().override(mpc={"horizon": args.horizon}, sim={"T_total_s": args.T})
     loaded = load(paper_2link(params), build_dir=args.build_dir)

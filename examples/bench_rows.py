@@ -22,9 +22,7 @@ import time
 
 import numpy as np
 
-from cogsym.compile.runtime import load
-from cogsym.declare.registry import paper_2link
-from cogsym.symbolic.model import build_model
+from cogsym import build_model, load, paper_2link
 
 
 def per_call_us(fn, samples: int, batch: int) -> np.ndarray:

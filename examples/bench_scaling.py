@@ -47,12 +47,7 @@ def _pct(values) -> tuple[float, float]:
 
 def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, queue) -> None:
     """Build the model's MPC (N = 20) and replay it at the first ``states`` states of a run."""
-    from cogsym.compile.runtime import load
-    from cogsym.control.mpc.controller import horizon_reference
-    from cogsym.control.mpc.solver import Mpc
-    from cogsym.declare.registry import model_spec
-    from cogsym.sim.references import reference_for
-    from cogsym.sim.simulate import RunSpec, simulate
+    from cogsym import horizon_reference, load, model_spec, Mpc, reference_for, RunSpec, simulate
 
     spec = model_spec(name)
     params = spec.params.override(mpc={"horizon": 20} | ({"hessian": hessian} if hessian else {}))
@@ -77,12 +72,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, queu
 
 
 def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessian: str | None = None) -> dict:
-    from cogsym.compile.builds import check_build, ensure_build
-    from cogsym.compile.runtime import load
-    from cogsym.control.fast import FastStep
-    from cogsym.declare.registry import model_spec
-    from cogsym.sim.simulate import RunSpec, simulate
-    from cogsym.symbolic.model import build_model
+    from cogsym import build_model, check_build, ensure_build, FastStep, load, model_spec, RunSpec, simulate
 
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -103,7 +93,7 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessi
         params = spec.params
         tr = simulate(loaded, params, RunSpec("disturbance", "proposed"))
         states = [tr.step_inputs(k) for k in range(len(tr["t"]))]
-        fast = FastStep(loaded, "proposed", params.safety.tau_h_max_Nm, params.sim.dt_s)
+        fast = FastStep(loaded, tau_h_max=params.safety.tau_h_max_Nm, dt=params.sim.dt_s)
         ns = []
         for inp in states:
             fast.set(inp)
@@ -134,8 +124,7 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessi
 
 def bench_sampled_data_margin(name: str) -> dict:
     """Derive an arm's model with the sampled-data margin on (its registered default is off)."""
-    from cogsym.declare.registry import model_spec, redeclared_arm
-    from cogsym.symbolic.model import build_model
+    from cogsym import build_model, model_spec, redeclared_arm
 
     base = model_spec(name)
     spec = redeclared_arm(base, base.params.override(safety={"sampled_data_margin": True}))
@@ -174,7 +163,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{r['hold_margin_instructions']}; {mpc}", flush=True)
         res |= {f"{name}_{k}": v for k, v in r.items()}
     if args.sampled_data_margin:
-        from cogsym.declare.registry import ARMS
+        from cogsym import ARMS
 
         for name in (m for m in args.models if m in ARMS):
             r = bench_sampled_data_margin(name)

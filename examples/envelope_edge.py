@@ -18,12 +18,7 @@ import json
 
 import numpy as np
 
-from cogsym.compile.runtime import load
-from cogsym.control.base import StepInputs
-from cogsym.control.fast import FastStep
-from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
-from cogsym.status import Status
+from cogsym import FastStep, load, paper_2link, Params, Status, StepInputs
 
 #: a state of the operating set where, at +-30% masses, the step meets its hard rows at no human-torque bound
 X = [0.7455693709190947, -0.6672550131896342, -1.7637202492682595, 1.4617616849395245, 0.8316500573639056,
@@ -36,7 +31,7 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--masses-rel", type=float, nargs="+", default=[0.2, 0.25, 0.3])
     ap.add_argument("--obstacle-points", nargs="+", default=["end_effector", "links"], choices=["end_effector", "links"])
     ap.add_argument("--sampled-data-margin", nargs="+", default=["on", "off"], choices=["on", "off"])
-    ap.add_argument("--build-dir", default="generated", help="where builds live (default: generated/)")
+    ap.add_argument("--build-dir", default=None, help="where builds live (default: cogsym.default_build_dir())")
     args = ap.parse_args(argv)
     x = np.array(X)
     inp = StepInputs(x, ALPHA, 0.0, 0.0, False, x[:2].copy(), np.zeros(2), np.zeros(2))
@@ -47,7 +42,7 @@ def main(argv=None) -> list[dict]:
             for r in args.masses_rel:
                 p = Params().override(uncertainty={"masses_rel": r},
                                       safety={"obstacle_points": points, "sampled_data_margin": sd == "on"})
-                res = FastStep(load(paper_2link(p), build_dir=args.build_dir), "proposed", 0.0, p.sim.dt_s).step(inp)
+                res = FastStep(load(paper_2link(p), build_dir=args.build_dir), tau_h_max=0.0, dt=p.sim.dt_s).step(inp)
                 status = Status(int(res.status))
                 name = "|".join(f.name for f in Status if f and f & status) or "OK"
                 print(f"{points:>15} {sd:>9} {r:>10.2f}  {name}, u = {np.array2string(res.u, precision=2)}", flush=True)

@@ -15,10 +15,7 @@ import argparse
 import json
 import time
 
-from cogsym.compile.runtime import load
-from cogsym.control.envelope import compute_envelope
-from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
+from cogsym import compute_envelope, load, paper_2link, Params
 
 
 def main(argv=None) -> int:
@@ -30,7 +27,7 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=50000)
     ap.add_argument("--rounds", type=int, default=40)
     ap.add_argument("--hold-states", type=int, default=300)
-    ap.add_argument("--build-dir", default="generated", help="where builds live (default: generated/)")
+    ap.add_argument("--build-dir", default=None, help="where builds live (default: cogsym.default_build_dir())")
     args = ap.parse_args(argv)
     rows = []
     print(f"{'masses_rel':>10} {'seed':>4} {'tau_h_max (N m)':>15} {'hold ratio':>10} {'time':>6}  limited by")

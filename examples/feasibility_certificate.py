@@ -28,17 +28,15 @@ from collections import Counter
 import numpy as np
 
 
-def certify(row: dict, tr, build_dir: str = "generated", stride: int = 1) -> dict:
+def certify(row: dict, tr, build_dir: str | None = None, stride: int = 1) -> dict:
     """The bounds at every ``stride``-th infeasible step of ``tr``, the run of campaign row ``row``
     (every episode's first step is always bounded)."""
-    from cogsym.campaign.runner import model_for
-    from cogsym.control.cbf_qp import CbfQpController
-    from cogsym.control.feasibility import robust_feasibility
-    from cogsym.study.metrics import true_runs
-    from cogsym.study.worst_case import infeasible_mask
+    from cogsym import (
+        campaign_model as model_for, CbfQpController, infeasible_mask, robust_feasibility, true_runs,
+    )
 
     loaded, params = model_for(row["model"], json.loads(row["params"]), build_dir, "c")
-    controller = CbfQpController(loaded, params, row["method"], float(row["tau_h_max"]))
+    controller = CbfQpController(loaded, params, method=row["method"], tau_h_max=float(row["tau_h_max"]))
     build = loaded.build.source.tag if loaded.build else "(interpreted)"
     if build != tr.meta.get("build"):
         print(f"the rows are those of build {build}; the run was made with {tr.meta.get('build')}: the model differs "
@@ -64,7 +62,7 @@ def certify(row: dict, tr, build_dir: str = "generated", stride: int = 1) -> dic
 
 
 def report(result: dict, tr) -> None:
-    from cogsym.study.worst_case import violation_episodes
+    from cogsym import violation_episodes
 
     steps, boxed, free = result["steps"], result["boxed"], result["free"]
     t = tr["t"]
@@ -97,14 +95,15 @@ def report(result: dict, tr) -> None:
 
 
 def main(argv=None) -> int:
-    from cogsym.campaign.runner import simulate_row
-    from cogsym.campaign.store import read_row
-    from cogsym.sim.trajectory import read
+    from cogsym import (
+        read_campaign_row as read_row, read_trajectory as read, simulate_campaign_row as
+        simulate_row,
+    )
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from-row", required=True, metavar="DIR/runs.parquet:RUN")
     ap.add_argument("--trajectory", default=None, help="the run's .npz (cogsym simulate --from-row ... --out)")
-    ap.add_argument("--build-dir", default="generated")
+    ap.add_argument("--build-dir", default=None)
     ap.add_argument("--stride", type=int, default=1, help="bound every STRIDE-th infeasible step (and each episode's first)")
     args = ap.parse_args(argv)
     row = read_row(args.from_row)

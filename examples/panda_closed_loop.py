@@ -12,10 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cogsym.compile.runtime import load
-from cogsym.declare.registry import model_spec
-from cogsym.sim.simulate import RunSpec, simulate
-from cogsym.study.figures import arm_figure
+from cogsym import arm_figure, load, model_spec, RunSpec, simulate
 
 
 def hard_minimum(tr) -> dict[str, float]:

@@ -29,13 +29,7 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from cogsym.compile.runtime import load
-from cogsym.control.base import StepInputs
-from cogsym.control.cbf_qp import CbfQpController
-from cogsym.control.fast import FastStep
-from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
-from cogsym.status import Status
+from cogsym import CbfQpController, FastStep, load, paper_2link, Params, Status, StepInputs
 
 
 def _slack_scale(rho, hard):
@@ -83,10 +77,10 @@ def main(argv: list[str] | None = None) -> dict:
         barriers = [d.barrier for d in loaded.model.derived]
         w = _slack_scale(np.array([b.slack_weight for b in barriers]), np.array([b.hard for b in barriers]))
         relaxed = 0
-        fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
-        tight = CbfQpController(loaded, p, "proposed", 1.0)
-        loose = CbfQpController(loaded, p, "proposed", 1.0)
-        equil = CbfQpController(loaded, p, "proposed", 1.0)
+        fast = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s)
+        tight = CbfQpController(loaded, p, tau_h_max=1.0)
+        loose = CbfQpController(loaded, p, tau_h_max=1.0)
+        equil = CbfQpController(loaded, p, tau_h_max=1.0)
         for ctrl in (loose, equil):
             for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
                 setattr(ctrl.qp.settings, name, 1e-8)

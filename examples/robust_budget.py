@@ -13,7 +13,7 @@ and u_A = 0, every hard row prints
 A negative "left" is not infeasibility by itself (a torque can raise the row), but several at
 once ask the torques for conflicting corrections, and the QP then pays slack: with the paper's
 gains of 5 on the Panda with +-30% masses the obstacle and joint-limit rows start negative, and
-the Panda campaign's runs were infeasible from the first sample (README, "Real arms from a URDF").
+the Panda campaign's runs were infeasible from the first sample (docs/guides/urdf-arms.md).
 
     python examples/robust_budget.py [--model panda] [--config FILE.toml] [--tau-h-max 1.0]
                                      [--masses-rel 0.3] [--class-k 5]
@@ -31,11 +31,7 @@ import numpy as np
 
 
 def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[dict]:
-    from cogsym.compile.runtime import load
-    from cogsym.declare.registry import ARMS, checked_model_spec, redeclared_arm
-    from cogsym.sim.references import reference_for
-    from cogsym.sim.scenarios import Scenario
-    from cogsym.sim.simulate import initial_state
+    from cogsym import ARMS, checked_model_spec, initial_state, load, redeclared_arm, reference_for, Scenario
 
     spec = checked_model_spec(model_name, tables)
     if class_k is not None:  # the registered arm's robot and spheres declared again with other gains
@@ -71,7 +67,7 @@ def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    from cogsym.declare.params import read_toml
+    from cogsym import read_toml
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="panda")

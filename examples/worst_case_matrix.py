@@ -21,12 +21,10 @@ import time
 
 import numpy as np
 
-from cogsym.compile.runtime import load
-from cogsym.declare.params import Params
-from cogsym.declare.registry import paper_2link
-from cogsym.sim.simulate import RunSpec, simulate
-from cogsym.study.metrics import run_metrics
-from cogsym.study.worst_case import mass_corners, safety_matrix, summarise
+from cogsym import (
+    load, mass_corners, paper_2link, Params, run_metrics, RunSpec, safety_matrix, simulate,
+    summarise_safety as summarise,
+)
 
 
 def main(argv=None) -> dict:

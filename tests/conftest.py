@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -52,7 +54,14 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(scope="session")
 def build_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("generated")
+    """One build directory for the whole run, shared by pytest-xdist's workers (builds are
+    locked and verified, so concurrent users compile each model once)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    path = root / "generated"
+    path.mkdir(exist_ok=True)
+    return path
 
 
 #: the models every generic test runs on: the planar arms. The real arms (panda, ur5) have tests

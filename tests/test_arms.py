@@ -102,14 +102,14 @@ def test_panda_joint_limit_gains_of_40_leave_room_for_the_speed_row_where_20_did
     q = np.array(s["q"])
     inp = StepInputs(np.concatenate([q, s["qd"], [s["A"], s["T"]]]), s["alpha"], s["c_task"], s["f_int"], False,
                      q, np.zeros(7), np.zeros(7))
-    before = CbfQpController(load(redeclared_arm(spec, gains_20), backend="casadi"), gains_20, "proposed", 1.0)
+    before = CbfQpController(load(redeclared_arm(spec, gains_20), backend="casadi"), gains_20, tau_h_max=1.0)
     for box in (True, False):
         bound = robust_feasibility(before, inp, box=box)
         assert bound.verdict == "infeasible" and bound.certified, (box, bound)
     for row in ("q6", "v"):
         assert robust_feasibility(before, inp, without=(row,)).verdict == "feasible", row
     assert robust_feasibility(before, inp, without=("obs0_hand",)).verdict == "infeasible"
-    now = CbfQpController(load(spec, backend="casadi"), spec.params, "proposed", 1.0)
+    now = CbfQpController(load(spec, backend="casadi"), spec.params, tau_h_max=1.0)
     assert now.params.control.class_k_joint == (40.0, 40.0)
     assert robust_feasibility(now, inp).verdict == "feasible"
 

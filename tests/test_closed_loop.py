@@ -182,7 +182,7 @@ def test_qp_rejects_bad_configuration():
 # ---------------------------------------------------------------- failures are never silent
 def test_solver_failure_takes_the_flagged_fallback(loaded, monkeypatch):
     p = Params()
-    ctrl = CbfQpController(loaded, p, "proposed", 1.0)
+    ctrl = CbfQpController(loaded, p, tau_h_max=1.0)
     failed = QpSolution(np.full(3, np.nan), np.full(3, np.nan), "NumericalError", 7, 1e-4, np.zeros(3), False)
     monkeypatch.setattr(ctrl.qp, "solve", lambda A, b, u, extra=None, tau_r_max=None: failed)
     x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])

@@ -77,8 +77,8 @@ def _no_guarantee(r_fast, r_ref, what) -> bool:
 @pytest.mark.parametrize("method", ("proposed", "no-cbf"))
 def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
     p = Params()
-    fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
-    ref = CbfQpController(loaded, p, method, 1.0)
+    fast = FastStep(loaded, method=method, tau_h_max=1.0, dt=p.sim.dt_s)
+    ref = CbfQpController(loaded, p, method=method, tau_h_max=1.0)
     auth = Authority(p.authority, p.cognitive)
     rng = np.random.default_rng(11)
     active = slack_needed = beyond = gave_up = 0
@@ -117,8 +117,8 @@ def test_inertia_metric_steps_agree_with_clarabel_and_change_the_answer(loaded, 
     d = np.array([m1 * l1**2 + m2 * (l1 + l2) ** 2, m2 * l2**2])  # point masses, q = 0
     assert np.allclose(heavy.model.qp_weights, np.r_[d.min() / d, 1.0], rtol=1e-12, atol=0)
     assert np.array_equal(loaded.model.qp_weights, np.ones(3))
-    fast, ref = FastStep(heavy, "proposed", 1.0, p.sim.dt_s), CbfQpController(heavy, p, "proposed", 1.0)
-    paper = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
+    fast, ref = FastStep(heavy, tau_h_max=1.0, dt=p.sim.dt_s), CbfQpController(heavy, p, tau_h_max=1.0)
+    paper = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s)
     rng = np.random.default_rng(12)
     beyond = differ = 0
     for i in range(2_000):
@@ -148,7 +148,7 @@ def test_every_step_of_the_scenarios_agrees(loaded, python_runs):
     for scenario in ("disturbance", "fault"):
         for method in ("proposed", "fixed-weight", "no-cbf"):
             tr = python_runs[scenario, method]
-            fast = FastStep(loaded, method, 1.0, p.sim.dt_s)
+            fast = FastStep(loaded, method=method, tau_h_max=1.0, dt=p.sim.dt_s)
             for k in range(len(tr["t"])):
                 rf = fast.step(tr.step_inputs(k))
                 assert not rf.fallback
@@ -177,7 +177,7 @@ def test_compiled_step_checks_itself_and_falls_back(loaded):
     """A QP the active set cannot satisfy (rows contradicting the torque box) is flagged, never silent."""
     p = Params().override(control={"tau_r_max_Nm": 1e-3})
     boxed = load(paper_2link(p), build_dir=loaded.build.path.parent)
-    fast = FastStep(boxed, "proposed", 1.0, p.sim.dt_s)
+    fast = FastStep(boxed, tau_h_max=1.0, dt=p.sim.dt_s)
     x = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
     r = fast.step(StepInputs(x, 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
     assert np.all(np.abs(r.u[:2]) <= 1e-3 + 1e-12), "the box holds"
@@ -188,10 +188,10 @@ def test_compiled_step_checks_itself_and_falls_back(loaded):
 
 def test_two_models_step_in_one_process(loaded, build_dir):
     three = load(planar_3link(), build_dir=build_dir)
-    f2 = FastStep(loaded, "proposed", 1.0, 0.01)
-    f3 = FastStep(three, "proposed", 1.0, 0.01)
+    f2 = FastStep(loaded, tau_h_max=1.0, dt=0.01)
+    f3 = FastStep(three, tau_h_max=1.0, dt=0.01)
     c3 = CbfQpController(three, Params.from_dict({"arm": {"masses_kg": [1.0, 0.7, 0.4], "lengths_m": [0.6, 0.5, 0.4]},
-                                             "safety": {"obstacles_m": [[1.0, 0.6]], "d_safe_m": 0.2}}), "proposed", 1.0)
+                                             "safety": {"obstacles_m": [[1.0, 0.6]], "d_safe_m": 0.2}}), tau_h_max=1.0)
     rng = np.random.default_rng(5)
     for _ in range(200):
         r2 = f2.step(StepInputs(*_random_case(rng, 2)))
@@ -205,7 +205,7 @@ def test_linear_penalty_has_no_fast_loop(build_dir):
     p = Params().override(control={"slack_penalty": "linear"})
     loaded = load(paper_2link(p), build_dir=build_dir)
     with pytest.raises(ModelError, match="quadratic slack penalty"):
-        FastStep(loaded, "proposed", 1.0, 0.01)
+        FastStep(loaded, tau_h_max=1.0, dt=0.01)
     tr = simulate(loaded, p.override(sim={"T_total_s": 0.2}), RunSpec("disturbance", "proposed", 1.0, 0))
     assert tr.meta["loop"] == "python"  # auto falls back to the reference loop
 
@@ -214,7 +214,7 @@ def test_qp_reference_and_fast_step_share_the_formulation(loaded):
     """Same rows, same weights, hard rows exact: the fast step's QP equals CbfQp's where a hard row
     binds, and the paper's QP (24) with every row soft pays slack there instead."""
     p = Params()
-    fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
+    fast = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s)
     x = np.array([0.0, 0.35, 0.0, 0.0, 0.8, 0.7])
     r = fast.step(StepInputs(x, 0.5, 0.0, 0.0, False, x[:2] + 0.5, np.zeros(2), np.zeros(2)))
     barriers = [d.barrier for d in loaded.model.derived]
@@ -260,8 +260,8 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
         loaded = load(spec(), build_dir=build_dir)
         inputs = _sample_inputs(loaded.model, loaded.model.spec.params, len(lines))
         assert len(lines) == 25
-        fast = FastStep(loaded, "proposed", 1.0, 0.01)
-        ref = CbfQpController(loaded, loaded.model.spec.params, "proposed", 1.0)
+        fast = FastStep(loaded, tau_h_max=1.0, dt=0.01)
+        ref = CbfQpController(loaded, loaded.model.spec.params, tau_h_max=1.0)
         lay = fast.layout
         solved = 0
         for line, vec in zip(lines, inputs):
@@ -283,7 +283,7 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
 
 def test_plain_call_and_batch_equal_the_full_step(loaded):
     p = Params()
-    fast = FastStep(loaded, "proposed", 1.0, p.sim.dt_s)
+    fast = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s)
     rng = np.random.default_rng(3)
     cases = [_random_case(rng, 2) for _ in range(200)]
     for case in cases:
@@ -312,7 +312,7 @@ def test_any_controller_runs_in_the_python_loop(loaded):
     p = Params().override(sim={"T_total_s": 5.0})
     run = RunSpec("disturbance", "proposed", 1.0, 0)
     c = simulate(loaded, p, run, loop="compiled")
-    py = simulate(loaded, p, run, controller=FastStep(loaded, "proposed", 1.0, p.sim.dt_s))
+    py = simulate(loaded, p, run, controller=FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s))
     assert py.meta["loop"] == "python"
     for key in ("q", "qd", "A", "T", "alpha", "tau_r", "h_obs"):
         np.testing.assert_allclose(py[key], c[key], rtol=0, atol=1e-9, err_msg=key)  # numpy RK4 vs C RK4

@@ -441,7 +441,7 @@ def test_read_rejects_incomplete_and_damaged_trajectories(tmp_path, build_dir):
 def steps(build_dir):
     loaded = load(paper_2link(), build_dir=build_dir)
     p = Params()
-    return loaded, FastStep(loaded, "proposed", 1.0, p.sim.dt_s), CbfQpController(loaded, p, "proposed", 1.0)
+    return loaded, FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s), CbfQpController(loaded, p, tau_h_max=1.0)
 
 
 X = np.array([0.3, 0.5, 0.4, -0.2, 0.8, 0.7])
@@ -482,7 +482,7 @@ def test_huge_velocity_never_gives_a_non_finite_torque(build_dir, alpha, tau_r_m
     x = np.array([0.3, 0.5, 1e160, -1e160, 0.8, 0.7])
     args = (x, alpha, 0.0, 0.0, False, X[:2], np.zeros(2), np.zeros(2))
     inp = StepInputs(*args)
-    for rep in (FastStep(loaded, "proposed", 1.0, 0.01).step(inp), CbfQpController(loaded, p, "proposed", 1.0).step(inp)):
+    for rep in (FastStep(loaded, tau_h_max=1.0, dt=0.01).step(inp), CbfQpController(loaded, p, tau_h_max=1.0).step(inp)):
         assert rep.fallback and np.all(np.isfinite(rep.u)), rep.status
         assert np.all(np.abs(rep.u[:2]) <= tau_r_max)
 

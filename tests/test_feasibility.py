@@ -46,7 +46,7 @@ def _worst_violation(controller, inp, u):
 
 def test_a_feasible_state_gets_an_input_that_meets_every_row(two_link):
     loaded, p = two_link
-    controller = CbfQpController(loaded, p, "proposed", 0.2)
+    controller = CbfQpController(loaded, p, tau_h_max=0.2)
     inp = _start(loaded, p)
     bound = robust_feasibility(controller, inp)
     assert bound.verdict == "feasible" and bound.certified and bound.lower <= bound.upper <= 0
@@ -61,7 +61,7 @@ def test_an_infeasible_state_is_proved_so_and_no_input_in_the_box_meets_the_rows
     does). The obstacle rows alone, and the speed row alone, can be met: the bound without the others
     finds the input."""
     loaded, p = two_link
-    controller = CbfQpController(loaded, p, "proposed", 15.0)
+    controller = CbfQpController(loaded, p, tau_h_max=15.0)
     inp = _start(loaded, p)
     bound = robust_feasibility(controller, inp)
     assert bound.verdict == "infeasible" and bound.lower > 0 and bound.lower <= bound.upper
@@ -74,7 +74,7 @@ def test_an_infeasible_state_is_proved_so_and_no_input_in_the_box_meets_the_rows
         assert alone.verdict == "feasible" and alone.upper <= 0, without
     # with the sampled-data margin on (not convex in u) a bound is computed but is no proof
     p_sd = p.override(safety={"sampled_data_margin": True})
-    sd = CbfQpController(load(paper_2link(p_sd), build_dir=loaded.build_dir), p_sd, "proposed", 15.0)
+    sd = CbfQpController(load(paper_2link(p_sd), build_dir=loaded.build_dir), p_sd, tau_h_max=15.0)
     assert not robust_feasibility(sd, inp).certified
 
 
@@ -83,8 +83,8 @@ def test_bad_requests_name_the_field(two_link):
     inp = _start(loaded, p)
     names = ", ".join(loaded.model.barrier_names)
     with pytest.raises(ParameterError, match=f"without = \\['hv'\\]: no such row; the rows are {names}"):
-        robust_feasibility(CbfQpController(loaded, p, "proposed", 0.2), inp, without=("hv",))
+        robust_feasibility(CbfQpController(loaded, p, tau_h_max=0.2), inp, without=("hv",))
     with pytest.raises(ParameterError, match="leaves no hard row"):
-        robust_feasibility(CbfQpController(loaded, p, "proposed", 0.2), inp, without=loaded.model.barrier_names[:-1])
+        robust_feasibility(CbfQpController(loaded, p, tau_h_max=0.2), inp, without=loaded.model.barrier_names[:-1])
     with pytest.raises(ParameterError, match="'no-cbf', which has no QP rows"):
-        robust_feasibility(CbfQpController(loaded, p, "no-cbf", 0.2), inp)
+        robust_feasibility(CbfQpController(loaded, p, method="no-cbf", tau_h_max=0.2), inp)

@@ -1,6 +1,6 @@
 """The package's layers import in one direction only: a lower layer never imports a higher one.
 
-    base (errors, files, status) < declare < symbolic < codegen < compile < control < sim < study < campaign < cli
+    base (errors, files, progress, status) < declare < symbolic < codegen < compile < control < sim < study < campaign < cli
 
 (``cogsym/__init__.py``, the public API, may name anything: it imports lazily.)
 The test reads every module's imports with ``ast`` (module level and inside
@@ -10,13 +10,15 @@ functions alike) and fails naming the module, the line and the layers.
 from __future__ import annotations
 
 import ast
+import json
+import re
 from pathlib import Path
 
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "cogsym"
 LAYERS = ["base", "declare", "symbolic", "codegen", "compile", "control", "sim", "study", "campaign", "cli"]
-BASE = {"errors", "files", "status"}
+BASE = {"errors", "files", "progress", "status"}
 TOP = {"cli", "buildtool"}
 
 
@@ -50,9 +52,12 @@ def imports(path: Path) -> list[tuple[int, str]]:
 MODULES = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "__init__.py" or p.parent != PACKAGE)
 
 
-def violations(path: Path) -> list[str]:
-    rel = path.relative_to(PACKAGE.parent).with_suffix("")
-    module = ".".join(rel.parts).removesuffix(".__init__")
+def violations(path: Path, module: str | None = None) -> list[str]:
+    """What ``path`` (the module ``module``, by default the one its place in the package names)
+    imports against the layers."""
+    if module is None:
+        module = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
+    rel = module.replace(".", "/")
     own = LAYERS.index(layer_of(module))
     bad = []
     for line, target in imports(path):
@@ -73,13 +78,10 @@ def test_no_module_imports_a_higher_layer(path):
 
 
 def test_the_check_can_fail(tmp_path):
-    """A declare module that imports the simulator is caught."""
-    bad = PACKAGE / "declare" / "_layer_probe.py"
-    try:
-        bad.write_text("from cogsym.sim.simulate import simulate\n")
-        found = violations(bad)
-    finally:
-        bad.unlink()
+    """A declare module that imports the simulator is caught (the probe is written outside the package)."""
+    bad = tmp_path / "_layer_probe.py"
+    bad.write_text("from cogsym.sim.simulate import simulate\n")
+    found = violations(bad, "cogsym.declare._layer_probe")
     assert found and "higher layer" in found[0]
 
 
@@ -93,6 +95,37 @@ def test_public_api_names_resolve_and_import_cogsym_is_light():
     import sys
 
     code = ("import sys, cogsym; assert 'casadi' not in sys.modules and 'matplotlib' not in sys.modules; "
-            "[getattr(cogsym, n) for n in cogsym.__all__]; print(len(cogsym.__all__))")
+            "import json; print(json.dumps({n: bool((getattr(getattr(cogsym, n), '__doc__', None) or '').strip()) "
+            "or not callable(getattr(cogsym, n)) for n in cogsym.__all__}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert int(out.stdout) >= 12
+    documented = json.loads(out.stdout)
+    assert {"Params", "load", "simulate", "FastStep", "CbfQpController", "MpcController", "run_study"} <= set(documented)
+    assert [n for n, ok in documented.items() if not ok] == [], "public names without a docstring"
+
+
+def test_the_api_reference_lists_every_public_name():
+    import cogsym
+
+    text = (PACKAGE.parent / "docs" / "api.md").read_text()
+    listed = set(re.findall(r"^::: (cogsym\.[\w.]+)$", text, flags=re.M))
+    missing = [name for name, (module, attr) in cogsym._API.items() if f"{module}.{attr}" not in listed]
+    assert missing == [], "public names missing from docs/api.md"
+
+
+EXAMPLES = sorted((PACKAGE.parent / "examples").glob("*.py"))
+
+
+def submodule_imports(path: Path) -> list[str]:
+    """The imports of ``path`` that reach past the public API (``cogsym.<submodule>``)."""
+    return [f"{path.name}:{line}: {target}" for line, target in imports(path) if target != "cogsym"]
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
+def test_examples_import_only_the_public_api(path):
+    assert submodule_imports(path) == []
+
+
+def test_the_example_check_can_fail(tmp_path):
+    bad = tmp_path / "probe.py"
+    bad.write_text("import cogsym\ndef f():\n    from cogsym.sim.simulate import simulate\n")
+    assert submodule_imports(bad) == ["probe.py:3: cogsym.sim.simulate"]

@@ -36,7 +36,7 @@ def test_relaxed_steps_keep_the_obstacles_first_and_agree_with_clarabel(boxed):
     status = out[:, _Stepper(loaded, p.sim.dt_s).layout.outputs["status"][0]].astype(int)
     relaxed = np.flatnonzero(status & Status.HARD_RELAXED)
     assert relaxed.size > 30, "the box must make some states infeasible for the test to mean anything"
-    fast, ref = FastStep(loaded, "proposed", 5.0, p.sim.dt_s), CbfQpController(loaded, p, "proposed", 5.0)
+    fast, ref = FastStep(loaded, tau_h_max=5.0, dt=p.sim.dt_s), CbfQpController(loaded, p, tau_h_max=5.0)
     levels = np.array(relaxation_levels([d.barrier for d in lay.derived]))
     obstacles = levels == 0
     paid_on_obstacles = 0

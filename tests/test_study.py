@@ -37,7 +37,7 @@ def test_study_writes_every_figure_table_and_run(tmp_path, build_dir):
     assert [r["method"] for r in rows] == ["proposed", "fixed-weight", "no-cbf"]
     cspi = {r["method"]: float(r["CSPI"]) for r in rows}
     assert all(0.0 <= v <= 1.0 for v in cspi.values())
-    assert len(res.claims) >= 10 and all("evidence" in c for c in res.claims)
+    assert len(res.claims) == 11 and all(c["evidence"] for c in res.claims)
 
 
 def test_cli_simulate_writes_csv(tmp_path, build_dir, capsys):
@@ -91,3 +91,28 @@ def test_every_command_takes_a_registered_or_a_users_model(tmp_path, build_dir, 
     assert read(tmp_path / "u.npz").meta["params"]["arm"]["masses_kg"] == [1.2, 0.4]
     assert cli.main(["rows", "--model", "nosuch", "--backend", "casadi"]) == 2
     assert "registered models are paper_2link, planar_3link" in capsys.readouterr().err
+
+
+def test_the_default_study_reproduces_each_claim_with_its_numbers(tmp_path, build_dir):
+    """`cogsym run`'s study with the defaults: every claim of Section 4 is reproduced, and each
+    verdict agrees with the numbers recomputed here from the study's own tables and runs (a claim
+    whose verdict is flipped, or whose numbers move out of range, fails)."""
+    res = run_study(Params(), tmp_path, build_dir=build_dir, show_progress=False)
+    verdict = {c["claim"]: c["reproduced"] for c in res.claims}
+    assert len(verdict) == 11 and all(verdict.values()), [c for c in res.claims if not c["reproduced"]]
+    tabs, t2 = res.tables, res.table2
+    v = {(s, m): tabs[s][m]["violations"] for s in tabs for m in tabs[s]}
+    assert all(v[(s, "no-cbf")] > 100 and v[(s, "proposed")] == 0 == v[(s, "fixed-weight")] for s in tabs)
+    taus = sorted(t2)
+    assert taus == [0.2, 0.5, 1.0, 1.5]
+    for key in ("mean_delta_obs", "max_delta_obs", "J_e"):
+        assert np.all(np.diff([t2[t][key] for t in taus]) > 0), key
+    assert all(t2[t]["violations"] == 0 for t in taus)
+    dist = tabs["disturbance"]
+    assert min(dist, key=lambda m: dist[m]["CSPI_final"]) == "proposed"
+    assert min(dist, key=lambda m: dist[m]["CSPI"]) == "fixed-weight"
+    assert dist["proposed"]["AAE"] > dist["fixed-weight"]["AAE"] and dist["proposed"]["CCI"] < dist["fixed-weight"]["CCI"]
+    assert 0.0 <= dist["proposed"]["CSPI_final"] < dist["no-cbf"]["CSPI_final"] < dist["fixed-weight"]["CSPI_final"]
+    fault = read(tmp_path / "runs" / "fault_proposed_tau1_seed0.npz")
+    after = fault["t"] >= Params().scenario.fault_start_s
+    assert abs(fault["alpha"][after].min() - Params().authority.eps) < 1e-3

@@ -6,5 +6,5 @@
     engine    schedule: resume, batches by build, LocalCluster or --scheduler, retries
     report    measure: DIR/summary.md, summary.json, figures
 
-``cogsym campaign FILE.toml --out DIR`` runs one (README, "Campaigns").
+``cogsym campaign FILE.toml --out DIR`` runs one (docs/guides/campaigns.md).
 """

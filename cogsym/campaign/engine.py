@@ -40,8 +40,10 @@ from typing import Any
 from cogsym.campaign.runner import run_batch
 from cogsym.campaign.spec import Campaign
 from cogsym.campaign.store import RunStore, schema
+from cogsym.compile.builds import default_build_dir
 from cogsym.errors import CogsymError, ParameterError
 from cogsym.files import check_output_dir, locked, write_text
+from cogsym.progress import Progress
 
 RECORD = "campaign.json"
 #: a batch is at most this many runs (a few seconds of work in the compiled loop), so a
@@ -119,14 +121,14 @@ def _check_record(out: Path, campaign: Campaign, identity: str) -> dict:
 
 
 def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
-                 build_dir: str | Path = "generated", backend: str = "c", retry_errors: bool = False,
+                 build_dir: str | Path | None = None, backend: str = "c", retry_errors: bool = False,
                  stream=None, report: bool = True) -> Session:
     """Run what is missing of ``campaign`` into ``out`` (see the module docstring)."""
     stream = stream or sys.stderr
     out = Path(out)
     check_output_dir(out)
     out.mkdir(parents=True, exist_ok=True)
-    build_dir = str(Path(build_dir).resolve())
+    build_dir = str(default_build_dir(build_dir).resolve())
     with _exclusive(out):
         specs = campaign.runs()
         identity = campaign.identity(specs)
@@ -143,13 +145,13 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
         write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")  # before any row: a killed campaign resumes
         print(f"campaign {campaign.name}: {len(specs)} runs, {session.skipped} already in {store.path}, "
               f"{len(pending)} to run ({where})", file=stream)
-        bar = Progress(len(specs), session.skipped, stream)
+        bar = Progress(len(specs), unit="runs", start=session.skipped, stream=stream)
 
         def finished(rows: list[dict]) -> None:
             store.append(rows)
             session.ran += len(rows)
             session.errors += sum(1 for r in rows if r["error"])
-            bar.update(session.ran + session.skipped, session.errors)
+            bar.update(session.ran + session.skipped, f"errors {session.errors}" if session.errors else "")
 
         t0 = time.perf_counter()
         try:
@@ -189,8 +191,8 @@ def run_on_dask(specs: list[dict], finished: Callable[[list[dict]], None], *, wo
         quiet.setLevel(logging.ERROR)
         if scheduler is None:
             dashboard = ":0" if importlib.util.find_spec("bokeh") else None
-            # the workers' statistical profiler samples every thread's stack every 10 ms: it slowed
-            # each run by 3-10% (examples/bench_campaign.py); nothing of cogsym's reads it
+            # the workers' statistical profiler samples every thread's stack, which slows each run
+            # (python examples/bench_campaign.py); nothing of cogsym's reads it
             try:
                 with dask.config.set({"distributed.worker.profile.enabled": False}):
                     cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
@@ -262,36 +264,3 @@ def _check_workers(client, scheduler: str) -> None:
     except Exception as exc:
         raise CogsymError(f"--scheduler {scheduler}: its workers cannot run cogsym ({type(exc).__name__}: {exc}); "
                           "install cogsym (pip install -e .) where they run") from None
-
-
-class Progress:
-    """Runs done of a campaign, runs/s and the estimated time to finish, on ``stream``."""
-
-    def __init__(self, total: int, done: int, stream):
-        self.total, self.start, self.stream = total, done, stream
-        self.t0 = time.perf_counter()
-        self.tty = getattr(stream, "isatty", lambda: False)()
-        self._last_line = self.t0
-        self._text = ""
-
-    def update(self, done: int, errors: int) -> None:
-        elapsed = time.perf_counter() - self.t0
-        rate = (done - self.start) / elapsed if elapsed > 0 else math.nan
-        left = (self.total - done) / rate if rate > 0 else math.nan
-        frac = done / self.total if self.total else 1.0
-        bar = "#" * int(25 * frac) + "." * (25 - int(25 * frac))
-        eta = "--" if not math.isfinite(left) else f"{int(left // 60)}m{int(left % 60):02d}s"
-        self._text = (f"[{bar}] {done}/{self.total} runs  {rate:.1f} runs/s  ETA {eta}"
-                      + (f"  errors {errors}" if errors else ""))
-        now = time.perf_counter()
-        if self.tty:
-            self.stream.write("\r" + self._text)
-            self.stream.flush()
-        elif now - self._last_line >= 10.0 or done == self.total:
-            self.stream.write(self._text + "\n")
-            self.stream.flush()
-            self._last_line = now
-
-    def close(self) -> None:
-        if self.tty and self._text:
-            self.stream.write("\n")

@@ -51,7 +51,12 @@ MAX_LOADED = 8
 _SPECS: dict[tuple[str, str], ModelSpec] = {}
 
 
-def model_for(model: str, overrides: Mapping[str, Any], build_dir: str, backend: str) -> tuple[LoadedModel, Params]:
+def forget_models() -> None:
+    """Drop the models this process loaded for campaign rows (:func:`model_for` loads them again)."""
+    _LOADED.clear()
+
+
+def model_for(model: str, overrides: Mapping[str, Any], build_dir: str | None, backend: str) -> tuple[LoadedModel, Params]:
     """The loaded model and its parameters for ``overrides`` (each build loaded once per process)."""
     text = json.dumps(overrides, sort_keys=True)
     if (model, text) not in _SPECS:
@@ -84,7 +89,7 @@ def envelope_of(loaded: LoadedModel, params: Params):
     return envelope_for(loaded, params)[0] if why_no_envelope(loaded) is None else None
 
 
-def simulate_row(spec: Mapping[str, Any], build_dir: str = "generated", backend: str = "c") -> Trajectory:
+def simulate_row(spec: Mapping[str, Any], build_dir: str | None = None, backend: str = "c") -> Trajectory:
     """Simulate the run a campaign row describes (what ``cogsym simulate --from-row`` does)."""
     loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
     return simulate(loaded, params, run_spec(spec), loop="auto", envelope=envelope_of(loaded, params))
@@ -127,7 +132,7 @@ def outcomes(tr: Trajectory) -> dict[str, Any]:
     return out
 
 
-def run_batch(specs: list[dict[str, Any]], build_dir: str = "generated", backend: str = "c") -> list[dict[str, Any]]:
+def run_batch(specs: list[dict[str, Any]], build_dir: str | None = None, backend: str = "c") -> list[dict[str, Any]]:
     """Every run of ``specs`` with its outcomes (see the module docstring)."""
     rows = []
     for spec in specs:

@@ -20,11 +20,17 @@ by the next build.
 Each C source is compiled to an object by ``cc -O2 -fPIC -shared -std=gnu11 -c`` (no
 ``-ffast-math``: generated solver code relies on inf and NaN) with Python's include directory, up
 to one per core at a time (a large model's Functions come in several files,
-:func:`cogsym.codegen.functions.split_functions`: the Panda's compile took 25-34 s in one file and
-takes about half in four, ``python examples/bench_scaling.py --models panda``), then linked; a missing
+:func:`cogsym.codegen.functions.split_functions`, so that a large model's parts
+compiles in parallel), then linked; a missing
 compiler raises :class:`~cogsym.errors.CompilerNotFoundError`, a failed compile
 :class:`~cogsym.errors.BuildError` showing the command and the compiler's message,
 and a build directory that cannot be written a BuildError naming it and the ways out.
+While a compile runs, a line on stderr says what is compiled and where, and every few
+seconds how long it has taken (:func:`cogsym.progress.ticking`).
+
+Where builds live (:func:`default_build_dir`): ``build_dir`` when given (``--build-dir``),
+else ``$COGSYM_BUILD_DIR``, else ``generated/`` of the cogsym checkout that is running
+(an editable install), else the user's cache directory (``platformdirs.user_cache_dir``).
 """
 
 from __future__ import annotations
@@ -51,10 +57,29 @@ import cffi
 from cogsym.codegen.functions import GeneratedSource, content_hash, generate
 from cogsym.compile.toolchain import Toolchain
 from cogsym.errors import BuildError
+from cogsym.progress import ticking
 from cogsym.files import TEMP_SUFFIX, digest_tree, install_dir, locked, owned_workdir, remove_stale
 from cogsym.symbolic.model import Model
 
 log = logging.getLogger("cogsym.compile")
+
+#: the cogsym checkout this package runs from, if it is one (build.py beside the package)
+_CHECKOUT = Path(__file__).resolve().parents[2]
+
+
+def default_build_dir(build_dir: str | Path | None = None) -> Path:
+    """Where builds live: ``build_dir`` if given, else ``$COGSYM_BUILD_DIR``, else the running
+    checkout's ``generated/``, else ``<user cache>/cogsym/builds``."""
+    if build_dir is not None:
+        return Path(build_dir)
+    if os.environ.get("COGSYM_BUILD_DIR"):
+        return Path(os.environ["COGSYM_BUILD_DIR"])
+    if (_CHECKOUT / "build.py").is_file() and (_CHECKOUT / "pyproject.toml").is_file():
+        return _CHECKOUT / "generated"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("cogsym")) / "builds"
+
 
 @dataclass(frozen=True)
 class CompileJob:
@@ -193,14 +218,15 @@ def check_build(model: Model, build_dir: Path, toolchain: Toolchain | None = Non
     return verify(build_path(build_dir, source), source.tag, source.hash, source.files), source
 
 
-def ensure_build(model: Model, build_dir: str | Path = "generated", toolchain: Toolchain | None = None) -> BuildInfo:
-    """Reuse the verified build of ``model`` under ``build_dir``, else compile it.
+def ensure_build(model: Model, build_dir: str | Path | None = None, toolchain: Toolchain | None = None) -> BuildInfo:
+    """Reuse the verified build of ``model`` under ``build_dir`` (:func:`default_build_dir`), else
+    compile it.
 
     A build that fails :func:`verify` (truncated library, edited source, lost record) is
     reported in ``BuildInfo.repaired`` and the log, removed and compiled again."""
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
-    status, source = check_build(model, Path(build_dir), toolchain)
+    status, source = check_build(model, default_build_dir(build_dir), toolchain)
     if status.ok:
         log.info("build %s reused (no compile): %s", source.tag, status.path)
         return BuildInfo(status.path, source, reused=True, seconds=time.perf_counter() - t0)
@@ -291,7 +317,9 @@ def _compile_and_install(status: BuildStatus, digest: str, expected, prepare, to
     # dead builds of any model: ".<model>-<hash16>-<random>" and ".<tag>.discard-<pid>-<hex>"
     remove_stale(parent, rf"\.[A-Za-z0-9_.]+-[0-9a-f]{{16}}(-{TEMP_SUFFIX}|\.discard-[0-9]+-[0-9a-f]{{8}})")
     with owned_workdir(parent, f".{tag}-", lambda exc: _unwritable(parent, exc)) as tmp:
-        cmds = _compile(prepare(tmp), cc, toolchain.cflags, tmp, tag)
+        job = prepare(tmp)
+        with ticking(f"compiling {tag} ({len(job.sources)} C files) into {parent}/", f"compiled {tag}"):
+            cmds = _compile(job, cc, toolchain.cflags, tmp, tag)
         loaded = subprocess.run([sys.executable, "-c", probe], cwd=tmp, capture_output=True, text=True, check=False)
         if loaded.returncode != 0:
             raise BuildError(
@@ -370,22 +398,22 @@ def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain) -> tupl
 
 
 def check_shared_library(
-    name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
+    name: str, files: dict[str, str], build_dir: str | Path | None = None, toolchain: Toolchain | None = None
 ) -> BuildStatus:
     """What :func:`ensure_shared_library` would find for ``files`` (compiling nothing)."""
     tag, digest = _library_tag(name, files, toolchain or Toolchain())
-    return verify(Path(build_dir) / tag, tag, digest, files)
+    return verify(default_build_dir(build_dir) / tag, tag, digest, files)
 
 
 def ensure_shared_library(
-    name: str, files: dict[str, str], build_dir: str | Path = "generated", toolchain: Toolchain | None = None
+    name: str, files: dict[str, str], build_dir: str | Path | None = None, toolchain: Toolchain | None = None
 ) -> SharedLibrary:
     """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or
     reuse it when it verifies (see :func:`verify`; a corrupt one is compiled again)."""
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
     tag, digest = _library_tag(name, files, toolchain)
-    status = verify(Path(build_dir) / tag, tag, digest, files)
+    status = verify(default_build_dir(build_dir) / tag, tag, digest, files)
     lib = status.path / f"{name}.so"
     if status.ok:
         log.info("build %s reused (no compile): %s", tag, status.path)

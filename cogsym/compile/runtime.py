@@ -27,11 +27,12 @@ import casadi as cs
 import numpy as np
 
 from cogsym.codegen.functions import Layout
-from cogsym.compile.builds import BuildInfo, ensure_build, load_module
+from cogsym.compile.builds import BuildInfo, default_build_dir, ensure_build, load_module
 from cogsym.compile.toolchain import Toolchain
 from cogsym.declare.spec import ModelSpec
 from cogsym.declare.params import Params
 from cogsym.errors import BuildError, ModelError, ParameterError
+from cogsym.progress import ticking
 from cogsym.symbolic.model import Model, build_model
 
 
@@ -170,8 +171,8 @@ class LoadedModel:
     backend: str
     functions: dict[str, NumericFunction]
     build: BuildInfo | None
-    #: where this model's builds (and its MPC oracles) live
-    build_dir: Path = Path("generated")
+    #: where this model's builds (and its MPC oracles) live (:func:`~cogsym.compile.builds.default_build_dir`)
+    build_dir: Path | None = None
 
     def check_params(self, params: Params) -> None:
         """Refuse parameters other than those the model was built from, except the ones
@@ -199,17 +200,21 @@ def load(
     spec_or_model: ModelSpec | Model,
     *,
     backend: str = "c",
-    build_dir: str | Path = "generated",
+    build_dir: str | Path | None = None,
     toolchain: Toolchain | None = None,
 ) -> LoadedModel:
     """Build (or reuse) and load a model. ``backend``: ``"c"`` (compiled) or ``"casadi"`` (interpreted)."""
     if backend not in BACKENDS:
         raise ModelError(f"backend = {backend!r}: expected one of {', '.join(BACKENDS)}")
-    model = spec_or_model if isinstance(spec_or_model, Model) else build_model(spec_or_model)
+    build_dir = default_build_dir(build_dir)
+    if isinstance(spec_or_model, Model):
+        model = spec_or_model
+    else:
+        with ticking(f"deriving model {spec_or_model.name!r}", f"derived model {spec_or_model.name!r}", quiet_start=True):
+            model = build_model(spec_or_model)
     if backend == "casadi":
-        return LoadedModel(model, backend, {k: CasadiFunction(f) for k, f in model.functions.items()}, None,
-                           Path(build_dir))
+        return LoadedModel(model, backend, {k: CasadiFunction(f) for k, f in model.functions.items()}, None, build_dir)
     info = ensure_build(model, build_dir, toolchain)
     module = load_module(info)
     fns = {short: CompiledFunction(module, info.source.layouts[short]) for short in model.functions}
-    return LoadedModel(model, backend, fns, info, Path(build_dir))
+    return LoadedModel(model, backend, fns, info, build_dir)

@@ -44,7 +44,7 @@ class StepInputs:
     k: int = 0
 
 
-@dataclass
+@dataclass(kw_only=True)
 class StepResult:
     """Everything one control step decided (shapes: nu, m, (m, nu)).
 

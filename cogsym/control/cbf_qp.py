@@ -78,9 +78,15 @@ def _margin_tol(A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 class CbfQpController(Controller):
-    """The CBF-QP shared controller of one model and method, clarabel solving (24)."""
+    """The CBF-QP shared controller of one model and method, clarabel solving (24).
 
-    def __init__(self, loaded: LoadedModel, params: Params, method: str, tau_h_max: float):
+    ``CbfQpController(loaded, params, method=..., tau_h_max=...)``: ``params`` default to those the
+    model was built from, ``tau_h_max`` to ``params.safety.tau_h_max_Nm``."""
+
+    def __init__(self, loaded: LoadedModel, params: Params | None = None, *, method: str = "proposed",
+                 tau_h_max: float | None = None):
+        params = params or loaded.model.spec.params
+        tau_h_max = params.safety.tau_h_max_Nm if tau_h_max is None else tau_h_max
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
         system = loaded.model.system
@@ -279,8 +285,10 @@ class CbfQpController(Controller):
             u = u_nom.copy()
             u[:n] = self._clip(u[:n], inp.alpha)
             if np.all(np.isfinite(u)):
-                return StepResult(u, u_nom, np.zeros(m), A @ u - b, h, delta, A, b, Status.OK, "nominal", 0, 0.0,
-                                  *self.margins(u))
+                nu_sd, nu_unc = self.margins(u)
+                return StepResult(u=u, u_nom=u_nom, slack=np.zeros(m), residual=A @ u - b, h=h, delta=delta, A=A, b=b,
+                                  status=Status.OK, message="nominal", iterations=0, solve_time_s=0.0,
+                                  margin_sd=nu_sd, margin_unc=nu_unc)
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         elif finite_rows and np.all(np.isfinite(u_nom)):
             t0 = time.perf_counter()
@@ -291,8 +299,9 @@ class CbfQpController(Controller):
             elif sol.ok:
                 status = ({True: Status.OK, False: Status.MARGIN_UNMET, "blended": Status.MARGIN_BLENDED}[met]
                           | (Status.HARD_RELAXED if relaxed else Status.OK))
-                return StepResult(sol.u, u_nom, sol.s, A @ sol.u - b, h, delta, A, b, status, sol.status,
-                                  iters, secs, nu_sd, nu_unc)
+                return StepResult(u=sol.u, u_nom=u_nom, slack=sol.s, residual=A @ sol.u - b, h=h, delta=delta, A=A,
+                                  b=b, status=status, message=sol.status, iterations=iters, solve_time_s=secs,
+                                  margin_sd=nu_sd, margin_unc=nu_unc)
             else:
                 status, message = Status.QP_NOT_CONVERGED, sol.status
         else:
@@ -304,7 +313,8 @@ class CbfQpController(Controller):
         with np.errstate(all="ignore"):  # rows that overflowed are logged as they are
             residual = A @ u - b
         zeros = np.zeros(m)
-        return StepResult(u, u_nom, zeros, residual, h, delta, A, b, status, message, iters, secs, zeros, zeros)
+        return StepResult(u=u, u_nom=u_nom, slack=zeros, residual=residual, h=h, delta=delta, A=A, b=b, status=status,
+                          message=message, iterations=iters, solve_time_s=secs, margin_sd=zeros, margin_unc=zeros)
 
     def brake(self, x, alpha, u_nom, fraction: float = 1.0) -> tuple[np.ndarray, bool]:
         """The fallback input (nu,): computed torque to the current position, compensated and

@@ -335,7 +335,7 @@ class _Stepper:
     """The compiled step (proposed method) at many states, with a bound per state."""
 
     def __init__(self, loaded: LoadedModel, dt: float):
-        self.fast = FastStep(loaded, "proposed", 0.0, dt)
+        self.fast = FastStep(loaded, tau_h_max=0.0, dt=dt)
         self.layout = self.fast.layout
 
     def outputs(self, states: _States, tau: np.ndarray) -> np.ndarray:
@@ -552,7 +552,7 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     from cogsym.control.feasibility import robust_feasibility
 
     above = tau + 2 * RESOLUTION
-    ctrl = CbfQpController(loaded, params, "proposed", above)
+    ctrl = CbfQpController(loaded, params, tau_h_max=above)
     inp = StepInputs(states.x[k], float(states.alpha[k]), float(states.c_task[k]), 0.0, bool(states.disturbed[k]),
                      states.q_d[k], states.qd_d[k], states.qdd_d[k])
     hard = [d for d in loaded.model.derived if d.barrier.hard]

@@ -27,7 +27,7 @@ from cogsym.compile.builds import load_module
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.cbf_qp import METHODS
-from cogsym.declare.params import check_tau_h_max
+from cogsym.declare.params import Params, check_tau_h_max
 from cogsym.errors import ControlInputError, ModelError, ParameterError
 from cogsym.status import SOLVED_BITS, Status
 
@@ -81,9 +81,17 @@ class StepBatch:
 
 
 class FastStep(CompiledModel, Controller):
-    """The compiled control step of one model and method (see the module docstring)."""
+    """The compiled control step of one model and method (see the module docstring).
 
-    def __init__(self, loaded: LoadedModel, method: str, tau_h_max: float, dt: float):
+    ``FastStep(loaded, params, method=..., tau_h_max=..., dt=...)``, like every controller:
+    ``params`` default to those the model was built from, ``tau_h_max`` to
+    ``params.safety.tau_h_max_Nm`` and ``dt`` to ``params.sim.dt_s``."""
+
+    def __init__(self, loaded: LoadedModel, params: Params | None = None, *, method: str = "proposed",
+                 tau_h_max: float | None = None, dt: float | None = None):
+        params = params or loaded.model.spec.params
+        tau_h_max = params.safety.tau_h_max_Nm if tau_h_max is None else tau_h_max
+        dt = params.sim.dt_s if dt is None else dt
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: the compiled step runs {', '.join(METHODS)}")
         if (why := check_tau_h_max(tau_h_max)) is not None:

@@ -8,8 +8,8 @@ at its relaxation r_i (0 unless the hard rows admit no input together)::
          A_i u - s_i <= b_i      (soft rows)
          |tau_r,j| <= tau_r_max  (optional box)
 
-with pen_i(s) = rho_i s^2 (the paper's quadratic penalty) or rho_i s (linear; README,
-"Assumptions"). Theorem 1 needs s_obs = s_v = 0, which the paper's quadratic penalty on every
+with pen_i(s) = rho_i s^2 (the paper's quadratic penalty) or rho_i s (linear;
+docs/assumptions.md). Theorem 1 needs s_obs = s_v = 0, which the paper's quadratic penalty on every
 row never gives where a row binds (it pays s = lambda / (2 rho)); here a hard row holds exactly
 whenever the hard rows together admit an input.
 
@@ -258,10 +258,9 @@ class CbfQp:
         sol = clarabel.DefaultSolver(P, q, G, h, cones, self.settings).solve()
         status = str(sol.status)
         if status not in ACCEPTED and status not in INFEASIBLE:
-            # clarabel was seen to cycle (gap stuck near 1e-2, k/t ~ 1, 200 iterations) on a row and
-            # its margin row, nearly parallel and sharing a slack, and to stop with InsufficientProgress
-            # on a QP of the Panda's rows alone; a shorter step (0.9 of the way to the boundary
-            # instead of 0.99) solved them
+            # clarabel can cycle (gap stuck near 1e-2, k/t ~ 1) on a row and its margin row, nearly
+            # parallel and sharing a slack, or stop with InsufficientProgress on a QP of the Panda's
+            # rows alone; a shorter step (0.9 of the way to the boundary instead of 0.99) solves them
             sol = clarabel.DefaultSolver(P, q, G, h, cones, self.settings_short_step).solve()
             status = str(sol.status)
         z = np.asarray(sol.x, float)

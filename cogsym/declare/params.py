@@ -7,7 +7,7 @@ field and every cross-field rule, raising :class:`~cogsym.errors.ParameterError`
 that names ``section.field``, the value found and what is allowed.
 
 Values that the paper does not give are marked ``ASSUMPTION`` next to the field;
-the README's "Assumptions" list repeats them with the reason.
+the documentation's assumptions page (docs/assumptions.md) is generated from those comments.
 
 :class:`Params` groups the sections and loads from TOML::
 
@@ -272,7 +272,7 @@ class SafetyParams(_Section):
     tau_h_max_Nm: float = _num(1.0, lambda v: check_tau_h_max(v) is None, f"a number in [0, {TAU_H_LIMIT:g}] N m")
     # The paper's robust margin covers the human torque in continuous time only; the
     # sampled-data margin (cogsym.symbolic.margins) also covers the zero-order hold of dt.
-    # On by default; false gives the paper's rows alone (README, "Safety in the worst case").
+    # On by default; false gives the paper's rows alone (docs/guides/margins.md).
     sampled_data_margin: bool = _bool(True)
     # ASSUMPTION: the sampled-data margin takes its first-order estimate of a hold's loss this many
     # times, for what the estimate leaves out (the change of the row's rate along the hold, cogsym.symbolic.
@@ -486,14 +486,14 @@ class MpcParams(_Section):
     # the obstacle radius is tightened by 1/2 a_d T^2, the worst-case end-effector
     # deviation after T seconds of unmodelled human torque (see cogsym.control.mpc.tightening)
     tightening_time_s: float = _num(0.05, _nonneg, "a finite number >= 0 s")
-    # fatrop (bundled with CasADi) by default; at its default tolerance 1e-8 it stopped
-    # without success on hundreds of solves near the obstacle, at tol = 1e-6 on none
-    # (README, "MPC"; tol = 1e-8 in examples/configs/mpc_fatrop_tol1e-8.toml)
+    # fatrop (bundled with CasADi) by default, at tol = 1e-6 (mpc.tol): at fatrop's own 1e-8 it
+    # stops without success on solves near the obstacle (examples/configs/mpc_fatrop_tol1e-8.toml;
+    # docs/guides/mpc.md)
     solver: str = _str("fatrop", ("fatrop", "ipopt"))
     # the Hessian of the compiled oracle: "exact" (of the Lagrangian, through RK4 of the dynamics),
     # or "gauss-newton" (the costs' own, which are sums of squares: the dynamics' and the safety
     # rows' curvature left out), whose oracle builds in a fraction of the time for a 6- or 7-DOF arm
-    # (README, "Real arms from a URDF"); the interpreted reference (compiled = False) stays exact
+    # (docs/guides/mpc.md); the interpreted reference (compiled = False) stays exact
     hessian: str = _str("exact", ("exact", "gauss-newton"))
     max_iter: float = _num(100.0, lambda v: v >= 0 and v == int(v), "an integer >= 0")
     # NLP tolerance and initial barrier parameter of warm-started solves of both solvers
@@ -504,9 +504,9 @@ class MpcParams(_Section):
     # failed warm start): the solvers' own default
     mu_init_cold: float = _num(0.1, lambda v: 0 < v < 1e3, "a number > 0")
     # a start (warm or cold) whose constraint violation max(lbg - g, g - ubg) exceeds this
-    # is not handed to the solver: fatrop was seen to stall inside its first iteration,
-    # never returning, from starts violating the dynamics by 1e26 and 8e30, while a
-    # closed-loop start violates them by well under 1e3 (README, "MPC")
+    # is not handed to the solver: fatrop can stall inside its first iteration, never
+    # returning, from starts that violate the dynamics by many orders of magnitude, while a
+    # closed-loop start violates them by well under 1e3 (docs/guides/mpc.md)
     max_start_violation: float = _num(1e6, _positive, "a finite number > 0")
     # a solve slower than this falls back to the CBF-QP for that step
     time_budget_s: float = _num(0.1, _positive, "a finite number > 0 s")
@@ -614,3 +614,62 @@ class Params:
     def override(self, **sections: Mapping[str, Any]) -> "Params":
         """``params.override(arm={"masses_kg": (1.2, 0.5)})``: a validated copy."""
         return Params.from_dict(sections, base=self)
+
+    def to_toml(self, comments: bool = True) -> str:
+        """Every parameter as TOML that :meth:`from_toml` reads back to these values; with
+        ``comments``, each section's docstring and each key's comment, unit and rule above it."""
+        lines: list[str] = []
+        for sec, cls in _SECTIONS.items():
+            section = getattr(self, sec)
+            notes = _field_comments(cls) if comments else {}
+            if lines:
+                lines.append("")
+            if comments:
+                lines += [f"# {ln}".rstrip() for ln in (cls.__doc__ or "").strip().splitlines()]
+            lines.append(f"[{sec}]")
+            for f in dataclasses.fields(section):
+                if comments:
+                    lines += [f"# {ln}".rstrip() for ln in notes.get(f.name, [])]
+                    unit = _unit(f.name)
+                    lines.append(f"# allowed: {f.metadata['allowed']}" + (f" [{unit}]" if unit else ""))
+                lines.append(f"{f.name} = {_toml_value(getattr(section, f.name))}")
+        return "\n".join(lines) + "\n"
+
+
+#: unit of a parameter, from the suffix of its name
+_UNITS = (("_kg_m2", "kg m^2"), ("_m_s2", "m/s^2"), ("_rad_s", "rad/s"), ("_Nm", "N m"), ("_kg", "kg"),
+          ("_rad", "rad"), ("_m", "m"), ("_s", "s"), ("_Hz", "Hz"))
+
+
+def _unit(name: str) -> str:
+    return next((u for suffix, u in _UNITS if name.endswith(suffix)), "")
+
+
+def _field_comments(cls: type) -> dict[str, list[str]]:
+    """The comment lines directly above each field of a section's class body."""
+    import inspect
+    import re
+
+    out, block = {}, []
+    for line in inspect.getsource(cls).splitlines()[1:]:
+        text = line.strip()
+        if text.startswith("#"):
+            block.append(text.lstrip("#").strip())
+            continue
+        m = re.match(r"([A-Za-z_]\w*)\s*:", text)
+        if m and block:
+            out[m.group(1)] = block
+        block = []
+    return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(e) for e in v) + "]"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return repr(v)

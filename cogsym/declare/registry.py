@@ -44,38 +44,22 @@ def planar_3link(params: Params | None = None) -> ModelSpec:
 # follows a horizontal circle of 0.15 m radius (period 10 s, as the paper's) that crosses a sphere
 # obstacle of 0.05 m radius; it starts on the far side (phase pi). The control spheres cover the
 # tool centre point and the hand (gripper); the postures are the makers' usual "ready" poses.
-# The sampled-data margin is off: its symbolic second-order rate bounds (cogsym.symbolic.margins)
-# took 65-79 s to derive for the Panda and 347,576 instructions per call (python
-# examples/bench_scaling.py --sampled-data-margin; README, "Real arms from a URDF"); declare the arm
-# again (redeclared_arm) with safety.sampled_data_margin = true to have it at that cost. The UR5's loop runs at 500 Hz (sim.dt_s
-# = 0.002) and the Panda's at 1 kHz, its controller's own rate (FCI): the wrists' inertia is small,
-# and at 100 Hz a torque held over one sample (the robust speed row's answer to a 1 N m human) spun
-# the Panda's joint 5 past its speed limit within the hold; at 500 Hz with the mass margin on
-# (uncertainty.masses_rel = 0.3) its joint 7 torque alternated in sign each sample and the speed
-# bound was crossed at 0.2 N m on the exact arm (58 samples), at 1 kHz not (README, "Real arms").
-# Their MPC's Hessian is the Gauss-Newton one (mpc.hessian): with the exact Hessian (the SX Hessian
-# through RK4) neither arm's MPC had built and replayed within 300 s (python examples/bench_scaling.py
-# --mpc-hessian exact --models ur5 panda); with it the Panda's N = 20 MPC builds in 44-49 s (the same script).
+# The sampled-data margin is off (its symbolic rate bounds are slow to derive for 6-7 joints; see
+# docs/guides/urdf-arms.md); redeclared_arm with safety.sampled_data_margin = true turns it on.
+# The UR5's loop runs at 500 Hz (sim.dt_s = 0.002) and the Panda's at 1 kHz, its controller's own
+# rate (FCI): the wrists' inertia is small, and a torque held over a longer sample spins a wrist
+# joint past its speed limit within the hold.
+# Their MPC's Hessian is the Gauss-Newton one (mpc.hessian): the exact Hessian through RK4 is too
+# large to build for these arms.
 # Their QP weighs the torques by the inertia they move (control.qp_metric = "inertia",
 # cogsym.symbolic.model.Model.qp_weights): in the paper's metric the cheapest correction of the
-# speed row went through the Panda's wrist (M_77 = 0.0043 M_22 at home), whose torque then alternated in
-# sign from sample to sample and whose accelerations carried h_v below 0 within the holds
-# (README, "Real arms from a URDF": the Panda campaign).
-# The Panda's class-K gains are 20 for its obstacles and joint speed, 40 for its joint limits, not the
-# paper's 5. First all three to 20: with the
-# human's robust term at 1 N m and the mass margin of +-30% link masses, the paper's gains leave four
-# hard rows short where the study starts (the tool centre point's obstacle row: 2.24 against 2.84 + 4.58; the
-# joint-7 limit row: 194 against 205 + 127; python examples/robust_budget.py --class-k 5), so the QP
-# was infeasible from the first sample, paid slack on the speed row, and at 1 N m every run of the
-# Panda campaign violated h_v; with 20 none is short (python examples/robust_budget.py) and no run
-# violated at 0.2 N m (README, "Real arms from a URDF": the Panda campaign). Then the joint
-# limits' to 40: with 20, one worst-case run at 1 N m (the campaign's run 18) turned the wrist away from its upper
-# limit at 1.2 rad/s, and there no input met every hard row, with any torque: the joint-7 limit row
-# (its class-K budget k1 k2 h against the human's term on the light wrist) and the speed row (which
-# must brake the wrist against that human) asked for opposite accelerations (python
-# examples/feasibility_certificate.py; tests/test_arms.py holds one such state); with 40 the same
-# states are feasible and no run violated (the campaign again). The UR5 keeps 5: none of its rows is
-# short with them (python examples/robust_budget.py --model ur5).
+# speed row goes through the light wrist, whose torque then alternates in sign from sample to sample.
+# The Panda's class-K gains are 20 for its obstacles and joint speed and 40 for its joint limits, not
+# the paper's 5: with 5, the human's robust term at 1 N m and the mass margin of +-30 % leave hard
+# rows short where the study starts (python examples/robust_budget.py --class-k 5), and with 20 on
+# the joint limits the joint-7 limit row and the speed row can ask for opposite accelerations of the
+# wrist (python examples/feasibility_certificate.py; tests/test_arms.py holds such a state). The UR5
+# keeps 5: none of its rows is short with them (python examples/robust_budget.py --model ur5).
 ARMS = {
     "panda": {
         "urdf": "panda_description/urdf/panda.urdf",

@@ -14,7 +14,7 @@ Control-affine form with the human torque as a matched, bounded disturbance::
              -beta1 (T - T_base) + beta2 A (1 - T) - beta3 F_int(t) ]
 
     g(x) = [ 0; M^-1 (1 - alpha); 0; 0 ]  (tau_r columns),  [0; 0; 1; 0]  (u_A column)
-    D(x) = [ 0; M^-1 alpha; 0; 0 ]                         (eq. (9), read as in the README, "Assumptions")
+    D(x) = [ 0; M^-1 alpha; 0; 0 ]                         (eq. (9), read as in docs/assumptions.md)
 
 The authority ``alpha``, the task complexity ``c_task`` = C(t) and the composite
 disturbance ``f_int`` = F_int(t) are time-varying parameters: symbols of their own,

@@ -95,7 +95,7 @@ def plant_arm(params: Params, plant_params: Params) -> tuple[tuple[float, ...] |
 
 
 def plant_from_config(loaded: LoadedModel, params: Params, path, factory, *, backend: str = "c",
-                      build_dir="generated"):
+                      build_dir=None):
     """The plant of ``--plant-config FILE.toml`` (an ``[arm]`` table overriding the controller's
     arm values for the plant only): ``(mass_scale, None)`` when only the masses differ (the
     controller's own model with other masses, both loops), else ``(None, ModelPlant)`` of a

@@ -188,8 +188,7 @@ def envelope_meta(envelope, params: Params, run: RunSpec, *, build: str | None =
     elif run.plant != "model":
         inside, why = False, (f"the {run.plant} plant: the envelope's holds were checked on cogsym's own plant "
                               "(plant_xdot), not on it")
-    return {"inside_envelope": inside, "envelope_tau_h_max_Nm": envelope.tau_h_max_guaranteed, "envelope_reason": why,
-            "label": run.label()}
+    return {"inside_envelope": inside, "envelope_tau_h_max_Nm": envelope.tau_h_max_guaranteed, "envelope_reason": why}
 
 
 def initial_state(params: Params, ref: Reference, c_task0: float, method: str = "proposed") -> tuple[np.ndarray, float]:
@@ -206,8 +205,8 @@ def make_controller(loaded: LoadedModel, params: Params, run: RunSpec, reference
     """The reference loop's controller for ``run.method``: the CBF-QP with clarabel, or the MPC
     (which reads the reference past the last sample, up to its horizon)."""
     if run.method == "mpc":
-        return MpcController(loaded, params, run.tau_h_max, reference)
-    return CbfQpController(loaded, params, run.method, run.tau_h_max)
+        return MpcController(loaded, params, reference=reference, tau_h_max=run.tau_h_max)
+    return CbfQpController(loaded, params, method=run.method, tau_h_max=run.tau_h_max)
 
 
 def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alpha, ref, c_task, f_int, disturbed,
@@ -359,6 +358,7 @@ def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth
         "model": loaded.model.name,
         "backend": loaded.backend,
         "build": loaded.build.source.tag if loaded.build else None,
+        "label": run.label(),
         "scenario": run.scenario,
         "method": run.method,
         "tau_h_max_Nm": run.tau_h_max,

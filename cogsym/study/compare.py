@@ -48,7 +48,7 @@ def _times_us(values) -> dict[str, float]:
 
 
 def _fast_step_times(loaded: LoadedModel, tr, reps: int = 5) -> np.ndarray:
-    fast = FastStep(loaded, "proposed", tr.meta["tau_h_max_Nm"], tr.dt)
+    fast = FastStep(loaded, tau_h_max=tr.meta["tau_h_max_Nm"], dt=tr.dt)
     out = []
     for k in range(len(tr["t"])):
         fast.set(tr.step_inputs(k))
@@ -63,7 +63,7 @@ def run_compare(
     model: str = DEFAULT_MODEL,
     horizons: tuple[int, ...] = HORIZONS,
     seed: int = 0,
-    build_dir: str | Path = "generated",
+    build_dir: str | Path | None = None,
     scenarios: tuple[str, ...] = SCENARIOS,
     human: str = "sine",
     plant_config: str | Path | None = None,

@@ -32,10 +32,9 @@ def save_figure(fig, path: Path) -> Path:
     backend switch, no figure registry) is touched, so importing cogsym changes nothing.
 
     A Ctrl-C while the figure is drawn is held until the draw ends (:func:`cogsym.files.sigint_held`)
-    and then raised, which removes the part-written file. Unheld, an interrupt that came while one of
-    matplotlib's compiled transforms converted its arguments came out as a TypeError
-    ("affine_transform(): incompatible function arguments" for valid arguments; seen once in CI, in
-    tests/test_faults.py's SIGINT test), and ``cogsym run`` printed a crash, not "interrupted"."""
+    and then raised, which removes the part-written file: an interrupt that arrives while one of
+    matplotlib's compiled transforms converts its arguments would otherwise come out as a TypeError
+    from inside matplotlib, not as an interrupt."""
     fig.tight_layout()
     with atomic_open(path, "wb") as fh, sigint_held():
         fig.savefig(fh, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
@@ -221,3 +220,41 @@ def arm_figure(runs: dict[str, Trajectory], path: Path, title: str = "arm in 3-D
     _shade(ax, any_tr)
     fig.suptitle(title)
     return save_figure(fig, path)
+
+
+def run_barriers(tr: Trajectory, path: Path) -> Path:
+    """Every barrier of one run, one panel each: h at the samples and its minimum over the
+    sub-steps between them (hard barriers must stay >= 0; soft ones are drawn dashed)."""
+    names, hard = tr.meta["barriers"], tr.meta.get("hard", [True] * len(tr.meta["barriers"]))
+    fig, axes = subplots(len(names), 1, figsize=(7, 1.9 * len(names) + 0.6), sharex=True, squeeze=False)
+    t = tr["t"]
+    for i, (ax, name) in enumerate(zip(axes[:, 0], names)):
+        ax.plot(t, tr["h"][:, i], lw=1, ls="-" if hard[i] else "--", label="at the samples")
+        ax.plot(t, tr["h_substep_min"][:, i], lw=0.7, color="tab:red", alpha=0.7, label="min between samples")
+        ax.axhline(0.0, color="k", lw=0.6)
+        _shade(ax, tr)
+        ax.set_ylabel(f"h_{name}" + ("" if hard[i] else " (soft)"), fontsize=8)
+    axes[0, 0].legend(fontsize=7, loc="best")
+    axes[0, 0].set_title(f"barriers: {tr.meta['label']} (grey: cognitive disturbance)")
+    axes[-1, 0].set_xlabel("t [s]")
+    return save_figure(fig, path)
+
+
+def run_figures(tr: Trajectory, out_dir: Path, stem: str | None = None) -> list[Path]:
+    """The figures of one run (``cogsym plot``) into ``out_dir``: ``<stem>_path.png`` (the end
+    effector's path with the obstacles; two projections for a 3-D arm), ``<stem>_barriers.png``
+    (:func:`run_barriers`), ``<stem>_authority.png`` (alpha, P, attention, trust),
+    ``<stem>_torques.png`` (tau_r per joint) and ``<stem>_human.png`` (tau_h and its bound)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = stem or tr.meta["label"]
+    runs = {tr.meta["method"]: tr}
+    path = out_dir / f"{stem}_path.png"
+    planar = tr["p"].shape[1] == 2
+    return [
+        fig1_paths(runs, path, title="end-effector path") if planar else arm_figure(runs, path, title=stem),
+        run_barriers(tr, out_dir / f"{stem}_barriers.png"),
+        fig4_authority(tr, out_dir / f"{stem}_authority.png", title=f"authority: {stem}"),
+        fig5_torques(runs, out_dir / f"{stem}_torques.png"),
+        fig2_human_torque(tr, out_dir / f"{stem}_human.png"),
+    ]

@@ -8,7 +8,7 @@ Per run (N samples, dt, horizon T = N dt)::
     hard_violations     samples with any hard barrier < 0; ``_substep`` likewise over the holds
     J_s  = 1/N sum_k max(0, -h_obs,k)          (0 for a model without obstacles, whose
                                                h_obs is NaN; min_h_obs stays NaN)
-    J_u  = sum_k ||tau_r,k||^2 dt              (the robot torque; ASSUMPTION, see README)
+    J_u  = sum_k ||tau_r,k||^2 dt              (the robot torque; ASSUMPTION, docs/assumptions.md)
     AAE  = 1/T sum_k |alpha_dot_k| dt          (alpha_dot from (31); 0 for fixed weight)
     CCI  = 1/N sum_k |alpha_k - alpha*_k|,     alpha* = alpha_d(A, T, P) of (29) (ASSUMPTION)
 

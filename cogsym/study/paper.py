@@ -25,8 +25,6 @@ lists is from that run.
 from __future__ import annotations
 
 import csv
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +35,7 @@ from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, model_spec
 from cogsym.files import atomic_open, staged_output, write_text
+from cogsym.progress import Progress
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import Trajectory
@@ -46,37 +45,6 @@ from cogsym.study.metrics import compare, run_metrics
 TABLE2_TAU = (0.2, 0.5, 1.0, 1.5)
 #: Table 2 of the paper: tau_h_max -> (mean delta_obs, max delta_obs, RMS error, violations)
 PAPER_TABLE2 = {0.2: (0.65, 2.91, 1.27, 0), 0.5: (1.41, 6.69, 1.95, 0), 1.0: (2.01, 10.24, 2.39, 0), 1.5: (2.83, 11.95, 2.43, 0)}
-
-
-class Progress:
-    """A text progress bar over simulated steps, on stderr."""
-
-    def __init__(self, total_steps: int, stream=None):
-        self.total, self.done, self.stream = total_steps, 0, stream or sys.stderr
-        self.t0 = time.perf_counter()
-        self.tty = getattr(self.stream, "isatty", lambda: False)()
-        self._last = -1
-
-    def run(self, label: str):
-        base = self.done
-
-        def tick(k: int, n: int) -> None:
-            self.done = base + k
-            pct = int(100 * self.done / self.total)
-            if self.tty and (pct != self._last or k == n):
-                bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-                self.stream.write(f"\r[{bar}] {pct:3d}% {label:<42}")
-                self.stream.flush()
-            self._last = pct
-            if k == n and not self.tty:
-                self.stream.write(f"[{pct:3d}%] {label} done ({time.perf_counter() - self.t0:.1f} s)\n")
-                self.stream.flush()
-
-        return tick
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
 
 
 @dataclass
@@ -94,7 +62,7 @@ def run_study(
     *,
     loaded: LoadedModel | None = None,
     model: str = DEFAULT_MODEL,
-    build_dir: str | Path = "generated",
+    build_dir: str | Path | None = None,
     backend: str = "c",
     seed: int = 0,
     sweep: tuple[float, ...] = TABLE2_TAU,
@@ -102,6 +70,13 @@ def run_study(
     loop: str = "auto",
     envelope=None,
 ) -> StudyResult:
+    """Reproduce the paper's study (``cogsym run``) into ``out_dir``: both scenarios with the three
+    methods, Table 2's sweep of ``tau_h_max`` over ``sweep``, the figures, the claims and
+    ``summary.json`` (written last; ``out_dir`` changes only when every file is ready).
+
+    ``loaded`` reuses a loaded model (else ``model`` is built from ``params`` into ``build_dir``);
+    ``envelope`` (a :func:`~cogsym.control.envelope.compute_envelope` result) records whether each
+    run lies inside it. Returns the tables, claims and files written."""
     if loaded is None:
         spec = model_spec(model, params or Params())
         params = spec.params
@@ -127,11 +102,11 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop, enve
     jobs += [RunSpec("disturbance", "proposed", tau, seed) for tau in sweep if tau != tau0]
     n_steps = int(round(params.sim.T_total_s / params.sim.dt_s))
     extra_runs = len(sweep) if params.safety.sampled_data_margin else 0
-    bar = Progress(n_steps * (len(jobs) + extra_runs)) if show_progress else None
+    bar = Progress(n_steps * (len(jobs) + extra_runs), rate=False) if show_progress else None
     runs: dict[tuple[str, str, float], Trajectory] = {}
     files: list[Path] = []
     for job in jobs:
-        tick = bar.run(job.label()) if bar else None
+        tick = bar.task(job.label()) if bar else None
         tr = simulate(loaded, params, job, loop=loop, progress=tick, envelope=envelope)
         runs[(job.scenario, job.method, job.tau_h_max)] = tr
         files.append(tr.write(out / "runs" / f"{job.label()}.npz"))
@@ -218,7 +193,7 @@ def _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) -> dict:
     res = {}
     for tau in sweep:
         job = RunSpec("disturbance", "proposed", tau, seed)
-        tr = simulate(other, paper, job, loop=loop, progress=bar.run(f"{job.label()} (paper's margin alone)")
+        tr = simulate(other, paper, job, loop=loop, progress=bar.task(f"{job.label()} (paper's margin alone)")
                       if bar else None)
         res[tau] = (tr, tr.write(out / "runs" / f"{job.label()}_paper_margin_only.npz"))
     return res

@@ -36,7 +36,7 @@ regulator      A, disturbed                                        u_A_nom
 
 ``control`` is ``nominal`` and ``rows`` as one Function with its common subexpressions merged,
 so that M(q) and the bias, which both need, are computed once per step (the C step calls it;
-on the Panda it has 9,573 instructions against 4,645 + 10,471, ``examples/bench_scaling.py``).
+``python examples/bench_scaling.py`` prints the instruction counts).
 ``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
 ``hold_margin`` gives the sampled-data and mass-uncertainty margins of every row at an
 input u (:mod:`cogsym.symbolic.margins`; zero for soft rows and for margins switched off);

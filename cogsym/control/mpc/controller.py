@@ -9,6 +9,8 @@ start that failed and was solved again cold sets ``COLD_RESTART``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
@@ -29,13 +31,19 @@ def horizon_reference(reference, k: int, N: int, stride: int = 1) -> np.ndarray:
 
 
 class MpcController(Controller):
-    """The MPC, with the CBF-QP as its fallback; ``reference`` has ``q_d``, ``qd_d`` sampled at
-    sim.dt_s, long enough for the horizon after the last sample (N stages more)."""
+    """The MPC, with the CBF-QP as its fallback:
+    ``MpcController(loaded, params, reference=..., tau_h_max=..., transcription=..., solver=...)``.
+
+    ``reference`` has ``q_d``, ``qd_d`` sampled at sim.dt_s, long enough for the horizon after the
+    last sample (N stages more); ``params`` default to those the model was built from,
+    ``tau_h_max`` to ``params.safety.tau_h_max_Nm``."""
 
     method = "mpc"
 
-    def __init__(self, loaded: LoadedModel, params: Params, tau_h_max: float, reference, *,
-                 transcription: MultipleShooting | None = None, solver: str | None = None):
+    def __init__(self, loaded: LoadedModel, params: Params | None = None, *, reference,
+                 tau_h_max: float | None = None, transcription: MultipleShooting | None = None,
+                 solver: str | None = None):
+        params = params or loaded.model.spec.params
         self.mpc = Mpc(loaded.model, params, transcription, solver, compiled=loaded.backend == "c",
                        build_dir=loaded.build_dir)
         ratio = self.mpc.tr.dt_s / params.sim.dt_s
@@ -43,7 +51,7 @@ class MpcController(Controller):
             raise ParameterError(f"mpc.dt_s = {self.mpc.tr.dt_s} must be a multiple of sim.dt_s = {params.sim.dt_s}")
         self.stride = int(round(ratio))
         self.ref = reference
-        self.cbf = CbfQpController(loaded, params, "proposed", tau_h_max)
+        self.cbf = CbfQpController(loaded, params, tau_h_max=tau_h_max)
         self.budget = params.mpc.time_budget_s
 
     def reset(self) -> None:
@@ -56,11 +64,11 @@ class MpcController(Controller):
         flags = Status.COLD_RESTART if sol.cold_restart else Status.OK
         if sol.ok and sol.wall_s <= self.budget:
             u = sol.u
-            return StepResult(u, u_nom, np.zeros(len(b)), A @ u - b, h, delta, A, b, flags, sol.message,
-                              sol.iterations, sol.wall_s)
+            return StepResult(u=u, u_nom=u_nom, slack=np.zeros(len(b)), residual=A @ u - b, h=h, delta=delta, A=A,
+                              b=b, status=flags, message=sol.message, iterations=sol.iterations,
+                              solve_time_s=sol.wall_s)
         flags |= Status.FALLBACK | (Status.OVER_BUDGET if sol.ok else Status.MPC_FAILED)
         message = sol.message if not sol.ok else f"{sol.message} in {sol.wall_s * 1e3:.1f} ms"
         rep = self.cbf.step(inp)  # the CBF-QP takes over this step
-        return StepResult(rep.u, rep.u_nom, rep.slack, rep.residual, rep.h, rep.delta, rep.A, rep.b,
-                          flags | rep.status, message, sol.iterations, sol.wall_s + rep.solve_time_s,
-                          rep.margin_sd, rep.margin_unc)
+        return dataclasses.replace(rep, status=flags | rep.status, message=message, iterations=sol.iterations,
+                                   solve_time_s=sol.wall_s + rep.solve_time_s)

@@ -177,9 +177,8 @@ class MpcProblem:
         """stage_vjp(x, u, p, lambda, mu) -> d/dw [-lambda' F + mu' S] (nx + nu,): the stage's part of
         (dg/dw)' lam_g without the x_k+1 identity block, by the transcription's adjoint ``F_vjp``
         seeded with -lambda + (dS/dx_next)' mu, plus (dS/dw|_(x_next held))' mu. Expanded into one
-        SX Function with its common subexpressions merged, like :meth:`stage_jacobian` (on the
-        Panda 35,832 instructions against the stage Jacobian's 79,907: ``python
-        examples/bench_scaling.py`` prints both)."""
+        SX Function with its common subexpressions merged, like :meth:`stage_jacobian` (``python
+        examples/bench_scaling.py`` prints the sizes of both)."""
         nx = xs.shape[0]
         x_next = cs.SX.sym("x_next", nx)
         S = safety_rows(x_next)

@@ -31,9 +31,9 @@ from cogsym.errors import ParameterError
 from cogsym.symbolic.model import Model
 
 SOLVERS = ("fatrop", "ipopt")
-# The oracle is straight-line code of tens of thousands of operations, on which gcc
-# -O2 spends ~60% more compile time than -O1 for solves 0-5% faster (python
-# examples/bench_mpc.py builds and times both): -O1 gets an edited model's MPC ready sooner
+# The oracle is straight-line code of tens of thousands of operations, on which gcc -O2 spends
+# much more compile time than -O1 for solves little faster (python examples/bench_mpc.py builds
+# and times both): -O1 gets an edited model's MPC ready sooner
 ORACLE_TOOLCHAIN = Toolchain().at_optimisation("1")
 
 
@@ -54,7 +54,7 @@ class Mpc:
     """The NLP of (15) for one model and parameter set, solved with ``nlpsol``."""
 
     def __init__(self, model: Model, params: Params, transcription: MultipleShooting | None = None,
-                 solver: str | None = None, *, compiled: bool = True, build_dir: str | Path = "generated",
+                 solver: str | None = None, *, compiled: bool = True, build_dir: str | Path | None = None,
                  toolchain: Toolchain | None = None):
         mp = params.mpc
         self.solver_name = solver or mp.solver
@@ -158,7 +158,7 @@ class Mpc:
                 continue
             args[7] = cs.DM(self._lam_prev) if solver is self.solver and self._lam_prev is not None \
                 and self.solver_name == "ipopt" else cs.DM()
-            # positional DM arguments: the keyword call's conversions cost ~0.1 ms per solve
+            # positional DM arguments: the keyword call converts every argument on each solve
             sol = solver.call(args)
             wall += time.perf_counter() - t0
             stats = self.last_stats = solver.stats()

@@ -8,11 +8,10 @@ ID(q, qd, qdd) = (1 - alpha) tau_r,
     d qdd / d(q, qd) = -M^-1 d ID / d(q, qd) |_(a = qdd),   d qdd / d tau_r = (1 - alpha) M^-1.
 
 ID is the robot's ``inverse_dynamics`` (for an arm from a URDF, cogsym's RNEA with the
-accelerations as an input, 1,327 instructions on the Panda, whose Jacobian is half the size of
-that of adam's M a + bias). On the Panda the xdot Jacobian has 16,654 instructions against 43,733
-for CasADi's Jacobian of xdot (tests/test_urdf.py prints both), and the stage Jacobian composed of four of them replaces
-CasADi's SX Jacobian of the four inlined RK4 stages, with which the Panda's MPC had not built
-and replayed in 600 s (``python examples/bench_scaling.py``, README "Real arms from a URDF");
+accelerations as an input, whose Jacobian is smaller than that of adam's M a + bias). The xdot
+Jacobian built from it is smaller than CasADi's Jacobian of xdot (tests/test_urdf.py prints both),
+and the stage Jacobian composed of four of them replaces CasADi's SX Jacobian of the four inlined
+RK4 stages, which is too large to build for a 7-joint arm (``python examples/bench_scaling.py``);
 tests/test_mpc.py holds the stage Jacobian against CasADi's.
 
 A transcription is any object with ``N``, ``dt_s`` and three methods of a model, which the MPC
