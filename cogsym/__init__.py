@@ -8,7 +8,7 @@ The pipeline, one subpackage per stage (a lower stage never imports a higher one
     compile    toolchain, builds (hashed, verified), runtime (C or CasADi backend)
     control    base (the Controller interface), cbf_qp (clarabel), fast (the C step), mpc/,
                feasibility (whether any input meets the hard rows)
-    sim        scenarios, humans, references, plants, simulate, compiled_loop, trajectory
+    sim        scenarios, humans, references, plants, loop (ClosedLoop), simulate, compiled_loop, trajectory
     study      metrics, figures, paper (`cogsym run`), compare
 
 The names a user needs are here, imported on first use (``import cogsym`` itself
@@ -74,6 +74,9 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("Scenario", "cogsym.sim.scenarios", None),
     ("initial_state", "cogsym.sim.simulate", None),
     ("RunSpec", "cogsym.sim.simulate", None),
+    ("ClosedLoop", "cogsym.sim.loop", None),
+    ("Signals", "cogsym.sim.loop", None),
+    ("LoopLog", "cogsym.sim.loop", None),
     ("simulate", "cogsym.sim.simulate", None),
     ("read_trajectory", "cogsym.sim.trajectory", "read"),
     # measure

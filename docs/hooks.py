@@ -161,7 +161,8 @@ def results_table(value, columns: list[str] | None = None) -> str:
     elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
         rows = list(value)
     elif isinstance(value, dict):
-        rows = [{"": k, "value": v} for k, v in value.items()]
+        rows = [{"": k, "value": v} for k, v in value.items() if not columns or k in columns]
+        columns = None
     else:
         return _cell(value)
     cols = columns or list(dict.fromkeys(k for r in rows for k in r))

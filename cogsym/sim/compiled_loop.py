@@ -14,18 +14,18 @@ from cogsym.control.base import status_text
 from cogsym.control.fast import CompiledModel, solved_message
 from cogsym.errors import ControlInputError
 from cogsym.sim.humans import FEEDBACK_HUMANS
+from cogsym.sim.loop import LoopLog
 from cogsym.status import SOLVED_BITS, Status
 
 
-def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0, signals) -> dict:
-    """Run ``<m>_simulate`` for ``run`` (a :class:`~cogsym.sim.simulate.RunSpec`); returns the
-    per-step log of :func:`cogsym.sim.simulate.simulate`.
-
-    If the state became non-finite after step k, the log holds steps 0..k and
-    ``log["_diverged"] = k`` (the caller explains it)."""
+def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0, signals):
+    """Run ``<m>_simulate`` for ``run`` (a :class:`~cogsym.sim.simulate.RunSpec`) on ``signals``
+    (:class:`~cogsym.sim.simulate.Signals`); returns its :class:`~cogsym.sim.simulate.LoopLog`,
+    whose ``diverged_at = k`` if the state became non-finite after step k (the caller explains it)."""
     c = CompiledModel(loaded)
     lay = c.layout
-    c_task, f_int, disturbed, ref, tau_h = signals
+    c_task, f_int, disturbed = signals.c_task, signals.f_int, signals.disturbed
+    ref, tau_h = signals.reference, signals.tau_h
     N, n = len(c_task), lay.n
     scale = np.ones(n) if run.mass_scale is None else np.asarray(run.mass_scale, float)
     arrays = [np.ascontiguousarray(a, dtype=float) for a in
@@ -54,7 +54,7 @@ def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0,
         raise ControlInputError(f"{label}: step {bad[0]} of the compiled loop refused its input "
                                 f"({Status(int(codes[bad[0]])).describe()})")
     m, nu = lay.m, lay.nu
-    return {
+    return LoopLog({
         "x": log_x, "u": o["u"].copy(), "u_nom": o["u_nom"].copy(), "slack": o["slack"].copy(),
         "residual": o["residual"].copy(), "h": o["h"].copy(), "delta": o["delta"].copy(),
         "rows_A": o["rows_A"].reshape(N, nu, m).transpose(0, 2, 1).copy(), "rows_b": o["rows_b"].copy(),
@@ -65,7 +65,7 @@ def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0,
         "qp_iterations": o["iterations"][:, 0].astype(np.int64), "solve_time_s": np.full(N, np.nan),
         "fallback": (codes & Status.FALLBACK).astype(bool), "p": log_p, "tau_h": log_tau_h,
         "h_substep_min": log_h_sub, "margin_sd": o["margin_sd"].copy(), "margin_unc": o["margin_unc"].copy(),
-    } | ({"_diverged": diverged} if diverged is not None else {})
+    }, diverged_at=diverged)
 
 
 def _status_texts(codes: np.ndarray, solved: str) -> np.ndarray:

@@ -34,12 +34,13 @@ import numpy as np
 from cogsym.codegen.step import supports_fast_loop
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.authority import Authority
-from cogsym.control.base import Controller, StepInputs
+from cogsym.control.base import Controller
 from cogsym.control.cbf_qp import METHODS, CbfQpController
 from cogsym.control.mpc.controller import MpcController
 from cogsym.declare.params import Params, check_tau_h_max, largest_stable_dt
 from cogsym.errors import ControlError, ParameterError
 from cogsym.sim.compiled_loop import run_compiled
+from cogsym.sim.loop import ClosedLoop, Signals
 from cogsym.sim.humans import FEEDBACK_HUMANS, WorstCaseHuman, check_human, human_series
 from cogsym.sim.plants import ModelPlant, check_mass_scale, mass_factors
 from cogsym.sim.references import Reference, reference_for
@@ -149,10 +150,12 @@ def simulate(
     tau_h = human_series(run.human, params, t, n, run.tau_h_max, run.seed)
     auth = Authority(params.authority, params.cognitive)
     x0, alpha0 = initial_state(params, ref, c_task[0], run.method)
+    signals = Signals(reference=ref, c_task=c_task, f_int=f_int, disturbed=disturbed, tau_h=tau_h)
+    extra: dict = {}
     t0 = time.perf_counter()
     if loop == "compiled":
-        log = run_compiled(loaded, run, dt, substeps, x0, alpha0, (c_task, f_int, disturbed, ref, tau_h))
-        log["alpha"] = np.concatenate([[alpha0], log.pop("alpha_next")[:-1]])
+        result = run_compiled(loaded, run, dt, substeps, x0, alpha0, signals)
+        result.arrays["alpha"] = np.concatenate([[alpha0], result.arrays.pop("alpha_next")[:-1]])
         if progress is not None:
             progress(N, N)
     else:
@@ -160,18 +163,18 @@ def simulate(
         long_ref = reference_for(loaded, params, np.arange(N + extra_samples) * dt) if run.method == "mpc" else ref
         t_build = time.perf_counter()
         ctrl = controller or make_controller(loaded, params, run, long_ref)
-        meta = controller_meta(ctrl, time.perf_counter() - t_build)
+        extra = controller_meta(ctrl, time.perf_counter() - t_build)
+        closed = ClosedLoop(
+            controller=ctrl, plant=plant if plant is not None else ModelPlant(loaded, run.mass_scale), authority=auth,
+            method=run.method, x0=x0, alpha0=alpha0, signals=signals, dt=dt, rows=len(loaded.model.derived),
+            substeps=substeps, human=WorstCaseHuman(loaded, run.tau_h_max) if run.human in FEEDBACK_HUMANS else None,
+            barriers=loaded["barriers"].bind())
         t0 = time.perf_counter()
-        human = WorstCaseHuman(loaded, run.tau_h_max) if run.human in FEEDBACK_HUMANS else None
-        log = run_loop(ctrl, plant if plant is not None else ModelPlant(loaded, run.mass_scale), auth, run.method, x0, alpha0, ref, c_task,
-                       f_int, disturbed, tau_h, dt, len(loaded.model.derived), progress, human=human,
-                       barriers=loaded["barriers"].bind(), substeps=substeps)
-        log["_meta"] = meta
+        result = closed.run(progress)
     wall = time.perf_counter() - t0
-    if "_diverged" in log:
-        raise ControlError(explain_divergence(loaded, params, run, loop, log, log["_diverged"]))
-    extra = log.pop("_meta", {})
-    tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth)
+    if result.diverged_at is not None:
+        raise ControlError(explain_divergence(loaded, params, run, loop, result.arrays, result.diverged_at))
+    tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, result.arrays, auth)
     tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
     if envelope is not None:
         tr.meta |= envelope_meta(envelope, params, run, build=loaded.build.source.tag, custom=own)
@@ -207,67 +210,6 @@ def make_controller(loaded: LoadedModel, params: Params, run: RunSpec, reference
     if run.method == "mpc":
         return MpcController(loaded, params, reference=reference, tau_h_max=run.tau_h_max)
     return CbfQpController(loaded, params, method=run.method, tau_h_max=run.tau_h_max)
-
-
-def run_loop(controller: Controller, plant, auth: Authority, method: str, x, alpha, ref, c_task, f_int, disturbed,
-             tau_h, dt: float, m: int, progress=None, *, human: WorstCaseHuman | None = None, barriers=None,
-             substeps: int = 1) -> dict:
-    """The closed loop of the module docstring for any controller and any plant; returns the
-    per-step log (``log["_diverged"] = k`` when the state became non-finite during step k).
-    ``human`` (feedback) replaces the series ``tau_h``; ``barriers`` (the model's bound
-    ``barriers`` Function) gives each barrier's minimum over the plant's sub-steps."""
-    N, nx = len(c_task), len(x)
-    n = (nx - 2) // 2
-    nu = n + 1
-    dim_p = ref.p_d.shape[1]
-    log = {
-        "x": np.empty((N, nx)), "alpha": np.empty(N), "alpha_d": np.empty(N), "alpha_cog": np.empty(N),
-        "P": np.empty(N), "sigma": np.empty(N), "u": np.empty((N, nu)), "u_nom": np.empty((N, nu)),
-        "slack": np.empty((N, m)), "residual": np.empty((N, m)), "h": np.empty((N, m)), "delta": np.empty((N, m)),
-        "rows_A": np.empty((N, m, nu)), "rows_b": np.empty((N, m)), "status": np.empty(N, dtype=np.int64),
-        "qp_status": np.empty(N, dtype=object), "qp_iterations": np.empty(N, dtype=np.int64),
-        "solve_time_s": np.empty(N), "fallback": np.empty(N, dtype=bool), "p": np.empty((N, dim_p)),
-        "tau_h": np.empty((N, n)), "h_substep_min": np.full((N, m), np.nan), "margin_sd": np.zeros((N, m)),
-        "margin_unc": np.zeros((N, m)),
-    }
-
-    def h_of(state):
-        barriers.inputs["x"][:] = state
-        barriers()
-        return barriers.outputs["h"].copy()
-
-    controller.reset()
-    for k in range(N):
-        target = auth.target(x[2 * n], x[2 * n + 1], c_task[k])
-        rep = controller.step(StepInputs(x, alpha, c_task[k], f_int[k], disturbed[k], ref.q_d[k], ref.qd_d[k],
-                                         ref.qdd_d[k], k))
-        log["p"][k] = plant.end_effector(x)[:dim_p]
-        log["x"][k], log["alpha"][k] = x, alpha
-        log["alpha_d"][k], log["alpha_cog"][k], log["P"][k], log["sigma"][k] = (
-            target.alpha_d, target.alpha_cog, target.P, target.sigma)
-        log["u"][k], log["u_nom"][k], log["slack"][k], log["residual"][k] = rep.u, rep.u_nom, rep.slack, rep.residual
-        log["h"][k], log["delta"][k], log["rows_A"][k], log["rows_b"][k] = rep.h, rep.delta, rep.A, rep.b
-        log["status"][k], log["qp_status"][k], log["qp_iterations"][k] = int(rep.status), rep.status_text, rep.iterations
-        log["solve_time_s"][k], log["fallback"][k] = rep.solve_time_s, rep.fallback
-        if rep.margin_sd is not None:
-            log["margin_sd"][k], log["margin_unc"][k] = rep.margin_sd, rep.margin_unc
-        th = tau_h[k] if human is None else human.torque(x, alpha, rep.delta, rep.residual)
-        log["tau_h"][k] = th
-        path = plant.path(x, rep.u, th, alpha, c_task[k], f_int[k], dt, substeps)
-        if barriers is not None:
-            log["h_substep_min"][k] = np.min([h_of(state) for state in (x, *path)], axis=0)
-        x = path[-1].copy()
-        if not np.all(np.isfinite(x)):
-            log = {key: v[: k + 1] for key, v in log.items()}
-            log["_diverged"] = k
-            break
-        x[2 * n : 2 * n + 2] = np.clip(x[2 * n : 2 * n + 2], 0.0, 1.0)
-        if method != "fixed-weight":
-            alpha = auth.advance(alpha, target.alpha_d, dt)
-        if progress is not None:
-            progress(k + 1, N)
-    log["qp_status"] = log["qp_status"].astype(str)
-    return log
 
 
 def explain_divergence(loaded: LoadedModel, params: Params, run: RunSpec, loop: str, log: dict, k: int) -> str:
