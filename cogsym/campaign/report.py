@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,7 @@ from cogsym.campaign.store import RUNS
 from cogsym.files import write_text
 from cogsym.study.figures import save_figure
 from cogsym.study.paper import PAPER_TABLE2
+from cogsym.study.tables import markdown_table
 from cogsym.study.worst_case import CAUSE_WINDOW_S
 
 WORST = 10
@@ -78,12 +80,6 @@ def _base(campaign: Campaign) -> str:
     return ", ".join(items) or "the defaults"
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else f"{v:.4g}"
-    return str(v)
-
-
 def table2_distance(rows: list[dict]) -> dict[str, Any] | None:
     """The distance of one parameter point's Table 2 runs (``rows``: the point's runs of the
     disturbance scenario, proposed method, sine human, one seed, the model's own arm) to the
@@ -109,145 +105,217 @@ def table2_distance(rows: list[dict]) -> dict[str, Any] | None:
     }
 
 
-def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict]) -> list[Path]:
-    """Write the report of the finished campaign whose rows are ``table`` into ``out``; returns its files."""
+@dataclass
+class ReportData:
+    """What a campaign's report says, computed from its rows alone (summary.json holds it)."""
+
+    rows: list[dict]
+    hard: list[str]
+    keys: list[tuple[str, str]]
+    by_point: dict[tuple[str, str], list[dict]]
+    builds: list[str]
+    #: per model / point: the counts of :func:`_group_stats`
+    points: dict[str, dict]
+    #: per model / point / human / method / tau_h_max
+    groups: dict[str, dict]
+    envelope: dict[str, dict]
+    #: per hard barrier: the WORST runs with the least minimum, and the command that re-runs each
+    worst: dict[str, list[dict]]
+    #: error message (its first line) -> the runs that raised it
+    errors: dict[str, list[int]]
+    table2: list[dict]
+    sessions: list[dict]
+
+    @property
+    def brief(self) -> bool:
+        """Too many model x point combinations for a table (and a panel) each."""
+        return len(self.keys) > MAX_POINT_PANELS
+
+
+DETAIL_COLUMNS = ("runs", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
+                  "violating_substeps", "runs_infeasible", "runs_violating_while_feasible")
+POINT_COLUMNS = ("runs", "errors", *DETAIL_COLUMNS[1:], "fallbacks")
+
+
+def report_data(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict]) -> ReportData:
+    """The numbers of the report of the finished campaign whose rows are ``table``."""
     rows = table.to_pylist()
     hard = campaign.hard_barriers()
-    fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    points = [p.label() for p in campaign.points]
     by_point = defaultdict(list)
     for r in rows:
         by_point[(r["model"], r["point"])].append(r)
-    keys = [(m, p) for m in campaign.models for p in points]
+    keys = [(m, p.label()) for m in campaign.models for p in campaign.points]
+    points = {" / ".join(key): _group_stats(by_point[key], hard) for key in keys}
+    groups = {}
+    for key in keys:
+        by_group = defaultdict(list)
+        for r in by_point[key]:
+            by_group[(r["human"], r["method"], r["tau_h_max"])].append(r)
+        for h in campaign.humans:
+            for m in campaign.methods:
+                for t in campaign.tau_h_max:
+                    if (h, m, t) in by_group:
+                        groups[f"{' / '.join(key)} / {h} / {m} / {t:g}"] = _group_stats(by_group[(h, m, t)], hard)
     ok = [r for r in rows if not r["error"]]
-    builds = sorted({r["build"] for r in rows if r["build"]})
+    worst = {}
+    for b in hard:
+        ranked = sorted((r for r in ok if r[f"min_h_{b}"] is not None), key=lambda r: r[f"min_h_{b}"])[:WORST]
+        worst[b] = [{"run": r["run"], f"min_h_{b}": r[f"min_h_{b}"], "command": rerun_command(out, r["run"])}
+                    for r in ranked]
+    errors = defaultdict(list)
+    for r in rows:
+        if r["error"]:
+            errors[r["error"].splitlines()[0][:200]].append(r["run"])
+    return ReportData(rows=rows, hard=hard, keys=keys, by_point=by_point,
+                      builds=sorted({r["build"] for r in rows if r["build"]}), points=points, groups=groups,
+                      envelope=_envelope_stats(by_point, keys), worst=worst, errors=dict(errors),
+                      table2=_table2_results(by_point, keys), sessions=sessions)
 
+
+def report_tables(data: ReportData, out: Path) -> dict[str, str]:
+    """The report's Markdown tables by name: ``points``, ``group <model / point>``, ``envelope``,
+    ``worst <barrier>``, ``table2``, ``table2 best``, ``throughput``."""
+    hard_min = [f"min_h_{b}" for b in data.hard]
+    tables = {"points": markdown_table(("model", "parameter point", *POINT_COLUMNS, *hard_min),
+                                       [[*key, *(data.points[" / ".join(key)][c] for c in (*POINT_COLUMNS, *hard_min))]
+                                        for key in data.keys])}
+    if not data.brief:
+        for key in data.keys:
+            prefix = " / ".join(key) + " / "
+            rows = [[*name[len(prefix):].rsplit(" / ", 2), *(st[c] for c in (*DETAIL_COLUMNS, *hard_min))]
+                    for name, st in data.groups.items() if name.startswith(prefix)]
+            tables[f"group {' / '.join(key)}"] = markdown_table(("human", "method", "tau_h_max", *DETAIL_COLUMNS,
+                                                                 *hard_min), rows)
+    if data.envelope:
+        tables["envelope"] = markdown_table(
+            ("model", "parameter point", "guaranteed tau_h_max", "runs inside", "violating", "infeasible",
+             "margin unmet", "fallbacks", "runs outside", "violating"),
+            [[*name.split(" / ", 1), ", ".join(f"{b:g}" for b in st["tau_h_max_guaranteed"]) + " N m",
+              st["runs_inside"], st["inside_violating"], st["inside_infeasible"], st["inside_margin_unmet"],
+              st["inside_fallbacks"], st["runs_outside"], st["outside_violating"]] for name, st in data.envelope.items()])
+    by_run = {r["run"]: r for r in data.rows}
+    for b in data.hard:
+        rows = []
+        for w in data.worst[b]:
+            r = by_run[w["run"]]
+            masses = "model" if r["mass_scale"] is None else " x ".join(f"{v:.3f}" for v in r["mass_scale"])
+            rows.append([r["run"], r["model"], r["point"], r["scenario"], r["method"], r["human"], f"{r['tau_h_max']:g}",
+                         r["seed"], masses, r[f"min_h_{b}"], f"{r['violating_samples']} / {r['violating_substeps']}",
+                         r["infeasible_steps"], f"`{w['command']}`"])
+        tables[f"worst {b}"] = markdown_table(
+            ("run", "model", "point", "scenario", "method", "human", "tau_h_max", "seed", "masses", "min h",
+             "violating samples / sub-steps", "infeasible steps", "re-run"), rows)
+    if data.table2:
+        tables["table2"] = markdown_table(
+            ("rank", "model", "parameter point", "seed", "distance", "x factor", "mean delta_obs ratio",
+             "max delta_obs ratio", "RMS error ratio", "violations"),
+            [[i + 1, d["model"], d["point"], d["seed"], f"{d['distance']:.3f}", f"{math.exp(d['distance']):.2f}",
+              d["ratio_mean_delta_obs"], d["ratio_max_delta_obs"], d["ratio_J_e"], d["violations"]]
+             for i, d in enumerate(data.table2)])
+        tables["table2 best"] = markdown_table(
+            ("tau_h_max", "mean delta_obs", "max delta_obs", "RMS error"),
+            [[tau, *(f"{v:.3f} / {PAPER_TABLE2[float(tau)][i]}" for (_, i), v in zip(TABLE2_COLUMNS, vals))]
+             for tau, vals in data.table2[0]["table"].items()])
+    tables["throughput"] = markdown_table(
+        ("session", "where", "runs run", "wall [s]", "runs/s", "errors", "complete"),
+        [[i + 1, s["workers"], s["ran"], f"{s['wall_s']:.1f}", f"{s['runs_per_s']:.1f}", s["errors"], s["complete"]]
+         for i, s in enumerate(data.sessions)])
+    return tables
+
+
+def report_figures(campaign: Campaign, data: ReportData, fig_dir: Path) -> list[Path]:
+    """``violations.png`` and ``min_h_<b>.png`` per hard barrier (one panel per point, or all
+    points pooled into one when there are too many)."""
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    panels, panel_keys = data.by_point, data.keys
+    if data.brief:
+        panel_keys = [("all", f"{len(data.keys)} points pooled")]
+        panels = {panel_keys[0]: data.rows}
+    files = [_violations_figure(campaign, panels, panel_keys, fig_dir / "violations.png")]
+    files += [_ecdf_figure(campaign, panels, panel_keys, b, fig_dir / f"min_h_{b}.png") for b in data.hard]
+    return files
+
+
+def report_document(campaign: Campaign, data: ReportData, tables: dict[str, str], out: Path) -> str:
+    """summary.md: the tables of :func:`report_tables` with what they mean and the figures."""
+    n_err = sum(len(v) for v in data.errors.values())
     md = [f"# Campaign {campaign.name}", "",
-          f"{len(rows)} runs from `{campaign.source}` ({len(rows) - len(ok)} errors); models {', '.join(campaign.models)}; "
-          f"{len(points)} parameter point(s); builds: {', '.join(f'`{b}`' for b in builds) or 'none'}.",
+          f"{len(data.rows)} runs from `{campaign.source}` ({n_err} errors); models {', '.join(campaign.models)}; "
+          f"{len(campaign.points)} parameter point(s); builds: {', '.join(f'`{b}`' for b in data.builds) or 'none'}.",
           f"Base parameters (`--config`): {_base(campaign)}.",
           f"Rows: `{out}/{RUNS}`. Re-run any row with `cogsym simulate --from-row {out}/{RUNS}:RUN`.", ""]
-    if len(builds) > len(keys):
-        md += [f"**Note**: {len(builds)} builds for {len(keys)} model x point combinations: rows from an older "
-               "cogsym are mixed in (the `build` column says which); remove the directory to run them all again.", ""]
+    if len(data.builds) > len(data.keys):
+        md += [f"**Note**: {len(data.builds)} builds for {len(data.keys)} model x point combinations: rows from an "
+               "older cogsym are mixed in (the `build` column says which); remove the directory to run them all again.",
+               ""]
     md += ["## Hard-barrier violations", "",
-           f"Hard barriers: {', '.join(hard)}. A run violates at samples (sub-steps) if a hard barrier is below 0 "
+           f"Hard barriers: {', '.join(data.hard)}. A run violates at samples (sub-steps) if a hard barrier is below 0 "
            "at a sample (anywhere in a hold, sub-steps included). Infeasible: a step whose hard rows admitted no "
            "input together, so that it relaxed them (obstacles kept first, then joint limits, then speed) or braked "
            f"(`python examples/feasibility_certificate.py --from-row {out}/{RUNS}:RUN` bounds, step by step, "
            "whether any input meets them with their margins). Violating while feasible: a run with "
            "a violation episode (consecutive violating holds) that had no infeasible step within it or in the "
-           f"{CAUSE_WINDOW_S:g} s before it.", ""]
-    cols = ["runs", "errors", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
-            "violating_substeps", "runs_infeasible", "runs_violating_while_feasible", "fallbacks"]
-    cols += [f"min_h_{b}" for b in hard]
-    md += ["| model | parameter point | " + " | ".join(cols) + " |", "|---|---" + "|---" * len(cols) + "|"]
-    totals = {}
-    for key in keys:
-        st = _group_stats(by_point[key], hard)
-        totals[" / ".join(key)] = st
-        md.append(f"| {key[0]} | {key[1]} | " + " | ".join(_fmt(st[c]) for c in cols) + " |")
-    md.append("")
-    envelope_md, envelope = _envelope_section(by_point, keys)
-    md += envelope_md
-
-    detail = {}
-    if len(keys) > MAX_POINT_PANELS:
-        md += [f"{len(keys)} model x point combinations: the per human family x method x tau_h_max tables of each "
-               "are in summary.json (`groups`); the figures pool the points.", ""]
-    for key in keys:
-        brief = len(keys) > MAX_POINT_PANELS
-        if not brief:
-            md += [f"### {key[0]}, {key[1]}: per human family x method x tau_h_max", ""]
-        dcols = ["runs", "runs_violating_samples", "runs_violating_substeps", "violating_samples",
-                 "violating_substeps", "runs_infeasible", "runs_violating_while_feasible"] + [f"min_h_{b}" for b in hard]
-        if not brief:
-            md += ["| human | method | tau_h_max | " + " | ".join(dcols) + " |",
-                   "|---|---|---" + "|---" * len(dcols) + "|"]
-        groups = defaultdict(list)
-        for r in by_point[key]:
-            groups[(r["human"], r["method"], r["tau_h_max"])].append(r)
-        for h in campaign.humans:
-            for m in campaign.methods:
-                for t in campaign.tau_h_max:
-                    if (h, m, t) in groups:
-                        st = _group_stats(groups[(h, m, t)], hard)
-                        detail[f"{' / '.join(key)} / {h} / {m} / {t:g}"] = st
-                        if not brief:
-                            md.append(f"| {h} | {m} | {t:g} | " + " | ".join(_fmt(st[c]) for c in dcols) + " |")
-        if not brief:
-            md.append("")
-
-    panels, panel_keys = by_point, keys
-    if len(keys) > MAX_POINT_PANELS:  # one pooled panel
-        panel_keys = [("all", f"{len(keys)} points pooled")]
-        panels = {panel_keys[0]: rows}
-    files = [_violations_figure(campaign, panels, panel_keys, fig_dir / "violations.png")]
+           f"{CAUSE_WINDOW_S:g} s before it.", "", tables["points"], ""]
+    if "envelope" in tables:
+        md += ["## Inside the envelope", "",
+               "The envelope (`cogsym envelope`) is the largest human-torque bound at which the model's step met every "
+               "hard row with its margins at every state its search of the operating set visited; a run is inside it "
+               "if its bound is at most that, its plant's link masses lie in the declared box and its method is the "
+               "CBF-QP. Inside, the guarantee is no violation, no infeasible step and no unmet margin.", "",
+               tables["envelope"], ""]
+    if data.brief:
+        md += [f"{len(data.keys)} model x point combinations: the per human family x method x tau_h_max tables of "
+               "each are in summary.json (`groups`); the figures pool the points.", ""]
+    else:
+        for key in data.keys:
+            md += [f"### {key[0]}, {key[1]}: per human family x method x tau_h_max", "",
+                   tables[f"group {' / '.join(key)}"], ""]
     md += ["## Distribution of min h", ""]
-    for b in hard:
-        files.append(_ecdf_figure(campaign, panels, panel_keys, b, fig_dir / f"min_h_{b}.png"))
-        md.append(f"![min h_{b}](figures/min_h_{b}.png)")
-    md += ["", "![runs violating](figures/violations.png)", ""]
-
-    worst = {}
-    md += ["## The worst runs", ""]
-    for b in hard:
-        ranked = sorted((r for r in ok if r[f"min_h_{b}"] is not None), key=lambda r: r[f"min_h_{b}"])[:WORST]
-        worst[b] = [{"run": r["run"], f"min_h_{b}": r[f"min_h_{b}"], "command": rerun_command(out, r["run"])}
-                    for r in ranked]
-        md += [f"### min h_{b} (over samples and sub-steps)", "",
-               "| run | model | point | scenario | method | human | tau_h_max | seed | masses | min h | violating "
-               "samples / sub-steps | infeasible steps | re-run |", "|---" * 13 + "|"]
-        for r in ranked:
-            masses = "model" if r["mass_scale"] is None else " x ".join(f"{v:.3f}" for v in r["mass_scale"])
-            md.append(f"| {r['run']} | {r['model']} | {r['point']} | {r['scenario']} | {r['method']} | {r['human']} | "
-                      f"{r['tau_h_max']:g} | {r['seed']} | {masses} | {r[f'min_h_{b}']:.4g} | "
-                      f"{r['violating_samples']} / {r['violating_substeps']} | {r['infeasible_steps']} | "
-                      f"`{rerun_command(out, r['run'])}` |")
-        md.append("")
-
-    errors = [r for r in rows if r["error"]]
-    if errors:
-        kinds = defaultdict(list)
-        for r in errors:
-            kinds[r["error"].splitlines()[0][:200]].append(r["run"])
-        md += ["## Errors", "", f"{len(errors)} runs raised (rerun with `--retry-errors` after a fix):", ""]
+    md += [f"![min h_{b}](figures/min_h_{b}.png)" for b in data.hard]
+    md += ["", "![runs violating](figures/violations.png)", "", "## The worst runs", ""]
+    for b in data.hard:
+        md += [f"### min h_{b} (over samples and sub-steps)", "", tables[f"worst {b}"], ""]
+    if data.errors:
+        md += ["## Errors", "", f"{n_err} runs raised (rerun with `--retry-errors` after a fix):", ""]
         md += [f"- {len(v)} x `{k}` (runs {', '.join(map(str, v[:10]))}{', ...' if len(v) > 10 else ''}); "
-               f"first: `{rerun_command(out, v[0])}`" for k, v in kinds.items()]
+               f"first: `{rerun_command(out, v[0])}`" for k, v in data.errors.items()]
         md.append("")
-
-    t2 = _table2_section(campaign, by_point, keys)
-    md += t2[0]
-
-    md += ["## Throughput", "", "| session | where | runs run | wall [s] | runs/s | errors | complete |",
-           "|---|---|---|---|---|---|---|"]
-    md += [f"| {i + 1} | {s['workers']} | {s['ran']} | {s['wall_s']:.1f} | {s['runs_per_s']:.1f} | {s['errors']} | "
-           f"{s['complete']} |" for i, s in enumerate(sessions)]
-    walls = [r["wall_s"] for r in rows if r["wall_s"] is not None and math.isfinite(r["wall_s"])]
+    if data.table2:
+        best = data.table2[0]
+        md += ["## Distance to the paper's Table 2", "",
+               "Per parameter point: the disturbance scenario, proposed method, sine human at tau_h_max = 0.2, 0.5, 1, "
+               "1.5 N m. distance = sqrt(mean of ln(cogsym / paper)^2) over the 4 bounds and 3 columns (mean "
+               "delta_obs, max delta_obs, RMS error); the ratios are geometric means of cogsym / paper per column.", "",
+               tables["table2"], "",
+               f"Closest: {best['point']} ({best['model']}), distance {best['distance']:.3f}: cogsym's values are on "
+               f"average a factor {math.exp(best['distance']):.2f} from the paper's. Its table (cogsym / paper):", "",
+               tables["table2 best"], ""]
+    md += ["## Throughput", "", tables["throughput"]]
+    walls = [r["wall_s"] for r in data.rows if r["wall_s"] is not None and math.isfinite(r["wall_s"])]
     if walls:
         md += ["", f"Per run (in its worker): median {np.median(walls) * 1e3:.1f} ms, p99 "
                f"{np.percentile(walls, 99) * 1e3:.1f} ms, total {sum(walls):.1f} s."]
-    write_text(out / "summary.md", "\n".join(md) + "\n")
-    summary = {"name": campaign.name, "source": str(campaign.source), "base": campaign.base, "runs": len(rows),
-               "errors": len(errors),
-               "hard_barriers": hard, "builds": builds, "points": totals, "groups": detail, "worst": worst,
-               "envelope": envelope, "table2_distance": t2[1], "sessions": sessions}
+    return "\n".join(md) + "\n"
+
+
+def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict]) -> list[Path]:
+    """Write the report of the finished campaign whose rows are ``table`` into ``out`` (its data,
+    tables, figures and document, in that order); returns its files."""
+    data = report_data(campaign, table, out, sessions)
+    files = report_figures(campaign, data, out / "figures")
+    write_text(out / "summary.md", report_document(campaign, data, report_tables(data, out), out))
+    summary = {"name": campaign.name, "source": str(campaign.source), "base": campaign.base, "runs": len(data.rows),
+               "errors": sum(len(v) for v in data.errors.values()), "hard_barriers": data.hard, "builds": data.builds,
+               "points": data.points, "groups": data.groups, "worst": data.worst, "envelope": data.envelope,
+               "table2_distance": data.table2, "sessions": data.sessions}
     write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
     return files + [out / "summary.md", out / "summary.json"]
 
 
-def _envelope_section(by_point, keys) -> tuple[list[str], dict]:
+def _envelope_stats(by_point, keys) -> dict[str, dict]:
     """Per model and point: its envelope's bound (``cogsym envelope``), the runs inside and outside it,
     and what the runs inside it did (the guarantee is that they violate nothing, are never infeasible
     and always meet their margins)."""
-    md = ["## Inside the envelope", "",
-          "The envelope (`cogsym envelope`) is the largest human-torque bound at which the model's step met every "
-          "hard row with its margins at every state its search of the operating set visited; a run is inside it if "
-          "its bound is at most that, its plant's link masses lie in the declared box and its method is the CBF-QP. "
-          "Inside, the guarantee is no violation, no infeasible step and no unmet margin.", "",
-          "| model | parameter point | guaranteed tau_h_max | runs inside | violating | infeasible | margin unmet | "
-          "fallbacks | runs outside | violating |", "|---|---|---|---|---|---|---|---|---|---|"]
     out = {}
     for key in keys:
         ok = [r for r in by_point[key] if not r["error"] and r.get("inside_envelope") is not None]
@@ -255,22 +323,18 @@ def _envelope_section(by_point, keys) -> tuple[list[str], dict]:
             continue
         inside = [r for r in ok if r["inside_envelope"]]
         outside = [r for r in ok if not r["inside_envelope"]]
-        bounds = sorted({r["envelope_tau_h_max"] for r in ok})
-        st = {"tau_h_max_guaranteed": bounds, "runs_inside": len(inside),
-              "inside_violating": sum(1 for r in inside if _violating(r)),
-              "inside_infeasible": sum(1 for r in inside if r["infeasible_steps"]),
-              "inside_margin_unmet": sum(r["margin_unmet"] for r in inside),
-              "inside_fallbacks": sum(r["fallbacks"] for r in inside), "runs_outside": len(outside),
-              "outside_violating": sum(1 for r in outside if _violating(r))}
-        out[" / ".join(key)] = st
-        md.append(f"| {key[0]} | {key[1]} | {', '.join(f'{b:g}' for b in bounds)} N m | {st['runs_inside']} | "
-                  f"{st['inside_violating']} | {st['inside_infeasible']} | {st['inside_margin_unmet']} | "
-                  f"{st['inside_fallbacks']} | {st['runs_outside']} | {st['outside_violating']} |")
-    md.append("")
-    return (md if out else []), out
+        out[" / ".join(key)] = {
+            "tau_h_max_guaranteed": sorted({r["envelope_tau_h_max"] for r in ok}), "runs_inside": len(inside),
+            "inside_violating": sum(1 for r in inside if _violating(r)),
+            "inside_infeasible": sum(1 for r in inside if r["infeasible_steps"]),
+            "inside_margin_unmet": sum(r["margin_unmet"] for r in inside),
+            "inside_fallbacks": sum(r["fallbacks"] for r in inside), "runs_outside": len(outside),
+            "outside_violating": sum(1 for r in outside if _violating(r))}
+    return out
 
 
-def _table2_section(campaign: Campaign, by_point, keys) -> tuple[list[str], list[dict]]:
+def _table2_results(by_point, keys) -> list[dict]:
+    """Each point's distance to the paper's Table 2 (:func:`table2_distance`), closest first."""
     results = []
     for key in keys:
         sel = defaultdict(list)
@@ -282,28 +346,7 @@ def _table2_section(campaign: Campaign, by_point, keys) -> tuple[list[str], list
             d = table2_distance(runs)
             if d is not None:
                 results.append({"model": key[0], "point": key[1], "seed": seed, **d})
-    if not results:
-        return [], []
-    results.sort(key=lambda d: d["distance"])
-    md = ["## Distance to the paper's Table 2", "",
-          "Per parameter point: the disturbance scenario, proposed method, sine human at tau_h_max = 0.2, 0.5, 1, "
-          "1.5 N m. distance = sqrt(mean of ln(cogsym / paper)^2) over the 4 bounds and 3 columns (mean delta_obs, "
-          "max delta_obs, RMS error); the ratios are geometric means of cogsym / paper per column.", "",
-          "| rank | model | parameter point | seed | distance | x factor | mean delta_obs ratio | max delta_obs ratio | "
-          "RMS error ratio | violations |", "|---" * 10 + "|"]
-    for i, d in enumerate(results):
-        md.append(f"| {i + 1} | {d['model']} | {d['point']} | {d['seed']} | {d['distance']:.3f} | "
-                  f"{math.exp(d['distance']):.2f} | {d['ratio_mean_delta_obs']:.3g} | {d['ratio_max_delta_obs']:.3g} | "
-                  f"{d['ratio_J_e']:.3g} | {d['violations']} |")
-    best = results[0]
-    md += ["", f"Closest: {best['point']} ({best['model']}), distance {best['distance']:.3f}: cogsym's values are on "
-           f"average a factor {math.exp(best['distance']):.2f} from the paper's. Its table (cogsym / paper):", "",
-           "| tau_h_max | mean delta_obs | max delta_obs | RMS error |", "|---|---|---|---|"]
-    for tau, vals in best["table"].items():
-        paper = PAPER_TABLE2[float(tau)]
-        md.append(f"| {tau} | " + " | ".join(f"{v:.3f} / {paper[i]}" for (_, i), v in zip(TABLE2_COLUMNS, vals)) + " |")
-    md.append("")
-    return md, results
+    return sorted(results, key=lambda d: d["distance"])
 
 
 def _violations_figure(campaign: Campaign, by_point, keys, path: Path) -> Path:

@@ -21,7 +21,6 @@ comparison has finished, ``compare.json`` last (:func:`cogsym.files.staged_outpu
 
 from __future__ import annotations
 
-import csv
 import time
 from pathlib import Path
 
@@ -32,12 +31,13 @@ from cogsym.compile.runtime import LoadedModel, load
 from cogsym.control.fast import FastStep
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, model_spec
-from cogsym.files import atomic_open, staged_output, write_text
+from cogsym.files import staged_output, write_text
 from cogsym.sim.plants import plant_from_config
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.metrics import compare as normalise
 from cogsym.study.metrics import run_metrics
+from cogsym.study.tables import markdown_table, write_csv
 
 HORIZONS = (10, 20, 40)
 
@@ -137,17 +137,10 @@ COLUMNS = ("violations", "violations_substep", "hard_violations_substep", "min_h
 
 
 def _write(out: Path, rows: list[dict]) -> list[Path]:
-    md = ["| scenario | method | " + " | ".join(COLUMNS) + " | timed |", "|---" * (len(COLUMNS) + 3) + "|"]
-    for r in rows:
-        cells = [f"{r[c]:d}" if isinstance(r[c], int) else f"{r[c]:.4g}" for c in COLUMNS]
-        md.append(f"| {r['scenario']} | {r['method']} | " + " | ".join(cells) + f" | {r['timed']} |")
-    write_text(out / "compare.md", "\n".join(md) + "\n")
-    with atomic_open(out / "compare.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["scenario", "method", *COLUMNS, "timed"])
-        for r in rows:
-            w.writerow([r["scenario"], r["method"], *(r[c] for c in COLUMNS), r["timed"]])
-    return [out / "compare.md", out / "compare.csv"]
+    cols = ("scenario", "method", *COLUMNS, "timed")
+    table = [[r[c] for c in cols] for r in rows]
+    write_text(out / "compare.md", markdown_table(cols, table) + "\n")
+    return [out / "compare.md", write_csv(out / "compare.csv", cols, table)]
 
 
 def _figures(out: Path, runs: dict, rows: list[dict]) -> list[Path]:

@@ -24,7 +24,6 @@ lists is from that run.
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,13 +33,14 @@ from cogsym.compile.runtime import LoadedModel, load
 from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, model_spec
-from cogsym.files import atomic_open, staged_output, write_text
+from cogsym.files import staged_output, write_text
 from cogsym.progress import Progress
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import Trajectory
 from cogsym.study import figures
 from cogsym.study.metrics import compare, run_metrics
+from cogsym.study.tables import markdown_table, write_csv
 
 TABLE2_TAU = (0.2, 0.5, 1.0, 1.5)
 #: Table 2 of the paper: tau_h_max -> (mean delta_obs, max delta_obs, RMS error, violations)
@@ -164,22 +164,12 @@ METRIC_COLUMNS = (
 )
 
 
-def _fmt(v) -> str:
-    return f"{v:d}" if isinstance(v, int) else f"{v:.4g}"
-
-
 def _write_table(stem: Path, table: dict[str, dict[str, float]]) -> list[Path]:
     slack_cols = sorted({k for row in table.values() for k in row if k.startswith("max_slack_")})
-    cols = list(METRIC_COLUMNS) + slack_cols + ["fallback_steps"]
-    md = ["| method | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
-    md += [f"| {m} | " + " | ".join(_fmt(row[c]) for c in cols) + " |" for m, row in table.items()]
-    write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
-    with atomic_open(stem.with_suffix(".csv"), "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["method", *cols])
-        for m, row in table.items():
-            w.writerow([m, *(row[c] for c in cols)])
-    return [stem.with_suffix(".md"), stem.with_suffix(".csv")]
+    cols = ["method", *METRIC_COLUMNS, *slack_cols, "fallback_steps"]
+    rows = [[m, *(row[c] for c in cols[1:])] for m, row in table.items()]
+    write_text(stem.with_suffix(".md"), markdown_table(cols, rows) + "\n")
+    return [stem.with_suffix(".md"), write_csv(stem.with_suffix(".csv"), cols, rows)]
 
 
 def _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) -> dict:
@@ -199,37 +189,33 @@ def _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) -> dict:
     return res
 
 
+#: Table 2's Markdown columns (cogsym beside the paper) and its CSV columns
+TABLE2_MD = ("tau_h_max [N m]", "mean delta_obs (cogsym / paper)", "max delta_obs (cogsym / paper)",
+             "RMS error J_e [rad] (cogsym / paper)", "violations (cogsym / paper)", "min h_obs",
+             "violating holds (sub-steps)", "min h_obs (sub-steps)",
+             "paper's margin alone: J_e, violations, violating holds, min h_obs (sub-steps)")
+TABLE2_CSV = ("tau_h_max", "mean_delta_obs", "paper_mean_delta_obs", "max_delta_obs", "paper_max_delta_obs", "J_e",
+              "paper_rms_error", "violations", "paper_violations", "min_h_obs", "violations_substep",
+              "min_h_obs_substep", "paper_margin_only_J_e", "paper_margin_only_violations",
+              "paper_margin_only_violations_substep", "paper_margin_only_min_h_obs_substep")
+
+
 def _write_table2(stem: Path, table2: dict[float, dict[str, float]], paper_only: dict) -> list[Path]:
-    md = [
-        "| tau_h_max [N m] | mean delta_obs (cogsym / paper) | max delta_obs (cogsym / paper) | RMS error J_e [rad] "
-        "(cogsym / paper) | violations (cogsym / paper) | min h_obs | violating holds (sub-steps) | min h_obs "
-        "(sub-steps) | paper's margin alone: J_e, violations, violating holds, min h_obs (sub-steps) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    rows = []
+    md, rows = [], []
     nan = float("nan")
     for tau, r in table2.items():
         p = PAPER_TABLE2.get(tau, (nan,) * 4)
         q = paper_only.get(tau)
         alone = (f"{q['J_e']:.3f}, {q['violations']}, {q['violations_substep']}, {q['min_h_obs_substep']:.3g}"
                  if q else "not run (the margin is off)")
-        md.append(
-            f"| {tau:g} | {r['mean_delta_obs']:.3f} / {p[0]} | {r['max_delta_obs']:.3f} / {p[1]} | "
-            f"{r['J_e']:.3f} / {p[2]} | {r['violations']} / {p[3]} | {r['min_h_obs']:.4f} | "
-            f"{r['violations_substep']} | {r['min_h_obs_substep']:.4f} | {alone} |"
-        )
+        md.append([f"{tau:g}", f"{r['mean_delta_obs']:.3f} / {p[0]}", f"{r['max_delta_obs']:.3f} / {p[1]}",
+                   f"{r['J_e']:.3f} / {p[2]}", f"{r['violations']} / {p[3]}", f"{r['min_h_obs']:.4f}",
+                   r["violations_substep"], f"{r['min_h_obs_substep']:.4f}", alone])
         rows.append([tau, r["mean_delta_obs"], p[0], r["max_delta_obs"], p[1], r["J_e"], p[2], r["violations"], p[3],
                      r["min_h_obs"], r["violations_substep"], r["min_h_obs_substep"],
                      *((q["J_e"], q["violations"], q["violations_substep"], q["min_h_obs_substep"]) if q else (nan,) * 4)])
-    write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
-    with atomic_open(stem.with_suffix(".csv"), "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["tau_h_max", "mean_delta_obs", "paper_mean_delta_obs", "max_delta_obs", "paper_max_delta_obs",
-                    "J_e", "paper_rms_error", "violations", "paper_violations", "min_h_obs", "violations_substep",
-                    "min_h_obs_substep", "paper_margin_only_J_e", "paper_margin_only_violations",
-                    "paper_margin_only_violations_substep", "paper_margin_only_min_h_obs_substep"])
-        w.writerows(rows)
-    return [stem.with_suffix(".md"), stem.with_suffix(".csv")]
+    write_text(stem.with_suffix(".md"), markdown_table(TABLE2_MD, md) + "\n")
+    return [stem.with_suffix(".md"), write_csv(stem.with_suffix(".csv"), TABLE2_CSV, rows)]
 
 
 # ---------------------------------------------------------------------------- claims
@@ -317,6 +303,5 @@ def evaluate_claims(params, runs, tables, table2, tau0) -> list[dict]:
 
 
 def _write_claims(path: Path, claims: list[dict]) -> Path:
-    lines = ["| claim of Section 4 | reproduced | evidence |", "|---|---|---|"]
-    lines += [f"| {c['claim']} | {'yes' if c['reproduced'] else 'NO'} | {c['evidence']} |" for c in claims]
-    return write_text(path, "\n".join(lines) + "\n")
+    rows = [[c["claim"], "yes" if c["reproduced"] else "NO", c["evidence"]] for c in claims]
+    return write_text(path, markdown_table(("claim of Section 4", "reproduced", "evidence"), rows) + "\n")
