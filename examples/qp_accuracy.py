@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> dict:
                     failed[label] += 1
                 else:
                     worst[label] = max(worst[label], float(np.max(np.abs(r.u - exact.u))) / scale)
-            u, status = _raw_u(exact.A, exact.b, exact.u_nom, w)
+            u, status = _raw_u(exact.rows_A, exact.rows_b, exact.u_nom, w)
             if status != "Solved":
                 failed["raw-u"] += 1
             else:
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> dict:
             r = tight.step(StepInputs(*case))
             if inactive.any():
                 inactive_slack["cogsym"] = max(inactive_slack["cogsym"], float(np.max(r.slack[inactive])))
-            u, sl, status = _with_slack_bound(exact.A, exact.b, exact.u_nom, w)
+            u, sl, status = _with_slack_bound(exact.rows_A, exact.rows_b, exact.u_nom, w)
             if status != "Solved":
                 failed["s-bound"] += 1
             else:

@@ -102,9 +102,15 @@ def test_a_campaign_declares_its_product_and_plants():
 
 BAD = [
     ({"campaign": {"model": ["paper_2link"]}}, "unknown key campaign.model"),
-    ({"campaign": {"methods": []}}, "campaign.methods is empty"),
-    ({"campaign": {"humans": ["sine", "nobody"]}}, "'nobody' is not one of"),
-    ({"campaign": {"tau_h_max": [1.0, -2.0]}}, "campaign.tau_h_max: -2.0"),
+    ({"campaign": {"methods": []}}, "campaign.methods = [] is not allowed: expected a non-empty list of proposed"),
+    ({"campaign": {"humans": ["sine", "nobody"]}}, "campaign.humans = ['sine', 'nobody'] is not allowed"),
+    ({"campaign": {"tau_h_max": [1.0, -2.0]}}, "campaign.tau_h_max = [1.0, -2.0] is not allowed: expected a non-empty "
+                                              "list of bounds"),
+    ({"campaign": {"tau_h_max": []}}, "campaign.tau_h_max = [] is not allowed"),
+    ({"campaign": {"seeds": [1, "two"]}}, "campaign.seeds = [1, 'two']: expected a count >= 1"),
+    ({"campaign": {"samples": 2.5}}, "campaign.samples = 2.5: expected an integer"),
+    ({"campaign": {"plant": {"mass": 0.1}}}, "unknown key campaign.plant.mass: valid keys of [campaign.plant] are"),
+    ({"campaign": {"plant": 0.1}}, "campaign.plant = 0.1: expected a table"),
     ({"campaign": {"seeds": 0}}, "campaign.seeds = 0"),
     ({"campaign": {"params": {"control.Kpp": [1.0]}}}, "unknown parameter control.Kpp"),
     ({"campaign": {"params": {"control.Kp": [100.0, -1.0]}}}, "campaign.params.\"control.Kp\" = -1.0"),

@@ -223,10 +223,10 @@ def test_qp_reference_and_fast_step_share_the_formulation(loaded):
     levels = relaxation_levels(barriers)
     kinds = [b.kind for b in barriers]
     assert levels == tuple(0 if k == "obstacle" else 1 if k == "velocity" else -1 for k in kinds)
-    sol = CbfQp(3, 2, rho, levels=levels).solve(r.A, r.b, r.u_nom)
+    sol = CbfQp(3, 2, rho, levels=levels).solve(r.rows_A, r.rows_b, r.u_nom)
     assert np.max(np.abs(sol.u - r.u)) <= STEP_RTOL * max(1.0, np.max(np.abs(r.u_nom)))
     assert np.max(r.residual[hard]) > -1e-9 and np.all(r.slack[hard] == 0.0), "a hard row binds, with no slack"
-    soft = CbfQp(3, 2, rho).solve(r.A, r.b, r.u_nom)
+    soft = CbfQp(3, 2, rho).solve(r.rows_A, r.rows_b, r.u_nom)
     assert np.max(soft.s[hard]) > 1e-4, "the paper's quadratic penalty pays slack on the binding row"
     assert np.max(np.abs(soft.u - r.u)) > 1e-3
 

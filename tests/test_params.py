@@ -66,8 +66,11 @@ def test_bad_values_name_field_value_and_rule(section, key, value, words):
 
 
 def _as_shown(v):
-    """Lists are stored (and reported) as tuples."""
-    return tuple(_as_shown(e) for e in v) if isinstance(v, list) else v
+    """Lists are reported as lists (as a TOML file writes them), their numbers as floats."""
+    def inner(e):
+        return [inner(x) for x in e] if isinstance(e, list) else float(e) if type(e) is int else e
+
+    return inner(v) if isinstance(v, list) else v
 
 
 def test_bad_value_is_also_a_value_error():

@@ -28,9 +28,11 @@ gets is drawn from the campaign's ``seed`` and the run's model, scenario, method
 bound and seed, not from its parameter point: every point of a sweep meets the same
 plants, so points are compared on the same arms.
 
-Everything is validated before any run: unknown keys and tables, empty lists, values
-outside their ranges, and every parameter point through the model's own factory (as
-``--config`` is). :func:`load_campaign` raises :class:`~cogsym.errors.ParameterError`
+Everything is validated before any run, by the mechanism that validates parameters: the
+``[campaign]`` and ``[campaign.plant]`` tables are :class:`~cogsym.declare.params.Section`
+dataclasses (:class:`CampaignTable`, :class:`PlantTable`) whose fields carry their rules, so
+unknown keys, empty lists and values outside their ranges are refused naming the key; then
+repeated values, and every parameter point through the model's own factory (as ``--config`` is). :func:`load_campaign` raises :class:`~cogsym.errors.ParameterError`
 naming the key and the fix.
 """
 
@@ -47,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from cogsym.declare.params import Params, check_tau_h_max, read_toml
+from cogsym.declare.params import TAU_H_LIMIT, Params, Section, check_tau_h_max, param, read_toml
 from cogsym.declare.registry import checked_model_spec
 from cogsym.declare.urdf import UrdfArm
 from cogsym.errors import CogsymError, ParameterError
@@ -55,13 +57,61 @@ from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import PLANTS, SIM_METHODS
 
-CAMPAIGN_KEYS = ("models", "scenarios", "methods", "tau_h_max", "humans", "seeds", "samples", "seed", "batch_size",
-                 "plant", "params")
-PLANT_KEYS = ("masses_rel", "masses", "engine")
 #: how a plant's link-mass factors are drawn from [1 - r, 1 + r]
 MASSES_SAMPLING = ("uniform", "corners")
 #: the order of the product (and of :attr:`Campaign.axes`)
 AXES = ("model", "point", "scenario", "method", "human", "tau_h_max", "seed")
+
+
+def _nonempty(check):
+    return lambda vs: len(vs) > 0 and all(check(v) for v in vs)
+
+
+def _seeds_ok(v) -> bool:
+    if isinstance(v, (list, tuple)):
+        return len(v) > 0 and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in v)
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+
+@dataclass(frozen=True, kw_only=True)
+class CampaignTable(Section):
+    """The ``[campaign]`` table, each key checked as parameters are (cogsym.declare.params);
+    ``plant`` and ``params`` are its sub-tables (:class:`PlantTable`, the sweep)."""
+
+    _section = "campaign"
+    _what = "key"
+    models: tuple = param(("paper_2link",), _nonempty(lambda m: True),
+                          "a non-empty list of registered names or path/file.py:function", kind="strs")
+    scenarios: tuple = param(SCENARIOS, _nonempty(lambda v: v in SCENARIOS),
+                             "a non-empty list of " + ", ".join(SCENARIOS), kind="strs")
+    methods: tuple = param(("proposed",), _nonempty(lambda v: v in SIM_METHODS),
+                           "a non-empty list of " + ", ".join(SIM_METHODS), kind="strs")
+    humans: tuple = param(("sine",), _nonempty(lambda v: v in HUMANS),
+                          "a non-empty list of " + ", ".join(HUMANS), kind="strs")
+    #: None: the base parameters' safety.tau_h_max_Nm
+    tau_h_max: tuple | None = param(None, lambda vs: vs is None or _nonempty(lambda v: check_tau_h_max(v) is None)(vs),
+                                    f"a non-empty list of bounds in [0, {TAU_H_LIMIT:g}] N m", kind="vec?")
+    seeds: Any = param(1, _seeds_ok, "a count >= 1 (seeds 0 .. count - 1) or a non-empty list of integers >= 0",
+                       kind="count_or_ints")
+    samples: int | None = param(None, lambda v: v is None or v >= 1, "an integer >= 1 (a seeded sample of the "
+                                "product)", kind="int?")
+    seed: int = param(0, lambda v: v >= 0, "an integer >= 0", kind="int")
+    batch_size: int | None = param(None, lambda v: v is None or v >= 1, "an integer >= 1", kind="int?")
+    plant: Any = param({}, None, "a table ([campaign.plant])", kind="table")
+    params: Any = param({}, None, "a table ([campaign.params]) of \"section.field\" = [values]", kind="table")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlantTable(Section):
+    """``[campaign.plant]``: how each run's simulated arm differs from the model."""
+
+    _section = "campaign.plant"
+    _what = "key"
+    masses_rel: float = param(0.0, lambda v: 0.0 <= v < 1.0, "a number in [0, 1) (each link mass is drawn from "
+                              "[1 - r, 1 + r] times the model's)")
+    masses: str = param("uniform", lambda v: v in MASSES_SAMPLING, "one of " + ", ".join(MASSES_SAMPLING), kind="str")
+    engine: str = param("model", lambda v: v in PLANTS, "one of " + ", ".join(PLANTS) + " (\"mujoco\": MuJoCo "
+                        "integrates the arm, for models from a URDF)", kind="str")
 
 
 @dataclass(frozen=True)
@@ -100,7 +150,7 @@ class Build:
         return self.model + "|" + canonical(self.overrides)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Campaign:
     """A validated campaign (see the module docstring); :meth:`runs` lists its runs."""
 
@@ -257,19 +307,6 @@ def _list(table: Mapping[str, Any], key: str, default: list, where: str) -> list
     return value
 
 
-def _choices(values: list, allowed: tuple[str, ...], where: str) -> tuple[str, ...]:
-    for v in values:
-        if v not in allowed:
-            raise ParameterError(f"{where}: {v!r} is not one of {', '.join(allowed)}")
-    return tuple(_distinct(values, where))
-
-
-def _int(value: Any, where: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ParameterError(f"{where} = {value!r}: expected an integer >= {low}")
-    return value
-
-
 def load_campaign(path: str | Path, base: Mapping[str, Any] | None = None) -> Campaign:
     """Read and validate the campaign file ``path`` on the base overrides ``base`` (the
     ``--config`` file's tables); see the module docstring."""
@@ -288,54 +325,20 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
     c = data.get("campaign")
     if not isinstance(c, Mapping):
         raise ParameterError(f"{source}: no [campaign] table: declare the runs as in examples/campaigns/safety.toml")
-    unknown = sorted(set(c) - set(CAMPAIGN_KEYS))
-    if unknown:
-        raise ParameterError(f"unknown key campaign.{unknown[0]}: valid keys are {', '.join(CAMPAIGN_KEYS)}")
     defaults = Params.from_dict(base)  # the base config must itself be valid
-    models = tuple(_distinct([_model_name(m) for m in _list(c, "models", ["paper_2link"], "campaign")],
-                             "campaign.models"))
-    scenarios = _choices(_list(c, "scenarios", list(SCENARIOS), "campaign"), SCENARIOS, "campaign.scenarios")
-    methods = _choices(_list(c, "methods", ["proposed"], "campaign"), SIM_METHODS, "campaign.methods")
-    humans = _choices(_list(c, "humans", ["sine"], "campaign"), HUMANS, "campaign.humans")
-    taus = _list(c, "tau_h_max", [defaults.safety.tau_h_max_Nm], "campaign")
-    for tau in taus:
-        why = check_tau_h_max(tau) if isinstance(tau, (int, float)) and not isinstance(tau, bool) else "not a number"
-        if why is not None:
-            raise ParameterError(f"campaign.tau_h_max: {tau!r}: {why}")
-    taus = _distinct([float(t) for t in taus], "campaign.tau_h_max")
-    seeds_value = c.get("seeds", 1)
-    if isinstance(seeds_value, list):
-        seeds = tuple(_distinct([_int(s, "campaign.seeds[]", 0) for s in _list(c, "seeds", [], "campaign")],
-                                "campaign.seeds"))
-    else:
-        seeds = tuple(range(_int(seeds_value, "campaign.seeds", 1)))
-    samples = None if c.get("samples") is None else _int(c["samples"], "campaign.samples", 1)
-    seed = _int(c.get("seed", 0), "campaign.seed", 0)
-    batch_size = None if c.get("batch_size") is None else _int(c["batch_size"], "campaign.batch_size", 1)
+    t = CampaignTable.from_table(c)
+    plant = PlantTable.from_table(t.plant)
+    models = tuple(_distinct([_model_name(m) for m in t.models], "campaign.models"))
+    scenarios = tuple(_distinct(list(t.scenarios), "campaign.scenarios"))
+    methods = tuple(_distinct(list(t.methods), "campaign.methods"))
+    humans = tuple(_distinct(list(t.humans), "campaign.humans"))
+    taus = tuple(_distinct(list(t.tau_h_max or (defaults.safety.tau_h_max_Nm,)), "campaign.tau_h_max"))
+    taus = (defaults.safety.tau_h_max_Nm,) if t.tau_h_max is None else taus
+    seeds = tuple(_distinct(list(t.seeds), "campaign.seeds")) if isinstance(t.seeds, tuple) else tuple(range(t.seeds))
+    samples, seed, batch_size = t.samples, t.seed, t.batch_size
+    masses_rel, masses, engine = plant.masses_rel, plant.masses, plant.engine
 
-    plant = c.get("plant", {})
-    if not isinstance(plant, Mapping):
-        raise ParameterError("campaign.plant must be a table ([campaign.plant])")
-    unknown = sorted(set(plant) - set(PLANT_KEYS))
-    if unknown:
-        raise ParameterError(f"unknown key campaign.plant.{unknown[0]}: valid keys are {', '.join(PLANT_KEYS)}")
-    masses_rel = plant.get("masses_rel", 0.0)
-    if isinstance(masses_rel, bool) or not isinstance(masses_rel, (int, float)) or not 0.0 <= masses_rel < 1.0:
-        raise ParameterError(f"campaign.plant.masses_rel = {masses_rel!r}: expected a number in [0, 1) (each link "
-                             "mass is drawn from [1 - r, 1 + r] times the model's)")
-    masses_rel = float(masses_rel)
-    masses = plant.get("masses", "uniform")
-    if masses not in MASSES_SAMPLING:
-        raise ParameterError(f"campaign.plant.masses = {masses!r}: expected one of {', '.join(MASSES_SAMPLING)}")
-    engine = plant.get("engine", "model")
-    if engine not in PLANTS:
-        raise ParameterError(f"campaign.plant.engine = {engine!r}: expected one of {', '.join(PLANTS)} (\"mujoco\": "
-                             "MuJoCo integrates the arm, for models from a URDF)")
-
-    sweep = c.get("params", {})
-    if not isinstance(sweep, Mapping):
-        raise ParameterError("campaign.params must be a table ([campaign.params]) of \"section.field\" = [values]")
-    sweep = _flatten(sweep)
+    sweep = _flatten(t.params)
     axes = []
     for key in sweep:
         if key.count(".") != 1:
@@ -371,9 +374,10 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
                                      "links' dynamics (Robot.link_dynamics), so its plant's masses cannot be scaled")
             builds.append(Build(model, point, overrides, tuple(b.name for b in spec.barriers),
                                 tuple(bool(b.hard) for b in spec.barriers), spec.robot.n))
-    camp = Campaign(name, source, models, points, scenarios, methods, humans, tuple(float(t) for t in taus), seeds,
-                    samples, seed, batch_size, masses_rel, masses, engine, {k: dict(v) for k, v in base.items()},
-                    tuple(builds))
+    camp = Campaign(name=name, source=source, models=models, points=points, scenarios=scenarios, methods=methods,
+                    humans=humans, tau_h_max=taus, seeds=seeds, samples=samples, seed=seed, batch_size=batch_size,
+                    masses_rel=masses_rel, masses=masses, engine=engine, base={k: dict(v) for k, v in base.items()},
+                    builds=tuple(builds))
     if samples is not None and samples > camp.product_size:
         raise ParameterError(f"campaign.samples = {samples} is more than the product's {camp.product_size} runs: "
                              "lower it, or remove it to run the whole product")

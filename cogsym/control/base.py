@@ -46,7 +46,9 @@ class StepInputs:
 
 @dataclass(kw_only=True)
 class StepResult:
-    """Everything one control step decided (shapes: nu, m, (m, nu)).
+    """Everything one control step decided (shapes: nu, m, (m, nu)): the rows
+    ``rows_A u <= rows_b`` it was given (the trajectory's columns of the same names), its input,
+    their slacks and residuals, the barriers h and the robust margins delta.
 
     ``status`` is the step's :class:`~cogsym.status.Status` flags; ``message`` the
     solver's own words (clarabel's status, the MPC's return status) or ``""``."""
@@ -57,8 +59,8 @@ class StepResult:
     residual: np.ndarray  # a_i u - b_i: > 0 means the row needed slack
     h: np.ndarray
     delta: np.ndarray
-    A: np.ndarray
-    b: np.ndarray
+    rows_A: np.ndarray
+    rows_b: np.ndarray
     status: Status
     message: str
     iterations: int

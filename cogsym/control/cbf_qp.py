@@ -286,8 +286,8 @@ class CbfQpController(Controller):
             u[:n] = self._clip(u[:n], inp.alpha)
             if np.all(np.isfinite(u)):
                 nu_sd, nu_unc = self.margins(u)
-                return StepResult(u=u, u_nom=u_nom, slack=np.zeros(m), residual=A @ u - b, h=h, delta=delta, A=A, b=b,
-                                  status=Status.OK, message="nominal", iterations=0, solve_time_s=0.0,
+                return StepResult(u=u, u_nom=u_nom, slack=np.zeros(m), residual=A @ u - b, h=h, delta=delta, rows_A=A,
+                                  rows_b=b, status=Status.OK, message="nominal", iterations=0, solve_time_s=0.0,
                                   margin_sd=nu_sd, margin_unc=nu_unc)
             status, message, iters, secs = Status.ROWS_NOT_FINITE, "", 0, 0.0
         elif finite_rows and np.all(np.isfinite(u_nom)):
@@ -299,8 +299,8 @@ class CbfQpController(Controller):
             elif sol.ok:
                 status = ({True: Status.OK, False: Status.MARGIN_UNMET, "blended": Status.MARGIN_BLENDED}[met]
                           | (Status.HARD_RELAXED if relaxed else Status.OK))
-                return StepResult(u=sol.u, u_nom=u_nom, slack=sol.s, residual=A @ sol.u - b, h=h, delta=delta, A=A,
-                                  b=b, status=status, message=sol.status, iterations=iters, solve_time_s=secs,
+                return StepResult(u=sol.u, u_nom=u_nom, slack=sol.s, residual=A @ sol.u - b, h=h, delta=delta, rows_A=A,
+                                  rows_b=b, status=status, message=sol.status, iterations=iters, solve_time_s=secs,
                                   margin_sd=nu_sd, margin_unc=nu_unc)
             else:
                 status, message = Status.QP_NOT_CONVERGED, sol.status
@@ -313,8 +313,8 @@ class CbfQpController(Controller):
         with np.errstate(all="ignore"):  # rows that overflowed are logged as they are
             residual = A @ u - b
         zeros = np.zeros(m)
-        return StepResult(u=u, u_nom=u_nom, slack=zeros, residual=residual, h=h, delta=delta, A=A, b=b, status=status,
-                          message=message, iterations=iters, solve_time_s=secs, margin_sd=zeros, margin_unc=zeros)
+        return StepResult(u=u, u_nom=u_nom, slack=zeros, residual=residual, h=h, delta=delta, rows_A=A, rows_b=b,
+                          status=status, message=message, iterations=iters, solve_time_s=secs, margin_sd=zeros, margin_unc=zeros)
 
     def brake(self, x, alpha, u_nom, fraction: float = 1.0) -> tuple[np.ndarray, bool]:
         """The fallback input (nu,): computed torque to the current position, compensated and

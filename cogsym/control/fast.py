@@ -195,8 +195,8 @@ class FastStep(CompiledModel, Controller):
         m, nu = self.layout.m, self.layout.nu
         return StepResult(
             u=o["u"].copy(), u_nom=o["u_nom"].copy(), slack=o["slack"].copy(), residual=o["residual"].copy(),
-            h=o["h"].copy(), delta=o["delta"].copy(), A=o["rows_A"].reshape((m, nu), order="F").copy(),
-            b=o["rows_b"].copy(), status=Status(code), message="" if code & ~SOLVED_BITS else solved_message(self.method),
+            h=o["h"].copy(), delta=o["delta"].copy(), rows_A=o["rows_A"].reshape((m, nu), order="F").copy(),
+            rows_b=o["rows_b"].copy(), status=Status(code), message="" if code & ~SOLVED_BITS else solved_message(self.method),
             iterations=int(o["iterations"][0]), solve_time_s=math.nan,
             margin_sd=o["margin_sd"].copy(), margin_unc=o["margin_unc"].copy(),
         )

@@ -51,26 +51,29 @@ def _unit_open(v: float) -> bool:
     return 0.0 < v < 1.0
 
 
-def _param(default: Any, check: Callable[[Any], bool] | None, allowed: str, *, kind: str = "float"):
-    """A dataclass field with a validation rule stored in its metadata."""
+def param(default: Any, check: Callable[[Any], bool] | None, allowed: str, *, kind: str = "float"):
+    """A dataclass field with a validation rule stored in its metadata: ``check(value)`` after the
+    value is coerced to ``kind`` ("float", "vec", "str", "bool", "int", "int?" (an int or None),
+    "vec?" (a list of numbers or None), "strs" (a list of strings), "count_or_ints" (an int, or a list
+    of ints as a tuple), "table" (a TOML table, as a dict)); ``allowed`` says in words what passes."""
     kw = {"default_factory": lambda: default} if isinstance(default, (list, dict)) else {"default": default}
     return field(metadata={"check": check, "allowed": allowed, "kind": kind}, **kw)
 
 
 def _num(default: float, check=None, allowed: str = "a finite number"):
-    return _param(default, check, allowed, kind="float")
+    return param(default, check, allowed, kind="float")
 
 
 def _vec(default: tuple, check=None, allowed: str = "a list of finite numbers"):
-    return _param(default, check, allowed, kind="vec")
+    return param(default, check, allowed, kind="vec")
 
 
 def _str(default: str, choices: tuple[str, ...]):
-    return _param(default, lambda v: v in choices, "one of " + ", ".join(repr(c) for c in choices), kind="str")
+    return param(default, lambda v: v in choices, "one of " + ", ".join(repr(c) for c in choices), kind="str")
 
 
 def _bool(default: bool):
-    return _param(default, None, "true or false", kind="bool")
+    return param(default, None, "true or false", kind="bool")
 
 
 def _coerce(section: str, f: dataclasses.Field, value: Any) -> Any:
@@ -85,6 +88,29 @@ def _coerce(section: str, f: dataclasses.Field, value: Any) -> Any:
         if not isinstance(value, str):
             raise ParameterError(f"{where} = {value!r}: expected a string, {f.metadata['allowed']}")
         return value
+    if kind in ("int", "int?"):
+        if value is None and kind == "int?":
+            return None
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParameterError(f"{where} = {value!r}: expected an integer, {f.metadata['allowed']}")
+        return value
+    if kind == "table":
+        if not isinstance(value, Mapping):
+            raise ParameterError(f"{where} = {value!r}: expected {f.metadata['allowed']}")
+        return dict(value)
+    if kind == "count_or_ints":
+        items = value if isinstance(value, (list, tuple)) else [value]
+        if any(isinstance(v, bool) or not isinstance(v, int) for v in items):
+            raise ParameterError(f"{where} = {value!r}: expected {f.metadata['allowed']}")
+        return tuple(value) if isinstance(value, (list, tuple)) else value
+    if kind == "vec?" and value is None:
+        return None
+    if kind == "strs":
+        if not isinstance(value, (list, tuple)):
+            raise ParameterError(f"{where} = {value!r}: expected a list (write [{value!r}] for one value)")
+        if not all(isinstance(v, str) for v in value):
+            raise ParameterError(f"{where} = {value!r}: every entry must be a string, {f.metadata['allowed']}")
+        return tuple(value)
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{where} = {value!r}: expected a number")
@@ -106,10 +132,12 @@ def _coerce(section: str, f: dataclasses.Field, value: Any) -> Any:
     return conv(value)
 
 
-class _Section:
+class Section:
     """Mixin: coercion and validation of a frozen keyword-only dataclass."""
 
     _section: str = ""
+    #: what an unknown key is called in the error ("unknown parameter arm.mass")
+    _what: str = "parameter"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -118,15 +146,28 @@ class _Section:
             check = f.metadata.get("check")
             if check is not None and not _safe_check(check, value):
                 raise ParameterError(
-                    f"{self._section}.{f.name} = {value!r} is not allowed: expected {f.metadata['allowed']}"
+                    f"{self._section}.{f.name} = {_plain(value)!r} is not allowed: expected {f.metadata['allowed']}"
                 )
         self._check_cross()
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], base: "Section | None" = None) -> "Section":
+        """The section from a TOML table (``base``'s values, or the defaults, for the keys it does
+        not give); an unknown key is an error listing the valid ones."""
+        where = cls._section
+        if not isinstance(table, Mapping):
+            raise ParameterError(f"[{where}] must be a table of key = value pairs, got {table!r}")
+        valid = [f.name for f in dataclasses.fields(cls)]
+        for key in table:
+            if key not in valid:
+                raise ParameterError(f"unknown {cls._what} {where}.{key}: valid keys of [{where}] are {', '.join(valid)}")
+        return dataclasses.replace(base, **dict(table)) if base is not None else cls(**dict(table))
 
     def _check_cross(self) -> None:
         """Rules that involve more than one field; override in sections."""
 
     def _fail(self, name: str, msg: str) -> None:
-        raise ParameterError(f"{self._section}.{name} = {getattr(self, name)!r} is not allowed: {msg}")
+        raise ParameterError(f"{self._section}.{name} = {_plain(getattr(self, name))!r} is not allowed: {msg}")
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
@@ -218,7 +259,7 @@ def largest_stable_dt(Kp: float, Kd: float) -> float:
 
 
 @dataclass(frozen=True, kw_only=True)
-class ArmParams(_Section):
+class ArmParams(Section):
     """The planar serial arm (Table 1: m1, m2, l1, l2, g)."""
 
     _section = "arm"
@@ -248,7 +289,7 @@ class ArmParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class SafetyParams(_Section):
+class SafetyParams(Section):
     """The three barriers (12)-(14) and the human-torque bound (Table 1)."""
 
     _section = "safety"
@@ -285,7 +326,7 @@ MASSES_REL_LIMIT = 0.5
 
 
 @dataclass(frozen=True, kw_only=True)
-class UncertaintyParams(_Section):
+class UncertaintyParams(Section):
     """How wrong the controller's model may be (cogsym.symbolic.margins).
 
     ``masses_rel = r``: every link mass of the true arm is anywhere in [1 - r, 1 + r]
@@ -299,7 +340,7 @@ class UncertaintyParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class CognitiveParams(_Section):
+class CognitiveParams(Section):
     """Attention (2) and trust (3) dynamics (Table 1)."""
 
     _section = "cognitive"
@@ -315,7 +356,7 @@ class CognitiveParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class AuthorityParams(_Section):
+class AuthorityParams(Section):
     """Authority allocation (25)-(31) and the intervention thresholds (Table 1)."""
 
     _section = "authority"
@@ -347,7 +388,7 @@ class AuthorityParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class RegulatorParams(_Section):
+class RegulatorParams(Section):
     """The piecewise cognitive regulator (16) (Table 1 gives k1..k4)."""
 
     _section = "regulator"
@@ -362,7 +403,7 @@ class RegulatorParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class ControlParams(_Section):
+class ControlParams(Section):
     """Gains the paper leaves open: computed torque (17), class-K gains, slack weights (24)."""
 
     _section = "control"
@@ -396,7 +437,7 @@ class ControlParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class SimParams(_Section):
+class SimParams(Section):
     """Sampling and horizon (Table 1)."""
 
     _section = "sim"
@@ -412,7 +453,7 @@ class SimParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class ScenarioParams(_Section):
+class ScenarioParams(Section):
     """The simulated study of Section 4: signals, reference and initial conditions.
 
     All of these are ASSUMPTIONS: the paper names the disturbance windows (8-10 s,
@@ -463,7 +504,7 @@ class ScenarioParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class MpcParams(_Section):
+class MpcParams(Section):
     """The receding-horizon MPC of problem (15) (cogsym.control.mpc); every value is an ASSUMPTION."""
 
     _section = "mpc"
@@ -513,7 +554,7 @@ class MpcParams(_Section):
 
 
 @dataclass(frozen=True, kw_only=True)
-class EnvelopeParams(_Section):
+class EnvelopeParams(Section):
     """How hard ``cogsym envelope`` (cogsym.control.envelope) searches the operating set: ``samples``
     states, ``refine_rounds`` rounds of a local search around the ``refine_states`` worst, and the hold
     certificate at ``hold_states`` states, from ``seed``."""
@@ -582,14 +623,7 @@ class Params:
         for sec, values in data.items():
             if sec not in _SECTIONS:
                 raise ParameterError(f"unknown parameter section [{sec}]: valid sections are {', '.join(_SECTIONS)}")
-            if not isinstance(values, Mapping):
-                raise ParameterError(f"[{sec}] must be a table of key = value pairs, got {values!r}")
-            current = getattr(base, sec)
-            valid = [f.name for f in dataclasses.fields(current)]
-            for key in values:
-                if key not in valid:
-                    raise ParameterError(f"unknown parameter {sec}.{key}: valid keys of [{sec}] are {', '.join(valid)}")
-            updates[sec] = dataclasses.replace(current, **dict(values))
+            updates[sec] = _SECTIONS[sec].from_table(values, getattr(base, sec))
         return dataclasses.replace(base, **updates)
 
     @classmethod

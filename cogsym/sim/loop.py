@@ -103,7 +103,7 @@ def _run_loop(loop: ClosedLoop, progress) -> LoopLog:
         log["alpha_d"][k], log["alpha_cog"][k], log["P"][k], log["sigma"][k] = (
             target.alpha_d, target.alpha_cog, target.P, target.sigma)
         log["u"][k], log["u_nom"][k], log["slack"][k], log["residual"][k] = rep.u, rep.u_nom, rep.slack, rep.residual
-        log["h"][k], log["delta"][k], log["rows_A"][k], log["rows_b"][k] = rep.h, rep.delta, rep.A, rep.b
+        log["h"][k], log["delta"][k], log["rows_A"][k], log["rows_b"][k] = rep.h, rep.delta, rep.rows_A, rep.rows_b
         log["status"][k], log["qp_status"][k], log["qp_iterations"][k] = int(rep.status), rep.status_text, rep.iterations
         log["solve_time_s"][k], log["fallback"][k] = rep.solve_time_s, rep.fallback
         if rep.margin_sd is not None:

@@ -22,6 +22,7 @@ from cogsym.compile.runtime import LoadedModel
 from cogsym.declare.params import Params
 from cogsym.sim.compiled_loop import run_compiled
 from cogsym.sim.humans import HUMANS
+from cogsym.sim.loop import Signals
 from cogsym.sim.references import Reference
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
@@ -163,8 +164,9 @@ def closed_loop_check(loaded: LoadedModel, params: Params, x0, alpha0: float, ta
     c = params.scenario.c_task_base if c_task is None else float(c_task)
     run = SimpleNamespace(mass_scale=mass_scale, human="worst-case", tau_h_max=float(tau), method="proposed",
                           label=lambda: "closed-loop check")
-    signals = (np.full(steps, c), np.zeros(steps), np.full(steps, float(disturbed)), ref, np.zeros((steps, n)))
-    log = run_compiled(loaded, run, params.sim.dt_s, int(params.sim.substeps), x0, float(alpha0), signals)
+    signals = Signals(reference=ref, c_task=np.full(steps, c), f_int=np.zeros(steps),
+                      disturbed=np.full(steps, float(disturbed)), tau_h=np.zeros((steps, n)))
+    log = run_compiled(loaded, run, params.sim.dt_s, int(params.sim.substeps), x0, float(alpha0), signals).arrays
     hard = np.array([d.barrier.hard for d in loaded.model.derived])
     bad = (log["status"] & ~int(Status.MARGIN_BLENDED)) != 0
     h = np.minimum(log["h"][:, hard], log["h_substep_min"][:, hard])

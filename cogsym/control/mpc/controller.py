@@ -64,8 +64,8 @@ class MpcController(Controller):
         flags = Status.COLD_RESTART if sol.cold_restart else Status.OK
         if sol.ok and sol.wall_s <= self.budget:
             u = sol.u
-            return StepResult(u=u, u_nom=u_nom, slack=np.zeros(len(b)), residual=A @ u - b, h=h, delta=delta, A=A,
-                              b=b, status=flags, message=sol.message, iterations=sol.iterations,
+            return StepResult(u=u, u_nom=u_nom, slack=np.zeros(len(b)), residual=A @ u - b, h=h, delta=delta, rows_A=A,
+                              rows_b=b, status=flags, message=sol.message, iterations=sol.iterations,
                               solve_time_s=sol.wall_s)
         flags |= Status.FALLBACK | (Status.OVER_BUDGET if sol.ok else Status.MPC_FAILED)
         message = sol.message if not sol.ok else f"{sol.message} in {sol.wall_s * 1e3:.1f} ms"
