@@ -42,19 +42,26 @@ class MissingExtraError(CogsymError, ImportError):
     """A command needs an optional part of cogsym that is not installed (names the extra)."""
 
 
-#: what each optional extra brings (pyproject.toml's [project.optional-dependencies])
+#: the distributions each optional extra brings (pyproject.toml's [project.optional-dependencies])
 EXTRAS = {
     "campaign": ("dask", "distributed", "pyarrow"),
-    "robots": ("adam", "mujoco", "example_robot_data"),
+    "robots": ("adam-robotics", "mujoco", "example-robot-data"),
 }
 
 
 def require_extra(extra: str, what: str) -> None:
-    """Raise :class:`MissingExtraError` unless every module of ``extra`` imports; ``what`` names the
-    feature that needs it (a command, a plant)."""
-    import importlib.util
+    """Raise :class:`MissingExtraError` unless every distribution of ``extra`` is installed; ``what``
+    names the feature that needs it (a command, a plant)."""
+    import importlib.metadata
 
-    missing = [m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None]
+    def installed(name: str) -> bool:
+        try:
+            importlib.metadata.distribution(name)
+        except importlib.metadata.PackageNotFoundError:
+            return False
+        return True
+
+    missing = [m for m in EXTRAS[extra] if not installed(m)]
     if missing:
         raise MissingExtraError(f"{what} needs the [{extra}] extra ({', '.join(missing)} not installed): "
                                 f"pip install 'cogsym[{extra}]' (in a checkout: pip install -e '.[{extra}]')")

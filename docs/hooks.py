@@ -121,15 +121,7 @@ def assumptions_markdown(root: Path) -> str:
 def _public_targets() -> dict[str, str]:
     """``cogsym._API`` as public name -> ``module.attribute``."""
     module = importlib.import_module("cogsym")
-    out = {}
-    for name, where in module._API.items():
-        if isinstance(where, str):
-            attr = "read" if name == "read_trajectory" else name
-            out[name] = f"{where}.{attr}"
-        else:
-            mod, attr = where
-            out[name] = f"{mod}.{attr or name}"
-    return out
+    return {name: f"{mod}.{attr}" for name, (mod, attr) in module._API.items()}
 
 
 def _check_api(markdown: str, root: Path) -> None:

@@ -42,7 +42,7 @@ def main(argv=None) -> dict:
     camp = campaign_from_dict(data, {}, name=args.campaign.stem, source=args.campaign)
     specs = camp.runs()
     for spec in {s["params"]: s for s in specs}.values():  # compile every build once, before any timing
-        campaign_model(spec["model"], json.loads(spec["params"]), str(args.build_dir), "c")
+        campaign_model(spec["model"], json.loads(spec["params"]), args.build_dir, "c")
     ways = {"plain": 0, "dask-1": 1, "dask-2": 2}
     rates: dict[str, list[float]] = {w: [] for w in ways}
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,4 +1,4 @@
-"""The worst-case safety matrix of issue #11, with the new margins on and off, in one run.
+"""The worst-case safety matrix, with the sampled-data and mass margins on and off, in one run.
 
 Both scenarios x proposed and fixed-weight x every human family x tau_h_max in {0.2, 1, 5}
 N m x plants with every link mass at the corners of the +-30% box, in the compiled loop.

@@ -103,9 +103,9 @@ def test_a_campaign_declares_its_product_and_plants():
 BAD = [
     ({"campaign": {"model": ["paper_2link"]}}, "unknown key campaign.model"),
     ({"campaign": {"methods": []}}, "campaign.methods = [] is not allowed: expected a non-empty list of proposed"),
-    ({"campaign": {"humans": ["sine", "nobody"]}}, "campaign.humans = ['sine', 'nobody'] is not allowed"),
-    ({"campaign": {"tau_h_max": [1.0, -2.0]}}, "campaign.tau_h_max = [1.0, -2.0] is not allowed: expected a non-empty "
-                                              "list of bounds"),
+    ({"campaign": {"humans": ["sine", "nobody"]}}, "campaign.humans = ['sine', 'nobody']: 'nobody' is not allowed: "
+                                                   "expected one of sine"),
+    ({"campaign": {"tau_h_max": [1.0, -2.0]}}, "campaign.tau_h_max = [1.0, -2.0]: -2.0 is not allowed: "),
     ({"campaign": {"tau_h_max": []}}, "campaign.tau_h_max = [] is not allowed"),
     ({"campaign": {"seeds": [1, "two"]}}, "campaign.seeds = [1, 'two']: expected a count >= 1"),
     ({"campaign": {"samples": 2.5}}, "campaign.samples = 2.5: expected an integer"),

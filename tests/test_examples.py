@@ -1,5 +1,7 @@
 """Every example runs (with a short horizon) so that none of them rots."""
 
+import json
+import math
 import runpy
 import tomllib
 from pathlib import Path
@@ -13,29 +15,40 @@ def _main(name: str):
     return runpy.run_path(str(EXAMPLES / name), run_name="cogsym_example")["main"]
 
 
+def _printed(capsys) -> dict:
+    """The JSON object a benchmark prints as its last line (what docs/record.py keeps)."""
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def _timing(t: dict) -> None:
+    """A timing summary: finite, non-negative, its median at most its p99."""
+    assert 0 <= t["median_us"] <= t["p99_us"] < math.inf, t
+
+
 def test_bench_rows_runs_and_reports_every_number(capsys):
     res = _main("bench_rows.py")(["--samples", "20", "--batch", "5"])
-    for key in ("rows_cffi_bound", "rows_casadi_function", "python_empty_call"):
-        assert res[key]["median_us"] > 0 and res[key]["p99_us"] >= res[key]["median_us"]
-    assert res["derive_generate_compile_s"] > 0
-    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
+    for key in ("rows_cffi_bound", "rows_cffi_dict", "rows_casadi_function", "python_empty_call"):
+        _timing(res[key])
+    assert 0 <= res["derive_s"] <= res["derive_generate_compile_s"] < math.inf
+    assert _printed(capsys) == json.loads(json.dumps(res))
 
 
 def test_bench_closed_loop_runs(capsys):
     res = _main("bench_closed_loop.py")(["--runs", "1", "--T", "0.3"])
     assert set(res) == {"proposed", "fixed-weight", "no-cbf"}
-    assert all(r["steps"] == 30 and r["wall_median_s"] > 0 for r in res.values())
-    assert res["proposed"]["qp_median_us"] > 0 and res["no-cbf"]["qp_median_us"] == 0
+    assert all(r["steps"] == 30 and 0 <= r["wall_min_s"] <= r["wall_median_s"] < math.inf for r in res.values())
+    assert res["proposed"]["qp_median_us"] > 0 and res["no-cbf"]["qp_median_us"] == 0  # no-cbf solves no QP
+    assert _printed(capsys) == json.loads(json.dumps(res))
 
 
 def test_bench_fast_loop_prints_the_required_keys(capsys):
     res = _main("bench_fast_loop.py")(["--reps", "2", "--scenario-runs", "1", "--python-runs", "1", "--T", "0.3",
                                        "--stride", "5"])
-    for key in ("step_c_median_us", "step_c_p99_us", "step_py_median_us", "step_clarabel_median_us",
-                "step_py_call_median_us", "step_batch_per_state_us", "scenario_compiled_ms", "scenario_python_ms"):
-        assert res[key] > 0, key
-    last = capsys.readouterr().out.strip().splitlines()[-1]
-    assert last.startswith("{") and "step_c_median_us" in last
+    for path in ("step_c", "step_c_margins_off", "step_c_uncertainty", "step_py", "step_py_call", "step_clarabel"):
+        _timing({"median_us": res[f"{path}_median_us"], "p99_us": res[f"{path}_p99_us"]})
+    assert res["states"] == res["steps_per_scenario"] // 5 == 6  # --T 0.3 at dt 0.01, every 5th state
+    assert 0 < res["scenario_compiled_ms"] < math.inf and 0 < res["scenario_python_ms"] < math.inf
+    assert _printed(capsys) == json.loads(json.dumps(res))
 
 
 def test_qp_accuracy_runs_and_cogsym_formulation_is_accurate():
@@ -67,13 +80,13 @@ def test_bench_mpc_replays_both_solvers(capsys, build_dir):
     res = _main("bench_mpc.py")(["--horizon", "5", "--T", "0.3", "--opt", "O1", "--build-dir", str(build_dir)])
     assert res["steps"] == 30
     for name in ("compiled -O1", "reference"):
-        assert res[name]["failed"] == 0 and res[name]["median_ms"] > 0, name
-    assert res["compiled -O1"]["build_s"] > 0
+        assert res[name]["failed"] == 0 and 0 < res[name]["median_ms"] < math.inf, name
+    assert 0 <= res["compiled -O1"]["build_s"] < math.inf
     # the same NLP and derivatives (to rounding) take the same iterations on the same states;
     # rounding can move one marginal solve by an iteration (1 of 3000 at N = 20, T = 30 s)
     diff = abs(res["compiled -O1"]["iterations_mean"] - res["reference"]["iterations_mean"]) * res["steps"]
     assert diff <= 2, f"{diff:.0f} iterations apart over {res['steps']} solves"
-    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
+    assert _printed(capsys)["steps"] == res["steps"]
 
 
 def test_compare_runs_finds_equal_and_different_studies(tmp_path, build_dir, capsys):
@@ -104,9 +117,9 @@ def test_bench_campaign_times_every_way(capsys, build_dir, tmp_path):
                         + '"envelope.samples" = [500]\n"envelope.refine_rounds" = [1]\n"envelope.hold_states" = [10]\n')
     res = _main("bench_campaign.py")(["--campaign", str(campaign), "--runs", "6", "--repeats", "1",
                                       "--build-dir", str(build_dir)])
-    assert res["runs"] == 6
-    assert all(res[f"{w}_runs_per_s"] > 0 for w in ("plain", "dask1", "dask2"))
-    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("{")
+    assert res["runs"] == 6  # every way ran every run (the script asserts each session completed)
+    assert all(0 < res[f"{w}_runs_per_s"] < math.inf for w in ("plain", "dask1", "dask2"))
+    assert _printed(capsys)["runs"] == 6
 
 
 def test_shipped_configs_are_valid():

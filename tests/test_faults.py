@@ -1,4 +1,4 @@
-"""Fault injection: broken builds, interrupted runs, bad input, diverging runs (issue #9).
+"""Fault injection: broken builds, interrupted runs, bad input, diverging runs.
 
 Each test does what a user's machine or a user does by accident and holds cogsym to
 its promise: a damaged build is detected and rebuilt, never loaded; a result file is

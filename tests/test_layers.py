@@ -95,8 +95,11 @@ def test_public_api_names_resolve_and_import_cogsym_is_light():
     import sys
 
     code = ("import sys, cogsym; assert 'casadi' not in sys.modules and 'matplotlib' not in sys.modules; "
-            "import json; print(json.dumps({n: bool((getattr(getattr(cogsym, n), '__doc__', None) or '').strip()) "
-            "or not callable(getattr(cogsym, n)) for n in cogsym.__all__}))")
+            "import json, inspect\n"
+            "def own(o):\n"
+            "    d = o.__dict__.get('__doc__') if inspect.isclass(o) else getattr(o, '__doc__', None)\n"
+            "    return bool((d or '').strip()) and not (inspect.isclass(o) and d.startswith(o.__name__ + '('))\n"
+            "print(json.dumps({n: own(getattr(cogsym, n)) for n in cogsym.__all__ if callable(getattr(cogsym, n))}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     documented = json.loads(out.stdout)
     assert {"Params", "load", "simulate", "FastStep", "CbfQpController", "MpcController", "run_study"} <= set(documented)

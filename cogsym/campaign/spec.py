@@ -67,6 +67,11 @@ def _nonempty(check):
     return lambda vs: len(vs) > 0 and all(check(v) for v in vs)
 
 
+def _one_of(choices: tuple[str, ...]):
+    """``why_not`` of a list of choices: the entry that is none of them."""
+    return lambda v: None if v in choices else f"expected one of {', '.join(choices)}"
+
+
 def _seeds_ok(v) -> bool:
     if isinstance(v, (list, tuple)):
         return len(v) > 0 and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in v)
@@ -83,18 +88,19 @@ class CampaignTable(Section):
     models: tuple = param(("paper_2link",), _nonempty(lambda m: True),
                           "a non-empty list of registered names or path/file.py:function", kind="strs")
     scenarios: tuple = param(SCENARIOS, _nonempty(lambda v: v in SCENARIOS),
-                             "a non-empty list of " + ", ".join(SCENARIOS), kind="strs")
+                             "a non-empty list of " + ", ".join(SCENARIOS), kind="strs", why_not=_one_of(SCENARIOS))
     methods: tuple = param(("proposed",), _nonempty(lambda v: v in SIM_METHODS),
-                           "a non-empty list of " + ", ".join(SIM_METHODS), kind="strs")
+                           "a non-empty list of " + ", ".join(SIM_METHODS), kind="strs", why_not=_one_of(SIM_METHODS))
     humans: tuple = param(("sine",), _nonempty(lambda v: v in HUMANS),
-                          "a non-empty list of " + ", ".join(HUMANS), kind="strs")
+                          "a non-empty list of " + ", ".join(HUMANS), kind="strs", why_not=_one_of(HUMANS))
     #: None: the base parameters' safety.tau_h_max_Nm
     tau_h_max: tuple | None = param(None, lambda vs: vs is None or _nonempty(lambda v: check_tau_h_max(v) is None)(vs),
-                                    f"a non-empty list of bounds in [0, {TAU_H_LIMIT:g}] N m", kind="vec?")
+                                    f"a non-empty list of bounds in [0, {TAU_H_LIMIT:g}] N m", kind="vec?",
+                                    why_not=check_tau_h_max)
     seeds: Any = param(1, _seeds_ok, "a count >= 1 (seeds 0 .. count - 1) or a non-empty list of integers >= 0",
                        kind="count_or_ints")
-    samples: int | None = param(None, lambda v: v is None or v >= 1, "an integer >= 1 (a seeded sample of the "
-                                "product)", kind="int?")
+    samples: int | None = param(None, lambda v: v is None or v >= 1, "an integer >= 1 (the size of a seeded "
+                                "sample of the product)", kind="int?")
     seed: int = param(0, lambda v: v >= 0, "an integer >= 0", kind="int")
     batch_size: int | None = param(None, lambda v: v is None or v >= 1, "an integer >= 1", kind="int?")
     plant: Any = param({}, None, "a table ([campaign.plant])", kind="table")
@@ -332,8 +338,8 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
     scenarios = tuple(_distinct(list(t.scenarios), "campaign.scenarios"))
     methods = tuple(_distinct(list(t.methods), "campaign.methods"))
     humans = tuple(_distinct(list(t.humans), "campaign.humans"))
-    taus = tuple(_distinct(list(t.tau_h_max or (defaults.safety.tau_h_max_Nm,)), "campaign.tau_h_max"))
-    taus = (defaults.safety.tau_h_max_Nm,) if t.tau_h_max is None else taus
+    taus = (defaults.safety.tau_h_max_Nm,) if t.tau_h_max is None else tuple(_distinct(list(t.tau_h_max),
+                                                                                      "campaign.tau_h_max"))
     seeds = tuple(_distinct(list(t.seeds), "campaign.seeds")) if isinstance(t.seeds, tuple) else tuple(range(t.seeds))
     samples, seed, batch_size = t.samples, t.seed, t.batch_size
     masses_rel, masses, engine = plant.masses_rel, plant.masses, plant.engine

@@ -44,8 +44,8 @@ from cogsym.symbolic.model import Model
 
 #: casadi_int stays the default ``long long`` (``casadi_int='int'`` breaks ``casadi.external``).
 CODEGEN_OPTIONS = {"with_header": False, "verbose": False, "mex": False, "cpp": False, "main": False}
-#: a model's Functions are split into one C file per this many instructions (the Panda's 171,902
-#: into 4 files, the 2-link arm's stay in one; tests/test_codegen.py prints the parts), at most
+#: a model's Functions are split into one C file per this many instructions (a 7-joint arm's into
+#: several, the 2-link arm's stay in one; tests/test_codegen.py prints the parts), at most
 #: MAX_PARTS: gcc compiles a file on one core
 PART_INSTRUCTIONS = 40_000
 MAX_PARTS = 4

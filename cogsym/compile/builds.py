@@ -212,10 +212,12 @@ def verify(path: Path, tag: str, digest: str, expected: dict[str, str]) -> Build
     return BuildStatus(tag, path, "current")
 
 
-def check_build(model: Model, build_dir: Path, toolchain: Toolchain | None = None) -> tuple[BuildStatus, GeneratedSource]:
-    """Is there a whole build for ``model`` as it is now? (Nothing is compiled or written.)"""
+def check_build(model: Model, build_dir: str | Path | None = None,
+                toolchain: Toolchain | None = None) -> tuple[BuildStatus, GeneratedSource]:
+    """Is there a whole build for ``model`` as it is now under ``build_dir`` (:func:`default_build_dir`)?
+    (Nothing is compiled or written.)"""
     source = generate_for(model, toolchain)
-    return verify(build_path(build_dir, source), source.tag, source.hash, source.files), source
+    return verify(build_path(default_build_dir(build_dir), source), source.tag, source.hash, source.files), source
 
 
 def ensure_build(model: Model, build_dir: str | Path | None = None, toolchain: Toolchain | None = None) -> BuildInfo:

@@ -51,13 +51,16 @@ def _unit_open(v: float) -> bool:
     return 0.0 < v < 1.0
 
 
-def param(default: Any, check: Callable[[Any], bool] | None, allowed: str, *, kind: str = "float"):
+def param(default: Any, check: Callable[[Any], bool] | None, allowed: str, *, kind: str = "float",
+          why_not: Callable[[Any], str | None] | None = None):
     """A dataclass field with a validation rule stored in its metadata: ``check(value)`` after the
     value is coerced to ``kind`` ("float", "vec", "str", "bool", "int", "int?" (an int or None),
     "vec?" (a list of numbers or None), "strs" (a list of strings), "count_or_ints" (an int, or a list
-    of ints as a tuple), "table" (a TOML table, as a dict)); ``allowed`` says in words what passes."""
+    of ints as a tuple), "table" (a TOML table, as a dict)); ``allowed`` says in words what passes.
+    For a list, ``why_not(entry)`` says why one entry is refused (None: it is not), so that the error
+    names the entry."""
     kw = {"default_factory": lambda: default} if isinstance(default, (list, dict)) else {"default": default}
-    return field(metadata={"check": check, "allowed": allowed, "kind": kind}, **kw)
+    return field(metadata={"check": check, "allowed": allowed, "kind": kind, "why_not": why_not}, **kw)
 
 
 def _num(default: float, check=None, allowed: str = "a finite number"):
@@ -92,7 +95,7 @@ def _coerce(section: str, f: dataclasses.Field, value: Any) -> Any:
         if value is None and kind == "int?":
             return None
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterError(f"{where} = {value!r}: expected an integer, {f.metadata['allowed']}")
+            raise ParameterError(f"{where} = {value!r}: expected {f.metadata['allowed']}")
         return value
     if kind == "table":
         if not isinstance(value, Mapping):
@@ -145,9 +148,11 @@ class Section:
             object.__setattr__(self, f.name, value)
             check = f.metadata.get("check")
             if check is not None and not _safe_check(check, value):
-                raise ParameterError(
-                    f"{self._section}.{f.name} = {_plain(value)!r} is not allowed: expected {f.metadata['allowed']}"
-                )
+                where, why_not = f"{self._section}.{f.name} = {_plain(value)!r}", f.metadata.get("why_not")
+                for entry in value if why_not is not None and isinstance(value, tuple) else ():
+                    if (why := why_not(entry)) is not None:
+                        raise ParameterError(f"{where}: {_plain(entry)!r} is not allowed: {why}")
+                raise ParameterError(f"{where} is not allowed: expected {f.metadata['allowed']}")
         self._check_cross()
 
     @classmethod
@@ -452,6 +457,9 @@ class SimParams(Section):
             self._fail("T_total_s", f"must be at least one sample, sim.dt_s = {self.dt_s} s")
 
 
+# ASSUMPTION: the paper names the disturbance windows (8-10 s, 18-20 s) and the fault time (15 s)
+# but not the signals' sizes, the reference circle nor the initial cognitive state: every other
+# value of [scenario] is cogsym's choice, made once before the results were seen
 @dataclass(frozen=True, kw_only=True)
 class ScenarioParams(Section):
     """The simulated study of Section 4: signals, reference and initial conditions.
@@ -503,6 +511,8 @@ class ScenarioParams(Section):
     human_pulse_gap_mean_s: float = _num(2.0, _positive, "a finite number > 0 s")
 
 
+# ASSUMPTION: the paper states the MPC's problem (15) but none of its values: every value of [mpc]
+# (horizon, weights, solver, tolerances) is cogsym's choice
 @dataclass(frozen=True, kw_only=True)
 class MpcParams(Section):
     """The receding-horizon MPC of problem (15) (cogsym.control.mpc); every value is an ASSUMPTION."""

@@ -121,6 +121,9 @@ class Robot(ABC):
         return cs.jacobian(self.jacobian(q) @ qd, q) @ qd
 
 
+# ASSUMPTION: the paper's arm moves in a vertical plane with gravity along -y (g = 9.81 m/s^2);
+# its joint angles are relative, the first measured from +x; C(q, qd) comes from the Christoffel
+# symbols of M, so that Mdot - 2C is skew-symmetric, as Theorem 2 assumes
 class PlanarArm(Robot):
     """An n-link planar revolute arm in the vertical plane; joint angles are relative.
 

@@ -111,5 +111,7 @@ def augmented_system(robot: Robot, cog: CognitiveParams) -> AugmentedSystem:
     g_tau = cs.vertcat(cs.SX(n, n), Minv * (1 - alpha), cs.SX(2, n))
     g_uA = cs.vertcat(cs.SX(2 * n, 1), 1, cs.SX(1, 1))
     g = cs.horzcat(g_tau, g_uA)
+    # ASSUMPTION: eq. (9) is garbled; the human torque tau_h enters only the joint accelerations, as
+    # M^-1 alpha tau_h (the share alpha of the authority is the human's), with ||tau_h||_2 <= tau_h_max
     D = cs.vertcat(cs.SX(n, n), Minv * alpha, cs.SX(2, n))
     return AugmentedSystem(robot=robot, x=x, u=u, tau_h=tau_h, alpha=alpha, c_task=c_task, f_int=f_int, f=f, g=g, D=D)

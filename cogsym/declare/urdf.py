@@ -30,9 +30,9 @@ M = sum M_i and bias = sum n_i exactly, and scaling link i's mass with its inert
 The inverse dynamics ID(q, qd, a) = M(q) a + bias(q, qd) (``inverse_dynamics``, whose
 derivative the MPC's stage Jacobian needs) is cogsym's own recursive Newton-Euler pass over
 the URDF's tree (:func:`rnea`), with the joint accelerations as an input, which adam's RNEA
-does not take: on the Panda it has 1,327 instructions against 4,211 for adam's M a + bias,
-and its Jacobian in (q, qd) 12,878 against 27,446 (tests/test_urdf.py checks it against
-Pinocchio's rnea and its derivatives).
+does not take; it and its Jacobian in (q, qd) are smaller than adam's M a + bias and its
+Jacobian (tests/test_urdf.py prints both and checks them against Pinocchio's rnea and its
+derivatives).
 
 Limits come from each joint's ``<limit>``: ``lower``/``upper`` (a ``continuous`` joint
 has none), ``velocity`` and ``effort`` (missing or 0: no limit).

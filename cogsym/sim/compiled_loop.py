@@ -20,7 +20,7 @@ from cogsym.status import SOLVED_BITS, Status
 
 def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0, signals):
     """Run ``<m>_simulate`` for ``run`` (a :class:`~cogsym.sim.simulate.RunSpec`) on ``signals``
-    (:class:`~cogsym.sim.simulate.Signals`); returns its :class:`~cogsym.sim.simulate.LoopLog`,
+    (:class:`~cogsym.sim.loop.Signals`); returns its :class:`~cogsym.sim.loop.LoopLog`,
     whose ``diverged_at = k`` if the state became non-finite after step k (the caller explains it)."""
     c = CompiledModel(loaded)
     lay = c.layout

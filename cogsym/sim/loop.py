@@ -42,7 +42,7 @@ class LoopLog:
 
 @dataclass(frozen=True, kw_only=True)
 class ClosedLoop:
-    """The closed loop of the module docstring for any controller and any plant.
+    """The closed loop of :mod:`cogsym.sim.simulate`'s docstring, for any controller and any plant.
 
     ``rows`` is the number of the model's rows (m); ``human`` (a feedback human) replaces the
     series ``signals.tau_h``; ``barriers`` (the model's bound ``barriers`` Function) gives each

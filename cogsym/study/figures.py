@@ -222,7 +222,7 @@ def arm_figure(runs: dict[str, Trajectory], path: Path, title: str = "arm in 3-D
     return save_figure(fig, path)
 
 
-def run_barriers(tr: Trajectory, path: Path) -> Path:
+def run_barriers(tr: Trajectory, path: Path, label: str | None = None) -> Path:
     """Every barrier of one run, one panel each: h at the samples and its minimum over the
     sub-steps between them (hard barriers must stay >= 0; soft ones are drawn dashed)."""
     names, hard = tr.meta["barriers"], tr.meta.get("hard", [True] * len(tr.meta["barriers"]))
@@ -235,7 +235,7 @@ def run_barriers(tr: Trajectory, path: Path) -> Path:
         _shade(ax, tr)
         ax.set_ylabel(f"h_{name}" + ("" if hard[i] else " (soft)"), fontsize=8)
     axes[0, 0].legend(fontsize=7, loc="best")
-    axes[0, 0].set_title(f"barriers: {tr.meta['label']} (grey: cognitive disturbance)")
+    axes[0, 0].set_title(f"barriers: {label or tr.meta.get('label', path.stem)} (grey: cognitive disturbance)")
     axes[-1, 0].set_xlabel("t [s]")
     return save_figure(fig, path)
 
@@ -247,13 +247,13 @@ def run_figures(tr: Trajectory, out_dir: Path, stem: str | None = None) -> list[
     ``<stem>_torques.png`` (tau_r per joint) and ``<stem>_human.png`` (tau_h and its bound)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    stem = stem or tr.meta["label"]
+    stem = stem or tr.meta.get("label") or f"{tr.meta['scenario']}_{tr.meta['method']}"
     runs = {tr.meta["method"]: tr}
     path = out_dir / f"{stem}_path.png"
     planar = tr["p"].shape[1] == 2
     return [
         fig1_paths(runs, path, title="end-effector path") if planar else arm_figure(runs, path, title=stem),
-        run_barriers(tr, out_dir / f"{stem}_barriers.png"),
+        run_barriers(tr, out_dir / f"{stem}_barriers.png", stem),
         fig4_authority(tr, out_dir / f"{stem}_authority.png", title=f"authority: {stem}"),
         fig5_torques(runs, out_dir / f"{stem}_torques.png"),
         fig2_human_torque(tr, out_dir / f"{stem}_human.png"),

@@ -46,6 +46,9 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
     out = {
         "J_e": float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
         "J_s": float(np.mean(np.maximum(0.0, -h_obs))) if np.any(np.isfinite(h_obs)) else 0.0,
+        # ASSUMPTION: J_u integrates the robot's torque tau_r (Section 3.4 does not say which torque),
+        # and CCI compares alpha with the desired authority alpha_d of (29) at the same sample (the
+        # paper's alpha*, which it does not define further)
         "J_u": float(np.sum(np.sum(tr["tau_r"] ** 2, axis=1)) * dt),
         "AAE": float(np.sum(np.abs(tr["alpha_dot"])) * dt / (N * dt)),
         "CCI": float(np.mean(np.abs(tr["alpha"] - tr["alpha_d"]))),

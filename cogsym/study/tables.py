@@ -14,6 +14,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tabulate import tabulate
 
 from cogsym.files import atomic_open
@@ -22,8 +23,10 @@ from cogsym.files import atomic_open
 def cell(v: Any) -> str:
     """One table cell: ints as they are, floats to 4 significant digits (``nan``), bools yes / no,
     anything else as its text with ``|`` escaped (a Markdown column separator)."""
-    if isinstance(v, bool):
+    if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
+    if isinstance(v, np.integer):
+        return f"{int(v):d}"
     if isinstance(v, int):
         return f"{v:d}"
     if isinstance(v, float):

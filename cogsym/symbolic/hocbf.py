@@ -116,6 +116,8 @@ def derive(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> Deriv
 
     last = psi[-1]
     Lf_psi, Lg_psi, Ld_psi = (_lie(last, system, v) for v in (system.f, system.g, system.D))
+    # ASSUMPTION: the robust margin is delta = ||Ld psi_{r-1}|| tau_h_max (Section 3.1's tighter bound,
+    # the one its Table 2 reports), not Remark 5's ||grad h|| d_max
     delta = cs.norm_2(Ld_psi) * tau_h_max
     a = -Lg_psi
     b = Lf_psi + barrier.class_k_at(r - 1)(last) - delta

@@ -104,8 +104,8 @@ class Model:
         1 for every input in the paper's "torque" metric; for "inertia", w_j = min_k M_kk / M_jj for
         the torques, M at the robot's reference posture (a URDF arm's ``home``, else q = 0), and 1
         for u_A. A diagonal approximation of Gauss's metric tau' M^-1 tau (exact where M is diagonal;
-        1 / M_jj is not (M^-1)_jj on a coupled arm): a torque that moves a light joint (the
-        Panda's wrist, M_77 = 0.0043 M_22 at home) costs as much as the acceleration it
+        1 / M_jj is not (M^-1)_jj on a coupled arm): a torque that moves a light joint (a
+        wrist, whose M_jj is a small fraction of the shoulder's) costs as much as the acceleration it
         gives, so the QP no longer favours it for every correction; no torque costs more than in
         the paper's metric, so slack is at least as dear relative to torque as there."""
         w = np.ones(self.system.nu)

@@ -43,7 +43,10 @@ class MpcController(Controller):
     def __init__(self, loaded: LoadedModel, params: Params | None = None, *, reference,
                  tau_h_max: float | None = None, transcription: MultipleShooting | None = None,
                  solver: str | None = None):
-        params = params or loaded.model.spec.params
+        if params is None:
+            params = loaded.model.spec.params
+        else:
+            loaded.check_params(params)
         self.mpc = Mpc(loaded.model, params, transcription, solver, compiled=loaded.backend == "c",
                        build_dir=loaded.build_dir)
         ratio = self.mpc.tr.dt_s / params.sim.dt_s

@@ -247,15 +247,14 @@ class MpcProblem:
 
         with (lambda_k, mu_k) the entries of lam_g for stage k. The gradient's constraint part is
         the stage's adjoint (``stage_vjp``), not the transposed Jacobian times lam_g: ``nlp_hess_l``,
-        which returns it beside the Hessian, then never evaluates a stage Jacobian (on the Panda,
-        35,832 instructions per stage against 79,907), and ``nlp_f`` evaluates the costs alone,
+        which returns it beside the Hessian, then never evaluates a stage Jacobian (the adjoint is
+        the smaller of the two), and ``nlp_f`` evaluates the costs alone,
         not F. The Hessian is one stage
         function (an SX Hessian of the scalar stage Lagrangian) per stage instead of CasADi's
         Jacobian of the reverse derivative of the stage call, which also differentiates with
         respect to the parameters and the seeds. ``nlp_jac_g`` returns g beside the Jacobian: it
         takes g from the x_next and S that the stage Jacobian computes, rather than evaluating
-        each stage once more (on the Panda, 23,979 instructions per stage beside the Jacobian's
-        79,907). Any oracle function whose outputs are not
+        each stage once more. Any oracle function whose outputs are not
         among these (nlpsol's ``nlp_grad``, which needs d gamma / dp) is CasADi's own, taken
         from ``reference``: the solver with CasADi's derivatives, which lists what the solver asks for.
         """

@@ -38,8 +38,7 @@ def xdot_jacobian(system: AugmentedSystem) -> tuple[cs.SX, cs.SX]:
     xdot = cs.substitute(system.xdot(), system.tau_h, cs.SX.zeros(n))
     M = robot.mass_matrix(q)
     a = cs.SX.sym("a", n)
-    # by reverse mode, n adjoint sweeps of ID rather than 2n forward ones (Panda: 10,009 instructions
-    # against 12,878)
+    # by reverse mode, n adjoint sweeps of ID rather than 2n forward ones (the smaller expression)
     dID = cs.jtimes(robot.inverse_dynamics(q, qd, a), cs.vertcat(q, qd), cs.SX.eye(n), True).T
     dID = cs.substitute(dID, a, xdot[n : 2 * n])
     d_rest_dx = cs.jacobian(cs.vertcat(xdot[:n], xdot[2 * n :]), x)
@@ -55,9 +54,8 @@ def xdot_vjp(system: AugmentedSystem, v: cs.SX) -> tuple[cs.SX, cs.SX]:
 
         v_qd' d qdd / d(q, qd) = -s' d ID / d(q, qd) |_(a = qdd),   v_qd' d qdd / d tau_r = (1 - alpha) s',
 
-    and the few other rows (qd, A, T) by CasADi's reverse mode (on the Panda 8,549 instructions with
-    the xdot it needs, against 16,654 for the Jacobian; tests/test_urdf.py prints both and holds
-    them against CasADi's Jacobian)."""
+    and the few other rows (qd, A, T) by CasADi's reverse mode (smaller than the Jacobian;
+    tests/test_urdf.py prints both and holds them against CasADi's Jacobian)."""
     robot, n, x = system.robot, system.n, system.x
     q, qd = system.q, system.qd
     xdot = cs.substitute(system.xdot(), system.tau_h, cs.SX.zeros(n))
