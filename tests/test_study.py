@@ -45,8 +45,8 @@ def test_cli_simulate_writes_csv(tmp_path, build_dir, capsys):
     cfg.write_text("[sim]\nT_total_s = 0.5\n")
     out = tmp_path / "one.csv"
     rc = cli.main(["simulate", "--scenario", "fault", "--method", "no-cbf", "--tau-h-max", "0.5", "--seed", "2",
-                   "--out", str(out), "--config", str(cfg), "--build-dir", str(build_dir)])
-    assert rc == 0
+                   "--out", str(out), "--config", str(cfg), "--build-dir", str(build_dir), "--no-envelope"])
+    assert rc == 0  # the envelope is not what this test holds: tests/test_envelope.py does
     tr = read(out)
     assert tr.meta["method"] == "no-cbf" and tr.meta["tau_h_max_Nm"] == 0.5 and len(tr["t"]) == 50
     assert np.max(np.linalg.norm(tr["tau_h"], axis=1)) <= 0.5 + 1e-12
