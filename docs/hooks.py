@@ -8,10 +8,11 @@
   ``CHANGELOG.md``.
 * ``api.md``: every public name of ``cogsym._API`` must have its ``::: module.name`` block;
   a missing one is a warning (an error under ``mkdocs build --strict``).
-* any page: a marker line ``<!-- results: NAME[.key.key] [columns=a,b] -->`` is replaced by a table
+* any page: a marker line ``<!-- results: NAME[.key.key] [split=r1,r2] [columns=a,b] -->`` is replaced by a table
   of the record ``docs/results/data/NAME.json`` (written by ``python docs/record.py NAME -- CMD``),
-  or of the part of its results that the keys select, after a line naming the command that
-  produced it and the machine it ran on. A missing record or key is an error.
+  or of the part of its results that the keys select (``split``: flat keys ``<row>_<column>``
+  become one row per prefix), after a line naming the command that produced it and the machine
+  it ran on. A missing record or key is an error.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ log = logging.getLogger("mkdocs.plugins.cogsym_docs")
 
 ASSUMPTIONS_MARKER = "<!-- assumptions -->"
 CHANGELOG_MARKER = "<!-- changelog -->"
-RESULTS_MARKER = re.compile(r"^<!-- results: (?P<name>[\w-]+)(?P<path>(?:\.[^\s.]+)*)(?: columns=(?P<cols>\S+))? -->$", re.M)
+RESULTS_MARKER = re.compile(r"^<!-- results: (?P<name>[\w-]+)(?P<path>(?:\.[^\s.]+)*)(?: split=(?P<split>\S+))?"
+                            r"(?: columns=(?P<cols>\S+))? -->$", re.M)
 
 _COMMENT = re.compile(r"^\s*#")
 _START = re.compile(r"^\s*# ASSUMPTION\b")
@@ -179,6 +181,9 @@ def _results(markdown: str, root: Path, page: str) -> str:
             if not isinstance(value, dict) or key not in value:
                 raise PluginError(f"{page}: record {name} has no key {key!r} (in {m['path']})")
             value = value[key]
+        if m["split"]:  # flat keys "<row>_<column>" (a benchmark's per-model numbers): one row per prefix
+            value = {row: {k[len(row) + 1:]: v for k, v in value.items() if k.startswith(row + "_")}
+                     for row in m["split"].split(",")}
         table = results_table(value, m["cols"].split(",") if m["cols"] else None)
         if name in told:
             return table
