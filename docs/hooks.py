@@ -8,10 +8,11 @@
   ``CHANGELOG.md``.
 * ``api.md``: every public name of ``cogsym._API`` must have its ``::: module.name`` block;
   a missing one is a warning (an error under ``mkdocs build --strict``).
-* any page: a marker line ``<!-- results: NAME[.key.key] [split=r1,r2] [columns=a,b] -->`` is replaced by a table
+* any page: a marker line ``<!-- results: NAME[.key.key] [split=r1,r2] [match=REGEX] [columns=a,b] -->``
+  is replaced by a table
   of the record ``docs/results/data/NAME.json`` (written by ``python docs/record.py NAME -- CMD``),
   or of the part of its results that the keys select (``split``: flat keys ``<row>_<column>``
-  become one row per prefix), after a line naming the command that produced it and the machine
+  become one row per prefix; ``match``: only the entries whose key matches), after a line naming the command that produced it and the machine
   it ran on. A missing record or key is an error.
 """
 
@@ -31,7 +32,7 @@ log = logging.getLogger("mkdocs.plugins.cogsym_docs")
 ASSUMPTIONS_MARKER = "<!-- assumptions -->"
 CHANGELOG_MARKER = "<!-- changelog -->"
 RESULTS_MARKER = re.compile(r"^<!-- results: (?P<name>[\w-]+)(?P<path>(?:\.[^\s.]+)*)(?: split=(?P<split>\S+))?"
-                            r"(?: columns=(?P<cols>\S+))? -->$", re.M)
+                            r"(?: match=(?P<match>\S+))?(?: columns=(?P<cols>\S+))? -->$", re.M)
 
 _COMMENT = re.compile(r"^\s*#")
 _START = re.compile(r"^\s*# ASSUMPTION\b")
@@ -184,6 +185,10 @@ def _results(markdown: str, root: Path, page: str) -> str:
         if m["split"]:  # flat keys "<row>_<column>" (a benchmark's per-model numbers): one row per prefix
             value = {row: {k[len(row) + 1:]: v for k, v in value.items() if k.startswith(row + "_")}
                      for row in m["split"].split(",")}
+        if m["match"]:  # the rows (entries that are tables) whose key matches the regular expression
+            value = {k: v for k, v in value.items() if isinstance(v, dict) and re.search(m["match"], k)}
+            if not value:
+                raise PluginError(f"{page}: record {name}{m['path']} has no table entry matching {m['match']!r}")
         table = results_table(value, m["cols"].split(",") if m["cols"] else None)
         if name in told:
             return table
