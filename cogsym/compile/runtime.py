@@ -174,6 +174,14 @@ class LoadedModel:
     #: where this model's builds (and its MPC oracles) live (:func:`~cogsym.compile.builds.default_build_dir`)
     build_dir: Path | None = None
 
+    def params_or_built(self, params: Params | None) -> Params:
+        """``params`` checked against the build (:meth:`check_params`), or, if None, the parameters
+        the model was built from: what a controller of this model runs with."""
+        if params is None:
+            return self.model.spec.params
+        self.check_params(params)
+        return params
+
     def check_params(self, params: Params) -> None:
         """Refuse parameters other than those the model was built from, except the ones
         read at run time (:data:`~cogsym.declare.params.RUNTIME_ONLY`)."""

@@ -85,10 +85,7 @@ class CbfQpController(Controller):
 
     def __init__(self, loaded: LoadedModel, params: Params | None = None, *, method: str = "proposed",
                  tau_h_max: float | None = None):
-        if params is None:
-            params = loaded.model.spec.params
-        else:
-            loaded.check_params(params)
+        params = loaded.params_or_built(params)
         tau_h_max = params.safety.tau_h_max_Nm if tau_h_max is None else tau_h_max
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: expected one of {', '.join(METHODS)}")

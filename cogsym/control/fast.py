@@ -89,10 +89,7 @@ class FastStep(CompiledModel, Controller):
 
     def __init__(self, loaded: LoadedModel, params: Params | None = None, *, method: str = "proposed",
                  tau_h_max: float | None = None, dt: float | None = None):
-        if params is None:
-            params = loaded.model.spec.params
-        else:
-            loaded.check_params(params)
+        params = loaded.params_or_built(params)
         tau_h_max = params.safety.tau_h_max_Nm if tau_h_max is None else tau_h_max
         dt = params.sim.dt_s if dt is None else dt
         if method not in METHODS:

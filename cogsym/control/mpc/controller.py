@@ -43,10 +43,7 @@ class MpcController(Controller):
     def __init__(self, loaded: LoadedModel, params: Params | None = None, *, reference,
                  tau_h_max: float | None = None, transcription: MultipleShooting | None = None,
                  solver: str | None = None):
-        if params is None:
-            params = loaded.model.spec.params
-        else:
-            loaded.check_params(params)
+        params = loaded.params_or_built(params)
         self.mpc = Mpc(loaded.model, params, transcription, solver, compiled=loaded.backend == "c",
                        build_dir=loaded.build_dir)
         ratio = self.mpc.tr.dt_s / params.sim.dt_s
