@@ -86,7 +86,7 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("arm_figure", "cogsym.study.figures", None),
     ("infeasible_mask", "cogsym.study.worst_case", None),
     ("violation_episodes", "cogsym.study.worst_case", None),
-    ("mass_corners", "cogsym.study.worst_case", None),
+    ("mass_corners", "cogsym.declare.params", None),
     ("safety_matrix", "cogsym.study.worst_case", None),
     ("summarise_safety", "cogsym.study.worst_case", "summarise"),
     ("run_study", "cogsym.study.paper", None),

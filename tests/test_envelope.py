@@ -15,9 +15,10 @@ from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
 from cogsym.declare.robots import PlanarArm
 from cogsym.declare.spec import ModelSpec
-from cogsym.errors import ModelError, ParameterError
+from cogsym.errors import ModelError
 from cogsym.sim.simulate import RunSpec, simulate
-from cogsym.study.worst_case import closed_loop_check, mass_corners
+from cogsym.declare.params import mass_corners
+from cogsym.study.worst_case import closed_loop_check
 
 #: a search small enough for the test suite (the command's default searches 50,000 states)
 QUICK = {"samples": 4000, "refine_states": 100, "refine_rounds": 4, "hold_states": 40}

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cogsym.compile.runtime import load
-from cogsym.declare.params import Params
+from cogsym.declare.params import Params, mass_corners
 from cogsym.declare.registry import paper_2link
 from cogsym.errors import ParameterError
 from cogsym.sim.humans import FEEDBACK_HUMANS, HUMANS, human_series, worst_case_torque
@@ -17,7 +17,7 @@ from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.status import Status
 from cogsym.control.envelope import hold_certificate, sample_operating_set
 from cogsym.study.metrics import run_metrics
-from cogsym.study.worst_case import CAUSE_WINDOW_S, mass_corners, safety_matrix, summarise, violating_while_feasible
+from cogsym.study.worst_case import CAUSE_WINDOW_S, safety_matrix, summarise, violating_while_feasible
 
 #: the controller of the matrix: it declares the +-30% mass box; 150 N m is a torque bound an
 #: arm of this size would have (the margins do not need one: the same matrix runs without)

@@ -35,7 +35,6 @@ margin. Both checks are a finite search, stated as such: an envelope is evidence
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import math
 from collections.abc import Callable
@@ -47,8 +46,8 @@ import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.fast import FastStep
-from cogsym.declare.params import Params
-from cogsym.errors import ControlError, ModelError, ParameterError
+from cogsym.declare.params import Params, mass_corners
+from cogsym.errors import ControlError, ModelError
 from cogsym.files import locked, write_text
 from cogsym.status import Status
 
@@ -429,7 +428,7 @@ def _plants(loaded: LoadedModel, params: Params, rng, limit: int = 16) -> np.nda
     n, r = loaded.model.system.n, params.uncertainty.masses_rel
     if r == 0.0 or not loaded.model.spec.robot.has_link_dynamics():
         return np.ones((1, n))
-    corners = np.array(list(itertools.product((1.0 - r, 1.0 + r), repeat=n))) if 2**n <= limit else np.vstack(
+    corners = np.array(mass_corners(n, r)) if 2**n <= limit else np.vstack(
         [np.full(n, 1.0 - r), np.full(n, 1.0 + r), 1.0 + r * rng.choice((-1.0, 1.0), (limit - 2, n))])
     return np.vstack([np.ones(n), corners])
 
@@ -449,7 +448,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     rng = np.random.default_rng(seed)
     model = loaded.model
     F = model.functions
-    n, nx = model.system.n, model.system.nx
+    n = model.system.n
     pieces = _pieces(loaded)
     hard = pieces.hard
     stepper = _Stepper(loaded, dt)
@@ -509,7 +508,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     h = dt / substeps
     psi0 = psi_k[row_of, idx_state]
     R0, n1 = R_k[row_of, idx_state], nu_1[row_of, idx_state]
-    worst_ratio, worst_at = 0.0, -1
+    worst_ratio = 0.0
     started = psi0 >= 0.0
     psi_low, low_at = np.inf, -1
     for j in range(substeps):
@@ -526,7 +525,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
         ratio = np.where((loss > 0) & (n1 <= 0), np.inf, ratio)
         k = int(np.argmax(ratio))
         if ratio[k] > worst_ratio:
-            worst_ratio, worst_at = float(ratio[k]), k
+            worst_ratio = float(ratio[k])
         rel = np.where(started, psi / (1.0 + np.abs(psi0)), np.inf)
         k = int(np.argmin(rel))
         if rel[k] < psi_low:

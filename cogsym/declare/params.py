@@ -22,6 +22,7 @@ An unknown section or key is an error listing the valid ones.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -191,7 +192,8 @@ def _plain(v):
     return v
 
 
-def _all(pred):
+def nonempty_all(pred):
+    """The rule of a list field: at least one entry, and ``pred`` of every entry."""
     return lambda vs: len(vs) > 0 and all(pred(v) for v in vs)
 
 
@@ -268,8 +270,8 @@ class ArmParams(Section):
     """The planar serial arm (Table 1: m1, m2, l1, l2, g)."""
 
     _section = "arm"
-    masses_kg: tuple = _vec((1.0, 0.5), _all(lambda v: v > 0 and math.isfinite(v)), "a list of masses > 0 kg")
-    lengths_m: tuple = _vec((1.0, 0.7), _all(lambda v: v > 0 and math.isfinite(v)), "a list of lengths > 0 m")
+    masses_kg: tuple = _vec((1.0, 0.5), nonempty_all(lambda v: v > 0 and math.isfinite(v)), "a list of masses > 0 kg")
+    lengths_m: tuple = _vec((1.0, 0.7), nonempty_all(lambda v: v > 0 and math.isfinite(v)), "a list of lengths > 0 m")
     gravity_m_s2: float = _num(9.81, lambda v: v >= 0 and math.isfinite(v), "a finite number >= 0")
     # ASSUMPTION: Table 1 gives only masses and lengths. "point": each mass sits
     # at the distal end of its link (no rotational inertia); "rod": uniform rods
@@ -324,6 +326,12 @@ class SafetyParams(Section):
     # times, for what the estimate leaves out (the change of the row's rate along the hold, cogsym.symbolic.
     # margins); `cogsym envelope`'s hold certificate checks that it covers every hold it integrates
     sampled_data_factor: float = _num(1.0, lambda v: 1.0 <= v <= 100.0, "a number in [1, 100]")
+
+
+def mass_corners(n: int, r: float) -> list[tuple[float, ...]]:
+    """Every corner of the box [1 - r, 1 + r]^n of link-mass factors that ``uncertainty.masses_rel
+    = r`` declares for an n-link arm."""
+    return [tuple(c) for c in itertools.product((1.0 - r, 1.0 + r), repeat=n)]
 
 
 #: the largest relative mass error accepted: the uncertainty margin scales with r / (1 - r)
@@ -418,11 +426,11 @@ class ControlParams(Section):
     # ASSUMPTION: linear class-K gains alpha_i(h) = k h for every barrier. The obstacle's second gain,
     # 20, sets how fast psi_1 = hdot + k1 h may fall, which must leave room for the speed row's braking
     # at the speed bound (a smaller one makes the two rows conflict there: cogsym envelope)
-    class_k_obs: tuple = _vec((5.0, 20.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
+    class_k_obs: tuple = _vec((5.0, 20.0), lambda v: len(v) == 2 and nonempty_all(_positive)(v), "two gains > 0 [k1, k2]")
     class_k_v: float = _num(5.0, _positive, "a finite number > 0")
     class_k_A: float = _num(1.0, _positive, "a finite number > 0")
     # ASSUMPTION: the joint-limit barriers of a URDF arm (not in the paper) use the obstacle's gains
-    class_k_joint: tuple = _vec((5.0, 5.0), lambda v: len(v) == 2 and _all(_positive)(v), "two gains > 0 [k1, k2]")
+    class_k_joint: tuple = _vec((5.0, 5.0), lambda v: len(v) == 2 and nonempty_all(_positive)(v), "two gains > 0 [k1, k2]")
     # ASSUMPTION: rho_obs >> rho_v >> rho_A with a factor 100 between them.
     rho_obs: float = _num(1e6, _positive, "a finite number > 0")
     rho_v: float = _num(1e4, _positive, "a finite number > 0")

@@ -72,11 +72,6 @@ def max_human_torque(tr) -> float:
     return float(np.max(np.linalg.norm(tr["tau_h"], axis=1)))
 
 
-def mass_corners(n: int, r: float) -> list[tuple[float, ...]]:
-    """Every corner of [1 - r, 1 + r]^n."""
-    return [tuple(c) for c in itertools.product((1.0 - r, 1.0 + r), repeat=n)]
-
-
 @dataclass(frozen=True)
 class MatrixRow:
     run: RunSpec
