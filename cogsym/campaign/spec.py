@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from cogsym.declare.params import TAU_H_LIMIT, Params, Section, check_tau_h_max, param, read_toml
+from cogsym.declare.params import TAU_H_LIMIT, Params, Section, check_tau_h_max, nonempty_all, param, read_toml
 from cogsym.declare.registry import checked_model_spec
 from cogsym.declare.urdf import UrdfArm
 from cogsym.errors import CogsymError, ParameterError
@@ -63,19 +63,14 @@ MASSES_SAMPLING = ("uniform", "corners")
 AXES = ("model", "point", "scenario", "method", "human", "tau_h_max", "seed")
 
 
-def _nonempty(check):
-    return lambda vs: len(vs) > 0 and all(check(v) for v in vs)
-
-
 def _one_of(choices: tuple[str, ...]):
     """``why_not`` of a list of choices: the entry that is none of them."""
     return lambda v: None if v in choices else f"expected one of {', '.join(choices)}"
 
 
 def _seeds_ok(v) -> bool:
-    if isinstance(v, (list, tuple)):
-        return len(v) > 0 and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in v)
-    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+    """A count >= 1, or a non-empty list of seeds >= 0 (the kind count_or_ints made them ints)."""
+    return nonempty_all(lambda s: s >= 0)(v) if isinstance(v, tuple) else v >= 1
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -85,16 +80,16 @@ class CampaignTable(Section):
 
     _section = "campaign"
     _what = "key"
-    models: tuple = param(("paper_2link",), _nonempty(lambda m: True),
+    models: tuple = param(("paper_2link",), nonempty_all(lambda m: True),
                           "a non-empty list of registered names or path/file.py:function", kind="strs")
-    scenarios: tuple = param(SCENARIOS, _nonempty(lambda v: v in SCENARIOS),
+    scenarios: tuple = param(SCENARIOS, nonempty_all(lambda v: v in SCENARIOS),
                              "a non-empty list of " + ", ".join(SCENARIOS), kind="strs", why_not=_one_of(SCENARIOS))
-    methods: tuple = param(("proposed",), _nonempty(lambda v: v in SIM_METHODS),
+    methods: tuple = param(("proposed",), nonempty_all(lambda v: v in SIM_METHODS),
                            "a non-empty list of " + ", ".join(SIM_METHODS), kind="strs", why_not=_one_of(SIM_METHODS))
-    humans: tuple = param(("sine",), _nonempty(lambda v: v in HUMANS),
+    humans: tuple = param(("sine",), nonempty_all(lambda v: v in HUMANS),
                           "a non-empty list of " + ", ".join(HUMANS), kind="strs", why_not=_one_of(HUMANS))
     #: None: the base parameters' safety.tau_h_max_Nm
-    tau_h_max: tuple | None = param(None, lambda vs: vs is None or _nonempty(lambda v: check_tau_h_max(v) is None)(vs),
+    tau_h_max: tuple | None = param(None, lambda vs: vs is None or nonempty_all(lambda v: check_tau_h_max(v) is None)(vs),
                                     f"a non-empty list of bounds in [0, {TAU_H_LIMIT:g}] N m", kind="vec?",
                                     why_not=check_tau_h_max)
     seeds: Any = param(1, _seeds_ok, "a count >= 1 (seeds 0 .. count - 1) or a non-empty list of integers >= 0",
