@@ -137,15 +137,17 @@ def _check_api(markdown: str, root: Path) -> None:
 
 
 def _cell(v) -> str:
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.4g}"
+    """A record's value in a table cell: numbers and booleans as every cogsym table writes them
+    (:func:`cogsym.study.tables.cell`), lists and tables inline, text Markdown-escaped."""
+    from cogsym.study.tables import cell
+
     if isinstance(v, (list, tuple)):
         return ", ".join(_cell(x) for x in v)
     if isinstance(v, dict):
         return "; ".join(f"{k}: {_cell(x)}" for k, x in v.items())
-    return _escape(str(v)).replace("\n", " ")
+    if isinstance(v, str):
+        return _escape(v).replace("\n", " ")
+    return cell(v)
 
 
 def results_table(value, columns: list[str] | None = None) -> str:

@@ -114,11 +114,12 @@ class ReportData:
     keys: list[tuple[str, str]]
     by_point: dict[tuple[str, str], list[dict]]
     builds: list[str]
-    #: per model / point: the counts of :func:`_group_stats`
-    points: dict[str, dict]
-    #: per model / point / human / method / tau_h_max
-    groups: dict[str, dict]
-    envelope: dict[str, dict]
+    #: per (model, point): the counts of :func:`_group_stats`
+    points: dict[tuple[str, str], dict]
+    #: per (model, point, human, method, tau_h_max)
+    groups: dict[tuple[str, str, str, str, float], dict]
+    #: per (model, point): :func:`_envelope_stats`
+    envelope: dict[tuple[str, str], dict]
     #: per hard barrier: the WORST runs with the least minimum, and the command that re-runs each
     worst: dict[str, list[dict]]
     #: error message (its first line) -> the runs that raised it
@@ -145,7 +146,7 @@ def report_data(campaign: Campaign, table: pa.Table, out: Path, sessions: list[d
     for r in rows:
         by_point[(r["model"], r["point"])].append(r)
     keys = [(m, p.label()) for m in campaign.models for p in campaign.points]
-    points = {" / ".join(key): _group_stats(by_point[key], hard) for key in keys}
+    points = {key: _group_stats(by_point[key], hard) for key in keys}
     groups = {}
     for key in keys:
         by_group = defaultdict(list)
@@ -155,7 +156,7 @@ def report_data(campaign: Campaign, table: pa.Table, out: Path, sessions: list[d
             for m in campaign.methods:
                 for t in campaign.tau_h_max:
                     if (h, m, t) in by_group:
-                        groups[f"{' / '.join(key)} / {h} / {m} / {t:g}"] = _group_stats(by_group[(h, m, t)], hard)
+                        groups[(*key, h, m, t)] = _group_stats(by_group[(h, m, t)], hard)
     ok = [r for r in rows if not r["error"]]
     worst = {}
     for b in hard:
@@ -177,22 +178,21 @@ def report_tables(data: ReportData, out: Path) -> dict[str, str]:
     ``worst <barrier>``, ``table2``, ``table2 best``, ``throughput``."""
     hard_min = [f"min_h_{b}" for b in data.hard]
     tables = {"points": markdown_table(("model", "parameter point", *POINT_COLUMNS, *hard_min),
-                                       [[*key, *(data.points[" / ".join(key)][c] for c in (*POINT_COLUMNS, *hard_min))]
+                                       [[*key, *(data.points[key][c] for c in (*POINT_COLUMNS, *hard_min))]
                                         for key in data.keys])}
     if not data.brief:
         for key in data.keys:
-            prefix = " / ".join(key) + " / "
-            rows = [[*name[len(prefix):].rsplit(" / ", 2), *(st[c] for c in (*DETAIL_COLUMNS, *hard_min))]
-                    for name, st in data.groups.items() if name.startswith(prefix)]
+            rows = [[h, m, f"{t:g}", *(st[c] for c in (*DETAIL_COLUMNS, *hard_min))]
+                    for (*point, h, m, t), st in data.groups.items() if tuple(point) == key]
             tables[f"group {' / '.join(key)}"] = markdown_table(("human", "method", "tau_h_max", *DETAIL_COLUMNS,
                                                                  *hard_min), rows)
     if data.envelope:
         tables["envelope"] = markdown_table(
             ("model", "parameter point", "guaranteed tau_h_max", "runs inside", "violating", "infeasible",
              "margin unmet", "fallbacks", "runs outside", "violating"),
-            [[*name.split(" / ", 1), ", ".join(f"{b:g}" for b in st["tau_h_max_guaranteed"]) + " N m",
+            [[*key, ", ".join(f"{b:g}" for b in st["tau_h_max_guaranteed"]) + " N m",
               st["runs_inside"], st["inside_violating"], st["inside_infeasible"], st["inside_margin_unmet"],
-              st["inside_fallbacks"], st["runs_outside"], st["outside_violating"]] for name, st in data.envelope.items()])
+              st["inside_fallbacks"], st["runs_outside"], st["outside_violating"]] for key, st in data.envelope.items()])
     by_run = {r["run"]: r for r in data.rows}
     for b in data.hard:
         rows = []
@@ -306,13 +306,19 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
     write_text(out / "summary.md", report_document(campaign, data, report_tables(data, out), out))
     summary = {"name": campaign.name, "source": str(campaign.source), "base": campaign.base, "runs": len(data.rows),
                "errors": sum(len(v) for v in data.errors.values()), "hard_barriers": data.hard, "builds": data.builds,
-               "points": data.points, "groups": data.groups, "worst": data.worst, "envelope": data.envelope,
+               "points": _named(data.points), "groups": _named(data.groups), "worst": data.worst,
+               "envelope": _named(data.envelope),
                "table2_distance": data.table2, "sessions": data.sessions}
     write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
     return files + [out / "summary.md", out / "summary.json"]
 
 
-def _envelope_stats(by_point, keys) -> dict[str, dict]:
+def _named(stats: dict[tuple, dict]) -> dict[str, dict]:
+    """summary.json's keys: ``model / point[ / human / method / tau_h_max]``."""
+    return {" / ".join(f"{k:g}" if isinstance(k, float) else k for k in key): st for key, st in stats.items()}
+
+
+def _envelope_stats(by_point, keys) -> dict[tuple[str, str], dict]:
     """Per model and point: its envelope's bound (``cogsym envelope``), the runs inside and outside it,
     and what the runs inside it did (the guarantee is that they violate nothing, are never infeasible
     and always meet their margins)."""
@@ -323,7 +329,7 @@ def _envelope_stats(by_point, keys) -> dict[str, dict]:
             continue
         inside = [r for r in ok if r["inside_envelope"]]
         outside = [r for r in ok if not r["inside_envelope"]]
-        out[" / ".join(key)] = {
+        out[key] = {
             "tau_h_max_guaranteed": sorted({r["envelope_tau_h_max"] for r in ok}), "runs_inside": len(inside),
             "inside_violating": sum(1 for r in inside if _violating(r)),
             "inside_infeasible": sum(1 for r in inside if r["infeasible_steps"]),
