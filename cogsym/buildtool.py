@@ -38,10 +38,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sources-only", type=Path, metavar="DIR", help="write the generated C of each model into DIR/<tag>/ without compiling")
     ap.add_argument("--export", type=Path, metavar="DIR",
                     help="write a standalone C library of each model's fast loop into DIR/<model>/ (see its README)")
+    ap.add_argument("--harness", action="store_true",
+                    help="with --export: also the real-time harness (the step in a fixed-rate loop against a MuJoCo "
+                         "plant; URDF arms, needs cogsym[robots]) and a Makefile target for it")
     args = ap.parse_args(argv)
     args.build_dir = default_build_dir(args.build_dir)
     if args.mpc and (args.export or args.sources_only):
         ap.error("--mpc builds or checks the MPC oracle; it cannot be combined with --export or --sources-only")
+    if args.harness and not args.export:
+        ap.error("--harness is part of an export: give --export DIR too")
     names = args.model or list(MODELS)
     toolchain = Toolchain()
     status = 0
@@ -53,9 +58,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{source.tag}: {state.describe()}")
                 status |= 0 if state.ok else 1
             elif args.export:
-                from cogsym.codegen.export import export
-
-                where = export(model, args.export / model.name)
+                where = export(model, args.export / model.name, harness=args.harness)
                 print(f"{model.name}: standalone library written to {where}")
             elif args.sources_only:
                 _, source = check_build(model, args.build_dir, toolchain)
@@ -70,6 +73,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"build.py: error: {exc}", file=sys.stderr)
         return 2
     return status
+
+
+def export(model, directory, *, harness: bool = False, samples: int = 25) -> Path:
+    """``python build.py --export DIR [--harness]``: the standalone C library of ``model``'s fast loop
+    in ``directory`` (replaced whole; see its README) and, with ``harness``, the real-time harness
+    with its MuJoCo plant ``<model>_plant.xml`` (the URDF arm as cogsym's MuJoCo plant makes it,
+    :func:`cogsym.save_mujoco_plant`). Returns the directory."""
+    import tempfile
+
+    from cogsym.codegen.export import export as write_export, harness_toolchain_check
+
+    plant_xml = None
+    if harness:
+        harness_toolchain_check(model)
+        from cogsym.sim.mujoco_plant import save_mujoco_plant
+
+        with tempfile.TemporaryDirectory(prefix="cogsym-plant-") as tmp:
+            plant_xml = save_mujoco_plant(model.spec.robot, Path(tmp) / "plant.xml").read_text()
+    return write_export(model, directory, samples=samples, harness=harness, plant_xml=plant_xml)
 
 
 def _mpc(model, build_dir: Path, check: bool) -> int:

@@ -249,7 +249,7 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
     (tmp_path / "paper_2link" / "stale.txt").write_text("from an older export")
     assert buildtool.main(["--export", str(tmp_path), "--model", "paper_2link", "--model", "planar_3link"]) == 0
     assert not list(tmp_path.glob(".*")), "no temporary export left"
-    for name, spec in ((k, MODELS[k]) for k in ("paper_2link", "planar_3link")):  # the arms: test_arms.py
+    for name, spec in ((k, MODELS[k]) for k in ("paper_2link", "planar_3link")):  # the arms: test_harness.py
         out = tmp_path / name
         assert not (out / "stale.txt").exists(), "an export replaces the old one whole"
         readme = (out / "README.md").read_text().splitlines()

@@ -12,7 +12,15 @@ plain C compiler, without Python or CasADi::
                      functions do not use every argument; cogsym's own code is -Wextra clean)
     example_data.h   sample inputs: states along a joint-space reference (any model)
     main.c           runs the step on each sample and prints its outputs
+    Makefile         builds the example (and the harness)
     README.md        the compile command
+
+With ``--harness`` (a URDF arm, and ``mujoco`` installed), also:
+
+    harness.c        the step as a robot's 1 kHz torque callback against a MuJoCo plant, timed
+                     over the run (its header comment states the loop and the exit codes)
+    <m>_plant.xml    the MuJoCo model of the plant: cogsym's MuJoCo plant of the URDF
+                     (cogsym.sim.mujoco_plant), saved as MJCF
 
 The library is written into a temporary directory beside ``DIR/<model>`` and
 renamed into place when complete; an existing export of the model is replaced.
@@ -34,6 +42,64 @@ from cogsym.files import TEMP_SUFFIX, install_dir, owned_workdir, remove_stale, 
 from cogsym.symbolic.model import Model
 
 COMPILE = "cc -std=c99 -O2 -Wall -Wextra -Werror -o {m}_example main.c {m}_step.c {casadi} -lm"
+
+HARNESS_VARS = """MUJOCO_DIR ?= {mujoco_dir}
+MUJOCO_LIB ?= {mujoco_lib}
+"""
+
+HARNESS_RULE = """
+{m}_harness: harness.c {m}_step.h $(OBJECTS)
+	$(CC) $(CFLAGS) -I$(MUJOCO_DIR)/include -o $@ harness.c $(OBJECTS) $(MUJOCO_DIR)/$(MUJOCO_LIB) \\
+	  -Wl,-rpath,$(MUJOCO_DIR) -lm
+"""
+
+
+def _mujoco_library() -> tuple[str, str]:
+    """(the directory of the installed mujoco wheel, its libmujoco file name): the harness links them."""
+    try:
+        import mujoco
+    except ImportError:
+        raise ParameterError("--harness links MuJoCo's C library from the mujoco wheel: pip install 'cogsym[robots]'") from None
+    root = Path(mujoco.__file__).parent
+    libs = sorted(p.name for p in root.glob("libmujoco.so*"))
+    if not libs or not (root / "include" / "mujoco" / "mujoco.h").is_file():
+        raise ParameterError(f"--harness: the mujoco wheel at {root} has no libmujoco.so* and include/mujoco/mujoco.h "
+                             "(MuJoCo's C library); reinstall mujoco")
+    return str(root), libs[-1]
+
+
+def harness_toolchain_check(model: Model) -> tuple[str, str]:
+    """What the harness needs before anything is written: a URDF arm (its MuJoCo plant) and MuJoCo's
+    C library; (the mujoco wheel's directory, its libmujoco), or a ParameterError saying which is missing."""
+    from cogsym.declare.urdf import UrdfArm
+
+    robot = model.spec.robot
+    if not isinstance(robot, UrdfArm):
+        raise ParameterError(f"--harness runs the step against a MuJoCo plant, which cogsym makes from a URDF; model "
+                             f"{model.name!r} is a {type(robot).__name__}: export it without --harness and run its "
+                             f"closed loop with {model.name}_simulate")
+    return _mujoco_library()
+
+
+def _harness_files(model: Model, params: Params, plant_xml: str | None) -> dict[str, str]:
+    """harness.c of ``model`` (a URDF arm) and, when given, its MuJoCo plant <m>_plant.xml."""
+    robot = model.spec.robot
+    s = params.scenario
+    c = lambda v: repr(float(v))  # noqa: E731
+    home = robot.home if robot.home is not None else (0.0,) * robot.n
+    subs = {
+        "m": model.name, "M": model.name.upper(),
+        "joint_names": ", ".join(f'"{j}"' for j in robot.joints),
+        "row_names": ", ".join(f'"{r}"' for r in model.barrier_names),
+        "q_home": ", ".join(c(v) for v in home),
+        "ref_amplitude": c(s.ref_joint_amplitude_rad), "ref_omega": c(2.0 * np.pi / s.ref_period_s),
+        "a_init": c(s.A_init), "t_init": c(s.T_init),
+        "rate": c(1.0 / params.sim.dt_s), "tau_h_max": c(params.safety.tau_h_max_Nm),
+    }
+    files = {"harness.c": Template(template("harness.c.in")).substitute(subs)}
+    if plant_xml is not None:
+        files[f"{model.name}_plant.xml"] = plant_xml
+    return files
 
 
 def _sample_inputs(model: Model, params: Params, count: int) -> np.ndarray:
@@ -65,9 +131,13 @@ def _sample_inputs(model: Model, params: Params, count: int) -> np.ndarray:
     return np.array(rows)
 
 
-def export(model: Model, directory: str | Path, *, samples: int = 25) -> Path:
-    """Write the standalone library of ``model`` into ``directory`` (replaced whole); returns it."""
+def export(model: Model, directory: str | Path, *, samples: int = 25, harness: bool = False,
+           plant_xml: str | None = None) -> Path:
+    """Write the standalone library of ``model`` into ``directory`` (replaced whole); returns it.
+    ``harness``: also the real-time harness, and ``plant_xml`` (MJCF text) as its MuJoCo plant
+    ``<m>_plant.xml`` (:func:`cogsym.buildtool.export` makes it from the URDF)."""
     require_fast_loop(model)
+    mujoco_dir, mujoco_lib = harness_toolchain_check(model) if harness else ("", "")
     out = Path(directory)
     why = unwritable_reason(out.parent)
     if why is not None:
@@ -93,6 +163,15 @@ def export(model: Model, directory: str | Path, *, samples: int = 25) -> Path:
     for stem in stems:
         files[f"{stem}_casadi.inc"] = src.files[f"{stem}.c"]
         files[f"{stem}_casadi.c"] = Template(template("export_casadi.c.in")).substitute(subs | {"stem": stem})
+    objects = " ".join(f"{stem}_casadi.o" for stem in stems)
+    targets = f"{m}_example" + (f" {m}_harness" if harness else "")
+    files["Makefile"] = Template(template("Makefile.in")).substitute(
+        m=m, objects=objects, targets=targets,
+        deps="\n".join(f"{stem}_casadi.o: {stem}_casadi.c {stem}_casadi.inc" for stem in stems),
+        harness_vars=HARNESS_VARS.format(mujoco_dir=mujoco_dir, mujoco_lib=mujoco_lib) if harness else "",
+        harness_rule=HARNESS_RULE.format(m=m) if harness else "")
+    if harness:
+        files.update(_harness_files(model, model.spec.params, plant_xml))
     inputs = _sample_inputs(model, model.spec.params, samples)
     data = [f"/* {samples} step inputs at seeded states near a joint-space reference; generated by cogsym. */",
             f"#define EXAMPLE_COUNT {samples}",

@@ -34,13 +34,16 @@ link is a body.
 
 from __future__ import annotations
 
+import shutil
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.errors import ModelError, ParameterError
-from cogsym.sim.plants import check_mass_scale
+from cogsym.files import owned_workdir, unwritable_reason
+from cogsym.sim.plants import check_mass_scale, mass_factors
 
 
 def mujoco_urdf_text(urdf_text: str) -> str:
@@ -56,6 +59,95 @@ def mujoco_urdf_text(urdf_text: str) -> str:
         compiler = ET.SubElement(ext, "compiler")
     compiler.set("fusestatic", "false")
     return ET.tostring(root, encoding="unicode")
+
+
+def mujoco_model(robot, mass_scale=None):
+    """MuJoCo's model of ``robot`` (a :class:`~cogsym.declare.urdf.UrdfArm`) made the same rigid-body
+    arm as cogsym's (module docstring), its links' masses and inertias ``mass_scale`` (checked) times
+    the URDF's: (model, the joints' qpos addresses, their dof addresses, the end-effector body), in
+    cogsym's joint order."""
+    import mujoco
+
+    n = robot.n
+    try:
+        m = mujoco.MjModel.from_xml_string(mujoco_urdf_text(robot.urdf_text))
+    except ValueError as exc:
+        raise ModelError(f"robot {robot.name!r}: MuJoCo cannot load its URDF {robot.urdf_path}: {exc}") from None
+
+    # the controlled joints: exactly n hinges, mapped to cogsym's order
+    obj = mujoco.mjtObj
+    names = [mujoco.mj_id2name(m, obj.mjOBJ_JOINT, j) for j in range(m.njnt)]
+    hinges = all(t == mujoco.mjtJoint.mjJNT_HINGE for t in m.jnt_type)
+    if m.njnt != n or m.nv != n or m.nq != n or not hinges or sorted(names) != sorted(robot.joints):
+        raise ModelError(f"robot {robot.name!r}: MuJoCo reads {m.njnt} joints ({', '.join(map(str, names))}; "
+                         f"nq = {m.nq}, nv = {m.nv}) from its URDF, expected the {n} hinges "
+                         f"{', '.join(robot.joints)}")
+    jid = [mujoco.mj_name2id(m, obj.mjOBJ_JOINT, j) for j in robot.joints]
+    qadr = np.array([m.jnt_qposadr[j] for j in jid])
+    dadr = np.array([m.jnt_dofadr[j] for j in jid])
+
+    # the same rigid-body arm as cogsym's: no passive forces, no constraints
+    m.dof_damping[:] = 0.0
+    m.dof_armature[:] = 0.0
+    m.dof_frictionloss[:] = 0.0
+    m.jnt_stiffness[:] = 0.0
+    m.jnt_limited[:] = 0
+    d = mujoco.mjtDisableBit
+    m.opt.disableflags |= (d.mjDSBL_CONSTRAINT | d.mjDSBL_CONTACT | d.mjDSBL_LIMIT | d.mjDSBL_EQUALITY
+                           | d.mjDSBL_FRICTIONLOSS | d.mjDSBL_SPRING | d.mjDSBL_DAMPER)
+    m.opt.gravity[:] = (0.0, 0.0, -robot.g0)
+    m.opt.density, m.opt.viscosity = 0.0, 0.0
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+
+    # link i: the bodies of link_groups()[i], each moved by joint i in MuJoCo's tree too
+    jnt_body = [m.jnt_bodyid[j] for j in jid]
+    for i, group in enumerate(robot.link_groups()):
+        for link in group:
+            b = mujoco.mj_name2id(m, obj.mjOBJ_BODY, link)
+            if b < 0:
+                raise ModelError(f"robot {robot.name!r}: link {link!r} (of joint {robot.joints[i]!r}) is not a "
+                                 "body of the MuJoCo model")
+            mover = b
+            while mover > 0 and m.body_jntnum[mover] == 0:
+                mover = m.body_parentid[mover]
+            if mover != jnt_body[i]:
+                raise ModelError(f"robot {robot.name!r}: link {link!r} moves with joint {robot.joints[i]!r} in "
+                                 "cogsym's link groups but not in MuJoCo's kinematic tree")
+            if mass_scale is not None:
+                m.body_mass[b] *= mass_scale[i]
+                m.body_inertia[b] *= mass_scale[i]
+    ee = mujoco.mj_name2id(m, obj.mjOBJ_BODY, robot.ee_frame)
+    if ee < 0:
+        raise ModelError(f"robot {robot.name!r}: the end-effector link {robot.ee_frame!r} is not a body of the "
+                         "MuJoCo model")
+    return m, qadr, dadr, ee
+
+
+def save_mujoco_plant(robot, path, mass_scale=None) -> Path:
+    """Write MuJoCo's model of ``robot`` (:func:`mujoco_model`, link masses and inertias
+    ``mass_scale`` times the URDF's) to ``path`` as MJCF: the plant of the exported harness
+    (``python build.py --export DIR --harness``), or one that differs from the model. Returns the path."""
+    from cogsym.declare.urdf import UrdfArm
+
+    if not isinstance(robot, UrdfArm):
+        raise ParameterError(f"a MuJoCo plant is made from a URDF; robot {robot.name!r} is a {type(robot).__name__}")
+    try:
+        import mujoco
+    except ImportError:
+        raise ParameterError("the MuJoCo plant needs mujoco: pip install 'cogsym[robots]'") from None
+    scale = None if mass_scale is None else mass_factors(mass_scale, robot.n)
+    model = mujoco_model(robot, scale)[0]
+    out = Path(path)
+    why = unwritable_reason(out.parent)
+    if why is not None:
+        raise ParameterError(f"cannot write the MuJoCo plant {out}: {why}")
+    with owned_workdir(out.parent, f".{out.name}.") as tmp:
+        try:
+            mujoco.mj_saveLastXML(str(tmp / out.name), model)  # the XML mujoco_model loaded, with the model's values
+            (tmp / out.name).replace(out)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
 
 
 class MujocoPlant:
@@ -78,61 +170,10 @@ class MujocoPlant:
         self.robot = robot
         self.mass_scale = check_mass_scale(loaded, mass_scale)
         self._xdot = loaded["xdot"].bind()  # only its A, T rows are used: (2)-(3)
-        n = self.n = robot.n
-        try:
-            m = mujoco.MjModel.from_xml_string(mujoco_urdf_text(robot.urdf_text))
-        except ValueError as exc:
-            raise ModelError(f"robot {robot.name!r}: MuJoCo cannot load its URDF {robot.urdf_path}: {exc}") from None
-
-        # the controlled joints: exactly n hinges, mapped to cogsym's order
-        obj = mujoco.mjtObj
-        names = [mujoco.mj_id2name(m, obj.mjOBJ_JOINT, j) for j in range(m.njnt)]
-        hinges = all(t == mujoco.mjtJoint.mjJNT_HINGE for t in m.jnt_type)
-        if m.njnt != n or m.nv != n or m.nq != n or not hinges or sorted(names) != sorted(robot.joints):
-            raise ModelError(f"robot {robot.name!r}: MuJoCo reads {m.njnt} joints ({', '.join(map(str, names))}; "
-                             f"nq = {m.nq}, nv = {m.nv}) from its URDF, expected the {n} hinges "
-                             f"{', '.join(robot.joints)}")
-        jid = [mujoco.mj_name2id(m, obj.mjOBJ_JOINT, j) for j in robot.joints]
-        self._qadr = np.array([m.jnt_qposadr[j] for j in jid])
-        self._dadr = np.array([m.jnt_dofadr[j] for j in jid])
-
-        # the same rigid-body arm as cogsym's: no passive forces, no constraints
-        m.dof_damping[:] = 0.0
-        m.dof_armature[:] = 0.0
-        m.dof_frictionloss[:] = 0.0
-        m.jnt_stiffness[:] = 0.0
-        m.jnt_limited[:] = 0
-        d = mujoco.mjtDisableBit
-        m.opt.disableflags |= (d.mjDSBL_CONSTRAINT | d.mjDSBL_CONTACT | d.mjDSBL_LIMIT | d.mjDSBL_EQUALITY
-                               | d.mjDSBL_FRICTIONLOSS | d.mjDSBL_SPRING | d.mjDSBL_DAMPER)
-        m.opt.gravity[:] = (0.0, 0.0, -robot.g0)
-        m.opt.density, m.opt.viscosity = 0.0, 0.0
-        m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-
-        # link i: the bodies of link_groups()[i], each moved by joint i in MuJoCo's tree too
-        jnt_body = [m.jnt_bodyid[j] for j in jid]
-        for i, group in enumerate(robot.link_groups()):
-            for link in group:
-                b = mujoco.mj_name2id(m, obj.mjOBJ_BODY, link)
-                if b < 0:
-                    raise ModelError(f"robot {robot.name!r}: link {link!r} (of joint {robot.joints[i]!r}) is not a "
-                                     "body of the MuJoCo model")
-                mover = b
-                while mover > 0 and m.body_jntnum[mover] == 0:
-                    mover = m.body_parentid[mover]
-                if mover != jnt_body[i]:
-                    raise ModelError(f"robot {robot.name!r}: link {link!r} moves with joint {robot.joints[i]!r} in "
-                                     "cogsym's link groups but not in MuJoCo's kinematic tree")
-                if self.mass_scale is not None:
-                    m.body_mass[b] *= self.mass_scale[i]
-                    m.body_inertia[b] *= self.mass_scale[i]
-        self._ee = mujoco.mj_name2id(m, obj.mjOBJ_BODY, robot.ee_frame)
-        if self._ee < 0:
-            raise ModelError(f"robot {robot.name!r}: the end-effector link {robot.ee_frame!r} is not a body of the "
-                             "MuJoCo model")
-        self.model = m
-        self.data = mujoco.MjData(m)
-        mujoco.mj_setConst(m, self.data)  # the constants derived from the (scaled) masses
+        self.n = robot.n
+        self.model, self._qadr, self._dadr, self._ee = mujoco_model(robot, self.mass_scale)
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_setConst(self.model, self.data)  # the constants derived from the (scaled) masses
 
     def _set(self, x) -> None:
         n = self.n

@@ -1,0 +1,91 @@
+"""The exported step as a robot's torque callback at the model's rate, against a MuJoCo plant.
+
+Exports the model with its real-time harness (``python build.py --export DIR --harness``),
+builds it with the export's Makefile, and runs ``<model>_harness`` (its header comment states
+the loop): over ``--steps`` periods it times each callback (the step alone), counts deadline
+misses and allocations, measures the period jitter and the hard barriers' minimum. With
+``--mass-scale`` the plant's link masses and inertias differ from the model's (a MuJoCo model
+written by ``cogsym.save_mujoco_plant``); with ``--compare-fifo`` a second run of the same length
+at normal priority follows, to show what SCHED_FIFO changed. The last line is one JSON object:
+the harness's summary (``steps``, ``deadline_misses``, ``step_median_us``, ``step_p99_us``,
+``step_max_us``, ``period_jitter_p99_us``, ``h_min``, ...), the build time and, with
+``--compare-fifo``, the normal-priority run under ``normal_priority``.
+
+    python examples/bench_realtime.py [--model panda] [--steps 1000000] [--human worst-case]
+        [--tau-h-max 1] [--mass-scale 1.2 ...] [--opt -O2] [--out DIR] [--compare-fifo] [--no-fifo]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from cogsym import build_model, export, model_spec, save_mujoco_plant
+
+
+def build(model_name: str, out: Path, opt: str) -> tuple[Path, float]:
+    """Export ``model_name`` with its harness into ``out`` and build it; (the harness, seconds)."""
+    model = build_model(model_spec(model_name))
+    start = time.perf_counter()
+    where = export(model, out / model.name, harness=True)
+    subprocess.run(["make", "-j2", f"OPT={opt}", f"{model.name}_harness"], cwd=where, check=True,
+                   capture_output=True, text=True)
+    return where / f"{model.name}_harness", time.perf_counter() - start
+
+
+def run(harness: Path, plant: Path, args, *, fifo: bool) -> dict:
+    """One harness run; its summary (the JSON last line), its other lines echoed."""
+    cmd = [str(harness), "--model", str(plant), "--steps", str(args.steps), "--human", args.human]
+    if args.tau_h_max is not None:
+        cmd += ["--tau-h-max", str(args.tau_h_max)]
+    if args.rate is not None:
+        cmd += ["--rate", str(args.rate)]
+    if not fifo:
+        cmd.append("--no-fifo")
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    lines = proc.stdout.strip().splitlines()
+    for line in lines[:-1]:
+        print(line)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr)
+        raise SystemExit(f"{harness.name} exited {proc.returncode}")
+    return json.loads(lines[-1])
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", default="panda", help="a registered URDF arm (panda, ur5)")
+    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--rate", type=float, default=None, help="Hz (default: the model's, 1 / sim.dt_s)")
+    ap.add_argument("--human", default="worst-case", choices=["zero", "sine", "step", "worst-case"])
+    ap.add_argument("--tau-h-max", type=float, default=None, help="N m (default: the model's safety.tau_h_max_Nm)")
+    ap.add_argument("--mass-scale", type=float, nargs="+", default=None,
+                    help="the plant's link masses and inertias, times the model's (one per link)")
+    ap.add_argument("--opt", default="-O2", help="the compiler's optimisation flag")
+    ap.add_argument("--out", type=Path, default=None, help="where the export goes (default: a temporary directory)")
+    ap.add_argument("--no-fifo", action="store_true", help="do not ask for SCHED_FIFO")
+    ap.add_argument("--compare-fifo", action="store_true", help="then run again at normal priority")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
+        harness, build_s = build(args.model, out, args.opt)
+        plant = harness.parent / f"{args.model}_plant.xml"
+        if args.mass_scale is not None:
+            plant = save_mujoco_plant(build_model(model_spec(args.model)).spec.robot,
+                                      harness.parent / f"{args.model}_plant_scaled.xml", args.mass_scale)
+        print(f"{harness.name}: built in {build_s:.1f} s ({args.opt})")
+        summary = run(harness, plant, args, fifo=not args.no_fifo)
+        summary |= {"build_s": build_s, "opt": args.opt, "mass_scale": args.mass_scale}
+        if args.compare_fifo:
+            summary["normal_priority"] = run(harness, plant, args, fifo=False)
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
