@@ -78,6 +78,7 @@ nav:
   - Results:
       - results/index.md
       - Fast loop: results/fast-loop.md
+      - Real time: results/realtime.md
       - Performance: results/performance.md
       - MPC: results/mpc.md
       - Safety campaigns: results/safety-campaigns.md

@@ -50,6 +50,7 @@ _API = {name: (module, attr or name) for name, module, attr in (
     # differentiate, generate, compile, load
     ("build_model", "cogsym.symbolic.model", None),
     ("Toolchain", "cogsym.compile.toolchain", None),
+    ("export", "cogsym.buildtool", None),
     ("check_build", "cogsym.compile.builds", None),
     ("ensure_build", "cogsym.compile.builds", None),
     ("default_build_dir", "cogsym.compile.builds", None),
@@ -65,6 +66,7 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("robust_feasibility", "cogsym.control.feasibility", None),
     ("compute_envelope", "cogsym.control.envelope", None),
     ("Mpc", "cogsym.control.mpc.solver", None),
+    ("RtiMpc", "cogsym.control.mpc.rti", None),
     ("MpcController", "cogsym.control.mpc.controller", None),
     ("horizon_reference", "cogsym.control.mpc.controller", None),
     # simulate
@@ -79,6 +81,7 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("LoopLog", "cogsym.sim.loop", None),
     ("simulate", "cogsym.sim.simulate", None),
     ("read_trajectory", "cogsym.sim.trajectory", "read"),
+    ("save_mujoco_plant", "cogsym.sim.mujoco_plant", None),
     # measure
     ("run_metrics", "cogsym.study.metrics", None),
     ("true_runs", "cogsym.study.metrics", None),

@@ -6,6 +6,7 @@ import pytest
 
 from cogsym import buildtool
 from cogsym.compile.runtime import load
+from cogsym.control.mpc.rti import RtiMpc
 from cogsym.control.mpc.solver import Mpc
 from cogsym.status import Status
 from cogsym.control.mpc.tightening import obstacle_tightening
@@ -252,7 +253,7 @@ def test_compare_writes_table_and_figures(tmp_path, build_dir):
     p = Params().override(sim={"T_total_s": 0.3})
     res = run_compare(p, tmp_path, horizons=(5,), build_dir=build_dir, scenarios=("fault",), log=lambda *_: None)
     methods = [r["method"] for r in res["rows"]]
-    assert methods == ["cbf-qp", "cbf-qp (compiled step)", "mpc N=5"]
+    assert methods == ["cbf-qp", "cbf-qp (compiled step)", "mpc N=5", "mpc-rti N=5"]
     for name in ("compare.md", "compare.csv", "figures/compare_paths.png", "figures/compare_time.png"):
         assert (tmp_path / name).is_file(), name
     assert all(r["t_median_us"] > 0 for r in res["rows"])
@@ -355,3 +356,36 @@ def test_gauss_newton_hessian_is_the_costs_and_finds_the_same_optimum(build_dir,
     g, e = (m.solve(x, 0.5, 0.3, 0.0, ref) for m in (gn, exact))
     assert g.ok and e.ok
     assert np.max(np.abs(g.u - e.u)) <= GN_SOLVE_RTOL * max(1.0, np.max(np.abs(e.u)))
+
+
+def test_rti_iterated_at_one_state_reaches_the_converged_mpc(build_dir):
+    """The RTI's QP is the Gauss-Newton linearisation of the converged MPC's NLP: iterated at one state
+    (no shift) it reaches the NLP's solution, and each QP answer meets its linearised constraints."""
+    p = Params().override(mpc={"horizon": 8})
+    model = build_model(paper_2link(p))
+    x = np.array([0.6, 0.3, 0.0, 0.0, 0.85, 0.8])
+    ref = np.tile([[0.7], [0.2], [0.0], [0.0]], (1, 9))
+    converged = Mpc(model, p, compiled=False).solve(x, 0.5, 0.3, 0.0, ref)
+    rti = RtiMpc(model, p, build_dir=build_dir)
+    first = rti.solve(x, 0.5, 0.3, 0.0, ref)
+    assert first.ok and first.iterations == 1
+    for _ in range(30):
+        sol = rti.solve(x, 0.5, 0.3, 0.0, ref, shift=False)
+        assert sol.ok, sol.message
+    assert converged.ok
+    scale = max(1.0, float(np.max(np.abs(converged.u))))
+    assert np.max(np.abs(sol.u - converged.u)) <= 1e-3 * scale, (sol.u, converged.u)
+    assert np.max(np.abs(first.u - converged.u)) > np.max(np.abs(sol.u - converged.u)), "iterating improves it"
+    assert rti.violation(rti.warm_start, 0.5, 0.3, 0.0, ref) <= 1e-6
+
+
+def test_rti_refuses_an_unknown_qp_solver_and_runs_in_closed_loop(build_dir):
+    p = Params()
+    with pytest.raises(ParameterError, match="mpc.rti_qp_solver"):
+        RtiMpc(build_model(paper_2link(p)), p, qp_solver="hpipm", build_dir=build_dir)
+    q = p.override(sim={"T_total_s": 0.5})
+    tr = simulate(load(paper_2link(q), build_dir=build_dir), q, RunSpec("fault", "mpc-rti", 1.0, 0, human="worst-case"),
+                  loop="python")
+    assert tr.meta["mpc_solver"] == "qrqp" and tr.meta["mpc_horizon"] == 20
+    assert np.min(tr["h_obs"]) >= 0.0
+    assert int(tr["fallback"].sum()) < len(tr["t"]), "most steps are the RTI's own"

@@ -569,6 +569,9 @@ class MpcParams(Section):
     max_start_violation: float = _num(1e6, _positive, "a finite number > 0")
     # a solve slower than this falls back to the CBF-QP for that step
     time_budget_s: float = _num(0.1, _positive, "a finite number > 0 s")
+    # the QP solver of the real-time iteration (method "mpc-rti", cogsym.control.mpc.rti): a CasADi
+    # conic plugin, chosen by timing each (python examples/bench_scaling.py --rti-qp-solvers ...)
+    rti_qp_solver: str = _str("qrqp", ("qrqp", "daqp", "osqp", "piqp"))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -88,8 +88,10 @@ class RunSpec:
 LOOPS = ("auto", "compiled", "python")
 #: the plants a run can use (RunSpec.plant)
 PLANTS = ("model", "mujoco")
-#: the CBF-QP methods and the MPC of problem (15) (cogsym.control.mpc; Python loop only)
-SIM_METHODS = METHODS + ("mpc",)
+#: the CBF-QP methods and the MPC of problem (15), converged and by real-time iteration
+#: (cogsym.control.mpc; Python loop only)
+MPC_METHODS = ("mpc", "mpc-rti")
+SIM_METHODS = METHODS + MPC_METHODS
 def resolve_loop(loaded: LoadedModel, loop: str, method: str = "proposed") -> str:
     """``"auto"`` -> ``"compiled"`` when the model's fast loop is available for ``method``, else ``"python"``."""
     if loop not in LOOPS:
@@ -160,7 +162,7 @@ def simulate(
             progress(N, N)
     else:
         extra_samples = int(params.mpc.horizon) * max(1, int(round(params.mpc.dt_s / dt))) + 1
-        long_ref = reference_for(loaded, params, np.arange(N + extra_samples) * dt) if run.method == "mpc" else ref
+        long_ref = reference_for(loaded, params, np.arange(N + extra_samples) * dt) if run.method in MPC_METHODS else ref
         t_build = time.perf_counter()
         ctrl = controller or make_controller(loaded, params, run, long_ref)
         extra = controller_meta(ctrl, time.perf_counter() - t_build)
@@ -205,10 +207,11 @@ def initial_state(params: Params, ref: Reference, c_task0: float, method: str = 
 
 
 def make_controller(loaded: LoadedModel, params: Params, run: RunSpec, reference: Reference) -> Controller:
-    """The reference loop's controller for ``run.method``: the CBF-QP with clarabel, or the MPC
-    (which reads the reference past the last sample, up to its horizon)."""
-    if run.method == "mpc":
-        return MpcController(loaded, params, reference=reference, tau_h_max=run.tau_h_max)
+    """The reference loop's controller for ``run.method``: the CBF-QP with clarabel, or the MPC,
+    converged or by real-time iteration (which reads the reference past the last sample, up to its horizon)."""
+    if run.method in MPC_METHODS:
+        return MpcController(loaded, params, reference=reference, tau_h_max=run.tau_h_max,
+                             rti=run.method == "mpc-rti")
     return CbfQpController(loaded, params, method=run.method, tau_h_max=run.tau_h_max)
 
 

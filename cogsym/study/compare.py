@@ -112,15 +112,17 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log, hum
             "timed": "generated C step, timed in C (same states)"}
         for N in horizons:
             p = params.override(mpc={"horizon": N})
-            t0 = time.perf_counter()
-            tr = simulate(loaded, p, run_spec(scen, "mpc"), loop="python", plant=plant)
-            label = f"mpc N={N}"
-            log(f"{scen}: {label} done ({time.perf_counter() - t0:.1f} s)")
-            trs[label] = tr
-            raw[label] = run_metrics(tr)
-            extra[label] = _times_us(tr["solve_time_s"]) | {"fallbacks": int(tr["fallback"].sum()),
-                                                            "build_s": float(tr.meta.get("mpc_build_s", 0.0)),
-                                                            "timed": f"{p.mpc.solver} through nlpsol, per solve"}
+            for method, timed in (("mpc", f"{p.mpc.solver} through nlpsol, per solve"),
+                                  ("mpc-rti", f"one RTI step ({p.mpc.rti_qp_solver}), per solve")):
+                t0 = time.perf_counter()
+                tr = simulate(loaded, p, run_spec(scen, method), loop="python", plant=plant)
+                label = f"{method} N={N}"
+                log(f"{scen}: {label} done ({time.perf_counter() - t0:.1f} s)")
+                trs[label] = tr
+                raw[label] = run_metrics(tr)
+                extra[label] = _times_us(tr["solve_time_s"]) | {"fallbacks": int(tr["fallback"].sum()),
+                                                                "build_s": float(tr.meta.get("mpc_build_s", 0.0)),
+                                                                "timed": timed}
         table = normalise(raw)
         for label, met in table.items():
             rows.append({"scenario": scen, "method": label} | met | extra[label])

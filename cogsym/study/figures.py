@@ -16,7 +16,7 @@ from cogsym.files import atomic_open, sigint_held
 from cogsym.sim.trajectory import Trajectory
 from cogsym.study.metrics import true_runs
 
-COLORS = {"proposed": "tab:blue", "fixed-weight": "tab:green", "no-cbf": "tab:red", "mpc": "tab:purple"}
+COLORS = {"proposed": "tab:blue", "fixed-weight": "tab:green", "no-cbf": "tab:red", "mpc": "tab:purple", "mpc-rti": "tab:pink"}
 
 
 def _shade(ax, tr: Trajectory) -> None:

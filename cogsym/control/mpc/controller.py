@@ -1,7 +1,9 @@
-"""``method = "mpc"``: the MPC of (15) as a :class:`~cogsym.control.base.Controller`.
+"""``method = "mpc"`` and ``"mpc-rti"``: the MPC of (15) as a :class:`~cogsym.control.base.Controller`.
 
 Each step solves the NLP from the current state over the reference of the next N
-stages (read from the step's sample index ``k``). A step whose solve fails, or takes
+stages (read from the step's sample index ``k``): to convergence (``"mpc"``,
+:class:`~cogsym.control.mpc.solver.Mpc`), or by one real-time iteration (``"mpc-rti"``,
+:class:`~cogsym.control.mpc.rti.RtiMpc`). A step whose solve fails, or takes
 longer than ``mpc.time_budget_s``, is replaced by the CBF-QP (the proposed method's
 controller) and flagged ``FALLBACK`` with ``MPC_FAILED`` or ``OVER_BUDGET``; a warm
 start that failed and was solved again cold sets ``COLD_RESTART``.
@@ -16,6 +18,7 @@ import numpy as np
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult
 from cogsym.control.cbf_qp import CbfQpController
+from cogsym.control.mpc.rti import RtiMpc
 from cogsym.control.mpc.solver import Mpc
 from cogsym.control.mpc.transcription import MultipleShooting
 from cogsym.declare.params import Params
@@ -36,16 +39,19 @@ class MpcController(Controller):
 
     ``reference`` has ``q_d``, ``qd_d`` sampled at sim.dt_s, long enough for the horizon after the
     last sample (N stages more); ``params`` default to those the model was built from,
-    ``tau_h_max`` to ``params.safety.tau_h_max_Nm``."""
-
-    method = "mpc"
+    ``tau_h_max`` to ``params.safety.tau_h_max_Nm``; ``rti``: one real-time iteration per step
+    (``solver``: then the QP solver, ``mpc.rti_qp_solver`` by default)."""
 
     def __init__(self, loaded: LoadedModel, params: Params | None = None, *, reference,
                  tau_h_max: float | None = None, transcription: MultipleShooting | None = None,
-                 solver: str | None = None):
+                 solver: str | None = None, rti: bool = False):
         params = loaded.params_or_built(params)
-        self.mpc = Mpc(loaded.model, params, transcription, solver, compiled=loaded.backend == "c",
-                       build_dir=loaded.build_dir)
+        self.method = "mpc-rti" if rti else "mpc"
+        if rti:
+            self.mpc = RtiMpc(loaded.model, params, transcription, solver, build_dir=loaded.build_dir)
+        else:
+            self.mpc = Mpc(loaded.model, params, transcription, solver, compiled=loaded.backend == "c",
+                           build_dir=loaded.build_dir)
         ratio = self.mpc.tr.dt_s / params.sim.dt_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ParameterError(f"mpc.dt_s = {self.mpc.tr.dt_s} must be a multiple of sim.dt_s = {params.sim.dt_s}")
