@@ -54,8 +54,9 @@ def _pct(values) -> tuple[float, float]:
 class _Crocoddyl:
     """The same reaching task for crocoddyl (the anchor): the arm of the URDF cogsym reads, RK4 stages of
     mpc.dt_s, N stages, the costs of (15) without the cognitive states (w_q ||q - q_d||^2 +
-    w_qd ||qd - qd_d||^2 + w_tau ||tau||^2 per stage, the state terms at the end; crocoddyl's costs are
-    1/2 weight r^2, so the weights are doubled) and none of the barriers, which it cannot express. FDDP
+    w_qd ||qd - qd_d||^2 + w_tau ||tau||^2 per stage, the state terms at the end) and none of the
+    barriers, which it cannot express. Crocoddyl's costs are 1/2 weight r^2 and a running stage's is
+    multiplied by its dt, so the weights are doubled and the running ones divided by mpc.dt_s. FDDP
     without bounds, BoxFDDP with the URDF's effort limits; warm-started from the shifted last solution."""
 
     def __init__(self, robot, params, N: int, box: bool):
@@ -71,13 +72,14 @@ class _Crocoddyl:
         weights = np.r_[np.full(self.n, 2 * mp.w_q), np.full(self.n, 2 * mp.w_qd)]
 
         def stage(terminal: bool):
+            per_stage = 1.0 if terminal else 1.0 / mp.dt_s  # undoes the running cost's factor dt
             costs = crocoddyl.CostModelSum(state, actuation.nu)
             track = crocoddyl.CostModelResidual(state, crocoddyl.ActivationModelWeightedQuad(weights),
                                                 crocoddyl.ResidualModelState(state, np.zeros(2 * self.n), actuation.nu))
-            costs.addCost("state", track, 1.0)
+            costs.addCost("state", track, per_stage)
             if not terminal:
                 effort = crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, actuation.nu))
-                costs.addCost("effort", effort, 2 * mp.w_tau)
+                costs.addCost("effort", effort, 2 * mp.w_tau * per_stage)
             dam = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
             iam = crocoddyl.IntegratedActionModelRK(dam, crocoddyl.RKType.four, 0.0 if terminal else mp.dt_s)
             if box and not terminal:

@@ -1,7 +1,10 @@
 """The exported real-time harness and the exports of the registry's arms (``build.py --export DIR
 --harness``): every part compiles with -Wall -Wextra -Werror and runs, the loop allocates nothing,
-the worst-case human leaves the hard barriers non-negative on the model's own plant, and bad input
-is refused by name. Nothing here asserts a time: the deadline is set far beyond any step."""
+the worst-case human leaves the hard barriers non-negative over a short run (1.5 s) on the model's
+own plant (the Panda is registered without the sampled-data margin, so over long runs the hold can
+take the speed barrier slightly below zero: docs/results/realtime.md), a violation is reported,
+and bad input is refused by name. Nothing here asserts a time: the deadline is set far beyond any
+step."""
 
 from __future__ import annotations
 
@@ -53,7 +56,8 @@ def test_the_arms_exports_link_and_run(panda_export, tmp_path):
         # the samples lie about q = 0, not the arm's home, so some start inside a barrier and are relaxed;
         # none may fail to evaluate, and every torque is finite
         assert not any(s & (Status.FUNCTION_FAILED | Status.NONFINITE_INPUT | Status.ROWS_NOT_FINITE) for s in statuses)
-        assert all(math.isfinite(float(v)) for line in lines for v in line.split()[2:3]), name
+        n = build_model(model_spec(name)).system.n
+        assert all(math.isfinite(float(v)) for line in lines for v in line.split()[2 : 2 + n + 1]), name
     assert len(list(panda_export.glob("*_casadi.c"))) > 1, "the Panda's C comes in parts"
 
 
@@ -94,10 +98,11 @@ def test_a_violation_is_reported_whatever_the_status(panda_export):
     (["--model", "panda_plant.xml", "--human", "angry"], 2, "--human"),
     (["--model", "panda_plant.xml", "--steps", "0"], 2, "--steps"),
     (["--steps", "10"], 2, "--model FILE is required"),
+    (["--model", "panda_plant.xml", "--json", "/nonexistent-dir/summary.json"], 2, "--json /nonexistent-dir"),
     (["--model", "panda_plant.xml", "--x0", ",".join(["0"] * 7 + ["1e300"] + ["0"] * 6 + ["0.5", "0.5"])], 5,
      "nothing non-finite was sent"),
 ], ids=["missing-model", "nan-state", "inf-state", "short-state", "nan-rate", "bad-human", "zero-steps", "no-model",
-        "plant-blows-up"])
+        "unwritable-json", "plant-blows-up"])
 def test_bad_input_is_refused_by_name(panda_export, args, code, says):
     proc = _harness(panda_export, *args, check=False)
     assert proc.returncode == code, proc.stderr

@@ -388,4 +388,4 @@ def test_rti_refuses_an_unknown_qp_solver_and_runs_in_closed_loop(build_dir):
                   loop="python")
     assert tr.meta["mpc_solver"] == "qrqp" and tr.meta["mpc_horizon"] == 20
     assert np.min(tr["h_obs"]) >= 0.0
-    assert int(tr["fallback"].sum()) < len(tr["t"]), "most steps are the RTI's own"
+    assert int(tr["fallback"].sum()) < len(tr["t"]) / 2, "most steps are the RTI's own"

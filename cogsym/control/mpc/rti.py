@@ -23,7 +23,8 @@ MX Function, the step, takes (w_bar, P, lbw, ubw) through that data and a CasADi
 those that take it on the 2-link arm and the Panda: ``python examples/bench_scaling.py
 --rti-qp-solvers qrqp daqp osqp piqp`` times each) to (w_bar + dw, the largest violation of the
 linearised constraints at dw), so that a sample costs one call from Python. A QP answer whose violation exceeds :data:`QP_FEASIBILITY_TOL`
-(an infeasible linearisation, or a solver that stopped) is a failed solve.
+(an infeasible linearisation, or a solver stopped at an infeasible iterate) is a failed solve; a
+feasible iterate of a solver stopped at its iteration cap is taken as it is.
 """
 
 from __future__ import annotations
