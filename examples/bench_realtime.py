@@ -13,6 +13,10 @@ the harness's summary (``steps``, ``deadline_misses``, ``step_median_us``, ``ste
 
     python examples/bench_realtime.py [--model panda] [--steps 1000000] [--human worst-case]
         [--tau-h-max 1] [--mass-scale 1.2 ...] [--opt -O2] [--out DIR] [--compare-fifo] [--no-fifo]
+        [--max-misses-in-a-row 20]
+
+A run that 20 missed deadlines in a row stop (exit 4) is a result: its summary says where
+(``stopped``, ``steps``); ``--max-misses-in-a-row 0`` measures the whole run.
 """
 
 from __future__ import annotations
@@ -47,14 +51,15 @@ def run(harness: Path, plant: Path, args, *, fifo: bool) -> dict:
         cmd += ["--rate", str(args.rate)]
     if not fifo:
         cmd.append("--no-fifo")
+    cmd += ["--max-misses-in-a-row", str(args.max_misses_in_a_row)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     lines = proc.stdout.strip().splitlines()
     for line in lines[:-1]:
         print(line)
-    if proc.returncode != 0:
-        sys.stderr.write(proc.stderr)
+    sys.stderr.write(proc.stderr)
+    if proc.returncode not in (0, 4) or not lines:  # 4: stopped by missed deadlines, a result too
         raise SystemExit(f"{harness.name} exited {proc.returncode}")
-    return json.loads(lines[-1])
+    return json.loads(lines[-1]) | {"exit_code": proc.returncode}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -69,6 +74,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--opt", default="-O2", help="the compiler's optimisation flag")
     ap.add_argument("--out", type=Path, default=None, help="where the export goes (default: a temporary directory)")
     ap.add_argument("--no-fifo", action="store_true", help="do not ask for SCHED_FIFO")
+    ap.add_argument("--max-misses-in-a-row", type=int, default=20,
+                    help="stop after this many missed deadlines in a row, as libfranka does (0: never; a whole run)")
     ap.add_argument("--compare-fifo", action="store_true", help="then run again at normal priority")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:

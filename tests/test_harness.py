@@ -99,10 +99,11 @@ def test_a_violation_is_reported_whatever_the_status(panda_export):
     (["--model", "panda_plant.xml", "--steps", "0"], 2, "--steps"),
     (["--steps", "10"], 2, "--model FILE is required"),
     (["--model", "panda_plant.xml", "--json", "/nonexistent-dir/summary.json"], 2, "--json /nonexistent-dir"),
+    (["--model", "panda_plant.xml", "--max-misses-in-a-row", "-1"], 2, "--max-misses-in-a-row"),
     (["--model", "panda_plant.xml", "--x0", ",".join(["0"] * 7 + ["1e300"] + ["0"] * 6 + ["0.5", "0.5"])], 5,
      "nothing non-finite was sent"),
 ], ids=["missing-model", "nan-state", "inf-state", "short-state", "nan-rate", "bad-human", "zero-steps", "no-model",
-        "unwritable-json", "plant-blows-up"])
+        "unwritable-json", "negative-misses", "plant-blows-up"])
 def test_bad_input_is_refused_by_name(panda_export, args, code, says):
     proc = _harness(panda_export, *args, check=False)
     assert proc.returncode == code, proc.stderr
