@@ -451,13 +451,34 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except KeyboardInterrupt:
-        out = getattr(args, "out", None)
-        print("\ncogsym: interrupted" + (f"; results are moved into {out}/ only when complete, so it holds the last "
-                                         "complete run (its summary lists every file)"
-                                         if args.command in ("run", "compare") else
-                                         f"; every finished run is in {out}/runs.parquet: run the same command again "
-                                         "to run the rest" if args.command == "campaign" else ""), file=sys.stderr)
-        return 130
+        return _interrupted(args)
+    except Exception as exc:
+        if _caused_by_interrupt(exc):  # Ctrl-C inside a C extension's import (matplotlib's backend, ...)
+            return _interrupted(args)
+        raise
+
+
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in ``exc``'s chain of causes: an extension module whose
+    initialisation a Ctrl-C interrupted raises ImportError("initialization failed") from it."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _interrupted(args) -> int:
+    """What an interrupted command says (where its results are), and its exit code 130."""
+    out = getattr(args, "out", None)
+    print("\ncogsym: interrupted" + (f"; results are moved into {out}/ only when complete, so it holds the last "
+                                     "complete run (its summary lists every file)"
+                                     if args.command in ("run", "compare") else
+                                     f"; every finished run is in {out}/runs.parquet: run the same command again "
+                                     "to run the rest" if args.command == "campaign" else ""), file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":

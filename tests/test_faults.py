@@ -567,3 +567,25 @@ def test_an_interrupt_inside_the_npz_writer_stays_an_interrupt(tmp_path, monkeyp
     with pytest.raises(KeyboardInterrupt):
         tr.write(tmp_path / "run.npz")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_ctrl_c_inside_an_extension_import_is_an_interrupt(monkeypatch, capsys):
+    """A SIGINT that lands while a C extension initialises (matplotlib's Agg backend, say) surfaces as
+    ImportError("initialization failed") raised from the KeyboardInterrupt: still exit 130."""
+    from cogsym import cli
+
+    def interrupted_import(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise ImportError("initialization failed") from exc
+
+    def broken_import(args):
+        raise ImportError("no module named nothing")
+
+    monkeypatch.setattr(cli, "_cmd_rows", interrupted_import)
+    assert cli.main(["rows"]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    monkeypatch.setattr(cli, "_cmd_rows", broken_import)
+    with pytest.raises(ImportError, match="no module named nothing"):
+        cli.main(["rows"])
