@@ -80,17 +80,14 @@ def export(model, directory, *, harness: bool = False, samples: int = 25) -> Pat
     in ``directory`` (replaced whole; see its README) and, with ``harness``, the real-time harness
     with its MuJoCo plant ``<model>_plant.xml`` (the URDF arm as cogsym's MuJoCo plant makes it,
     :func:`cogsym.save_mujoco_plant`). Returns the directory."""
-    import tempfile
-
     from cogsym.codegen.export import export as write_export, harness_toolchain_check
 
     plant_xml = None
     if harness:
-        harness_toolchain_check(model)
-        from cogsym.sim.mujoco_plant import save_mujoco_plant
+        harness_toolchain_check(model)  # its message before the plant's
+        from cogsym.sim.mujoco_plant import mujoco_plant_xml
 
-        with tempfile.TemporaryDirectory(prefix="cogsym-plant-") as tmp:
-            plant_xml = save_mujoco_plant(model.spec.robot, Path(tmp) / "plant.xml").read_text()
+        plant_xml = mujoco_plant_xml(model.spec.robot)
     return write_export(model, directory, samples=samples, harness=harness, plant_xml=plant_xml)
 
 

@@ -32,9 +32,8 @@ from pathlib import Path
 from cogsym import build_model, export, model_spec, save_mujoco_plant
 
 
-def build(model_name: str, out: Path, opt: str) -> tuple[Path, float]:
-    """Export ``model_name`` with its harness into ``out`` and build it; (the harness, seconds)."""
-    model = build_model(model_spec(model_name))
+def build(model, out: Path, opt: str) -> tuple[Path, float]:
+    """Export ``model`` with its harness into ``out`` and build it; (the harness, seconds)."""
     start = time.perf_counter()
     where = export(model, out / model.name, harness=True)
     subprocess.run(["make", "-j2", f"OPT={opt}", f"{model.name}_harness"], cwd=where, check=True,
@@ -80,11 +79,12 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        harness, build_s = build(args.model, out, args.opt)
+        model = build_model(model_spec(args.model))
+        harness, build_s = build(model, out, args.opt)
         plant = harness.parent / f"{args.model}_plant.xml"
         if args.mass_scale is not None:
-            plant = save_mujoco_plant(build_model(model_spec(args.model)).spec.robot,
-                                      harness.parent / f"{args.model}_plant_scaled.xml", args.mass_scale)
+            plant = save_mujoco_plant(model.spec.robot, harness.parent / f"{args.model}_plant_scaled.xml",
+                                      args.mass_scale)
         print(f"{harness.name}: built in {build_s:.1f} s ({args.opt})")
         summary = run(harness, plant, args, fifo=not args.no_fifo)
         summary |= {"build_s": build_s, "opt": args.opt, "mass_scale": args.mass_scale}

@@ -63,7 +63,6 @@ class _Crocoddyl:
         import crocoddyl
         import pinocchio
 
-        self.croc = crocoddyl
         model = pinocchio.buildModelFromXML(robot.urdf_text)
         model.gravity.linear[:] = (0.0, 0.0, -robot.g0)
         mp, self.n, self.N = params.mpc, model.nq, N
@@ -113,7 +112,7 @@ class _Crocoddyl:
 def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_solvers: list[str], queue) -> None:
     """Build the model's MPC (N = 20), converged and by real-time iteration (one per QP solver of
     ``rti_solvers``), and replay them interleaved at the first ``states`` states of a run."""
-    from cogsym import horizon_reference, load, model_spec, Mpc, reference_for, RtiMpc, RunSpec, simulate
+    from cogsym import horizon_reference, load, model_spec, Mpc, reference_for, RtiMpc, RunSpec, simulate, UrdfArm
 
     spec = model_spec(name)
     params = spec.params.override(mpc={"horizon": 20} | ({"hessian": hessian} if hessian else {}))
@@ -127,12 +126,11 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
         t0 = time.perf_counter()
         rtis[solver] = (RtiMpc(loaded.model, params, qp_solver=solver, build_dir=build_dir), time.perf_counter() - t0)
     anchors = {}
-    if loaded.model.spec.robot.describe().get("type") == "UrdfArm":
+    if isinstance(loaded.model.spec.robot, UrdfArm):
         try:
             anchors = {"crocoddyl_fddp": _Crocoddyl(loaded.model.spec.robot, params, mpc.N, box=False),
                        "crocoddyl_boxfddp": _Crocoddyl(loaded.model.spec.robot, params, mpc.N, box=True)}
         except ImportError as exc:
-            anchors = {}
             print(f"crocoddyl anchors skipped: {exc} (pip install 'cogsym[anchors]')", flush=True)
     anchor_wall = {a: [] for a in anchors}
     anchor_iters = {a: [] for a in anchors}

@@ -34,7 +34,7 @@ link is a body.
 
 from __future__ import annotations
 
-import shutil
+import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -42,7 +42,7 @@ import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.errors import ModelError, ParameterError
-from cogsym.files import owned_workdir, unwritable_reason
+from cogsym.files import unwritable_reason, write_text
 from cogsym.sim.plants import check_mass_scale, mass_factors
 
 
@@ -123,10 +123,9 @@ def mujoco_model(robot, mass_scale=None):
     return m, qadr, dadr, ee
 
 
-def save_mujoco_plant(robot, path, mass_scale=None) -> Path:
-    """Write MuJoCo's model of ``robot`` (:func:`mujoco_model`, link masses and inertias
-    ``mass_scale`` times the URDF's) to ``path`` as MJCF: the plant of the exported harness
-    (``python build.py --export DIR --harness``), or one that differs from the model. Returns the path."""
+def mujoco_plant_xml(robot, mass_scale=None) -> str:
+    """MuJoCo's model of ``robot`` (:func:`mujoco_model`, link masses and inertias ``mass_scale``
+    times the URDF's) as MJCF text: the XML it loaded, with the model's values."""
     from cogsym.declare.urdf import UrdfArm
 
     if not isinstance(robot, UrdfArm):
@@ -135,19 +134,21 @@ def save_mujoco_plant(robot, path, mass_scale=None) -> Path:
         import mujoco
     except ImportError:
         raise ParameterError("the MuJoCo plant needs mujoco: pip install 'cogsym[robots]'") from None
-    scale = None if mass_scale is None else mass_factors(mass_scale, robot.n)
-    model = mujoco_model(robot, scale)[0]
+    model = mujoco_model(robot, None if mass_scale is None else mass_factors(mass_scale, robot.n))[0]
+    with tempfile.TemporaryDirectory(prefix="cogsym-plant-") as tmp:  # mj_saveLastXML writes only files
+        mujoco.mj_saveLastXML(str(Path(tmp) / "plant.xml"), model)
+        return (Path(tmp) / "plant.xml").read_text()
+
+
+def save_mujoco_plant(robot, path, mass_scale=None) -> Path:
+    """Write :func:`mujoco_plant_xml` to ``path``: the plant of the exported harness
+    (``python build.py --export DIR --harness``), or one that differs from the model. Returns the path."""
+    text = mujoco_plant_xml(robot, mass_scale)
     out = Path(path)
     why = unwritable_reason(out.parent)
     if why is not None:
         raise ParameterError(f"cannot write the MuJoCo plant {out}: {why}")
-    with owned_workdir(out.parent, f".{out.name}.") as tmp:
-        try:
-            mujoco.mj_saveLastXML(str(tmp / out.name), model)  # the XML mujoco_model loaded, with the model's values
-            (tmp / out.name).replace(out)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-    return out
+    return write_text(out, text)
 
 
 class MujocoPlant:

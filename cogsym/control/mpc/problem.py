@@ -196,6 +196,35 @@ class MpcProblem:
         return cs.Function(f"{prefix}_stage_vjp", ins, composed.call(ins), ["x", "u", "p", "lam", "mu"],
                            ["w_bar"], {"cse": True})
 
+    def bounds(self, x: np.ndarray, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+        """(lbw, ubw) of one solve: x_0 = x pinned by its bounds (fatrop's structure), the torques
+        bounded at authority ``alpha`` (:meth:`torque_bounds`)."""
+        lbw, ubw = self.lbw.copy(), self.ubw.copy()
+        lbw[: self.nx] = ubw[: self.nx] = x
+        tau = np.tile(self.torque_bounds(alpha), self.N)
+        lbw[self.tau_index], ubw[self.tau_index] = -tau, tau
+        return lbw, ubw
+
+    @staticmethod
+    def parameters(alpha: float, c_task: float, f_int: float, ref) -> np.ndarray:
+        """P = [alpha, C, F_int, vec(ref)] with ref (2n, N+1) = [q_d; qd_d] per stage."""
+        return np.concatenate([[alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
+
+    def cold_start(self, x: np.ndarray) -> np.ndarray:
+        """w with x held over the horizon and u = 0."""
+        return np.concatenate([np.concatenate([x, np.zeros(self.nu)])] * self.N + [x])
+
+    def shifted(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """w shifted by one stage (its last stage repeated), x_0 = x: the next solve's start."""
+        nx, stage = self.nx, self.nx + self.nu
+        out = np.concatenate([w[stage:-nx], w[-nx - stage : -nx], w[-nx:]])
+        out[:nx] = x
+        return out
+
+    def violation(self, g: np.ndarray) -> float:
+        """The largest violation max(lbg - g, g - ubg, 0) of constraint values g (NaN stays NaN)."""
+        return float(np.max(np.concatenate([self.lbg - g, g - self.ubg, [0.0]])))
+
     def torque_bounds(self, alpha: float) -> np.ndarray:
         """Each joint's bound on tau_r at authority ``alpha`` (``mpc.tau_max_Nm`` where the model has none)."""
         limit = self.model.tau_r_max(alpha)

@@ -163,21 +163,16 @@ class RtiMpc:
     def set_warm_start(self, w: np.ndarray) -> None:
         self._w_prev = np.asarray(w, dtype=float).copy()
 
-    def _parameters(self, alpha, c_task, f_int, ref) -> np.ndarray:
-        return np.concatenate([[alpha, c_task, f_int], np.asarray(ref, float).ravel(order="F")])
-
     def linearisation_point(self, x: np.ndarray, shift: bool = True) -> np.ndarray:
         """w_bar: the previous solution shifted by one stage (its last stage repeated; ``shift=False``:
         not shifted), x_0 = x; or x held over the horizon with u = 0 before the first solve."""
-        nx, nu = self.nx, self.nu
+        pb = self.problem
         if self._w_prev is None:
-            w = np.concatenate([np.concatenate([x, np.zeros(nu)])] * self.N + [x])
-        elif not shift:
-            w = self._w_prev.copy()
-        else:
-            stage, p = nx + nu, self._w_prev
-            w = np.concatenate([p[stage:-nx], p[-nx - stage : -nx], p[-nx:]])
-        w[:nx] = x
+            return pb.cold_start(x)
+        if shift:
+            return pb.shifted(self._w_prev, x)
+        w = self._w_prev.copy()
+        w[: self.nx] = x
         return w
 
     def solve(self, x: np.ndarray, alpha: float, c_task: float, f_int: float, ref: np.ndarray, *,
@@ -189,11 +184,8 @@ class RtiMpc:
         pb, nx, nu = self.problem, self.nx, self.nu
         x = np.asarray(x, float)
         w_bar = self.linearisation_point(x, shift)
-        P = self._parameters(alpha, c_task, f_int, ref)
-        lbw, ubw = pb.lbw.copy(), pb.ubw.copy()
-        bounds = np.tile(pb.torque_bounds(alpha), self.N)
-        lbw[pb.tau_index], ubw[pb.tau_index] = -bounds, bounds
-        lbw[:nx] = ubw[:nx] = x
+        P = pb.parameters(alpha, c_task, f_int, ref)
+        lbw, ubw = pb.bounds(x, alpha)
         w, worst = self.step_function(w_bar, P, lbw, ubw)
         w, worst = np.array(w).ravel(), float(worst)
         ok = worst <= QP_FEASIBILITY_TOL and bool(np.all(np.isfinite(w)))
@@ -205,10 +197,9 @@ class RtiMpc:
 
     def objective(self, w: np.ndarray, alpha, c_task, f_int, ref) -> float:
         """The NLP's objective at w (to compare with the converged MPC's)."""
-        return float(self._nlp_f(w, self._parameters(alpha, c_task, f_int, ref)))
+        return float(self._nlp_f(w, self.problem.parameters(alpha, c_task, f_int, ref)))
 
     def violation(self, w: np.ndarray, alpha, c_task, f_int, ref) -> float:
         """The NLP's largest constraint violation at w: max |gap|, max(0, -safety row)."""
         pb = self.problem
-        g = np.array(self._nlp_g(w, self._parameters(alpha, c_task, f_int, ref))).ravel()
-        return float(np.max(np.concatenate([pb.lbg - g, g - pb.ubg, [0.0]])))
+        return pb.violation(np.array(self._nlp_g(w, pb.parameters(alpha, c_task, f_int, ref))).ravel())

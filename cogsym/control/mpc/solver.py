@@ -129,29 +129,21 @@ class Mpc:
 
         Iterations and wall time are summed over both attempts.
         """
-        nx, nu = self.nx, self.nu
-        lbw, ubw = self.problem.lbw.copy(), self.problem.ubw.copy()
-        lbw[:nx] = ubw[:nx] = x  # x_0 = x(t), pinned by its bounds (fatrop's structure)
-        bounds = np.tile(self.problem.torque_bounds(alpha), self.N)
-        lbw[self.problem.tau_index], ubw[self.problem.tau_index] = -bounds, bounds
-        p = np.concatenate([[alpha, c_task, f_int], np.asarray(ref).ravel(order="F")])
+        nx, nu, pb = self.nx, self.nu, self.problem
+        lbw, ubw = pb.bounds(x, alpha)
+        p = pb.parameters(alpha, c_task, f_int, ref)
         args = [None, cs.DM(p), cs.DM(lbw), cs.DM(ubw), self._lbg, self._ubg, cs.DM(), cs.DM()]
-        cold = np.concatenate([np.concatenate([x, np.zeros(nu)])] * self.N + [x])
+        cold = pb.cold_start(x)
         if self._w_prev is None:
             starts = [("", cold, self.cold_solver)]
         else:
-            stage = nx + nu
-            warm = np.concatenate([self._w_prev[stage:-nx], self._w_prev[-nx - stage : -nx], self._w_prev[-nx:]])
-            warm[:nx] = x
-            starts = [("", warm, self.solver), ("cold restart: ", cold, self.cold_solver)]
+            starts = [("", pb.shifted(self._w_prev, x), self.solver), ("cold restart: ", cold, self.cold_solver)]
         iterations, wall, status, ok, wopt, cold_restart = 0, 0.0, "", False, cold, False
         for label, w0, solver in starts:
             cold_restart = bool(label)
             t0 = time.perf_counter()
             args[0] = cs.DM(w0)
-            g = np.array(self._g.call(args[:2])[0].nonzeros())
-            pb = self.problem
-            violation = float(np.max(np.concatenate([pb.lbg - g, g - pb.ubg, [0.0]])))  # NaN stays NaN
+            violation = pb.violation(np.array(self._g.call(args[:2])[0].nonzeros()))
             if not violation <= self.params.mpc.max_start_violation:
                 wall += time.perf_counter() - t0
                 status = f"{label}unusable start (violation {violation:.1e})"
