@@ -84,6 +84,10 @@ def harness_toolchain_check(model: Model) -> tuple[str, str]:
 def _harness_files(model: Model, params: Params, plant_xml: str | None) -> dict[str, str]:
     """harness.c of ``model`` (a URDF arm) and, when given, its MuJoCo plant <m>_plant.xml."""
     robot = model.spec.robot
+    # ASSUMPTION: the harness's run (not the paper's study): the scenario's joint-space reference
+    # q_home + a sin(w t), task complexity C = 0.5 and no interruption (F_int = 0, not disturbed) unless
+    # --c-task / --f-int say otherwise, and human families of its own besides the worst case: a sine of
+    # 0.5 Hz and a step at t = 1 s, each tau_h_max / sqrt(n) per joint so that ||tau_h|| <= tau_h_max
     s = params.scenario
     c = lambda v: repr(float(v))  # noqa: E731
     home = robot.home if robot.home is not None else (0.0,) * robot.n
