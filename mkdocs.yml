@@ -68,6 +68,7 @@ nav:
       - Margins and model uncertainty: guides/margins.md
       - The MPC of problem (15): guides/mpc.md
       - Campaigns on Dask: guides/campaigns.md
+      - Replaying a run in 3-D: guides/view.md
       - Exporting and deploying C: guides/export.md
   - Theory:
       - The HOCBF chain: theory/hocbf.md

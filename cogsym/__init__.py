@@ -4,12 +4,15 @@ The pipeline, one subpackage per stage (a lower stage never imports a higher one
 
     declare    params, robots, system, barriers, spec (ModelSpec), registry
     symbolic   hocbf (the HOCBF rows), laws (authority, regulator), model (the Function table)
-    codegen    functions (CasADi C), step (the C step from templates/), export
+    codegen    functions (CasADi C), step (the C step from templates/), mujoco_loop (the C loop
+               against MuJoCo), export
     compile    toolchain, builds (hashed, verified), runtime (C or CasADi backend)
     control    base (the Controller interface), cbf_qp (clarabel), fast (the C step), mpc/,
                feasibility (whether any input meets the hard rows)
-    sim        scenarios, humans, references, plants, loop (ClosedLoop), simulate, compiled_loop, trajectory
+    sim        scenarios, humans, references, plants, mujoco_plant, loop (ClosedLoop), simulate, compiled_loop,
+               mujoco_loop, trajectory
     study      metrics, figures, paper (`cogsym run`), compare
+    view       geometry (an arm's links and poses), replay (`cogsym view`: a run in 3-D, one HTML file)
 
 The names a user needs are here, imported on first use (``import cogsym`` itself
 imports nothing heavy, builds nothing and reads no environment)::
@@ -47,6 +50,11 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("checked_model_spec", "cogsym.declare.registry", None),
     ("paper_2link", "cogsym.declare.registry", None),
     ("redeclared_arm", "cogsym.declare.registry", None),
+    ("urdf_spec", "cogsym.declare.registry", None),
+    ("urdf_model_name", "cogsym.declare.registry", None),
+    ("describe_model", "cogsym.declare.registry", None),
+    ("derive_arm", "cogsym.declare.derive", None),
+    ("check_urdf", "cogsym.declare.derive", None),
     # differentiate, generate, compile, load
     ("build_model", "cogsym.symbolic.model", None),
     ("Toolchain", "cogsym.compile.toolchain", None),
@@ -65,6 +73,8 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("FastStep", "cogsym.control.fast", None),
     ("robust_feasibility", "cogsym.control.feasibility", None),
     ("compute_envelope", "cogsym.control.envelope", None),
+    ("envelope_for", "cogsym.control.envelope", None),
+    ("inside_envelope", "cogsym.control.envelope", None),
     ("Mpc", "cogsym.control.mpc.solver", None),
     ("RtiMpc", "cogsym.control.mpc.rti", None),
     ("MpcController", "cogsym.control.mpc.controller", None),
@@ -84,6 +94,8 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("save_mujoco_plant", "cogsym.sim.mujoco_plant", None),
     # measure
     ("run_metrics", "cogsym.study.metrics", None),
+    ("hard_barrier_minima", "cogsym.study.metrics", None),
+    ("hard_barrier_line", "cogsym.study.metrics", None),
     ("true_runs", "cogsym.study.metrics", None),
     ("run_figures", "cogsym.study.figures", None),
     ("arm_figure", "cogsym.study.figures", None),
@@ -93,6 +105,8 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("safety_matrix", "cogsym.study.worst_case", None),
     ("summarise_safety", "cogsym.study.worst_case", "summarise"),
     ("run_study", "cogsym.study.paper", None),
+    # view
+    ("write_replay", "cogsym.view.replay", None),
     # campaigns (the [campaign] extra)
     ("campaign_from_dict", "cogsym.campaign.spec", None),
     ("load_campaign", "cogsym.campaign.spec", None),

@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", action="append",
                     help=f"only this model (repeatable): {', '.join(MODELS)}, path/file.py:function or "
                          "package.module:function")
+    ap.add_argument("--urdf", type=Path, action="append", default=[], metavar="FILE",
+                    help="an arm from its URDF alone (repeatable; the end effector derived, see cogsym describe; "
+                         "--model path/arm.urdf is the same)")
     ap.add_argument("--mpc", action="store_true",
                     help="also build (with --check: check) each model's MPC oracle at mpc.horizon with mpc.solver")
     ap.add_argument("--sources-only", type=Path, metavar="DIR", help="write the generated C of each model into DIR/<tag>/ without compiling")
@@ -47,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--mpc builds or checks the MPC oracle; it cannot be combined with --export or --sources-only")
     if args.harness and not args.export:
         ap.error("--harness is part of an export: give --export DIR too")
-    names = args.model or list(MODELS)
+    names = [*(args.model or []), *(str(u) for u in args.urdf)] or list(MODELS)
     toolchain = Toolchain()
     status = 0
     try:

@@ -6,6 +6,7 @@
     cogsym compare [--human H] [--plant-config F]   CBF-QP against the MPC of (15), horizons 10, 20, 40
     cogsym rows                      print a model's rows at a sample state
     cogsym plot RUN.npz [--out DIR]  the figures of a run (simulate --plot writes them too)
+    cogsym view RUN.npz [--out FILE.html]   the run's 3-D replay, one HTML file (simulate --view writes it too)
     cogsym params [--model M]        every parameter with its value, unit and rule, as TOML
     cogsym envelope [--tau-h-max X]  the human-torque bound up to which every step is feasible and every
                                      hard barrier holds (computed once per build), and what limits it
@@ -38,12 +39,14 @@ from cogsym.files import check_output_dir
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
+from cogsym.study.metrics import hard_barrier_line
 
 
 def _params(args, **overrides) -> Params:
     """The model's parameters: ``--config`` (and ``overrides``) through the model's factory, which
     must not replace any of them with its own (checked_model_spec refuses that, naming the value)."""
     tables = read_toml(args.config) if args.config else {}
+    tables.pop("robot", None)  # the arm's own table (_urdf_model)
     for sec, values in overrides.items():
         mine = tables.get(sec, {})
         if not isinstance(mine, dict):
@@ -178,6 +181,8 @@ def _cmd_simulate(args) -> int:
 
     if args.out is not None:
         check_path(args.out)  # before the run, not after it
+        if args.view:
+            _replay_path(args.out)
     if args.from_row is not None:
         return _simulate_row(args)
     params = _params(args, **({"mpc": {"horizon": args.horizon}} if args.horizon is not None else {}))
@@ -210,6 +215,35 @@ def _cmd_simulate(args) -> int:
         print(f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}")
     if args.plot:
         _plot(tr, path.parent, path.stem)
+    if args.view:
+        _view(tr, _replay_path(path))
+    print(hard_barrier_line(tr))
+    return 0
+
+
+def _replay_path(run: Path) -> Path:
+    """Where ``--view`` writes a run's replay: beside it, as ``<run>.html`` (checked before the run)."""
+    from cogsym.view.replay import check_html_path
+
+    return check_html_path(Path(run).with_suffix(".html"))
+
+
+def _view(tr, out: Path) -> None:
+    from cogsym.view.replay import size_text, write_replay
+
+    replay = write_replay(tr, out)
+    print(f"wrote {replay.path} ({size_text(replay.size)}, {replay.frames} frames of {len(tr['t'])} samples; "
+          "open it in a browser)")
+    for note in replay.notes:
+        print(f"  note: {note}")
+
+
+def _cmd_view(args) -> int:
+    from cogsym.sim.trajectory import read
+    from cogsym.view.replay import check_html_path
+
+    out = check_html_path(args.out if args.out is not None else Path(args.run).with_suffix(".html"))
+    _view(read(args.run), out)
     return 0
 
 
@@ -226,6 +260,13 @@ def _cmd_plot(args) -> int:
     for path in args.runs:
         tr = read(path)
         _plot(tr, args.out if args.out is not None else Path(path).parent, Path(path).stem)
+    return 0
+
+
+def _cmd_describe(args) -> int:
+    from cogsym.declare.registry import describe_model
+
+    print(describe_model(args.model, _params(args)), end="")
     return 0
 
 
@@ -259,6 +300,9 @@ def _simulate_row(args) -> int:
     tr = simulate_row(row, args.build_dir, args.backend)
     path = tr.write(args.out or Path(f"{rerun_label(row)}.npz"))
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms; wrote {path}")
+    if args.view:
+        _view(tr, _replay_path(path))
+    print(hard_barrier_line(tr))
     now = outcomes(tr)
     if row["error"]:
         print(f"the row recorded an error ({row['error']}); this time the run finished")
@@ -301,7 +345,8 @@ def _cmd_campaign(args) -> int:
         print(f"incomplete: run the same command again to run the rest into {args.out}/")
         return 1
     print((Path(args.out) / "summary.md").read_text().split("\n### ")[0])
-    print(f"report: {args.out}/summary.md, {args.out}/figures/")
+    print(f"report: {args.out}/summary.md, {args.out}/figures/, {args.out}/report.html (its worst runs' replays in "
+          f"{args.out}/replays/)")
     return 0
 
 
@@ -360,11 +405,48 @@ def _loop_option(p: argparse.ArgumentParser) -> None:
                    help="closed loop in generated C, or the Python/clarabel reference (default auto: compiled when available)")
 
 
+def _urdf_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--urdf", type=Path, default=None, metavar="FILE",
+                   help="any fixed-base arm from its URDF alone: every choice cogsym needs is derived (cogsym describe)")
+    p.add_argument("--end-effector", default=None, metavar="FRAME",
+                   help="with --urdf: the end-effector link (default: the leaf link reached through the most joints)")
+    p.add_argument("--base", default=None, metavar="FRAME", help="with --urdf: the base link (default: the root link)")
+
+
+def _urdf_model(args) -> None:
+    """``--urdf FILE [--end-effector F] [--base F]`` and a ``--config`` file's ``[robot]`` table (the
+    options win) become ``args.model`` (:func:`cogsym.declare.registry.urdf_model_name`)."""
+    from cogsym.declare.derive import DERIVED
+    from cogsym.declare.registry import urdf_model_name
+
+    config = getattr(args, "config", None)
+    table = dict(read_toml(config).get("robot", {})) if config else {}
+    if not isinstance(table, dict):
+        raise ParameterError(f"--config {config}: [robot] must be a table (urdf = ..., end_effector = ...)")
+    for key, value in (("urdf", args.urdf), ("end_effector", args.end_effector), ("base", args.base)):
+        if value is not None:
+            table[key] = str(value)
+    if not table:
+        return
+    if "urdf" not in table:
+        raise ParameterError("--end-effector and --base go with --urdf FILE (or urdf = ... in a --config's [robot] table)")
+    if args.model != DEFAULT_MODEL:
+        raise ParameterError(f"--model {args.model} and --urdf {table['urdf']}: give one model")
+    tables = read_toml(config) if config else {}
+    for sec, keys in DERIVED.items():  # the --config's values of what would be derived: the arm's own
+        mine = {k: v for k, v in tables.get(sec, {}).items() if k in keys} if isinstance(tables.get(sec), dict) else {}
+        if mine:
+            table.setdefault("params", {}).setdefault(sec, {}).update(mine)
+    args.model = urdf_model_name(table)
+
+
 def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = False) -> None:
     p.add_argument("--model", default=DEFAULT_MODEL,
                    help=f"a registered model ({', '.join(MODELS)}), path/file.py:function or package.module:function "
                         f"(default {DEFAULT_MODEL})")
-    p.add_argument("--config", type=Path, help="TOML file overriding any parameter")
+    p.add_argument("--config", type=Path, help="TOML file overriding any parameter (and a [robot] table: the arm's URDF "
+                                                   "and any of its derived choices, see cogsym describe)")
+    _urdf_options(p)
     p.add_argument("--build-dir", type=Path, default=None,
                    help="where builds live (default: generated/ in a cogsym checkout, else the user cache; $COGSYM_BUILD_DIR)")
     if envelope:
@@ -393,10 +475,13 @@ def main(argv: list[str] | None = None) -> int:
     _human_options(sim)
     sim.add_argument("--plant", choices=("model", "mujoco"), default="model",
                    help="what integrates the arm: the model's own dynamics (default) or MuJoCo's, loaded from "
-                        "the model's URDF (models from a URDF, e.g. --model panda; the Python loop)")
+                        "the model's URDF (models from a URDF, e.g. --model panda; either loop, the compiled one "
+                        "through MuJoCo's C API)")
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
     sim.add_argument("--plot", action="store_true",
                      help="also write the run's figures (cogsym plot) beside the trajectory")
+    sim.add_argument("--view", action="store_true",
+                     help="also write the run's 3-D replay (cogsym view) beside the trajectory, as <out>.html")
     sim.add_argument("--from-row", metavar="DIR/runs.parquet:RUN", default=None,
                      help="re-run row RUN of a campaign (its model, parameters, run and plant) and compare")
     _common(sim, envelope=True)
@@ -432,17 +517,29 @@ def main(argv: list[str] | None = None) -> int:
     plot.add_argument("runs", type=Path, nargs="+", metavar="RUN.npz", help="trajectory files (.npz or .csv)")
     plot.add_argument("--out", type=Path, default=None, help="directory of the figures (default: beside each run)")
     plot.set_defaults(func=_cmd_plot)
+    view = sub.add_parser("view", help="a run's 3-D replay (the arm, its barriers and authority over time) as one "
+                          "HTML file that any browser opens from disk")
+    view.add_argument("run", type=Path, metavar="RUN.npz", help="a trajectory file (.npz or .csv)")
+    view.add_argument("--out", type=Path, default=None, help="the replay file (default: RUN.html beside the run)")
+    view.set_defaults(func=_cmd_view)
     prm = sub.add_parser("params", help="print every parameter of a model with its value, unit and rule, as TOML")
     prm.add_argument("--model", default=DEFAULT_MODEL, help=f"a registered model ({', '.join(MODELS)}) or a factory "
                      f"(default {DEFAULT_MODEL})")
     prm.add_argument("--config", type=Path, help="TOML file overriding any parameter")
+    _urdf_options(prm)
     prm.set_defaults(func=_cmd_params)
+    desc = sub.add_parser("describe", help="every choice of a model from a URDF (derived or given) and how it was "
+                          "found, as TOML to copy into a --config and change")
+    _common(desc, backend=False)
+    desc.set_defaults(func=_cmd_describe)
     rows = sub.add_parser("rows", help="print a model's HOCBF rows at a sample state")
     _common(rows)
     rows.set_defaults(func=_cmd_rows)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
     try:
+        if hasattr(args, "urdf"):
+            _urdf_model(args)
         return args.func(args)
     except CogsymError as exc:
         print(f"cogsym: error: {exc}", file=sys.stderr)

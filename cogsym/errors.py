@@ -45,7 +45,7 @@ class MissingExtraError(CogsymError, ImportError):
 #: the distributions each optional extra brings (pyproject.toml's [project.optional-dependencies])
 EXTRAS = {
     "campaign": ("dask", "distributed", "pyarrow"),
-    "robots": ("adam-robotics", "mujoco", "example-robot-data"),
+    "robots": ("adam-robotics", "mujoco", "example-robot-data", "trimesh", "pycollada"),
 }
 
 

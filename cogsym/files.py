@@ -196,6 +196,22 @@ def first_existing(path: Path) -> Path:
     return path
 
 
+def check_output_file(path: str | Path, what: str, suffixes: tuple[str, ...]) -> Path:
+    """``path`` as a Path if it names a ``what`` (a file ending in one of ``suffixes``) that can be
+    written (its directory exists or can be made, and files can be created there), else
+    ParameterError saying which. Nothing is created."""
+    path = Path(path)
+    names = " or ".join(suffixes)
+    if path.suffix not in suffixes:
+        raise ParameterError(f"{what} {path}: the name must end in {names}")
+    if path.is_dir():
+        raise ParameterError(f"{what} {path} is a directory: name a file ending in {names}")
+    why = unwritable_reason(path.parent)
+    if why is not None:
+        raise ParameterError(f"{what} {path} cannot be written: {why}; choose another --out")
+    return path
+
+
 def unwritable_reason(directory: str | Path) -> str | None:
     """Why files cannot be created in ``directory`` (made on demand), or None if they can.
 

@@ -54,7 +54,7 @@ def test_panda_proposed_is_safe_on_both_plants_and_the_nominal_is_not(panda, sce
     own = simulate(loaded, spec.params, RunSpec(scenario, "proposed"))
     mj = simulate(loaded, spec.params, RunSpec(scenario, "proposed", plant="mujoco"))
     nominal = simulate(loaded, spec.params, RunSpec(scenario, "no-cbf"))
-    assert mj.meta["plant"] == "mujoco" and mj.meta["loop"] == "python" and own.meta["plant"] == "model"
+    assert mj.meta["plant"] == "mujoco" and mj.meta["loop"] == "compiled" and own.meta["plant"] == "model"
     for tr in (own, mj):
         assert _hard_min(tr) >= 0.0, f"{tr.meta['plant']}: a hard barrier went below zero ({_hard_min(tr):g})"
     assert _obstacle_min(nominal) < 0.0, "the nominal controller alone should enter the obstacle"

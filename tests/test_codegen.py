@@ -93,25 +93,34 @@ def test_generation_is_byte_identical(tmp_path):
 
 
 def test_a_large_model_is_generated_in_balanced_parts_and_a_small_one_in_one():
-    """The Panda's Functions go into MAX_PARTS files, each Function once, the parts within one
-    Function's size of each other (the greedy deal), the same bytes on every generation; the
-    2-link arm's stay in one file (its hash, and so its builds, as before the split)."""
-    from cogsym.codegen.functions import MAX_PARTS, split_functions
+    """The Panda's hot Functions go into several files (up to MAX_PARTS) and its cold ones (the per-barrier Lie
+    derivatives, C) into files of their own, compiled at COLD_OPTIMISATION; each Function once,
+    the parts within one Function's size of each other (the greedy deal), the same bytes on every
+    generation; the 2-link arm's hot Functions stay in one file."""
+    from cogsym.codegen.functions import COLD_OPTIMISATION, MAX_PARTS, is_cold, split_functions
+    from cogsym.compile.builds import CompileJob
     from cogsym.declare.registry import model_spec
 
     small = generate_for(build_model(paper_spec()))
     assert [f for f in small.files if f.endswith(".c") and "_part" in f] == []
     panda = build_model(model_spec("panda"))
-    fns = list(panda.functions.values())
-    parts = split_functions(fns)
-    assert len(parts) == MAX_PARTS
-    assert sorted(f.name() for p in parts for f in p) == sorted(f.name() for f in fns)
+    hot = [f for k, f in panda.functions.items() if not is_cold(k)]
+    cold = {k for k in panda.functions if is_cold(k)}
+    assert "coriolis" in cold and all(k.startswith("lie_") for k in cold - {"coriolis"}) and "rows" not in cold
+    parts = split_functions(hot)
+    assert 2 <= len(parts) <= MAX_PARTS
+    assert sorted(f.name() for p in parts for f in p) == sorted(f.name() for f in hot)
     loads = [sum(f.n_instructions() for f in p) for p in parts]
-    assert max(loads) - min(loads) <= max(f.n_instructions() for f in fns), loads
-    print(f"\npanda: {sum(loads)} instructions in {len(parts)} parts of {loads}")
+    assert max(loads) - min(loads) <= max(f.n_instructions() for f in hot), loads
+    print(f"\npanda: {sum(loads)} hot instructions in {len(parts)} parts of {loads}")
     one, two = generate_for(panda), generate_for(build_model(model_spec("panda")))
     assert one.files == two.files and one.hash == two.hash
-    assert sum(name.startswith("panda_part") for name in one.files) == MAX_PARTS - 1
+    assert sum(name.startswith("panda_part") for name in one.files) == len(parts) - 1
+    cold_files = [name for name in one.files if name.startswith("panda_cold")]
+    assert cold_files and all(f"panda_{k}" in "".join(one.files[c] for c in cold_files) for k in cold)
+    job = CompileJob(("panda.c", *cold_files), "x.so", cold=tuple(cold_files))
+    compiles, _ = job.commands("cc", ("-O2", "-fPIC"))
+    assert [c[1] for c in compiles] == ["-O2"] + [COLD_OPTIMISATION] * len(cold_files)
 
 
 def test_build_check_reports_missing_then_current_then_stale(tmp_path, monkeypatch, capsys):

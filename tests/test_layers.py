@@ -1,6 +1,7 @@
 """The package's layers import in one direction only: a lower layer never imports a higher one.
 
-    base (errors, files, progress, status) < declare < symbolic < codegen < compile < control < sim < study < campaign < cli
+    base (errors, files, progress, status) < declare < symbolic < codegen < compile < control < sim < study < view
+    < campaign < cli
 
 (``cogsym/__init__.py``, the public API, may name anything: it imports lazily.)
 The test reads every module's imports with ``ast`` (module level and inside
@@ -17,7 +18,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "cogsym"
-LAYERS = ["base", "declare", "symbolic", "codegen", "compile", "control", "sim", "study", "campaign", "cli"]
+LAYERS = ["base", "declare", "symbolic", "codegen", "compile", "control", "sim", "study", "view", "campaign", "cli"]
 BASE = {"errors", "files", "progress", "status"}
 TOP = {"cli", "buildtool"}
 

@@ -33,7 +33,7 @@ from cogsym.errors import ModelError  # noqa: E402
 from cogsym.symbolic.model import build_model  # noqa: E402
 
 try:
-    example_robot_urdf(ARMS["panda"]["urdf"])
+    example_robot_urdf(ARMS["panda"]["robot"]["urdf"])
 except ModelError as exc:
     pytest.skip(str(exc), allow_module_level=True)
 
@@ -91,7 +91,8 @@ def arm(request):
     lo = np.maximum(np.array(robot.limits.lower), -np.pi)
     hi = np.minimum(np.array(robot.limits.upper), np.pi)
     return SimpleNamespace(name=request.param, spec=spec, robot=robot, model=build_model(spec), pin=pm,
-                           data=pm.createData(), iq=iq, lo=lo, hi=hi, spheres=tuple(ARMS[request.param]["spheres"]))
+                           data=pm.createData(), iq=iq, lo=lo, hi=hi,
+                           spheres=tuple(ARMS[request.param]["robot"]["spheres"]))
 
 
 def random_state(rng, arm) -> np.ndarray:
@@ -365,7 +366,8 @@ def test_mass_margin_covers_every_corner_of_the_box(arm, rng):
 
 
 # ---------------------------------------------------------------- (e) bad declarations
-PANDA = ARMS["panda"]
+PANDA = ARMS["panda"]["robot"]
+PANDA_JOINTS = [f"panda_joint{i}" for i in range(1, 8)]
 
 
 @pytest.mark.parametrize("bad, named", [
@@ -377,7 +379,7 @@ PANDA = ARMS["panda"]
 def test_bad_declarations_raise_model_error_naming_it(bad, named, tmp_path):
     missing = tmp_path / "no_such_robot.urdf"
     urdf = missing if bad == "urdf" else example_robot_urdf(PANDA["urdf"])
-    joints = list(PANDA["joints"])
+    joints = list(PANDA_JOINTS)
     if bad == "joint":
         joints[-1] = "panda_joint9"
     if bad == "prismatic":

@@ -173,7 +173,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
             if report:
                 from cogsym.campaign.report import write_report
 
-                write_report(campaign, store.read(), out, rec["sessions"])
+                write_report(campaign, store.read(), out, rec["sessions"], build_dir=build_dir, backend=backend)
         return session
 
 

@@ -1,4 +1,5 @@
-"""A finished campaign's report: ``DIR/summary.md``, ``DIR/summary.json`` and ``DIR/figures/``.
+"""A finished campaign's report: ``DIR/summary.md``, ``DIR/summary.json``, ``DIR/figures/``, and the
+same as a page, ``DIR/report.html``, with replays of the worst runs (:mod:`cogsym.campaign.report_html`).
 
 From the rows of ``runs.parquet`` alone (so it can be rebuilt by running the same
 command again):
@@ -173,21 +174,22 @@ def report_data(campaign: Campaign, table: pa.Table, out: Path, sessions: list[d
                       table2=_table2_results(by_point, keys), sessions=sessions)
 
 
-def report_tables(data: ReportData, out: Path) -> dict[str, str]:
-    """The report's Markdown tables by name: ``points``, ``group <model / point>``, ``envelope``,
-    ``worst <barrier>``, ``table2``, ``table2 best``, ``throughput``."""
+def report_tables(data: ReportData, out: Path, table=markdown_table) -> dict[str, Any]:
+    """The report's tables by name: ``points``, ``group <model / point>``, ``envelope``,
+    ``worst <barrier>``, ``table2``, ``table2 best``, ``throughput``, each ``table(headers, rows)``:
+    Markdown by default; report.html takes the headers and rows as they are."""
     hard_min = [f"min_h_{b}" for b in data.hard]
-    tables = {"points": markdown_table(("model", "parameter point", *POINT_COLUMNS, *hard_min),
-                                       [[*key, *(data.points[key][c] for c in (*POINT_COLUMNS, *hard_min))]
-                                        for key in data.keys])}
+    tables = {"points": table(("model", "parameter point", *POINT_COLUMNS, *hard_min),
+                              [[*key, *(data.points[key][c] for c in (*POINT_COLUMNS, *hard_min))]
+                               for key in data.keys])}
     if not data.brief:
         for key in data.keys:
             rows = [[h, m, f"{t:g}", *(st[c] for c in (*DETAIL_COLUMNS, *hard_min))]
                     for (*point, h, m, t), st in data.groups.items() if tuple(point) == key]
-            tables[f"group {' / '.join(key)}"] = markdown_table(("human", "method", "tau_h_max", *DETAIL_COLUMNS,
-                                                                 *hard_min), rows)
+            tables[f"group {' / '.join(key)}"] = table(("human", "method", "tau_h_max", *DETAIL_COLUMNS,
+                                                        *hard_min), rows)
     if data.envelope:
-        tables["envelope"] = markdown_table(
+        tables["envelope"] = table(
             ("model", "parameter point", "guaranteed tau_h_max", "runs inside", "violating", "infeasible",
              "margin unmet", "fallbacks", "runs outside", "violating"),
             [[*key, ", ".join(f"{b:g}" for b in st["tau_h_max_guaranteed"]) + " N m",
@@ -202,21 +204,21 @@ def report_tables(data: ReportData, out: Path) -> dict[str, str]:
             rows.append([r["run"], r["model"], r["point"], r["scenario"], r["method"], r["human"], f"{r['tau_h_max']:g}",
                          r["seed"], masses, r[f"min_h_{b}"], f"{r['violating_samples']} / {r['violating_substeps']}",
                          r["infeasible_steps"], f"`{w['command']}`"])
-        tables[f"worst {b}"] = markdown_table(
+        tables[f"worst {b}"] = table(
             ("run", "model", "point", "scenario", "method", "human", "tau_h_max", "seed", "masses", "min h",
              "violating samples / sub-steps", "infeasible steps", "re-run"), rows)
     if data.table2:
-        tables["table2"] = markdown_table(
+        tables["table2"] = table(
             ("rank", "model", "parameter point", "seed", "distance", "x factor", "mean delta_obs ratio",
              "max delta_obs ratio", "RMS error ratio", "violations"),
             [[i + 1, d["model"], d["point"], d["seed"], f"{d['distance']:.3f}", f"{math.exp(d['distance']):.2f}",
               d["ratio_mean_delta_obs"], d["ratio_max_delta_obs"], d["ratio_J_e"], d["violations"]]
              for i, d in enumerate(data.table2)])
-        tables["table2 best"] = markdown_table(
+        tables["table2 best"] = table(
             ("tau_h_max", "mean delta_obs", "max delta_obs", "RMS error"),
             [[tau, *(f"{v:.3f} / {PAPER_TABLE2[float(tau)][i]}" for (_, i), v in zip(TABLE2_COLUMNS, vals))]
              for tau, vals in data.table2[0]["table"].items()])
-    tables["throughput"] = markdown_table(
+    tables["throughput"] = table(
         ("session", "where", "runs run", "wall [s]", "runs/s", "errors", "complete"),
         [[i + 1, s["workers"], s["ran"], f"{s['wall_s']:.1f}", f"{s['runs_per_s']:.1f}", s["errors"], s["complete"]]
          for i, s in enumerate(data.sessions)])
@@ -243,7 +245,9 @@ def report_document(campaign: Campaign, data: ReportData, tables: dict[str, str]
           f"{len(data.rows)} runs from `{campaign.source}` ({n_err} errors); models {', '.join(campaign.models)}; "
           f"{len(campaign.points)} parameter point(s); builds: {', '.join(f'`{b}`' for b in data.builds) or 'none'}.",
           f"Base parameters (`--config`): {_base(campaign)}.",
-          f"Rows: `{out}/{RUNS}`. Re-run any row with `cogsym simulate --from-row {out}/{RUNS}:RUN`.", ""]
+          f"Rows: `{out}/{RUNS}`. Re-run any row with `cogsym simulate --from-row {out}/{RUNS}:RUN` (and `--view` "
+          "for its 3-D replay).",
+          "The same report as a page, with sortable tables and the replays of the worst runs: `report.html`.", ""]
     if len(data.builds) > len(data.keys):
         md += [f"**Note**: {len(data.builds)} builds for {len(data.keys)} model x point combinations: rows from an "
                "older cogsym are mixed in (the `build` column says which); remove the directory to run them all again.",
@@ -298,9 +302,13 @@ def report_document(campaign: Campaign, data: ReportData, tables: dict[str, str]
     return "\n".join(md) + "\n"
 
 
-def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict]) -> list[Path]:
+def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict], *, build_dir=None,
+                 backend: str = "c") -> list[Path]:
     """Write the report of the finished campaign whose rows are ``table`` into ``out`` (its data,
-    tables, figures and document, in that order); returns its files."""
+    tables, figures and document, in that order, then report.html with the replays of the worst
+    runs, re-run from ``build_dir``'s builds: :mod:`cogsym.campaign.report_html`); returns its files."""
+    from cogsym.campaign.report_html import write_report_page
+
     data = report_data(campaign, table, out, sessions)
     files = report_figures(campaign, data, out / "figures")
     write_text(out / "summary.md", report_document(campaign, data, report_tables(data, out), out))
@@ -310,7 +318,8 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
                "envelope": _named(data.envelope),
                "table2_distance": data.table2, "sessions": data.sessions}
     write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
-    return files + [out / "summary.md", out / "summary.json"]
+    return files + [out / "summary.md", out / "summary.json"] + write_report_page(campaign, data, out,
+                                                                                  build_dir=build_dir, backend=backend)
 
 
 def _named(stats: dict[tuple, dict]) -> dict[str, dict]:

@@ -3,7 +3,7 @@
 A campaign file has one ``[campaign]`` table of lists whose product gives the runs::
 
     [campaign]
-    models    = ["paper_2link"]            # registered names or path/file.py:function
+    models    = ["paper_2link"]            # registered names, path/file.py:function or path/arm.urdf
     scenarios = ["disturbance", "fault"]
     methods   = ["proposed", "fixed-weight"]
     tau_h_max = [0.2, 1.0, 5.0]            # N m
@@ -386,10 +386,14 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
 
 
 def _model_name(m: Any) -> str:
-    """A registered name as it is; ``path/file.py:function`` with an absolute path (the runs
-    may load it in worker processes started elsewhere)."""
+    """A registered name as it is; ``path/file.py:function`` and ``path/arm.urdf`` with an absolute
+    path (the runs may load it in worker processes started elsewhere)."""
     if not isinstance(m, str):
         raise ParameterError(f"campaign.models: {m!r} is not a model name")
+    if m.endswith(".urdf"):  # an arm from its URDF alone, under its absolute path
+        from cogsym.declare.registry import urdf_model_name
+
+        return urdf_model_name({"urdf": m})
     module, sep, attr = m.rpartition(":")
     if sep and module.endswith(".py"):
         return f"{Path(module).resolve()}:{attr}"

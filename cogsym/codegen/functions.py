@@ -3,7 +3,8 @@
 For model ``m`` the generated sources are
 
 * ``m.c``, and ``m_part1.c``, ``m_part2.c``, ... for a large model: every Function of
-  :class:`~cogsym.symbolic.model.Model`, each file through its own ``casadi.CodeGenerator``
+  :class:`~cogsym.symbolic.model.Model` but its cold ones (``m_cold1.c``, ... split alike and
+  compiled at :data:`COLD_OPTIMISATION`), each file through its own ``casadi.CodeGenerator``
   (symbols ``m_<function>``, internal helpers prefixed with the file's stem). A model of more than
   PART_INSTRUCTIONS instructions in all is split into that many parts (at most MAX_PARTS), the
   Functions dealt largest first to the part with the fewest instructions, so that the compiler
@@ -49,6 +50,17 @@ CODEGEN_OPTIONS = {"with_header": False, "verbose": False, "mex": False, "cpp": 
 #: MAX_PARTS: gcc compiles a file on one core
 PART_INSTRUCTIONS = 40_000
 MAX_PARTS = 4
+
+
+#: the compiler's optimisation of cold code: Functions no control step calls (``lie_<barrier>``, the
+#: per-barrier Lie derivatives that tests and ``cogsym rows`` read, and ``coriolis``), in
+#: ``m_cold<k>.c``; gcc compiles CasADi's straight-line code about 4x faster at -O0 than at -O2
+COLD_OPTIMISATION = "-O0"
+
+
+def is_cold(short: str) -> bool:
+    """Whether the model's Function ``short`` is cold code (see :data:`COLD_OPTIMISATION`)."""
+    return short.startswith("lie_") or short == "coriolis"
 
 
 def split_functions(fns: list[cs.Function]) -> list[list[cs.Function]]:
@@ -157,10 +169,14 @@ def generate(model: Model, toolchain_id: str) -> GeneratedSource:
     """Generate the C sources of ``model`` and hash them with ``toolchain_id``."""
     name = model.name
     fns = list(model.functions.values())
+    hot = [f for short, f in model.functions.items() if not is_cold(short)]
+    cold = [f for short, f in model.functions.items() if is_cold(short)]
+    hot_parts = split_functions(hot)
+    stems = [name if k == 0 else f"{name}_part{k}" for k in range(len(hot_parts))]
     files = {}
-    for k, part in enumerate(split_functions(fns)):
+    for stem, part in [*zip(stems, hot_parts),
+                       *((f"{name}_cold{k + 1}", p) for k, p in enumerate(split_functions(cold) if cold else []))]:
         # CasADi prefixes internal helpers with the file stem: the parts' helpers never clash
-        stem = name if k == 0 else f"{name}_part{k}"
         cg = cs.CodeGenerator(f"{stem}.c", CODEGEN_OPTIONS)
         for f in part:
             cg.add(f)
@@ -187,6 +203,7 @@ def generate(model: Model, toolchain_id: str) -> GeneratedSource:
 
     digest = content_hash([
         toolchain_id,
+        f"cold code {COLD_OPTIMISATION}",
         f"casadi {cs.__version__}",
         f"cffi {cffi.__version__}",
         f"python {sys.implementation.cache_tag}",

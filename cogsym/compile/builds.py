@@ -54,7 +54,7 @@ from types import ModuleType
 
 import cffi
 
-from cogsym.codegen.functions import GeneratedSource, content_hash, generate
+from cogsym.codegen.functions import COLD_OPTIMISATION, GeneratedSource, content_hash, generate
 from cogsym.compile.toolchain import Toolchain
 from cogsym.errors import BuildError
 from cogsym.progress import ticking
@@ -90,11 +90,15 @@ class CompileJob:
     output: str
     includes: tuple[str, ...] = ()
     libs: tuple[str, ...] = ("-lm",)
+    #: the sources compiled at COLD_OPTIMISATION instead of the toolchain's -O level
+    cold: tuple[str, ...] = ()
 
     def commands(self, cc: str, cflags: tuple[str, ...]) -> tuple[list[list[str]], list[str]]:
-        """(one compile command per source, the link command)."""
+        """(one compile command per source, in order, the link command)."""
+        cold_flags = tuple(COLD_OPTIMISATION if f.startswith("-O") else f for f in cflags)
         objects = [Path(src).with_suffix(".o").name for src in self.sources]
-        compiles = [[cc, *cflags, "-c", *self.includes, src, "-o", obj] for src, obj in zip(self.sources, objects)]
+        compiles = [[cc, *(cold_flags if src in self.cold else cflags), "-c", *self.includes, src, "-o", obj]
+                    for src, obj in zip(self.sources, objects)]
         return compiles, [cc, *cflags, *objects, "-o", self.output, *self.libs]
 
 
@@ -241,9 +245,11 @@ def ensure_build(model: Model, build_dir: str | Path | None = None, toolchain: T
         module_c = tmp / f"{source.module_name}.c"
         with contextlib.redirect_stdout(io.StringIO()):  # cffi announces "generating ..." on stdout
             ffi.emit_c_code(str(module_c))
-        sources = [f for f in source.files if f.endswith(".c")]
-        return CompileJob((module_c.name, *sources), source.module_name + _ext_suffix(),
-                          ("-I.", f"-I{sysconfig.get_paths()['include']}"))
+        # the largest sources first, so that the compiles side by side finish together
+        sources = sorted((f for f in source.files if f.endswith(".c")), key=lambda f: -len(source.files[f]))
+        return CompileJob((*sources, module_c.name), source.module_name + _ext_suffix(),
+                          ("-I.", f"-I{sysconfig.get_paths()['include']}"),
+                          cold=tuple(f for f in sources if f.startswith(f"{source.model}_cold")))
 
     probe = _PROBE_EXTENSION.format(name=source.module_name, lib=source.module_name + _ext_suffix(),
                                     check=f"{source.model}_check_work")
@@ -391,30 +397,37 @@ class SharedLibrary:
     repaired: str | None = None
 
 
-def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain) -> tuple[str, str]:
-    """(``<name>-<hash16>``, the full content hash) of a shared library built from ``files``."""
+def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain, includes: tuple[str, ...] = (),
+                 libs: tuple[str, ...] = ("-lm",)) -> tuple[str, str]:
+    """(``<name>-<hash16>``, the full content hash) of a shared library built from ``files`` (and,
+    when not the defaults, compiled with ``includes`` and linked with ``libs``)."""
     import casadi
 
-    digest = content_hash([toolchain.identity, f"casadi {casadi.__version__}", *(f"{k}\n{v}" for k, v in sorted(files.items()))])
+    link = [] if (tuple(includes), tuple(libs)) == ((), ("-lm",)) else [" ".join(includes), " ".join(libs)]
+    digest = content_hash([toolchain.identity, f"casadi {casadi.__version__}",
+                           *(f"{k}\n{v}" for k, v in sorted(files.items())), *link])
     return f"{name}-{digest[:16]}", digest
 
 
 def check_shared_library(
-    name: str, files: dict[str, str], build_dir: str | Path | None = None, toolchain: Toolchain | None = None
+    name: str, files: dict[str, str], build_dir: str | Path | None = None, toolchain: Toolchain | None = None, *,
+    includes: tuple[str, ...] = (), libs: tuple[str, ...] = ("-lm",)
 ) -> BuildStatus:
     """What :func:`ensure_shared_library` would find for ``files`` (compiling nothing)."""
-    tag, digest = _library_tag(name, files, toolchain or Toolchain())
+    tag, digest = _library_tag(name, files, toolchain or Toolchain(), includes, libs)
     return verify(default_build_dir(build_dir) / tag, tag, digest, files)
 
 
 def ensure_shared_library(
-    name: str, files: dict[str, str], build_dir: str | Path | None = None, toolchain: Toolchain | None = None
+    name: str, files: dict[str, str], build_dir: str | Path | None = None, toolchain: Toolchain | None = None, *,
+    includes: tuple[str, ...] = (), libs: tuple[str, ...] = ("-lm",)
 ) -> SharedLibrary:
     """Compile ``files`` (name -> C source) into ``<build_dir>/<name>-<hash16>/<name>.so``, or
-    reuse it when it verifies (see :func:`verify`; a corrupt one is compiled again)."""
+    reuse it when it verifies (see :func:`verify`; a corrupt one is compiled again). ``includes``
+    are added to each compile, ``libs`` end the link (both enter the hash)."""
     toolchain = toolchain or Toolchain()
     t0 = time.perf_counter()
-    tag, digest = _library_tag(name, files, toolchain)
+    tag, digest = _library_tag(name, files, toolchain, includes, libs)
     status = verify(default_build_dir(build_dir) / tag, tag, digest, files)
     lib = status.path / f"{name}.so"
     if status.ok:
@@ -424,7 +437,7 @@ def ensure_shared_library(
     def prepare(tmp: Path) -> CompileJob:
         for fname, text in files.items():
             (tmp / fname).write_text(text)
-        return CompileJob(tuple(sorted(f for f in files if f.endswith(".c"))), lib.name)
+        return CompileJob(tuple(sorted(f for f in files if f.endswith(".c"))), lib.name, tuple(includes), tuple(libs))
 
     repaired = _build(status, digest, files, prepare, toolchain, _PROBE_LIBRARY.format(lib=lib.name))
     seconds = time.perf_counter() - t0

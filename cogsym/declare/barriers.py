@@ -94,6 +94,9 @@ class Barrier:
     kind: str = "state"
     #: for an obstacle h = ||p - c||^2 - radius^2: its radius (the MPC tightens it)
     radius_m: float | None = None
+    #: for an obstacle of an arm in 3-D: the control sphere it keeps clear (trajectories record it,
+    #: the replay draws it; :func:`sphere_obstacle_barrier`)
+    sphere: ControlSphere | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.name, str) and self.name.isidentifier() and self.name.isascii()):
@@ -222,7 +225,7 @@ def sphere_obstacle_barrier(name: str, sphere: ControlSphere, center_m, radius_m
         return cs.sumsqr(p - cs.DM(center)) - clearance**2
 
     return Barrier(name=name, h=h, class_k=class_k, hard=True, slack_weight=slack_weight, kind="obstacle",
-                   radius_m=clearance)
+                   radius_m=clearance, sphere=sphere)
 
 
 def joint_limit_barrier(name: str, joint: int, lower: float, upper: float, class_k, *, slack_weight: float) -> Barrier:

@@ -100,15 +100,21 @@ class Robot(ABC):
         return None
 
     @staticmethod
-    def from_urdf(urdf, joints, end_effector: str, *, name: str | None = None, gravity: float = 9.81, home=None):
-        """A fixed-base arm from a URDF file (:class:`~cogsym.declare.urdf.UrdfArm`): ``joints`` are
-        the controlled joints base to tip, ``end_effector`` the link whose origin is p(q),
-        ``gravity`` along -z in m/s^2."""
+    def from_urdf(urdf, joints=None, end_effector: str | None = None, *, name: str | None = None,
+                  gravity: float = 9.81, home=None, base: str | None = None):
+        """A fixed-base arm from a URDF file (:class:`~cogsym.declare.urdf.UrdfArm`), checked first
+        (:func:`cogsym.declare.derive.check_urdf`: anything cogsym cannot take is a ModelError
+        naming the joint, link or file): ``end_effector`` the link whose origin is p(q) (default:
+        the leaf link reached through the most joints), ``joints`` the controlled joints base to
+        tip (default: the revolute and continuous joints from ``base``, the root link by default,
+        to the end effector), ``gravity`` along -z in m/s^2."""
         from pathlib import Path
 
+        from cogsym.declare.derive import check_urdf, model_name
         from cogsym.declare.urdf import UrdfArm
 
-        label = name or Path(urdf).stem.replace("-", "_").lower()
+        _, _, end_effector, joints = check_urdf(urdf, base, end_effector, joints, meshes=False)
+        label = name or model_name(Path(urdf))
         return UrdfArm(label, urdf, joints, end_effector, gravity_m_s2=gravity, home=home)
 
     # derived by automatic differentiation -------------------------------------------------

@@ -18,7 +18,10 @@ The URDF text is prepared before adam (and the MuJoCo plant) read it:
 * every joint not in ``joints`` becomes ``fixed`` (adam 0.5.0 fails on any prismatic
   joint in the file, even one it is not asked about, such as the Panda's fingers);
 * ``<visual>``, ``<collision>``, ``<dynamics>`` (damping and friction: not modelled),
-  ``<transmission>`` and ``<gazebo>`` elements are dropped.
+  ``<transmission>`` and ``<gazebo>`` elements are dropped, and every element of ``<robot>``
+  but its links, joints and materials (a ``<ros2_control>`` block, which adam's parser reports);
+* URDF's defaults are written out where the file leaves them (adam needs them): a joint's or
+  an inertial's ``<origin>`` (the identity) and a revolute joint's ``<axis>`` (x).
 
 Per-link dynamics (``link_dynamics``, which the mass-uncertainty margin and a plant with
 other masses need): link i is every body that moves rigidly with joint i (its child link
@@ -42,6 +45,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import xml.etree.ElementTree as ET
 from functools import cached_property
 from pathlib import Path
@@ -51,25 +55,79 @@ import casadi as cs
 import numpy as np
 
 from cogsym.declare.robots import JointLimits, Robot, christoffel
-from cogsym.errors import ModelError
+from cogsym.errors import MissingExtraError, ModelError
 
 #: the joint types cogsym controls (adam's fixed-base revolute chain)
 REVOLUTE = ("revolute", "continuous")
+#: the elements of <robot> kept in the URDF text (others, such as ros2_control, are dropped)
+KEPT = ("link", "joint", "material")
 #: elements dropped from the URDF text (see the module docstring)
 DROPPED = ("visual", "collision", "dynamics", "transmission", "gazebo", "safety_controller", "calibration", "mimic")
 
 
-def _xyz(element, key: str, default) -> np.ndarray:
-    value = element.get(key) if element is not None else None
-    return np.array([float(v) for v in value.split()]) if value else np.array(default, float)
+def xyz(element, key: str, default, size: int = 3) -> np.ndarray:
+    """The ``size`` numbers of attribute ``key`` of a URDF element (``default`` where the element or
+    the attribute is absent); ModelError naming the element and attribute if they are not finite numbers."""
+    text = element.get(key) if element is not None else None
+    if text is None:
+        return np.array(default, float)
+    try:
+        v = np.array([float(s) for s in text.split()])
+    except ValueError:
+        v = np.array([])
+    if v.size != size or not np.all(np.isfinite(v)):
+        raise ModelError(f"URDF: <{element.tag} {key}={text!r}> is not {size} finite numbers")
+    return v
 
 
-def _rpy_matrix(rpy) -> np.ndarray:
+def rpy_matrix(rpy) -> np.ndarray:
     """URDF's fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
     (cr, cp, cy), (sr, sp, sy) = np.cos(rpy), np.sin(rpy)
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
                      [-sp, cp * sr, cp * cr]])
+
+
+def origin_transform(element) -> np.ndarray:
+    """The homogeneous transform (4, 4) of an ``<origin xyz rpy>`` (the identity where it is absent)."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(xyz(element, "rpy", [0.0, 0.0, 0.0]))
+    T[:3, 3] = xyz(element, "xyz", [0.0, 0.0, 0.0])
+    return T
+
+
+def resolve_mesh(urdf: Path, filename: str) -> Path:
+    """The file a ``<mesh filename>`` names (it may not exist): ``package://PKG/rest`` is looked for
+    under a folder named PKG, or holding one, among the URDF's parent folders and in
+    $ROS_PACKAGE_PATH; ``file://`` and plain paths are taken as they are (relative to the URDF's folder)."""
+    if filename.startswith("package://"):
+        pkg, _, rest = filename[len("package://"):].partition("/")
+        parents = Path(urdf).resolve().parents
+        roots = [p for p in parents if p.name == pkg] + [p / pkg for p in parents]
+        roots += [Path(d) / pkg for d in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if d]
+        for root in roots:
+            if (root / rest).is_file():
+                return root / rest
+        return roots[0] / rest
+    path = Path(filename[len("file://"):] if filename.startswith("file://") else filename)
+    return path if path.is_absolute() else Path(urdf).parent / path
+
+
+def read_mesh(path: Path, scale=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (k, 3) in metres, triangles (f, 3) of vertex indices) of a mesh file (STL, COLLADA,
+    OBJ, ...: what trimesh reads), scaled per axis; ModelError naming the file if it cannot be read."""
+    try:
+        import trimesh
+    except ImportError:
+        raise MissingExtraError(f"reading the mesh {path} needs trimesh: pip install 'cogsym[robots]'") from None
+    try:
+        mesh = trimesh.load(str(path), force="mesh")
+    except Exception as exc:  # trimesh raises many types for a file it cannot read
+        raise ModelError(f"mesh {path} cannot be read ({type(exc).__name__}: {exc})") from None
+    vertices = np.asarray(getattr(mesh, "vertices", ()), float).reshape(-1, 3)
+    if vertices.size == 0:
+        raise ModelError(f"mesh {path} has no vertices")
+    return vertices * np.asarray(scale, float), np.asarray(mesh.faces, np.int64).reshape(-1, 3)
 
 
 def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
@@ -103,11 +161,11 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
         parent = todo.pop(0)
         for joint in children.get(parent, []):
             origin, child = joint.find("origin"), joint.find("child").get("link")
-            p = cs.DM(_xyz(origin, "xyz", [0.0, 0.0, 0.0]))
-            R = cs.SX(cs.DM(_rpy_matrix(_xyz(origin, "rpy", [0.0, 0.0, 0.0]))))
+            p = cs.DM(xyz(origin, "xyz", [0.0, 0.0, 0.0]))
+            R = cs.SX(cs.DM(rpy_matrix(xyz(origin, "rpy", [0.0, 0.0, 0.0]))))
             k, e = index.get(joint.get("name")), None
             if k is not None:
-                e = _xyz(joint.find("axis"), "xyz", [1.0, 0.0, 0.0])
+                e = xyz(joint.find("axis"), "xyz", [1.0, 0.0, 0.0])
                 e = cs.DM(e / np.linalg.norm(e))
                 c, s = cs.cos(q[k]), cs.sin(q[k])
                 R = R @ (c * cs.DM.eye(3) + (1 - c) * (e @ e.T) + s * cs.skew(e))  # Rodrigues
@@ -131,8 +189,8 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
             continue
         w, dw, acc = motion[name]
         origin = inertial.find("origin")
-        c = cs.DM(_xyz(origin, "xyz", [0.0, 0.0, 0.0]))
-        Ri = _rpy_matrix(_xyz(origin, "rpy", [0.0, 0.0, 0.0]))
+        c = cs.DM(xyz(origin, "xyz", [0.0, 0.0, 0.0]))
+        Ri = rpy_matrix(xyz(origin, "rpy", [0.0, 0.0, 0.0]))
         el, mass = inertial.find("inertia"), inertial.find("mass")
         if el is None or mass is None:
             raise ModelError(f"URDF: link {name!r} has an <inertial> without <mass> or <inertia>")
@@ -152,11 +210,10 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
     return cs.vertcat(*tau)
 
 
-def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLimits, dict[str, str], dict[str, str]]:
-    """The prepared URDF text, the joints' limits, each link's parent joint and each joint's
-    parent link (see the module docstring)."""
+def read_urdf(path: Path) -> ET.Element:
+    """The ``<robot>`` element of the URDF file at ``path``; ModelError saying why it cannot be read."""
     try:
-        root = ET.fromstring(path.read_text())
+        root = ET.fromstring(Path(path).read_text())
     except FileNotFoundError:
         raise ModelError(f"URDF {path} does not exist") from None
     except OSError as exc:
@@ -165,6 +222,13 @@ def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLim
         raise ModelError(f"URDF {path} is not valid XML: {exc}") from None
     if root.tag != "robot":
         raise ModelError(f"URDF {path}: the root element is <{root.tag}>, not <robot>")
+    return root
+
+
+def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLimits, dict[str, str], dict[str, str]]:
+    """The prepared URDF text, the joints' limits, each link's parent joint and each joint's
+    parent link (see the module docstring)."""
+    root = read_urdf(path)
     found = {j.get("name"): j for j in root.findall("joint")}
     missing = [j for j in joints if j not in found]
     if missing:
@@ -179,9 +243,15 @@ def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLim
     for name, joint in found.items():
         if name not in joints:
             joint.set("type", "fixed")
+    for element in [*root.findall("joint"), *root.iter("inertial")]:  # URDF's defaults, written out for adam
+        if element.find("origin") is None:
+            ET.SubElement(element, "origin", {"xyz": "0 0 0", "rpy": "0 0 0"})
+    for joint in root.findall("joint"):
+        if joint.get("type") in REVOLUTE and joint.find("axis") is None:
+            ET.SubElement(joint, "axis", {"xyz": "1 0 0"})
     for parent in root.iter():
         for child in list(parent):
-            if child.tag in DROPPED:
+            if child.tag in DROPPED or (parent is root and child.tag not in KEPT):
                 parent.remove(child)
     lower, upper, velocity, effort = [], [], [], []
     for name in joints:
@@ -247,7 +317,8 @@ class UrdfArm(Robot):
             raise ModelError(f"robot {name!r}: end_effector = {self.ee_frame!r} is not a link of {self.urdf_path}; "
                              f"its links are {', '.join(self.frames)}")
         lo, hi = np.array(self.limits.lower), np.array(self.limits.upper)
-        mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        mid = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), 0.0)
         self.home = tuple(float(v) for v in (mid if home is None else np.asarray(home, float)))
         if len(self.home) != self.n or not np.all((np.array(self.home) >= lo) & (np.array(self.home) <= hi)):
             raise ModelError(f"robot {name!r}: home = {list(self.home)} must have {self.n} angles within the joint "

@@ -41,8 +41,15 @@ def run_compiled(loaded: LoadedModel, run, dt: float, substeps: int, x0, alpha0,
         float(alpha0), *(c.ptr(a) for a in arrays[2:]), c.ptr(log_x), c.ptr(log_out), c.ptr(log_p), c.ptr(log_tau_h),
         c.ptr(log_h_sub), c.work,
     )
+    return compiled_log(c, run, rc, log_x, log_out, log_p, log_tau_h, log_h_sub)
+
+
+def compiled_log(c: CompiledModel, run, rc: int, log_x, log_out, log_p, log_tau_h, log_h_sub) -> LoopLog:
+    """The :class:`~cogsym.sim.loop.LoopLog` of a C loop that returned ``rc`` (0, or -(k+1) when the
+    state became non-finite in step k) with these logs (N rows each; ``log_out`` the step's outputs)."""
+    lay = c.layout
     label = run.label()
-    diverged = None
+    diverged, N = None, len(log_x)
     if rc != 0:
         diverged = -rc - 1
         N = diverged + 1

@@ -10,7 +10,10 @@ with h = dt / substeps and the inputs held,
     T_dot = -beta1 (T - T_base) + beta2 A (1 - T) - beta3 F_int
 
 each integrated by one classical RK4 step per sub-step, and p(q) = the world position of
-the end-effector body's origin.
+the end-effector body's origin. A state MuJoCo flags (a NaN, an inf or a value beyond 1e10 in
+qpos, qvel or qacc, which it would reset to the initial state) ends the path with NaN rows: the
+loop reports the divergence. The compiled loop runs the same plant through MuJoCo's C API
+(:mod:`cogsym.sim.mujoco_loop`).
 
 Independent of cogsym (computed by MuJoCo from the URDF text): the mass matrix M
 (CRBA), the bias C qd + G (RNE), the link masses of ``mass_scale`` (MuJoCo's own bodies),
@@ -175,6 +178,9 @@ class MujocoPlant:
         self.model, self._qadr, self._dadr, self._ee = mujoco_model(robot, self.mass_scale)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_setConst(self.model, self.data)  # the constants derived from the (scaled) masses
+        # a NaN, an inf or a value beyond 1e10 in qpos, qvel or qacc: MuJoCo resets the state and warns
+        w = mujoco.mjtWarning
+        self._flags = (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC)
 
     def _set(self, x) -> None:
         n = self.n
@@ -205,6 +211,9 @@ class MujocoPlant:
         out = np.empty((substeps, 2 * n + 2))
         for j in range(substeps):
             self._mj.mj_step(m, d)
+            if any(d.warning[w].number for w in self._flags):
+                out[j:] = np.nan  # MuJoCo reset the state it flagged: the run diverged here
+                return out
             k1 = self._cognitive(s)
             k2 = self._cognitive(s + 0.5 * h * k1)
             k3 = self._cognitive(s + 0.5 * h * k2)

@@ -16,7 +16,8 @@ The logged sample k holds the state at t_k and the input applied over [t_k, t_k 
 
 Two loops implement this: ``loop="python"`` (the reference: the controller of
 :mod:`cogsym.control.cbf_qp` with clarabel, numpy RK4) and ``loop="compiled"`` (the
-whole scenario inside the generated C of :mod:`cogsym.codegen.step`); ``"auto"`` takes
+whole scenario inside the generated C of :mod:`cogsym.codegen.step`; with the MuJoCo plant
+that of :mod:`cogsym.codegen.mujoco_loop`, linked with MuJoCo's C library); ``"auto"`` takes
 the compiled loop whenever the model supports it (compiled backend, quadratic
 slack penalty). Both return the same arrays; ``meta["loop"]`` says which ran.
 In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
@@ -25,6 +26,7 @@ In the compiled loop ``solve_time_s`` is NaN (steps are not timed one by one).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,7 +40,7 @@ from cogsym.control.base import Controller
 from cogsym.control.cbf_qp import METHODS, CbfQpController
 from cogsym.control.mpc.controller import MpcController
 from cogsym.declare.params import Params, check_tau_h_max, largest_stable_dt
-from cogsym.errors import ControlError, ParameterError
+from cogsym.errors import BuildError, ControlError, ParameterError
 from cogsym.sim.compiled_loop import run_compiled
 from cogsym.sim.loop import ClosedLoop, Signals
 from cogsym.sim.humans import FEEDBACK_HUMANS, WorstCaseHuman, check_human, human_series
@@ -54,8 +56,8 @@ class RunSpec:
     family (:mod:`cogsym.sim.humans`) and the plant's link masses relative to the model's
     (``mass_scale``, one factor per link; None: the model's own), and which plant integrates
     the arm: ``"model"`` (the model's own dynamics, RK4: :class:`~cogsym.sim.plants.ModelPlant`)
-    or ``"mujoco"`` (MuJoCo's, from the URDF: :class:`~cogsym.sim.mujoco_plant.MujocoPlant`;
-    the Python loop)."""
+    or ``"mujoco"`` (MuJoCo's, from the URDF: :class:`~cogsym.sim.mujoco_plant.MujocoPlant` in
+    the Python loop, :class:`~cogsym.sim.mujoco_loop.MujocoLoop` in the compiled one)."""
 
     scenario: str = "disturbance"
     method: str = "proposed"
@@ -117,7 +119,8 @@ def simulate(
 ) -> Trajectory:
     """Simulate one run; returns its :class:`~cogsym.sim.trajectory.Trajectory`.
 
-    ``loop="compiled"`` runs controller and plant in generated C; the Python loop takes
+    ``loop="compiled"`` runs controller and plant in generated C (the MuJoCo plant through
+    MuJoCo's C API: :class:`~cogsym.sim.mujoco_loop.MujocoLoop`); the Python loop takes
     any ``controller`` (default: :func:`make_controller` for ``run.method``) and any
     ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant` with ``run.mass_scale``).
     With ``envelope`` (:class:`cogsym.control.envelope.Envelope` of the model), the trajectory's
@@ -128,12 +131,11 @@ def simulate(
     if plant is not None and (run.mass_scale is not None or run.plant != "model"):
         raise ParameterError("give the plant either as run.mass_scale / run.plant or as a plant of your own, not both")
     own = controller is not None or plant is not None
+    mujoco_plant = mujoco_loop = None
     if run.plant == "mujoco":
-        if loop == "compiled":
-            raise ParameterError("the MuJoCo plant runs in the Python loop (--loop python or auto)")
         from cogsym.sim.mujoco_plant import MujocoPlant
 
-        plant = MujocoPlant(loaded, run.mass_scale)
+        mujoco_plant = MujocoPlant(loaded, run.mass_scale)
     if controller is not None or plant is not None:
         loop = "python"
     if run.tau_h_max is None:
@@ -141,7 +143,10 @@ def simulate(
     loaded.check_params(params)
     check_mass_scale(loaded, run.mass_scale)
     substeps = int(params.sim.substeps)
-    loop = resolve_loop(loaded, loop, run.method)
+    requested, loop = loop, resolve_loop(loaded, loop, run.method)
+    if mujoco_plant is not None:
+        mujoco_loop, loop = _mujoco_loop(loaded, mujoco_plant, requested, loop)
+        plant = mujoco_plant if mujoco_loop is None else None
     scen = Scenario.named(run.scenario, params)
     n = loaded.model.system.n
     dt = params.sim.dt_s
@@ -153,10 +158,13 @@ def simulate(
     auth = Authority(params.authority, params.cognitive)
     x0, alpha0 = initial_state(params, ref, c_task[0], run.method)
     signals = Signals(reference=ref, c_task=c_task, f_int=f_int, disturbed=disturbed, tau_h=tau_h)
-    extra: dict = {}
+    extra: dict = {} if mujoco_loop is None else {"mujoco_loop_build": mujoco_loop.library.tag}
     t0 = time.perf_counter()
     if loop == "compiled":
-        result = run_compiled(loaded, run, dt, substeps, x0, alpha0, signals)
+        if mujoco_loop is not None:
+            result = mujoco_loop.run(run, dt, substeps, x0, alpha0, signals)
+        else:
+            result = run_compiled(loaded, run, dt, substeps, x0, alpha0, signals)
         result.arrays["alpha"] = np.concatenate([[alpha0], result.arrays.pop("alpha_next")[:-1]])
         if progress is not None:
             progress(N, N)
@@ -181,6 +189,26 @@ def simulate(
     if envelope is not None:
         tr.meta |= envelope_meta(envelope, params, run, build=loaded.build.source.tag, custom=own)
     return tr
+
+
+def _mujoco_loop(loaded: LoadedModel, plant, requested: str, loop: str):
+    """(the compiled MuJoCo loop or None for the Python loop, the loop) of the MuJoCo plant ``plant``
+    and the ``loop`` resolved from the ``requested`` one: the compiled loop when resolved so, except
+    that "auto" takes the Python loop (with a warning) when MuJoCo's C library cannot be found or
+    the loop's library cannot be built."""
+    if loop != "compiled":
+        return None, loop
+    from cogsym.codegen.mujoco_loop import mujoco_c_library
+    from cogsym.sim.mujoco_loop import MujocoLoop
+
+    try:
+        mujoco_c_library()
+        return MujocoLoop(loaded, plant), "compiled"
+    except (ParameterError, BuildError) as exc:  # no libmujoco, or its loop library did not build
+        if requested == "compiled":
+            raise
+        logging.getLogger(__name__).warning("the MuJoCo plant runs in the Python loop: %s", exc)
+        return None, "python"
 
 
 def envelope_meta(envelope, params: Params, run: RunSpec, *, build: str | None = None, custom: bool = False) -> dict:
@@ -317,6 +345,11 @@ def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth
         "dt_s": params.sim.dt_s,
         "barriers": names,
         "hard": [bool(d.barrier.hard) for d in loaded.model.derived],
+        "barrier_kinds": kinds,
+        # what the replay draws (cogsym view): the arm, and the control sphere of each obstacle row
+        "robot": loaded.model.spec.robot.describe(),
+        "control_spheres": [{"barrier": d.name, **dataclasses.asdict(d.barrier.sphere)}
+                            for d in loaded.model.derived if d.barrier.sphere is not None],
         "slack_penalty": params.control.slack_penalty,
         "params": params.to_dict(),
         "dtypes": {k: str(np.asarray(v).dtype) for k, v in arrays.items()},

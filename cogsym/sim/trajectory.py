@@ -33,7 +33,7 @@ import numpy as np
 
 from cogsym.control.base import StepInputs
 from cogsym.errors import ParameterError
-from cogsym.files import atomic_open, unwritable_reason
+from cogsym.files import atomic_open, check_output_file
 
 REQUIRED = (
     "t", "q", "qd", "A", "T", "alpha", "alpha_d", "P", "tau_r", "u_A", "tau_h",
@@ -104,17 +104,8 @@ def _interrupted(exc: BaseException) -> bool:
 
 def check_path(path: str | Path) -> Path:
     """``path`` as a Path if it names a trajectory file (``.npz`` or ``.csv``) that can be
-    written (its directory exists or can be made, and files can be created there), else
-    ParameterError. Nothing is created."""
-    path = Path(path)
-    if path.suffix not in (".npz", ".csv"):
-        raise ParameterError(f"trajectory file {path}: the name must end in .npz or .csv")
-    if path.is_dir():
-        raise ParameterError(f"trajectory file {path} is a directory: name a file ending in .npz or .csv")
-    why = unwritable_reason(path.parent)
-    if why is not None:
-        raise ParameterError(f"trajectory file {path} cannot be written: {why}; choose another --out")
-    return path
+    written, else ParameterError (:func:`cogsym.files.check_output_file`). Nothing is created."""
+    return check_output_file(path, "trajectory file", (".npz", ".csv"))
 
 
 def read(path: str | Path) -> Trajectory:

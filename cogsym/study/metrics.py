@@ -36,6 +36,24 @@ def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2])]
 
 
+def hard_barrier_minima(tr: Trajectory) -> dict[str, float]:
+    """Each hard barrier's minimum over the run, at the samples and over every hold's sub-steps."""
+    hard = np.array(tr.meta["hard"], bool)
+    names = np.array(tr.meta["barriers"])[hard]
+    H = np.minimum(tr["h"][:, hard], tr["h_substep_min"][:, hard])
+    return {str(name): float(np.min(H[:, k])) for k, name in enumerate(names)}
+
+
+def hard_barrier_line(tr: Trajectory) -> str:
+    """The run's status line: which hard barriers went below zero (at a sample or between samples)
+    and how far, whatever the QP's slack, fallback or margin counters say; or that none did."""
+    low = {k: v for k, v in hard_barrier_minima(tr).items() if not v >= 0}
+    if not low:
+        return f"status: every hard barrier held ({sum(tr.meta['hard'])} of them, at the samples and between them)"
+    worst = ", ".join(f"{k} (min {v:.3g})" for k, v in sorted(low.items(), key=lambda kv: kv[1]))
+    return f"status: HARD BARRIER VIOLATED: {len(low)} of {sum(tr.meta['hard'])} went below zero: {worst}"
+
+
 def run_metrics(tr: Trajectory) -> dict[str, float]:
     """Raw metrics and safety counts of one run."""
     dt = tr.dt

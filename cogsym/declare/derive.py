@@ -1,0 +1,691 @@
+"""An arm from its URDF alone: the file checked, then every choice a controller needs derived.
+
+:func:`check_urdf` reads a URDF and refuses, before anything is derived, what cogsym cannot
+take, naming the joint, link or file and the field: a floating or planar joint (a moving
+base), a joint whose parent or child link is not declared, a link that is the child of
+two joints (a closed chain), no root link or several, a frame that is not a link, a
+prismatic joint between base and end effector, an actuated joint without ``<limit>`` or
+with a missing, zero or non-finite ``velocity``/``effort`` (a revolute joint also needs
+``lower < upper``), a moving link with ``<visual>`` or ``<collision>`` but no
+``<inertial>`` (its mass would silently be zero) or with a negative mass, and a
+mesh file that is not there.
+
+:func:`derive_arm` then derives, from the file alone (each choice can be given instead,
+the ``[robot]`` table of :data:`ROBOT_KEYS`, or a parameter of ``params``):
+
+* **joints**: the revolute and continuous joints on the path from ``base`` (default: the
+  root link) to ``end_effector`` (default: the leaf link reached through the most such
+  joints); every other joint (grippers, mimic joints) is fixed;
+* **control spheres**: every moving link's collision geometry (boxes, cylinders and
+  spheres through their bounding boxes, meshes through their vertices, read by trimesh) is
+  covered by at most :data:`MAX_SPHERES_PER_LINK` spheres: the points lie in a cylinder of
+  radius r about their principal axis, of length L; cut into k = min(MAX, ceil(L / 2r))
+  slabs of length s = L / k, each slab lies in the sphere of radius sqrt(r^2 + (s/2)^2)
+  about its centre, so the spheres cover the geometry's convex hull (a sphere whose centre
+  the joints do not move is left out: its distance to an obstacle is a constant). The end
+  effector's origin is a sphere of radius 0;
+* **home**: the posture of largest manipulability sqrt(det(J J^T)) (J the end effector's
+  position Jacobian) inside the middle half of each joint's range (continuous joints in
+  [-pi, pi]) with the end effector above the base and 0.3-0.5 reach out from it (reach: the
+  sum of the chain's joint offsets), from a fixed set of starts;
+* **task and obstacle** (derived together, or given together: ``scenario.ref_center_m``,
+  ``ref_radius_m``, ``ref_normal``, ``ref_phase_rad``, ``safety.obstacles_m``, ``d_safe_m``):
+  a horizontal circle (the study's period) of radius r = min(0.15 m, reach / 6) through the
+  end effector's home position, its centre r further out from the base (else in, else
+  aside); the obstacle sphere (radius r / 3) sits at the circle's far point, r / 5 aside
+  along the tangent; r halves (at most 3 times) until inverse kinematics reaches 64 points
+  of the circle within the middle 90 % of the joint ranges and, at home, every control
+  sphere but the end effector's is clear of the obstacle by its radius. Positions are
+  measured from the base link's origin (its axes are the world's);
+* **rate and gains**: a 1 kHz loop (``sim.dt_s = 0.001``, a torque controller's usual
+  rate); linear class-K gains k = min(0.02 / dt, sqrt(a_min / r)) for the obstacles and the
+  joint speeds and 2 k for the joint limits, where a_min = min_j (tau_max_j - |G_j|) / M_jj
+  at home is the smallest joint acceleration the motors give against gravity (a
+  relative-degree-2 row asks k^2 times its distance of acceleration where it starts, and
+  k dt <= 0.02 keeps the sampled row close to the continuous one);
+* as for every URDF arm: the inertia-weighted QP metric, the Gauss-Newton MPC Hessian and
+  no sampled-data margin (see docs/guides/urdf-arms.md).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogsym.declare.barriers import ControlSphere
+from cogsym.declare.urdf import origin_transform, read_mesh, read_urdf, resolve_mesh, xyz
+from cogsym.errors import ModelError
+
+#: the keys of a ``[robot]`` table (TOML) / a registry entry: the file, its frames and the
+#: derived choices that can be given instead
+ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "params")
+MAX_SPHERES_PER_LINK = 2
+ACTUATED = ("revolute", "continuous")
+#: parameters every URDF arm takes unless told otherwise (see the module docstring)
+URDF_ARM_PARAMS = {
+    "safety": {"sampled_data_margin": False},
+    "mpc": {"hessian": "gauss-newton"},
+    "control": {"qp_metric": "inertia"},
+}
+DT_S = 0.001
+#: every parameter :func:`derive_arm` may set (those a caller sets itself are not derived)
+DERIVED = {"safety": ("sampled_data_margin", "obstacles_m", "d_safe_m"), "mpc": ("hessian",),
+           "control": ("qp_metric", "class_k_obs", "class_k_joint", "class_k_v"), "sim": ("dt_s",),
+           "scenario": ("ref_center_m", "ref_radius_m", "ref_normal", "ref_phase_rad")}
+INNER = 0.9  # the fraction of each joint's range the task's inverse kinematics keeps to
+HOME_INNER = 0.5  # and home
+
+
+def _error(path: Path, what: str) -> ModelError:
+    return ModelError(f"URDF {path}: {what}")
+
+
+@dataclass(frozen=True)
+class UrdfJoint:
+    name: str
+    type: str
+    parent: str
+    child: str
+    element: Any = field(repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class UrdfTree:
+    """A checked URDF: its links (name -> element), joints (name -> :class:`UrdfJoint`, file
+    order), the joint above each child link and the root link."""
+
+    path: Path
+    links: dict
+    joints: dict
+    parent_joint: dict
+    root: str
+
+    def path_joints(self, base: str, tip: str) -> list[UrdfJoint]:
+        """The joints from link ``base`` down to link ``tip`` (ModelError if tip is not below base)."""
+        out, at, seen = [], tip, set()
+        while at != base:
+            if at in seen:
+                raise _error(self.path, f"the joints above link {tip!r} form a loop (through {at!r})")
+            seen.add(at)
+            if at not in self.parent_joint:
+                raise _error(self.path, f"link {tip!r} is not below the base link {base!r}: no chain joins them "
+                                        f"(choose --base among the links above {tip!r})")
+            joint = self.parent_joint[at]
+            out.append(joint)
+            at = joint.parent
+        return out[::-1]
+
+    def below(self, link: str) -> list[str]:
+        """Every link in the subtree of ``link``, itself included."""
+        children: dict[str, list[str]] = {}
+        for j in self.joints.values():
+            children.setdefault(j.parent, []).append(j.child)
+        out, todo = [], [link]
+        while todo:
+            at = todo.pop()
+            out.append(at)
+            todo.extend(children.get(at, []))
+        return out
+
+
+def check_urdf(path, base: str | None = None, end_effector: str | None = None, joints_given=None, *,
+               meshes: bool = True) -> tuple[UrdfTree, str, str, list[str]]:
+    """The checked tree of the URDF at ``path``, the base and end-effector links and the controlled
+    joints: ``joints_given``, each checked (it exists, is revolute or continuous, lies between base
+    and end effector), or the actuated joints between them (a prismatic one is then refused). With
+    ``meshes``, the collision meshes of the moving links (what control spheres are derived from)
+    must be there. See the module docstring for the rest that is refused."""
+    path = Path(path)
+    root = read_urdf(path)
+    links = {}
+    for link in root.findall("link"):
+        name = link.get("name")
+        if not name:
+            raise _error(path, "a <link> has no name attribute")
+        if name in links:
+            raise _error(path, f"link {name!r} is declared twice")
+        links[name] = link
+    joints, parent_joint = {}, {}
+    for el in root.findall("joint"):
+        name, kind = el.get("name"), el.get("type")
+        if not name:
+            raise _error(path, "a <joint> has no name attribute")
+        if kind not in ("revolute", "continuous", "prismatic", "fixed", "floating", "planar"):
+            raise _error(path, f"joint {name!r} has type={kind!r}; URDF joints are revolute, continuous, prismatic, "
+                               "fixed, floating or planar")
+        ends = {}
+        for end in ("parent", "child"):
+            e = el.find(end)
+            ends[end] = e.get("link") if e is not None else None
+            if ends[end] is None:
+                raise _error(path, f"joint {name!r} has no <{end} link=...>")
+            if ends[end] not in links:
+                raise _error(path, f"joint {name!r}: <{end} link={ends[end]!r}> is not a declared link")
+        joint = UrdfJoint(name, kind, ends["parent"], ends["child"], el)
+        if joint.child in parent_joint:
+            raise _error(path, f"link {joint.child!r} is the child of joints {parent_joint[joint.child].name!r} and "
+                               f"{name!r}: a closed chain, which cogsym does not take (a URDF is a tree)")
+        joints[name], parent_joint[joint.child] = joint, joint
+    roots = [n for n in links if n not in parent_joint]
+    if len(roots) != 1:
+        raise _error(path, f"{len(roots)} root links ({', '.join(roots) or 'none: the joints form a loop'}); a "
+                           "fixed-base arm has one")
+    tree = UrdfTree(path, links, joints, parent_joint, roots[0])
+    for name in (base, end_effector):
+        if name is not None and name not in links:
+            raise _error(path, f"no link {name!r} (a frame must be a link); its links are {', '.join(links)}")
+    base = base or tree.root
+    if end_effector is None:
+        end_effector = _deepest_leaf(tree, base)
+    chain = tree.path_joints(tree.root, end_effector)
+    for joint in chain:  # a floating or planar joint above the end effector moves the arm's base
+        if joint.type in ("floating", "planar"):
+            raise _error(path, f"joint {joint.name!r} is {joint.type!r}: a moving base. cogsym controls fixed-base "
+                               "arms; fix the base (a fixed joint to the world) or describe the arm alone")
+    chain = tree.path_joints(base, end_effector)
+    if joints_given is None:
+        actuated = []
+        for joint in chain:
+            if joint.type == "prismatic":
+                raise _error(path, f"joint {joint.name!r} between {base!r} and {end_effector!r} is prismatic; cogsym "
+                                   "controls revolute and continuous joints (make it fixed in the URDF)")
+            if _actuated(joint):
+                actuated.append(joint.name)
+        if not actuated:
+            raise _error(path, f"no revolute or continuous joint between {base!r} and {end_effector!r}")
+    else:
+        actuated = list(joints_given)
+        on_chain = {j.name for j in chain}
+        for name in actuated:
+            if name not in joints:
+                raise _error(path, f"no joint named {name!r}; its revolute joints are "
+                                   + ", ".join(n for n, j in joints.items() if j.type in ACTUATED))
+            if joints[name].type not in ACTUATED:
+                raise _error(path, f"joint {name!r} is {joints[name].type!r}; cogsym controls revolute and continuous "
+                                   "joints (leave it out of joints, and it is fixed)")
+            if name not in on_chain:
+                raise _error(path, f"joint {name!r} is not between the base {base!r} and the end effector "
+                                   f"{end_effector!r}")
+    for name in actuated:
+        _check_limit(tree, joints[name])
+    moving = tree.below(joints[actuated[0]].child)
+    for link in moving:
+        _check_inertial(tree, link)
+    for link in moving if meshes else ():
+        for col in tree.links[link].findall("collision"):
+            for mesh in col.iter("mesh"):
+                filename = mesh.get("filename")
+                if not filename:
+                    raise _error(path, f"link {link!r} has a <collision> <mesh> without filename")
+                if not resolve_mesh(path, filename).is_file():
+                    raise _error(path, f"link {link!r}: collision mesh file {filename!r} is not there (looked for "
+                                       f"{resolve_mesh(path, filename)})")
+    return tree, base, end_effector, actuated
+
+
+def _actuated(joint: UrdfJoint) -> bool:
+    """A joint cogsym controls: revolute or continuous, and not a mimic of another."""
+    return joint.type in ACTUATED and joint.element.find("mimic") is None
+
+
+def _deepest_leaf(tree: UrdfTree, base: str) -> str:
+    """The leaf link below ``base`` reached through the most revolute and continuous joints; among
+    leaves behind the same last such joint, one reached through fixed joints only (a flange or tool
+    frame rather than a finger), the first the file declares."""
+    order = {name: i for i, name in enumerate(tree.links)}
+    leaves = sorted((n for n in tree.below(base) if not any(j.parent == n for j in tree.joints.values())),
+                    key=order.get)
+    paths = {leaf: tree.path_joints(base, leaf) for leaf in leaves}
+    count = {leaf: sum(_actuated(j) for j in p) for leaf, p in paths.items()}
+    best = max(count.values(), default=0)
+    if best == 0:
+        raise _error(tree.path, f"no revolute or continuous joint below the base link {base!r}")
+    tips = [leaf for leaf in leaves if count[leaf] == best]
+    last = {[j.name for j in paths[leaf] if _actuated(j)][-1] for leaf in tips}
+    if len(last) > 1:
+        raise _error(tree.path, f"the end effector is not clear: links {', '.join(tips)} end chains of {best} joints "
+                                "(give --end-effector)")
+
+    def moves_after_last(leaf: str) -> bool:
+        p = paths[leaf]
+        k = max(i for i, j in enumerate(p) if _actuated(j))
+        return any(j.type != "fixed" for j in p[k + 1:])
+
+    return sorted(tips, key=lambda leaf: (moves_after_last(leaf), order[leaf]))[0]
+
+
+def _check_limit(tree: UrdfTree, joint: UrdfJoint) -> None:
+    path, limit = tree.path, joint.element.find("limit")
+    if limit is None:
+        raise _error(path, f"actuated joint {joint.name!r} has no <limit>: cogsym takes its speed and torque bounds "
+                           "from <limit velocity=... effort=...> (and a revolute joint's range from lower/upper)")
+    keys = ("velocity", "effort") + (("lower", "upper") if joint.type == "revolute" else ())
+    values = {}
+    for key in keys:
+        text = limit.get(key)
+        try:
+            values[key] = float(text)
+        except (TypeError, ValueError):
+            raise _error(path, f"joint {joint.name!r}: <limit {key}=...> is "
+                               f"{'missing' if text is None else repr(text)}; give a finite number") from None
+        if not math.isfinite(values[key]):
+            raise _error(path, f"joint {joint.name!r}: <limit {key}={text!r}> is not finite")
+    for key in ("velocity", "effort"):
+        if values[key] <= 0:
+            raise _error(path, f"joint {joint.name!r}: <limit {key}={limit.get(key)!r}>; cogsym needs the joint's "
+                               f"{'speed' if key == 'velocity' else 'torque'} bound, a number > 0 (never assumes none)")
+    if joint.type == "revolute" and not values["lower"] < values["upper"]:
+        raise _error(path, f"joint {joint.name!r}: <limit lower={values['lower']} upper={values['upper']}>; "
+                           "expected lower < upper")
+
+
+def _check_inertial(tree: UrdfTree, link: str) -> None:
+    path, el = tree.path, tree.links[link]
+    inertial = el.find("inertial")
+    if inertial is None:
+        if el.find("visual") is not None or el.find("collision") is not None:
+            raise _error(path, f"link {link!r} moves and has geometry but no <inertial>: its mass would be taken as "
+                               "zero; add <inertial> (<mass value>, <origin>, <inertia>)")
+        return
+    mass, inertia = inertial.find("mass"), inertial.find("inertia")
+    if mass is None or inertia is None:
+        raise _error(path, f"link {link!r}: <inertial> without <{'mass' if mass is None else 'inertia'}>")
+    try:
+        m = float(mass.get("value"))
+    except (TypeError, ValueError):
+        raise _error(path, f"link {link!r}: <mass value={mass.get('value')!r}> is not a number") from None
+    if not (math.isfinite(m) and m >= 0):
+        raise _error(path, f"link {link!r}: <mass value={mass.get('value')!r}>; expected a finite number >= 0 kg")
+    for key in ("ixx", "iyy", "izz"):
+        try:
+            v = float(inertia.get(key, "nan"))
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v >= 0):
+            raise _error(path, f"link {link!r}: <inertia {key}={inertia.get(key)!r}>; expected a finite number >= 0")
+
+
+# the geometry of a link ----------------------------------------------------------------------------
+def _origin(element) -> tuple[np.ndarray, np.ndarray]:
+    T = origin_transform(element.find("origin") if element is not None else None)
+    return T[:3, 3], T[:3, :3]
+
+
+def collision_points(tree: UrdfTree, link: str) -> np.ndarray:
+    """Points (k, 3) in ``link``'s axes whose convex hull contains its collision geometry."""
+    pts = []
+    for col in tree.links[link].findall("collision"):
+        p, R = _origin(col)
+        geo = col.find("geometry")
+        shape = geo[0] if geo is not None and len(geo) else None
+        if shape is None:
+            continue
+        if shape.tag == "mesh":
+            file = resolve_mesh(tree.path, shape.get("filename"))
+            try:
+                local = read_mesh(file, xyz(shape, "scale", [1, 1, 1]))[0]
+            except ModelError as exc:
+                raise _error(tree.path, f"link {link!r}: {exc}") from None
+        else:
+            if shape.tag == "box":
+                half = 0.5 * xyz(shape, "size", [0, 0, 0])
+            elif shape.tag in ("cylinder", "capsule"):
+                r, length = (_length(tree, link, shape, k) for k in ("radius", "length"))
+                half = np.array([r, r, 0.5 * length + (r if shape.tag == "capsule" else 0.0)])
+            elif shape.tag == "sphere":
+                half = np.full(3, _length(tree, link, shape, "radius"))
+            else:
+                raise _error(tree.path, f"link {link!r}: collision geometry <{shape.tag}> is not a URDF shape")
+            local = half * np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+        pts.append(local @ R.T + p)
+    return np.vstack(pts) if pts else np.zeros((0, 3))
+
+
+def cover(points: np.ndarray, max_spheres: int = MAX_SPHERES_PER_LINK) -> list[tuple[np.ndarray, float]]:
+    """At most ``max_spheres`` spheres (centre, radius) whose union contains the convex hull of
+    ``points`` (k, 3): the slabs of their bounding cylinder about the principal axis (its sign
+    fixed so that its largest component is positive: the same spheres, in the same order, on
+    every machine). Centres are rounded to 0.1 mm and radii up to the next 0.1 mm above what the
+    rounding of the centre can cost, so the rounded spheres still cover."""
+    c0 = points.mean(axis=0)
+    d = points - c0
+    axis = np.linalg.svd(d, full_matrices=False)[2][0] if len(points) > 1 else np.array([1.0, 0.0, 0.0])
+    axis = axis * (1.0 if axis[np.argmax(np.abs(axis))] > 0 else -1.0)
+    t = d @ axis
+    r = float(np.max(np.linalg.norm(d - np.outer(t, axis), axis=1)))
+    t0, t1 = float(t.min()), float(t.max())
+    length = t1 - t0
+    k = 1 if length <= 2 * r else max_spheres if r == 0 else min(max_spheres, math.ceil(length / (2 * r)))
+    s = length / k
+    radius = math.sqrt(r**2 + (s / 2) ** 2)
+    out = []
+    for i in range(k):
+        c = np.round(c0 + (t0 + (i + 0.5) * s) * axis, 4)
+        grown = radius + float(np.linalg.norm(c - (c0 + (t0 + (i + 0.5) * s) * axis)))
+        out.append((c, math.ceil(grown * 1e4) / 1e4))
+    return out
+
+
+def _length(tree: UrdfTree, link: str, shape, key: str) -> float:
+    try:
+        v = float(shape.get(key))
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0):
+        raise _error(tree.path, f"link {link!r}: <{shape.tag} {key}={shape.get(key)!r}> in <collision>; expected a "
+                                "length >= 0 m")
+    return v
+
+
+def _identifier(text: str) -> str:
+    name = re.sub(r"\W", "_", text).strip("_") or "link"
+    return name if name[0].isalpha() else f"l_{name}"
+
+
+def covering_spheres(tree: UrdfTree, links: list[str], end_effector: str) -> tuple[ControlSphere, ...]:
+    """The control spheres of :func:`cover` on each of ``links``, and the end effector's origin."""
+    out = [ControlSphere("ee", end_effector, (0.0, 0.0, 0.0), 0.0)]
+    for link in links:
+        pts = collision_points(tree, link)
+        if len(pts):
+            for i, (c, r) in enumerate(cover(pts)):
+                out.append(ControlSphere(f"{_identifier(link)}_{i}", link, tuple(float(v) for v in c), r))
+    return tuple(out)
+
+
+# the derivation -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ArmDerivation:
+    """Every choice of an arm from its URDF: the robot table (``robot``: urdf, base, end_effector,
+    joints, home, spheres), the parameters derived (``params``: tables), and how each was found
+    (``notes``: key -> text, for ``cogsym describe``)."""
+
+    name: str
+    robot: dict
+    params: dict
+    notes: dict
+    arm: Any = field(default=None, repr=False, compare=False)
+
+
+def model_name(path: Path) -> str:
+    """The model name of a URDF arm: its file name, as a C identifier (it prefixes C symbols)."""
+    return _identifier(path.stem.lower())
+
+
+def robot_table(table: Mapping, where: str = "[robot]") -> dict:
+    """``table`` checked: only :data:`ROBOT_KEYS`, ``urdf`` given, each value of its type; the URDF's
+    path made absolute (it names the model, so one file is one model from any directory)."""
+    if not isinstance(table, Mapping):
+        raise ModelError(f"{where} = {table!r}: expected a table (urdf = \"arm.urdf\", end_effector = ...)")
+    unknown = sorted(set(table) - set(ROBOT_KEYS))
+    if unknown:
+        raise ModelError(f"{where}: unknown key {unknown[0]!r}; the keys are {', '.join(ROBOT_KEYS)}")
+    if not isinstance(table.get("urdf"), (str, Path)):
+        raise ModelError(f"{where}: urdf = {table.get('urdf')!r}; expected the path of the arm's URDF file")
+    out = dict(table)
+    out["urdf"] = str(Path(out["urdf"]).expanduser().resolve())
+    for key in ("end_effector", "base"):
+        if key in out and not isinstance(out[key], str):
+            raise ModelError(f"{where}: {key} = {out[key]!r}; expected a link name")
+    if "joints" in out and not (isinstance(out["joints"], (list, tuple)) and out["joints"]
+                                and all(isinstance(j, str) for j in out["joints"])):
+        raise ModelError(f"{where}: joints = {out['joints']!r}; expected a non-empty list of joint names")
+    if "home" in out and not (isinstance(out["home"], (list, tuple))
+                              and all(isinstance(v, (int, float)) and math.isfinite(v) for v in out["home"])):
+        raise ModelError(f"{where}: home = {out['home']!r}; expected a list of joint angles (rad)")
+    if "params" in out:
+        tables = out["params"]
+        if not isinstance(tables, Mapping) or not all(isinstance(v, Mapping) for v in tables.values()):
+            raise ModelError(f"{where}: params = {tables!r}; expected tables of parameters ({{ sim = {{ dt_s = ... }} }})")
+        bad = [f"{sec}.{key}" for sec, values in tables.items() for key in values if key not in DERIVED.get(sec, ())]
+        if bad:
+            raise ModelError(f"{where}: params sets {bad[0]}, which is not derived for an arm (set it in its own "
+                             f"[{bad[0].split('.')[0]}] table); derived: "
+                             + ", ".join(f"{sec}.{k}" for sec, keys in DERIVED.items() for k in keys))
+    if "spheres" in out:
+        if not isinstance(out["spheres"], (list, tuple)):
+            raise ModelError(f"{where}: spheres = {out['spheres']!r}; expected a list of tables")
+        spheres = []
+        for i, sp in enumerate(out["spheres"]):
+            if isinstance(sp, ControlSphere):
+                spheres.append(sp)
+                continue
+            if not isinstance(sp, Mapping) or not {"name", "frame"} <= set(sp) or set(sp) - {"name", "frame", "offset", "radius_m"}:
+                raise ModelError(f"{where}: spheres[{i}] = {sp!r}; expected a table with name, frame, offset "
+                                 "([x, y, z] m) and radius_m")
+            try:
+                spheres.append(ControlSphere(sp["name"], sp["frame"], tuple(sp.get("offset", (0.0, 0.0, 0.0))),
+                                             sp.get("radius_m", 0.0)))
+            except TypeError:
+                raise ModelError(f"{where}: spheres[{i}] = {sp!r}; offset is [x, y, z] m and radius_m a number") from None
+        out["spheres"] = tuple(spheres)
+    return out
+
+
+def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None = None) -> ArmDerivation:
+    """Every choice of the arm of ``table`` (a ``[robot]`` table: :data:`ROBOT_KEYS`, urdf required)
+    that it does not give, and every parameter of the module docstring that ``chosen`` (tables of
+    parameters the caller sets itself) does not set; ``params`` (default Params()) supplies the
+    rest (the human-torque bound, the period of the task)."""
+    from cogsym.declare.params import Params
+    from cogsym.declare.robots import Robot
+
+    table = robot_table(table)
+    table.pop("params", None)
+    chosen = {sec: dict(v) for sec, v in (chosen or {}).items()}
+    path = Path(table["urdf"])
+    tree, base, ee, actuated = check_urdf(path, table.get("base"), table.get("end_effector"), table.get("joints"),
+                                          meshes="spheres" not in table)
+    notes = {"base": "the root link" if "base" not in table else "given",
+             "end_effector": "the leaf link reached through the most joints" if "end_effector" not in table else "given"}
+    joints = tuple(actuated)
+    notes["joints"] = ("the revolute and continuous joints from base to end effector (the others fixed)"
+                       if "joints" not in table else "given")
+    links = tree.below(tree.joints[joints[0]].child)
+    base_params = params or Params()
+    params = Params.from_dict(chosen, base=base_params)
+    robot = Robot.from_urdf(path, joints, ee, name=model_name(path), gravity=params.arm.gravity_m_s2,
+                            home=table.get("home"), base=base)
+    kin = _Kinematics(robot)
+    lo, hi = (np.array(v, float) for v in (robot.limits.lower, robot.limits.upper))
+    box_lo, box_hi = _inner(lo, hi, INNER)
+    chain = tree.path_joints(base, ee)
+    first = min(i for i, j in enumerate(chain) if j.name in joints)
+    reach = sum(float(np.linalg.norm(_origin(j.element)[0])) for j in chain[first + 1:])
+    kin.origin = np.asarray(robot.frame_position(base, np.zeros(robot.n)), float).ravel()
+    if "home" in table:
+        home, notes["home"] = np.asarray(table["home"], float), "given"
+    else:
+        home = kin.most_manipulable(*_inner(lo, hi, HOME_INNER), reach)
+        robot.home = tuple(float(v) for v in home)
+        notes["home"] = "the most manipulable posture in the middle half of the ranges, end effector above the base"
+    if "spheres" in table:
+        spheres, notes["spheres"] = tuple(table["spheres"]), "given"
+    else:
+        spheres = tuple(sp for sp in covering_spheres(tree, links, ee) if kin.moves(sp, lo, hi))
+        notes["spheres"] = (f"the collision geometry of each moving link covered by <= {MAX_SPHERES_PER_LINK} "
+                            "spheres, and the end effector's origin")
+    derived: dict[str, dict] = {sec: dict(v) for sec, v in URDF_ARM_PARAMS.items()}
+
+    def unset(sec: str, key: str) -> bool:
+        return key not in chosen.get(sec, {})
+
+    dt = params.sim.dt_s if not unset("sim", "dt_s") else DT_S
+    if unset("sim", "dt_s"):
+        derived.setdefault("sim", {})["dt_s"] = DT_S
+        notes["sim.dt_s"] = "a 1 kHz torque loop"
+    scen = ("ref_center_m", "ref_radius_m", "ref_normal", "ref_phase_rad")
+    task_keys = [("scenario", k) for k in scen] + [("safety", "obstacles_m"), ("safety", "d_safe_m")]
+    given = [f"{sec}.{k}" for sec, k in task_keys if not unset(sec, k)]
+    if given and len(given) < len(task_keys):
+        raise ModelError(f"robot {robot.name!r}: {', '.join(given)} given, but not "
+                         + ", ".join(f"{sec}.{k}" for sec, k in task_keys if unset(sec, k))
+                         + ": the task and its obstacle are derived together or given together")
+    if not given:
+        task = kin.task(home, box_lo, box_hi, reach, spheres)
+        derived.setdefault("scenario", {}).update({k: task[k] for k in scen})
+        derived.setdefault("safety", {}).update({"obstacles_m": task["obstacles_m"], "d_safe_m": task["d_safe_m"]})
+        notes["task"] = (f"a horizontal circle of radius {task['ref_radius_m']:g} m through the home position, the "
+                         f"obstacle (radius {task['d_safe_m']:g} m) at its far point")
+        length = task["ref_radius_m"]
+    else:
+        length = params.scenario.ref_radius_m
+    gains = ("class_k_obs", "class_k_joint", "class_k_v")
+    if any(unset("control", k) for k in gains):
+        a_min, joint = kin.acceleration_authority(home)
+        if a_min <= 0:
+            raise ModelError(f"robot {robot.name!r}: joint {joint!r} cannot hold the arm against gravity at home "
+                             f"(its <limit effort> is below the gravity torque there); give [robot] home, or "
+                             "[control] class_k_obs, class_k_joint and class_k_v")
+        k = round(max(min(0.02 / dt, math.sqrt(a_min / length)), 1.0), 2)
+        derived.setdefault("control", {}).update({key: v for key, v in (("class_k_obs", [k, k]),
+                                                  ("class_k_joint", [2 * k, 2 * k]), ("class_k_v", k)) if unset("control", key)})
+        notes["control.class_k"] = (f"k = min(0.02/dt = {0.02 / dt:g}, sqrt(a_min / r) = "
+                                    f"{math.sqrt(a_min / length):.3g}) with a_min = {a_min:.3g} rad/s^2 ({joint})")
+    for sec, values in chosen.items():  # what the caller sets is not derived
+        for key in values:
+            derived.get(sec, {}).pop(key, None)
+    derived = {sec: v for sec, v in derived.items() if v}
+    robot_out = {"urdf": str(path), "base": base, "end_effector": ee, "joints": list(joints),
+                 "home": [float(v) for v in home], "spheres": spheres}
+    return ArmDerivation(model_name(path), robot_out, derived, notes, robot)
+
+
+def _inner(lo: np.ndarray, hi: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """The middle ``fraction`` of each joint's range ([-pi, pi] scaled alike for a continuous joint)."""
+    lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
+    return lo + 0.5 * (1 - fraction) * (hi - lo), hi - 0.5 * (1 - fraction) * (hi - lo)
+
+
+class _Kinematics:
+    """Numeric forward kinematics, Jacobian and dynamics of a UrdfArm (CasADi Functions of q)."""
+
+    def __init__(self, robot):
+        import casadi as cs
+
+        self.robot = robot
+        q = cs.SX.sym("q", robot.n)
+        p = robot.end_effector(q)
+        self.fk = cs.Function("fk", [q], [p, cs.jacobian(p, q)])
+        self.dyn = cs.Function("dyn", [q], [robot.mass_matrix(q), robot.gravity(q)])
+        self.origin = np.zeros(3)  # the base link's origin: positions are measured from it
+
+    def moves(self, sphere, lo, hi) -> bool:
+        """Whether the centre of ``sphere`` moves with the joints (one on the first joint's axis
+        does not: its barrier would be a constant)."""
+        import casadi as cs
+
+        q = cs.SX.sym("q", self.robot.n)
+        J = cs.Function("J", [q], [cs.jacobian(self.robot.frame_position(sphere.frame, q, sphere.offset), q)])
+        rng = np.random.default_rng(0)
+        lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
+        return any(np.max(np.abs(np.asarray(J(rng.uniform(lo, hi)), float))) > 1e-9 for _ in range(4))
+
+    def p(self, q) -> np.ndarray:
+        return np.asarray(self.fk(q)[0], float).ravel()
+
+    def manipulability(self, q) -> float:
+        J = np.asarray(self.fk(q)[1], float)
+        return math.sqrt(max(np.linalg.det(J @ J.T), 0.0))
+
+    def most_manipulable(self, lo: np.ndarray, hi: np.ndarray, reach: float) -> np.ndarray:
+        from scipy.optimize import minimize
+
+        z0 = self.origin[2]
+        mid = 0.5 * (lo + hi)
+        starts = [mid] + [mid + s * 0.4 * (hi - lo) * np.array([(-1) ** (i + j) for i in range(len(mid))])
+                          for j, s in enumerate((1.0, -1.0, 0.5, -0.5))]
+
+        def cost(q):
+            w = self.manipulability(q)
+            p = self.p(q) - self.origin
+            d = math.hypot(p[0], p[1])
+            off = max(0.0, 0.05 - p[2]) ** 2 + max(0.0, d - 0.5 * reach) ** 2 + max(0.0, 0.3 * reach - d) ** 2
+            return -math.log(w + 1e-9) + 1e3 * off + 1e-2 * float(np.sum(((q - mid) / (hi - lo)) ** 2))
+
+        best = None
+        for q0 in starts:
+            res = minimize(cost, np.clip(q0, lo, hi), method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                           options={"maxiter": 200})
+            if best is None or res.fun < best.fun:
+                best = res
+        if self.p(best.x)[2] < z0:
+            raise ModelError(f"robot {self.robot.name!r}: no posture in the middle of the joint ranges puts the end "
+                             "effector above the base; give [robot] home")
+        return np.round(best.x, 4)
+
+    def _ik(self, q, target, lo, hi) -> tuple[np.ndarray, float]:
+        """Damped least squares from ``q`` toward ``target`` within [lo, hi] (Levenberg-Marquardt damping)."""
+        q, lam = np.clip(q, lo, hi), 1e-3
+        err = float(np.linalg.norm(target - self.p(q)))
+        for _ in range(80):
+            if err < 1e-7:
+                break
+            p, J = (np.asarray(v, float) for v in self.fk(q))
+            step = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(3), target - p.ravel())
+            trial = np.clip(q + step, lo, hi)
+            e = float(np.linalg.norm(target - self.p(trial)))
+            if e < err:
+                q, err, lam = trial, e, max(lam / 3, 1e-9)
+            else:
+                lam *= 10
+                if lam > 1e6:
+                    break
+        return q, err
+
+    def _reaches(self, home, center, r, phase, e1, e2, lo, hi) -> bool:
+        q = np.array(home, float)
+        for ph in phase + np.linspace(0, 2 * np.pi, 64, endpoint=False):
+            q, err = self._ik(q, center + r * (math.cos(ph) * e1 + math.sin(ph) * e2), lo, hi)
+            if err > 1e-4:
+                return False
+        return True
+
+    def _clear(self, home, obstacle, radius: float, spheres) -> bool:
+        """Whether every control sphere but the end effector's is at least ``radius`` clear of the
+        obstacle sphere (centre ``obstacle``, radius ``radius``) at ``home``."""
+        import casadi as cs
+
+        q = cs.DM(np.asarray(home, float))
+        for sp in spheres:
+            if sp.name == "ee":
+                continue
+            c = np.asarray(self.robot.frame_position(sp.frame, q, sp.offset), float).ravel()
+            if np.linalg.norm(c - obstacle) - sp.radius_m - radius < radius:
+                return False
+        return True
+
+    def task(self, home, lo, hi, reach: float, spheres) -> dict:
+        p0 = self.p(home)
+        out = np.array([p0[0] - self.origin[0], p0[1] - self.origin[1], 0.0])
+        u = out / np.linalg.norm(out) if np.linalg.norm(out) > 1e-6 else np.array([1.0, 0.0, 0.0])
+        normal = np.array([0.0, 0.0, 1.0])
+        e1, e2 = np.eye(3)[0], np.eye(3)[1]  # the circle's axes for this normal (cogsym.sim.references.plane_axes)
+        r = min(0.15, reach / 6)
+        tangent = np.cross(normal, u)
+        for _ in range(4):
+            for side in (u, -u, tangent, -tangent):  # the centre out from the base first, then in, then aside
+                center = p0 + r * side
+                phase = math.atan2(-side @ e2, -side @ e1)
+                obstacle = center + r * side + 0.2 * r * np.cross(normal, side)
+                if self._clear(home, obstacle, r / 3, spheres) and self._reaches(home, center, r, phase, e1, e2, lo, hi):
+                    return {"ref_center_m": [round(float(v), 4) for v in center], "ref_radius_m": round(r, 4),
+                            "ref_normal": [0.0, 0.0, 1.0], "ref_phase_rad": round(phase, 5),
+                            "obstacles_m": [[round(float(v), 4) for v in obstacle]], "d_safe_m": round(r / 3, 4)}
+            r /= 2
+        raise ModelError(f"robot {self.robot.name!r}: inverse kinematics reaches no horizontal circle through the home "
+                         "posture's end effector within the joint ranges; give the task ([scenario] ref_center_m, "
+                         "ref_radius_m, [safety] obstacles_m, d_safe_m) or [robot] home")
+
+    def acceleration_authority(self, home) -> tuple[float, str]:
+        """min_j (tau_max_j - |G_j|) / M_jj at ``home``, and the joint j that gives it."""
+        M, G = (np.asarray(v, float) for v in self.dyn(home))
+        tau = np.array(self.robot.limits.effort, float)
+        a = (tau - np.abs(G.ravel())) / np.diag(M)
+        return float(np.min(a)), self.robot.joints[int(np.argmin(a))]
