@@ -35,20 +35,30 @@ def loaded(build_dir):
     return load(paper_2link(), build_dir=build_dir)
 
 
+def assert_no_failed_solve(tr) -> None:
+    """No step fell back because the MPC failed. A solve longer than mpc.time_budget_s also falls
+    back (OVER_BUDGET), which is the machine's speed, not the MPC's: on a loaded 2-core machine a
+    fresh-clone CI run saw 2 such steps in 3000, so those are counted apart and not held here."""
+    codes = tr["status"].astype(np.int64)
+    failed = (codes & Status.MPC_FAILED) != 0
+    assert not failed.any(), f"{failed.sum()} failed MPC solves"
+    assert not (tr["fallback"] & ~((codes & Status.OVER_BUDGET) != 0)).any(), "a fallback that is not over budget"
+
+
 #: the fault scenario is left to the slow run (20 s; the state form's test runs the disturbance one too)
 @pytest.mark.parametrize("scenario", ("disturbance", pytest.param("fault", marks=pytest.mark.slow)))
 def test_mpc_never_enters_the_obstacle(loaded, scenario):
     tr = simulate(loaded, Params(), RunSpec(scenario, "mpc", 1.0, 0))
     assert tr.meta["loop"] == "python" and tr.meta["mpc_solver"] == "fatrop"
     assert np.all(tr["h_obs"] >= 0), f"min h_obs {tr['h_obs'].min():.3e}"
-    assert not tr["fallback"].any(), f"{tr['fallback'].sum()} fallback steps"
+    assert_no_failed_solve(tr)
 
 
 def test_state_form_never_enters_the_obstacle(build_dir):
     p = Params().override(mpc={"safety_form": "state"})
     tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "mpc", 1.0, 0))
     assert np.all(tr["h_obs"] >= 0), f"min h_obs {tr['h_obs'].min():.3e}"
-    assert not tr["fallback"].any(), f"{tr['fallback'].sum()} fallback steps"
+    assert_no_failed_solve(tr)
 
 
 def test_obstacle_tightening_is_the_worst_case_deviation():
