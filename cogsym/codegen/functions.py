@@ -54,7 +54,7 @@ MAX_PARTS = 4
 
 #: the compiler's optimisation of cold code: Functions no control step calls (``lie_<barrier>``, the
 #: per-barrier Lie derivatives that tests and ``cogsym rows`` read, and ``coriolis``), in
-#: ``m_cold<k>.c``; gcc compiles CasADi's straight-line code about 4x faster at -O0 than at -O2
+#: ``m_cold<k>.c``; gcc compiles CasADi's straight-line code at -O0 in a fraction of its -O2 time
 COLD_OPTIMISATION = "-O0"
 
 
