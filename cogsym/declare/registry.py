@@ -120,13 +120,19 @@ def urdf_declaration(table: Mapping, params: Params | None = None, *, fixed: Map
     return arm_spec(name or d.name, d.arm, final, tuple(d.robot["spheres"])), d, chosen
 
 
-def urdf_arm(name: str, params: Params | None = None) -> ModelSpec:
-    """The arm ``name`` of :data:`ARMS` from the installed example-robot-data URDF."""
+def registered_declaration(name: str, params: Params | None = None):
+    """:func:`urdf_declaration` of the arm ``name`` of :data:`ARMS`, from the installed
+    example-robot-data URDF."""
     from cogsym.declare.urdf import example_robot_urdf
 
     arm = ARMS[name]
     table = dict(arm["robot"], urdf=str(example_robot_urdf(arm["robot"]["urdf"])))
-    return urdf_spec(table, params, fixed=arm["params"], free=arm.get("free", ()), name=name)
+    return urdf_declaration(table, params, fixed=arm["params"], free=arm.get("free", ()), name=name)
+
+
+def urdf_arm(name: str, params: Params | None = None) -> ModelSpec:
+    """The arm ``name`` of :data:`ARMS` from the installed example-robot-data URDF."""
+    return registered_declaration(name, params)[0]
 
 
 def redeclared_arm(spec: ModelSpec, params: Params) -> ModelSpec:
@@ -169,6 +175,13 @@ def urdf_model_name(table: Mapping) -> str:
     return URDF_PREFIX + json.dumps(out, sort_keys=True)
 
 
+def urdf_table(name: str) -> dict | None:
+    """The ``[robot]`` table a model name gives (``urdf:{json}`` or ``path/arm.urdf``), else None."""
+    if name.startswith(URDF_PREFIX):
+        return json.loads(name[len(URDF_PREFIX):])
+    return {"urdf": name} if name.endswith(".urdf") else None
+
+
 MODELS: dict[str, Callable[..., ModelSpec]] = {"paper_2link": paper_2link, "planar_3link": planar_3link,
                                                "panda": panda, "ur5": ur5}
 #: the model every command uses unless told otherwise: the paper's
@@ -181,8 +194,7 @@ def model_factory(name: str) -> Callable[..., ModelSpec]:
     importable module) or ``path/to/file.py:function`` (a file, loaded without touching
     ``sys.path``); or an arm from its URDF alone: ``path/to/arm.urdf``, or
     :func:`urdf_model_name` of a ``[robot]`` table (``urdf:{json}``)."""
-    if name.startswith(URDF_PREFIX) or name.endswith(".urdf"):
-        table = json.loads(name[len(URDF_PREFIX):]) if name.startswith(URDF_PREFIX) else {"urdf": name}
+    if (table := urdf_table(name)) is not None:
         return lambda params=None: urdf_spec(table, params)
     if ":" in name:
         module_name, _, attr = name.rpartition(":")
@@ -233,13 +245,8 @@ def describe_model(name: str, params: Params | None = None) -> str:
     from cogsym.declare.derive import DERIVED
 
     if name in ARMS:
-        from cogsym.declare.urdf import example_robot_urdf
-
-        arm = ARMS[name]
-        table = dict(arm["robot"], urdf=str(example_robot_urdf(arm["robot"]["urdf"])))
-        spec, d, chosen = urdf_declaration(table, params, fixed=arm["params"], free=arm.get("free", ()), name=name)
-    elif name.startswith(URDF_PREFIX) or name.endswith(".urdf"):
-        table = json.loads(name[len(URDF_PREFIX):]) if name.startswith(URDF_PREFIX) else {"urdf": name}
+        spec, d, chosen = registered_declaration(name, params)
+    elif (table := urdf_table(name)) is not None:
         spec, d, chosen = urdf_declaration(table, params)
     else:
         spec = model_spec(name, params)
@@ -290,7 +297,7 @@ def checked_model_spec(name: str, overrides: Mapping[str, Mapping], base: Params
     for sec, values in overrides.items():
         for key in values:
             got, want = getattr(getattr(spec.params, sec), key), getattr(getattr(asked, sec), key)
-            if got != want and (name.startswith(URDF_PREFIX) or name.endswith(".urdf")):
+            if got != want and urdf_table(name) is not None:
                 raise ParameterError(f"{sec}.{key} = {want!r}: cogsym derives it for an arm from its URDF ({got!r}); "
                                      f"give it in the arm's [robot] table as params.{sec}.{key} (a --config's own "
                                      "value on the command line is moved there; in a campaign, name the model "
