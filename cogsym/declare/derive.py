@@ -65,6 +65,12 @@ from cogsym.errors import ModelError
 #: the keys of a ``[robot]`` table (TOML) / a registry entry: the file, its frames and the
 #: derived choices that can be given instead
 ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "params")
+# ASSUMPTION (arms from a URDF, not in the paper): the derivation's rules of thumb, each a default a
+# [robot] table or --config overrides (cogsym describe prints them): at most 2 covering spheres a
+# link; home in the middle half of the ranges, 0.3-0.5 reach out; a circle of min(0.15 m, reach / 6)
+# (the registered arms' 0.15 m) with an obstacle of a third of its radius, r / 5 aside; inverse
+# kinematics within 90 % of the ranges; a 1 kHz loop (a torque controller's usual rate); class-K
+# gains k = min(0.02 / dt, sqrt(a_min / r)) and 2 k for the joint limits (the Panda's ratio).
 MAX_SPHERES_PER_LINK = 2
 ACTUATED = ("revolute", "continuous")
 #: parameters every URDF arm takes unless told otherwise (see the module docstring)
