@@ -114,6 +114,7 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("campaign_model", "cogsym.campaign.runner", "model_for"),
     ("simulate_campaign_row", "cogsym.campaign.runner", "simulate_row"),
     ("read_campaign_row", "cogsym.campaign.store", "read_row"),
+    ("verify_campaign", "cogsym.campaign.store", "verify_store"),
     ("forget_campaign_models", "cogsym.campaign.runner", "forget_models"),
 )}
 __all__ = sorted(_API)

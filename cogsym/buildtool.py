@@ -21,7 +21,8 @@ from cogsym.compile.builds import (
 )
 from cogsym.compile.toolchain import Toolchain
 from cogsym.declare.registry import MODELS, model_spec
-from cogsym.errors import CogsymError
+from cogsym.errors import EXIT_BAD_INPUT, EXIT_DISK_FULL, CogsymError, CompilerNotFoundError, DiskFullError
+from cogsym.interrupts import exit_code, handled
 from cogsym.symbolic.model import build_model
 
 
@@ -51,30 +52,49 @@ def main(argv: list[str] | None = None) -> int:
     if args.harness and not args.export:
         ap.error("--harness is part of an export: give --export DIR too")
     names = [*(args.model or []), *(str(u) for u in args.urdf)] or list(MODELS)
-    toolchain = Toolchain()
-    status = 0
     try:
-        for name in names:
-            model = build_model(model_spec(name))
-            if args.check:
-                state, source = check_build(model, args.build_dir, toolchain)
-                print(f"{source.tag}: {state.describe()}")
-                status |= 0 if state.ok else 1
-            elif args.export:
-                where = export(model, args.export / model.name, harness=args.harness)
-                print(f"{model.name}: standalone library written to {where}")
-            elif args.sources_only:
-                _, source = check_build(model, args.build_dir, toolchain)
-                write_sources(source, args.sources_only / source.tag)
-                print(f"{source.tag}: sources written to {args.sources_only / source.tag}")
-            else:
-                info = ensure_build(model, args.build_dir, toolchain)
-                print(f"{info.source.tag}: {outcome(info)} -> {info.path}")
-            if args.mpc:
-                status |= _mpc(model, args.build_dir, args.check)
+        with handled():  # SIGTERM and SIGHUP stop a build as Ctrl-C does
+            return _each_model(args, names)
+    except DiskFullError as exc:
+        print(f"build.py: error: {exc}", file=sys.stderr)
+        return EXIT_DISK_FULL
     except CogsymError as exc:
         print(f"build.py: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt as exc:
+        print(f"\nbuild.py: interrupted{f' ({exc})' if str(exc) else ''}; a build is installed whole or not at all, "
+              "so run the same command again to build the rest", file=sys.stderr)
+        return exit_code(exc)
+
+
+def _each_model(args, names: list[str]) -> int:
+    """What ``build.py`` does to each of ``names``; returns its exit status (1: a check failed)."""
+    toolchain = Toolchain()
+    status = 0
+    if args.check or args.sources_only:
+        try:  # a build is named by the compiler that made it: without one, no build can be matched
+            toolchain.path()
+        except CompilerNotFoundError as exc:
+            raise CompilerNotFoundError(f"{'--check' if args.check else '--sources-only'} names each build by "
+                                        f"this machine's C compiler, and there is none: {exc}") from None
+    for name in names:
+        model = build_model(model_spec(name))
+        if args.check:
+            state, source = check_build(model, args.build_dir, toolchain)
+            print(f"{source.tag}: {state.describe()}")
+            status |= 0 if state.ok else 1
+        elif args.export:
+            where = export(model, args.export / model.name, harness=args.harness)
+            print(f"{model.name}: standalone library written to {where}")
+        elif args.sources_only:
+            _, source = check_build(model, args.build_dir, toolchain)
+            write_sources(source, args.sources_only / source.tag)
+            print(f"{source.tag}: sources written to {args.sources_only / source.tag}")
+        else:
+            info = ensure_build(model, args.build_dir, toolchain)
+            print(f"{info.source.tag}: {outcome(info)} -> {info.path}")
+        if args.mpc:
+            status |= _mpc(model, args.build_dir, args.check)
     return status
 
 

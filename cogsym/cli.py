@@ -19,6 +19,10 @@ or ``package.module:function`` for a factory of your own), ``--config FILE.toml`
 (any parameter; unknown keys are an error listing the valid ones), ``--build-dir``
 and ``--backend {c,casadi}``. The model's factory turns the parameters given into
 its own (``planar_3link`` sets its arm and obstacle), which the command then uses.
+
+Exit codes (:mod:`cogsym.errors`): 0 done; 1 done with a "no" (incomplete, differs, invalid);
+2 bad input; 3 disk full; 130, 143, 129 stopped by SIGINT, SIGTERM, SIGHUP, every result
+left whole (:mod:`cogsym.interrupts`).
 """
 
 from __future__ import annotations
@@ -34,8 +38,17 @@ import numpy as np
 
 from cogsym.declare.params import Params, read_toml
 from cogsym.declare.registry import DEFAULT_MODEL, MODELS, checked_model_spec, model_spec
-from cogsym.errors import CogsymError, ParameterError, require_extra
-from cogsym.files import check_output_dir
+from cogsym.errors import (
+    DISK_FULL_ERRNOS,
+    EXIT_BAD_INPUT,
+    EXIT_DISK_FULL,
+    CogsymError,
+    DiskFullError,
+    ParameterError,
+    require_extra,
+)
+from cogsym.files import check_output_dir, disk_full
+from cogsym.interrupts import exit_code, handled, interrupt_in, pause_point
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
@@ -163,7 +176,9 @@ def _cmd_run(args) -> int:
 
     check_output_dir(args.out)  # before anything is built
     params = _params(args)
+    pause_point("build")
     loaded = _load(args, params)
+    pause_point("envelope")
     env = _envelope(args, loaded, params, tuple(sorted({params.safety.tau_h_max_Nm, *TABLE2_TAU})))
     res = run_study(params, args.out, loaded=loaded, seed=args.seed, loop=args.loop, envelope=env)
     print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
@@ -229,7 +244,8 @@ def _replay_path(run: Path) -> Path:
 
 
 def _view(tr, out: Path) -> None:
-    from cogsym.view.replay import size_text, write_replay
+    from cogsym.files import size_text
+    from cogsym.view.replay import write_replay
 
     replay = write_replay(tr, out)
     print(f"wrote {replay.path} ({size_text(replay.size)}, {replay.frames} frames of {len(tr['t'])} samples; "
@@ -330,12 +346,18 @@ def _cmd_campaign(args) -> int:
     from cogsym.campaign.spec import load_campaign
     from cogsym.declare.params import read_toml
 
+    if args.verify is not None:
+        return _verify_campaign(args)
+    if args.file is None or args.out is None:
+        raise CogsymError("cogsym campaign needs the campaign file and --out DIR (or --verify DIR to check a finished "
+                          "campaign)")
     if args.workers is not None and args.scheduler is not None:
         raise CogsymError("give --workers (a LocalCluster of this machine) or --scheduler (an existing cluster), not both")
     check_output_dir(args.out)
     campaign = load_campaign(args.file, read_toml(args.config) if args.config else {})  # every check, before any run
     session = run_campaign(campaign, args.out, workers=args.workers, scheduler=args.scheduler,
-                           build_dir=args.build_dir, backend=args.backend, retry_errors=args.retry_errors)
+                           build_dir=args.build_dir, backend=args.backend, retry_errors=args.retry_errors,
+                           yes=args.yes, config=str(args.config.resolve()) if args.config else None)
     if session.skipped == session.total:
         print(f"nothing to run: all {session.total} runs are in {args.out}/runs.parquet (the report is rewritten)")
     else:
@@ -347,6 +369,23 @@ def _cmd_campaign(args) -> int:
     print((Path(args.out) / "summary.md").read_text().split("\n### ")[0])
     print(f"report: {args.out}/summary.md, {args.out}/figures/, {args.out}/report.html (its worst runs' replays in "
           f"{args.out}/replays/)")
+    return 0
+
+
+def _verify_campaign(args) -> int:
+    """``cogsym campaign --verify DIR``: every check of the store, and exit 1 if one fails."""
+    from cogsym.campaign.store import verify_store
+
+    if args.file is not None or args.out is not None:
+        raise CogsymError("--verify DIR checks a finished campaign: give no campaign file and no --out")
+    problems = verify_store(args.verify)
+    for p in problems:
+        print(f"  {p}")
+    if problems:
+        print(f"{args.verify}: {len(problems)} problem{'s' * (len(problems) > 1)} found")
+        return 1
+    print(f"{args.verify}: every part is whole and of this campaign, every row's spec is its own, and the store "
+          "holds exactly the campaign's runs")
     return 0
 
 
@@ -495,8 +534,14 @@ def main(argv: list[str] | None = None) -> int:
     _common(cmp_, backend=False)
     cmp_.set_defaults(func=_cmd_compare)
     camp = sub.add_parser("campaign", help="many runs (a TOML product) on Dask into DIR/runs.parquet, with a report")
-    camp.add_argument("file", type=Path, metavar="CAMPAIGN.toml", help="the campaign (examples/campaigns/*.toml)")
-    camp.add_argument("--out", type=Path, required=True, help="campaign directory (rerun to resume)")
+    camp.add_argument("file", type=Path, metavar="CAMPAIGN.toml", nargs="?",
+                      help="the campaign (examples/campaigns/*.toml)")
+    camp.add_argument("--out", type=Path, help="campaign directory (rerun to resume)")
+    camp.add_argument("--verify", type=Path, metavar="DIR", default=None,
+                      help="check the finished campaign in DIR end to end (every part whole and of this campaign, "
+                           "every row its run's); exit 1 if a check fails")
+    camp.add_argument("--yes", action="store_true",
+                      help="run a campaign larger than campaign.max_runs (its size is printed first)")
     camp.add_argument("--config", type=Path, help="TOML file of base parameters (the campaign's sweep overrides it)")
     camp.add_argument("--workers", type=_nonneg_int, default=None,
                       help="LocalCluster worker processes (default: one per core; 0: this process, no Dask)")
@@ -538,44 +583,44 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
     try:
-        if hasattr(args, "urdf"):
-            _urdf_model(args)
-        return args.func(args)
+        with handled():  # SIGTERM and SIGHUP end a command as Ctrl-C does
+            if hasattr(args, "urdf"):
+                _urdf_model(args)
+            return args.func(args)
+    except DiskFullError as exc:
+        print(f"cogsym: error: {exc}", file=sys.stderr)
+        return EXIT_DISK_FULL
     except CogsymError as exc:
         print(f"cogsym: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except BrokenPipeError:  # the reader went away (cogsym rows | head): not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except KeyboardInterrupt:
-        return _interrupted(args)
+    except KeyboardInterrupt as exc:
+        return _interrupted(args, exc)
+    except OSError as exc:
+        if exc.errno in DISK_FULL_ERRNOS:  # a write that no cogsym code wrapped (a library's)
+            print(f"cogsym: error: {disk_full(exc.filename or args.__dict__.get('out') or '.')}", file=sys.stderr)
+            return EXIT_DISK_FULL
+        if (interrupt := interrupt_in(exc)) is not None:
+            return _interrupted(args, interrupt)
+        raise
     except Exception as exc:
-        if _caused_by_interrupt(exc):  # Ctrl-C inside a C extension's import (matplotlib's backend, ...)
-            return _interrupted(args)
+        if (interrupt := interrupt_in(exc)) is not None:  # Ctrl-C inside a C extension's import (matplotlib's backend, ...)
+            return _interrupted(args, interrupt)
         raise
 
 
-def _caused_by_interrupt(exc: BaseException) -> bool:
-    """Whether a KeyboardInterrupt is in ``exc``'s chain of causes: an extension module whose
-    initialisation a Ctrl-C interrupted raises ImportError("initialization failed") from it."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
-
-
-def _interrupted(args) -> int:
-    """What an interrupted command says (where its results are), and its exit code 130."""
+def _interrupted(args, exc: KeyboardInterrupt) -> int:
+    """What an interrupted command says (where its results are), and its exit code (130 for Ctrl-C,
+    143 for SIGTERM, 129 for SIGHUP)."""
     out = getattr(args, "out", None)
-    print("\ncogsym: interrupted" + (f"; results are moved into {out}/ only when complete, so it holds the last "
-                                     "complete run (its summary lists every file)"
-                                     if args.command in ("run", "compare") else
-                                     f"; every finished run is in {out}/runs.parquet: run the same command again "
-                                     "to run the rest" if args.command == "campaign" else ""), file=sys.stderr)
-    return 130
+    where = {"run": f"; results are moved into {out}/ only when complete, so it holds the last complete run (its "
+                    "summary lists every file)",
+             "campaign": f"; every finished run is in {out}/runs.parquet: run the same command again to run the rest"}
+    where["compare"] = where["run"]
+    print(f"\ncogsym: interrupted{f' ({exc})' if str(exc) else ''}{where.get(args.command, '')}", file=sys.stderr)
+    return exit_code(exc)
 
 
 if __name__ == "__main__":

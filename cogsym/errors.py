@@ -1,9 +1,20 @@
-"""The exceptions cogsym raises.
+"""The exceptions cogsym raises, and the exit codes of its commands.
 
 Every error subclasses :class:`CogsymError` and the built-in it behaves like, so
 callers can catch either ``cogsym.errors.ParameterError`` or plain
 ``ValueError``. Messages say what was found, what was expected and how to fix it.
+
+Exit codes: 0 done; 1 done, and the result says no (a check that failed, an incomplete
+campaign, a re-run that differs from its row); 2 bad input or a refused request
+(:class:`CogsymError`); 3 the disk is full (:class:`DiskFullError`); 128 + N stopped by
+signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP: :mod:`cogsym.interrupts`).
 """
+
+import errno
+
+EXIT_FAILED, EXIT_BAD_INPUT, EXIT_DISK_FULL = 1, 2, 3
+#: the errors of a write that found no space: a full file system, or a full quota
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 
 
 class CogsymError(Exception):
@@ -36,6 +47,21 @@ class ControlError(CogsymError, RuntimeError):
 
 class ControlInputError(ControlError, ValueError):
     """A control step was given an input outside the model's domain or not finite (names it)."""
+
+
+class DiskFullError(CogsymError, OSError):
+    """A write found its file system full (names the path and the space it needed); nothing was
+    half-written, and the command can be run again once space is freed."""
+
+
+class UnguardedInputError(ControlError):
+    """A strict :class:`~cogsym.control.fast.FastStep` step whose input carries no guarantee: the
+    brake (FALLBACK), a relaxed hard row (HARD_RELAXED) or an unmet margin (MARGIN_UNMET). ``u`` is that input, ``status`` the step's
+    status, so a caller that catches it may still apply it, knowingly."""
+
+    def __init__(self, message: str, u, status):
+        super().__init__(message)
+        self.u, self.status = u, status
 
 
 class MissingExtraError(CogsymError, ImportError):

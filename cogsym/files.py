@@ -26,17 +26,16 @@ import os
 import re
 import secrets
 import shutil
-import signal
 import socket
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from cogsym.errors import ParameterError
+from cogsym.errors import DISK_FULL_ERRNOS, DiskFullError, ParameterError
+from cogsym.interrupts import held, pause_point
 
 OWNER = ".owner"
 #: a temporary directory without an owner record (an older cogsym, or an owner record
@@ -51,8 +50,12 @@ def _tmp_name(path: Path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | Path, mode: str = "w", **kwargs) -> Iterator[IO]:
-    """``open(path, mode)`` whose content appears under ``path`` only when the block completes."""
+def atomic_open(path: str | Path, mode: str = "w", needed: int | None = None, **kwargs) -> Iterator[IO]:
+    """``open(path, mode)`` whose content appears under ``path`` only when the block completes.
+
+    A full disk (ENOSPC, or a quota's EDQUOT) while writing is a :class:`~cogsym.errors.DiskFullError`
+    naming ``path`` and the space it needed (``needed`` bytes when the caller knows them, else at
+    least what had been written); the temporary file is removed, so the old file stays."""
     if not mode.startswith("w"):
         raise ValueError(f"atomic_open writes whole files: mode {mode!r} must start with 'w'")
     path = Path(path)
@@ -63,10 +66,45 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs) -> Iterator[IO]:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        written = _size(tmp)
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if exc.errno in DISK_FULL_ERRNOS and not isinstance(exc, DiskFullError):
+            raise disk_full(path, needed if needed is not None else written, at_least=needed is None) from exc
+        raise
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def disk_full(path: str | Path, needed: int | None = None, *, at_least: bool = False) -> DiskFullError:
+    """The :class:`~cogsym.errors.DiskFullError` of a write to ``path`` that found its file system
+    full: the path, the space it needed (``needed`` bytes; ``at_least``: a lower bound) and what
+    is free there."""
+    where = first_existing(Path(path).parent)
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        free = None
+    need = "" if not needed else f", needing {'at least ' if at_least else ''}{size_text(needed)}"
+    has = "" if free is None else f" ({size_text(free)} free there)"
+    return DiskFullError(f"disk full: writing {path} failed{need}{has}; nothing was half-written: free some space "
+                         "and run the same command again")
+
+
+def size_text(size: float) -> str:
+    """A size in bytes as ``1.23 MB`` (10^6 bytes), ``4.5 kB`` below 0.1 MB, ``12.3 GB`` from 10 GB."""
+    return (f"{size / 1e9:.1f} GB" if size >= 1e10 else f"{size / 1e6:.2f} MB" if size >= 1e5
+            else f"{size / 1e3:.1f} kB")
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -103,13 +141,13 @@ def owned_tempdir(parent: Path, prefix: str) -> Path:
 
 @contextlib.contextmanager
 def owned_workdir(parent: Path, prefix: str, unwritable: Callable[[OSError], Exception] | None = None) -> Iterator[Path]:
-    """An :func:`owned_tempdir` for the block, removed if the block raises, Ctrl-C included: SIGINT
-    is held while the directory is made (:func:`sigint_held`), so one that comes the moment it
+    """An :func:`owned_tempdir` for the block, removed if the block raises, Ctrl-C included: the
+    interrupts are held while the directory is made (:func:`cogsym.interrupts.held`), so one that comes the moment it
     exists lands inside the block. A block that renames it into place (:func:`install_dir`) leaves
     nothing to remove. ``unwritable`` maps an OSError of the creation to the error to raise."""
     path = None
     try:
-        with sigint_held():
+        with held():
             try:
                 path = owned_tempdir(parent, prefix)
             except OSError as exc:
@@ -303,47 +341,29 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
             yield stage
             files = digest_tree(stage.path)
             write_text(stage.path / marker, json.dumps(stage.summary | {"files": files}, indent=1, default=float) + "\n")
-            # one install at a time into one directory: two runs into the same --out never interleave
-            with locked(out.parent / f".{out.name}.lock"):
+            pause_point("staged")
+            # one install at a time into one directory: two runs into the same --out never interleave;
+            # an interrupt waits for the install's few renames to end
+            with locked(out.parent / f".{out.name}.lock"), held():
                 _install_stage(stage.path, out, marker, set(files))
         finally:
             shutil.rmtree(stage.path, ignore_errors=True)
 
 
-@contextlib.contextmanager
-def sigint_held() -> Iterator[None]:
-    """A SIGINT during the block is recorded and delivered when the block ends (the previous
-    handler is called then), in the main thread; elsewhere nothing is held (Python runs signal
-    handlers in the main thread only, and only it may set them). A handler, not a blocked signal
-    mask: a process-directed SIGINT goes to any thread that does not block it (numpy's BLAS
-    threads, a Dask client's), whose C handler then has the main thread raise at once, so a mask
-    on the main thread held nothing (tests/test_faults.py, the Ctrl-C the moment the stage exists)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.getsignal(signal.SIGINT)
-    if previous is None:  # a handler set outside Python: it cannot be put back, so leave it
-        yield
-        return
-    caught = []
-    signal.signal(signal.SIGINT, lambda signum, frame: caught.append(frame))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        if caught:
-            if callable(previous):
-                previous(signal.SIGINT, caught[0])
-            elif previous == signal.SIG_DFL:
-                signal.raise_signal(signal.SIGINT)
-
-
 def _install_stage(stage: Path, out: Path, marker: str, new: set[str]) -> None:
+    """Move the stage's files into ``out`` (see :func:`staged_output`). A journal
+    (``.<marker>.installing``, listing the old and the new files) lives in ``out`` while the
+    marker is absent: an install that a SIGKILL or a power cut stopped leaves it, and the next
+    install removes every file it lists that the new run does not write."""
     out.mkdir(parents=True, exist_ok=True)
-    old = _listed(out / marker)
+    journal = out / f".{marker}.installing"
+    old = _listed(out / marker) | _listed(journal)
+    write_text(journal, json.dumps({"files": sorted(old | new)}) + "\n")
     with contextlib.suppress(FileNotFoundError):
         (out / marker).unlink()
-    for rel in sorted(new):
+    for i, rel in enumerate(sorted(new)):
+        if i == len(new) // 2:
+            pause_point("install")
         dst = out / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(stage / rel, dst)
@@ -351,3 +371,4 @@ def _install_stage(stage: Path, out: Path, marker: str, new: set[str]) -> None:
         with contextlib.suppress(OSError):
             (out / rel).unlink()
     os.replace(stage / marker, out / marker)
+    journal.unlink()

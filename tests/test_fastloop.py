@@ -283,7 +283,8 @@ def test_export_works_for_every_registered_model(tmp_path, build_dir):
 
 def test_plain_call_and_batch_equal_the_full_step(loaded):
     p = Params()
-    fast = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s)
+    # strict=False: random states include steps that relax a hard row, whose input is compared too
+    fast = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s, strict=False)
     rng = np.random.default_rng(3)
     cases = [_random_case(rng, 2) for _ in range(200)]
     for case in cases:

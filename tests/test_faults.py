@@ -199,6 +199,18 @@ def test_concurrent_repairs_compile_once_and_never_remove_a_good_build(paper, tm
     assert check_build(paper, tmp_path)[0].ok
 
 
+def test_build_py_check_without_a_compiler_says_so(tmp_path):
+    """No cc on PATH: --check cannot name the builds (a build's hash holds its compiler), so it says
+    that, not "MISSING or STALE" under another hash."""
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    res = subprocess.run([sys.executable, str(ROOT / "build.py"), "--check", "--build-dir", str(tmp_path),
+                          "--model", "paper_2link"], capture_output=True, text=True, cwd=ROOT,
+                         env=dict(os.environ, PATH=str(empty)))
+    assert res.returncode == 2 and "MISSING" not in res.stdout, res.stdout + res.stderr
+    assert "--check names each build by this machine's C compiler, and there is none: no C compiler found" in res.stderr
+
+
 def test_build_py_check_says_corrupt_and_cogsym_rows_rebuilds_saying_so(tmp_path):
     env = dict(os.environ)
     build = [sys.executable, str(ROOT / "build.py"), "--build-dir", str(tmp_path), "--model", "paper_2link"]
@@ -234,53 +246,83 @@ def _assert_whole(out: Path, foreign: tuple[str, ...] = ()) -> None:
     assert summary["files"] == digest_tree(out, exclude=("summary.json", *foreign))
 
 
-def test_sigint_during_cogsym_run_leaves_the_old_results_or_the_new_ones(tmp_path, build_dir):
-    cfg = tmp_path / "short.toml"
+@pytest.fixture(scope="module")
+def old_study(tmp_path_factory, build_dir):
+    """A finished short study (seed 1) beside another command's file, and its config."""
+    root = tmp_path_factory.mktemp("old_study")
+    cfg = root / "short.toml"
     cfg.write_text(SHORT_TOML)
-    out = tmp_path / "results"
-    params = Params.from_toml(cfg)
-    run_study(params, out, build_dir=build_dir, seed=1, show_progress=False)
+    out = root / "results"
+    run_study(Params.from_toml(cfg), out, build_dir=build_dir, seed=1, show_progress=False)
     (out / "compare.md").write_text("another command's file: kept\n")
-    pristine = tmp_path / "pristine"
-    shutil.copytree(out, pristine)
-    before = _study_state(out)
-    cmd = [sys.executable, "-m", "cogsym.cli", "run", "--seed", "0", "--config", str(cfg), "--out", str(out),
-           "--build-dir", str(build_dir)]
-    def start():
-        """The child, once its stage exists (or it has ended); and when that was."""
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                                preexec_fn=_sigint_as_a_terminal_sends_it)
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and not list(tmp_path.glob(".results.staging-*")) and time.monotonic() < deadline:
-            time.sleep(0.005)
-        return proc, time.monotonic()
+    return out, cfg
 
-    # how long the child runs once its stage exists, on this machine now (a loaded machine, as in the
-    # full suite, runs it faster or slower than fixed delays assumed): the interrupts land across that
-    proc, staged = start()
-    _, err = proc.communicate(timeout=120)
-    window = time.monotonic() - staged
-    assert proc.returncode == 0, err
-    assert json.loads((out / "summary.json").read_text())["seed"] == 0 and (out / "compare.md").is_file()
-    shutil.rmtree(out)
+
+def _run_paused(out: Path, cfg: Path, build_dir, phase: str, flag: Path, seed: int = 0, **popen):
+    """``cogsym run`` into ``out``, paused at ``phase`` (cogsym.interrupts.pause_point): the child once
+    it waits there."""
+    env = os.environ | {"COGSYM_PAUSE_AT": phase, "COGSYM_PAUSE_FILE": str(flag)}
+    cmd = [sys.executable, "-m", "cogsym.cli", "run", "--seed", str(seed), "--config", str(cfg), "--out", str(out),
+           "--build-dir", str(build_dir)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            **popen)
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and not flag.exists() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert proc.poll() is None, f"cogsym run ended before it reached {phase}: {proc.stderr.read()}"
+    return proc
+
+
+#: every phase of cogsym run, each stopped by SIGTERM; and SIGHUP and Ctrl-C at one phase each
+RUN_PHASES = ("build", "envelope", "simulate", "figures", "staged", "install")
+SIGNAL_CASES = [(p, signal.SIGTERM) for p in RUN_PHASES] + [("simulate", signal.SIGHUP), ("install", signal.SIGINT)]
+
+
+@pytest.mark.parametrize("phase, sig", SIGNAL_CASES, ids=[f"{p}-{s.name}" for p, s in SIGNAL_CASES])
+def test_a_signal_at_each_phase_of_cogsym_run_leaves_the_old_results_or_the_new(tmp_path, build_dir, old_study,
+                                                                               phase, sig):
+    """SIGTERM, SIGHUP or Ctrl-C while ``cogsym run`` waits at a phase: before the install, the old
+    results stay exactly as they were; during the install (its renames hold the signal), the new
+    results are complete. Either way the exit code is 128 + the signal, the message says where the
+    results are, no staging directory is left and another command's file survives."""
+    pristine, cfg = old_study
+    out = tmp_path / "results"
     shutil.copytree(pristine, out)
-    outcomes = []
-    for fraction in (0.0, 0.1, 0.2, 0.35, 0.5, 0.65):
-        proc, _ = start()
-        time.sleep(fraction * window)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-        outcomes.append(proc.returncode)
-        _assert_whole(out, foreign=("compare.md",))
-        seed = json.loads((out / "summary.json").read_text())["seed"]
-        if seed == 1:
-            assert proc.returncode == 130 and "only when complete" in err, err
-            assert _study_state(out) == before, f"interrupted after {fraction * window:.2f} s: the old results changed"
-        else:  # finished (the signal may still land while it prints, or after)
-            assert seed == 0 and (out / "compare.md").is_file(), "another command's file must survive"
-        shutil.rmtree(out)
-        shutil.copytree(pristine, out)
-    assert outcomes.count(130) >= 3, f"too few runs were interrupted to test anything: {outcomes} ({window:.2f} s staged)"
+    before = _study_state(out)
+    proc = _run_paused(out, cfg, build_dir, phase, tmp_path / "paused", preexec_fn=_sigint_as_a_terminal_sends_it)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig and "only when complete" in err, err
+    _assert_whole(out, foreign=("compare.md",))
+    seed = json.loads((out / "summary.json").read_text())["seed"]
+    if phase == "install":
+        assert seed == 0, "a signal during the install waits for it: the new results are complete"
+    else:
+        assert seed == 1 and _study_state(out) == before, f"stopped at {phase}: the old results changed"
+
+
+def test_a_run_killed_while_installing_is_cleaned_up_by_the_next(tmp_path, build_dir, old_study):
+    """SIGKILL (nothing can hold it) halfway through the install, after the old results of another
+    configuration (other file names): the directory is not a complete run (no summary.json),
+    and the next run leaves only its own files, none of the old run's."""
+    pristine, cfg = old_study
+    out = tmp_path / "results"
+    shutil.copytree(pristine, out)
+    other = tmp_path / "other.toml"
+    other.write_text(SHORT_TOML + "[safety]\ntau_h_max_Nm = 1.5\n")  # other run labels, other file names
+    proc = _run_paused(out, other, build_dir, "install", tmp_path / "paused")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert not (out / "summary.json").exists() and (out / ".summary.json.installing").is_file()
+    old_runs = {p.name for p in (pristine / "runs").iterdir()}
+    assert old_runs & {p.name for p in (out / "runs").iterdir()}, "the old run's files must still be there to clean"
+    done = subprocess.run([sys.executable, "-m", "cogsym.cli", "run", "--config", str(other), "--out", str(out),
+                           "--build-dir", str(build_dir)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    new = set(json.loads((out / "summary.json").read_text())["files"])
+    stale = [f for f in sorted(old_runs) if f"runs/{f}" not in new and (out / "runs" / f).exists()]
+    assert not stale, f"the old run's files were left beside the new ones: {stale}"
+    _assert_whole(out, foreign=("compare.md",))
 
 
 def _staged_run(tmp_path, paper_model):
@@ -589,3 +631,79 @@ def test_a_ctrl_c_inside_an_extension_import_is_an_interrupt(monkeypatch, capsys
     monkeypatch.setattr(cli, "_cmd_rows", broken_import)
     with pytest.raises(ImportError, match="no module named nothing"):
         cli.main(["rows"])
+
+
+def test_a_run_that_violates_only_the_speed_barrier_says_so_in_its_summary(tmp_path, build_dir, capsys):
+    """No CBF and a low speed bound: h_v goes below zero, the obstacle holds. The obstacle-only
+    ``violations`` line reads 0, so the status line that ends the summary must name h_v, and a
+    campaign row of the run counts its violating samples."""
+    pytest.importorskip("pyarrow")
+    from cogsym.campaign.runner import outcomes
+
+    cfg = tmp_path / "slow.toml"
+    cfg.write_text("[sim]\nT_total_s = 1.0\n[safety]\nv_max_rad_s = 0.5\n")
+    run = tmp_path / "run.npz"
+    assert cli.main(["simulate", "--method", "no-cbf", "--config", str(cfg), "--out", str(run), "--no-envelope",
+                     "--build-dir", str(build_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "\n  violations         0\n" in out, out
+    status = out.strip().splitlines()[-1]
+    assert status.startswith("status: HARD BARRIER VIOLATED: 1 of 4 went below zero: v (min -"), status
+    assert status.endswith("; held: obs0, obs0_l0_100, obs0_l1_50"), status
+    row = outcomes(read(run))
+    assert row["violating_samples"] > 0 and row["min_h_v"] < 0 <= row["min_h_obs0"]
+
+
+@pytest.mark.parametrize("speed", [100.0, 1e4])
+def test_the_plain_call_never_hands_back_an_unguarded_input_unannounced(steps, speed):
+    """At an extreme joint speed the step relaxes a hard row or leaves a margin unmet (a torque of
+    1e3 to 1e7 N m, no torque bound being set): the strict plain call raises, holding the input and
+    the status; a step made with strict=False returns the same input and flags it in .status."""
+    from cogsym.control.fast import UNGUARDED
+    from cogsym.errors import UnguardedInputError
+
+    loaded, fast, _ = steps
+    x = np.array([0.3, 0.5, speed, -speed, 0.8, 0.7])
+    args = (x, 0.4, 0.0, 0.0, False, x[:2].copy(), np.zeros(2), np.zeros(2))
+    with pytest.raises(UnguardedInputError, match="carries no guarantee") as exc:
+        fast.u(*args)
+    assert exc.value.status & UNGUARDED and np.max(np.abs(exc.value.u)) > 1e3
+    lax = FastStep(loaded, tau_h_max=1.0, strict=False)
+    np.testing.assert_array_equal(lax.u(*args), exc.value.u)
+    assert lax.status == exc.value.status
+
+
+@pytest.mark.parametrize("command, nth", [("simulate", 1), ("run", 3)])
+def test_a_full_disk_is_one_clear_line_and_the_old_results_stay(tmp_path, build_dir, old_study, monkeypatch, capsys,
+                                                                command, nth):
+    """ENOSPC while a result file is written (at its fsync): exit 3 (not 2, bad input), one line
+    naming the file and the free space, no temporary file left, the previous results untouched."""
+    import errno
+
+    import cogsym.files as files
+
+    pristine, cfg = old_study
+    out = tmp_path / ("results" if command == "run" else "run.npz")
+    if command == "run":
+        shutil.copytree(pristine, out)
+    before = _study_state(out) if command == "run" else None
+    real, calls = files.os.fsync, []
+
+    def full(fd):
+        calls.append(fd)
+        if len(calls) == nth:  # simulate writes one file, run many: a write inside its stage
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(fd)
+
+    monkeypatch.setattr(files.os, "fsync", full)
+    extra = ["--no-envelope"] if command == "simulate" else ["--seed", "0"]
+    code = cli.main([command, "--config", str(cfg), "--out", str(out), "--build-dir", str(build_dir), *extra])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3 and len(calls) == nth, err
+    assert err[-1].startswith("cogsym: error: disk full: writing ") and "free there" in err[-1], err
+    assert "run the same command again" in err[-1]
+    assert not [p for p in tmp_path.rglob(".*") if ".tmp-" in p.name or ".staging-" in p.name], "a part-file was left"
+    if command == "run":
+        assert _study_state(out) == before
+    else:
+        assert not out.exists()

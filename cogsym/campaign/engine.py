@@ -29,6 +29,7 @@ import logging
 import math
 import os
 import secrets
+import shutil
 import sys
 import time
 from collections import defaultdict
@@ -42,7 +43,7 @@ from cogsym.campaign.spec import Campaign
 from cogsym.campaign.store import RunStore, schema
 from cogsym.compile.builds import default_build_dir
 from cogsym.errors import CogsymError, ParameterError
-from cogsym.files import check_output_dir, locked, write_text
+from cogsym.files import check_output_dir, first_existing, locked, size_text, write_text
 from cogsym.progress import Progress
 
 RECORD = "campaign.json"
@@ -51,6 +52,8 @@ RECORD = "campaign.json"
 MAX_BATCH = 100
 #: and there are at least this many batches per worker, so that the workers stay busy to the end
 BATCHES_PER_WORKER = 8
+#: the bytes a row's text outcomes (loop, build, error) take at most in the disk estimate
+OUTCOME_TEXT_BYTES = 128
 
 
 @dataclass
@@ -101,47 +104,117 @@ def _exclusive(out: Path) -> Iterator[None]:
         yield
 
 
-def _check_record(out: Path, campaign: Campaign, identity: str) -> dict:
+def _read_record(out: Path) -> dict | None:
+    """``out/campaign.json`` (None if there is none); unreadable is a ParameterError."""
     path = out / RECORD
     if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ParameterError(f"{path} cannot be read ({exc}): use another --out, or remove the directory") from None
+
+
+def _flat(base: dict) -> dict[str, Any]:
+    return {f"{sec}.{k}": v for sec, values in (base or {}).items() for k, v in values.items()}
+
+
+def _check_record(out: Path, rec: dict | None, campaign: Campaign, identity: str, store: RunStore) -> dict:
+    """The record of the campaign in ``out`` (a new one if there is none), unless ``out`` holds
+    another campaign: a ParameterError then, naming the base parameters that differ when they do
+    and the finished runs of ``store`` that removing ``out`` would lose."""
+    if rec is None:
         if (out / "runs.parquet").exists():
             raise ParameterError(f"{out}/runs.parquet exists without {RECORD}: it is not a campaign cogsym can "
                                  "resume; use another --out, or remove the directory")
         return {"sessions": []}
+    if rec.get("identity") == identity:
+        return rec
     try:
-        rec = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ParameterError(f"{path} cannot be read ({exc}): use another --out, or remove the directory") from None
-    if rec.get("identity") != identity:
+        done = f"its {len(store.read(['run']))} finished runs"
+    except CogsymError:
+        done = "its finished runs"
+    keep = f"use another --out (removing {out} would delete {done})"
+    if "base" in rec and rec.get("source") == str(campaign.source) and rec["base"] != campaign.base:
+        then, now = _flat(rec["base"]), _flat(campaign.base)
+        diff = [f"{k} ({json.dumps(then[k]) if k in then else 'not given'} in {out}, "
+                f"{json.dumps(now[k]) if k in now else 'not given'} now)"
+                for k in sorted(set(then) | set(now)) if then.get(k, ...) != now.get(k, ...)]
         raise ParameterError(
-            f"{out} holds another campaign ({rec.get('name')!r} from {rec.get('source')}, {rec.get('runs')} runs, "
-            f"identity {rec.get('identity')}); this one ({campaign.name!r}, {campaign.size} runs, identity "
-            f"{identity}) would mix rows with it: use another --out, or remove {out} to start over")
-    return rec
+            f"{out} holds campaign {rec.get('name')!r} run with other base parameters (--config): {'; '.join(diff)}. "
+            + (f"To resume it, pass the --config it was started with, {rec['config']}" if rec.get("config") else
+               "To resume it, run it without --config, as it was started") + f"; or {keep}")
+    raise ParameterError(
+        f"{out} holds another campaign ({rec.get('name')!r} from {rec.get('source')}, {rec.get('runs')} runs, "
+        f"identity {rec.get('identity')}); this one ({campaign.name!r}, {campaign.size} runs, identity "
+        f"{identity}) would mix rows with it: {keep}")
+
+
+def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None) -> list[str]:
+    """Lines that say, before anything starts, what ``campaign`` will take: its runs, the time at
+    the rate this directory's earlier sessions measured (``rec``), and the disk its rows need (an
+    upper bound: the rows of a few of its runs as Arrow holds them, uncompressed)."""
+    import pyarrow as pa
+
+    n = campaign.size
+    lines = [f"{n} runs ({' x '.join(str(k) for k in campaign.shape)}"
+             + (f", a sample of {n} of {campaign.product_size}" if campaign.samples is not None else "") + ")"]
+    rates = [s["runs_per_s"] for s in (rec or {}).get("sessions", []) if s.get("ran") and s.get("runs_per_s")]
+    if rates:
+        lines.append(f"time: about {_duration(n / rates[-1])} for all {n} at the {rates[-1]:.1f} runs/s of this "
+                     "directory's last session")
+    else:
+        lines.append("time: not measured yet (the progress bar shows the rate and the time left once runs finish)")
+    sample = campaign.runs(limit=50)  # outcomes null: their fixed-width buffers count all the same
+    per_row = pa.Table.from_pylist(sample, schema=schema(campaign.barriers)).nbytes / len(sample) + OUTCOME_TEXT_BYTES
+    need = per_row * n
+    lines.append(f"disk: at most {size_text(need)} for the rows" + (
+        "" if free_bytes is None else f" ({size_text(free_bytes)} free)"
+        + (": NOT ENOUGH, free some space first" if need > free_bytes else "")))
+    return lines
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h"
 
 
 def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
                  build_dir: str | Path | None = None, backend: str = "c", retry_errors: bool = False,
-                 stream=None, report: bool = True) -> Session:
-    """Run what is missing of ``campaign`` into ``out`` (see the module docstring)."""
+                 stream=None, report: bool = True, yes: bool = False, config: str | None = None) -> Session:
+    """Run what is missing of ``campaign`` into ``out`` (see the module docstring). A campaign of
+    more than its ``max_runs`` runs is refused unless ``yes``; ``config`` names the base
+    parameters' file in the record (said when a resume is given other ones)."""
     stream = stream or sys.stderr
     out = Path(out)
     check_output_dir(out)
-    out.mkdir(parents=True, exist_ok=True)
     build_dir = str(default_build_dir(build_dir).resolve())
+    rec = _read_record(out) if out.is_dir() else None
+    for line in estimate(campaign, rec, _free(out)):
+        print(f"campaign {campaign.name}: {line}", file=stream)
+    if campaign.size > campaign.max_runs and not yes:
+        raise ParameterError(f"campaign {campaign.name} has {campaign.size} runs, more than campaign.max_runs = "
+                             f"{campaign.max_runs}: pass --yes (or set campaign.max_runs) to run it, or make it "
+                             "smaller (campaign.samples draws a sample of the product)")
+    out.mkdir(parents=True, exist_ok=True)
     with _exclusive(out):
+        if campaign.size > 100_000:
+            print(f"campaign {campaign.name}: listing {campaign.size} runs", file=stream)
         specs = campaign.runs()
         identity = campaign.identity(specs)
-        rec = _check_record(out, campaign, identity)
-        store = RunStore(out, schema(campaign.barriers))
-        store.check()  # every part has this campaign's columns, before any run
+        store = RunStore(out, schema(campaign.barriers), identity, {s["run"]: s["run_id"] for s in specs})
+        rec = _check_record(out, _read_record(out), campaign, identity, store)
+        checked = store.check()  # every part whole and of this campaign, before any run
+        for part, why in checked.quarantined:
+            print(f"campaign {campaign.name}: moved {part.name} to {part.parent}/, as {why}; its runs run again",
+                  file=stream)
         done = {r["run"]: r["error"] for r in store.read(["run", "error"]).to_pylist()}
         pending = [s for s in specs if s["run"] not in done or (retry_errors and done[s["run"]])]
         n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
         where = "this process" if n_workers == 0 else scheduler or f"LocalCluster, {n_workers} workers"
         session = Session(where, len(specs), len(specs) - len(pending))
         rec |= {"name": campaign.name, "source": str(campaign.source), "identity": identity, "runs": len(specs),
-                "barriers": list(campaign.barriers), "hard": campaign.hard_barriers()}
+                "barriers": list(campaign.barriers), "hard": campaign.hard_barriers(), "base": campaign.base,
+                "config": config}
         write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")  # before any row: a killed campaign resumes
         print(f"campaign {campaign.name}: {len(specs)} runs, {session.skipped} already in {store.path}, "
               f"{len(pending)} to run ({where})", file=stream)
@@ -175,6 +248,13 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
 
                 write_report(campaign, store.read(), out, rec["sessions"], build_dir=build_dir, backend=backend)
         return session
+
+
+def _free(out: Path) -> int | None:
+    try:
+        return shutil.disk_usage(first_existing(out)).free
+    except OSError:
+        return None
 
 
 def run_on_dask(specs: list[dict], finished: Callable[[list[dict]], None], *, workers: int,

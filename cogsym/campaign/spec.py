@@ -59,6 +59,11 @@ from cogsym.sim.simulate import PLANTS, SIM_METHODS
 
 #: how a plant's link-mass factors are drawn from [1 - r, 1 + r]
 MASSES_SAMPLING = ("uniform", "corners")
+#: int64's largest value: the store's integer columns (a run number, a seed) must fit
+INT64_MAX = 2**63 - 1
+#: campaigns of more runs are refused unless ``--yes`` or ``campaign.max_runs`` allows them: listing
+#: 10^6 runs takes tens of seconds and about a GB before the first run
+MAX_RUNS = 100_000
 #: the order of the product (and of :attr:`Campaign.axes`)
 AXES = ("model", "point", "scenario", "method", "human", "tau_h_max", "seed")
 
@@ -69,8 +74,9 @@ def _one_of(choices: tuple[str, ...]):
 
 
 def _seeds_ok(v) -> bool:
-    """A count >= 1, or a non-empty list of seeds >= 0 (the kind count_or_ints made them ints)."""
-    return nonempty_all(lambda s: s >= 0)(v) if isinstance(v, tuple) else v >= 1
+    """A count in [1, 2^63], or a non-empty list of seeds in [0, 2^63 - 1] (the store's int64; the
+    kind count_or_ints made them ints)."""
+    return nonempty_all(lambda s: 0 <= s <= INT64_MAX)(v) if isinstance(v, tuple) else 1 <= v <= INT64_MAX + 1
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,11 +98,15 @@ class CampaignTable(Section):
     tau_h_max: tuple | None = param(None, lambda vs: vs is None or nonempty_all(lambda v: check_tau_h_max(v) is None)(vs),
                                     f"a non-empty list of bounds in [0, {TAU_H_LIMIT:g}] N m", kind="vec?",
                                     why_not=check_tau_h_max)
-    seeds: Any = param(1, _seeds_ok, "a count >= 1 (seeds 0 .. count - 1) or a non-empty list of integers >= 0",
-                       kind="count_or_ints")
+    seeds: Any = param(1, _seeds_ok, f"a count in [1, 2^63] (seeds 0 .. count - 1) or a non-empty list of integers "
+                       f"in [0, 2^63 - 1 = {INT64_MAX}] (the range of the store's seed column)", kind="count_or_ints",
+                       why_not=lambda s: None if 0 <= s <= INT64_MAX else
+                       f"outside [0, 2^63 - 1 = {INT64_MAX}], the range of the store's seed column")
     samples: int | None = param(None, lambda v: v is None or v >= 1, "an integer >= 1 (the size of a seeded "
                                 "sample of the product)", kind="int?")
-    seed: int = param(0, lambda v: v >= 0, "an integer >= 0", kind="int")
+    seed: int = param(0, lambda v: 0 <= v <= INT64_MAX, f"an integer in [0, {INT64_MAX}]", kind="int")
+    max_runs: int = param(MAX_RUNS, lambda v: v >= 1, "an integer >= 1 (a campaign of more runs is refused "
+                          "unless --yes is given)", kind="int")
     batch_size: int | None = param(None, lambda v: v is None or v >= 1, "an integer >= 1", kind="int?")
     plant: Any = param({}, None, "a table ([campaign.plant])", kind="table")
     params: Any = param({}, None, "a table ([campaign.params]) of \"section.field\" = [values]", kind="table")
@@ -163,10 +173,11 @@ class Campaign:
     methods: tuple[str, ...]
     humans: tuple[str, ...]
     tau_h_max: tuple[float, ...]
-    seeds: tuple[int, ...]
+    seeds: tuple[int, ...] | range  # a count of seeds stays a range: 10^12 of them list nothing
     samples: int | None
     seed: int
     batch_size: int | None
+    max_runs: int
     masses_rel: float
     masses: str
     engine: str  # the plant that integrates the arm: "model" or "mujoco" (RunSpec.plant)
@@ -195,11 +206,13 @@ class Campaign:
         rng = np.random.default_rng(self.seed)
         return np.sort(rng.choice(P, size=self.samples, replace=False))
 
-    def runs(self) -> list[dict[str, Any]]:
-        """One spec per run (the spec columns of ``runs.parquet``), in run order."""
+    def runs(self, limit: int | None = None) -> list[dict[str, Any]]:
+        """One spec per run (the spec columns of ``runs.parquet``), in run order (``limit``: the first
+        ``limit`` runs of the product only, without drawing the sample)."""
         out = []
-        for run in self.indices():
-            i_model, i_point, i_scen, i_method, i_human, i_tau, i_seed = np.unravel_index(int(run), self.shape)
+        runs = self.indices() if limit is None else range(min(limit, self.product_size))
+        for run in runs:
+            i_model, i_point, i_scen, i_method, i_human, i_tau, i_seed = _unravel(int(run), self.shape)
             build = self.builds[i_model * len(self.points) + i_point]
             spec = {
                 "run": int(run),
@@ -242,10 +255,24 @@ class Campaign:
     def identity(self, specs: list[dict[str, Any]] | None = None) -> str:
         """A digest of every run's number and spec (``specs``: :meth:`runs`, if already listed):
         two campaigns with the same identity have the same runs."""
-        h = hashlib.sha256()
-        for spec in specs if specs is not None else self.runs():
-            h.update(f"{spec['run']}:{spec['run_id']};".encode())
-        return h.hexdigest()[:16]
+        return runs_identity(specs if specs is not None else self.runs())
+
+
+def runs_identity(specs) -> str:
+    """The digest of the runs ``specs`` (in run order): their numbers and spec digests."""
+    h = hashlib.sha256()
+    for spec in specs:
+        h.update(f"{spec['run']}:{spec['run_id']};".encode())
+    return h.hexdigest()[:16]
+
+
+def _unravel(index: int, shape: tuple[int, ...]) -> tuple[int, ...]:
+    """``np.unravel_index`` in Python integers (a product beyond int64 stays exact)."""
+    out = []
+    for size in reversed(shape):
+        index, i = divmod(index, size)
+        out.append(i)
+    return tuple(reversed(out))
 
 
 def canonical(value: Any) -> str:
@@ -335,8 +362,8 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
     humans = tuple(_distinct(list(t.humans), "campaign.humans"))
     taus = (defaults.safety.tau_h_max_Nm,) if t.tau_h_max is None else tuple(_distinct(list(t.tau_h_max),
                                                                                       "campaign.tau_h_max"))
-    seeds = tuple(_distinct(list(t.seeds), "campaign.seeds")) if isinstance(t.seeds, tuple) else tuple(range(t.seeds))
-    samples, seed, batch_size = t.samples, t.seed, t.batch_size
+    seeds = tuple(_distinct(list(t.seeds), "campaign.seeds")) if isinstance(t.seeds, tuple) else range(t.seeds)
+    samples, seed, batch_size, max_runs = t.samples, t.seed, t.batch_size, t.max_runs
     masses_rel, masses, engine = plant.masses_rel, plant.masses, plant.engine
 
     sweep = _flatten(t.params)
@@ -377,6 +404,7 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
                                 tuple(bool(b.hard) for b in spec.barriers), spec.robot.n))
     camp = Campaign(name=name, source=source, models=models, points=points, scenarios=scenarios, methods=methods,
                     humans=humans, tau_h_max=taus, seeds=seeds, samples=samples, seed=seed, batch_size=batch_size,
+                    max_runs=max_runs,
                     masses_rel=masses_rel, masses=masses, engine=engine, base={k: dict(v) for k, v in base.items()},
                     builds=tuple(builds))
     if samples is not None and samples > camp.product_size:

@@ -1,12 +1,26 @@
-"""``DIR/runs.parquet``: a campaign's rows, written as they finish, never lost.
+"""``DIR/runs.parquet``: a campaign's rows, written as they finish, never lost, never mixed.
 
-``runs.parquet`` is a Parquet dataset, a directory of part files (``part-<n>-<token>.parquet``)
-that pyarrow, pandas, polars and DuckDB read as one table. Each part is written to a
-hidden temporary name and renamed into place (:func:`cogsym.files.atomic_open`), so a
-reader, or a campaign killed at any instant, sees whole parts only. A run may appear in
-several parts (re-run with ``--retry-errors``, or a compaction interrupted between its
-write and its removals): :meth:`RunStore.read` keeps the last-written row of each run.
-When a campaign completes, its parts are compacted into one.
+``runs.parquet`` is a Parquet dataset, a directory of part files
+(``part-<n>-<sha256>.parquet``) that pyarrow, pandas, polars and DuckDB read as one table.
+Each part is written to a hidden temporary name and renamed into place
+(:func:`cogsym.files.atomic_open`), so a reader, or a campaign killed at any instant, sees
+whole parts only. A run may appear in several parts (re-run with ``--retry-errors``, or a
+compaction interrupted between its write and its removals): :meth:`RunStore.read` keeps the
+last-written row of each run. When a campaign completes, its parts are compacted into one.
+
+Every part knows what it holds:
+
+- its name ends in the first 16 hex digits of its content's sha256, so a part that changed
+  on disk after it was written (truncated, a flipped byte) fails :meth:`RunStore.check`;
+- its file metadata carries the campaign's identity (``cogsym.campaign``: a digest of every
+  run's spec, which holds the base parameters, :meth:`~cogsym.campaign.spec.Campaign.identity`);
+- each row carries its run's spec digest (``run_id``, :func:`~cogsym.campaign.spec.run_id`).
+
+:meth:`RunStore.check`, before a campaign runs anything, moves a damaged part to
+``DIR/quarantine/`` (its runs are then missing, so they run again) and refuses a part of
+another campaign, or a row whose spec is not the campaign's, naming the file and what
+differs. :func:`verify_store` (``cogsym campaign --verify DIR``) checks a finished store end
+to end.
 
 The schema is fixed by the campaign before any run (:func:`schema`): the spec columns,
 then the outcome columns of :mod:`cogsym.campaign.runner`, then ``min_h_<b>`` and
@@ -16,9 +30,11 @@ barrier, and in an error row).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import re
-import secrets
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +43,7 @@ import pyarrow.parquet as pq
 
 from cogsym.campaign.runner import BOOL_OUTCOMES, INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
 from cogsym.errors import ParameterError
-from cogsym.files import atomic_open
+from cogsym.files import atomic_open, write_text
 
 RUNS = "runs.parquet"
 SPEC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
@@ -35,7 +51,12 @@ SPEC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
     ("scenario", pa.string()), ("method", pa.string()), ("human", pa.string()), ("tau_h_max", pa.float64()),
     ("seed", pa.int64()), ("mass_scale", pa.list_(pa.float64())), ("plant", pa.string()), ("params", pa.string()),
 )
-_PART = re.compile(r"part-(\d+)-[0-9a-f]+\.parquet")
+QUARANTINE = "quarantine"
+#: the file metadata key of the campaign's identity
+IDENTITY_KEY = b"cogsym.campaign"
+#: hex digits of the content's sha256 in a part's name
+DIGEST_CHARS = 16
+_PART = re.compile(r"part-(\d+)-([0-9a-f]+)\.parquet")
 
 
 def schema(barriers: tuple[str, ...]) -> pa.Schema:
@@ -49,32 +70,112 @@ def schema(barriers: tuple[str, ...]) -> pa.Schema:
     return pa.schema(fields)
 
 
-class RunStore:
-    """The part files of ``directory/runs.parquet`` (see the module docstring)."""
+def content_digest(data: bytes) -> str:
+    """The part-name digest of a part's bytes."""
+    return hashlib.sha256(data).hexdigest()[:DIGEST_CHARS]
 
-    def __init__(self, directory: Path, schema: pa.Schema | None):
+
+def damage(path: Path) -> str | None:
+    """Why the part ``path`` is not the file that was written under its name (None: it is)."""
+    m = _PART.fullmatch(path.name)
+    if m is None or len(m.group(2)) != DIGEST_CHARS:
+        return "its name carries no content digest (cogsym writes part-<n>-<16 hex digits>.parquet)"
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        return f"it cannot be read ({exc.strerror or exc})"
+    if content_digest(data) != m.group(2):
+        return (f"its content changed after it was written: {len(data)} bytes whose sha256 begins "
+                f"{content_digest(data)}, not {m.group(2)}")
+    return None
+
+
+@dataclass
+class Checked:
+    """What :meth:`RunStore.check` did: parts moved to quarantine (with why), leftovers removed."""
+
+    quarantined: list[tuple[Path, str]] = field(default_factory=list)
+    removed: list[Path] = field(default_factory=list)
+
+
+class RunStore:
+    """The part files of ``directory/runs.parquet`` of the campaign ``identity`` (see the module
+    docstring); ``specs`` (run number -> run_id) are the runs it may hold (None: not checked)."""
+
+    def __init__(self, directory: Path, schema: pa.Schema | None, identity: str | None = None,
+                 specs: dict[int, str] | None = None):
         self.path = Path(directory) / RUNS
         self.schema = schema
+        self.identity = identity
+        self.specs = specs
 
     def parts(self) -> list[Path]:
-        """The whole parts, oldest first."""
+        """The parts, oldest first."""
         if not self.path.is_dir():
             return []
         found = [(int(m.group(1)), p) for p in self.path.iterdir() if (m := _PART.fullmatch(p.name))]
         return [p for _, p in sorted(found)]
 
-    def check(self) -> None:
-        """ParameterError unless every part has this campaign's columns; removes the temporary
-        files of writes that were killed (the caller holds the campaign's lock, so no write of
-        another process is under way)."""
+    def check(self) -> Checked:
+        """Make the store one this campaign can resume (the caller holds the campaign's lock, so no
+        write of another process is under way):
+
+        - the temporary files of writes that were killed are removed;
+        - a part whose content is not what was written (:func:`damage`) is moved to
+          ``quarantine/`` (its runs are run again);
+        - a part of another campaign (its identity), with other columns, or with a row whose run
+          or spec is not this campaign's, or a file that is no part, is a ParameterError naming
+          the file and what differs: such a file was put there, and its rows would mix."""
+        done = Checked()
         if not self.path.is_dir():
-            return
+            return done
         for tmp in self.path.glob(".part-*.tmp-*"):
             tmp.unlink(missing_ok=True)
+            done.removed.append(tmp)
+        parts = set(self.parts())
+        for p in sorted(self.path.iterdir()):
+            if p not in parts and not p.name.startswith((".", "_")):  # pyarrow and pandas skip . and _ names
+                raise ParameterError(f"{p} is not a part cogsym wrote (part-<n>-<digest>.parquet), yet readers of "
+                                     f"{self.path} would take its rows: move it out of the directory")
         for p in self.parts():
-            if pq.read_schema(p) != self.schema:
-                raise ParameterError(f"{p} has other columns than this campaign's (an older cogsym wrote it, or "
-                                     f"another campaign): use another --out, or remove {self.path.parent}")
+            why = damage(p)
+            if why is not None:
+                done.quarantined.append((self.quarantine(p, why), why))
+                continue
+            self._check_foreign(p)
+        return done
+
+    def quarantine(self, part: Path, why: str) -> Path:
+        """Move ``part`` to ``DIR/quarantine/`` (out of the dataset) with a note of why; returns its new path."""
+        qdir = self.path.parent / QUARANTINE
+        qdir.mkdir(exist_ok=True)
+        dest = qdir / part.name
+        os.replace(part, dest)
+        write_text(qdir / f"{part.name}.why.txt", f"{part} was moved here: {why}\n")
+        return dest
+
+    def _check_foreign(self, p: Path) -> None:
+        """ParameterError unless the whole part ``p`` is this campaign's (see :meth:`check`)."""
+        try:
+            meta = pq.read_schema(p)
+            table = pq.read_table(p, columns=["run", "run_id"]) if self.specs is not None else None
+        except (OSError, ValueError, pa.ArrowException) as exc:  # whole bytes that were never a Parquet file
+            raise ParameterError(f"{p} is not a Parquet file cogsym can read ({exc}): move it out of {self.path}") from None
+        theirs = (meta.metadata or {}).get(IDENTITY_KEY, b"").decode() or None
+        if self.identity is not None and theirs != self.identity:
+            raise ParameterError(
+                f"{p} belongs to another campaign (identity {theirs or 'none recorded: an older cogsym wrote it'}, "
+                f"this one's is {self.identity}): its rows would mix with this campaign's. Move it out of {self.path}")
+        if self.schema is not None and meta != self.schema:
+            raise ParameterError(f"{p} has other columns than this campaign's (an older cogsym wrote it, or another "
+                                 f"campaign): move it out of {self.path}, or use another --out")
+        if table is not None:
+            for run, rid in zip(table.column("run").to_pylist(), table.column("run_id").to_pylist()):
+                if self.specs.get(run) != rid:
+                    what = "is not a run of this campaign" if run not in self.specs else \
+                        f"has spec {rid}, this campaign's run {run} is {self.specs[run]}"
+                    raise ParameterError(f"{p}: row of run {run} {what}: its rows would mix with this campaign's. "
+                                         f"Move it out of {self.path}")
 
     def append(self, rows: list[dict[str, Any]]) -> Path | None:
         """Write ``rows`` as one new part; returns its path (None for no rows)."""
@@ -83,12 +184,17 @@ class RunStore:
         return self._write(pa.Table.from_pylist(rows, schema=self.schema))
 
     def _write(self, table: pa.Table) -> Path:
+        if self.identity is not None:
+            table = table.replace_schema_metadata({IDENTITY_KEY: self.identity.encode()})
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink, compression="zstd")
+        data = sink.getvalue().to_pybytes()
         self.path.mkdir(parents=True, exist_ok=True)
         parts = self.parts()
         n = int(_PART.fullmatch(parts[-1].name).group(1)) + 1 if parts else 0
-        path = self.path / f"part-{n:06d}-{secrets.token_hex(4)}.parquet"
-        with atomic_open(path, "wb") as fh:
-            pq.write_table(table, fh, compression="zstd")
+        path = self.path / f"part-{n:06d}-{content_digest(data)}.parquet"
+        with atomic_open(path, "wb", needed=len(data)) as fh:
+            fh.write(data)
         return path
 
     def read(self, columns: list[str] | None = None) -> pa.Table:
@@ -96,8 +202,8 @@ class RunStore:
         parts = self.parts()
         if not parts:
             return self.schema.empty_table() if columns is None else self.schema.empty_table().select(columns)
-        table = pa.concat_tables([pq.read_table(p, columns=None if columns is None else sorted(set(columns) | {"run"}))
-                                  for p in parts])
+        table = pa.concat_tables([_read_part(p, None if columns is None else sorted(set(columns) | {"run"}))
+                                  for p in parts]).replace_schema_metadata(None)
         runs = table.column("run").to_pylist()
         last = {r: i for i, r in enumerate(runs)}  # the last-written row of each run
         keep = sorted(last.values(), key=lambda i: runs[i])
@@ -121,6 +227,66 @@ class RunStore:
                 os.unlink(p)
 
 
+def _read_part(p: Path, columns: list[str] | None = None, **kw) -> pa.Table:
+    """The part ``p``'s rows; a part that cannot be decoded is a ParameterError naming it."""
+    try:
+        return pq.read_table(p, columns=columns, **kw)
+    except (OSError, ValueError, pa.ArrowException) as exc:
+        raise ParameterError(f"{p} is damaged ({type(exc).__name__}: {exc}): run the campaign's command again, which "
+                             f"moves it to {p.parent.parent / QUARANTINE}/ and runs its runs again") from None
+
+
+def verify_store(directory: str | Path) -> list[str]:
+    """Check the finished campaign in ``directory`` end to end (``cogsym campaign --verify``):
+    ``campaign.json`` is readable; every part is whole (its content digest), of this campaign (its
+    identity) and with its schema; no other file is in the dataset; every row's ``run_id`` is the
+    digest of its own spec columns (:func:`~cogsym.campaign.spec.run_id`); and the runs it holds
+    are exactly the campaign's (their digest is the identity). Returns the problems found (none: it
+    passed); nothing is changed."""
+    from cogsym.campaign.engine import RECORD
+    from cogsym.campaign.spec import run_id, runs_identity
+
+    directory = Path(directory)
+    problems: list[str] = []
+    try:
+        rec = json.loads((directory / RECORD).read_text())
+        identity = rec["identity"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return [f"{directory / RECORD} cannot be read ({exc}): {directory} is not a campaign cogsym wrote"]
+    store = RunStore(directory, None, identity)
+    if not store.path.is_dir():
+        return [f"{store.path} does not exist: the campaign wrote no run"]
+    for p in sorted(store.path.iterdir()):
+        if p not in store.parts() and not p.name.startswith((".", "_")):
+            problems.append(f"{p} is not a part cogsym wrote")
+    good = []
+    for p in store.parts():
+        why = damage(p)
+        if why is not None:
+            problems.append(f"{p} is damaged: {why}")
+            continue
+        try:
+            store._check_foreign(p)
+        except ParameterError as exc:
+            problems.append(str(exc))
+            continue
+        good.append(p)
+    if problems:
+        return problems
+    if not good:
+        return [f"{store.path} holds no part"]
+    rows = store.read().to_pylist()
+    for r in rows:
+        if run_id(r) != r["run_id"]:
+            problems.append(f"run {r['run']}: its spec columns' digest is {run_id(r)}, its run_id {r['run_id']}: "
+                            "the row was changed after it was written")
+    if runs_identity(rows) != identity:
+        problems.append(f"the {len(rows)} runs held are not the campaign's {rec.get('runs')} (their digest is "
+                        f"{runs_identity(rows)}, the campaign's {identity}): the campaign is not finished, or rows "
+                        "are missing")
+    return problems
+
+
 def read_row(ref: str) -> dict[str, Any]:
     """The row ``RUN`` of ``DIR/runs.parquet:RUN`` (its last-written one)."""
     path, sep, run = str(ref).rpartition(":")
@@ -137,7 +303,11 @@ def read_row(ref: str) -> dict[str, Any]:
         raise ParameterError(f"--from-row {ref}: {path} holds no runs yet")
     found = None
     for p in parts:  # the last-written row of the run wins
-        t = pq.read_table(p, filters=[("run", "=", int(run))])
+        why = damage(p)
+        if why is not None:
+            raise ParameterError(f"--from-row {ref}: {p} is damaged, {why}. Run the campaign's command again, "
+                                 f"which moves it to {path.parent / QUARANTINE}/ and runs its runs again")
+        t = _read_part(p, filters=[("run", "=", int(run))])
         if t.num_rows:
             found = t.to_pylist()[-1]
     if found is None:

@@ -8,7 +8,10 @@ calls for code that steps often:
 * ``u = fast.u(x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d)``: the plain
   call; arrays are copied into the C input buffer with one ``memmove`` each and only
   u is returned (a new array); everything else the step computed is in
-  ``fast.outputs`` and ``fast.status`` until the next call;
+  ``fast.outputs`` and ``fast.status`` until the next call. A step whose input carries
+  no guarantee (the brake, a relaxed hard row or an unmet margin: :data:`UNGUARDED`) raises
+  :class:`~cogsym.errors.UnguardedInputError`, holding that input and the status, unless
+  the step was made with ``strict=False``, whose caller reads ``fast.status`` instead;
 * ``out = fast.batch(x, alpha, ...)``: many states (first axis) in one C call
   (``<m>_step_batch``), for campaigns and tests; returns a :class:`StepBatch`.
 
@@ -28,12 +31,15 @@ from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import Params, check_tau_h_max
-from cogsym.errors import ControlInputError, ModelError, ParameterError
+from cogsym.errors import ControlInputError, ModelError, ParameterError, UnguardedInputError
 from cogsym.status import SOLVED_BITS, Status
 
 _F64 = np.dtype(np.float64)
 _OK = Status.OK
 _INPUT_BITS = Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE
+#: the status bits of an input that carries no guarantee: the brake, a hard row relaxed, or a
+#: margin left unmet
+UNGUARDED = Status.FALLBACK | Status.HARD_RELAXED | Status.MARGIN_UNMET
 
 
 def solved_message(method: str) -> str:
@@ -85,10 +91,12 @@ class FastStep(CompiledModel, Controller):
 
     ``FastStep(loaded, params, method=..., tau_h_max=..., dt=...)``, like every controller:
     ``params`` default to those the model was built from, ``tau_h_max`` to
-    ``params.safety.tau_h_max_Nm`` and ``dt`` to ``params.sim.dt_s``."""
+    ``params.safety.tau_h_max_Nm`` and ``dt`` to ``params.sim.dt_s``. ``strict`` (default):
+    the plain call :meth:`u` raises :class:`~cogsym.errors.UnguardedInputError` for an input
+    that carries no guarantee (see the module docstring)."""
 
     def __init__(self, loaded: LoadedModel, params: Params | None = None, *, method: str = "proposed",
-                 tau_h_max: float | None = None, dt: float | None = None):
+                 tau_h_max: float | None = None, dt: float | None = None, strict: bool = True):
         params = loaded.params_or_built(params)
         tau_h_max = params.safety.tau_h_max_Nm if tau_h_max is None else tau_h_max
         dt = params.sim.dt_s if dt is None else dt
@@ -99,7 +107,7 @@ class FastStep(CompiledModel, Controller):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ParameterError(f"dt = {dt!r}: expected the sample time, a finite number > 0 s")
         super().__init__(loaded)
-        self.method = method
+        self.method, self.strict = method, bool(strict)
         self.tau_h_max, self.dt = float(tau_h_max), float(dt)
         lay = self.layout
         self.inp = np.zeros(lay.n_in)
@@ -142,7 +150,8 @@ class FastStep(CompiledModel, Controller):
 
     def u(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d) -> np.ndarray:
         """The plain call: u = [tau_r, u_A] (nu,) for one sample. The step's diagnostics stay in
-        ``self.outputs`` and ``self.status``; an input the step flags raises ControlInputError.
+        ``self.outputs`` and ``self.status``; an input the step flags raises ControlInputError; a
+        strict step's input that carries no guarantee (:data:`UNGUARDED`) raises UnguardedInputError.
 
         Contiguous float64 arrays of the right size are copied into the input buffer by one
         ``memmove`` each (a non-contiguous one fails that copy and takes the checked path);
@@ -172,6 +181,11 @@ class FastStep(CompiledModel, Controller):
             self.status = Status(code)
             if code & _INPUT_BITS:
                 self._explain_input(code)
+            if code & UNGUARDED and self.strict:
+                raise UnguardedInputError(
+                    f"the step's input carries no guarantee (status {self.status.describe()}), max |u| = "
+                    f"{np.max(np.abs(self._out_u)):.3g}: the input is in the error's .u; FastStep(..., "
+                    "strict=False) returns it and leaves the status in .status", self._out_u.copy(), self.status)
         else:
             self.status = _OK
         return self._out_u.copy()

@@ -34,6 +34,7 @@ import numpy as np
 from cogsym.control.base import StepInputs
 from cogsym.errors import ParameterError
 from cogsym.files import atomic_open, check_output_file
+from cogsym.interrupts import interrupt_in
 
 REQUIRED = (
     "t", "q", "qd", "A", "T", "alpha", "alpha_d", "P", "tau_r", "u_A", "tau_h",
@@ -86,20 +87,11 @@ class Trajectory:
                     # an interrupt inside numpy's zip writer surfaces as the ValueError of its
                     # cleanup ("Can't close the ZIP file while there is an open writing handle"),
                     # which would hide the Ctrl-C from the caller: give the interrupt back
-                    if _interrupted(exc):
-                        raise KeyboardInterrupt from exc
+                    interrupt = interrupt_in(exc.__context__)
+                    if interrupt is not None:
+                        raise interrupt from exc
                     raise
         return path
-
-
-def _interrupted(exc: BaseException) -> bool:
-    """Did a KeyboardInterrupt cause ``exc`` (anywhere in its chain of contexts)?"""
-    seen = exc.__context__
-    while seen is not None:
-        if isinstance(seen, KeyboardInterrupt):
-            return True
-        seen = seen.__context__
-    return False
 
 
 def check_path(path: str | Path) -> Path:

@@ -12,7 +12,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from cogsym.files import atomic_open, sigint_held
+from cogsym.files import atomic_open
+from cogsym.interrupts import held
 from cogsym.sim.trajectory import Trajectory
 from cogsym.study.metrics import true_runs
 
@@ -31,12 +32,12 @@ def save_figure(fig, path: Path) -> Path:
     Figures are ``matplotlib.figure.Figure`` objects, not pyplot's: nothing global (no
     backend switch, no figure registry) is touched, so importing cogsym changes nothing.
 
-    A Ctrl-C while the figure is drawn is held until the draw ends (:func:`cogsym.files.sigint_held`)
+    A Ctrl-C while the figure is drawn is held until the draw ends (:func:`cogsym.interrupts.held`)
     and then raised, which removes the part-written file: an interrupt that arrives while one of
     matplotlib's compiled transforms converts its arguments would otherwise come out as a TypeError
     from inside matplotlib, not as an interrupt."""
     fig.tight_layout()
-    with atomic_open(path, "wb") as fh, sigint_held():
+    with atomic_open(path, "wb") as fh, held():
         fig.savefig(fh, dpi=110, format=Path(path).suffix.lstrip(".") or "png")
     return path
 

@@ -3,8 +3,9 @@
 Per run (N samples, dt, horizon T = N dt)::
 
     J_e  = sqrt(1/N sum_k ||q_k - q_d,k||^2)
-    violations          samples with h_obs < 0; ``_substep``: holds whose minimum over the
-                        sample and its sub-steps is < 0 (h_obs_substep_min)
+    violations          samples with h_obs < 0, the obstacle only (the paper's count, Table 2);
+                        ``_substep``: holds whose minimum over the sample and its sub-steps is
+                        < 0 (h_obs_substep_min)
     hard_violations     samples with any hard barrier < 0; ``_substep`` likewise over the holds
     J_s  = 1/N sum_k max(0, -h_obs,k)          (0 for a model without obstacles, whose
                                                h_obs is NaN; min_h_obs stays NaN)
@@ -36,22 +37,31 @@ def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2])]
 
 
+def _hard_holds(tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """The hard barriers' names and their minimum over each hold (the sample and its sub-steps)."""
+    hard = np.array(tr.meta["hard"], bool)
+    return np.array(tr.meta["barriers"])[hard], np.minimum(tr["h"][:, hard], tr["h_substep_min"][:, hard])
+
+
 def hard_barrier_minima(tr: Trajectory) -> dict[str, float]:
     """Each hard barrier's minimum over the run, at the samples and over every hold's sub-steps."""
-    hard = np.array(tr.meta["hard"], bool)
-    names = np.array(tr.meta["barriers"])[hard]
-    H = np.minimum(tr["h"][:, hard], tr["h_substep_min"][:, hard])
+    names, H = _hard_holds(tr)
     return {str(name): float(np.min(H[:, k])) for k, name in enumerate(names)}
 
 
 def hard_barrier_line(tr: Trajectory) -> str:
-    """The run's status line: which hard barriers went below zero (at a sample or between samples)
-    and how far, whatever the QP's slack, fallback or margin counters say; or that none did."""
-    low = {k: v for k, v in hard_barrier_minima(tr).items() if not v >= 0}
+    """The run's status line: which hard barriers went below zero (at a sample or between samples),
+    how far and in how many holds, whatever the QP's slack, fallback or margin counters say, and
+    whichever barrier it is (the ``violations`` count is the obstacle's only); or that none did."""
+    names, H = _hard_holds(tr)
+    low = [(float(np.min(H[:, k])), str(name), int(np.sum(~(H[:, k] >= 0)))) for k, name in enumerate(names)
+           if not np.min(H[:, k]) >= 0]
     if not low:
-        return f"status: every hard barrier held ({sum(tr.meta['hard'])} of them, at the samples and between them)"
-    worst = ", ".join(f"{k} (min {v:.3g})" for k, v in sorted(low.items(), key=lambda kv: kv[1]))
-    return f"status: HARD BARRIER VIOLATED: {len(low)} of {sum(tr.meta['hard'])} went below zero: {worst}"
+        return f"status: every hard barrier held ({len(names)} of them, at the samples and between them)"
+    worst = ", ".join(f"{name} (min {m:.3g}, below zero in {n} of {len(H)} holds)" for m, name, n in sorted(low))
+    held = [str(n) for n in names if n not in {name for _, name, _ in low}]
+    return (f"status: HARD BARRIER VIOLATED: {len(low)} of {len(names)} went below zero: {worst}"
+            + (f"; held: {', '.join(held)}" if held else ""))
 
 
 def run_metrics(tr: Trajectory) -> dict[str, float]:

@@ -34,6 +34,7 @@ from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import Params
 from cogsym.declare.registry import DEFAULT_MODEL, model_spec
 from cogsym.files import staged_output, write_text
+from cogsym.interrupts import pause_point
 from cogsym.progress import Progress
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
@@ -110,6 +111,7 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop, enve
         tr = simulate(loaded, params, job, loop=loop, progress=tick, envelope=envelope)
         runs[(job.scenario, job.method, job.tau_h_max)] = tr
         files.append(tr.write(out / "runs" / f"{job.label()}.npz"))
+        pause_point("simulate")
     paper_only = _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) if extra_runs else {}
     if bar:
         bar.close()
@@ -124,6 +126,7 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop, enve
         files += _write_table(out / f"metrics_{s}", tab)
     files += _write_table2(out / "table2", table2, paper_only)
 
+    pause_point("figures")
     fig = out / "figures"
     dist = {m: runs[("disturbance", m, tau0)] for m in METHODS}
     fault = {m: runs[("fault", m, tau0)] for m in METHODS}

@@ -338,6 +338,3 @@ def _plots(tr: Trajectory, t: np.ndarray, h: np.ndarray, h_sub: np.ndarray, name
             "violating": _b64(np.maximum.reduceat(below.astype(float), starts))}
 
 
-def size_text(size: int) -> str:
-    """A file size as ``1.23 MB`` (10^6 bytes)."""
-    return f"{size / 1e6:.2f} MB" if size >= 1e5 else f"{size / 1e3:.1f} kB"
