@@ -8,7 +8,6 @@ horizons are built on first use.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from cogsym.compile.builds import (
@@ -21,8 +20,8 @@ from cogsym.compile.builds import (
 )
 from cogsym.compile.toolchain import Toolchain
 from cogsym.declare.registry import MODELS, model_spec
-from cogsym.errors import EXIT_BAD_INPUT, EXIT_DISK_FULL, CogsymError, CompilerNotFoundError, DiskFullError
-from cogsym.interrupts import exit_code, handled
+from cogsym.commands import run_command
+from cogsym.errors import CompilerNotFoundError
 from cogsym.symbolic.model import build_model
 
 
@@ -52,19 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.harness and not args.export:
         ap.error("--harness is part of an export: give --export DIR too")
     names = [*(args.model or []), *(str(u) for u in args.urdf)] or list(MODELS)
-    try:
-        with handled():  # SIGTERM and SIGHUP stop a build as Ctrl-C does
-            return _each_model(args, names)
-    except DiskFullError as exc:
-        print(f"build.py: error: {exc}", file=sys.stderr)
-        return EXIT_DISK_FULL
-    except CogsymError as exc:
-        print(f"build.py: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt as exc:
-        print(f"\nbuild.py: interrupted{f' ({exc})' if str(exc) else ''}; a build is installed whole or not at all, "
-              "so run the same command again to build the rest", file=sys.stderr)
-        return exit_code(exc)
+    return run_command("build.py", lambda: _each_model(args, names), out=args.build_dir,
+                       where=lambda: "; a build is installed whole or not at all, so run the same command again "
+                                     "to build the rest")
 
 
 def _each_model(args, names: list[str]) -> int:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import os
 import sys
 from pathlib import Path
 
@@ -38,17 +37,10 @@ import numpy as np
 
 from cogsym.declare.params import Params, read_toml
 from cogsym.declare.registry import DEFAULT_MODEL, MODELS, checked_model_spec, model_spec
-from cogsym.errors import (
-    DISK_FULL_ERRNOS,
-    EXIT_BAD_INPUT,
-    EXIT_DISK_FULL,
-    CogsymError,
-    DiskFullError,
-    ParameterError,
-    require_extra,
-)
-from cogsym.files import check_output_dir, disk_full
-from cogsym.interrupts import exit_code, handled, interrupt_in, pause_point
+from cogsym.commands import run_command
+from cogsym.errors import CogsymError, ParameterError, require_extra
+from cogsym.files import check_output_dir
+from cogsym.interrupts import pause_point
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
@@ -378,14 +370,15 @@ def _verify_campaign(args) -> int:
 
     if args.file is not None or args.out is not None:
         raise CogsymError("--verify DIR checks a finished campaign: give no campaign file and no --out")
-    problems = verify_store(args.verify)
-    for p in problems:
+    found = verify_store(args.verify)
+    for p in found.problems:
         print(f"  {p}")
-    if problems:
-        print(f"{args.verify}: {len(problems)} problem{'s' * (len(problems) > 1)} found")
+    if found.problems:
+        print(f"{args.verify}: {len(found.problems)} problem{'s' * (len(found.problems) > 1)} found")
         return 1
     print(f"{args.verify}: every part is whole and of this campaign, every row's spec is its own, and the store "
-          "holds exactly the campaign's runs")
+          f"holds exactly the campaign's {found.runs} runs"
+          + (f"; {found.errors} of them recorded an error (--retry-errors runs them again)" if found.errors else ""))
     return 0
 
 
@@ -582,45 +575,24 @@ def main(argv: list[str] | None = None) -> int:
     rows.set_defaults(func=_cmd_rows)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
-    try:
-        with handled():  # SIGTERM and SIGHUP end a command as Ctrl-C does
-            if hasattr(args, "urdf"):
-                _urdf_model(args)
-            return args.func(args)
-    except DiskFullError as exc:
-        print(f"cogsym: error: {exc}", file=sys.stderr)
-        return EXIT_DISK_FULL
-    except CogsymError as exc:
-        print(f"cogsym: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except BrokenPipeError:  # the reader went away (cogsym rows | head): not an error of ours
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    except KeyboardInterrupt as exc:
-        return _interrupted(args, exc)
-    except OSError as exc:
-        if exc.errno in DISK_FULL_ERRNOS:  # a write that no cogsym code wrapped (a library's)
-            print(f"cogsym: error: {disk_full(exc.filename or args.__dict__.get('out') or '.')}", file=sys.stderr)
-            return EXIT_DISK_FULL
-        if (interrupt := interrupt_in(exc)) is not None:
-            return _interrupted(args, interrupt)
-        raise
-    except Exception as exc:
-        if (interrupt := interrupt_in(exc)) is not None:  # Ctrl-C inside a C extension's import (matplotlib's backend, ...)
-            return _interrupted(args, interrupt)
-        raise
+
+    def body() -> int:
+        if hasattr(args, "urdf"):
+            _urdf_model(args)
+        return args.func(args)
+
+    return run_command("cogsym", body, where=lambda: _where_results_are(args), out=getattr(args, "out", None))
 
 
-def _interrupted(args, exc: KeyboardInterrupt) -> int:
-    """What an interrupted command says (where its results are), and its exit code (130 for Ctrl-C,
-    143 for SIGTERM, 129 for SIGHUP)."""
+def _where_results_are(args) -> str:
+    """What an interrupted command adds to "interrupted": where its results are."""
     out = getattr(args, "out", None)
-    where = {"run": f"; results are moved into {out}/ only when complete, so it holds the last complete run (its "
-                    "summary lists every file)",
-             "campaign": f"; every finished run is in {out}/runs.parquet: run the same command again to run the rest"}
-    where["compare"] = where["run"]
-    print(f"\ncogsym: interrupted{f' ({exc})' if str(exc) else ''}{where.get(args.command, '')}", file=sys.stderr)
-    return exit_code(exc)
+    if args.command in ("run", "compare"):
+        return (f"; results are moved into {out}/ only when complete, so it holds the last complete run (its "
+                "summary lists every file)")
+    if args.command == "campaign":
+        return f"; every finished run is in {out}/runs.parquet: run the same command again to run the rest"
+    return ""
 
 
 if __name__ == "__main__":

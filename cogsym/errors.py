@@ -12,7 +12,7 @@ signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP: :mod:`cogsym.interrupts`).
 
 import errno
 
-EXIT_FAILED, EXIT_BAD_INPUT, EXIT_DISK_FULL = 1, 2, 3
+EXIT_BAD_INPUT, EXIT_DISK_FULL = 2, 3
 #: the errors of a write that found no space: a full file system, or a full quota
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
 

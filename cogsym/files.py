@@ -86,10 +86,11 @@ def _size(path: Path) -> int:
         return 0
 
 
-def disk_full(path: str | Path, needed: int | None = None, *, at_least: bool = False) -> DiskFullError:
+def disk_full(path: str | Path, needed: int | None = None, *, at_least: bool = False,
+              whole: bool = True) -> DiskFullError:
     """The :class:`~cogsym.errors.DiskFullError` of a write to ``path`` that found its file system
     full: the path, the space it needed (``needed`` bytes; ``at_least``: a lower bound) and what
-    is free there."""
+    is free there; ``whole``: the write left nothing half-written (an atomic write's)."""
     where = first_existing(Path(path).parent)
     try:
         free = shutil.disk_usage(where).free
@@ -97,14 +98,27 @@ def disk_full(path: str | Path, needed: int | None = None, *, at_least: bool = F
         free = None
     need = "" if not needed else f", needing {'at least ' if at_least else ''}{size_text(needed)}"
     has = "" if free is None else f" ({size_text(free)} free there)"
-    return DiskFullError(f"disk full: writing {path} failed{need}{has}; nothing was half-written: free some space "
-                         "and run the same command again")
+    return DiskFullError(f"disk full: writing {path} failed{need}{has}"
+                         + ("; nothing was half-written" if whole else "")
+                         + ": free some space and run the same command again")
 
 
 def size_text(size: float) -> str:
-    """A size in bytes as ``1.23 MB`` (10^6 bytes), ``4.5 kB`` below 0.1 MB, ``12.3 GB`` from 10 GB."""
-    return (f"{size / 1e9:.1f} GB" if size >= 1e10 else f"{size / 1e6:.2f} MB" if size >= 1e5
-            else f"{size / 1e3:.1f} kB")
+    """A size in bytes as ``1.23 MB`` (10^6 bytes), ``4.5 kB`` below 0.1 MB, ``12.3 GB`` from 10 GB,
+    ``12.3 TB`` from 10 TB."""
+    for unit, scale in (("TB", 1e12), ("GB", 1e9)):
+        if size >= 10 * scale:
+            return f"{size / scale:.1f} {unit}"
+    return f"{size / 1e6:.2f} MB" if size >= 1e5 else f"{size / 1e3:.1f} kB"
+
+
+def fsync_dir(directory: str | Path) -> None:
+    """Flush ``directory``'s entries (names made, renamed or removed) to disk."""
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -319,9 +333,11 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
     this one does not, and moves the marker in last: a directory whose marker is
     present is one complete run, and other files in ``out`` (another command's) are
     kept. An exception (Ctrl-C included) before the install leaves ``out`` untouched and
-    removes the stage; one during the install (a few renames) leaves ``out`` without its
-    marker, so that it does not pass for a complete run. Installs into one directory
-    are serialised by a lock (``.<name>.lock`` beside it).
+    removes the stage. During the install the interrupts are held (:func:`cogsym.interrupts.held`),
+    so a signal lets it end; a failure or a SIGKILL during it (a few renames) leaves ``out``
+    without its marker, so that it does not pass for a complete run, and with a journal of the
+    files involved, which the next install cleans by (:func:`_install_stage`). Installs into one
+    directory are serialised by a lock (``.<name>.lock`` beside it).
     """
     given = Path(out)
     check_output_dir(given)
@@ -345,7 +361,14 @@ def staged_output(out: str | Path, marker: str) -> Iterator[Stage]:
             # one install at a time into one directory: two runs into the same --out never interleave;
             # an interrupt waits for the install's few renames to end
             with locked(out.parent / f".{out.name}.lock"), held():
-                _install_stage(stage.path, out, marker, set(files))
+                try:
+                    _install_stage(stage.path, out, marker, set(files))
+                except OSError as exc:
+                    if exc.errno not in DISK_FULL_ERRNOS:
+                        raise
+                    raise DiskFullError(f"disk full while moving the results into {given}: it holds no {marker} now "
+                                        "(not a complete run), and the next run into it removes what this one moved: "
+                                        "free some space and run the same command again") from exc
         finally:
             shutil.rmtree(stage.path, ignore_errors=True)
 
@@ -359,6 +382,7 @@ def _install_stage(stage: Path, out: Path, marker: str, new: set[str]) -> None:
     journal = out / f".{marker}.installing"
     old = _listed(out / marker) | _listed(journal)
     write_text(journal, json.dumps({"files": sorted(old | new)}) + "\n")
+    fsync_dir(out)  # the journal is on disk before the marker goes
     with contextlib.suppress(FileNotFoundError):
         (out / marker).unlink()
     for i, rel in enumerate(sorted(new)):

@@ -34,8 +34,6 @@ SIGNALS = tuple(s for s in (signal.SIGINT, getattr(signal, "SIGTERM", None), get
 PAUSE_AT, PAUSE_FILE = "COGSYM_PAUSE_AT", "COGSYM_PAUSE_FILE"
 #: how long a paused command waits for its signal before it goes on
 PAUSE_S = 60.0
-#: signals recorded by :func:`held` and not yet delivered (read by :func:`pause_point`)
-_pending: list[int] = []
 
 
 class Interrupted(KeyboardInterrupt):
@@ -89,42 +87,67 @@ def interrupt_in(exc: BaseException | None) -> KeyboardInterrupt | None:
     return None
 
 
+#: what each signal did before the outermost :func:`held` block (its handler then forwards to it)
+_saved: dict[int, object] = {}
+#: how many :func:`held` blocks are open, and the signals they recorded
+_depth = 0
+_caught: list[tuple[int, object]] = []
+
+
+def _forward(signum: int, frame) -> None:
+    """Do what ``signum`` did before :func:`held` took it."""
+    handler = _saved.get(signum, signal.SIG_DFL)
+    if callable(handler):
+        handler(signum, frame)
+    elif handler == signal.SIG_DFL:
+        signal.signal(signum, signal.SIG_DFL)
+        signal.raise_signal(signum)
+
+
+def _dispatch(signum: int, frame) -> None:
+    """The handler of a held signal: recorded while a block is open, forwarded otherwise (so that
+    one left installed, by an interrupt between two restores, still does what it did)."""
+    if _depth > 0:
+        _caught.append((signum, frame))
+    else:
+        _forward(signum, frame)
+
+
 @contextlib.contextmanager
 def held() -> Iterator[None]:
     """Hold SIGINT, SIGTERM and SIGHUP over the block: one that comes is recorded and, when the
-    block ends, delivered to the handler that was in place (only the first, if several came).
+    outermost such block ends, delivered to the handler that was in place (only the first, if
+    several came).
 
     In the main thread only (Python runs handlers there, and only it may set them); elsewhere
     nothing is held. A handler, not a blocked signal mask: a process-directed signal goes to any
     thread that does not block it (numpy's BLAS threads, a Dask client's), whose C handler then
     has the main thread run the Python handler at once, so a mask on the main thread held nothing
     (tests/test_faults.py, the Ctrl-C the moment the stage exists)."""
+    global _depth
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {s: signal.getsignal(s) for s in SIGNALS}
-    previous = {s: h for s, h in previous.items() if h is not None}  # set outside Python: cannot be put back
-    caught: list[tuple[int, object]] = []
-
-    def record(signum, frame):
-        caught.append((signum, frame))
-        _pending.append(signum)
-
-    for s in previous:
-        signal.signal(s, record)
+    outer = _depth == 0
+    _depth += 1
     try:
+        if outer:
+            for s in SIGNALS:
+                handler = signal.getsignal(s)
+                if handler is None:  # set outside Python: it cannot be put back, so leave it
+                    continue
+                if handler is not _dispatch:  # else left by an interrupted restore: _saved still has it
+                    _saved[s] = handler
+                signal.signal(s, _dispatch)
         yield
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        _pending.clear()
-        if caught:
-            signum, frame = caught[0]
-            handler = previous.get(signum)
-            if callable(handler):
-                handler(signum, frame)
-            elif handler == signal.SIG_DFL:
-                signal.raise_signal(signum)
+        _depth -= 1
+        if outer:
+            for s in list(_saved):
+                signal.signal(s, _saved[s])
+            caught, _caught[:] = list(_caught), []
+            if caught:
+                _forward(*caught[0])
 
 
 def pause_point(phase: str) -> None:
@@ -135,5 +158,5 @@ def pause_point(phase: str) -> None:
     if flag:
         Path(flag).write_text(f"{os.getpid()} {phase}\n")
     deadline = time.monotonic() + PAUSE_S
-    while time.monotonic() < deadline and not _pending:  # a signal not held raises here
+    while time.monotonic() < deadline and not _caught:  # a signal not held raises here
         time.sleep(0.01)

@@ -107,7 +107,7 @@ BAD = [
                                                    "expected one of sine"),
     ({"campaign": {"tau_h_max": [1.0, -2.0]}}, "campaign.tau_h_max = [1.0, -2.0]: -2.0 is not allowed: "),
     ({"campaign": {"tau_h_max": []}}, "campaign.tau_h_max = [] is not allowed"),
-    ({"campaign": {"seeds": [1, "two"]}}, "campaign.seeds = [1, 'two']: expected a count in [1, 2^63]"),
+    ({"campaign": {"seeds": [1, "two"]}}, "campaign.seeds = [1, 'two']: expected a count in [1, 2^63 - 1]"),
     ({"campaign": {"samples": 2.5}}, "campaign.samples = 2.5: expected an integer"),
     ({"campaign": {"plant": {"mass": 0.1}}}, "unknown key campaign.plant.mass: valid keys of [campaign.plant] are"),
     ({"campaign": {"plant": 0.1}}, "campaign.plant = 0.1: expected a table"),

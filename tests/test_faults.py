@@ -707,3 +707,27 @@ def test_a_full_disk_is_one_clear_line_and_the_old_results_stay(tmp_path, build_
         assert _study_state(out) == before
     else:
         assert not out.exists()
+
+
+def test_held_signals_come_when_the_outermost_block_ends_and_every_handler_comes_back(sigint_raises):
+    """A SIGTERM inside nested held() blocks (inside a command's handled()) is delivered once, when
+    the outer block ends, as an Interrupted; afterwards each signal has its handler again, and a
+    SIGTERM then raises at once."""
+    from cogsym.interrupts import Interrupted, handled, held
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    reached = []
+    with handled():
+        with pytest.raises(Interrupted) as exc:
+            with held():
+                with held():
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    time.sleep(0.05)
+                reached.append("inner ended")
+                time.sleep(0.05)
+                reached.append("outer's body ended")
+        assert exc.value.signum == signal.SIGTERM and reached == ["inner ended", "outer's body ended"]
+        with pytest.raises(Interrupted):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+    assert {s: signal.getsignal(s) for s in before} == before

@@ -19,7 +19,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "cogsym"
 LAYERS = ["base", "declare", "symbolic", "codegen", "compile", "control", "sim", "study", "view", "campaign", "cli"]
-BASE = {"errors", "files", "interrupts", "progress", "status"}
+BASE = {"commands", "errors", "files", "interrupts", "progress", "status"}
 TOP = {"cli", "buildtool"}
 
 

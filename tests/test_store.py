@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 import io
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -67,6 +68,15 @@ def _uncompacted(camp, out, build_dir, monkeypatch):
         s = run_campaign(camp, out, workers=0, build_dir=build_dir, stream=io.StringIO(), report=False)
     assert s.complete and s.ran == 6
     return RunStore(out, None).parts()
+
+
+def _write_part(out: Path, n: int, table) -> None:
+    """``table`` as part ``n`` of ``out``'s store, named by its digest as cogsym names parts (a part
+    made by hand that the digest check cannot tell from one cogsym wrote)."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    data = sink.getvalue().to_pybytes()
+    (out / RUNS / f"part-{n:06d}-{store_mod.content_digest(data)}.parquet").write_bytes(data)
 
 
 @pytest.fixture(scope="module")
@@ -143,6 +153,51 @@ def test_a_damaged_part_is_quarantined_and_its_runs_run_again(tiny, tmp_path, bu
     assert main(["campaign", "--verify", str(out)]) == 0, capsys.readouterr().out
 
 
+def test_a_quarantined_retry_runs_its_errors_again(tiny, tmp_path, build_dir, monkeypatch):
+    """A run that raised, fixed by --retry-errors in a later part, which is then damaged: the old
+    error row is that run's last again, so the resume runs it again (and says why) instead of
+    counting the campaign complete with the error."""
+    import cogsym.campaign.runner as runner
+
+    out = tmp_path / "out"
+    camp = campaign_from_dict(TINY, BASE, name="tiny")
+    real = runner.simulate
+
+    def flaky(loaded, params, run, **kw):
+        if run.seed == 1:
+            raise RuntimeError("injected failure")
+        return real(loaded, params, run, **kw)
+
+    with monkeypatch.context() as m:
+        m.setattr(runner, "simulate", flaky)
+        _uncompacted(camp, out, build_dir, monkeypatch)
+    with monkeypatch.context() as m:
+        m.setattr(RunStore, "compact", lambda self: None)
+        s = run_campaign(camp, out, workers=0, build_dir=build_dir, stream=io.StringIO(), report=False,
+                         retry_errors=True)
+    assert s.ran == 2
+    retry = RunStore(out, None).parts()[-1]
+    retry.write_bytes(retry.read_bytes()[:100])
+    stream = io.StringIO()
+    s = run_campaign(camp, out, workers=0, build_dir=build_dir, stream=stream, report=False)
+    assert "the 2 runs whose row is an error run again too" in stream.getvalue(), stream.getvalue()
+    assert s.ran == 2 and _rows(out) == _rows(tiny)
+
+
+def test_parts_of_cogsym_0_1_and_parts_with_other_columns_are_named(tiny, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(tiny, out)
+    part = RunStore(out, None).parts()[0]
+    old = part.with_name("part-000000-0123abcd.parquet")  # 0.1.0 named parts by a random token
+    part.rename(old)
+    with pytest.raises(ParameterError, match="was written by cogsym 0.1.0"):
+        run_campaign(campaign_from_dict(TINY, BASE, name="tiny"), out, workers=0, stream=io.StringIO())
+    old.rename(part)
+    _write_part(out, 1, pq.read_table(part).drop(["J_e"]))  # the campaign's identity, not its columns
+    assert main(["campaign", "--verify", str(out)]) == 1
+    assert "has other columns than this campaign's" in capsys.readouterr().out
+
+
 def test_verify_finds_a_row_whose_spec_was_changed(tiny, tmp_path, capsys):
     """A part rewritten by hand with a consistent digest in its name still fails --verify when one
     row's spec columns no longer give its run_id."""
@@ -154,18 +209,19 @@ def test_verify_finds_a_row_whose_spec_was_changed(tiny, tmp_path, capsys):
     seeds[0] += 100
     table = table.set_column(table.schema.get_field_index("seed"), "seed", pa.array(seeds, pa.int64()))
     part.unlink()
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
-    data = sink.getvalue().to_pybytes()
-    (out / RUNS / f"part-000000-{store_mod.content_digest(data)}.parquet").write_bytes(data)
+    _write_part(out, 0, table)
     assert main(["campaign", "--verify", str(out)]) == 1
     assert "run 0: its spec columns' digest is" in capsys.readouterr().out
 
 
 def test_seeds_beyond_the_store_and_huge_grids_are_refused_before_anything(tmp_path, capsys):
-    for seeds in ([2**64 - 1], 2**64 - 1, [INT64_MAX + 1]):
+    for seeds in ([2**64 - 1], 2**64 - 1, [INT64_MAX + 1], INT64_MAX + 1):
         with pytest.raises(ParameterError, match=r"campaign.seeds = .*2\^63"):
             campaign_from_dict({"campaign": {"seeds": seeds}}, BASE)
+    with pytest.raises(ParameterError, match="its run numbers would pass the store's int64"):
+        campaign_from_dict({"campaign": {"seeds": INT64_MAX, "samples": 10}}, BASE)  # 2 x (2^63 - 1) runs
+    with pytest.raises(ParameterError, match="its run numbers would pass the store's int64"):
+        campaign_from_dict({"campaign": {"seeds": 2**62, "samples": 10}}, BASE)  # exactly 2^63 runs
     largest = campaign_from_dict({"campaign": {"seeds": [INT64_MAX]}}, BASE)  # the largest seed passes, and is stored
     store = RunStore(tmp_path / "big", store_mod.schema(largest.barriers), largest.identity())
     store.append(largest.runs())
@@ -176,7 +232,7 @@ def test_seeds_beyond_the_store_and_huge_grids_are_refused_before_anything(tmp_p
     assert main(["campaign", str(spec), "--out", str(out), "--workers", "0"]) == 2
     err = capsys.readouterr().err
     assert "campaign huge: 2000000000000 runs (1 x 1 x 2 x 1 x 1 x 1 x 1000000000000)" in err, err
-    assert "disk: at most" in err, err
+    assert re.search(r"disk: about [0-9.]+ TB for the rows in 20000000000 parts", err) and "NOT ENOUGH" in err, err
     assert "more than campaign.max_runs = 100000: pass --yes" in err, err
     assert not out.exists()
 

@@ -39,10 +39,10 @@ from pathlib import Path
 from typing import Any
 
 from cogsym.campaign.runner import run_batch
-from cogsym.campaign.spec import Campaign
+from cogsym.campaign.spec import MAX_RUNS, Campaign
 from cogsym.campaign.store import RunStore, schema
 from cogsym.compile.builds import default_build_dir
-from cogsym.errors import CogsymError, ParameterError
+from cogsym.errors import CogsymError, DiskFullError, ParameterError
 from cogsym.files import check_output_dir, first_existing, locked, size_text, write_text
 from cogsym.progress import Progress
 
@@ -150,11 +150,14 @@ def _check_record(out: Path, rec: dict | None, campaign: Campaign, identity: str
         f"{identity}) would mix rows with it: {keep}")
 
 
-def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None) -> list[str]:
+def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, workers: int) -> list[str]:
     """Lines that say, before anything starts, what ``campaign`` will take: its runs, the time at
-    the rate this directory's earlier sessions measured (``rec``), and the disk its rows need (an
-    upper bound: the rows of a few of its runs as Arrow holds them, uncompressed)."""
+    the rate this directory's earlier sessions measured (``rec``), and the disk its rows need: a
+    part's own size (a one-row part, written to memory) per batch, plus each row as Arrow holds it
+    uncompressed (its outcomes null, whose fixed-width buffers count all the same, and
+    :data:`OUTCOME_TEXT_BYTES` of text), plus the rows once more while they are compacted."""
     import pyarrow as pa
+    import pyarrow.parquet as pq
 
     n = campaign.size
     lines = [f"{n} runs ({' x '.join(str(k) for k in campaign.shape)}"
@@ -165,12 +168,16 @@ def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None) -> li
                      "directory's last session")
     else:
         lines.append("time: not measured yet (the progress bar shows the rate and the time left once runs finish)")
-    sample = campaign.runs(limit=50)  # outcomes null: their fixed-width buffers count all the same
-    per_row = pa.Table.from_pylist(sample, schema=schema(campaign.barriers)).nbytes / len(sample) + OUTCOME_TEXT_BYTES
-    need = per_row * n
-    lines.append(f"disk: at most {size_text(need)} for the rows" + (
-        "" if free_bytes is None else f" ({size_text(free_bytes)} free)"
-        + (": NOT ENOUGH, free some space first" if need > free_bytes else "")))
+    sample = pa.Table.from_pylist(campaign.runs(limit=50), schema=schema(campaign.barriers))
+    sink = pa.BufferOutputStream()
+    pq.write_table(sample.slice(0, 1), sink, compression="zstd")
+    size = campaign.batch_size or max(1, min(MAX_BATCH, math.ceil(n / (max(1, workers) * BATCHES_PER_WORKER))))
+    parts = math.ceil(n / size)
+    rows = n * (sample.nbytes / sample.num_rows + OUTCOME_TEXT_BYTES)
+    need = parts * sink.getvalue().size + rows
+    lines.append(f"disk: about {size_text(need)} for the rows in {parts} parts, {size_text(need + rows)} while they "
+                 "are compacted" + ("" if free_bytes is None else f" ({size_text(free_bytes)} free)"
+                                    + (": NOT ENOUGH, free some space first" if need + rows > free_bytes else "")))
     return lines
 
 
@@ -189,7 +196,8 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
     check_output_dir(out)
     build_dir = str(default_build_dir(build_dir).resolve())
     rec = _read_record(out) if out.is_dir() else None
-    for line in estimate(campaign, rec, _free(out)):
+    n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
+    for line in estimate(campaign, rec, _free(out), n_workers):
         print(f"campaign {campaign.name}: {line}", file=stream)
     if campaign.size > campaign.max_runs and not yes:
         raise ParameterError(f"campaign {campaign.name} has {campaign.size} runs, more than campaign.max_runs = "
@@ -197,19 +205,23 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
                              "smaller (campaign.samples draws a sample of the product)")
     out.mkdir(parents=True, exist_ok=True)
     with _exclusive(out):
-        if campaign.size > 100_000:
+        if campaign.size > MAX_RUNS:
             print(f"campaign {campaign.name}: listing {campaign.size} runs", file=stream)
         specs = campaign.runs()
         identity = campaign.identity(specs)
         store = RunStore(out, schema(campaign.barriers), identity, {s["run"]: s["run_id"] for s in specs})
         rec = _check_record(out, _read_record(out), campaign, identity, store)
-        checked = store.check()  # every part whole and of this campaign, before any run
-        for part, why in checked.quarantined:
-            print(f"campaign {campaign.name}: moved {part.name} to {part.parent}/, as {why}; its runs run again",
-                  file=stream)
+        quarantined = store.check()  # every part whole and of this campaign, before any run
+        for part, why in quarantined:
+            print(f"campaign {campaign.name}: moved {part.name} to {part.parent}/, as {why}; the runs no other "
+                  "part holds run again", file=stream)
         done = {r["run"]: r["error"] for r in store.read(["run", "error"]).to_pylist()}
-        pending = [s for s in specs if s["run"] not in done or (retry_errors and done[s["run"]])]
-        n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
+        # a quarantined part may have held the retry of a run whose error row is now its last: run those too
+        retry = retry_errors or bool(quarantined)
+        if quarantined and not retry_errors and any(done.values()):
+            print(f"campaign {campaign.name}: the {sum(1 for e in done.values() if e)} runs whose row is an error run "
+                  "again too, as the quarantined part may have held their retry", file=stream)
+        pending = [s for s in specs if s["run"] not in done or (retry and done[s["run"]])]
         where = "this process" if n_workers == 0 else scheduler or f"LocalCluster, {n_workers} workers"
         session = Session(where, len(specs), len(specs) - len(pending))
         rec |= {"name": campaign.name, "source": str(campaign.source), "identity": identity, "runs": len(specs),
@@ -227,6 +239,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
             bar.update(session.ran + session.skipped, f"errors {session.errors}" if session.errors else "")
 
         t0 = time.perf_counter()
+        stopped = True  # until the runs end: then the record's own write failing is the error to report
         try:
             if pending and n_workers == 0:
                 for batch in batches_of(pending, 1, campaign.batch_size):
@@ -234,13 +247,18 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
             elif pending:
                 run_on_dask(pending, finished, workers=n_workers, scheduler=scheduler, build_dir=build_dir,
                             backend=backend, stream=stream, batch_size=campaign.batch_size)
+            stopped = False
         finally:
             bar.close()
             session.wall_s = time.perf_counter() - t0
             present = {r["run"] for r in store.read(["run"]).to_pylist()}
             session.complete = all(s["run"] in present for s in specs)
             rec["sessions"] = rec.get("sessions", []) + ([session.record()] if pending else [])
-            write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")
+            try:
+                write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")
+            except DiskFullError:
+                if not stopped:  # else what stopped the runs (a full disk at a part, Ctrl-C) is what is said
+                    raise
         if session.complete:
             store.compact()
             if report:

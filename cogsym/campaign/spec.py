@@ -74,9 +74,9 @@ def _one_of(choices: tuple[str, ...]):
 
 
 def _seeds_ok(v) -> bool:
-    """A count in [1, 2^63], or a non-empty list of seeds in [0, 2^63 - 1] (the store's int64; the
-    kind count_or_ints made them ints)."""
-    return nonempty_all(lambda s: 0 <= s <= INT64_MAX)(v) if isinstance(v, tuple) else 1 <= v <= INT64_MAX + 1
+    """A count in [1, 2^63 - 1], or a non-empty list of seeds in [0, 2^63 - 1] (the store's int64;
+    the kind count_or_ints made them ints)."""
+    return nonempty_all(lambda s: 0 <= s <= INT64_MAX)(v) if isinstance(v, tuple) else 1 <= v <= INT64_MAX
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -98,7 +98,7 @@ class CampaignTable(Section):
     tau_h_max: tuple | None = param(None, lambda vs: vs is None or nonempty_all(lambda v: check_tau_h_max(v) is None)(vs),
                                     f"a non-empty list of bounds in [0, {TAU_H_LIMIT:g}] N m", kind="vec?",
                                     why_not=check_tau_h_max)
-    seeds: Any = param(1, _seeds_ok, f"a count in [1, 2^63] (seeds 0 .. count - 1) or a non-empty list of integers "
+    seeds: Any = param(1, _seeds_ok, f"a count in [1, 2^63 - 1] (seeds 0 .. count - 1) or a non-empty list of integers "
                        f"in [0, 2^63 - 1 = {INT64_MAX}] (the range of the store's seed column)", kind="count_or_ints",
                        why_not=lambda s: None if 0 <= s <= INT64_MAX else
                        f"outside [0, 2^63 - 1 = {INT64_MAX}], the range of the store's seed column")
@@ -212,7 +212,7 @@ class Campaign:
         out = []
         runs = self.indices() if limit is None else range(min(limit, self.product_size))
         for run in runs:
-            i_model, i_point, i_scen, i_method, i_human, i_tau, i_seed = _unravel(int(run), self.shape)
+            i_model, i_point, i_scen, i_method, i_human, i_tau, i_seed = np.unravel_index(int(run), self.shape)
             build = self.builds[i_model * len(self.points) + i_point]
             spec = {
                 "run": int(run),
@@ -264,15 +264,6 @@ def runs_identity(specs) -> str:
     for spec in specs:
         h.update(f"{spec['run']}:{spec['run_id']};".encode())
     return h.hexdigest()[:16]
-
-
-def _unravel(index: int, shape: tuple[int, ...]) -> tuple[int, ...]:
-    """``np.unravel_index`` in Python integers (a product beyond int64 stays exact)."""
-    out = []
-    for size in reversed(shape):
-        index, i = divmod(index, size)
-        out.append(i)
-    return tuple(reversed(out))
 
 
 def canonical(value: Any) -> str:
@@ -407,6 +398,9 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
                     max_runs=max_runs,
                     masses_rel=masses_rel, masses=masses, engine=engine, base={k: dict(v) for k, v in base.items()},
                     builds=tuple(builds))
+    if camp.product_size > INT64_MAX:  # a run's number is its position in the product (and numpy draws the sample)
+        raise ParameterError(f"the campaign's product has {camp.product_size} runs ({' x '.join(map(str, camp.shape))}): "
+                             f"its run numbers would pass the store's int64 (2^63 - 1); give fewer seeds or values")
     if samples is not None and samples > camp.product_size:
         raise ParameterError(f"campaign.samples = {samples} is more than the product's {camp.product_size} runs: "
                              "lower it, or remove it to run the whole product")

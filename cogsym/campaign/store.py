@@ -43,7 +43,7 @@ import pyarrow.parquet as pq
 
 from cogsym.campaign.runner import BOOL_OUTCOMES, INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
 from cogsym.errors import ParameterError
-from cogsym.files import atomic_open, write_text
+from cogsym.files import atomic_open, fsync_dir, write_text
 
 RUNS = "runs.parquet"
 SPEC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
@@ -56,7 +56,9 @@ QUARANTINE = "quarantine"
 IDENTITY_KEY = b"cogsym.campaign"
 #: hex digits of the content's sha256 in a part's name
 DIGEST_CHARS = 16
-_PART = re.compile(r"part-(\d+)-([0-9a-f]+)\.parquet")
+_PART = re.compile(rf"part-(\d+)-([0-9a-f]{{{DIGEST_CHARS}}})\.parquet")
+#: the parts of cogsym 0.1.0, named by a random token: they carry no digest and no identity
+_OLD_PART = re.compile(r"part-\d+-[0-9a-f]{8}\.parquet")
 
 
 def schema(barriers: tuple[str, ...]) -> pa.Schema:
@@ -77,25 +79,15 @@ def content_digest(data: bytes) -> str:
 
 def damage(path: Path) -> str | None:
     """Why the part ``path`` is not the file that was written under its name (None: it is)."""
-    m = _PART.fullmatch(path.name)
-    if m is None or len(m.group(2)) != DIGEST_CHARS:
-        return "its name carries no content digest (cogsym writes part-<n>-<16 hex digits>.parquet)"
     try:
         data = path.read_bytes()
     except OSError as exc:
         return f"it cannot be read ({exc.strerror or exc})"
-    if content_digest(data) != m.group(2):
-        return (f"its content changed after it was written: {len(data)} bytes whose sha256 begins "
-                f"{content_digest(data)}, not {m.group(2)}")
+    named = _PART.fullmatch(path.name).group(2)
+    if content_digest(data) != named:
+        return f"its content changed after it was written: {len(data)} bytes whose sha256 begins " \
+               f"{content_digest(data)}, not {named}"
     return None
-
-
-@dataclass
-class Checked:
-    """What :meth:`RunStore.check` did: parts moved to quarantine (with why), leftovers removed."""
-
-    quarantined: list[tuple[Path, str]] = field(default_factory=list)
-    removed: list[Path] = field(default_factory=list)
 
 
 class RunStore:
@@ -116,34 +108,43 @@ class RunStore:
         found = [(int(m.group(1)), p) for p in self.path.iterdir() if (m := _PART.fullmatch(p.name))]
         return [p for _, p in sorted(found)]
 
-    def check(self) -> Checked:
+    def check(self) -> list[tuple[Path, str]]:
         """Make the store one this campaign can resume (the caller holds the campaign's lock, so no
-        write of another process is under way):
+        write of another process is under way); returns the parts it moved to quarantine, each
+        with why:
 
         - the temporary files of writes that were killed are removed;
         - a part whose content is not what was written (:func:`damage`) is moved to
-          ``quarantine/`` (its runs are run again);
+          ``quarantine/`` (the runs no other part holds then run again);
         - a part of another campaign (its identity), with other columns, or with a row whose run
-          or spec is not this campaign's, or a file that is no part, is a ParameterError naming
-          the file and what differs: such a file was put there, and its rows would mix."""
-        done = Checked()
+          or spec is not this campaign's, a file that is no part, or a part of cogsym 0.1.0, is a
+          ParameterError naming the file and what differs: its rows would mix, or could not be
+          checked."""
         if not self.path.is_dir():
-            return done
+            return []
         for tmp in self.path.glob(".part-*.tmp-*"):
             tmp.unlink(missing_ok=True)
-            done.removed.append(tmp)
-        parts = set(self.parts())
-        for p in sorted(self.path.iterdir()):
-            if p not in parts and not p.name.startswith((".", "_")):  # pyarrow and pandas skip . and _ names
-                raise ParameterError(f"{p} is not a part cogsym wrote (part-<n>-<digest>.parquet), yet readers of "
-                                     f"{self.path} would take its rows: move it out of the directory")
+        for p in self._strangers():
+            if _OLD_PART.fullmatch(p.name):
+                raise ParameterError(f"{p} was written by cogsym 0.1.0, whose parts carry no content digest and no "
+                                     "campaign identity, so they cannot be checked: finish this campaign with that "
+                                     "version, or run it again into another --out")
+            raise ParameterError(f"{p} is not a part cogsym wrote (part-<n>-<digest>.parquet), yet readers of "
+                                 f"{self.path} would take its rows: move it out of the directory")
+        quarantined = []
         for p in self.parts():
             why = damage(p)
             if why is not None:
-                done.quarantined.append((self.quarantine(p, why), why))
+                quarantined.append((self.quarantine(p, why), why))
                 continue
             self._check_foreign(p)
-        return done
+        return quarantined
+
+    def _strangers(self) -> list[Path]:
+        """The files of the dataset that are not parts (pyarrow and pandas skip names that begin
+        with . or _, so those are not counted)."""
+        parts = set(self.parts())
+        return [p for p in sorted(self.path.iterdir()) if p not in parts and not p.name.startswith((".", "_"))]
 
     def quarantine(self, part: Path, why: str) -> Path:
         """Move ``part`` to ``DIR/quarantine/`` (out of the dataset) with a note of why; returns its new path."""
@@ -202,8 +203,12 @@ class RunStore:
         parts = self.parts()
         if not parts:
             return self.schema.empty_table() if columns is None else self.schema.empty_table().select(columns)
-        table = pa.concat_tables([_read_part(p, None if columns is None else sorted(set(columns) | {"run"}))
-                                  for p in parts]).replace_schema_metadata(None)
+        tables = [_read_part(p, None if columns is None else sorted(set(columns) | {"run"})) for p in parts]
+        try:
+            table = pa.concat_tables(tables).replace_schema_metadata(None)
+        except pa.ArrowException as exc:
+            raise ParameterError(f"the parts of {self.path} have different columns ({exc}): run the campaign's "
+                                 "command, which names the part that is not this campaign's") from None
         runs = table.column("run").to_pylist()
         last = {r: i for i, r in enumerate(runs)}  # the last-written row of each run
         keep = sorted(last.values(), key=lambda i: runs[i])
@@ -217,11 +222,7 @@ class RunStore:
         if len(old) <= 1:
             return
         new = self._write(self.read())
-        fd = os.open(self.path, os.O_RDONLY)  # the new part's name is on disk before the old ones go
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        fsync_dir(self.path)  # the new part's name is on disk before the old ones go
         for p in old:
             if p != new:
                 os.unlink(p)
@@ -232,59 +233,68 @@ def _read_part(p: Path, columns: list[str] | None = None, **kw) -> pa.Table:
     try:
         return pq.read_table(p, columns=columns, **kw)
     except (OSError, ValueError, pa.ArrowException) as exc:
-        raise ParameterError(f"{p} is damaged ({type(exc).__name__}: {exc}): run the campaign's command again, which "
-                             f"moves it to {p.parent.parent / QUARANTINE}/ and runs its runs again") from None
+        why = damage(p)
+        if why is None:  # whole bytes, as written under this name: never a part of cogsym's
+            raise ParameterError(f"{p} is not a Parquet file cogsym can read ({exc}): move it out of {p.parent}") \
+                from None
+        raise ParameterError(f"{p} is damaged, {why}: run the campaign's command again, which moves it to "
+                             f"{p.parent.parent / QUARANTINE}/ and runs its runs again") from None
 
 
-def verify_store(directory: str | Path) -> list[str]:
+@dataclass
+class Verified:
+    """What :func:`verify_store` found: the problems (none: the store passed), the runs it holds and
+    how many of them recorded an error (not a problem of the store: ``--retry-errors`` runs them)."""
+
+    problems: list[str] = field(default_factory=list)
+    runs: int = 0
+    errors: int = 0
+
+
+def verify_store(directory: str | Path) -> Verified:
     """Check the finished campaign in ``directory`` end to end (``cogsym campaign --verify``):
     ``campaign.json`` is readable; every part is whole (its content digest), of this campaign (its
-    identity) and with its schema; no other file is in the dataset; every row's ``run_id`` is the
+    identity) and with its columns; no other file is in the dataset; every row's ``run_id`` is the
     digest of its own spec columns (:func:`~cogsym.campaign.spec.run_id`); and the runs it holds
-    are exactly the campaign's (their digest is the identity). Returns the problems found (none: it
-    passed); nothing is changed."""
+    are exactly the campaign's (their digest is the identity). Nothing is changed; a compaction
+    running meanwhile may make a part it removes look damaged."""
     from cogsym.campaign.engine import RECORD
     from cogsym.campaign.spec import run_id, runs_identity
 
     directory = Path(directory)
-    problems: list[str] = []
     try:
         rec = json.loads((directory / RECORD).read_text())
-        identity = rec["identity"]
+        identity, barriers = rec["identity"], tuple(rec["barriers"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        return [f"{directory / RECORD} cannot be read ({exc}): {directory} is not a campaign cogsym wrote"]
-    store = RunStore(directory, None, identity)
+        return Verified([f"{directory / RECORD} cannot be read ({exc}): {directory} is not a campaign cogsym wrote"])
+    store = RunStore(directory, schema(barriers), identity)
     if not store.path.is_dir():
-        return [f"{store.path} does not exist: the campaign wrote no run"]
-    for p in sorted(store.path.iterdir()):
-        if p not in store.parts() and not p.name.startswith((".", "_")):
-            problems.append(f"{p} is not a part cogsym wrote")
-    good = []
+        return Verified([f"{store.path} does not exist: the campaign wrote no run"])
+    found = Verified([f"{p} is not a part cogsym wrote" for p in store._strangers()])
     for p in store.parts():
         why = damage(p)
         if why is not None:
-            problems.append(f"{p} is damaged: {why}")
+            found.problems.append(f"{p} is damaged: {why}")
             continue
         try:
             store._check_foreign(p)
         except ParameterError as exc:
-            problems.append(str(exc))
-            continue
-        good.append(p)
-    if problems:
-        return problems
-    if not good:
-        return [f"{store.path} holds no part"]
+            found.problems.append(str(exc))
+    if found.problems:
+        return found
+    if not store.parts():
+        return Verified([f"{store.path} holds no part"])
     rows = store.read().to_pylist()
+    found.runs, found.errors = len(rows), sum(1 for r in rows if r["error"])
     for r in rows:
         if run_id(r) != r["run_id"]:
-            problems.append(f"run {r['run']}: its spec columns' digest is {run_id(r)}, its run_id {r['run_id']}: "
-                            "the row was changed after it was written")
+            found.problems.append(f"run {r['run']}: its spec columns' digest is {run_id(r)}, its run_id "
+                                  f"{r['run_id']}: the row was changed after it was written")
     if runs_identity(rows) != identity:
-        problems.append(f"the {len(rows)} runs held are not the campaign's {rec.get('runs')} (their digest is "
-                        f"{runs_identity(rows)}, the campaign's {identity}): the campaign is not finished, or rows "
-                        "are missing")
-    return problems
+        found.problems.append(f"the {len(rows)} runs held are not the campaign's {rec.get('runs')} (their digest is "
+                              f"{runs_identity(rows)}, the campaign's {identity}): the campaign is not finished, or "
+                              "rows are missing")
+    return found
 
 
 def read_row(ref: str) -> dict[str, Any]:

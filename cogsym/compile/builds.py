@@ -58,7 +58,7 @@ from cogsym.codegen.functions import COLD_OPTIMISATION, GeneratedSource, content
 from cogsym.compile.toolchain import Toolchain
 from cogsym.errors import BuildError
 from cogsym.progress import ticking
-from cogsym.files import TEMP_SUFFIX, digest_tree, install_dir, locked, owned_workdir, remove_stale
+from cogsym.files import TEMP_SUFFIX, digest_tree, install_dir, locked, owned_workdir, remove_stale, write_text
 from cogsym.symbolic.model import Model
 
 log = logging.getLogger("cogsym.compile")
@@ -349,7 +349,7 @@ def write_sources(source: GeneratedSource, directory: Path) -> None:
     """Write the generated files of ``source`` into ``directory``."""
     directory.mkdir(parents=True, exist_ok=True)
     for fname, text in source.files.items():
-        (directory / fname).write_text(text)
+        write_text(directory / fname, text)
 
 
 _MODULES: dict[str, ModuleType] = {}
