@@ -328,3 +328,22 @@ def test_sigterm_stops_a_dask_campaign_its_workers_and_keeps_every_part(tmp_path
     assert s.skipped == kept < 40 and s.complete
     run_campaign(camp, tmp_path / "ref", workers=0, build_dir=build_dir, stream=io.StringIO(), report=False)
     assert _rows(out) == _rows(tmp_path / "ref")
+
+
+def test_a_part_that_reads_back_otherwise_than_written_does_not_count(tmp_path, monkeypatch):
+    """A file system that loses bytes of a write (here: keeps half): the part is read back before it
+    counts as done, and the write is an error naming it."""
+    import contextlib
+
+    camp = campaign_from_dict(TINY, BASE, name="tiny")
+    store = RunStore(tmp_path, store_mod.schema(camp.barriers), camp.identity())
+    real = store_mod.atomic_open
+
+    @contextlib.contextmanager
+    def lossy(path, mode, **kw):
+        with real(path, mode, **kw) as fh:
+            yield type("Half", (), {"write": lambda self, data: fh.write(data[: len(data) // 2])})()
+
+    monkeypatch.setattr(store_mod, "atomic_open", lossy)
+    with pytest.raises(store_mod.StoreError, match="was not stored whole"):
+        store.append(camp.runs())

@@ -10,8 +10,9 @@ last-written row of each run. When a campaign completes, its parts are compacted
 
 Every part knows what it holds:
 
-- its name ends in the first 16 hex digits of its content's sha256, so a part that changed
-  on disk after it was written (truncated, a flipped byte) fails :meth:`RunStore.check`;
+- its name ends in the first 16 hex digits of its content's sha256, checked when the part is
+  read back after its write (it counts as done only then), so a part that changed on disk after
+  it was written (truncated, a flipped byte) fails :meth:`RunStore.check`;
 - its file metadata carries the campaign's identity (``cogsym.campaign``: a digest of every
   run's spec, which holds the base parameters, :meth:`~cogsym.campaign.spec.Campaign.identity`);
 - each row carries its run's spec digest (``run_id``, :func:`~cogsym.campaign.spec.run_id`).
@@ -42,7 +43,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from cogsym.campaign.runner import BOOL_OUTCOMES, INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
-from cogsym.errors import ParameterError
+from cogsym.errors import CogsymError, ParameterError
 from cogsym.files import atomic_open, fsync_dir, write_text
 
 RUNS = "runs.parquet"
@@ -70,6 +71,10 @@ def schema(barriers: tuple[str, ...]) -> pa.Schema:
     fields = [pa.field(n, t) for n, t in SPEC_COLUMNS] + [pa.field(n, kind(n)) for n in OUTCOMES]
     fields += [pa.field(f"{k}_{b}", pa.float64()) for b in barriers for k in ("min_h", "max_slack")]
     return pa.schema(fields)
+
+
+class StoreError(CogsymError, OSError):
+    """A part read back after its write is not what was written (a failing disk or file system)."""
 
 
 def content_digest(data: bytes) -> str:
@@ -196,6 +201,10 @@ class RunStore:
         path = self.path / f"part-{n:06d}-{content_digest(data)}.parquet"
         with atomic_open(path, "wb", needed=len(data)) as fh:
             fh.write(data)
+        why = damage(path)  # read back: a part counts as done (and compaction removes parts) only once it is whole
+        if why is not None:
+            raise StoreError(f"{path} was not stored whole ({why}): the disk or file system lost what was written; "
+                             "check it, and run the same command again")
         return path
 
     def read(self, columns: list[str] | None = None) -> pa.Table:
