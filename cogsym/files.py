@@ -89,14 +89,15 @@ def _size(path: Path) -> int:
 def disk_full(path: str | Path, needed: int | None = None, *, at_least: bool = False,
               whole: bool = True) -> DiskFullError:
     """The :class:`~cogsym.errors.DiskFullError` of a write to ``path`` that found its file system
-    full: the path, the space it needed (``needed`` bytes; ``at_least``: a lower bound) and what
-    is free there; ``whole``: the write left nothing half-written (an atomic write's)."""
+    full: the path, the space it needed (``needed`` bytes; ``at_least``: only what had been written
+    when it failed) and what is free there; ``whole``: the write left nothing half-written (an atomic write's)."""
     where = first_existing(Path(path).parent)
     try:
         free = shutil.disk_usage(where).free
     except OSError:
         free = None
-    need = "" if not needed else f", needing {'at least ' if at_least else ''}{size_text(needed)}"
+    need = "" if not needed else (f" after {size_text(needed)} of it had been written" if at_least else
+                                   f", needing {size_text(needed)}")
     has = "" if free is None else f" ({size_text(free)} free there)"
     return DiskFullError(f"disk full: writing {path} failed{need}{has}"
                          + ("; nothing was half-written" if whole else "")

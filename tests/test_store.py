@@ -347,3 +347,39 @@ def test_a_part_that_reads_back_otherwise_than_written_does_not_count(tmp_path, 
     monkeypatch.setattr(store_mod, "atomic_open", lossy)
     with pytest.raises(store_mod.StoreError, match="was not stored whole"):
         store.append(camp.runs())
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 30 kB tmpfs (a real file system that fills), where this process may mount one (root with
+    CAP_SYS_ADMIN, as in CI's container); skipped elsewhere. ``resize(kb)`` changes its size."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    if shutil.which("mount") is None or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=30k", "tmpfs", str(mnt)],
+                                                       capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (not root, or no CAP_SYS_ADMIN): the monkeypatched ENOSPC test covers it")
+
+    def resize(kb: int) -> None:
+        subprocess.run(["mount", "-o", f"remount,size={kb}k", str(mnt)], check=True)
+
+    yield mnt, resize
+    subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_real_full_disk_stops_the_campaign_cleanly_and_it_resumes(tiny, tmp_path, build_dir, small_disk, capsys):
+    mnt, resize = small_disk
+    spec, base = tmp_path / "tiny.toml", tmp_path / "base.toml"
+    spec.write_text(_toml(TINY))
+    base.write_text(_toml(BASE))
+    out = mnt / "out"
+    cmd = ["campaign", str(spec), "--out", str(out), "--config", str(base), "--workers", "0", "--build-dir",
+           str(build_dir)]
+    assert main(cmd) == 3
+    err = capsys.readouterr().err
+    assert "NOT ENOUGH, free some space first" in err, err  # said before the first run
+    assert f"cogsym: error: disk full: writing {out / RUNS}/part-" in err and "free there" in err, err
+    assert not [p for p in out.rglob(".*tmp*")], "a half-written file was left"
+    resize(20_000)  # the rows, the report and its replays
+    assert main(cmd) == 0
+    assert _rows(out) == _rows(tiny)
+    assert main(["campaign", "--verify", str(out)]) == 0
