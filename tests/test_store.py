@@ -214,6 +214,20 @@ def test_verify_finds_a_row_whose_spec_was_changed(tiny, tmp_path, capsys):
     assert "run 0: its spec columns' digest is" in capsys.readouterr().out
 
 
+def test_the_estimate_times_a_new_campaign_by_the_run_times_measured_on_this_machine(tiny, build_dir):
+    """After the tiny campaign, another campaign of the same build is timed before it starts, from
+    the per-run times the tiny one left in the build directory; one of a build never run is not."""
+    from cogsym.campaign.engine import estimate, read_run_times
+
+    times = read_run_times(build_dir)
+    bigger = campaign_from_dict({"campaign": TINY["campaign"] | {"seeds": 300}}, BASE, name="bigger")
+    line = estimate(bigger, None, None, 2, times)[1]
+    total, count = times[bigger.builds[0].key]
+    assert count >= 6 and line.startswith("time: about ") and f"at {total / count * 1e3:.0f} ms per run" in line, line
+    other = campaign_from_dict({"campaign": TINY["campaign"] | {"params": {"control.Kp": [77.0]}}}, BASE, name="o")
+    assert estimate(other, None, None, 2, times)[1].startswith("time: not measured yet for 1 of its 1 builds")
+
+
 def test_seeds_beyond_the_store_and_huge_grids_are_refused_before_anything(tmp_path, capsys):
     for seeds in ([2**64 - 1], 2**64 - 1, [INT64_MAX + 1], INT64_MAX + 1):
         with pytest.raises(ParameterError, match=r"campaign.seeds = .*2\^63"):

@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from cogsym.campaign.runner import run_batch
-from cogsym.campaign.spec import MAX_RUNS, Campaign
+from cogsym.campaign.spec import MAX_RUNS, Campaign, build_key
 from cogsym.campaign.store import RunStore, schema
 from cogsym.compile.builds import default_build_dir
 from cogsym.errors import CogsymError, DiskFullError, ParameterError
@@ -54,6 +54,8 @@ MAX_BATCH = 100
 BATCHES_PER_WORKER = 8
 #: the bytes a row's text outcomes (loop, build, error) take at most in the disk estimate
 OUTCOME_TEXT_BYTES = 128
+#: the file of the build directory that keeps the time per run of each build (:func:`read_run_times`)
+RUN_TIMES = "campaign-run-times.json"
 
 
 @dataclass
@@ -150,12 +152,18 @@ def _check_record(out: Path, rec: dict | None, campaign: Campaign, identity: str
         f"{identity}) would mix rows with it: {keep}")
 
 
-def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, workers: int) -> list[str]:
-    """Lines that say, before anything starts, what ``campaign`` will take: its runs, the time at
-    the rate this directory's earlier sessions measured (``rec``), and the disk its rows need: a
-    part's own size (a one-row part, written to memory) per batch, plus each row as Arrow holds it
-    uncompressed (its outcomes null, whose fixed-width buffers count all the same, and
-    :data:`OUTCOME_TEXT_BYTES` of text), plus the rows once more while they are compacted."""
+def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, workers: int,
+             run_times: dict[str, list[float]] | None = None) -> list[str]:
+    """Lines that say, before anything starts, what ``campaign`` will take:
+
+    - its runs;
+    - the time: each build's mean time per run as earlier campaigns on this machine measured it
+      (``run_times``: :func:`read_run_times`), the runs shared out evenly over the builds and the
+      ``workers``; else at the rate of this directory's last session (``rec``);
+    - the disk its rows need: a part's own size (a one-row part, written to memory) per batch,
+      plus each row as Arrow holds it uncompressed (its outcomes null, whose fixed-width buffers
+      count all the same, and :data:`OUTCOME_TEXT_BYTES` of text), plus the rows once more while
+      they are compacted."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -163,11 +171,19 @@ def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, worke
     lines = [f"{n} runs ({' x '.join(str(k) for k in campaign.shape)}"
              + (f", a sample of {n} of {campaign.product_size}" if campaign.samples is not None else "") + ")"]
     rates = [s["runs_per_s"] for s in (rec or {}).get("sessions", []) if s.get("ran") and s.get("runs_per_s")]
-    if rates:
+    known = [run_times[b.key] for b in campaign.builds if b.key in (run_times or {})]
+    if known and len(known) == len(campaign.builds):
+        per_run = sum(total / count for total, count in known) / len(known)
+        lines.append(f"time: about {_duration(n * per_run / max(1, workers))} on {max(1, workers)} worker"
+                     f"{'s' * (workers > 1)} at {per_run * 1e3:.0f} ms per run, as earlier campaigns on this machine "
+                     f"measured these builds ({sum(c for _, c in known):.0f} runs; building and starting the workers "
+                     "not counted)")
+    elif rates:
         lines.append(f"time: about {_duration(n / rates[-1])} for all {n} at the {rates[-1]:.1f} runs/s of this "
                      "directory's last session")
     else:
-        lines.append("time: not measured yet (the progress bar shows the rate and the time left once runs finish)")
+        lines.append(f"time: not measured yet for {len(campaign.builds) - len(known)} of its {len(campaign.builds)} "
+                     "builds (the progress bar shows the rate and the time left once runs finish)")
     sample = pa.Table.from_pylist(campaign.runs(limit=50), schema=schema(campaign.barriers))
     sink = pa.BufferOutputStream()
     pq.write_table(sample.slice(0, 1), sink, compression="zstd")
@@ -181,8 +197,33 @@ def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, worke
     return lines
 
 
+def read_run_times(build_dir: str | Path) -> dict[str, list[float]]:
+    """The time per run that campaigns measured on this machine, by build
+    (:attr:`~cogsym.campaign.spec.Build.key` -> [seconds in all, runs]), kept in the build
+    directory (:data:`RUN_TIMES`); nothing if there is none or it cannot be read."""
+    try:
+        data = json.loads((Path(build_dir) / RUN_TIMES).read_text())
+        return {str(k): [float(v[0]), float(v[1])] for k, v in data.items()}
+    except (OSError, ValueError, TypeError, KeyError, IndexError, AttributeError):
+        return {}
+
+
+def _add_run_times(build_dir: str | Path, times: dict[str, list[float]]) -> None:
+    """Add this session's run times to :data:`RUN_TIMES` (best effort: an estimate is never a reason
+    to fail a campaign)."""
+    if not times:
+        return
+    with contextlib.suppress(OSError, CogsymError), locked(Path(build_dir) / f".{RUN_TIMES}.lock"):
+        merged = read_run_times(build_dir)
+        for key, (total, count) in times.items():
+            old = merged.get(key, [0.0, 0.0])
+            merged[key] = [old[0] + total, old[1] + count]
+        write_text(Path(build_dir) / RUN_TIMES, json.dumps(merged, indent=1) + "\n")
+
+
 def _duration(s: float) -> str:
-    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h"
+    return (f"{s:.1f} s" if s < 10 else f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min" if s < 7200
+            else f"{s / 3600:.1f} h")
 
 
 def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
@@ -197,7 +238,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
     build_dir = str(default_build_dir(build_dir).resolve())
     rec = _read_record(out) if out.is_dir() else None
     n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
-    for line in estimate(campaign, rec, _free(out), n_workers):
+    for line in estimate(campaign, rec, _free(out), n_workers, read_run_times(build_dir)):
         print(f"campaign {campaign.name}: {line}", file=stream)
     if campaign.size > campaign.max_runs and not yes:
         raise ParameterError(f"campaign {campaign.name} has {campaign.size} runs, more than campaign.max_runs = "
@@ -232,8 +273,15 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
               f"{len(pending)} to run ({where})", file=stream)
         bar = Progress(len(specs), unit="runs", start=session.skipped, stream=stream)
 
+        times: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])  # build key -> [s, runs] of this session
+
         def finished(rows: list[dict]) -> None:
             store.append(rows)
+            for r in rows:
+                if not r["error"] and math.isfinite(r["wall_s"]):
+                    key = build_key(r["model"], r["params"])
+                    times[key][0] += r["wall_s"]
+                    times[key][1] += 1
             session.ran += len(rows)
             session.errors += sum(1 for r in rows if r["error"])
             bar.update(session.ran + session.skipped, f"errors {session.errors}" if session.errors else "")
@@ -251,6 +299,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
         finally:
             bar.close()
             session.wall_s = time.perf_counter() - t0
+            _add_run_times(build_dir, times)
             present = {r["run"] for r in store.read(["run"]).to_pylist()}
             session.complete = all(s["run"] in present for s in specs)
             rec["sessions"] = rec.get("sessions", []) + ([session.record()] if pending else [])

@@ -158,7 +158,7 @@ class Build:
     @property
     def key(self) -> str:
         """Runs with the same key load the same build (one model, one set of parameters)."""
-        return self.model + "|" + canonical(self.overrides)
+        return build_key(self.model, canonical(self.overrides))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -264,6 +264,11 @@ def runs_identity(specs) -> str:
     for spec in specs:
         h.update(f"{spec['run']}:{spec['run_id']};".encode())
     return h.hexdigest()[:16]
+
+
+def build_key(model: str, params: str) -> str:
+    """The :attr:`Build.key` of a run's ``model`` and ``params`` columns (the overrides' JSON)."""
+    return model + "|" + params
 
 
 def canonical(value: Any) -> str:
