@@ -489,7 +489,10 @@ def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = F
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="cogsym", description="Robust CBF shared control with attention and trust in the loop.")
+    ap = argparse.ArgumentParser(prog="cogsym", description="Robust CBF shared control with attention and trust in the loop.",
+                                 epilog="exit codes: 0 done; 1 done with a no (a failed check, an incomplete campaign, "
+                                        "a re-run that differs); 2 bad input; 3 disk full; 130, 143, 129 stopped by "
+                                        "SIGINT, SIGTERM, SIGHUP (every result left whole)")
     ap.add_argument("-v", "--verbose", action="store_true", help="log build decisions")
     sub = ap.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="reproduce the paper's study (both scenarios, three methods, Table 2) into results/")
