@@ -21,7 +21,7 @@ and ``--backend {c,casadi}``. The model's factory turns the parameters given int
 its own (``planar_3link`` sets its arm and obstacle), which the command then uses.
 
 Exit codes (:mod:`cogsym.errors`): 0 done; 1 done with a "no" (incomplete, differs, invalid);
-2 bad input; 3 disk full; 130, 143, 129 stopped by SIGINT, SIGTERM, SIGHUP, every result
+2 bad input; 3 the disk is full or lost a write; 130, 143, 129 stopped by SIGINT, SIGTERM, SIGHUP, every result
 left whole (:mod:`cogsym.interrupts`).
 """
 
@@ -491,7 +491,7 @@ def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = F
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cogsym", description="Robust CBF shared control with attention and trust in the loop.",
                                  epilog="exit codes: 0 done; 1 done with a no (a failed check, an incomplete campaign, "
-                                        "a re-run that differs); 2 bad input; 3 disk full; 130, 143, 129 stopped by "
+                                        "a re-run that differs); 2 bad input; 3 the disk is full or lost a write; 130, 143, 129 stopped by "
                                         "SIGINT, SIGTERM, SIGHUP (every result left whole)")
     ap.add_argument("-v", "--verbose", action="store_true", help="log build decisions")
     sub = ap.add_subparsers(dest="command", required=True)

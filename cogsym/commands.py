@@ -4,7 +4,7 @@
 with SIGTERM and SIGHUP raising as Ctrl-C does (:func:`cogsym.interrupts.handled`) and maps
 its ending to the exit codes of :mod:`cogsym.errors`: 2 and the message of a
 :class:`~cogsym.errors.CogsymError`; 3 and one line for a full disk, whichever code wrote;
-128 + N for signal N, with a line that says where the results are. The line is best effort:
+3 and its message for a part of a campaign that read back otherwise than written; 128 + N for signal N, with a line that says where the results are. The line is best effort:
 a terminal that hung up (SIGHUP) cannot take it, and the exit code still says what happened.
 """
 
@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Callable
 
-from cogsym.errors import DISK_FULL_ERRNOS, EXIT_BAD_INPUT, EXIT_DISK_FULL, CogsymError, DiskFullError
+from cogsym.errors import DISK_FULL_ERRNOS, EXIT_BAD_INPUT, EXIT_DISK_FULL, CogsymError, DiskFullError, StoreError
 from cogsym.files import disk_full
 from cogsym.interrupts import exit_code, handled, interrupt_in
 
@@ -35,14 +35,16 @@ def run_command(prog: str, body: Callable[[], int], *, where: Callable[[], str] 
     try:
         with handled():
             return body()
-    except DiskFullError as exc:
+    except (DiskFullError, StoreError) as exc:
         say(f"{prog}: error: {exc}")
         return EXIT_DISK_FULL
     except CogsymError as exc:
         say(f"{prog}: error: {exc}")
         return EXIT_BAD_INPUT
-    except BrokenPipeError:  # the reader went away (cogsym rows | head): not an error of ours
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except BrokenPipeError:
+        if not _stdout_gone():  # another pipe (a cluster's connection): an error like any other
+            raise
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the reader went away (cogsym rows | head)
         return 0
     except KeyboardInterrupt as exc:
         return _interrupted(prog, exc, where)
@@ -53,6 +55,14 @@ def run_command(prog: str, body: Callable[[], int], *, where: Callable[[], str] 
             say(f"{prog}: error: {disk_full(exc.filename or out or '.', whole=False)}")
             return EXIT_DISK_FULL
         raise
+
+
+def _stdout_gone() -> bool:
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return True
+    return False
 
 
 def _interrupted(prog: str, exc: KeyboardInterrupt, where: Callable[[], str]) -> int:

@@ -6,7 +6,8 @@ callers can catch either ``cogsym.errors.ParameterError`` or plain
 
 Exit codes: 0 done; 1 done, and the result says no (a check that failed, an incomplete
 campaign, a re-run that differs from its row); 2 bad input or a refused request
-(:class:`CogsymError`); 3 the disk is full (:class:`DiskFullError`); 128 + N stopped by
+(:class:`CogsymError`); 3 the disk is full or lost a write (:class:`DiskFullError`,
+:class:`StoreError`); 128 + N stopped by
 signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP: :mod:`cogsym.interrupts`).
 """
 
@@ -52,6 +53,11 @@ class ControlInputError(ControlError, ValueError):
 class DiskFullError(CogsymError, OSError):
     """A write found its file system full (names the path and the space it needed); nothing was
     half-written, and the command can be run again once space is freed."""
+
+
+class StoreError(CogsymError, OSError):
+    """A file read back after its write is not what was written (a failing disk or file system):
+    a campaign's part, which is then moved aside and never counts as done."""
 
 
 class UnguardedInputError(ControlError):

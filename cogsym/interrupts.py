@@ -124,7 +124,7 @@ def held() -> Iterator[None]:
     thread that does not block it (numpy's BLAS threads, a Dask client's), whose C handler then
     has the main thread run the Python handler at once, so a mask on the main thread held nothing
     (tests/test_faults.py, the Ctrl-C the moment the stage exists)."""
-    global _depth
+    global _depth, _saved
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -132,22 +132,27 @@ def held() -> Iterator[None]:
     _depth += 1
     try:
         if outer:
+            saved = {}
             for s in SIGNALS:
                 handler = signal.getsignal(s)
                 if handler is None:  # set outside Python: it cannot be put back, so leave it
                     continue
-                if handler is not _dispatch:  # else left by an interrupted restore: _saved still has it
-                    _saved[s] = handler
+                # _dispatch itself: left by an interrupted restore, and forwarding to what it saved
+                saved[s] = _saved.get(s, signal.SIG_DFL) if handler is _dispatch else handler
+            _saved = saved
+            for s in saved:
                 signal.signal(s, _dispatch)
         yield
     finally:
         _depth -= 1
         if outer:
-            for s in list(_saved):
-                signal.signal(s, _saved[s])
             caught, _caught[:] = list(_caught), []
-            if caught:
-                _forward(*caught[0])
+            try:
+                for s, handler in _saved.items():
+                    signal.signal(s, handler)
+            finally:
+                if caught:
+                    _forward(*caught[0])
 
 
 def pause_point(phase: str) -> None:

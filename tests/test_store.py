@@ -29,7 +29,7 @@ from cogsym.campaign.engine import run_campaign  # noqa: E402
 from cogsym.campaign.spec import INT64_MAX, campaign_from_dict  # noqa: E402
 from cogsym.campaign.store import QUARANTINE, RUNS, RunStore, damage  # noqa: E402
 from cogsym.cli import main  # noqa: E402
-from cogsym.errors import ParameterError  # noqa: E402
+from cogsym.errors import ParameterError, StoreError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = {"sim": {"T_total_s": 1.0}, "envelope": {"samples": 500, "refine_rounds": 1, "hold_states": 10}}
@@ -156,7 +156,7 @@ def test_a_damaged_part_is_quarantined_and_its_runs_run_again(tiny, tmp_path, bu
 def test_a_quarantined_retry_runs_its_errors_again(tiny, tmp_path, build_dir, monkeypatch):
     """A run that raised, fixed by --retry-errors in a later part, which is then damaged: the old
     error row is that run's last again, so the resume runs it again (and says why) instead of
-    counting the campaign complete with the error."""
+    counting the campaign complete with the error; a resume cut short passes that on to the next."""
     import cogsym.campaign.runner as runner
 
     out = tmp_path / "out"
@@ -178,7 +178,14 @@ def test_a_quarantined_retry_runs_its_errors_again(tiny, tmp_path, build_dir, mo
     assert s.ran == 2
     retry = RunStore(out, None).parts()[-1]
     retry.write_bytes(retry.read_bytes()[:100])
-    stream = io.StringIO()
+    import cogsym.campaign.engine as engine
+
+    with monkeypatch.context() as m:  # the session that quarantines is cut short before any run
+        m.setattr(engine, "run_batch", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt()))
+        with pytest.raises(KeyboardInterrupt):
+            run_campaign(camp, out, workers=0, build_dir=build_dir, stream=io.StringIO(), report=False)
+    assert (out / QUARANTINE / retry.name).is_file()
+    stream = io.StringIO()  # the next session, with nothing left to quarantine, still runs the error rows again
     s = run_campaign(camp, out, workers=0, build_dir=build_dir, stream=stream, report=False)
     assert "the 2 runs whose row is an error run again too" in stream.getvalue(), stream.getvalue()
     assert s.ran == 2 and _rows(out) == _rows(tiny)
@@ -214,18 +221,32 @@ def test_verify_finds_a_row_whose_spec_was_changed(tiny, tmp_path, capsys):
     assert "run 0: its spec columns' digest is" in capsys.readouterr().out
 
 
-def test_the_estimate_times_a_new_campaign_by_the_run_times_measured_on_this_machine(tiny, build_dir):
+def test_the_estimate_times_a_new_campaign_by_the_run_times_measured_on_this_machine(tiny, build_dir, tmp_path):
     """After the tiny campaign, another campaign of the same build is timed before it starts, from
     the per-run times the tiny one left in the build directory; one of a build never run is not."""
-    from cogsym.campaign.engine import estimate, read_run_times
+    from cogsym.campaign.engine import _add_run_times, estimate, read_run_times, run_times_key
 
     times = read_run_times(build_dir)
     bigger = campaign_from_dict({"campaign": TINY["campaign"] | {"seeds": 300}}, BASE, name="bigger")
     line = estimate(bigger, None, None, 2, times)[1]
-    total, count = times[bigger.builds[0].key]
+    total, count = times[run_times_key(bigger.builds[0].key, "c", "model")]
     assert count >= 6 and line.startswith("time: about ") and f"at {total / count * 1e3:.0f} ms per run" in line, line
     other = campaign_from_dict({"campaign": TINY["campaign"] | {"params": {"control.Kp": [77.0]}}}, BASE, name="o")
     assert estimate(other, None, None, 2, times)[1].startswith("time: not measured yet for 1 of its 1 builds")
+    assert "of work in all (the cluster's workers share it)" in estimate(bigger, None, None, None, times)[1]
+    # a sample meets some builds only: the time counts those
+    sweep = {"campaign": TINY["campaign"] | {"samples": 3, "params": {"control.Kp": [100.0, 77.0, 60.0, 50.0]}}}
+    sampled = campaign_from_dict(sweep, BASE, name="s")
+    met = {int(i) // (sampled.product_size // 4) for i in sampled.indices()}
+    assert len(met) < 4 and f"of its {len(met)} builds" in estimate(sampled, None, None, 2, times)[1]
+    # entries that are not run times are left out, and an unreadable file is not written over
+    odd = tmp_path / "odd"
+    odd.mkdir()
+    (odd / "campaign-run-times.json").write_text('{"a": [1.0, 0], "b": [NaN, 2], "c": [-1, 2], "d": [2.0, 4]}')
+    assert read_run_times(odd) == {"d": [2.0, 4.0]}
+    (odd / "campaign-run-times.json").write_text("{not json")
+    _add_run_times(odd, {"e": [1.0, 1.0]})
+    assert (odd / "campaign-run-times.json").read_text() == "{not json"
 
 
 def test_seeds_beyond_the_store_and_huge_grids_are_refused_before_anything(tmp_path, capsys):
@@ -359,8 +380,9 @@ def test_a_part_that_reads_back_otherwise_than_written_does_not_count(tmp_path, 
             yield type("Half", (), {"write": lambda self, data: fh.write(data[: len(data) // 2])})()
 
     monkeypatch.setattr(store_mod, "atomic_open", lossy)
-    with pytest.raises(store_mod.StoreError, match="was not stored whole"):
+    with pytest.raises(StoreError, match="was not stored whole"):
         store.append(camp.runs())
+    assert store.parts() == [] and len(list((tmp_path / QUARANTINE).glob("*.parquet"))) == 1
 
 
 @pytest.fixture

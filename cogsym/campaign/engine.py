@@ -32,7 +32,7 @@ import secrets
 import shutil
 import sys
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -152,14 +152,15 @@ def _check_record(out: Path, rec: dict | None, campaign: Campaign, identity: str
         f"{identity}) would mix rows with it: {keep}")
 
 
-def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, workers: int,
-             run_times: dict[str, list[float]] | None = None) -> list[str]:
+def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, workers: int | None,
+             run_times: dict[str, list[float]] | None = None, backend: str = "c") -> list[str]:
     """Lines that say, before anything starts, what ``campaign`` will take:
 
     - its runs;
     - the time: each build's mean time per run as earlier campaigns on this machine measured it
-      (``run_times``: :func:`read_run_times`), the runs shared out evenly over the builds and the
-      ``workers``; else at the rate of this directory's last session (``rec``);
+      (``run_times``: :func:`read_run_times`, by :func:`run_times_key`), for the runs of each build,
+      shared over the ``workers`` (None: a cluster of unknown size, so the work in all); else at the
+      rate of this directory's last session (``rec``);
     - the disk its rows need: a part's own size (a one-row part, written to memory) per batch,
       plus each row as Arrow holds it uncompressed (its outcomes null, whose fixed-width buffers
       count all the same, and :data:`OUTCOME_TEXT_BYTES` of text), plus the rows once more while
@@ -171,23 +172,29 @@ def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, worke
     lines = [f"{n} runs ({' x '.join(str(k) for k in campaign.shape)}"
              + (f", a sample of {n} of {campaign.product_size}" if campaign.samples is not None else "") + ")"]
     rates = [s["runs_per_s"] for s in (rec or {}).get("sessions", []) if s.get("ran") and s.get("runs_per_s")]
-    known = [run_times[b.key] for b in campaign.builds if b.key in (run_times or {})]
-    if known and len(known) == len(campaign.builds):
-        per_run = sum(total / count for total, count in known) / len(known)
-        lines.append(f"time: about {_duration(n * per_run / max(1, workers))} on {max(1, workers)} worker"
-                     f"{'s' * (workers > 1)} at {per_run * 1e3:.0f} ms per run, as earlier campaigns on this machine "
-                     f"measured these builds ({sum(c for _, c in known):.0f} runs; building and starting the workers "
-                     "not counted)")
+    runs_of = _runs_per_build(campaign)
+    times = {b: (run_times or {}).get(run_times_key(campaign.builds[b].key, backend, campaign.engine))
+             for b in runs_of}
+    missing = sum(1 for t in times.values() if t is None)
+    if runs_of and not missing:
+        work = sum(runs_of[b] * total / count for b, (total, count) in times.items())
+        measured = f"at {work / n * 1e3:.0f} ms per run, as earlier campaigns on this machine measured these builds " \
+                   f"({sum(c for _, c in times.values()):.0f} runs; building and starting the workers not counted)"
+        lines.append(f"time: about {_duration(work)} of work in all (the cluster's workers share it) {measured}"
+                     if workers is None else
+                     f"time: about {_duration(work / max(1, workers))} on {max(1, workers)} worker"
+                     f"{'s' * (workers > 1)} {measured}")
     elif rates:
         lines.append(f"time: about {_duration(n / rates[-1])} for all {n} at the {rates[-1]:.1f} runs/s of this "
                      "directory's last session")
     else:
-        lines.append(f"time: not measured yet for {len(campaign.builds) - len(known)} of its {len(campaign.builds)} "
-                     "builds (the progress bar shows the rate and the time left once runs finish)")
+        lines.append(f"time: not measured yet for {missing} of its {len(runs_of)} builds (the progress bar shows the "
+                     "rate and the time left once runs finish)")
     sample = pa.Table.from_pylist(campaign.runs(limit=50), schema=schema(campaign.barriers))
     sink = pa.BufferOutputStream()
     pq.write_table(sample.slice(0, 1), sink, compression="zstd")
-    size = campaign.batch_size or max(1, min(MAX_BATCH, math.ceil(n / (max(1, workers) * BATCHES_PER_WORKER))))
+    w = workers or default_workers()
+    size = campaign.batch_size or max(1, min(MAX_BATCH, math.ceil(n / (w * BATCHES_PER_WORKER))))
     parts = math.ceil(n / size)
     rows = n * (sample.nbytes / sample.num_rows + OUTCOME_TEXT_BYTES)
     need = parts * sink.getvalue().size + rows
@@ -197,28 +204,64 @@ def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, worke
     return lines
 
 
-def read_run_times(build_dir: str | Path) -> dict[str, list[float]]:
-    """The time per run that campaigns measured on this machine, by build
-    (:attr:`~cogsym.campaign.spec.Build.key` -> [seconds in all, runs]), kept in the build
-    directory (:data:`RUN_TIMES`); nothing if there is none or it cannot be read."""
+def _runs_per_build(campaign: Campaign) -> dict[int, int]:
+    """How many of the campaign's runs each build (its index in ``campaign.builds``) has: the model
+    and the parameter point lead the product, so a build's runs are one block of it. A sample
+    larger than :data:`~cogsym.campaign.spec.MAX_RUNS` is taken as spread evenly (not drawn)."""
+    per_build = campaign.product_size // len(campaign.builds)
+    if campaign.samples is None or campaign.samples > MAX_RUNS:
+        return {b: campaign.size // len(campaign.builds) or 1 for b in range(len(campaign.builds))}
+    return dict(Counter(int(i) // per_build for i in campaign.indices()))
+
+
+def run_times_key(build: str, backend: str, engine: str) -> str:
+    """The key of a build's run times: its :attr:`~cogsym.campaign.spec.Build.key`, the backend
+    and the plant's engine (each changes the time of a run)."""
+    return f"{build}|{backend}|{engine}"
+
+
+def _load_run_times(path: Path) -> dict[str, list[float]] | None:
+    """The entries of ``path`` that are run times (a finite total >= 0 s over > 0 runs); {} if there
+    is no file, None if it cannot be read (so that it is not written over)."""
     try:
-        data = json.loads((Path(build_dir) / RUN_TIMES).read_text())
-        return {str(k): [float(v[0]), float(v[1])] for k, v in data.items()}
-    except (OSError, ValueError, TypeError, KeyError, IndexError, AttributeError):
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
         return {}
+    except (OSError, ValueError):
+        return None
+    out = {}
+    for key, value in (data.items() if isinstance(data, dict) else ()):
+        try:
+            total, count = float(value[0]), float(value[1])
+        except (TypeError, ValueError, IndexError, KeyError):
+            continue
+        if math.isfinite(total) and total >= 0 and math.isfinite(count) and count > 0:
+            out[str(key)] = [total, count]
+    return out
+
+
+def read_run_times(build_dir: str | Path) -> dict[str, list[float]]:
+    """The time per run that campaigns measured on this machine, by :func:`run_times_key` ->
+    [seconds in all, runs], kept in the build directory (:data:`RUN_TIMES`); a run's time is its
+    simulation's (``wall_s``), its build's load not counted. Entries that are not run times are
+    left out; nothing if there is no file or it cannot be read."""
+    return _load_run_times(Path(build_dir) / RUN_TIMES) or {}
 
 
 def _add_run_times(build_dir: str | Path, times: dict[str, list[float]]) -> None:
     """Add this session's run times to :data:`RUN_TIMES` (best effort: an estimate is never a reason
-    to fail a campaign)."""
+    to fail a campaign, and a file that cannot be read is left as it is)."""
     if not times:
         return
+    path = Path(build_dir) / RUN_TIMES
     with contextlib.suppress(OSError, CogsymError), locked(Path(build_dir) / f".{RUN_TIMES}.lock"):
-        merged = read_run_times(build_dir)
+        merged = _load_run_times(path)
+        if merged is None:
+            return
         for key, (total, count) in times.items():
             old = merged.get(key, [0.0, 0.0])
             merged[key] = [old[0] + total, old[1] + count]
-        write_text(Path(build_dir) / RUN_TIMES, json.dumps(merged, indent=1) + "\n")
+        write_text(path, json.dumps(merged, indent=1) + "\n")
 
 
 def _duration(s: float) -> str:
@@ -238,7 +281,8 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
     build_dir = str(default_build_dir(build_dir).resolve())
     rec = _read_record(out) if out.is_dir() else None
     n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
-    for line in estimate(campaign, rec, _free(out), n_workers, read_run_times(build_dir)):
+    for line in estimate(campaign, rec, _free(out), None if scheduler else n_workers, read_run_times(build_dir),
+                         backend):
         print(f"campaign {campaign.name}: {line}", file=stream)
     if campaign.size > campaign.max_runs and not yes:
         raise ParameterError(f"campaign {campaign.name} has {campaign.size} runs, more than campaign.max_runs = "
@@ -257,9 +301,12 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
             print(f"campaign {campaign.name}: moved {part.name} to {part.parent}/, as {why}; the runs no other "
                   "part holds run again", file=stream)
         done = {r["run"]: r["error"] for r in store.read(["run", "error"]).to_pylist()}
-        # a quarantined part may have held the retry of a run whose error row is now its last: run those too
-        retry = retry_errors or bool(quarantined)
-        if quarantined and not retry_errors and any(done.values()):
+        # a quarantined part may have held the retry of a run whose error row is now its last: run those
+        # too, in this session or (if it is cut short) the next, until the campaign completes
+        retry = retry_errors or bool(quarantined) or bool(rec.get("retry_errors_after_quarantine"))
+        if quarantined:
+            rec["retry_errors_after_quarantine"] = True
+        if retry and not retry_errors and any(done.values()):
             print(f"campaign {campaign.name}: the {sum(1 for e in done.values() if e)} runs whose row is an error run "
                   "again too, as the quarantined part may have held their retry", file=stream)
         pending = [s for s in specs if s["run"] not in done or (retry and done[s["run"]])]
@@ -279,7 +326,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
             store.append(rows)
             for r in rows:
                 if not r["error"] and math.isfinite(r["wall_s"]):
-                    key = build_key(r["model"], r["params"])
+                    key = run_times_key(build_key(r["model"], r["params"]), backend, campaign.engine)
                     times[key][0] += r["wall_s"]
                     times[key][1] += 1
             session.ran += len(rows)
@@ -300,8 +347,15 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
             bar.close()
             session.wall_s = time.perf_counter() - t0
             _add_run_times(build_dir, times)
-            present = {r["run"] for r in store.read(["run"]).to_pylist()}
+            try:
+                present = {r["run"] for r in store.read(["run"]).to_pylist()}
+            except CogsymError:
+                if not stopped:
+                    raise
+                present = set()  # what stopped the runs is what is said
             session.complete = all(s["run"] in present for s in specs)
+            if not stopped:  # every pending run ran, the error rows' retries among them
+                rec.pop("retry_errors_after_quarantine", None)
             rec["sessions"] = rec.get("sessions", []) + ([session.record()] if pending else [])
             try:
                 write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")

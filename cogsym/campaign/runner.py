@@ -7,8 +7,9 @@ parameters (each distinct build once per process: content-hash builds under a lo
 so concurrent workers compile a build once and reuse it), simulates the run
 (:func:`cogsym.sim.simulate.simulate`, ``loop="auto"``: the compiled loop where the
 method has one, the Python loop otherwise) and returns the spec with its outcomes
-(:func:`outcomes`). A run that raises is returned with ``error`` set and its outcomes
-empty; it never takes the batch down. Only an interrupt escapes.
+(:func:`outcomes`) and its own time ``wall_s`` (the simulation: its build's load is not a
+run's). A run that raises is returned with ``error`` set and its outcomes empty; it never
+takes the batch down. Only an interrupt escapes.
 """
 
 from __future__ import annotations
@@ -140,7 +141,9 @@ def run_batch(specs: list[dict[str, Any]], build_dir: str | None = None, backend
         loaded = None
         try:
             loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
-            tr = simulate(loaded, params, run_spec(spec), loop="auto", envelope=envelope_of(loaded, params))
+            envelope = envelope_of(loaded, params)
+            t0 = time.perf_counter()  # the run's own time: its build's load (once per process) is not a run's
+            tr = simulate(loaded, params, run_spec(spec), loop="auto", envelope=envelope)
             row = dict(spec) | outcomes(tr) | {"error": ""}
         except Exception as exc:  # recorded, not raised: one bad run must not lose the batch
             build = loaded.build.source.tag if loaded is not None and loaded.build is not None else ""

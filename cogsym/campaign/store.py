@@ -43,7 +43,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from cogsym.campaign.runner import BOOL_OUTCOMES, INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
-from cogsym.errors import CogsymError, ParameterError
+from cogsym.errors import ParameterError, StoreError
 from cogsym.files import atomic_open, fsync_dir, write_text
 
 RUNS = "runs.parquet"
@@ -71,10 +71,6 @@ def schema(barriers: tuple[str, ...]) -> pa.Schema:
     fields = [pa.field(n, t) for n, t in SPEC_COLUMNS] + [pa.field(n, kind(n)) for n in OUTCOMES]
     fields += [pa.field(f"{k}_{b}", pa.float64()) for b in barriers for k in ("min_h", "max_slack")]
     return pa.schema(fields)
-
-
-class StoreError(CogsymError, OSError):
-    """A part read back after its write is not what was written (a failing disk or file system)."""
 
 
 def content_digest(data: bytes) -> str:
@@ -203,8 +199,9 @@ class RunStore:
             fh.write(data)
         why = damage(path)  # read back: a part counts as done (and compaction removes parts) only once it is whole
         if why is not None:
-            raise StoreError(f"{path} was not stored whole ({why}): the disk or file system lost what was written; "
-                             "check it, and run the same command again")
+            moved = self.quarantine(path, f"it was not stored whole: {why}")
+            raise StoreError(f"{path} was not stored whole ({why}; moved to {moved.parent}/): the disk or file system "
+                             "lost what was written; check it, and run the same command again")
         return path
 
     def read(self, columns: list[str] | None = None) -> pa.Table:
