@@ -419,3 +419,24 @@ def test_a_real_full_disk_stops_the_campaign_cleanly_and_it_resumes(tiny, tmp_pa
     assert main(cmd) == 0
     assert _rows(out) == _rows(tiny)
     assert main(["campaign", "--verify", str(out)]) == 0
+
+
+def test_verify_waits_for_no_campaign_and_says_one_is_writing(tiny, tmp_path, capsys):
+    """--verify while another process holds the campaign's lock (a campaign writing) says so and
+    checks nothing; once it is gone, the store passes. (--from-row lists the parts again when a
+    compaction removes one under it.)"""
+    from cogsym.campaign.engine import LOCK
+
+    out = tmp_path / "out"
+    shutil.copytree(tiny, out)
+    code = subprocess.Popen([sys.executable, "-c", f"import time\nfrom cogsym.files import locked\n"
+                             f"with locked(__import__('pathlib').Path({str(out / LOCK)!r})):\n"
+                             f"    print('held', flush=True); time.sleep(30)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert code.stdout.readline().strip() == "held"
+        assert main(["campaign", "--verify", str(out)]) == 1
+        assert f"a cogsym campaign is writing into {out}" in capsys.readouterr().out
+    finally:
+        code.kill()
+        code.wait()
+    assert main(["campaign", "--verify", str(out)]) == 0  # the writer is gone

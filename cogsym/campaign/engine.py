@@ -47,6 +47,8 @@ from cogsym.files import check_output_dir, first_existing, locked, size_text, wr
 from cogsym.progress import Progress
 
 RECORD = "campaign.json"
+#: the lock file of the campaign process writing into a directory
+LOCK = ".campaign.lock"
 #: a batch is at most this many runs (a few seconds of work in the compiled loop), so a
 #: kill loses little and the progress bar moves
 MAX_BATCH = 100
@@ -99,7 +101,7 @@ def _exclusive(out: Path) -> Iterator[None]:
     """One campaign process per directory (the lock dies with its process)."""
     with contextlib.ExitStack() as stack:
         try:
-            stack.enter_context(locked(out / ".campaign.lock", wait=False))
+            stack.enter_context(locked(out / LOCK, wait=False))
         except BlockingIOError:
             raise ParameterError(f"another cogsym campaign is writing into {out}: wait for it, or use another "
                                  "--out") from None

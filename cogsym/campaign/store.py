@@ -31,6 +31,7 @@ barrier, and in an error row).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -44,7 +45,7 @@ import pyarrow.parquet as pq
 
 from cogsym.campaign.runner import BOOL_OUTCOMES, INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
 from cogsym.errors import ParameterError, StoreError
-from cogsym.files import atomic_open, fsync_dir, write_text
+from cogsym.files import atomic_open, fsync_dir, locked, write_text
 
 RUNS = "runs.parquet"
 SPEC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
@@ -262,10 +263,9 @@ def verify_store(directory: str | Path) -> Verified:
     ``campaign.json`` is readable; every part is whole (its content digest), of this campaign (its
     identity) and with its columns; no other file is in the dataset; every row's ``run_id`` is the
     digest of its own spec columns (:func:`~cogsym.campaign.spec.run_id`); and the runs it holds
-    are exactly the campaign's (their digest is the identity). Nothing is changed; a compaction
-    running meanwhile may make a part it removes look damaged."""
-    from cogsym.campaign.engine import RECORD
-    from cogsym.campaign.spec import run_id, runs_identity
+    are exactly the campaign's (their digest is the identity). Nothing is changed, and a campaign
+    writing into ``directory`` meanwhile is said instead (its lock is held)."""
+    from cogsym.campaign.engine import LOCK, RECORD
 
     directory = Path(directory)
     try:
@@ -273,7 +273,21 @@ def verify_store(directory: str | Path) -> Verified:
         identity, barriers = rec["identity"], tuple(rec["barriers"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return Verified([f"{directory / RECORD} cannot be read ({exc}): {directory} is not a campaign cogsym wrote"])
-    store = RunStore(directory, schema(barriers), identity)
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(locked(directory / LOCK, wait=False))
+        except BlockingIOError:
+            return Verified([f"a cogsym campaign is writing into {directory}: verify it once that has ended"])
+        except OSError:  # a directory this user may read but not lock in: checked as it is
+            pass
+        return _verify(RunStore(directory, schema(barriers), identity), rec)
+
+
+def _verify(store: RunStore, rec: dict) -> Verified:
+    """:func:`verify_store` of ``store``, whose campaign's record is ``rec``."""
+    from cogsym.campaign.spec import run_id, runs_identity
+
+    identity = store.identity
     if not store.path.is_dir():
         return Verified([f"{store.path} does not exist: the campaign wrote no run"])
     found = Verified([f"{p} is not a part cogsym wrote" for p in store._strangers()])
@@ -314,18 +328,24 @@ def read_row(ref: str) -> dict[str, Any]:
     if not path.is_dir():
         raise ParameterError(f"--from-row {ref}: {path} is not a campaign's {RUNS} (run cogsym campaign first)")
     store = RunStore(path.parent, None)
-    parts = store.parts()
-    if not parts:
-        raise ParameterError(f"--from-row {ref}: {path} holds no runs yet")
-    found = None
-    for p in parts:  # the last-written row of the run wins
-        why = damage(p)
-        if why is not None:
-            raise ParameterError(f"--from-row {ref}: {p} is damaged, {why}. Run the campaign's command again, "
-                                 f"which moves it to {path.parent / QUARANTINE}/ and runs its runs again")
-        t = _read_part(p, filters=[("run", "=", int(run))])
-        if t.num_rows:
-            found = t.to_pylist()[-1]
+    for _ in range(3):  # a compaction that removes a part meanwhile: list the parts again
+        parts = store.parts()
+        if not parts:
+            raise ParameterError(f"--from-row {ref}: {path} holds no runs yet")
+        found, gone = None, False
+        for p in parts:  # the last-written row of the run wins
+            why = damage(p)
+            if why is not None and not p.exists():
+                gone = True
+                break
+            if why is not None:
+                raise ParameterError(f"--from-row {ref}: {p} is damaged, {why}. Run the campaign's command again, "
+                                     f"which moves it to {path.parent / QUARANTINE}/ and runs its runs again")
+            t = _read_part(p, filters=[("run", "=", int(run))])
+            if t.num_rows:
+                found = t.to_pylist()[-1]
+        if not gone:
+            break
     if found is None:
         raise ParameterError(f"--from-row {ref}: {path} has no run {run}")
     return found
