@@ -440,3 +440,23 @@ def test_verify_waits_for_no_campaign_and_says_one_is_writing(tiny, tmp_path, ca
         code.kill()
         code.wait()
     assert main(["campaign", "--verify", str(out)]) == 0  # the writer is gone
+
+
+def test_from_row_lists_the_parts_again_when_a_compaction_removes_one(tiny, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    shutil.copytree(tiny, out)
+    camp = campaign_from_dict(TINY, BASE, name="tiny")
+    store = RunStore(out, store_mod.schema(camp.barriers), camp.identity())
+    store.append(RunStore(out, None).read().to_pylist())  # a second part with every run, as before a compaction
+    first, second = store.parts()
+    real, calls = store_mod.damage, []
+
+    def compacted_meanwhile(p):
+        calls.append(p)
+        if len(calls) == 1:
+            p.unlink()  # the compaction removes the old part between the listing and the read
+        return real(p)
+
+    monkeypatch.setattr(store_mod, "damage", compacted_meanwhile)
+    row = store_mod.read_row(f"{out / RUNS}:2")
+    assert row["run"] == 2 and calls[:2] == [first, second] and not first.exists()
