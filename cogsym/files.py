@@ -91,17 +91,22 @@ def disk_full(path: str | Path, needed: int | None = None, *, at_least: bool = F
     """The :class:`~cogsym.errors.DiskFullError` of a write to ``path`` that found its file system
     full: the path, the space it needed (``needed`` bytes; ``at_least``: only what had been written
     when it failed) and what is free there; ``whole``: the write left nothing half-written (an atomic write's)."""
-    where = first_existing(Path(path).parent)
-    try:
-        free = shutil.disk_usage(where).free
-    except OSError:
-        free = None
+    free = free_bytes(Path(path).parent)
     need = "" if not needed else (f" after {size_text(needed)} of it had been written" if at_least else
                                    f", needing {size_text(needed)}")
     has = "" if free is None else f" ({size_text(free)} free there)"
     return DiskFullError(f"disk full: writing {path} failed{need}{has}"
                          + ("; nothing was half-written" if whole else "")
                          + ": free some space and run the same command again")
+
+
+def free_bytes(path: str | Path) -> int | None:
+    """The bytes free on the file system of ``path`` (or of its nearest existing ancestor); None if
+    that cannot be read."""
+    try:
+        return shutil.disk_usage(first_existing(Path(path))).free
+    except OSError:
+        return None
 
 
 def size_text(size: float) -> str:

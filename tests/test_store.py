@@ -56,6 +56,16 @@ def _toml(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _command(tmp_path: Path, out: Path, build_dir, data: dict = TINY, workers: int = 0) -> list[str]:
+    """``cogsym campaign``'s arguments for ``data`` (written to ``tmp_path``) into ``out`` on the base
+    parameters BASE."""
+    spec, base = tmp_path / "campaign.toml", tmp_path / "base.toml"
+    spec.write_text(_toml(data))
+    base.write_text(_toml(BASE))
+    return ["campaign", str(spec), "--out", str(out), "--config", str(base), "--workers", str(workers),
+            "--build-dir", str(build_dir)]
+
+
 def _rows(out: Path) -> list[dict]:
     t = RunStore(out, None).read()
     return sorted(t.drop(["wall_s"]).to_pylist(), key=lambda r: r["run"])
@@ -100,18 +110,15 @@ def test_a_part_of_another_campaign_is_refused_by_name(tiny, tmp_path, build_dir
     foreign = RunStore(tmp_path / "other", None).parts()[0]
     copied = out / RUNS / foreign.name.replace("part-000000", "part-000009")
     shutil.copy(foreign, copied)
-    spec, base = tmp_path / "tiny.toml", tmp_path / "base.toml"
-    spec.write_text(_toml(TINY))
-    base.write_text(_toml(BASE))
-    code = main(["campaign", str(spec), "--out", str(out), "--config", str(base), "--workers", "0",
-                 "--build-dir", str(build_dir)])
+    cmd = _command(tmp_path, out, build_dir)
+    code = main(cmd)
     err = capsys.readouterr().err
     assert code == 2 and f"{copied} belongs to another campaign" in err, err
     copied.unlink()
     assert _rows(out) == before
     # a file the dataset's readers would take that is no part at all
     (out / RUNS / "extra.parquet").write_bytes(foreign.read_bytes())
-    assert main(["campaign", str(spec), "--out", str(out), "--config", str(base), "--workers", "0"]) == 2
+    assert main(cmd) == 2
     assert "extra.parquet is not a part cogsym wrote" in capsys.readouterr().err
 
 
@@ -278,12 +285,8 @@ def test_a_full_disk_is_one_clear_error_and_the_campaign_resumes(tiny, tmp_path,
     nothing half-written; once the disk has room, the same command finishes the campaign."""
     import cogsym.files as files
 
-    spec, base = tmp_path / "tiny.toml", tmp_path / "base.toml"
-    spec.write_text(_toml(TINY))
-    base.write_text(_toml(BASE))
     out = tmp_path / "out"
-    cmd = ["campaign", str(spec), "--out", str(out), "--config", str(base), "--workers", "0", "--build-dir",
-           str(build_dir)]
+    cmd = _command(tmp_path, out, build_dir)
     real, parts = files.os.fsync, []
 
     def full(fd):
@@ -335,12 +338,8 @@ def test_sigterm_stops_a_dask_campaign_its_workers_and_keeps_every_part(tmp_path
     is written: exit 143, every worker process gone, every part whole; the resume runs the rest
     and ends with the rows of an undisturbed campaign."""
     many = {"campaign": TINY["campaign"] | {"seeds": 20, "batch_size": 1}}  # 40 runs, 40 parts
-    spec, base = tmp_path / "many.toml", tmp_path / "base.toml"
-    spec.write_text(_toml(many))
-    base.write_text(_toml(BASE))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "cogsym.cli", "campaign", str(spec), "--out", str(out), "--config", str(base),
-           "--workers", "2", "--build-dir", str(build_dir)]
+    cmd = [sys.executable, "-m", "cogsym.cli", *_command(tmp_path, out, build_dir, many, workers=2)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 180
     while proc.poll() is None and not list((out / RUNS).glob("part-*")) and time.monotonic() < deadline:
@@ -404,12 +403,8 @@ def small_disk(tmp_path):
 
 def test_a_real_full_disk_stops_the_campaign_cleanly_and_it_resumes(tiny, tmp_path, build_dir, small_disk, capsys):
     mnt, resize = small_disk
-    spec, base = tmp_path / "tiny.toml", tmp_path / "base.toml"
-    spec.write_text(_toml(TINY))
-    base.write_text(_toml(BASE))
     out = mnt / "out"
-    cmd = ["campaign", str(spec), "--out", str(out), "--config", str(base), "--workers", "0", "--build-dir",
-           str(build_dir)]
+    cmd = _command(tmp_path, out, build_dir)
     assert main(cmd) == 3
     err = capsys.readouterr().err
     assert "NOT ENOUGH, free some space first" in err, err  # said before the first run

@@ -29,7 +29,6 @@ import logging
 import math
 import os
 import secrets
-import shutil
 import sys
 import time
 from collections import Counter, defaultdict
@@ -43,7 +42,7 @@ from cogsym.campaign.spec import MAX_RUNS, Campaign, build_key
 from cogsym.campaign.store import RunStore, schema
 from cogsym.compile.builds import default_build_dir
 from cogsym.errors import CogsymError, DiskFullError, ParameterError
-from cogsym.files import check_output_dir, first_existing, locked, size_text, write_text
+from cogsym.files import check_output_dir, free_bytes, locked, size_text, write_text
 from cogsym.progress import Progress
 
 RECORD = "campaign.json"
@@ -92,8 +91,13 @@ def batches_of(specs: list[dict], workers: int, batch_size: int | None = None) -
     by_build: dict[tuple, list[dict]] = defaultdict(list)
     for s in specs:
         by_build[(s["model"], s["params"])].append(s)
-    size = batch_size or max(1, min(MAX_BATCH, math.ceil(len(specs) / (max(1, workers) * BATCHES_PER_WORKER))))
+    size = batch_length(len(specs), workers, batch_size)
     return [group[i : i + size] for group in by_build.values() for i in range(0, len(group), size)]
+
+
+def batch_length(runs: int, workers: int, batch_size: int | None = None) -> int:
+    """The runs per batch of ``runs`` on ``workers`` (``batch_size`` if given; see :data:`MAX_BATCH`)."""
+    return batch_size or max(1, min(MAX_BATCH, math.ceil(runs / (max(1, workers) * BATCHES_PER_WORKER))))
 
 
 @contextlib.contextmanager
@@ -195,9 +199,7 @@ def estimate(campaign: Campaign, rec: dict | None, free_bytes: int | None, worke
     sample = pa.Table.from_pylist(campaign.runs(limit=50), schema=schema(campaign.barriers))
     sink = pa.BufferOutputStream()
     pq.write_table(sample.slice(0, 1), sink, compression="zstd")
-    w = workers or default_workers()
-    size = campaign.batch_size or max(1, min(MAX_BATCH, math.ceil(n / (w * BATCHES_PER_WORKER))))
-    parts = math.ceil(n / size)
+    parts = math.ceil(n / batch_length(n, workers or default_workers(), campaign.batch_size))
     rows = n * (sample.nbytes / sample.num_rows + OUTCOME_TEXT_BYTES)
     need = parts * sink.getvalue().size + rows
     lines.append(f"disk: about {size_text(need)} for the rows in {parts} parts, {size_text(need + rows)} while they "
@@ -283,7 +285,7 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
     build_dir = str(default_build_dir(build_dir).resolve())
     rec = _read_record(out) if out.is_dir() else None
     n_workers = 0 if scheduler is None and workers == 0 else workers or default_workers()
-    for line in estimate(campaign, rec, _free(out), None if scheduler else n_workers, read_run_times(build_dir),
+    for line in estimate(campaign, rec, free_bytes(out), None if scheduler else n_workers, read_run_times(build_dir),
                          backend):
         print(f"campaign {campaign.name}: {line}", file=stream)
     if campaign.size > campaign.max_runs and not yes:
@@ -371,13 +373,6 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
 
                 write_report(campaign, store.read(), out, rec["sessions"], build_dir=build_dir, backend=backend)
         return session
-
-
-def _free(out: Path) -> int | None:
-    try:
-        return shutil.disk_usage(first_existing(out)).free
-    except OSError:
-        return None
 
 
 def run_on_dask(specs: list[dict], finished: Callable[[list[dict]], None], *, workers: int,
