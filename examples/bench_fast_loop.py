@@ -1,7 +1,7 @@
 """Benchmark of the compiled fast loop of the paper's 2-link model, all in one run.
 
 (a) ``paper_2link_step`` called from C in a tight loop, each call timed inside C
-    with clock_gettime, with the default margins (the sampled-data margin on) and, on
+    with clock_gettime, with the default margins (the hold rows on) and, on
     the same states, with the paper's rows alone (``safety.sampled_data_margin = false``)
     and with the mass-uncertainty margin too (``uncertainty.masses_rel = 0.3``);
 (b) the same step called from Python through cffi (bound buffers, inputs already
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> dict:
         "states": len(cases), "steps_per_scenario": len(tr["t"]),
     }
     print(f"paper_2link control step over {len(cases)} states of the disturbance scenario (proposed)")
-    print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us   (sampled-data margin on, the default)")
+    print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us   (hold rows on, the default)")
     print(f"      paper's rows alone  median {res['step_c_margins_off_median_us']:7.3f} us   "
           f"p99 {res['step_c_margins_off_p99_us']:7.3f} us")
     print(f"      + masses_rel = 0.3  median {res['step_c_uncertainty_median_us']:7.3f} us   "

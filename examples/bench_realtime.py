@@ -12,7 +12,7 @@ the harness's summary (``steps``, ``deadline_misses``, ``step_median_us``, ``ste
 ``--compare-fifo``, the normal-priority run under ``normal_priority``.
 
     python examples/bench_realtime.py [--model panda] [--steps 1000000] [--human worst-case]
-        [--tau-h-max 1] [--mass-scale 1.2 ...] [--opt -O2] [--out DIR] [--compare-fifo] [--no-fifo]
+        [--tau-h-max 1] [--mass-scale 1.2 ...] [--masses-rel 0.2] [--opt -O2] [--out DIR] [--compare-fifo] [--no-fifo]
         [--max-misses-in-a-row 20]
 
 A run that 20 missed deadlines in a row stop (exit 4) is a result: its summary says where
@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cogsym import build_model, export, model_spec, save_mujoco_plant
+from cogsym import Params, build_model, export, model_spec, save_mujoco_plant
 
 
 def build(model, out: Path, opt: str) -> tuple[Path, float]:
@@ -70,6 +70,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--tau-h-max", type=float, default=None, help="N m (default: the model's safety.tau_h_max_Nm)")
     ap.add_argument("--mass-scale", type=float, nargs="+", default=None,
                     help="the plant's link masses and inertias, times the model's (one per link)")
+    ap.add_argument("--masses-rel", type=float, default=None,
+                    help="the model-error box the controller declares (uncertainty.masses_rel; default the model's)")
     ap.add_argument("--opt", default="-O2", help="the compiler's optimisation flag")
     ap.add_argument("--out", type=Path, default=None, help="where the export goes (default: a temporary directory)")
     ap.add_argument("--no-fifo", action="store_true", help="do not ask for SCHED_FIFO")
@@ -79,7 +81,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        model = build_model(model_spec(args.model))
+        base = None if args.masses_rel is None else Params().override(uncertainty={"masses_rel": args.masses_rel})
+        model = build_model(model_spec(args.model, base))
         harness, build_s = build(model, out, args.opt)
         plant = harness.parent / f"{args.model}_plant.xml"
         if args.mass_scale is not None:
@@ -87,7 +90,8 @@ def main(argv: list[str] | None = None) -> dict:
                                       args.mass_scale)
         print(f"{harness.name}: built in {build_s:.1f} s ({args.opt})")
         summary = run(harness, plant, args, fifo=not args.no_fifo)
-        summary |= {"build_s": build_s, "opt": args.opt, "mass_scale": args.mass_scale}
+        summary |= {"build_s": build_s, "opt": args.opt, "mass_scale": args.mass_scale,
+                    "masses_rel": model.spec.params.uncertainty.masses_rel}
         if args.compare_fifo:
             summary["normal_priority"] = run(harness, plant, args, fifo=False)
     print(json.dumps(summary))

@@ -20,9 +20,8 @@ Per model (paper_2link, planar_3link, ur5, panda; each with its registered defau
                its sub-optimality (J_rti - J_converged) / |J_converged| and the largest violation of
                the NLP's constraints at its solution
 
-With ``--sampled-data-margin`` the arms' models (whose default has it off) are also derived
-with ``safety.sampled_data_margin = true``: the derive time and the instruction counts of
-``rows``, ``hold_margin`` and ``hold_margin_jacobian`` (neither generated nor compiled).
+The instruction counts of ``nominal``, ``rows``, ``control`` and of the hold rows as the step runs
+them: ``hold_state`` (once per step), ``hold_input`` (per input) and ``hold_input_jacobian``.
 
 The last line is one JSON object with, per model, ``<model>_build_s`` (derive + generate +
 compile), ``<model>_step_c_median_us``, ``<model>_step_c_p99_us``, ``<model>_mpc_median_ms``,
@@ -30,7 +29,6 @@ compile), ``<model>_step_c_median_us``, ``<model>_step_c_p99_us``, ``<model>_mpc
 ``<model>_mpc_rti_build_s`` and the parts.
 
     python examples/bench_scaling.py [--models paper_2link panda] [--reps 5] [--mpc-timeout 300]
-                                     [--sampled-data-margin]
 """
 
 from __future__ import annotations
@@ -202,7 +200,7 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessi
         model = build_model(spec)
         out["derive_s"] = time.perf_counter() - t0
         out |= {f"{f}_instructions": model.function(f).n_instructions()
-                for f in ("nominal", "rows", "control", "hold_margin", "hold_margin_jacobian")}
+                for f in ("nominal", "rows", "control", "hold_state", "hold_input", "hold_input_jacobian")}
         t0 = time.perf_counter()
         check_build(model, tmp)  # generates the sources (and finds no build)
         out["generate_s"] = time.perf_counter() - t0
@@ -243,19 +241,6 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessi
     return out
 
 
-def bench_sampled_data_margin(name: str) -> dict:
-    """Derive an arm's model with the sampled-data margin on (its registered default is off)."""
-    from cogsym import build_model, model_spec, redeclared_arm
-
-    base = model_spec(name)
-    spec = redeclared_arm(base, base.params.override(safety={"sampled_data_margin": True}))
-    t0 = time.perf_counter()
-    model = build_model(spec)
-    out = {"sd_derive_s": time.perf_counter() - t0}
-    return out | {f"sd_{f}_instructions": model.function(f).n_instructions()
-                  for f in ("rows", "hold_margin", "hold_margin_jacobian")}
-
-
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--models", nargs="+", default=list(MODELS))
@@ -267,8 +252,6 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--mpc-hessian", choices=("exact", "gauss-newton"), default=None,
                     help="the MPC oracle's Hessian for every model (mpc.hessian; default: each model's own, "
                          "exact for the planar arms, Gauss-Newton for the URDF arms)")
-    ap.add_argument("--sampled-data-margin", action="store_true",
-                    help="also derive the arms with safety.sampled_data_margin = true (time and sizes only)")
     args = ap.parse_args(argv)
     res: dict = {}
     for name in args.models:
@@ -286,18 +269,10 @@ def main(argv: list[str] | None = None) -> dict:
               f"{r['generate_s']:.2f} s, compile {r['compile_s']:.2f} s (build {r['build_s']:.1f} s); C step median "
               f"{r['step_c_median_us']:.2f} us, p99 {r['step_c_p99_us']:.2f} us; Python call median "
               f"{r['step_python_median_us']:.1f} us; instructions nominal {r['nominal_instructions']} + rows "
-              f"{r['rows_instructions']} as one control {r['control_instructions']}, hold_margin "
-              f"{r['hold_margin_instructions']}; {mpc}", flush=True)
+              f"{r['rows_instructions']} as one control {r['control_instructions']}, hold rows "
+              f"{r['hold_state_instructions']} + {r['hold_input_instructions']} per input (Jacobian "
+              f"{r['hold_input_jacobian_instructions']}); {mpc}", flush=True)
         res |= {f"{name}_{k}": v for k, v in r.items()}
-    if args.sampled_data_margin:
-        from cogsym import ARMS
-
-        for name in (m for m in args.models if m in ARMS):
-            r = bench_sampled_data_margin(name)
-            print(f"{name:>12} with the sampled-data margin: derive {r['sd_derive_s']:.1f} s; instructions rows "
-                  f"{r['sd_rows_instructions']}, hold_margin {r['sd_hold_margin_instructions']}, its Jacobian "
-                  f"{r['sd_hold_margin_jacobian_instructions']}", flush=True)
-            res |= {f"{name}_{k}": v for k, v in r.items()}
     print(json.dumps(res))
     return res
 

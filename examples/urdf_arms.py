@@ -16,11 +16,11 @@ the Unitree Z1, the Kinova Jaco 2 j2s6s200), with every other choice derived
 
 The last line is one JSON object (keys ``<arm>_<key>``).
 
-    python examples/urdf_arms.py [--tau-h-max 0.5] [--envelope [--at-envelope]] [--sampled-data-margin [--opt 0]]
+    python examples/urdf_arms.py [--tau-h-max 0.5] [--envelope [--at-envelope]] [--paper-rows] [--opt 0]
                                  [--arms xarm7 z1 kinova] [--T 10] [--build-dir DIR]
 
-``--sampled-data-margin`` turns the margin on (its symbolic derivation takes about a minute per
-arm and its C is large: ``--opt 0`` compiles it at -O0, whose step is then slow).
+``--paper-rows`` turns the hold rows off (``safety.sampled_data_margin = false``: the paper's rows
+alone), for comparison.
 """
 
 from __future__ import annotations
@@ -43,10 +43,8 @@ def run_arm(name: str, args) -> dict:
 
     rel, ee = ARMS[name]
     table = {"urdf": str(example_robot_urdf(rel)), "end_effector": ee}
-    if args.sampled_data_margin:
-        table["params"] = {"safety": {"sampled_data_margin": True}}
     t0 = time.perf_counter()
-    base = Params().override(sim={"T_total_s": args.T})
+    base = Params().override(sim={"T_total_s": args.T}, safety={"sampled_data_margin": not args.paper_rows})
     spec = model_spec(urdf_model_name(table), base)
     loaded = load(spec, build_dir=args.build_dir,
                   toolchain=None if args.opt is None else Toolchain().at_optimisation(args.opt))
@@ -88,8 +86,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--envelope", action="store_true", help="also search each arm's envelope (minutes per arm)")
     ap.add_argument("--at-envelope", action="store_true",
                     help="with --envelope: run each arm at its envelope's guaranteed bound instead of --tau-h-max")
-    ap.add_argument("--sampled-data-margin", action="store_true",
-                    help="turn the sampled-data margin on (its symbolic derivation takes about a minute per arm)")
+    ap.add_argument("--paper-rows", action="store_true",
+                    help="the paper's rows alone: no hold rows (safety.sampled_data_margin = false)")
     ap.add_argument("--opt", choices=("0", "1", "2"), default=None, help="the compiler's -O level (default: cogsym's)")
     ap.add_argument("--build-dir", default=None, help="where the arms are built (default: cogsym's; a fresh "
                     "directory times each build from scratch)")
@@ -102,7 +100,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name in args.arms:
         results[name] = run_arm(name, args)
         print(f"{name}: {json.dumps(results[name])}", flush=True)
-    summary = {"tau_h_max_Nm": args.tau_h_max, "sampled_data_margin": args.sampled_data_margin, "opt": args.opt}
+    summary = {"tau_h_max_Nm": args.tau_h_max, "sampled_data_margin": not args.paper_rows, "opt": args.opt}
     for name, res in results.items():  # flat keys <arm>_<key>, one row per arm on the results page
         for key, value in res.items():
             summary[f"{name}_{key}"] = ", ".join(f"{k} {v:.3g}" for k, v in value.items()) or "none" \

@@ -105,7 +105,7 @@ def test_panda_joint_limit_gains_of_40_leave_room_for_the_speed_row_where_20_did
     before = CbfQpController(load(redeclared_arm(spec, gains_20), backend="casadi"), gains_20, tau_h_max=1.0)
     for box in (True, False):
         bound = robust_feasibility(before, inp, box=box)
-        assert bound.verdict == "infeasible" and bound.certified, (box, bound)
+        assert bound.verdict == "infeasible", (box, bound)
     for row in ("q6", "v"):
         assert robust_feasibility(before, inp, without=(row,)).verdict == "feasible", row
     assert robust_feasibility(before, inp, without=("obs0_hand",)).verdict == "infeasible"

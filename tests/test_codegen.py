@@ -22,7 +22,10 @@ def test_compiled_equals_casadi_for_every_function(model, compiled, interpreted,
     for short in model.functions:
         c_fn, py_fn = compiled[short], interpreted[short]
         for _ in range(N_STATES):
-            inp = pick(random_inputs(rng, model), c_fn)
+            values = random_inputs(rng, model)
+            # the hold rows' input z is what hold_state makes of a state (an arbitrary z is no state's)
+            values["z"] = interpreted["hold_state"](**pick(values, interpreted["hold_state"]))["z"]
+            inp = pick(values, c_fn)
             out_c, out_py = c_fn(**inp), py_fn(**inp)
             assert out_c.keys() == out_py.keys()
             for k in out_c:
@@ -106,7 +109,8 @@ def test_a_large_model_is_generated_in_balanced_parts_and_a_small_one_in_one():
     panda = build_model(model_spec("panda"))
     hot = [f for k, f in panda.functions.items() if not is_cold(k)]
     cold = {k for k in panda.functions if is_cold(k)}
-    assert "coriolis" in cold and all(k.startswith("lie_") for k in cold - {"coriolis"}) and "rows" not in cold
+    assert {"coriolis", "hold_margin"} <= cold and all(k.startswith("lie_") for k in cold - {"coriolis", "hold_margin"})
+    assert "rows" not in cold and "hold_state" not in cold
     parts = split_functions(hot)
     assert 2 <= len(parts) <= MAX_PARTS
     assert sorted(f.name() for p in parts for f in p) == sorted(f.name() for f in hot)

@@ -173,7 +173,7 @@ def test_feasibility_certificate_sorts_a_runs_infeasible_steps(build_dir, capsys
     row = {"model": "paper_2link", "params": json.dumps(tables), "method": "proposed", "tau_h_max": 10.0}
     result = script["certify"](row, tr, str(build_dir), stride=50)
     verdicts = [b.verdict for b in result["boxed"].values()]
-    assert result["infeasible"] > len(result["steps"]) > 0 and result["certified"]
+    assert result["infeasible"] > len(result["steps"]) > 0
     assert verdicts and set(verdicts) == {"infeasible"}, verdicts
     assert all(b.lower <= b.upper for b in result["boxed"].values())
     script["report"](result, tr)

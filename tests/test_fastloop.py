@@ -64,11 +64,28 @@ def _agree(r_fast, r_ref, what, rtol=STEP_RTOL) -> float:
     return worst
 
 
-def _no_guarantee(r_fast, r_ref, what) -> bool:
-    """Whether the reference gave up (GAVE_UP) or fell back (clarabel's own failure at such states), in
-    which case the C step must say it gave up too; otherwise both report the same status."""
-    if Status(int(r_ref.status)) & GAVE_UP == GAVE_UP or r_ref.fallback:
-        assert Status(int(r_fast.status)) & GAVE_UP == GAVE_UP, f"{what}: {Status(int(r_fast.status))!r}"
+def _meets_its_relaxed_rows(ref, case, r_fast, what) -> None:
+    """The C step's input meets every hard row at its relaxation with its margins, b + s - a u >= nu(u),
+    with the rows and margins the Python controller evaluates (tolerance 1e-9 relative to their terms)."""
+    _, A, b, _, _ = ref.evaluate(case)
+    nu_sd, nu_unc = ref.margins(r_fast.u)
+    hard = ref.qp.hard
+    have, need = b + r_fast.slack - A @ r_fast.u, nu_sd + nu_unc
+    tol = 1e-9 * (1.0 + np.abs(b) + np.abs(A) @ np.abs(r_fast.u) + np.abs(need))
+    assert np.all(have[hard] >= need[hard] - tol[hard]), f"{what}: {(have - need)[hard]}"
+
+
+def _no_guarantee(r_fast, r_ref, what, ref, case) -> bool:
+    """Whether the two need not agree: the reference gave up (GAVE_UP) or fell back (clarabel's own
+    failure at such states), or both relaxed the hard rows, where the least relaxation that meets the
+    hold rows' margins (which grow with |u|) is found by cutting planes whose path is the solver's. There
+    the C step must say it relaxed too and its input must meet its relaxed rows with their margins;
+    otherwise both report the same status."""
+    ref_status, fast_status = Status(int(r_ref.status)), Status(int(r_fast.status))
+    if ref_status & GAVE_UP == GAVE_UP or r_ref.fallback or (ref_status & fast_status & Status.HARD_RELAXED):
+        assert fast_status & Status.HARD_RELAXED, f"{what}: {fast_status!r}"
+        if not fast_status & Status.MARGIN_UNMET:
+            _meets_its_relaxed_rows(ref, case, r_fast, what)
         return True
     assert int(r_fast.status) == int(r_ref.status), f"{what}: {Status(int(r_fast.status))!r}"
     return False
@@ -86,7 +103,7 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
         case = _random_case(rng, 2)
         rf, rr = fast.step(StepInputs(*case)), ref.step(StepInputs(*case))
         assert not rf.fallback, f"state {i}: fallback"
-        if _no_guarantee(rf, rr, f"state {i}"):
+        if _no_guarantee(rf, rr, f"state {i}", ref, StepInputs(*case)):
             gave_up += 1
             continue
         # STEP_RTOL on all but 1 in 1000: where rows need slacks of ~10 (random states past the
@@ -125,7 +142,7 @@ def test_inertia_metric_steps_agree_with_clarabel_and_change_the_answer(loaded, 
         case = StepInputs(*_random_case(rng, 2))
         rf, rr = fast.step(case), ref.step(case)
         assert not rf.fallback, f"state {i}: fallback"
-        if _no_guarantee(rf, rr, f"state {i}"):
+        if _no_guarantee(rf, rr, f"state {i}", ref, case):
             continue
         beyond += _agree(rf, rr, f"state {i}", rtol=10 * STEP_RTOL) > STEP_RTOL
         if np.any(rr.residual > -1e-9):

@@ -49,7 +49,7 @@ def test_a_feasible_state_gets_an_input_that_meets_every_row(two_link):
     controller = CbfQpController(loaded, p, tau_h_max=0.2)
     inp = _start(loaded, p)
     bound = robust_feasibility(controller, inp)
-    assert bound.verdict == "feasible" and bound.certified and bound.lower <= bound.upper <= 0
+    assert bound.verdict == "feasible" and bound.lower <= bound.upper <= 0
     assert _worst_violation(controller, inp, bound.u) <= 0
     assert np.all(np.abs(bound.u[:2]) <= controller.tau_r_max(inp.alpha))
 
@@ -72,10 +72,10 @@ def test_an_infeasible_state_is_proved_so_and_no_input_in_the_box_meets_the_rows
     for without in (("v",), obstacles):
         alone = robust_feasibility(controller, inp, without=without)
         assert alone.verdict == "feasible" and alone.upper <= 0, without
-    # with the sampled-data margin on (not convex in u) a bound is computed but is no proof
+    # with the hold rows on (convex in u too) the rows only tighten: the bound proves it again
     p_sd = p.override(safety={"sampled_data_margin": True})
     sd = CbfQpController(load(paper_2link(p_sd), build_dir=loaded.build_dir), p_sd, tau_h_max=15.0)
-    assert not robust_feasibility(sd, inp).certified
+    assert robust_feasibility(sd, inp).verdict == "infeasible"
 
 
 def test_bad_requests_name_the_field(two_link):

@@ -83,7 +83,8 @@ def test_a_violation_is_reported_whatever_the_status(panda_export):
     """A plant far heavier than the model (3x every link) under the worst-case human at 20 N m: the
     summary and stderr say the hard barrier went below zero."""
     plant = save_mujoco_plant(build_model(model_spec("panda")).spec.robot, panda_export / "heavy.xml", [3.0] * 7)
-    proc = _harness(panda_export, "--model", str(plant), "--steps", "1500", "--tau-h-max", "20", check=False)
+    proc = _harness(panda_export, "--model", str(plant), "--steps", "1500", "--tau-h-max", "20", "--max-misses-in-a-row",
+                    "0", check=False)
     s = _summary(proc)
     assert s["hard_violation"] and s["h_min"] < 0, s
     assert "HARD BARRIER VIOLATED" in proc.stderr and proc.returncode == 0

@@ -146,10 +146,10 @@ def test_a_value_the_caller_sets_is_not_derived(tmp_path):
 
     path = write(tmp_path, arm_urdf())
     table = {"urdf": str(path), "end_effector": "tool", "home": [0.1, 0.6, 1.2],
-             "params": {"sim": {"dt_s": 0.002}, "control": {"class_k_v": 7.0}, "safety": {"sampled_data_margin": True}}}
+             "params": {"sim": {"dt_s": 0.002}, "control": {"class_k_v": 7.0}, "safety": {"hold_taylor_order": 3}}}
     spec = urdf_spec(table, Params().override(uncertainty={"masses_rel": 0.1}))
     assert spec.params.sim.dt_s == 0.002 and spec.params.control.class_k_v == 7.0
-    assert spec.params.safety.sampled_data_margin is True  # the global default, chosen: not derived away
+    assert spec.params.safety.hold_taylor_order == 3  # the global default, chosen: not derived away
     assert spec.params.uncertainty.masses_rel == 0.1
     assert spec.robot.home == (0.1, 0.6, 1.2)
     assert spec.params.control.class_k_obs != Params().control.class_k_obs  # still derived
@@ -165,7 +165,7 @@ def test_a_config_sets_what_would_be_derived(tmp_path):
 
     path = write(tmp_path, arm_urdf())
     config = tmp_path / "c.toml"
-    config.write_text(f'[robot]\nurdf = "{path}"\nend_effector = "tool"\n[safety]\nsampled_data_margin = true\n'
+    config.write_text(f'[robot]\nurdf = "{path}"\nend_effector = "tool"\n[safety]\nhold_taylor_order = 3\n'
                       "[sim]\ndt_s = 0.004\n")
     import contextlib
     import io
@@ -174,7 +174,7 @@ def test_a_config_sets_what_would_be_derived(tmp_path):
     with contextlib.redirect_stdout(buf):
         assert main(["params", "--config", str(config)]) == 0
     text = buf.getvalue()
-    assert "sampled_data_margin = true" in text and "dt_s = 0.004" in text
+    assert "hold_taylor_order = 3" in text and "dt_s = 0.004" in text
 
 
 def test_describe_prints_toml_that_declares_the_same_model(tmp_path):
@@ -212,7 +212,7 @@ def test_the_registered_arms_take_the_same_path():
                                   "wrist_2_joint", "wrist_3_joint")
     for spec in (panda(), ur5()):
         assert spec.params.control.qp_metric == "inertia" and spec.params.mpc.hessian == "gauss-newton"
-        assert spec.params.safety.sampled_data_margin is False
+        assert spec.params.safety.sampled_data_margin is True and spec.params.safety.hold_taylor_order == 2
     assert panda().params.sim.dt_s == 0.001 and ur5().params.sim.dt_s == 0.002
     assert panda().params.control.class_k_v == 20.0 and ur5().params.control.class_k_v == 5.0
 

@@ -205,7 +205,8 @@ def _psi_gradient(model):
 def test_uncertainty_margin_covers_the_mass_box_at_200_states(robust):
     """At 200 seeded random states and inputs, the true last-psi rate of arms sampled densely in the
     mass box (its 4 corners and 28 uniform points) under 9 human torques (0 and 8 on the bound's
-    circle) never differs from the model's by more than nu_unc (tolerance: 1e-9 relative)."""
+    circle) never differs from the model's by more than nu_unc (tolerance: 1e-9 relative). The speed row
+    carries its mass error inside its exact-hold row (nu_unc 0), which tests/test_hold_rows.py holds."""
     loaded, _ = robust
     model = loaded.model
     grad = _psi_gradient(model)
@@ -225,7 +226,7 @@ def test_uncertainty_margin_covers_the_mass_box_at_200_states(robust):
         xm = np.asarray(F["xdot"].map(K)(np.tile(x, (K, 1)).T, np.tile(u, (K, 1)).T, H.T, alpha, c, 0.0))
         g = np.asarray(grad(x, alpha, c, 0.0))
         diff = np.max(np.abs(g @ (xt - xm)), axis=1)
-        hard = np.array([d.barrier.hard for d in model.derived])
+        hard = np.array([d.barrier.hard for d in model.derived]) & ~np.array(model.speed_rows)
         assert np.all(diff[hard] <= nu[hard] * (1 + 1e-9) + 1e-12), (diff, nu)
         worst = max(worst, float(np.max(diff[hard] / np.maximum(nu[hard], 1e-300))))
     print(f"\nlargest |true - model| / nu_unc over 200 states: {worst:.4f}")
@@ -233,22 +234,22 @@ def test_uncertainty_margin_covers_the_mass_box_at_200_states(robust):
 
 
 def test_margin_jacobian_is_finite_at_rest_and_at_zero_torque(robust):
-    """Where a norm in the margins is 0 (the speed row's human direction at rest, the torque's
-    norm at tau_r = 0) its derivative is a subgradient (0), not sqrt's infinity times 0 (NaN,
-    which the cutting planes cannot use); the margins there are no smaller than a nearby state's
-    (the speed row's is larger at rest: the rate of its human direction's norm jumps there, and the
-    two-point bound on the hold pays the jump)."""
+    """Where a norm in the margins is 0 (the speed direction at rest, the torque's norm at tau_r = 0)
+    its derivative is a subgradient (0), not sqrt's infinity times 0 (NaN, which the cutting planes
+    cannot use); the mass margins there are no smaller than a nearby state's. (The speed row's hold
+    margin at rest bounds its error by the triangle inequality, nearby by its components along and
+    across qd: two valid bounds, neither below the other everywhere, so it is not compared.)"""
     loaded, _ = robust
     F = loaded.model.functions
     for qd, tau in (((0.0, 0.0), (0.0, 0.0)), ((0.0, 0.0), (3.0, -2.0)), ((0.4, -0.2), (0.0, 0.0))):
         x = np.array([0.3, 0.5, *qd, 0.85, 0.8])
         args = dict(x=x, u=np.array([*tau, 0.0]), alpha=0.5, c_task=0.3, f_int=0.0, tau_h_max=1.0, dt=0.01)
-        jac = np.asarray(F["hold_margin_jacobian"](**args)["dnu_du"])
+        z = F["hold_state"](**{k: v for k, v in args.items() if k != "u"})["z"]
+        jac = np.asarray(F["hold_input_jacobian"](z=z, u=args["u"])["dnu_du"])
         assert np.all(np.isfinite(jac)), (qd, tau, jac)
         near = dict(args, x=x + 1e-7, u=args["u"] + 1e-7)
-        for name in ("nu_sd", "nu_unc"):
-            at, by = (np.asarray(F["hold_margin"](**a)[name]).ravel() for a in (args, near))
-            assert np.all(at >= by - 1e-5 * (1.0 + np.abs(by))), (name, at, by)
+        at, by = (np.asarray(F["hold_margin"](**a)["nu_unc"]).ravel() for a in (args, near))
+        assert np.all(at >= by - 1e-5 * (1.0 + np.abs(by))), (at, by)
 
 
 def test_hold_certificate_keeps_every_chain_nonnegative_at_boundary_states(build_dir):
@@ -275,7 +276,8 @@ def test_margins_off_give_the_papers_rows(build_dir):
                 dt=0.01)
     out = loaded["hold_margin"](**args)
     assert np.all(out["nu_sd"] == 0) and np.all(out["nu_unc"] == 0)
-    assert np.all(loaded["hold_margin_jacobian"](**args)["dnu_du"] == 0)
+    z = loaded["hold_state"](**{k: v for k, v in args.items() if k != "u"})["z"]
+    assert np.all(loaded["hold_input_jacobian"](z=z, u=args["u"])["dnu_du"] == 0)
 
 
 def _cli(*args, cwd):

@@ -53,14 +53,15 @@ MAX_PARTS = 4
 
 
 #: the compiler's optimisation of cold code: Functions no control step calls (``lie_<barrier>``, the
-#: per-barrier Lie derivatives that tests and ``cogsym rows`` read, and ``coriolis``), in
+#: per-barrier Lie derivatives that tests and ``cogsym rows`` read, ``coriolis``, and ``hold_margin``, which
+#: the step evaluates as ``hold_input(hold_state(...), u)``), in
 #: ``m_cold<k>.c``; gcc compiles CasADi's straight-line code at -O0 in a fraction of its -O2 time
 COLD_OPTIMISATION = "-O0"
 
 
 def is_cold(short: str) -> bool:
     """Whether the model's Function ``short`` is cold code (see :data:`COLD_OPTIMISATION`)."""
-    return short.startswith("lie_") or short == "coriolis"
+    return short.startswith("lie_") or short in ("coriolis", "hold_margin")
 
 
 def split_functions(fns: list[cs.Function]) -> list[list[cs.Function]]:

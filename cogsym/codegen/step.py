@@ -27,8 +27,9 @@ where it is the Euclidean projection of z0 = [u_nom / QP_SCALE, 0] onto {z : G z
     min 1/2 ||z - z0||^2   s.t.   a_i u <= b_i (hard),   a_i u - v_i / sqrt(rho_i) <= b_i (soft),
                                   |tau_j| <= tau_max,   u = QP_SCALE z_u
 
-The rows' margins (``hold_margin``) are re-evaluated at each QP solution, as in
-:meth:`cogsym.control.cbf_qp.CbfQpController.solve`.
+The rows' margins are re-evaluated at each QP solution, as in
+:meth:`cogsym.control.cbf_qp.CbfQpController.solve`: ``hold_state`` once per step, then ``hold_input`` at
+each input (``hold_input_jacobian`` for a row short of its margin).
 
 ``<m>_simulate`` runs a whole scenario in C: the step, the human torque (a given series
 or the worst case from ``human_directions``), RK4 of ``plant_xdot`` over ``substeps``
@@ -52,7 +53,7 @@ from cogsym.symbolic.model import Model
 METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2}
 #: how ``<m>_simulate`` gets the human torque: a given series, or the worst case computed in C
 HUMAN_CODES = {"series": 0, "worst-case": 1}
-STEP_FUNCTIONS = ("authority", "control", "nominal", "regulator", "hold_margin", "hold_margin_jacobian",
+STEP_FUNCTIONS = ("authority", "control", "nominal", "regulator", "hold_state", "hold_input", "hold_input_jacobian",
                   "human_directions", "plant_xdot", "barriers", "kinematics")
 
 
@@ -113,7 +114,8 @@ def _macros(model: Model, lay: StepLayout, kin_size: int) -> str:
     lines += ["/* the QP: z = [u, v] (NZ), rows, box and up to MARGIN_SOLVES - 1 margin rows per row (NC), and its scratch */",
               f"#define {M}_QP_NZ {nz}", f"#define {M}_QP_NC {nc}", f"#define {M}_QP_DWORK {2 * nz * nz + 4 * nz + nc}",
               f"#define {M}_QP_IWORK {nz + nc}", f"#define {M}_KIN_SIZE {kin_size}",
-              f"#define {M}_MARGIN_SOLVES {MARGIN_SOLVES}"]
+              f"#define {M}_MARGIN_SOLVES {MARGIN_SOLVES}",
+              f"#define {M}_HOLD_NZ {max(1, model.functions['hold_state'].nnz_out(0))}"]
     return "\n".join(lines)
 
 

@@ -8,14 +8,14 @@ Every sample, with the authority alpha held::
     u         = argmin (24) over the stacked rows A(x) u + nu(u) <= b(x) + s
 
 where nu(u) >= 0 are the hard rows' sampled-data and mass-uncertainty margins
-(:mod:`cogsym.symbolic.margins`, the model's ``hold_margin`` Function). They depend on
+(:mod:`cogsym.symbolic.margins`, the model's ``hold_state`` and ``hold_input`` Functions). They depend on
 u, so the step solves the paper's QP, evaluates the margins at its solution u_j and,
 while some row's own margin is not met (b_i - a_i u_j + s_i < nu_i(u_j)), adds for that
 row a margin row, its linearisation at u_j sharing the row's slack,
 
     (a_i + dnu_i/du) u <= b_i - nu_i(u_j) + dnu_i/du u_j - MARGIN_OVERSHOOT * shortfall,
 
-(the row and its earlier margin rows stay; the Jacobian is the ``hold_margin_jacobian``
+(the row and its earlier margin rows stay; the Jacobian is the ``hold_input_jacobian``
 Function; where with the overshoot the rows admit no input, without it) and solves again, at most
 MARGIN_SOLVES times: a cutting-plane iteration in
 which the QP sees that a smaller torque needs a smaller margin. For a margin convex in u
@@ -98,10 +98,11 @@ class CbfQpController(Controller):
         self._nominal = loaded["nominal"].bind()
         self._rows = loaded["rows"].bind()
         self._rows.inputs["tau_h_max"][:] = self.tau_h_max
-        self._hold = loaded["hold_margin"].bind()
-        self._hold.inputs["tau_h_max"][:] = self.tau_h_max
-        self._hold.inputs["dt"][:] = params.sim.dt_s
-        self._hold_jac = loaded["hold_margin_jacobian"].bind()
+        self._hold_state = loaded["hold_state"].bind()
+        self._hold_state.inputs["tau_h_max"][:] = self.tau_h_max
+        self._hold_state.inputs["dt"][:] = params.sim.dt_s
+        self._hold = loaded["hold_input"].bind()
+        self._hold_jac = loaded["hold_input_jacobian"].bind()
         rho = [d.barrier.slack_weight for d in self.barriers]
         self.qp = (
             None
@@ -147,8 +148,12 @@ class CbfQpController(Controller):
         rows.inputs["f_int"][:] = f_int
         rows()
         out = rows.outputs
-        hold = self._hold.inputs
-        hold["x"][:], hold["alpha"][:], hold["c_task"][:], hold["f_int"][:] = x, alpha, c_task, f_int
+        state = self._hold_state
+        state.inputs["x"][:], state.inputs["alpha"][:] = x, alpha
+        state.inputs["c_task"][:], state.inputs["f_int"][:] = c_task, f_int
+        state()
+        self._hold.inputs["z"][:] = state.outputs["z"]
+        self._hold_jac.inputs["z"][:] = state.outputs["z"]
         return u_nom, out["A"].copy(), out["b"].copy(), out["h"].copy(), out["delta"].copy()
 
     def margins(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -160,8 +165,6 @@ class CbfQpController(Controller):
     def margin_jacobian(self, u: np.ndarray) -> np.ndarray:
         """d(nu_sd + nu_unc)/du (m, nu) at ``u`` and the state of the last :meth:`evaluate`."""
         jac = self._hold_jac
-        for k, v in self._hold.inputs.items():
-            jac.inputs[k][:] = v
         jac.inputs["u"][:] = u
         jac()
         return jac.outputs["dnu_du"].copy()
@@ -182,7 +185,7 @@ class CbfQpController(Controller):
         sol, _, _, _, met, iterations, relaxed = first
         if met is not False or not sol.ok:
             return first
-        x = self._hold.inputs["x"].copy()
+        x = self._hold_state.inputs["x"].copy()
         anchor = None
         u_hold, finite = self.brake(x, alpha, u_nom, 0.0)
         if finite:

@@ -68,13 +68,14 @@ ALPHA_STRATUM = 0.05
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 4
+SEARCH_VERSION = 5
 
 
 @dataclass(frozen=True)
 class Envelope:
     """What :func:`compute_envelope` found (module docstring). ``hold_ratio``: the largest share of
-    its sampled-data margin that a checked hold used (<= 1: the margin covered every checked hold)."""
+    its position rows' second-order hold claim that a checked hold used (<= 1: the claim covered every
+    checked hold; above, the third-order rest showed, though psi may still have stayed >= 0)."""
 
     model: str
     build: str
@@ -408,7 +409,7 @@ class HoldCertificate:
     """The hold certificate's result. ``psi_min``: the least last chain element that a checked hold
     reached, relative to 1 + |psi| at its start, over the rows that started it >= 0 (>= -CERT_TOL: every
     checked hold kept its rows' chains >= 0, which the guarantee's induction needs); ``ratio``: the
-    largest share of the sampled-data margin's first-order term that a hold's loss used (how tight the
+    largest share of a position row's second-order claim (below) that a hold's loss used (how tight the
     margin's own claim is; above 1 the claim failed there, though psi may still have stayed >= 0);
     ``checks`` the (state, plant, human program, row) holds integrated, ``worst`` the one of psi_min."""
 
@@ -438,13 +439,14 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     """Integrate the hold from each state with the compiled step's input held, on the model and the
     corners of its mass box, under three human programs per hard row i (the torque that lowers psi_i
     fastest at every sub-step, -tau Ld_i / ||Ld_i||; the same direction held from x_k; and that
-    direction reversed halfway through the hold), and check that each row's last chain element keeps
+    direction reversed halfway through the hold), and check that each row's last chain element stays
+    >= 0 and, for a position row, keeps
 
-        psi_i(t_k + s) >= psi_i(x_k) + s R_i(x_k, u) - s nu_1,i       for every sub-step s in (0, dt]
+        psi_i(t_k + s) >= psi_i(x_k) + s R_i(x_k, u) - (s^2 / 2) max(0, -Q_i)      for every sub-step s in (0, dt]
 
-    (R: the row's slowest rate, nu_1: the first term of its sampled-data margin, module
-    :mod:`cogsym.symbolic.margins`), the claim from which psi_i >= 0 over the hold follows. Returns
-    the largest share of nu_1 a hold used."""
+    (R: the row's slowest rate, Q: its psi'' bound, :func:`cogsym.symbolic.hold_rows.position_hold_margin`),
+    the claim from which psi_i >= 0 over the hold follows. Returns the largest share of that claim a hold
+    used."""
     rng = np.random.default_rng(seed)
     model = loaded.model
     F = model.functions
@@ -471,7 +473,8 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     room = b[hard] - np.einsum("ijk,kj->ik", A[hard], u)  # b - a u (robust to the human), per hard row
     R_k = room - class_k - nu_unc
     psi_plus = np.maximum(psi_k, 0.0)
-    nu_1 = nu_sd - np.maximum(0.0, class_k - psi_plus / dt)  # F dt / 2 max(0, -S_min)
+    nu_1 = nu_sd - np.maximum(0.0, class_k - psi_plus / dt)  # dt / 2 max(0, -Q) of a position row
+    position = ~np.asarray(model.speed_rows)[hard]  # the speed rows' claim is their end-of-hold bound: psi alone
     plants = _plants(loaded, params, rng)
     programs = ("worst", "held", "reversed")
     P = len(plants) * len(programs) * len(hard)
@@ -520,8 +523,9 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
         xs = xs + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         s = (j + 1) * h
         psi = np.asarray(last(xs, al)[0])[row_of, cols]
-        loss = psi0 + s * R0 - psi - CERT_TOL * (1.0 + np.abs(psi0))
-        ratio = np.where(loss > 0, loss / np.maximum(s * n1, 1e-300), 0.0)
+        loss = np.where(position[row_of], psi0 + s * R0 - psi - CERT_TOL * (1.0 + np.abs(psi0)), 0.0)
+        claim = s * s / dt * n1  # (s^2 / 2) max(0, -Q)
+        ratio = np.where(loss > 0, loss / np.maximum(claim, 1e-300), 0.0)
         ratio = np.where((loss > 0) & (n1 <= 0), np.inf, ratio)
         k = int(np.argmax(ratio))
         if ratio[k] > worst_ratio:
@@ -627,7 +631,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
                             seed=int(settings.seed))
     if not cert.holds:
         limited = limited + [f"the sampled-data margin: a checked hold took a row's psi to {cert.psi_min:.3g} "
-                             f"(relative; {cert.worst}); raise safety.sampled_data_factor or lower sim.dt_s"]
+                             f"(relative; {cert.worst}); lower sim.dt_s"]
     return Envelope(model=loaded.model.name, build=loaded.build.source.tag, tau_h_max_guaranteed=round(tau_env, 6),
                     masses_rel=params.uncertainty.masses_rel, dt=dt, limited_by=limited, witness=witness,
                     states=visited, hold_psi_min=cert.psi_min, hold_ratio=cert.ratio, hold_checks=cert.checks,

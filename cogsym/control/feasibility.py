@@ -18,9 +18,9 @@ g_i(u_j) + dg_i/du (u - u_j) <= c_i t, and the linear program min t over the pla
 
 When every g_i is convex in u the planes lie below it, so ``lower > 0`` (above GAP_TOL) proves that no input in the box
 meets every hard row (``"infeasible"``), and ``upper <= 0`` exhibits one that does (``"feasible"``).
-The mass margin is convex in u (a sum of norms and absolute values of affine functions of tau_r,
-:mod:`cogsym.symbolic.margins`); the sampled-data margin is not in general, and with it on the lower
-bound is not a proof (``certified`` is False). A joint without a torque limit is bounded at
+Every margin is convex in u (the mass margin, a sum of norms and absolute values of affine functions of
+tau_r, :mod:`cogsym.symbolic.margins`, and the hold rows, :mod:`cogsym.symbolic.hold_rows`), so the lower
+bound is a proof. A joint without a torque limit is bounded at
 UNBOUNDED_TORQUE_NM so that the linear program has a minimum; the bound found then holds for every
 input up to that torque.
 """
@@ -55,7 +55,6 @@ class FeasibilityBound:
     u: np.ndarray
     worst: str
     iterations: int
-    certified: bool
 
     @property
     def verdict(self) -> str:
@@ -118,5 +117,4 @@ def robust_feasibility(controller: CbfQpController, inp: StepInputs, *, box: boo
         lower, u = max(lower, float(lp.fun)), lp.x[: controller.nu]
         if lower > GAP_TOL:
             break
-    certified = not controller.params.safety.sampled_data_margin
-    return FeasibilityBound(lower, upper, best_u, worst, iteration, certified)
+    return FeasibilityBound(lower, upper, best_u, worst, iteration)

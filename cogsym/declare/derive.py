@@ -75,13 +75,13 @@ MAX_SPHERES_PER_LINK = 2
 ACTUATED = ("revolute", "continuous")
 #: parameters every URDF arm takes unless told otherwise (see the module docstring)
 URDF_ARM_PARAMS = {
-    "safety": {"sampled_data_margin": False},
+    "safety": {"hold_taylor_order": 2},
     "mpc": {"hessian": "gauss-newton"},
     "control": {"qp_metric": "inertia"},
 }
 DT_S = 0.001
 #: every parameter :func:`derive_arm` may set (those a caller sets itself are not derived)
-DERIVED = {"safety": ("sampled_data_margin", "obstacles_m", "d_safe_m"), "mpc": ("hessian",),
+DERIVED = {"safety": ("hold_taylor_order", "obstacles_m", "d_safe_m"), "mpc": ("hessian",),
            "control": ("qp_metric", "class_k_obs", "class_k_joint", "class_k_v"), "sim": ("dt_s",),
            "scenario": ("ref_center_m", "ref_radius_m", "ref_normal", "ref_phase_rad")}
 INNER = 0.9  # the fraction of each joint's range the task's inverse kinematics keeps to

@@ -318,14 +318,17 @@ class SafetyParams(Section):
     v_max_rad_s: float = _num(4.0, lambda v: 0 < v <= V_MAX_LIMIT, f"a number in (0, {V_MAX_LIMIT:g}] rad/s")
     A_min: float = _num(0.4, _unit_open, "a number in (0, 1)")
     tau_h_max_Nm: float = _num(1.0, lambda v: check_tau_h_max(v) is None, f"a number in [0, {TAU_H_LIMIT:g}] N m")
-    # The paper's robust margin covers the human torque in continuous time only; the
-    # sampled-data margin (cogsym.symbolic.margins) also covers the zero-order hold of dt.
-    # On by default; false gives the paper's rows alone (docs/guides/margins.md).
+    # The paper's robust rows cover the human torque in continuous time, at the sample; with this on, every
+    # hard row also covers the zero-order hold of dt (cogsym.symbolic.hold_rows: the speed barriers by their
+    # end-of-hold row, the position rows by psi'' at the sample). On by default on every arm; false gives
+    # the paper's rows alone (docs/guides/margins.md).
     sampled_data_margin: bool = _bool(True)
-    # ASSUMPTION: the sampled-data margin takes its first-order estimate of a hold's loss this many
-    # times, for what the estimate leaves out (the change of the row's rate along the hold, cogsym.symbolic.
-    # margins); `cogsym envelope`'s hold certificate checks that it covers every hold it integrates
-    sampled_data_factor: float = _num(1.0, lambda v: 1.0 <= v <= 100.0, "a number in [1, 100]")
+    # ASSUMPTION: the speed barriers' exact-hold row expands the hold's mean acceleration to this order in
+    # dt: 3 with the snap's term (its coefficients at the sample), 2 without it. The snap's coefficients are
+    # second derivatives of M and the bias, many times the rest of a 7-joint arm's step, and at 1 kHz the
+    # term is dt^2 / 6 times the snap: URDF arms take 2 (cogsym.declare.derive), the planar arms at 100 Hz 3
+    # (tests/test_hold_rows.py holds both against dense integration)
+    hold_taylor_order: int = param(3, lambda v: v in (2, 3), "2 or 3", kind="int")
 
 
 def mass_corners(n: int, r: float) -> list[tuple[float, ...]]:

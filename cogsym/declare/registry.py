@@ -271,7 +271,7 @@ def describe_model(name: str, params: Params | None = None) -> str:
             value = getattr(getattr(spec.params, sec), key)
             if key in chosen.get(sec, {}):
                 how = "given"
-            elif sec in ("scenario", "safety") and key not in ("sampled_data_margin",):
+            elif sec in ("scenario", "safety") and key not in ("hold_taylor_order",):
                 how = f"derived: {d.notes.get('task')}"
             else:
                 how = f"derived: {why.get(f'{sec}.{key}') or 'every URDF arm default'}"

@@ -176,7 +176,7 @@ def _write_table(stem: Path, table: dict[str, dict[str, float]]) -> list[Path]:
 
 
 def _paper_margin_sweep(params, loaded, seed, sweep, loop, out, bar) -> dict:
-    """The Table 2 sweep with the paper's robust margin alone (safety.sampled_data_margin = false):
+    """The Table 2 sweep with the paper's robust rows alone (safety.sampled_data_margin = false):
     tau -> (trajectory, its file)."""
     import dataclasses
 

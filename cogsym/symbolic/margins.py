@@ -108,12 +108,13 @@ import casadi as cs
 from cogsym.declare.system import AugmentedSystem
 from cogsym.errors import ModelError
 from cogsym.symbolic.hocbf import DerivedBarrier
+from cogsym.symbolic.hold_rows import HoldDynamics, is_position_form, position_hold_margin, speed_form, speed_hold_margin
 
 #: the smallest square a norm of the margins takes the root of: far below any square that matters
 #: (1e-300, root 1e-150), so that the margins' values are unchanged and their Jacobian finite
 NORM_FLOOR = 1e-300
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
-MARGIN_SOLVES = 8
+MARGIN_SOLVES = 12
 #: halvings of the segment from a QP input still short of its margins toward the brake, when the
 #: brake meets them (both controllers): the blended input is within 2^-12 of the segment's length of
 #: the nearest that meets them
@@ -194,16 +195,18 @@ class _MassBox:
         return r * first + r * r * second + r ** 3 / (1.0 - r) * jn * self.spread
 
 
-def _slowest_rate(R: cs.SX, system: AugmentedSystem, Minv: cs.SX, drift: cs.SX, tau_h_max: cs.SX,
-                  K: cs.SX | None) -> cs.SX:
-    """S: the least rate of R along the true arm's motion at x (module docstring), over every human
-    torque in the ball and every arm in the box (``K``: the box's bound on ||M^1/2 (qdd_t - qdd_m)||,
-    None for an exact model)."""
-    jR = cs.jacobian(R, system.qd)  # (1, n)
-    S = cs.jtimes(R, system.x, drift) - system.alpha * tau_h_max * _norm(Minv @ jR.T)
-    if K is not None:
-        S -= K * _mnorm(jR, Minv)
-    return S
+    def vector_margin(self, J: cs.SX, alpha: cs.SX, tau_h_max: cs.SX) -> cs.SX:
+        """A bound on ||J (qdd_true - qdd_model)|| over the mass box for a matrix J (k, n): the bound of
+        :meth:`row_margin` with each absolute value of a row's term replaced by the norm of J's (the same
+        expansion, each eps_i and eps_i eps_k taken with either sign)."""
+        r = self.r
+        Y = J @ self.Minv  # (k, n)
+        Z = [Y @ Qi for Qi, _ in self.links]
+        w = [wi for _, wi in self.links]
+        JR = _root(cs.trace(J @ self.Minv @ J.T))  # ||J M^-1/2||_F
+        first = sum(_norm(Y @ wi) for wi in w) + alpha * tau_h_max * sum(_norm(Zi) for Zi in Z)
+        second = sum(_norm(Zi @ wk) for Zi in Z for wk in w) + alpha * tau_h_max * JR * self.root_tr
+        return r * first + r * r * second + r ** 3 / (1.0 - r) * JR * self.spread
 
 
 def hold_margins(
@@ -214,39 +217,46 @@ def hold_margins(
     *,
     sampled: bool,
     masses_rel: float,
-    factor: float = 1.0,
+    order: int = 3,
 ) -> tuple[cs.SX, cs.SX]:
-    """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row, the
-    sampled-data margin's first-order term taken ``factor`` times (``safety.sampled_data_factor``)."""
-    u, qd, x = system.u, system.qd, system.x
+    """(nu_sd, nu_unc), each (m,): the margins of the module docstring for every row. With ``sampled``
+    (``safety.sampled_data_margin``) every hard row gets its exact-hold margin of
+    :mod:`cogsym.symbolic.hold_rows`: a speed barrier c - qd' W qd the end-of-hold row (to Taylor
+    ``order`` 2 or 3, ``safety.hold_taylor_order``; its mass error inside it, its nu_unc 0), a position
+    row the margin of psi'' at the sample."""
+    qd = system.qd
     Minv = cs.inv(system.robot.mass_matrix(system.q))
     box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
-    drift = system.f + system.g @ u
-    x_end = x + dt * drift
+    hard = [d for d in derived if d.barrier.hard]
+    forms = {d.name: speed_form(d, system) for d in hard} if sampled else {}
+    dyn = HoldDynamics.of(system, order) if sampled and hard else None
     nu_sd, nu_unc = [], []
     for d in derived:
-        if not d.barrier.hard or (not sampled and masses_rel == 0.0):
+        if not d.barrier.hard:
             nu_sd.append(cs.SX(0.0))
             nu_unc.append(cs.SX(0.0))
             continue
-        psi = d.psi[-1]
+        if sampled and forms[d.name] is not None:
+            nu_sd.append(speed_hold_margin(d, forms[d.name], system, dyn, tau_h_max, dt, system.u, box))
+            nu_unc.append(cs.SX(0.0))
+            continue
         if masses_rel > 0.0 and any(cs.depends_on(p, qd) for p in d.psi[:-1]):
             raise ModelError(
                 f"barrier {d.name!r}: psi_0 .. psi_{d.relative_degree - 2} depend on the joint speeds, so the mass "
                 "error enters before the last derivative; the uncertainty margin (uncertainty.masses_rel > 0) "
                 "does not cover this barrier"
             )
-        unc = box.row_margin(cs.jacobian(psi, qd), system.alpha, tau_h_max) if box is not None else cs.SX(0.0)
+        unc = box.row_margin(cs.jacobian(d.psi[-1], qd), system.alpha, tau_h_max) if box is not None else cs.SX(0.0)
         nu_unc.append(unc)
         if not sampled:
             nu_sd.append(cs.SX(0.0))
             continue
-        class_k = d.barrier.class_k_at(d.relative_degree - 1)
-        # the slowest rate of psi at x, its robustness term ||Ld psi|| tau_h_max by _norm (differentiable at 0)
-        R = d.b + d.delta - tau_h_max * _norm(d.Ld_psi) - d.a @ u - class_k(psi) - unc
-        S_k = _slowest_rate(R, system, Minv, drift, tau_h_max, box.K if box is not None else None)
-        S_e = cs.substitute(S_k, x, x_end)
-        S_min = cs.fmin(S_k, S_e) - cs.fabs(S_e - S_k)
-        psi_plus = cs.fmax(psi, 0.0)
-        nu_sd.append(factor * 0.5 * dt * cs.fmax(0.0, -S_min) + cs.fmax(0.0, class_k(psi_plus) - psi_plus / dt))
+        if not is_position_form(d, system):
+            raise ModelError(
+                f"hard barrier {d.name!r}: its last chain element is neither a speed bound c - qd' W qd nor affine in "
+                "the joint speeds (a function of the joint angles and speeds only), so it has no exact-hold row "
+                "(cogsym.symbolic.hold_rows); make it soft, or set safety.sampled_data_margin = false for the "
+                "paper's rows alone"
+            )
+        nu_sd.append(position_hold_margin(d, system, dyn, tau_h_max, dt, box))
     return cs.vertcat(*nu_sd), cs.vertcat(*nu_unc)

@@ -26,7 +26,9 @@ coriolis       x                                                   C (n, n)
 lie_<barrier>  x, alpha, c_task, f_int, tau_h_max                  Lf_h (r), LgLf_h (nu), LdLf_h (n),
                                                                    psi (r), a (nu), b, delta
 hold_margin    x, u, alpha, c_task, f_int, tau_h_max, dt           nu_sd (m), nu_unc (m)
-hold_margin_jacobian  (the same inputs)                            dnu_du (m, nu), of nu_sd + nu_unc
+hold_state     x, alpha, c_task, f_int, tau_h_max, dt              z: what the margins take from the state
+hold_input     z, u                                                nu_sd (m), nu_unc (m), as hold_margin
+hold_input_jacobian  z, u                                          dnu_du (m, nu), of nu_sd + nu_unc
 human_directions x, alpha                                          Ld (m, n)
 plant_xdot     x, u, tau_h, alpha, c_task, f_int, mass_scale (n)   xdot (nx)
 authority      A, T, c_task, alpha, dt                             alpha_d, P, sigma, alpha_cog,
@@ -38,8 +40,10 @@ regulator      A, disturbed                                        u_A_nom
 so that M(q) and the bias, which both need, are computed once per step (the C step calls it;
 ``python examples/bench_scaling.py`` prints the instruction counts).
 ``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
-``hold_margin`` gives the sampled-data and mass-uncertainty margins of every row at an
-input u (:mod:`cogsym.symbolic.margins`; zero for soft rows and for margins switched off);
+``hold_margin`` gives the hold and mass-uncertainty margins of every row at an input u
+(:mod:`cogsym.symbolic.margins`; zero for soft rows and for margins switched off); the step evaluates
+it as ``hold_input(hold_state(...), u)``, the state's share once per step (``casadi.extract_parametric``:
+every largest subexpression of the state alone is an entry of z);
 ``human_directions`` the rows Ld psi_{r-1} along which the human torque moves each last psi
 (the worst-case human of :mod:`cogsym.sim.humans`); ``plant_xdot`` the dynamics of an arm
 whose link masses are ``mass_scale`` times the model's (the simulated plant; all ones is
@@ -66,6 +70,7 @@ from cogsym.errors import ModelError
 from cogsym.symbolic.functions import named_function
 from cogsym.symbolic.hocbf import DerivedBarrier, derive
 from cogsym.symbolic.laws import authority_function, regulator_function
+from cogsym.symbolic.hold_rows import speed_form
 from cogsym.symbolic.margins import hold_margins
 
 
@@ -122,6 +127,12 @@ class Model:
         """1 / sqrt(qp_weights): the QP's variable is (u - u_nom) / qp_scale, in the C step and in
         :class:`~cogsym.control.qp.CbfQp` alike (one expression, the same bits)."""
         return 1.0 / np.sqrt(self.qp_weights)
+
+    @property
+    def speed_rows(self) -> tuple[bool, ...]:
+        """Per row, whether it is a hard speed barrier c - qd' W qd, whose exact-hold row is the end-of-hold
+        one of :mod:`cogsym.symbolic.hold_rows` (the others' is the margin of psi'' at the sample)."""
+        return tuple(d.barrier.hard and speed_form(d, self.system) is not None for d in self.derived)
 
     @property
     def barrier_names(self) -> tuple[str, ...]:
@@ -216,12 +227,23 @@ def build_model(spec: ModelSpec) -> Model:
     }
     dt = cs.SX.sym("dt")
     nu_sd, nu_unc = hold_margins(derived, system, tau_h_max, dt, sampled=p.safety.sampled_data_margin,
-                                 masses_rel=p.uncertainty.masses_rel, factor=p.safety.sampled_data_factor)
+                                 masses_rel=p.uncertainty.masses_rel, order=p.safety.hold_taylor_order)
     hold_in = X | {"u": system.u} | W | {"dt": dt}
     fns["hold_margin"] = named_function(nm, "hold_margin", hold_in, {"nu_sd": nu_sd, "nu_unc": nu_unc}, cse=True)
-    # its Jacobian in u, a Function of its own: a step needs it only for a row short of its margin
-    fns["hold_margin_jacobian"] = named_function(
-        nm, "hold_margin_jacobian", hold_in, {"dnu_du": cs.jacobian(nu_sd + nu_unc, system.u)}, cse=True)
+    # the step's form of the same margins: what depends on the state alone (z, once per step), then the
+    # rest at each input and its Jacobian in u (a step needs it only for a row short of its margin)
+    m = len(derived)
+    slow_in = X | W | {"dt": dt}
+    fast, z_syms, z_exprs = cs.extract_parametric(cs.vertcat(nu_sd, nu_unc), cs.vertcat(*slow_in.values()),
+                                                  {"extract_trivial": True})
+    z = cs.vertcat(*z_syms) if z_syms else cs.SX.sym("z", 0)
+    fns["hold_state"] = named_function(nm, "hold_state", slow_in, {"z": cs.vertcat(*z_exprs) if z_exprs else z},
+                                       cse=True)
+    fns["hold_input"] = named_function(nm, "hold_input", {"z": z, "u": system.u},
+                                       {"nu_sd": fast[:m], "nu_unc": fast[m:]}, cse=True)
+    fns["hold_input_jacobian"] = named_function(
+        nm, "hold_input_jacobian", {"z": z, "u": system.u}, {"dnu_du": cs.jacobian(fast[:m] + fast[m:], system.u)},
+        cse=True)
     fns["human_directions"] = named_function(
         nm, "human_directions", X | {"alpha": system.alpha}, {"Ld": cs.vertcat(*(d.Ld_psi for d in derived))})
     mass_scale = cs.SX.sym("mass_scale", n)

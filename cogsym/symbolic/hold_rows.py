@@ -1,0 +1,276 @@
+"""Exact-hold rows of the speed barriers: the whole zero-order hold covered, as a discrete-time CBF.
+
+A speed barrier ``h = c - qd' W qd`` (W constant, symmetric, W >= 0: the ball of (13), or a URDF arm's
+weighted joint speeds) has relative degree 1, and the paper's row asks only h' >= -class_k(h) at the
+sample. Held over [t_k, t_k + dt], an input that meets that row can still take the speed out within the
+hold (the term dt^2 ||qdd||_W^2 of ||qd + dt qdd||_W^2, and the jerk, which a light wrist makes large).
+This row instead bounds the speed over the whole hold.
+
+Write S = W^1/2 (S' S = W), v = qd_k, and for the model at the sample (M = M(q_k), n = n(q_k, qd_k))
+
+    a(u)   = M^-1 ((1 - alpha) tau_r - n)                          the model acceleration, no human
+    j_m(u) = -M^-1 (Mdot a + dn/dq qd + dn/dqd a)                   the model jerk along the model motion
+
+(both affine in u, Mdot = dM/dq[qd]). Over [0, s] the true mean acceleration, to second order in s, is
+
+    a + (s/2) j_m + eta + d + (s/2) e_j,
+
+eta = M^-1 alpha tau_h (the human, any measurable ||tau_h(t)|| <= tau_h_max, jumps allowed), d the true arm's
+acceleration error at the sample (``uncertainty.masses_rel``), and e_j what the human and the mass error add to
+the jerk. With s <= dt, a + (s/2) j_m lies on the segment [a, a + (dt/2) j_m], so every qd(s) lies in
+v + s K, with K = segment + the bounded sets: a fixed convex set. The map s -> max_{w in K} ||S (v + s w)|| is
+convex, so the largest speed of the hold is at s = 0 or s = dt, and
+
+    max_{0 <= s <= dt} ||S qd(s)|| <= max(||S v||, Phi(u)),   Phi = max over the two segment ends y_e of
+    sqrt( (|vhat' y_e| + dt E_par)^2 + (||y_e - vhat vhat' y_e|| + dt E_all)^2 ),   y_e = S (v + dt w_e),
+
+vhat = S v / ||S v|| (0 at rest), E_par a bound on |vhat' S e| and E_all on ||S e|| for the error e = eta + d +
+(dt/2) e_j:
+
+    eta:   alpha tau_h_max ||vhat' S M^-1||  and  alpha tau_h_max ||S M^-1||_F
+    d:     the mass box's row bound of cogsym.symbolic.margins with the row vhat' S  and  ||S R^-1||_F K_box
+           (M = R' R; K_box bounds ||R (qdd_true - qdd_model)||)
+    e_j:   alpha tau_h_max (||S M^-1 Mdot M^-1||_F + ||S M^-1 dn/dqd M^-1||_F)  (the human's jerk, both terms
+           with their own human torque), and for a mass box 2 r / (1 - r) ||S j_m|| (an estimate)
+
+The row is the discrete-time CBF h(t_k + dt) >= max(0, h_k - dt class_k(h_k)), i.e.
+
+    Phi(u)^2 <= rho^2 = min(c, ||S v||^2 + dt class_k(h_k)),
+
+and then h >= 0 on the whole hold when h_k >= 0 (h(s) >= min(h_k, h(dt))). It is written in the units of the
+paper's row, ``s(u) = (rho^2 - Phi(u)^2) / dt >= 0``, and enters the step as the margin
+
+    nu_v(u) = max(0, (b - a u) - s(u)),
+
+so that ``b - a u >= nu_v(u)`` is the paper's row and this one together. Phi is convex in u (|affine| and
+norms of affine maps plus convex terms, composed with the nondecreasing norm of R^2_+), so nu_v is convex
+and every margin row the step cuts from it is valid. The dt^2 ||S w_e||^2 term that a continuous-time row
+misses is in Phi exactly, with its sign.
+
+What this row rests on (docs/theory/margins.md): the convexity in s and the bounds of eta and d at the
+sample are proved; the model jerk is exact; the mass box's share of the jerk (2 r / (1 - r) ||S j_m||) is
+estimated; the third-order rest of the mean acceleration (O(dt^2): the change of the jerk over the hold) is
+not bounded. Both are checked by tests/test_hold_rows.py (dense holds against the worst human feedback on
+the model and the box's corners), not proved.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as cs
+import numpy as np
+
+from cogsym.declare.system import AugmentedSystem
+from cogsym.symbolic.hocbf import DerivedBarrier
+
+#: the smallest square whose root the row takes (as cogsym.symbolic.margins.NORM_FLOOR): a finite
+#: derivative at rest and at a zero torque, the value unchanged
+_FLOOR = 1e-300
+
+
+def _root(square: cs.SX) -> cs.SX:
+    return cs.sqrt(cs.fmax(square, _FLOOR))
+
+
+def _norm(v: cs.SX) -> cs.SX:
+    return _root(cs.sumsqr(v))
+
+
+@dataclass(frozen=True)
+class SpeedForm:
+    """h = c - qd' W qd: the constant c and S = W^1/2 (n, n), numbers."""
+
+    c: float
+    S: np.ndarray
+
+
+def speed_form(d: DerivedBarrier, system: AugmentedSystem) -> SpeedForm | None:
+    """The form c - qd' W qd of a relative-degree-1 barrier of h, or None when h is not of that form
+    (then the barrier keeps the row of :mod:`cogsym.symbolic.margins`)."""
+    if d.relative_degree != 1 or cs.depends_on(d.h, system.q) or cs.depends_on(d.h, system.x[2 * system.n:]):
+        return None
+    qd = system.qd
+    hess = cs.hessian(d.h, qd)[0]
+    if cs.depends_on(hess, system.x):
+        return None
+    at_zero = cs.Function("h0", [system.x], [d.h, cs.gradient(d.h, qd), -0.5 * hess])
+    h0, g0, W = (np.array(v, float) for v in at_zero(np.zeros(system.nx)))
+    if np.abs(g0).max() > 0.0:
+        return None
+    W = 0.5 * (W + W.T)
+    lam, V = np.linalg.eigh(W)
+    if lam.min() < -1e-12 * max(1.0, lam.max()) or lam.max() <= 0.0:
+        return None
+    S = (V * np.sqrt(np.clip(lam, 0.0, None))) @ V.T
+    return SpeedForm(float(h0.ravel()[0]), S)
+
+
+def _lower_solve(L: cs.SX, b: cs.SX) -> cs.SX:
+    """x with L x = b for a lower-triangular L (n, n) and b (n, k), by forward substitution."""
+    n = L.shape[0]
+    rows = []
+    for i in range(n):
+        acc = b[i, :]
+        for j in range(i):
+            acc = acc - L[i, j] * rows[j]
+        rows.append(acc / L[i, i])
+    return cs.vertcat(*rows)
+
+
+def _upper_solve(R: cs.SX, b: cs.SX) -> cs.SX:
+    """x with R x = b for an upper-triangular R (n, n) and b (n, k), by back substitution."""
+    n = R.shape[0]
+    rows = [None] * n
+    for i in reversed(range(n)):
+        acc = b[i, :]
+        for j in range(i + 1, n):
+            acc = acc - R[i, j] * rows[j]
+        rows[i] = acc / R[i, i]
+    return cs.vertcat(*rows)
+
+
+@dataclass(frozen=True)
+class HoldDynamics:
+    """What every speed row of a model shares at the sample: the Cholesky factor R of M (M = R' R), the
+    model acceleration a(u) and jerk j_m(u), and the solves y -> M^-1 y, y -> R^-1 y."""
+
+    R: cs.SX
+    a: cs.SX
+    jerk: cs.SX
+    Mdot: cs.SX
+    dn_dqd: cs.SX
+    net: cs.SX
+    snap: tuple | None
+
+    def minv(self, y: cs.SX) -> cs.SX:
+        """M^-1 y (y: (n, k))."""
+        return _upper_solve(self.R, _lower_solve(self.R.T, y))
+
+    def rinv(self, y: cs.SX) -> cs.SX:
+        """R^-1 y (y: (n, k))."""
+        return _upper_solve(self.R, y)
+
+    @staticmethod
+    def of(system: AugmentedSystem, order: int) -> "HoldDynamics":
+        """The pieces at the sample; the snap's coefficients only for ``order`` 3."""
+        robot, q, qd = system.robot, system.q, system.qd
+        M = robot.mass_matrix(q)
+        n_bias = robot.bias(q, qd)
+        R = cs.chol(M)
+        Mdot = cs.jtimes(M, q, qd)
+        dn_dqd = cs.jacobian(n_bias, qd)
+        tau = (1 - system.alpha) * system.tau_r
+        solve = lambda y: _upper_solve(R, _lower_solve(R.T, y))  # noqa: E731
+        a = solve(tau - n_bias)
+        jerk = -solve(Mdot @ a + cs.jtimes(n_bias, q, qd) + dn_dqd @ a)
+        if order == 2:
+            return HoldDynamics(R, a, jerk, Mdot, dn_dqd, tau - n_bias, None)
+        # the snap along the model motion as a polynomial in the net torque Delta = tau - n: its
+        # value, Jacobian and Hessians at Delta = 0 (the snap is quadratic in the torque)
+        tau_s, delta = cs.SX.sym("tau", system.n), cs.SX.sym("delta", system.n)
+        acc = solve(tau_s - n_bias)
+        jerk_s = -solve(Mdot @ acc + cs.jtimes(n_bias, q, qd) + dn_dqd @ acc)
+        snap_s = cs.jtimes(jerk_s, q, qd) + cs.jtimes(jerk_s, qd, acc)  # tau held, the state moving
+        snap_d = cs.substitute(snap_s, tau_s, n_bias + delta)
+        zero = cs.DM.zeros(system.n)
+        c0 = cs.substitute(snap_d, delta, zero)
+        c1 = cs.substitute(cs.jacobian(snap_d, delta), delta, zero)
+        c2 = [cs.hessian(snap_d[i], delta)[0] for i in range(system.n)]
+        return HoldDynamics(R, a, jerk, Mdot, dn_dqd, tau - n_bias, (c0, c1, c2))
+
+
+def is_position_form(d: DerivedBarrier, system: AugmentedSystem) -> bool:
+    """Whether the last chain element psi of ``d`` is a function of (q, qd) affine in qd (a position
+    barrier's psi_{r-1}: h(q), or h' + class_k(h)), the form :func:`position_hold_margin` covers."""
+    psi = d.psi[-1]
+    if cs.depends_on(psi, system.x[2 * system.n:]) or not cs.depends_on(psi, system.q):
+        return False
+    return not cs.depends_on(cs.jacobian(psi, system.qd), system.qd)
+
+
+def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDynamics, tau_h_max: cs.SX,
+                         dt: cs.SX, box=None) -> cs.SX:
+    """nu_sd(x, u) of a position row (:func:`is_position_form`): along the hold, with R(x, u) the row's
+    slowest rate of psi at the sample (human and mass box included, :mod:`cogsym.symbolic.margins`),
+
+        psi(s) >= psi_k + s R + (s^2 / 2) Q(u),   Q = psi''_m(u) - (what the human and the mass error move it by),
+
+    psi''_m the model's second derivative of psi along its own motion with no human (exact: affine in u
+    through a(u) and the jerk j_m(u)), to second order in s. With the row R + class_k(psi_k) >= nu_sd,
+    psi(s) >= psi_k - s class_k(psi_k) + s nu_sd + (s^2 / 2) Q >= 0 on the hold when
+
+        nu_sd = (dt / 2) max(0, -Q(u)) + max(0, class_k(psi_k+) - psi_k+ / dt),   psi_k+ = max(psi_k, 0)
+
+    (the second term is 0 for a linear class-K with gain * dt <= 1). psi'' = c_a qdd + c_j qddd + (terms of q,
+    qd): the human moves qdd by M^-1 alpha tau_h and the jerk by at most the speed row's human-jerk bound,
+    the mass box qdd by its row bound with the row c_a and the jerk by 2 r / (1 - r) |c_j j_m| (an
+    estimate). -Q is affine plus convex in u, so nu_sd is convex. The third-order rest is not bounded."""
+    n, q, qd = system.n, system.q, system.qd
+    psi = d.psi[-1]
+    acc, jrk = cs.SX.sym("qdd", n), cs.SX.sym("qddd", n)
+    d1 = cs.jtimes(psi, q, qd) + cs.jtimes(psi, qd, acc)
+    d2 = cs.jtimes(d1, q, qd) + cs.jtimes(d1, qd, acc) + cs.jtimes(d1, acc, jrk)
+    c_a, c_j = cs.jacobian(d2, acc), cs.jacobian(d2, jrk)  # (1, n) each; d2 is affine in both
+    c_a = cs.substitute(c_a, cs.vertcat(acc, jrk), cs.DM.zeros(2 * n))
+    Q_model = cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk))
+    at = system.alpha * tau_h_max
+    Minv = dyn.minv(cs.SX.eye(n))
+    c_jM = dyn.minv(c_j.T).T  # c_j M^-1
+    human = at * (_norm(dyn.minv(c_a.T).T) + _norm(c_jM @ dyn.Mdot @ Minv) + _norm(c_jM @ dyn.dn_dqd @ Minv))
+    mass = cs.SX(0.0)
+    if box is not None:
+        mass = box.row_margin(c_a, system.alpha, tau_h_max) + 2.0 * box.r / (1.0 - box.r) * cs.fabs(c_j @ dyn.jerk)
+    Q = Q_model - human - mass
+    class_k = d.barrier.class_k_at(d.relative_degree - 1)
+    psi_plus = cs.fmax(psi, 0.0)
+    return 0.5 * dt * cs.fmax(0.0, -Q) + cs.fmax(0.0, class_k(psi_plus) - psi_plus / dt)
+
+
+def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSystem, dyn: HoldDynamics,
+                      tau_h_max: cs.SX, dt: cs.SX, u: cs.SX, box=None, *, second_order: bool = True) -> cs.SX:
+    """nu_v(x, u) of the module docstring for the speed barrier ``d`` (``box``: the mass box of
+    :mod:`cogsym.symbolic.margins`, None for an exact model). ``second_order = False`` drops the dt^2
+    content of Phi (it linearises ||S (v + dt w)||^2 in dt), which only the tests that show it is needed use."""
+    n = system.n
+    S = cs.DM(form.S)
+    v = system.qd
+    Sv = S @ v
+    nv = _norm(Sv)
+    vhat = Sv / nv
+    at = system.alpha * tau_h_max
+    SMinv = dyn.minv(S.T).T  # S M^-1 (M symmetric)
+    H_par = at * _norm(vhat.T @ SMinv)
+    H_all = at * _norm(SMinv)
+    Minv = dyn.minv(cs.SX.eye(n))
+    H_jerk = at * (_norm(SMinv @ dyn.Mdot @ Minv) + _norm(SMinv @ dyn.dn_dqd @ Minv))
+    E_par, E_all, J_mass = cs.SX(0.0), cs.SX(0.0), cs.SX(0.0)
+    if box is not None:
+        E_par = box.row_margin(vhat.T @ S, system.alpha, tau_h_max)
+        E_all = box.vector_margin((cs.SX.eye(n) - vhat @ vhat.T) @ S, system.alpha, tau_h_max)
+        J_mass = 2.0 * box.r / (1.0 - box.r) * _norm(S @ dyn.jerk)
+    rest = cs.SX(0.0)
+    if dyn.snap is not None:
+        c0, c1, c2 = dyn.snap
+        T_net = _norm(dyn.net) + at
+        H2 = cs.vertcat(*[cs.vec(c).T for c in c2])  # (n, n^2): row i the Hessian of snap_i
+        snap = _norm(S @ c0) + _norm(S @ c1) * T_net + 0.5 * T_net ** 2 * _norm(S @ H2)
+        rest = dt * dt / 6.0 * snap
+    e_par = H_par + E_par + 0.5 * dt * (H_jerk + J_mass) + rest
+    e_all = H_all + E_all + 0.5 * dt * (H_jerk + J_mass) + rest
+    class_k = d.barrier.class_k_at(0)
+    h_k = d.h
+    rho2 = cs.fmin(form.c, cs.sumsqr(Sv) + dt * class_k(h_k))
+    phis = []
+    for w in (dyn.a, dyn.a + 0.5 * dt * dyn.jerk):
+        y = S @ (v + dt * w)
+        par = vhat.T @ y
+        perp = y - vhat * par
+        if second_order:
+            phis.append(cs.sumsqr(cs.vertcat(cs.fabs(par) + dt * e_par, _norm(perp) + dt * e_all)))
+        else:
+            # the first-order part alone: ||S v||^2 + 2 dt (S v)' S w and the first-order error terms
+            phis.append(cs.sumsqr(Sv) + 2.0 * dt * (Sv.T @ S @ w) + 2.0 * dt * nv * e_par)
+    phi2 = cs.fmax(phis[0], phis[1])
+    s = (rho2 - phi2) / dt
+    return cs.fmax(0.0, d.b - d.a @ u - s)

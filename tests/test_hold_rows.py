@@ -1,0 +1,154 @@
+"""The exact-hold rows (cogsym.symbolic.hold_rows) against dense integration of the hold.
+
+Layer 1: the speed form is read off the barrier. Layer 2: the speed row is convex in u, and it
+refuses an input that the row without its dt^2 content accepts and that breaks the barrier inside
+the hold. Layer 3: for the planar arms (the real arms and a URDF arm: tests/test_hold_rows_arms.py),
+holds integrated densely (RK4, 40 sub-steps) from states of the operating set, on the model and the mass
+box's corners, under the human feedback that lowers each hard row fastest at every sub-step (and two held
+programs), never take a hard barrier below zero when the step met its rows
+(cogsym.control.envelope.hold_certificate); without the hold rows they do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as cs
+import numpy as np
+import pytest
+
+from cogsym.compile.runtime import load
+from cogsym.control.envelope import CERT_TOL, _Stepper, hold_certificate, sample_operating_set
+from cogsym.declare.barriers import ClassK, joint_speed_barrier, obstacle_barrier, velocity_barrier
+from cogsym.declare.registry import MODELS, model_spec
+from cogsym.symbolic.hocbf import derive
+from cogsym.symbolic.hold_rows import HoldDynamics, speed_form, speed_hold_margin
+from cogsym.symbolic.model import build_model
+
+
+# layer 1 ----------------------------------------------------------------------------------------
+def test_the_speed_form_is_read_off_the_ball_and_the_weighted_joints(paper_model):
+    system = paper_model.system
+    k = ClassK.linear(5.0)
+    ball = speed_form(derive(velocity_barrier(4.0, k, slack_weight=1.0), system, cs.SX.sym("t")), system)
+    assert ball.c == pytest.approx(16.0) and np.allclose(ball.S, np.eye(2))
+    joints = speed_form(derive(joint_speed_barrier([2.0, 4.0], k, slack_weight=1.0), system, cs.SX.sym("t")), system)
+    assert joints.c == pytest.approx(1.0) and np.allclose(joints.S, np.diag([0.5, 0.25]))
+    obstacle = derive(obstacle_barrier("o", (1.2, 0.3), 0.3, (k, k), slack_weight=1.0), system, cs.SX.sym("t"))
+    assert speed_form(obstacle, system) is None
+
+
+# layer 2 ----------------------------------------------------------------------------------------
+def _speed_margin(model, second_order: bool) -> cs.Function:
+    system = model.system
+    tau, dt = cs.SX.sym("tau_h_max"), cs.SX.sym("dt")
+    d = derive(next(d for d in model.derived if d.barrier.kind == "velocity").barrier, system, tau)
+    nu = speed_hold_margin(d, speed_form(d, system), system, HoldDynamics.of(system, 3), tau, dt, system.u,
+                           second_order=second_order)
+    return cs.Function("nu_v", [system.x, system.u, system.alpha, tau, dt], [nu, d.b - d.a @ system.u])
+
+
+def test_the_speed_row_is_convex_in_u(paper_model, rng):
+    nu = _speed_margin(paper_model, True)
+    worst = 0.0
+    for _ in range(300):
+        q, d = rng.uniform(-np.pi, np.pi, 2), rng.normal(size=2)
+        x = np.r_[q, 4.0 * rng.uniform(0.5, 1.0) * d / np.linalg.norm(d), 0.8, 0.5]
+        u1, u2 = rng.normal(0, 60, 3), rng.normal(0, 60, 3)
+        th = rng.uniform()
+        args = (rng.uniform(0.15, 0.85), 1.0, 0.01)
+        mid = float(nu(x, th * u1 + (1 - th) * u2, *args)[0])
+        ends = th * float(nu(x, u1, *args)[0]) + (1 - th) * float(nu(x, u2, *args)[0])
+        worst = max(worst, (mid - ends) / (1.0 + abs(ends)))
+    assert worst <= 1e-9
+
+
+def test_the_row_without_its_dt2_term_accepts_an_input_that_leaves_the_speed_bound(paper_model):
+    """On the speed bound, a large acceleration across qd with a small one against it keeps the
+    first-order part of ||qd + dt a||^2 from growing while the whole grows by dt^2 ||a||^2: the row
+    without its dt^2 content accepts such an input, the hold takes h_v below zero, the row refuses it."""
+    model = paper_model
+    F = model.functions
+    full, first = _speed_margin(model, True), _speed_margin(model, False)
+    alpha, dt = 0.5, 0.01
+    x = np.r_[0.3, 1.1, 4.0 / np.sqrt(2), -4.0 / np.sqrt(2), 0.8, 0.5]  # ||qd|| = v_max: h_v = 0
+    kin = F["kinematics"](x)
+    M, bias = np.array(kin[3]), np.array(kin[4]).ravel()
+    across, along = np.array([1.0, 1.0]) / np.sqrt(2), x[2:4] / 4.0
+
+    def u_of(size, brake):  # the input whose model acceleration is size across - brake along
+        return np.r_[(M @ (size * across - brake * along) + bias) / (1 - alpha), 0.0]
+
+    def accepted(f, u):
+        nu, room = (float(v) for v in f(x, u, alpha, 0.0, dt))
+        return room >= nu
+
+    def hold_min(u):
+        xs, h, low = x.copy(), dt / 40, np.inf
+        f = lambda z: np.array(F["plant_xdot"](z, u, np.zeros(2), alpha, 0.3, 0.0, np.ones(2))).ravel()  # noqa: E731
+        for _ in range(40):
+            k1 = f(xs); k2 = f(xs + h / 2 * k1); k3 = f(xs + h / 2 * k2); k4 = f(xs + h * k3)  # noqa: E702
+            xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            low = min(low, 16.0 - np.sum(xs[2:4] ** 2))
+        return low
+
+    found = []
+    for size in (100.0, 200.0, 400.0, 800.0):
+        lo, hi = 0.0, 4.0 * size  # the least brake the first-order row accepts, by bisection
+        if not accepted(first, u_of(size, hi)):
+            continue
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if accepted(first, u_of(size, mid)) else (mid, hi)
+        u = u_of(size, hi)
+        found.append((size, hold_min(u), accepted(full, u)))
+    print(found)
+    bad = [(size, low) for size, low, refused_not in found if low < -1e-3]
+    assert bad, f"no input accepted without the dt^2 term broke the barrier: {found}"
+    assert all(not ok for _, low, ok in found if low < 0.0)  # the row refuses every such input
+
+
+# layer 3 ----------------------------------------------------------------------------------------
+#: (model, states, masses_rel of the box checked, tau_h_max): the planar arms at +-30 % masses, the
+#: real arms (tests/test_hold_rows_arms.py) with their exact model
+DENSE = {
+    "paper_2link": (300, 0.3, 1.0),
+    "planar_3link": (100, 0.3, 1.0),
+}
+
+
+def dense(spec, params, states_n, tau, build_dir):
+    """(whether the step met its rows, per state; the hold certificate) at states of the operating set."""
+    loaded = load(spec, build_dir=build_dir)
+    rng = np.random.default_rng(7)
+    states = sample_operating_set(loaded, params, states_n, rng)
+    met = _Stepper(loaded, params.sim.dt_s).feasible(states, np.full(len(states), tau))
+    cert = hold_certificate(loaded, params, states, tau, params.sim.dt_s, substeps=40)
+    return met, cert
+
+
+def check_dense(name, states_n, r, tau, build_dir):
+    spec = MODELS[name]()
+    params = spec.params.override(uncertainty={"masses_rel": r})
+    spec = dataclasses.replace(spec, params=params)
+    met, cert = dense(spec, params, states_n, tau, build_dir)
+    print(f"{name}: the step met its rows at {met.mean():.3f} of {met.size} states; {cert.checks} holds, "
+          f"psi_min {cert.psi_min:.3g}, worst {cert.worst}")
+    assert cert.checks >= 0.9 * met.sum() * 3  # every met state was integrated, three programs a row
+    assert cert.psi_min >= -CERT_TOL
+
+
+@pytest.mark.parametrize("name", sorted(DENSE))
+def test_dense_holds_never_take_a_hard_barrier_below_zero(name, build_dir):
+    check_dense(name, *DENSE[name], build_dir)
+
+
+def test_the_paper_rows_alone_break_a_hard_barrier_inside_the_hold(build_dir):
+    """The same dense check without the hold rows (safety.sampled_data_margin = false) on the paper's arm
+    with its exact model: the check bites (a hold takes a hard barrier below zero), so its passes are the
+    rows' doing."""
+    spec = model_spec("paper_2link")
+    params = spec.params.override(safety={"sampled_data_margin": False})
+    spec = dataclasses.replace(spec, params=params)
+    _, cert = dense(spec, params, 200, 1.0, build_dir)
+    assert cert.psi_min < -1e-3, cert.psi_min
