@@ -47,11 +47,15 @@ norms of affine maps plus convex terms, composed with the nondecreasing norm of 
 and every margin row the step cuts from it is valid. The dt^2 ||S w_e||^2 term that a continuous-time row
 misses is in Phi exactly, with its sign.
 
+With ``order`` 3 (``safety.hold_taylor_order``) the mean acceleration's next term, (s^2 / 6) times the
+snap along the model motion, is added to both error bounds, by the norms of its coefficients in the net
+torque tau - n at the sample (the snap is quadratic in the torque).
+
 What this row rests on (docs/theory/margins.md): the convexity in s and the bounds of eta and d at the
 sample are proved; the model jerk is exact; the mass box's share of the jerk (2 r / (1 - r) ||S j_m||) is
-estimated; the third-order rest of the mean acceleration (O(dt^2): the change of the jerk over the hold) is
-not bounded. Both are checked by tests/test_hold_rows.py (dense holds against the worst human feedback on
-the model and the box's corners), not proved.
+estimated; the rest of the mean acceleration beyond the expansion's order is not bounded. Both are checked
+by tests/test_hold_rows.py (dense holds against the worst human feedback on the model and the box's
+corners), not proved.
 """
 
 from __future__ import annotations
