@@ -24,12 +24,12 @@ convex, so the largest speed of the hold is at s = 0 or s = dt, and
     max_{0 <= s <= dt} ||S qd(s)|| <= max(||S v||, Phi(u)),   Phi = max over the two segment ends y_e of
     sqrt( (|vhat' y_e| + dt E_par)^2 + (||y_e - vhat vhat' y_e|| + dt E_all)^2 ),   y_e = S (v + dt w_e),
 
-vhat = S v / ||S v|| (0 at rest), E_par a bound on |vhat' S e| and E_all on ||S e|| for the error e = eta + d +
-(dt/2) e_j:
+vhat = S v / ||S v|| (0 at rest), E_par a bound on |vhat' S e| and E_all on ||(I - vhat vhat') S e|| for the
+error e = eta + d + (dt/2) e_j:
 
     eta:   alpha tau_h_max ||vhat' S M^-1||  and  alpha tau_h_max ||S M^-1||_F
-    d:     the mass box's row bound of cogsym.symbolic.margins with the row vhat' S  and  ||S R^-1||_F K_box
-           (M = R' R; K_box bounds ||R (qdd_true - qdd_model)||)
+    d:     the mass box's bounds of cogsym.symbolic.margins: the row bound with the row vhat' S (E_par) and
+           the matrix bound with (I - vhat vhat') S (E_all)
     e_j:   alpha tau_h_max (||S M^-1 Mdot M^-1||_F + ||S M^-1 dn/dqd M^-1||_F)  (the human's jerk, both terms
            with their own human torque), and for a mass box 2 r / (1 - r) ||S j_m|| (an estimate)
 
@@ -206,25 +206,32 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
 
         nu_sd = (dt / 2) max(0, -Q(u)) + max(0, class_k(psi_k+) - psi_k+ / dt),   psi_k+ = max(psi_k, 0)
 
-    (the second term is 0 for a linear class-K with gain * dt <= 1). psi'' = c_a qdd + c_j qddd + (terms of q,
-    qd): the human moves qdd by M^-1 alpha tau_h and the jerk by at most the speed row's human-jerk bound,
-    the mass box qdd by its row bound with the row c_a and the jerk by 2 r / (1 - r) |c_j j_m| (an
-    estimate). -Q is affine plus convex in u, so nu_sd is convex. The third-order rest is not bounded."""
+    (the second term is 0 for a linear class-K with gain * dt <= 1). With psi' = F(x) + c_j(q) qdd, F = psi_q qd,
+    c_j = d psi / d qd (a function of q), and the human's acceleration M^-1 alpha tau_h(t), which may jump:
+    psi'(s) >= R_k + s Q to first order in s, where the human acts through two channels, each with its own
+    torque: the speed it has built up, through (F_qd - c_j M^-1 dn/dqd) M^-1, and its torque at the instant,
+    whose term -||c_j M^-1 alpha|| tau_h_max of R_k changes at the rate of (dc_j/dq[qd] - c_j M^-1 Mdot) M^-1.
+    Q subtracts tau_h_max alpha times the norm of each. The mass box moves the first channel by its row bound
+    with the row F_qd - c_j M^-1 dn/dqd, and the model's rate psi''_m by 2 r / (1 - r) |c_j j_m| through the
+    jerk (an estimate). -Q is affine plus convex in u, so nu_sd is convex. The second-order rest is not
+    bounded."""
     n, q, qd = system.n, system.q, system.qd
     psi = d.psi[-1]
     acc, jrk = cs.SX.sym("qdd", n), cs.SX.sym("qddd", n)
-    d1 = cs.jtimes(psi, q, qd) + cs.jtimes(psi, qd, acc)
-    d2 = cs.jtimes(d1, q, qd) + cs.jtimes(d1, qd, acc) + cs.jtimes(d1, acc, jrk)
-    c_a, c_j = cs.jacobian(d2, acc), cs.jacobian(d2, jrk)  # (1, n) each; d2 is affine in both
-    c_a = cs.substitute(c_a, cs.vertcat(acc, jrk), cs.DM.zeros(2 * n))
+    F = cs.jtimes(psi, q, qd)
+    c_j = cs.jacobian(psi, qd)  # (1, n), a function of q
+    d1 = F + c_j @ acc
+    d2 = cs.jtimes(d1, q, qd) + cs.jtimes(d1, qd, acc) + c_j @ jrk
     Q_model = cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk))
     at = system.alpha * tau_h_max
     Minv = dyn.minv(cs.SX.eye(n))
     c_jM = dyn.minv(c_j.T).T  # c_j M^-1
-    human = at * (_norm(dyn.minv(c_a.T).T) + _norm(c_jM @ dyn.Mdot @ Minv) + _norm(c_jM @ dyn.dn_dqd @ Minv))
+    built = cs.jacobian(F, qd) - c_jM @ dyn.dn_dqd  # the row the built-up speed change acts on
+    instant = cs.jtimes(c_j, q, qd) - c_jM @ dyn.Mdot  # the rate of c_j M^-1, times M
+    human = at * (_norm(dyn.minv(built.T).T) + _norm(dyn.minv(instant.T).T))
     mass = cs.SX(0.0)
     if box is not None:
-        mass = box.row_margin(c_a, system.alpha, tau_h_max) + 2.0 * box.r / (1.0 - box.r) * cs.fabs(c_j @ dyn.jerk)
+        mass = box.row_margin(built, system.alpha, tau_h_max) + 2.0 * box.r / (1.0 - box.r) * cs.fabs(c_j @ dyn.jerk)
     Q = Q_model - human - mass
     class_k = d.barrier.class_k_at(d.relative_degree - 1)
     psi_plus = cs.fmax(psi, 0.0)
