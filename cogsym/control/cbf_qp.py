@@ -103,6 +103,7 @@ class CbfQpController(Controller):
         self._hold_state.inputs["dt"][:] = params.sim.dt_s
         self._hold = loaded["hold_input"].bind()
         self._hold_jac = loaded["hold_input_jacobian"].bind()
+        self._hold_z_stale = True
         rho = [d.barrier.slack_weight for d in self.barriers]
         self.qp = (
             None
@@ -151,19 +152,28 @@ class CbfQpController(Controller):
         state = self._hold_state
         state.inputs["x"][:], state.inputs["alpha"][:] = x, alpha
         state.inputs["c_task"][:], state.inputs["f_int"][:] = c_task, f_int
-        state()
-        self._hold.inputs["z"][:] = state.outputs["z"]
-        self._hold_jac.inputs["z"][:] = state.outputs["z"]
+        self._hold_z_stale = True
         return u_nom, out["A"].copy(), out["b"].copy(), out["h"].copy(), out["delta"].copy()
+
+    def _hold_z(self) -> None:
+        """The margins' share of the state of the last :meth:`evaluate` (``hold_state``), evaluated at
+        the first margin asked for there (a step whose rows need no margin never pays for it)."""
+        if self._hold_z_stale:
+            self._hold_state()
+            self._hold.inputs["z"][:] = self._hold_state.outputs["z"]
+            self._hold_jac.inputs["z"][:] = self._hold_state.outputs["z"]
+            self._hold_z_stale = False
 
     def margins(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(nu_sd, nu_unc) at input ``u`` and the state of the last :meth:`evaluate`."""
+        self._hold_z()
         self._hold.inputs["u"][:] = u
         self._hold()
         return self._hold.outputs["nu_sd"].copy(), self._hold.outputs["nu_unc"].copy()
 
     def margin_jacobian(self, u: np.ndarray) -> np.ndarray:
         """d(nu_sd + nu_unc)/du (m, nu) at ``u`` and the state of the last :meth:`evaluate`."""
+        self._hold_z()
         jac = self._hold_jac
         jac.inputs["u"][:] = u
         jac()

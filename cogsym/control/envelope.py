@@ -630,7 +630,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     cert = hold_certificate(loaded, params, states.take(np.unique(np.concatenate([worst, rand]))), tau_env, dt,
                             seed=int(settings.seed))
     if not cert.holds:
-        limited = limited + [f"the sampled-data margin: a checked hold took a row's psi to {cert.psi_min:.3g} "
+        limited = limited + [f"the hold rows: a checked hold took a row's psi to {cert.psi_min:.3g} "
                              f"(relative; {cert.worst}); lower sim.dt_s"]
     return Envelope(model=loaded.model.name, build=loaded.build.source.tag, tau_h_max_guaranteed=round(tau_env, 6),
                     masses_rel=params.uncertainty.masses_rel, dt=dt, limited_by=limited, witness=witness,

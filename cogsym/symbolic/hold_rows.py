@@ -68,17 +68,21 @@ import numpy as np
 from cogsym.declare.system import AugmentedSystem
 from cogsym.symbolic.hocbf import DerivedBarrier
 
-#: the smallest square whose root the row takes (as cogsym.symbolic.margins.NORM_FLOOR): a finite
-#: derivative at rest and at a zero torque, the value unchanged
-_FLOOR = 1e-300
+#: the smallest square a norm of the margins takes the root of: far below any square that matters
+#: (1e-300, root 1e-150), so that the margins' values are unchanged and their Jacobian finite
+NORM_FLOOR = 1e-300
 
 
-def _root(square: cs.SX) -> cs.SX:
-    return cs.sqrt(cs.fmax(square, _FLOOR))
+def floored_root(square: cs.SX) -> cs.SX:
+    """sqrt(max(square, NORM_FLOOR)): the value sqrt(square) above the floor (so still a bound),
+    and a finite derivative where square = 0 (sqrt's is infinite there, and times a zero
+    derivative of the square, NaN: the margin Jacobian at rest or at a zero torque)."""
+    return cs.sqrt(cs.fmax(square, NORM_FLOOR))
 
 
-def _norm(v: cs.SX) -> cs.SX:
-    return _root(cs.sumsqr(v))
+def floored_norm(v: cs.SX) -> cs.SX:
+    """The 2-norm of a vector, the Frobenius norm of a matrix, by :func:`floored_root`."""
+    return floored_root(cs.sumsqr(v))
 
 
 @dataclass(frozen=True)
@@ -134,12 +138,19 @@ def _upper_solve(R: cs.SX, b: cs.SX) -> cs.SX:
     return cs.vertcat(*rows)
 
 
+def _chol_solve(R: cs.SX, y: cs.SX) -> cs.SX:
+    """M^-1 y for M = R' R, R upper triangular (y: (n, k))."""
+    return _upper_solve(R, _lower_solve(R.T, y))
+
+
 @dataclass(frozen=True)
 class HoldDynamics:
-    """What every speed row of a model shares at the sample: the Cholesky factor R of M (M = R' R), the
-    model acceleration a(u) and jerk j_m(u), and the solves y -> M^-1 y, y -> R^-1 y."""
+    """What every hold row of a model shares at the sample: the Cholesky factor R of M (M = R' R), M^-1,
+    the model acceleration a(u) and jerk j_m(u), Mdot, dn/dqd, the net torque tau - n and (order 3) the
+    snap's coefficients."""
 
     R: cs.SX
+    Minv: cs.SX
     a: cs.SX
     jerk: cs.SX
     Mdot: cs.SX
@@ -149,11 +160,7 @@ class HoldDynamics:
 
     def minv(self, y: cs.SX) -> cs.SX:
         """M^-1 y (y: (n, k))."""
-        return _upper_solve(self.R, _lower_solve(self.R.T, y))
-
-    def rinv(self, y: cs.SX) -> cs.SX:
-        """R^-1 y (y: (n, k))."""
-        return _upper_solve(self.R, y)
+        return _chol_solve(self.R, y)
 
     @staticmethod
     def of(system: AugmentedSystem, order: int) -> "HoldDynamics":
@@ -165,11 +172,12 @@ class HoldDynamics:
         Mdot = cs.jtimes(M, q, qd)
         dn_dqd = cs.jacobian(n_bias, qd)
         tau = (1 - system.alpha) * system.tau_r
-        solve = lambda y: _upper_solve(R, _lower_solve(R.T, y))  # noqa: E731
+        solve = lambda y: _chol_solve(R, y)  # noqa: E731
+        Minv = solve(cs.SX.eye(system.n))
         a = solve(tau - n_bias)
         jerk = -solve(Mdot @ a + cs.jtimes(n_bias, q, qd) + dn_dqd @ a)
         if order == 2:
-            return HoldDynamics(R, a, jerk, Mdot, dn_dqd, tau - n_bias, None)
+            return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, tau - n_bias, None)
         # the snap along the model motion as a polynomial in the net torque Delta = tau - n: its
         # value, Jacobian and Hessians at Delta = 0 (the snap is quadratic in the torque)
         tau_s, delta = cs.SX.sym("tau", system.n), cs.SX.sym("delta", system.n)
@@ -181,7 +189,7 @@ class HoldDynamics:
         c0 = cs.substitute(snap_d, delta, zero)
         c1 = cs.substitute(cs.jacobian(snap_d, delta), delta, zero)
         c2 = [cs.hessian(snap_d[i], delta)[0] for i in range(system.n)]
-        return HoldDynamics(R, a, jerk, Mdot, dn_dqd, tau - n_bias, (c0, c1, c2))
+        return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, tau - n_bias, (c0, c1, c2))
 
 
 def is_position_form(d: DerivedBarrier, system: AugmentedSystem) -> bool:
@@ -224,11 +232,10 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
     d2 = cs.jtimes(d1, q, qd) + cs.jtimes(d1, qd, acc) + c_j @ jrk
     Q_model = cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk))
     at = system.alpha * tau_h_max
-    Minv = dyn.minv(cs.SX.eye(n))
     c_jM = dyn.minv(c_j.T).T  # c_j M^-1
     built = cs.jacobian(F, qd) - c_jM @ dyn.dn_dqd  # the row the built-up speed change acts on
     instant = cs.jtimes(c_j, q, qd) - c_jM @ dyn.Mdot  # the rate of c_j M^-1, times M
-    human = at * (_norm(dyn.minv(built.T).T) + _norm(dyn.minv(instant.T).T))
+    human = at * (floored_norm(dyn.minv(built.T).T) + floored_norm(dyn.minv(instant.T).T))
     mass = cs.SX(0.0)
     if box is not None:
         mass = box.row_margin(built, system.alpha, tau_h_max) + 2.0 * box.r / (1.0 - box.r) * cs.fabs(c_j @ dyn.jerk)
@@ -247,25 +254,24 @@ def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSyste
     S = cs.DM(form.S)
     v = system.qd
     Sv = S @ v
-    nv = _norm(Sv)
+    nv = floored_norm(Sv)
     vhat = Sv / nv
     at = system.alpha * tau_h_max
     SMinv = dyn.minv(S.T).T  # S M^-1 (M symmetric)
-    H_par = at * _norm(vhat.T @ SMinv)
-    H_all = at * _norm(SMinv)
-    Minv = dyn.minv(cs.SX.eye(n))
-    H_jerk = at * (_norm(SMinv @ dyn.Mdot @ Minv) + _norm(SMinv @ dyn.dn_dqd @ Minv))
+    H_par = at * floored_norm(vhat.T @ SMinv)
+    H_all = at * floored_norm(SMinv)
+    H_jerk = at * (floored_norm(SMinv @ dyn.Mdot @ dyn.Minv) + floored_norm(SMinv @ dyn.dn_dqd @ dyn.Minv))
     E_par, E_all, J_mass = cs.SX(0.0), cs.SX(0.0), cs.SX(0.0)
     if box is not None:
         E_par = box.row_margin(vhat.T @ S, system.alpha, tau_h_max)
         E_all = box.vector_margin((cs.SX.eye(n) - vhat @ vhat.T) @ S, system.alpha, tau_h_max)
-        J_mass = 2.0 * box.r / (1.0 - box.r) * _norm(S @ dyn.jerk)
+        J_mass = 2.0 * box.r / (1.0 - box.r) * floored_norm(S @ dyn.jerk)
     rest = cs.SX(0.0)
     if dyn.snap is not None:
         c0, c1, c2 = dyn.snap
-        T_net = _norm(dyn.net) + at
+        T_net = floored_norm(dyn.net) + at
         H2 = cs.vertcat(*[cs.vec(c).T for c in c2])  # (n, n^2): row i the Hessian of snap_i
-        snap = _norm(S @ c0) + _norm(S @ c1) * T_net + 0.5 * T_net ** 2 * _norm(S @ H2)
+        snap = floored_norm(S @ c0) + floored_norm(S @ c1) * T_net + 0.5 * T_net ** 2 * floored_norm(S @ H2)
         rest = dt * dt / 6.0 * snap
     e_par = H_par + E_par + 0.5 * dt * (H_jerk + J_mass) + rest
     e_all = H_all + E_all + 0.5 * dt * (H_jerk + J_mass) + rest
@@ -278,7 +284,7 @@ def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSyste
         par = vhat.T @ y
         perp = y - vhat * par
         if second_order:
-            phis.append(cs.sumsqr(cs.vertcat(cs.fabs(par) + dt * e_par, _norm(perp) + dt * e_all)))
+            phis.append(cs.sumsqr(cs.vertcat(cs.fabs(par) + dt * e_par, floored_norm(perp) + dt * e_all)))
         else:
             # the first-order part alone: ||S v||^2 + 2 dt (S v)' S w and the first-order error terms
             phis.append(cs.sumsqr(Sv) + 2.0 * dt * (Sv.T @ S @ w) + 2.0 * dt * nv * e_par)

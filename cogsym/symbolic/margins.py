@@ -108,11 +108,9 @@ import casadi as cs
 from cogsym.declare.system import AugmentedSystem
 from cogsym.errors import ModelError
 from cogsym.symbolic.hocbf import DerivedBarrier
-from cogsym.symbolic.hold_rows import HoldDynamics, is_position_form, position_hold_margin, speed_form, speed_hold_margin
+from cogsym.symbolic.hold_rows import (HoldDynamics, floored_norm, floored_root, is_position_form, position_hold_margin,
+                                      speed_form, speed_hold_margin)
 
-#: the smallest square a norm of the margins takes the root of: far below any square that matters
-#: (1e-300, root 1e-150), so that the margins' values are unchanged and their Jacobian finite
-NORM_FLOOR = 1e-300
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
 MARGIN_SOLVES = 12
 #: halvings of the segment from a QP input still short of its margins toward the brake, when the
@@ -134,21 +132,9 @@ def _linear_gain(k) -> float | None:
     return float(k.gains[0]) if k.name == "linear" and len(k.gains) == 1 else None
 
 
-def _root(square: cs.SX) -> cs.SX:
-    """sqrt(max(square, NORM_FLOOR)): the value sqrt(square) above the floor (so still a bound),
-    and a finite derivative where square = 0 (sqrt's is infinite there, and times a zero
-    derivative of the square, NaN: the margin Jacobian at rest or at a zero torque)."""
-    return cs.sqrt(cs.fmax(square, NORM_FLOOR))
-
-
-def _norm(v: cs.SX) -> cs.SX:
-    """The 2-norm of a vector, the Frobenius norm of a matrix, by :func:`_root`."""
-    return _root(cs.sumsqr(v))
-
-
 def _mnorm(y: cs.SX, Minv: cs.SX) -> cs.SX:
-    """||y||_{M^-1} = sqrt(y M^-1 y') of a row vector y, by :func:`_root`."""
-    return _root(y @ Minv @ y.T)
+    """||y||_{M^-1} = sqrt(y M^-1 y') of a row vector y, by :func:`~cogsym.symbolic.hold_rows.floored_root`."""
+    return floored_root(y @ Minv @ y.T)
 
 
 @dataclass(frozen=True)
@@ -189,7 +175,7 @@ class _MassBox:
         jn = _mnorm(j, self.Minv)
         z = [y @ Qi for Qi, _ in self.links]
         w = [wi for _, wi in self.links]
-        first = sum(cs.fabs(y @ wi) for wi in w) + alpha * tau_h_max * sum(_norm(zi) for zi in z)
+        first = sum(cs.fabs(y @ wi) for wi in w) + alpha * tau_h_max * sum(floored_norm(zi) for zi in z)
         second = (sum(cs.fabs(zi @ wk) for zi in z for wk in w)
                   + alpha * tau_h_max * jn * self.root_tr)
         return r * first + r * r * second + r ** 3 / (1.0 - r) * jn * self.spread
@@ -203,9 +189,9 @@ class _MassBox:
         Y = J @ self.Minv  # (k, n)
         Z = [Y @ Qi for Qi, _ in self.links]
         w = [wi for _, wi in self.links]
-        JR = _root(cs.trace(J @ self.Minv @ J.T))  # ||J M^-1/2||_F
-        first = sum(_norm(Y @ wi) for wi in w) + alpha * tau_h_max * sum(_norm(Zi) for Zi in Z)
-        second = sum(_norm(Zi @ wk) for Zi in Z for wk in w) + alpha * tau_h_max * JR * self.root_tr
+        JR = floored_root(cs.trace(J @ self.Minv @ J.T))  # ||J M^-1/2||_F
+        first = sum(floored_norm(Y @ wi) for wi in w) + alpha * tau_h_max * sum(floored_norm(Zi) for Zi in Z)
+        second = sum(floored_norm(Zi @ wk) for Zi in Z for wk in w) + alpha * tau_h_max * JR * self.root_tr
         return r * first + r * r * second + r ** 3 / (1.0 - r) * JR * self.spread
 
 
