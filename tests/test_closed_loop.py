@@ -37,13 +37,23 @@ def loaded(build_dir):
 # The compiled loop runs every seed; the Python (clarabel) loop, ~7 s a run, runs one seed at the
 # largest bound in the default test run and all 20 at every bound under `python -m pytest -m slow`.
 # The two loops are held to each other step by step in tests/test_fastloop.py.
+#: the model error the box tests' controller declares (the +-30 % of tests/test_worst_case.py's matrix)
+#: and the plants drawn inside it per case: the four corners, then uniform draws
+BOX_MASSES_REL = 0.3
+BOX_SEEDS = 20
 LOOP_SEEDS = [("compiled", SEEDS), pytest.param("python", SEEDS, marks=pytest.mark.slow, id="python-every-seed")]
 SCENARIO_METHODS = list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight")))
 
 
 def _assert_safe_and_invariant(tr, where: str, tau: float, eps: float) -> None:
+    """Every hard barrier >= 0 at every sample and at every sub-step of every hold (the plant's RK4
+    sub-steps, ``h_substep_min``), the authority and the states A, T in their sets, no fallback, and
+    the human inside its bound."""
     hard = np.array(tr.meta["hard"])
     assert np.all(tr["h"][:, hard] >= 0.0), f"{where}: min hard h = {tr['h'][:, hard].min():.3e}"
+    sub = tr["h_substep_min"][:, hard]
+    assert np.all(sub >= 0.0), (f"{where}: min hard h between samples = {sub.min():.3e} "
+                                f"({int(np.sum(np.any(sub < 0, axis=1)))} holds)")
     assert np.all((tr["alpha"] >= eps) & (tr["alpha"] <= 1 - eps)), where
     assert np.all((tr["A"] >= 0) & (tr["A"] <= 1) & (tr["T"] >= 0) & (tr["T"] <= 1)), where
     assert not tr["fallback"].any(), f"{where}: {tr['fallback'].sum()} fallback steps"
@@ -53,12 +63,40 @@ def _assert_safe_and_invariant(tr, where: str, tau: float, eps: float) -> None:
 @pytest.mark.parametrize("loop, seeds", LOOP_SEEDS)
 @pytest.mark.parametrize("scenario, method", SCENARIO_METHODS)
 @pytest.mark.parametrize("tau", TABLE2_TAU)
-def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau, loop, seeds):
+@pytest.mark.parametrize("human", ("sine", "worst-case"))
+def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau, loop, seeds, human):
     p = Params()
     for seed in seeds:
-        tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed), loop=loop)
-        assert tr.meta["loop"] == loop
-        _assert_safe_and_invariant(tr, f"{scenario}/{method}/tau={tau}/seed={seed}/{loop}", tau, p.authority.eps)
+        tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed, human=human), loop=loop)
+        assert tr.meta["loop"] == loop and tr.meta["human"] == human
+        _assert_safe_and_invariant(tr, f"{scenario}/{method}/tau={tau}/seed={seed}/{human}/{loop}", tau,
+                                   p.authority.eps)
+
+
+@pytest.fixture(scope="module")
+def boxed(build_dir):
+    """The paper's arm with a controller that declares BOX_MASSES_REL."""
+    p = Params().override(uncertainty={"masses_rel": BOX_MASSES_REL})
+    return load(paper_2link(p), build_dir=build_dir), p
+
+
+@pytest.mark.parametrize("scenario, method", SCENARIO_METHODS)
+@pytest.mark.parametrize("tau", TABLE2_TAU)
+@pytest.mark.parametrize("human", ("sine", "worst-case"))
+def test_safe_and_invariant_on_plants_inside_the_declared_box(boxed, scenario, method, tau, human):
+    """A plant other than the model: link masses drawn inside the box the controller declares (one
+    draw per seed, its corners included through the first seeds), under the paper's human and the
+    worst-case one."""
+    loaded, p = boxed
+    r = p.uncertainty.masses_rel
+    rng = np.random.default_rng(2026)
+    corners = [(1 - r, 1 - r), (1 - r, 1 + r), (1 + r, 1 - r), (1 + r, 1 + r)]
+    scales = corners + [tuple(rng.uniform(1 - r, 1 + r, 2)) for _ in range(BOX_SEEDS - len(corners))]
+    for seed, scale in enumerate(scales):
+        tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed, human=human, mass_scale=scale), loop="compiled")
+        assert tr.meta["loop"] == "compiled"
+        _assert_safe_and_invariant(tr, f"{scenario}/{method}/tau={tau}/seed={seed}/{human}/masses x{scale}", tau,
+                                   p.authority.eps)
 
 
 @pytest.mark.parametrize("scenario, method", SCENARIO_METHODS)

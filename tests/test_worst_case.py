@@ -23,6 +23,11 @@ from cogsym.study.worst_case import CAUSE_WINDOW_S, safety_matrix, summarise, vi
 #: arm of this size would have (the margins do not need one: the same matrix runs without)
 ROBUST = {"uncertainty": {"masses_rel": 0.3}, "control": {"tau_r_max_Nm": 150.0}}
 OFF = {"uncertainty": {"masses_rel": 0.0}, "control": {"tau_r_max_Nm": 150.0}, "safety": {"sampled_data_margin": False}}
+#: the steps a run of the matrices may spend with its hard rows relaxed: only the proposed method at 5 N m,
+#: where the human holds up to 1 - eps = 85 % authority and the obstacle and speed rows with their margins
+#: cannot always both be met (at most 13 of 3,000 steps in a run, 4 runs, when this cap was set); the
+#: relaxation must still keep every barrier (asserted), and a regression that relaxes more often fails here
+INFEASIBLE_CAP_STEPS = 30
 BOUND_RTOL = 1e-12  # ||tau_h|| <= tau_h_max up to the rounding of a scaled unit vector
 
 
@@ -146,22 +151,21 @@ def test_violating_while_feasible_counts_episodes_with_no_infeasible_step_before
 
 def test_safety_matrix_in_the_compiled_loop(robust, build_dir):
     """Both scenarios x proposed, fixed-weight x every human x tau_h_max 0.2, 1, 5 x the four mass
-    corners of +-30%, the controller at masses_rel = 0.3. Where the rows stay feasible no hard barrier
-    goes below 0 at a sample or a sub-step; the runs that meet an infeasible QP (the proposed method
-    gives the human up to 1 - eps = 85% authority, and at 5 N m the obstacle and speed rows cannot
-    both hold with the margins) are counted. The same matrix with the paper's rows alone violates."""
+    corners of +-30%, the controller at masses_rel = 0.3. No hard barrier goes below 0 at a sample or a
+    sub-step in any run; only the proposed method at 5 N m may relax its hard rows, in at most
+    INFEASIBLE_CAP_STEPS steps a run. The same matrix with the paper's rows alone violates."""
     loaded, p = robust
     rows = safety_matrix(loaded, p, scales=mass_corners(2, 0.3))
     s = _report("margins on", rows)
     assert s["runs"] == 240 and s["fallbacks"] == 0
     assert s["max_tau_h_over_bound"] <= 1 + BOUND_RTOL
-    assert s["runs_violating_while_feasible"] == 0
-    assert s["min_h_obs_substep"] > 0, "the obstacle holds in every run, feasible or not"
+    assert s["violating_samples"] == s["violating_holds"] == 0, "no hard barrier below 0 in any run, feasible or not"
     for r in rows:
+        assert r.hard_violations == r.hard_violations_substep == 0, r.run.label()
         if r.run.tau_h_max < 5.0 or r.run.method == "fixed-weight":
-            assert r.hard_violations == r.hard_violations_substep == 0, r.run.label()
-        if r.run.tau_h_max < 5.0:
             assert r.infeasible == 0, r.run.label()
+        else:
+            assert r.infeasible <= INFEASIBLE_CAP_STEPS, f"{r.run.label()}: {r.infeasible} infeasible steps"
     p_off = Params().override(**OFF)
     off = _report("margins off", safety_matrix(load(paper_2link(p_off), build_dir=build_dir), p_off,
                                                  scales=mass_corners(2, 0.3)))
@@ -169,17 +173,20 @@ def test_safety_matrix_in_the_compiled_loop(robust, build_dir):
 
 
 def test_exact_model_matrix_holds_with_the_default_margin_and_not_without(default, build_dir):
-    """On the exact model with the default margins no hard barrier goes below 0 in a run whose rows
-    stay feasible, and the obstacle holds in every run; where the rows conflict (the proposed method at
-    5 N m) the relaxation keeps the obstacle and gives way on the speed bound. With the paper's
-    continuous-time margin alone the obstacle is entered between samples."""
+    """On the exact model with the default margins no hard barrier goes below 0 at a sample or a
+    sub-step in any run; only the proposed method at 5 N m may relax its hard rows (at most
+    INFEASIBLE_CAP_STEPS steps a run). With the paper's continuous-time margin alone the obstacle is
+    entered between samples."""
     loaded, p = default
     rows = safety_matrix(loaded, p, scales=[None])
     s = _report("exact model, defaults", rows)
-    assert s["runs_violating_while_feasible"] == 0 and s["min_h_obs_substep"] > 0
+    assert s["violating_samples"] == s["violating_holds"] == 0 and s["fallbacks"] == 0
     for r in rows:
-        if r.run.tau_h_max < 5.0:
-            assert r.infeasible == 0 and r.hard_violations == r.hard_violations_substep == 0, r.run.label()
+        assert r.hard_violations == r.hard_violations_substep == 0, r.run.label()
+        if r.run.tau_h_max < 5.0 or r.run.method == "fixed-weight":
+            assert r.infeasible == 0, r.run.label()
+        else:
+            assert r.infeasible <= INFEASIBLE_CAP_STEPS, f"{r.run.label()}: {r.infeasible} infeasible steps"
     paper = Params().override(safety={"sampled_data_margin": False})
     off = _report("exact model, paper's margin alone",
                   safety_matrix(load(paper_2link(paper), build_dir=build_dir), paper, scales=[None]))
