@@ -16,7 +16,7 @@ from cogsym.declare.registry import paper_2link
 from cogsym.errors import ParameterError
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.compare import run_compare
-from cogsym.study.metrics import run_metrics
+from cogsym.study.metrics import fallback_causes, run_metrics, safety_verdict
 from cogsym.symbolic.model import build_model
 
 # Without obstacle and disturbance both controllers follow the reference; the MPC
@@ -28,6 +28,7 @@ TRACK_TOL_RAD = 2e-3
 ORACLE_RTOL = 1e-12
 SOLVE_RTOL = 1e-9  # the same iterations on functions equal to rounding
 N_POINTS = 40  # random points per oracle function (each evaluates all N stages)
+RTI_CONVERGED_RTOL = 1e-5  # the RTI iterated at one state against the converged NLP (see its test)
 
 
 @pytest.fixture(scope="module")
@@ -35,30 +36,44 @@ def loaded(build_dir):
     return load(paper_2link(), build_dir=build_dir)
 
 
-def assert_no_failed_solve(tr) -> None:
-    """No step fell back because the MPC failed. A solve longer than mpc.time_budget_s also falls
-    back (OVER_BUDGET), which is the machine's speed, not the MPC's: on a loaded 2-core machine a
-    fresh-clone CI run saw 2 such steps in 3000, so those are counted apart and not held here."""
+#: the safety tests judge the MPC's own answers: a budget no solve of theirs comes near (their solves take
+#: milliseconds), so that no step falls back to the CBF-QP because the machine was slow. The budget's
+#: fallback itself is tested with a budget no solve meets (test_over_budget_solve_falls_back)
+OWN_BUDGET_S = 60.0
+
+
+def assert_safe_on_its_own(tr, only: str = "") -> None:
+    """Every step is the MPC's own (no fallback, whatever its cause: a run whose safety came from the
+    CBF-QP is not the MPC's), and every hard barrier (whose name starts with ``only``) >= 0 at every
+    sample and sub-step."""
     codes = tr["status"].astype(np.int64)
-    failed = (codes & Status.MPC_FAILED) != 0
-    assert not failed.any(), f"{failed.sum()} failed MPC solves"
-    assert not (tr["fallback"] & ~((codes & Status.OVER_BUDGET) != 0)).any(), "a fallback that is not over budget"
+    causes = {flag.name: int(np.sum((codes & flag) != 0)) for flag in (Status.MPC_FAILED, Status.OVER_BUDGET)}
+    assert not tr["fallback"].any(), f"{int(tr['fallback'].sum())} fallback steps, by cause {causes}"
+    hard = np.array(tr.meta["hard"], bool) & np.char.startswith(np.array(tr.meta["barriers"]), only)
+    low = np.minimum(tr["h"][:, hard], tr["h_substep_min"][:, hard]).min(axis=0)
+    names = np.array(tr.meta["barriers"])[hard]
+    assert np.all(low >= 0), f"hard barriers below zero: {dict(zip(names[low < 0], low[low < 0]))}"
+
+
+def own_budget(p: Params) -> Params:
+    return p.override(mpc={"time_budget_s": OWN_BUDGET_S})
 
 
 #: the fault scenario is left to the slow run (20 s; the state form's test runs the disturbance one too)
 @pytest.mark.parametrize("scenario", ("disturbance", pytest.param("fault", marks=pytest.mark.slow)))
 def test_mpc_never_enters_the_obstacle(loaded, scenario):
-    tr = simulate(loaded, Params(), RunSpec(scenario, "mpc", 1.0, 0))
+    tr = simulate(loaded, own_budget(Params()), RunSpec(scenario, "mpc", 1.0, 0))
     assert tr.meta["loop"] == "python" and tr.meta["mpc_solver"] == "fatrop"
-    assert np.all(tr["h_obs"] >= 0), f"min h_obs {tr['h_obs'].min():.3e}"
-    assert_no_failed_solve(tr)
+    assert_safe_on_its_own(tr)
 
 
 def test_state_form_never_enters_the_obstacle(build_dir):
+    """The state form h(x_k+1) >= 0 tightens the obstacle against the human (obstacle_tightening) and
+    nothing else: it keeps the obstacle, and its speed bound h_v, predicted without the human, is not
+    claimed (it goes below zero in this run; the DCBF form keeps it)."""
     p = Params().override(mpc={"safety_form": "state"})
-    tr = simulate(load(paper_2link(p), build_dir=build_dir), p, RunSpec("disturbance", "mpc", 1.0, 0))
-    assert np.all(tr["h_obs"] >= 0), f"min h_obs {tr['h_obs'].min():.3e}"
-    assert_no_failed_solve(tr)
+    tr = simulate(load(paper_2link(p), build_dir=build_dir), own_budget(p), RunSpec("disturbance", "mpc", 1.0, 0))
+    assert_safe_on_its_own(tr, only="obs")
 
 
 def test_obstacle_tightening_is_the_worst_case_deviation():
@@ -267,6 +282,26 @@ def test_compare_writes_table_and_figures(tmp_path, build_dir):
     for name in ("compare.md", "compare.csv", "figures/compare_paths.png", "figures/compare_time.png"):
         assert (tmp_path / name).is_file(), name
     assert all(r["t_median_us"] > 0 for r in res["rows"])
+    assert all(r["safety"] == safety_verdict(r) for r in res["rows"])
+    assert "safety" in (tmp_path / "compare.md").read_text().splitlines()[0]
+
+
+class _Steps(dict):
+    """The arrays of a trajectory that fallback_causes reads."""
+
+    arrays = property(lambda self: self)
+
+
+def test_fallbacks_are_counted_by_cause_and_a_run_saved_by_them_is_not_its_own():
+    S = Status
+    status = np.array([S.OK, S.FALLBACK | S.OVER_BUDGET, S.FALLBACK | S.MPC_FAILED,
+                       S.FALLBACK | S.OVER_BUDGET | S.COLD_RESTART, S.COLD_RESTART, S.MARGIN_UNMET])
+    tr = _Steps(status=status, fallback=(status & S.FALLBACK) != 0)
+    assert fallback_causes(tr) == {"fallbacks_over_budget": 2, "fallbacks_failed": 1}
+    m = {"hard_violations": 0, "hard_violations_substep": 0, "fallback_steps": 0}
+    assert safety_verdict(m) == "held"
+    assert safety_verdict(m | {"fallback_steps": 3}) == "held with 3 fallbacks"
+    assert safety_verdict(m | {"fallback_steps": 3, "hard_violations_substep": 1}) == "violated"
 
 
 @pytest.fixture
@@ -384,7 +419,9 @@ def test_rti_iterated_at_one_state_reaches_the_converged_mpc(build_dir):
         assert sol.ok, sol.message
     assert converged.ok
     scale = max(1.0, float(np.max(np.abs(converged.u))))
-    assert np.max(np.abs(sol.u - converged.u)) <= 1e-3 * scale, (sol.u, converged.u)
+    # the NLP is solved to mpc.tol = 1e-6 (its KKT residual), which leaves its u off the exact optimum by
+    # O(tol) of the scale; the iterates settle below 1e-7 of it, where the first is 1.6e-2 away
+    assert np.max(np.abs(sol.u - converged.u)) <= RTI_CONVERGED_RTOL * scale, (sol.u, converged.u)
     assert np.max(np.abs(first.u - converged.u)) > np.max(np.abs(sol.u - converged.u)), "iterating improves it"
     assert rti.violation(rti.warm_start, 0.5, 0.3, 0.0, ref) <= 1e-6
 
@@ -393,9 +430,8 @@ def test_rti_refuses_an_unknown_qp_solver_and_runs_in_closed_loop(build_dir):
     p = Params()
     with pytest.raises(ParameterError, match="mpc.rti_qp_solver"):
         RtiMpc(build_model(paper_2link(p)), p, qp_solver="hpipm", build_dir=build_dir)
-    q = p.override(sim={"T_total_s": 0.5})
+    q = own_budget(p.override(sim={"T_total_s": 3.0}))
     tr = simulate(load(paper_2link(q), build_dir=build_dir), q, RunSpec("fault", "mpc-rti", 1.0, 0, human="worst-case"),
                   loop="python")
     assert tr.meta["mpc_solver"] == "qrqp" and tr.meta["mpc_horizon"] == 20
-    assert np.min(tr["h_obs"]) >= 0.0
-    assert int(tr["fallback"].sum()) < len(tr["t"]) / 2, "most steps are the RTI's own"
+    assert_safe_on_its_own(tr)

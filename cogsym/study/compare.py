@@ -7,8 +7,10 @@ MPC for each horizon N, then writes into ``out_dir``::
     compare.md / compare.csv       violations (at samples, and over the holds' sub-steps, of the
                                    obstacle and of any hard barrier), the minimum of h_obs and
                                    h_v over the sub-steps, J_e, J_u, CSPI and the compute
-                                   time per step (median, p99, max), fallbacks, MPC cold
-                                   restarts (a failed warm start solved again), build time
+                                   time per step (median, p99, max), fallbacks (all, and
+                                   those over the time budget), MPC cold restarts (a failed
+                                   warm start solved again), build time, and a safety verdict
+                                   (held; held with k fallbacks, so not the MPC's own; violated)
     figures/compare_paths.png      task-space paths per scenario
     figures/compare_time.png       compute time per step
     runs/compare_*.npz             every trajectory
@@ -36,7 +38,7 @@ from cogsym.sim.plants import plant_from_config
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.metrics import compare as normalise
-from cogsym.study.metrics import run_metrics
+from cogsym.study.metrics import run_metrics, safety_verdict
 from cogsym.study.tables import markdown_table, write_csv
 
 HORIZONS = (10, 20, 40)
@@ -104,11 +106,11 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log, hum
         log(f"{scen}: CBF-QP done ({time.perf_counter() - t0:.1f} s)")
         trs["cbf-qp"] = tr
         raw["cbf-qp"] = run_metrics(tr)
-        extra["cbf-qp"] = _times_us(tr["solve_time_s"]) | {"fallbacks": int(tr["fallback"].sum()), "build_s": 0.0,
-                                                           "timed": "clarabel from Python"}
+        extra["cbf-qp"] = _times_us(tr["solve_time_s"]) | _safety(raw["cbf-qp"]) | {
+            "build_s": 0.0, "timed": "clarabel from Python"}
         raw["cbf-qp (compiled step)"] = raw["cbf-qp"]
-        extra["cbf-qp (compiled step)"] = _times_us(_fast_step_times(loaded, tr)) | {
-            "fallbacks": int(tr["fallback"].sum()), "build_s": loaded.build.seconds if loaded.build else 0.0,
+        extra["cbf-qp (compiled step)"] = _times_us(_fast_step_times(loaded, tr)) | _safety(raw["cbf-qp"]) | {
+            "build_s": loaded.build.seconds if loaded.build else 0.0,
             "timed": "generated C step, timed in C (same states)"}
         for N in horizons:
             p = params.override(mpc={"horizon": N})
@@ -120,9 +122,8 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log, hum
                 log(f"{scen}: {label} done ({time.perf_counter() - t0:.1f} s)")
                 trs[label] = tr
                 raw[label] = run_metrics(tr)
-                extra[label] = _times_us(tr["solve_time_s"]) | {"fallbacks": int(tr["fallback"].sum()),
-                                                                "build_s": float(tr.meta.get("mpc_build_s", 0.0)),
-                                                                "timed": timed}
+                extra[label] = _times_us(tr["solve_time_s"]) | _safety(raw[label]) | {
+                    "build_s": float(tr.meta.get("mpc_build_s", 0.0)), "timed": timed}
         table = normalise(raw)
         for label, met in table.items():
             rows.append({"scenario": scen, "method": label} | met | extra[label])
@@ -134,8 +135,15 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log, hum
     return {"rows": rows, "files": files}
 
 
-COLUMNS = ("violations", "violations_substep", "hard_violations_substep", "min_h_obs_substep", "min_h_v_substep",
-           "J_e", "J_u", "CSPI", "t_median_us", "t_p99_us", "t_max_us", "fallbacks", "cold_restarts", "build_s")
+COLUMNS = ("safety", "violations", "violations_substep", "hard_violations_substep", "min_h_obs_substep",
+           "min_h_v_substep", "J_e", "J_u", "CSPI", "t_median_us", "t_p99_us", "t_max_us", "fallbacks",
+           "fallbacks_over_budget", "cold_restarts", "build_s")
+
+
+def _safety(m: dict) -> dict:
+    """The run's safety verdict and its fallbacks (all, and those only over the time budget)."""
+    return {"safety": safety_verdict(m), "fallbacks": m["fallback_steps"],
+            "fallbacks_over_budget": m["fallbacks_over_budget"]}
 
 
 def _write(out: Path, rows: list[dict]) -> list[Path]:

@@ -64,6 +64,26 @@ def hard_barrier_line(tr: Trajectory) -> str:
             + (f"; held: {', '.join(held)}" if held else ""))
 
 
+def fallback_causes(tr: Trajectory) -> dict[str, int]:
+    """The fallback steps by cause: ``fallbacks_over_budget`` (an MPC solve longer than
+    mpc.time_budget_s: the machine's speed) and ``fallbacks_failed`` (a solve that failed: the MPC's
+    NLP, or the QP's iterations or its own check)."""
+    fb = np.asarray(tr["fallback"], bool)
+    codes = tr["status"].astype(np.int64) if "status" in tr.arrays else np.zeros(len(fb), np.int64)
+    failed = Status.MPC_FAILED | Status.QP_NOT_CONVERGED | Status.KKT_CHECK_FAILED
+    return {"fallbacks_over_budget": int(np.sum(fb & ((codes & Status.OVER_BUDGET) != 0))),
+            "fallbacks_failed": int(np.sum(fb & ((codes & failed) != 0)))}
+
+
+def safety_verdict(m: dict) -> str:
+    """A run's safety in a word, from :func:`run_metrics`: ``"held"`` (every hard barrier >= 0 at the
+    samples and sub-steps, every step the controller's own), ``"held with k fallbacks"`` (safe, but
+    k steps were another controller's, so the safety is not this one's alone) or ``"violated"``."""
+    if m["hard_violations"] or m["hard_violations_substep"]:
+        return "violated"
+    return "held" if not m["fallback_steps"] else f"held with {m['fallback_steps']} fallbacks"
+
+
 def run_metrics(tr: Trajectory) -> dict[str, float]:
     """Raw metrics and safety counts of one run."""
     dt = tr.dt
@@ -87,6 +107,7 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
         "mean_delta_obs": float(np.mean(tr["delta_obs"])),
         "max_delta_obs": float(np.max(tr["delta_obs"])),
         "fallback_steps": int(np.sum(tr["fallback"])),
+        **fallback_causes(tr),
         # MPC steps whose warm-started solve failed and was solved again from the cold start
         "cold_restarts": int(np.sum((tr["status"] & Status.COLD_RESTART) != 0)) if "status" in tr.arrays else 0,
     }
