@@ -41,6 +41,17 @@ def random_inputs(rng: np.random.Generator, model, eps: float = 0.15) -> dict[st
     }
 
 
+def require_distribution(name: str, extra: str) -> None:
+    """Skip the calling module unless the distribution ``name`` is installed (a data package with no
+    importable module, such as example-robot-data, which importorskip cannot test)."""
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    try:
+        distribution(name)
+    except PackageNotFoundError:
+        pytest.skip(f"{name} is not installed (pip install 'cogsym[{extra}]')", allow_module_level=True)
+
+
 def pick(inputs: dict, fn) -> dict:
     """The entries of ``inputs`` that ``fn`` (a casadi.Function or a cogsym NumericFunction) takes."""
     names = fn.name_in() if hasattr(fn, "name_in") else [name for name, _, _ in fn.layout.inputs]

@@ -46,17 +46,21 @@ def _obstacle_min(tr) -> float:
     return float(np.min(tr["h_substep_min"][:, obs]))
 
 
-#: 30 s of the Panda in MuJoCo's Python loop at 1 ms take 75-110 s a scenario: left to the slow run
-@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["disturbance", "fault"])
 def test_panda_proposed_is_safe_on_both_plants_and_the_nominal_is_not(panda, scenario, tmp_path):
+    """The whole 30 s scenario at 1 kHz, the paper's human on both plants and the worst-case human
+    (1 N m) on cogsym's: every hard barrier >= 0 at every sample and sub-step, no fallback."""
     spec, loaded = panda
     own = simulate(loaded, spec.params, RunSpec(scenario, "proposed"))
+    worst = simulate(loaded, spec.params, RunSpec(scenario, "proposed", human="worst-case"))
     mj = simulate(loaded, spec.params, RunSpec(scenario, "proposed", plant="mujoco"))
     nominal = simulate(loaded, spec.params, RunSpec(scenario, "no-cbf"))
     assert mj.meta["plant"] == "mujoco" and mj.meta["loop"] == "compiled" and own.meta["plant"] == "model"
-    for tr in (own, mj):
-        assert _hard_min(tr) >= 0.0, f"{tr.meta['plant']}: a hard barrier went below zero ({_hard_min(tr):g})"
+    assert own["t"][-1] >= 30.0 - 2 * own.dt and worst.meta["human"] == "worst-case"
+    for tr in (own, worst, mj):
+        where = f"{tr.meta['plant']}, {tr.meta['human']}"
+        assert _hard_min(tr) >= 0.0, f"{where}: a hard barrier went below zero ({_hard_min(tr):g})"
+        assert not tr["fallback"].any(), f"{where}: {int(tr['fallback'].sum())} fallback steps"
     assert _obstacle_min(nominal) < 0.0, "the nominal controller alone should enter the obstacle"
     path = arm_figure({"proposed": own, "proposed, MuJoCo": mj, "no-cbf": nominal}, tmp_path / "panda.png")
     assert path.stat().st_size > 10_000

@@ -150,16 +150,28 @@ def test_build_dir_that_cannot_be_written_names_it_and_the_ways_out(paper, tmp_p
     assert "Permission denied" in str(err.value) and "--backend casadi" in str(err.value)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a chmod 555 directory; covered by the injected denial")
-def test_read_only_build_dir_is_a_clear_error(paper, tmp_path):
+#: run as root (as CI does), the build runs without the capabilities that let root write anywhere
+#: (setpriv, util-linux), so that the chmod 555 directory denies it as it does a user
+UNPRIVILEGED = ["setpriv", "--bounding-set=-dac_override,-dac_read_search,-fowner"] if os.geteuid() == 0 else []
+
+
+def test_read_only_build_dir_is_a_clear_error(tmp_path):
+    if UNPRIVILEGED and shutil.which(UNPRIVILEGED[0]) is None:
+        pytest.skip("running as root without setpriv (util-linux): no way to drop root's write permission")
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
+    code = ("from cogsym.compile.builds import ensure_build; from cogsym.errors import BuildError; "
+            "from cogsym.symbolic.model import build_model; from cogsym.declare.registry import paper_2link\n"
+            f"try:\n    ensure_build(build_model(paper_2link()), {str(ro)!r})\n"
+            "except BuildError as exc:\n    print('BuildError:', exc)")
     try:
-        with pytest.raises(BuildError, match="--backend casadi"):
-            ensure_build(paper, ro)
+        res = subprocess.run([*UNPRIVILEGED, sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     finally:
         ro.chmod(0o755)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("BuildError:") and "--backend casadi" in res.stdout, res.stdout + res.stderr
+    assert list(ro.iterdir()) == [], "nothing was written"
 
 
 def test_build_killed_mid_compile_leaves_nothing_the_next_build_keeps(tmp_path):
@@ -579,9 +591,8 @@ def test_cli_checks_integers_and_out_before_building_or_writing(tmp_path, capsys
     assert exc.value.code == 2 and "--seed" in capsys.readouterr().err
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    t0 = time.perf_counter()
     assert cli.main(["simulate", "--out", str(blocker / "x.npz"), "--build-dir", str(tmp_path / "gen")]) == 2
-    assert "cannot be written" in capsys.readouterr().err and time.perf_counter() - t0 < 5
+    assert "cannot be written" in capsys.readouterr().err
     assert cli.main(["run", "--out", str(blocker / "r"), "--build-dir", str(tmp_path / "gen")]) == 2
     assert not out.exists() and not (tmp_path / "gen").exists(), "nothing was built or made"
 

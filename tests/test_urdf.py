@@ -21,10 +21,11 @@ from types import SimpleNamespace
 import casadi as cs
 import numpy as np
 import pytest
-from conftest import N_STATES, pick, random_inputs
+from conftest import N_STATES, pick, random_inputs, require_distribution
 
 pin = pytest.importorskip("pinocchio")
 pytest.importorskip("adam")
+require_distribution("example-robot-data", "robots")
 
 from cogsym.declare.params import Params  # noqa: E402
 from cogsym.declare.registry import ARMS, model_spec  # noqa: E402
@@ -32,10 +33,6 @@ from cogsym.declare.urdf import UrdfArm, example_robot_urdf  # noqa: E402
 from cogsym.errors import ModelError  # noqa: E402
 from cogsym.symbolic.model import build_model  # noqa: E402
 
-try:
-    example_robot_urdf(ARMS["panda"]["robot"]["urdf"])
-except ModelError as exc:
-    pytest.skip(str(exc), allow_module_level=True)
 
 #: M, bias, G: adam and Pinocchio run different recursions (CRBA/RNEA in other frames) in double
 #: precision: measured <= 3e-14 N m, <= 3e-15 of max(1, |value|); 1e-12 leaves room for other
@@ -389,3 +386,35 @@ def test_bad_declarations_raise_model_error_naming_it(bad, named, tmp_path):
         UrdfArm("panda", urdf, joints, end_effector)
     for word in named:
         assert re.search(re.escape(word.format(missing=missing)), str(info.value)), str(info.value)
+
+
+BROKEN_LOOKUP = '''
+import cogsym.declare.urdf as urdf
+from cogsym.errors import ModelError
+
+
+def pytest_configure(config):
+    def broken(relative):
+        raise ModelError(f"broken on purpose: {relative}")
+
+    urdf.example_robot_urdf = broken
+'''
+
+
+def test_a_broken_urdf_lookup_fails_the_pinocchio_cross_check_instead_of_skipping_it(tmp_path):
+    """cogsym's own lookup of the installed URDFs (``example_robot_urdf``) raising ModelError is a bug
+    of cogsym's, so the cross-check must fail, not skip: run with the lookup replaced by one that
+    raises (a pytest plugin loaded before this module is imported), in a fresh process."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "broken_lookup.py").write_text(BROKEN_LOOKUP)
+    env = os.environ | {"PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    test = f"{Path(__file__).name}::test_dynamics_and_kinematics_match_pinocchio"
+    res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "broken_lookup", "-p", "no:cacheprovider",
+                          "-rA", test], cwd=Path(__file__).parent, env=env, capture_output=True, text=True, timeout=600)
+    out = res.stdout + res.stderr
+    assert res.returncode == 1, out
+    assert "broken on purpose" in out and "skipped" not in out, out
