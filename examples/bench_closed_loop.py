@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> dict:
                 tr = simulate(loaded, params, RunSpec("disturbance", method, 1.0, 0), loop="python")
                 walls.append(time.perf_counter() - t0)
                 solves.append(tr["solve_time_s"])
+            hard = np.array(tr.meta["hard"], bool)
             st = np.concatenate(solves) * 1e6
             res[method] = {
                 "wall_median_s": float(np.median(walls)),
@@ -43,10 +44,13 @@ def main(argv: list[str] | None = None) -> dict:
                 "steps": int(len(tr["t"])),
                 "qp_median_us": float(np.median(st)),
                 "qp_p99_us": float(np.percentile(st, 99)),
+                # the timed run's least hard barrier, at the samples and between them
+                "min_hard_h": float(min(np.min(tr["h"][:, hard]), np.min(tr["h_substep_min"][:, hard]))),
             }
     print(f"one {args.T:g} s run of the disturbance scenario, median of {args.runs} (Python loop, clarabel QP)")
     for m, r in res.items():
-        print(f"  {m:<13} {r['wall_median_s']:7.3f} s   QP per step median {r['qp_median_us']:7.1f} us, p99 {r['qp_p99_us']:7.1f} us")
+        print(f"  {m:<13} {r['wall_median_s']:7.3f} s   QP per step median {r['qp_median_us']:7.1f} us, "
+              f"p99 {r['qp_p99_us']:7.1f} us; least hard h {r['min_hard_h']:.3g}")
     print(json.dumps(res, sort_keys=True))
     return res
 

@@ -12,7 +12,8 @@
     qd_d, qdd_d)`` (inputs copied in, u returned), timed in batches;
 (e) the batched call ``fast.batch(...)``: every state in one C call, per state;
 and the wall time of one 30 s scenario (3000 steps) in the compiled loop and in
-the Python loop. The states are those of the proposed method's disturbance run,
+the Python loop. Beside the times it prints how far (d)'s u is from (c)'s on each state
+(relative to max(1, |u|)): its largest value and the states beyond 1e-6. The states are those of the proposed method's disturbance run,
 so the obstacle row is active where the scenario makes it so. The last line is
 one JSON object.
 
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
         other_fast = {k: FastStep(load(paper_2link(p), build_dir=tmp), tau_h_max=1.0, dt=p.sim.dt_s)
                       for k, p in others.items()}
         other_us = {k: [] for k in others}
-        c_us, py_us, cl_us, call_us = [], [], [], []
+        c_us, py_us, cl_us, call_us, agree = [], [], [], [], []
         batch = 50
         u = fast.u
         for case in cases:
@@ -76,11 +77,12 @@ def main(argv: list[str] | None = None) -> dict:
                                                    case.q_d, case.qd_d, case.qdd_d)
             t0 = time.perf_counter_ns()
             for _ in range(batch):
-                u(x, alpha, c, f, d, q_d, qd_d, qdd_d)
+                u_c = u(x, alpha, c, f, d, q_d, qd_d, qdd_d)
             call_us.append((time.perf_counter_ns() - t0) / batch / 1e3)
             t0 = time.perf_counter_ns()
-            ctrl.step(case)
+            rep = ctrl.step(case)
             cl_us.append((time.perf_counter_ns() - t0) / 1e3)
+            agree.append(float(np.max(np.abs(u_c - rep.u)) / max(1.0, float(np.max(np.abs(rep.u))))))
         c_us = np.concatenate(c_us)
         other_us = {k: np.concatenate(v) for k, v in other_us.items()}
         cols = [np.array([getattr(c, k) for c in cases]) for k in
@@ -104,6 +106,8 @@ def main(argv: list[str] | None = None) -> dict:
         "scenario_compiled_ms": float(np.median(walls_c)) * 1e3,
         "scenario_python_ms": float(np.median(walls_py)) * 1e3,
         "states": len(cases), "steps_per_scenario": len(tr["t"]),
+        # what the timed C step computes, against the Python controller (clarabel) on the same states
+        "agree_max_rel": max(agree), "agree_states_over_1e-6": int(np.sum(np.array(agree) > 1e-6)),
     }
     print(f"paper_2link control step over {len(cases)} states of the disturbance scenario (proposed)")
     print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us   (hold rows on, the default)")
@@ -117,6 +121,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"  (e) fast.batch, /state  median {e_med:7.3f} us   ({len(cases)} states per call)")
     print(f"  {res['steps_per_scenario']}-step scenario: compiled loop {res['scenario_compiled_ms']:.2f} ms, "
           f"Python loop {res['scenario_python_ms']:.0f} ms (medians)")
+    print(f"  C step vs clarabel: max |du| / max(1, |u|) = {res['agree_max_rel']:.2e}, "
+          f"{res['agree_states_over_1e-6']} of {len(cases)} states beyond 1e-6")
     print(json.dumps(res, sort_keys=True))
     return res
 

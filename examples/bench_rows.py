@@ -73,10 +73,22 @@ def main(argv: list[str] | None = None) -> dict:
             "derive_generate_compile_s": t_total,
             "compile_only_s": loaded.build.seconds,
         }
+        call()
+        names = cas.name_out()
+
+        def flat(values) -> np.ndarray:
+            return np.concatenate([np.asarray(values[k], float).ravel(order="F") for k in names])
+
+        paths = {"cffi bound": flat(call.outputs), "cffi dict": flat(rows(**kwargs)),
+                 "casadi": flat(dict(zip(names, cas(x, 0.4, 0.0, 0.0, 1.0))))}
+        ref = paths["casadi"]
+        res["paths_max_rel_diff"] = max(float(np.max(np.abs(v - ref)) / max(1.0, float(np.max(np.abs(ref)))))
+                                        for v in paths.values())
     print("rows evaluation of paper_2link (per call; median / p99 over samples of batched calls)")
     for key in ("rows_cffi_bound", "rows_cffi_dict", "rows_casadi_function", "python_empty_call"):
         print(f"  {key:<22} {res[key]['median_us']:8.3f} us  p99 {res[key]['p99_us']:8.3f} us")
     print(f"  derive {res['derive_s']:.3f} s; derive + generate + compile {res['derive_generate_compile_s']:.2f} s")
+    print(f"  the three paths' rows differ by {res['paths_max_rel_diff']:.1e} of their largest entry")
     print(json.dumps({k: v for k, v in res.items()}, sort_keys=True))
     return res
 

@@ -30,6 +30,8 @@ def test_bench_rows_runs_and_reports_every_number(capsys):
     for key in ("rows_cffi_bound", "rows_cffi_dict", "rows_casadi_function", "python_empty_call"):
         _timing(res[key])
     assert 0 <= res["derive_s"] <= res["derive_generate_compile_s"] < math.inf
+    # the timed paths compute the same rows: compiled C against CasADi's interpreter, equal to rounding
+    assert res["paths_max_rel_diff"] <= 1e-12, res["paths_max_rel_diff"]
     assert _printed(capsys) == json.loads(json.dumps(res))
 
 
@@ -38,6 +40,7 @@ def test_bench_closed_loop_runs(capsys):
     assert set(res) == {"proposed", "fixed-weight", "no-cbf"}
     assert all(r["steps"] == 30 and 0 <= r["wall_min_s"] <= r["wall_median_s"] < math.inf for r in res.values())
     assert res["proposed"]["qp_median_us"] > 0 and res["no-cbf"]["qp_median_us"] == 0  # no-cbf solves no QP
+    assert res["proposed"]["min_hard_h"] >= 0 and res["fixed-weight"]["min_hard_h"] >= 0, res
     assert _printed(capsys) == json.loads(json.dumps(res))
 
 
@@ -47,6 +50,9 @@ def test_bench_fast_loop_prints_the_required_keys(capsys):
     for path in ("step_c", "step_c_margins_off", "step_c_uncertainty", "step_py", "step_py_call", "step_clarabel"):
         _timing({"median_us": res[f"{path}_median_us"], "p99_us": res[f"{path}_p99_us"]})
     assert res["states"] == res["steps_per_scenario"] // 5 == 6  # --T 0.3 at dt 0.01, every 5th state
+    # the timed C step answers what the Python controller does on the same states, to the fast loop's
+    # tolerance for a replayed closed-loop step (REPLAY_RTOL, tests/test_fastloop.py)
+    assert res["agree_max_rel"] <= 1e-5 and res["agree_states_over_1e-6"] <= res["states"], res
     assert 0 < res["scenario_compiled_ms"] < math.inf and 0 < res["scenario_python_ms"] < math.inf
     assert _printed(capsys) == json.loads(json.dumps(res))
 
