@@ -14,6 +14,10 @@
   or of the part of its results that the keys select (``split``: flat keys ``<row>_<column>``
   become one row per prefix; ``match``: only the entries whose key matches), after a line naming the command that produced it and the machine
   it ran on. A missing record or key is an error.
+* the other comment markers, ``<!-- record: NAME[.key] -->``, ``<!-- tested: tests/FILE.py -->``,
+  ``<!-- not measured: REASON -->`` and ``<!-- output (rtol=R, atol=A): REASON -->``, render as
+  nothing: ``tests/test_docs.py`` reads them (every figure of the results and theory pages comes
+  from a record, a test, or says it is not a measurement; a block's shown output is what it prints).
 """
 
 from __future__ import annotations
