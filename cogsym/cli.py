@@ -135,6 +135,10 @@ def _cmd_envelope(args) -> int:
     from cogsym.control.envelope import envelope_for, inside_envelope
 
     params = _params(args)
+    if args.json_out is not None:
+        from cogsym.files import check_output_file
+
+        check_output_file(args.json_out, "--json-out", (".json",), flag="--json-out")
     loaded = _load(args, params)
     env, cached = envelope_for(loaded, params, progress=lambda msg: print(msg, flush=True))
     print(f"model {env.model} ({env.build}){', kept from an earlier search' if cached else ''}:")

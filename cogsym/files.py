@@ -51,7 +51,8 @@ def _tmp_name(path: Path) -> Path:
 
 @contextlib.contextmanager
 def atomic_open(path: str | Path, mode: str = "w", needed: int | None = None, **kwargs) -> Iterator[IO]:
-    """``open(path, mode)`` whose content appears under ``path`` only when the block completes.
+    """``open(path, mode)`` whose content appears under ``path`` only when the block completes (its
+    directory made if need be).
 
     A full disk (ENOSPC, or a quota's EDQUOT) while writing is a :class:`~cogsym.errors.DiskFullError`
     naming ``path`` and the space it needed (``needed`` bytes when the caller knows them, else at
@@ -61,6 +62,7 @@ def atomic_open(path: str | Path, mode: str = "w", needed: int | None = None, **
     path = Path(path)
     tmp = _tmp_name(path)
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, mode, **kwargs) as fh:
             yield fh
             fh.flush()
@@ -254,10 +256,10 @@ def first_existing(path: Path) -> Path:
     return path
 
 
-def check_output_file(path: str | Path, what: str, suffixes: tuple[str, ...]) -> Path:
+def check_output_file(path: str | Path, what: str, suffixes: tuple[str, ...], flag: str = "--out") -> Path:
     """``path`` as a Path if it names a ``what`` (a file ending in one of ``suffixes``) that can be
     written (its directory exists or can be made, and files can be created there), else
-    ParameterError saying which. Nothing is created."""
+    ParameterError saying which (and to choose another ``flag``). Nothing is created."""
     path = Path(path)
     names = " or ".join(suffixes)
     if path.suffix not in suffixes:
@@ -266,7 +268,7 @@ def check_output_file(path: str | Path, what: str, suffixes: tuple[str, ...]) ->
         raise ParameterError(f"{what} {path} is a directory: name a file ending in {names}")
     why = unwritable_reason(path.parent)
     if why is not None:
-        raise ParameterError(f"{what} {path} cannot be written: {why}; choose another --out")
+        raise ParameterError(f"{what} {path} cannot be written: {why}; choose another {flag}")
     return path
 
 

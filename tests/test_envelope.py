@@ -102,6 +102,16 @@ def test_envelope_command_prints_its_json_last_and_refuses_bad_requests(robust, 
     last = json.loads(out.strip().splitlines()[-1])
     assert last["model"] == "paper_2link" and last["tau_h_max_guaranteed"] == env.tau_h_max_guaranteed
     assert {"masses_rel", "dt", "limited_by"} <= set(last) and "inside the envelope" in out
+    # --json-out into a directory that does not exist yet: made, as --out's are (the search is kept)
+    json_out = tmp_path / "results" / "env.json"
+    assert cli.main(["envelope", "--config", str(cfg), "--build-dir", str(build_dir), "--json-out", str(json_out)]) == 0
+    assert json.loads(json_out.read_text())["tau_h_max_guaranteed"] == env.tau_h_max_guaranteed
+    capsys.readouterr()
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert cli.main(["envelope", "--config", str(cfg), "--build-dir", str(tmp_path / "gen"),
+                     "--json-out", str(blocker / "env.json")]) == 2
+    assert "--json-out" in capsys.readouterr().err and not (tmp_path / "gen").exists(), "refused before the build"
     for bad in ("-1", "nan", "inf"):
         with pytest.raises(SystemExit):
             cli.main(["envelope", "--tau-h-max", bad])
