@@ -158,7 +158,7 @@ def test_a_config_value_the_factory_replaces_is_refused_by_every_command(tmp_pat
 
 def test_arm_values_a_urdf_arm_does_not_use_are_refused(tmp_path, capsys):
     """[arm] masses for a URDF arm (whose masses are the URDF's) are refused; its gravity is used."""
-    pytest.importorskip("adam")
+    pytest.importorskip("adam", reason="adam is not installed (pip install 'cogsym[robots]')")
     path = tmp_path / "arm.toml"
     path.write_text("[arm]\nmasses_kg = [2.0, 1.0]\n")
     assert main(["simulate", "--model", "panda", "--config", str(path), "--out", str(tmp_path / "r.npz")]) == 2

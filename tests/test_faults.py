@@ -648,7 +648,7 @@ def test_a_run_that_violates_only_the_speed_barrier_says_so_in_its_summary(tmp_p
     """No CBF and a low speed bound: h_v goes below zero, the obstacle holds. The obstacle-only
     ``violations`` line reads 0, so the status line that ends the summary must name h_v, and a
     campaign row of the run counts its violating samples."""
-    pytest.importorskip("pyarrow")
+    pytest.importorskip("pyarrow", reason="pyarrow is not installed (pip install 'cogsym[campaign]')")
     from cogsym.campaign.runner import outcomes
 
     cfg = tmp_path / "slow.toml"

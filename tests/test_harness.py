@@ -16,7 +16,7 @@ import pytest
 
 from cogsym import Status, build_model, export, model_spec, save_mujoco_plant
 
-pytest.importorskip("mujoco")
+pytest.importorskip("mujoco", reason="mujoco is not installed (pip install 'cogsym[robots]')")
 
 #: -O0: the same code and warnings (-Wall -Wextra -Werror) in a fifth of -O2's compile time
 FAST = "OPT=-O0"

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco")
-pytest.importorskip("adam")
+pytest.importorskip("mujoco", reason="mujoco is not installed (pip install 'cogsym[robots]')")
+pytest.importorskip("adam", reason="adam is not installed (pip install 'cogsym[robots]')")
 
 from cogsym.codegen.mujoco_loop import mujoco_c_library, mujoco_loop_sources  # noqa: E402
 from cogsym.compile.runtime import load  # noqa: E402

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("mujoco")
-pytest.importorskip("adam")
+pytest.importorskip("mujoco", reason="mujoco is not installed (pip install 'cogsym[robots]')")
+pytest.importorskip("adam", reason="adam is not installed (pip install 'cogsym[robots]')")
 
 from cogsym.compile.runtime import load  # noqa: E402
 from cogsym.declare.barriers import ClassK, velocity_barrier  # noqa: E402

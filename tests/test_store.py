@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-pa = pytest.importorskip("pyarrow")
+pa = pytest.importorskip("pyarrow", reason="pyarrow is not installed (pip install 'cogsym[campaign]')")
 import pyarrow.parquet as pq  # noqa: E402
 
 from cogsym.campaign import store as store_mod  # noqa: E402

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 from conftest import N_STATES, pick, random_inputs, require_distribution
 
-pin = pytest.importorskip("pinocchio")
-pytest.importorskip("adam")
+pin = pytest.importorskip("pinocchio", reason="pin is not installed (pip install 'cogsym[test]')")
+pytest.importorskip("adam", reason="adam is not installed (pip install 'cogsym[robots]')")
 require_distribution("example-robot-data", "robots")
 
 from cogsym.declare.params import Params  # noqa: E402
@@ -413,8 +413,8 @@ def test_a_broken_urdf_lookup_fails_the_pinocchio_cross_check_instead_of_skippin
     (tmp_path / "broken_lookup.py").write_text(BROKEN_LOOKUP)
     env = os.environ | {"PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
     test = f"{Path(__file__).name}::test_dynamics_and_kinematics_match_pinocchio"
-    res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "broken_lookup", "-p", "no:cacheprovider",
-                          "-rA", test], cwd=Path(__file__).parent, env=env, capture_output=True, text=True, timeout=600)
+    cmd = [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "broken_lookup", "-p", "no:cacheprovider", "-rA", test]
+    res = subprocess.run(cmd, cwd=Path(__file__).parent, env=env, capture_output=True, text=True, timeout=600)
     out = res.stdout + res.stderr
     assert res.returncode == 1, out
     assert "broken on purpose" in out and "skipped" not in out, out

@@ -274,7 +274,7 @@ THREE = {"xarm7": ("xarm_description/urdf/xarm7.urdf", "link_eef"),
 
 @pytest.mark.parametrize("arm", list(THREE))
 def test_an_arm_from_its_urdf_alone_has_pinocchios_mass_matrix_and_gravity(arm):
-    pin = pytest.importorskip("pinocchio")
+    pin = pytest.importorskip("pinocchio", reason="pin is not installed (pip install 'cogsym[test]')")
     import casadi as cs
 
     from cogsym.declare.registry import model_spec, urdf_model_name

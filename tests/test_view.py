@@ -79,7 +79,7 @@ def planar_run(tmp_path_factory, build_dir) -> Path:
 def panda_run(tmp_path_factory) -> Path:
     """A short Panda run against the worst-case human, by ``cogsym simulate ... --view`` (the Panda's
     build is the one tests/test_arms.py uses, in the default build directory)."""
-    pytest.importorskip("adam")
+    pytest.importorskip("adam", reason="adam is not installed (pip install 'cogsym[robots]')")
     folder = tmp_path_factory.mktemp("panda")
     config = folder / "short.toml"
     config.write_text(f"[sim]\nT_total_s = {PANDA_T_S}\n")
@@ -95,7 +95,7 @@ def panda_run(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])
 def test_the_replays_kinematics_are_the_models_frames(name, rng):
-    pytest.importorskip("adam")
+    pytest.importorskip("adam", reason="adam is not installed (pip install 'cogsym[robots]')")
     robot = model_spec(name).robot
     geometry = UrdfGeometry(robot.urdf_path, robot.joints)
     lo, hi = np.array(robot.limits.lower), np.array(robot.limits.upper)
@@ -221,7 +221,7 @@ def test_cogsym_view_writes_one_html_file_and_refuses_another_name(planar_run, t
 def campaign(tmp_path_factory, build_dir):
     """A campaign of 8 runs of 1 s on the paper's arm (this process, no Dask) with its report: its
     directory and its declaration."""
-    pytest.importorskip("pyarrow")
+    pytest.importorskip("pyarrow", reason="pyarrow is not installed (pip install 'cogsym[campaign]')")
     from cogsym.campaign.engine import run_campaign
     from cogsym.campaign.spec import campaign_from_dict
 
