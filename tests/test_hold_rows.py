@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 
 from cogsym.compile.runtime import load
-from cogsym.control.envelope import CERT_TOL, _Stepper, hold_certificate, sample_operating_set
+from cogsym.control.envelope import CERT_TOL, _States, _Stepper, hold_certificate, sample_operating_set
 from cogsym.declare.barriers import ClassK, joint_speed_barrier, obstacle_barrier, velocity_barrier
 from cogsym.declare.registry import MODELS, model_spec
+from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.symbolic.hocbf import derive
 from cogsym.symbolic.hold_rows import HoldDynamics, speed_form, speed_hold_margin
 from cogsym.symbolic.model import build_model
@@ -152,3 +153,39 @@ def test_the_paper_rows_alone_break_a_hard_barrier_inside_the_hold(build_dir):
     spec = dataclasses.replace(spec, params=params)
     _, cert = dense(spec, params, 200, 1.0, build_dir)
     assert cert.psi_min < -1e-3, cert.psi_min
+
+
+#: the active samples checked, spread evenly over the runs' (about 4,000)
+ACTIVE_STATES = 600
+
+
+def _active_states(loaded, params, human: str, tau: float) -> _States:
+    """The step inputs of a closed loop's samples where a hard row is active (its residual >= 0): the
+    states where the obstacle is met and the arm slides along it, which the operating set's sampling
+    rarely draws (psi_0 and psi_1 of one barrier both near zero)."""
+    parts = []
+    for scenario in ("disturbance", "fault"):
+        tr = simulate(loaded, params, RunSpec(scenario, "proposed", tau, 0, human=human))
+        hard = np.array(tr.meta["hard"], bool)
+        ks = np.flatnonzero(np.any(tr["residual"][:, hard] >= -1e-9, axis=1))
+        inputs = [tr.step_inputs(int(k)) for k in ks]
+        parts.append(_States(np.array([i.x for i in inputs]), np.array([i.alpha for i in inputs]),
+                             np.array([i.q_d for i in inputs]), np.array([i.qd_d for i in inputs]),
+                             np.array([i.qdd_d for i in inputs]), np.array([i.c_task for i in inputs]),
+                             np.array([i.disturbed for i in inputs], bool)))
+    return _States.concat(parts)
+
+
+def test_dense_holds_from_where_a_worst_case_loop_meets_its_rows(build_dir):
+    """The paper's arm, its exact model, the worst-case human at 1 N m: from every sample of both
+    scenarios at which a hard row is active, the held step keeps every hard row's chain >= 0 over the
+    hold (dense RK4, the human that lowers each row fastest at every sub-step); the states the position
+    rows' hold margin is for."""
+    spec = model_spec("paper_2link")
+    loaded = load(spec, build_dir=build_dir)
+    states = _active_states(loaded, spec.params, "worst-case", 1.0)
+    assert len(states) > 1000, f"only {len(states)} samples with an active hard row"
+    states = states.take(np.arange(0, len(states), len(states) // ACTIVE_STATES))
+    cert = hold_certificate(loaded, spec.params, states, 1.0, spec.params.sim.dt_s, substeps=40)
+    print(f"{len(states)} active samples, {cert.checks} holds, psi_min {cert.psi_min:.3g}, worst {cert.worst}")
+    assert cert.checks >= len(states) and cert.psi_min >= -CERT_TOL, cert
