@@ -166,8 +166,10 @@ class CbfQp:
             iterations += it
         latest_only = False
         if status in INFEASIBLE and len(owners) > m:
-            # the sampled-data margin is not convex in u, so an older linearisation may cut off inputs
-            # that meet it: each row's latest margin row alone (the rows are given oldest first)
+            # each row's latest margin row alone (the rows are given oldest first): with convex margins
+            # no cut removes an input that meets them, yet the QP with every cut can report none where
+            # this one finds an input that meets them (checked like any answer); which of the solver's
+            # tolerance or a margin's kink causes it is not known
             latest = np.zeros(len(owners), bool)
             latest[:m] = True
             last = {int(o): k for k, o in enumerate(owners) if k >= m}
