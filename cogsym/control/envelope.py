@@ -434,6 +434,16 @@ def _plants(loaded: LoadedModel, params: Params, rng, limit: int = 16) -> np.nda
     return np.vstack([np.ones(n), corners])
 
 
+def _batch(loaded: LoadedModel, short: str, count: int) -> cs.Function:
+    """The model's Function ``short`` over ``count`` columns at once: its compiled C in the build's
+    library (CasADi's external interface) for a compiled model, else the Function itself."""
+    if loaded.backend == "c" and loaded.build is not None:
+        f = cs.external(f"{loaded.model.name}_{short}", str(loaded.build.library))
+    else:
+        f = loaded.model.functions[short]
+    return f.map(count)
+
+
 def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: float, dt: float,
                      *, seed: int = 0, substeps: int = CERT_SUBSTEPS) -> HoldCertificate:
     """Integrate the hold from each state with the compiled step's input held, on the model and the
@@ -449,7 +459,6 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     used."""
     rng = np.random.default_rng(seed)
     model = loaded.model
-    F = model.functions
     n = model.system.n
     pieces = _pieces(loaded)
     hard = pieces.hard
@@ -463,10 +472,10 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     if K == 0:
         return HoldCertificate(0.0, 0.0, 0, {})
     zeros = np.zeros(K)
-    rows = F["rows"].map(K)(states.x.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau)
+    rows = _batch(loaded, "rows", K)(states.x.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau)
     A = np.asarray(rows[0]).reshape(len(model.derived), model.system.nu, K, order="F")
     b = np.asarray(rows[1])
-    hold = F["hold_margin"].map(K)(states.x.T, u.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau, dt)
+    hold = _batch(loaded, "hold_margin", K)(states.x.T, u.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau, dt)
     nu_sd, nu_unc = np.asarray(hold[0])[hard], np.asarray(hold[1])[hard]
     psi_k, L_k, class_k = (np.asarray(v) for v in pieces.last.map(K)(states.x.T, states.alpha[None, :]))
     L_k = L_k.reshape(len(hard), n, K, order="F")
@@ -493,16 +502,22 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     scale = plants[plant_of].T
     L0 = L_k[row_of, :, idx_state]  # (C, n)
     d0 = -tau * L0 / np.maximum(np.linalg.norm(L0, axis=1, keepdims=True), 1e-300)
-    xdot = F["plant_xdot"].map(C)
-    last = pieces.last.map(C)
+    xdot = _batch(loaded, "plant_xdot", C)
+    psi_last = _batch(loaded, "psi_last", C)
     cols = np.arange(C)
+    # the "worst" program's columns: only their human depends on the state within the hold
+    fb = np.flatnonzero(prog_of == 0)
+    directions = _batch(loaded, "human_directions", len(fb))
+    al_fb = al[:, fb]
+    m = len(model.derived)
 
     def human(x, s_frac):
         if tau == 0.0:
             return np.zeros((n, C))
-        L = np.asarray(last(x, al)[1]).reshape(len(hard), n, C, order="F")[row_of, :, cols]  # (C, n)
-        worst = -tau * L / np.maximum(np.linalg.norm(L, axis=1, keepdims=True), 1e-300)
-        th = np.where((prog_of == 0)[:, None], worst, np.where(((prog_of == 2) & (s_frac >= 0.5))[:, None], -d0, d0))
+        th = np.where(((prog_of == 2) & (s_frac >= 0.5))[:, None], -d0, d0)
+        L = np.asarray(directions(x[:, fb], al_fb)).reshape(m, n, len(fb), order="F")
+        L = L[hard[row_of[fb]], :, np.arange(len(fb))]  # (len(fb), n)
+        th[fb] = -tau * L / np.maximum(np.linalg.norm(L, axis=1, keepdims=True), 1e-300)
         return th.T
 
     def f(x, s_frac):
@@ -522,7 +537,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
         k4 = f(xs + h * k3, frac)
         xs = xs + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         s = (j + 1) * h
-        psi = np.asarray(last(xs, al)[0])[row_of, cols]
+        psi = np.asarray(psi_last(xs, al))[hard[row_of], cols]
         loss = np.where(position[row_of], psi0 + s * R0 - psi - CERT_TOL * (1.0 + np.abs(psi0)), 0.0)
         claim = s * s / dt * n1  # (s^2 / 2) max(0, -Q)
         ratio = np.where(loss > 0, loss / np.maximum(claim, 1e-300), 0.0)

@@ -30,6 +30,7 @@ hold_state     x, alpha, c_task, f_int, tau_h_max, dt              z: what the m
 hold_input     z, u                                                nu_sd (m), nu_unc (m), as hold_margin
 hold_input_jacobian  z, u                                          dnu_du (m, nu), of nu_sd + nu_unc
 human_directions x, alpha                                          Ld (m, n)
+psi_last       x, alpha                                            psi (m): each row's last chain element
 plant_xdot     x, u, tau_h, alpha, c_task, f_int, mass_scale (n)   xdot (nx)
 authority      A, T, c_task, alpha, dt                             alpha_d, P, sigma, alpha_cog,
                                                                    alpha_next
@@ -45,7 +46,8 @@ so that M(q) and the bias, which both need, are computed once per step (the C st
 it as ``hold_input(hold_state(...), u)``, the state's share once per step (``casadi.extract_parametric``:
 every largest subexpression of the state alone is an entry of z);
 ``human_directions`` the rows Ld psi_{r-1} along which the human torque moves each last psi
-(the worst-case human of :mod:`cogsym.sim.humans`); ``plant_xdot`` the dynamics of an arm
+(the worst-case human of :mod:`cogsym.sim.humans`), ``psi_last`` the last psi itself (what the
+hold certificate of :mod:`cogsym.control.envelope` follows through a hold); ``plant_xdot`` the dynamics of an arm
 whose link masses are ``mass_scale`` times the model's (the simulated plant; all ones is
 the model). ``regulator`` is the piecewise law (16) (``disturbed`` > 0.5 selects its second
 branch). Both are also written independently in Python (:mod:`cogsym.control.authority`,
@@ -246,6 +248,8 @@ def build_model(spec: ModelSpec) -> Model:
         cse=True)
     fns["human_directions"] = named_function(
         nm, "human_directions", X | {"alpha": system.alpha}, {"Ld": cs.vertcat(*(d.Ld_psi for d in derived))})
+    fns["psi_last"] = named_function(
+        nm, "psi_last", X | {"alpha": system.alpha}, {"psi": cs.vertcat(*(d.psi[-1] for d in derived))})
     mass_scale = cs.SX.sym("mass_scale", n)
     fns["plant_xdot"] = named_function(
         nm,
