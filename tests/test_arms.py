@@ -26,6 +26,8 @@ from cogsym.study.figures import arm_figure  # noqa: E402
 #: over 5 s leaves room for that and fails on a modelling difference (MuJoCo's gravity or a link's mass
 #: off moved the dynamics by 4e-4 and the path by 2e-3 in the one-off checks noted in tests/test_mujoco_plant.py)
 PLANTS_AGREE_RAD = 1e-8
+#: seconds of the nominal controller's run (it enters the obstacle 4.3 s into both scenarios)
+NOMINAL_T_S = 8.0
 #: seconds of each scenario run in the agreement check (the nominal tracks the same circle throughout)
 AGREEMENT_T_S = 5.0
 
@@ -54,7 +56,7 @@ def test_panda_proposed_is_safe_on_both_plants_and_the_nominal_is_not(panda, sce
     own = simulate(loaded, spec.params, RunSpec(scenario, "proposed"))
     worst = simulate(loaded, spec.params, RunSpec(scenario, "proposed", human="worst-case"))
     mj = simulate(loaded, spec.params, RunSpec(scenario, "proposed", plant="mujoco"))
-    nominal = simulate(loaded, spec.params, RunSpec(scenario, "no-cbf"))
+    nominal = simulate(loaded, spec.params.override(sim={"T_total_s": NOMINAL_T_S}), RunSpec(scenario, "no-cbf"))
     assert mj.meta["plant"] == "mujoco" and mj.meta["loop"] == "compiled" and own.meta["plant"] == "model"
     assert own["t"][-1] >= 30.0 - 2 * own.dt and worst.meta["human"] == "worst-case"
     for tr in (own, worst, mj):

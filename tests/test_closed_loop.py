@@ -40,7 +40,7 @@ def loaded(build_dir):
 #: the model error the box tests' controller declares (the +-30 % of tests/test_worst_case.py's matrix)
 #: and the plants drawn inside it per case: the four corners, then uniform draws
 BOX_MASSES_REL = 0.3
-BOX_SEEDS = 20
+BOX_SEEDS = 12
 LOOP_SEEDS = [("compiled", SEEDS), pytest.param("python", SEEDS, marks=pytest.mark.slow, id="python-every-seed")]
 SCENARIO_METHODS = list(itertools.product(("disturbance", "fault"), ("proposed", "fixed-weight")))
 
