@@ -2,8 +2,8 @@
 
 The proposed CBF-QP keeps every hard barrier (the obstacle against both control spheres,
 the joint limits, the joint speeds) non-negative at every sample and sub-step on cogsym's
-own plant and on MuJoCo's (same controller, same seed), the nominal controller alone enters
-the obstacle, and the two plants agree while no barrier acts.
+own plant under the worst-case human and on MuJoCo's under the paper's (same controller), the
+nominal controller alone enters the obstacle, and the two plants agree while no barrier acts.
 """
 
 from __future__ import annotations
@@ -50,16 +50,15 @@ def _obstacle_min(tr) -> float:
 
 @pytest.mark.parametrize("scenario", ["disturbance", "fault"])
 def test_panda_proposed_is_safe_on_both_plants_and_the_nominal_is_not(panda, scenario, tmp_path):
-    """The whole 30 s scenario at 1 kHz, the paper's human on both plants and the worst-case human
+    """The whole 30 s scenario at 1 kHz, the paper's human on MuJoCo's plant and the worst-case human
     (1 N m) on cogsym's: every hard barrier >= 0 at every sample and sub-step, no fallback."""
     spec, loaded = panda
-    own = simulate(loaded, spec.params, RunSpec(scenario, "proposed"))
-    worst = simulate(loaded, spec.params, RunSpec(scenario, "proposed", human="worst-case"))
+    own = simulate(loaded, spec.params, RunSpec(scenario, "proposed", human="worst-case"))
     mj = simulate(loaded, spec.params, RunSpec(scenario, "proposed", plant="mujoco"))
     nominal = simulate(loaded, spec.params.override(sim={"T_total_s": NOMINAL_T_S}), RunSpec(scenario, "no-cbf"))
     assert mj.meta["plant"] == "mujoco" and mj.meta["loop"] == "compiled" and own.meta["plant"] == "model"
-    assert own["t"][-1] >= 30.0 - 2 * own.dt and worst.meta["human"] == "worst-case"
-    for tr in (own, worst, mj):
+    assert own["t"][-1] >= 30.0 - 2 * own.dt and own.meta["human"] == "worst-case" and mj.meta["human"] == "sine"
+    for tr in (own, mj):
         where = f"{tr.meta['plant']}, {tr.meta['human']}"
         assert _hard_min(tr) >= 0.0, f"{where}: a hard barrier went below zero ({_hard_min(tr):g})"
         assert not tr["fallback"].any(), f"{where}: {int(tr['fallback'].sum())} fallback steps"

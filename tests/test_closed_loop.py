@@ -66,7 +66,8 @@ def _assert_safe_and_invariant(tr, where: str, tau: float, eps: float) -> None:
 @pytest.mark.parametrize("human", ("sine", "worst-case"))
 def test_safe_and_invariant_for_every_seed(loaded, scenario, method, tau, loop, seeds, human):
     p = Params()
-    for seed in seeds:
+    # the worst-case human is state feedback and the scenarios draw nothing: its runs do not depend on the seed
+    for seed in seeds if human == "sine" else seeds[:1]:
         tr = simulate(loaded, p, RunSpec(scenario, method, tau, seed, human=human), loop=loop)
         assert tr.meta["loop"] == loop and tr.meta["human"] == human
         _assert_safe_and_invariant(tr, f"{scenario}/{method}/tau={tau}/seed={seed}/{human}/{loop}", tau,
