@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from cogsym import load, METHODS, paper_2link, Params, RunSpec, simulate
+from cogsym import hard_barrier_minima, load, METHODS, paper_2link, Params, RunSpec, simulate
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -36,7 +36,6 @@ def main(argv: list[str] | None = None) -> dict:
                 tr = simulate(loaded, params, RunSpec("disturbance", method, 1.0, 0), loop="python")
                 walls.append(time.perf_counter() - t0)
                 solves.append(tr["solve_time_s"])
-            hard = np.array(tr.meta["hard"], bool)
             st = np.concatenate(solves) * 1e6
             res[method] = {
                 "wall_median_s": float(np.median(walls)),
@@ -45,7 +44,7 @@ def main(argv: list[str] | None = None) -> dict:
                 "qp_median_us": float(np.median(st)),
                 "qp_p99_us": float(np.percentile(st, 99)),
                 # the timed run's least hard barrier, at the samples and between them
-                "min_hard_h": float(min(np.min(tr["h"][:, hard]), np.min(tr["h_substep_min"][:, hard]))),
+                "min_hard_h": min(hard_barrier_minima(tr).values()),
             }
     print(f"one {args.T:g} s run of the disturbance scenario, median of {args.runs} (Python loop, clarabel QP)")
     for m, r in res.items():

@@ -19,6 +19,7 @@ from cogsym.declare.params import Params  # noqa: E402
 from cogsym.declare.registry import model_spec  # noqa: E402
 from cogsym.sim.simulate import RunSpec, simulate  # noqa: E402
 from cogsym.study.figures import arm_figure  # noqa: E402
+from cogsym.study.metrics import hard_barrier_minima  # noqa: E402
 
 #: the nominal controller alone (no barrier) on the two plants: both integrate the same dynamics
 #: with RK4 at the same sub-steps (cogsym's plant_xdot, MuJoCo's own M and bias, equal to 2e-15
@@ -39,8 +40,7 @@ def panda():
 
 
 def _hard_min(tr) -> float:
-    hard = np.array(tr.meta["hard"], bool)
-    return float(min(np.min(tr["h"][:, hard]), np.min(tr["h_substep_min"][:, hard])))
+    return min(hard_barrier_minima(tr).values())
 
 
 def _obstacle_min(tr) -> float:

@@ -16,7 +16,7 @@ from cogsym.declare.registry import paper_2link
 from cogsym.errors import ParameterError
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.compare import run_compare
-from cogsym.study.metrics import fallback_causes, run_metrics, safety_verdict
+from cogsym.study.metrics import fallback_causes, hard_barrier_minima, run_metrics, safety_verdict
 from cogsym.symbolic.model import build_model
 
 # Without obstacle and disturbance both controllers follow the reference; the MPC
@@ -46,13 +46,9 @@ def assert_safe_on_its_own(tr, only: str = "") -> None:
     """Every step is the MPC's own (no fallback, whatever its cause: a run whose safety came from the
     CBF-QP is not the MPC's), and every hard barrier (whose name starts with ``only``) >= 0 at every
     sample and sub-step."""
-    codes = tr["status"].astype(np.int64)
-    causes = {flag.name: int(np.sum((codes & flag) != 0)) for flag in (Status.MPC_FAILED, Status.OVER_BUDGET)}
-    assert not tr["fallback"].any(), f"{int(tr['fallback'].sum())} fallback steps, by cause {causes}"
-    hard = np.array(tr.meta["hard"], bool) & np.char.startswith(np.array(tr.meta["barriers"]), only)
-    low = np.minimum(tr["h"][:, hard], tr["h_substep_min"][:, hard]).min(axis=0)
-    names = np.array(tr.meta["barriers"])[hard]
-    assert np.all(low >= 0), f"hard barriers below zero: {dict(zip(names[low < 0], low[low < 0]))}"
+    assert not tr["fallback"].any(), f"{int(tr['fallback'].sum())} fallback steps, by cause {fallback_causes(tr)}"
+    low = {name: h for name, h in hard_barrier_minima(tr).items() if name.startswith(only) and not h >= 0}
+    assert not low, f"hard barriers below zero: {low}"
 
 
 def own_budget(p: Params) -> Params:
