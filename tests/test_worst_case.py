@@ -25,7 +25,7 @@ ROBUST = {"uncertainty": {"masses_rel": 0.3}, "control": {"tau_r_max_Nm": 150.0}
 OFF = {"uncertainty": {"masses_rel": 0.0}, "control": {"tau_r_max_Nm": 150.0}, "safety": {"sampled_data_margin": False}}
 #: the steps a run of the matrices may spend with its hard rows relaxed: only the proposed method at 5 N m,
 #: where the human holds up to 1 - eps = 85 % authority and the obstacle and speed rows with their margins
-#: cannot always both be met (at most 13 of 3,000 steps in a run, 4 runs, when this cap was set); the
+#: cannot always both be met (1 % of a run's 3,000 steps; CHANGELOG.md has what the matrix relaxed); the
 #: relaxation must still keep every barrier (asserted), and a regression that relaxes more often fails here
 INFEASIBLE_CAP_STEPS = 30
 BOUND_RTOL = 1e-12  # ||tau_h|| <= tau_h_max up to the rounding of a scaled unit vector
