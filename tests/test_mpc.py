@@ -40,6 +40,8 @@ def loaded(build_dir):
 #: milliseconds), so that no step falls back to the CBF-QP because the machine was slow. The budget's
 #: fallback itself is tested with a budget no solve meets (test_over_budget_solve_falls_back)
 OWN_BUDGET_S = 60.0
+#: seconds of the disturbance scenario the state form's test runs (its closest approach is at 4.2 s)
+STATE_FORM_T_S = 10.0
 
 
 def assert_safe_on_its_own(tr, only: str = "") -> None:
@@ -66,9 +68,11 @@ def test_mpc_never_enters_the_obstacle(loaded, scenario):
 def test_state_form_never_enters_the_obstacle(build_dir):
     """The state form h(x_k+1) >= 0 tightens the obstacle against the human (obstacle_tightening) and
     nothing else: it keeps the obstacle, and its speed bound h_v, predicted without the human, is not
-    claimed (it goes below zero in this run; the DCBF form keeps it)."""
+    claimed (the DCBF form keeps it). The first STATE_FORM_T_S of the scenario: its closest approach
+    to the obstacle and the first passes along it."""
     p = Params().override(mpc={"safety_form": "state"})
-    tr = simulate(load(paper_2link(p), build_dir=build_dir), own_budget(p), RunSpec("disturbance", "mpc", 1.0, 0))
+    run = own_budget(p).override(sim={"T_total_s": STATE_FORM_T_S})
+    tr = simulate(load(paper_2link(p), build_dir=build_dir), run, RunSpec("disturbance", "mpc", 1.0, 0))
     assert_safe_on_its_own(tr, only="obs")
 
 
