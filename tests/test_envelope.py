@@ -8,8 +8,8 @@ import pytest
 
 from cogsym import cli
 from cogsym.compile.runtime import load
-from cogsym.control.envelope import (RESOLUTION, _States, _Stepper, compute_envelope, envelope_for, inside_envelope,
-                                     sample_operating_set, why_no_envelope)
+from cogsym.control.envelope import (RESOLUTION, TAU_CAP, _least_bounds, _States, _Stepper, compute_envelope,
+                                     envelope_for, inside_envelope, sample_operating_set, why_no_envelope)
 from cogsym.declare.barriers import Barrier, ClassK
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -66,6 +66,54 @@ def test_the_envelope_is_tight_found_infeasible_just_above_and_clean_just_below(
     other = sample_operating_set(loaded, p, QUICK["samples"], np.random.default_rng(99))
     ok = stepper.feasible(other, np.full(len(other), below))
     assert ok.all(), f"{np.sum(~ok)} of {len(other)} states fail below the envelope"
+
+
+class _KnownBounds:
+    """A stepper whose step succeeds at a state exactly when tau <= that state's known bound; it counts its
+    failing probes (each costs the compiled step a hundred succeeding ones)."""
+
+    def __init__(self, bounds):
+        self.bounds, self.failed, self.probes = np.asarray(bounds), 0, 0
+
+    def feasible(self, states, tau):
+        ok = np.asarray(tau) <= self.bounds[states.x[:, 0].astype(int)]
+        self.failed += int(np.sum(~ok))
+        self.probes += len(ok)
+        return ok
+
+
+def test_the_bound_search_is_exact_for_the_least_of_each_stratum_and_a_lower_bound_elsewhere():
+    """The least ``keep`` bounds of each stratum come out to RESOLUTION of the truth (so the least of all does),
+    with states failing at 0 at 0 and states above TAU_CAP at the cap; every other state gets a lower bound of
+    its own that is at least the keep-th least of its stratum; and no state fails more than a few probes."""
+    rng = np.random.default_rng(3)
+    count, keep = 20_000, 30
+    bounds = np.exp(rng.normal(0.0, 1.5, count))
+    bounds[:40] = 0.0  # fail at 0
+    bounds[40:80] = 3 * TAU_CAP
+    strata = rng.integers(0, 3, count)
+    one = np.zeros((count, 1))
+    states = _States(np.arange(count, dtype=float)[:, None], one[:, 0], one, one, one, one[:, 0], one[:, 0])
+    stepper = _KnownBounds(bounds)
+    got = _least_bounds(stepper, states, strata, keep)
+    truth = np.minimum(bounds, TAU_CAP)
+    assert np.all(got <= truth + 1e-12), "a reported bound above the truth"
+    for k in range(3):
+        idx = np.flatnonzero(strata == k)
+        least = idx[np.argsort(truth[idx])[:keep]]
+        assert np.all(truth[least] - got[least] <= RESOLUTION), k
+        others = np.setdiff1d(idx, least)
+        assert np.all(got[others] >= np.max(got[least]) - 1e-12), k
+    assert got.min() == 0.0 and abs(got[np.argsort(truth)[80]] - truth[np.argsort(truth)[80]]) <= RESOLUTION
+    assert stepper.failed <= 0.05 * stepper.probes, (stepper.failed, stepper.probes)
+    # a ceiling (the least bounds known before): no state is refined above its stratum's
+    ceiling = np.array([0.5, 1.0, 2.0])
+    capped = _least_bounds(_KnownBounds(bounds), states, strata, keep, ceiling)
+    assert np.all(capped <= np.maximum(ceiling[strata], 0.0) + 1e-12)
+    below = truth < ceiling[strata] - RESOLUTION
+    exact = np.concatenate([np.flatnonzero((strata == k) & below)[np.argsort(truth[(strata == k) & below])[:keep]]
+                            for k in range(3)])
+    assert np.all(truth[exact] - capped[exact] <= RESOLUTION)
 
 
 def test_the_envelope_is_kept_and_runs_record_it(robust, build_dir):

@@ -55,6 +55,8 @@ from cogsym.status import Status
 TAU_CAP = 20.0
 #: the bisection's resolution (N m)
 RESOLUTION = 0.01
+#: the first bound a state's search tries above 0 (N m)
+GALLOP_START = 0.04
 #: sub-steps of a hold in the hold certificate (RK4): its integration error is below 1e-9 of a
 #: row's scale at the models' rates, far below the margins it checks
 CERT_SUBSTEPS = 40
@@ -65,10 +67,12 @@ CERT_TOL = 1e-9
 REFINE_SIGMA, REFINE_DECAY = 0.05, 0.8
 #: the local search refines the worst states of three strata of alpha: within this of eps, of 1 - eps, between
 ALPHA_STRATUM = 0.05
+#: the hold certificate checks the holds of this many worst states (and ``envelope.hold_states`` random ones)
+HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 5
+SEARCH_VERSION = 6
 
 
 @dataclass(frozen=True)
@@ -353,23 +357,44 @@ def _succeeded(status: np.ndarray) -> np.ndarray:
     return (np.asarray(status).astype(np.int64) & ~int(Status.MARGIN_BLENDED)) == 0
 
 
-def _bisect(stepper: _Stepper, states: _States, hi_cap: float) -> np.ndarray:
-    """Per state, the largest bound (to RESOLUTION, at most ``hi_cap``) at which the step succeeds
-    (0 where it fails at 0)."""
+def _strata(alpha: np.ndarray, eps: float) -> np.ndarray:
+    """Each state's stratum of alpha: 0 within ALPHA_STRATUM of eps, 2 within it of 1 - eps, 1 between."""
+    return np.digitize(alpha, [eps + ALPHA_STRATUM, 1.0 - eps - ALPHA_STRATUM])
+
+
+def _least_bounds(stepper: _Stepper, states: _States, strata: np.ndarray, keep: int,
+                  ceiling: np.ndarray | None = None) -> np.ndarray:
+    """Per state, the largest bound (to RESOLUTION, at most TAU_CAP) at which the step succeeds, 0
+    where it fails at 0: exact for the ``keep`` least of each stratum, and so for the least of all.
+
+    Each state keeps an interval [lo, hi): the step succeeds at lo and fails at hi. The first
+    probe above lo is GALLOP_START, then 4 lo (a failing step costs a hundred succeeding ones, and
+    bounds are mostly far below TAU_CAP); once a state has failed, its interval is halved. A state
+    stops when its interval is RESOLUTION wide, or when lo reaches its stratum's threshold: the
+    ``keep``-th least hi in the stratum (or ``ceiling[stratum]``, when smaller: the least bounds
+    already known). Such a state's bound is at least every bound that the ``keep`` least have;
+    it is reported as lo, a lower bound of its own."""
     count = len(states)
-    ok0 = stepper.feasible(states, np.zeros(count))
-    okc = stepper.feasible(states, np.full(count, hi_cap))
-    lo = np.where(ok0, 0.0, -1.0)
-    lo[okc] = hi_cap
-    hi = np.full(count, hi_cap)
-    active = ok0 & ~okc
-    while active.any() and np.max(hi[active] - lo[active]) > RESOLUTION:
+    lo = np.zeros(count)
+    hi = np.full(count, np.inf)
+    ceiling = np.full(3, TAU_CAP) if ceiling is None else np.minimum(np.asarray(ceiling, float), TAU_CAP)
+    hi[~stepper.feasible(states, np.zeros(count))] = 0.0
+    while True:
+        threshold = ceiling.copy()
+        for k in range(3):
+            his = np.sort(hi[strata == k])
+            if len(his) >= keep:
+                threshold[k] = min(threshold[k], his[keep - 1])
+        cap = threshold[strata]
+        active = (hi - lo > RESOLUTION) & (lo < cap)
+        if not active.any():
+            break
         idx = np.flatnonzero(active)
-        mid = 0.5 * (lo[idx] + hi[idx])
-        ok = stepper.feasible(states.take(idx), mid)
-        lo[idx[ok]], hi[idx[~ok]] = mid[ok], mid[~ok]
-        active = active & (hi - lo > RESOLUTION)
-    return np.maximum(lo, 0.0) * (lo >= 0)
+        probe = np.where(np.isfinite(hi[idx]), 0.5 * (lo[idx] + hi[idx]),
+                         np.minimum(np.maximum(GALLOP_START, 4.0 * lo[idx]), cap[idx]))
+        ok = stepper.feasible(states.take(idx), probe)
+        lo[idx[ok]], hi[idx[~ok]] = probe[ok], probe[~ok]
+    return np.where(hi > 0.0, lo, 0.0)
 
 
 def _perturb(loaded: LoadedModel, params: Params, pieces: _Pieces, base: _States, sigma: float, rng) -> _States:
@@ -619,19 +644,24 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     say(f"sampling {samples} states of the operating set")
     states = sample_operating_set(loaded, params, samples, rng)
     say(f"bisecting the bound at {len(states)} states")
-    best = _bisect(stepper, states, TAU_CAP)
+    eps = params.authority.eps
+    # the worst states of each stratum of alpha (near eps, between, near 1 - eps), whose valleys differ:
+    # the ones refined, and the bounds the search needs exactly
+    keep = max(refine_states // 3 + 1, HOLD_WORST)
+    strata = _strata(states.alpha, eps)
+    best = _least_bounds(stepper, states, strata, keep)
     visited = len(states)
     sigma = REFINE_SIGMA
-    eps = params.authority.eps
     for round_ in range(refine_rounds):
-        # the worst states of each stratum of alpha (near eps, between, near 1 - eps), whose valleys differ
-        strata = np.digitize(states.alpha, [eps + ALPHA_STRATUM, 1.0 - eps - ALPHA_STRATUM])
-        worst = np.concatenate([np.flatnonzero(strata == k)[np.argsort(best[strata == k])[: refine_states // 3 + 1]]
-                                for k in range(3)])
+        order = [np.flatnonzero(strata == k)[np.argsort(best[strata == k])] for k in range(3)]
+        worst = np.concatenate([o[: refine_states // 3 + 1] for o in order])
         moved = _perturb(loaded, params, pieces, states.take(worst), sigma, rng)
         if len(moved):
-            found = _bisect(stepper, moved, min(TAU_CAP, float(best.max())))
+            ceiling = np.array([best[o[keep - 1]] if len(o) >= keep else TAU_CAP for o in order])
+            moved_strata = _strata(moved.alpha, eps)
+            found = _least_bounds(stepper, moved, moved_strata, keep, ceiling)
             states, best = _States.concat([states, moved]), np.concatenate([best, found])
+            strata = np.concatenate([strata, moved_strata])
             visited += len(moved)
         say(f"refinement round {round_ + 1}/{refine_rounds}: least bound {best.min():.3f} N m")
         sigma *= REFINE_DECAY
@@ -640,7 +670,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     limited, witness = _diagnose(loaded, params, states, k, tau_env, dt)
     witness["tau_star"] = tau_env
     say(f"hold certificate at {tau_env:.3f} N m")
-    worst = np.argsort(best)[: min(len(best), 50)]
+    worst = np.argsort(best)[: min(len(best), HOLD_WORST)]
     rand = rng.choice(len(best), size=min(len(best), int(settings.hold_states)), replace=False)
     cert = hold_certificate(loaded, params, states.take(np.unique(np.concatenate([worst, rand]))), tau_env, dt,
                             seed=int(settings.seed))
