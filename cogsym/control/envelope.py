@@ -23,8 +23,8 @@ The argument (docs/theory/safety.md):
 
 :func:`compute_envelope` checks 2 numerically: it samples C (uniformly, and on its boundary where
 rows bind: the speed bound, psi_1 = 0 of every position barrier, alpha at eps and 1 - eps, with
-random references so that the nominal input varies), finds by bisection each state's largest
-bound at which the compiled step succeeds, then refines the worst states by a local search that
+random references so that the nominal input varies), finds each state's largest bound at which
+the compiled step succeeds (:func:`_least_bounds`: exactly where it may be among the least), then refines the worst states by a local search that
 stays in C. The envelope is the least of those bounds; the worst state (the witness) is kept, with
 the hard rows that conflict there and whether the torque limit binds
 (:func:`cogsym.control.feasibility.robust_feasibility`). It then runs :func:`hold_certificate` at
@@ -51,9 +51,9 @@ from cogsym.errors import ControlError, ModelError
 from cogsym.files import locked, write_text
 from cogsym.status import Status
 
-#: the bisection's cap (N m): a bound above it is reported as "at least" the cap
+#: the search's cap (N m): a bound above it is reported as "at least" the cap
 TAU_CAP = 20.0
-#: the bisection's resolution (N m)
+#: the search's resolution (N m)
 RESOLUTION = 0.01
 #: the first bound a state's search tries above 0 (N m)
 GALLOP_START = 0.04
@@ -643,7 +643,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     stepper = _Stepper(loaded, dt)
     say(f"sampling {samples} states of the operating set")
     states = sample_operating_set(loaded, params, samples, rng)
-    say(f"bisecting the bound at {len(states)} states")
+    say(f"searching the bound at {len(states)} states")
     eps = params.authority.eps
     # the worst states of each stratum of alpha (near eps, between, near 1 - eps), whose valleys differ:
     # the ones refined, and the bounds the search needs exactly

@@ -114,6 +114,16 @@ def speed_form(d: DerivedBarrier, system: AugmentedSystem) -> SpeedForm | None:
     return SpeedForm(float(h0.ravel()[0]), S)
 
 
+def affine_in(expr: cs.SX, u: cs.SX) -> cs.SX:
+    """``expr``, affine in ``u``, written as expr(0) + (d expr / du) u. Both coefficients depend on the
+    state alone, so that the step's split (``casadi.extract_parametric``) computes them once per step and
+    leaves a product with u to each input, whose Jacobian in u is the coefficient itself."""
+    jac = cs.jacobian(expr, u)
+    if cs.depends_on(jac, u):
+        raise ValueError("affine_in: the expression is not affine in u")
+    return cs.substitute(expr, u, cs.DM.zeros(u.shape)) + jac @ u
+
+
 def _lower_solve(L: cs.SX, b: cs.SX) -> cs.SX:
     """x with L x = b for a lower-triangular L (n, n) and b (n, k), by forward substitution."""
     n = L.shape[0]
@@ -174,10 +184,11 @@ class HoldDynamics:
         tau = (1 - system.alpha) * system.tau_r
         solve = lambda y: _chol_solve(R, y)  # noqa: E731
         Minv = solve(cs.SX.eye(system.n))
-        a = solve(tau - n_bias)
-        jerk = -solve(Mdot @ a + cs.jtimes(n_bias, q, qd) + dn_dqd @ a)
+        a = affine_in(solve(tau - n_bias), system.u)
+        jerk = affine_in(-solve(Mdot @ a + cs.jtimes(n_bias, q, qd) + dn_dqd @ a), system.u)
+        net = affine_in(tau - n_bias, system.u)
         if order == 2:
-            return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, tau - n_bias, None)
+            return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, net, None)
         # the snap along the model motion as a polynomial in the net torque Delta = tau - n: its
         # value, Jacobian and Hessians at Delta = 0 (the snap is quadratic in the torque)
         tau_s, delta = cs.SX.sym("tau", system.n), cs.SX.sym("delta", system.n)
@@ -189,7 +200,7 @@ class HoldDynamics:
         c0 = cs.substitute(snap_d, delta, zero)
         c1 = cs.substitute(cs.jacobian(snap_d, delta), delta, zero)
         c2 = [cs.hessian(snap_d[i], delta)[0] for i in range(system.n)]
-        return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, tau - n_bias, (c0, c1, c2))
+        return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, net, (c0, c1, c2))
 
 
 def is_position_form(d: DerivedBarrier, system: AugmentedSystem) -> bool:
@@ -230,7 +241,7 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
     c_j = cs.jacobian(psi, qd)  # (1, n), a function of q
     d1 = F + c_j @ acc
     d2 = cs.jtimes(d1, q, qd) + cs.jtimes(d1, qd, acc) + c_j @ jrk
-    Q_model = cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk))
+    Q_model = affine_in(cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk)), system.u)
     at = system.alpha * tau_h_max
     c_jM = dyn.minv(c_j.T).T  # c_j M^-1
     built = cs.jacobian(F, qd) - c_jM @ dyn.dn_dqd  # the row the built-up speed change acts on
@@ -238,7 +249,8 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
     human = at * (floored_norm(dyn.minv(built.T).T) + floored_norm(dyn.minv(instant.T).T))
     mass = cs.SX(0.0)
     if box is not None:
-        mass = box.row_margin(built, system.alpha, tau_h_max) + 2.0 * box.r / (1.0 - box.r) * cs.fabs(c_j @ dyn.jerk)
+        mass = (box.row_margin(built, system.alpha, tau_h_max)
+                + 2.0 * box.r / (1.0 - box.r) * cs.fabs(affine_in(c_j @ dyn.jerk, system.u)))
     Q = Q_model - human - mass
     class_k = d.barrier.class_k_at(d.relative_degree - 1)
     psi_plus = cs.fmax(psi, 0.0)
@@ -280,7 +292,7 @@ def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSyste
     rho2 = cs.fmin(form.c, cs.sumsqr(Sv) + dt * class_k(h_k))
     phis = []
     for w in (dyn.a, dyn.a + 0.5 * dt * dyn.jerk):
-        y = S @ (v + dt * w)
+        y = affine_in(S @ (v + dt * w), u)
         par = vhat.T @ y
         perp = y - vhat * par
         if second_order:
