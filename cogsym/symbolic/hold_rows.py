@@ -153,6 +153,11 @@ def _chol_solve(R: cs.SX, y: cs.SX) -> cs.SX:
     return _upper_solve(R, _lower_solve(R.T, y))
 
 
+def spd_inverse(M: cs.SX) -> cs.SX:
+    """M^-1 of a symmetric positive definite M (a mass matrix), by its Cholesky factor."""
+    return _chol_solve(cs.chol(M), cs.SX.eye(M.shape[0]))
+
+
 @dataclass(frozen=True)
 class HoldDynamics:
     """What every hold row of a model shares at the sample: the Cholesky factor R of M (M = R' R), M^-1,
@@ -183,7 +188,7 @@ class HoldDynamics:
         dn_dqd = cs.jacobian(n_bias, qd)
         tau = (1 - system.alpha) * system.tau_r
         solve = lambda y: _chol_solve(R, y)  # noqa: E731
-        Minv = solve(cs.SX.eye(system.n))
+        Minv = solve(cs.SX.eye(system.n))  # spd_inverse(M), sharing R
         a = affine_in(solve(tau - n_bias), system.u)
         jerk = affine_in(-solve(Mdot @ a + cs.jtimes(n_bias, q, qd) + dn_dqd @ a), system.u)
         net = affine_in(tau - n_bias, system.u)

@@ -109,7 +109,7 @@ from cogsym.declare.system import AugmentedSystem
 from cogsym.errors import ModelError
 from cogsym.symbolic.hocbf import DerivedBarrier
 from cogsym.symbolic.hold_rows import (HoldDynamics, floored_norm, floored_root, is_position_form, position_hold_margin,
-                                      speed_form, speed_hold_margin)
+                                      spd_inverse, speed_form, speed_hold_margin)
 
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
 MARGIN_SOLVES = 12
@@ -211,11 +211,11 @@ def hold_margins(
     ``order`` 2 or 3, ``safety.hold_taylor_order``; its mass error inside it, its nu_unc 0), a position
     row the margin of psi'' at the sample."""
     qd = system.qd
-    Minv = cs.inv(system.robot.mass_matrix(system.q))
-    box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
     hard = [d for d in derived if d.barrier.hard]
     forms = {d.name: speed_form(d, system) for d in hard} if sampled else {}
     dyn = HoldDynamics.of(system, order) if sampled and hard else None
+    Minv = dyn.Minv if dyn is not None else spd_inverse(system.robot.mass_matrix(system.q))
+    box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
     nu_sd, nu_unc = [], []
     for d in derived:
         if not d.barrier.hard:
