@@ -169,6 +169,61 @@ def test_envelope_command_prints_its_json_last_and_refuses_bad_requests(robust, 
     assert "uncertainty.masses_rel" in capsys.readouterr().err
 
 
+#: the paper's arm with motors of 150 N m: the physical limit binds (docs/theory/safety.md)
+TORQUE_LIMITED = {"control": {"tau_r_max_Nm": 150.0}}
+
+
+@pytest.fixture(scope="module")
+def limited(build_dir):
+    p = Params().override(envelope=QUICK, **TORQUE_LIMITED)
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    env, _ = envelope_for(loaded, p)
+    return loaded, p, env
+
+
+def test_the_physical_limit_is_a_witness_no_controller_beats(limited):
+    """At the physical limit's witness (at rest on a barrier's boundary, alpha at 1 - eps), the model's own mass
+    matrix and gravity (the ``kinematics`` Function, not the plant's) give the best torque's h'' against the
+    worst human: >= 0 just below the limit, < 0 just above; and the compiled closed loop from that state under
+    the worst-case human 20 % above the limit takes a hard barrier below zero."""
+    loaded, p, env = limited
+    phys = env.physical
+    tau_phys = env.tau_h_max_physical
+    assert tau_phys is not None and 0.0 < tau_phys < TAU_CAP, phys
+    n = loaded.model.system.n
+    x, alpha = np.array(phys["x"]), phys["alpha"]
+    assert np.allclose(x[n : 2 * n], 0.0) and alpha == pytest.approx(1.0 - p.authority.eps)
+    kin = loaded["kinematics"](x=x)
+    M, G = kin["M"], kin["G"].ravel()
+    d = next(d for d in loaded.model.derived if d.name == phys["barrier"])
+    import casadi as cs
+
+    c = np.asarray(cs.Function("g", [loaded.model.system.q], [cs.gradient(d.h, loaded.model.system.q)])(x[:n])).ravel()
+    h = float(cs.Function("h", [loaded.model.system.q], [d.h])(x[:n]))
+    assert abs(h) < 1e-8
+    w = np.linalg.solve(M.T, c)  # c M^-1
+    T = (1.0 - alpha) * loaded.model.tau_r_max(alpha)
+
+    def best_h2(tau_bar):  # the torque box's best against the ball's worst, by brute force over the box's corners
+        corners = np.array(np.meshgrid(*[[-t, t] for t in T])).reshape(n, -1).T
+        return max(w @ (tr - G) for tr in corners) - alpha * tau_bar * np.linalg.norm(w)
+
+    assert best_h2(0.99 * tau_phys) >= 0.0 > best_h2(1.01 * tau_phys)
+    check = closed_loop_check(loaded, p, x, alpha, 1.2 * tau_phys, steps=20)
+    assert check.violating > 0, check
+
+
+def test_the_guaranteed_bound_never_exceeds_the_physical_limit(limited, capsys, build_dir):
+    """The envelope's guaranteed bound is at most the physical limit, and ``cogsym envelope`` prints both (the
+    limit also as its JSON key ``tau_h_max_physical``)."""
+    loaded, p, env = limited
+    assert env.tau_h_max_guaranteed <= env.tau_h_max_physical
+    assert env.summary()["tau_h_max_physical"] == env.tau_h_max_physical
+    exact, _ = envelope_for(load(paper_2link(Params().override(envelope=QUICK)), build_dir=build_dir),
+                            Params().override(envelope=QUICK))
+    assert exact.tau_h_max_physical is None and "no torque is limited" in exact.physical["sentence"]
+
+
 def test_a_model_without_a_hard_barrier_has_no_envelope(build_dir):
     p = Params().override(envelope=QUICK)
     soft = Barrier(name="A", h=lambda s: s.A - 0.4, class_k=ClassK.linear(1.0), hard=False, kind="attention")

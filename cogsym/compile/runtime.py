@@ -194,6 +194,15 @@ class LoadedModel:
                         "build the model from the same parameters (load(<model factory>(params)))"
                     )
 
+    def mapped(self, short: str, count: int) -> cs.Function:
+        """The model's Function ``short`` over ``count`` columns at once: its compiled C in the build's
+        library (CasADi's external interface) for a compiled model, else the Function itself."""
+        if self.backend == "c" and self.build is not None:
+            f = cs.external(f"{self.model.name}_{short}", str(self.build.library))
+        else:
+            f = self.model.functions[short]
+        return f.map(count)
+
     def __getitem__(self, short: str) -> NumericFunction:
         try:
             return self.functions[short]

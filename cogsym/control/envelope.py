@@ -46,6 +46,7 @@ import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.fast import FastStep
+from cogsym.control.physical import physical_limit
 from cogsym.declare.params import Params, mass_corners
 from cogsym.errors import ControlError, ModelError
 from cogsym.files import locked, write_text
@@ -72,7 +73,7 @@ HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 6
+SEARCH_VERSION = 7
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,10 @@ class Envelope:
     hold_ratio: float
     hold_checks: int
     settings: dict = field(default_factory=dict)
+    #: the physical limit (:mod:`cogsym.control.physical`): no controller guarantees a bound above it
+    #: (None: no torque is limited), and where it is set
+    tau_h_max_physical: float | None = None
+    physical: dict = field(default_factory=dict)
 
     @property
     def valid(self) -> bool:
@@ -105,7 +110,7 @@ class Envelope:
         return {"model": self.model, "tau_h_max_guaranteed": self.tau_h_max_guaranteed, "masses_rel": self.masses_rel,
                 "dt": self.dt, "limited_by": self.limited_by, "states": self.states,
                 "hold_psi_min": self.hold_psi_min, "hold_ratio": self.hold_ratio, "valid": self.valid,
-                "build": self.build}
+                "tau_h_max_physical": self.tau_h_max_physical, "build": self.build}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -459,16 +464,6 @@ def _plants(loaded: LoadedModel, params: Params, rng, limit: int = 16) -> np.nda
     return np.vstack([np.ones(n), corners])
 
 
-def _batch(loaded: LoadedModel, short: str, count: int) -> cs.Function:
-    """The model's Function ``short`` over ``count`` columns at once: its compiled C in the build's
-    library (CasADi's external interface) for a compiled model, else the Function itself."""
-    if loaded.backend == "c" and loaded.build is not None:
-        f = cs.external(f"{loaded.model.name}_{short}", str(loaded.build.library))
-    else:
-        f = loaded.model.functions[short]
-    return f.map(count)
-
-
 def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: float, dt: float,
                      *, seed: int = 0, substeps: int = CERT_SUBSTEPS) -> HoldCertificate:
     """Integrate the hold from each state with the compiled step's input held, on the model and the
@@ -497,10 +492,10 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     if K == 0:
         return HoldCertificate(0.0, 0.0, 0, {})
     zeros = np.zeros(K)
-    rows = _batch(loaded, "rows", K)(states.x.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau)
+    rows = loaded.mapped("rows", K)(states.x.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau)
     A = np.asarray(rows[0]).reshape(len(model.derived), model.system.nu, K, order="F")
     b = np.asarray(rows[1])
-    hold = _batch(loaded, "hold_margin", K)(states.x.T, u.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau, dt)
+    hold = loaded.mapped("hold_margin", K)(states.x.T, u.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau, dt)
     nu_sd, nu_unc = np.asarray(hold[0])[hard], np.asarray(hold[1])[hard]
     psi_k, L_k, class_k = (np.asarray(v) for v in pieces.last.map(K)(states.x.T, states.alpha[None, :]))
     L_k = L_k.reshape(len(hard), n, K, order="F")
@@ -527,12 +522,12 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     scale = plants[plant_of].T
     L0 = L_k[row_of, :, idx_state]  # (C, n)
     d0 = -tau * L0 / np.maximum(np.linalg.norm(L0, axis=1, keepdims=True), 1e-300)
-    xdot = _batch(loaded, "plant_xdot", C)
-    psi_last = _batch(loaded, "psi_last", C)
+    xdot = loaded.mapped("plant_xdot", C)
+    psi_last = loaded.mapped("psi_last", C)
     cols = np.arange(C)
     # the "worst" program's columns: only their human depends on the state within the hold
     fb = np.flatnonzero(prog_of == 0)
-    directions = _batch(loaded, "human_directions", len(fb))
+    directions = loaded.mapped("human_directions", len(fb))
     al_fb = al[:, fb]
     m = len(model.derived)
 
@@ -643,6 +638,12 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     stepper = _Stepper(loaded, dt)
     say(f"sampling {samples} states of the operating set")
     states = sample_operating_set(loaded, params, samples, rng)
+    phys = physical_limit(loaded, params, _plants(loaded, params, np.random.default_rng(int(settings.seed))),
+                          chain=pieces.chain, joint_box=_joint_box(loaded), seed=int(settings.seed))
+    say(phys.sentence())
+    if phys.limited:  # its witness is a state of C where no bound above the limit can succeed
+        states = _States.concat([states, _with_references(rng, np.array([phys.x]), np.array([phys.alpha]),
+                                                          loaded.model.system.n, params)])
     say(f"searching the bound at {len(states)} states")
     eps = params.authority.eps
     # the worst states of each stratum of alpha (near eps, between, near 1 - eps), whose valleys differ:
@@ -668,6 +669,9 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     tau_env = float(best.min())
     k = int(np.argmin(best))
     limited, witness = _diagnose(loaded, params, states, k, tau_env, dt)
+    if phys.limited and phys.tau_h_max <= tau_env + RESOLUTION:
+        limited = [phys.sentence()] + limited
+        tau_env = min(tau_env, phys.tau_h_max)
     witness["tau_star"] = tau_env
     say(f"hold certificate at {tau_env:.3f} N m")
     worst = np.argsort(best)[: min(len(best), HOLD_WORST)]
@@ -681,7 +685,8 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
                     masses_rel=params.uncertainty.masses_rel, dt=dt, limited_by=limited, witness=witness,
                     states=visited, hold_psi_min=cert.psi_min, hold_ratio=cert.ratio, hold_checks=cert.checks,
                     settings=settings.to_dict() | {"tau_cap": TAU_CAP, "resolution": RESOLUTION,
-                                                   "version": SEARCH_VERSION})
+                                                   "version": SEARCH_VERSION},
+                    tau_h_max_physical=phys.to_dict()["tau_h_max_physical"], physical=phys.to_dict())
 
 
 # ----------------------------------------------------------------------------------------------
