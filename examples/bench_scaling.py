@@ -28,7 +28,7 @@ compile), ``<model>_step_c_median_us``, ``<model>_step_c_p99_us``, ``<model>_mpc
 ``<model>_mpc_build_s``, ``<model>_mpc_rti_median_ms``, ``<model>_mpc_rti_p99_ms``,
 ``<model>_mpc_rti_build_s`` and the parts.
 
-    python examples/bench_scaling.py [--models paper_2link panda] [--reps 5] [--mpc-timeout 300]
+    python examples/bench_scaling.py [--models paper_2link panda] [--reps 5] [--mpc-timeout 300] [--no-mpc]
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
 
 
 def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessian: str | None = None,
-                rti_solvers: tuple[str, ...] = ("qrqp",)) -> dict:
+                rti_solvers: tuple[str, ...] = ("qrqp",), mpc: bool = True) -> dict:
     from cogsym import build_model, check_build, ensure_build, FastStep, load, model_spec, RunSpec, simulate
 
     out: dict = {}
@@ -225,6 +225,8 @@ def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessi
             py.append(time.perf_counter() - t0)
         out["step_python_median_us"], out["step_python_p99_us"] = (v * 1e6 for v in _pct(py))
         out["n"], out["rows"], out["steps"] = loaded.model.system.n, len(loaded.model.derived), len(states)
+        if not mpc:
+            return out | {"mpc_median_ms": None, "mpc_note": "not timed (--no-mpc)"}
         queue = mp.get_context("spawn").Queue()
         child = mp.get_context("spawn").Process(target=_mpc_child, args=(name, tmp, mpc_states, hessian, list(rti_solvers), queue))
         child.start()
@@ -252,11 +254,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--mpc-hessian", choices=("exact", "gauss-newton"), default=None,
                     help="the MPC oracle's Hessian for every model (mpc.hessian; default: each model's own, "
                          "exact for the planar arms, Gauss-Newton for the URDF arms)")
+    ap.add_argument("--no-mpc", action="store_true", help="time the CBF step alone (no MPC, no anchors)")
     args = ap.parse_args(argv)
     res: dict = {}
     for name in args.models:
         r = bench_model(name, args.reps, args.mpc_states, args.mpc_timeout, args.mpc_hessian,
-                        tuple(args.rti_qp_solvers))
+                        tuple(args.rti_qp_solvers), mpc=not args.no_mpc)
         mpc = (f"MPC N=20 ({r['mpc_hessian']} Hessian) build {r['mpc_build_s']:.1f} s, solve median "
                f"{r['mpc_median_ms']:.2f} ms, "
                f"p99 {r['mpc_p99_ms']:.2f} ms (stage Jacobian {r['mpc_stage_jac_instructions']} instructions, "

@@ -109,8 +109,9 @@ def test_a_large_model_is_generated_in_balanced_parts_and_a_small_one_in_one():
     panda = build_model(model_spec("panda"))
     hot = [f for k, f in panda.functions.items() if not is_cold(k)]
     cold = {k for k in panda.functions if is_cold(k)}
-    assert {"coriolis", "hold_margin"} <= cold and all(k.startswith("lie_") for k in cold - {"coriolis", "hold_margin"})
-    assert "rows" not in cold and "hold_state" not in cold
+    assert {"coriolis", "hold_margin", "hold_state"} <= cold
+    assert all(k.startswith("lie_") for k in cold - {"coriolis", "hold_margin", "hold_state"})
+    assert "rows" not in cold and "control" not in cold
     parts = split_functions(hot)
     assert 2 <= len(parts) <= MAX_PARTS
     assert sorted(f.name() for p in parts for f in p) == sorted(f.name() for f in hot)

@@ -53,15 +53,16 @@ MAX_PARTS = 4
 
 
 #: the compiler's optimisation of cold code: Functions no control step calls (``lie_<barrier>``, the
-#: per-barrier Lie derivatives that tests and ``cogsym rows`` read, ``coriolis``, and ``hold_margin``, which
-#: the step evaluates as ``hold_input(hold_state(...), u)``), in
+#: per-barrier Lie derivatives that tests and ``cogsym rows`` read, ``coriolis``, ``hold_margin``, which
+#: the step evaluates as ``hold_input(hold_state(...), u)``, and ``hold_state``, whose z the step takes
+#: from ``control``), in
 #: ``m_cold<k>.c``; gcc compiles CasADi's straight-line code at -O0 in a fraction of its -O2 time
 COLD_OPTIMISATION = "-O0"
 
 
 def is_cold(short: str) -> bool:
     """Whether the model's Function ``short`` is cold code (see :data:`COLD_OPTIMISATION`)."""
-    return short.startswith("lie_") or short in ("coriolis", "hold_margin")
+    return short.startswith("lie_") or short in ("coriolis", "hold_margin", "hold_state")
 
 
 def split_functions(fns: list[cs.Function]) -> list[list[cs.Function]]:

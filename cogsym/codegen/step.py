@@ -28,7 +28,8 @@ where it is the Euclidean projection of z0 = [u_nom / QP_SCALE, 0] onto {z : G z
                                   |tau_j| <= tau_max,   u = QP_SCALE z_u
 
 The rows' margins are re-evaluated at each QP solution, as in
-:meth:`cogsym.control.cbf_qp.CbfQpController.solve`: ``hold_state`` once per step, then ``hold_input`` at
+:meth:`cogsym.control.cbf_qp.CbfQpController.solve`: their share of the state once per step (``control``'s
+``hold_z``, ``hold_state``'s z), then ``hold_input`` at
 each input (``hold_input_jacobian`` for a row short of its margin).
 
 ``<m>_simulate`` runs a whole scenario in C: the step, the human torque (a given series
@@ -53,7 +54,7 @@ from cogsym.symbolic.model import Model
 METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2}
 #: how ``<m>_simulate`` gets the human torque: a given series, or the worst case computed in C
 HUMAN_CODES = {"series": 0, "worst-case": 1}
-STEP_FUNCTIONS = ("authority", "control", "nominal", "regulator", "hold_state", "hold_input", "hold_input_jacobian",
+STEP_FUNCTIONS = ("authority", "control", "nominal", "regulator", "hold_input", "hold_input_jacobian",
                   "human_directions", "plant_xdot", "barriers", "kinematics")
 
 

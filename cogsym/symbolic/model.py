@@ -17,8 +17,8 @@ disturbance    x, alpha                                            D (nx, n)
 xdot           x, u, tau_h, alpha, c_task, f_int                   xdot (nx)
 nominal        x, alpha, q_d, qd_d, qdd_d                          tau_nom (n), tau_r_nom (n)
 rows           x, alpha, c_task, f_int, tau_h_max                  A (m, nu), b (m), delta (m), h (m)
-control        x, alpha, q_d, qd_d, qdd_d, c_task, f_int,          nominal's and rows' outputs, in
-               tau_h_max                                           that order (one evaluation)
+control        x, alpha, q_d, qd_d, qdd_d, c_task, f_int,          nominal's and rows' outputs and
+               tau_h_max, dt                                       hold_state's z (one evaluation)
 barriers       x                                                   h (m)
 margins        x, alpha, tau_h_max                                 delta (m)
 kinematics     x                                                   p, J, Jdot_qd, M, bias, G
@@ -37,9 +37,9 @@ authority      A, T, c_task, alpha, dt                             alpha_d, P, s
 regulator      A, disturbed                                        u_A_nom
 =============  ==================================================  =================================
 
-``control`` is ``nominal`` and ``rows`` as one Function with its common subexpressions merged,
-so that M(q) and the bias, which both need, are computed once per step (the C step calls it;
-``python examples/bench_scaling.py`` prints the instruction counts).
+``control`` is ``nominal``, ``rows`` and ``hold_state`` as one Function with their common subexpressions
+merged, so that M(q), the bias and the kinematics, which all need, are computed once per step (the C step
+calls it; ``python examples/bench_scaling.py`` prints the instruction counts).
 ``authority`` is (25)-(31) with (31) integrated exactly over dt with alpha_d held;
 ``hold_margin`` gives the hold and mass-uncertainty margins of every row at an input u
 (:mod:`cogsym.symbolic.margins`; zero for soft rows and for margins switched off); the step evaluates
@@ -214,7 +214,6 @@ def build_model(spec: ModelSpec) -> Model:
         ),
         "nominal": named_function(nm, "nominal", nominal_in, nominal_out),
         "rows": named_function(nm, "rows", row_in, rows_out),
-        "control": named_function(nm, "control", nominal_in | W, nominal_out | rows_out, cse=True),
         "barriers": named_function(nm, "barriers", X, {"h": h}),
         "margins": named_function(nm, "margins", X | {"alpha": system.alpha, "tau_h_max": tau_h_max}, {"delta": delta}),
         "kinematics": named_function(
@@ -239,13 +238,18 @@ def build_model(spec: ModelSpec) -> Model:
     fast, z_syms, z_exprs = cs.extract_parametric(cs.vertcat(nu_sd, nu_unc), cs.vertcat(*slow_in.values()),
                                                   {"extract_trivial": True})
     z = cs.vertcat(*z_syms) if z_syms else cs.SX.sym("z", 0)
-    fns["hold_state"] = named_function(nm, "hold_state", slow_in, {"z": cs.vertcat(*z_exprs) if z_exprs else z},
-                                       cse=True)
+    z_state = cs.vertcat(*z_exprs) if z_exprs else z
+    fns["hold_state"] = named_function(nm, "hold_state", slow_in, {"z": z_state}, cse=True)
+    fns["control"] = named_function(nm, "control", nominal_in | W | {"dt": dt},
+                                    nominal_out | rows_out | {"hold_z": z_state}, cse=True)
     fns["hold_input"] = named_function(nm, "hold_input", {"z": z, "u": system.u},
                                        {"nu_sd": fast[:m], "nu_unc": fast[m:]}, cse=True)
-    fns["hold_input_jacobian"] = named_function(
-        nm, "hold_input_jacobian", {"z": z, "u": system.u}, {"dnu_du": cs.jacobian(fast[:m] + fast[m:], system.u)},
-        cse=True)
+    # row by row in reverse mode: each row's gradient touches its own terms and the ones it shares, where
+    # the forward mode's sweep per input runs over every row's terms
+    total = fast[:m] + fast[m:]
+    dnu_du = cs.vertcat(*(cs.gradient(total[i], system.u).T for i in range(m)))
+    fns["hold_input_jacobian"] = named_function(nm, "hold_input_jacobian", {"z": z, "u": system.u},
+                                                {"dnu_du": dnu_du}, cse=True)
     fns["human_directions"] = named_function(
         nm, "human_directions", X | {"alpha": system.alpha}, {"Ld": cs.vertcat(*(d.Ld_psi for d in derived))})
     fns["psi_last"] = named_function(
