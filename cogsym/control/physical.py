@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
-#: how close to h_i = 0 a boundary state is taken to lie (relative to 1 + |h| at the start)
+#: how close to h_i = 0 a boundary state is taken to lie (|h_i|, in h_i's units)
 ON_BOUNDARY_TOL = 1e-10
 #: Newton steps onto h_i = 0
 NEWTON_STEPS = 30
@@ -96,9 +96,9 @@ def _position_barriers(model) -> list:
     return out
 
 
-def _boundary(model, d, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def _boundary(model, d, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The angles q0 (count, n) moved onto h = 0 of barrier d by Newton steps along dh/dq (the least
-    change per step); rows that did not land there, or left the joint box, are NaN."""
+    change per step), and dh/dq there; only the rows that landed there inside the joint box."""
     q = model.system.q
     f = cs.Function("h_grad", [q], [d.h, cs.gradient(d.h, q)]).map(len(q0))
     Q = q0.copy()
@@ -106,17 +106,16 @@ def _boundary(model, d, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.nd
         h, g = (np.asarray(o) for o in f(Q.T))
         h, g = h.ravel(), g.T
         Q = Q - (h / np.maximum(np.sum(g * g, axis=1), 1e-300))[:, None] * g
-    h = np.asarray(f(Q.T)[0]).ravel()
-    ok = (np.abs(h) <= ON_BOUNDARY_TOL * (1.0 + np.abs(h))) & np.all((Q >= lo) & (Q <= hi), axis=1)
-    Q[~ok] = np.nan
-    return Q
+    h, g = (np.asarray(o) for o in f(Q.T))
+    ok = (np.abs(h.ravel()) <= ON_BOUNDARY_TOL) & np.all((Q >= lo) & (Q <= hi), axis=1)
+    return Q[ok], g.T[ok]
 
 
-def physical_limit(loaded, params, plants: np.ndarray, *, samples: int = 400, seed: int = 0,
-                   chain=None, joint_box=None) -> PhysicalLimit:
+def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, joint_box: tuple,
+                   samples: int = 400, seed: int = 0) -> PhysicalLimit:
     """The physical limit of the module docstring over ``samples`` boundary states per barrier and the
     ``plants`` (rows of link-mass factors). ``chain`` (x, alpha -> every hard chain element) and
-    ``joint_box`` ((lo, hi)) are the envelope's; :mod:`cogsym.control.envelope` passes them."""
+    ``joint_box`` ((lo, hi)) are the envelope's (:mod:`cogsym.control.envelope`)."""
     model = loaded.model
     system = model.system
     n = system.n
@@ -128,10 +127,9 @@ def physical_limit(loaded, params, plants: np.ndarray, *, samples: int = 400, se
         return none
     rng = np.random.default_rng(seed)
     lo, hi = joint_box
-    xs, names = [], []
+    xs, grads, names = [], [], []
     for d in barriers:
-        Q = _boundary(model, d, rng.uniform(lo, hi, (samples, n)), lo, hi)
-        Q = Q[~np.isnan(Q).any(axis=1)]
+        Q, C = _boundary(model, d, rng.uniform(lo, hi, (samples, n)), lo, hi)
         if not len(Q):
             continue
         x = np.zeros((len(Q), system.nx))
@@ -139,18 +137,12 @@ def physical_limit(loaded, params, plants: np.ndarray, *, samples: int = 400, se
         x[:, 2 * n:] = 0.5  # attention and trust inside [0, 1]: no hard row depends on them
         inside = np.all(np.asarray(chain.map(len(Q))(x.T, np.full((1, len(Q)), alpha))) >= -CHAIN_TOL, axis=0)
         xs.append(x[inside])
+        grads.append(C[inside])
         names += [d.name] * int(inside.sum())
     if not names:
         return none
-    X = np.vstack(xs)
+    X, C = np.vstack(xs), np.vstack(grads)
     count = len(X)
-    grads = {}
-    for d in barriers:
-        grads[d.name] = cs.Function("grad", [system.q], [cs.gradient(d.h, system.q)]).map(count)
-    C = np.empty((count, n))
-    for name, f in grads.items():
-        rows = np.array(names) == name
-        C[rows] = np.asarray(f(X[:, :n].T)).T[rows]
     xdot = loaded.mapped("plant_xdot", count * (n + 1))
     best = None
     for scale in plants:
