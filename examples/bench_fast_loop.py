@@ -107,7 +107,8 @@ def main(argv: list[str] | None = None) -> dict:
         "scenario_python_ms": float(np.median(walls_py)) * 1e3,
         "states": len(cases), "steps_per_scenario": len(tr["t"]),
         # what the timed C step computes, against the Python controller (clarabel) on the same states
-        "agree_max_rel": max(agree), "agree_states_over_1e-6": int(np.sum(np.array(agree) > 1e-6)),
+        # (np.max: a state where either u is not finite makes it nan, where max() would skip it)
+        "agree_max_rel": float(np.max(agree)), "agree_states_over_1e-6": int(np.sum(~(np.array(agree) <= 1e-6))),
     }
     print(f"paper_2link control step over {len(cases)} states of the disturbance scenario (proposed)")
     print(f"  (a) C tight loop        median {a_med:7.3f} us   p99 {a_p99:7.3f} us   (hold rows on, the default)")
