@@ -224,6 +224,20 @@ def test_the_guaranteed_bound_never_exceeds_the_physical_limit(limited, capsys, 
     assert exact.tau_h_max_physical is None and "no torque is limited" in exact.physical["sentence"]
 
 
+def test_motors_too_weak_for_gravity_give_a_physical_limit_of_zero_said_in_one_line(build_dir):
+    """With motors of 20 N m the paper's arm at alpha = 1 - eps cannot keep a barrier from crossing against
+    gravity even with no human torque: the limit is 0 and its sentence says so."""
+    from cogsym.control.envelope import _joint_box, _pieces, _plants
+    from cogsym.control.physical import physical_limit
+
+    p = Params().override(control={"tau_r_max_Nm": 20.0})
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    lim = physical_limit(loaded, p, _plants(loaded, p, np.random.default_rng(0)), chain=_pieces(loaded).chain,
+                         joint_box=_joint_box(loaded))
+    assert lim.tau_h_max == 0.0 and lim.motors + lim.gravity < 0.0, lim
+    assert "even with no human torque" in lim.sentence() and "\n" not in lim.sentence()
+
+
 def test_a_model_without_a_hard_barrier_has_no_envelope(build_dir):
     p = Params().override(envelope=QUICK)
     soft = Barrier(name="A", h=lambda s: s.A - 0.4, class_k=ClassK.linear(1.0), hard=False, kind="attention")
