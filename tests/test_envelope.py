@@ -28,12 +28,17 @@ MASSES_REL = 0.1
 BOX = {"uncertainty": {"masses_rel": MASSES_REL}}
 
 
+def _quick_envelope(build_dir, **override):
+    """(loaded, params, envelope) of the paper's arm with ``override`` and the QUICK search."""
+    p = Params().override(envelope=QUICK, **override)
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    env, _ = envelope_for(loaded, p)
+    return loaded, p, env
+
+
 @pytest.fixture(scope="module")
 def robust(build_dir):
-    p = Params().override(envelope=QUICK, **BOX)
-    loaded = load(paper_2link(p), build_dir=build_dir)
-    env, cached = envelope_for(loaded, p)
-    return loaded, p, env
+    return _quick_envelope(build_dir, **BOX)
 
 
 def _witness(env) -> tuple[_States, int]:
@@ -175,10 +180,7 @@ TORQUE_LIMITED = {"control": {"tau_r_max_Nm": 150.0}}
 
 @pytest.fixture(scope="module")
 def limited(build_dir):
-    p = Params().override(envelope=QUICK, **TORQUE_LIMITED)
-    loaded = load(paper_2link(p), build_dir=build_dir)
-    env, _ = envelope_for(loaded, p)
-    return loaded, p, env
+    return _quick_envelope(build_dir, **TORQUE_LIMITED)
 
 
 def test_the_physical_limit_is_a_witness_no_controller_beats(limited):
@@ -219,8 +221,7 @@ def test_the_guaranteed_bound_never_exceeds_the_physical_limit(limited, capsys, 
     loaded, p, env = limited
     assert env.tau_h_max_guaranteed <= env.tau_h_max_physical
     assert env.summary()["tau_h_max_physical"] == env.tau_h_max_physical
-    exact, _ = envelope_for(load(paper_2link(Params().override(envelope=QUICK)), build_dir=build_dir),
-                            Params().override(envelope=QUICK))
+    _, _, exact = _quick_envelope(build_dir)
     assert exact.tau_h_max_physical is None and "no torque is limited" in exact.physical["sentence"]
 
 

@@ -673,6 +673,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
         limited = [phys.sentence()] + limited
         tau_env = min(tau_env, phys.tau_h_max)
     witness["tau_star"] = tau_env
+    physical = phys.to_dict()
     say(f"hold certificate at {tau_env:.3f} N m")
     worst = np.argsort(best)[: min(len(best), HOLD_WORST)]
     rand = rng.choice(len(best), size=min(len(best), int(settings.hold_states)), replace=False)
@@ -686,7 +687,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
                     states=visited, hold_psi_min=cert.psi_min, hold_ratio=cert.ratio, hold_checks=cert.checks,
                     settings=settings.to_dict() | {"tau_cap": TAU_CAP, "resolution": RESOLUTION,
                                                    "version": SEARCH_VERSION},
-                    tau_h_max_physical=phys.to_dict()["tau_h_max_physical"], physical=phys.to_dict())
+                    tau_h_max_physical=physical["tau_h_max_physical"], physical=physical)
 
 
 # ----------------------------------------------------------------------------------------------
