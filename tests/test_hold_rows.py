@@ -39,6 +39,41 @@ def test_the_speed_form_is_read_off_the_ball_and_the_weighted_joints(paper_model
     assert speed_form(obstacle, system) is None
 
 
+@pytest.mark.parametrize("name", ["paper_2link", "planar_3link", "ur5"])
+def test_the_jerk_from_the_bias_is_the_jerk_from_the_mass_matrix(name, rng):
+    """HoldDynamics takes Mdot = (D + D') / 2 from D = dn/dqd; here the jerk -M^-1 (Mdot a + dn/dq qd + D a)
+    with Mdot = dM/dq[qd] differentiated from M itself, at random states and torques."""
+    system = build_model(model_spec(name)).system
+    dyn = HoldDynamics.of(system, 2)
+    q, qd, M = system.q, system.qd, system.robot.mass_matrix(system.q)
+    nb = system.robot.bias(q, qd)
+    direct = -cs.solve(M, cs.jtimes(M, q, qd) @ dyn.a + cs.jtimes(nb, q, qd) + cs.jacobian(nb, qd) @ dyn.a)
+    f = cs.Function("j", [system.x, system.u, system.alpha], [dyn.jerk, direct, dyn.Mdot, cs.jtimes(M, q, qd)])
+    n = system.n
+    for _ in range(20):
+        x = np.r_[rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), 0.5, 0.5]
+        jerk, jerk_direct, Mdot, Mdot_direct = (np.array(v, float) for v in f(x, rng.normal(0, 20, n + 1), 0.4))
+        # the same quantity by two exact routes: round-off of the largest term
+        assert np.allclose(Mdot, Mdot_direct, rtol=1e-9, atol=1e-9 * np.abs(Mdot_direct).max())
+        assert np.allclose(jerk, jerk_direct, rtol=1e-8, atol=1e-8 * np.abs(jerk_direct).max())
+
+
+def test_a_bias_with_damping_is_refused_by_the_hold_rows():
+    """A viscous term in the bias breaks Mdot = (D + D') / 2; the derivation says so instead of a wrong jerk."""
+    from cogsym.declare.robots import PlanarArm
+    from cogsym.declare.params import Params
+    from cogsym.declare.system import augmented_system
+    from cogsym.errors import ModelError
+
+    class Damped(PlanarArm):
+        def bias(self, q, qd):
+            return super().bias(q, qd) + 0.5 * qd
+
+    system = augmented_system(Damped("damped", (1.0, 1.0), (1.0, 1.0)), Params().cognitive)
+    with pytest.raises(ModelError, match="no friction or damping"):
+        HoldDynamics.of(system, 2)
+
+
 # layer 2 ----------------------------------------------------------------------------------------
 def _speed_margin(model, second_order: bool) -> cs.Function:
     system = model.system

@@ -253,3 +253,37 @@ def christoffel(M: cs.SX, q: cs.SX, qd: cs.SX) -> cs.SX:
         for j in range(n):
             C[k, j] = sum(0.5 * (dM[j][k, i] + dM[i][k, j] - dM[j][i, k]) * qd[i] for i in range(n))
     return C
+
+
+def _lower_solve(L: cs.SX, b: cs.SX) -> cs.SX:
+    """x with L x = b for a lower-triangular L (n, n) and b (n, k), by forward substitution."""
+    n = L.shape[0]
+    rows = []
+    for i in range(n):
+        acc = b[i, :]
+        for j in range(i):
+            acc = acc - L[i, j] * rows[j]
+        rows.append(acc / L[i, i])
+    return cs.vertcat(*rows)
+
+
+def _upper_solve(R: cs.SX, b: cs.SX) -> cs.SX:
+    """x with R x = b for an upper-triangular R (n, n) and b (n, k), by back substitution."""
+    n = R.shape[0]
+    rows = [None] * n
+    for i in reversed(range(n)):
+        acc = b[i, :]
+        for j in range(i + 1, n):
+            acc = acc - R[i, j] * rows[j]
+        rows[i] = acc / R[i, i]
+    return cs.vertcat(*rows)
+
+
+def chol_solve(R: cs.SX, y: cs.SX) -> cs.SX:
+    """M^-1 y for M = R' R, R upper triangular (y: (n, k))."""
+    return _upper_solve(R, _lower_solve(R.T, y))
+
+
+def spd_inverse(M: cs.SX) -> cs.SX:
+    """M^-1 of a symmetric positive definite M (a mass matrix), by its Cholesky factor."""
+    return chol_solve(cs.chol(M), cs.SX.eye(M.shape[0]))

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import casadi as cs
 
 from cogsym.declare.params import CognitiveParams
-from cogsym.declare.robots import Robot
+from cogsym.declare.robots import Robot, spd_inverse
 
 
 @dataclass(frozen=True)
@@ -99,8 +99,7 @@ def augmented_system(robot: Robot, cog: CognitiveParams) -> AugmentedSystem:
     q, qd, A, T = x[:n], x[n : 2 * n], x[2 * n], x[2 * n + 1]
 
     M = robot.mass_matrix(q)
-    # cs.inv of an SX matrix is cs.solve(M, I) by a symbolic QR (as many instructions), not a cofactor inverse
-    Minv = cs.inv(M)
+    Minv = spd_inverse(M)
     qdd_free = Minv @ (-robot.bias(q, qd))
     A_dot = -(cog.lambda0 + cog.mu * c_task) * A + cog.gamma * T * (1 - A)
     T_dot = -cog.beta1 * (T - cog.T_base) + cog.beta2 * A * (1 - T) - cog.beta3 * f_int

@@ -7,10 +7,11 @@ expressions of the joint positions ``q`` (n,) and speeds ``qd`` (n,),
 
 for the end effector and any other link frame F (positions in the world frame, the
 Jacobian of the frame origin's velocity in world axes: Pinocchio's
-LOCAL_WORLD_ALIGNED). M, bias and G come from adam (``adam-robotics[casadi]``: CRBA and
-RNEA written in CasADi); adam is floating-base, so the base pose is the identity, its
-velocity zero, and the joint blocks ``[6:]`` are taken. adam gives no C matrix; where
-the theory needs one (Mdot - 2C skew-symmetric) it is the Christoffel C of M
+LOCAL_WORLD_ALIGNED). M and the frames come from adam (``adam-robotics[casadi]``: CRBA and
+forward kinematics written in CasADi); adam is floating-base, so the base pose is the identity,
+its velocity zero, and the joint blocks ``[6:]`` are taken. bias = ID(q, qd, 0) and
+G = ID(q, 0, 0) are cogsym's own recursion (:func:`rnea`, below). There is no C matrix in
+either; where the theory needs one (Mdot - 2C skew-symmetric) it is the Christoffel C of M
 (:func:`cogsym.declare.robots.christoffel`).
 
 The URDF text is prepared before adam (and the MuJoCo plant) read it:
@@ -31,11 +32,10 @@ M = sum M_i and bias = sum n_i exactly, and scaling link i's mass with its inert
 (M_i, n_i).
 
 The inverse dynamics ID(q, qd, a) = M(q) a + bias(q, qd) (``inverse_dynamics``, whose
-derivative the MPC's stage Jacobian needs) is cogsym's own recursive Newton-Euler pass over
-the URDF's tree (:func:`rnea`), with the joint accelerations as an input, which adam's RNEA
-does not take; it and its Jacobian in (q, qd) are smaller than adam's M a + bias and its
-Jacobian (tests/test_urdf.py prints both and checks them against Pinocchio's rnea and its
-derivatives).
+derivative the MPC's stage Jacobian and the hold rows' jerk need) is cogsym's own recursive
+Newton-Euler pass over the URDF's tree (:func:`rnea`), with the joint accelerations as an input,
+which adam's RNEA does not take; it and its Jacobian in (q, qd) are smaller than adam's M a + bias
+and its Jacobian (tests/test_urdf.py checks them against Pinocchio's rnea and its derivatives).
 
 Limits come from each joint's ``<limit>``: ``lower``/``upper`` (a ``continuous`` joint
 has none), ``velocity`` and ``effort`` (missing or 0: no limit).
@@ -393,10 +393,12 @@ class UrdfArm(Robot):
         return self._dynamics(q, cs.SX.zeros(self.n))[0]
 
     def bias(self, q: cs.SX, qd: cs.SX) -> cs.SX:
-        return self._dynamics(q, qd)[1]
+        """C(q, qd) qd + G(q) = ID(q, qd, 0), by :func:`rnea` (fewer instructions than adam's, and the
+        same graph as its derivatives in the hold rows)."""
+        return self._rnea(q, qd, cs.SX.zeros(self.n))
 
     def gravity(self, q: cs.SX) -> cs.SX:
-        return self._dynamics(q, cs.SX.zeros(self.n))[2]
+        return self._rnea(q, cs.SX.zeros(self.n), cs.SX.zeros(self.n))
 
     def coriolis(self, q: cs.SX, qd: cs.SX) -> cs.SX:
         return christoffel(self.mass_matrix(q), q, qd)
@@ -414,7 +416,13 @@ class UrdfArm(Robot):
 
     def inverse_dynamics(self, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
         """M(q) a + bias(q, qd) by cogsym's RNEA of the prepared URDF (:func:`rnea`)."""
-        return rnea(self.urdf_text, self.joints, self.g0, q, qd, a)
+        return self._rnea(q, qd, a)
+
+    @cached_property
+    def _rnea(self) -> cs.Function:
+        a = cs.SX.sym("a", self.n)
+        return cs.Function("rnea", [self._q, self._qd, a],
+                           [rnea(self.urdf_text, self.joints, self.g0, self._q, self._qd, a)])
 
     def joint_limits(self) -> JointLimits:
         return self.limits

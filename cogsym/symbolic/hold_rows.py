@@ -65,7 +65,9 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
+from cogsym.declare.robots import chol_solve
 from cogsym.declare.system import AugmentedSystem
+from cogsym.errors import ModelError
 from cogsym.symbolic.hocbf import DerivedBarrier
 
 #: the smallest square a norm of the margins takes the root of: far below any square that matters
@@ -124,40 +126,6 @@ def affine_in(expr: cs.SX, u: cs.SX) -> cs.SX:
     return cs.substitute(expr, u, cs.DM.zeros(u.shape)) + jac @ u
 
 
-def _lower_solve(L: cs.SX, b: cs.SX) -> cs.SX:
-    """x with L x = b for a lower-triangular L (n, n) and b (n, k), by forward substitution."""
-    n = L.shape[0]
-    rows = []
-    for i in range(n):
-        acc = b[i, :]
-        for j in range(i):
-            acc = acc - L[i, j] * rows[j]
-        rows.append(acc / L[i, i])
-    return cs.vertcat(*rows)
-
-
-def _upper_solve(R: cs.SX, b: cs.SX) -> cs.SX:
-    """x with R x = b for an upper-triangular R (n, n) and b (n, k), by back substitution."""
-    n = R.shape[0]
-    rows = [None] * n
-    for i in reversed(range(n)):
-        acc = b[i, :]
-        for j in range(i + 1, n):
-            acc = acc - R[i, j] * rows[j]
-        rows[i] = acc / R[i, i]
-    return cs.vertcat(*rows)
-
-
-def _chol_solve(R: cs.SX, y: cs.SX) -> cs.SX:
-    """M^-1 y for M = R' R, R upper triangular (y: (n, k))."""
-    return _upper_solve(R, _lower_solve(R.T, y))
-
-
-def spd_inverse(M: cs.SX) -> cs.SX:
-    """M^-1 of a symmetric positive definite M (a mass matrix), by its Cholesky factor."""
-    return _chol_solve(cs.chol(M), cs.SX.eye(M.shape[0]))
-
-
 @dataclass(frozen=True)
 class HoldDynamics:
     """What every hold row of a model shares at the sample: the Cholesky factor R of M (M = R' R), M^-1,
@@ -175,22 +143,34 @@ class HoldDynamics:
 
     def minv(self, y: cs.SX) -> cs.SX:
         """M^-1 y (y: (n, k))."""
-        return _chol_solve(self.R, y)
+        return chol_solve(self.R, y)
 
     @staticmethod
     def of(system: AugmentedSystem, order: int) -> "HoldDynamics":
-        """The pieces at the sample; the snap's coefficients only for ``order`` 3."""
+        """The pieces at the sample; the snap's coefficients only for ``order`` 3.
+
+        With D = dn/dqd and the bias n = C qd + G, C of M's Christoffel symbols (quadratic in qd),
+        D = 2 C and Mdot = C + C' = (D + D') / 2, so that the jerk's right-hand side is
+
+            Mdot a + dn/dq qd + D a = dn/dq qd + (Mdot + D) a,
+
+        one Jacobian of the bias and one directional derivative, with no derivative of M (whose
+        graph, a 7-joint arm's CRBA differentiated along qd, is larger than the rest together).
+        :func:`check_christoffel` holds the robot to that form."""
         robot, q, qd = system.robot, system.q, system.qd
         M = robot.mass_matrix(q)
         n_bias = robot.bias(q, qd)
         R = cs.chol(M)
-        Mdot = cs.jtimes(M, q, qd)
         dn_dqd = cs.jacobian(n_bias, qd)
+        Mdot = 0.5 * (dn_dqd + dn_dqd.T)
+        check_christoffel(robot, M, Mdot, q, qd)
+        dn_dq_qd = cs.jtimes(n_bias, q, qd)
+        K = Mdot + dn_dqd
         tau = (1 - system.alpha) * system.tau_r
-        solve = lambda y: _chol_solve(R, y)  # noqa: E731
+        solve = lambda y: chol_solve(R, y)  # noqa: E731
         Minv = solve(cs.SX.eye(system.n))  # spd_inverse(M), sharing R
         a = affine_in(solve(tau - n_bias), system.u)
-        jerk = affine_in(-solve(Mdot @ a + cs.jtimes(n_bias, q, qd) + dn_dqd @ a), system.u)
+        jerk = affine_in(-solve(dn_dq_qd + K @ a), system.u)
         net = affine_in(tau - n_bias, system.u)
         if order == 2:
             return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, net, None)
@@ -198,7 +178,7 @@ class HoldDynamics:
         # value, Jacobian and Hessians at Delta = 0 (the snap is quadratic in the torque)
         tau_s, delta = cs.SX.sym("tau", system.n), cs.SX.sym("delta", system.n)
         acc = solve(tau_s - n_bias)
-        jerk_s = -solve(Mdot @ acc + cs.jtimes(n_bias, q, qd) + dn_dqd @ acc)
+        jerk_s = -solve(dn_dq_qd + K @ acc)
         snap_s = cs.jtimes(jerk_s, q, qd) + cs.jtimes(jerk_s, qd, acc)  # tau held, the state moving
         snap_d = cs.substitute(snap_s, tau_s, n_bias + delta)
         zero = cs.DM.zeros(system.n)
@@ -206,6 +186,30 @@ class HoldDynamics:
         c1 = cs.substitute(cs.jacobian(snap_d, delta), delta, zero)
         c2 = [cs.hessian(snap_d[i], delta)[0] for i in range(system.n)]
         return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, net, (c0, c1, c2))
+
+
+#: the states :func:`check_christoffel` compares Mdot at, and its relative tolerance (a few hundred
+#: round-offs of the largest entry: the two sides are the same quantity by two exact routes)
+CHRISTOFFEL_STATES = 4
+CHRISTOFFEL_RTOL = 1e-9
+
+
+def check_christoffel(robot, M: cs.SX, Mdot: cs.SX, q: cs.SX, qd: cs.SX) -> None:
+    """ModelError unless ``Mdot`` ((dn/dqd + dn/dqd') / 2) equals dM/dq[qd] at CHRISTOFFEL_STATES
+    seeded random states: the hold rows' jerk takes Mdot from the bias, which holds when the bias is
+    C qd + G with C of M's Christoffel symbols (a rigid-body model; no friction or damping in it)."""
+    f = cs.Function("christoffel_check", [q, qd], [cs.jtimes(M, q, qd), Mdot])
+    rng = np.random.default_rng(0)
+    for _ in range(CHRISTOFFEL_STATES):
+        qv, qdv = rng.uniform(-np.pi, np.pi, q.shape[0]), rng.uniform(-1.0, 1.0, q.shape[0])
+        direct, from_bias = (np.array(v, float) for v in f(qv, qdv))
+        scale = max(1.0, np.abs(direct).max())
+        if not np.abs(direct - from_bias).max() <= CHRISTOFFEL_RTOL * scale:
+            raise ModelError(
+                f"robot {robot.name!r}: its bias is not C(q, qd) qd + G(q) with C from M's Christoffel symbols "
+                f"(dM/dq[qd] differs from (dn/dqd + dn/dqd')/2 by {np.abs(direct - from_bias).max():.3g} at "
+                f"q = {np.round(qv, 3).tolist()}, qd = {np.round(qdv, 3).tolist()}); the hold rows need a rigid-body "
+                "bias (no friction or damping in Robot.bias), or safety.sampled_data_margin = false")
 
 
 def is_position_form(d: DerivedBarrier, system: AugmentedSystem) -> bool:

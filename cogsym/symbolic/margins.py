@@ -105,11 +105,12 @@ from dataclasses import dataclass
 
 import casadi as cs
 
+from cogsym.declare.robots import spd_inverse
 from cogsym.declare.system import AugmentedSystem
 from cogsym.errors import ModelError
 from cogsym.symbolic.hocbf import DerivedBarrier
 from cogsym.symbolic.hold_rows import (HoldDynamics, floored_norm, floored_root, is_position_form, position_hold_margin,
-                                      spd_inverse, speed_form, speed_hold_margin)
+                                      speed_form, speed_hold_margin)
 
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
 MARGIN_SOLVES = 12
