@@ -23,7 +23,7 @@ from cogsym.declare.barriers import ClassK, joint_speed_barrier, obstacle_barrie
 from cogsym.declare.registry import MODELS, model_spec
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.symbolic.hocbf import derive
-from cogsym.symbolic.hold_rows import HoldDynamics, speed_form, speed_hold_margin
+from cogsym.symbolic.hold_rows import HoldDynamics, is_position_form, second_time_derivative, speed_form, speed_hold_margin
 from cogsym.symbolic.model import build_model
 
 
@@ -56,6 +56,29 @@ def test_the_jerk_from_the_bias_is_the_jerk_from_the_mass_matrix(name, rng):
         # the same quantity by two exact routes: round-off of the largest term
         assert np.allclose(Mdot, Mdot_direct, rtol=1e-9, atol=1e-9 * np.abs(Mdot_direct).max())
         assert np.allclose(jerk, jerk_direct, rtol=1e-8, atol=1e-8 * np.abs(jerk_direct).max())
+
+
+@pytest.mark.parametrize("name", ["paper_2link", "ur5"])
+def test_the_second_time_derivative_of_psi_matches_central_differences(name, rng):
+    """second_time_derivative (two derivatives in t) against (psi(h) - 2 psi(0) + psi(-h)) / h^2 along the
+    same cubic motion, for every position row's psi."""
+    model = build_model(model_spec(name))
+    system, n = model.system, model.system.n
+    q, qd = system.q, system.qd
+    acc, jrk, t = cs.SX.sym("acc", n), cs.SX.sym("jrk", n), cs.SX.sym("t")
+    rows = [d.psi[-1] for d in model.derived if d.barrier.hard and is_position_form(d, system)]
+    psi = cs.vertcat(*rows)
+    exact = cs.Function("d2", [system.x, acc, jrk], [second_time_derivative(psi, q, qd, acc, jrk)])
+    along = cs.Function("psi_t", [system.x, acc, jrk, t], [cs.substitute(
+        psi, cs.vertcat(q, qd), cs.vertcat(q + t * qd + t * t / 2 * acc + t ** 3 / 6 * jrk, qd + t * acc + t * t / 2 * jrk))])
+    h = 1e-4
+    for _ in range(10):
+        x = np.r_[rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), 0.5, 0.5]
+        a, j = rng.normal(0, 5, n), rng.normal(0, 50, n)
+        fd = (np.array(along(x, a, j, h)) - 2 * np.array(along(x, a, j, 0.0)) + np.array(along(x, a, j, -h))) / h ** 2
+        # central differences: truncation O(h^2) times psi's fourth derivative, round-off eps |psi| / h^2
+        assert np.allclose(np.array(exact(x, a, j)), fd, rtol=1e-4, atol=1e-4 * (1.0 + np.abs(fd).max()))
+    assert len(rows) > 0
 
 
 def test_a_bias_with_damping_is_refused_by_the_hold_rows():

@@ -221,6 +221,16 @@ def is_position_form(d: DerivedBarrier, system: AugmentedSystem) -> bool:
     return not cs.depends_on(cs.jacobian(psi, system.qd), system.qd)
 
 
+def second_time_derivative(psi: cs.SX, q: cs.SX, qd: cs.SX, acc: cs.SX, jrk: cs.SX) -> cs.SX:
+    """d^2/dt^2 psi(q(t), qd(t)) at t = 0 along q(t) = q + t qd + t^2/2 acc + t^3/6 jrk, by two
+    derivatives in the one scalar t (the same value as nested directional derivatives in q and qd,
+    in fewer instructions)."""
+    t = cs.SX.sym("t")
+    moving = cs.substitute(psi, cs.vertcat(q, qd),
+                           cs.vertcat(q + t * qd + t * t / 2 * acc + t ** 3 / 6 * jrk, qd + t * acc + t * t / 2 * jrk))
+    return cs.substitute(cs.jacobian(cs.jacobian(moving, t), t), t, 0.0)
+
+
 def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDynamics, tau_h_max: cs.SX,
                          dt: cs.SX, box=None) -> cs.SX:
     """nu_sd(x, u) of a position row (:func:`is_position_form`): along the hold, with R(x, u) the row's
@@ -248,8 +258,7 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
     acc, jrk = cs.SX.sym("qdd", n), cs.SX.sym("qddd", n)
     F = cs.jtimes(psi, q, qd)
     c_j = cs.jacobian(psi, qd)  # (1, n), a function of q
-    d1 = F + c_j @ acc
-    d2 = cs.jtimes(d1, q, qd) + cs.jtimes(d1, qd, acc) + c_j @ jrk
+    d2 = second_time_derivative(psi, q, qd, acc, jrk)
     Q_model = affine_in(cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk)), system.u)
     at = system.alpha * tau_h_max
     c_jM = dyn.minv(c_j.T).T  # c_j M^-1
