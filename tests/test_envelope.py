@@ -248,3 +248,22 @@ def test_a_model_without_a_hard_barrier_has_no_envelope(build_dir):
     # a run of it states no guarantee and still runs
     assert "no hard barrier" in why_no_envelope(loaded)
     assert why_no_envelope(load(paper_2link(p), build_dir=build_dir)) is None
+
+
+def test_full_correction_authority_lifts_the_physical_limit_of_a_capped_arm(build_dir):
+    """With control.tau_r_max_Nm = 150 the paper's arm keeps (1 - alpha) 150 N m at alpha = 1 - eps
+    ("scaled"), the whole 150 N m with "full": the same witness search gives a higher limit, and each is the
+    closed form of cogsym.control.physical with that torque."""
+    from cogsym.control.envelope import _joint_box, _pieces, _plants
+    from cogsym.control.physical import physical_limit
+
+    limits = {}
+    for mode in ("scaled", "full"):
+        p = Params().override(control={"tau_r_max_Nm": 150.0}, safety={"correction_authority": mode})
+        loaded = load(paper_2link(p), build_dir=build_dir)
+        lim = physical_limit(loaded, p, _plants(loaded, p, np.random.default_rng(0)), chain=_pieces(loaded).chain,
+                             joint_box=_joint_box(loaded), seed=0)
+        T = (1.0 - lim.alpha) * loaded.model.tau_r_max(lim.alpha)
+        assert np.allclose(T, 150.0 * (1.0 - lim.alpha) if mode == "scaled" else 150.0)
+        limits[mode] = lim.tau_h_max
+    assert limits["full"] > limits["scaled"] > 0.0, limits

@@ -203,6 +203,25 @@ def test_compiled_step_checks_itself_and_falls_back(loaded):
         fast.step(StepInputs(np.full(6, np.nan), 0.4, 0.0, 0.0, False, x[:2], np.zeros(2), np.zeros(2)))
 
 
+def test_full_correction_authority_bounds_the_applied_torque(build_dir):
+    """safety.correction_authority = "full" moves control.tau_r_max_Nm from tau_r to the torque the motor
+    applies: at alpha = 0.85 a nominal far past the bound is cut to (1 - alpha) tau_r = 150 N m at most,
+    where "scaled" (the paper's) leaves (1 - alpha) 150 = 22.5 N m; the compiled step and the Python
+    controller give the same torques."""
+    x = np.array([-1.2, 0.9, 0.0, 0.0, 0.8, 0.7])
+    inp = StepInputs(x, 0.85, 0.0, 0.0, False, x[:2], np.zeros(2), np.array([-300.0, 300.0]))
+    applied = {}
+    for mode in ("scaled", "full"):
+        p = Params().override(control={"tau_r_max_Nm": 150.0}, safety={"correction_authority": mode})
+        boxed = load(paper_2link(p), build_dir=build_dir)
+        fast, ref = FastStep(boxed, tau_h_max=1.0, dt=p.sim.dt_s), CbfQpController(boxed, p, tau_h_max=1.0)
+        r, rr = fast.step(inp), ref.step(inp)
+        assert np.allclose(r.u[:2], rr.u[:2], rtol=1e-6, atol=1e-6), (mode, r.u, rr.u)
+        applied[mode] = 0.15 * np.abs(r.u[:2])
+    assert applied["scaled"].max() == pytest.approx(22.5) and applied["full"].max() <= 150.0 + 1e-9
+    assert applied["full"].max() > 100.0, applied
+
+
 def test_two_models_step_in_one_process(loaded, build_dir):
     three = load(planar_3link(), build_dir=build_dir)
     f2 = FastStep(loaded, tau_h_max=1.0, dt=0.01)

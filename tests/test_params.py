@@ -55,6 +55,7 @@ def test_frozen():
         ("arm", "gravity_m_s2", "9.81", "expected a number"),
         ("safety", "A_min", float("nan"), "expected a number"),
         ("authority", "adaptive_thresholds", 1, "true or false"),
+        ("safety", "correction_authority", "half", "'scaled', 'full'"),
     ],
 )
 def test_bad_values_name_field_value_and_rule(section, key, value, words):

@@ -151,6 +151,10 @@ def require_fast_loop(model: Model) -> None:
         )
 
 
+#: the C of Model.tau_r_max for each safety.correction_authority
+TAU_MAX_C = {"scaled": "fmin(TAU_CAP, MOTOR[k] / (1.0 - alpha))", "full": "fmin(TAU_CAP, MOTOR[k]) / (1.0 - alpha)"}
+
+
 def generate_step(model: Model) -> dict[str, str]:
     """Header, step/loop source and bench source of ``model``'s fast loop."""
     require_fast_loop(model)
@@ -182,6 +186,8 @@ def generate_step(model: Model) -> dict[str, str]:
     subs = {
         "m": m, "M": m.upper(), "barriers": ", ".join(model.barrier_names), "tau_r_max": f"{cap:g}", "tau_r_max_c": tau_c,
         "motor_limits": ", ".join(f"{t:g}" for t in motors), "motor_limits_c": motor_c,
+        "correction_authority": model.spec.params.safety.correction_authority,
+        "tau_max_formula": TAU_MAX_C[model.spec.params.safety.correction_authority],
         "macros": _macros(model, lay, sum(kin_sizes)), "casadi_decls": casadi_decls(model), **sizes,
         "w_list": w_list, "qp_scale_list": qp_scale_list, "eps": eps, "one_minus_eps": 1.0 - eps, "eps_c": repr(float(eps)),
         "n_kin_res": len(kin_sizes), "kin_offsets": ", ".join(map(str, kin_offsets)), "work_checks": checks,

@@ -7,8 +7,9 @@ bias at rest)
 
     h_i'' = w ((1 - alpha) tau_r + alpha tau_h - G_p),        w = c M_p^-1.
 
-The motors apply |(1 - alpha) tau_r,k| <= T_k(alpha) (``control.tau_r_max_Nm`` times 1 - alpha, and
-the motors' own limits, :meth:`cogsym.symbolic.model.Model.tau_r_max`); the human any
+The motors apply |(1 - alpha) tau_r,k| <= T_k(alpha) (``control.tau_r_max_Nm`` times 1 - alpha with
+``safety.correction_authority = "scaled"``, itself with "full", and the motors' own limits:
+:meth:`cogsym.symbolic.model.Model.tau_r_max`); the human any
 ||tau_h|| <= tau_bar. The two enter h_i'' separately, so whatever the order of play
 
     max over tau_r of min over tau_h of h_i''  =  sum_k |w_k| T_k(alpha) - w G_p - alpha tau_bar ||w||.

@@ -329,6 +329,11 @@ class SafetyParams(Section):
     # term is dt^2 / 6 times the snap: URDF arms take 2 (cogsym.declare.derive), the planar arms at 100 Hz 3
     # (tests/test_hold_rows.py holds both against dense integration)
     hold_taylor_order: int = param(3, lambda v: v in (2, 3), "2 or 3", kind="int")
+    # Where control.tau_r_max_Nm bounds the robot's torque. "scaled" (the paper's, (15)): on tau_r, so the
+    # motor applies at most (1 - alpha) tau_r_max_Nm and a human-dominant alpha weakens the safety filter
+    # itself. "full": on the torque the motor applies, (1 - alpha) tau_r, as a URDF's effort limit already
+    # is, so the filter's correction keeps the whole of it at every alpha (Model.tau_r_max)
+    correction_authority: str = _str("scaled", ("scaled", "full"))
 
 
 def mass_corners(n: int, r: float) -> list[tuple[float, ...]]:
