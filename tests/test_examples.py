@@ -25,6 +25,15 @@ def _timing(t: dict) -> None:
     assert 0 <= t["median_us"] <= t["p99_us"] < math.inf, t
 
 
+def test_row_costs_counts_every_hard_row_of_a_model():
+    res = _main("row_costs.py")(["--model", "paper_2link"])
+    hard = [k[: -len("_hold_margin")] for k in res if k.endswith("_hold_margin")]
+    assert "paper_2link_v" in hard and "paper_2link_obs0" in hard, hard
+    for row in hard:
+        assert res[f"{row}_hold_margin"] >= res[f"{row}_psi"] > 0
+    assert res["paper_2link_control_instructions"] > res["paper_2link_rows_instructions"] > 0
+
+
 def test_bench_rows_runs_and_reports_every_number(capsys):
     res = _main("bench_rows.py")(["--samples", "20", "--batch", "5"])
     for key in ("rows_cffi_bound", "rows_cffi_dict", "rows_casadi_function", "python_empty_call"):

@@ -23,7 +23,8 @@ from cogsym.declare.barriers import ClassK, joint_speed_barrier, obstacle_barrie
 from cogsym.declare.registry import MODELS, model_spec
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.symbolic.hocbf import derive
-from cogsym.symbolic.hold_rows import HoldDynamics, is_position_form, second_time_derivative, speed_form, speed_hold_margin
+from cogsym.symbolic.hold_rows import (HoldDynamics, is_position_form, is_sphere_form, second_time_derivative, speed_form,
+                                      speed_hold_margin, sphere_terms)
 from cogsym.symbolic.model import build_model
 
 
@@ -79,6 +80,30 @@ def test_the_second_time_derivative_of_psi_matches_central_differences(name, rng
         # central differences: truncation O(h^2) times psi's fourth derivative, round-off eps |psi| / h^2
         assert np.allclose(np.array(exact(x, a, j)), fd, rtol=1e-4, atol=1e-4 * (1.0 + np.abs(fd).max()))
     assert len(rows) > 0
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_the_sphere_rows_terms_from_the_points_motion_are_the_derivatives_of_psi(name, rng):
+    """sphere_terms (the point's motion by the URDF recursion, the chain in h's derivatives) against the
+    derivatives of psi in (q, qd) that the other position rows take: c_j, its rate, dF/dqd and psi''."""
+    model = build_model(model_spec(name))
+    system, n = model.system, model.system.n
+    q, qd = system.q, system.qd
+    acc, jrk = cs.SX.sym("acc", n), cs.SX.sym("jrk", n)
+    spheres = [d for d in model.derived if is_sphere_form(d)]
+    assert spheres
+    for d in spheres:
+        psi = d.psi[-1]
+        c_j = cs.jacobian(psi, qd)
+        ref = [c_j, cs.jtimes(c_j, q, qd), cs.jacobian(cs.jtimes(psi, q, qd), qd),
+               second_time_derivative(psi, q, qd, acc, jrk)]
+        f = cs.Function("f", [system.x, acc, jrk], [*sphere_terms(d, system, acc, jrk), *ref])
+        for _ in range(5):
+            x = np.r_[rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), 0.5, 0.5]
+            out = [np.array(v, float) for v in f(x, rng.normal(0, 5, n), rng.normal(0, 50, n))]
+            for ours, theirs in zip(out[:4], out[4:]):
+                # the same quantities by two exact routes: round-off of the largest term
+                assert np.allclose(ours, theirs, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(theirs).max())), d.name
 
 
 def test_a_bias_with_damping_is_refused_by_the_hold_rows():

@@ -97,6 +97,9 @@ class Barrier:
     #: for an obstacle of an arm in 3-D: the control sphere it keeps clear (trajectories record it,
     #: the replay draws it; :func:`sphere_obstacle_barrier`)
     sphere: ControlSphere | None = None
+    #: with ``sphere``: the obstacle's centre (m, world axes), h = ||p_s(q) - center||^2 - radius_m^2 (the hold
+    #: rows take its derivatives from the sphere's motion, :meth:`cogsym.declare.robots.Robot.point_motion`)
+    center_m: tuple | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.name, str) and self.name.isidentifier() and self.name.isascii()):
@@ -225,7 +228,7 @@ def sphere_obstacle_barrier(name: str, sphere: ControlSphere, center_m, radius_m
         return cs.sumsqr(p - cs.DM(center)) - clearance**2
 
     return Barrier(name=name, h=h, class_k=class_k, hard=True, slack_weight=slack_weight, kind="obstacle",
-                   radius_m=clearance, sphere=sphere)
+                   radius_m=clearance, sphere=sphere, center_m=tuple(float(c) for c in center))
 
 
 def joint_limit_barrier(name: str, joint: int, lower: float, upper: float, class_k, *, slack_weight: float) -> Barrier:

@@ -39,6 +39,23 @@ class JointLimits:
     effort: tuple[float, ...]
 
 
+@dataclass(frozen=True)
+class PointMotion:
+    """A point x(q) of a link moving with the arm, as SX of (q, qd): its position ``x`` (3,), its
+    Jacobian ``J`` = dx/dq (3, n), ``Jdot`` = dJ/dq[qd], ``K`` = Jdot qd and ``L`` = dK/dq[qd], so that
+    along q(t) with speed qd, acceleration a and jerk j the derivatives of x are
+
+        x^(1) = J qd,   x^(2) = J a + K,   x^(3) = J j + 3 Jdot a + L
+
+    (x^(3) collects the a-terms of d/dt (J a + Jdot qd) by the symmetry of x's second derivatives)."""
+
+    x: cs.SX
+    J: cs.SX
+    Jdot: cs.SX
+    K: cs.SX
+    L: cs.SX
+
+
 class Robot(ABC):
     """Interface of a robot model; ``n`` is the number of joints."""
 
@@ -98,6 +115,16 @@ class Robot(ABC):
         """The joints' position, speed and torque limits (:class:`JointLimits`), or None for a robot
         that has none."""
         return None
+
+    def point_motion(self, frame: str, offset, q: cs.SX, qd: cs.SX) -> "PointMotion":
+        """The motion of a point of link ``frame`` (:class:`PointMotion`), by differentiating
+        :meth:`frame_position` (a robot may give it by a recursion over its joints, as
+        :class:`~cogsym.declare.urdf.UrdfArm` does)."""
+        x = self.frame_position(frame, q, offset)
+        J = cs.jacobian(x, q)
+        Jdot = cs.jtimes(J, q, qd)
+        K = Jdot @ qd
+        return PointMotion(x, J, Jdot, K, cs.jtimes(K, q, qd))
 
     @staticmethod
     def from_urdf(urdf, joints=None, end_effector: str | None = None, *, name: str | None = None,

@@ -54,7 +54,7 @@ from typing import Any
 import casadi as cs
 import numpy as np
 
-from cogsym.declare.robots import JointLimits, Robot, christoffel
+from cogsym.declare.robots import JointLimits, PointMotion, Robot, christoffel
 from cogsym.errors import MissingExtraError, ModelError
 
 #: the joint types cogsym controls (adam's fixed-base revolute chain)
@@ -130,6 +130,103 @@ def read_mesh(path: Path, scale=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray
     return vertices * np.asarray(scale, float), np.asarray(mesh.faces, np.int64).reshape(-1, 3)
 
 
+def _rotation(e: cs.DM, angle: cs.SX) -> cs.SX:
+    """Rot(e, angle) about the unit axis e, by Rodrigues' formula."""
+    c, s = cs.cos(angle), cs.sin(angle)
+    return c * cs.DM.eye(3) + (1 - c) * (e @ e.T) + s * cs.skew(e)
+
+
+def _outward(urdf_text: str, joints: tuple[str, ...]) -> tuple[str, list]:
+    """(the root link, the joints outward from it, breadth first): each joint as (parent link, child link,
+    origin offset p (3, 1), origin rotation R0 (3, 3), unit axis e (3, 1) or None for a fixed joint,
+    index k in ``joints`` or None), all numbers. ModelError unless the tree has one root and reaches
+    every joint of ``joints``."""
+    root = ET.fromstring(urdf_text)
+    index = {name: k for k, name in enumerate(joints)}
+    children: dict[str, list] = {}
+    for joint in root.findall("joint"):
+        children.setdefault(joint.find("parent").get("link"), []).append(joint)
+    child_links = {j.find("child").get("link") for js in children.values() for j in js}
+    links = [link.get("name") for link in root.findall("link")]
+    roots = [name for name in links if name not in child_links]
+    if len(roots) != 1:
+        raise ModelError(f"URDF: {len(roots)} root links ({', '.join(roots) or 'none'}); a fixed-base arm has one")
+    base = roots[0]
+    tree, todo = [], [base]
+    while todo:
+        parent = todo.pop(0)
+        for joint in children.get(parent, []):
+            origin, child = joint.find("origin"), joint.find("child").get("link")
+            p = np.asarray(xyz(origin, "xyz", [0.0, 0.0, 0.0]), float).reshape(3, 1)
+            R0 = rpy_matrix(xyz(origin, "rpy", [0.0, 0.0, 0.0]))
+            k, e = index.get(joint.get("name")), None
+            if k is not None:
+                e = np.asarray(xyz(joint.find("axis"), "xyz", [1.0, 0.0, 0.0]), float).reshape(3, 1)
+                e = e / np.linalg.norm(e)
+            tree.append((parent, child, p, R0, e, k))
+            todo.append(child)
+    unreached = [j for j in joints if not any(k == index[j] for *_, k in tree)]
+    if unreached:
+        raise ModelError(f"URDF: joint {unreached[0]!r} is not reached from the root link {base!r}")
+    return base, tree
+
+
+def point_motion(urdf_text: str, joints: tuple[str, ...], frame: str, offset, q: cs.SX, qd: cs.SX):
+    """The :class:`~cogsym.declare.robots.PointMotion` of the point ``offset`` (in link ``frame``'s axes)
+    by a recursion over the joints, in world axes. Joint k turns about its world axis z_k through o_k,
+    both fixed on its parent link P_k, which turns at w_P = sum z_i qd_i (i: the joints that move P_k):
+
+        z_k' = w_P x z_k,   z_k'' = w_P'|0 x z_k + w_P x z_k',   w_P'|0 = sum z_i' qd_i,
+
+    a point y of a link B moves at y' = sum_{i moving B} z_i x (y - o_i) qd_i, and with no
+    acceleration at y''|0 = sum [z_i' x (y - o_i) + z_i x (y' - o_i')] qd_i (o_i' and o_i''|0 those of
+    o_i on P_i). For the point x: J[:, k] = z_k x (x - o_k), its rate z_k' x (x - o_k) + z_k x (x' - o_k'),
+    K = Jdot qd and L = sum [z_k''|0 x (x - o_k) + 2 z_k' x (x' - o_k') + z_k x (K - o_k''|0)] qd_k.
+    The derivatives of the forward kinematics in q that the same quantities take by automatic
+    differentiation (Robot.point_motion) are many times these few cross products."""
+    n = q.shape[0]
+    base, tree = _outward(urdf_text, joints)
+    R = {base: cs.SX.eye(3)}
+    pos = {base: cs.SX.zeros(3)}
+    moved = {base: []}  # the joints that move each link, base outward
+    axes = {}  # k -> (z, z', z''|0, o, o', o''|0)
+
+    def speeds(y, moving):
+        """y' and y''|0 of a point y of a link moved by ``moving``."""
+        v = sum((cs.cross(axes[i][0], y - axes[i][3]) * qd[i] for i in moving), cs.SX.zeros(3))
+        a0 = sum(((cs.cross(axes[i][1], y - axes[i][3]) + cs.cross(axes[i][0], v - axes[i][4])) * qd[i]
+                  for i in moving), cs.SX.zeros(3))
+        return v, a0
+
+    for parent, child, p, R0, e, k in tree:
+        o = pos[parent] + R[parent] @ cs.DM(p)
+        Rj = R[parent] @ cs.DM(R0)
+        pos[child] = o
+        if k is None:
+            R[child], moved[child] = Rj, moved[parent]
+            continue
+        z = Rj @ cs.DM(e)
+        w = sum((axes[i][0] * qd[i] for i in moved[parent]), cs.SX.zeros(3))
+        dw0 = sum((axes[i][1] * qd[i] for i in moved[parent]), cs.SX.zeros(3))
+        dz = cs.cross(w, z)
+        ddz = cs.cross(dw0, z) + cs.cross(w, dz)
+        axes[k] = (z, dz, ddz, o, *speeds(o, moved[parent]))
+        R[child] = Rj @ _rotation(cs.DM(e), q[k])
+        moved[child] = moved[parent] + [k]
+    if frame not in R:
+        raise ModelError(f"URDF: no link {frame!r} reached from the root link {base!r}")
+    x = pos[frame] + R[frame] @ cs.DM(np.asarray(offset, float).reshape(3, 1))
+    v, K = speeds(x, moved[frame])
+    J, Jdot, L = cs.SX.zeros(3, n), cs.SX.zeros(3, n), cs.SX.zeros(3)
+    for k in moved[frame]:
+        z, dz, ddz, o, do, ddo = axes[k]
+        r, dr = x - o, v - do
+        J[:, k] = cs.cross(z, r)
+        Jdot[:, k] = cs.cross(dz, r) + cs.cross(z, dr)
+        L += (cs.cross(ddz, r) + 2 * cs.cross(dz, dr) + cs.cross(z, K - ddo)) * qd[k]
+    return PointMotion(x, J, Jdot, K, L)
+
+
 def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
     """ID(q, qd, a) = M(q) a + C(q, qd) qd + G(q) of the tree in ``urdf_text`` (joints outside
     ``joints`` fixed), gravity g0 along -z, by the recursive Newton-Euler algorithm in each
@@ -144,43 +241,24 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
     F = m (a_L + dw_L x c + w_L x (w_L x c)), N = I dw_L + w_L x I w_L + c x F. Inward, each
     link's (F, N) is moved to its parent, (R F, R N + p x R F), and tau_k = e . N_L."""
     root = ET.fromstring(urdf_text)
-    index = {name: k for k, name in enumerate(joints)}
-    children: dict[str, list] = {}
-    for joint in root.findall("joint"):
-        children.setdefault(joint.find("parent").get("link"), []).append(joint)
-    child_links = {j.find("child").get("link") for js in children.values() for j in js}
     links = {link.get("name"): link for link in root.findall("link")}
-    roots = [name for name in links if name not in child_links]
-    if len(roots) != 1:
-        raise ModelError(f"URDF: {len(roots)} root links ({', '.join(roots) or 'none'}); a fixed-base arm has one")
-    base = roots[0]
+    base, tree = _outward(urdf_text, joints)
     zero = cs.SX.zeros(3)
     motion = {base: (zero, zero, cs.SX(cs.DM([0.0, 0.0, g0])))}
-    passes, todo = [], [base]
-    while todo:  # outward, breadth first from the base
-        parent = todo.pop(0)
-        for joint in children.get(parent, []):
-            origin, child = joint.find("origin"), joint.find("child").get("link")
-            p = cs.DM(xyz(origin, "xyz", [0.0, 0.0, 0.0]))
-            R = cs.SX(cs.DM(rpy_matrix(xyz(origin, "rpy", [0.0, 0.0, 0.0]))))
-            k, e = index.get(joint.get("name")), None
-            if k is not None:
-                e = xyz(joint.find("axis"), "xyz", [1.0, 0.0, 0.0])
-                e = cs.DM(e / np.linalg.norm(e))
-                c, s = cs.cos(q[k]), cs.sin(q[k])
-                R = R @ (c * cs.DM.eye(3) + (1 - c) * (e @ e.T) + s * cs.skew(e))  # Rodrigues
-            w, dw, acc = motion[parent]
-            acc = R.T @ (acc + cs.cross(dw, p) + cs.cross(w, cs.cross(w, p)))
-            w, dw = R.T @ w, R.T @ dw
-            if e is not None:
-                dw = dw + e * a[k] + cs.cross(w, e * qd[k])
-                w = w + e * qd[k]
-            motion[child] = (w, dw, acc)
-            passes.append((parent, child, R, p, e, k))
-            todo.append(child)
-    unreached = [j for j in joints if not any(k == index[j] for *_, k in passes)]
-    if unreached:
-        raise ModelError(f"URDF: joint {unreached[0]!r} is not reached from the root link {base!r}")
+    passes = []
+    for parent, child, p, R0, e, k in tree:
+        p, R = cs.DM(p), cs.SX(cs.DM(R0))
+        if k is not None:
+            e = cs.DM(e)
+            R = R @ _rotation(e, q[k])
+        w, dw, acc = motion[parent]
+        acc = R.T @ (acc + cs.cross(dw, p) + cs.cross(w, cs.cross(w, p)))
+        w, dw = R.T @ w, R.T @ dw
+        if e is not None:
+            dw = dw + e * a[k] + cs.cross(w, e * qd[k])
+            w = w + e * qd[k]
+        motion[child] = (w, dw, acc)
+        passes.append((parent, child, R, p, e, k))
     wrench = {}
     for name, link in links.items():
         inertial = link.find("inertial")
@@ -426,6 +504,12 @@ class UrdfArm(Robot):
 
     def joint_limits(self) -> JointLimits:
         return self.limits
+
+    def point_motion(self, frame: str, offset, q: cs.SX, qd: cs.SX):
+        """By the recursion over the joints of :func:`point_motion`."""
+        if frame not in self.frames:
+            raise ModelError(f"robot {self.name!r}: no frame {frame!r}; its links are {', '.join(self.frames)}")
+        return point_motion(self.urdf_text, self.joints, frame, offset, q, qd)
 
     def describe(self) -> dict[str, Any]:
         return {

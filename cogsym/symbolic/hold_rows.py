@@ -221,6 +221,46 @@ def is_position_form(d: DerivedBarrier, system: AugmentedSystem) -> bool:
     return not cs.depends_on(cs.jacobian(psi, system.qd), system.qd)
 
 
+def is_sphere_form(d: DerivedBarrier) -> bool:
+    """Whether ``d`` is a sphere obstacle of relative degree 2, h = ||x(q) - c||^2 - R^2 for a point x of a link
+    (:func:`cogsym.declare.barriers.sphere_obstacle_barrier`), whose terms :func:`sphere_terms` gives."""
+    b = d.barrier
+    return b.sphere is not None and b.center_m is not None and b.radius_m is not None and d.relative_degree == 2
+
+
+def sphere_terms(d: DerivedBarrier, system: AugmentedSystem, acc: cs.SX, jrk: cs.SX):
+    """(c_j, dc_j/dq[qd], dF/dqd, psi'') of a sphere row (:func:`is_sphere_form`) from the point's motion
+    (``Robot.point_motion``: x, J, Jdot, K, L) instead of derivatives of psi in q. With e = x - c and the
+    point's derivatives x1 = J qd, x2 = J acc + K, x3 = J jrk + 3 Jdot acc + L, h's derivatives along the
+    motion are h0..h3 = ||e||^2 - R^2, 2 e.x1, 2 (x1.x1 + e.x2), 2 (3 x1.x2 + e.x3); psi_1 = h1 +
+    class_k_0(h0) is a function P(h0, h1), and with P_0, P_1 its partial derivatives (e' the transpose)
+
+        c_j = P_1 2 e'J,   dc_j/dq[qd] = (d/dt P_1) 2 e'J + P_1 2 (x1'J + e'Jdot),
+        dF/dqd = P_0 2 e'J + P_1 2 (x1'J + e'Jdot) + dc_j/dq[qd]
+
+    (F = psi_q qd and psi affine in qd: dF/dqd = psi_q + dc_j/dq[qd]; c_j depends on q alone, so its
+    rate takes no acceleration), and psi'' is d^2/dt^2 of P along h0..h3."""
+    b = d.barrier
+    q, qd = system.q, system.qd
+    pm = system.robot.point_motion(b.sphere.frame, b.sphere.offset, q, qd)
+    e = pm.x - cs.DM(np.asarray(b.center_m, float).reshape(3, 1))
+    v = pm.J @ qd
+    x2 = pm.J @ acc + pm.K
+    x3 = pm.J @ jrk + 3.0 * pm.Jdot @ acc + pm.L
+    jets = cs.vertcat(cs.sumsqr(e) - b.radius_m ** 2, 2.0 * cs.dot(e, v), 2.0 * (cs.dot(v, v) + cs.dot(e, x2)),
+                      2.0 * (3.0 * cs.dot(v, x2) + cs.dot(e, x3)))
+    H = cs.SX.sym("H", 4)
+    P = H[1] + b.class_k_at(0)(H[0])
+    dt = lambda f: cs.jtimes(f, H[:3], H[1:])  # noqa: E731 (d/dt along the jets)
+    P0, P1 = cs.jacobian(P, H[0]), cs.jacobian(P, H[1])
+    at = lambda f: cs.substitute(f, H, jets)  # noqa: E731
+    ej, grad_v = 2.0 * e.T @ pm.J, 2.0 * (v.T @ pm.J + e.T @ pm.Jdot)
+    c_j = at(P1) * ej
+    c_dot = at(dt(P1)) * ej + at(P1) * grad_v
+    F_qd = at(P0) * ej + at(P1) * grad_v + c_dot
+    return c_j, c_dot, F_qd, at(dt(dt(P)))
+
+
 def second_time_derivative(psi: cs.SX, q: cs.SX, qd: cs.SX, acc: cs.SX, jrk: cs.SX) -> cs.SX:
     """d^2/dt^2 psi(q(t), qd(t)) at t = 0 along q(t) = q + t qd + t^2/2 acc + t^3/6 jrk, by two
     derivatives in the one scalar t (the same value as nested directional derivatives in q and qd,
@@ -256,14 +296,18 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
     n, q, qd = system.n, system.q, system.qd
     psi = d.psi[-1]
     acc, jrk = cs.SX.sym("qdd", n), cs.SX.sym("qddd", n)
-    F = cs.jtimes(psi, q, qd)
-    c_j = cs.jacobian(psi, qd)  # (1, n), a function of q
-    d2 = second_time_derivative(psi, q, qd, acc, jrk)
+    if is_sphere_form(d):
+        c_j, c_dot, F_qd, d2 = sphere_terms(d, system, acc, jrk)
+    else:
+        c_j = cs.jacobian(psi, qd)  # (1, n), a function of q
+        c_dot = cs.jtimes(c_j, q, qd)
+        F_qd = cs.jacobian(cs.jtimes(psi, q, qd), qd)
+        d2 = second_time_derivative(psi, q, qd, acc, jrk)
     Q_model = affine_in(cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk)), system.u)
     at = system.alpha * tau_h_max
     c_jM = dyn.minv(c_j.T).T  # c_j M^-1
-    built = cs.jacobian(F, qd) - c_jM @ dyn.dn_dqd  # the row the built-up speed change acts on
-    instant = cs.jtimes(c_j, q, qd) - c_jM @ dyn.Mdot  # the rate of c_j M^-1, times M
+    built = F_qd - c_jM @ dyn.dn_dqd  # the row the built-up speed change acts on
+    instant = c_dot - c_jM @ dyn.Mdot  # the rate of c_j M^-1, times M
     human = at * (floored_norm(dyn.minv(built.T).T) + floored_norm(dyn.minv(instant.T).T))
     mass = cs.SX(0.0)
     if box is not None:
