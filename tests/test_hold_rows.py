@@ -106,6 +106,26 @@ def test_the_sphere_rows_terms_from_the_points_motion_are_the_derivatives_of_psi
                 assert np.allclose(ours, theirs, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(theirs).max())), d.name
 
 
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_a_sphere_rows_chain_from_the_points_motion_is_the_general_chains(name, rng):
+    """derive's sphere row (the point's motion) against the general chain of Lie derivatives of the same
+    barrier (its centre withheld, so that derive differentiates h itself): every field of the row."""
+    model = build_model(model_spec(name))
+    system, n = model.system, model.system.n
+    tau = cs.SX.sym("tau_h_max")
+    fields = ("h", "a", "b", "delta", "Ld_psi", "LgLf_h", "LdLf_h")
+    for b in (b for b in model.spec.barriers if b.sphere is not None):
+        ours, general = derive(b, system, tau), derive(dataclasses.replace(b, center_m=None), system, tau)
+        row = lambda d: [getattr(d, k) for k in fields] + [cs.vertcat(*d.psi, *d.Lf_h)]  # noqa: E731
+        f = cs.Function("f", [system.x, system.alpha, tau], row(ours) + row(general))
+        for _ in range(5):
+            x = np.r_[rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), 0.5, 0.5]
+            out = [np.array(v, float) for v in f(x, rng.uniform(0.15, 0.85), 1.0)]
+            for mine, theirs in zip(out[: len(out) // 2], out[len(out) // 2:]):
+                # the same quantities by two exact routes: round-off of the largest term
+                assert np.allclose(mine, theirs, rtol=1e-9, atol=1e-9 * (1.0 + np.abs(theirs).max())), b.name
+
+
 def test_a_bias_with_damping_is_refused_by_the_hold_rows():
     """A viscous term in the bias breaks Mdot = (D + D') / 2; the derivation says so instead of a wrong jerk."""
     from cogsym.declare.robots import PlanarArm

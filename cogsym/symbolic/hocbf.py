@@ -71,6 +71,41 @@ def _enters(row: cs.SX, var: cs.SX) -> bool:
     return bool(cs.depends_on(row @ var, var))
 
 
+def _is_sphere(barrier: Barrier) -> bool:
+    """A sphere obstacle h = ||x(q) - c||^2 - R^2 of a point of a link (``sphere_obstacle_barrier``)."""
+    return barrier.sphere is not None and barrier.center_m is not None and barrier.radius_m is not None
+
+
+def _sphere_row(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> DerivedBarrier:
+    """The row of a sphere obstacle (relative degree 2) from the point's motion (``Robot.point_motion``),
+    the same quantities as the Lie derivatives of the general chain without differentiating the forward
+    kinematics: with e = x - c, x1 = J qd and K = Jdot qd,
+
+        h = ||e||^2 - R^2,   Lf h = 2 e'x1,   Lf^2 h = 2 (x1'x1 + e'K) + c qdd_f,   c = 2 e'J,
+        psi_1 = Lf h + class_k_0(h),   Lf psi_1 = Lf^2 h + class_k_0'(h) Lf h,
+        Lg psi_1 = c g_qdd,   Ld psi_1 = c D_qdd
+
+    (qdd_f, g_qdd and D_qdd: the joint-acceleration rows of f, g and D)."""
+    n, q, qd = system.n, system.q, system.qd
+    pm = system.robot.point_motion(barrier.sphere.frame, barrier.sphere.offset, q, qd)
+    e = pm.x - cs.DM(barrier.center_m).reshape((3, 1))
+    x1 = pm.J @ qd
+    c = 2.0 * e.T @ pm.J
+    h = cs.sumsqr(e) - barrier.radius_m ** 2
+    Lf_h = 2.0 * cs.dot(e, x1)
+    Lf2_h = 2.0 * (cs.dot(x1, x1) + cs.dot(e, pm.K)) + c @ system.f[n:2 * n]
+    s = cs.SX.sym("s")
+    k0 = barrier.class_k_at(0)
+    slope = cs.substitute(cs.jacobian(k0(s), s), s, h)
+    psi_1 = Lf_h + k0(h)
+    Lf_psi = Lf2_h + slope * Lf_h
+    LgLf_h, LdLf_h = c @ system.g[n:2 * n, :], c @ system.D[n:2 * n, :]
+    delta = cs.norm_2(LdLf_h) * tau_h_max
+    return DerivedBarrier(barrier=barrier, relative_degree=2, h=h, psi=(h, psi_1), Lf_h=(Lf_h, Lf2_h),
+                          LgLf_h=LgLf_h, LdLf_h=LdLf_h, Ld_psi=LdLf_h, a=-LgLf_h,
+                          b=Lf_psi + barrier.class_k_at(1)(psi_1) - delta, delta=delta)
+
+
 def derive(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> DerivedBarrier:
     """Relative degree, HOCBF chain and the robust row of ``barrier`` (see module docstring)."""
     name = barrier.name
@@ -114,6 +149,8 @@ def derive(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> Deriv
             f"barrier {name!r} has relative degree {r} but {len(barrier.class_k)} class-K functions were given; give {r}"
         )
 
+    if _is_sphere(barrier) and r == 2:
+        return _sphere_row(barrier, system, tau_h_max)
     last = psi[-1]
     Lf_psi, Lg_psi, Ld_psi = (_lie(last, system, v) for v in (system.f, system.g, system.D))
     # ASSUMPTION: the robust margin is delta = ||Ld psi_{r-1}|| tau_h_max (Section 3.1's tighter bound,
