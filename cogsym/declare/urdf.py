@@ -37,6 +37,11 @@ Newton-Euler pass over the URDF's tree (:func:`rnea`), with the joint accelerati
 which adam's RNEA does not take; it and its Jacobian in (q, qd) are smaller than adam's M a + bias
 and its Jacobian (tests/test_urdf.py checks them against Pinocchio's rnea and its derivatives).
 
+A control sphere's motion (``point_motion``: the point, its Jacobian, the Jacobian's rate and the two
+rates the hold rows need) is a recursion over the joints' world axes (:func:`point_motion`), a few
+cross products per joint, where differentiating adam's forward kinematics takes several times as
+many instructions (tests/test_hold_rows.py holds the rows built on it to the derivatives of psi).
+
 Limits come from each joint's ``<limit>``: ``lower``/``upper`` (a ``continuous`` joint
 has none), ``velocity`` and ``effort`` (missing or 0: no limit).
 """
