@@ -4,11 +4,11 @@ For a registered model (``--model``) or an arm of example-robot-data (``--urdf``
 arms of ``examples/urdf_arms.py``), with its registered or derived settings:
 
 * the instructions of the step's ``control`` Function (the nominal input, the rows and the hold
-  rows' state share with their common subexpressions merged), of ``rows`` and of ``hold_state``;
-* the pieces every hold row shares (``cogsym.symbolic.hold_rows.HoldDynamics``: the Cholesky factor,
-  M^-1, the acceleration and jerk coefficients, Mdot, dn/dqd) alone;
-* each hard row's hold margin alone (its ``psi`` and everything it needs, the shared pieces
-  included), and what it adds to those pieces.
+  rows' state share with their common subexpressions merged), of ``rows`` and of ``hold_margin``
+  (every row's hold margin at an input);
+* per hard row, the instructions of its last chain element psi (``psi_last``), of its hold margin
+  alone (everything it needs, the pieces it shares with the other rows included), and what it adds
+  to the others' (``hold_margin`` with and without it).
 
 No compiling and no timing: the counts are the same on every machine. The last line is one JSON
 object (keys ``<model>_<key>``).
@@ -25,32 +25,28 @@ import time
 import casadi as cs
 
 
-def row_costs(model) -> dict:
-    from cogsym.symbolic.hold_rows import HoldDynamics, position_hold_margin, speed_form, speed_hold_margin
+def row_costs(model) -> tuple[dict, dict]:
+    """({function: instructions}, {row: {psi, hold_margin, added}}) of a built model."""
+    margin = model.function("hold_margin")
+    ins = [cs.SX.sym(margin.name_in(i), margin.sparsity_in(i)) for i in range(margin.n_in())]
+    nu_sd, nu_unc = margin.call(ins)
+    psi = model.function("psi_last")
+    psi_ins = [cs.SX.sym(psi.name_in(i), psi.sparsity_in(i)) for i in range(psi.n_in())]
+    psi_all = psi.call(psi_ins)[0]
 
-    system, p = model.system, model.spec.params
-    dyn = HoldDynamics.of(system, p.safety.hold_taylor_order)
-    tau_h_max = next(v for d in model.derived for v in cs.symvar(d.b) if v.name() == "tau_h_max")
-    dt = cs.SX.sym("dt")
-    ins = [system.x, system.u, system.alpha, tau_h_max, dt, system.c_task, system.f_int]
+    def count(exprs, inputs=ins) -> int:
+        return cs.Function("f", inputs, [cs.vertcat(*exprs)], {"cse": True}).n_instructions() if exprs else 0
 
-    def count(*exprs) -> int:
-        return cs.Function("f", ins, list(exprs), {"cse": True, "allow_free": True}).n_instructions()
-
-    shared = count(cs.vec(dyn.R), cs.vec(dyn.Minv), dyn.a, dyn.jerk, cs.vec(dyn.Mdot), cs.vec(dyn.dn_dqd))
-    out = {f"{f}_instructions": model.function(f).n_instructions() for f in ("control", "rows", "hold_state")}
-    out["hold_shared_instructions"] = shared
+    hard = [i for i, d in enumerate(model.derived) if d.barrier.hard]
+    every = [e for i in hard for e in (nu_sd[i], nu_unc[i])]
+    together = count(every)
+    functions = {f"{f}_instructions": model.function(f).n_instructions() for f in ("control", "rows", "hold_margin")}
     rows = {}
-    for d in model.derived:
-        if not d.barrier.hard:
-            continue
-        form = speed_form(d, system)
-        margin = (speed_hold_margin(d, form, system, dyn, tau_h_max, dt, system.u) if form is not None
-                  else position_hold_margin(d, system, dyn, tau_h_max, dt))
-        alone = count(margin)
-        rows[d.name] = {"kind": "speed" if form is not None else "position", "psi": count(d.psi[-1]),
-                        "hold_margin": alone, "beyond_shared": max(0, alone - shared)}
-    return out, rows
+    for i in hard:
+        others = [e for j in hard if j != i for e in (nu_sd[j], nu_unc[j])]
+        rows[model.derived[i].name] = {"psi": count([psi_all[i]], psi_ins), "hold_margin": count([nu_sd[i], nu_unc[i]]),
+                                       "added": together - count(others)}
+    return functions, rows
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -73,14 +69,13 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.perf_counter()
     model = build_model(spec)
     derive_s = time.perf_counter() - t0
-    costs, rows = row_costs(model)
-    print(f"{name}: derive {derive_s:.2f} s; control {costs['control_instructions']}, rows "
-          f"{costs['rows_instructions']}, hold_state {costs['hold_state_instructions']} instructions; the hold "
-          f"rows' shared pieces {costs['hold_shared_instructions']}")
+    functions, rows = row_costs(model)
+    print(f"{name}: derive {derive_s:.2f} s; instructions: control {functions['control_instructions']}, rows "
+          f"{functions['rows_instructions']}, hold_margin {functions['hold_margin_instructions']}")
     for row, c in rows.items():
-        print(f"  {row:16s} {c['kind']:8s} psi {c['psi']:6d}  hold margin {c['hold_margin']:6d} "
-              f"(+{c['beyond_shared']} beyond the shared pieces)")
-    flat = {f"{name}_derive_s": derive_s} | {f"{name}_{k}": v for k, v in costs.items()}
+        print(f"  {row:16s} psi {c['psi']:6d}  hold margin alone {c['hold_margin']:6d}, added to the others' "
+              f"{c['added']:6d}")
+    flat = {f"{name}_derive_s": derive_s} | {f"{name}_{k}": v for k, v in functions.items()}
     flat |= {f"{name}_{row}_{k}": v for row, c in rows.items() for k, v in c.items()}
     print(json.dumps(flat))
     return flat

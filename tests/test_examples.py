@@ -30,7 +30,7 @@ def test_row_costs_counts_every_hard_row_of_a_model():
     hard = [k[: -len("_hold_margin")] for k in res if k.endswith("_hold_margin")]
     assert "paper_2link_v" in hard and "paper_2link_obs0" in hard, hard
     for row in hard:
-        assert res[f"{row}_hold_margin"] >= res[f"{row}_psi"] > 0
+        assert res[f"{row}_hold_margin"] >= res[f"{row}_added"] > 0 and res[f"{row}_psi"] > 0
     assert res["paper_2link_control_instructions"] > res["paper_2link_rows_instructions"] > 0
 
 
