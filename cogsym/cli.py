@@ -163,7 +163,7 @@ def _cmd_envelope(args) -> int:
     if args.json_out is not None:
         from cogsym.files import write_text
 
-        write_text(args.json_out, json.dumps(env.to_dict(), indent=1) + "\n")
+        write_text(args.json_out, json.dumps(env.to_dict() | {"valid": env.valid}, indent=1) + "\n")
         print(f"wrote {args.json_out}")
     print(json.dumps(env.summary()))
     return 0 if env.valid else 1

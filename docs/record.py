@@ -2,10 +2,14 @@
 
     python docs/record.py NAME -- python examples/bench_fast_loop.py
     python docs/record.py NAME --json results/summary.json -- cogsym run
+    python docs/record.py NAME --json results/env.json --exit 1 -- cogsym envelope --json-out results/env.json
 
 runs the command from the repository's root and writes ``docs/results/data/NAME.json``: the
-command, the machine it ran on, and its results, read from the command's last line of output
-(a JSON object, as every benchmark prints) or, with ``--json``, from the file the command wrote.
+command, the machine it ran on, its exit status and its results, read from the command's last line
+of output (a JSON object, as every benchmark prints) or, with ``--json``, from the file the command
+wrote. A command that exits with another status than ``--exit`` (0 by default; 1 for a check whose
+failure is the finding, such as an envelope that is not valid) records nothing.
+
 A results page shows them with a marker line ``<!-- results: NAME[.key.key] -->`` (docs/hooks.py),
 so that every figure on it comes from a recorded run of a named command.
 """
@@ -35,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="docs/record.py")
     ap.add_argument("name", help="the record's name (docs/results/data/NAME.json)")
     ap.add_argument("--json", type=Path, help="read the results from this file (relative to the repository's root)")
+    ap.add_argument("--exit", type=int, default=0, help="the exit status the command is expected to end with")
     args, command = ap.parse_args(argv[:split]), argv[split + 1:]
     if not command:
         raise SystemExit("docs/record.py: no command after --")
@@ -42,8 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     res = subprocess.run(command, cwd=ROOT, stdout=subprocess.PIPE, text=True, check=False)
     wall = time.perf_counter() - t0
     sys.stdout.write(res.stdout)
-    if res.returncode != 0:
-        raise SystemExit(f"docs/record.py: {shlex.join(command)} exited {res.returncode}; nothing recorded")
+    if res.returncode != args.exit:
+        raise SystemExit(f"docs/record.py: {shlex.join(command)} exited {res.returncode} (expected {args.exit}); "
+                         "nothing recorded")
     if args.json is not None:
         results = json.loads((ROOT / args.json).read_text())
     else:
@@ -56,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     record = {
         "command": shlex.join(command),
         "recorded": datetime.date.today().isoformat(),
+        "exit": res.returncode,
         "wall_s": round(wall, 1),
         "machine": {"cogsym": cogsym.__version__, "python": platform.python_version(),
                     "cpus": os.cpu_count(), "platform": platform.platform()},

@@ -406,3 +406,22 @@ def test_the_documentation_site_builds_strictly(tmp_path):
 
 def test_the_readme_is_short():
     assert len((ROOT / "README.md").read_bytes()) <= 8000
+
+
+def test_record_keeps_a_command_that_ends_as_expected_and_nothing_else(tmp_path, monkeypatch):
+    """docs/record.py records a command that exits with the status --exit names (a failed check kept as
+    evidence, with its status) and refuses any other status."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("record", ROOT / "docs" / "record.py")
+    record = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(record)
+    monkeypatch.setattr(record, "DATA", tmp_path)
+    monkeypatch.setattr(record, "ROOT", tmp_path)
+    failing = [sys.executable, "-c", "print('{\"valid\": false}'); raise SystemExit(1)"]
+    with pytest.raises(SystemExit, match="exited 1 \\(expected 0\\); nothing recorded"):
+        record.main(["probe", "--", *failing])
+    assert not (tmp_path / "probe.json").exists()
+    assert record.main(["probe", "--exit", "1", "--", *failing]) == 0
+    kept = json.loads((tmp_path / "probe.json").read_text())
+    assert kept["exit"] == 1 and kept["results"] == {"valid": False}
