@@ -259,6 +259,22 @@ def test_hocbf_rows_equal_finite_differences(arm, barrier, degree, rng):
 
 
 # ---------------------------------------------------------------- (d) per-link dynamics
+def test_scaled_dynamics_by_one_recursion_is_the_sum_of_the_links(arm, rng):
+    """UrdfArm.scaled_dynamics (one RNEA with each link group's bodies scaled) against sum_i s_i (M_i, n_i)
+    of link_dynamics, at random states and scales in the +-30 % box."""
+    from cogsym.declare.robots import Robot
+
+    robot, n = arm.robot, arm.robot.n
+    q, qd, s = cs.SX.sym("q", n), cs.SX.sym("qd", n), cs.SX.sym("s", n)
+    ours, links = robot.scaled_dynamics(q, qd, s), Robot.scaled_dynamics(robot, q, qd, s)
+    fn = cs.Function("scaled", [q, qd, s], [*ours, *links])
+    for _ in range(N_LINK_STATES):
+        x = random_state(rng, arm)
+        M, bias, M_links, bias_links = fn(x[:n], x[n : 2 * n], rng.uniform(0.7, 1.3, n))
+        close(np.array(M), np.array(M_links), ID_RTOL, f"{arm.name}: scaled M")
+        close(vec(bias), vec(bias_links), ID_RTOL, f"{arm.name}: scaled bias")
+
+
 def test_link_dynamics_sum_to_the_arm(arm, rng):
     robot, n = arm.robot, arm.robot.n
     q, qd = cs.SX.sym("q", n), cs.SX.sym("qd", n)

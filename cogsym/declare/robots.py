@@ -95,6 +95,15 @@ class Robot(ABC):
     def has_link_dynamics(self) -> bool:
         return type(self).link_dynamics is not Robot.link_dynamics
 
+    def scaled_dynamics(self, q: cs.SX, qd: cs.SX, scale: cs.SX) -> tuple[cs.SX, cs.SX]:
+        """(M, C qd + G) of the arm whose link i has ``scale[i]`` times the model's mass and inertia:
+        sum_i scale_i (M_i, n_i) of :meth:`link_dynamics` (a robot may give it by one recursion, as
+        :class:`~cogsym.declare.urdf.UrdfArm` does)."""
+        links = self.link_dynamics(q, qd)
+        M = sum((s * Mi for s, (Mi, _) in zip(cs.vertsplit(scale), links)), cs.SX.zeros(self.n, self.n))
+        n = sum((s * ni for s, (_, ni) in zip(cs.vertsplit(scale), links)), cs.SX.zeros(self.n))
+        return M, n
+
     def bias(self, q: cs.SX, qd: cs.SX) -> cs.SX:
         """C(q, qd) qd + G(q), (n,): what every dynamics expression uses (a robot may give it
         more cheaply than from C, as :class:`~cogsym.declare.urdf.UrdfArm` does by RNEA)."""

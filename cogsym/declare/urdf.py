@@ -232,7 +232,8 @@ def point_motion(urdf_text: str, joints: tuple[str, ...], frame: str, offset, q:
     return PointMotion(x, J, Jdot, K, L)
 
 
-def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
+def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX, a: cs.SX,
+         scale: dict | None = None) -> cs.SX:
     """ID(q, qd, a) = M(q) a + C(q, qd) qd + G(q) of the tree in ``urdf_text`` (joints outside
     ``joints`` fixed), gravity g0 along -z, by the recursive Newton-Euler algorithm in each
     link's own axes (Craig's form). Outward, for joint k from link P to link L with origin
@@ -244,7 +245,9 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
 
     (a fixed joint has no e terms); each link with mass m, centre c and inertia I about c:
     F = m (a_L + dw_L x c + w_L x (w_L x c)), N = I dw_L + w_L x I w_L + c x F. Inward, each
-    link's (F, N) is moved to its parent, (R F, R N + p x R F), and tau_k = e . N_L."""
+    link's (F, N) is moved to its parent, (R F, R N + p x R F), and tau_k = e . N_L. ``scale`` maps a
+    link's name to a factor on its mass and inertia (both (F, N) scale with it: the tree's ID is linear
+    in each body's inertial parameters)."""
     root = ET.fromstring(urdf_text)
     links = {link.get("name"): link for link in root.findall("link")}
     base, tree = _outward(urdf_text, joints)
@@ -281,7 +284,8 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
         I = cs.DM(Ri @ np.array([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
                                  [i["ixz"], i["iyz"], i["izz"]]]) @ Ri.T)
         F = float(mass.get("value")) * (acc + cs.cross(dw, c) + cs.cross(w, cs.cross(w, c)))
-        wrench[name] = (F, I @ dw + cs.cross(w, I @ w) + cs.cross(c, F))
+        s = 1.0 if scale is None else scale.get(name, 1.0)
+        wrench[name] = (s * F, s * (I @ dw + cs.cross(w, I @ w) + cs.cross(c, F)))
     tau = [cs.SX(0)] * len(joints)
     for parent, child, R, p, e, k in reversed(passes):  # inward
         F, N = wrench[child]
@@ -497,6 +501,14 @@ class UrdfArm(Robot):
     def link_dynamics(self, q: cs.SX, qd: cs.SX) -> tuple[tuple[cs.SX, cs.SX], ...]:
         return tuple(tuple(f(q, qd)[:2]) for f in self._links)
 
+    def scaled_dynamics(self, q: cs.SX, qd: cs.SX, scale: cs.SX) -> tuple[cs.SX, cs.SX]:
+        """By one :func:`rnea` with each link group's bodies scaled: M_s = d ID_s / d a, n_s = ID_s(q, qd, 0)."""
+        factors = {link: scale[i] for i, group in enumerate(self.link_groups()) for link in group}
+        a = cs.SX.sym("a", self.n)
+        ID = rnea(self.urdf_text, self.joints, self.g0, q, qd, a, factors)
+        zero = cs.DM.zeros(self.n)
+        return cs.substitute(cs.jacobian(ID, a), a, zero), cs.substitute(ID, a, zero)
+
     def inverse_dynamics(self, q: cs.SX, qd: cs.SX, a: cs.SX) -> cs.SX:
         """M(q) a + bias(q, qd) by cogsym's RNEA of the prepared URDF (:func:`rnea`)."""
         return self._rnea(q, qd, a)
@@ -509,6 +521,14 @@ class UrdfArm(Robot):
 
     def joint_limits(self) -> JointLimits:
         return self.limits
+
+    def jacobian(self, q: cs.SX) -> cs.SX:
+        """The end effector's J(q), by :func:`point_motion`."""
+        return self.point_motion(self.ee_frame, (0.0, 0.0, 0.0), q, cs.SX.zeros(self.n)).J
+
+    def jdot_qd(self, q: cs.SX, qd: cs.SX) -> cs.SX:
+        """The end effector's Jdot(q, qd) qd, by :func:`point_motion`."""
+        return self.point_motion(self.ee_frame, (0.0, 0.0, 0.0), q, qd).K
 
     def point_motion(self, frame: str, offset, q: cs.SX, qd: cs.SX):
         """By the recursion over the joints of :func:`point_motion`."""

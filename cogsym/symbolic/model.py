@@ -297,10 +297,8 @@ def plant_xdot(system: AugmentedSystem, mass_scale: cs.SX) -> cs.SX:
     robot = system.robot
     if not robot.has_link_dynamics():
         return xdot
-    links = robot.link_dynamics(system.q, system.qd)
     n = system.n
-    M = sum((s * Mi for s, (Mi, _) in zip(cs.vertsplit(mass_scale), links)), cs.SX.zeros(n, n))
-    bias = sum((s * ni for s, (_, ni) in zip(cs.vertsplit(mass_scale), links)), cs.SX.zeros(n))
+    M, bias = robot.scaled_dynamics(system.q, system.qd, mass_scale)
     tau = (1 - system.alpha) * system.tau_r + system.alpha * system.tau_h
     xdot[n : 2 * n] = cs.solve(M, tau - bias)
     return xdot
