@@ -3,9 +3,9 @@
 For a registered model (``--model``) or an arm of example-robot-data (``--urdf`` with one of the
 arms of ``examples/urdf_arms.py``), with its registered or derived settings:
 
-* the instructions of the step's ``control`` Function (the nominal input, the rows and the hold
-  rows' state share with their common subexpressions merged), of ``rows`` and of ``hold_margin``
-  (every row's hold margin at an input);
+* the instructions of every Function of the model, among them the step's ``control`` (the nominal
+  input, the rows and the hold rows' state share with their common subexpressions merged), ``rows``
+  and ``hold_margin`` (every row's hold margin at an input);
 * per hard row, the instructions of its last chain element psi (``psi_last``), of its hold margin
   alone (everything it needs, the pieces it shares with the other rows included), and what it adds
   to the others' (``hold_margin`` with and without it).
@@ -40,7 +40,7 @@ def row_costs(model) -> tuple[dict, dict]:
     hard = [i for i, d in enumerate(model.derived) if d.barrier.hard]
     every = [e for i in hard for e in (nu_sd[i], nu_unc[i])]
     together = count(every)
-    functions = {f"{f}_instructions": model.function(f).n_instructions() for f in ("control", "rows", "hold_margin")}
+    functions = {f"{f}_instructions": fn.n_instructions() for f, fn in model.functions.items()}
     rows = {}
     for i in hard:
         others = [e for j in hard if j != i for e in (nu_sd[j], nu_unc[j])]
