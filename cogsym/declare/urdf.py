@@ -48,6 +48,7 @@ has none), ``velocity`` and ``effort`` (missing or 0: no limit).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -141,11 +142,13 @@ def _rotation(e: cs.DM, angle: cs.SX) -> cs.SX:
     return c * cs.DM.eye(3) + (1 - c) * (e @ e.T) + s * cs.skew(e)
 
 
-def _outward(urdf_text: str, joints: tuple[str, ...]) -> tuple[str, list]:
+@functools.lru_cache(maxsize=16)
+def _outward(urdf_text: str, joints: tuple[str, ...]) -> tuple[str, tuple]:
     """(the root link, the joints outward from it, breadth first): each joint as (parent link, child link,
     origin offset p (3, 1), origin rotation R0 (3, 3), unit axis e (3, 1) or None for a fixed joint,
-    index k in ``joints`` or None), all numbers. ModelError unless the tree has one root and reaches
-    every joint of ``joints``."""
+    index k in ``joints`` or None), all numbers, read once per text (every sphere's motion and each RNEA
+    walk the same tree; callers must not change the arrays). ModelError unless the tree has one root and
+    reaches every joint of ``joints``."""
     root = ET.fromstring(urdf_text)
     index = {name: k for k, name in enumerate(joints)}
     children: dict[str, list] = {}
@@ -173,7 +176,7 @@ def _outward(urdf_text: str, joints: tuple[str, ...]) -> tuple[str, list]:
     unreached = [j for j in joints if not any(k == index[j] for *_, k in tree)]
     if unreached:
         raise ModelError(f"URDF: joint {unreached[0]!r} is not reached from the root link {base!r}")
-    return base, tree
+    return base, tuple(tree)
 
 
 def point_motion(urdf_text: str, joints: tuple[str, ...], frame: str, offset, q: cs.SX, qd: cs.SX):
@@ -419,14 +422,13 @@ class UrdfArm(Robot):
         return self._kdc(text, list(self.joints), gravity=gravity)
 
     def _dynamics_of(self, text: str) -> cs.Function:
-        """(q, qd) -> (M, bias, G) of the arm described by ``text``, as one SX Function."""
+        """(q, qd) -> (M, bias) of the arm described by ``text``, as one SX Function."""
         kd = self._kinematics if text == self.urdf_text else self._adam(text)
         H, v0 = cs.SX.eye(4), cs.SX.zeros(6)
         q, qd = self._q, self._qd
         M = kd.mass_matrix(H, q)[6:, 6:]
         bias = kd.bias_force(H, q, v0, qd)[6:]
-        G = kd.gravity_term(H, q)[6:]
-        return cs.Function("dynamics", [q, qd], [M, bias, G])
+        return cs.Function("dynamics", [q, qd], [M, bias])
 
     @cached_property
     def _kinematics(self):
@@ -499,7 +501,7 @@ class UrdfArm(Robot):
         return p + R @ cs.DM(np.asarray(offset, float).reshape(3, 1))
 
     def link_dynamics(self, q: cs.SX, qd: cs.SX) -> tuple[tuple[cs.SX, cs.SX], ...]:
-        return tuple(tuple(f(q, qd)[:2]) for f in self._links)
+        return tuple(tuple(f(q, qd)) for f in self._links)
 
     def scaled_dynamics(self, q: cs.SX, qd: cs.SX, scale: cs.SX) -> tuple[cs.SX, cs.SX]:
         """By one :func:`rnea` with each link group's bodies scaled: M_s = d ID_s / d a, n_s = ID_s(q, qd, 0)."""

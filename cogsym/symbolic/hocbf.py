@@ -71,9 +71,17 @@ def _enters(row: cs.SX, var: cs.SX) -> bool:
     return bool(cs.depends_on(row @ var, var))
 
 
-def _is_sphere(barrier: Barrier) -> bool:
+def is_sphere(barrier: Barrier) -> bool:
     """A sphere obstacle h = ||x(q) - c||^2 - R^2 of a point of a link (``sphere_obstacle_barrier``)."""
     return barrier.sphere is not None and barrier.center_m is not None and barrier.radius_m is not None
+
+
+def sphere_point(barrier: Barrier, system: AugmentedSystem):
+    """(the point's motion, e = x - c, x1 = J qd) of a sphere obstacle (:func:`is_sphere`), from
+    ``Robot.point_motion``: what its row here and its hold row (cogsym.symbolic.hold_rows) are built from."""
+    q, qd = system.q, system.qd
+    pm = system.robot.point_motion(barrier.sphere.frame, barrier.sphere.offset, q, qd)
+    return pm, pm.x - cs.DM(barrier.center_m).reshape((3, 1)), pm.J @ qd
 
 
 def _sphere_row(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> DerivedBarrier:
@@ -86,10 +94,8 @@ def _sphere_row(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> 
         Lg psi_1 = c g_qdd,   Ld psi_1 = c D_qdd
 
     (qdd_f, g_qdd and D_qdd: the joint-acceleration rows of f, g and D)."""
-    n, q, qd = system.n, system.q, system.qd
-    pm = system.robot.point_motion(barrier.sphere.frame, barrier.sphere.offset, q, qd)
-    e = pm.x - cs.DM(barrier.center_m).reshape((3, 1))
-    x1 = pm.J @ qd
+    n = system.n
+    pm, e, x1 = sphere_point(barrier, system)
     c = 2.0 * e.T @ pm.J
     h = cs.sumsqr(e) - barrier.radius_m ** 2
     Lf_h = 2.0 * cs.dot(e, x1)
@@ -149,7 +155,7 @@ def derive(barrier: Barrier, system: AugmentedSystem, tau_h_max: cs.SX) -> Deriv
             f"barrier {name!r} has relative degree {r} but {len(barrier.class_k)} class-K functions were given; give {r}"
         )
 
-    if _is_sphere(barrier) and r == 2:
+    if is_sphere(barrier) and r == 2:
         return _sphere_row(barrier, system, tau_h_max)
     last = psi[-1]
     Lf_psi, Lg_psi, Ld_psi = (_lie(last, system, v) for v in (system.f, system.g, system.D))

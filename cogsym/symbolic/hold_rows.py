@@ -68,7 +68,7 @@ import numpy as np
 from cogsym.declare.robots import chol_solve
 from cogsym.declare.system import AugmentedSystem
 from cogsym.errors import ModelError
-from cogsym.symbolic.hocbf import DerivedBarrier
+from cogsym.symbolic.hocbf import DerivedBarrier, is_sphere, sphere_point
 
 #: the smallest square a norm of the margins takes the root of: far below any square that matters
 #: (1e-300, root 1e-150), so that the margins' values are unchanged and their Jacobian finite
@@ -224,8 +224,7 @@ def is_position_form(d: DerivedBarrier, system: AugmentedSystem) -> bool:
 def is_sphere_form(d: DerivedBarrier) -> bool:
     """Whether ``d`` is a sphere obstacle of relative degree 2, h = ||x(q) - c||^2 - R^2 for a point x of a link
     (:func:`cogsym.declare.barriers.sphere_obstacle_barrier`), whose terms :func:`sphere_terms` gives."""
-    b = d.barrier
-    return b.sphere is not None and b.center_m is not None and b.radius_m is not None and d.relative_degree == 2
+    return is_sphere(d.barrier) and d.relative_degree == 2
 
 
 def sphere_terms(d: DerivedBarrier, system: AugmentedSystem, acc: cs.SX, jrk: cs.SX):
@@ -241,10 +240,7 @@ def sphere_terms(d: DerivedBarrier, system: AugmentedSystem, acc: cs.SX, jrk: cs
     (F = psi_q qd and psi affine in qd: dF/dqd = psi_q + dc_j/dq[qd]; c_j depends on q alone, so its
     rate takes no acceleration), and psi'' is d^2/dt^2 of P along h0..h3."""
     b = d.barrier
-    q, qd = system.q, system.qd
-    pm = system.robot.point_motion(b.sphere.frame, b.sphere.offset, q, qd)
-    e = pm.x - cs.DM(np.asarray(b.center_m, float).reshape(3, 1))
-    v = pm.J @ qd
+    pm, e, v = sphere_point(b, system)
     x2 = pm.J @ acc + pm.K
     x3 = pm.J @ jrk + 3.0 * pm.Jdot @ acc + pm.L
     jets = cs.vertcat(cs.sumsqr(e) - b.radius_m ** 2, 2.0 * cs.dot(e, v), 2.0 * (cs.dot(v, v) + cs.dot(e, x2)),
