@@ -137,7 +137,36 @@ def test_the_derived_choices_of_a_small_arm(tmp_path):
         assert all(min(np.linalg.norm(p - np.array(s.offset)) - s.radius_m for s in mine) <= 1e-9 for p in pts)
     p = d.params
     assert p["sim"]["dt_s"] == 0.001 and p["control"]["class_k_joint"][0] == 2 * p["control"]["class_k_obs"][0]
+    assert "braking rate" in d.notes["control.class_k"]
     assert 0 < p["scenario"]["ref_radius_m"] <= 0.15 and len(p["safety"]["obstacles_m"][0]) == 3
+
+
+#: an envelope search small enough for the test suite (tests/test_envelope.py's QUICK)
+QUICK_ENVELOPE = {"samples": 4000, "refine_states": 100, "refine_rounds": 4, "hold_states": 40}
+
+
+def test_weak_motors_get_gains_they_can_brake_with_and_an_envelope_above_zero(tmp_path, build_dir):
+    """With 4 N m motors the gains of sqrt(a_min / r) alone (20 and 40 at 1 kHz) ask more deceleration near a joint
+    limit at speed than the motors have: the envelope is 0. The braking rate lowers them to gains the arm can brake
+    with, and the envelope is above 0 and valid."""
+    from cogsym import Params, load
+    from cogsym.control.envelope import envelope_for
+    from cogsym.declare.registry import urdf_spec
+
+    path = write(tmp_path, arm_urdf(limit='<limit lower="-2.5" upper="2.5" velocity="2.0" effort="4"/>'))
+    d = derive_arm({"urdf": str(path), "end_effector": "tool"})
+    k = d.params["control"]["class_k_obs"][0]
+    k_b = float(d.notes["control.class_k"].rsplit("k_b = ", 1)[1].split()[0])
+    assert 0 < 2 * k <= k_b < 40.0
+    base = Params().override(envelope=QUICK_ENVELOPE)
+    envelopes = {}
+    for rule, gains in (("derived", {}), ("sqrt(a_min / r)", {"class_k_obs": [20.0, 20.0], "class_k_joint": [40.0, 40.0],
+                                                               "class_k_v": 20.0})):
+        spec = urdf_spec({"urdf": str(path), "end_effector": "tool", "params": {"control": gains}}, base)
+        env, _ = envelope_for(load(spec, build_dir=build_dir), spec.params)
+        envelopes[rule] = env
+    assert envelopes["sqrt(a_min / r)"].tau_h_max_guaranteed == 0.0
+    assert envelopes["derived"].valid and envelopes["derived"].tau_h_max_guaranteed > 0.05
 
 
 def test_a_value_the_caller_sets_is_not_derived(tmp_path):

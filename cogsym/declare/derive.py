@@ -38,11 +38,19 @@ the ``[robot]`` table of :data:`ROBOT_KEYS`, or a parameter of ``params``):
   sphere but the end effector's is clear of the obstacle by its radius. Positions are
   measured from the base link's origin (its axes are the world's);
 * **rate and gains**: a 1 kHz loop (``sim.dt_s = 0.001``, a torque controller's usual
-  rate); linear class-K gains k = min(0.02 / dt, sqrt(a_min / r)) for the obstacles and the
-  joint speeds and 2 k for the joint limits, where a_min = min_j (tau_max_j - |G_j|) / M_jj
-  at home is the smallest joint acceleration the motors give against gravity (a
-  relative-degree-2 row asks k^2 times its distance of acceleration where it starts, and
-  k dt <= 0.02 keeps the sampled row close to the continuous one);
+  rate); linear class-K gains k = min(0.02 / dt, sqrt(a_min / r), k_b / 2) for the obstacles and
+  the joint speeds and 2 k for the joint limits. a_min = min_j (tau_max_j - |G_j|) / M_jj
+  at home is the smallest joint acceleration the motors give against gravity (a relative-degree-2 row
+  asks k^2 times its distance of acceleration where it starts), k dt <= 0.02 keeps the sampled row
+  close to the continuous one, and k_b is the braking rate (:meth:`_Kinematics.braking_rate`): the
+  largest rate at which the motors, at the human's largest authority alpha = 1 - eps, can brake the
+  whole arm, qdd = -k_b qd, at every one of :data:`BRAKE_STATES` seeded states of the joint box at the
+  speed bound. Braking at a rate k_b' in [k_0, k_0 + k_1] meets a joint-limit row of gains (k_0, k_1)
+  wherever its chain is >= 0 (it asks qdd_j <= -k_0 qd_j + k_1 psi_1 toward the limit), the speed row
+  everywhere (it lowers every speed), and a sphere row of gains (k, k) at k_b' = 2 k up to its
+  velocity-product term 2 e'(Jdot qd): braking at 2 k <= k_b meets them all; with larger gains a
+  state of the operating set near a joint limit at speed asks more deceleration than the motors
+  have, and the envelope is 0. k_b is a sampled minimum, not a bound: the envelope checks the rest;
 * as for every URDF arm: the inertia-weighted QP metric, the Gauss-Newton MPC Hessian and
   no sampled-data margin (see docs/guides/urdf-arms.md).
 """
@@ -70,7 +78,8 @@ ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "para
 # link; home in the middle half of the ranges, 0.3-0.5 reach out; a circle of min(0.15 m, reach / 6)
 # (the registered arms' 0.15 m) with an obstacle of a third of its radius, r / 5 aside; inverse
 # kinematics within 90 % of the ranges; a 1 kHz loop (a torque controller's usual rate); class-K
-# gains k = min(0.02 / dt, sqrt(a_min / r)) and 2 k for the joint limits (the Panda's ratio).
+# gains k = min(0.02 / dt, sqrt(a_min / r), k_b / 2) (k_b: the braking rate) and 2 k for the joint
+# limits (the Panda's ratio).
 MAX_SPHERES_PER_LINK = 2
 ACTUATED = ("revolute", "continuous")
 #: parameters every URDF arm takes unless told otherwise (see the module docstring)
@@ -86,6 +95,7 @@ DERIVED = {"safety": ("hold_taylor_order", "obstacles_m", "d_safe_m"), "mpc": ("
            "scenario": ("ref_center_m", "ref_radius_m", "ref_normal", "ref_phase_rad")}
 INNER = 0.9  # the fraction of each joint's range the task's inverse kinematics keeps to
 HOME_INNER = 0.5  # and home
+BRAKE_STATES = 2000  # the states the braking rate is taken over (each at two speeds)
 
 
 def _error(path: Path, what: str) -> ModelError:
@@ -549,11 +559,18 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
             raise ModelError(f"robot {robot.name!r}: joint {joint!r} cannot hold the arm against gravity at home "
                              f"(its <limit effort> is below the gravity torque there); give [robot] home, or "
                              "[control] class_k_obs, class_k_joint and class_k_v")
-        k = round(max(min(0.02 / dt, math.sqrt(a_min / length)), 1.0), 2)
+        speeds = np.minimum(np.asarray(robot.limits.velocity, float), params.safety.v_max_rad_s)
+        k_b = kin.braking_rate(lo, hi, speeds, _applied_torque(robot, params))
+        if k_b <= 0:
+            raise ModelError(f"robot {robot.name!r}: its motors' efforts do not cover the bias (gravity and the "
+                             "velocity products) everywhere in the joint ranges at the speed bound; lower "
+                             "[safety] v_max_rad_s, or give [control] class_k_obs, class_k_joint and class_k_v")
+        k = _two_digits(min(0.02 / dt, math.sqrt(a_min / length), k_b / 2))
         derived.setdefault("control", {}).update({key: v for key, v in (("class_k_obs", [k, k]),
                                                   ("class_k_joint", [2 * k, 2 * k]), ("class_k_v", k)) if unset("control", key)})
         notes["control.class_k"] = (f"k = min(0.02/dt = {0.02 / dt:g}, sqrt(a_min / r) = "
-                                    f"{math.sqrt(a_min / length):.3g}) with a_min = {a_min:.3g} rad/s^2 ({joint})")
+                                    f"{math.sqrt(a_min / length):.3g}, k_b / 2 = {k_b / 2:.3g}) with a_min = "
+                                    f"{a_min:.3g} rad/s^2 ({joint}) and the braking rate k_b = {k_b:.3g} /s")
     for sec, values in chosen.items():  # what the caller sets is not derived
         for key in values:
             derived.get(sec, {}).pop(key, None)
@@ -561,6 +578,25 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
     robot_out = {"urdf": str(path), "base": base, "end_effector": ee, "joints": list(joints),
                  "home": [float(v) for v in home], "spheres": spheres}
     return ArmDerivation(model_name(path), robot_out, derived, notes, robot)
+
+
+def _applied_torque(robot, params) -> np.ndarray:
+    """Each joint's bound on the torque the motor applies at alpha = 1 - eps (the human's largest
+    authority): its effort, and ``control.tau_r_max_Nm`` on tau_r ((1 - alpha) times it, "scaled") or on the
+    applied torque ("full"), as :meth:`cogsym.symbolic.model.Model.tau_r_max` has it."""
+    effort = np.asarray(robot.limits.effort, float)
+    cap = params.control.tau_r_max_Nm
+    if params.safety.correction_authority == "scaled":
+        cap = cap * params.authority.eps
+    return np.minimum(effort, cap)
+
+
+def _two_digits(k: float) -> float:
+    """k rounded down to two significant digits (a gain that is not above the bound it was taken from)."""
+    if not k > 0:
+        return k
+    digits = 1 - math.floor(math.log10(k))
+    return math.floor(k * 10.0**digits + 1e-9) / 10.0**digits
 
 
 def _inner(lo: np.ndarray, hi: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -580,6 +616,8 @@ class _Kinematics:
         p = robot.end_effector(q)
         self.fk = cs.Function("fk", [q], [p, cs.jacobian(p, q)])
         self.dyn = cs.Function("dyn", [q], [robot.mass_matrix(q), robot.gravity(q)])
+        qd = cs.SX.sym("qd", robot.n)
+        self.net = cs.Function("net", [q, qd], [robot.mass_matrix(q) @ qd, robot.bias(q, qd)])
         self.origin = np.zeros(3)  # the base link's origin: positions are measured from it
 
     def moves(self, sphere, lo, hi) -> bool:
@@ -688,6 +726,24 @@ class _Kinematics:
         raise ModelError(f"robot {self.robot.name!r}: inverse kinematics reaches no horizontal circle through the home "
                          "posture's end effector within the joint ranges; give the task ([scenario] ref_center_m, "
                          "ref_radius_m, [safety] obstacles_m, d_safe_m) or [robot] home")
+
+    def braking_rate(self, lo: np.ndarray, hi: np.ndarray, speeds: np.ndarray, torque: np.ndarray,
+                     states: int = BRAKE_STATES) -> float:
+        """The largest rate k_b at which the arm can brake, qdd = -k_b qd, that is tau = n - k_b M qd with
+        |tau_j| <= ``torque``_j, at every one of ``states`` seeded states: q uniform in the joint box, qd on the
+        boundary of the speed bound (sum_j (qd_j / v_j)^2 = 1) and at half of it; 0 where the torque does
+        not cover the bias n (gravity and the velocity products) at some state."""
+        rng = np.random.default_rng(0)
+        lo, hi = np.where(np.isfinite(lo), lo, -math.pi), np.where(np.isfinite(hi), hi, math.pi)
+        q = rng.uniform(lo, hi, (states, len(lo)))
+        d = rng.normal(size=(states, len(lo)))
+        d /= np.linalg.norm(d / speeds, axis=1, keepdims=True)
+        Mqd, n = (np.asarray(v, float).T for v in self.net.map(2 * states)(np.concatenate([q, q]).T,
+                                                                         np.concatenate([d, 0.5 * d]).T))
+        room = torque - np.abs(n)
+        if np.any(room <= 0):
+            return 0.0
+        return float((room / np.maximum(np.abs(Mqd), 1e-300)).min())
 
     def acceleration_authority(self, home) -> tuple[float, str]:
         """min_j (tau_max_j - |G_j|) / M_jj at ``home``, and the joint j that gives it."""
