@@ -9,7 +9,8 @@ import pytest
 from cogsym import cli
 from cogsym.compile.runtime import load
 from cogsym.control.envelope import (RESOLUTION, TAU_CAP, _least_bounds, _States, _Stepper, compute_envelope,
-                                     envelope_for, inside_envelope, sample_operating_set, why_no_envelope)
+                                     envelope_for, inside_envelope, resolution, sample_operating_set,
+                                     why_no_envelope)
 from cogsym.declare.barriers import Barrier, ClassK
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -58,7 +59,7 @@ def test_the_envelope_is_tight_found_infeasible_just_above_and_clean_just_below(
     assert env.valid and tau > 0, env.summary()
     stepper = _Stepper(loaded, p.sim.dt_s)
     one, _ = _witness(env)
-    above, below = tau + 2 * RESOLUTION, max(0.0, tau - 2 * RESOLUTION)
+    above, below = tau + 2 * resolution(tau), max(0.0, tau - 2 * resolution(tau))
     assert not stepper.feasible(one, np.array([above]))[0] and stepper.feasible(one, np.array([below]))[0]
     corners = [None] + mass_corners(2, MASSES_REL)
     w = env.witness
@@ -88,7 +89,8 @@ class _KnownBounds:
 
 
 def test_the_bound_search_is_exact_for_the_least_of_each_stratum_and_a_lower_bound_elsewhere():
-    """The least ``keep`` bounds of each stratum come out to RESOLUTION of the truth (so the least of all does),
+    """The least ``keep`` bounds of each stratum come out to the resolution of the truth (RESOLUTION, or a tenth
+    of the bound where that is finer: a bound of a few mN m is found, not floored to 0; so the least of all does),
     with states failing at 0 at 0 and states above TAU_CAP at the cap; every other state gets a lower bound of
     its own that is at least the keep-th least of its stratum; and no state fails more than a few probes."""
     rng = np.random.default_rng(3)
@@ -96,6 +98,7 @@ def test_the_bound_search_is_exact_for_the_least_of_each_stratum_and_a_lower_bou
     bounds = np.exp(rng.normal(0.0, 1.5, count))
     bounds[:40] = 0.0  # fail at 0
     bounds[40:80] = 3 * TAU_CAP
+    bounds[80:90] = rng.uniform(2e-3, 8e-3, 10)  # bounds below RESOLUTION: each found to a tenth of itself
     strata = rng.integers(0, 3, count)
     one = np.zeros((count, 1))
     states = _States(np.arange(count, dtype=float)[:, None], one[:, 0], one, one, one, one[:, 0], one[:, 0])
@@ -106,7 +109,7 @@ def test_the_bound_search_is_exact_for_the_least_of_each_stratum_and_a_lower_bou
     for k in range(3):
         idx = np.flatnonzero(strata == k)
         least = idx[np.argsort(truth[idx])[:keep]]
-        assert np.all(truth[least] - got[least] <= RESOLUTION), k
+        assert np.all(truth[least] - got[least] <= resolution(truth[least]) + 1e-12), k
         others = np.setdiff1d(idx, least)
         assert np.all(got[others] >= np.max(got[least]) - 1e-12), k
     assert got.min() == 0.0 and abs(got[np.argsort(truth)[80]] - truth[np.argsort(truth)[80]]) <= RESOLUTION

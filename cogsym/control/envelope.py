@@ -54,8 +54,11 @@ from cogsym.status import Status
 
 #: the search's cap (N m): a bound above it is reported as "at least" the cap
 TAU_CAP = 20.0
-#: the search's resolution (N m)
+#: the search's resolution (N m): RESOLUTION, or RESOLUTION_REL of the bound where that is finer, but not
+#: below RESOLUTION_FLOOR (:func:`resolution`): an arm whose bound is a few mN m gets one, not 0
 RESOLUTION = 0.01
+RESOLUTION_REL = 0.1
+RESOLUTION_FLOOR = 1e-4
 #: the first bound a state's search tries above 0 (N m)
 GALLOP_START = 0.04
 #: sub-steps of a hold in the hold certificate (RK4): its integration error is below 1e-9 of a
@@ -73,7 +76,13 @@ HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 7
+SEARCH_VERSION = 8
+
+
+def resolution(tau):
+    """The search's resolution at a bound near ``tau`` (N m; an array or a number):
+    min(RESOLUTION, max(RESOLUTION_REL tau, RESOLUTION_FLOOR))."""
+    return np.minimum(RESOLUTION, np.maximum(RESOLUTION_REL * np.asarray(tau, float), RESOLUTION_FLOOR))
 
 
 @dataclass(frozen=True)
@@ -369,13 +378,13 @@ def _strata(alpha: np.ndarray, eps: float) -> np.ndarray:
 
 def _least_bounds(stepper: _Stepper, states: _States, strata: np.ndarray, keep: int,
                   ceiling: np.ndarray | None = None) -> np.ndarray:
-    """Per state, the largest bound (to RESOLUTION, at most TAU_CAP) at which the step succeeds, 0
+    """Per state, the largest bound (to :func:`resolution`, at most TAU_CAP) at which the step succeeds, 0
     where it fails at 0: exact for the ``keep`` least of each stratum, and so for the least of all.
 
     Each state keeps an interval [lo, hi): the step succeeds at lo and fails at hi. The first
     probe above lo is GALLOP_START, then 4 lo (a failing step costs a hundred succeeding ones, and
     bounds are mostly far below TAU_CAP); once a state has failed, its interval is halved. A state
-    stops when its interval is RESOLUTION wide, or when lo reaches its stratum's threshold: the
+    stops when its interval is resolution(hi) wide, or when lo reaches its stratum's threshold: the
     ``keep``-th least hi in the stratum (or ``ceiling[stratum]``, when smaller: the least bounds
     already known). Such a state's bound is at least every bound that the ``keep`` least have;
     it is reported as lo, a lower bound of its own."""
@@ -391,7 +400,7 @@ def _least_bounds(stepper: _Stepper, states: _States, strata: np.ndarray, keep: 
             if len(his) >= keep:
                 threshold[k] = min(threshold[k], his[keep - 1])
         cap = threshold[strata]
-        active = (hi - lo > RESOLUTION) & (lo < cap)
+        active = (hi - lo > resolution(hi)) & (lo < cap)
         if not active.any():
             break
         idx = np.flatnonzero(active)
@@ -589,7 +598,7 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     from cogsym.control.cbf_qp import CbfQpController
     from cogsym.control.feasibility import robust_feasibility
 
-    above = tau + 2 * RESOLUTION
+    above = tau + 2 * float(resolution(tau))
     ctrl = CbfQpController(loaded, params, tau_h_max=above)
     inp = StepInputs(states.x[k], float(states.alpha[k]), float(states.c_task[k]), 0.0, bool(states.disturbed[k]),
                      states.q_d[k], states.qd_d[k], states.qdd_d[k])
@@ -669,7 +678,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     tau_env = float(best.min())
     k = int(np.argmin(best))
     limited, witness = _diagnose(loaded, params, states, k, tau_env, dt)
-    if phys.limited and phys.tau_h_max <= tau_env + RESOLUTION:
+    if phys.limited and phys.tau_h_max <= tau_env + float(resolution(tau_env)):
         limited = [phys.sentence()] + limited
         tau_env = min(tau_env, phys.tau_h_max)
     witness["tau_star"] = tau_env
@@ -686,6 +695,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
                     masses_rel=params.uncertainty.masses_rel, dt=dt, limited_by=limited, witness=witness,
                     states=visited, hold_psi_min=cert.psi_min, hold_ratio=cert.ratio, hold_checks=cert.checks,
                     settings=settings.to_dict() | {"tau_cap": TAU_CAP, "resolution": RESOLUTION,
+                                                   "resolution_rel": RESOLUTION_REL, "resolution_floor": RESOLUTION_FLOOR,
                                                    "version": SEARCH_VERSION},
                     tau_h_max_physical=physical["tau_h_max_physical"], physical=physical)
 
