@@ -142,21 +142,24 @@ def _cmd_envelope(args) -> int:
     loaded = _load(args, params)
     env, cached = envelope_for(loaded, params, progress=lambda msg: print(msg, flush=True))
     print(f"model {env.model} ({env.build}){', kept from an earlier search' if cached else ''}:")
-    print(f"  tau_h_max guaranteed: {env.tau_h_max_guaranteed:g} N m at dt = {env.dt:g} s, link masses within "
-          f"+-{100 * env.masses_rel:g}% of the model's")
+    if not env.valid:
+        rows = ("the hold rows" if params.safety.sampled_data_margin
+                else "the paper's rows alone (safety.sampled_data_margin = false)")
+        print("  no guarantee: " + ("the hold certificate checked no hold" if env.hold_checks == 0 else
+                                    f"a checked hold took a row below 0: {rows} do not cover the hold there"))
+    elif env.tau_h_max_guaranteed <= 0:
+        print("  no guarantee: the step meets its rows at no bound above 0 at the state below")
+    else:
+        print(f"  tau_h_max guaranteed: {env.tau_h_max_guaranteed:g} N m at dt = {env.dt:g} s, link masses within "
+              f"+-{100 * env.masses_rel:g}% of the model's")
     print(f"  limited by: {'; '.join(env.limited_by)}")
     if env.physical and env.physical["sentence"] not in env.limited_by:
         print(f"  {env.physical['sentence']}")
     w = env.witness
     print(f"  where: x = {np.round(w['x'], 4).tolist()}, alpha = {w['alpha']:.4g} (rows above it: {w['verdict_above']})")
+    claim = f", margin's claim used up to {env.hold_ratio:.3g}" if np.isfinite(env.hold_ratio) else ""
     print(f"  searched: {env.states} states of the operating set; hold certificate: {env.hold_checks} holds, least "
-          f"psi {env.hold_psi_min:.3g} (relative), margin's claim used up to {env.hold_ratio:.3g}")
-    if not env.valid:
-        print("  NOT VALID: " + ("the hold certificate checked no hold" if env.hold_checks == 0 else
-                                 "a checked hold took a row below 0 (the sampled-data margin is short there)")
-              + ": no guarantee")
-    elif env.tau_h_max_guaranteed <= 0:
-        print("  EMPTY: the step meets its rows at no bound above 0 at the state above: no guarantee")
+          f"psi {env.hold_psi_min:.3g} (relative){claim}")
     if args.tau_h_max is not None:
         inside, why = inside_envelope(env, params, args.tau_h_max, "proposed")
         print(f"  tau_h_max = {args.tau_h_max:g} N m: {why}")

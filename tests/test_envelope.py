@@ -177,6 +177,27 @@ def test_envelope_command_prints_its_json_last_and_refuses_bad_requests(robust, 
     assert "uncertainty.masses_rel" in capsys.readouterr().err
 
 
+def test_an_envelope_without_a_guarantee_prints_no_bound_and_names_only_margins_that_are_on(robust, build_dir,
+                                                                                             tmp_path, capsys,
+                                                                                             monkeypatch):
+    """An envelope whose hold certificate failed says "no guarantee" first, with no number called guaranteed, and
+    blames the rows that are on (the paper's rows alone when safety.sampled_data_margin is off), not a margin that
+    is off; an infinite share of the margin's claim is not printed."""
+    import cogsym.control.envelope as envelope
+
+    _, _, env = robust
+    failed = dataclasses.replace(env, tau_h_max_guaranteed=0.009766, hold_psi_min=-0.2, hold_ratio=float("inf"))
+    monkeypatch.setattr(envelope, "envelope_for", lambda loaded, params, progress=None: (failed, True))
+    cfg = tmp_path / "off.toml"
+    cfg.write_text(f"[uncertainty]\nmasses_rel = {MASSES_REL}\n[safety]\nsampled_data_margin = false\n")
+    assert cli.main(["envelope", "--config", str(cfg), "--build-dir", str(build_dir)]) == 1
+    out = capsys.readouterr().out
+    report = out.split(":\n", 1)[1].splitlines()
+    assert report[0].startswith("  no guarantee:") and "paper's rows alone" in report[0], report[0]
+    assert "guaranteed: 0.009766" not in out and "sampled-data margin is short" not in out
+    assert "claim used up to inf" not in out
+
+
 #: the paper's arm with motors of 150 N m: the physical limit binds (docs/theory/safety.md)
 TORQUE_LIMITED = {"control": {"tau_r_max_Nm": 150.0}}
 

@@ -689,8 +689,13 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     cert = hold_certificate(loaded, params, states.take(np.unique(np.concatenate([worst, rand]))), tau_env, dt,
                             seed=int(settings.seed))
     if not cert.holds:
-        limited = limited + [f"the hold rows: a checked hold took a row's psi to {cert.psi_min:.3g} "
-                             f"(relative; {cert.worst}); lower sim.dt_s"]
+        w = cert.worst
+        rows = ("the hold rows" if params.safety.sampled_data_margin
+                else "the paper's rows alone (safety.sampled_data_margin = false)")
+        limited = limited + [f"{rows}: a checked hold took row {w['row']} from psi = {w['psi_start']:.3g} to "
+                             f"{cert.psi_min:.3g} (relative) under the human {w['program']!r} at alpha = "
+                             f"{w['alpha']:.3g} on the plant of link masses x{np.round(w['mass_scale'], 3).tolist()}; "
+                             "lower sim.dt_s"]
     return Envelope(model=loaded.model.name, build=loaded.build.source.tag, tau_h_max_guaranteed=round(tau_env, 6),
                     masses_rel=params.uncertainty.masses_rel, dt=dt, limited_by=limited, witness=witness,
                     states=visited, hold_psi_min=cert.psi_min, hold_ratio=cert.ratio, hold_checks=cert.checks,
