@@ -153,8 +153,9 @@ def _cmd_envelope(args) -> int:
         print(f"  tau_h_max guaranteed: {env.tau_h_max_guaranteed:g} N m at dt = {env.dt:g} s, link masses within "
               f"+-{100 * env.masses_rel:g}% of the model's")
     print(f"  limited by: {'; '.join(env.limited_by)}")
-    if env.physical and env.physical["sentence"] not in env.limited_by:
-        print(f"  {env.physical['sentence']}")
+    for limit in (env.physical, env.sampled):
+        if limit and limit["sentence"] not in env.limited_by:
+            print(f"  {limit['sentence']}")
     w = env.witness
     print(f"  where: x = {np.round(w['x'], 4).tolist()}, alpha = {w['alpha']:.4g} (rows above it: {w['verdict_above']})")
     claim = f", margin's claim used up to {env.hold_ratio:.3g}" if np.isfinite(env.hold_ratio) else ""

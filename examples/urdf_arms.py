@@ -12,7 +12,8 @@ the Unitree Z1, the Kinova Jaco 2 j2s6s200), with every other choice derived
   each hard barrier's minimum;
 * with ``--envelope``, the human-torque bound ``cogsym envelope`` guarantees (its search takes
   minutes per arm, and is kept beside the build), what limits it first, the physical limit (no
-  controller guarantees more) and whether the run lies inside it; with
+  controller guarantees more), the sampled-data limit (no controller sampled at dt guarantees more)
+  and whether the run lies inside it; with
   ``--at-envelope`` each arm runs at that bound, inside the envelope.
 
 The last line is one JSON object (keys ``<arm>_<key>``).
@@ -62,6 +63,7 @@ def run_arm(name: str, args) -> dict:
         out["envelope_tau_h_max_Nm"] = env.tau_h_max_guaranteed if env.valid else 0.0
         out["envelope_valid"] = env.valid
         out["physical_limit_Nm"] = env.tau_h_max_physical
+        out["sampled_limit_Nm"] = env.tau_h_max_sampled
         out["envelope_limited_by"] = env.limited_by[0] if env.limited_by else ""
     tau = out["envelope_tau_h_max_Nm"] if args.at_envelope else args.tau_h_max
     out["tau_h_max_Nm"] = tau

@@ -249,6 +249,45 @@ def test_the_guaranteed_bound_never_exceeds_the_physical_limit(limited, capsys, 
     assert exact.tau_h_max_physical is None and "no torque is limited" in exact.physical["sentence"]
 
 
+def test_the_sampled_data_limit_is_a_witness_no_sampled_controller_beats(build_dir):
+    """At the sampled-data limit's state, a hold of dt under the humans +tau and -tau (constant, along the worst
+    direction, the same input held) ends at speeds further apart than the speed set is wide once tau is 20 % above
+    the limit (one of the two is outside, whatever the input), and closer than that 20 % below it; the envelope's
+    guaranteed bound is at most the limit and ``cogsym envelope`` states it (JSON key ``tau_h_max_sampled``)."""
+    from cogsym.control.envelope import _joint_box, _pieces, _plants
+    from cogsym.control.physical import sampled_limit
+    from cogsym.symbolic.hold_rows import speed_form
+
+    loaded, p, env = _quick_envelope(build_dir)
+    lim = sampled_limit(loaded, p, _plants(loaded, p, np.random.default_rng(0)), chain=_pieces(loaded).chain,
+                        joint_box=_joint_box(loaded))
+    assert lim.limited and env.tau_h_max_sampled == pytest.approx(lim.tau_h_max)
+    assert env.tau_h_max_guaranteed <= lim.tau_h_max and env.summary()["tau_h_max_sampled"] == env.tau_h_max_sampled
+    system = loaded.model.system
+    n = system.n
+    d = next(d for d in loaded.model.derived if d.name == lim.barrier)
+    form = speed_form(d, system)
+    x0 = np.zeros(system.nx)
+    x0[:n], x0[2 * n:] = lim.q, 0.5
+    M = np.asarray(loaded["kinematics"](x=x0)["M"])
+    _, _, Vt = np.linalg.svd(form.S @ np.linalg.inv(M))
+    xdot = loaded.mapped("plant_xdot", 2)
+    u = np.zeros((system.nu, 2))
+
+    def spread(tau: float) -> float:
+        th = np.stack([tau * Vt[0], -tau * Vt[0]], axis=1)
+        f = lambda x: np.asarray(xdot(x, u, th, np.full((1, 2), lim.alpha), np.zeros((1, 2)), np.zeros((1, 2)),
+                                      np.ones((n, 2))))  # noqa: E731
+        x, h = np.repeat(x0[:, None], 2, axis=1), lim.dt / 40
+        for _ in range(40):
+            k1 = f(x); k2 = f(x + h / 2 * k1); k3 = f(x + h / 2 * k2); k4 = f(x + h * k3)  # noqa: E702
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return float(np.linalg.norm(form.S @ (x[n:2 * n, 0] - x[n:2 * n, 1])) / (2 * np.sqrt(form.c)))
+
+    assert spread(1.2 * lim.tau_h_max) > 1.0 > spread(0.8 * lim.tau_h_max)
+    assert "sampled-data limit" in lim.sentence() and "\n" not in lim.sentence()
+
+
 def test_motors_too_weak_for_gravity_give_a_physical_limit_of_zero_said_in_one_line(build_dir):
     """With motors of 20 N m the paper's arm at alpha = 1 - eps cannot keep a barrier from crossing against
     gravity even with no human torque: the limit is 0 and its sentence says so."""

@@ -46,7 +46,7 @@ import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.fast import FastStep
-from cogsym.control.physical import physical_limit
+from cogsym.control.physical import physical_limit, sampled_limit
 from cogsym.declare.params import Params, mass_corners
 from cogsym.errors import ControlError, ModelError
 from cogsym.files import locked, write_text
@@ -76,7 +76,7 @@ HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 8
+SEARCH_VERSION = 9
 
 
 def resolution(tau):
@@ -107,6 +107,10 @@ class Envelope:
     #: (None: no torque is limited), and where it is set
     tau_h_max_physical: float | None = None
     physical: dict = field(default_factory=dict)
+    #: the sampled-data limit (:func:`cogsym.control.physical.sampled_limit`): no controller sampled at dt
+    #: guarantees a bound above it (None: no speed barrier), and where it is set
+    tau_h_max_sampled: float | None = None
+    sampled: dict = field(default_factory=dict)
 
     @property
     def valid(self) -> bool:
@@ -119,7 +123,8 @@ class Envelope:
         return {"model": self.model, "tau_h_max_guaranteed": self.tau_h_max_guaranteed, "masses_rel": self.masses_rel,
                 "dt": self.dt, "limited_by": self.limited_by, "states": self.states,
                 "hold_psi_min": self.hold_psi_min, "hold_ratio": self.hold_ratio, "valid": self.valid,
-                "tau_h_max_physical": self.tau_h_max_physical, "build": self.build}
+                "tau_h_max_physical": self.tau_h_max_physical, "tau_h_max_sampled": self.tau_h_max_sampled,
+                "build": self.build}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -647,9 +652,13 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     stepper = _Stepper(loaded, dt)
     say(f"sampling {samples} states of the operating set")
     states = sample_operating_set(loaded, params, samples, rng)
-    phys = physical_limit(loaded, params, _plants(loaded, params, np.random.default_rng(int(settings.seed))),
-                          chain=pieces.chain, joint_box=_joint_box(loaded), seed=int(settings.seed))
+    plants = _plants(loaded, params, np.random.default_rng(int(settings.seed)))
+    phys = physical_limit(loaded, params, plants, chain=pieces.chain, joint_box=_joint_box(loaded),
+                          seed=int(settings.seed))
+    sampled = sampled_limit(loaded, params, plants, chain=pieces.chain, joint_box=_joint_box(loaded),
+                            seed=int(settings.seed))
     say(phys.sentence())
+    say(sampled.sentence())
     if phys.limited:  # its witness is a state of C where no bound above the limit can succeed
         states = _States.concat([states, _with_references(rng, np.array([phys.x]), np.array([phys.alpha]),
                                                           loaded.model.system.n, params)])
@@ -678,9 +687,10 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     tau_env = float(best.min())
     k = int(np.argmin(best))
     limited, witness = _diagnose(loaded, params, states, k, tau_env, dt)
-    if phys.limited and phys.tau_h_max <= tau_env + float(resolution(tau_env)):
-        limited = [phys.sentence()] + limited
-        tau_env = min(tau_env, phys.tau_h_max)
+    for limit in (phys, sampled):  # no bound above either is guaranteed
+        if limit.limited and limit.tau_h_max <= tau_env + float(resolution(tau_env)):
+            limited = [limit.sentence()] + limited
+            tau_env = min(tau_env, limit.tau_h_max)
     witness["tau_star"] = tau_env
     physical = phys.to_dict()
     say(f"hold certificate at {tau_env:.3f} N m")
@@ -702,7 +712,8 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
                     settings=settings.to_dict() | {"tau_cap": TAU_CAP, "resolution": RESOLUTION,
                                                    "resolution_rel": RESOLUTION_REL, "resolution_floor": RESOLUTION_FLOOR,
                                                    "version": SEARCH_VERSION},
-                    tau_h_max_physical=physical["tau_h_max_physical"], physical=physical)
+                    tau_h_max_physical=physical["tau_h_max_physical"], physical=physical,
+                    tau_h_max_sampled=sampled.to_dict()["tau_h_max_sampled"], sampled=sampled.to_dict())
 
 
 # ----------------------------------------------------------------------------------------------

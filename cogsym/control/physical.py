@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
+from cogsym.symbolic.hold_rows import speed_form
+
 #: how close to h_i = 0 a boundary state is taken to lie (|h_i|, in h_i's units)
 ON_BOUNDARY_TOL = 1e-10
 #: Newton steps onto h_i = 0
@@ -158,6 +160,91 @@ def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, jo
             best = PhysicalLimit(float(tau[k]), names[k], tuple(float(v) for v in X[k]), alpha,
                                  tuple(float(s) for s in scale), float(motors[k]), float(gravity[k]), float(human[k]),
                                  count)
+    return best
+
+
+@dataclass(frozen=True)
+class SampledLimit:
+    """What :func:`sampled_limit` found: ``tau_h_max`` (N m; inf when no hard speed barrier has the form
+    c - qd' W qd) at the joint angles ``q``, authority ``alpha`` and plant ``mass_scale``, for the hold ``dt``;
+    ``barrier`` the speed barrier, ``joint`` the joint the worst human torque mostly acts on, ``per_Nm`` the
+    speed spread one N m of it opens over a hold, alpha dt sigma_max(S M_p^-1), in units of the speed set's
+    half-width sqrt(c)."""
+
+    tau_h_max: float
+    barrier: str
+    q: tuple
+    alpha: float
+    mass_scale: tuple
+    dt: float
+    joint: str
+    per_Nm: float
+    states: int
+
+    @property
+    def limited(self) -> bool:
+        return bool(np.isfinite(self.tau_h_max))
+
+    def sentence(self) -> str:
+        if not self.limited:
+            return "no sampled-data limit: no hard speed barrier of the form c - qd' W qd"
+        return (f"sampled-data limit {self.tau_h_max:.4g} N m: above it a human torque held over one hold of "
+                f"{self.dt:g} s (on {self.joint} mostly, at alpha = {self.alpha:.3g}) moves the joint speeds by more "
+                f"than the whole width of {self.barrier}'s set, whatever input is held (to first order in dt)")
+
+    def to_dict(self) -> dict:
+        return {"tau_h_max_sampled": self.tau_h_max if self.limited else None, "barrier": self.barrier,
+                "q": list(self.q), "alpha": self.alpha, "mass_scale": list(self.mass_scale), "dt": self.dt,
+                "joint": self.joint, "per_Nm": self.per_Nm, "states": self.states, "sentence": self.sentence()}
+
+
+def sampled_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, joint_box: tuple,
+                  samples: int = 400, seed: int = 0) -> SampledLimit:
+    """The human-torque bound above which no controller sampled at dt keeps a speed barrier
+    h = c - qd' W qd >= 0 (S = W^1/2: the set ||S qd|| <= sqrt(c), of width 2 sqrt(c) in every direction of S qd).
+
+    From any state, with any input held over [t_k, t_k + dt], two humans +tau and -tau (constant, ||tau|| =
+    tau_bar) end the hold at speeds whose difference is 2 alpha dt M_p^-1 tau + O(dt^2) (the human enters qdd as
+    alpha M_p^-1 tau_h; the held input and the state's motion give both the same first-order change). Both lie
+    in the set only if 2 alpha dt ||S M_p^-1 tau|| <= 2 sqrt(c); with tau along the top right singular vector of
+    S M_p^-1, no input keeps both in once
+
+        tau_bar > tau_sd = sqrt(c) / (alpha dt sigma_max(S M_p^-1(q))),
+
+    so no controller keeps h >= 0 against every human of the ball from such a state (to first order in dt).
+    It is searched over ``samples`` seeded states at rest in the joint box inside C (``chain`` >= 0),
+    ``plants`` and alpha = 1 - eps (tau_sd falls as alpha grows); the least is reported."""
+    model = loaded.model
+    system = model.system
+    n = system.n
+    alpha = 1.0 - params.authority.eps
+    dt = params.sim.dt_s
+    speeds = [(d, f) for d in model.derived if d.barrier.hard and d.barrier.kind == "velocity"
+              for f in [speed_form(d, system)] if f is not None]
+    none = SampledLimit(float("inf"), "", (), alpha, tuple(np.ones(n)), dt, "", 0.0, 0)
+    if not speeds:
+        return none
+    lo, hi = joint_box
+    rng = np.random.default_rng(seed)
+    x = np.zeros((samples, system.nx))
+    x[:, :n] = rng.uniform(lo, hi, (samples, n))
+    x[:, 2 * n:] = 0.5
+    X = x[np.all(np.asarray(chain.map(samples)(x.T, np.full((1, samples), alpha))) >= -CHAIN_TOL, axis=0)]
+    if not len(X):
+        return none
+    xdot = loaded.mapped("plant_xdot", len(X) * (n + 1))
+    names = getattr(model.spec.robot, "joints", None) or [f"joint {k}" for k in range(n)]
+    best = none
+    for scale in plants:
+        Minv, _ = _rest_dynamics(xdot, X, alpha, scale, system)
+        for d, form in speeds:
+            _, sv, Vt = np.linalg.svd(form.S[None] @ Minv)
+            per_Nm = alpha * dt * sv[:, 0] / np.sqrt(form.c)
+            k = int(np.argmax(per_Nm))
+            if 1.0 / per_Nm[k] < best.tau_h_max:
+                best = SampledLimit(float(1.0 / per_Nm[k]), d.name, tuple(float(v) for v in X[k, :n]), alpha,
+                                    tuple(float(v) for v in scale), dt, str(names[int(np.argmax(np.abs(Vt[k, 0])))]),
+                                    float(per_Nm[k]), len(X))
     return best
 
 
