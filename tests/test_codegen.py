@@ -46,6 +46,26 @@ def test_bound_call_writes_outputs_in_place(model, compiled, interpreted, rng):
         np.testing.assert_allclose(call.outputs[k], ref[k], rtol=C_VS_CASADI_RTOL, atol=C_VS_CASADI_RTOL)
 
 
+def test_a_batched_function_equals_its_mapped_casadi_call_and_broadcasts_one_column(build_dir, rng):
+    """LoadedModel.mapped (numpy buffers, no DM) gives what CasADi's own mapped call gives, for full arguments and
+    for arguments of one column's size or a number (the same for every column), and refuses a wrong count."""
+    import casadi as cs
+
+    loaded = load(paper_spec(), build_dir=build_dir)
+    count = 7
+    batched = loaded.mapped("rows", count)
+    f = cs.external(f"{loaded.model.name}_rows", str(loaded.build.library)).map(count)
+    nx = loaded.model.system.nx
+    x = rng.uniform(-1.0, 1.0, (nx, count))
+    x[2 * loaded.model.system.n:] = rng.uniform(0.0, 1.0, (nx - 2 * loaded.model.system.n, count))
+    for args in ((x, rng.uniform(0.2, 0.8, (1, count)), rng.uniform(0, 1, (1, count)), np.zeros((1, count)), 1.0),
+                 (x, 0.5, 0.3, 0.0, np.array([[2.0]]))):
+        for got, ref in zip(batched(*args), f(*args)):
+            np.testing.assert_allclose(got, np.asarray(ref), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="arguments"):
+        batched(x)
+
+
 def test_missing_or_unknown_inputs_are_named(compiled):
     with pytest.raises(ValueError, match="missing .*tau_h_max"):
         compiled["rows"](x=np.zeros(compiled.model.system.nx), alpha=0.3, c_task=0.0, f_int=0.0)

@@ -163,6 +163,47 @@ class CompiledFunction:
         return {n: (v.copy() if v.ndim == 1 else v.copy(order="C")) for n, v in call.outputs.items()}
 
 
+class Batched:
+    """A Function of dense inputs mapped over ``count`` columns (its outputs made dense), evaluated on numpy buffers
+    (``casadi.Function.buffer``): each call copies its arguments in and returns numpy arrays, with no DM
+    in between (converting a DM of many columns to numpy goes through Python lists, and costs more than
+    the evaluation). An argument of one column's size, or a number, is the same for every column, as
+    ``Function.map`` takes it. One output is returned as an array (rows, count * columns), several as a
+    tuple of them, as a call of the Function returns DMs."""
+
+    def __init__(self, f: cs.Function, count: int):
+        if not all(f.sparsity_in(i).is_dense() for i in range(f.n_in())):
+            raise ModelError(f"Function {f.name()!r}: Batched takes dense inputs only")
+        if not all(f.sparsity_out(i).is_dense() for i in range(f.n_out())):  # a Jacobian's structural zeros
+            ins = f.mx_in()
+            f = cs.Function(f.name(), ins, [cs.densify(o) for o in f.call(ins)])
+        self.count = count
+        self.mapped = f.map(count)
+        self._buffer, self._evaluate = self.mapped.buffer()
+        self._args = [np.zeros(self.mapped.nnz_in(i)) for i in range(f.n_in())]
+        self._res = [np.zeros(self.mapped.nnz_out(i)) for i in range(f.n_out())]
+        self._shape_in = [f.size_in(i) for i in range(f.n_in())]
+        self._shape_out = [self.mapped.size_out(i) for i in range(f.n_out())]
+        for i, a in enumerate(self._args):
+            self._buffer.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buffer.set_res(i, memoryview(r))
+
+    def __call__(self, *args):
+        if len(args) != len(self._args):
+            raise ValueError(f"{self.mapped.name()}: {len(args)} arguments, expected {len(self._args)}")
+        for i, (arg, (rows, cols)) in enumerate(zip(args, self._shape_in)):
+            a = np.asarray(arg, float)
+            if a.size == rows * cols:  # one column's value, the same for every column
+                a = np.tile(a.reshape((rows, cols), order="F"), (1, self.count))
+            self._args[i][:] = a.reshape(rows, cols * self.count).ravel(order="F")
+        self._evaluate()
+        if self._buffer.ret() != 0:
+            raise ModelError(f"{self.mapped.name()}: the evaluation failed (return code {self._buffer.ret()})")
+        out = tuple(r.reshape(shape, order="F").copy() for r, shape in zip(self._res, self._shape_out))
+        return out[0] if len(out) == 1 else out
+
+
 @dataclass(frozen=True)
 class LoadedModel:
     """A built model with numeric access to each of its Functions (by short name)."""
@@ -194,14 +235,15 @@ class LoadedModel:
                         "build the model from the same parameters (load(<model factory>(params)))"
                     )
 
-    def mapped(self, short: str, count: int) -> cs.Function:
-        """The model's Function ``short`` over ``count`` columns at once: its compiled C in the build's
-        library (CasADi's external interface) for a compiled model, else the Function itself."""
+    def mapped(self, short: str, count: int) -> Batched:
+        """The model's Function ``short`` over ``count`` columns at once, on numpy arrays (:class:`Batched`):
+        its compiled C in the build's library (CasADi's external interface) for a compiled model, else the
+        Function itself."""
         if self.backend == "c" and self.build is not None:
             f = cs.external(f"{self.model.name}_{short}", str(self.build.library))
         else:
             f = self.model.functions[short]
-        return f.map(count)
+        return Batched(f, count)
 
     def __getitem__(self, short: str) -> NumericFunction:
         try:

@@ -44,7 +44,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 
-from cogsym.compile.runtime import LoadedModel
+from cogsym.compile.runtime import Batched, LoadedModel
 from cogsym.control.fast import FastStep
 from cogsym.control.physical import physical_limit, sampled_limit
 from cogsym.declare.params import Params, mass_corners
@@ -192,7 +192,7 @@ def _speed_bound(pieces: _Pieces, directions: np.ndarray, base: np.ndarray | Non
     leaves it once)."""
     count = len(directions)
     base = np.zeros_like(directions) if base is None else base
-    f = pieces.speed.map(count)
+    f = Batched(pieces.speed, count)
 
     def h(s):
         return np.asarray(f((base + s[:, None] * directions).T)).ravel()
@@ -215,7 +215,7 @@ def _psi1(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, n: int) -> tuple[np
     m = len(alpha)
     grads, values = [], []
     for _, fn in pieces.position:
-        g, v = (np.asarray(o) for o in fn.map(m)(x.T, alpha[None, :]))
+        g, v = (np.asarray(o) for o in Batched(fn, m)(x.T, alpha[None, :]))
         grads.append(g.reshape(m, n))
         values.append(v.ravel())
     return np.array(grads).reshape(-1, m, n), np.array(values).reshape(-1, m)
@@ -254,7 +254,7 @@ def _onto_bound(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, rows: np.ndar
         return x
     idx = np.array(idx)
     qd = x[idx, n : 2 * n]
-    inside = np.asarray(pieces.speed.map(len(idx))(qd.T)).ravel() >= 0
+    inside = np.asarray(Batched(pieces.speed, len(idx))(qd.T)).ravel() >= 0
     idx, qd, dirs = idx[inside], qd[inside], np.array(dirs)[inside]
     if len(idx):
         x = x.copy()
@@ -297,7 +297,7 @@ class _States:
 
 
 def _in_operating_set(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    out = np.asarray(pieces.chain.map(len(alpha))(x.T, alpha[None, :]))
+    out = np.asarray(Batched(pieces.chain, len(alpha))(x.T, alpha[None, :]))
     return np.all(out >= 0, axis=0)
 
 
@@ -511,7 +511,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     b = np.asarray(rows[1])
     hold = loaded.mapped("hold_margin", K)(states.x.T, u.T, states.alpha[None, :], states.c_task[None, :], zeros[None, :], tau, dt)
     nu_sd, nu_unc = np.asarray(hold[0])[hard], np.asarray(hold[1])[hard]
-    psi_k, L_k, class_k = (np.asarray(v) for v in pieces.last.map(K)(states.x.T, states.alpha[None, :]))
+    psi_k, L_k, class_k = (np.asarray(v) for v in Batched(pieces.last, K)(states.x.T, states.alpha[None, :]))
     L_k = L_k.reshape(len(hard), n, K, order="F")
     room = b[hard] - np.einsum("ijk,kj->ik", A[hard], u)  # b - a u (robust to the human), per hard row
     R_k = room - class_k - nu_unc

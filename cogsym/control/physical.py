@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 
+from cogsym.compile.runtime import Batched
 from cogsym.symbolic.hold_rows import speed_form
 
 #: how close to h_i = 0 a boundary state is taken to lie (|h_i|, in h_i's units)
@@ -103,7 +104,7 @@ def _boundary(model, d, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple
     """The angles q0 (count, n) moved onto h = 0 of barrier d by Newton steps along dh/dq (the least
     change per step), and dh/dq there; only the rows that landed there inside the joint box."""
     q = model.system.q
-    f = cs.Function("h_grad", [q], [d.h, cs.gradient(d.h, q)]).map(len(q0))
+    f = Batched(cs.Function("h_grad", [q], [d.h, cs.gradient(d.h, q)]), len(q0))
     Q = q0.copy()
     for _ in range(NEWTON_STEPS):
         h, g = (np.asarray(o) for o in f(Q.T))
@@ -138,7 +139,7 @@ def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, jo
         x = np.zeros((len(Q), system.nx))
         x[:, :n] = Q
         x[:, 2 * n:] = 0.5  # attention and trust inside [0, 1]: no hard row depends on them
-        inside = np.all(np.asarray(chain.map(len(Q))(x.T, np.full((1, len(Q)), alpha))) >= -CHAIN_TOL, axis=0)
+        inside = np.all(np.asarray(Batched(chain, len(Q))(x.T, np.full((1, len(Q)), alpha))) >= -CHAIN_TOL, axis=0)
         xs.append(x[inside])
         grads.append(C[inside])
         names += [d.name] * int(inside.sum())
@@ -229,7 +230,7 @@ def sampled_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, joi
     x = np.zeros((samples, system.nx))
     x[:, :n] = rng.uniform(lo, hi, (samples, n))
     x[:, 2 * n:] = 0.5
-    X = x[np.all(np.asarray(chain.map(samples)(x.T, np.full((1, samples), alpha))) >= -CHAIN_TOL, axis=0)]
+    X = x[np.all(np.asarray(Batched(chain, samples)(x.T, np.full((1, samples), alpha))) >= -CHAIN_TOL, axis=0)]
     if not len(X):
         return none
     xdot = loaded.mapped("plant_xdot", len(X) * (n + 1))
