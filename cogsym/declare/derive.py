@@ -52,7 +52,7 @@ the ``[robot]`` table of :data:`ROBOT_KEYS`, or a parameter of ``params``):
   state of the operating set near a joint limit at speed asks more deceleration than the motors
   have, and the envelope is 0. k_b is a sampled minimum, not a bound: the envelope checks the rest;
 * as for every URDF arm: the inertia-weighted QP metric, the Gauss-Newton MPC Hessian and
-  no sampled-data margin (see docs/guides/urdf-arms.md).
+  the hold rows' speed row to order 2 (see docs/guides/urdf-arms.md).
 """
 
 from __future__ import annotations
