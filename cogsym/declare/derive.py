@@ -581,14 +581,12 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
 
 
 def _applied_torque(robot, params) -> np.ndarray:
-    """Each joint's bound on the torque the motor applies at alpha = 1 - eps (the human's largest
-    authority): its effort, and ``control.tau_r_max_Nm`` on tau_r ((1 - alpha) times it, "scaled") or on the
-    applied torque ("full"), as :meth:`cogsym.symbolic.model.Model.tau_r_max` has it."""
-    effort = np.asarray(robot.limits.effort, float)
-    cap = params.control.tau_r_max_Nm
-    if params.safety.correction_authority == "scaled":
-        cap = cap * params.authority.eps
-    return np.minimum(effort, cap)
+    """Each joint's bound on the torque the motor applies, (1 - alpha) tau_r, at alpha = 1 - eps (the
+    human's largest authority): (1 - alpha) :func:`~cogsym.declare.params.tau_r_bound` of its effort."""
+    from cogsym.declare.params import tau_r_bound
+
+    eps = params.authority.eps
+    return eps * tau_r_bound(params, robot.limits.effort, 1.0 - eps)
 
 
 def _two_digits(k: float) -> float:

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cogsym.errors import ParameterError
 
 # ----------------------------------------------------------------------------
@@ -334,6 +336,18 @@ class SafetyParams(Section):
     # itself. "full": on the torque the motor applies, (1 - alpha) tau_r, as a URDF's effort limit already
     # is, so the filter's correction keeps the whole of it at every alpha (Model.tau_r_max)
     correction_authority: str = _str("scaled", ("scaled", "full"))
+
+
+def tau_r_bound(params: "Params", motors, alpha: float) -> np.ndarray:
+    """Each joint's bound on tau_r (N m; inf: none) at authority ``alpha``, for motor limits ``motors`` (e_j, inf:
+    none). The motor applies (1 - alpha) tau_r (eqs. (6)-(9)), so e_j bounds that product: e_j / (1 - alpha).
+    ``control.tau_r_max_Nm`` = T bounds tau_r itself with ``safety.correction_authority = "scaled"`` (the
+    paper's: min(T, e_j / (1 - alpha))), and the applied torque with "full" (min(T, e_j) / (1 - alpha))."""
+    cap = params.control.tau_r_max_Nm
+    motors = np.asarray(motors, float)
+    if params.safety.correction_authority == "full":
+        return np.minimum(cap, motors) / (1.0 - alpha)
+    return np.minimum(cap, motors / (1.0 - alpha))
 
 
 def mass_corners(n: int, r: float) -> list[tuple[float, ...]]:

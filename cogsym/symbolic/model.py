@@ -66,6 +66,7 @@ from typing import Any
 import casadi as cs
 import numpy as np
 
+from cogsym.declare.params import tau_r_bound
 from cogsym.declare.spec import ModelSpec
 from cogsym.declare.system import AugmentedSystem, augmented_system
 from cogsym.errors import ModelError
@@ -90,21 +91,14 @@ class Model:
         return self.spec.name
 
     def tau_r_max(self, alpha: float) -> np.ndarray:
-        """Each joint's bound on tau_r (N m; inf: none) at authority ``alpha``. The motor applies
-        (1 - alpha) tau_r (eqs. (6)-(9)), so a motor limit e_j (a URDF's effort) bounds that product:
-        e_j / (1 - alpha). ``control.tau_r_max_Nm`` = T bounds tau_r itself with
-        ``safety.correction_authority = "scaled"`` (the paper's: min(T, e_j / (1 - alpha))), and the
-        applied torque with "full" (min(T, e_j) / (1 - alpha)). In "full" the filter's correction is
-        applied at the motor's whole authority: the applied torque (1 - alpha) tau_r,nom + c of a
-        correction c is (1 - alpha) tau_r with tau_r = tau_r,nom + c / (1 - alpha), so the rows, the
-        step and the plant are the paper's, and only the box differs."""
-        p = self.spec.params
-        cap = p.control.tau_r_max_Nm
+        """Each joint's bound on tau_r (N m; inf: none) at authority ``alpha``
+        (:func:`cogsym.declare.params.tau_r_bound` of the robot's motor limits, a URDF's efforts). In
+        "full" the filter's correction is applied at the motor's whole authority: the applied torque
+        (1 - alpha) tau_r,nom + c of a correction c is (1 - alpha) tau_r with tau_r = tau_r,nom + c / (1 - alpha),
+        so the rows, the step and the plant are the paper's, and only the box differs."""
         limits = self.spec.robot.joint_limits()
         motors = np.full(self.system.n, np.inf) if limits is None else np.asarray(limits.effort, float)
-        if p.safety.correction_authority == "full":
-            return np.minimum(cap, motors) / (1.0 - alpha)
-        return np.minimum(cap, motors / (1.0 - alpha))
+        return tau_r_bound(self.spec.params, motors, alpha)
 
     @property
     def motor_limits(self) -> tuple[float, ...]:
