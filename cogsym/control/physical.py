@@ -46,8 +46,17 @@ NEWTON_STEPS = 30
 CHAIN_TOL = 1e-9
 
 
+class _Limit:
+    """A human-torque bound no controller exceeds, ``tau_h_max`` (N m; inf when nothing limits it)."""
+
+    @property
+    def limited(self) -> bool:
+        """Whether the bound is finite."""
+        return bool(np.isfinite(self.tau_h_max))
+
+
 @dataclass(frozen=True)
-class PhysicalLimit:
+class PhysicalLimit(_Limit):
     """What :func:`physical_limit` found: ``tau_h_max`` (N m; inf when no torque is limited), at the
     witness state ``x`` (at rest on ``barrier``'s boundary) and authority ``alpha`` on the plant of
     ``mass_scale``; there, in units of h_i'' (per s^2), the motors' best ``motors`` = sum |w_k| T_k,
@@ -63,14 +72,9 @@ class PhysicalLimit:
     human_per_Nm: float
     states: int
 
-    @property
-    def limited(self) -> bool:
-        """Whether the motors' torque bounds any state: else the limit is inf."""
-        return bool(np.isfinite(self.tau_h_max))
-
     def sentence(self) -> str:
         """The limit in one line: what sets it, where."""
-        if not np.isfinite(self.tau_h_max):
+        if not self.limited:
             return "no physical limit: no torque is limited (control.tau_r_max_Nm = inf and no motor limits)"
         plant = ("the model" if all(s == 1.0 for s in self.mass_scale)
                  else "the plant with link masses x" + ", ".join(f"{s:.3g}" for s in self.mass_scale))
@@ -87,6 +91,17 @@ class PhysicalLimit:
                 "alpha": self.alpha, "mass_scale": list(self.mass_scale), "motors": self.motors,
                 "gravity": self.gravity, "human_per_Nm": self.human_per_Nm, "states": self.states,
                 "sentence": self.sentence()}
+
+
+def _rest_states(system, Q: np.ndarray, chain: cs.Function, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """The states at rest at the angles Q (count, n), attention and trust at 0.5 (inside [0, 1]: no hard row
+    depends on them), and which lie in C: every hard chain element ``chain`` >= 0 at ``alpha`` (to CHAIN_TOL)."""
+    n = system.n
+    x = np.zeros((len(Q), system.nx))
+    x[:, :n] = Q
+    x[:, 2 * n:] = 0.5
+    inside = np.all(np.asarray(Batched(chain, len(Q))(x.T, np.full((1, len(Q)), alpha))) >= -CHAIN_TOL, axis=0)
+    return x, inside
 
 
 def _position_barriers(model) -> list:
@@ -136,10 +151,7 @@ def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, jo
         Q, C = _boundary(model, d, rng.uniform(lo, hi, (samples, n)), lo, hi)
         if not len(Q):
             continue
-        x = np.zeros((len(Q), system.nx))
-        x[:, :n] = Q
-        x[:, 2 * n:] = 0.5  # attention and trust inside [0, 1]: no hard row depends on them
-        inside = np.all(np.asarray(Batched(chain, len(Q))(x.T, np.full((1, len(Q)), alpha))) >= -CHAIN_TOL, axis=0)
+        x, inside = _rest_states(system, Q, chain, alpha)
         xs.append(x[inside])
         grads.append(C[inside])
         names += [d.name] * int(inside.sum())
@@ -165,7 +177,7 @@ def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, jo
 
 
 @dataclass(frozen=True)
-class SampledLimit:
+class SampledLimit(_Limit):
     """What :func:`sampled_limit` found: ``tau_h_max`` (N m; inf when no hard speed barrier has the form
     c - qd' W qd) at the joint angles ``q``, authority ``alpha`` and plant ``mass_scale``, for the hold ``dt``;
     ``barrier`` the speed barrier, ``joint`` the joint the worst human torque mostly acts on, ``per_Nm`` the
@@ -182,11 +194,8 @@ class SampledLimit:
     per_Nm: float
     states: int
 
-    @property
-    def limited(self) -> bool:
-        return bool(np.isfinite(self.tau_h_max))
-
     def sentence(self) -> str:
+        """The limit in one line: what sets it, where."""
         if not self.limited:
             return "no sampled-data limit: no hard speed barrier of the form c - qd' W qd"
         return (f"sampled-data limit {self.tau_h_max:.4g} N m: above it a human torque held over one hold of "
@@ -227,10 +236,8 @@ def sampled_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, joi
         return none
     lo, hi = joint_box
     rng = np.random.default_rng(seed)
-    x = np.zeros((samples, system.nx))
-    x[:, :n] = rng.uniform(lo, hi, (samples, n))
-    x[:, 2 * n:] = 0.5
-    X = x[np.all(np.asarray(Batched(chain, samples)(x.T, np.full((1, samples), alpha))) >= -CHAIN_TOL, axis=0)]
+    x, inside = _rest_states(system, rng.uniform(lo, hi, (samples, n)), chain, alpha)
+    X = x[inside]
     if not len(X):
         return none
     xdot = loaded.mapped("plant_xdot", len(X) * (n + 1))
