@@ -295,6 +295,49 @@ def test_a_floating_joint_off_the_arm_is_fixed_but_one_under_it_is_a_moving_base
     assert check_urdf(write(tmp_path, arm_urdf(extra=extra)), end_effector="tool")[3] == ["joint1", "joint2", "joint3"]
 
 
+JAW = ('<link name="palm">' + INERTIAL.format(h=0.02, m=0.2) + '</link><joint name="palm_joint" type="fixed">'
+       '<origin xyz="0 0 0.3"/><parent link="link3"/><child link="palm"/></joint>'
+       '<link name="{jaw}">' + INERTIAL.format(h=0.02, m=0.02) + '</link><joint name="{drive}" type="revolute">'
+       '<parent link="palm"/><child link="{jaw}"/><axis xyz="1 0 0"/>'
+       '<limit lower="0" upper="1" velocity="2" effort="5"/></joint>{more}')
+MIMIC = ('<link name="jaw2">' + INERTIAL.format(h=0.02, m=0.02) + '</link><joint name="{drive}_2" type="revolute">'
+         '<parent link="palm"/><child link="jaw2"/><axis xyz="1 0 0"/><mimic joint="{drive}"/>'
+         '<limit lower="0" upper="1" velocity="2" effort="5"/></joint>')
+
+
+@pytest.mark.parametrize("jaw, drive, more, why", [
+    ("moving_jaw", "j4", "", "a jaw"),                                     # named by its link
+    ("link4", "gripper", "", "'gripper'"),                                 # named by its joint
+    ("link4", "j4", MIMIC.format(drive="j4"), "mimics it"),                # a drive another joint mimics
+])
+def test_the_default_end_effector_is_the_tool_frame_not_a_finger(tmp_path, jaw, drive, more, why):
+    """A revolute jaw below the palm is one joint deeper than the tool frame; the chain stops at the palm,
+    the jaw's joints are fixed, and describe says which and why."""
+    path = write(tmp_path, arm_urdf(extra=JAW.format(jaw=jaw, drive=drive, more=more)).replace(
+        '<link name="tool"/>', "").replace('<joint name="tool_joint" type="fixed"><origin xyz="0 0 0.3"/><parent '
+                                           'link="link3"/><child link="tool"/></joint>', ""))
+    _, _, ee, joints = check_urdf(path)
+    assert (ee, joints) == ("palm", ["joint1", "joint2", "joint3"])
+    d = derive_arm({"urdf": str(path)})
+    assert d.robot["end_effector"] == "palm" and drive in d.notes["gripper"] and why in d.notes["gripper"]
+    assert check_urdf(path, end_effector=jaw)[3] == ["joint1", "joint2", "joint3", drive]  # the override stays
+
+
+@pytest.mark.parametrize("rel, tool, fixed", [
+    ("so_arm_description/urdf/so101.urdf", "gripper_frame_link", "gripper"),
+    ("talos_data/robots/talos_left_arm.urdf", "gripper_left_base_link", "gripper_left_joint"),
+])
+def test_the_tool_frame_of_two_arms_with_grippers(rel, tool, fixed):
+    from cogsym.declare.urdf import example_robot_urdf
+
+    try:
+        path = example_robot_urdf(rel)
+    except ModelError as e:
+        pytest.skip(str(e))
+    _, _, ee, joints = check_urdf(path, meshes=False)
+    assert ee == tool and fixed not in joints
+
+
 # layer 3: arms no other test names, against Pinocchio -------------------------------------------------
 THREE = {"xarm7": ("xarm_description/urdf/xarm7.urdf", "link_eef"),
          "z1": ("z1_description/urdf/z1.urdf", "gripperStator"),

@@ -14,8 +14,9 @@ mesh file that is not there.
 the ``[robot]`` table of :data:`ROBOT_KEYS`, or a parameter of ``params``):
 
 * **joints**: the revolute and continuous joints on the path from ``base`` (default: the
-  root link) to ``end_effector`` (default: the leaf link reached through the most such
-  joints); every other joint (grippers, mimic joints) is fixed;
+  root link) to ``end_effector`` (default: the arm's tool frame, the leaf reached through the
+  most such joints that no joint of :func:`gripper_joints` leads to); every other joint
+  (a gripper's, mimic joints) is fixed;
 * **control spheres**: every moving link's collision geometry (boxes, cylinders and
   spheres through their bounding boxes, meshes through their vertices, read by trimesh) is
   covered by at most :data:`MAX_SPHERES_PER_LINK` spheres: the points lie in a cylinder of
@@ -82,6 +83,9 @@ ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "para
 # limits (the Panda's ratio).
 MAX_SPHERES_PER_LINK = 2
 ACTUATED = ("revolute", "continuous")
+#: words that mark a gripper's joint in its name (any case); all but the first also in its child
+#: link's name (a link named "gripper" is the palm the arm carries, a "jaw" moves on it)
+GRIPPER_WORDS = ("gripper", "finger", "jaw", "claw", "thumb", "knuckle")
 #: parameters every URDF arm takes unless told otherwise (see the module docstring)
 URDF_ARM_PARAMS = {
     "safety": {"hold_taylor_order": 2},
@@ -137,17 +141,23 @@ class UrdfTree:
             at = joint.parent
         return out[::-1]
 
-    def below(self, link: str) -> list[str]:
-        """Every link in the subtree of ``link``, itself included."""
+    def below(self, link: str, stop=()) -> list[str]:
+        """Every link in the subtree of ``link``, itself included, not passing a joint named in ``stop``."""
         children: dict[str, list[str]] = {}
         for j in self.joints.values():
-            children.setdefault(j.parent, []).append(j.child)
+            if j.name not in stop:
+                children.setdefault(j.parent, []).append(j.child)
         out, todo = [], [link]
         while todo:
             at = todo.pop()
             out.append(at)
             todo.extend(children.get(at, []))
         return out
+
+    def joints_below(self, link: str) -> list[str]:
+        """The joints in the subtree of ``link``."""
+        links = set(self.below(link))
+        return [j.name for j in self.joints.values() if j.parent in links]
 
 
 def check_urdf(path, base: str | None = None, end_effector: str | None = None, joints_given=None, *,
@@ -198,7 +208,7 @@ def check_urdf(path, base: str | None = None, end_effector: str | None = None, j
             raise _error(path, f"no link {name!r} (a frame must be a link); its links are {', '.join(links)}")
     base = base or tree.root
     if end_effector is None:
-        end_effector = _deepest_leaf(tree, base)
+        end_effector = _tool_frame(tree, base)
     chain = tree.path_joints(tree.root, end_effector)
     for joint in chain:  # a floating or planar joint above the end effector moves the arm's base
         if joint.type in ("floating", "planar"):
@@ -250,12 +260,44 @@ def _actuated(joint: UrdfJoint) -> bool:
     return joint.type in ACTUATED and joint.element.find("mimic") is None
 
 
-def _deepest_leaf(tree: UrdfTree, base: str) -> str:
-    """The leaf link below ``base`` reached through the most revolute and continuous joints; among
-    leaves behind the same last such joint, one reached through fixed joints only (a flange or tool
-    frame rather than a finger), the first the file declares."""
+def gripper_joints(tree: UrdfTree) -> dict[str, str]:
+    """The joints of the tree that belong to a gripper rather than to the arm, each with why: a
+    mimic joint (of any type), a joint another joint mimics (a gripper's drive), a revolute,
+    continuous or prismatic joint whose name holds one of :data:`GRIPPER_WORDS` (or whose child
+    link's name holds a finger's, jaw's, ... word), and a prismatic joint with no revolute or continuous joint below it (a
+    finger's slide). The default end effector is never behind one of them."""
+    mimicked = {}
+    for j in tree.joints.values():
+        m = j.element.find("mimic")
+        if m is not None and m.get("joint"):
+            mimicked.setdefault(m.get("joint"), j.name)
+    out = {}
+    for j in tree.joints.values():
+        m = j.element.find("mimic")
+        if m is not None:
+            out[j.name] = f"mimics joint {m.get('joint')!r}"
+        elif j.type == "fixed":
+            continue
+        elif j.name in mimicked:
+            out[j.name] = f"joint {mimicked[j.name]!r} mimics it: a gripper's drive"
+        elif word := next((w for w in GRIPPER_WORDS if w in j.name.lower()), None):
+            out[j.name] = f"its name says {word!r}"
+        elif word := next((w for w in GRIPPER_WORDS[1:] if w in j.child.lower()), None):
+            out[j.name] = f"it moves link {j.child!r}, a {word}"
+        elif j.type == "prismatic" and not any(tree.joints[k].type in ACTUATED for k in tree.joints_below(j.child)):
+            out[j.name] = "a prismatic joint with no revolute joint below it: a finger's slide"
+    return out
+
+
+def _tool_frame(tree: UrdfTree, base: str) -> str:
+    """The arm's tool frame below ``base``: among the links that no joint of :func:`gripper_joints`
+    leads to, a leaf of what is left reached through the most revolute and continuous joints; among
+    those behind the same last such joint, one reached through fixed joints only (a flange or tool
+    frame), the first the file declares."""
     order = {name: i for i, name in enumerate(tree.links)}
-    leaves = sorted((n for n in tree.below(base) if not any(j.parent == n for j in tree.joints.values())),
+    gripper = gripper_joints(tree)
+    arm = tree.below(base, stop=gripper)
+    leaves = sorted((n for n in arm if not any(j.parent == n and j.name not in gripper for j in tree.joints.values())),
                     key=order.get)
     paths = {leaf: tree.path_joints(base, leaf) for leaf in leaves}
     count = {leaf: sum(_actuated(j) for j in p) for leaf, p in paths.items()}
@@ -498,11 +540,15 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
     path = Path(table["urdf"])
     tree, base, ee, actuated = check_urdf(path, table.get("base"), table.get("end_effector"), table.get("joints"),
                                           meshes="spheres" not in table)
+    gripper = {name: why for name, why in gripper_joints(tree).items() if name not in actuated}
     notes = {"base": "the root link" if "base" not in table else "given",
-             "end_effector": "the leaf link reached through the most joints" if "end_effector" not in table else "given"}
+             "end_effector": ("the tool frame: the leaf reached through the most joints, not behind a gripper's joint"
+                              if "end_effector" not in table else "given")}
     joints = tuple(actuated)
     notes["joints"] = ("the revolute and continuous joints from base to end effector (the others fixed)"
                        if "joints" not in table else "given")
+    if gripper:
+        notes["gripper"] = "fixed as a gripper's: " + "; ".join(f"{n} ({why})" for n, why in gripper.items())
     links = tree.below(tree.joints[joints[0]].child)
     base_params = params or Params()
     params = Params.from_dict(chosen, base=base_params)

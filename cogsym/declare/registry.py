@@ -258,6 +258,8 @@ def describe_model(name: str, params: Params | None = None) -> str:
     r = d.robot
     for key in ("urdf", "base", "end_effector", "joints", "home"):
         lines += [f"# {d.notes.get(key, 'given')}", f"{key} = {json.dumps(r[key])}"]
+        if key == "joints" and "gripper" in d.notes:
+            lines.append(f"# {d.notes['gripper']}")
     lines += [f"# {d.notes.get('spheres', 'given')}", "spheres = ["]
     for sp in r["spheres"]:
         lines.append(f'  {{ name = "{sp.name}", frame = "{sp.frame}", offset = {json.dumps(list(sp.offset))}, '
