@@ -44,7 +44,7 @@ from cogsym.interrupts import pause_point
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
-from cogsym.study.metrics import hard_barrier_line
+from cogsym.study.metrics import hard_barrier_line, hard_barrier_minima
 
 
 def _params(args, **overrides) -> Params:
@@ -101,38 +101,89 @@ def _pos_int(text: str) -> int:
     return v
 
 
-def _envelope(args, loaded, params, taus: tuple[float, ...], method: str = "proposed", mass_scale=None):
-    """The model's envelope (``cogsym envelope``, computed once per build and kept beside it), and a line
-    before the run saying where it holds and whether the run lies inside; None with --no-envelope."""
-    from cogsym.control.envelope import envelope_for, inside_envelope, why_no_envelope
+def _envelope(args, loaded, params):
+    """The model's envelope (``cogsym envelope``, computed once per build and kept beside it; its
+    progress on stderr), and why there is none (None with --no-envelope or where none is searched)."""
+    from cogsym.control.envelope import envelope_for, why_no_envelope
+    from cogsym.progress import Stages
 
     if args.no_envelope:
-        return None
+        return None, "no envelope was searched (--no-envelope)"
     reason = why_no_envelope(loaded)
     if reason is not None:
-        print(f"envelope: not searched ({reason}); no guarantee is stated")
-        return None
-    env, cached = envelope_for(loaded, params, progress=lambda msg: print(f"envelope: {msg}", flush=True))
-    kept = " (kept from an earlier search)" if cached else ""
-    if env.valid and env.tau_h_max_guaranteed > 0:
-        print(f"envelope{kept}: at every state its search visited, every step feasible and every hard barrier held "
-              f"for tau_h_max <= {env.tau_h_max_guaranteed:g} N m (masses within "
-              f"+-{100 * params.uncertainty.masses_rel:g}%, dt = {params.sim.dt_s:g} s; limited by "
-              f"{'; '.join(env.limited_by)}; docs/theory/safety.md)")
-    else:
-        print(f"envelope{kept}: none, no guarantee is stated ({inside_envelope(env, params, 0.0, 'proposed')[1]})")
-    for tau in taus:
-        inside, why = inside_envelope(env, params, tau, method, mass_scale, build=loaded.build.source.tag)
-        if not inside:
-            print(f"warning: {why}: outside the envelope the step does its best (the hard rows relaxed in "
-                  "order: obstacles, joint limits, speed) and nothing is guaranteed", file=sys.stderr)
-    return env
+        return None, f"no envelope ({reason})"
+    progress = Stages("envelope: ")
+    env, _ = envelope_for(loaded, params, progress=progress)
+    progress.close()
+    return env, None
+
+
+def _verdict_before(env, no_env: str | None, loaded, params, taus, method: str = "proposed", mass_scale=None) -> str:
+    """The line before a closed loop: whether its human-torque bounds ``taus`` lie inside the envelope,
+    what is then guaranteed, and, outside it, the bound that would be inside."""
+    from cogsym.control.envelope import inside_envelope
+    from cogsym.declare.derive import two_digits_down
+
+    if env is None:
+        return f"verdict: nothing is guaranteed: {no_env}"
+    where = (f"link masses within +-{100 * params.uncertainty.masses_rel:g}%, dt = {params.sim.dt_s:g} s, "
+             f"at every state the search visited; docs/theory/safety.md")
+    checks = [(tau, *inside_envelope(env, params, tau, method, mass_scale, build=loaded.build.source.tag))
+              for tau in taus]
+    out = [(tau, why) for tau, inside, why in checks if not inside]
+    bounds = " ".join(f"{tau:g}" for tau in taus)
+    if not out:
+        return (f"verdict: inside the envelope: tau_h_max = {bounds} N m <= {env.tau_h_max_guaranteed:g} N m: every "
+                f"step feasible and every hard barrier >= 0 at the samples and between them ({where})")
+    usable = env.valid and env.tau_h_max_guaranteed > 0
+    hint = (f"; inside: --tau-h-max {two_digits_down(env.tau_h_max_guaranteed):g} or below" if usable
+            else "; no bound is inside (cogsym envelope says why)")
+    first = out[0][1]
+    return (f"verdict: OUTSIDE the envelope, nothing is guaranteed: {first}"
+            + (f" (and {len(out) - 1} more of the bounds {bounds})" if len(out) > 1 else "") + hint)
+
+
+#: the run's safety counts, printed before its other metrics
+SAFETY_METRICS = ("hard_violations", "hard_violations_substep", "obstacle_violations", "obstacle_violations_substep",
+                  "min_h_obs", "min_h_obs_substep", "min_h_v", "min_h_v_substep", "fallback_steps", "margin_unmet")
+#: the metrics taken per barrier (name_<barrier>), printed as their largest over the barriers
+PER_BARRIER = ("max_slack", "mean_margin_sd", "mean_margin_unc")
+
+
+def _metric_lines(met: dict, barriers) -> list[str]:
+    """A run's metrics, its safety counts first and each per-barrier metric as one line: its largest
+    value over the barriers and the barrier it is at."""
+    per = {f"{family}_{b}" for family in PER_BARRIER for b in barriers}
+    keys = [k for k in SAFETY_METRICS if k in met] + [k for k in met if k not in SAFETY_METRICS and k not in per]
+
+    def line(key, v, note=""):
+        return (f"  {key:<27} {v:.6g}" if isinstance(v, float) else f"  {key:<27} {v}") + note
+
+    out = [line(k, met[k]) for k in keys]
+    for family in PER_BARRIER:
+        vals = {b: met[f"{family}_{b}"] for b in barriers if f"{family}_{b}" in met}
+        if vals:
+            top = max(vals, key=lambda b: vals[b])
+            out.append(line(family, vals[top], f"  (the largest of {len(vals)} barriers', at {top})"))
+    return out
+
+
+def _verdict_after(trajectories, strict: bool) -> int:
+    """Print the line after the closed loops (every hard barrier held, or which went below zero, how far,
+    in how many holds) and the exit code: 1 with ``strict`` when one went below zero, else 0."""
+    lines = [hard_barrier_line(tr) for tr in trajectories]
+    bad = [ln for ln, tr in zip(lines, trajectories) if not min(hard_barrier_minima(tr).values(), default=0.0) >= 0]
+    print(lines[0] if len(lines) == 1 else
+          f"verdict: every hard barrier held in all {len(lines)} runs" if not bad else
+          f"verdict: HARD BARRIER VIOLATED in {len(bad)} of {len(lines)} runs; the first: {bad[0].split(': ', 1)[1]}")
+    return 1 if strict and bad else 0
 
 
 def _cmd_envelope(args) -> int:
     import json
 
     from cogsym.control.envelope import envelope_for, inside_envelope
+    from cogsym.progress import Stages
 
     params = _params(args)
     if args.json_out is not None:
@@ -140,7 +191,9 @@ def _cmd_envelope(args) -> int:
 
         check_output_file(args.json_out, "--json-out", (".json",), flag="--json-out")
     loaded = _load(args, params)
-    env, cached = envelope_for(loaded, params, progress=lambda msg: print(msg, flush=True))
+    progress = Stages()
+    env, cached = envelope_for(loaded, params, progress=progress)
+    progress.close()
     print(f"model {env.model} ({env.build}){', kept from an earlier search' if cached else ''}:")
     if not env.valid:
         rows = ("the hold rows" if params.safety.sampled_data_margin
@@ -181,13 +234,24 @@ def _cmd_run(args) -> int:
     pause_point("build")
     loaded = _load(args, params)
     pause_point("envelope")
-    env = _envelope(args, loaded, params, tuple(sorted({params.safety.tau_h_max_Nm, *TABLE2_TAU})))
+    env, no_env = _envelope(args, loaded, params)
+    print(_verdict_before(env, no_env, loaded, params, tuple(sorted({params.safety.tau_h_max_Nm, *TABLE2_TAU}))))
     res = run_study(params, args.out, loaded=loaded, seed=args.seed, loop=args.loop, envelope=env)
     print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
     print((res.out_dir / "metrics_disturbance.md").read_text())
     print((res.out_dir / "table2.md").read_text())
     print((res.out_dir / "claims.md").read_text())
-    return 0
+    runs = {f"{sc}/{m}": r for sc, by_method in res.tables.items() for m, r in by_method.items()}
+    runs |= {f"Table 2 at {tau:g} N m": r for tau, r in res.table2.items()}
+    guarded = {k: r for k, r in runs.items() if not k.endswith("/no-cbf")}
+    bad = [k for k, r in guarded.items() if r["hard_violations"] or r["hard_violations_substep"]]
+    baseline = [k for k, r in runs.items() if k.endswith("/no-cbf") and (r["hard_violations"]
+                                                                       or r["hard_violations_substep"])]
+    print((f"verdict: every hard barrier held in the {len(guarded)} CBF-QP runs" if not bad else
+           f"verdict: HARD BARRIER VIOLATED in {len(bad)} of the {len(guarded)} CBF-QP runs: {', '.join(bad)}")
+          + f" (at the samples and between them); no-cbf, the unfiltered baseline, went below zero in "
+            f"{len(baseline)} of {len(runs) - len(guarded)}")
+    return 1 if args.strict and bad else 0
 
 
 def _cmd_simulate(args) -> int:
@@ -207,16 +271,15 @@ def _cmd_simulate(args) -> int:
                   plant=args.plant)  # checked before the build
     loaded = _load(args, params)
     run, plant = _plant(args, loaded, params, run)
-    env = _envelope(args, loaded, params, (run.tau_h_max if run.tau_h_max is not None else params.safety.tau_h_max_Nm,),
-                    run.method, run.mass_scale)
+    env, no_env = _envelope(args, loaded, params)
+    tau = run.tau_h_max if run.tau_h_max is not None else params.safety.tau_h_max_Nm
+    print(_verdict_before(env, no_env, loaded, params, (tau,), run.method, run.mass_scale), flush=True)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n, rate=False)
     tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,
                   progress=bar.task(f"{args.scenario}/{args.method}"), envelope=env)
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
-    if env is not None:
-        print(f"inside the envelope: {'yes' if tr.meta['inside_envelope'] else 'no'} ({tr.meta['envelope_reason']})")
     path = tr.write(args.out or Path(f"{dataclasses.replace(run, tau_h_max=tr.meta['tau_h_max_Nm']).label()}.npz"))
     met = run_metrics(tr)
     print(f"wrote {path}")
@@ -228,14 +291,13 @@ def _cmd_simulate(args) -> int:
     if np.all(np.isfinite(st)) and np.any(st > 0):
         print(f"  solve time per step: median {np.median(st) * 1e6:.1f} us, p99 {np.percentile(st, 99) * 1e6:.1f} us, "
               f"max {np.max(st) * 1e6:.1f} us")
-    for k, v in met.items():
-        print(f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}")
+    for line in _metric_lines(met, tr.meta["barriers"]):
+        print(line)
     if args.plot:
         _plot(tr, path.parent, path.stem)
     if args.view:
         _view(tr, _replay_path(path))
-    print(hard_barrier_line(tr))
-    return 0
+    return _verdict_after([tr], args.strict)
 
 
 def _replay_path(run: Path) -> Path:
@@ -418,7 +480,10 @@ def _cmd_compare(args) -> int:
                       build_dir=args.build_dir, human=args.human, plant_config=args.plant_config)
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {len(res['files'])} files to {args.out}/")
-    return 0
+    bad = [f"{r['scenario']}/{r['method']}" for r in res["rows"] if r["safety"] == "violated"]
+    print(f"verdict: every hard barrier held in all {len(res['rows'])} runs (at the samples and between them)" if not bad
+          else f"verdict: HARD BARRIER VIOLATED in {len(bad)} of {len(res['rows'])} runs: {', '.join(bad)}")
+    return 1 if args.strict and bad else 0
 
 
 def _cmd_rows(args) -> int:
@@ -482,7 +547,8 @@ def _urdf_model(args) -> None:
     args.model = urdf_model_name(table)
 
 
-def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = False) -> None:
+def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = False,
+            loops: bool = False) -> None:
     p.add_argument("--model", default=DEFAULT_MODEL,
                    help=f"a registered model ({', '.join(MODELS)}), path/file.py:function or package.module:function "
                         f"(default {DEFAULT_MODEL})")
@@ -491,6 +557,9 @@ def _common(p: argparse.ArgumentParser, backend: bool = True, envelope: bool = F
     _urdf_options(p)
     p.add_argument("--build-dir", type=Path, default=None,
                    help="where builds live (default: generated/ in a cogsym checkout, else the user cache; $COGSYM_BUILD_DIR)")
+    if envelope or loops:
+        p.add_argument("--strict", action="store_true",
+                       help="exit 1 when a hard barrier went below zero (at a sample or between samples)")
     if envelope:
         p.add_argument("--no-envelope", action="store_true",
                        help="skip the envelope (cogsym envelope): no warning, no inside_envelope in the output")
@@ -537,7 +606,7 @@ def main(argv: list[str] | None = None) -> int:
     cmp_.add_argument("--horizons", type=_pos_int, nargs="+", default=[10, 20, 40], help="MPC horizons (default 10 20 40)")
     cmp_.add_argument("--seed", type=_nonneg_int, default=0)
     _human_options(cmp_)
-    _common(cmp_, backend=False)
+    _common(cmp_, backend=False, loops=True)
     cmp_.set_defaults(func=_cmd_compare)
     camp = sub.add_parser("campaign", help="many runs (a TOML product) on Dask into DIR/runs.parquet, with a report")
     camp.add_argument("file", type=Path, metavar="CAMPAIGN.toml", nargs="?",

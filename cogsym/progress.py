@@ -102,3 +102,31 @@ def ticking(doing: str, done: str, *, quiet_start: bool = False, stream=None) ->
         ticker.join()
     if said[0]:
         print(f"cogsym: {done} in {time.perf_counter() - t0:.1f} s", file=stream, flush=True)
+
+
+class Stages:
+    """The progress callback ``say(message, step=None)`` of a job in stages (an envelope search): a
+    line ``<prefix><message>`` per stage, and for a counted stage (``step = (done, total)``) one
+    :class:`Progress` bar over it, redrawn in place with its ETA and ``message`` beside it."""
+
+    def __init__(self, prefix: str = "", *, unit: str = "rounds", stream=None):
+        self.prefix, self.unit, self.stream = prefix, unit, stream or sys.stderr
+        self.bar: Progress | None = None
+
+    def __call__(self, message: str, step: tuple[int, int] | None = None) -> None:
+        if step is None:
+            self.close()
+            print(f"{self.prefix}{message}", file=self.stream, flush=True)
+            return
+        done, total = step
+        if self.bar is None or self.bar.total != total:
+            self.close()
+            self.bar = Progress(total, unit=self.unit, stream=self.stream)
+        self.bar.update(done, f"{self.prefix}{message}")
+        if done >= total:
+            self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None

@@ -59,7 +59,7 @@ def run_arm(name: str, args) -> dict:
     if args.envelope:
         from cogsym import envelope_for, inside_envelope
 
-        env, _ = envelope_for(loaded, params, progress=lambda m: print(f"{name}: envelope: {m}", flush=True))
+        env, _ = envelope_for(loaded, params, progress=lambda m, step=None: print(f"{name}: envelope: {m}", flush=True))
         out["envelope_tau_h_max_Nm"] = env.tau_h_max_guaranteed if env.valid else 0.0
         out["envelope_valid"] = env.valid
         out["physical_limit_Nm"] = env.tau_h_max_physical

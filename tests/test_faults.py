@@ -645,9 +645,9 @@ def test_a_ctrl_c_inside_an_extension_import_is_an_interrupt(monkeypatch, capsys
 
 
 def test_a_run_that_violates_only_the_speed_barrier_says_so_in_its_summary(tmp_path, build_dir, capsys):
-    """No CBF and a low speed bound: h_v goes below zero, the obstacle holds. The obstacle-only
-    ``violations`` line reads 0, so the status line that ends the summary must name h_v, and a
-    campaign row of the run counts its violating samples."""
+    """No CBF and a low speed bound: h_v goes below zero, the obstacle holds. The first safety count
+    is ``hard_violations`` (every hard barrier), not the obstacle's alone; the verdict that ends the
+    summary names h_v; --strict exits 1; and a campaign row of the run counts its violating samples."""
     pytest.importorskip("pyarrow", reason="pyarrow is not installed (pip install 'cogsym[campaign]')")
     from cogsym.campaign.runner import outcomes
 
@@ -657,10 +657,15 @@ def test_a_run_that_violates_only_the_speed_barrier_says_so_in_its_summary(tmp_p
     assert cli.main(["simulate", "--method", "no-cbf", "--config", str(cfg), "--out", str(run), "--no-envelope",
                      "--build-dir", str(build_dir)]) == 0
     out = capsys.readouterr().out
-    assert "\n  violations         0\n" in out, out
+    counts = [ln.split() for ln in out.splitlines() if ln.startswith("  ")]
+    assert counts[0][0] == "hard_violations" and int(counts[0][1]) > 0, out
+    assert ["obstacle_violations", "0"] in counts, out
+    assert [ln for ln in out.splitlines() if not ln.startswith("build ")][0].startswith("verdict: nothing is guaranteed")
     status = out.strip().splitlines()[-1]
-    assert status.startswith("status: HARD BARRIER VIOLATED: 1 of 4 went below zero: v (min -"), status
+    assert status.startswith("verdict: HARD BARRIER VIOLATED: 1 of 4 went below zero: v (min -"), status
     assert status.endswith("; held: obs0, obs0_l0_100, obs0_l1_50"), status
+    assert cli.main(["simulate", "--method", "no-cbf", "--config", str(cfg), "--out", str(run), "--no-envelope",
+                     "--build-dir", str(build_dir), "--strict"]) == 1
     row = outcomes(read(run))
     assert row["violating_samples"] > 0 and row["min_h_v"] < 0 <= row["min_h_obs0"]
 

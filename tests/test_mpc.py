@@ -143,7 +143,7 @@ def test_both_track_without_obstacle_and_disturbance(build_dir):
         err = np.linalg.norm(tr["q"] - tr["q_d"], axis=1)
         assert err.max() <= TRACK_TOL_RAD, f"{method}: max tracking error {err.max():.2e} rad"
         met = run_metrics(tr)  # no obstacle: nothing to violate, no distance to report
-        assert met["J_s"] == 0.0 and met["violations"] == 0 and np.isnan(met["min_h_obs"])
+        assert met["J_s"] == 0.0 and met["obstacle_violations"] == 0 and np.isnan(met["min_h_obs"])
 
 
 @pytest.mark.parametrize("solver", ("fatrop", "ipopt"))

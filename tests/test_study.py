@@ -101,13 +101,13 @@ def test_the_default_study_reproduces_each_claim_with_its_numbers(tmp_path, buil
     verdict = {c["claim"]: c["reproduced"] for c in res.claims}
     assert len(verdict) == 11 and all(verdict.values()), [c for c in res.claims if not c["reproduced"]]
     tabs, t2 = res.tables, res.table2
-    v = {(s, m): tabs[s][m]["violations"] for s in tabs for m in tabs[s]}
+    v = {(s, m): tabs[s][m]["obstacle_violations"] for s in tabs for m in tabs[s]}
     assert all(v[(s, "no-cbf")] > 100 and v[(s, "proposed")] == 0 == v[(s, "fixed-weight")] for s in tabs)
     taus = sorted(t2)
     assert taus == [0.2, 0.5, 1.0, 1.5]
     for key in ("mean_delta_obs", "max_delta_obs", "J_e"):
         assert np.all(np.diff([t2[t][key] for t in taus]) > 0), key
-    assert all(t2[t]["violations"] == 0 for t in taus)
+    assert all(t2[t]["obstacle_violations"] == 0 for t in taus)
     dist = tabs["disturbance"]
     assert min(dist, key=lambda m: dist[m]["CSPI_final"]) == "proposed"
     assert min(dist, key=lambda m: dist[m]["CSPI"]) == "fixed-weight"

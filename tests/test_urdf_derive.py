@@ -404,8 +404,8 @@ def test_the_status_line_names_every_hard_barrier_below_zero():
     meta = {"barriers": ["obs0", "v", "A"], "hard": [True, True, False]}
     tr = Trajectory({"h": h, "h_substep_min": sub}, meta)
     line = hard_barrier_line(tr)
-    assert line.startswith("status: HARD BARRIER VIOLATED") and "v (min -0.25, below zero in 1 of 5 holds)" in line
+    assert line.startswith("verdict: HARD BARRIER VIOLATED") and "v (min -0.25, below zero in 1 of 5 holds)" in line
     assert line.endswith("; held: obs0")
     sub[2, 1] = 1.0
     h[0, 2] = -1.0  # a soft row below zero is not a hard violation
-    assert hard_barrier_line(tr).startswith("status: every hard barrier held (2 of them")
+    assert hard_barrier_line(tr).startswith("verdict: every hard barrier held (2 of them")

@@ -640,11 +640,12 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     return limited, witness
 
 
-def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[[str], None] | None = None) -> Envelope:
+def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[..., None] | None = None) -> Envelope:
     """The envelope of ``loaded`` at ``params.sim.dt_s``, searched as ``params.envelope`` says (module
-    docstring)."""
+    docstring). ``progress(message, step=None)`` hears of each stage, and of each refinement round with
+    ``step = (round, rounds)`` (a :class:`cogsym.progress.Stages`)."""
     pieces = _pieces(loaded)
-    say = progress or (lambda msg: None)
+    say = progress or (lambda msg, step=None: None)
     dt = params.sim.dt_s
     settings = params.envelope
     samples, refine_states, refine_rounds = int(settings.samples), int(settings.refine_states), int(settings.refine_rounds)
@@ -682,7 +683,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
             states, best = _States.concat([states, moved]), np.concatenate([best, found])
             strata = np.concatenate([strata, moved_strata])
             visited += len(moved)
-        say(f"refinement round {round_ + 1}/{refine_rounds}: least bound {best.min():.3f} N m")
+        say(f"refining the worst states: least bound {best.min():.3f} N m", step=(round_ + 1, refine_rounds))
         sigma *= REFINE_DECAY
     tau_env = float(best.min())
     k = int(np.argmin(best))
@@ -729,7 +730,7 @@ def envelope_path(loaded: LoadedModel, params: Params) -> Path:
 
 
 def envelope_for(loaded: LoadedModel, params: Params, *,
-                 progress: Callable[[str], None] | None = None) -> tuple[Envelope, bool]:
+                 progress: Callable[..., None] | None = None) -> tuple[Envelope, bool]:
     """The envelope of ``loaded`` (computed, or read from :func:`envelope_path`) and whether it was read.
     Concurrent callers (a campaign's workers) compute it once: the first holds a lock while it does."""
     if (reason := why_no_envelope(loaded)) is not None:

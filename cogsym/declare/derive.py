@@ -611,7 +611,7 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
             raise ModelError(f"robot {robot.name!r}: its motors' efforts do not cover the bias (gravity and the "
                              "velocity products) everywhere in the joint ranges at the speed bound; lower "
                              "[safety] v_max_rad_s, or give [control] class_k_obs, class_k_joint and class_k_v")
-        k = _two_digits(min(0.02 / dt, math.sqrt(a_min / length), k_b / 2))
+        k = two_digits_down(min(0.02 / dt, math.sqrt(a_min / length), k_b / 2))
         derived.setdefault("control", {}).update({key: v for key, v in (("class_k_obs", [k, k]),
                                                   ("class_k_joint", [2 * k, 2 * k]), ("class_k_v", k)) if unset("control", key)})
         notes["control.class_k"] = (f"k = min(0.02/dt = {0.02 / dt:g}, sqrt(a_min / r) = "
@@ -635,7 +635,7 @@ def _applied_torque(robot, params) -> np.ndarray:
     return eps * tau_r_bound(params, robot.limits.effort, 1.0 - eps)
 
 
-def _two_digits(k: float) -> float:
+def two_digits_down(k: float) -> float:
     """k rounded down to two significant digits (a gain that is not above the bound it was taken from)."""
     if not k > 0:
         return k

@@ -135,7 +135,7 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log, hum
     return {"rows": rows, "files": files}
 
 
-COLUMNS = ("safety", "violations", "violations_substep", "hard_violations_substep", "min_h_obs_substep",
+COLUMNS = ("safety", "obstacle_violations", "obstacle_violations_substep", "hard_violations_substep", "min_h_obs_substep",
            "min_h_v_substep", "J_e", "J_u", "CSPI", "t_median_us", "t_p99_us", "t_max_us", "fallbacks",
            "fallbacks_over_budget", "cold_restarts", "build_s")
 

@@ -3,10 +3,10 @@
 Per run (N samples, dt, horizon T = N dt)::
 
     J_e  = sqrt(1/N sum_k ||q_k - q_d,k||^2)
-    violations          samples with h_obs < 0, the obstacle only (the paper's count, Table 2);
-                        ``_substep``: holds whose minimum over the sample and its sub-steps is
-                        < 0 (h_obs_substep_min)
-    hard_violations     samples with any hard barrier < 0; ``_substep`` likewise over the holds
+    hard_violations     samples with any hard barrier < 0 (obstacles, joint limits, speed);
+                        ``_substep``: holds whose minimum over the sample and its sub-steps is < 0
+    obstacle_violations samples with h_obs < 0, the obstacle only (the paper's "violations",
+                        Table 2); ``_substep`` likewise over the holds (h_obs_substep_min)
     J_s  = 1/N sum_k max(0, -h_obs,k)          (0 for a model without obstacles, whose
                                                h_obs is NaN; min_h_obs stays NaN)
     J_u  = sum_k ||tau_r,k||^2 dt              (the robot torque; ASSUMPTION, docs/assumptions.md)
@@ -50,17 +50,17 @@ def hard_barrier_minima(tr: Trajectory) -> dict[str, float]:
 
 
 def hard_barrier_line(tr: Trajectory) -> str:
-    """The run's status line: which hard barriers went below zero (at a sample or between samples),
+    """The run's verdict line: which hard barriers went below zero (at a sample or between samples),
     how far and in how many holds, whatever the QP's slack, fallback or margin counters say, and
-    whichever barrier it is (the ``violations`` count is the obstacle's only); or that none did."""
+    whichever barrier it is; or that none did."""
     names, H = _hard_holds(tr)
     low = [(float(np.min(H[:, k])), str(name), int(np.sum(~(H[:, k] >= 0)))) for k, name in enumerate(names)
            if not np.min(H[:, k]) >= 0]
     if not low:
-        return f"status: every hard barrier held ({len(names)} of them, at the samples and between them)"
+        return f"verdict: every hard barrier held ({len(names)} of them, at the samples and between them)"
     worst = ", ".join(f"{name} (min {m:.3g}, below zero in {n} of {len(H)} holds)" for m, name, n in sorted(low))
     held = [str(n) for n in names if n not in {name for _, name, _ in low}]
-    return (f"status: HARD BARRIER VIOLATED: {len(low)} of {len(names)} went below zero: {worst}"
+    return (f"verdict: HARD BARRIER VIOLATED: {len(low)} of {len(names)} went below zero: {worst}"
             + (f"; held: {', '.join(held)}" if held else ""))
 
 
@@ -100,7 +100,7 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
         "J_u": float(np.sum(np.sum(tr["tau_r"] ** 2, axis=1)) * dt),
         "AAE": float(np.sum(np.abs(tr["alpha_dot"])) * dt / (N * dt)),
         "CCI": float(np.mean(np.abs(tr["alpha"] - tr["alpha_d"]))),
-        "violations": int(np.sum(h_obs < 0)),
+        "obstacle_violations": int(np.sum(h_obs < 0)),
         "min_h_obs": float(np.min(h_obs)),
         # the velocity barrier h_v = v_max^2 - ||qd||^2 (NaN for a model without one)
         "min_h_v": float(np.min(tr["h_v"])),
@@ -114,7 +114,7 @@ def run_metrics(tr: Trajectory) -> dict[str, float]:
     hard = np.array(tr.meta.get("hard", [True] * len(names)), bool)
     H, Hs = tr["h"][:, hard], tr["h_substep_min"][:, hard]
     out |= {
-        "violations_substep": int(np.sum(tr["h_obs_substep_min"] < 0)),
+        "obstacle_violations_substep": int(np.sum(tr["h_obs_substep_min"] < 0)),
         "min_h_obs_substep": float(np.min(tr["h_obs_substep_min"])),
         "min_h_v_substep": float(np.min(tr["h_v_substep_min"])) if "h_v_substep_min" in tr.arrays else float("nan"),
         "hard_violations": int(np.sum(np.any(H < 0, axis=1))),

@@ -162,7 +162,8 @@ def _run_study(params, out: Path, loaded, seed, sweep, show_progress, loop, enve
 # ---------------------------------------------------------------------------- tables
 METRIC_COLUMNS = (
     "J_e", "J_s", "J_u", "CSPI", "AAE", "CCI", "HRAI", "CSPI_final",
-    "violations", "min_h_obs", "violations_substep", "min_h_obs_substep", "hard_violations_substep", "min_h_v_substep",
+    "hard_violations", "hard_violations_substep", "obstacle_violations", "obstacle_violations_substep", "min_h_obs",
+    "min_h_obs_substep", "min_h_v_substep",
     "mean_delta_obs", "max_delta_obs",
 )
 
@@ -198,7 +199,7 @@ TABLE2_MD = ("tau_h_max [N m]", "mean delta_obs (cogsym / paper)", "max delta_ob
              "violating holds (sub-steps)", "min h_obs (sub-steps)",
              "paper's margin alone: J_e, violations, violating holds, min h_obs (sub-steps)")
 TABLE2_CSV = ("tau_h_max", "mean_delta_obs", "paper_mean_delta_obs", "max_delta_obs", "paper_max_delta_obs", "J_e",
-              "paper_rms_error", "violations", "paper_violations", "min_h_obs", "violations_substep",
+              "paper_rms_error", "obstacle_violations", "paper_violations", "min_h_obs", "obstacle_violations_substep",
               "min_h_obs_substep", "paper_margin_only_J_e", "paper_margin_only_violations",
               "paper_margin_only_violations_substep", "paper_margin_only_min_h_obs_substep")
 
@@ -209,14 +210,15 @@ def _write_table2(stem: Path, table2: dict[float, dict[str, float]], paper_only:
     for tau, r in table2.items():
         p = PAPER_TABLE2.get(tau, (nan,) * 4)
         q = paper_only.get(tau)
-        alone = (f"{q['J_e']:.3f}, {q['violations']}, {q['violations_substep']}, {q['min_h_obs_substep']:.3g}"
-                 if q else "not run (the margin is off)")
+        alone = (f"{q['J_e']:.3f}, {q['obstacle_violations']}, {q['obstacle_violations_substep']}, "
+                 f"{q['min_h_obs_substep']:.3g}" if q else "not run (the margin is off)")
         md.append([f"{tau:g}", f"{r['mean_delta_obs']:.3f} / {p[0]}", f"{r['max_delta_obs']:.3f} / {p[1]}",
-                   f"{r['J_e']:.3f} / {p[2]}", f"{r['violations']} / {p[3]}", f"{r['min_h_obs']:.4f}",
-                   r["violations_substep"], f"{r['min_h_obs_substep']:.4f}", alone])
-        rows.append([tau, r["mean_delta_obs"], p[0], r["max_delta_obs"], p[1], r["J_e"], p[2], r["violations"], p[3],
-                     r["min_h_obs"], r["violations_substep"], r["min_h_obs_substep"],
-                     *((q["J_e"], q["violations"], q["violations_substep"], q["min_h_obs_substep"]) if q else (nan,) * 4)])
+                   f"{r['J_e']:.3f} / {p[2]}", f"{r['obstacle_violations']} / {p[3]}", f"{r['min_h_obs']:.4f}",
+                   r["obstacle_violations_substep"], f"{r['min_h_obs_substep']:.4f}", alone])
+        rows.append([tau, r["mean_delta_obs"], p[0], r["max_delta_obs"], p[1], r["J_e"], p[2], r["obstacle_violations"],
+                     p[3], r["min_h_obs"], r["obstacle_violations_substep"], r["min_h_obs_substep"],
+                     *((q["J_e"], q["obstacle_violations"], q["obstacle_violations_substep"], q["min_h_obs_substep"])
+                       if q else (nan,) * 4)])
     write_text(stem.with_suffix(".md"), markdown_table(TABLE2_MD, md) + "\n")
     return [stem.with_suffix(".md"), write_csv(stem.with_suffix(".csv"), TABLE2_CSV, rows)]
 
@@ -229,7 +231,7 @@ def _claim(text: str, ok: bool, evidence: str) -> dict:
 def evaluate_claims(params, runs, tables, table2, tau0) -> list[dict]:
     """Each claim of Section 4, checked on the numbers of this study."""
     claims = []
-    v = {(s, m): tables[s][m]["violations"] for s in SCENARIOS for m in METHODS}
+    v = {(s, m): tables[s][m]["obstacle_violations"] for s in SCENARIOS for m in METHODS}
     ok = all(v[(s, "no-cbf")] > 0 and v[(s, "proposed")] == 0 and v[(s, "fixed-weight")] == 0 for s in SCENARIOS)
     claims.append(_claim(
         "no-CBF violates the obstacle constraint while proposed and fixed-weight do not", ok,
@@ -243,7 +245,7 @@ def evaluate_claims(params, runs, tables, table2, tau0) -> list[dict]:
             f"{label} grows with tau_h_max (Table 2)", all(b > a for a, b in zip(vals, vals[1:])),
             ", ".join(f"{t:g}: {x:.4g}" for t, x in zip(taus, vals)),
         ))
-    viol = [table2[t]["violations"] for t in taus]
+    viol = [table2[t]["obstacle_violations"] for t in taus]
     claims.append(_claim("no safety violation at any tau_h_max of Table 2", all(x == 0 for x in viol),
                          ", ".join(f"{t:g}: {x}" for t, x in zip(taus, viol))))
     tab = tables["disturbance"]
