@@ -312,6 +312,11 @@ def read_urdf(path: Path) -> ET.Element:
         raise ModelError(f"URDF {path} is not valid XML: {exc}") from None
     if root.tag != "robot":
         raise ModelError(f"URDF {path}: the root element is <{root.tag}>, not <robot>")
+    if root.find("link") is None:
+        srdf = any(root.find(tag) is not None for tag in ("group", "disable_collisions", "virtual_joint",
+                                                          "group_state", "end_effector"))
+        raise ModelError(f"URDF {path}: no <link>" + (": an SRDF (semantic groups of a URDF's joints), not the URDF; "
+                                                      "pass the robot's .urdf" if srdf else "; a URDF declares its links"))
     return root
 
 
