@@ -272,8 +272,11 @@ def _cmd_simulate(args) -> int:
     loaded = _load(args, params)
     run, plant = _plant(args, loaded, params, run)
     env, no_env = _envelope(args, loaded, params)
-    tau = run.tau_h_max if run.tau_h_max is not None else params.safety.tau_h_max_Nm
-    print(_verdict_before(env, no_env, loaded, params, (tau,), run.method, run.mass_scale), flush=True)
+    if run.tau_h_max is None:
+        from cogsym.control.envelope import default_tau_h_max
+
+        run = dataclasses.replace(run, tau_h_max=default_tau_h_max(env, params))
+    print(_verdict_before(env, no_env, loaded, params, (run.tau_h_max,), run.method, run.mass_scale), flush=True)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n, rate=False)
     tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,

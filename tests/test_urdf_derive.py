@@ -100,6 +100,17 @@ def test_a_bad_urdf_on_the_command_line_exits_nonzero_and_builds_nothing(tmp_pat
     assert not build.exists() or not any(build.iterdir())
 
 
+def test_an_srdf_or_a_misspelt_model_is_named_for_what_it_is(tmp_path):
+    srdf = write(tmp_path, '<robot name="toy"><group name="arm"><chain base_link="base" tip_link="tool"/></group>'
+                           '<disable_collisions link1="link1" link2="link2" reason="Adjacent"/></robot>', "toy.srdf")
+    with pytest.raises(ModelError, match="no <link>: an SRDF.*pass the robot's .urdf"):
+        check_urdf(srdf)
+    from cogsym.declare.registry import model_spec
+
+    with pytest.raises(ModelError, match="did you mean 'panda'"):
+        model_spec("Panda")
+
+
 def test_the_sphere_cover_contains_the_convex_hull_of_its_points():
     rng = np.random.default_rng(3)
     for _ in range(20):
@@ -145,12 +156,12 @@ def test_the_derived_choices_of_a_small_arm(tmp_path):
 QUICK_ENVELOPE = {"samples": 4000, "refine_states": 100, "refine_rounds": 4, "hold_states": 40}
 
 
-def test_weak_motors_get_gains_they_can_brake_with_and_an_envelope_above_zero(tmp_path, build_dir):
+def test_weak_motors_get_gains_they_can_brake_with_and_a_default_bound_inside_their_envelope(tmp_path, build_dir):
     """With 4 N m motors the gains of sqrt(a_min / r) alone (20 and 40 at 1 kHz) ask more deceleration near a joint
     limit at speed than the motors have: the envelope is 0. The braking rate lowers them to gains the arm can brake
     with, and the envelope is above 0 and valid."""
     from cogsym import Params, load
-    from cogsym.control.envelope import envelope_for
+    from cogsym.control.envelope import default_tau_h_max, envelope_for, inside_envelope
     from cogsym.declare.registry import urdf_spec
 
     path = write(tmp_path, arm_urdf(limit='<limit lower="-2.5" upper="2.5" velocity="2.0" effort="4"/>'))
@@ -166,7 +177,14 @@ def test_weak_motors_get_gains_they_can_brake_with_and_an_envelope_above_zero(tm
         env, _ = envelope_for(load(spec, build_dir=build_dir), spec.params)
         envelopes[rule] = env
     assert envelopes["sqrt(a_min / r)"].tau_h_max_guaranteed == 0.0
-    assert envelopes["derived"].valid and envelopes["derived"].tau_h_max_guaranteed > 0.05
+    env = envelopes["derived"]
+    assert env.valid and env.tau_h_max_guaranteed > 0.05
+    # a run that gives no bound takes one inside the envelope (the fixed default of 1 N m is outside it)
+    params = urdf_spec({"urdf": str(path), "end_effector": "tool"}, base).params
+    assert params.safety.tau_h_max_rule == "envelope" and not inside_envelope(env, params, 1.0, "proposed")[0]
+    tau = default_tau_h_max(env, params)
+    assert 0.9 * env.tau_h_max_guaranteed <= tau <= env.tau_h_max_guaranteed
+    assert inside_envelope(env, params, tau, "proposed")[0]
 
 
 def test_a_value_the_caller_sets_is_not_derived(tmp_path):

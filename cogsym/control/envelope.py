@@ -47,6 +47,7 @@ import numpy as np
 from cogsym.compile.runtime import Batched, LoadedModel
 from cogsym.control.fast import FastStep
 from cogsym.control.physical import physical_limit, sampled_limit
+from cogsym.declare.derive import two_digits_down
 from cogsym.declare.params import Params, mass_corners
 from cogsym.errors import ControlError, ModelError
 from cogsym.files import locked, write_text
@@ -748,6 +749,16 @@ def envelope_for(loaded: LoadedModel, params: Params, *,
     return env, False
 
 
+def default_tau_h_max(env: Envelope | None, params: Params) -> float:
+    """The human-torque bound of a run that gives none: with ``safety.tau_h_max_rule = "envelope"``
+    the envelope's bound rounded down to two digits (a bound inside it), where it is valid and above 0;
+    else ``safety.tau_h_max_Nm``."""
+    if (params.safety.tau_h_max_rule == "envelope" and env is not None and env.valid
+            and env.tau_h_max_guaranteed > 0):
+        return two_digits_down(env.tau_h_max_guaranteed)
+    return params.safety.tau_h_max_Nm
+
+
 def inside_envelope(env: Envelope, params: Params, tau_h_max: float, method: str, mass_scale=None, *,
                     build: str | None = None) -> tuple[bool, str]:
     """Whether a run (of the build ``build``, with ``params``) lies inside the envelope, and if not,
@@ -780,5 +791,5 @@ def inside_envelope(env: Envelope, params: Params, tau_h_max: float, method: str
     return True, f"inside the envelope (guaranteed up to {env.tau_h_max_guaranteed:g} N m)"
 
 
-__all__ = ["Envelope", "HoldCertificate", "compute_envelope", "envelope_for",
+__all__ = ["Envelope", "HoldCertificate", "compute_envelope", "default_tau_h_max", "envelope_for",
            "envelope_path", "hold_certificate", "inside_envelope", "sample_operating_set", "why_no_envelope"]

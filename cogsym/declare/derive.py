@@ -94,7 +94,7 @@ URDF_ARM_PARAMS = {
 }
 DT_S = 0.001
 #: every parameter :func:`derive_arm` may set (those a caller sets itself are not derived)
-DERIVED = {"safety": ("hold_taylor_order", "obstacles_m", "d_safe_m"), "mpc": ("hessian",),
+DERIVED = {"safety": ("hold_taylor_order", "obstacles_m", "d_safe_m", "tau_h_max_rule"), "mpc": ("hessian",),
            "control": ("qp_metric", "class_k_obs", "class_k_joint", "class_k_v"), "sim": ("dt_s",),
            "scenario": ("ref_center_m", "ref_radius_m", "ref_normal", "ref_phase_rad")}
 INNER = 0.9  # the fraction of each joint's range the task's inverse kinematics keeps to
@@ -617,6 +617,10 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
         notes["control.class_k"] = (f"k = min(0.02/dt = {0.02 / dt:g}, sqrt(a_min / r) = "
                                     f"{math.sqrt(a_min / length):.3g}, k_b / 2 = {k_b / 2:.3g}) with a_min = "
                                     f"{a_min:.3g} rad/s^2 ({joint}) and the braking rate k_b = {k_b:.3g} /s")
+    if unset("safety", "tau_h_max_Nm") and unset("safety", "tau_h_max_rule"):
+        derived.setdefault("safety", {})["tau_h_max_rule"] = "envelope"
+        notes["safety.tau_h_max_rule"] = ("a run that gives no --tau-h-max takes the envelope's bound, rounded down to "
+                                          "two digits (tau_h_max_Nm where there is none)")
     for sec, values in chosen.items():  # what the caller sets is not derived
         for key in values:
             derived.get(sec, {}).pop(key, None)

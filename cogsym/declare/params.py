@@ -320,6 +320,10 @@ class SafetyParams(Section):
     v_max_rad_s: float = _num(4.0, lambda v: 0 < v <= V_MAX_LIMIT, f"a number in (0, {V_MAX_LIMIT:g}] rad/s")
     A_min: float = _num(0.4, _unit_open, "a number in (0, 1)")
     tau_h_max_Nm: float = _num(1.0, lambda v: check_tau_h_max(v) is None, f"a number in [0, {TAU_H_LIMIT:g}] N m")
+    # "given": tau_h_max_Nm is the human's bound of a run that gives none (--tau-h-max); "envelope": such a
+    # run takes the envelope's bound (cogsym envelope) rounded down to two digits, so that it lies inside,
+    # and tau_h_max_Nm where no bound is inside. An arm from a URDF takes "envelope" unless tau_h_max_Nm is set.
+    tau_h_max_rule: str = _str("given", ("given", "envelope"))
     # The paper's robust rows cover the human torque in continuous time, at the sample; with this on, every
     # hard row also covers the zero-order hold of dt (cogsym.symbolic.hold_rows: the speed barriers by their
     # end-of-hold row, the position rows by psi'' at the sample). On by default on every arm; false gives
@@ -613,7 +617,7 @@ class EnvelopeParams(Section):
 #: sections (None: the whole section) and fields that are read at run time; everything
 #: else is compiled into a model, so a model must be built from the same values
 RUNTIME_ONLY: dict[str, tuple[str, ...] | None] = {"sim": None, "scenario": None, "mpc": None, "envelope": None,
-                                                   "safety": ("tau_h_max_Nm",)}
+                                                   "safety": ("tau_h_max_Nm", "tau_h_max_rule")}
 
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams,

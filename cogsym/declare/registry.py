@@ -10,6 +10,7 @@ entry whose function returns a :class:`~cogsym.declare.spec.ModelSpec`.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import importlib.util
 import json
@@ -220,7 +221,9 @@ def model_factory(name: str) -> Callable[..., ModelSpec]:
     try:
         return MODELS[name]
     except KeyError:
-        raise ModelError(f"--model {name}: unknown model; registered models are {', '.join(MODELS)}, "
+        close = difflib.get_close_matches(name.lower(), list(MODELS), n=1, cutoff=0.6)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ModelError(f"--model {name}: unknown model; {hint}registered models are {', '.join(MODELS)}, "
                          "or give package.module:function for your own") from None
 
 
@@ -266,14 +269,15 @@ def describe_model(name: str, params: Params | None = None) -> str:
                      f"radius_m = {sp.radius_m!r} }},")
     lines.append("]")
     why = {"sim.dt_s": d.notes.get("sim.dt_s"), "control.class_k_obs": d.notes.get("control.class_k"),
-           "control.class_k_joint": d.notes.get("control.class_k"), "control.class_k_v": d.notes.get("control.class_k")}
+           "control.class_k_joint": d.notes.get("control.class_k"), "control.class_k_v": d.notes.get("control.class_k"),
+           "safety.tau_h_max_rule": d.notes.get("safety.tau_h_max_rule")}
     for sec, keys in sorted(DERIVED.items()):
         lines += ["", f"[{sec}]"]
         for key in keys:
             value = getattr(getattr(spec.params, sec), key)
             if key in chosen.get(sec, {}):
                 how = "given"
-            elif sec in ("scenario", "safety") and key not in ("hold_taylor_order",):
+            elif sec in ("scenario", "safety") and key not in ("hold_taylor_order", "tau_h_max_rule"):
                 how = f"derived: {d.notes.get('task')}"
             else:
                 how = f"derived: {why.get(f'{sec}.{key}') or 'every URDF arm default'}"
