@@ -116,3 +116,29 @@ def test_the_default_study_reproduces_each_claim_with_its_numbers(tmp_path, buil
     fault = read(tmp_path / "runs" / "fault_proposed_tau1_seed0.npz")
     after = fault["t"] >= Params().scenario.fault_start_s
     assert abs(fault["alpha"][after].min() - Params().authority.eps) < 1e-3
+
+
+def test_the_barrier_figure_of_many_barriers_is_one_panel_per_kind_naming_the_worst():
+    """A 7-joint arm's run has dozens of barriers: the figure groups them by kind (obstacle spheres as
+    their least, joint limits, speed, attention), names the barrier that went lowest in each panel's
+    title, keeps its legend outside the data and its height capped."""
+    from cogsym.sim.trajectory import Trajectory
+    from cogsym.study.figures import MAX_HEIGHT_IN, barrier_figure
+
+    kinds = ["obstacle"] * 27 + ["joint_limit"] * 14 + ["velocity", "attention"]
+    names = [f"obs0_s{i}" for i in range(27)] + [f"q{i}" for i in range(14)] + ["v", "A"]
+    N = 200
+    t = np.arange(N) * 0.01
+    h = np.ones((N, len(names))) + np.linspace(0, 1, len(names))
+    h[120, 13] = -0.02  # obs0_s13 dips below zero once, between samples
+    tr = Trajectory({"t": t, "h": h + 0.01, "h_substep_min": h, "disturbed": np.zeros(N, bool)},
+                    {"barriers": names, "hard": [True] * 42 + [False], "barrier_kinds": kinds, "label": "many"})
+    fig = barrier_figure(tr, "many")
+    axes = fig.axes
+    assert len(axes) == 4 and fig.get_size_inches()[1] <= MAX_HEIGHT_IN
+    titles = [ax.get_title(loc="left") for ax in axes]
+    assert titles[0].startswith("obstacles: lowest obs0_s13: -0.02 at t = 1.20 s"), titles
+    assert titles[1].startswith("joint limits: lowest q0") and titles[3].startswith("attention (soft)")
+    fig.canvas.draw()
+    legend = axes[0].get_legend().get_window_extent()
+    assert not any(legend.overlaps(ax.get_window_extent()) for ax in axes)  # outside every panel's data

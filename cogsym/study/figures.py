@@ -15,7 +15,7 @@ from matplotlib.patches import Circle
 from cogsym.files import atomic_open
 from cogsym.interrupts import held
 from cogsym.sim.trajectory import Trajectory
-from cogsym.study.metrics import true_runs
+from cogsym.study.metrics import barrier_groups, true_runs
 
 COLORS = {"proposed": "tab:blue", "fixed-weight": "tab:green", "no-cbf": "tab:red", "mpc": "tab:purple", "mpc-rti": "tab:pink"}
 
@@ -199,17 +199,15 @@ def arm_figure(runs: dict[str, Trajectory], path: Path, title: str = "arm in 3-D
     for label, tr in runs.items():
         color = COLORS.get(label) or next(colors)
         hard = np.array(tr.meta["hard"], bool)
-        names = np.array(tr.meta["barriers"])
-        Hs = tr["h_substep_min"][:, hard]
-        for k, name in enumerate(names[hard]):
-            if name.startswith("obs") or name == "v":
-                ax.plot(tr["t"], Hs[:, k], lw=0.9, color=color, ls="-" if name.startswith("obs") else ":",
-                        label=f"{label}: {name}")
+        groups = [(words, idx[hard[idx]]) for words, idx in barrier_groups(tr) if np.any(hard[idx])]
+        for (words, idx), ls in zip(groups, ("-", ":", "--", "-.", (0, (1, 3)))):
+            ax.plot(tr["t"], tr["h_substep_min"][:, idx].min(axis=1), lw=0.9, color=color, ls=ls,
+                    label=f"{label}: {words}" + (f" (least of {len(idx)})" if len(idx) > 1 else ""))
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_yscale("symlog", linthresh=1e-3)
     ax.set_xlabel("t [s]")
-    ax.set_title("hard barriers (min over sub-steps): obstacles -, speed :")
-    ax.legend(fontsize=6, ncol=2)
+    ax.set_title("hard barriers by kind (least over sub-steps)")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     _shade(ax, any_tr)
     ax = axes[1][1]
     for label, tr in runs.items():
@@ -223,22 +221,40 @@ def arm_figure(runs: dict[str, Trajectory], path: Path, title: str = "arm in 3-D
     return save_figure(fig, path)
 
 
+#: the height of a figure of one run's barriers is capped (inches)
+MAX_HEIGHT_IN = 8.5
+
+
 def run_barriers(tr: Trajectory, path: Path, label: str | None = None) -> Path:
-    """Every barrier of one run, one panel each: h at the samples and its minimum over the
-    sub-steps between them (hard barriers must stay >= 0; soft ones are drawn dashed)."""
+    """:func:`barrier_figure` of one run, written to ``path``."""
+    return save_figure(barrier_figure(tr, label or tr.meta.get("label", Path(path).stem)), path)
+
+
+def barrier_figure(tr: Trajectory, label: str) -> Figure:
+    """One run's barriers, one panel per kind (:func:`~cogsym.study.metrics.barrier_groups`): the
+    least h of the kind at the samples and its least minimum over the sub-steps between them (hard
+    barriers must stay >= 0; a panel of soft ones is dashed), its title naming the barrier that went
+    lowest, when and how far; the legend outside the data, the height at most :data:`MAX_HEIGHT_IN`."""
     names, hard = tr.meta["barriers"], tr.meta.get("hard", [True] * len(tr.meta["barriers"]))
-    fig, axes = subplots(len(names), 1, figsize=(7, 1.9 * len(names) + 0.6), sharex=True, squeeze=False)
+    groups = barrier_groups(tr)
+    fig, axes = subplots(len(groups), 1, figsize=(9, min(1.9 * len(groups) + 0.8, MAX_HEIGHT_IN)), sharex=True,
+                         squeeze=False)
     t = tr["t"]
-    for i, (ax, name) in enumerate(zip(axes[:, 0], names)):
-        ax.plot(t, tr["h"][:, i], lw=1, ls="-" if hard[i] else "--", label="at the samples")
-        ax.plot(t, tr["h_substep_min"][:, i], lw=0.7, color="tab:red", alpha=0.7, label="min between samples")
+    for ax, (words, idx) in zip(axes[:, 0], groups):
+        H, Hs = tr["h"][:, idx], tr["h_substep_min"][:, idx]
+        soft = not any(hard[i] for i in idx)
+        ax.plot(t, H.min(axis=1), lw=1, ls="--" if soft else "-", label="at the samples")
+        ax.plot(t, Hs.min(axis=1), lw=0.7, color="tab:red", alpha=0.7, label="min between samples")
         ax.axhline(0.0, color="k", lw=0.6)
         _shade(ax, tr)
-        ax.set_ylabel(f"h_{name}" + ("" if hard[i] else " (soft)"), fontsize=8)
-    axes[0, 0].legend(fontsize=7, loc="best")
-    axes[0, 0].set_title(f"barriers: {label or tr.meta.get('label', path.stem)} (grey: cognitive disturbance)")
+        k, j = np.unravel_index(np.argmin(np.where(np.isfinite(Hs), Hs, np.inf)), Hs.shape)
+        worst = f"lowest {names[idx[j]]}: {Hs[k, j]:.3g} at t = {t[k]:.2f} s"
+        ax.set_ylabel(words if len(idx) == 1 else f"{words}\n(least of {len(idx)})", fontsize=8)
+        ax.set_title(f"{words}{' (soft)' if soft else ''}: {worst}", fontsize=8, loc="left")
+    axes[0, 0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.suptitle(f"barriers: {label} (grey: cognitive disturbance)", fontsize=9)
     axes[-1, 0].set_xlabel("t [s]")
-    return save_figure(fig, path)
+    return fig
 
 
 def run_figures(tr: Trajectory, out_dir: Path, stem: str | None = None) -> list[Path]:

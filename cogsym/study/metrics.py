@@ -37,6 +37,19 @@ def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2])]
 
 
+#: the barrier kinds in the order grouped figures and lines show them, and their words
+KIND_LABELS = {"obstacle": "obstacles", "joint_limit": "joint limits", "velocity": "speed", "attention": "attention"}
+
+
+def barrier_groups(tr: Trajectory) -> list[tuple[str, np.ndarray]]:
+    """The run's barriers grouped by kind (``meta["barrier_kinds"]``): (words, indices into
+    ``meta["barriers"]``) for the obstacles, joint limits, speed and attention, then any other kind."""
+    names = tr.meta["barriers"]
+    kinds = np.array(tr.meta.get("barrier_kinds") or ["state"] * len(names))
+    order = list(KIND_LABELS) + sorted(set(kinds.tolist()) - set(KIND_LABELS))
+    return [(KIND_LABELS.get(k, k), np.flatnonzero(kinds == k)) for k in order if np.any(kinds == k)]
+
+
 def _hard_holds(tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """The hard barriers' names and their minimum over each hold (the sample and its sub-steps)."""
     hard = np.array(tr.meta["hard"], bool)
