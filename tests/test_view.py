@@ -326,6 +326,30 @@ def test_the_panda_replay_opens_offline_and_follows_its_slider(panda_run, browse
     assert view.errors == [] and view.offline() == []
 
 
+def test_the_panda_replays_toggles_change_what_is_drawn_and_its_barriers_plot_by_kind(panda_run, browser):
+    """The meshes are drawn under translucent control spheres by default; each toggle takes its part out of
+    the scene (and only it) and puts it back; the barrier plot opens grouped by kind."""
+    view = Page(browser, panda_run.with_suffix(".html"))
+    drawn = view.js("() => cogsymReplay.drawn()")
+    assert all(drawn[k] > 0 for k in ("meshes", "spheres", "path", "obstacles")), drawn
+    assert view.page.locator("#barrier-view").input_value() == "kind"
+    kinds = view.js("() => cogsymReplay.barrierKinds()")
+    assert kinds[0] == "obstacles (2)" and "joint limits (7)" in kinds and "speed" in kinds
+    for part in ("spheres", "meshes", "path", "obstacles"):
+        canvas = view.js("() => document.getElementById('scene').toDataURL()")
+        renders = view.js("() => cogsymReplay.renders()")
+        view.page.click(f"#show-{part}")
+        view.page.wait_for_function(f"() => cogsymReplay.renders() > {renders}")
+        off = view.js("() => cogsymReplay.drawn()")
+        assert off[part] == 0 and all(off[k] == drawn[k] for k in drawn if k != part), (part, off)
+        assert view.js("() => document.getElementById('scene').toDataURL()") != canvas, part
+        renders = view.js("() => cogsymReplay.renders()")
+        view.page.click(f"#show-{part}")
+        view.page.wait_for_function(f"() => cogsymReplay.renders() > {renders}")
+        assert view.js("() => cogsymReplay.drawn()") == drawn
+    assert view.errors == []
+
+
 def test_the_planar_replay_plays_and_its_cursor_follows(planar_run, browser, tmp_path):
     replay = write_replay(read(planar_run), tmp_path / "planar.html")
     view = Page(browser, replay.path)

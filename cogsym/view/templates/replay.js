@@ -105,6 +105,12 @@
     return [Math.round(245 + (22 - 245) * s), Math.round(158 + (163 - 158) * s), Math.round(11 + (74 - 11) * s)];
   }
 
+  // what the scene draws (the toggles at its top right) and how many primitives of each it drew last
+  const SHOW = ["meshes", "spheres", "path", "obstacles"];
+  const show = Object.fromEntries(SHOW.map((k) => [k, true]));
+  let drawn = Object.fromEntries(SHOW.map((k) => [k, 0]));
+  const SPHERE_ALPHA = 0.28;  // translucent, so the meshes they cover stay visible
+
   function renderScene() {
     pending = false;
     const [ctx, W, H] = fit(scene);
@@ -119,6 +125,7 @@
                        (p[0] - eye[0]) * f[0] + (p[1] - eye[1]) * f[1] + (p[2] - eye[2]) * f[2]];
     const sx = (c) => W / 2 + foc * c[0] / c[2], sy = (c) => H / 2 - foc * c[1] / c[2];
 
+    const counts = Object.fromEntries(SHOW.map((k) => [k, 0]));
     function triangles(cam3, faces, color, alpha) {  // cam3: camera coordinates, 3 per vertex
       for (let k = 0; k < faces.length; k += 3) {
         const a = 3 * faces[k], b = 3 * faces[k + 1], c = 3 * faces[k + 2];
@@ -172,7 +179,8 @@
     segment([0, 0, 0], [0, 0, axis], "#3b82f6", 2);
 
     const i = cur;
-    for (let li = 0; li < L; li++) {  // the links
+    let mark = prims.length;
+    for (let li = 0; li < L && show.meshes; li++) {  // the links
       const P = poses.subarray((i * L + li) * 12, (i * L + li + 1) * 12);
       const v = links[li].v, out = new Float32Array(v.length);
       const rows = [r, u, f];
@@ -183,12 +191,22 @@
       }
       triangles(out, links[li].f, links[li].color, 1);
     }
-    for (const o of D.obstacles) sphere(o.centre, o.radius, OBSTACLE, 0.4);
-    for (const s of spheres) sphere(Array.from(s.pos.subarray(3 * i, 3 * i + 3)), s.radius, hColor(s.hv[i], s.h_max), 0.6);
-    for (let k = 0; k + 1 < F; k++) {
+    counts.meshes = prims.length - mark;
+    mark = prims.length;
+    for (const o of show.obstacles ? D.obstacles : []) sphere(o.centre, o.radius, OBSTACLE, 0.4);
+    counts.obstacles = prims.length - mark;
+    mark = prims.length;
+    for (const s of show.spheres ? spheres : []) {
+      sphere(Array.from(s.pos.subarray(3 * i, 3 * i + 3)), s.radius, hColor(s.hv[i], s.h_max), SPHERE_ALPHA);
+    }
+    counts.spheres = prims.length - mark;
+    mark = prims.length;
+    for (let k = 0; k + 1 < F && show.path; k++) {
       segment(reference.subarray(3 * k, 3 * k + 3), reference.subarray(3 * k + 3, 3 * k + 6), REFERENCE, 1.5);
       if (k < i) segment(path.subarray(3 * k, 3 * k + 3), path.subarray(3 * k + 3, 3 * k + 6), PATH, 2.2);
     }
+    counts.path = prims.length - mark;
+    drawn = counts;
     if (joints && joints.scale > 0) {  // the human's torque about each joint
       for (let j = 0; j < joints.n; j++) {
         const k = 3 * (i * joints.n + j), tau = joints.tau[i * joints.n + j] * joints.scale;
@@ -288,6 +306,9 @@
     requestRender();
   }, { passive: false });
   scene.addEventListener("dblclick", () => { resetCamera(); requestRender(); });
+  for (const k of SHOW) {
+    $(`show-${k}`).addEventListener("change", (e) => { show[k] = e.target.checked; requestRender(); });
+  }
 
   // ---- the plots ----------------------------------------------------------------------------
   const PL = D.plots;
@@ -404,12 +425,45 @@
     ctx.textAlign = "left";
     ctx.font = "12px system-ui, sans-serif";
     ctx.fillText(title, MARGIN.l + 4, 12);
+    if (opts.legend) {  // one entry per series, after the title on its line
+      let x = MARGIN.l + 4 + ctx.measureText(title).width + 14;
+      ctx.font = "11px system-ui, sans-serif";
+      for (const s of series) {
+        ctx.fillStyle = s.color;
+        ctx.fillRect(x, 6, 12, 3);
+        ctx.fillStyle = "#374151";
+        ctx.fillText(s.name, x + 16, 12);
+        x += 16 + ctx.measureText(s.name).width + 12;
+      }
+    }
   }
+
+  // the barriers by kind (obstacles, joint limits, speed, attention): per column the least h_i / max |h_i|
+  const KIND_WORDS = { obstacle: "obstacles", joint_limit: "joint limits", velocity: "speed", attention: "attention" };
+  const kinds = D.barriers.kinds || names.map(() => "barrier");
+  const kindOrder = [...Object.keys(KIND_WORDS), ...new Set(kinds)].filter((k, i, a) => kinds.includes(k) && a.indexOf(k) === i);
+  const kindSeries = kindOrder.map((kind, g) => {
+    const members = kinds.map((k, j) => (k === kind ? j : -1)).filter((j) => j >= 0);
+    const lo = new Float32Array(nb).fill(Infinity), hi = new Float32Array(nb).fill(Infinity);
+    for (const j of members) {
+      const sj = barrierSeries[j];
+      for (let b = 0; b < nb; b++) {
+        lo[b] = Math.min(lo[b], sj.lo[b] / sj.scale);
+        hi[b] = Math.min(hi[b], sj.hi[b] / sj.scale);
+      }
+    }
+    return { name: `${KIND_WORDS[kind] || kind}${members.length > 1 ? ` (${members.length})` : ""}`, lo, hi,
+             scale: 1, color: SERIES_COLORS[g % SERIES_COLORS.length], dash: members.every((j) => !hard[j]) };
+  });
 
   function drawPlots() {
     const which = view.value;
-    let title, series;
-    if (which === "all") {
+    let title, series, legend = false;
+    if (which === "kind") {
+      title = "least h_i / max |h_i|:";
+      series = kindSeries;
+      legend = true;
+    } else if (which === "all") {
       title = "barriers h_i / max |h_i| over the run (0: the boundary; dashed: soft)";
       series = barrierSeries.filter((s, j) => !hidden[j]);
     } else {
@@ -417,7 +471,7 @@
       title = `h of ${which} (${hard[j] ? "hard" : "soft"})`;
       series = [Object.assign({}, barrierSeries[j], { scale: 1 })];
     }
-    drawPlot($("plot-h"), title, series, { zero: true, violating });
+    drawPlot($("plot-h"), title, series, { zero: true, violating, legend });
     drawPlot($("plot-alpha"), "authority alpha (dashed: its target alpha_d)", alphaSeries, {});
     drawPlot($("plot-tau"), "human torque tau_h [N m] per joint", tauSeries, { zero: true, seconds: true });
   }
@@ -544,6 +598,10 @@
     if (jump.value !== "") { pause(); seek(parseInt(jump.value, 10)); }
     jump.value = "";
   });
+  const byKind = document.createElement("option");
+  byKind.value = "kind";
+  byKind.textContent = "by kind, the least of each";
+  view.appendChild(byKind);
   const all = document.createElement("option");
   all.value = "all";
   all.textContent = "all, each divided by its largest |h|";
@@ -606,6 +664,9 @@
     pause,
     playing: () => playing,
     renders: () => renderCount,
+    drawn: () => Object.assign({}, drawn),
+    barrierKinds: () => kindSeries.map((s) => s.name),  // the primitives of the last render: meshes, spheres, path, obstacles
+    renderNow: renderScene,
     linkTransform(name) {  // the pose drawn at the current frame: R row by row (9), then p (3)
       const li = links.findIndex((l) => l.name === name);
       return li < 0 ? null : Array.from(poses.subarray((cur * L + li) * 12, (cur * L + li + 1) * 12));
