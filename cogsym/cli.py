@@ -283,7 +283,8 @@ def _cmd_simulate(args) -> int:
                   progress=bar.task(f"{args.scenario}/{args.method}"), envelope=env)
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
-    path = tr.write(args.out or Path(f"{dataclasses.replace(run, tau_h_max=tr.meta['tau_h_max_Nm']).label()}.npz"))
+    path = tr.write(args.out or Path(f"{dataclasses.replace(run, tau_h_max=tr.meta['tau_h_max_Nm']).label()}.npz"),
+                    full=args.full_file)
     met = run_metrics(tr)
     print(f"wrote {path}")
     if "mpc_obstacle_margin_m" in tr.meta:
@@ -595,6 +596,10 @@ def main(argv: list[str] | None = None) -> int:
                         "the model's URDF (models from a URDF, e.g. --model panda; either loop, the compiled one "
                         "through MuJoCo's C API)")
     sim.add_argument("--out", type=Path, help="trajectory file, .npz or .csv (default: <label>.npz)")
+    sim.add_argument("--full-file", action="store_true",
+                     help="keep every array of the run in the .npz as computed (float64, the step's QP data too), "
+                          "to re-run its steps from the file to the last digit; by default the file is float32 "
+                          "without the QP data (cogsym.sim.trajectory)")
     sim.add_argument("--plot", action="store_true",
                      help="also write the run's figures (cogsym plot) beside the trajectory")
     sim.add_argument("--view", action="store_true",

@@ -89,6 +89,41 @@ def panda_run(tmp_path_factory) -> Path:
     return run
 
 
+def test_a_7_joint_runs_file_is_sized_to_keep_and_read_by_every_command(panda_run, tmp_path):
+    """The file of a 30 s run of the Panda at 1 kHz is at most 10 MB: the run here is 1.5 s, and its size per
+    sample, the fixed part of the file (metadata, zip headers) included, times 30,000 samples is the bound
+    checked. The file still makes the metrics, the figures and the replay."""
+    from cogsym.study.metrics import run_metrics
+
+    tr = read(panda_run)
+    per_sample = panda_run.stat().st_size / len(tr["t"])
+    assert per_sample * 30_000 <= 10e6, f"{per_sample * 30_000 / 1e6:.2f} MB for 30 s"
+    assert "rows_A" not in tr.arrays and tr["q"].dtype == np.float32 and tr["t"].dtype == np.float64
+    assert run_metrics(tr)["hard_violations_substep"] == 0
+    assert main(["plot", str(panda_run), "--out", str(tmp_path)]) == 0
+
+
+def test_a_kept_file_rounds_barriers_down_and_a_full_one_keeps_every_digit(tmp_path):
+    """float32 rounds about half of the values up: rounded down, no barrier read from the file is above the
+    run's, so no violation is lost; full=True keeps every array as it was."""
+    from cogsym.sim.trajectory import FILE_LEFT_OUT, REQUIRED
+
+    rng = np.random.default_rng(0)
+    N = 500
+    arrays = {k: rng.normal(size=N) for k in REQUIRED if k not in ("slack", "h_substep_min")}
+    arrays |= {"slack": np.zeros((N, 2)), "h": rng.normal(size=(N, 2)) * 1e-8, "rows_A": rng.normal(size=(N, 2, 3))}
+    arrays["h_substep_min"] = arrays["h"] - 1e-9
+    tr = Trajectory(arrays, {"dt_s": 0.001, "dtypes": {k: str(v.dtype) for k, v in arrays.items()},
+                             "barriers": ["a", "b"], "hard": [True, True]})
+    kept = read(tr.write(tmp_path / "kept.npz"))
+    for k in ("h", "h_substep_min", "h_obs", "h_v"):
+        assert kept[k].dtype == np.float32 and np.all(kept[k].astype(np.float64) <= tr[k]), k
+        assert np.all(kept[k][tr[k] < 0] < 0), k  # every violation is still one
+    assert "rows_A" in FILE_LEFT_OUT and "rows_A" not in kept.arrays and kept.meta["file"]["left_out"] == ["rows_A"]
+    full = read(tr.write(tmp_path / "full.npz", full=True))
+    assert all(np.array_equal(full[k], v) and full[k].dtype == v.dtype for k, v in arrays.items())
+
+
 # ----------------------------------------------------------------------------------------------
 # geometry
 

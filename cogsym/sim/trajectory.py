@@ -4,10 +4,17 @@ Arrays have the time axis first (N samples). The required set is
 ``t, q, qd, A, T, alpha, alpha_d, P, tau_r, u_A, tau_h, h_obs, h_v, h_A,
 delta_obs, delta_v, slack`` (slack has one column per barrier, in the order of
 ``meta["barriers"]``); runs also carry the reference, the QP data of every step
-(``rows_A`` (N, m, nu), ``rows_b``, ``u_nom``) and the solver's report.
+(``rows_A`` (N, m, nu), ``rows_b``, ``residual``, ``delta``, ``u_nom``: in memory and in a
+``full`` file) and the solver's report.
 
-Files: ``.npz`` (default) stores each array under its name and the metadata as
-the JSON string ``meta_json``; ``.csv`` writes one column per scalar entry
+Files: ``.npz`` (default, compressed) stores each array under its name and the metadata as
+the JSON string ``meta_json``. So that a 30 s run of a 7-joint arm at 1 kHz is a file to keep,
+it leaves out the step's QP data (:data:`FILE_LEFT_OUT`) and keeps every float array but ``t`` in
+float32 (7 significant digits), the barriers (``h...``) rounded down, so that a barrier read
+from the file is never above the run's and no violation is lost, each 2-D array column by
+column (numpy's Fortran order, which ``numpy.load`` reads as it reads any other);
+``write(path, full=True)`` keeps everything as it was (a step then re-runs from the file to
+the last digit). ``.csv`` writes one column per scalar entry
 (``q[0]``, ``rows_A[0,1]``, ...) after a first line ``# meta: {json}``.
 Both read back with :func:`read` (or numpy/pandas and ``json`` alone).
 
@@ -35,6 +42,11 @@ from cogsym.control.base import StepInputs
 from cogsym.errors import ParameterError
 from cogsym.files import atomic_open, check_output_file
 from cogsym.interrupts import interrupt_in
+
+#: arrays an ``.npz`` file leaves out unless written ``full``: the step's QP data (its rows, (N, m, nu)
+#: and (N, m), their residuals at the input, the robust margins delta and the nominal input), which no
+#: command reads and the build computes again from the step's inputs (:meth:`Trajectory.step_inputs`)
+FILE_LEFT_OUT = ("rows_A", "rows_b", "residual", "delta", "u_nom")
 
 REQUIRED = (
     "t", "q", "qd", "A", "T", "alpha", "alpha_d", "P", "tau_r", "u_A", "tau_h",
@@ -73,16 +85,18 @@ class Trajectory:
         return StepInputs(x, float(self["alpha"][k]), float(self["c_task"][k]), float(self["f_int"][k]),
                           bool(self["disturbed"][k]), self["q_d"][k], self["qd_d"][k], self["qdd_d"][k], k)
 
-    def write(self, path: str | Path) -> Path:
-        """Write to ``path`` (``.npz`` or ``.csv``; parent directories are created), atomically."""
+    def write(self, path: str | Path, *, full: bool = False) -> Path:
+        """Write to ``path`` (``.npz`` or ``.csv``; parent directories are created), atomically; an
+        ``.npz`` as the module docstring says, every array as it is with ``full``."""
         path = check_path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix == ".csv":
             _write_csv(self, path)
         else:
+            arrays, meta = (self.arrays, self.meta) if full else _kept(self)
             with atomic_open(path, "wb") as fh:
                 try:
-                    np.savez_compressed(fh, meta_json=np.array(_dumps(self.meta)), **self.arrays)
+                    np.savez_compressed(fh, meta_json=np.array(_dumps(meta)), **arrays)
                 except ValueError as exc:
                     # an interrupt inside numpy's zip writer surfaces as the ValueError of its
                     # cleanup ("Can't close the ZIP file while there is an open writing handle"),
@@ -92,6 +106,27 @@ class Trajectory:
                         raise interrupt from exc
                     raise
         return path
+
+
+def _kept(tr: Trajectory) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays and metadata an ``.npz`` file keeps (module docstring)."""
+    arrays = {}
+    for k, v in tr.arrays.items():
+        v = np.asarray(v)
+        if k in FILE_LEFT_OUT:
+            continue
+        if v.dtype == np.float64 and k != "t":
+            low = v.astype(np.float32)
+            if k.startswith("h"):  # rounded down: never above the run's value
+                up = low > v
+                low[up] = np.nextafter(low[up], np.float32(-np.inf))
+            v = low
+        arrays[k] = np.asfortranarray(v) if v.ndim > 1 else v  # each column's samples together: they compress
+    meta = dict(tr.meta)
+    if isinstance(meta.get("dtypes"), dict):
+        meta["dtypes"] = {k: str(a.dtype) for k, a in arrays.items()}
+    meta["file"] = {"left_out": [k for k in FILE_LEFT_OUT if k in tr.arrays], "float32": True}
+    return arrays, meta
 
 
 def check_path(path: str | Path) -> Path:
