@@ -356,6 +356,41 @@ def test_the_tool_frame_of_two_arms_with_grippers(rel, tool, fixed):
     assert ee == tool and fixed not in joints
 
 
+def test_a_derived_task_is_one_the_runs_reference_follows_for_the_whole_run():
+    """The UR3's first candidate circle passes 64 points of inverse kinematics, but the run's reference (minimum-norm
+    continuation from home) straightens the elbow and meets the singularity after 3 s. The derivation checks the
+    reference itself, so the derived task is one it follows for the run's 30 s."""
+    import casadi as cs
+
+    from cogsym import Params
+    from cogsym.declare.robots import follow_path
+    from cogsym.declare.urdf import example_robot_urdf
+    from cogsym.sim.references import circle_path
+
+    try:
+        path = example_robot_urdf("ur_description/urdf/ur3_robot.urdf")
+    except ModelError as e:
+        pytest.skip(str(e))
+    d = derive_arm({"urdf": str(path)})
+    params = Params.from_dict(d.params)
+    t = np.arange(0.0, params.sim.T_total_s, 0.01)  # 100 Hz: the elbow's singularity is met at 1 kHz and here alike
+    q = cs.SX.sym("q", d.arm.n)
+    p = d.arm.end_effector(q)
+    pj_f = cs.Function("pj", [q], [p, cs.jacobian(p, q)])
+
+    def pj(qv):
+        pv, J = pj_f(qv)
+        return np.asarray(pv, float).ravel(), np.asarray(J, float)
+
+    Q, failed = follow_path(pj, d.robot["home"], circle_path(params, t)[0])
+    assert failed is None and np.all(np.isfinite(Q))
+    lo, hi = np.array(d.arm.limits.lower), np.array(d.arm.limits.upper)
+    assert np.all((Q >= lo) & (Q <= hi))
+    first = params.override(scenario={"ref_center_m": [0.3903, 0.2178, 0.1837], "ref_radius_m": 0.141,
+                                      "ref_phase_rad": -1.38282})  # the candidate 64 points of IK accepted
+    assert follow_path(pj, d.robot["home"], circle_path(first, t)[0])[1] is not None
+
+
 # layer 3: arms no other test names, against Pinocchio -------------------------------------------------
 THREE = {"xarm7": ("xarm_description/urdf/xarm7.urdf", "link_eef"),
          "z1": ("z1_description/urdf/z1.urdf", "gripperStator"),

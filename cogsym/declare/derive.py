@@ -34,9 +34,12 @@ the ``[robot]`` table of :data:`ROBOT_KEYS`, or a parameter of ``params``):
   a horizontal circle (the study's period) of radius r = min(0.15 m, reach / 6) through the
   end effector's home position, its centre r further out from the base (else in, else
   aside); the obstacle sphere (radius r / 3) sits at the circle's far point, r / 5 aside
-  along the tangent; r halves (at most 3 times) until inverse kinematics reaches 64 points
-  of the circle within the middle 90 % of the joint ranges and, at home, every control
-  sphere but the end effector's is clear of the obstacle by its radius. Positions are
+  along the tangent; r halves (at most 3 times) until the run's own reference (the
+  minimum-norm continuation of :func:`~cogsym.declare.robots.follow_path` from home, over the
+  run's turns at :data:`PATH_SAMPLES` points a turn) stays within the middle 90 % of the joint
+  ranges, away from singularities (J's least singular value at least :data:`PATH_SINGULAR` of
+  home's) and on one branch (no joint jumps by more than :data:`PATH_JUMP_RAD`), and, at home,
+  every control sphere but the end effector's is clear of the obstacle by its radius. Positions are
   measured from the base link's origin (its axes are the world's);
 * **rate and gains**: a 1 kHz loop (``sim.dt_s = 0.001``, a torque controller's usual
   rate); linear class-K gains k = min(0.02 / dt, sqrt(a_min / r), k_b / 2) for the obstacles and
@@ -68,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from cogsym.declare.barriers import ControlSphere
+from cogsym.declare.robots import follow_path
 from cogsym.declare.urdf import origin_transform, read_mesh, read_urdf, resolve_mesh, xyz
 from cogsym.errors import ModelError
 
@@ -77,8 +81,8 @@ ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "para
 # ASSUMPTION (arms from a URDF, not in the paper): the derivation's rules of thumb, each a default a
 # [robot] table or --config overrides (cogsym describe prints them): at most 2 covering spheres a
 # link; home in the middle half of the ranges, 0.3-0.5 reach out; a circle of min(0.15 m, reach / 6)
-# (the registered arms' 0.15 m) with an obstacle of a third of its radius, r / 5 aside; inverse
-# kinematics within 90 % of the ranges; a 1 kHz loop (a torque controller's usual rate); class-K
+# (the registered arms' 0.15 m) with an obstacle of a third of its radius, r / 5 aside; its reference
+# within 90 % of the ranges and 5 % of home's least singular value; a 1 kHz loop (a torque controller's usual rate); class-K
 # gains k = min(0.02 / dt, sqrt(a_min / r), k_b / 2) (k_b: the braking rate) and 2 k for the joint
 # limits (the Panda's ratio).
 MAX_SPHERES_PER_LINK = 2
@@ -99,6 +103,10 @@ DERIVED = {"safety": ("hold_taylor_order", "obstacles_m", "d_safe_m", "tau_h_max
            "scenario": ("ref_center_m", "ref_radius_m", "ref_normal", "ref_phase_rad")}
 INNER = 0.9  # the fraction of each joint's range the task's inverse kinematics keeps to
 HOME_INNER = 0.5  # and home
+#: the check of a derived task: the run's reference followed at this many points a turn of the circle,
+#: no joint moving more than PATH_JUMP_RAD between two of them, J's least singular value at least
+#: PATH_SINGULAR of home's
+PATH_SAMPLES, PATH_JUMP_RAD, PATH_SINGULAR = 200, 0.2, 0.05
 BRAKE_STATES = 2000  # the states the braking rate is taken over (each at two speeds)
 
 
@@ -590,7 +598,7 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
                          + ", ".join(f"{sec}.{k}" for sec, k in task_keys if unset(sec, k))
                          + ": the task and its obstacle are derived together or given together")
     if not given:
-        task = kin.task(home, box_lo, box_hi, reach, spheres)
+        task = kin.task(home, box_lo, box_hi, reach, spheres, params.sim.T_total_s / params.scenario.ref_period_s)
         derived.setdefault("scenario", {}).update({k: task[k] for k in scen})
         derived.setdefault("safety", {}).update({"obstacles_m": task["obstacles_m"], "d_safe_m": task["d_safe_m"]})
         notes["task"] = (f"a horizontal circle of radius {task['ref_radius_m']:g} m through the home position, the "
@@ -712,32 +720,26 @@ class _Kinematics:
                              "effector above the base; give [robot] home")
         return np.round(best.x, 4)
 
-    def _ik(self, q, target, lo, hi) -> tuple[np.ndarray, float]:
-        """Damped least squares from ``q`` toward ``target`` within [lo, hi] (Levenberg-Marquardt damping)."""
-        q, lam = np.clip(q, lo, hi), 1e-3
-        err = float(np.linalg.norm(target - self.p(q)))
-        for _ in range(80):
-            if err < 1e-7:
-                break
-            p, J = (np.asarray(v, float) for v in self.fk(q))
-            step = J.T @ np.linalg.solve(J @ J.T + lam * np.eye(3), target - p.ravel())
-            trial = np.clip(q + step, lo, hi)
-            e = float(np.linalg.norm(target - self.p(trial)))
-            if e < err:
-                q, err, lam = trial, e, max(lam / 3, 1e-9)
-            else:
-                lam *= 10
-                if lam > 1e6:
-                    break
-        return q, err
+    def _follows(self, home, center, r, phase, e1, e2, lo, hi, turns: float) -> bool:
+        """Whether the run's reference (:func:`~cogsym.declare.robots.follow_path` from ``home``, as
+        :mod:`cogsym.sim.references` computes it) follows ``turns`` turns of the circle, sampled at
+        :data:`PATH_SAMPLES` points a turn, inside [lo, hi], without a jump of more than :data:`PATH_JUMP_RAD`
+        between points (a change of branch) and with the smallest singular value of J at least
+        :data:`PATH_SINGULAR` of home's (no singularity near the path)."""
+        ph = phase + 2 * np.pi * np.arange(int(math.ceil(turns * PATH_SAMPLES)) + 1) / PATH_SAMPLES
+        points = center + r * (np.cos(ph)[:, None] * e1 + np.sin(ph)[:, None] * e2)
 
-    def _reaches(self, home, center, r, phase, e1, e2, lo, hi) -> bool:
-        q = np.array(home, float)
-        for ph in phase + np.linspace(0, 2 * np.pi, 64, endpoint=False):
-            q, err = self._ik(q, center + r * (math.cos(ph) * e1 + math.sin(ph) * e2), lo, hi)
-            if err > 1e-4:
-                return False
-        return True
+        def pj(q):
+            p, J = self.fk(q)
+            return np.asarray(p, float).ravel(), np.asarray(J, float)
+
+        Q, failed = follow_path(pj, home, points)
+        if failed is not None or np.any(Q < lo) or np.any(Q > hi):
+            return False
+        if np.max(np.abs(np.diff(np.vstack([home, Q]), axis=0))) > PATH_JUMP_RAD:
+            return False
+        floor = PATH_SINGULAR * np.linalg.svd(pj(home)[1], compute_uv=False)[-1]
+        return all(np.linalg.svd(pj(q)[1], compute_uv=False)[-1] >= floor for q in Q)
 
     def _clear(self, home, obstacle, radius: float, spheres) -> bool:
         """Whether every control sphere but the end effector's is at least ``radius`` clear of the
@@ -753,7 +755,7 @@ class _Kinematics:
                 return False
         return True
 
-    def task(self, home, lo, hi, reach: float, spheres) -> dict:
+    def task(self, home, lo, hi, reach: float, spheres, turns: float) -> dict:
         p0 = self.p(home)
         out = np.array([p0[0] - self.origin[0], p0[1] - self.origin[1], 0.0])
         u = out / np.linalg.norm(out) if np.linalg.norm(out) > 1e-6 else np.array([1.0, 0.0, 0.0])
@@ -766,12 +768,13 @@ class _Kinematics:
                 center = p0 + r * side
                 phase = math.atan2(-side @ e2, -side @ e1)
                 obstacle = center + r * side + 0.2 * r * np.cross(normal, side)
-                if self._clear(home, obstacle, r / 3, spheres) and self._reaches(home, center, r, phase, e1, e2, lo, hi):
+                if (self._clear(home, obstacle, r / 3, spheres)
+                        and self._follows(home, center, r, phase, e1, e2, lo, hi, turns)):
                     return {"ref_center_m": [round(float(v), 4) for v in center], "ref_radius_m": round(r, 4),
                             "ref_normal": [0.0, 0.0, 1.0], "ref_phase_rad": round(phase, 5),
                             "obstacles_m": [[round(float(v), 4) for v in obstacle]], "d_safe_m": round(r / 3, 4)}
             r /= 2
-        raise ModelError(f"robot {self.robot.name!r}: inverse kinematics reaches no horizontal circle through the home "
+        raise ModelError(f"robot {self.robot.name!r}: the reference follows no horizontal circle through the home "
                          "posture's end effector within the joint ranges; give the task ([scenario] ref_center_m, "
                          "ref_radius_m, [safety] obstacles_m, d_safe_m) or [robot] home")
 

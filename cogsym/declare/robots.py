@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import casadi as cs
+import numpy as np
 
 from cogsym.declare.params import ArmParams
 from cogsym.errors import ModelError
@@ -277,6 +278,27 @@ class PlanarArm(Robot):
             Mi = self._link_mass_matrix(q, i)
             out.append((Mi, christoffel(Mi, q, qd) @ qd + self._link_gravity(q, i)))
         return tuple(out)
+
+
+def follow_path(pj, q0, points, *, tol: float = 1e-12, max_iter: int = 100) -> tuple[np.ndarray, int | None]:
+    """The joint path that puts the end effector on each of ``points`` (N, d) in turn: from ``q0``, at each
+    point the configuration that Gauss-Newton with minimum-norm steps, q <- q + J' (J J')^-1 (p_d - p(q)),
+    reaches from the previous one, to ``tol`` m (``pj(q)`` returns p (d,) and J (d, n)). Returns the path
+    (N, n) and the index of the first point not reached in ``max_iter`` steps (None when every one is;
+    the rows from it on are then undefined)."""
+    q = np.asarray(q0, float).copy()
+    Q = np.full((len(points), q.size), np.nan)
+    for k, target in enumerate(np.asarray(points, float)):
+        for _ in range(max_iter):
+            p, J = pj(q)
+            err = target - p
+            if np.linalg.norm(err) <= tol:
+                break
+            q = q + J.T @ np.linalg.solve(J @ J.T, err)
+        else:
+            return Q, k
+        Q[k] = q
+    return Q, None
 
 
 def christoffel(M: cs.SX, q: cs.SX, qd: cs.SX) -> cs.SX:

@@ -32,7 +32,7 @@ import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.declare.params import Params
-from cogsym.declare.robots import PlanarArm
+from cogsym.declare.robots import PlanarArm, follow_path
 from cogsym.errors import ParameterError
 
 #: the inverse kinematics stops when ||p(q) - p_d|| is below this [m] (sub-nanometre:
@@ -137,26 +137,21 @@ def task_space_reference(loaded: LoadedModel, params: Params, p_d, pd_d, pdd_d) 
         kin()
         return kin.outputs["p"][:d].copy(), kin.outputs["J"][:d].copy(), kin.outputs["Jdot_qd"][:d].copy()
 
-    q = _home(loaded, params, p_d[0])
-    N = len(p_d)
-    Q, QD, QDD = np.empty((N, n)), np.empty((N, n)), np.empty((N, n))
-    for k in range(N):
-        for _ in range(IK_MAX_ITER):
-            p, J, _ = evaluate(q, np.zeros(n))
-            err = p_d[k] - p
-            if np.linalg.norm(err) <= IK_TOL_M:
-                break
-            q = q + J.T @ np.linalg.solve(J @ J.T, err)
-        else:
-            raise ParameterError(
-                f"scenario.ref_center_m / ref_radius_m: the reference path leaves the workspace of "
-                f"{loaded.model.name!r} (or meets a singularity) at sample {k}, p_d = {p_d[k]}"
-            )
-        _, J, _ = evaluate(q, np.zeros(n))
+    rest = np.zeros(n)
+    Q, failed = follow_path(lambda q: evaluate(q, rest)[:2], _home(loaded, params, p_d[0]), p_d, tol=IK_TOL_M,
+                            max_iter=IK_MAX_ITER)
+    if failed is not None:
+        raise ParameterError(
+            f"scenario.ref_center_m / ref_radius_m: the reference path leaves the workspace of "
+            f"{loaded.model.name!r} (or meets a singularity) at sample {failed}, p_d = {p_d[failed]}"
+        )
+    QD, QDD = np.empty_like(Q), np.empty_like(Q)
+    for k, q in enumerate(Q):
+        _, J, _ = evaluate(q, rest)
         J_pinv = J.T @ np.linalg.inv(J @ J.T)
-        qd = J_pinv @ pd_d[k]
-        _, _, jdot_qd = evaluate(q, qd)
-        Q[k], QD[k], QDD[k] = q, qd, J_pinv @ (pdd_d[k] - jdot_qd)
+        QD[k] = J_pinv @ pd_d[k]
+        _, _, jdot_qd = evaluate(q, QD[k])
+        QDD[k] = J_pinv @ (pdd_d[k] - jdot_qd)
     return Reference(Q, QD, QDD, np.asarray(p_d))
 
 
