@@ -286,7 +286,7 @@ def _cmd_simulate(args) -> int:
     path = tr.write(args.out or Path(f"{dataclasses.replace(run, tau_h_max=tr.meta['tau_h_max_Nm']).label()}.npz"),
                     full=args.full_file)
     met = run_metrics(tr)
-    print(f"wrote {path}")
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     if "mpc_obstacle_margin_m" in tr.meta:
         print(f"  MPC: {tr.meta['mpc_solver']}, N = {tr.meta['mpc_horizon']}, obstacle tightened by "
               f"{tr.meta['mpc_obstacle_margin_m'] * 1e3:.2f} mm, oracle {tr.meta['mpc_build']} "

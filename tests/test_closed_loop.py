@@ -271,7 +271,7 @@ def test_trajectory_file_reads_back(loaded, tmp_path, suffix):
     tr = simulate(loaded, p, RunSpec("disturbance", "fixed-weight", 1.0, 1), loop="python")
     assert set(REQUIRED) <= set(tr.arrays)
     assert tr["slack"].shape == (100, len(loaded.model.barrier_names))
-    back = read(tr.write(tmp_path / f"run{suffix}"))
+    back = read(tr.write(tmp_path / f"run{suffix}", full=True))  # a kept .npz: tests/test_view.py
     assert back.meta == json.loads(json.dumps(tr.meta))  # tuples come back as lists
     assert back.meta["params"]["arm"]["masses_kg"] == [1.0, 0.5]
     assert set(back.arrays) == set(tr.arrays)

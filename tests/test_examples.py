@@ -119,7 +119,7 @@ def test_compare_runs_finds_equal_and_different_studies(tmp_path, build_dir, cap
     run = next((tmp_path / "b" / "runs").glob("*.npz"))
     with np.load(run) as data:
         arrays = {k: data[k] for k in data.files}
-    arrays["q"] = arrays["q"] + 1e-15
+    arrays["q"] = np.nextafter(arrays["q"], np.inf)  # one unit in the last place of the file's dtype
     np.savez_compressed(run, **arrays)
     assert compare_runs([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
     assert "arrays differ: q" in capsys.readouterr().out

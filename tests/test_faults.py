@@ -475,9 +475,9 @@ def test_read_rejects_incomplete_and_damaged_trajectories(tmp_path, build_dir):
     tr = simulate(loaded, Params.from_dict({"sim": {"T_total_s": 0.2}}), RunSpec())
     path = tr.write(tmp_path / "run.npz")
     with np.load(path) as data:
-        kept = {k: data[k] for k in data.files if k not in ("h_obs", "slack", "rows_A")}
+        kept = {k: data[k] for k in data.files if k not in ("h_obs", "slack", "qp_status")}
     np.savez_compressed(tmp_path / "cut.npz", **kept)
-    with pytest.raises(ParameterError, match="missing array.*h_obs.*slack.*rows_A"):
+    with pytest.raises(ParameterError, match="missing array.*h_obs.*slack.*qp_status"):
         read(tmp_path / "cut.npz")
     data = path.read_bytes()
     (tmp_path / "short.npz").write_bytes(data[: len(data) // 2])
