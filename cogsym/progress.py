@@ -23,31 +23,37 @@ TICK_EVERY_S = 15.0
 class Progress:
     """A bar over ``total`` units (``unit``: "steps", "runs"), ``start`` of them done before, with
     the rate and the estimated time left; :meth:`update` sets how many are done, :meth:`task`
-    gives the callback ``tick(k, n)`` of one labelled task of n units."""
+    gives the callback ``tick(k, n)`` of one labelled task of n units. The rate is taken from the
+    first unit done on, so that what comes before it (a build, an envelope search) is not counted
+    as the time every unit takes."""
 
     def __init__(self, total: int, *, unit: str = "steps", start: int = 0, stream=None, rate: bool = True):
         self.total, self.unit, self.start, self.done = int(total), unit, int(start), int(start)
         self.stream = stream or sys.stderr
         self.show_rate = rate
         self.t0 = time.perf_counter()
+        self._first: tuple[float, int] | None = None  # (time, units done) at the first unit done
         self.tty = getattr(self.stream, "isatty", lambda: False)()
         self._last_line, self._text = self.t0, ""
 
     def _line(self, note: str) -> str:
-        elapsed = time.perf_counter() - self.t0
+        now = time.perf_counter()
         frac = self.done / self.total if self.total else 1.0
         bar = "#" * int(25 * frac) + "." * (25 - int(25 * frac))
         text = f"[{bar}] {self.done}/{self.total} {self.unit}"
         if self.show_rate:
-            rate = (self.done - self.start) / elapsed if elapsed > 0 else math.nan
+            t1, d1 = self._first or (now, self.done)
+            rate = (self.done - d1) / (now - t1) if now > t1 and self.done > d1 else math.nan
             left = (self.total - self.done) / rate if rate > 0 else math.nan
             eta = "--" if not math.isfinite(left) else f"{int(left // 60)}m{int(left % 60):02d}s"
-            text += f"  {rate:.1f} {self.unit}/s  ETA {eta}"
+            text += f"  {rate:.1f} {self.unit}/s  ETA {eta}" if math.isfinite(rate) else f"  ETA {eta}"
         return text + (f"  {note}" if note else "")
 
     def update(self, done: int, note: str = "", *, finished_task: bool = False) -> None:
         """``done`` units are done; ``note`` is shown after the bar (a label, an error count)."""
         self.done = int(done)
+        if self._first is None and self.done > self.start:
+            self._first = (time.perf_counter(), self.done)
         self._text = self._line(note)
         now = time.perf_counter()
         if self.tty:

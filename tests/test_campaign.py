@@ -373,3 +373,21 @@ def test_the_shipped_campaigns_are_valid():
     assert safety.size >= 10_000 and set(safety.tau_h_max) == {0.2, 0.5, 1.0, 1.5, 2.0, 5.0}
     with pytest.raises(ParameterError):
         load_campaign(ROOT / "examples" / "campaigns" / "missing.toml")
+
+
+def test_the_eta_counts_from_the_first_run_done_not_from_the_build(monkeypatch):
+    """A campaign's first run carries the model's build and envelope (28 s here), the next ones 2 s each: the
+    time left after 2 of 12 is 10 runs at 2 s, not 10 runs at the 15 s a run has taken on average."""
+    import io
+
+    from cogsym import progress
+
+    now = [0.0]
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: now[0])
+    bar = progress.Progress(12, unit="runs", stream=io.StringIO())
+    now[0] = 28.0
+    bar.update(1)
+    assert "ETA --" in bar._text
+    now[0] = 30.0
+    bar.update(2)
+    assert "0.5 runs/s  ETA 0m20s" in bar._text, bar._text
