@@ -142,7 +142,8 @@ class _Pieces:
     chain: cs.Function  # x, alpha -> every hard row's chain elements (>= 0 in C), stacked
     last: cs.Function  # x, alpha -> psi_last (mh), Ld (mh, n), class_k(psi_last) (mh)
     speed: cs.Function | None  # qd -> h of the speed barrier (to find the speed bound along a direction)
-    position: tuple  # (row index in hard rows, psi_1 gradient in qd and value Function) of rel-degree-2 rows
+    position: tuple  # the indices among the hard rows of the relative-degree-2 rows
+    psi1: cs.Function | None  # x, alpha -> their psi_1's gradients in qd (rows, n) and values (rows), stacked
     hard: np.ndarray  # indices of the hard rows among all rows
 
 
@@ -179,12 +180,10 @@ def _pieces(loaded: LoadedModel) -> _Pieces:
     speeds = [d for d in derived if d.barrier.kind == "velocity"]
     qd = system.qd
     speed = cs.Function("speed", [qd], [cs.substitute(speeds[0].h, x[: system.n], cs.DM.zeros(system.n))])
-    position = []
-    for k, d in enumerate(derived):
-        if d.relative_degree == 2:
-            psi1 = d.psi[1]
-            position.append((k, cs.Function(f"psi1_{d.name}", [x, alpha], [cs.jacobian(psi1, qd), psi1])))
-    return _Pieces(cs.Function("chain", [x, alpha], [chain]), last, speed, tuple(position), np.array(hard))
+    position = tuple(k for k, d in enumerate(derived) if d.relative_degree == 2)
+    psi1 = cs.vertcat(*[derived[k].psi[1] for k in position])
+    psi1_fn = cs.Function("psi1", [x, alpha], [cs.jacobian(psi1, qd), psi1]) if position else None
+    return _Pieces(cs.Function("chain", [x, alpha], [chain]), last, speed, position, psi1_fn, np.array(hard))
 
 
 def _speed_bound(pieces: _Pieces, directions: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
@@ -213,13 +212,9 @@ def _speed_bound(pieces: _Pieces, directions: np.ndarray, base: np.ndarray | Non
 
 def _psi1(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Per position row, psi_1's gradient in qd (rows, count, n) and value (rows, count) at the states."""
-    m = len(alpha)
-    grads, values = [], []
-    for _, fn in pieces.position:
-        g, v = (np.asarray(o) for o in Batched(fn, m)(x.T, alpha[None, :]))
-        grads.append(g.reshape(m, n))
-        values.append(v.ravel())
-    return np.array(grads).reshape(-1, m, n), np.array(values).reshape(-1, m)
+    m, k = len(alpha), len(pieces.position)
+    g, v = Batched(pieces.psi1, m)(x.T, alpha[None, :])
+    return g.reshape(k, m, n), v.reshape(k, m)
 
 
 def _onto(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
