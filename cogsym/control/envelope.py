@@ -77,7 +77,7 @@ HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 9
+SEARCH_VERSION = 10
 
 
 def resolution(tau):
