@@ -437,7 +437,31 @@ def _cmd_campaign(args) -> int:
     print((Path(args.out) / "summary.md").read_text().split("\n### ")[0])
     print(f"report: {args.out}/summary.md, {args.out}/figures/, {args.out}/report.html (its worst runs' replays in "
           f"{args.out}/replays/)")
-    return 0
+    line, bad = _campaign_verdict(Path(args.out))
+    print(line)
+    return 1 if args.strict and bad else 0
+
+
+def _campaign_verdict(out: Path) -> tuple[str, int]:
+    """A campaign's last line: in how many of its runs a hard barrier went below zero (at a sample or
+    between samples), how many of those lay inside their envelope (where the guarantee claims none) and
+    how many are the unfiltered no-cbf baseline; and the violating runs that are not no-cbf's."""
+    import pyarrow.parquet as pq
+
+    from cogsym.campaign.store import RUNS
+
+    t = pq.read_table(out / RUNS, columns=["run", "method", "error", "violating_samples", "violating_substeps",
+                                           "inside_envelope"]).to_pylist()
+    done = [r for r in t if not r["error"]]
+    bad = [r for r in done if (r["violating_samples"] or 0) > 0 or (r["violating_substeps"] or 0) > 0]
+    guarded = [r for r in bad if r["method"] != "no-cbf"]
+    inside = [r for r in bad if r["inside_envelope"]]
+    if not bad:
+        return f"verdict: every hard barrier held in all {len(done)} runs (at the samples and between them)", 0
+    return (f"verdict: HARD BARRIER VIOLATED in {len(bad)} of {len(done)} runs: {len(inside)} of them inside their "
+            f"envelope, {len(bad) - len(guarded)} no-cbf (the unfiltered baseline); the first: run "
+            f"{(guarded or bad)[0]['run']} (cogsym simulate --from-row {out / RUNS}:{(guarded or bad)[0]['run']})",
+            len(guarded))
 
 
 def _verify_campaign(args) -> int:
@@ -631,6 +655,8 @@ def main(argv: list[str] | None = None) -> int:
     camp.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on the Dask cluster at ADDRESS "
                       "(tcp://host:8786) instead of a LocalCluster; its workers need cogsym installed")
     camp.add_argument("--retry-errors", action="store_true", help="run the rows that recorded an error again")
+    camp.add_argument("--strict", action="store_true",
+                      help="exit 1 when a hard barrier went below zero in a run of a method other than no-cbf")
     camp.add_argument("--build-dir", type=Path, default=None,
                    help="where builds live (default: generated/ in a cogsym checkout, else the user cache; $COGSYM_BUILD_DIR)")
     camp.add_argument("--backend", choices=("c", "casadi"), default="c", help="compiled C (default) or CasADi-interpreted")

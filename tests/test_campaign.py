@@ -391,3 +391,29 @@ def test_the_eta_counts_from_the_first_run_done_not_from_the_build(monkeypatch):
     now[0] = 30.0
     bar.update(2)
     assert "0.5 runs/s  ETA 0m20s" in bar._text, bar._text
+
+
+def test_a_campaigns_last_line_is_its_verdict_over_every_run(reference, tmp_path, build_dir):
+    """It counts the runs with a hard barrier below zero at a sample or between samples (not the obstacle's
+    count alone), says how many lay inside their envelope and how many are no-cbf's, and names a run to simulate
+    again; --strict counts only the runs of a safety filter."""
+    from cogsym.cli import _campaign_verdict
+
+    rows = _rows(reference)
+    assert not any(r["violating_samples"] or r["violating_substeps"] for r in rows)
+    assert _campaign_verdict(reference) == (f"verdict: every hard barrier held in all {len(rows)} runs (at the "
+                                            "samples and between them)", 0)
+    # no CBF and a low speed bound: h_v goes below zero in every run, the obstacle may hold
+    slow = campaign_from_dict({"campaign": {"scenarios": ["disturbance"], "methods": ["no-cbf", "proposed"],
+                                            "tau_h_max": [0.5], "humans": ["sine"], "seeds": 1}},
+                              {"sim": {"T_total_s": 1.0}, "safety": {"v_max_rad_s": 0.5}, "envelope": BASE["envelope"]},
+                              name="slow")
+    out = tmp_path / "slow"
+    assert run_campaign(slow, out, workers=0, build_dir=build_dir, stream=io.StringIO()).complete
+    bad = [r for r in _rows(out) if r["violating_samples"] or r["violating_substeps"]]
+    assert [r["method"] for r in bad][:1] == ["no-cbf"]
+    line, guarded = _campaign_verdict(out)
+    inside = sum(1 for r in bad if r["inside_envelope"])
+    assert line.startswith(f"verdict: HARD BARRIER VIOLATED in {len(bad)} of 2 runs: {inside} of them inside their "
+                           f"envelope, 1 no-cbf (the unfiltered baseline)"), line
+    assert guarded == len(bad) - 1
