@@ -64,15 +64,6 @@ def test_a_batched_function_equals_its_mapped_casadi_call_and_broadcasts_one_col
             np.testing.assert_allclose(got, np.asarray(ref), rtol=0, atol=0)
     with pytest.raises(ValueError, match="arguments"):
         batched(x)
-    # many columns are evaluated by threads (Function.map's "thread"): the same numbers
-    import cogsym.compile.runtime as runtime
-
-    many = runtime.THREADED_MIN + 5
-    xs = np.repeat(x, many // count + 1, axis=1)[:, :many]
-    threaded = loaded.mapped("rows", many)(xs, 0.5, 0.3, 0.0, 1.0)
-    serial = cs.external(f"{loaded.model.name}_rows", str(loaded.build.library)).map(many)(xs, 0.5, 0.3, 0.0, 1.0)
-    for got, ref in zip(threaded, serial):
-        np.testing.assert_allclose(got, np.asarray(ref), rtol=0, atol=0)
 
 
 def test_missing_or_unknown_inputs_are_named(compiled):

@@ -343,23 +343,6 @@ def test_plain_call_and_batch_equal_the_full_step(loaded):
         fast.u(cases[0][0], 1.0, *cases[0][2:])
 
 
-def test_a_batch_cut_into_threads_equals_one_call(loaded, monkeypatch):
-    """A large batch runs in parts, a work struct per thread: the same numbers, bit for bit, as one call."""
-    from cogsym.control import fast as fast_module
-
-    p = Params()
-    step = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s, strict=False)
-    rng = np.random.default_rng(5)
-    cases = [_random_case(rng, 2) for _ in range(4 * fast_module.BATCH_PART_MIN + 3)]
-    cols = [np.array([c[i] for c in cases]) for i in range(8)]
-    outs = {}
-    for parts in (1, 3):
-        monkeypatch.setattr(fast_module, "threads", lambda parts=parts: parts)
-        outs[parts] = step.batch(*cols).out
-    np.testing.assert_array_equal(outs[3], outs[1])
-    assert len(step._works) == 2
-
-
 def test_any_controller_runs_in_the_python_loop(loaded):
     """The simulator does not know which controller it runs: the C step as a Controller in the
     Python loop reproduces the compiled closed loop."""

@@ -19,7 +19,6 @@ each input and output, and a zero-argument call that evaluates in place
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -164,18 +163,6 @@ class CompiledFunction:
         return {n: (v.copy() if v.ndim == 1 else v.copy(order="C")) for n, v in call.outputs.items()}
 
 
-def threads() -> int:
-    """How many threads a batch of evaluations runs in: the cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
-#: a Batched of at least this many columns is evaluated by :func:`threads` threads at once
-THREADED_MIN = 512
-
-
 class Batched:
     """A Function of dense inputs mapped over ``count`` columns (its outputs made dense), evaluated on numpy buffers
     (``casadi.Function.buffer``): each call copies its arguments in and returns numpy arrays, with no DM
@@ -191,8 +178,7 @@ class Batched:
             ins = f.mx_in()
             f = cs.Function(f.name(), ins, [cs.densify(o) for o in f.call(ins)])
         self.count = count
-        parts = threads() if count >= THREADED_MIN else 1
-        self.mapped = f.map(count, "thread", parts) if parts > 1 else f.map(count)
+        self.mapped = f.map(count)
         self._buffer, self._evaluate = self.mapped.buffer()
         self._args = [np.zeros(self.mapped.nnz_in(i)) for i in range(f.n_in())]
         self._res = [np.zeros(self.mapped.nnz_out(i)) for i in range(f.n_out())]

@@ -21,14 +21,13 @@ The C closed loop ``<m>_simulate`` is run by :mod:`cogsym.sim.compiled_loop`.
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass
 
 import numpy as np
 
 from cogsym.codegen.step import METHOD_CODES, StepLayout, require_fast_loop
 from cogsym.compile.builds import load_module
-from cogsym.compile.runtime import LoadedModel, threads
+from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.cbf_qp import METHODS
 from cogsym.declare.params import Params, check_tau_h_max
@@ -41,10 +40,6 @@ _INPUT_BITS = Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE
 #: the status bits of an input that carries no guarantee: the brake, a hard row relaxed, or a
 #: margin left unmet
 UNGUARDED = Status.FALLBACK | Status.HARD_RELAXED | Status.MARGIN_UNMET
-
-
-#: a batch of at least twice this many steps is cut into parts run by threads at once
-BATCH_PART_MIN = 256
 
 
 def solved_message(method: str) -> str:
@@ -66,7 +61,6 @@ class CompiledModel:
         if getattr(self.lib, f"{name}_check_step_work")() != 0:
             raise ModelError(f"{name}: the step's work struct is smaller than a Function needs (a cogsym bug)")
         self.work = self.ffi.new(f"{name}_work *")
-        self._works: list = []  # the other threads' work structs of a batch
         self.layout = StepLayout.of(loaded.model)
         self.name = name
 
@@ -245,20 +239,7 @@ class FastStep(CompiledModel, Controller):
             else:
                 inp[:, off : off + size] = v.reshape(count, size)
         out = np.empty((count, lay.n_out))
-        parts = min(threads(), count // BATCH_PART_MIN) if count >= 2 * BATCH_PART_MIN else 1
-        if parts <= 1:
-            self._batch(count, self.ptr(inp), self.ptr(out), self.work)
-            return StepBatch(out, lay)
-        while len(self._works) < parts - 1:  # a work struct per thread: the step keeps no other state
-            self._works.append(self.ffi.new(f"{self.name}_work *"))
-        edges = np.linspace(0, count, parts + 1).astype(int)
-        workers = [threading.Thread(target=self._batch, args=(int(b - a), self.ptr(inp[a:b]), self.ptr(out[a:b]), w))
-                   for a, b, w in zip(edges[1:-1], edges[2:], self._works)]
-        for t in workers:  # cffi lets go of the GIL in the call: the parts run at once
-            t.start()
-        self._batch(int(edges[1]), self.ptr(inp[: edges[1]]), self.ptr(out[: edges[1]]), self.work)
-        for t in workers:
-            t.join()
+        self._batch(count, self.ptr(inp), self.ptr(out), self.work)
         return StepBatch(out, lay)
 
     def _explain_input(self, code: int):
