@@ -44,7 +44,7 @@ from cogsym.interrupts import pause_point
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.scenarios import SCENARIOS
 from cogsym.sim.simulate import SIM_METHODS
-from cogsym.study.metrics import hard_barrier_line, hard_barrier_minima
+from cogsym.study.metrics import hard_barrier_line, safety_verdict
 
 
 def _params(args, **overrides) -> Params:
@@ -168,15 +168,19 @@ def _metric_lines(met: dict, barriers) -> list[str]:
     return out
 
 
-def _verdict_after(trajectories, strict: bool) -> int:
-    """Print the line after the closed loops (every hard barrier held, or which went below zero, how far,
-    in how many holds) and the exit code: 1 with ``strict`` when one went below zero, else 0."""
-    lines = [hard_barrier_line(tr) for tr in trajectories]
-    bad = [ln for ln, tr in zip(lines, trajectories) if not min(hard_barrier_minima(tr).values(), default=0.0) >= 0]
-    print(lines[0] if len(lines) == 1 else
-          f"verdict: every hard barrier held in all {len(lines)} runs" if not bad else
-          f"verdict: HARD BARRIER VIOLATED in {len(bad)} of {len(lines)} runs; the first: {bad[0].split(': ', 1)[1]}")
-    return 1 if strict and bad else 0
+def _verdict_after(tr, met: dict, strict: bool) -> int:
+    """Print the line after a closed loop (every hard barrier held, or which went below zero, how far,
+    in how many holds) and return the exit code: 1 with ``strict`` when one went below zero, else 0."""
+    print(hard_barrier_line(tr))
+    return 1 if strict and safety_verdict(met) == "violated" else 0
+
+
+def _runs_verdict(total: int, bad: list[str], runs: str = "runs") -> str:
+    """The line after many closed loops: every hard barrier held in all ``total`` ``runs``, or in which
+    (``bad``, their labels) one went below zero, at a sample or between samples."""
+    if not bad:
+        return f"verdict: every hard barrier held in all {total} {runs} (at the samples and between them)"
+    return f"verdict: HARD BARRIER VIOLATED in {len(bad)} of {total} {runs}: {', '.join(bad)}"
 
 
 def _cmd_envelope(args) -> int:
@@ -243,14 +247,11 @@ def _cmd_run(args) -> int:
     print((res.out_dir / "claims.md").read_text())
     runs = {f"{sc}/{m}": r for sc, by_method in res.tables.items() for m, r in by_method.items()}
     runs |= {f"Table 2 at {tau:g} N m": r for tau, r in res.table2.items()}
-    guarded = {k: r for k, r in runs.items() if not k.endswith("/no-cbf")}
-    bad = [k for k, r in guarded.items() if r["hard_violations"] or r["hard_violations_substep"]]
-    baseline = [k for k, r in runs.items() if k.endswith("/no-cbf") and (r["hard_violations"]
-                                                                       or r["hard_violations_substep"])]
-    print((f"verdict: every hard barrier held in the {len(guarded)} CBF-QP runs" if not bad else
-           f"verdict: HARD BARRIER VIOLATED in {len(bad)} of the {len(guarded)} CBF-QP runs: {', '.join(bad)}")
-          + f" (at the samples and between them); no-cbf, the unfiltered baseline, went below zero in "
-            f"{len(baseline)} of {len(runs) - len(guarded)}")
+    violated = {k for k, r in runs.items() if safety_verdict(r) == "violated"}
+    guarded = [k for k in runs if not k.endswith("/no-cbf")]
+    bad = [k for k in guarded if k in violated]
+    print(_runs_verdict(len(guarded), bad, "CBF-QP runs") + f"; no-cbf, the unfiltered baseline, went below zero in "
+          f"{len(violated) - len(bad)} of {len(runs) - len(guarded)}")
     return 1 if args.strict and bad else 0
 
 
@@ -301,7 +302,7 @@ def _cmd_simulate(args) -> int:
         _plot(tr, path.parent, path.stem)
     if args.view:
         _view(tr, _replay_path(path))
-    return _verdict_after([tr], args.strict)
+    return _verdict_after(tr, met, args.strict)
 
 
 def _replay_path(run: Path) -> Path:
@@ -457,7 +458,7 @@ def _campaign_verdict(out: Path) -> tuple[str, int]:
     guarded = [r for r in bad if r["method"] != "no-cbf"]
     inside = [r for r in bad if r["inside_envelope"]]
     if not bad:
-        return f"verdict: every hard barrier held in all {len(done)} runs (at the samples and between them)", 0
+        return _runs_verdict(len(done), []), 0
     return (f"verdict: HARD BARRIER VIOLATED in {len(bad)} of {len(done)} runs: {len(inside)} of them inside their "
             f"envelope, {len(bad) - len(guarded)} no-cbf (the unfiltered baseline); the first: run "
             f"{(guarded or bad)[0]['run']} (cogsym simulate --from-row {out / RUNS}:{(guarded or bad)[0]['run']})",
@@ -509,8 +510,7 @@ def _cmd_compare(args) -> int:
     print((Path(args.out) / "compare.md").read_text())
     print(f"wrote {len(res['files'])} files to {args.out}/")
     bad = [f"{r['scenario']}/{r['method']}" for r in res["rows"] if r["safety"] == "violated"]
-    print(f"verdict: every hard barrier held in all {len(res['rows'])} runs (at the samples and between them)" if not bad
-          else f"verdict: HARD BARRIER VIOLATED in {len(bad)} of {len(res['rows'])} runs: {', '.join(bad)}")
+    print(_runs_verdict(len(res["rows"]), bad))
     return 1 if args.strict and bad else 0
 
 

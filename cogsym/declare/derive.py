@@ -82,9 +82,10 @@ ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "para
 # [robot] table or --config overrides (cogsym describe prints them): at most 2 covering spheres a
 # link; home in the middle half of the ranges, 0.3-0.5 reach out; a circle of min(0.15 m, reach / 6)
 # (the registered arms' 0.15 m) with an obstacle of a third of its radius, r / 5 aside; its reference
-# within 90 % of the ranges and 5 % of home's least singular value; a 1 kHz loop (a torque controller's usual rate); class-K
-# gains k = min(0.02 / dt, sqrt(a_min / r), k_b / 2) (k_b: the braking rate) and 2 k for the joint
-# limits (the Panda's ratio).
+# within 90 % of the ranges, no joint jumping more than 0.2 rad between 200 points a turn and J's least
+# singular value above 5 % of home's; a 1 kHz loop (a torque controller's usual rate); class-K gains
+# k = min(0.02 / dt, sqrt(a_min / r), k_b / 2) (k_b: the braking rate) and 2 k for the joint limits
+# (the Panda's ratio).
 MAX_SPHERES_PER_LINK = 2
 ACTUATED = ("revolute", "continuous")
 #: words that mark a gripper's joint in its name (any case); all but the first also in its child
@@ -101,7 +102,7 @@ DT_S = 0.001
 DERIVED = {"safety": ("hold_taylor_order", "obstacles_m", "d_safe_m", "tau_h_max_rule"), "mpc": ("hessian",),
            "control": ("qp_metric", "class_k_obs", "class_k_joint", "class_k_v"), "sim": ("dt_s",),
            "scenario": ("ref_center_m", "ref_radius_m", "ref_normal", "ref_phase_rad")}
-INNER = 0.9  # the fraction of each joint's range the task's inverse kinematics keeps to
+INNER = 0.9  # the fraction of each joint's range the task's reference keeps to
 HOME_INNER = 0.5  # and home
 #: the check of a derived task: the run's reference followed at this many points a turn of the circle,
 #: no joint moving more than PATH_JUMP_RAD between two of them, J's least singular value at least
@@ -162,10 +163,10 @@ class UrdfTree:
             todo.extend(children.get(at, []))
         return out
 
-    def joints_below(self, link: str) -> list[str]:
+    def joints_below(self, link: str) -> list[UrdfJoint]:
         """The joints in the subtree of ``link``."""
         links = set(self.below(link))
-        return [j.name for j in self.joints.values() if j.parent in links]
+        return [j for j in self.joints.values() if j.parent in links]
 
 
 def check_urdf(path, base: str | None = None, end_effector: str | None = None, joints_given=None, *,
@@ -272,8 +273,8 @@ def gripper_joints(tree: UrdfTree) -> dict[str, str]:
     """The joints of the tree that belong to a gripper rather than to the arm, each with why: a
     mimic joint (of any type), a joint another joint mimics (a gripper's drive), a revolute,
     continuous or prismatic joint whose name holds one of :data:`GRIPPER_WORDS` (or whose child
-    link's name holds a finger's, jaw's, ... word), and a prismatic joint with no revolute or continuous joint below it (a
-    finger's slide). The default end effector is never behind one of them."""
+    link's name holds a finger's, jaw's, ... word), and a prismatic joint with no revolute or
+    continuous joint below it (a finger's slide). The default end effector is never behind one of them."""
     mimicked = {}
     for j in tree.joints.values():
         m = j.element.find("mimic")
@@ -292,7 +293,7 @@ def gripper_joints(tree: UrdfTree) -> dict[str, str]:
             out[j.name] = f"its name says {word!r}"
         elif word := next((w for w in GRIPPER_WORDS[1:] if w in j.child.lower()), None):
             out[j.name] = f"it moves link {j.child!r}, a {word}"
-        elif j.type == "prismatic" and not any(tree.joints[k].type in ACTUATED for k in tree.joints_below(j.child)):
+        elif j.type == "prismatic" and not any(k.type in ACTUATED for k in tree.joints_below(j.child)):
             out[j.name] = "a prismatic joint with no revolute joint below it: a finger's slide"
     return out
 
