@@ -85,7 +85,9 @@ ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "para
 # within 90 % of the ranges, no joint jumping more than 0.2 rad between 200 points a turn and J's least
 # singular value above 5 % of home's; a 1 kHz loop (a torque controller's usual rate); class-K gains
 # k = min(0.02 / dt, sqrt(a_min / r), k_b / 2) (k_b: the braking rate) and 2 k for the joint limits
-# (the Panda's ratio).
+# (the Panda's ratio); a gripper's joints told by mimic tags and names (GRIPPER_WORDS), which URDFs share
+# by habit, not by rule; and the human-torque bound taken from the arm's envelope (tau_h_max_rule =
+# "envelope"), since Table 1's 1 N m lies outside the envelope of every URDF arm measured.
 MAX_SPHERES_PER_LINK = 2
 ACTUATED = ("revolute", "continuous")
 #: words that mark a gripper's joint in its name (any case); all but the first also in its child
