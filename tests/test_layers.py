@@ -20,7 +20,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "cogsym"
 LAYERS = ["base", "declare", "symbolic", "codegen", "compile", "control", "sim", "study", "view", "campaign", "cli"]
 BASE = {"commands", "errors", "files", "interrupts", "progress", "status"}
-TOP = {"cli", "buildtool"}
+TOP = {"cli", "buildtool", "__main__"}
 
 
 def layer_of(module: str) -> str:
