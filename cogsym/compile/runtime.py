@@ -19,6 +19,7 @@ each input and output, and a zero-argument call that evaluates in place
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -163,6 +164,11 @@ class CompiledFunction:
         return {n: (v.copy() if v.ndim == 1 else v.copy(order="C")) for n, v in call.outputs.items()}
 
 
+#: threads a :class:`Batched` evaluation splits its columns over (each column is evaluated alone,
+#: so the result does not depend on it)
+MAP_THREADS = max(1, min(os.cpu_count() or 1, 8))
+
+
 class Batched:
     """A Function of dense inputs mapped over ``count`` columns (its outputs made dense), evaluated on numpy buffers
     (``casadi.Function.buffer``): each call copies its arguments in and returns numpy arrays, with no DM
@@ -178,7 +184,7 @@ class Batched:
             ins = f.mx_in()
             f = cs.Function(f.name(), ins, [cs.densify(o) for o in f.call(ins)])
         self.count = count
-        self.mapped = f.map(count)
+        self.mapped = f.map(count, "thread", MAP_THREADS) if count >= 2 * MAP_THREADS > 2 else f.map(count)
         self._buffer, self._evaluate = self.mapped.buffer()
         self._args = [np.zeros(self.mapped.nnz_in(i)) for i in range(f.n_in())]
         self._res = [np.zeros(self.mapped.nnz_out(i)) for i in range(f.n_out())]

@@ -25,7 +25,7 @@ The argument (docs/theory/safety.md):
 rows bind: the speed bound, psi_1 = 0 of every position barrier, alpha at eps and 1 - eps, with
 random references so that the nominal input varies), finds each state's largest bound at which
 the compiled step succeeds (:func:`_least_bounds`: exactly where it may be among the least), then refines the worst states by a local search that
-stays in C. The envelope is the least of those bounds; the worst state (the witness) is kept, with
+stays in C (unless a state already fails at 0 N m: more states cannot lower a least bound of 0). The envelope is the least of those bounds; the worst state (the witness) is kept, with
 the hard rows that conflict there and whether the torque limit binds
 (:func:`cogsym.control.feasibility.robust_feasibility`). It then runs :func:`hold_certificate` at
 the envelope over the witness, the worst states and random ones, which checks 1 for the sampled-data
@@ -77,7 +77,7 @@ HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 10
+SEARCH_VERSION = 11
 
 
 def resolution(tau):
@@ -222,11 +222,12 @@ def _onto(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, rows: np.ndarray, n
     ``rows[:, k]`` says (psi_1 is affine in qd, so one least-squares step lands on every one at once)."""
     if not pieces.position or not rows.any():
         return x
-    g, v = _psi1(pieces, x, alpha, n)
+    moved = np.flatnonzero(rows.any(axis=0))
+    g, v = _psi1(pieces, x[moved], alpha[moved], n)
     x = x.copy()
-    for i in np.flatnonzero(rows.any(axis=0)):
+    for j, i in enumerate(moved):
         on = np.flatnonzero(rows[:, i])
-        x[i, n : 2 * n] -= np.linalg.lstsq(g[on, i], v[on, i], rcond=None)[0]
+        x[i, n : 2 * n] -= np.linalg.lstsq(g[on, j], v[on, j], rcond=None)[0]
     return x
 
 
@@ -237,10 +238,11 @@ def _onto_bound(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray, rows: np.ndar
     bound: the corners of C where position rows meet the speed bound. A state whose rows leave no such
     direction, or whose speeds are already past the bound, is left as it is."""
     idx, dirs = [], []
-    g = _psi1(pieces, x, alpha, n)[0] if pieces.position and rows.any() else None
-    for i in np.flatnonzero(at_bound & rows.any(axis=0)):
+    corners = np.flatnonzero(at_bound & rows.any(axis=0)) if pieces.position else np.zeros(0, int)
+    g = _psi1(pieces, x[corners], alpha[corners], n)[0] if len(corners) else None
+    for j, i in enumerate(corners):
         on = np.flatnonzero(rows[:, i])
-        _, sv, vt = np.linalg.svd(g[on, i])
+        _, sv, vt = np.linalg.svd(g[on, j])
         null = vt[int(np.sum(sv > 1e-12 * max(sv.max(), 1.0))):]
         if len(null):
             d = rng.normal(size=len(null)) @ null
@@ -669,6 +671,9 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     visited = len(states)
     sigma = REFINE_SIGMA
     for round_ in range(refine_rounds):
+        if best.min() <= 0.0:  # a state where the step fails at tau = 0: no state can lower the bound further
+            say("no refinement: the step fails at a state at 0 N m, so no bound above 0 holds")
+            break
         order = [np.flatnonzero(strata == k)[np.argsort(best[strata == k])] for k in range(3)]
         worst = np.concatenate([o[: refine_states // 3 + 1] for o in order])
         moved = _perturb(loaded, params, pieces, states.take(worst), sigma, rng)
