@@ -54,7 +54,7 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("urdf_model_name", "cogsym.declare.registry", None),
     ("describe_model", "cogsym.declare.registry", None),
     ("derive_arm", "cogsym.declare.derive", None),
-    ("check_urdf", "cogsym.declare.derive", None),
+    ("check_urdf", "cogsym.declare.urdf_tree", None),
     # differentiate, generate, compile, load
     ("build_model", "cogsym.symbolic.model", None),
     ("Toolchain", "cogsym.compile.toolchain", None),

@@ -449,7 +449,7 @@ def _campaign_verdict(out: Path) -> tuple[str, int]:
     how many are the unfiltered no-cbf baseline; and the violating runs that are not no-cbf's."""
     import pyarrow.parquet as pq
 
-    from cogsym.campaign.store import RUNS
+    from cogsym.campaign.layout import RUNS
 
     t = pq.read_table(out / RUNS, columns=["run", "method", "error", "violating_samples", "violating_substeps",
                                            "inside_envelope"]).to_pylist()

@@ -22,7 +22,7 @@ import pytest
 
 from cogsym.campaign.engine import run_campaign
 from cogsym.campaign.spec import campaign_from_dict, load_campaign
-from cogsym.campaign.store import RUNS
+from cogsym.campaign.layout import RUNS
 from cogsym.cli import main
 from cogsym.errors import ParameterError
 

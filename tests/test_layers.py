@@ -57,7 +57,7 @@ def violations(path: Path, module: str | None = None) -> list[str]:
     """What ``path`` (the module ``module``, by default the one its place in the package names)
     imports against the layers."""
     if module is None:
-        module = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
+        module = module_name(path)
     rel = module.replace(".", "/")
     own = LAYERS.index(layer_of(module))
     bad = []
@@ -84,6 +84,81 @@ def test_the_check_can_fail(tmp_path):
     bad.write_text("from cogsym.sim.simulate import simulate\n")
     found = violations(bad, "cogsym.declare._layer_probe")
     assert found and "higher layer" in found[0]
+
+
+def module_name(path: Path) -> str:
+    return ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts).removesuffix(".__init__")
+
+
+def import_graph(paths) -> dict[str, set[str]]:
+    """Module -> the cogsym modules it imports (at module level or inside a function), a name taken
+    from a package counted as its submodule where it is one."""
+    modules = {module_name(p): p for p in paths}
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for m, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("cogsym"):
+                targets = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module
+                           for a in node.names]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names if a.name.startswith("cogsym")]
+            else:
+                continue
+            graph[m] |= {t for t in targets if t in modules and t != m}
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph``: its strongly connected components of more than one module
+    (Tarjan's algorithm), each sorted."""
+    index, low, on, stack, out, counter = {}, {}, set(), [], [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_circle():
+    """No module reaches itself through imports, inside a layer as across them (``cogsym/__init__.py``,
+    the lazy public API, aside)."""
+    assert circles(import_graph(MODULES)) == []
+
+
+def test_the_circle_check_can_fail(tmp_path):
+    (tmp_path / "cogsym").mkdir()
+    a, b, c = (tmp_path / "cogsym" / f"{n}.py" for n in "abc")
+    a.write_text("from cogsym.b import f\n")
+    b.write_text("def f():\n    from cogsym.a import g\n")
+    c.write_text("import cogsym.a\n")
+    global PACKAGE
+    package, PACKAGE = PACKAGE, tmp_path / "cogsym"
+    try:
+        assert circles(import_graph([a, b, c])) == [["cogsym.a", "cogsym.b"]]
+    finally:
+        PACKAGE = package
 
 
 def test_every_layer_is_a_package_in_the_tree():

@@ -16,9 +16,8 @@ from cogsym.compile.runtime import load  # noqa: E402
 from cogsym.control.fast import FastStep  # noqa: E402
 from cogsym.declare.barriers import ClassK, velocity_barrier  # noqa: E402
 from cogsym.declare.params import Params  # noqa: E402
-from cogsym.declare.robots import Robot  # noqa: E402
 from cogsym.declare.spec import ModelSpec  # noqa: E402
-from cogsym.declare.urdf import example_robot_urdf  # noqa: E402
+from cogsym.declare.urdf import UrdfArm, example_robot_urdf  # noqa: E402
 from cogsym.errors import ControlError, ModelError, ParameterError  # noqa: E402
 from cogsym.sim.mujoco_loop import MujocoLoop  # noqa: E402
 from cogsym.sim.mujoco_plant import MujocoPlant, mujoco_plant_xml  # noqa: E402
@@ -40,7 +39,7 @@ CLARABEL_Q_ATOL = 1e-10
 
 @pytest.fixture(scope="module")
 def loaded(build_dir):
-    robot = Robot.from_urdf(example_robot_urdf("ur_description/urdf/ur5_robot.urdf"), JOINTS, "tool0", name="ur5v")
+    robot = UrdfArm.from_urdf(example_robot_urdf("ur_description/urdf/ur5_robot.urdf"), JOINTS, "tool0", name="ur5v")
     spec = ModelSpec("ur5v", robot, PARAMS, (velocity_barrier(2.0, ClassK.linear(5.0), slack_weight=1e4),))
     return load(build_model(spec), build_dir=build_dir)
 

@@ -13,9 +13,8 @@ from cogsym.compile.runtime import load  # noqa: E402
 from cogsym.declare.barriers import ClassK, velocity_barrier  # noqa: E402
 from cogsym.declare.params import Params  # noqa: E402
 from cogsym.declare.registry import model_spec  # noqa: E402
-from cogsym.declare.robots import Robot  # noqa: E402
 from cogsym.declare.spec import ModelSpec  # noqa: E402
-from cogsym.declare.urdf import example_robot_urdf  # noqa: E402
+from cogsym.declare.urdf import UrdfArm, example_robot_urdf  # noqa: E402
 from cogsym.errors import ParameterError  # noqa: E402
 from cogsym.sim.mujoco_plant import MujocoPlant  # noqa: E402
 from cogsym.sim.plants import ModelPlant  # noqa: E402
@@ -48,7 +47,7 @@ ARMS = {
 @pytest.fixture(scope="module", params=sorted(ARMS))
 def loaded(request):
     urdf, joints, ee = ARMS[request.param]
-    robot = Robot.from_urdf(example_robot_urdf(urdf), joints, ee, name=request.param)
+    robot = UrdfArm.from_urdf(example_robot_urdf(urdf), joints, ee, name=request.param)
     # without the sampled-data margin: its Jacobian is most of the build time (5 s for the
     # Panda) and none of the Functions compared here depends on it
     params = Params.from_dict({"safety": {"sampled_data_margin": False}})

@@ -27,7 +27,8 @@ import pyarrow.parquet as pq  # noqa: E402
 from cogsym.campaign import store as store_mod  # noqa: E402
 from cogsym.campaign.engine import run_campaign  # noqa: E402
 from cogsym.campaign.spec import INT64_MAX, campaign_from_dict  # noqa: E402
-from cogsym.campaign.store import QUARANTINE, RUNS, RunStore, damage  # noqa: E402
+from cogsym.campaign.layout import QUARANTINE, RUNS  # noqa: E402
+from cogsym.campaign.store import RunStore, damage  # noqa: E402
 from cogsym.cli import main  # noqa: E402
 from cogsym.errors import ParameterError, StoreError  # noqa: E402
 
@@ -420,7 +421,7 @@ def test_verify_waits_for_no_campaign_and_says_one_is_writing(tiny, tmp_path, ca
     """--verify while another process holds the campaign's lock (a campaign writing) says so and
     checks nothing; once it is gone, the store passes. (--from-row lists the parts again when a
     compaction removes one under it.)"""
-    from cogsym.campaign.engine import LOCK
+    from cogsym.campaign.layout import LOCK
 
     out = tmp_path / "out"
     shutil.copytree(tiny, out)

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cogsym.declare.derive import check_urdf, cover, derive_arm
+from cogsym.declare.derive import cover, derive_arm
+from cogsym.declare.urdf_tree import check_urdf
 from cogsym.errors import ModelError, ParameterError
 
 BOX = '<collision><origin xyz="0 0 {h}"/><geometry><box size="0.06 0.06 {l}"/></geometry></collision>'

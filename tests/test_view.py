@@ -33,7 +33,7 @@ from cogsym.declare.params import Params
 from cogsym.declare.registry import model_spec
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.sim.trajectory import Trajectory, read
-from cogsym.declare.urdf import read_mesh
+from cogsym.declare.urdf_tree import read_mesh
 from cogsym.errors import ModelError
 from cogsym.view.geometry import MAX_FACES, Mesh, PlanarGeometry, UrdfGeometry, planar_to_world, simplified, sphere_mesh
 from cogsym.view.pages import template
@@ -275,7 +275,7 @@ def test_the_campaign_page_links_the_replays_of_its_worst_runs_and_keeps_them(ca
 
     from cogsym.campaign.report import report_data
     from cogsym.campaign.report_html import REPLAYS, write_report_page
-    from cogsym.campaign.store import RUNS
+    from cogsym.campaign.layout import RUNS
 
     campaign, declared = campaign
     page = (campaign / "report.html").read_text()

@@ -42,12 +42,10 @@ from cogsym.campaign.spec import MAX_RUNS, Campaign, build_key
 from cogsym.campaign.store import RunStore, schema
 from cogsym.compile.builds import default_build_dir
 from cogsym.errors import CogsymError, DiskFullError, ParameterError
+from cogsym.campaign.layout import LOCK, RECORD, RUN_TIMES
 from cogsym.files import check_output_dir, free_bytes, locked, size_text, write_text
 from cogsym.progress import Progress
 
-RECORD = "campaign.json"
-#: the lock file of the campaign process writing into a directory
-LOCK = ".campaign.lock"
 #: a batch is at most this many runs (a few seconds of work in the compiled loop), so a
 #: kill loses little and the progress bar moves
 MAX_BATCH = 100
@@ -55,8 +53,6 @@ MAX_BATCH = 100
 BATCHES_PER_WORKER = 8
 #: the bytes a row's text outcomes (loop, build, error) take at most in the disk estimate
 OUTCOME_TEXT_BYTES = 128
-#: the file of the build directory that keeps the time per run of each build (:func:`read_run_times`)
-RUN_TIMES = "campaign-run-times.json"
 
 
 @dataclass
@@ -369,9 +365,11 @@ def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = N
         if session.complete:
             store.compact()
             if report:
-                from cogsym.campaign.report import write_report
+                from cogsym.campaign.report import write_summary
+                from cogsym.campaign.report_html import write_report_page
 
-                write_report(campaign, store.read(), out, rec["sessions"], build_dir=build_dir, backend=backend)
+                data, _ = write_summary(campaign, store.read(), out, rec["sessions"])
+                write_report_page(campaign, data, out, build_dir=build_dir, backend=backend)
         return session
 
 

@@ -31,7 +31,7 @@ import pyarrow as pa
 from matplotlib.figure import Figure
 
 from cogsym.campaign.spec import Campaign
-from cogsym.campaign.store import RUNS
+from cogsym.campaign.layout import RUNS
 from cogsym.files import write_text
 from cogsym.study.figures import save_figure
 from cogsym.study.paper import PAPER_TABLE2
@@ -302,13 +302,10 @@ def report_document(campaign: Campaign, data: ReportData, tables: dict[str, str]
     return "\n".join(md) + "\n"
 
 
-def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict], *, build_dir=None,
-                 backend: str = "c") -> list[Path]:
-    """Write the report of the finished campaign whose rows are ``table`` into ``out`` (its data,
-    tables, figures and document, in that order, then report.html with the replays of the worst
-    runs, re-run from ``build_dir``'s builds: :mod:`cogsym.campaign.report_html`); returns its files."""
-    from cogsym.campaign.report_html import write_report_page
-
+def write_summary(campaign: Campaign, table: pa.Table, out: Path, sessions: list[dict]) -> tuple[ReportData, list[Path]]:
+    """Write the summary of the finished campaign whose rows are ``table`` into ``out`` (its data,
+    tables, figures and document, in that order); returns its data (what
+    :func:`cogsym.campaign.report_html.write_report_page` draws the page from) and its files."""
     data = report_data(campaign, table, out, sessions)
     files = report_figures(campaign, data, out / "figures")
     write_text(out / "summary.md", report_document(campaign, data, report_tables(data, out), out))
@@ -318,8 +315,7 @@ def write_report(campaign: Campaign, table: pa.Table, out: Path, sessions: list[
                "envelope": _named(data.envelope),
                "table2_distance": data.table2, "sessions": data.sessions}
     write_text(out / "summary.json", json.dumps(summary, indent=1, default=float) + "\n")
-    return files + [out / "summary.md", out / "summary.json"] + write_report_page(campaign, data, out,
-                                                                                  build_dir=build_dir, backend=backend)
+    return data, files + [out / "summary.md", out / "summary.json"]
 
 
 def _named(stats: dict[tuple, dict]) -> dict[str, dict]:

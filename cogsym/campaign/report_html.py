@@ -28,7 +28,7 @@ import numpy as np
 
 from cogsym.campaign.report import ReportData, rerun_command, report_tables
 from cogsym.campaign.spec import Campaign
-from cogsym.campaign.store import RUNS
+from cogsym.campaign.layout import RUNS
 from cogsym.files import write_text
 from cogsym.study.tables import cell
 from cogsym.view.pages import ascii_page, fill_template, template

@@ -392,7 +392,7 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
                 raise ParameterError(f"campaign, {where}: {exc}") from None
             if engine == "mujoco" and not isinstance(spec.robot, UrdfArm):
                 raise ParameterError(f"campaign.plant.engine = \"mujoco\": model {model!r} is not declared from a URDF "
-                                     "(Robot.from_urdf), so MuJoCo cannot load it")
+                                     "(UrdfArm.from_urdf), so MuJoCo cannot load it")
             if masses_rel and not spec.robot.has_link_dynamics():
                 raise ParameterError(f"campaign.plant.masses_rel = {masses_rel:g}: model {model!r} does not give its "
                                      "links' dynamics (Robot.link_dynamics), so its plant's masses cannot be scaled")

@@ -43,17 +43,16 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from cogsym.campaign.layout import LOCK, QUARANTINE, RECORD, RUNS
 from cogsym.campaign.runner import BOOL_OUTCOMES, INT_OUTCOMES, OUTCOMES, STR_OUTCOMES
 from cogsym.errors import ParameterError, StoreError
 from cogsym.files import atomic_open, fsync_dir, locked, write_text
 
-RUNS = "runs.parquet"
 SPEC_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
     ("run", pa.int64()), ("run_id", pa.string()), ("model", pa.string()), ("point", pa.string()),
     ("scenario", pa.string()), ("method", pa.string()), ("human", pa.string()), ("tau_h_max", pa.float64()),
     ("seed", pa.int64()), ("mass_scale", pa.list_(pa.float64())), ("plant", pa.string()), ("params", pa.string()),
 )
-QUARANTINE = "quarantine"
 #: the file metadata key of the campaign's identity
 IDENTITY_KEY = b"cogsym.campaign"
 #: hex digits of the content's sha256 in a part's name
@@ -265,8 +264,6 @@ def verify_store(directory: str | Path) -> Verified:
     digest of its own spec columns (:func:`~cogsym.campaign.spec.run_id`); and the runs it holds
     are exactly the campaign's (their digest is the identity). Nothing is changed, and a campaign
     writing into ``directory`` meanwhile is said instead (its lock is held)."""
-    from cogsym.campaign.engine import LOCK, RECORD
-
     directory = Path(directory)
     try:
         rec = json.loads((directory / RECORD).read_text())

@@ -84,7 +84,7 @@ def mujoco_loop_sources(model: Model) -> tuple[str, dict[str, str]]:
 
     robot = model.spec.robot
     if not isinstance(robot, UrdfArm):
-        raise ParameterError(f"the MuJoCo plant needs a robot declared from a URDF (Robot.from_urdf); robot "
+        raise ParameterError(f"the MuJoCo plant needs a robot declared from a URDF (UrdfArm.from_urdf); robot "
                              f"{robot.name!r} of model {model.name!r} is a {type(robot).__name__}")
     m = model.name
     header = generate_step(model)[f"{m}_step.h"]  # the build's own (cogsym.codegen.functions.generate)

@@ -1,14 +1,5 @@
-"""An arm from its URDF alone: the file checked, then every choice a controller needs derived.
-
-:func:`check_urdf` reads a URDF and refuses, before anything is derived, what cogsym cannot
-take, naming the joint, link or file and the field: a floating or planar joint (a moving
-base), a joint whose parent or child link is not declared, a link that is the child of
-two joints (a closed chain), no root link or several, a frame that is not a link, a
-prismatic joint between base and end effector, an actuated joint without ``<limit>`` or
-with a missing, zero or non-finite ``velocity``/``effort`` (a revolute joint also needs
-``lower < upper``), a moving link with ``<visual>`` or ``<collision>`` but no
-``<inertial>`` (its mass would silently be zero) or with a negative mass, and a
-mesh file that is not there.
+"""An arm from its URDF alone: the file checked (:func:`cogsym.declare.urdf_tree.check_urdf`), then
+every choice a controller needs derived.
 
 :func:`derive_arm` then derives, from the file alone (each choice can be given instead,
 the ``[robot]`` table of :data:`ROBOT_KEYS`, or a parameter of ``params``):
@@ -62,7 +53,6 @@ the ``[robot]`` table of :data:`ROBOT_KEYS`, or a parameter of ``params``):
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,7 +62,8 @@ import numpy as np
 
 from cogsym.declare.barriers import ControlSphere
 from cogsym.declare.robots import follow_path
-from cogsym.declare.urdf import origin_transform, read_mesh, read_urdf, resolve_mesh, xyz
+from cogsym.declare.urdf_tree import (UrdfTree, c_identifier, check_urdf, gripper_joints, model_name, origin_transform,
+                                      read_mesh, resolve_mesh, urdf_error, xyz)
 from cogsym.errors import ModelError
 
 #: the keys of a ``[robot]`` table (TOML) / a registry entry: the file, its frames and the
@@ -89,10 +80,6 @@ ROBOT_KEYS = ("urdf", "end_effector", "base", "joints", "home", "spheres", "para
 # by habit, not by rule; and the human-torque bound taken from the arm's envelope (tau_h_max_rule =
 # "envelope"), since Table 1's 1 N m lies outside the envelope of every URDF arm measured.
 MAX_SPHERES_PER_LINK = 2
-ACTUATED = ("revolute", "continuous")
-#: words that mark a gripper's joint in its name (any case); all but the first also in its child
-#: link's name (a link named "gripper" is the palm the arm carries, a "jaw" moves on it)
-GRIPPER_WORDS = ("gripper", "finger", "jaw", "claw", "thumb", "knuckle")
 #: parameters every URDF arm takes unless told otherwise (see the module docstring)
 URDF_ARM_PARAMS = {
     "safety": {"hold_taylor_order": 2},
@@ -113,274 +100,6 @@ PATH_SAMPLES, PATH_JUMP_RAD, PATH_SINGULAR = 200, 0.2, 0.05
 BRAKE_STATES = 2000  # the states the braking rate is taken over (each at two speeds)
 
 
-def _error(path: Path, what: str) -> ModelError:
-    return ModelError(f"URDF {path}: {what}")
-
-
-@dataclass(frozen=True)
-class UrdfJoint:
-    name: str
-    type: str
-    parent: str
-    child: str
-    element: Any = field(repr=False, compare=False)
-
-
-@dataclass(frozen=True)
-class UrdfTree:
-    """A checked URDF: its links (name -> element), joints (name -> :class:`UrdfJoint`, file
-    order), the joint above each child link and the root link."""
-
-    path: Path
-    links: dict
-    joints: dict
-    parent_joint: dict
-    root: str
-
-    def path_joints(self, base: str, tip: str) -> list[UrdfJoint]:
-        """The joints from link ``base`` down to link ``tip`` (ModelError if tip is not below base)."""
-        out, at, seen = [], tip, set()
-        while at != base:
-            if at in seen:
-                raise _error(self.path, f"the joints above link {tip!r} form a loop (through {at!r})")
-            seen.add(at)
-            if at not in self.parent_joint:
-                raise _error(self.path, f"link {tip!r} is not below the base link {base!r}: no chain joins them "
-                                        f"(choose --base among the links above {tip!r})")
-            joint = self.parent_joint[at]
-            out.append(joint)
-            at = joint.parent
-        return out[::-1]
-
-    def below(self, link: str, stop=()) -> list[str]:
-        """Every link in the subtree of ``link``, itself included, not passing a joint named in ``stop``."""
-        children: dict[str, list[str]] = {}
-        for j in self.joints.values():
-            if j.name not in stop:
-                children.setdefault(j.parent, []).append(j.child)
-        out, todo = [], [link]
-        while todo:
-            at = todo.pop()
-            out.append(at)
-            todo.extend(children.get(at, []))
-        return out
-
-    def joints_below(self, link: str) -> list[UrdfJoint]:
-        """The joints in the subtree of ``link``."""
-        links = set(self.below(link))
-        return [j for j in self.joints.values() if j.parent in links]
-
-
-def check_urdf(path, base: str | None = None, end_effector: str | None = None, joints_given=None, *,
-               meshes: bool = True) -> tuple[UrdfTree, str, str, list[str]]:
-    """The checked tree of the URDF at ``path``, the base and end-effector links and the controlled
-    joints: ``joints_given``, each checked (it exists, is revolute or continuous, lies between base
-    and end effector), or the actuated joints between them (a prismatic one is then refused). With
-    ``meshes``, the collision meshes of the moving links (what control spheres are derived from)
-    must be there. See the module docstring for the rest that is refused."""
-    path = Path(path)
-    root = read_urdf(path)
-    links = {}
-    for link in root.findall("link"):
-        name = link.get("name")
-        if not name:
-            raise _error(path, "a <link> has no name attribute")
-        if name in links:
-            raise _error(path, f"link {name!r} is declared twice")
-        links[name] = link
-    joints, parent_joint = {}, {}
-    for el in root.findall("joint"):
-        name, kind = el.get("name"), el.get("type")
-        if not name:
-            raise _error(path, "a <joint> has no name attribute")
-        if kind not in ("revolute", "continuous", "prismatic", "fixed", "floating", "planar"):
-            raise _error(path, f"joint {name!r} has type={kind!r}; URDF joints are revolute, continuous, prismatic, "
-                               "fixed, floating or planar")
-        ends = {}
-        for end in ("parent", "child"):
-            e = el.find(end)
-            ends[end] = e.get("link") if e is not None else None
-            if ends[end] is None:
-                raise _error(path, f"joint {name!r} has no <{end} link=...>")
-            if ends[end] not in links:
-                raise _error(path, f"joint {name!r}: <{end} link={ends[end]!r}> is not a declared link")
-        joint = UrdfJoint(name, kind, ends["parent"], ends["child"], el)
-        if joint.child in parent_joint:
-            raise _error(path, f"link {joint.child!r} is the child of joints {parent_joint[joint.child].name!r} and "
-                               f"{name!r}: a closed chain, which cogsym does not take (a URDF is a tree)")
-        joints[name], parent_joint[joint.child] = joint, joint
-    roots = [n for n in links if n not in parent_joint]
-    if len(roots) != 1:
-        raise _error(path, f"{len(roots)} root links ({', '.join(roots) or 'none: the joints form a loop'}); a "
-                           "fixed-base arm has one")
-    tree = UrdfTree(path, links, joints, parent_joint, roots[0])
-    for name in (base, end_effector):
-        if name is not None and name not in links:
-            raise _error(path, f"no link {name!r} (a frame must be a link); its links are {', '.join(links)}")
-    base = base or tree.root
-    if end_effector is None:
-        end_effector = _tool_frame(tree, base)
-    chain = tree.path_joints(tree.root, end_effector)
-    for joint in chain:  # a floating or planar joint above the end effector moves the arm's base
-        if joint.type in ("floating", "planar"):
-            raise _error(path, f"joint {joint.name!r} is {joint.type!r}: a moving base. cogsym controls fixed-base "
-                               "arms; fix the base (a fixed joint to the world) or describe the arm alone")
-    chain = tree.path_joints(base, end_effector)
-    if joints_given is None:
-        actuated = []
-        for joint in chain:
-            if joint.type == "prismatic":
-                raise _error(path, f"joint {joint.name!r} between {base!r} and {end_effector!r} is prismatic; cogsym "
-                                   "controls revolute and continuous joints (make it fixed in the URDF)")
-            if _actuated(joint):
-                actuated.append(joint.name)
-        if not actuated:
-            raise _error(path, f"no revolute or continuous joint between {base!r} and {end_effector!r}")
-    else:
-        actuated = list(joints_given)
-        on_chain = {j.name for j in chain}
-        for name in actuated:
-            if name not in joints:
-                raise _error(path, f"no joint named {name!r}; its revolute joints are "
-                                   + ", ".join(n for n, j in joints.items() if j.type in ACTUATED))
-            if joints[name].type not in ACTUATED:
-                raise _error(path, f"joint {name!r} is {joints[name].type!r}; cogsym controls revolute and continuous "
-                                   "joints (leave it out of joints, and it is fixed)")
-            if name not in on_chain:
-                raise _error(path, f"joint {name!r} is not between the base {base!r} and the end effector "
-                                   f"{end_effector!r}")
-    for name in actuated:
-        _check_limit(tree, joints[name])
-    moving = tree.below(joints[actuated[0]].child)
-    for link in moving:
-        _check_inertial(tree, link)
-    for link in moving if meshes else ():
-        for col in tree.links[link].findall("collision"):
-            for mesh in col.iter("mesh"):
-                filename = mesh.get("filename")
-                if not filename:
-                    raise _error(path, f"link {link!r} has a <collision> <mesh> without filename")
-                if not resolve_mesh(path, filename).is_file():
-                    raise _error(path, f"link {link!r}: collision mesh file {filename!r} is not there (looked for "
-                                       f"{resolve_mesh(path, filename)})")
-    return tree, base, end_effector, actuated
-
-
-def _actuated(joint: UrdfJoint) -> bool:
-    """A joint cogsym controls: revolute or continuous, and not a mimic of another."""
-    return joint.type in ACTUATED and joint.element.find("mimic") is None
-
-
-def gripper_joints(tree: UrdfTree) -> dict[str, str]:
-    """The joints of the tree that belong to a gripper rather than to the arm, each with why: a
-    mimic joint (of any type), a joint another joint mimics (a gripper's drive), a revolute,
-    continuous or prismatic joint whose name holds one of :data:`GRIPPER_WORDS` (or whose child
-    link's name holds a finger's, jaw's, ... word), and a prismatic joint with no revolute or
-    continuous joint below it (a finger's slide). The default end effector is never behind one of them."""
-    mimicked = {}
-    for j in tree.joints.values():
-        m = j.element.find("mimic")
-        if m is not None and m.get("joint"):
-            mimicked.setdefault(m.get("joint"), j.name)
-    out = {}
-    for j in tree.joints.values():
-        m = j.element.find("mimic")
-        if m is not None:
-            out[j.name] = f"mimics joint {m.get('joint')!r}"
-        elif j.type == "fixed":
-            continue
-        elif j.name in mimicked:
-            out[j.name] = f"joint {mimicked[j.name]!r} mimics it: a gripper's drive"
-        elif word := next((w for w in GRIPPER_WORDS if w in j.name.lower()), None):
-            out[j.name] = f"its name says {word!r}"
-        elif word := next((w for w in GRIPPER_WORDS[1:] if w in j.child.lower()), None):
-            out[j.name] = f"it moves link {j.child!r}, a {word}"
-        elif j.type == "prismatic" and not any(k.type in ACTUATED for k in tree.joints_below(j.child)):
-            out[j.name] = "a prismatic joint with no revolute joint below it: a finger's slide"
-    return out
-
-
-def _tool_frame(tree: UrdfTree, base: str) -> str:
-    """The arm's tool frame below ``base``: among the links that no joint of :func:`gripper_joints`
-    leads to, a leaf of what is left reached through the most revolute and continuous joints; among
-    those behind the same last such joint, one reached through fixed joints only (a flange or tool
-    frame), the first the file declares."""
-    order = {name: i for i, name in enumerate(tree.links)}
-    gripper = gripper_joints(tree)
-    arm = tree.below(base, stop=gripper)
-    leaves = sorted((n for n in arm if not any(j.parent == n and j.name not in gripper for j in tree.joints.values())),
-                    key=order.get)
-    paths = {leaf: tree.path_joints(base, leaf) for leaf in leaves}
-    count = {leaf: sum(_actuated(j) for j in p) for leaf, p in paths.items()}
-    best = max(count.values(), default=0)
-    if best == 0:
-        raise _error(tree.path, f"no revolute or continuous joint below the base link {base!r}")
-    tips = [leaf for leaf in leaves if count[leaf] == best]
-    last = {[j.name for j in paths[leaf] if _actuated(j)][-1] for leaf in tips}
-    if len(last) > 1:
-        raise _error(tree.path, f"the end effector is not clear: links {', '.join(tips)} end chains of {best} joints "
-                                "(give --end-effector)")
-
-    def moves_after_last(leaf: str) -> bool:
-        p = paths[leaf]
-        k = max(i for i, j in enumerate(p) if _actuated(j))
-        return any(j.type != "fixed" for j in p[k + 1:])
-
-    return sorted(tips, key=lambda leaf: (moves_after_last(leaf), order[leaf]))[0]
-
-
-def _check_limit(tree: UrdfTree, joint: UrdfJoint) -> None:
-    path, limit = tree.path, joint.element.find("limit")
-    if limit is None:
-        raise _error(path, f"actuated joint {joint.name!r} has no <limit>: cogsym takes its speed and torque bounds "
-                           "from <limit velocity=... effort=...> (and a revolute joint's range from lower/upper)")
-    keys = ("velocity", "effort") + (("lower", "upper") if joint.type == "revolute" else ())
-    values = {}
-    for key in keys:
-        text = limit.get(key)
-        try:
-            values[key] = float(text)
-        except (TypeError, ValueError):
-            raise _error(path, f"joint {joint.name!r}: <limit {key}=...> is "
-                               f"{'missing' if text is None else repr(text)}; give a finite number") from None
-        if not math.isfinite(values[key]):
-            raise _error(path, f"joint {joint.name!r}: <limit {key}={text!r}> is not finite")
-    for key in ("velocity", "effort"):
-        if values[key] <= 0:
-            raise _error(path, f"joint {joint.name!r}: <limit {key}={limit.get(key)!r}>; cogsym needs the joint's "
-                               f"{'speed' if key == 'velocity' else 'torque'} bound, a number > 0 (never assumes none)")
-    if joint.type == "revolute" and not values["lower"] < values["upper"]:
-        raise _error(path, f"joint {joint.name!r}: <limit lower={values['lower']} upper={values['upper']}>; "
-                           "expected lower < upper")
-
-
-def _check_inertial(tree: UrdfTree, link: str) -> None:
-    path, el = tree.path, tree.links[link]
-    inertial = el.find("inertial")
-    if inertial is None:
-        if el.find("visual") is not None or el.find("collision") is not None:
-            raise _error(path, f"link {link!r} moves and has geometry but no <inertial>: its mass would be taken as "
-                               "zero; add <inertial> (<mass value>, <origin>, <inertia>)")
-        return
-    mass, inertia = inertial.find("mass"), inertial.find("inertia")
-    if mass is None or inertia is None:
-        raise _error(path, f"link {link!r}: <inertial> without <{'mass' if mass is None else 'inertia'}>")
-    try:
-        m = float(mass.get("value"))
-    except (TypeError, ValueError):
-        raise _error(path, f"link {link!r}: <mass value={mass.get('value')!r}> is not a number") from None
-    if not (math.isfinite(m) and m >= 0):
-        raise _error(path, f"link {link!r}: <mass value={mass.get('value')!r}>; expected a finite number >= 0 kg")
-    for key in ("ixx", "iyy", "izz"):
-        try:
-            v = float(inertia.get(key, "nan"))
-        except ValueError:
-            v = math.nan
-        if not (math.isfinite(v) and v >= 0):
-            raise _error(path, f"link {link!r}: <inertia {key}={inertia.get(key)!r}>; expected a finite number >= 0")
-
-
-# the geometry of a link ----------------------------------------------------------------------------
 def _origin(element) -> tuple[np.ndarray, np.ndarray]:
     T = origin_transform(element.find("origin") if element is not None else None)
     return T[:3, 3], T[:3, :3]
@@ -400,7 +119,7 @@ def collision_points(tree: UrdfTree, link: str) -> np.ndarray:
             try:
                 local = read_mesh(file, xyz(shape, "scale", [1, 1, 1]))[0]
             except ModelError as exc:
-                raise _error(tree.path, f"link {link!r}: {exc}") from None
+                raise urdf_error(tree.path, f"link {link!r}: {exc}") from None
         else:
             if shape.tag == "box":
                 half = 0.5 * xyz(shape, "size", [0, 0, 0])
@@ -410,7 +129,7 @@ def collision_points(tree: UrdfTree, link: str) -> np.ndarray:
             elif shape.tag == "sphere":
                 half = np.full(3, _length(tree, link, shape, "radius"))
             else:
-                raise _error(tree.path, f"link {link!r}: collision geometry <{shape.tag}> is not a URDF shape")
+                raise urdf_error(tree.path, f"link {link!r}: collision geometry <{shape.tag}> is not a URDF shape")
             local = half * np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
         pts.append(local @ R.T + p)
     return np.vstack(pts) if pts else np.zeros((0, 3))
@@ -447,14 +166,9 @@ def _length(tree: UrdfTree, link: str, shape, key: str) -> float:
     except (TypeError, ValueError):
         v = math.nan
     if not (math.isfinite(v) and v >= 0):
-        raise _error(tree.path, f"link {link!r}: <{shape.tag} {key}={shape.get(key)!r}> in <collision>; expected a "
+        raise urdf_error(tree.path, f"link {link!r}: <{shape.tag} {key}={shape.get(key)!r}> in <collision>; expected a "
                                 "length >= 0 m")
     return v
-
-
-def _identifier(text: str) -> str:
-    name = re.sub(r"\W", "_", text).strip("_") or "link"
-    return name if name[0].isalpha() else f"l_{name}"
 
 
 def covering_spheres(tree: UrdfTree, links: list[str], end_effector: str) -> tuple[ControlSphere, ...]:
@@ -464,7 +178,7 @@ def covering_spheres(tree: UrdfTree, links: list[str], end_effector: str) -> tup
         pts = collision_points(tree, link)
         if len(pts):
             for i, (c, r) in enumerate(cover(pts)):
-                out.append(ControlSphere(f"{_identifier(link)}_{i}", link, tuple(float(v) for v in c), r))
+                out.append(ControlSphere(f"{c_identifier(link)}_{i}", link, tuple(float(v) for v in c), r))
     return tuple(out)
 
 
@@ -480,11 +194,6 @@ class ArmDerivation:
     params: dict
     notes: dict
     arm: Any = field(default=None, repr=False, compare=False)
-
-
-def model_name(path: Path) -> str:
-    """The model name of a URDF arm: its file name, as a C identifier (it prefixes C symbols)."""
-    return _identifier(path.stem.lower())
 
 
 def robot_table(table: Mapping, where: str = "[robot]") -> dict:
@@ -543,7 +252,7 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
     parameters the caller sets itself) does not set; ``params`` (default Params()) supplies the
     rest (the human-torque bound, the period of the task)."""
     from cogsym.declare.params import Params
-    from cogsym.declare.robots import Robot
+    from cogsym.declare.urdf import UrdfArm
 
     table = robot_table(table)
     table.pop("params", None)
@@ -563,7 +272,7 @@ def derive_arm(table: Mapping, params=None, chosen: Mapping[str, Mapping] | None
     links = tree.below(tree.joints[joints[0]].child)
     base_params = params or Params()
     params = Params.from_dict(chosen, base=base_params)
-    robot = Robot.from_urdf(path, joints, ee, name=model_name(path), gravity=params.arm.gravity_m_s2,
+    robot = UrdfArm.from_urdf(path, joints, ee, name=model_name(path), gravity=params.arm.gravity_m_s2,
                             home=table.get("home"), base=base)
     kin = _Kinematics(robot)
     lo, hi = (np.array(v, float) for v in (robot.limits.lower, robot.limits.upper))

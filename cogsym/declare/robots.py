@@ -119,7 +119,7 @@ class Robot(ABC):
     def frame_position(self, frame: str, q: cs.SX, offset=(0.0, 0.0, 0.0)) -> cs.SX:
         """The world position of a point of link ``frame`` (sphere obstacles on links need it)."""
         raise ModelError(f"robot {self.name!r} ({type(self).__name__}) has no named frames; declare it from a URDF "
-                         "(Robot.from_urdf) to put control spheres on its links")
+                         "(UrdfArm.from_urdf) to put control spheres on its links")
 
     def joint_limits(self):
         """The joints' position, speed and torque limits (:class:`JointLimits`), or None for a robot
@@ -135,24 +135,6 @@ class Robot(ABC):
         Jdot = cs.jtimes(J, q, qd)
         K = Jdot @ qd
         return PointMotion(x, J, Jdot, K, cs.jtimes(K, q, qd))
-
-    @staticmethod
-    def from_urdf(urdf, joints=None, end_effector: str | None = None, *, name: str | None = None,
-                  gravity: float = 9.81, home=None, base: str | None = None):
-        """A fixed-base arm from a URDF file (:class:`~cogsym.declare.urdf.UrdfArm`), checked first
-        (:func:`cogsym.declare.derive.check_urdf`: anything cogsym cannot take is a ModelError
-        naming the joint, link or file): ``end_effector`` the link whose origin is p(q) (default:
-        the leaf link reached through the most joints), ``joints`` the controlled joints base to
-        tip (default: the revolute and continuous joints from ``base``, the root link by default,
-        to the end effector), ``gravity`` along -z in m/s^2."""
-        from pathlib import Path
-
-        from cogsym.declare.derive import check_urdf, model_name
-        from cogsym.declare.urdf import UrdfArm
-
-        _, _, end_effector, joints = check_urdf(urdf, base, end_effector, joints, meshes=False)
-        label = name or model_name(Path(urdf))
-        return UrdfArm(label, urdf, joints, end_effector, gravity_m_s2=gravity, home=home)
 
     # derived by automatic differentiation -------------------------------------------------
     def jacobian(self, q: cs.SX) -> cs.SX:

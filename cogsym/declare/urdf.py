@@ -51,7 +51,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
-import os
 import xml.etree.ElementTree as ET
 from functools import cached_property
 from pathlib import Path
@@ -61,7 +60,8 @@ import casadi as cs
 import numpy as np
 
 from cogsym.declare.robots import JointLimits, PointMotion, Robot, christoffel
-from cogsym.errors import MissingExtraError, ModelError
+from cogsym.declare.urdf_tree import check_urdf, model_name, read_urdf, rpy_matrix, xyz
+from cogsym.errors import ModelError
 
 #: the joint types cogsym controls (adam's fixed-base revolute chain)
 REVOLUTE = ("revolute", "continuous")
@@ -69,71 +69,6 @@ REVOLUTE = ("revolute", "continuous")
 KEPT = ("link", "joint", "material")
 #: elements dropped from the URDF text (see the module docstring)
 DROPPED = ("visual", "collision", "dynamics", "transmission", "gazebo", "safety_controller", "calibration", "mimic")
-
-
-def xyz(element, key: str, default, size: int = 3) -> np.ndarray:
-    """The ``size`` numbers of attribute ``key`` of a URDF element (``default`` where the element or
-    the attribute is absent); ModelError naming the element and attribute if they are not finite numbers."""
-    text = element.get(key) if element is not None else None
-    if text is None:
-        return np.array(default, float)
-    try:
-        v = np.array([float(s) for s in text.split()])
-    except ValueError:
-        v = np.array([])
-    if v.size != size or not np.all(np.isfinite(v)):
-        raise ModelError(f"URDF: <{element.tag} {key}={text!r}> is not {size} finite numbers")
-    return v
-
-
-def rpy_matrix(rpy) -> np.ndarray:
-    """URDF's fixed-axis roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    (cr, cp, cy), (sr, sp, sy) = np.cos(rpy), np.sin(rpy)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def origin_transform(element) -> np.ndarray:
-    """The homogeneous transform (4, 4) of an ``<origin xyz rpy>`` (the identity where it is absent)."""
-    T = np.eye(4)
-    T[:3, :3] = rpy_matrix(xyz(element, "rpy", [0.0, 0.0, 0.0]))
-    T[:3, 3] = xyz(element, "xyz", [0.0, 0.0, 0.0])
-    return T
-
-
-def resolve_mesh(urdf: Path, filename: str) -> Path:
-    """The file a ``<mesh filename>`` names (it may not exist): ``package://PKG/rest`` is looked for
-    under a folder named PKG, or holding one, among the URDF's parent folders and in
-    $ROS_PACKAGE_PATH; ``file://`` and plain paths are taken as they are (relative to the URDF's folder)."""
-    if filename.startswith("package://"):
-        pkg, _, rest = filename[len("package://"):].partition("/")
-        parents = Path(urdf).resolve().parents
-        roots = [p for p in parents if p.name == pkg] + [p / pkg for p in parents]
-        roots += [Path(d) / pkg for d in os.environ.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if d]
-        for root in roots:
-            if (root / rest).is_file():
-                return root / rest
-        return roots[0] / rest
-    path = Path(filename[len("file://"):] if filename.startswith("file://") else filename)
-    return path if path.is_absolute() else Path(urdf).parent / path
-
-
-def read_mesh(path: Path, scale=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (k, 3) in metres, triangles (f, 3) of vertex indices) of a mesh file (STL, COLLADA,
-    OBJ, ...: what trimesh reads), scaled per axis; ModelError naming the file if it cannot be read."""
-    try:
-        import trimesh
-    except ImportError:
-        raise MissingExtraError(f"reading the mesh {path} needs trimesh: pip install 'cogsym[robots]'") from None
-    try:
-        mesh = trimesh.load(str(path), force="mesh")
-    except Exception as exc:  # trimesh raises many types for a file it cannot read
-        raise ModelError(f"mesh {path} cannot be read ({type(exc).__name__}: {exc})") from None
-    vertices = np.asarray(getattr(mesh, "vertices", ()), float).reshape(-1, 3)
-    if vertices.size == 0:
-        raise ModelError(f"mesh {path} has no vertices")
-    return vertices * np.asarray(scale, float), np.asarray(mesh.faces, np.int64).reshape(-1, 3)
 
 
 def _rotation(e: cs.DM, angle: cs.SX) -> cs.SX:
@@ -300,26 +235,6 @@ def rnea(urdf_text: str, joints: tuple[str, ...], g0: float, q: cs.SX, qd: cs.SX
     return cs.vertcat(*tau)
 
 
-def read_urdf(path: Path) -> ET.Element:
-    """The ``<robot>`` element of the URDF file at ``path``; ModelError saying why it cannot be read."""
-    try:
-        root = ET.fromstring(Path(path).read_text())
-    except FileNotFoundError:
-        raise ModelError(f"URDF {path} does not exist") from None
-    except OSError as exc:
-        raise ModelError(f"URDF {path} cannot be read: {exc.strerror or exc}") from None
-    except (ET.ParseError, UnicodeDecodeError) as exc:
-        raise ModelError(f"URDF {path} is not valid XML: {exc}") from None
-    if root.tag != "robot":
-        raise ModelError(f"URDF {path}: the root element is <{root.tag}>, not <robot>")
-    if root.find("link") is None:
-        srdf = any(root.find(tag) is not None for tag in ("group", "disable_collisions", "virtual_joint",
-                                                          "group_state", "end_effector"))
-        raise ModelError(f"URDF {path}: no <link>" + (": an SRDF (semantic groups of a URDF's joints), not the URDF; "
-                                                      "pass the robot's .urdf" if srdf else "; a URDF declares its links"))
-    return root
-
-
 def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLimits, dict[str, str], dict[str, str]]:
     """The prepared URDF text, the joints' limits, each link's parent joint and each joint's
     parent link (see the module docstring)."""
@@ -420,6 +335,17 @@ class UrdfArm(Robot):
                              f"limits [{list(lo)}, {list(hi)}]")
         self._q, self._qd = cs.SX.sym("q", self.n), cs.SX.sym("qd", self.n)
         self._frame_fns: dict[str, cs.Function] = {}
+
+    @classmethod
+    def from_urdf(cls, urdf, joints=None, end_effector: str | None = None, *, name: str | None = None,
+                  gravity: float = 9.81, home=None, base: str | None = None) -> "UrdfArm":
+        """The arm of a URDF file, checked first (:func:`cogsym.declare.urdf_tree.check_urdf`: anything
+        cogsym cannot take is a ModelError naming the joint, link or file): ``end_effector`` the link
+        whose origin is p(q) (default: the arm's tool frame), ``joints`` the controlled joints base to
+        tip (default: the revolute and continuous joints from ``base``, the root link by default, to
+        the end effector), ``gravity`` along -z in m/s^2, ``name`` the model's (default: the file's)."""
+        _, _, end_effector, joints = check_urdf(urdf, base, end_effector, joints, meshes=False)
+        return cls(name or model_name(Path(urdf)), urdf, joints, end_effector, gravity_m_s2=gravity, home=home)
 
     # adam, once per text -------------------------------------------------------------
     def _adam(self, text: str):

@@ -2,7 +2,7 @@
 of cogsym computed.
 
 :class:`MujocoPlant` has the plant interface of :mod:`cogsym.sim.plants` for a robot
-declared from a URDF (:meth:`cogsym.declare.robots.Robot.from_urdf`). Over one sample,
+declared from a URDF (:meth:`cogsym.declare.urdf.UrdfArm.from_urdf`). Over one sample,
 with h = dt / substeps and the inputs held,
 
     M(q) qdd + bias(q, qd) = (1 - alpha) tau_r + alpha tau_h           (MuJoCo: qfrc_applied)
@@ -163,7 +163,7 @@ class MujocoPlant:
 
         robot = loaded.model.spec.robot
         if not isinstance(robot, UrdfArm):
-            raise ParameterError(f"the MuJoCo plant needs a robot declared from a URDF (Robot.from_urdf); robot "
+            raise ParameterError(f"the MuJoCo plant needs a robot declared from a URDF (UrdfArm.from_urdf); robot "
                                  f"{robot.name!r} of model {loaded.model.name!r} is a {type(robot).__name__}")
         try:
             import mujoco

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cogsym.declare.urdf import origin_transform, read_mesh, resolve_mesh, xyz
+from cogsym.declare.urdf_tree import origin_transform, read_mesh, resolve_mesh, xyz
 from cogsym.errors import ModelError
 
 #: the most triangles a link's mesh keeps: the replay draws every triangle of every link at every
