@@ -7,8 +7,9 @@ The pipeline, one subpackage per stage (a lower stage never imports a higher one
     codegen    functions (CasADi C), step (the C step from templates/), mujoco_loop (the C loop
                against MuJoCo), export
     compile    toolchain, builds (hashed, verified), runtime (C or CasADi backend)
-    control    base (the Controller interface), cbf_qp (clarabel), fast (the C step), mpc/,
-               feasibility (whether any input meets the hard rows)
+    control    base (the Controller interface), cbf_qp (clarabel), fast (the C step), mpc/
+    certify    envelope (the human-torque bounds a build is safe for), physical (what no controller
+               can do), feasibility (whether any input meets the hard rows)
     sim        scenarios, humans, references, plants, mujoco_plant, loop (ClosedLoop), simulate, compiled_loop,
                mujoco_loop, trajectory
     study      metrics, figures, paper (`cogsym run`), compare
@@ -71,10 +72,10 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("METHODS", "cogsym.control.cbf_qp", None),
     ("CbfQpController", "cogsym.control.cbf_qp", None),
     ("FastStep", "cogsym.control.fast", None),
-    ("robust_feasibility", "cogsym.control.feasibility", None),
-    ("compute_envelope", "cogsym.control.envelope", None),
-    ("envelope_for", "cogsym.control.envelope", None),
-    ("inside_envelope", "cogsym.control.envelope", None),
+    ("robust_feasibility", "cogsym.certify.feasibility", None),
+    ("compute_envelope", "cogsym.certify.envelope", None),
+    ("envelope_for", "cogsym.certify.envelope", None),
+    ("inside_envelope", "cogsym.certify.envelope", None),
     ("Mpc", "cogsym.control.mpc.solver", None),
     ("RtiMpc", "cogsym.control.mpc.rti", None),
     ("MpcController", "cogsym.control.mpc.controller", None),

@@ -104,7 +104,7 @@ def _pos_int(text: str) -> int:
 def _envelope(args, loaded, params):
     """The model's envelope (``cogsym envelope``, computed once per build and kept beside it; its
     progress on stderr), and why there is none (None with --no-envelope or where none is searched)."""
-    from cogsym.control.envelope import envelope_for, why_no_envelope
+    from cogsym.certify.envelope import envelope_for, why_no_envelope
     from cogsym.progress import Stages
 
     if args.no_envelope:
@@ -121,7 +121,7 @@ def _envelope(args, loaded, params):
 def _verdict_before(env, no_env: str | None, loaded, params, taus, method: str = "proposed", mass_scale=None) -> str:
     """The line before a closed loop: whether its human-torque bounds ``taus`` lie inside the envelope,
     what is then guaranteed, and, outside it, the bound that would be inside."""
-    from cogsym.control.envelope import inside_envelope
+    from cogsym.certify.envelope import inside_envelope
     from cogsym.declare.derive import two_digits_down
 
     if env is None:
@@ -186,7 +186,7 @@ def _runs_verdict(total: int, bad: list[str], runs: str = "runs") -> str:
 def _cmd_envelope(args) -> int:
     import json
 
-    from cogsym.control.envelope import envelope_for, inside_envelope
+    from cogsym.certify.envelope import envelope_for, inside_envelope
     from cogsym.progress import Stages
 
     params = _params(args)
@@ -274,7 +274,7 @@ def _cmd_simulate(args) -> int:
     run, plant = _plant(args, loaded, params, run)
     env, no_env = _envelope(args, loaded, params)
     if run.tau_h_max is None:
-        from cogsym.control.envelope import default_tau_h_max
+        from cogsym.certify.envelope import default_tau_h_max
 
         run = dataclasses.replace(run, tau_h_max=default_tau_h_max(env, params))
     print(_verdict_before(env, no_env, loaded, params, (run.tau_h_max,), run.method, run.mass_scale), flush=True)

@@ -1,7 +1,7 @@
 """The paper's arm's envelope across model-error boxes and search seeds.
 
 For each ``uncertainty.masses_rel`` and seed this runs ``cogsym envelope``'s search
-(:func:`cogsym.control.envelope.compute_envelope`) and prints one line: the bound, what limits it,
+(:func:`cogsym.certify.envelope.compute_envelope`) and prints one line: the bound, what limits it,
 and the hold certificate's result. The search is a finite search (docs/theory/safety.md): a bound
 that differs between seeds has not converged, and the least over the seeds is the one to trust.
 

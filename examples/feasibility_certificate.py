@@ -4,7 +4,7 @@ A step is *infeasible* (``cogsym.study.worst_case.infeasible_mask``) when its ha
 margin rows its cutting planes had added, admitted no input, so that it relaxed them; the step stops
 its margin's cutting planes after MARGIN_SOLVES solves and its cuts are tightened by an overshoot, so
 that alone does not show that no input meets the rows with their margins. For every infeasible step of a campaign row's run this script
-bounds the hard rows' best worst violation (``cogsym.control.feasibility.robust_feasibility``,
+bounds the hard rows' best worst violation (``cogsym.certify.feasibility.robust_feasibility``,
 Kelley's method on the convex mass margin) twice: within the torque box, and with no torque limit
 (every joint within 1e6 N m), and prints how many steps each proves infeasible. For the first
 infeasible step of every episode that it proves infeasible it also leaves out one hard row at a time and names the rows

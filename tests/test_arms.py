@@ -98,7 +98,7 @@ def test_panda_joint_limit_gains_of_40_leave_room_for_the_speed_row_where_20_did
     is the current position at rest: it only sets u_nom, where the bound starts and its scales."""
     from cogsym.control.base import StepInputs
     from cogsym.control.cbf_qp import CbfQpController
-    from cogsym.control.feasibility import robust_feasibility
+    from cogsym.certify.feasibility import robust_feasibility
     from cogsym.declare.registry import redeclared_arm
 
     spec = model_spec("panda", Params.from_dict({"uncertainty": {"masses_rel": 0.3}}))

@@ -8,7 +8,7 @@ import pytest
 
 from cogsym import cli
 from cogsym.compile.runtime import load
-from cogsym.control.envelope import (RESOLUTION, TAU_CAP, _least_bounds, _States, _Stepper, compute_envelope,
+from cogsym.certify.envelope import (RESOLUTION, TAU_CAP, _least_bounds, _States, _Stepper, compute_envelope,
                                      envelope_for, inside_envelope, resolution, sample_operating_set,
                                      why_no_envelope)
 from cogsym.declare.barriers import Barrier, ClassK
@@ -183,7 +183,7 @@ def test_an_envelope_without_a_guarantee_prints_no_bound_and_names_only_margins_
     """An envelope whose hold certificate failed says "no guarantee" first, with no number called guaranteed, and
     blames the rows that are on (the paper's rows alone when safety.sampled_data_margin is off), not a margin that
     is off; an infinite share of the margin's claim is not printed."""
-    import cogsym.control.envelope as envelope
+    import cogsym.certify.envelope as envelope
 
     _, _, env = robust
     failed = dataclasses.replace(env, tau_h_max_guaranteed=0.009766, hold_psi_min=-0.2, hold_ratio=float("inf"))
@@ -254,8 +254,8 @@ def test_the_sampled_data_limit_is_a_witness_no_sampled_controller_beats(build_d
     direction, the same input held) ends at speeds further apart than the speed set is wide once tau is 20 % above
     the limit (one of the two is outside, whatever the input), and closer than that 20 % below it; the envelope's
     guaranteed bound is at most the limit and ``cogsym envelope`` states it (JSON key ``tau_h_max_sampled``)."""
-    from cogsym.control.envelope import _joint_box, _pieces, _plants
-    from cogsym.control.physical import sampled_limit
+    from cogsym.certify.envelope import _joint_box, _pieces, _plants
+    from cogsym.certify.physical import sampled_limit
     from cogsym.symbolic.hold_rows import speed_form
 
     loaded, p, env = _quick_envelope(build_dir)
@@ -291,8 +291,8 @@ def test_the_sampled_data_limit_is_a_witness_no_sampled_controller_beats(build_d
 def test_motors_too_weak_for_gravity_give_a_physical_limit_of_zero_said_in_one_line(build_dir):
     """With motors of 20 N m the paper's arm at alpha = 1 - eps cannot keep a barrier from crossing against
     gravity even with no human torque: the limit is 0 and its sentence says so."""
-    from cogsym.control.envelope import _joint_box, _pieces, _plants
-    from cogsym.control.physical import physical_limit
+    from cogsym.certify.envelope import _joint_box, _pieces, _plants
+    from cogsym.certify.physical import physical_limit
 
     p = Params().override(control={"tau_r_max_Nm": 20.0})
     loaded = load(paper_2link(p), build_dir=build_dir)
@@ -316,9 +316,9 @@ def test_a_model_without_a_hard_barrier_has_no_envelope(build_dir):
 def test_full_correction_authority_lifts_the_physical_limit_of_a_capped_arm(build_dir):
     """With control.tau_r_max_Nm = 150 the paper's arm keeps (1 - alpha) 150 N m at alpha = 1 - eps
     ("scaled"), the whole 150 N m with "full": the same witness search gives a higher limit, and each is the
-    closed form of cogsym.control.physical with that torque."""
-    from cogsym.control.envelope import _joint_box, _pieces, _plants
-    from cogsym.control.physical import physical_limit
+    closed form of cogsym.certify.physical with that torque."""
+    from cogsym.certify.envelope import _joint_box, _pieces, _plants
+    from cogsym.certify.physical import physical_limit
 
     limits = {}
     for mode in ("scaled", "full"):

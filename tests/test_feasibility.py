@@ -1,4 +1,4 @@
-"""Bounds on whether any input meets the hard rows with their margins (cogsym.control.feasibility)."""
+"""Bounds on whether any input meets the hard rows with their margins (cogsym.certify.feasibility)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 from cogsym.compile.runtime import load
 from cogsym.control.base import StepInputs
 from cogsym.control.cbf_qp import CbfQpController
-from cogsym.control.feasibility import robust_feasibility
+from cogsym.certify.feasibility import robust_feasibility
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
 from cogsym.errors import ParameterError

@@ -6,7 +6,7 @@ the hold. Layer 3: for the planar arms (the real arms and a URDF arm: tests/test
 holds integrated densely (RK4, 40 sub-steps) from states of the operating set, on the model and the mass
 box's corners, under the human feedback that lowers each hard row fastest at every sub-step (and two held
 programs), never take a hard barrier below zero when the step met its rows
-(cogsym.control.envelope.hold_certificate); without the hold rows they do.
+(cogsym.certify.envelope.hold_certificate); without the hold rows they do.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from cogsym.compile.runtime import load
-from cogsym.control.envelope import CERT_TOL, _States, _Stepper, hold_certificate, sample_operating_set
+from cogsym.certify.envelope import CERT_TOL, _States, _Stepper, hold_certificate, sample_operating_set
 from cogsym.declare.barriers import ClassK, joint_speed_barrier, obstacle_barrier, velocity_barrier
 from cogsym.declare.registry import MODELS, model_spec
 from cogsym.sim.simulate import RunSpec, simulate

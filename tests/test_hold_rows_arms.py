@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from cogsym.control.envelope import CERT_TOL
+from cogsym.certify.envelope import CERT_TOL
 from cogsym.declare.registry import urdf_spec
 
 from test_hold_rows import check_dense, dense

@@ -1,7 +1,7 @@
 """The package's layers import in one direction only: a lower layer never imports a higher one.
 
-    base (errors, files, progress, status) < declare < symbolic < codegen < compile < control < sim < study < view
-    < campaign < cli
+    base (errors, files, integrate, progress, status) < declare < symbolic < codegen < compile < control < certify < sim
+    < study < view < campaign < cli
 
 (``cogsym/__init__.py``, the public API, may name anything: it imports lazily.)
 The test reads every module's imports with ``ast`` (module level and inside
@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "cogsym"
-LAYERS = ["base", "declare", "symbolic", "codegen", "compile", "control", "sim", "study", "view", "campaign", "cli"]
-BASE = {"commands", "errors", "files", "interrupts", "progress", "status"}
+LAYERS = ["base", "declare", "symbolic", "codegen", "compile", "control", "certify", "sim", "study", "view", "campaign", "cli"]
+BASE = {"commands", "errors", "files", "integrate", "interrupts", "progress", "status"}
 TOP = {"cli", "buildtool", "__main__"}
 
 

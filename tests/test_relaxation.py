@@ -6,9 +6,9 @@ import pytest
 from cogsym.compile.runtime import load
 from cogsym.control.base import StepInputs
 from cogsym.control.cbf_qp import CbfQpController
-from cogsym.control.envelope import _Stepper, sample_operating_set
+from cogsym.certify.envelope import _Stepper, sample_operating_set
 from cogsym.control.fast import FastStep
-from cogsym.control.feasibility import robust_feasibility
+from cogsym.certify.feasibility import robust_feasibility
 from cogsym.declare.barriers import relaxation_levels
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link

@@ -162,7 +162,7 @@ def test_weak_motors_get_gains_they_can_brake_with_and_a_default_bound_inside_th
     limit at speed than the motors have: the envelope is 0. The braking rate lowers them to gains the arm can brake
     with, and the envelope is above 0 and valid."""
     from cogsym import Params, load
-    from cogsym.control.envelope import default_tau_h_max, envelope_for, inside_envelope
+    from cogsym.certify.envelope import default_tau_h_max, envelope_for, inside_envelope
     from cogsym.declare.registry import urdf_spec
 
     path = write(tmp_path, arm_urdf(limit='<limit lower="-2.5" upper="2.5" velocity="2.0" effort="4"/>'))

@@ -15,7 +15,7 @@ from cogsym.errors import ParameterError
 from cogsym.sim.humans import FEEDBACK_HUMANS, HUMANS, human_series, worst_case_torque
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.status import Status
-from cogsym.control.envelope import hold_certificate, sample_operating_set
+from cogsym.certify.envelope import hold_certificate, sample_operating_set
 from cogsym.study.metrics import run_metrics
 from cogsym.study.worst_case import CAUSE_WINDOW_S, safety_matrix, summarise, violating_while_feasible
 

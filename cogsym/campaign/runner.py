@@ -83,9 +83,9 @@ def run_spec(spec: Mapping[str, Any]) -> RunSpec:
 
 def envelope_of(loaded: LoadedModel, params: Params):
     """The envelope of a run's build (computed once per build, sample time and search, and kept beside
-    the builds: :func:`cogsym.control.envelope.envelope_for`); None where none can be searched
-    (:func:`cogsym.control.envelope.why_no_envelope`: the CasADi backend, no hard speed barrier)."""
-    from cogsym.control.envelope import envelope_for, why_no_envelope
+    the builds: :func:`cogsym.certify.envelope.envelope_for`); None where none can be searched
+    (:func:`cogsym.certify.envelope.why_no_envelope`: the CasADi backend, no hard speed barrier)."""
+    from cogsym.certify.envelope import envelope_for, why_no_envelope
 
     return envelope_for(loaded, params)[0] if why_no_envelope(loaded) is None else None
 

@@ -602,7 +602,7 @@ class MpcParams(Section):
 
 @dataclass(frozen=True, kw_only=True)
 class EnvelopeParams(Section):
-    """How hard ``cogsym envelope`` (cogsym.control.envelope) searches the operating set: ``samples``
+    """How hard ``cogsym envelope`` (cogsym.certify.envelope) searches the operating set: ``samples``
     states, ``refine_rounds`` rounds of a local search around the ``refine_states`` worst, and the hold
     certificate at ``hold_states`` states, from ``seed``."""
 

@@ -46,6 +46,7 @@ import numpy as np
 from cogsym.compile.runtime import LoadedModel
 from cogsym.errors import ModelError, ParameterError
 from cogsym.files import unwritable_reason, write_text
+from cogsym.integrate import rk4
 from cogsym.sim.plants import check_mass_scale, mass_factors
 
 
@@ -214,11 +215,7 @@ class MujocoPlant:
             if any(d.warning[w].number for w in self._flags):
                 out[j:] = np.nan  # MuJoCo reset the state it flagged: the run diverged here
                 return out
-            k1 = self._cognitive(s)
-            k2 = self._cognitive(s + 0.5 * h * k1)
-            k3 = self._cognitive(s + 0.5 * h * k2)
-            k4 = self._cognitive(s + h * k3)
-            s = s + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            s = rk4(self._cognitive, s, h)
             out[j, :n] = d.qpos[self._qadr]
             out[j, n : 2 * n] = d.qvel[self._dadr]
             out[j, 2 * n :] = s

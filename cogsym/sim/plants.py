@@ -17,6 +17,7 @@ import numpy as np
 from cogsym.compile.runtime import LoadedModel
 from cogsym.declare.params import ArmParams, Params, read_toml
 from cogsym.errors import ParameterError
+from cogsym.integrate import hold_path
 
 
 class ModelPlant:
@@ -38,16 +39,7 @@ class ModelPlant:
     def path(self, x, u, tau_h, alpha, c_task, f_int, dt: float, substeps: int) -> np.ndarray:
         i = self._xdot.inputs
         i["u"][:], i["tau_h"][:], i["alpha"][:], i["c_task"][:], i["f_int"][:] = u, tau_h, alpha, c_task, f_int
-        h = dt / substeps
-        out = np.empty((substeps, len(x)))
-        for j in range(substeps):
-            k1 = self._f(x)
-            k2 = self._f(x + 0.5 * h * k1)
-            k3 = self._f(x + 0.5 * h * k2)
-            k4 = self._f(x + h * k3)
-            x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-            out[j] = x
-        return out
+        return np.array(list(hold_path(lambda y, j: self._f(y), x, dt, substeps)))
 
     def end_effector(self, x) -> np.ndarray:
         self._kin.inputs["x"][:] = x

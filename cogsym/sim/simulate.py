@@ -123,7 +123,7 @@ def simulate(
     MuJoCo's C API: :class:`~cogsym.sim.mujoco_loop.MujocoLoop`); the Python loop takes
     any ``controller`` (default: :func:`make_controller` for ``run.method``) and any
     ``plant`` (default: :class:`~cogsym.sim.plants.ModelPlant` with ``run.mass_scale``).
-    With ``envelope`` (:class:`cogsym.control.envelope.Envelope` of the model), the trajectory's
+    With ``envelope`` (:class:`cogsym.certify.envelope.Envelope` of the model), the trajectory's
     metadata records whether the run lay inside it (``inside_envelope``, ``envelope_tau_h_max_Nm``,
     ``envelope_reason``; a controller or plant of one's own, the MuJoCo plant or the MPC is not inside)."""
     if (controller is not None or plant is not None) and loop == "compiled":
@@ -213,7 +213,7 @@ def _mujoco_loop(loaded: LoadedModel, plant, requested: str, loop: str):
 
 def envelope_meta(envelope, params: Params, run: RunSpec, *, build: str | None = None, custom: bool = False) -> dict:
     """The trajectory's record of whether ``run`` (of the build ``build``) lies inside ``envelope``."""
-    from cogsym.control.envelope import inside_envelope
+    from cogsym.certify.envelope import inside_envelope
 
     inside, why = inside_envelope(envelope, params, run.tau_h_max, run.method, run.mass_scale, build=build)
     if custom:

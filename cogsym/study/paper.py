@@ -76,7 +76,7 @@ def run_study(
     ``summary.json`` (written last; ``out_dir`` changes only when every file is ready).
 
     ``loaded`` reuses a loaded model (else ``model`` is built from ``params`` into ``build_dir``);
-    ``envelope`` (a :func:`~cogsym.control.envelope.compute_envelope` result) records whether each
+    ``envelope`` (a :func:`~cogsym.certify.envelope.compute_envelope` result) records whether each
     run lies inside it. Returns the tables, claims and files written."""
     if loaded is None:
         spec = model_spec(model, params or Params())

@@ -89,7 +89,7 @@ F = ``safety.sampled_data_factor`` times. S at x_k is exact (a lower bound there
 of S over the hold, which S_min extrapolates from its ends, is not bounded symbolically: the true
 arm and the human move the state off the model's path (on an ill-conditioned M a 30% mass error
 can turn the light joint's acceleration around), and S with it. That F covers it is checked, not
-proved, by the hold certificate of :func:`cogsym.control.envelope.hold_certificate` (dense
+proved, by the hold certificate of :func:`cogsym.certify.envelope.hold_certificate` (dense
 integration of the hold on plants at the model-error box's corners, against the worst human
 feedback at every sub-step and held torques) over the states ``cogsym envelope`` visits.
 

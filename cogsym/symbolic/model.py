@@ -47,7 +47,7 @@ it as ``hold_input(hold_state(...), u)``, the state's share once per step (``cas
 every largest subexpression of the state alone is an entry of z);
 ``human_directions`` the rows Ld psi_{r-1} along which the human torque moves each last psi
 (the worst-case human of :mod:`cogsym.sim.humans`), ``psi_last`` the last psi itself (what the
-hold certificate of :mod:`cogsym.control.envelope` follows through a hold); ``plant_xdot`` the dynamics of an arm
+hold certificate of :mod:`cogsym.certify.envelope` follows through a hold); ``plant_xdot`` the dynamics of an arm
 whose link masses are ``mass_scale`` times the model's (the simulated plant; all ones is
 the model). ``regulator`` is the piecewise law (16) (``disturbed`` > 0.5 selects its second
 branch). Both are also written independently in Python (:mod:`cogsym.control.authority`,

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import casadi as cs
 
 from cogsym.declare.system import AugmentedSystem
+from cogsym.integrate import rk4
 from cogsym.symbolic.model import Model
 
 
@@ -87,11 +88,7 @@ class MultipleShooting:
         h = self.dt_s / self.substeps
         xk = x
         for _ in range(self.substeps):
-            k1 = xdot(xk, u, zero, alpha, c, f)
-            k2 = xdot(xk + 0.5 * h * k1, u, zero, alpha, c, f)
-            k3 = xdot(xk + 0.5 * h * k2, u, zero, alpha, c, f)
-            k4 = xdot(xk + h * k3, u, zero, alpha, c, f)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            xk = rk4(lambda y: xdot(y, u, zero, alpha, c, f), xk, h)
         return cs.Function(f"{model.name}_mpc_step", [x, u, alpha, c, f], [xk], ["x", "u", "alpha", "c_task", "f_int"], ["x_next"])
 
     def step_jacobian(self, model: Model) -> cs.Function:

@@ -27,7 +27,7 @@ random references so that the nominal input varies), finds each state's largest 
 the compiled step succeeds (:func:`_least_bounds`: exactly where it may be among the least), then refines the worst states by a local search that
 stays in C (unless a state already fails at 0 N m: more states cannot lower a least bound of 0). The envelope is the least of those bounds; the worst state (the witness) is kept, with
 the hard rows that conflict there and whether the torque limit binds
-(:func:`cogsym.control.feasibility.robust_feasibility`). It then runs :func:`hold_certificate` at
+(:func:`cogsym.certify.feasibility.robust_feasibility`). It then runs :func:`hold_certificate` at
 the envelope over the witness, the worst states and random ones, which checks 1 for the sampled-data
 margin. Both checks are a finite search, stated as such: an envelope is evidence, not a proof.
 """
@@ -46,11 +46,12 @@ import numpy as np
 
 from cogsym.compile.runtime import Batched, LoadedModel
 from cogsym.control.fast import FastStep
-from cogsym.control.physical import physical_limit, sampled_limit
+from cogsym.certify.physical import physical_limit, sampled_limit
 from cogsym.declare.derive import two_digits_down
 from cogsym.declare.params import Params, mass_corners
 from cogsym.errors import ControlError, ModelError
 from cogsym.files import locked, write_text
+from cogsym.integrate import hold_path
 from cogsym.status import Status
 
 #: the search's cap (N m): a bound above it is reported as "at least" the cap
@@ -104,11 +105,11 @@ class Envelope:
     hold_ratio: float
     hold_checks: int
     settings: dict = field(default_factory=dict)
-    #: the physical limit (:mod:`cogsym.control.physical`): no controller guarantees a bound above it
+    #: the physical limit (:mod:`cogsym.certify.physical`): no controller guarantees a bound above it
     #: (None: no torque is limited), and where it is set
     tau_h_max_physical: float | None = None
     physical: dict = field(default_factory=dict)
-    #: the sampled-data limit (:func:`cogsym.control.physical.sampled_limit`): no controller sampled at dt
+    #: the sampled-data limit (:func:`cogsym.certify.physical.sampled_limit`): no controller sampled at dt
     #: guarantees a bound above it (None: no speed barrier), and where it is set
     tau_h_max_sampled: float | None = None
     sampled: dict = field(default_factory=dict)
@@ -561,13 +562,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     worst_ratio = 0.0
     started = psi0 >= 0.0
     psi_low, low_at = np.inf, -1
-    for j in range(substeps):
-        frac = j / substeps
-        k1 = f(xs, frac)
-        k2 = f(xs + 0.5 * h * k1, frac)
-        k3 = f(xs + 0.5 * h * k2, frac)
-        k4 = f(xs + h * k3, frac)
-        xs = xs + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    for j, xs in enumerate(hold_path(lambda x, i: f(x, i / substeps), xs, dt, substeps)):
         s = (j + 1) * h
         psi = np.asarray(psi_last(xs, al))[hard[row_of], cols]
         loss = np.where(position[row_of], psi0 + s * R0 - psi - CERT_TOL * (1.0 + np.abs(psi0)), 0.0)
@@ -599,7 +594,7 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     whether the torque limit binds (robust_feasibility), as parameters a user can change."""
     from cogsym.control.base import StepInputs
     from cogsym.control.cbf_qp import CbfQpController
-    from cogsym.control.feasibility import robust_feasibility
+    from cogsym.certify.feasibility import robust_feasibility
 
     above = tau + 2 * float(resolution(tau))
     ctrl = CbfQpController(loaded, params, tau_h_max=above)

@@ -1,7 +1,7 @@
 """The physical limit: a human-torque bound above which no controller keeps the arm safe.
 
 Take a state at rest (qd = 0) on the boundary of a hard position barrier, h_i(q) = 0, with every
-other hard barrier's chain >= 0 (a state of the operating set C of :mod:`cogsym.control.envelope`).
+other hard barrier's chain >= 0 (a state of the operating set C of :mod:`cogsym.certify.envelope`).
 There h_i' = c qd = 0, c = dh_i/dq, and for a plant p (its mass matrix M_p, its gravity G_p: the
 bias at rest)
 
@@ -134,7 +134,7 @@ def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, jo
                    samples: int = 400, seed: int = 0) -> PhysicalLimit:
     """The physical limit of the module docstring over ``samples`` boundary states per barrier and the
     ``plants`` (rows of link-mass factors). ``chain`` (x, alpha -> every hard chain element) and
-    ``joint_box`` ((lo, hi)) are the envelope's (:mod:`cogsym.control.envelope`)."""
+    ``joint_box`` ((lo, hi)) are the envelope's (:mod:`cogsym.certify.envelope`)."""
     model = loaded.model
     system = model.system
     n = system.n
