@@ -48,7 +48,6 @@ _API = {name: (module, attr or name) for name, module, attr in (
     ("MODELS", "cogsym.declare.registry", None),
     ("ARMS", "cogsym.declare.registry", None),
     ("model_spec", "cogsym.declare.registry", None),
-    ("checked_model_spec", "cogsym.declare.registry", None),
     ("paper_2link", "cogsym.declare.registry", None),
     ("redeclared_arm", "cogsym.declare.registry", None),
     ("urdf_spec", "cogsym.declare.registry", None),

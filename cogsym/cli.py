@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from cogsym.declare.params import Params, read_toml
-from cogsym.declare.registry import DEFAULT_MODEL, MODELS, checked_model_spec, model_spec
+from cogsym.declare.registry import DEFAULT_MODEL, MODELS, model_spec
 from cogsym.commands import run_command
 from cogsym.errors import CogsymError, ParameterError, require_extra
 from cogsym.files import check_output_dir
@@ -49,7 +49,7 @@ from cogsym.study.metrics import hard_barrier_line, safety_verdict
 
 def _params(args, **overrides) -> Params:
     """The model's parameters: ``--config`` (and ``overrides``) through the model's factory, which
-    must not replace any of them with its own (checked_model_spec refuses that, naming the value)."""
+    must not replace any of them with its own (model_spec refuses that, naming the value)."""
     tables = read_toml(args.config) if args.config else {}
     tables.pop("robot", None)  # the arm's own table (_urdf_model)
     for sec, values in overrides.items():
@@ -57,7 +57,7 @@ def _params(args, **overrides) -> Params:
         if not isinstance(mine, dict):
             raise ParameterError(f"--config {args.config}: [{sec}] must be a table of values, not {mine!r}")
         tables = tables | {sec: dict(mine) | dict(values)}
-    return checked_model_spec(args.model, tables).params
+    return model_spec(args.model, overrides=tables).params
 
 
 def _load(args, params):
@@ -101,7 +101,7 @@ def _pos_int(text: str) -> int:
     return v
 
 
-def _envelope(args, loaded, params):
+def _envelope(args, loaded):
     """The model's envelope (``cogsym envelope``, computed once per build and kept beside it; its
     progress on stderr), and why there is none (None with --no-envelope or where none is searched)."""
     from cogsym.certify.envelope import envelope_for, why_no_envelope
@@ -113,12 +113,12 @@ def _envelope(args, loaded, params):
     if reason is not None:
         return None, f"no envelope ({reason})"
     progress = Stages("envelope: ")
-    env, _ = envelope_for(loaded, params, progress=progress)
+    env, _ = envelope_for(loaded, progress=progress)
     progress.close()
     return env, None
 
 
-def _verdict_before(env, no_env: str | None, loaded, params, taus, method: str = "proposed", mass_scale=None) -> str:
+def _verdict_before(env, no_env: str | None, loaded, taus, method: str = "proposed", mass_scale=None) -> str:
     """The line before a closed loop: whether its human-torque bounds ``taus`` lie inside the envelope,
     what is then guaranteed, and, outside it, the bound that would be inside."""
     from cogsym.certify.envelope import inside_envelope
@@ -126,6 +126,7 @@ def _verdict_before(env, no_env: str | None, loaded, params, taus, method: str =
 
     if env is None:
         return f"verdict: nothing is guaranteed: {no_env}"
+    params = loaded.params
     where = (f"link masses within +-{100 * params.uncertainty.masses_rel:g}%, dt = {params.sim.dt_s:g} s, "
              f"at every state the search visited; docs/theory/safety.md")
     checks = [(tau, *inside_envelope(env, params, tau, method, mass_scale, build=loaded.build.source.tag))
@@ -196,7 +197,7 @@ def _cmd_envelope(args) -> int:
         check_output_file(args.json_out, "--json-out", (".json",), flag="--json-out")
     loaded = _load(args, params)
     progress = Stages()
-    env, cached = envelope_for(loaded, params, progress=progress)
+    env, cached = envelope_for(loaded, progress=progress)
     progress.close()
     print(f"model {env.model} ({env.build}){', kept from an earlier search' if cached else ''}:")
     if not env.valid:
@@ -238,8 +239,8 @@ def _cmd_run(args) -> int:
     pause_point("build")
     loaded = _load(args, params)
     pause_point("envelope")
-    env, no_env = _envelope(args, loaded, params)
-    print(_verdict_before(env, no_env, loaded, params, tuple(sorted({params.safety.tau_h_max_Nm, *TABLE2_TAU}))))
+    env, no_env = _envelope(args, loaded)
+    print(_verdict_before(env, no_env, loaded, tuple(sorted({params.safety.tau_h_max_Nm, *TABLE2_TAU}))))
     res = run_study(params, args.out, loaded=loaded, seed=args.seed, loop=args.loop, envelope=env)
     print(f"\nwrote {len(res.files)} files to {res.out_dir}/")
     print((res.out_dir / "metrics_disturbance.md").read_text())
@@ -271,16 +272,16 @@ def _cmd_simulate(args) -> int:
     run = RunSpec(args.scenario, args.method, args.tau_h_max, args.seed, human=args.human,
                   plant=args.plant)  # checked before the build
     loaded = _load(args, params)
-    run, plant = _plant(args, loaded, params, run)
-    env, no_env = _envelope(args, loaded, params)
+    run, plant = _plant(args, loaded, run)
+    env, no_env = _envelope(args, loaded)
     if run.tau_h_max is None:
         from cogsym.certify.envelope import default_tau_h_max
 
         run = dataclasses.replace(run, tau_h_max=default_tau_h_max(env, params))
-    print(_verdict_before(env, no_env, loaded, params, (run.tau_h_max,), run.method, run.mass_scale), flush=True)
+    print(_verdict_before(env, no_env, loaded, (run.tau_h_max,), run.method, run.mass_scale), flush=True)
     n = int(round(params.sim.T_total_s / params.sim.dt_s))
     bar = Progress(n, rate=False)
-    tr = simulate(loaded, params, run, loop="python" if plant else args.loop, plant=plant,
+    tr = simulate(loaded, None, run, loop="python" if plant else args.loop, plant=plant,
                   progress=bar.task(f"{args.scenario}/{args.method}"), envelope=env)
     bar.close()
     print(f"{tr.meta['loop']} loop: {tr.meta['loop_wall_s'] * 1e3:.1f} ms")
@@ -483,7 +484,7 @@ def _verify_campaign(args) -> int:
     return 0
 
 
-def _plant(args, loaded, params, run):
+def _plant(args, loaded, run):
     """``--plant-config``: (run with the plant's mass scale, None) or (run, a plant of its own)."""
     if args.plant_config is None:
         return run, None
@@ -491,7 +492,7 @@ def _plant(args, loaded, params, run):
 
     from cogsym.sim.plants import plant_from_config
 
-    scale, plant = plant_from_config(loaded, params, args.plant_config, lambda p: model_spec(args.model, p),
+    scale, plant = plant_from_config(loaded, args.plant_config, lambda p: model_spec(args.model, p),
                                      backend=getattr(args, "backend", "c"), build_dir=args.build_dir)
     if plant is not None and args.loop == "compiled":
         raise CogsymError(f"--plant-config {args.plant_config} changes more than the masses, so the plant is a model "

@@ -134,7 +134,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
     anchor_iters = {a: [] for a in anchors}
     anchor_failed = {a: 0 for a in anchors}
     stride = int(round(mpc.tr.dt_s / params.sim.dt_s))  # samples per MPC stage
-    ref = reference_for(loaded, params, np.arange(len(tr["t"]) + (mpc.N + 1) * stride) * params.sim.dt_s)
+    ref = reference_for(loaded.with_settings(params), np.arange(len(tr["t"]) + (mpc.N + 1) * stride) * params.sim.dt_s)
     wall, failed = [], 0
     rti_wall = {s: [] for s in rtis}
     rti_failed = {s: 0 for s in rtis}

@@ -35,8 +35,8 @@ def certify(row: dict, tr, build_dir: str | None = None, stride: int = 1) -> dic
         campaign_model as model_for, CbfQpController, infeasible_mask, robust_feasibility, true_runs,
     )
 
-    loaded, params = model_for(row["model"], json.loads(row["params"]), build_dir, "c")
-    controller = CbfQpController(loaded, params, method=row["method"], tau_h_max=float(row["tau_h_max"]))
+    loaded = model_for(row["model"], json.loads(row["params"]), build_dir, "c")
+    controller = CbfQpController(loaded, method=row["method"], tau_h_max=float(row["tau_h_max"]))
     build = loaded.build.source.tag if loaded.build else "(interpreted)"
     if build != tr.meta.get("build"):
         print(f"the rows are those of build {build}; the run was made with {tr.meta.get('build')}: the model differs "

@@ -31,9 +31,9 @@ import numpy as np
 
 
 def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[dict]:
-    from cogsym import ARMS, checked_model_spec, initial_state, load, redeclared_arm, reference_for, Scenario
+    from cogsym import ARMS, initial_state, load, model_spec, redeclared_arm, reference_for, Scenario
 
-    spec = checked_model_spec(model_name, tables)
+    spec = model_spec(model_name, overrides=tables)
     if class_k is not None:  # the registered arm's robot and spheres declared again with other gains
         if model_name not in ARMS:
             raise SystemExit(f"--class-k redeclares a registered URDF arm ({', '.join(ARMS)}), not {model_name!r}")
@@ -44,7 +44,7 @@ def budget(model_name: str, tables: dict, class_k: float | None = None) -> list[
     loaded = load(spec, backend="casadi")
     model = loaded.model
     t = np.zeros(1)
-    ref = reference_for(loaded, params, t)
+    ref = reference_for(loaded.with_settings(params), t)
     c_task, f_int, _ = Scenario.named("disturbance", params).signals(t)
     x, alpha = initial_state(params, ref, c_task[0])
     bias = np.array(model.function("kinematics")(x=x)["bias"]).ravel()

@@ -11,6 +11,7 @@ from cogsym.compile.runtime import load
 from cogsym.control.base import StepInputs
 from cogsym.status import Status
 from cogsym.control.cbf_qp import CbfQpController
+from cogsym.control.fast import FastStep
 from cogsym.control.qp import CbfQp, QpSolution
 from cogsym.declare.barriers import relaxation_levels
 from cogsym.declare.params import Params
@@ -280,13 +281,34 @@ def test_trajectory_file_reads_back(loaded, tmp_path, suffix):
         np.testing.assert_array_equal(back[k], tr[k], err_msg=k)
 
 
-def test_params_must_match_the_built_model(loaded):
+def test_a_setting_that_changes_the_build_is_refused_naming_it_and_the_rebuild(loaded):
     p = Params().override(control={"Kp": 50.0})
-    with pytest.raises(ParameterError, match="control.Kp = 50.0, but model 'paper_2link' was built with 100.0"):
-        simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0))
-    # run-time sections may differ
+    for call, where in ((lambda: simulate(loaded, p, RunSpec("disturbance", "proposed", 1.0, 0)), "simulate"),
+                        (lambda: CbfQpController(loaded, p), "CbfQpController"),
+                        (lambda: FastStep(loaded, p), "FastStep"),
+                        (lambda: loaded.with_settings(p), "")):
+        with pytest.raises(ParameterError) as err:
+            call()
+        msg = str(err.value)
+        assert msg.startswith(f"{where}: " if where else "control.Kp"), msg
+        assert "control.Kp = 50.0 changes the build: model 'paper_2link' was built with 100.0" in msg
+        assert "load(model_spec('paper_2link', params))" in msg and "--config FILE" in msg
+    # the run-time half may differ, given as parameters or as Settings; the loaded model keeps its own
     short = Params().override(sim={"T_total_s": 0.1}, safety={"tau_h_max_Nm": 0.3})
     assert len(simulate(loaded, short, RunSpec("fault", "proposed", None, 0))["t"]) == 10
+    tr = simulate(loaded, short.settings, RunSpec("fault", "proposed", None, 0))
+    assert len(tr["t"]) == 10 and tr.meta["tau_h_max_Nm"] == 0.3
+    assert loaded.params.sim.T_total_s == Params().sim.T_total_s
+    assert loaded.with_settings(short.settings).params.compiled_part() == loaded.params.compiled_part()
+
+
+def test_a_wrong_argument_is_a_type_error_naming_it_at_the_call(loaded):
+    with pytest.raises(TypeError, match=r"FastStep: settings = 'proposed' is a str; expected cogsym.Settings"):
+        FastStep(loaded, "proposed", tau_h_max=1.0, dt=0.01)
+    with pytest.raises(TypeError, match=r"CbfQpController: settings = 0.5 is a float"):
+        CbfQpController(loaded, 0.5)
+    with pytest.raises(TypeError, match=r"simulate: settings = 'fault'"):
+        simulate(loaded, "fault", RunSpec("fault", "proposed"))
 
 
 def test_bad_run_specs_are_errors():

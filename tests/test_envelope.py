@@ -65,11 +65,11 @@ def test_the_envelope_is_tight_found_infeasible_just_above_and_clean_just_below(
     w = env.witness
     start = dict(steps=100, reference=(w["q_d"], w["qd_d"], w["qdd_d"]), c_task=w["c_task"], disturbed=w["disturbed"])
     x0, a0 = np.array(w["x"]), w["alpha"]
-    outside = [closed_loop_check(loaded, p, x0, a0, above, mass_scale=s, **start) for s in corners]
+    outside = [closed_loop_check(loaded.with_settings(p), x0, a0, above, mass_scale=s, **start) for s in corners]
     assert any(c.infeasible for c in outside), outside
-    inside = [closed_loop_check(loaded, p, x0, a0, below, mass_scale=s, **start) for s in corners]
+    inside = [closed_loop_check(loaded.with_settings(p), x0, a0, below, mass_scale=s, **start) for s in corners]
     assert all(c.infeasible == 0 and c.violating == 0 for c in inside), inside
-    other = sample_operating_set(loaded, p, QUICK["samples"], np.random.default_rng(99))
+    other = sample_operating_set(loaded.with_settings(p), QUICK["samples"], np.random.default_rng(99))
     ok = stepper.feasible(other, np.full(len(other), below))
     assert ok.all(), f"{np.sum(~ok)} of {len(other)} states fail below the envelope"
 
@@ -187,7 +187,7 @@ def test_an_envelope_without_a_guarantee_prints_no_bound_and_names_only_margins_
 
     _, _, env = robust
     failed = dataclasses.replace(env, tau_h_max_guaranteed=0.009766, hold_psi_min=-0.2, hold_ratio=float("inf"))
-    monkeypatch.setattr(envelope, "envelope_for", lambda loaded, params, progress=None: (failed, True))
+    monkeypatch.setattr(envelope, "envelope_for", lambda loaded, settings=None, progress=None: (failed, True))
     cfg = tmp_path / "off.toml"
     cfg.write_text(f"[uncertainty]\nmasses_rel = {MASSES_REL}\n[safety]\nsampled_data_margin = false\n")
     assert cli.main(["envelope", "--config", str(cfg), "--build-dir", str(build_dir)]) == 1
@@ -235,7 +235,7 @@ def test_the_physical_limit_is_a_witness_no_controller_beats(limited):
         return max(w @ (tr - G) for tr in corners) - alpha * tau_bar * np.linalg.norm(w)
 
     assert best_h2(0.99 * tau_phys) >= 0.0 > best_h2(1.01 * tau_phys)
-    check = closed_loop_check(loaded, p, x, alpha, 1.2 * tau_phys, steps=20)
+    check = closed_loop_check(loaded.with_settings(p), x, alpha, 1.2 * tau_phys, steps=20)
     assert check.violating > 0, check
 
 
@@ -259,7 +259,7 @@ def test_the_sampled_data_limit_is_a_witness_no_sampled_controller_beats(build_d
     from cogsym.symbolic.hold_rows import speed_form
 
     loaded, p, env = _quick_envelope(build_dir)
-    lim = sampled_limit(loaded, p, _plants(loaded, p, np.random.default_rng(0)), chain=_pieces(loaded).chain,
+    lim = sampled_limit(loaded.with_settings(p), _plants(loaded.with_settings(p), np.random.default_rng(0)), chain=_pieces(loaded).chain,
                         joint_box=_joint_box(loaded))
     assert lim.limited and env.tau_h_max_sampled == pytest.approx(lim.tau_h_max)
     assert env.tau_h_max_guaranteed <= lim.tau_h_max and env.summary()["tau_h_max_sampled"] == env.tau_h_max_sampled
@@ -296,7 +296,7 @@ def test_motors_too_weak_for_gravity_give_a_physical_limit_of_zero_said_in_one_l
 
     p = Params().override(control={"tau_r_max_Nm": 20.0})
     loaded = load(paper_2link(p), build_dir=build_dir)
-    lim = physical_limit(loaded, p, _plants(loaded, p, np.random.default_rng(0)), chain=_pieces(loaded).chain,
+    lim = physical_limit(loaded.with_settings(p), _plants(loaded.with_settings(p), np.random.default_rng(0)), chain=_pieces(loaded).chain,
                          joint_box=_joint_box(loaded))
     assert lim.tau_h_max == 0.0 and lim.motors + lim.gravity < 0.0, lim
     assert "even with no human torque" in lim.sentence() and "\n" not in lim.sentence()
@@ -324,7 +324,7 @@ def test_full_correction_authority_lifts_the_physical_limit_of_a_capped_arm(buil
     for mode in ("scaled", "full"):
         p = Params().override(control={"tau_r_max_Nm": 150.0}, safety={"correction_authority": mode})
         loaded = load(paper_2link(p), build_dir=build_dir)
-        lim = physical_limit(loaded, p, _plants(loaded, p, np.random.default_rng(0)), chain=_pieces(loaded).chain,
+        lim = physical_limit(loaded.with_settings(p), _plants(loaded.with_settings(p), np.random.default_rng(0)), chain=_pieces(loaded).chain,
                              joint_box=_joint_box(loaded), seed=0)
         T = (1.0 - lim.alpha) * loaded.model.tau_r_max(lim.alpha)
         assert np.allclose(T, 150.0 * (1.0 - lim.alpha) if mode == "scaled" else 150.0)

@@ -29,7 +29,7 @@ def two_link(build_dir):
 def _start(loaded, p) -> StepInputs:
     """The study's first sample, moving: the reference's first state with qd = 1 rad/s on each joint."""
     t = np.zeros(1)
-    ref = reference_for(loaded, p, t)
+    ref = reference_for(loaded.with_settings(p), t)
     c_task, f_int, disturbed = Scenario.named("disturbance", p).signals(t)
     x, alpha = initial_state(p, ref, c_task[0])
     x[2:4] = 1.0

@@ -112,7 +112,7 @@ def test_the_plant_as_mjcf_text_is_read_and_bad_text_is_named(loaded):
     run = RunSpec("disturbance", "no-cbf", 1.0, 0)
     dt, N = PARAMS.sim.dt_s, int(round(PARAMS.sim.T_total_s / PARAMS.sim.dt_s))
     t = np.arange(N) * dt
-    ref = reference_for(loaded, PARAMS, t)
+    ref = reference_for(loaded.with_settings(PARAMS), t)
     c_task, f_int, disturbed = Scenario.named(run.scenario, PARAMS).signals(t)
     x0, alpha0 = initial_state(PARAMS, ref, c_task[0], run.method)
     signals = Signals(reference=ref, c_task=c_task, f_int=f_int, disturbed=disturbed, tau_h=np.zeros((N, robot.n)))

@@ -30,7 +30,7 @@ def boxed(build_dir):
 
 def test_relaxed_steps_keep_the_obstacles_first_and_agree_with_clarabel(boxed):
     loaded, p = boxed
-    states = sample_operating_set(loaded, p, 3000, np.random.default_rng(8))
+    states = sample_operating_set(loaded.with_settings(p), 3000, np.random.default_rng(8))
     out = _Stepper(loaded, p.sim.dt_s).outputs(states, np.full(len(states), 5.0))
     lay = loaded.model
     status = out[:, _Stepper(loaded, p.sim.dt_s).layout.outputs["status"][0]].astype(int)

@@ -267,10 +267,10 @@ def test_the_registered_arms_take_the_same_path():
 
 def test_the_ur5s_gains_are_the_callers():
     from cogsym import Params
-    from cogsym.declare.registry import checked_model_spec, ur5
+    from cogsym.declare.registry import model_spec, ur5
 
     assert ur5(Params().override(control={"class_k_v": 9.0})).params.control.class_k_v == 9.0
-    assert checked_model_spec("ur5", {"control": {"class_k_obs": [6.0, 12.0]}}).params.control.class_k_obs == (6.0, 12.0)
+    assert model_spec("ur5", overrides={"control": {"class_k_obs": [6.0, 12.0]}}).params.control.class_k_obs == (6.0, 12.0)
 
 
 def test_a_users_own_panda_urdf_is_not_the_registered_panda(tmp_path):

@@ -268,8 +268,8 @@ def test_hold_certificate_keeps_every_chain_nonnegative_at_boundary_states(build
     within 1% of their psi's scale of 0, and the margin's first-order claim is used by some hold)."""
     p = Params().override(uncertainty={"masses_rel": 0.3})
     loaded = load(paper_2link(p), build_dir=build_dir)
-    states = sample_operating_set(loaded, p, 80, np.random.default_rng(4))
-    cert = hold_certificate(loaded, p, states, 1.0, p.sim.dt_s)
+    states = sample_operating_set(loaded.with_settings(p), 80, np.random.default_rng(4))
+    cert = hold_certificate(loaded.with_settings(p), states, 1.0, p.sim.dt_s)
     print(f"\n{cert.checks} holds: least psi / (1 + |psi_k|) = {cert.psi_min:.3g}, largest share of nu_1 used = "
           f"{cert.ratio:.3g}")
     assert cert.checks > 80 * 5 * 3 and cert.holds, cert.worst
@@ -338,8 +338,8 @@ def test_plant_config_refuses_a_factory_that_overrides_the_arm(default, tmp_path
     rod = tmp_path / "rod.toml"
     rod.write_text('[arm]\nmass_model = "rod"\n')
     with pytest.raises(ParameterError, match="sets its own"):
-        plant_from_config(loaded, p, rod, lambda _: paper_2link(Params()), build_dir=loaded.build_dir)
+        plant_from_config(loaded.with_settings(p), rod, lambda _: paper_2link(Params()), build_dir=loaded.build_dir)
     bad = tmp_path / "bad.toml"
     bad.write_text("[arm]\nmasses = [1.0, 0.5]\n")
     with pytest.raises(ParameterError, match=f"--plant-config {bad}: unknown parameter arm.masses"):
-        plant_from_config(loaded, p, bad, paper_2link, build_dir=loaded.build_dir)
+        plant_from_config(loaded.with_settings(p), bad, paper_2link, build_dir=loaded.build_dir)

@@ -57,8 +57,8 @@ def forget_models() -> None:
     _LOADED.clear()
 
 
-def model_for(model: str, overrides: Mapping[str, Any], build_dir: str | None, backend: str) -> tuple[LoadedModel, Params]:
-    """The loaded model and its parameters for ``overrides`` (each build loaded once per process)."""
+def model_for(model: str, overrides: Mapping[str, Any], build_dir: str | None, backend: str) -> LoadedModel:
+    """The loaded model for ``overrides``, run with their settings (each build loaded once per process)."""
     text = json.dumps(overrides, sort_keys=True)
     if (model, text) not in _SPECS:
         _SPECS[(model, text)] = model_spec(model, Params.from_dict(overrides))
@@ -70,7 +70,7 @@ def model_for(model: str, overrides: Mapping[str, Any], build_dir: str | None, b
         _LOADED[key] = load(spec, backend=backend, build_dir=build_dir)
         while len(_LOADED) > MAX_LOADED:
             _LOADED.popitem(last=False)
-    return _LOADED[key], spec.params
+    return _LOADED[key].with_settings(spec.params.settings)
 
 
 def run_spec(spec: Mapping[str, Any]) -> RunSpec:
@@ -81,19 +81,19 @@ def run_spec(spec: Mapping[str, Any]) -> RunSpec:
                    plant=spec.get("plant") or "model")
 
 
-def envelope_of(loaded: LoadedModel, params: Params):
+def envelope_of(loaded: LoadedModel):
     """The envelope of a run's build (computed once per build, sample time and search, and kept beside
     the builds: :func:`cogsym.certify.envelope.envelope_for`); None where none can be searched
     (:func:`cogsym.certify.envelope.why_no_envelope`: the CasADi backend, no hard speed barrier)."""
     from cogsym.certify.envelope import envelope_for, why_no_envelope
 
-    return envelope_for(loaded, params)[0] if why_no_envelope(loaded) is None else None
+    return envelope_for(loaded)[0] if why_no_envelope(loaded) is None else None
 
 
 def simulate_row(spec: Mapping[str, Any], build_dir: str | None = None, backend: str = "c") -> Trajectory:
     """Simulate the run a campaign row describes (what ``cogsym simulate --from-row`` does)."""
-    loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
-    return simulate(loaded, params, run_spec(spec), loop="auto", envelope=envelope_of(loaded, params))
+    loaded = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
+    return simulate(loaded, None, run_spec(spec), loop="auto", envelope=envelope_of(loaded))
 
 
 def outcomes(tr: Trajectory) -> dict[str, Any]:
@@ -140,10 +140,10 @@ def run_batch(specs: list[dict[str, Any]], build_dir: str | None = None, backend
         t0 = time.perf_counter()
         loaded = None
         try:
-            loaded, params = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
-            envelope = envelope_of(loaded, params)
+            loaded = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
+            envelope = envelope_of(loaded)
             t0 = time.perf_counter()  # the run's own time: its build's load (once per process) is not a run's
-            tr = simulate(loaded, params, run_spec(spec), loop="auto", envelope=envelope)
+            tr = simulate(loaded, None, run_spec(spec), loop="auto", envelope=envelope)
             row = dict(spec) | outcomes(tr) | {"error": ""}
         except Exception as exc:  # recorded, not raised: one bad run must not lose the batch
             build = loaded.build.source.tag if loaded is not None and loaded.build is not None else ""

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from cogsym.declare.params import TAU_H_LIMIT, Params, Section, check_tau_h_max, nonempty_all, param, read_toml
-from cogsym.declare.registry import checked_model_spec
+from cogsym.declare.registry import model_spec
 from cogsym.declare.urdf import UrdfArm
 from cogsym.errors import CogsymError, ParameterError
 from cogsym.sim.humans import HUMANS
@@ -386,7 +386,7 @@ def campaign_from_dict(data: Mapping[str, Any], base: Mapping[str, Any], *, name
         for point in points:
             overrides = _merge(base, point.nested())
             try:  # a factory that sets a value itself would run another one: refused
-                spec = checked_model_spec(model, overrides)
+                spec = model_spec(model, overrides=overrides)
             except CogsymError as exc:
                 where = f"parameter point {point.label()}" if model in str(exc) else f"model {model!r} at {point.label()}"
                 raise ParameterError(f"campaign, {where}: {exc}") from None

@@ -48,7 +48,7 @@ from cogsym.compile.runtime import Batched, LoadedModel
 from cogsym.control.fast import FastStep
 from cogsym.certify.physical import physical_limit, sampled_limit
 from cogsym.declare.derive import two_digits_down
-from cogsym.declare.params import Params, mass_corners
+from cogsym.declare.params import Params, Settings, mass_corners
 from cogsym.errors import ControlError, ModelError
 from cogsym.files import locked, write_text
 from cogsym.integrate import hold_path
@@ -300,14 +300,14 @@ def _in_operating_set(pieces: _Pieces, x: np.ndarray, alpha: np.ndarray) -> np.n
     return np.all(out >= 0, axis=0)
 
 
-def _with_references(rng, x: np.ndarray, alpha: np.ndarray, n: int, params: Params) -> _States:
+def _with_references(rng, x: np.ndarray, alpha: np.ndarray, n: int) -> _States:
     count = len(alpha)
     q, qd = x[:, :n], x[:, n : 2 * n]
     return _States(x, alpha, q + rng.normal(0.0, 0.3, (count, n)), qd + rng.normal(0.0, 1.0, (count, n)),
                    rng.normal(0.0, 3.0, (count, n)), rng.uniform(0.0, 1.0, count), rng.integers(0, 2, count) > 0)
 
 
-def sample_operating_set(loaded: LoadedModel, params: Params, count: int, rng) -> _States:
+def sample_operating_set(loaded: LoadedModel, count: int, rng) -> _States:
     """About ``count`` states of the operating set C with step inputs (module docstring): joint
     angles uniform in the joints' ranges (+-pi where a joint has none), speed directions uniform on
     the sphere at the speed bound (half of them) or inside it, a third of them moved onto psi_1 = 0 of
@@ -315,6 +315,7 @@ def sample_operating_set(loaded: LoadedModel, params: Params, count: int, rng) -
     the rows leave a direction to (:func:`_onto_bound`); alpha at eps, at 1 - eps or uniform between;
     only states of C kept."""
     pieces = _pieces(loaded)
+    params = loaded.params
     n = loaded.model.system.n
     eps = params.authority.eps
     lo, hi = _joint_box(loaded)
@@ -343,7 +344,7 @@ def sample_operating_set(loaded: LoadedModel, params: Params, count: int, rng) -
                 rows[rng.integers(0, k, pair.size), pair] = True
             x = _onto_bound(pieces, _onto(pieces, x, alpha, rows, n), alpha, rows, scale == 1.0, n, rng)
         keep = _in_operating_set(pieces, x, alpha)
-        parts.append(_with_references(rng, x[keep], alpha[keep], n, params))
+        parts.append(_with_references(rng, x[keep], alpha[keep], n))
         total += int(keep.sum())
     states = _States.concat(parts)
     return states.take(np.arange(min(count, len(states))))
@@ -415,12 +416,12 @@ def _least_bounds(stepper: _Stepper, states: _States, strata: np.ndarray, keep: 
     return np.where(hi > 0.0, lo, 0.0)
 
 
-def _perturb(loaded: LoadedModel, params: Params, pieces: _Pieces, base: _States, sigma: float, rng) -> _States:
+def _perturb(loaded: LoadedModel, pieces: _Pieces, base: _States, sigma: float, rng) -> _States:
     """Nearby states of C: angles and speeds moved by ``sigma`` (relative to their ranges), alpha moved
     by sigma / 2 within [eps, 1 - eps]; a state's speeds are put back onto the boundaries of C its base
     state lies on (the speed bound, psi_1 = 0 of a position row), where bounds are least at such states."""
     n = loaded.model.system.n
-    eps = params.authority.eps
+    eps = loaded.params.authority.eps
     lo, hi = _joint_box(loaded)
     x = base.x.copy()
     m = len(base)
@@ -439,7 +440,7 @@ def _perturb(loaded: LoadedModel, params: Params, pieces: _Pieces, base: _States
         rows = np.abs(v0) <= ACTIVE_TOL * (1.0 + np.abs(v0).max(axis=0))
         x = _onto_bound(pieces, _onto(pieces, x, alpha, rows, n), alpha, rows, on_bound, n, rng)
     keep = _in_operating_set(pieces, x, alpha)
-    moved = _with_references(rng, x[keep], alpha[keep], n, params)
+    moved = _with_references(rng, x[keep], alpha[keep], n)
     return moved
 
 
@@ -466,10 +467,10 @@ class HoldCertificate:
         return self.psi_min >= -CERT_TOL
 
 
-def _plants(loaded: LoadedModel, params: Params, rng, limit: int = 16) -> np.ndarray:
+def _plants(loaded: LoadedModel, rng, limit: int = 16) -> np.ndarray:
     """The plants a hold is checked on: the model, and the corners of the mass box (all of them up to
     ``limit``, else the two uniform ones and random others)."""
-    n, r = loaded.model.system.n, params.uncertainty.masses_rel
+    n, r = loaded.model.system.n, loaded.params.uncertainty.masses_rel
     if r == 0.0 or not loaded.model.spec.robot.has_link_dynamics():
         return np.ones((1, n))
     corners = np.array(mass_corners(n, r)) if 2**n <= limit else np.vstack(
@@ -477,7 +478,7 @@ def _plants(loaded: LoadedModel, params: Params, rng, limit: int = 16) -> np.nda
     return np.vstack([np.ones(n), corners])
 
 
-def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: float, dt: float,
+def hold_certificate(loaded: LoadedModel, states: _States, tau: float, dt: float,
                      *, seed: int = 0, substeps: int = CERT_SUBSTEPS) -> HoldCertificate:
     """Integrate the hold from each state with the compiled step's input held, on the model and the
     corners of its mass box, under three human programs per hard row i (the torque that lowers psi_i
@@ -517,7 +518,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
     psi_plus = np.maximum(psi_k, 0.0)
     nu_1 = nu_sd - np.maximum(0.0, class_k - psi_plus / dt)  # dt / 2 max(0, -Q) of a position row
     position = ~np.asarray(model.speed_rows)[hard]  # the speed rows' claim is their end-of-hold bound: psi alone
-    plants = _plants(loaded, params, rng)
+    plants = _plants(loaded, rng)
     programs = ("worst", "held", "reversed")
     P = len(plants) * len(programs) * len(hard)
     # every (state, plant, program, row) is a column of one batch
@@ -589,7 +590,7 @@ def hold_certificate(loaded: LoadedModel, params: Params, states: _States, tau: 
 # the search
 
 
-def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau: float, dt: float) -> tuple[list, dict]:
+def _diagnose(loaded: LoadedModel, states: _States, k: int, tau: float, dt: float) -> tuple[list, dict]:
     """What limits the envelope at state k just above ``tau``: the hard rows that conflict there and
     whether the torque limit binds (robust_feasibility), as parameters a user can change."""
     from cogsym.control.base import StepInputs
@@ -597,7 +598,8 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     from cogsym.certify.feasibility import robust_feasibility
 
     above = tau + 2 * float(resolution(tau))
-    ctrl = CbfQpController(loaded, params, tau_h_max=above)
+    params = loaded.params
+    ctrl = CbfQpController(loaded, tau_h_max=above)
     inp = StepInputs(states.x[k], float(states.alpha[k]), float(states.c_task[k]), 0.0, bool(states.disturbed[k]),
                      states.q_d[k], states.qd_d[k], states.qdd_d[k])
     hard = [d for d in loaded.model.derived if d.barrier.hard]
@@ -633,29 +635,33 @@ def _diagnose(loaded: LoadedModel, params: Params, states: _States, k: int, tau:
     return limited, witness
 
 
-def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[..., None] | None = None) -> Envelope:
-    """The envelope of ``loaded`` at ``params.sim.dt_s``, searched as ``params.envelope`` says (module
+def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = None, *,
+                     progress: Callable[..., None] | None = None) -> Envelope:
+    """The envelope of ``loaded`` run with ``settings`` (:meth:`LoadedModel.with_settings`) at their
+    ``sim.dt_s``, searched as their ``envelope`` says (module
     docstring). ``progress(message, step=None)`` hears of each stage, and of each refinement round with
     ``step = (round, rounds)`` (a :class:`cogsym.progress.Stages`)."""
     pieces = _pieces(loaded)
     say = progress or (lambda msg, step=None: None)
+    loaded = loaded.with_settings(settings, caller="compute_envelope")
+    params = loaded.params
     dt = params.sim.dt_s
-    settings = params.envelope
-    samples, refine_states, refine_rounds = int(settings.samples), int(settings.refine_states), int(settings.refine_rounds)
-    rng = np.random.default_rng(int(settings.seed))
+    search = params.envelope
+    samples, refine_states, refine_rounds = int(search.samples), int(search.refine_states), int(search.refine_rounds)
+    rng = np.random.default_rng(int(search.seed))
     stepper = _Stepper(loaded, dt)
     say(f"sampling {samples} states of the operating set")
-    states = sample_operating_set(loaded, params, samples, rng)
-    plants = _plants(loaded, params, np.random.default_rng(int(settings.seed)))
-    phys = physical_limit(loaded, params, plants, chain=pieces.chain, joint_box=_joint_box(loaded),
-                          seed=int(settings.seed))
-    sampled = sampled_limit(loaded, params, plants, chain=pieces.chain, joint_box=_joint_box(loaded),
-                            seed=int(settings.seed))
+    states = sample_operating_set(loaded, samples, rng)
+    plants = _plants(loaded, np.random.default_rng(int(search.seed)))
+    phys = physical_limit(loaded, plants, chain=pieces.chain, joint_box=_joint_box(loaded),
+                          seed=int(search.seed))
+    sampled = sampled_limit(loaded, plants, chain=pieces.chain, joint_box=_joint_box(loaded),
+                            seed=int(search.seed))
     say(phys.sentence())
     say(sampled.sentence())
     if phys.limited:  # its witness is a state of C where no bound above the limit can succeed
         states = _States.concat([states, _with_references(rng, np.array([phys.x]), np.array([phys.alpha]),
-                                                          loaded.model.system.n, params)])
+                                                          loaded.model.system.n)])
     say(f"searching the bound at {len(states)} states")
     eps = params.authority.eps
     # the worst states of each stratum of alpha (near eps, between, near 1 - eps), whose valleys differ:
@@ -671,7 +677,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
             break
         order = [np.flatnonzero(strata == k)[np.argsort(best[strata == k])] for k in range(3)]
         worst = np.concatenate([o[: refine_states // 3 + 1] for o in order])
-        moved = _perturb(loaded, params, pieces, states.take(worst), sigma, rng)
+        moved = _perturb(loaded, pieces, states.take(worst), sigma, rng)
         if len(moved):
             ceiling = np.array([best[o[keep - 1]] if len(o) >= keep else TAU_CAP for o in order])
             moved_strata = _strata(moved.alpha, eps)
@@ -683,7 +689,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
         sigma *= REFINE_DECAY
     tau_env = float(best.min())
     k = int(np.argmin(best))
-    limited, witness = _diagnose(loaded, params, states, k, tau_env, dt)
+    limited, witness = _diagnose(loaded, states, k, tau_env, dt)
     for limit in (phys, sampled):  # no bound above either is guaranteed
         if limit.limited and limit.tau_h_max <= tau_env + float(resolution(tau_env)):
             limited = [limit.sentence()] + limited
@@ -692,9 +698,9 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     physical = phys.to_dict()
     say(f"hold certificate at {tau_env:.3f} N m")
     worst = np.argsort(best)[: min(len(best), HOLD_WORST)]
-    rand = rng.choice(len(best), size=min(len(best), int(settings.hold_states)), replace=False)
-    cert = hold_certificate(loaded, params, states.take(np.unique(np.concatenate([worst, rand]))), tau_env, dt,
-                            seed=int(settings.seed))
+    rand = rng.choice(len(best), size=min(len(best), int(search.hold_states)), replace=False)
+    cert = hold_certificate(loaded, states.take(np.unique(np.concatenate([worst, rand]))), tau_env, dt,
+                            seed=int(search.seed))
     if not cert.holds:
         w = cert.worst
         rows = ("the hold rows" if params.safety.sampled_data_margin
@@ -706,7 +712,7 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
     return Envelope(model=loaded.model.name, build=loaded.build.source.tag, tau_h_max_guaranteed=round(tau_env, 6),
                     masses_rel=params.uncertainty.masses_rel, dt=dt, limited_by=limited, witness=witness,
                     states=visited, hold_psi_min=cert.psi_min, hold_ratio=cert.ratio, hold_checks=cert.checks,
-                    settings=settings.to_dict() | {"tau_cap": TAU_CAP, "resolution": RESOLUTION,
+                    settings=search.to_dict() | {"tau_cap": TAU_CAP, "resolution": RESOLUTION,
                                                    "resolution_rel": RESOLUTION_REL, "resolution_floor": RESOLUTION_FLOOR,
                                                    "version": SEARCH_VERSION},
                     tau_h_max_physical=physical["tau_h_max_physical"], physical=physical,
@@ -717,21 +723,23 @@ def compute_envelope(loaded: LoadedModel, params: Params, *, progress: Callable[
 # the cache: one envelope per build, sample time and settings
 
 
-def envelope_path(loaded: LoadedModel, params: Params) -> Path:
-    """Where the envelope of this build, sample time and search is kept (beside the builds)."""
+def envelope_path(loaded: LoadedModel) -> Path:
+    """Where the envelope of this build, its settings' sample time and search is kept (beside the builds)."""
+    params = loaded.params
     key = json.dumps({"dt": params.sim.dt_s, "envelope": params.envelope.to_dict(), "version": SEARCH_VERSION},
                      sort_keys=True)
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     return Path(loaded.build_dir) / "envelopes" / f"{loaded.build.source.tag}-{digest}.json"
 
 
-def envelope_for(loaded: LoadedModel, params: Params, *,
+def envelope_for(loaded: LoadedModel, settings: Settings | Params | None = None, *,
                  progress: Callable[..., None] | None = None) -> tuple[Envelope, bool]:
     """The envelope of ``loaded`` (computed, or read from :func:`envelope_path`) and whether it was read.
     Concurrent callers (a campaign's workers) compute it once: the first holds a lock while it does."""
+    loaded = loaded.with_settings(settings, caller="envelope_for")
     if (reason := why_no_envelope(loaded)) is not None:
         raise ModelError(reason)
-    path = envelope_path(loaded, params)
+    path = envelope_path(loaded)
     path.parent.mkdir(parents=True, exist_ok=True)
     with locked(path.with_suffix(".lock")):
         if path.is_file():
@@ -739,7 +747,7 @@ def envelope_for(loaded: LoadedModel, params: Params, *,
                 return Envelope(**json.loads(path.read_text())), True
             except (json.JSONDecodeError, TypeError, OSError):
                 pass  # a damaged or older record is computed again
-        env = compute_envelope(loaded, params, progress=progress)
+        env = compute_envelope(loaded, progress=progress)
         write_text(path, json.dumps(env.to_dict(), indent=1) + "\n")
     return env, False
 

@@ -130,7 +130,7 @@ def _boundary(model, d, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple
     return Q[ok], g.T[ok]
 
 
-def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, joint_box: tuple,
+def physical_limit(loaded, plants: np.ndarray, *, chain: cs.Function, joint_box: tuple,
                    samples: int = 400, seed: int = 0) -> PhysicalLimit:
     """The physical limit of the module docstring over ``samples`` boundary states per barrier and the
     ``plants`` (rows of link-mass factors). ``chain`` (x, alpha -> every hard chain element) and
@@ -138,7 +138,7 @@ def physical_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, jo
     model = loaded.model
     system = model.system
     n = system.n
-    alpha = 1.0 - params.authority.eps
+    alpha = 1.0 - loaded.params.authority.eps
     T = (1.0 - alpha) * np.asarray(model.tau_r_max(alpha), float)
     barriers = _position_barriers(model)
     none = PhysicalLimit(float("inf"), "", (), alpha, tuple(np.ones(n)), 0.0, 0.0, 0.0, 0)
@@ -208,7 +208,7 @@ class SampledLimit(_Limit):
                 "joint": self.joint, "per_Nm": self.per_Nm, "states": self.states, "sentence": self.sentence()}
 
 
-def sampled_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, joint_box: tuple,
+def sampled_limit(loaded, plants: np.ndarray, *, chain: cs.Function, joint_box: tuple,
                   samples: int = 400, seed: int = 0) -> SampledLimit:
     """The human-torque bound above which no controller sampled at dt keeps a speed barrier
     h = c - qd' W qd >= 0 (S = W^1/2: the set ||S qd|| <= sqrt(c), of width 2 sqrt(c) in every direction of S qd).
@@ -227,8 +227,8 @@ def sampled_limit(loaded, params, plants: np.ndarray, *, chain: cs.Function, joi
     model = loaded.model
     system = model.system
     n = system.n
-    alpha = 1.0 - params.authority.eps
-    dt = params.sim.dt_s
+    alpha = 1.0 - loaded.params.authority.eps
+    dt = loaded.params.sim.dt_s
     speeds = [(d, f) for d in model.derived if d.barrier.hard and d.barrier.kind == "velocity"
               for f in [speed_form(d, system)] if f is not None]
     none = SampledLimit(float("inf"), "", (), alpha, tuple(np.ones(n)), dt, "", 0.0, 0)

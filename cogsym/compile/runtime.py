@@ -20,6 +20,7 @@ each input and output, and a zero-argument call that evaluates in place
 from __future__ import annotations
 
 import os
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -31,7 +32,7 @@ from cogsym.codegen.functions import Layout
 from cogsym.compile.builds import BuildInfo, default_build_dir, ensure_build, load_module
 from cogsym.compile.toolchain import Toolchain
 from cogsym.declare.spec import ModelSpec
-from cogsym.declare.params import Params
+from cogsym.declare.params import BOUND_FIELDS, RUNTIME_ONLY, Params, Settings
 from cogsym.errors import BuildError, ModelError, ParameterError
 from cogsym.progress import ticking
 from cogsym.symbolic.model import Model, build_model
@@ -221,25 +222,41 @@ class LoadedModel:
     #: where this model's builds (and its MPC oracles) live (:func:`~cogsym.compile.builds.default_build_dir`)
     build_dir: Path | None = None
 
-    def params_or_built(self, params: Params | None) -> Params:
-        """``params`` checked against the build (:meth:`check_params`), or, if None, the parameters
-        the model was built from: what a controller of this model runs with."""
-        if params is None:
-            return self.model.spec.params
-        self.check_params(params)
-        return params
+    #: the run-time half of its parameters (None: those it was built with)
+    settings: Settings | None = None
 
-    def check_params(self, params: Params) -> None:
-        """Refuse parameters other than those the model was built from, except the ones
-        read at run time (:data:`~cogsym.declare.params.RUNTIME_ONLY`)."""
-        built = self.model.spec.params.compiled_part()
-        for sec, fields in params.compiled_part().items():
-            for key, value in fields.items():
-                if built[sec][key] != value:
-                    raise ParameterError(
-                        f"{sec}.{key} = {value!r}, but model {self.model.name!r} was built with {built[sec][key]!r}: "
-                        "build the model from the same parameters (load(<model factory>(params)))"
-                    )
+    @property
+    def params(self) -> Params:
+        """The parameters it runs with: the compiled half it was built from, the run-time half of
+        :meth:`with_settings` (by default its own)."""
+        built = self.model.spec.params
+        return built if self.settings is None else built.with_settings(self.settings)
+
+    def with_settings(self, settings: Settings | Params | None, *, caller: str = "") -> "LoadedModel":
+        """This model run with ``settings``: a :class:`~cogsym.declare.params.Settings`, or a Params
+        whose compiled half is the build's (a value that would change the build is refused, naming
+        it and how to rebuild), or None (its own)."""
+        where = f"{caller}: " if caller else ""
+        if settings is None:
+            return self
+        if isinstance(settings, Params):
+            built = self.model.spec.params.compiled_part()
+            for sec, fields in settings.compiled_part().items():
+                for key, value in fields.items():
+                    if built[sec][key] != value:
+                        raise ParameterError(
+                            f"{where}{sec}.{key} = {value!r} changes the build: model {self.model.name!r} was built with "
+                            f"{built[sec][key]!r}, and only the run-time settings "
+                            f"([{'], ['.join(k for k, v in RUNTIME_ONLY.items() if v is None)}], "
+                            f"safety.{', safety.'.join(BOUND_FIELDS)}) can differ; build the model with it: "
+                            f"load(model_spec({self.model.name!r}, params)), or on the command line --config FILE "
+                            "with the value in it (every command builds what it needs)")
+            settings = settings.settings
+        if not isinstance(settings, Settings):
+            raise TypeError(f"{where}settings = {settings!r} is a {type(settings).__name__}; expected cogsym.Settings, "
+                            "cogsym.Params or None (the other arguments are keyword-only)")
+        self.model.spec.params.with_settings(settings)  # a ParameterError where the sample time does not meet the gains
+        return dataclasses.replace(self, settings=settings)
 
     def mapped(self, short: str, count: int) -> Batched:
         """The model's Function ``short`` over ``count`` columns at once, on numpy arrays (:class:`Batched`):

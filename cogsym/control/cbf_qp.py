@@ -60,7 +60,7 @@ from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.qp import CbfQp
 from cogsym.declare.barriers import relaxation_levels
-from cogsym.declare.params import Params
+from cogsym.declare.params import Params, Settings
 from cogsym.errors import ParameterError
 from cogsym.symbolic.margins import BLEND_STEPS, MARGIN_OVERSHOOT, MARGIN_SOLVES
 from cogsym.status import Status
@@ -80,13 +80,15 @@ def _margin_tol(A: np.ndarray, b: np.ndarray, u: np.ndarray) -> np.ndarray:
 class CbfQpController(Controller):
     """The CBF-QP shared controller of one model and method, clarabel solving (24).
 
-    ``CbfQpController(loaded, params, method=..., tau_h_max=...)``: ``params`` default to those the
-    model was built from, ``tau_h_max`` to ``params.safety.tau_h_max_Nm``."""
+    ``CbfQpController(loaded, settings=None, method=..., tau_h_max=...)``: ``settings`` (run-time
+    :class:`~cogsym.declare.params.Settings`, :meth:`LoadedModel.with_settings`) default to the model's
+    own, ``tau_h_max`` to their ``tau_h_max_Nm``."""
 
-    def __init__(self, loaded: LoadedModel, params: Params | None = None, *, method: str = "proposed",
+    def __init__(self, loaded: LoadedModel, settings: Settings | Params | None = None, *, method: str = "proposed",
                  tau_h_max: float | None = None):
-        params = loaded.params_or_built(params)
-        tau_h_max = params.safety.tau_h_max_Nm if tau_h_max is None else tau_h_max
+        loaded = loaded.with_settings(settings, caller="CbfQpController")
+        params = loaded.params
+        tau_h_max = params.settings.bound(tau_h_max)
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
         system = loaded.model.system

@@ -30,7 +30,7 @@ from cogsym.compile.builds import load_module
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult, check_step_inputs
 from cogsym.control.cbf_qp import METHODS
-from cogsym.declare.params import Params, check_tau_h_max
+from cogsym.declare.params import Params, Settings, check_tau_h_max
 from cogsym.errors import ControlInputError, ModelError, ParameterError, UnguardedInputError
 from cogsym.status import SOLVED_BITS, Status
 
@@ -89,16 +89,17 @@ class StepBatch:
 class FastStep(CompiledModel, Controller):
     """The compiled control step of one model and method (see the module docstring).
 
-    ``FastStep(loaded, params, method=..., tau_h_max=..., dt=...)``, like every controller:
-    ``params`` default to those the model was built from, ``tau_h_max`` to
-    ``params.safety.tau_h_max_Nm`` and ``dt`` to ``params.sim.dt_s``. ``strict`` (default):
+    ``FastStep(loaded, settings=None, method=..., tau_h_max=..., dt=...)``, like every controller:
+    ``settings`` (run-time :class:`~cogsym.declare.params.Settings`) default to the model's own,
+    ``tau_h_max`` to their ``tau_h_max_Nm`` and ``dt`` to their ``sim.dt_s``. ``strict`` (default):
     the plain call :meth:`u` raises :class:`~cogsym.errors.UnguardedInputError` for an input
     that carries no guarantee (see the module docstring)."""
 
-    def __init__(self, loaded: LoadedModel, params: Params | None = None, *, method: str = "proposed",
+    def __init__(self, loaded: LoadedModel, settings: Settings | Params | None = None, *, method: str = "proposed",
                  tau_h_max: float | None = None, dt: float | None = None, strict: bool = True):
-        params = loaded.params_or_built(params)
-        tau_h_max = params.safety.tau_h_max_Nm if tau_h_max is None else tau_h_max
+        loaded = loaded.with_settings(settings, caller="FastStep")
+        params = loaded.params
+        tau_h_max = params.settings.bound(tau_h_max)
         dt = params.sim.dt_s if dt is None else dt
         if method not in METHODS:
             raise ParameterError(f"method = {method!r}: the compiled step runs {', '.join(METHODS)}")

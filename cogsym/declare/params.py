@@ -619,6 +619,46 @@ class EnvelopeParams(Section):
 RUNTIME_ONLY: dict[str, tuple[str, ...] | None] = {"sim": None, "scenario": None, "mpc": None, "envelope": None,
                                                    "safety": ("tau_h_max_Nm", "tau_h_max_rule")}
 
+#: the human-torque bound's fields of the safety section, a run's choice (:data:`RUNTIME_ONLY`)
+BOUND_FIELDS = RUNTIME_ONLY["safety"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Settings:
+    """What a run chooses and no build compiles (:data:`RUNTIME_ONLY`): the loop (``sim``), the
+    scenario, the MPC, the envelope search, and the human-torque bound of a run that gives none
+    (``tau_h_max_Nm``, ``tau_h_max_rule``, the fields of ``[safety]`` of the same names). One TOML
+    file holds both halves; :attr:`Params.settings` is a parameter set's own, and
+    ``LoadedModel.with_settings`` runs a built model with others."""
+
+    sim: SimParams = field(default_factory=SimParams)
+    scenario: ScenarioParams = field(default_factory=ScenarioParams)
+    mpc: MpcParams = field(default_factory=MpcParams)
+    envelope: EnvelopeParams = field(default_factory=EnvelopeParams)
+    tau_h_max_Nm: float = 1.0
+    tau_h_max_rule: str = "given"
+
+    def __post_init__(self) -> None:
+        for name, cls in (("sim", SimParams), ("scenario", ScenarioParams), ("mpc", MpcParams),
+                          ("envelope", EnvelopeParams)):
+            if not isinstance(getattr(self, name), cls):
+                raise ParameterError(f"Settings.{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        if (why := check_tau_h_max(self.tau_h_max_Nm)) is not None:
+            raise ParameterError(f"safety.tau_h_max_Nm = {self.tau_h_max_Nm!r}: {why}")
+        object.__setattr__(self, "tau_h_max_Nm", float(self.tau_h_max_Nm))
+        if self.tau_h_max_rule not in ("given", "envelope"):
+            raise ParameterError(f"safety.tau_h_max_rule = {self.tau_h_max_rule!r}: expected \"given\" or \"envelope\"")
+
+    def bound(self, tau_h_max: float | None = None) -> float:
+        """The human-torque bound of a run: ``tau_h_max`` where one is given, else ``tau_h_max_Nm``."""
+        return self.tau_h_max_Nm if tau_h_max is None else float(tau_h_max)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The settings as parameter sections (what ``Params.from_dict`` reads)."""
+        return {"sim": self.sim.to_dict(), "scenario": self.scenario.to_dict(), "mpc": self.mpc.to_dict(),
+                "envelope": self.envelope.to_dict(), "safety": {k: getattr(self, k) for k in BOUND_FIELDS}}
+
+
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams,
     "safety": SafetyParams,
@@ -691,6 +731,19 @@ class Params:
                 continue
             out[sec] = {k: v for k, v in fields.items() if k not in skip}
         return out
+
+    @property
+    def settings(self) -> Settings:
+        """This parameter set's run-time half (:class:`Settings`)."""
+        return Settings(sim=self.sim, scenario=self.scenario, mpc=self.mpc, envelope=self.envelope,
+                        **{k: getattr(self.safety, k) for k in BOUND_FIELDS})
+
+    def with_settings(self, settings: Settings) -> "Params":
+        """These parameters with their run-time half replaced by ``settings`` (validated again: the
+        sample time meets the gains)."""
+        bound = {k: getattr(settings, k) for k in BOUND_FIELDS}
+        return dataclasses.replace(self, sim=settings.sim, scenario=settings.scenario, mpc=settings.mpc,
+                                   envelope=settings.envelope, safety=dataclasses.replace(self.safety, **bound))
 
     def override(self, **sections: Mapping[str, Any]) -> "Params":
         """``params.override(arm={"masses_kg": (1.2, 0.5)})``: a validated copy."""

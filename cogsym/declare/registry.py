@@ -227,19 +227,52 @@ def model_factory(name: str) -> Callable[..., ModelSpec]:
                          "or give package.module:function for your own") from None
 
 
-def model_spec(name: str, params: Params | None = None) -> ModelSpec:
-    """Model ``name`` (see :func:`model_factory`) declared from the base parameters ``params``;
-    its own parameters (``spec.params``) are what every command then uses."""
+def model_spec(name: str, params: Params | None = None, *, overrides: Mapping[str, Mapping] | None = None) -> ModelSpec:
+    """Model ``name`` (see :func:`model_factory`: a registered name, ``path/file.py:function`` or
+    ``package.module:function``) declared from the base parameters ``params`` with ``overrides``
+    (tables of parameter values, e.g. a ``--config`` file's) on top; its own parameters
+    (``spec.params``) are what every command then uses.
+
+    A value of ``overrides`` that the model's factory replaces with its own (a registered arm's
+    obstacles, circle, ``sim.dt_s``, ``mpc.hessian`` or ``control.qp_metric``, planar_3link's obstacle
+    radius), and any [arm] value but ``gravity_m_s2`` for a robot that is not a PlanarArm (a URDF arm's
+    masses and lengths are the URDF's), is refused: a run would silently replace it. The error names
+    the value and the way out. (An arm from a URDF alone is :func:`urdf_spec`.)"""
+    asked = params if overrides is None else Params.from_dict(overrides, params)
     factory = model_factory(name)
     try:
-        spec = factory(params)
+        spec = factory(asked)
     except (ModelError, ValueError):  # cogsym's own errors (a bad declaration) say what is wrong already
         raise
     except Exception as exc:
         raise ModelError(f"--model {name}: the factory raised {type(exc).__name__}: {exc}") from exc
     if not isinstance(spec, ModelSpec):
         raise ModelError(f"--model {name}: the factory returned {type(spec).__name__}, not a ModelSpec")
+    if overrides is not None:
+        _refuse_replaced(name, overrides, asked, spec)
     return spec
+
+
+def _refuse_replaced(name: str, overrides: Mapping[str, Mapping], asked: Params, spec: ModelSpec) -> None:
+    """The check of :func:`model_spec`'s ``overrides``: each value given is the one declared."""
+    if not isinstance(spec.robot, PlanarArm):
+        unused = sorted(set(overrides.get("arm", {})) - {"gravity_m_s2"})
+        if unused:
+            raise ParameterError(f"model {name!r} is not a planar arm (its robot is a {type(spec.robot).__name__}), "
+                                 f"so arm.{unused[0]} would not be used: its masses and lengths come from its own "
+                                 "declaration (a URDF's); only arm.gravity_m_s2 applies")
+    for sec, values in overrides.items():
+        for key in values:
+            got, want = getattr(getattr(spec.params, sec), key), getattr(getattr(asked, sec), key)
+            if got != want and urdf_table(name) is not None:
+                raise ParameterError(f"{sec}.{key} = {want!r}: cogsym derives it for an arm from its URDF ({got!r}); "
+                                     f"give it in the arm's [robot] table as params.{sec}.{key} (a --config's own "
+                                     "value on the command line is moved there; in a campaign, name the model "
+                                     "with cogsym.urdf_model_name of that table)")
+            if got != want:
+                raise ParameterError(f"model {name!r} sets {sec}.{key} itself ({got!r}), so {want!r} would not be "
+                                     "run; declare a model of your own (a factory path/file.py:function, for an "
+                                     "arm with cogsym.arm_spec) to vary it")
 
 
 def describe_model(name: str, params: Params | None = None) -> str:
@@ -285,31 +318,3 @@ def describe_model(name: str, params: Params | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def checked_model_spec(name: str, overrides: Mapping[str, Mapping], base: Params | None = None) -> ModelSpec:
-    """:func:`model_spec` of ``overrides`` (tables of parameter values, e.g. a ``--config`` file's)
-    on ``base``, refusing any value the model's factory replaces with its own (a registered arm's
-    obstacles, circle, ``sim.dt_s``, ``mpc.hessian`` or ``control.qp_metric``, planar_3link's obstacle
-    radius), which a run would silently replace with the factory's; and any [arm] value but ``gravity_m_s2`` for a
-    robot that is not a PlanarArm (a URDF arm's masses and lengths are the URDF's). The error names
-    the value and the way out."""
-    asked = Params.from_dict(overrides, base)
-    spec = model_spec(name, asked)
-    if not isinstance(spec.robot, PlanarArm):
-        unused = sorted(set(overrides.get("arm", {})) - {"gravity_m_s2"})
-        if unused:
-            raise ParameterError(f"model {name!r} is not a planar arm (its robot is a {type(spec.robot).__name__}), "
-                                 f"so arm.{unused[0]} would not be used: its masses and lengths come from its own "
-                                 "declaration (a URDF's); only arm.gravity_m_s2 applies")
-    for sec, values in overrides.items():
-        for key in values:
-            got, want = getattr(getattr(spec.params, sec), key), getattr(getattr(asked, sec), key)
-            if got != want and urdf_table(name) is not None:
-                raise ParameterError(f"{sec}.{key} = {want!r}: cogsym derives it for an arm from its URDF ({got!r}); "
-                                     f"give it in the arm's [robot] table as params.{sec}.{key} (a --config's own "
-                                     "value on the command line is moved there; in a campaign, name the model "
-                                     "with cogsym.urdf_model_name of that table)")
-            if got != want:
-                raise ParameterError(f"model {name!r} sets {sec}.{key} itself ({got!r}), so {want!r} would not be "
-                                     "run; declare a model of your own (a factory path/file.py:function, for an "
-                                     "arm with cogsym.arm_spec) to vary it")
-    return spec

@@ -86,15 +86,15 @@ def plant_arm(params: Params, plant_params: Params) -> tuple[tuple[float, ...] |
     return (None if all(s == 1.0 for s in scale) else scale), not rest
 
 
-def plant_from_config(loaded: LoadedModel, params: Params, path, factory, *, backend: str = "c",
-                      build_dir=None):
-    """The plant of ``--plant-config FILE.toml`` (an ``[arm]`` table overriding the controller's
-    arm values for the plant only): ``(mass_scale, None)`` when only the masses differ (the
+def plant_from_config(loaded: LoadedModel, path, factory, *, backend: str = "c", build_dir=None):
+    """The plant of ``--plant-config FILE.toml`` (an ``[arm]`` table overriding the arm values of the
+    controller's model ``loaded`` for the plant only): ``(mass_scale, None)`` when only the masses differ (the
     controller's own model with other masses, both loops), else ``(None, ModelPlant)`` of a
     model built from ``factory`` with the plant's arm (Python loop). ``factory(params)`` is the
     model's factory (a ModelSpec from parameters)."""
     from cogsym.compile.runtime import load
 
+    params = loaded.params
     try:
         data = read_toml(path)
     except ParameterError as exc:

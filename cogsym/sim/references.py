@@ -76,34 +76,36 @@ def circle_path(params: Params, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     return p, pd, pdd
 
 
-def reference_for(loaded: LoadedModel, params: Params, t: np.ndarray) -> Reference:
-    """The scenario's reference in joint space for ``loaded``'s arm (see the module docstring)."""
+def reference_for(loaded: LoadedModel, t: np.ndarray) -> Reference:
+    """The scenario's reference in joint space for ``loaded``'s arm at the times ``t``, from its
+    settings' ``scenario`` (see the module docstring)."""
     robot = loaded.model.spec.robot
+    params = loaded.params
     if params.scenario.reference == "joint":
-        return joint_reference(loaded, params, t)
+        return joint_reference(loaded, t)
     dim_p = loaded.model.functions["kinematics"].size1_out("p")
     if len(params.scenario.ref_center_m) != dim_p:
         raise ParameterError(f"scenario.ref_center_m = {list(params.scenario.ref_center_m)}: model "
                              f"{loaded.model.name!r} moves its end effector in {dim_p}-D; give {dim_p} coordinates")
     if isinstance(robot, PlanarArm) and robot.n == 2:
         return circle_reference(params, t, robot.lengths)
-    return task_space_reference(loaded, params, *circle_path(params, t))
+    return task_space_reference(loaded, *circle_path(params, t))
 
 
-def _home(loaded: LoadedModel, params: Params, p0) -> np.ndarray:
+def _home(loaded: LoadedModel, p0) -> np.ndarray:
     """Where the inverse kinematics starts: the robot's home posture, or for a planar arm the
     elbow posture ``scenario.elbow`` pointing at the path's first point."""
     robot = loaded.model.spec.robot
     n = loaded.model.system.n
     if getattr(robot, "home", None) is not None:
         return np.asarray(robot.home, float)
-    sign = 1.0 if params.scenario.elbow == "down" else -1.0
+    sign = 1.0 if loaded.params.scenario.elbow == "down" else -1.0
     return np.concatenate([[np.arctan2(p0[1], p0[0])], np.full(n - 1, sign * 0.5)])
 
 
-def joint_reference(loaded: LoadedModel, params: Params, t: np.ndarray) -> Reference:
+def joint_reference(loaded: LoadedModel, t: np.ndarray) -> Reference:
     """q_d = q_0 + a sin(w t) on every joint with its derivatives (``scenario.reference = "joint"``)."""
-    s = params.scenario
+    s = loaded.params.scenario
     n = loaded.model.system.n
     robot = loaded.model.spec.robot
     q0 = np.asarray(robot.home, float) if getattr(robot, "home", None) is not None else np.zeros(n)
@@ -124,7 +126,7 @@ def joint_reference(loaded: LoadedModel, params: Params, t: np.ndarray) -> Refer
     return Reference(q, qd, qdd, p)
 
 
-def task_space_reference(loaded: LoadedModel, params: Params, p_d, pd_d, pdd_d) -> Reference:
+def task_space_reference(loaded: LoadedModel, p_d, pd_d, pdd_d) -> Reference:
     """Joint-space reference along the task-space path p_d (N, dim p) with its derivatives, by
     the model's kinematics (see the module docstring)."""
     n = loaded.model.system.n
@@ -138,7 +140,7 @@ def task_space_reference(loaded: LoadedModel, params: Params, p_d, pd_d, pdd_d) 
         return kin.outputs["p"][:d].copy(), kin.outputs["J"][:d].copy(), kin.outputs["Jdot_qd"][:d].copy()
 
     rest = np.zeros(n)
-    Q, failed = follow_path(lambda q: evaluate(q, rest)[:2], _home(loaded, params, p_d[0]), p_d, tol=IK_TOL_M,
+    Q, failed = follow_path(lambda q: evaluate(q, rest)[:2], _home(loaded, p_d[0]), p_d, tol=IK_TOL_M,
                             max_iter=IK_MAX_ITER)
     if failed is not None:
         raise ParameterError(

@@ -39,7 +39,7 @@ from cogsym.control.authority import Authority
 from cogsym.control.base import Controller
 from cogsym.control.cbf_qp import METHODS, CbfQpController
 from cogsym.control.mpc.controller import MpcController
-from cogsym.declare.params import Params, check_tau_h_max, largest_stable_dt
+from cogsym.declare.params import Params, Settings, check_tau_h_max, largest_stable_dt
 from cogsym.errors import BuildError, ControlError, ParameterError
 from cogsym.sim.compiled_loop import run_compiled
 from cogsym.sim.loop import ClosedLoop, Signals
@@ -61,7 +61,7 @@ class RunSpec:
 
     scenario: str = "disturbance"
     method: str = "proposed"
-    tau_h_max: float | None = None  # None: params.safety.tau_h_max_Nm
+    tau_h_max: float | None = None  # None: the settings' tau_h_max_Nm
     seed: int = 0
     human: str = "sine"
     mass_scale: tuple | None = None
@@ -108,7 +108,7 @@ def resolve_loop(loaded: LoadedModel, loop: str, method: str = "proposed") -> st
 
 def simulate(
     loaded: LoadedModel,
-    params: Params,
+    settings: Settings | Params | None,
     run: RunSpec,
     *,
     loop: str = "auto",
@@ -117,7 +117,9 @@ def simulate(
     plant=None,
     envelope=None,
 ) -> Trajectory:
-    """Simulate one run; returns its :class:`~cogsym.sim.trajectory.Trajectory`.
+    """Simulate one run of ``loaded`` with ``settings`` (run-time :class:`~cogsym.declare.params.Settings`
+    or parameters whose compiled half is the build's, :meth:`LoadedModel.with_settings`; None: the
+    model's own); returns its :class:`~cogsym.sim.trajectory.Trajectory`.
 
     ``loop="compiled"`` runs controller and plant in generated C (the MuJoCo plant through
     MuJoCo's C API: :class:`~cogsym.sim.mujoco_loop.MujocoLoop`); the Python loop takes
@@ -138,9 +140,9 @@ def simulate(
         mujoco_plant = MujocoPlant(loaded, run.mass_scale)
     if controller is not None or plant is not None:
         loop = "python"
-    if run.tau_h_max is None:
-        run = dataclasses.replace(run, tau_h_max=params.safety.tau_h_max_Nm)
-    loaded.check_params(params)
+    loaded = loaded.with_settings(settings, caller="simulate")
+    params = loaded.params
+    run = dataclasses.replace(run, tau_h_max=params.settings.bound(run.tau_h_max))
     check_mass_scale(loaded, run.mass_scale)
     substeps = int(params.sim.substeps)
     requested, loop = loop, resolve_loop(loaded, loop, run.method)
@@ -152,7 +154,7 @@ def simulate(
     dt = params.sim.dt_s
     N = int(round(params.sim.T_total_s / dt))
     t = np.arange(N) * dt
-    ref = reference_for(loaded, params, t)
+    ref = reference_for(loaded, t)
     c_task, f_int, disturbed = scen.signals(t)
     tau_h = human_series(run.human, params, t, n, run.tau_h_max, run.seed)
     auth = Authority(params.authority, params.cognitive)
@@ -170,9 +172,9 @@ def simulate(
             progress(N, N)
     else:
         extra_samples = int(params.mpc.horizon) * max(1, int(round(params.mpc.dt_s / dt))) + 1
-        long_ref = reference_for(loaded, params, np.arange(N + extra_samples) * dt) if run.method in MPC_METHODS else ref
+        long_ref = reference_for(loaded, np.arange(N + extra_samples) * dt) if run.method in MPC_METHODS else ref
         t_build = time.perf_counter()
-        ctrl = controller or make_controller(loaded, params, run, long_ref)
+        ctrl = controller or make_controller(loaded, run, long_ref)
         extra = controller_meta(ctrl, time.perf_counter() - t_build)
         closed = ClosedLoop(
             controller=ctrl, plant=plant if plant is not None else ModelPlant(loaded, run.mass_scale), authority=auth,
@@ -183,8 +185,8 @@ def simulate(
         result = closed.run(progress)
     wall = time.perf_counter() - t0
     if result.diverged_at is not None:
-        raise ControlError(explain_divergence(loaded, params, run, loop, result.arrays, result.diverged_at))
-    tr = _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, result.arrays, auth)
+        raise ControlError(explain_divergence(loaded, run, loop, result.arrays, result.diverged_at))
+    tr = _trajectory(loaded, run, t, ref, c_task, f_int, disturbed, result.arrays, auth)
     tr.meta |= {"loop": loop, "loop_wall_s": wall} | extra
     if envelope is not None:
         tr.meta |= envelope_meta(envelope, params, run, build=loaded.build.source.tag, custom=own)
@@ -234,18 +236,18 @@ def initial_state(params: Params, ref: Reference, c_task0: float, method: str = 
     return x0, Authority(params.authority, params.cognitive).target(A0, T0, c_task0).alpha_d
 
 
-def make_controller(loaded: LoadedModel, params: Params, run: RunSpec, reference: Reference) -> Controller:
+def make_controller(loaded: LoadedModel, run: RunSpec, reference: Reference) -> Controller:
     """The reference loop's controller for ``run.method``: the CBF-QP with clarabel, or the MPC,
     converged or by real-time iteration (which reads the reference past the last sample, up to its horizon)."""
     if run.method in MPC_METHODS:
-        return MpcController(loaded, params, reference=reference, tau_h_max=run.tau_h_max,
-                             rti=run.method == "mpc-rti")
-    return CbfQpController(loaded, params, method=run.method, tau_h_max=run.tau_h_max)
+        return MpcController(loaded, reference=reference, tau_h_max=run.tau_h_max, rti=run.method == "mpc-rti")
+    return CbfQpController(loaded, method=run.method, tau_h_max=run.tau_h_max)
 
 
-def explain_divergence(loaded: LoadedModel, params: Params, run: RunSpec, loop: str, log: dict, k: int) -> str:
+def explain_divergence(loaded: LoadedModel, run: RunSpec, loop: str, log: dict, k: int) -> str:
     """The message of a run whose state became non-finite during step ``k``: where, what the
     last finite sample looked like, and which of the given parameters are likely causes."""
+    params = loaded.params
     n, dt = loaded.model.system.n, params.sim.dt_s
     x, u = log["x"][k], log["u"][k]
     with np.errstate(all="ignore"):
@@ -292,7 +294,8 @@ def controller_meta(ctrl: Controller, build_s: float) -> dict:
             "mpc_solver": ctrl.mpc.solver_name, "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin}
 
 
-def _trajectory(loaded, params, run, t, ref, c_task, f_int, disturbed, log, auth) -> Trajectory:
+def _trajectory(loaded, run, t, ref, c_task, f_int, disturbed, log, auth) -> Trajectory:
+    params = loaded.params
     n = loaded.model.system.n
     names = list(loaded.model.barrier_names)
     X, U, H, Dl = log["x"], log["u"], log["h"], log["delta"]

@@ -92,7 +92,7 @@ def _run_compare(spec, out: Path, horizons, seed, build_dir, scenarios, log, hum
     tau = params.safety.tau_h_max_Nm
     scale, plant = None, None
     if plant_config is not None:
-        scale, plant = plant_from_config(loaded, params, plant_config, lambda p: model_spec(model, p),
+        scale, plant = plant_from_config(loaded, plant_config, lambda p: model_spec(model, p),
                                          build_dir=build_dir)
 
     def run_spec(scen: str, method: str) -> RunSpec:

@@ -19,7 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
-from cogsym.declare.params import Params
+from cogsym.declare.params import Params, Settings
 from cogsym.sim.compiled_loop import run_compiled
 from cogsym.sim.humans import HUMANS
 from cogsym.sim.loop import Signals
@@ -90,15 +90,17 @@ class MatrixRow:
     violating_while_feasible: int
 
 
-def safety_matrix(loaded: LoadedModel, params: Params, *, scales, humans=HUMANS, taus=MATRIX_TAU,
+def safety_matrix(loaded: LoadedModel, settings: Settings | Params | None = None, *, scales, humans=HUMANS, taus=MATRIX_TAU,
                   scenarios=SCENARIOS, methods=MATRIX_METHODS, seed: int = 0, loop: str = "compiled",
                   progress=None) -> list[MatrixRow]:
-    """One :class:`MatrixRow` per run (``scales``: the plants' mass scales, None for the model)."""
+    """One :class:`MatrixRow` per run of ``loaded`` with ``settings`` (``scales``: the plants' mass
+    scales, None for the model)."""
+    loaded = loaded.with_settings(settings, caller="safety_matrix")
     rows = []
     combos = list(itertools.product(scenarios, methods, humans, taus, scales))
     for i, (scen, method, human, tau, scale) in enumerate(combos):
         run = RunSpec(scen, method, tau, seed, human=human, mass_scale=scale)
-        tr = simulate(loaded, params, run, loop=loop)
+        tr = simulate(loaded, None, run, loop=loop)
         m = run_metrics(tr)
         rows.append(MatrixRow(run, m["hard_violations"], m["hard_violations_substep"], m["min_h_obs_substep"],
                               m["min_h_v_substep"], m["fallback_steps"], m["margin_unmet"], infeasible_steps(tr),
@@ -140,14 +142,16 @@ class LoopCheck:
     h_min: float
 
 
-def closed_loop_check(loaded: LoadedModel, params: Params, x0, alpha0: float, tau: float, *, steps: int,
+def closed_loop_check(loaded: LoadedModel, x0, alpha0: float, tau: float, *, steps: int,
                       mass_scale=None, reference=None, c_task: float | None = None,
                       disturbed: bool = False) -> LoopCheck:
     """The compiled closed loop for ``steps`` samples from the state ``x0`` and authority ``alpha0``,
     the worst-case human at ``tau`` (computed in C at every sample), the plant's link masses ``mass_scale``
     times the model's, the proposed method. The reference starts at ``reference = (q_d, qd_d, qdd_d)`` and
     keeps its acceleration, q_d(t) = q_d + qd_d t + qdd_d t^2 / 2 (default: held still at x0's angles); the
-    task load is ``c_task`` (default scenario.c_task_base) and the regulator's disturbed flag ``disturbed``."""
+    task load is ``c_task`` (default scenario.c_task_base) and the regulator's disturbed flag ``disturbed``;
+    the sample time and sub-steps are ``loaded``'s settings'."""
+    params = loaded.params
     n = loaded.model.system.n
     x0 = np.asarray(x0, float)
     if reference is None:

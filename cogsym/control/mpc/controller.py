@@ -21,7 +21,7 @@ from cogsym.control.cbf_qp import CbfQpController
 from cogsym.control.mpc.rti import RtiMpc
 from cogsym.control.mpc.solver import Mpc
 from cogsym.control.mpc.transcription import MultipleShooting
-from cogsym.declare.params import Params
+from cogsym.declare.params import Params, Settings
 from cogsym.errors import ParameterError
 from cogsym.status import Status
 
@@ -35,17 +35,18 @@ def horizon_reference(reference, k: int, N: int, stride: int = 1) -> np.ndarray:
 
 class MpcController(Controller):
     """The MPC, with the CBF-QP as its fallback:
-    ``MpcController(loaded, params, reference=..., tau_h_max=..., transcription=..., solver=...)``.
+    ``MpcController(loaded, settings=None, reference=..., tau_h_max=..., transcription=..., solver=...)``.
 
     ``reference`` has ``q_d``, ``qd_d`` sampled at sim.dt_s, long enough for the horizon after the
-    last sample (N stages more); ``params`` default to those the model was built from,
-    ``tau_h_max`` to ``params.safety.tau_h_max_Nm``; ``rti``: one real-time iteration per step
+    last sample (N stages more); ``settings`` (run-time :class:`~cogsym.declare.params.Settings`)
+    default to the model's own, ``tau_h_max`` to their ``tau_h_max_Nm``; ``rti``: one real-time iteration per step
     (``solver``: then the QP solver, ``mpc.rti_qp_solver`` by default)."""
 
-    def __init__(self, loaded: LoadedModel, params: Params | None = None, *, reference,
+    def __init__(self, loaded: LoadedModel, settings: Settings | Params | None = None, *, reference,
                  tau_h_max: float | None = None, transcription: MultipleShooting | None = None,
                  solver: str | None = None, rti: bool = False):
-        params = loaded.params_or_built(params)
+        loaded = loaded.with_settings(settings, caller="MpcController")
+        params = loaded.params
         self.method = "mpc-rti" if rti else "mpc"
         if rti:
             self.mpc = RtiMpc(loaded.model, params, transcription, solver, build_dir=loaded.build_dir)
@@ -57,7 +58,7 @@ class MpcController(Controller):
             raise ParameterError(f"mpc.dt_s = {self.mpc.tr.dt_s} must be a multiple of sim.dt_s = {params.sim.dt_s}")
         self.stride = int(round(ratio))
         self.ref = reference
-        self.cbf = CbfQpController(loaded, params, tau_h_max=tau_h_max)
+        self.cbf = CbfQpController(loaded, tau_h_max=tau_h_max)
         self.budget = params.mpc.time_budget_s
 
     def reset(self) -> None:
