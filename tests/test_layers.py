@@ -175,7 +175,8 @@ def test_public_api_names_resolve_and_import_cogsym_is_light():
             "def own(o):\n"
             "    d = o.__dict__.get('__doc__') if inspect.isclass(o) else getattr(o, '__doc__', None)\n"
             "    return bool((d or '').strip()) and not (inspect.isclass(o) and d.startswith(o.__name__ + '('))\n"
-            "print(json.dumps({n: own(getattr(cogsym, n)) for n in cogsym.__all__ if callable(getattr(cogsym, n))}))")
+            "print(json.dumps({n: own(getattr(cogsym, n)) for n in [*cogsym.__all__, *cogsym._HELPERS]\n"
+            "                  if callable(getattr(cogsym, n))}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     documented = json.loads(out.stdout)
     assert {"Params", "load", "simulate", "FastStep", "CbfQpController", "MpcController", "run_study"} <= set(documented)
@@ -187,8 +188,26 @@ def test_the_api_reference_lists_every_public_name():
 
     text = (PACKAGE.parent / "docs" / "api.md").read_text()
     listed = set(re.findall(r"^::: (cogsym\.[\w.]+)$", text, flags=re.M))
-    missing = [name for name, (module, attr) in cogsym._API.items() if f"{module}.{attr}" not in listed]
+    names = cogsym._API | cogsym._HELPERS
+    missing = [name for name, (module, attr) in names.items() if f"{module}.{attr}" not in listed]
     assert missing == [], "public names missing from docs/api.md"
+    helpers = text.index("## Helpers")
+    assert all(text.index(f"::: {m}.{a}\n") < helpers for m, a in cogsym._API.values()), "API after the helpers"
+
+
+def test_the_public_api_fits_in_one_hand_and_exports_every_exception():
+    import inspect
+
+    import cogsym
+    import cogsym.errors as errors
+
+    assert len(cogsym.__all__) <= 40, len(cogsym.__all__)
+    exceptions = {n for n, o in vars(errors).items() if inspect.isclass(o) and issubclass(o, errors.CogsymError)}
+    assert exceptions <= set(cogsym.__all__), exceptions - set(cogsym.__all__)
+    assert not set(cogsym._API) & set(cogsym._HELPERS)
+    assert set(dir(cogsym)) >= set(cogsym.__all__) and not set(dir(cogsym)) & set(cogsym._HELPERS)
+    for name in ("Settings", "LoadedModel", "Trajectory", "Envelope", "StepResult"):  # the types a call returns
+        assert name in cogsym.__all__, name
 
 
 EXAMPLES = sorted((PACKAGE.parent / "examples").glob("*.py"))

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from cogsym.campaign.runner import run_batch
-from cogsym.campaign.spec import MAX_RUNS, Campaign, build_key
+from cogsym.campaign.spec import MAX_RUNS, Campaign, build_key, load_campaign
 from cogsym.campaign.store import RunStore, schema
 from cogsym.compile.builds import default_build_dir
 from cogsym.errors import CogsymError, DiskFullError, ParameterError
@@ -269,12 +269,16 @@ def _duration(s: float) -> str:
             else f"{s / 3600:.1f} h")
 
 
-def run_campaign(campaign: Campaign, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
                  build_dir: str | Path | None = None, backend: str = "c", retry_errors: bool = False,
                  stream=None, report: bool = True, yes: bool = False, config: str | None = None) -> Session:
     """Run what is missing of ``campaign`` into ``out`` (see the module docstring). A campaign of
     more than its ``max_runs`` runs is refused unless ``yes``; ``config`` names the base
-    parameters' file in the record (said when a resume is given other ones)."""
+    parameters' file in the record (said when a resume is given other ones). ``campaign`` is a
+    :class:`~cogsym.campaign.spec.Campaign` or the path of its TOML file (read by
+    :func:`~cogsym.campaign.spec.load_campaign`)."""
+    if not isinstance(campaign, Campaign):
+        campaign = load_campaign(campaign)
     stream = stream or sys.stderr
     out = Path(out)
     check_output_dir(out)

@@ -37,7 +37,7 @@ import numpy as np
 from cogsym.codegen.functions import generate
 from cogsym.codegen.step import METHOD_CODES, StepLayout, require_fast_loop, template
 from cogsym.declare.params import Params
-from cogsym.errors import ParameterError
+from cogsym.errors import MissingExtraError, ParameterError
 from cogsym.files import TEMP_SUFFIX, install_dir, owned_workdir, remove_stale, unwritable_reason
 from cogsym.symbolic.model import Model
 
@@ -59,7 +59,7 @@ def _mujoco_library() -> tuple[str, str]:
     try:
         import mujoco
     except ImportError:
-        raise ParameterError("--harness links MuJoCo's C library from the mujoco wheel: pip install 'cogsym[robots]'") from None
+        raise MissingExtraError("--harness links MuJoCo's C library from the mujoco wheel: pip install 'cogsym[robots]'") from None
     root = Path(mujoco.__file__).parent
     libs = sorted(p.name for p in root.glob("libmujoco.so*"))
     if not libs or not (root / "include" / "mujoco" / "mujoco.h").is_file():

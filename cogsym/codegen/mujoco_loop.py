@@ -33,7 +33,7 @@ import casadi as cs
 
 from cogsym.codegen.functions import CODEGEN_OPTIONS
 from cogsym.codegen.step import generate_step, template
-from cogsym.errors import BuildError, ParameterError
+from cogsym.errors import BuildError, MissingExtraError, ParameterError
 from cogsym.symbolic.functions import named_function
 from cogsym.symbolic.model import Model
 
@@ -47,11 +47,11 @@ def _c_string(text: str) -> str:
 
 def mujoco_c_library() -> tuple[Path, str]:
     """(the installed mujoco wheel's directory, its libmujoco file name): what the loop links,
-    or a ParameterError naming the extra that installs it."""
+    or a MissingExtraError naming the extra that installs it."""
     try:
         import mujoco
     except ImportError:
-        raise ParameterError("the MuJoCo plant needs mujoco: pip install 'cogsym[robots]' (or pip install "
+        raise MissingExtraError("the MuJoCo plant needs mujoco: pip install 'cogsym[robots]' (or pip install "
                              "mujoco)") from None
     root = Path(mujoco.__file__).parent
     libs = sorted(p.name for p in root.glob("libmujoco.so*"))

@@ -61,7 +61,7 @@ import numpy as np
 
 from cogsym.declare.robots import JointLimits, PointMotion, Robot, christoffel
 from cogsym.declare.urdf_tree import check_urdf, model_name, read_urdf, rpy_matrix, xyz
-from cogsym.errors import ModelError
+from cogsym.errors import MissingExtraError, ModelError
 
 #: the joint types cogsym controls (adam's fixed-base revolute chain)
 REVOLUTE = ("revolute", "continuous")
@@ -307,8 +307,8 @@ class UrdfArm(Robot):
         try:
             from adam.casadi import KinDynComputations
         except ImportError as exc:
-            raise ModelError(f"robot {name!r} from a URDF needs adam: pip install 'adam-robotics[casadi]' "
-                             f"(or cogsym[robots]) ({exc})") from None
+            raise MissingExtraError(f"robot {name!r} from a URDF needs adam: pip install 'cogsym[robots]' (or pip "
+                                    f"install 'adam-robotics[casadi]') ({exc})") from None
         self._kdc = KinDynComputations
         self.name = name
         self.urdf_path = Path(urdf)
@@ -488,9 +488,13 @@ def example_robot_urdf(relative: str) -> Path:
     import sysconfig
 
     roots = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")}
-    for root in sorted(roots):
-        path = Path(root) / "cmeel.prefix" / "share" / "example-robot-data" / "robots" / relative
-        if path.is_file():
-            return path
-    raise ModelError(f"the URDF {relative} of example-robot-data is not installed: pip install 'cogsym[robots]' "
-                     "(or pip install example-robot-data), or give the path of your own URDF")
+    packages = [Path(root) / "cmeel.prefix" / "share" / "example-robot-data" / "robots" for root in sorted(roots)]
+    for robots in packages:
+        if (robots / relative).is_file():
+            return robots / relative
+    installed = [robots for robots in packages if robots.is_dir()]
+    if installed:
+        raise ModelError(f"example-robot-data has no URDF {relative} (under {installed[0]}); give one of its "
+                         "robots/<name>_description/urdf/<file>.urdf, or the path of your own URDF")
+    raise MissingExtraError(f"the URDF {relative} needs example-robot-data, which is not installed: pip install "
+                            "'cogsym[robots]' (or pip install example-robot-data), or give the path of your own URDF")

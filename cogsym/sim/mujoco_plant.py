@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
-from cogsym.errors import ModelError, ParameterError
+from cogsym.errors import MissingExtraError, ModelError, ParameterError
 from cogsym.files import unwritable_reason, write_text
 from cogsym.integrate import rk4
 from cogsym.sim.plants import check_mass_scale, mass_factors
@@ -137,7 +137,7 @@ def mujoco_plant_xml(robot, mass_scale=None) -> str:
     try:
         import mujoco
     except ImportError:
-        raise ParameterError("the MuJoCo plant needs mujoco: pip install 'cogsym[robots]'") from None
+        raise MissingExtraError("the MuJoCo plant needs mujoco: pip install 'cogsym[robots]'") from None
     model = mujoco_model(robot, None if mass_scale is None else mass_factors(mass_scale, robot.n))[0]
     with tempfile.TemporaryDirectory(prefix="cogsym-plant-") as tmp:  # mj_saveLastXML writes only files
         mujoco.mj_saveLastXML(str(Path(tmp) / "plant.xml"), model)
@@ -169,7 +169,7 @@ class MujocoPlant:
         try:
             import mujoco
         except ImportError as exc:
-            raise ParameterError(f"the MuJoCo plant needs mujoco: pip install 'cogsym[robots]' (or pip install "
+            raise MissingExtraError(f"the MuJoCo plant needs mujoco: pip install 'cogsym[robots]' (or pip install "
                                  f"mujoco) ({exc})") from None
         self._mj = mujoco
         self.robot = robot

@@ -69,6 +69,11 @@ def _dumps(meta: dict) -> str:
 
 @dataclass
 class Trajectory:
+    """One simulated run (what :func:`cogsym.sim.simulate.simulate` returns): ``arrays``, one row
+    per sample (``tr["q"]`` (N, n), ``tr["h"]`` (N, m), ``tr["h_substep_min"]``, ``tr["status"]``, ...:
+    :data:`REQUIRED`), and ``meta``, what the run was (model, build, method, bounds, parameters,
+    envelope verdict). :meth:`write` keeps it as ``.npz`` or ``.csv``; :func:`read` reads it back."""
+
     arrays: dict[str, np.ndarray]
     meta: dict[str, Any] = field(default_factory=dict)
 
