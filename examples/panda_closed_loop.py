@@ -17,7 +17,7 @@ from cogsym import arm_figure, load, model_spec, RunSpec, simulate
 
 def hard_minimum(tr) -> dict[str, float]:
     """Every hard barrier's minimum over the samples and sub-steps of a run."""
-    hard = np.array(tr.meta["hard"], bool)
+    hard = tr.hard
     names = np.array(tr.meta["barriers"])[hard]
     return dict(zip(names, np.min(tr["h_substep_min"][:, hard], axis=0)))
 

@@ -73,7 +73,7 @@ def run_arm(name: str, args) -> dict:
     t0 = time.perf_counter()
     tr = simulate(loaded, params, run, loop="auto", envelope=env)
     out["run_s"] = round(time.perf_counter() - t0, 1)
-    hard = np.array(tr.meta["hard"], bool)
+    hard = tr.hard
     H = np.minimum(tr["h"][:, hard], tr["h_substep_min"][:, hard])
     codes = tr["status"].astype(np.int64)
     out["samples"] = len(tr["t"])

@@ -50,7 +50,7 @@ def _assert_safe_and_invariant(tr, where: str, tau: float, eps: float) -> None:
     """Every hard barrier >= 0 at every sample and at every sub-step of every hold (the plant's RK4
     sub-steps, ``h_substep_min``), the authority and the states A, T in their sets, no fallback, and
     the human inside its bound."""
-    hard = np.array(tr.meta["hard"])
+    hard = tr.hard
     assert np.all(tr["h"][:, hard] >= 0.0), f"{where}: min hard h = {tr['h'][:, hard].min():.3e}"
     sub = tr["h_substep_min"][:, hard]
     assert np.all(sub >= 0.0), (f"{where}: min hard h between samples = {sub.min():.3e} "
@@ -170,7 +170,7 @@ def test_qp_solutions_meet_kkt_and_agree_with_an_independent_solver(build_dir):
     tr = simulate(model, p, RunSpec("disturbance", "proposed", 1.0, 0), loop="python")
     barriers = [d.barrier for d in model.model.derived]
     rho = np.array([b.slack_weight for b in barriers])
-    hard = np.array(tr.meta["hard"])
+    hard = tr.hard
     qp = CbfQp(3, 2, rho, levels=relaxation_levels(barriers))
     active = np.flatnonzero(tr["residual"][:, 0] > -1e-9)
     assert active.size > 20, "the scenario must activate the obstacle row"

@@ -269,7 +269,7 @@ def _active_states(loaded, params, human: str, tau: float) -> _States:
     parts = []
     for scenario in ("disturbance", "fault"):
         tr = simulate(loaded, params, RunSpec(scenario, "proposed", tau, 0, human=human))
-        hard = np.array(tr.meta["hard"], bool)
+        hard = tr.hard
         ks = np.flatnonzero(np.any(tr["residual"][:, hard] >= -1e-9, axis=1))
         inputs = [tr.step_inputs(int(k)) for k in ks]
         parts.append(_States(np.array([i.x for i in inputs]), np.array([i.alpha for i in inputs]),

@@ -178,13 +178,10 @@ class UrdfTree:
         return [j for j in self.joints.values() if j.parent in links]
 
 
-def check_urdf(path, base: str | None = None, end_effector: str | None = None, joints_given=None, *,
-               meshes: bool = True) -> tuple[UrdfTree, str, str, list[str]]:
-    """The checked tree of the URDF at ``path``, the base and end-effector links and the controlled
-    joints: ``joints_given``, each checked (it exists, is revolute or continuous, lies between base
-    and end effector), or the actuated joints between them (a prismatic one is then refused). With
-    ``meshes``, the collision meshes of the moving links (what control spheres are derived from)
-    must be there. See the module docstring for the rest that is refused."""
+def read_tree(path) -> UrdfTree:
+    """The tree of the URDF at ``path``, read once: every link and joint named once, every joint's
+    parent and child declared links, each link the child of one joint at most, one root link (a
+    ModelError naming what is not so)."""
     path = Path(path)
     root = read_urdf(path)
     links = {}
@@ -220,7 +217,18 @@ def check_urdf(path, base: str | None = None, end_effector: str | None = None, j
     if len(roots) != 1:
         raise urdf_error(path, f"{len(roots)} root links ({', '.join(roots) or 'none: the joints form a loop'}); a "
                            "fixed-base arm has one")
-    tree = UrdfTree(path, links, joints, parent_joint, roots[0])
+    return UrdfTree(path, links, joints, parent_joint, roots[0])
+
+
+def check_urdf(path, base: str | None = None, end_effector: str | None = None, joints_given=None, *,
+               meshes: bool = True) -> tuple[UrdfTree, str, str, list[str]]:
+    """The checked tree of the URDF at ``path`` (:func:`read_tree`), the base and end-effector links
+    and the controlled joints: ``joints_given``, each checked (it exists, is revolute or continuous,
+    lies between base and end effector), or the actuated joints between them (a prismatic one is then
+    refused). With ``meshes``, the collision meshes of the moving links (what control spheres are
+    derived from) must be there. See the module docstring for the rest that is refused."""
+    tree = read_tree(path)
+    path, links, joints = tree.path, tree.links, tree.joints
     for name in (base, end_effector):
         if name is not None and name not in links:
             raise urdf_error(path, f"no link {name!r} (a frame must be a link); its links are {', '.join(links)}")

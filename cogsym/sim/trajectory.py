@@ -81,6 +81,11 @@ class Trajectory:
         return self.arrays[name]
 
     @property
+    def hard(self) -> np.ndarray:
+        """Per barrier (``meta["barriers"]``'s order), whether it is hard (bool (m,))."""
+        return np.array(self.meta["hard"], bool)
+
+    @property
     def dt(self) -> float:
         return float(self.meta["dt_s"])
 

@@ -198,7 +198,7 @@ def arm_figure(runs: dict[str, Trajectory], path: Path, title: str = "arm in 3-D
     ax = axes[1][0]
     for label, tr in runs.items():
         color = COLORS.get(label) or next(colors)
-        hard = np.array(tr.meta["hard"], bool)
+        hard = tr.hard
         groups = [(words, idx[hard[idx]]) for words, idx in barrier_groups(tr) if np.any(hard[idx])]
         for (words, idx), ls in zip(groups, ("-", ":", "--", "-.", (0, (1, 3)))):
             ax.plot(tr["t"], tr["h_substep_min"][:, idx].min(axis=1), lw=0.9, color=color, ls=ls,

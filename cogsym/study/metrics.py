@@ -52,7 +52,7 @@ def barrier_groups(tr: Trajectory) -> list[tuple[str, np.ndarray]]:
 
 def _hard_holds(tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """The hard barriers' names and their minimum over each hold (the sample and its sub-steps)."""
-    hard = np.array(tr.meta["hard"], bool)
+    hard = tr.hard
     return np.array(tr.meta["barriers"])[hard], np.minimum(tr["h"][:, hard], tr["h_substep_min"][:, hard])
 
 

@@ -52,7 +52,7 @@ CAUSE_WINDOW_S = 0.2
 def violation_episodes(tr) -> list[tuple[int, int]]:
     """(first, end) samples of every episode: a run of consecutive holds with a hard barrier below 0
     at the sample or in the sub-steps after it."""
-    hard = np.array(tr.meta["hard"], bool)
+    hard = tr.hard
     bad = np.any(tr["h_substep_min"][:, hard] < 0, axis=1) | np.any(tr["h"][:, hard] < 0, axis=1)
     return true_runs(bad)
 

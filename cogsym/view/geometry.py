@@ -25,14 +25,13 @@ controlled joints' positions and axes in the world.
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from cogsym.declare.urdf_tree import origin_transform, read_mesh, resolve_mesh, xyz
+from cogsym.declare.urdf_tree import origin_transform, read_mesh, read_tree, resolve_mesh, xyz
 from cogsym.errors import ModelError
 
 #: the most triangles a link's mesh keeps: the replay draws every triangle of every link at every
@@ -240,32 +239,19 @@ class UrdfGeometry:
 
     def __init__(self, urdf: str | Path, joints: Sequence[str]):
         self.urdf = Path(urdf)
-        try:
-            root = ET.fromstring(self.urdf.read_text())
-        except FileNotFoundError:
-            raise ModelError(f"URDF {self.urdf} does not exist") from None
-        except (OSError, ET.ParseError, UnicodeDecodeError) as exc:
-            raise ModelError(f"URDF {self.urdf} cannot be read: {exc}") from None
+        tree = read_tree(self.urdf)
         index = {name: k for k, name in enumerate(joints)}
-        links = {link.get("name"): link for link in root.findall("link")}
+        links = tree.links
         children: dict[str, list[_Joint]] = {}
-        for j in root.findall("joint"):
-            parent, child = j.find("parent"), j.find("child")
-            if parent is None or child is None:
-                raise ModelError(f"URDF {self.urdf}: joint {j.get('name')!r} lacks <parent> or <child>")
-            k = index.get(j.get("name"))
-            if k is not None and j.get("type") not in ("revolute", "continuous"):
-                raise ModelError(f"URDF {self.urdf}: joint {j.get('name')!r} is {j.get('type')!r}; a controlled "
+        for j in tree.joints.values():
+            k = index.get(j.name)
+            if k is not None and j.type not in ("revolute", "continuous"):
+                raise ModelError(f"URDF {self.urdf}: joint {j.name!r} is {j.type!r}; a controlled "
                                  "joint must be revolute or continuous")
-            axis = xyz(j.find("axis"), "xyz", [1.0, 0.0, 0.0])
-            children.setdefault(parent.get("link"), []).append(
-                _Joint(j.get("name"), parent.get("link"), child.get("link"), origin_transform(j.find("origin")), axis, k))
-        child_links = {j.child for js in children.values() for j in js}
-        roots = [name for name in links if name not in child_links]
-        if len(roots) != 1:
-            raise ModelError(f"URDF {self.urdf}: {len(roots)} root links ({', '.join(roots) or 'none'}); "
-                             "a fixed-base arm has one")
-        self.root = roots[0]
+            axis = xyz(j.element.find("axis"), "xyz", [1.0, 0.0, 0.0])
+            children.setdefault(j.parent, []).append(
+                _Joint(j.name, j.parent, j.child, origin_transform(j.element.find("origin")), axis, k))
+        self.root = tree.root
         self._order, todo = [], [self.root]
         while todo:  # parents before children
             for j in children.get(todo.pop(0), []):
