@@ -18,7 +18,7 @@ from cogsym.declare.barriers import ClassK, velocity_barrier  # noqa: E402
 from cogsym.declare.params import Params  # noqa: E402
 from cogsym.declare.spec import ModelSpec  # noqa: E402
 from cogsym.declare.urdf import UrdfArm, example_robot_urdf  # noqa: E402
-from cogsym.errors import ControlError, ModelError, ParameterError  # noqa: E402
+from cogsym.errors import ControlError, MissingExtraError, ModelError, ParameterError  # noqa: E402
 from cogsym.sim.mujoco_loop import MujocoLoop  # noqa: E402
 from cogsym.sim.mujoco_plant import MujocoPlant, mujoco_plant_xml  # noqa: E402
 from cogsym.sim.simulate import RunSpec, initial_state, simulate  # noqa: E402
@@ -140,8 +140,8 @@ def test_the_loop_sources_are_the_same_bytes_and_refuse_a_planar_arm(loaded, pap
 
 def test_a_missing_mujoco_names_the_extra(loaded, monkeypatch):
     monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco raises ImportError
-    with pytest.raises(ParameterError, match=r"cogsym\[robots\]"):
+    with pytest.raises(MissingExtraError, match=r"cogsym\[robots\]"):
         mujoco_c_library()
     for loop in ("compiled", "auto"):
-        with pytest.raises(ParameterError, match=r"cogsym\[robots\]"):
+        with pytest.raises(MissingExtraError, match=r"cogsym\[robots\]"):
             simulate(loaded, PARAMS, RunSpec(plant="mujoco"), loop=loop)

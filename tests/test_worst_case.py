@@ -129,6 +129,7 @@ class _Run(dict):
     def __init__(self, h, status, dt):
         super().__init__(h=h, h_substep_min=h, status=status)
         self.meta = {"hard": [True, False], "dt_s": dt}
+        self.hard = np.array(self.meta["hard"])
 
 
 def test_violating_while_feasible_counts_episodes_with_no_infeasible_step_before_them():
