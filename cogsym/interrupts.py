@@ -123,7 +123,7 @@ def held() -> Iterator[None]:
     nothing is held. A handler, not a blocked signal mask: a process-directed signal goes to any
     thread that does not block it (numpy's BLAS threads, a Dask client's), whose C handler then
     has the main thread run the Python handler at once, so a mask on the main thread held nothing
-    (tests/test_faults.py, the Ctrl-C the moment the stage exists)."""
+    (tests/test_run_results.py, the Ctrl-C the moment the stage exists)."""
     global _depth, _saved
     if threading.current_thread() is not threading.main_thread():
         yield

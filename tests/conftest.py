@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -104,3 +105,12 @@ def interpreted(model):
 @pytest.fixture(scope="session")
 def paper_model():
     return build_model(MODELS["paper_2link"]())
+
+
+@pytest.fixture
+def sigint_raises():
+    """This process turns SIGINT into KeyboardInterrupt, whatever it inherited (a shell starts background
+    jobs with SIGINT ignored, which Python then keeps)."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)

@@ -318,3 +318,23 @@ def test_bad_run_specs_are_errors():
         RunSpec("disturbance", "proposed", -1.0)
     with pytest.raises(ParameterError, match="scenario"):
         simulate(load(paper_2link(), backend="casadi"), Params(), RunSpec("storm", "proposed", 1.0))
+
+
+@pytest.mark.parametrize("loop", ["compiled", "python"])
+def test_divergence_names_the_step_and_the_likely_cause(build_dir, loop):
+    # the paper's rows alone: with the sampled-data margin the loop does not diverge at 50 N m
+    # (it violates the velocity bound instead, which tests/test_worst_case.py reports)
+    p = Params.from_dict({"sim": {"T_total_s": 3.0}, "safety": {"sampled_data_margin": False}})
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    with pytest.raises(ControlError) as err:
+        simulate(loaded, p, RunSpec(tau_h_max=50.0), loop=loop)
+    msg = str(err.value)
+    assert "non-finite during step" in msg and "t = " in msg and f"{loop} loop" in msg
+    assert "human-torque bound 50 N m" in msg and "control.tau_r_max_Nm" in msg
+
+
+def test_run_spec_checks_seed_and_human_bound():
+    with pytest.raises(ParameterError, match="--seed"):
+        RunSpec(seed=-5)
+    with pytest.raises(ParameterError, match="--tau-h-max"):
+        RunSpec(tau_h_max=1e308)

@@ -122,3 +122,16 @@ def test_override_validates():
     assert p.arm.masses_kg == (2.0, 0.5)
     with pytest.raises(ParameterError):
         Params().override(arm={"masses_kg": (2.0, -0.5)})
+
+
+@pytest.mark.parametrize("section,key,value,words", [
+    ("control", "Kp", float("inf"), "finite"),
+    ("sim", "dt_s", 0.3, "unstable"),
+    ("sim", "T_total_s", 0.005, "at least one sample"),
+    ("safety", "v_max_rad_s", 1e300, "rad/s"),
+    ("safety", "tau_h_max_Nm", 1e308, "N m"),
+])
+def test_insane_values_are_rejected_naming_the_field(section, key, value, words):
+    with pytest.raises(ParameterError) as err:
+        Params.from_dict({section: {key: value}})
+    assert f"{section}.{key}" in str(err.value) and words in str(err.value)
