@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import dataclasses
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -213,7 +214,8 @@ class Batched:
 
 @dataclass(frozen=True)
 class LoadedModel:
-    """A built model with numeric access to each of its Functions (by short name)."""
+    """A built model with numeric access to each of its Functions (by short name), run with
+    :attr:`settings` (:meth:`with_settings`; None: the ones it was built with)."""
 
     model: Model
     backend: str
@@ -225,7 +227,7 @@ class LoadedModel:
     #: the run-time half of its parameters (None: those it was built with)
     settings: Settings | None = None
 
-    @property
+    @functools.cached_property
     def params(self) -> Params:
         """The parameters it runs with: the compiled half it was built from, the run-time half of
         :meth:`with_settings` (by default its own)."""
