@@ -135,3 +135,19 @@ def test_insane_values_are_rejected_naming_the_field(section, key, value, words)
     with pytest.raises(ParameterError) as err:
         Params.from_dict({section: {key: value}})
     assert f"{section}.{key}" in str(err.value) and words in str(err.value)
+
+
+def test_settings_hold_exactly_the_run_time_half_and_go_back_validated():
+    from cogsym.declare.params import RUNTIME_ONLY, Settings, SimParams
+
+    p = Params().override(sim={"T_total_s": 2.0}, safety={"tau_h_max_Nm": 0.4, "A_min": 0.5})
+    got = p.settings.to_dict()
+    assert set(got) == set(RUNTIME_ONLY)
+    for sec, fields in RUNTIME_ONLY.items():
+        assert set(got[sec]) == (set(getattr(p, sec).to_dict()) if fields is None else set(fields)), sec
+    back = Params().with_settings(p.settings)
+    assert (back.sim.T_total_s, back.safety.tau_h_max_Nm, back.safety.A_min) == (2.0, 0.4, Params().safety.A_min)
+    with pytest.raises(ParameterError, match="safety.tau_h_max_Nm"):
+        Settings(tau_h_max_Nm=-1.0)
+    with pytest.raises(ParameterError, match="sim.dt_s = 0.3"):  # the gains' stability check comes back with it
+        Params().with_settings(Settings(sim=SimParams(dt_s=0.3)))
