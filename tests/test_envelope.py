@@ -57,7 +57,7 @@ def test_the_envelope_is_tight_found_infeasible_just_above_and_clean_just_below(
     loaded, p, env = robust
     tau = env.tau_h_max_guaranteed
     assert env.valid and tau > 0, env.summary()
-    stepper = _Stepper(loaded, p.sim.dt_s)
+    stepper = _Stepper(loaded.with_settings(p))
     one, _ = _witness(env)
     above, below = tau + 2 * resolution(tau), max(0.0, tau - 2 * resolution(tau))
     assert not stepper.feasible(one, np.array([above]))[0] and stepper.feasible(one, np.array([below]))[0]

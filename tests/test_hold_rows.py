@@ -226,8 +226,8 @@ def dense(spec, params, states_n, tau, build_dir):
     loaded = load(spec, build_dir=build_dir)
     rng = np.random.default_rng(7)
     states = sample_operating_set(loaded.with_settings(params), states_n, rng)
-    met = _Stepper(loaded, params.sim.dt_s).feasible(states, np.full(len(states), tau))
-    cert = hold_certificate(loaded.with_settings(params), states, tau, params.sim.dt_s, substeps=40)
+    met = _Stepper(loaded.with_settings(params)).feasible(states, np.full(len(states), tau))
+    cert = hold_certificate(loaded.with_settings(params), states, tau, substeps=40)
     return met, cert
 
 
@@ -289,6 +289,6 @@ def test_dense_holds_from_where_a_worst_case_loop_meets_its_rows(build_dir):
     states = _active_states(loaded, spec.params, "worst-case", 1.0)
     assert len(states) > 1000, f"only {len(states)} samples with an active hard row"
     states = states.take(np.arange(0, len(states), len(states) // ACTIVE_STATES))
-    cert = hold_certificate(loaded.with_settings(spec.params), states, 1.0, spec.params.sim.dt_s, substeps=40)
+    cert = hold_certificate(loaded.with_settings(spec.params), states, 1.0, substeps=40)
     print(f"{len(states)} active samples, {cert.checks} holds, psi_min {cert.psi_min:.3g}, worst {cert.worst}")
     assert cert.checks >= len(states) and cert.psi_min >= -CERT_TOL, cert

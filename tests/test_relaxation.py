@@ -31,9 +31,9 @@ def boxed(build_dir):
 def test_relaxed_steps_keep_the_obstacles_first_and_agree_with_clarabel(boxed):
     loaded, p = boxed
     states = sample_operating_set(loaded.with_settings(p), 3000, np.random.default_rng(8))
-    out = _Stepper(loaded, p.sim.dt_s).outputs(states, np.full(len(states), 5.0))
+    out = _Stepper(loaded.with_settings(p)).outputs(states, np.full(len(states), 5.0))
     lay = loaded.model
-    status = out[:, _Stepper(loaded, p.sim.dt_s).layout.outputs["status"][0]].astype(int)
+    status = out[:, _Stepper(loaded.with_settings(p)).layout.outputs["status"][0]].astype(int)
     relaxed = np.flatnonzero(status & Status.HARD_RELAXED)
     assert relaxed.size > 30, "the box must make some states infeasible for the test to mean anything"
     fast, ref = FastStep(loaded, tau_h_max=5.0, dt=p.sim.dt_s), CbfQpController(loaded, p, tau_h_max=5.0)

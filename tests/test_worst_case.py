@@ -270,7 +270,7 @@ def test_hold_certificate_keeps_every_chain_nonnegative_at_boundary_states(build
     p = Params().override(uncertainty={"masses_rel": 0.3})
     loaded = load(paper_2link(p), build_dir=build_dir)
     states = sample_operating_set(loaded.with_settings(p), 80, np.random.default_rng(4))
-    cert = hold_certificate(loaded.with_settings(p), states, 1.0, p.sim.dt_s)
+    cert = hold_certificate(loaded.with_settings(p), states, 1.0)
     print(f"\n{cert.checks} holds: least psi / (1 + |psi_k|) = {cert.psi_min:.3g}, largest share of nu_1 used = "
           f"{cert.ratio:.3g}")
     assert cert.checks > 80 * 5 * 3 and cert.holds, cert.worst

@@ -357,8 +357,8 @@ def sample_operating_set(loaded: LoadedModel, count: int, rng) -> _States:
 class _Stepper:
     """The compiled step (proposed method) at many states, with a bound per state."""
 
-    def __init__(self, loaded: LoadedModel, dt: float):
-        self.fast = FastStep(loaded, tau_h_max=0.0, dt=dt)
+    def __init__(self, loaded: LoadedModel):
+        self.fast = FastStep(loaded, tau_h_max=0.0)  # at loaded's sample time
         self.layout = self.fast.layout
 
     def outputs(self, states: _States, tau: np.ndarray) -> np.ndarray:
@@ -478,13 +478,13 @@ def _plants(loaded: LoadedModel, rng, limit: int = 16) -> np.ndarray:
     return np.vstack([np.ones(n), corners])
 
 
-def hold_certificate(loaded: LoadedModel, states: _States, tau: float, dt: float,
+def hold_certificate(loaded: LoadedModel, states: _States, tau: float,
                      *, seed: int = 0, substeps: int = CERT_SUBSTEPS) -> HoldCertificate:
-    """Integrate the hold from each state with the compiled step's input held, on the model and the
-    corners of its mass box, under three human programs per hard row i (the torque that lowers psi_i
-    fastest at every sub-step, -tau Ld_i / ||Ld_i||; the same direction held from x_k; and that
-    direction reversed halfway through the hold), and check that each row's last chain element stays
-    >= 0 and, for a position row, keeps
+    """Integrate the hold (``loaded``'s sample time dt) from each state with the compiled step's input
+    held, on the model and the corners of its mass box, under three human programs per hard row i
+    (the torque that lowers psi_i fastest at every sub-step, -tau Ld_i / ||Ld_i||; the same direction
+    held from x_k; and that direction reversed halfway through the hold), and check that each row's
+    last chain element stays >= 0 and, for a position row, keeps
 
         psi_i(t_k + s) >= psi_i(x_k) + s R_i(x_k, u) - (s^2 / 2) max(0, -Q_i)      for every sub-step s in (0, dt]
 
@@ -496,7 +496,8 @@ def hold_certificate(loaded: LoadedModel, states: _States, tau: float, dt: float
     n = model.system.n
     pieces = _pieces(loaded)
     hard = pieces.hard
-    stepper = _Stepper(loaded, dt)
+    dt = loaded.params.sim.dt_s
+    stepper = _Stepper(loaded)
     K = len(states)
     out = stepper.outputs(states, np.full(K, tau))
     lay = stepper.layout
@@ -590,7 +591,7 @@ def hold_certificate(loaded: LoadedModel, states: _States, tau: float, dt: float
 # the search
 
 
-def _diagnose(loaded: LoadedModel, states: _States, k: int, tau: float, dt: float) -> tuple[list, dict]:
+def _diagnose(loaded: LoadedModel, states: _States, k: int, tau: float) -> tuple[list, dict]:
     """What limits the envelope at state k just above ``tau``: the hard rows that conflict there and
     whether the torque limit binds (robust_feasibility), as parameters a user can change."""
     from cogsym.control.base import StepInputs
@@ -649,7 +650,7 @@ def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = N
     search = params.envelope
     samples, refine_states, refine_rounds = int(search.samples), int(search.refine_states), int(search.refine_rounds)
     rng = np.random.default_rng(int(search.seed))
-    stepper = _Stepper(loaded, dt)
+    stepper = _Stepper(loaded)
     say(f"sampling {samples} states of the operating set")
     states = sample_operating_set(loaded, samples, rng)
     plants = _plants(loaded, np.random.default_rng(int(search.seed)))
@@ -689,7 +690,7 @@ def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = N
         sigma *= REFINE_DECAY
     tau_env = float(best.min())
     k = int(np.argmin(best))
-    limited, witness = _diagnose(loaded, states, k, tau_env, dt)
+    limited, witness = _diagnose(loaded, states, k, tau_env)
     for limit in (phys, sampled):  # no bound above either is guaranteed
         if limit.limited and limit.tau_h_max <= tau_env + float(resolution(tau_env)):
             limited = [limit.sentence()] + limited
@@ -699,7 +700,7 @@ def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = N
     say(f"hold certificate at {tau_env:.3f} N m")
     worst = np.argsort(best)[: min(len(best), HOLD_WORST)]
     rand = rng.choice(len(best), size=min(len(best), int(search.hold_states)), replace=False)
-    cert = hold_certificate(loaded, states.take(np.unique(np.concatenate([worst, rand]))), tau_env, dt,
+    cert = hold_certificate(loaded, states.take(np.unique(np.concatenate([worst, rand]))), tau_env,
                             seed=int(search.seed))
     if not cert.holds:
         w = cert.worst
