@@ -19,9 +19,9 @@ each input and output, and a zero-argument call that evaluates in place
 
 from __future__ import annotations
 
-import os
 import dataclasses
 import functools
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -186,7 +186,8 @@ class Batched:
             ins = f.mx_in()
             f = cs.Function(f.name(), ins, [cs.densify(o) for o in f.call(ins)])
         self.count = count
-        self.mapped = f.map(count, "thread", MAP_THREADS) if count >= 2 * MAP_THREADS > 2 else f.map(count)
+        threaded = MAP_THREADS > 1 and count >= 2 * MAP_THREADS
+        self.mapped = f.map(count, "thread", MAP_THREADS) if threaded else f.map(count)
         self._buffer, self._evaluate = self.mapped.buffer()
         self._args = [np.zeros(self.mapped.nnz_in(i)) for i in range(f.n_in())]
         self._res = [np.zeros(self.mapped.nnz_out(i)) for i in range(f.n_out())]
@@ -257,8 +258,9 @@ class LoadedModel:
         if not isinstance(settings, Settings):
             raise TypeError(f"{where}settings = {settings!r} is a {type(settings).__name__}; expected cogsym.Settings, "
                             "cogsym.Params or None (the other arguments are keyword-only)")
-        self.model.spec.params.with_settings(settings)  # a ParameterError where the sample time does not meet the gains
-        return dataclasses.replace(self, settings=settings)
+        out = dataclasses.replace(self, settings=settings)
+        _ = out.params  # computed (and kept) now: a ParameterError where the sample time does not meet the gains
+        return out
 
     def mapped(self, short: str, count: int) -> Batched:
         """The model's Function ``short`` over ``count`` columns at once, on numpy arrays (:class:`Batched`):

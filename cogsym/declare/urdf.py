@@ -60,11 +60,9 @@ import casadi as cs
 import numpy as np
 
 from cogsym.declare.robots import JointLimits, PointMotion, Robot, christoffel
-from cogsym.declare.urdf_tree import check_urdf, model_name, read_urdf, rpy_matrix, xyz
+from cogsym.declare.urdf_tree import ACTUATED, check_urdf, model_name, read_urdf, rpy_matrix, xyz
 from cogsym.errors import MissingExtraError, ModelError
 
-#: the joint types cogsym controls (adam's fixed-base revolute chain)
-REVOLUTE = ("revolute", "continuous")
 #: the elements of <robot> kept in the URDF text (others, such as ros2_control, are dropped)
 KEPT = ("link", "joint", "material")
 #: elements dropped from the URDF text (see the module docstring)
@@ -242,12 +240,12 @@ def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLim
     found = {j.get("name"): j for j in root.findall("joint")}
     missing = [j for j in joints if j not in found]
     if missing:
-        movable = [n for n, j in found.items() if j.get("type") in REVOLUTE]
+        movable = [n for n, j in found.items() if j.get("type") in ACTUATED]
         raise ModelError(f"URDF {path}: no joint named {', '.join(map(repr, missing))}; its revolute joints are "
                          f"{', '.join(movable) or '(none)'}")
     for name in joints:
         kind = found[name].get("type")
-        if kind not in REVOLUTE:
+        if kind not in ACTUATED:
             raise ModelError(f"URDF {path}: joint {name!r} is {kind!r}; cogsym controls revolute and continuous "
                              "joints only (leave it out of joints=, and it is fixed)")
     for name, joint in found.items():
@@ -257,7 +255,7 @@ def _fixed_base_urdf(path: Path, joints: tuple[str, ...]) -> tuple[str, JointLim
         if element.find("origin") is None:
             ET.SubElement(element, "origin", {"xyz": "0 0 0", "rpy": "0 0 0"})
     for joint in root.findall("joint"):
-        if joint.get("type") in REVOLUTE and joint.find("axis") is None:
+        if joint.get("type") in ACTUATED and joint.find("axis") is None:
             ET.SubElement(joint, "axis", {"xyz": "1 0 0"})
     for parent in root.iter():
         for child in list(parent):

@@ -29,6 +29,7 @@ import numpy as np
 
 from cogsym.errors import MissingExtraError, ModelError
 
+#: the joint types cogsym controls (adam's fixed-base revolute chain)
 ACTUATED = ("revolute", "continuous")
 #: words that mark a gripper's joint in its name (any case); all but the first also in its child
 #: link's name (a link named "gripper" is the palm the arm carries, a "jaw" moves on it)

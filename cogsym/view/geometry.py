@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cogsym.declare.urdf_tree import origin_transform, read_mesh, read_tree, resolve_mesh, xyz
+from cogsym.declare.urdf_tree import ACTUATED, origin_transform, read_mesh, read_tree, resolve_mesh, xyz
 from cogsym.errors import ModelError
 
 #: the most triangles a link's mesh keeps: the replay draws every triangle of every link at every
@@ -245,7 +245,7 @@ class UrdfGeometry:
         children: dict[str, list[_Joint]] = {}
         for j in tree.joints.values():
             k = index.get(j.name)
-            if k is not None and j.type not in ("revolute", "continuous"):
+            if k is not None and j.type not in ACTUATED:
                 raise ModelError(f"URDF {self.urdf}: joint {j.name!r} is {j.type!r}; a controlled "
                                  "joint must be revolute or continuous")
             axis = xyz(j.element.find("axis"), "xyz", [1.0, 0.0, 0.0])
