@@ -179,24 +179,36 @@ def test_dask_on_a_local_cluster_gives_the_rows_of_the_plain_loop(reference, tmp
     assert any(r["violating_substeps"] for r in rows) or all(r["min_h_v"] >= 0 for r in rows)
 
 
-def test_a_killed_campaign_resumes_with_one_row_per_run(tmp_path, build_dir):
+def test_a_killed_campaign_resumes_with_one_row_per_run(tmp_path, build_dir, monkeypatch):
     """SIGKILL (no chance to clean up) part-way, then the same command: every run once, the same results.
 
-    The campaign's second model blocks while a marker file exists, so the kill lands, deterministically,
-    once the first model's 12 runs are written and before any of the second's."""
+    The campaign's second model's runs block while a marker file exists (its factory, imported by the
+    campaign, wraps the runner's simulate: the 13th run of the process is the second model's first),
+    so the kill lands, deterministically, once the first model's 12 runs are written and before any
+    of the second's."""
     marker, calls = tmp_path / "block", tmp_path / "calls"
     factory = tmp_path / "blocker.py"
     factory.write_text(textwrap.dedent(f"""
         import os, time
         from pathlib import Path
+        import cogsym.campaign.runner as runner
         from cogsym.declare.registry import paper_2link
 
+        def _blocking(simulate):
+            def run(*args, **kw):
+                counter = Path({str(calls)!r})
+                n = int(counter.read_text() or 0) + 1 if counter.exists() else 1
+                counter.write_text(str(n))
+                if n > 12 and os.path.exists({str(marker)!r}):
+                    time.sleep(3600)
+                return simulate(*args, **kw)
+            run.blocking = True
+            return run
+
+        if not getattr(runner.simulate, "blocking", False):  # the file is executed at each import
+            runner.simulate = _blocking(runner.simulate)
+
         def arm(params=None):
-            counter = Path({str(calls)!r})
-            n = int(counter.read_text() or 0) + 1 if counter.exists() else 1
-            counter.write_text(str(n))
-            if n > 1 and os.path.exists({str(marker)!r}):  # call 1 is the campaign's own check, before any run
-                time.sleep(3600)
             return paper_2link(params)
     """))
     data = {"campaign": {"models": ["paper_2link", f"{factory}:arm"], "scenarios": ["disturbance"],
@@ -213,7 +225,7 @@ def test_a_killed_campaign_resumes_with_one_row_per_run(tmp_path, build_dir):
     deadline = time.monotonic() + 120
     while proc.poll() is None and len(list((out / RUNS).glob("part-*"))) < 12 and time.monotonic() < deadline:
         time.sleep(0.05)
-    while proc.poll() is None and not (calls.exists() and calls.read_text() == "2") and time.monotonic() < deadline:
+    while proc.poll() is None and not (calls.exists() and calls.read_text() == "13") and time.monotonic() < deadline:
         time.sleep(0.05)  # the second model's first run has started, and blocks
     assert proc.poll() is None, proc.stderr.read()
     proc.send_signal(signal.SIGKILL)
@@ -226,6 +238,9 @@ def test_a_killed_campaign_resumes_with_one_row_per_run(tmp_path, build_dir):
     rows = _rows(out)
     assert [r["run"] for r in rows] == list(range(24))
     ref = tmp_path / "ref"
+    import cogsym.campaign.runner as runner
+
+    monkeypatch.setattr(runner, "simulate", runner.simulate)  # the factory wraps it in this process too: undone after
     run_campaign(campaign_from_dict(data, BASE, name="two"), ref, workers=0, build_dir=build_dir, stream=io.StringIO())
     assert rows == _rows(ref)
     assert len(list((out / RUNS).glob("part-*"))) == 1, "a finished campaign is compacted into one part"
@@ -391,6 +406,35 @@ def test_the_eta_counts_from_the_first_run_done_not_from_the_build(monkeypatch):
     now[0] = 30.0
     bar.update(2)
     assert "0.5 runs/s  ETA 0m20s" in bar._text, bar._text
+
+
+def test_a_campaigns_first_line_after_its_builds_is_its_verdict_and_dask_says_the_same(tmp_path, build_dir):
+    """Before any run: how many runs lie inside their envelope, and why the others do not, grouped by
+    kind with a count and the first run of each; the same line from the cluster as from this process."""
+    from distributed import LocalCluster
+
+    data = {"campaign": {"scenarios": ["disturbance"], "methods": ["proposed", "no-cbf"], "tau_h_max": [0.5, 50.0],
+                         "humans": ["sine"], "seeds": 2}}
+    camp = campaign_from_dict(data, BASE, name="verdict")
+    stream = io.StringIO()
+    s = run_campaign(camp, tmp_path / "here", workers=0, build_dir=build_dir, stream=stream)
+    lines = stream.getvalue().splitlines()
+    at = next(i for i, line in enumerate(lines) if "to run (this process)" in line)
+    assert lines[at + 1] == f"campaign verdict: {s.verdict}", lines
+    rows = _rows(tmp_path / "here")
+    inside = [r["run"] for r in rows if r["inside_envelope"]]
+    assert inside and all(r["method"] == "proposed" and r["tau_h_max"] == 0.5 for r in rows if r["run"] in inside)
+    assert s.verdict.startswith(f"verdict: {len(inside)} of {len(rows)} runs inside their envelope, every step "
+                                "feasible and every hard barrier >= 0"), s.verdict
+    no_cbf = [r["run"] for r in rows if r["method"] == "no-cbf"]
+    assert f"{len(no_cbf)} runs (e.g. run {no_cbf[0]}): method 'no-cbf' is not the CBF-QP the envelope covers" \
+        in s.verdict, s.verdict
+    above = [r["run"] for r in rows if r["method"] == "proposed" and r["tau_h_max"] == 50.0]
+    assert f"{len(above)} runs (e.g. run {above[0]}): tau_h_max = 50 N m is above the envelope's" in s.verdict
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        d = run_campaign(camp, tmp_path / "dask", scheduler=cluster.scheduler_address, build_dir=build_dir,
+                         stream=io.StringIO())
+    assert d.verdict == s.verdict
 
 
 def test_a_campaigns_last_line_is_its_verdict_over_every_run(reference, tmp_path, build_dir):

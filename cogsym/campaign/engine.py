@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import os
+import re
 import secrets
 import sys
 import time
@@ -37,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cogsym.campaign.runner import run_batch
+from cogsym.campaign.runner import envelope_checks, run_batch
 from cogsym.campaign.spec import MAX_RUNS, Campaign, build_key, load_campaign
 from cogsym.campaign.store import RunStore, schema
 from cogsym.compile.builds import default_build_dir
@@ -51,13 +52,16 @@ from cogsym.progress import Progress
 MAX_BATCH = 100
 #: and there are at least this many batches per worker, so that the workers stay busy to the end
 BATCHES_PER_WORKER = 8
+#: the kinds of reason the first line gives for the runs outside their envelope (the rest are counted)
+VERDICT_REASONS = 3
 #: the bytes a row's text outcomes (loop, build, error) take at most in the disk estimate
 OUTCOME_TEXT_BYTES = 128
 
 
 @dataclass
 class Session:
-    """What one invocation did: runs already there, runs it ran, errors among them, its wall time."""
+    """What one invocation did: runs already there, runs it ran, errors among them, its wall time, and
+    its first line (:func:`envelope_verdict`: which runs lie inside their envelope)."""
 
     workers: str
     total: int
@@ -66,6 +70,7 @@ class Session:
     errors: int = 0
     wall_s: float = 0.0
     complete: bool = False
+    verdict: str = ""
 
     @property
     def runs_per_s(self) -> float:
@@ -322,50 +327,12 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
         write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")  # before any row: a killed campaign resumes
         print(f"campaign {campaign.name}: {len(specs)} runs, {session.skipped} already in {store.path}, "
               f"{len(pending)} to run ({where})", file=stream)
-        bar = Progress(len(specs), unit="runs", start=session.skipped, stream=stream)
-
-        times: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])  # build key -> [s, runs] of this session
-
-        def finished(rows: list[dict]) -> None:
-            store.append(rows)
-            for r in rows:
-                if not r["error"] and math.isfinite(r["wall_s"]):
-                    key = run_times_key(build_key(r["model"], r["params"]), backend, campaign.engine)
-                    times[key][0] += r["wall_s"]
-                    times[key][1] += 1
-            session.ran += len(rows)
-            session.errors += sum(1 for r in rows if r["error"])
-            bar.update(session.ran + session.skipped, f"errors {session.errors}" if session.errors else "")
-
-        t0 = time.perf_counter()
-        stopped = True  # until the runs end: then the record's own write failing is the error to report
-        try:
-            if pending and n_workers == 0:
-                for batch in batches_of(pending, 1, campaign.batch_size):
-                    finished(run_batch(batch, build_dir, backend))
-            elif pending:
-                run_on_dask(pending, finished, workers=n_workers, scheduler=scheduler, build_dir=build_dir,
-                            backend=backend, stream=stream, batch_size=campaign.batch_size)
-            stopped = False
-        finally:
-            bar.close()
-            session.wall_s = time.perf_counter() - t0
-            _add_run_times(build_dir, times)
-            try:
-                present = {r["run"] for r in store.read(["run"]).to_pylist()}
-            except CogsymError:
-                if not stopped:
-                    raise
-                present = set()  # what stopped the runs is what is said
-            session.complete = all(s["run"] in present for s in specs)
-            if not stopped:  # every pending run ran, the error rows' retries among them
-                rec.pop("retry_errors_after_quarantine", None)
-            rec["sessions"] = rec.get("sessions", []) + ([session.record()] if pending else [])
-            try:
-                write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")
-            except DiskFullError:
-                if not stopped:  # else what stopped the runs (a full disk at a part, Ctrl-C) is what is said
-                    raise
+        with contextlib.ExitStack() as cluster:
+            client = cluster.enter_context(dask_client(n_workers, scheduler, stream)) if pending and n_workers else None
+            checks = check_envelopes(specs, client, build_dir, backend, campaign.name, stream)
+            session.verdict = envelope_verdict(checks)
+            print(f"campaign {campaign.name}: {session.verdict}", file=stream, flush=True)
+            _run_pending(campaign, pending, specs, store, rec, session, client, build_dir, backend, stream, out)
         if session.complete:
             store.compact()
             if report:
@@ -377,13 +344,62 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
         return session
 
 
-def run_on_dask(specs: list[dict], finished: Callable[[list[dict]], None], *, workers: int,
-                scheduler: str | None, build_dir: str, backend: str, stream, batch_size: int | None = None) -> None:
-    """Run ``specs`` on a Dask cluster in batches sized for its workers, handing each batch's rows to
-    ``finished`` as it completes."""
+def _run_pending(campaign: Campaign, pending: list[dict], specs: list[dict], store: RunStore, rec: dict,
+                 session: Session, client, build_dir: str, backend: str, stream, out: Path) -> None:
+    """Run ``pending`` (in this process, or on ``client``'s cluster), each batch's rows stored as it
+    finishes, and the session's record written whatever stops the runs."""
+    bar = Progress(len(specs), unit="runs", start=session.skipped, stream=stream)
+
+    times: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])  # build key -> [s, runs] of this session
+
+    def finished(rows: list[dict]) -> None:
+        store.append(rows)
+        for r in rows:
+            if not r["error"] and math.isfinite(r["wall_s"]):
+                key = run_times_key(build_key(r["model"], r["params"]), backend, campaign.engine)
+                times[key][0] += r["wall_s"]
+                times[key][1] += 1
+        session.ran += len(rows)
+        session.errors += sum(1 for r in rows if r["error"])
+        bar.update(session.ran + session.skipped, f"errors {session.errors}" if session.errors else "")
+
+    t0 = time.perf_counter()
+    stopped = True  # until the runs end: then the record's own write failing is the error to report
+    try:
+        if pending and client is None:
+            for batch in batches_of(pending, 1, campaign.batch_size):
+                finished(run_batch(batch, build_dir, backend))
+        elif pending:
+            run_on_dask(client, pending, finished, build_dir=build_dir, backend=backend,
+                        batch_size=campaign.batch_size)
+        stopped = False
+    finally:
+        bar.close()
+        session.wall_s = time.perf_counter() - t0
+        _add_run_times(build_dir, times)
+        try:
+            present = {r["run"] for r in store.read(["run"]).to_pylist()}
+        except CogsymError:
+            if not stopped:
+                raise
+            present = set()  # what stopped the runs is what is said
+        session.complete = all(s["run"] in present for s in specs)
+        if not stopped:  # every pending run ran, the error rows' retries among them
+            rec.pop("retry_errors_after_quarantine", None)
+        rec["sessions"] = rec.get("sessions", []) + ([session.record()] if pending else [])
+        try:
+            write_text(out / RECORD, json.dumps(rec, indent=1) + "\n")
+        except DiskFullError:
+            if not stopped:  # else what stopped the runs (a full disk at a part, Ctrl-C) is what is said
+                raise
+
+
+@contextlib.contextmanager
+def dask_client(workers: int, scheduler: str | None, stream) -> Iterator[Any]:
+    """A Dask client of a ``distributed.LocalCluster`` of ``workers`` single-threaded worker processes
+    (``scheduler`` None), or of the existing cluster at ``scheduler`` (its workers checked)."""
     import dask
-    from distributed import Client, LocalCluster, as_completed
-    from distributed.scheduler import KilledWorker
+    from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:
         quiet = logging.getLogger("distributed")  # its INFO lines (scheduler, nannies) would bury the progress bar
@@ -409,40 +425,113 @@ def run_on_dask(specs: list[dict], finished: Callable[[list[dict]], None], *, wo
             _check_workers(client, scheduler)
         print(f"Dask dashboard: {client.dashboard_link}" if importlib.util.find_spec("bokeh") else
               "Dask dashboard: not available (pip install 'bokeh>=3.1' to get one)", file=stream)
-        batches = batches_of(specs, sum(client.nthreads().values()) or workers, batch_size)  # the cluster's threads
-        token = secrets.token_hex(4)
-        of = {}
+        yield client
 
-        def submit(batch: list[dict], tag: str):
-            fut = client.submit(run_batch, batch, build_dir, backend, pure=False, key=f"cogsym-batch-{tag}-{token}")
-            of[fut.key] = batch
-            return fut
 
-        pending = as_completed([submit(b, str(i)) for i, b in enumerate(batches)])
-        suspects = []
-        for fut in pending:
-            batch = of.pop(fut.key)
-            try:
-                rows = fut.result()
-            except KilledWorker:
-                if len(batch) > 1:  # find the run that kills its workers: each on its own
-                    for spec in batch:
-                        pending.add(submit([spec], f"run{spec['run']}"))
-                else:  # Dask also charges a death to the runs queued beside the culprit: try it alone, later
-                    suspects.append(batch[0])
-                continue
-            except Exception as exc:  # not a run's failure (run_batch records those): the cluster's
-                raise CogsymError(f"the cluster failed while running a batch ({type(exc).__name__}: {exc}); the "
-                                  "finished runs are kept: run the same command again to run the rest") from None
-            finished(rows)
-        for spec in suspects:  # one at a time, nothing else on the cluster: a death now is this run's own
-            fut = submit([spec], f"alone{spec['run']}")
-            try:
-                rows = fut.result()
-            except KilledWorker as exc:
-                rows = [dict(spec) | {"error": f"KilledWorker: the run killed every worker that ran it, alone ({exc})",
-                                      "wall_s": math.nan}]
-            finished(rows)
+def check_envelopes(specs: list[dict], client, build_dir: str, backend: str, name: str, stream) -> list[dict]:
+    """:func:`~cogsym.campaign.runner.envelope_checks` of every run of ``specs``, one task per model and
+    parameter point: in this process (``client`` None) or on the cluster, a line each as they finish. A
+    task that kills its worker gives its runs no verdict (the runs record what happens)."""
+    groups = batches_of(specs, 1, len(specs))
+    checks: list[dict] = []
+
+    def done(rows: list[dict], k: int) -> None:
+        checks.extend(rows)
+        if len(groups) > 1:
+            print(f"campaign {name}: envelopes {k}/{len(groups)} checked", file=stream, flush=True)
+
+    if client is None:
+        for k, group in enumerate(groups, 1):
+            done(envelope_checks(group, build_dir, backend), k)
+        return checks
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    token = secrets.token_hex(4)
+    of = {client.submit(envelope_checks, g, build_dir, backend, pure=False, key=f"cogsym-envelope-{i}-{token}"): g
+          for i, g in enumerate(groups)}
+    for k, fut in enumerate(as_completed(list(of)), 1):
+        try:
+            rows = fut.result()
+        except KilledWorker as exc:
+            rows = [{"run": s["run"], "inside": None, "why": f"loading the model killed its worker ({exc})"}
+                    for s in of[fut]]
+        except Exception as exc:  # not a build's failure (envelope_checks records those): the cluster's
+            raise CogsymError(f"the cluster failed while checking the envelopes ({type(exc).__name__}: {exc}); "
+                              "run the same command again") from None
+        done(rows, k)
+    return checks
+
+
+def envelope_verdict(checks: list[dict]) -> str:
+    """The campaign's first line: how many of its runs lie inside their build's envelope, what is then
+    guaranteed, and for the others why not: their reasons grouped by kind (the text with its numbers
+    left out), the commonest first, each with its count and its first run's reason in full."""
+    total = len(checks)
+    inside = sum(1 for c in checks if c["inside"])
+    guaranteed = ("every step feasible and every hard barrier >= 0 at the samples and between them (within each "
+                  "build's declared mass box, at its dt, at every state its search visited; docs/theory/safety.md)")
+    if inside == total:
+        return f"verdict: all {total} runs inside their envelope: {guaranteed}"
+    kinds: dict[str, list[dict]] = defaultdict(list)
+    for c in checks:
+        if not c["inside"]:
+            kinds[re.sub(r"\d[\d.e+-]*", "#", c["why"])].append(c)
+    common = sorted(kinds.values(), key=len, reverse=True)
+    shown = [f"{_runs(len(cs))} (e.g. run {cs[0]['run']}): {cs[0]['why']}" for cs in common[:VERDICT_REASONS]]
+    rest = sum(len(cs) for cs in common[VERDICT_REASONS:])
+    why = "; ".join(shown) + (f"; {_runs(rest)} for other reasons" if rest else "")
+    if inside == 0:
+        return f"verdict: OUTSIDE the envelope, nothing is guaranteed for any of the {total} runs: {why}"
+    return (f"verdict: {inside} of {total} runs inside their envelope, {guaranteed}; nothing is guaranteed for the "
+            f"other {total - inside}: {why}")
+
+
+def _runs(k: int) -> str:
+    return f"{k} run{'s' * (k != 1)}"
+
+
+def run_on_dask(client, specs: list[dict], finished: Callable[[list[dict]], None], *, build_dir: str, backend: str,
+                batch_size: int | None = None) -> None:
+    """Run ``specs`` on ``client``'s cluster in batches sized for its workers, handing each batch's rows
+    to ``finished`` as it completes."""
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+
+    batches = batches_of(specs, sum(client.nthreads().values()) or 1, batch_size)  # the cluster's threads
+    token = secrets.token_hex(4)
+    of = {}
+
+    def submit(batch: list[dict], tag: str):
+        fut = client.submit(run_batch, batch, build_dir, backend, pure=False, key=f"cogsym-batch-{tag}-{token}")
+        of[fut.key] = batch
+        return fut
+
+    pending = as_completed([submit(b, str(i)) for i, b in enumerate(batches)])
+    suspects = []
+    for fut in pending:
+        batch = of.pop(fut.key)
+        try:
+            rows = fut.result()
+        except KilledWorker:
+            if len(batch) > 1:  # find the run that kills its workers: each on its own
+                for spec in batch:
+                    pending.add(submit([spec], f"run{spec['run']}"))
+            else:  # Dask also charges a death to the runs queued beside the culprit: try it alone, later
+                suspects.append(batch[0])
+            continue
+        except Exception as exc:  # not a run's failure (run_batch records those): the cluster's
+            raise CogsymError(f"the cluster failed while running a batch ({type(exc).__name__}: {exc}); the "
+                              "finished runs are kept: run the same command again to run the rest") from None
+        finished(rows)
+    for spec in suspects:  # one at a time, nothing else on the cluster: a death now is this run's own
+        fut = submit([spec], f"alone{spec['run']}")
+        try:
+            rows = fut.result()
+        except KilledWorker as exc:
+            rows = [dict(spec) | {"error": f"KilledWorker: the run killed every worker that ran it, alone ({exc})",
+                                  "wall_s": math.nan}]
+        finished(rows)
 
 
 def _worker_version() -> str:

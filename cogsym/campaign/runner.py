@@ -90,6 +90,32 @@ def envelope_of(loaded: LoadedModel):
     return envelope_for(loaded)[0] if why_no_envelope(loaded) is None else None
 
 
+def envelope_checks(specs: list[dict[str, Any]], build_dir: str | None = None, backend: str = "c") -> list[dict]:
+    """Before they run: whether each run of ``specs`` (a group of one model and one parameter point,
+    as :func:`cogsym.campaign.engine.batches_of` makes) lies inside its build's envelope, as
+    ``{"run", "inside", "why"}`` with the reason of :func:`cogsym.sim.simulate.envelope_meta`.
+    ``inside`` is None where no envelope is searched or the model does not load (its runs then record
+    the error). The model is loaded and its envelope searched (or read from beside the build) in this
+    process, so that the runs find both ready."""
+    from cogsym.certify.envelope import why_no_envelope
+    from cogsym.sim.simulate import envelope_meta
+
+    try:
+        loaded = model_for(specs[0]["model"], json.loads(specs[0]["params"]), build_dir, backend)
+        reason = why_no_envelope(loaded)
+        envelope = envelope_of(loaded)
+    except Exception as exc:  # the runs record it, each as its error row
+        return [{"run": s["run"], "inside": None, "why": f"the model did not load ({type(exc).__name__}: {exc})"}
+                for s in specs]
+    if envelope is None:
+        return [{"run": s["run"], "inside": None, "why": f"no envelope ({reason})"} for s in specs]
+    checks = []
+    for s in specs:
+        meta = envelope_meta(envelope, loaded.params, run_spec(s), build=loaded.build.source.tag)
+        checks.append({"run": s["run"], "inside": meta["inside_envelope"], "why": meta["envelope_reason"]})
+    return checks
+
+
 def simulate_row(spec: Mapping[str, Any], build_dir: str | None = None, backend: str = "c") -> Trajectory:
     """Simulate the run a campaign row describes (what ``cogsym simulate --from-row`` does)."""
     loaded = model_for(spec["model"], json.loads(spec["params"]), build_dir, backend)
