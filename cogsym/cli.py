@@ -57,14 +57,19 @@ def _params(args, **overrides) -> Params:
         if not isinstance(mine, dict):
             raise ParameterError(f"--config {args.config}: [{sec}] must be a table of values, not {mine!r}")
         tables = tables | {sec: dict(mine) | dict(values)}
-    return model_spec(args.model, overrides=tables).params
+    spec = model_spec(args.model, overrides=tables)
+    args.spec_of_params = spec  # what _load builds when asked for these parameters: not declared twice
+    return spec.params
 
 
 def _load(args, params):
     from cogsym.compile.builds import outcome
     from cogsym.compile.runtime import load
 
-    loaded = load(model_spec(args.model, params), backend=args.backend, build_dir=args.build_dir)
+    spec = getattr(args, "spec_of_params", None)
+    if spec is None or spec.params != params:
+        spec = model_spec(args.model, params)
+    loaded = load(spec, backend=args.backend, build_dir=args.build_dir)
     if loaded.build is not None:
         print(f"build {loaded.build.source.tag}: {outcome(loaded.build)}")
     return loaded

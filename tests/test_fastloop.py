@@ -343,6 +343,37 @@ def test_plain_call_and_batch_equal_the_full_step(loaded):
         fast.u(cases[0][0], 1.0, *cases[0][2:])
 
 
+def test_a_threaded_and_a_check_only_batch_give_the_full_steps_answers(loaded):
+    """Threads change no output (bit for bit); the check-only batch (the envelope's search) says "met"
+    exactly where the full step does at these states, with the same outputs there, and where it stops
+    early it says HARD_RELAXED | MARGIN_UNMET and never "met"."""
+    from cogsym.control.fast import BATCH_CHUNK
+
+    fast = FastStep(loaded, tau_h_max=1.0, dt=Params().sim.dt_s, strict=False)
+    rng = np.random.default_rng(5)
+    count = 4 * BATCH_CHUNK + 7
+    cases = [_random_case(rng, 2) for _ in range(count)]
+    cols = [np.array([c[i] for c in cases]) for i in range(8)]
+    tau = 10.0 ** rng.uniform(-1.0, 3.0, count)  # many steps that fail at their bound, many that succeed
+    one = fast.batch(*cols, tau_h_max=tau)
+    np.testing.assert_array_equal(fast.batch(*cols, tau_h_max=tau, threads=3).out, one.out)
+    check = fast.batch(*cols, tau_h_max=tau, check_only=True)
+    np.testing.assert_array_equal(fast.batch(*cols, tau_h_max=tau, check_only=True, threads=2).out, check.out)
+
+    def met(status):
+        return (status.astype(np.int64) & ~int(Status.MARGIN_BLENDED)) == 0
+
+    full_met, check_met = met(one["status"]), met(check["status"])
+    assert 0.1 * count < full_met.sum() < 0.9 * count, full_met.sum()
+    assert not (check_met & ~full_met).any()
+    np.testing.assert_array_equal(check_met, full_met)  # at these states no full step meets them by its tolerance
+    np.testing.assert_array_equal(check.out[check_met], one.out[check_met])
+    stopped = check["status"] != one["status"]
+    assert stopped.any(), "no step stopped early: the check-only path was not taken"
+    assert np.all(check["status"][stopped].astype(np.int64) == int(Status.HARD_RELAXED | Status.MARGIN_UNMET))
+    assert check["iterations"][stopped].sum() < one["iterations"][stopped].sum()
+
+
 def test_any_controller_runs_in_the_python_loop(loaded):
     """The simulator does not know which controller it runs: the C step as a Controller in the
     Python loop reproduces the compiled closed loop."""

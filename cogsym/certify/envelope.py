@@ -44,7 +44,7 @@ from pathlib import Path
 import casadi as cs
 import numpy as np
 
-from cogsym.compile.runtime import Batched, LoadedModel
+from cogsym.compile.runtime import MAP_THREADS, Batched, LoadedModel
 from cogsym.control.fast import FastStep
 from cogsym.certify.physical import physical_limit, sampled_limit
 from cogsym.declare.derive import two_digits_down
@@ -78,7 +78,7 @@ HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 11
+SEARCH_VERSION = 12
 
 
 def resolution(tau):
@@ -361,15 +361,18 @@ class _Stepper:
         self.fast = FastStep(loaded, tau_h_max=0.0)  # at loaded's sample time
         self.layout = self.fast.layout
 
-    def outputs(self, states: _States, tau: np.ndarray) -> np.ndarray:
+    def outputs(self, states: _States, tau: np.ndarray, check_only: bool = False) -> np.ndarray:
         """The step's outputs (count, n_out) at the states, each at its own bound ``tau`` (count,)."""
         return self.fast.batch(states.x, states.alpha, states.c_task, 0.0, states.disturbed, states.q_d,
-                               states.qd_d, states.qdd_d, tau_h_max=tau).out
+                               states.qd_d, states.qdd_d, tau_h_max=tau, check_only=check_only,
+                               threads=MAP_THREADS).out
 
     def feasible(self, states: _States, tau: np.ndarray) -> np.ndarray:
-        """Per state: the step met every hard row with its margins (its status is OK, or MARGIN_BLENDED)."""
+        """Per state: the step met every hard row with its margins (its status is OK, or MARGIN_BLENDED),
+        by the C step's check (``check_only``): a step proved unable to stops early, and the rare step
+        that met them only within its margins' tolerance after such a proof counts as not met."""
         off, _ = self.layout.outputs["status"]
-        return _succeeded(self.outputs(states, tau)[:, off])
+        return _succeeded(self.outputs(states, tau, check_only=True)[:, off])
 
 
 def _succeeded(status: np.ndarray) -> np.ndarray:

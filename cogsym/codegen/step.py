@@ -212,6 +212,7 @@ def step_cdef(model: Model) -> str:
         f"typedef struct {{ ...; }} {m}_work;",
         f"int {m}_step(const double *in, double *out, {m}_work *work);",
         f"int {m}_step_batch(int count, const double *in, double *out, {m}_work *work);",
+        f"int {m}_step_check_batch(int count, const double *in, double *out, {m}_work *work);",
         f"size_t {m}_work_size(void);",
         f"int {m}_simulate(int N, double dt, double tau_h_max, int method, int human, int substeps,"
         " const double *mass_scale, const double *x0, double alpha0, const double *c_task, const double *f_int,"

@@ -21,6 +21,7 @@ The C closed loop ``<m>_simulate`` is run by :mod:`cogsym.sim.compiled_loop`.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,11 @@ _INPUT_BITS = Status.NONFINITE_INPUT | Status.INPUT_OUT_OF_RANGE
 #: the status bits of an input that carries no guarantee: the brake, a hard row relaxed, or a
 #: margin left unmet
 UNGUARDED = Status.FALLBACK | Status.HARD_RELAXED | Status.MARGIN_UNMET
+
+
+#: the rows a thread of a threaded :meth:`FastStep.batch` takes at a time (a few milliseconds of steps
+#: of a 7-joint arm: the lock is taken rarely, and no thread waits long for the last chunk)
+BATCH_CHUNK = 64
 
 
 def solved_message(method: str) -> str:
@@ -119,6 +125,8 @@ class FastStep(CompiledModel, Controller):
         self._pin, self._pout = self.ptr(self.inp), self.ptr(self.out)
         self._c = getattr(self.lib, f"{self.name}_step")
         self._batch = getattr(self.lib, f"{self.name}_step_batch")
+        self._works: list = []  # the work structs of threaded batches (:meth:`batch`)
+        self._check_batch = getattr(self.lib, f"{self.name}_step_check_batch")
         self._bench = getattr(self.lib, f"{self.name}_bench_step")
         self.inputs = {k: self.inp[o : o + s] for k, (o, s) in lay.inputs.items()}
         self.outputs = {k: self.out[o : o + s] for k, (o, s) in lay.outputs.items()}
@@ -216,11 +224,18 @@ class FastStep(CompiledModel, Controller):
             margin_sd=o["margin_sd"].copy(), margin_unc=o["margin_unc"].copy(),
         )
 
-    def batch(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, tau_h_max=None) -> StepBatch:
+    def batch(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, tau_h_max=None,
+              check_only: bool = False, threads: int = 1) -> StepBatch:
         """Many samples in one C call: x (count, nx), q_d, qd_d, qdd_d (count, n), the rest
         (count,) or scalars; ``tau_h_max`` (count,) or a scalar replaces the step's own bound for
         the call. No input is checked in Python: read ``batch["status"]``, whose
-        INPUT_OUT_OF_RANGE and NONFINITE_INPUT bits mark the rows the step refused."""
+        INPUT_OUT_OF_RANGE and NONFINITE_INPUT bits mark the rows the step refused.
+        ``check_only``: the C ``step_check_batch``, for a search that reads only whether each step
+        met its hard rows with their margins (a step proved unable to stops early; step.h says how).
+        ``threads`` > 1 splits the rows over that many threads (cffi releases the GIL in the call), each
+        with a work struct of its own, in chunks of :data:`BATCH_CHUNK` rows taken in turn so that rows
+        that cost more do not leave a thread idle; each row's step depends on its own input alone, so
+        the outputs are the same for any number of threads."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         count, lay = x.shape[0], self.layout
         inp = np.empty((count, lay.n_in))
@@ -240,8 +255,42 @@ class FastStep(CompiledModel, Controller):
             else:
                 inp[:, off : off + size] = v.reshape(count, size)
         out = np.empty((count, lay.n_out))
-        self._batch(count, self.ptr(inp), self.ptr(out), self.work)
+        call = self._check_batch if check_only else self._batch
+        if threads <= 1 or count < 2 * BATCH_CHUNK:
+            call(count, self.ptr(inp), self.ptr(out), self.work)
+        else:
+            self._threaded(call, inp, out, threads)
         return StepBatch(out, lay)
+
+    def _threaded(self, call, inp: np.ndarray, out: np.ndarray, threads: int) -> None:
+        """``call`` (a batch entry point) over the rows of ``inp`` into ``out`` on ``threads`` threads."""
+        count, n_in, n_out = inp.shape[0], inp.shape[1], out.shape[1]
+        while len(self._works) < threads:
+            self._works.append(self.ffi.new(f"{self.name}_work *"))
+        pin, pout = self.ptr(inp), self.ptr(out)
+        starts = iter(range(0, count, BATCH_CHUNK))
+        lock = threading.Lock()
+        failures: list[BaseException] = []
+
+        def worker(work) -> None:
+            try:
+                while True:
+                    with lock:
+                        i = next(starts, None)
+                    if i is None:
+                        return
+                    k = min(BATCH_CHUNK, count - i)
+                    call(k, pin + i * n_in, pout + i * n_out, work)
+            except BaseException as exc:  # re-raised in the caller's thread
+                failures.append(exc)
+
+        pool = [threading.Thread(target=worker, args=(w,), daemon=True) for w in self._works[:threads]]
+        for t in pool:
+            t.start()
+        for t in pool:
+            t.join()
+        if failures:
+            raise failures[0]
 
     def _explain_input(self, code: int):
         """Raise ControlInputError for the inputs now in ``self.inputs`` (flagged by ``code``)."""
