@@ -1,8 +1,10 @@
 """Running a campaign into ``DIR``: resumable, in one process or on Dask.
 
 :func:`run_campaign` lists the campaign's runs, skips those already in
-``DIR/runs.parquet`` (:mod:`cogsym.campaign.store`), cuts the rest into batches of
-runs that share a build, and runs them with :func:`cogsym.campaign.runner.run_batch`:
+``DIR/runs.parquet`` (:mod:`cogsym.campaign.store`), checks each build's envelope once
+(:func:`check_envelopes`) to say first which runs lie inside it (:func:`envelope_verdict`),
+cuts the runs left into batches of runs that share a build, and runs them with
+:func:`cogsym.campaign.runner.run_batch`:
 
 - ``workers=0``: in this process, one batch after another (the plain loop);
 - otherwise on Dask: a ``distributed.LocalCluster`` of ``workers`` single-threaded
