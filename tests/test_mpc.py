@@ -435,3 +435,48 @@ def test_rti_refuses_an_unknown_qp_solver_and_runs_in_closed_loop(build_dir):
                   loop="python")
     assert tr.meta["mpc_solver"] == "qrqp" and tr.meta["mpc_horizon"] == 20
     assert_safe_on_its_own(tr)
+
+
+def test_the_rti_input_is_filtered_by_the_cbf_rows_with_their_margins(build_dir):
+    """``mpc.safety_filter = "rti"`` (the default): a solved real-time iteration's input is replaced by the
+    input nearest it that meets every hard row with its margins; ``"none"`` applies it as it is. Stepped on
+    the same inputs, the two controllers' iterations are the same: the filtered step logs the RTI's input as
+    its u_nom, meets every hard row with its margins, and moves the input exactly where the RTI's misses them."""
+    from cogsym.control.base import StepInputs
+    from cogsym.control.mpc.controller import MpcController
+    from cogsym.sim.references import reference_for
+
+    q = own_budget(Params().override(sim={"T_total_s": 4.0}, mpc={"horizon": 10}))  # the filter acts from 3.5 s
+    loaded = load(paper_2link(q), build_dir=build_dir)
+    tr = simulate(loaded, q, RunSpec("disturbance", "mpc-rti", 1.0, 0, human="worst-case"), loop="python")
+    steps = len(tr["t"])
+    ref = reference_for(loaded, np.arange(steps + q.mpc.horizon + 1) * q.sim.dt_s)
+    filtered = MpcController(loaded, reference=ref, tau_h_max=1.0, rti=True)
+    plain = MpcController(loaded, q.override(mpc={"safety_filter": "none"}), reference=ref, tau_h_max=1.0, rti=True)
+    assert filtered.filtered and not plain.filtered
+    hard = np.array([d.barrier.hard for d in loaded.model.derived])
+    unguarded = Status.MARGIN_UNMET | Status.HARD_RELAXED | Status.FALLBACK
+    moved = solved = 0
+    for k in range(steps):
+        x = np.concatenate([tr["q"][k], tr["qd"][k], [tr["A"][k], tr["T"][k]]])
+        inp = StepInputs(x, float(tr["alpha"][k]), float(tr["c_task"][k]), float(tr["f_int"][k]),
+                         bool(tr["disturbed"][k]), tr["q_d"][k], tr["qd_d"][k], tr["qdd_d"][k], k=k)
+        rf, rn = filtered.step(inp), plain.step(inp)
+        if rf.status & Status.FALLBACK and not rf.status & Status.MPC_FAILED:
+            raise AssertionError(f"step {k}: the filter braked ({rf.status!r})")
+        if rn.status & Status.FALLBACK:  # the RTI failed: both steps are the CBF-QP's own
+            continue
+        solved += 1
+        np.testing.assert_array_equal(rf.u_nom, rn.u)
+        assert not rf.status & unguarded, (k, rf.status)
+        _, A, b, _, _ = filtered.cbf.evaluate(inp)  # the rows as declared (a step logs its binding cuts)
+
+        def short(u):  # how far each hard row is from b - A u >= nu(u), relative to its size
+            nu_sd, nu_unc = filtered.cbf.margins(u)
+            return ((A @ u - b + nu_sd + nu_unc) / (1.0 + np.abs(b) + np.abs(A) @ np.abs(u)))[hard]
+
+        assert np.all(short(rf.u) <= 1e-8), (k, short(rf.u))  # MARGIN_RTOL of the step's own check, 1e-9
+        if np.max(np.abs(rf.u - rn.u)) > 1e-9 * (1.0 + np.max(np.abs(rn.u))):
+            moved += 1
+            assert np.max(short(rn.u)) > 0, f"step {k}: the filter moved an input that met its rows"
+    assert solved > steps // 2 and moved > 0, (solved, moved)

@@ -598,6 +598,10 @@ class MpcParams(Section):
     # the QP solver of the real-time iteration (method "mpc-rti", cogsym.control.mpc.rti): a CasADi
     # conic plugin, chosen by timing each (python examples/bench_scaling.py --rti-qp-solvers ...)
     rti_qp_solver: str = _str("qrqp", ("qrqp", "daqp", "osqp", "piqp"))
+    # which MPC's input passes through the CBF-QP's hard rows with their margins before it is applied
+    # (a safety filter: the input nearest the MPC's that meets them): the real-time iteration's ("rti"),
+    # both ("all") or neither ("none"); the converged MPC is (15) as the paper states it unless "all"
+    safety_filter: str = _str("rti", ("rti", "all", "none"))
 
 
 @dataclass(frozen=True, kw_only=True)

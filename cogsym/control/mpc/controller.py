@@ -7,6 +7,13 @@ stages (read from the step's sample index ``k``): to convergence (``"mpc"``,
 longer than ``mpc.time_budget_s``, is replaced by the CBF-QP (the proposed method's
 controller) and flagged ``FALLBACK`` with ``MPC_FAILED`` or ``OVER_BUDGET``; a warm
 start that failed and was solved again cold sets ``COLD_RESTART``.
+
+With ``mpc.safety_filter`` ("rti" by default: the real-time iteration's; "all"; "none") a solved
+step's input is filtered by the CBF-QP (:meth:`~cogsym.control.cbf_qp.CbfQpController.filter`): the
+input nearest it that meets every hard row with its margins, so that the filtered MPC has the CBF-QP's
+guarantee where the CBF-QP has one (inside its envelope), whatever the MPC's own constraints miss
+(the hold, the human between stages, the model box, a real-time iteration's linearisation). The
+step's u_nom is then the MPC's input, and its solve time the two together.
 """
 
 from __future__ import annotations
@@ -60,6 +67,8 @@ class MpcController(Controller):
         self.ref = reference
         self.cbf = CbfQpController(loaded, tau_h_max=tau_h_max)
         self.budget = params.mpc.time_budget_s
+        mode = params.mpc.safety_filter
+        self.filtered = mode == "all" or (mode == "rti" and rti)
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -69,6 +78,11 @@ class MpcController(Controller):
         ref = horizon_reference(self.ref, inp.k, self.mpc.N, self.stride)
         sol = self.mpc.solve(np.asarray(inp.x, float), float(inp.alpha), float(inp.c_task), float(inp.f_int), ref)
         flags = Status.COLD_RESTART if sol.cold_restart else Status.OK
+        if sol.ok and sol.wall_s <= self.budget and self.filtered:
+            rep = self.cbf.filter(inp, sol.u)
+            return dataclasses.replace(rep, status=flags | rep.status, message=f"{sol.message}, filtered",
+                                       iterations=sol.iterations + rep.iterations,
+                                       solve_time_s=sol.wall_s + rep.solve_time_s)
         if sol.ok and sol.wall_s <= self.budget:
             u = sol.u
             return StepResult(u=u, u_nom=u_nom, slack=np.zeros(len(b)), residual=A @ u - b, h=h, delta=delta, rows_A=A,
