@@ -413,14 +413,16 @@ def test_a_campaigns_first_line_after_its_builds_is_its_verdict_and_dask_says_th
     kind with a count and the first run of each; the same line from the cluster as from this process."""
     from distributed import LocalCluster
 
+    # two builds: the cluster finishes their checks in any order, and the line is the same
     data = {"campaign": {"scenarios": ["disturbance"], "methods": ["proposed", "no-cbf"], "tau_h_max": [0.5, 50.0],
-                         "humans": ["sine"], "seeds": 2}}
+                         "humans": ["sine"], "seeds": 2, "params": {"control.Kp": [100.0, 90.0]}}}
     camp = campaign_from_dict(data, BASE, name="verdict")
     stream = io.StringIO()
     s = run_campaign(camp, tmp_path / "here", workers=0, build_dir=build_dir, stream=stream)
     lines = stream.getvalue().splitlines()
     at = next(i for i, line in enumerate(lines) if "to run (this process)" in line)
-    assert lines[at + 1] == f"campaign verdict: {s.verdict}", lines
+    assert lines[at + 1 : at + 4] == ["campaign verdict: envelopes 1/2 checked", "campaign verdict: envelopes 2/2 checked",
+                                      f"campaign verdict: {s.verdict}"], lines
     rows = _rows(tmp_path / "here")
     inside = [r["run"] for r in rows if r["inside_envelope"]]
     assert inside and all(r["method"] == "proposed" and r["tau_h_max"] == 0.5 for r in rows if r["run"] in inside)

@@ -1,8 +1,8 @@
 """Running a campaign into ``DIR``: resumable, in one process or on Dask.
 
 :func:`run_campaign` lists the campaign's runs, skips those already in
-``DIR/runs.parquet`` (:mod:`cogsym.campaign.store`), checks each build's envelope once
-(:func:`check_envelopes`) to say first which runs lie inside it (:func:`envelope_verdict`),
+``DIR/runs.parquet`` (:mod:`cogsym.campaign.store`), checks the envelope of each build with runs
+to run once (:func:`check_envelopes`) to say first which runs lie inside it (:func:`envelope_verdict`),
 cuts the runs left into batches of runs that share a build, and runs them with
 :func:`cogsym.campaign.runner.run_batch`:
 
@@ -331,8 +331,9 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
               f"{len(pending)} to run ({where})", file=stream)
         with contextlib.ExitStack() as cluster:
             client = cluster.enter_context(dask_client(n_workers, scheduler, stream)) if pending and n_workers else None
-            checks = check_envelopes(specs, client, build_dir, backend, campaign.name, stream)
-            session.verdict = envelope_verdict(checks)
+            checks = check_envelopes(pending, client, build_dir, backend, campaign.name, stream)
+            checks += _stored_checks(store, {s["run"] for s in pending})
+            session.verdict = envelope_verdict(sorted(checks, key=lambda c: c["run"]))
             print(f"campaign {campaign.name}: {session.verdict}", file=stream, flush=True)
             _run_pending(campaign, pending, specs, store, rec, session, client, build_dir, backend, stream, out)
         if session.complete:
@@ -431,9 +432,9 @@ def dask_client(workers: int, scheduler: str | None, stream) -> Iterator[Any]:
 
 
 def check_envelopes(specs: list[dict], client, build_dir: str, backend: str, name: str, stream) -> list[dict]:
-    """:func:`~cogsym.campaign.runner.envelope_checks` of every run of ``specs``, one task per model and
-    parameter point: in this process (``client`` None) or on the cluster, a line each as they finish. A
-    task that kills its worker gives its runs no verdict (the runs record what happens)."""
+    """:func:`~cogsym.campaign.runner.envelope_checks` of every run of ``specs`` (the runs to run), one task
+    per model and parameter point: in this process (``client`` None) or on the cluster, a line each as they
+    finish. A task that kills its worker gives its runs no verdict (the runs record what happens)."""
     groups = batches_of(specs, 1, len(specs))
     checks: list[dict] = []
 
@@ -465,10 +466,21 @@ def check_envelopes(specs: list[dict], client, build_dir: str, backend: str, nam
     return checks
 
 
+def _stored_checks(store: RunStore, pending: set[int]) -> list[dict]:
+    """The checks of the runs already in ``store`` (and not run again), from their rows'
+    ``inside_envelope``: their builds are not loaded again for the first line."""
+    rows = store.read(["run", "inside_envelope", "error"]).to_pylist()
+    return [{"run": r["run"], "inside": bool(r["inside_envelope"]),
+             "why": ("an earlier session ran it: its row says it lay outside its envelope (or has none)"
+                     if not r["error"] else "an earlier session recorded an error for it")}
+            for r in rows if r["run"] not in pending]
+
+
 def envelope_verdict(checks: list[dict]) -> str:
-    """The campaign's first line: how many of its runs lie inside their build's envelope, what is then
-    guaranteed, and for the others why not: their reasons grouped by kind (the text with its numbers
-    left out), the commonest first, each with its count and its first run's reason in full."""
+    """The campaign's first line: how many of its runs (``checks``, in the order of their runs) lie inside
+    their build's envelope, what is then guaranteed, and for the others why not: their reasons grouped by
+    kind (the text with its numbers left out), the commonest first (ties: the kind met first), each with
+    its count and its first run's reason in full."""
     total = len(checks)
     inside = sum(1 for c in checks if c["inside"])
     guaranteed = ("every step feasible and every hard barrier >= 0 at the samples and between them (within each "
@@ -479,7 +491,7 @@ def envelope_verdict(checks: list[dict]) -> str:
     for c in checks:
         if not c["inside"]:
             kinds[re.sub(r"\d[\d.e+-]*", "#", c["why"])].append(c)
-    common = sorted(kinds.values(), key=len, reverse=True)
+    common = sorted(kinds.values(), key=lambda cs: (-len(cs), cs[0]["run"]))
     shown = [f"{_runs(len(cs))} (e.g. run {cs[0]['run']}): {cs[0]['why']}" for cs in common[:VERDICT_REASONS]]
     rest = sum(len(cs) for cs in common[VERDICT_REASONS:])
     why = "; ".join(shown) + (f"; {_runs(rest)} for other reasons" if rest else "")

@@ -104,16 +104,16 @@ def envelope_checks(specs: list[dict[str, Any]], build_dir: str | None = None, b
         loaded = model_for(specs[0]["model"], json.loads(specs[0]["params"]), build_dir, backend)
         reason = why_no_envelope(loaded)
         envelope = envelope_of(loaded)
+        if envelope is None:
+            return [{"run": s["run"], "inside": None, "why": f"no envelope ({reason})"} for s in specs]
+        checks = []
+        for s in specs:
+            meta = envelope_meta(envelope, loaded.params, run_spec(s), build=loaded.build.source.tag)
+            checks.append({"run": s["run"], "inside": meta["inside_envelope"], "why": meta["envelope_reason"]})
+        return checks
     except Exception as exc:  # the runs record it, each as its error row
-        return [{"run": s["run"], "inside": None, "why": f"the model did not load ({type(exc).__name__}: {exc})"}
-                for s in specs]
-    if envelope is None:
-        return [{"run": s["run"], "inside": None, "why": f"no envelope ({reason})"} for s in specs]
-    checks = []
-    for s in specs:
-        meta = envelope_meta(envelope, loaded.params, run_spec(s), build=loaded.build.source.tag)
-        checks.append({"run": s["run"], "inside": meta["inside_envelope"], "why": meta["envelope_reason"]})
-    return checks
+        return [{"run": s["run"], "inside": None,
+                 "why": f"the model or its envelope failed ({type(exc).__name__}: {exc})"} for s in specs]
 
 
 def simulate_row(spec: Mapping[str, Any], build_dir: str | None = None, backend: str = "c") -> Trajectory:

@@ -297,7 +297,8 @@ class CbfQpController(Controller):
     def filter(self, inp: StepInputs, u_nom: np.ndarray | None) -> StepResult:
         """:meth:`step` with the nominal input ``u_nom`` (nu,) of another controller in place of (17):
         the input nearest it that meets every hard row with its margins (a safety filter; u_nom itself
-        where it meets them), logged as the step's u_nom. None: the step's own nominal."""
+        where it meets every row, the soft ones without slack, and the torque box), logged as the step's
+        u_nom. None: the step's own nominal."""
         own, A, b, h, delta = self.evaluate(inp)
         u_nom = own if u_nom is None else np.array(u_nom, dtype=float).reshape(self.nu)
         n, m = self.n, len(b)

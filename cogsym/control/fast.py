@@ -263,32 +263,39 @@ class FastStep(CompiledModel, Controller):
         return StepBatch(out, lay)
 
     def _threaded(self, call, inp: np.ndarray, out: np.ndarray, threads: int) -> None:
-        """``call`` (a batch entry point) over the rows of ``inp`` into ``out`` on ``threads`` threads."""
+        """``call`` (a batch entry point) over the rows of ``inp`` into ``out`` on ``threads`` threads. Each
+        thread holds the arrays it writes through, and whatever ends the wait (an interrupt too), every
+        thread is stopped and joined before this returns: no thread outlives the call or its buffers."""
         count, n_in, n_out = inp.shape[0], inp.shape[1], out.shape[1]
         while len(self._works) < threads:
             self._works.append(self.ffi.new(f"{self.name}_work *"))
-        pin, pout = self.ptr(inp), self.ptr(out)
         starts = iter(range(0, count, BATCH_CHUNK))
-        lock = threading.Lock()
+        lock, stop = threading.Lock(), threading.Event()
         failures: list[BaseException] = []
 
-        def worker(work) -> None:
+        def worker(work, inp: np.ndarray, out: np.ndarray) -> None:
+            pin, pout = self.ptr(inp), self.ptr(out)
             try:
-                while True:
+                while not stop.is_set():
                     with lock:
                         i = next(starts, None)
                     if i is None:
                         return
-                    k = min(BATCH_CHUNK, count - i)
-                    call(k, pin + i * n_in, pout + i * n_out, work)
+                    call(min(BATCH_CHUNK, count - i), pin + i * n_in, pout + i * n_out, work)
             except BaseException as exc:  # re-raised in the caller's thread
                 failures.append(exc)
 
-        pool = [threading.Thread(target=worker, args=(w,), daemon=True) for w in self._works[:threads]]
-        for t in pool:
-            t.start()
-        for t in pool:
-            t.join()
+        pool = [threading.Thread(target=worker, args=(w, inp, out), daemon=True) for w in self._works[:threads]]
+        try:
+            for t in pool:
+                t.start()
+            for t in pool:
+                t.join()
+        finally:
+            stop.set()
+            for t in pool:
+                if t.ident is not None:
+                    t.join()
         if failures:
             raise failures[0]
 

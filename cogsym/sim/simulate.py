@@ -286,12 +286,14 @@ def explain_divergence(loaded: LoadedModel, run: RunSpec, loop: str, log: dict, 
 
 
 def controller_meta(ctrl: Controller, build_s: float) -> dict:
-    """What the trajectory records about the controller (the MPC's solver and oracle)."""
+    """What the trajectory records about the controller (the MPC's solver and oracle, and whether its
+    input was filtered by the CBF-QP)."""
     if not isinstance(ctrl, MpcController):
         return {}
     lib = ctrl.mpc.library
     return {"mpc_build_s": build_s, "mpc_build": lib.tag if lib else None, "mpc_build_reused": lib.reused if lib else None,
-            "mpc_solver": ctrl.mpc.solver_name, "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin}
+            "mpc_solver": ctrl.mpc.solver_name, "mpc_horizon": ctrl.mpc.N, "mpc_obstacle_margin_m": ctrl.mpc.margin,
+            "mpc_safety_filter": ctrl.filtered}
 
 
 def _trajectory(loaded, run, t, ref, c_task, f_int, disturbed, log, auth) -> Trajectory:

@@ -10,10 +10,12 @@ start that failed and was solved again cold sets ``COLD_RESTART``.
 
 With ``mpc.safety_filter`` ("rti" by default: the real-time iteration's; "all"; "none") a solved
 step's input is filtered by the CBF-QP (:meth:`~cogsym.control.cbf_qp.CbfQpController.filter`): the
-input nearest it that meets every hard row with its margins, so that the filtered MPC has the CBF-QP's
-guarantee where the CBF-QP has one (inside its envelope), whatever the MPC's own constraints miss
-(the hold, the human between stages, the model box, a real-time iteration's linearisation). The
-step's u_nom is then the MPC's input, and its solve time the two together.
+input nearest it that meets every hard row with its margins, whatever the MPC's own constraints miss
+(the hold, the human between stages, the model box, a real-time iteration's linearisation). A step so
+filtered that reports no MARGIN_UNMET, HARD_RELAXED or FALLBACK meets the premise of the CBF-QP's hold
+argument; that the filter finds such an input at every state is checked per step, not covered by the
+envelope (searched for the CBF-QP's own nominal). The step's u_nom is then the MPC's input, and its
+solve time the two together (the time budget is the MPC's alone).
 """
 
 from __future__ import annotations
@@ -74,16 +76,16 @@ class MpcController(Controller):
         self.mpc.reset()
 
     def step(self, inp: StepInputs) -> StepResult:
-        u_nom, A, b, h, delta = self.cbf.evaluate(inp)  # logged with every step
         ref = horizon_reference(self.ref, inp.k, self.mpc.N, self.stride)
         sol = self.mpc.solve(np.asarray(inp.x, float), float(inp.alpha), float(inp.c_task), float(inp.f_int), ref)
         flags = Status.COLD_RESTART if sol.cold_restart else Status.OK
         if sol.ok and sol.wall_s <= self.budget and self.filtered:
             rep = self.cbf.filter(inp, sol.u)
-            return dataclasses.replace(rep, status=flags | rep.status, message=f"{sol.message}, filtered",
+            return dataclasses.replace(rep, status=flags | rep.status, message=f"{sol.message}; filter: {rep.message}",
                                        iterations=sol.iterations + rep.iterations,
                                        solve_time_s=sol.wall_s + rep.solve_time_s)
         if sol.ok and sol.wall_s <= self.budget:
+            u_nom, A, b, h, delta = self.cbf.evaluate(inp)  # the CBF-QP's rows and nominal, logged beside it
             u = sol.u
             return StepResult(u=u, u_nom=u_nom, slack=np.zeros(len(b)), residual=A @ u - b, h=h, delta=delta, rows_A=A,
                               rows_b=b, status=flags, message=sol.message, iterations=sol.iterations,
