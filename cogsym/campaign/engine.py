@@ -89,13 +89,19 @@ def default_workers() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def by_point(specs: list[dict]) -> list[list[dict]]:
+    """``specs`` grouped by model and parameter point (one build and one set of run-time settings), in
+    the order each group first appears."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for s in specs:
+        groups[(s["model"], s["params"])].append(s)
+    return list(groups.values())
+
+
 def batches_of(specs: list[dict], workers: int, batch_size: int | None = None) -> list[list[dict]]:
     """``specs`` cut into batches of one build each (see :data:`MAX_BATCH`)."""
-    by_build: dict[tuple, list[dict]] = defaultdict(list)
-    for s in specs:
-        by_build[(s["model"], s["params"])].append(s)
     size = batch_length(len(specs), workers, batch_size)
-    return [group[i : i + size] for group in by_build.values() for i in range(0, len(group), size)]
+    return [group[i : i + size] for group in by_point(specs) for i in range(0, len(group), size)]
 
 
 def batch_length(runs: int, workers: int, batch_size: int | None = None) -> int:
@@ -311,7 +317,8 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
         for part, why in quarantined:
             print(f"campaign {campaign.name}: moved {part.name} to {part.parent}/, as {why}; the runs no other "
                   "part holds run again", file=stream)
-        done = {r["run"]: r["error"] for r in store.read(["run", "error"]).to_pylist()}
+        stored = store.read(["run", "error", "inside_envelope"]).to_pylist()
+        done = {r["run"]: r["error"] for r in stored}
         # a quarantined part may have held the retry of a run whose error row is now its last: run those
         # too, in this session or (if it is cut short) the next, until the campaign completes
         retry = retry_errors or bool(quarantined) or bool(rec.get("retry_errors_after_quarantine"))
@@ -332,7 +339,7 @@ def run_campaign(campaign: Campaign | str | Path, out: str | Path, *, workers: i
         with contextlib.ExitStack() as cluster:
             client = cluster.enter_context(dask_client(n_workers, scheduler, stream)) if pending and n_workers else None
             checks = check_envelopes(pending, client, build_dir, backend, campaign.name, stream)
-            checks += _stored_checks(store, {s["run"] for s in pending})
+            checks += _stored_checks(stored, {s["run"] for s in pending})
             session.verdict = envelope_verdict(sorted(checks, key=lambda c: c["run"]))
             print(f"campaign {campaign.name}: {session.verdict}", file=stream, flush=True)
             _run_pending(campaign, pending, specs, store, rec, session, client, build_dir, backend, stream, out)
@@ -435,7 +442,7 @@ def check_envelopes(specs: list[dict], client, build_dir: str, backend: str, nam
     """:func:`~cogsym.campaign.runner.envelope_checks` of every run of ``specs`` (the runs to run), one task
     per model and parameter point: in this process (``client`` None) or on the cluster, a line each as they
     finish. A task that kills its worker gives its runs no verdict (the runs record what happens)."""
-    groups = batches_of(specs, 1, len(specs))
+    groups = by_point(specs)
     checks: list[dict] = []
 
     def done(rows: list[dict], k: int) -> None:
@@ -466,10 +473,9 @@ def check_envelopes(specs: list[dict], client, build_dir: str, backend: str, nam
     return checks
 
 
-def _stored_checks(store: RunStore, pending: set[int]) -> list[dict]:
-    """The checks of the runs already in ``store`` (and not run again), from their rows'
-    ``inside_envelope``: their builds are not loaded again for the first line."""
-    rows = store.read(["run", "inside_envelope", "error"]).to_pylist()
+def _stored_checks(rows: list[dict], pending: set[int]) -> list[dict]:
+    """The checks of the runs already stored (``rows``: run, error, inside_envelope) and not run again,
+    from their rows: their builds are not loaded again for the first line."""
     return [{"run": r["run"], "inside": bool(r["inside_envelope"]),
              "why": ("an earlier session ran it: its row says it lay outside its envelope (or has none)"
                      if not r["error"] else "an earlier session recorded an error for it")}

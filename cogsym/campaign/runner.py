@@ -92,20 +92,19 @@ def envelope_of(loaded: LoadedModel):
 
 def envelope_checks(specs: list[dict[str, Any]], build_dir: str | None = None, backend: str = "c") -> list[dict]:
     """Before they run: whether each run of ``specs`` (a group of one model and one parameter point,
-    as :func:`cogsym.campaign.engine.batches_of` makes) lies inside its build's envelope, as
+    as :func:`cogsym.campaign.engine.by_point` makes) lies inside its build's envelope, as
     ``{"run", "inside", "why"}`` with the reason of :func:`cogsym.sim.simulate.envelope_meta`.
     ``inside`` is None where no envelope is searched or the model does not load (its runs then record
     the error). The model is loaded and its envelope searched (or read from beside the build) in this
     process, so that the runs find both ready."""
-    from cogsym.certify.envelope import why_no_envelope
+    from cogsym.certify.envelope import envelope_for, why_no_envelope
     from cogsym.sim.simulate import envelope_meta
 
     try:
         loaded = model_for(specs[0]["model"], json.loads(specs[0]["params"]), build_dir, backend)
-        reason = why_no_envelope(loaded)
-        envelope = envelope_of(loaded)
-        if envelope is None:
+        if (reason := why_no_envelope(loaded)) is not None:
             return [{"run": s["run"], "inside": None, "why": f"no envelope ({reason})"} for s in specs]
+        envelope = envelope_for(loaded)[0]
         checks = []
         for s in specs:
             meta = envelope_meta(envelope, loaded.params, run_spec(s), build=loaded.build.source.tag)

@@ -125,8 +125,8 @@ class FastStep(CompiledModel, Controller):
         self._pin, self._pout = self.ptr(self.inp), self.ptr(self.out)
         self._c = getattr(self.lib, f"{self.name}_step")
         self._batch = getattr(self.lib, f"{self.name}_step_batch")
-        self._works: list = []  # the work structs of threaded batches (:meth:`batch`)
         self._check_batch = getattr(self.lib, f"{self.name}_step_check_batch")
+        self._works: list = []  # the work structs of threaded batches (:meth:`batch`)
         self._bench = getattr(self.lib, f"{self.name}_bench_step")
         self.inputs = {k: self.inp[o : o + s] for k, (o, s) in lay.inputs.items()}
         self.outputs = {k: self.out[o : o + s] for k, (o, s) in lay.outputs.items()}
