@@ -33,7 +33,7 @@ from cogsym.codegen.functions import Layout
 from cogsym.compile.builds import BuildInfo, default_build_dir, ensure_build, load_module
 from cogsym.compile.toolchain import Toolchain
 from cogsym.declare.spec import ModelSpec
-from cogsym.declare.params import BOUND_FIELDS, RUNTIME_ONLY, Params, Settings
+from cogsym.declare.params import BOUND_FIELDS, SETTINGS_SECTIONS, Params, Settings
 from cogsym.errors import BuildError, ModelError, ParameterError
 from cogsym.progress import ticking
 from cogsym.symbolic.model import Model, build_model
@@ -250,7 +250,7 @@ class LoadedModel:
                         raise ParameterError(
                             f"{where}{sec}.{key} = {value!r} changes the build: model {self.model.name!r} was built with "
                             f"{built[sec][key]!r}, and only the run-time settings "
-                            f"([{'], ['.join(k for k, v in RUNTIME_ONLY.items() if v is None)}], "
+                            f"([{'], ['.join(SETTINGS_SECTIONS)}], "
                             f"safety.{', safety.'.join(BOUND_FIELDS)}) can differ; build the model with it: "
                             f"load(model_spec({self.model.name!r}, params)), or on the command line --config FILE "
                             "with the value in it (every command builds what it needs)")

@@ -625,6 +625,8 @@ RUNTIME_ONLY: dict[str, tuple[str, ...] | None] = {"sim": None, "scenario": None
 
 #: the human-torque bound's fields of the safety section, a run's choice (:data:`RUNTIME_ONLY`)
 BOUND_FIELDS = RUNTIME_ONLY["safety"]
+#: the sections read at run time whole: the sections of :class:`Settings`
+SETTINGS_SECTIONS = tuple(sec for sec, fields in RUNTIME_ONLY.items() if fields is None)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -643,10 +645,9 @@ class Settings:
     tau_h_max_rule: str = "given"
 
     def __post_init__(self) -> None:
-        for name, cls in (("sim", SimParams), ("scenario", ScenarioParams), ("mpc", MpcParams),
-                          ("envelope", EnvelopeParams)):
-            if not isinstance(getattr(self, name), cls):
-                raise ParameterError(f"Settings.{name}: expected a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+        for f in dataclasses.fields(self):
+            if f.name in SETTINGS_SECTIONS and not isinstance(getattr(self, f.name), cls := f.default_factory):
+                raise ParameterError(f"Settings.{f.name}: expected a {cls.__name__}, got {type(getattr(self, f.name)).__name__}")
         if (why := check_tau_h_max(self.tau_h_max_Nm)) is not None:
             raise ParameterError(f"safety.tau_h_max_Nm = {self.tau_h_max_Nm!r}: {why}")
         object.__setattr__(self, "tau_h_max_Nm", float(self.tau_h_max_Nm))
@@ -659,8 +660,8 @@ class Settings:
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """The settings as parameter sections (what ``Params.from_dict`` reads)."""
-        return {"sim": self.sim.to_dict(), "scenario": self.scenario.to_dict(), "mpc": self.mpc.to_dict(),
-                "envelope": self.envelope.to_dict(), "safety": {k: getattr(self, k) for k in BOUND_FIELDS}}
+        return ({sec: getattr(self, sec).to_dict() for sec in SETTINGS_SECTIONS}
+                | {"safety": {k: getattr(self, k) for k in BOUND_FIELDS}})
 
 
 _SECTIONS: dict[str, type] = {
@@ -739,15 +740,15 @@ class Params:
     @property
     def settings(self) -> Settings:
         """This parameter set's run-time half (:class:`Settings`)."""
-        return Settings(sim=self.sim, scenario=self.scenario, mpc=self.mpc, envelope=self.envelope,
+        return Settings(**{sec: getattr(self, sec) for sec in SETTINGS_SECTIONS},
                         **{k: getattr(self.safety, k) for k in BOUND_FIELDS})
 
     def with_settings(self, settings: Settings) -> "Params":
         """These parameters with their run-time half replaced by ``settings`` (validated again: the
         sample time meets the gains)."""
         bound = {k: getattr(settings, k) for k in BOUND_FIELDS}
-        return dataclasses.replace(self, sim=settings.sim, scenario=settings.scenario, mpc=settings.mpc,
-                                   envelope=settings.envelope, safety=dataclasses.replace(self.safety, **bound))
+        return dataclasses.replace(self, **{sec: getattr(settings, sec) for sec in SETTINGS_SECTIONS},
+                                   safety=dataclasses.replace(self.safety, **bound))
 
     def override(self, **sections: Mapping[str, Any]) -> "Params":
         """``params.override(arm={"masses_kg": (1.2, 0.5)})``: a validated copy."""
