@@ -41,6 +41,8 @@ import time
 
 import numpy as np
 
+from cogsym.declare.params import Params
+
 MODELS = ("paper_2link", "planar_3link", "ur5", "panda")
 
 
@@ -181,6 +183,8 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
     if anchors:
         out["crocoddyl_ratio_mpc_over_fddp"] = out["mpc_median_ms"] / out["crocoddyl_fddp_median_ms"]
         out["crocoddyl_ratio_rti_over_fddp"] = out.get("mpc_rti_median_ms", float("nan")) / out["crocoddyl_fddp_median_ms"]
+        out["crocoddyl_ratio_rti_over_boxfddp"] = (out.get("mpc_rti_median_ms", float("nan"))
+                                                   / out["crocoddyl_boxfddp_median_ms"])
         try:
             import mim_solvers  # noqa: F401
             out["mim_solvers_note"] = "imports; not benchmarked here"
@@ -190,7 +194,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
 
 
 def bench_model(name: str, reps: int, mpc_states: int, mpc_timeout: float, hessian: str | None = None,
-                rti_solvers: tuple[str, ...] = ("qrqp",), mpc: bool = True) -> dict:
+                rti_solvers: tuple[str, ...] = (Params().mpc.rti_qp_solver,), mpc: bool = True) -> dict:
     from cogsym import build_model, check_build, ensure_build, FastStep, load, model_spec, RunSpec, simulate
 
     out: dict = {}
@@ -249,7 +253,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--reps", type=int, default=5, help="C-timed calls per state")
     ap.add_argument("--mpc-states", type=int, default=300, help="states at which the MPC is replayed")
     ap.add_argument("--mpc-timeout", type=float, default=300.0, help="seconds for the MPC's build and replay")
-    ap.add_argument("--rti-qp-solvers", nargs="+", default=["qrqp"],
+    ap.add_argument("--rti-qp-solvers", nargs="+", default=[Params().mpc.rti_qp_solver],
                     help="the real-time iteration's QP solvers to time (the first is the headline mpc_rti_*)")
     ap.add_argument("--mpc-hessian", choices=("exact", "gauss-newton"), default=None,
                     help="the MPC oracle's Hessian for every model (mpc.hessian; default: each model's own, "

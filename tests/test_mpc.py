@@ -6,6 +6,7 @@ import pytest
 
 from cogsym import buildtool
 from cogsym.compile.runtime import load
+from cogsym.control.mpc.controller import horizon_reference
 from cogsym.control.mpc.rti import RtiMpc
 from cogsym.control.mpc.solver import Mpc
 from cogsym.status import Status
@@ -14,6 +15,7 @@ from cogsym.control.mpc.transcription import MultipleShooting
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
 from cogsym.errors import ParameterError
+from cogsym.sim.references import reference_for
 from cogsym.sim.simulate import RunSpec, simulate
 from cogsym.study.compare import run_compare
 from cogsym.study.metrics import fallback_causes, hard_barrier_minima, run_metrics, safety_verdict
@@ -403,15 +405,17 @@ def test_gauss_newton_hessian_is_the_costs_and_finds_the_same_optimum(build_dir,
     assert np.max(np.abs(g.u - e.u)) <= GN_SOLVE_RTOL * max(1.0, np.max(np.abs(e.u)))
 
 
-def test_rti_iterated_at_one_state_reaches_the_converged_mpc(build_dir):
+@pytest.mark.parametrize("qp_solver", ["qrqp", "riccati"])
+def test_rti_iterated_at_one_state_reaches_the_converged_mpc(build_dir, qp_solver):
     """The RTI's QP is the Gauss-Newton linearisation of the converged MPC's NLP: iterated at one state
-    (no shift) it reaches the NLP's solution, and each QP answer meets its linearised constraints."""
+    (no shift) it reaches the NLP's solution, and each QP answer meets its linearised constraints;
+    by CasADi's sparse active set and by cogsym's stage-wise interior point alike."""
     p = Params().override(mpc={"horizon": 8})
     model = build_model(paper_2link(p))
     x = np.array([0.6, 0.3, 0.0, 0.0, 0.85, 0.8])
     ref = np.tile([[0.7], [0.2], [0.0], [0.0]], (1, 9))
     converged = Mpc(model, p, compiled=False).solve(x, 0.5, 0.3, 0.0, ref)
-    rti = RtiMpc(model, p, build_dir=build_dir)
+    rti = RtiMpc(model, p, qp_solver=qp_solver, build_dir=build_dir)
     first = rti.solve(x, 0.5, 0.3, 0.0, ref)
     assert first.ok and first.iterations == 1
     for _ in range(30):
@@ -433,8 +437,30 @@ def test_rti_refuses_an_unknown_qp_solver_and_runs_in_closed_loop(build_dir):
     q = own_budget(p.override(sim={"T_total_s": 3.0}))
     tr = simulate(load(paper_2link(q), build_dir=build_dir), q, RunSpec("fault", "mpc-rti", 1.0, 0, human="worst-case"),
                   loop="python")
-    assert tr.meta["mpc_solver"] == "qrqp" and tr.meta["mpc_horizon"] == 20
+    assert tr.meta["mpc_solver"] == "riccati" and tr.meta["mpc_horizon"] == 20
     assert_safe_on_its_own(tr)
+
+
+def test_the_riccati_rti_takes_the_same_steps_as_qrqps_in_closed_loop(build_dir):
+    """Along a closed-loop run of the RTI, the stage-wise interior point and qrqp, linearised at the
+    same points, solve every QP and return the same step (the same strictly convex QP)."""
+    p = Params().override(mpc={"horizon": 10})
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    q = own_budget(p.override(sim={"T_total_s": 1.0}))
+    tr = simulate(loaded, q, RunSpec("fault", "mpc-rti", 1.0, 0, human="worst-case"), loop="python")
+    a, b = (RtiMpc(loaded.model, q, qp_solver=s, build_dir=build_dir) for s in ("qrqp", "riccati"))
+    ref = reference_for(loaded.with_settings(q), np.arange(len(tr["t"]) + 11 * 10) * q.sim.dt_s)
+    worst = 0.0
+    for k in range(0, len(tr["t"]), 10):
+        inp = tr.step_inputs(k)
+        args = (inp.x, inp.alpha, inp.c_task, inp.f_int, horizon_reference(ref, k, 10, 10))
+        ra, rb = a.solve(*args), b.solve(*args)
+        assert ra.ok and rb.ok, (k, ra.message, rb.message)
+        worst = max(worst, float(np.max(np.abs(ra.u - rb.u))))
+        b.set_warm_start(a.warm_start)  # the next step linearises at the same point for both
+    # qrqp stops at its active set's exact solution, the interior point at KKT residuals <= 1e-10,
+    # which the Hessian's smallest weights (1e-6) turn into up to 1e-4 of u: 4e-6 N m measured
+    assert worst <= 1e-4, worst
 
 
 def test_the_rti_input_is_filtered_by_the_cbf_rows_with_their_margins(build_dir):

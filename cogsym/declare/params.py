@@ -595,9 +595,10 @@ class MpcParams(Section):
     max_start_violation: float = _num(1e6, _positive, "a finite number > 0")
     # a solve slower than this falls back to the CBF-QP for that step
     time_budget_s: float = _num(0.1, _positive, "a finite number > 0 s")
-    # the QP solver of the real-time iteration (method "mpc-rti", cogsym.control.mpc.rti): a CasADi
-    # conic plugin, chosen by timing each (python examples/bench_scaling.py --rti-qp-solvers ...)
-    rti_qp_solver: str = _str("qrqp", ("qrqp", "daqp", "osqp", "piqp"))
+    # the QP solver of the real-time iteration (method "mpc-rti", cogsym.control.mpc.rti): cogsym's
+    # stage-wise interior point ("riccati") or a CasADi conic plugin, chosen by timing each (python
+    # examples/bench_scaling.py --rti-qp-solvers ...)
+    rti_qp_solver: str = _str("riccati", ("riccati", "qrqp", "daqp", "osqp", "piqp"))
     # which MPC's input passes through the CBF-QP's hard rows with their margins before it is applied
     # (a safety filter: the input nearest the MPC's that meets them): the real-time iteration's ("rti"),
     # both ("all") or neither ("none"); the converged MPC is (15) as the paper states it unless "all"

@@ -16,15 +16,21 @@ curvature of the dynamics and of the safety rows is left out (as RTI schemes do)
 gaps and rows hold at the QP's solution; the nonlinear ones are met only to first order, which
 :meth:`RtiMpc.violation` measures against the converged MPC (``examples/bench_scaling.py``).
 
-The QP data (gaps, rows, their Jacobian in stage order, the cost gradient) are one generated C
-Function of (w_bar, P), compiled once per (model, parameters, N) and cached by content hash. One
-MX Function, the step, takes (w_bar, P, lbw, ubw) through that data and a CasADi ``conic`` plugin
-(``mpc.rti_qp_solver``: "qrqp", CasADi's own sparse active-set solver, by default, the fastest of
-those that take it on the 2-link arm and the Panda: ``python examples/bench_scaling.py
---rti-qp-solvers qrqp daqp osqp piqp`` times each) to (w_bar + dw, the largest violation of the
-linearised constraints at dw), so that a sample costs one call from Python. A QP answer whose violation exceeds :data:`QP_FEASIBILITY_TOL`
-(an infeasible linearisation, or a solver stopped at an infeasible iterate) is a failed solve; a
-feasible iterate of a solver stopped at its iteration cap is taken as it is.
+The QP's data are one generated C Function of (w_bar, P), compiled once per (model, parameters, N)
+and cached by content hash, and a sample is one call from Python to (w_bar + dw, the largest
+violation of the linearised constraints at dw), by ``mpc.rti_qp_solver``:
+
+* "riccati" (the default): the data per stage, dense (:meth:`RtiMpc.stage_data`: A_k, B_k, c_k,
+  D_k, S_k), and cogsym's stage-wise interior point (cogsym_ocp_qp.h, a Riccati recursion per
+  Newton step), both inside one C call (:class:`~cogsym.control.mpc.stage_qp.RtiKernel`);
+* "qrqp", "daqp", "osqp", "piqp": the data as one sparse QP (:meth:`RtiMpc.qp_data`) through a
+  CasADi ``conic`` plugin, both inside one MX Function.
+
+``python examples/bench_scaling.py --rti-qp-solvers riccati qrqp daqp osqp piqp`` times each (the
+default is the fastest it measured on the 2-link arm and the Panda). A QP answer whose violation
+exceeds :data:`QP_FEASIBILITY_TOL` (an infeasible linearisation, or a solver stopped at an infeasible
+iterate) is a failed solve; a feasible iterate of a conic plugin stopped at its iteration cap is
+taken as it is, while the interior point's answer counts only when it converged.
 """
 
 from __future__ import annotations
@@ -39,14 +45,22 @@ from cogsym.compile.builds import ensure_shared_library
 from cogsym.compile.toolchain import Toolchain
 from cogsym.control.mpc.problem import MpcProblem
 from cogsym.control.mpc.solver import ORACLE_TOOLCHAIN, MpcSolution
+from cogsym.control.mpc.stage_qp import RtiKernel
 from cogsym.control.mpc.transcription import MultipleShooting
 from cogsym.declare.params import Params
 from cogsym.errors import BuildError, ParameterError
 from cogsym.symbolic.model import Model
 
-#: the conic plugins RTI accepts inside its step Function (CasADi 3.8.2's hpipm plugin, which would
-#: use the QP's optimal-control structure, crashes when called inside an MX Function)
-QP_SOLVERS = ("qrqp", "daqp", "osqp", "piqp")
+#: the QP solvers of the RTI: cogsym's stage-wise interior point ("riccati",
+#: cogsym.control.mpc.stage_qp) and the CasADi conic plugins it accepts inside its step Function
+#: (CasADi 3.8.2's hpipm plugin, which would use the QP's optimal-control structure, crashes when
+#: called inside an MX Function)
+QP_SOLVERS = ("qrqp", "riccati", "daqp", "osqp", "piqp")
+#: the stage-wise interior point's stopping tolerance (absolute, on each KKT residual). The costs'
+#: weights go down to HESSIAN_REGULARISATION, so a stationarity residual r leaves the answer up to
+#: r / 1e-6 off the optimum: at 1e-10 the steps agree with qrqp's to about 1e-5 N m
+#: (tests/test_mpc.py)
+RICCATI_TOL = 1e-10
 #: a QP solution whose linearised constraints are violated by more than this (relative to
 #: max(1, |bound|)) is not taken: the step falls back as a failed solve does
 QP_FEASIBILITY_TOL = 1e-6
@@ -87,17 +101,24 @@ class RtiMpc:
         self.nx, self.nu, self.N, self.m = pb.nx, pb.nu, pb.N, pb.m
         t0 = time.perf_counter()
         name = f"{model.name}_mpc_rti_N{self.N}"
-        data = self.qp_data(name)
-        cg = cs.CodeGenerator(f"{name}.c", {"with_header": False})
+        riccati = self.solver_name == "riccati"
+        data = self.stage_data(f"{name}_stages") if riccati else self.qp_data(name)
+        cg = cs.CodeGenerator(f"{data.name()}.c", {"with_header": False})
         cg.add(data)
         src = cg.dump()
         if "#error" in src:
             raise BuildError(f"CasADi could not generate the RTI functions of {model.name!r}")
-        self.library = ensure_shared_library(name, {f"{name}.c": src}, build_dir, toolchain or ORACLE_TOOLCHAIN)
-        self.data = cs.external(name, str(self.library.path))
-        self.build_s = time.perf_counter() - t0
+        self.library = ensure_shared_library(data.name(), {f"{data.name()}.c": src}, build_dir,
+                                             toolchain or ORACLE_TOOLCHAIN)
+        self.data = cs.external(data.name(), str(self.library.path))
         self.H = self.hessian()
-        self.step_function = self.step(_qp_options(self.solver_name))
+        if riccati:
+            self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, self.library.path, data.name(),
+                                    self.hessian_blocks(), tol=RICCATI_TOL, build_dir=build_dir)
+            self.step_function = self._riccati_step
+        else:
+            self.step_function = self.step(_qp_options(self.solver_name))
+        self.build_s = time.perf_counter() - t0
         w_s, P_s = pb.symbols()
         nlp = pb.nlp(w_s, P_s)
         self._nlp_g = cs.Function("g", [w_s, P_s], [nlp["g"]])
@@ -121,6 +142,48 @@ class RtiMpc:
         grad.append(st.terminal_grad(X[N], pN))
         return cs.Function(name, [w, P], [cs.vertcat(*r), cs.vertcat(*rows), cs.vertcat(*grad)],
                            ["w", "p"], ["r", "J", "grad"])
+
+    def stage_data(self, name: str) -> cs.Function:
+        """(w, P) -> the stage-wise QP's data, dense, stage after stage (cogsym.control.mpc.stage_qp's
+        layout): the gaps c_k = F(x_k, u_k) - x_k+1 (nx, N), A_k = dF_k/dx (nx, nx N), B_k = dF_k/du
+        (nx, nu N), the safety rows S_k (m, N) and D_k = dS_k/dw_k (m, (nx + nu) N), the cost gradient."""
+        pb, st, N = self.problem, self.problem.stages, self.N
+        w, P = pb.symbols()
+        X, U, pk, pN = pb.split(w, P)
+        c, A, B, S, D, grad = [], [], [], [], [], []
+        for k in range(N):
+            x_next, safety, dF, dS = st.stage_jac(X[k], U[k], pk[k])
+            c.append(x_next - X[k + 1])
+            A.append(dF[:, : self.nx])
+            B.append(dF[:, self.nx :])
+            S.append(safety)
+            D.append(dS)
+            grad.append(st.stage_grad(X[k], U[k], pk[k]))
+        grad.append(st.terminal_grad(X[N], pN))
+        outs = [cs.densify(cs.horzcat(*v)) for v in (c, A, B, S, D)] + [cs.densify(cs.vertcat(*grad))]
+        return cs.Function(name, [w, P], outs, ["w", "p"], ["c", "A", "B", "S", "D", "grad"])
+
+    def hessian_blocks(self) -> np.ndarray:
+        """:meth:`hessian`'s diagonal blocks, column-major, stage after stage (N of nx + nu, then nx)."""
+        H = np.array(cs.densify(self.H))
+        nz, blocks = self.nx + self.nu, []
+        for k in range(self.N + 1):
+            n = nz if k < self.N else self.nx
+            block = H[k * nz : k * nz + n, k * nz : k * nz + n]
+            off = H[k * nz : k * nz + n].copy()
+            off[:, k * nz : k * nz + n] = 0.0
+            if np.any(off):
+                raise BuildError("internal: the RTI's Hessian couples two stages; the stage-wise QP needs it block diagonal")
+            blocks.append(block.ravel(order="F"))
+        return np.concatenate(blocks)
+
+    def _riccati_step(self, w_bar, P, lbw, ubw) -> tuple[np.ndarray, float]:
+        """:meth:`step`'s (w_bar + dw, violation) by the stage-wise interior point, in one C call
+        (:class:`~cogsym.control.mpc.stage_qp.RtiKernel`): the QP in dw with the dynamics
+        dx_k+1 = A_k dx_k + B_k du_k + c_k, the rows S_k + D_k dw_k >= 0 and the bounds
+        lbw - w_bar <= dw <= ubw - w_bar (dx_0 = 0). A QP it does not solve has violation inf."""
+        w, worst, _ = self.kernel.step(w_bar, P, lbw, ubw)
+        return w, worst
 
     def step(self, options: dict) -> cs.Function:
         """(w_bar, P, lbw, ubw) -> (w_bar + dw, the largest violation of the QP's constraints at dw,

@@ -1,0 +1,262 @@
+"""The stage-wise QP of the RTI, solved by cogsym's own C (``cogsym_ocp_qp.h``) through cffi.
+
+    minimise   sum_k 1/2 z_k' H_k z_k + g_k' z_k + 1/2 x_N' H_N x_N + g_N' x_N,     z_k = [x_k; u_k]
+    subject to x_0 = x0,  x_k+1 = A_k x_k + B_k u_k + c_k,  dlo_k <= D_k z_k <= dup_k,
+               zlo <= z <= zup                                                  (k = 0 .. N-1)
+
+by a primal-dual interior point whose Newton systems are solved by a Riccati recursion, stage by
+stage (the header states the method, its stopping test and what it reports). :class:`StageQp`
+compiles the header once per build directory (content-hashed like every build) and solves from
+numpy arrays; :class:`~cogsym.control.mpc.rti.RtiMpc` uses it with ``mpc.rti_qp_solver =
+"riccati"``. Blocks are column-major, stage after stage, as CasADi's dense outputs are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cogsym.codegen.step import template
+from cogsym.compile.builds import ensure_shared_library
+from cogsym.compile.toolchain import Toolchain
+from cogsym.errors import ParameterError
+
+#: what the solver's status codes mean (cogsym_ocp_qp.h)
+STATUS = {0: "solved", 1: "iteration limit", 2: "infeasible", 3: "unbounded or not strictly convex",
+          4: "numerical failure"}
+SOLVED, MAX_ITER, INFEASIBLE, UNBOUNDED, NUMERICAL = range(5)
+
+_CDEF = """
+int cogsym_ocp_qp_run(int N, int nx, int nu, int nc, const double *H, const double *g, const double *A,
+                      const double *B, const double *c, const double *D, const double *dlo, const double *dup,
+                      const double *zlo, const double *zup, const double *x0, int warm, int max_iter, double tol,
+                      double *z, double *pi, double *lam, double *work, int *iwork, int *iterations,
+                      double *residuals);
+long cogsym_ocp_qp_work_size(int N, int nx, int nu, int nc);
+long cogsym_ocp_qp_iwork_size(int N, int nx, int nu, int nc);
+typedef int (*cogsym_stage_data)(const double **arg, double **res, long long *iw, double *w, int mem);
+int cogsym_rti_step(cogsym_stage_data data, int N, int nx, int nu, int m, const double *w_bar, const double *p,
+                    const double *lbw, const double *ubw, const double *H, int max_iter, double tol, double *w_out,
+                    double *blocks, double *work, int *iwork, const double **arg, double **res,
+                    long long *casadi_iw, double *casadi_w, int *iterations, double *residuals, double *worst);
+long cogsym_rti_blocks(int N, int nx, int nu, int m);
+"""
+
+_SOURCE = """#include "cogsym_ocp_qp.h"
+int cogsym_ocp_qp_run(int N, int nx, int nu, int nc, const double *H, const double *g, const double *A,
+                      const double *B, const double *c, const double *D, const double *dlo, const double *dup,
+                      const double *zlo, const double *zup, const double *x0, int warm, int max_iter, double tol,
+                      double *z, double *pi, double *lam, double *work, int *iwork, int *iterations,
+                      double *residuals) {
+  cogsym_ocp_qp qp;
+  qp.N = N; qp.nx = nx; qp.nu = nu; qp.nc = nc;
+  qp.H = H; qp.g = g; qp.A = A; qp.B = B; qp.c = c; qp.D = D;
+  qp.dlo = dlo; qp.dup = dup; qp.zlo = zlo; qp.zup = zup; qp.x0 = x0;
+  return cogsym_ocp_qp_solve(&qp, warm, max_iter, tol, z, pi, lam, work, iwork, iterations, residuals);
+}
+long cogsym_ocp_qp_work_size(int N, int nx, int nu, int nc) { return (long)COGSYM_OCP_QP_WORK(N, nx, nu, nc); }
+long cogsym_ocp_qp_iwork_size(int N, int nx, int nu, int nc) { return (long)COGSYM_OCP_QP_IWORK(N, nx, nu, nc); }
+
+typedef int (*cogsym_stage_data)(const double **arg, double **res, long long *iw, double *w, int mem);
+
+/* One real-time iteration: the stage data at w_bar (a CasADi Function (w, p) -> (c, A, B, S, D,
+   grad), dense), the QP in dw (dx_0 = 0, rows S + D dw >= 0, lbw - w_bar <= dw <= ubw - w_bar)
+   and w_out = w_bar + dw. worst: the largest violation of the linearised constraints at dw, each
+   relative to 1 + |its constant| (gaps, rows) or 1 + |w_bar| (bounds). blocks: the data and the
+   bounds, cogsym_rti_blocks(N, nx, nu, m) doubles; arg, res, casadi_iw, casadi_w: the Function's
+   own work (its sz_arg, sz_res, sz_iw, sz_w entries). Returns the QP's status, or -1 if data failed. */
+int cogsym_rti_step(cogsym_stage_data data, int N, int nx, int nu, int m, const double *w_bar, const double *p,
+                    const double *lbw, const double *ubw, const double *H, int max_iter, double tol, double *w_out,
+                    double *blocks, double *work, int *iwork, const double **arg, double **res,
+                    long long *casadi_iw, double *casadi_w, int *iterations, double *residuals, double *worst) {
+  int nz = nx + nu, nw = N * nz + nx, k, i, l, status;
+  double *c = blocks, *A = c + N * nx, *B = A + N * nx * nx, *S = B + N * nx * nu, *D = S + N * m;
+  double *g = D + N * m * nz, *dlo = g + nw, *dup = dlo + N * m, *zlo = dup + N * m, *zup = zlo + nw;
+  double *x0 = zup + nw, *pi = x0 + nx, v = 0.0;
+  cogsym_ocp_qp qp;
+  arg[0] = w_bar; arg[1] = p;
+  res[0] = c; res[1] = A; res[2] = B; res[3] = S; res[4] = D; res[5] = g;
+  if (data(arg, res, casadi_iw, casadi_w, 0)) return -1;
+  for (i = 0; i < N * m; ++i) { dlo[i] = -S[i]; dup[i] = HUGE_VAL; }
+  for (i = 0; i < nw; ++i) { zlo[i] = lbw[i] - w_bar[i]; zup[i] = ubw[i] - w_bar[i]; }
+  for (i = 0; i < nx; ++i) x0[i] = 0.0;
+  qp.N = N; qp.nx = nx; qp.nu = nu; qp.nc = m;
+  qp.H = H; qp.g = g; qp.A = A; qp.B = B; qp.c = c; qp.D = D;
+  qp.dlo = dlo; qp.dup = dup; qp.zlo = zlo; qp.zup = zup; qp.x0 = x0;
+  status = cogsym_ocp_qp_solve(&qp, 0, max_iter, tol, w_out, pi, 0, work, iwork, iterations, residuals);
+  /* w_out holds dw: its linearised constraints' violation, then w_bar + dw */
+  for (k = 0; k < N; ++k) {
+    const double *dx = w_out + k * nz, *du = dx + nx, *dxn = dx + nz;
+    for (i = 0; i < nx; ++i) {
+      double t = c[k * nx + i] - dxn[i];
+      for (l = 0; l < nx; ++l) t += A[k * nx * nx + i + l * nx] * dx[l];
+      for (l = 0; l < nu; ++l) t += B[k * nx * nu + i + l * nx] * du[l];
+      v = fmax(v, fabs(t) / (1.0 + fabs(c[k * nx + i])));
+    }
+    for (i = 0; i < m; ++i) {
+      double t = S[k * m + i];
+      for (l = 0; l < nz; ++l) t += D[k * m * nz + i + l * m] * dx[l];
+      v = fmax(v, -t / (1.0 + fabs(S[k * m + i])));
+    }
+  }
+  for (i = 0; i < nw; ++i) {
+    double scale = 1.0 + fabs(w_bar[i]);
+    v = fmax(v, fmax(zlo[i] - w_out[i], w_out[i] - zup[i]) / scale);
+    w_out[i] += w_bar[i];
+  }
+  *worst = v;
+  return status;
+}
+long cogsym_rti_blocks(int N, int nx, int nu, int m) {
+  long nz = nx + nu, nw = N * nz + nx;
+  return N * nx + N * nx * nx + N * nx * nu + N * m + N * m * nz + nw + 2L * N * m + 2 * nw + nx + N * nx;
+}
+"""
+
+
+@dataclass(frozen=True)
+class StageQpResult:
+    """z = [x_0, u_0, ..., x_N]; pi (N, nx) the dynamics' multipliers; lam the inequalities'
+    (per stage: z lower, z upper, row lower, row upper; then x_N lower, upper); residuals of
+    stationarity, dynamics, inequalities and the complementarity."""
+
+    status: int
+    z: np.ndarray
+    pi: np.ndarray
+    lam: np.ndarray
+    iterations: int
+    residuals: np.ndarray
+
+    @property
+    def ok(self) -> bool:
+        return self.status == SOLVED
+
+    @property
+    def message(self) -> str:
+        return STATUS.get(self.status, f"status {self.status}")
+
+
+_LIBS: dict[str, object] = {}
+
+
+#: -O3: its loops (columns of A times entries of B) are vectorised at -O3, not at -O2
+#: (``python examples/bench_scaling.py`` times the RTI with it)
+TOOLCHAIN = Toolchain().at_optimisation("3")
+
+
+def _library(build_dir: str | Path | None, toolchain: Toolchain | None):
+    import cffi
+
+    lib = ensure_shared_library("cogsym_ocp_qp", {"cogsym_ocp_qp.h": template("cogsym_ocp_qp.h"),
+                                                  "cogsym_ocp_qp.c": _SOURCE}, build_dir, toolchain or TOOLCHAIN)
+    key = str(lib.path)
+    if key not in _LIBS:
+        ffi = cffi.FFI()
+        ffi.cdef(_CDEF)
+        _LIBS[key] = (ffi, ffi.dlopen(key))
+    return _LIBS[key]
+
+
+class StageQp:
+    """The solver for one shape (N stages, nx states, nu inputs, nc rows per stage), its work
+    memory allocated once. ``solve`` takes the blocks stacked stage after stage (module docstring)."""
+
+    def __init__(self, N: int, nx: int, nu: int, nc: int, *, max_iter: int = 50, tol: float = 1e-9,
+                 build_dir: str | Path | None = None, toolchain: Toolchain | None = None):
+        for name, v, least in (("N", N, 1), ("nx", nx, 1), ("nu", nu, 1), ("nc", nc, 0), ("max_iter", max_iter, 1)):
+            if int(v) != v or v < least:
+                raise ParameterError(f"StageQp: {name} = {v!r}: expected an integer >= {least}")
+        if not tol > 0:
+            raise ParameterError(f"StageQp: tol = {tol!r}: expected a positive tolerance")
+        self.N, self.nx, self.nu, self.nc = int(N), int(nx), int(nu), int(nc)
+        self.max_iter, self.tol = int(max_iter), float(tol)
+        self.ffi, self.lib = _library(build_dir, toolchain)
+        self.nz = self.N * (self.nx + self.nu) + self.nx
+        self.ni = self.N * (2 * (self.nx + self.nu) + 2 * self.nc) + 2 * self.nx
+        self._work = np.zeros(self.lib.cogsym_ocp_qp_work_size(self.N, self.nx, self.nu, self.nc))
+        self._iwork = self.ffi.new("int[]", self.lib.cogsym_ocp_qp_iwork_size(self.N, self.nx, self.nu, self.nc))
+        self._iterations = self.ffi.new("int *")
+        self._residuals = np.zeros(4)
+        n, m, q, c = self.N, self.nx, self.nu, self.nc
+        s = m + q
+        self.shapes = {"H": n * s * s + m * m, "g": self.nz, "A": n * m * m, "B": n * m * q, "c": n * m,
+                       "D": n * c * s, "dlo": n * c, "dup": n * c, "zlo": self.nz, "zup": self.nz, "x0": m}
+
+    def _ptr(self, name: str, arr) -> tuple[np.ndarray, object]:
+        a = np.ascontiguousarray(arr, dtype=float).ravel()
+        if a.size != self.shapes[name]:
+            raise ParameterError(f"StageQp.solve: {name} has {a.size} entries, expected {self.shapes[name]} "
+                                 f"(N = {self.N}, nx = {self.nx}, nu = {self.nu}, nc = {self.nc}; blocks stacked stage after stage)")
+        return a, self.ffi.cast("double *", self.ffi.from_buffer(a))
+
+    def solve(self, H, g, A, B, c, D, dlo, dup, zlo, zup, x0, z0: np.ndarray | None = None) -> StageQpResult:
+        """Solve from the start ``z0`` (else z = 0); x_0 is x0 in either case."""
+        keep = {}
+        for name, arr in (("H", H), ("g", g), ("A", A), ("B", B), ("c", c), ("D", D), ("dlo", dlo), ("dup", dup),
+                          ("zlo", zlo), ("zup", zup), ("x0", x0)):
+            keep[name] = self._ptr(name, arr)
+        z = np.zeros(self.nz) if z0 is None else np.array(z0, dtype=float).ravel()
+        if z.size != self.nz:
+            raise ParameterError(f"StageQp.solve: z0 has {z.size} entries, expected {self.nz}")
+        pi, lam = np.zeros(self.N * self.nx), np.zeros(self.ni)
+        f = self.ffi
+        p = lambda a: f.cast("double *", f.from_buffer(a))  # noqa: E731
+        status = self.lib.cogsym_ocp_qp_run(
+            self.N, self.nx, self.nu, self.nc, *(keep[k][1] for k in ("H", "g", "A", "B", "c", "D", "dlo", "dup",
+                                                                      "zlo", "zup", "x0")),
+            int(z0 is not None), self.max_iter, self.tol, p(z), p(pi), p(lam), p(self._work), self._iwork, self._iterations,
+            p(self._residuals))
+        return StageQpResult(int(status), z, pi.reshape(self.N, self.nx), lam, int(self._iterations[0]),
+                             self._residuals.copy())
+
+
+class RtiKernel(StageQp):
+    """One real-time iteration in one C call (``cogsym_rti_step``): the stage data by the compiled
+    CasADi Function ``data_name`` of the library at ``data_library`` ((w, p) -> (c, A, B, S, D, grad),
+    :meth:`cogsym.control.mpc.rti.RtiMpc.stage_data`), the QP in dw with the Hessian blocks ``H``,
+    and w_bar + dw with the largest violation of the linearised constraints. No Python between the
+    two and no allocation per call."""
+
+    def __init__(self, N: int, nx: int, nu: int, m: int, data_library: str | Path, data_name: str, H: np.ndarray, *,
+                 max_iter: int = 50, tol: float = 1e-9, build_dir: str | Path | None = None,
+                 toolchain: Toolchain | None = None):
+        import ctypes
+
+        super().__init__(N, nx, nu, m, max_iter=max_iter, tol=tol, build_dir=build_dir, toolchain=toolchain)
+        self._H = self._ptr("H", H)
+        self._data_lib = ctypes.CDLL(str(data_library))
+        fn = getattr(self._data_lib, data_name)
+        sizes = [ctypes.c_longlong() for _ in range(4)]  # arg, res, iw, w
+        if getattr(self._data_lib, f"{data_name}_work")(*(ctypes.byref(v) for v in sizes)):
+            raise ParameterError(f"{data_name}: its work sizes are not available (a cogsym bug)")
+        self._data = self.ffi.cast("cogsym_stage_data", ctypes.cast(fn, ctypes.c_void_p).value)
+        self._arg = self.ffi.new("double *[]", max(2, sizes[0].value))
+        self._res = self.ffi.new("double *[]", max(6, sizes[1].value))
+        self._casadi_iw = np.zeros(max(1, sizes[2].value), dtype=np.int64)
+        self._casadi_w = np.zeros(max(1, sizes[3].value))
+        self._blocks = np.zeros(self.lib.cogsym_rti_blocks(self.N, self.nx, self.nu, self.nc))
+        self._w = np.zeros(self.nz)
+        self._worst = np.zeros(1)
+        f = self.ffi
+        ptr = lambda a: f.cast("double *", f.from_buffer(a))  # noqa: E731
+        self._fixed = (ptr(self._w), ptr(self._blocks), ptr(self._work), self._iwork,
+                       f.cast("const double **", self._arg), self._res,
+                       f.cast("long long *", f.from_buffer(self._casadi_iw)), ptr(self._casadi_w), self._iterations,
+                       ptr(self._residuals), ptr(self._worst))
+
+    def step(self, w_bar: np.ndarray, P: np.ndarray, lbw: np.ndarray, ubw: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """(w_bar + dw, the largest violation of its linearised constraints, the QP's status); a
+        status other than :data:`SOLVED` returns violation inf and w_bar."""
+        f = self.ffi
+        bufs = [np.ascontiguousarray(a, dtype=float) for a in (w_bar, P, lbw, ubw)]
+        status = self.lib.cogsym_rti_step(self._data, self.N, self.nx, self.nu, self.nc,
+                                          *(f.cast("double *", f.from_buffer(b)) for b in bufs), self._H[1],
+                                          self.max_iter, self.tol, self._fixed[0], *self._fixed[1:])
+        if status == -1:
+            raise ParameterError("the RTI's stage data could not be evaluated (a cogsym bug)")
+        if status != SOLVED:
+            return bufs[0].copy(), float("inf"), int(status)
+        return self._w.copy(), float(self._worst[0]), int(status)
+
