@@ -454,6 +454,12 @@ def test_the_riccati_rti_takes_the_same_steps_as_qrqps_in_closed_loop(build_dir)
     for k in range(0, len(tr["t"]), 10):
         inp = tr.step_inputs(k)
         args = (inp.x, inp.alpha, inp.c_task, inp.f_int, horizon_reference(ref, k, 10, 10))
+        w_bar, P = b.linearisation_point(inp.x), b.problem.parameters(*args[1:])
+        bounds = b.problem.bounds(inp.x, inp.alpha)
+        b.kernel.threads = 2  # the stages' second half on its own thread: the same numbers, bit for bit
+        threaded = b.kernel.step(w_bar, P, *bounds)
+        b.kernel.threads = 1
+        assert np.array_equal(threaded[0], b.kernel.step(w_bar, P, *bounds)[0])
         ra, rb = a.solve(*args), b.solve(*args)
         assert ra.ok and rb.ok, (k, ra.message, rb.message)
         worst = max(worst, float(np.max(np.abs(ra.u - rb.u))))

@@ -215,17 +215,26 @@ static void cogsym_ocp_qp_cholsolve(const double *L, int n, double *x) {
 }
 
 /* C += A B (column-major: A m x kk with leading dimension lda, B kk x n, C m x n), column by column
-   as sums of A's columns (contiguous inner loops) */
-static void cogsym_ocp_qp_gemm(int m, int n, int kk, const double *restrict A, int lda, const double *restrict B,
-                               int ldb, double *restrict C, int ldc) {
+   as sums of A's columns (contiguous inner loops; B's zeros, such as the dynamics' decoupled
+   blocks, skipped). lower: only C's entries on and below the diagonal (C square, the product
+   symmetric) */
+static void cogsym_ocp_qp_gemm_part(int m, int n, int kk, const double *restrict A, int lda, const double *restrict B,
+                                    int ldb, double *restrict C, int ldc, int lower) {
   int i, j, l;
   for (j = 0; j < n; ++j) {
     double *c = C + (size_t)j * ldc;
+    int i0 = lower ? j : 0;
     for (l = 0; l < kk; ++l) {
       const double b = B[l + (size_t)j * ldb], *a = A + (size_t)l * lda;
-      for (i = 0; i < m; ++i) c[i] += a[i] * b;
+      if (b == 0.0) continue;
+      for (i = i0; i < m; ++i) c[i] += a[i] * b;
     }
   }
+}
+
+static void cogsym_ocp_qp_gemm(int m, int n, int kk, const double *A, int lda, const double *B, int ldb, double *C,
+                               int ldc) {
+  cogsym_ocp_qp_gemm_part(m, n, kk, A, lda, B, ldb, C, ldc, 0);
 }
 
 /* the modified Hessian Ht = H + G' W G and the Riccati factorisation: 1, or the Cholesky
@@ -243,9 +252,10 @@ static int cogsym_ocp_qp_factor(const cogsym_ocp_qp *qp, cogsym_ocp_qp_ws *ws) {
     } else {
       const double *d = ws->DT + (size_t)k * nz * qp->nc + (size_t)ws->index[a] * nz;
       double *Hk = ws->Ht + (size_t)k * nz * nz;
-      for (j = 0; j < nz; ++j) {
+      for (j = 0; j < nz; ++j) {  /* the lower triangle: the factorisation reads no other */
         double t = w * d[j];
-        for (i = 0; i < nz; ++i) Hk[i + j * nz] += t * d[i];
+        if (t == 0.0) continue;
+        for (i = j; i < nz; ++i) Hk[i + j * nz] += t * d[i];
       }
     }
   }
@@ -264,9 +274,9 @@ static int cogsym_ocp_qp_factor(const cogsym_ocp_qp *qp, cogsym_ocp_qp_ws *ws) {
       for (i = 0; i < nx; ++i) ws->MT[j + i * nz] = Ak[i + j * nx];
     for (j = 0; j < nu; ++j)
       for (i = 0; i < nx; ++i) ws->MT[(nx + j) + i * nz] = Bk[i + j * nx];
-    cogsym_ocp_qp_gemm(nz, nz, nx, ws->MT, nz, ws->PM, nx, Hk, nz);
+    cogsym_ocp_qp_gemm_part(nz, nz, nx, ws->MT, nz, ws->PM, nx, Hk, nz, 1);
     for (j = 0; j < nu; ++j)
-      for (i = 0; i < nu; ++i) Lk[i + j * nu] = 0.5 * (Hk[(nx + i) + (nx + j) * nz] + Hk[(nx + j) + (nx + i) * nz]);
+      for (i = j; i < nu; ++i) Lk[i + j * nu] = Hk[(nx + i) + (nx + j) * nz];
     if ((i = cogsym_ocp_qp_chol(Lk, nu)) != 1) return i;
     /* K = -Rbar^-1 Sbar */
     for (j = 0; j < nx; ++j) {
@@ -275,12 +285,15 @@ static int cogsym_ocp_qp_factor(const cogsym_ocp_qp *qp, cogsym_ocp_qp_ws *ws) {
       cogsym_ocp_qp_cholsolve(Lk, nu, col);
     }
     if (k > 0) {
-      /* P_k = Qbar + Sbar' K */
+      /* P_k = Qbar + Sbar' K (symmetric: the lower triangle, then mirrored) */
       for (j = 0; j < nx; ++j)
-        for (i = 0; i < nx; ++i) Pk[i + j * nx] = Hk[i + j * nz];
-      cogsym_ocp_qp_gemm(nx, nx, nu, Hk + nx * nz, nz, Kk, nu, Pk, nx);
-      for (j = 0; j < nx; ++j)
-        for (i = j + 1; i < nx; ++i) Pk[i + j * nx] = Pk[j + i * nx] = 0.5 * (Pk[i + j * nx] + Pk[j + i * nx]);
+        for (i = j; i < nx; ++i) {
+          double t = Hk[i + j * nz];
+          const double *si = Hk + nx + (size_t)i * nz, *kj = Kk + (size_t)j * nu;
+          int a;
+          for (a = 0; a < nu; ++a) t += si[a] * kj[a];
+          Pk[i + j * nx] = Pk[j + i * nx] = t;
+        }
     }
   }
   return 1;

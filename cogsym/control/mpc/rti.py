@@ -35,6 +35,7 @@ taken as it is, while the interior point's answer counts only when it converged.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -61,6 +62,10 @@ QP_SOLVERS = ("qrqp", "riccati", "daqp", "osqp", "piqp")
 #: r / 1e-6 off the optimum: at 1e-10 the steps agree with qrqp's to about 1e-5 N m
 #: (tests/test_mpc.py)
 RICCATI_TOL = 1e-10
+#: the second half of the stages' data is evaluated on a thread of its own when it has more
+#: instructions than this: a thread's start and join cost tens of microseconds, which only a large
+#: arm's data (the Panda's at N = 20: 800k) repays
+THREADED_DATA_INSTRUCTIONS = 200_000
 #: a QP solution whose linearised constraints are violated by more than this (relative to
 #: max(1, |bound|)) is not taken: the step falls back as a failed solve does
 QP_FEASIBILITY_TOL = 1e-6
@@ -102,21 +107,27 @@ class RtiMpc:
         t0 = time.perf_counter()
         name = f"{model.name}_mpc_rti_N{self.N}"
         riccati = self.solver_name == "riccati"
-        data = self.stage_data(f"{name}_stages") if riccati else self.qp_data(name)
-        cg = cs.CodeGenerator(f"{data.name()}.c", {"with_header": False})
-        cg.add(data)
+        if riccati:  # the stages in two halves, which the kernel evaluates side by side
+            lib_name, half = f"{name}_stages", (self.N + 1) // 2
+            functions = [self.stage_data(f"{lib_name}_{i}", a, b) for i, (a, b) in enumerate(((0, half), (half, self.N)))]
+        else:
+            lib_name, functions = name, [self.qp_data(name)]
+        cg = cs.CodeGenerator(f"{lib_name}.c", {"with_header": False})
+        for f in functions:
+            cg.add(f)
         src = cg.dump()
         if "#error" in src:
             raise BuildError(f"CasADi could not generate the RTI functions of {model.name!r}")
-        self.library = ensure_shared_library(data.name(), {f"{data.name()}.c": src}, build_dir,
-                                             toolchain or ORACLE_TOOLCHAIN)
-        self.data = cs.external(data.name(), str(self.library.path))
+        self.library = ensure_shared_library(lib_name, {f"{lib_name}.c": src}, build_dir, toolchain or ORACLE_TOOLCHAIN)
         self.H = self.hessian()
         if riccati:
-            self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, self.library.path, data.name(),
-                                    self.hessian_blocks(), tol=RICCATI_TOL, build_dir=build_dir)
+            second = self.problem.stages.stage_jac.n_instructions() * (self.N - half)
+            threads = 2 if second > THREADED_DATA_INSTRUCTIONS and (os.cpu_count() or 1) > 1 else 1
+            self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, self.library.path, [f.name() for f in functions],
+                                    half, self.hessian_blocks(), threads=threads, tol=RICCATI_TOL, build_dir=build_dir)
             self.step_function = self._riccati_step
         else:
+            self.data = cs.external(name, str(self.library.path))
             self.step_function = self.step(_qp_options(self.solver_name))
         self.build_s = time.perf_counter() - t0
         w_s, P_s = pb.symbols()
@@ -143,15 +154,18 @@ class RtiMpc:
         return cs.Function(name, [w, P], [cs.vertcat(*r), cs.vertcat(*rows), cs.vertcat(*grad)],
                            ["w", "p"], ["r", "J", "grad"])
 
-    def stage_data(self, name: str) -> cs.Function:
-        """(w, P) -> the stage-wise QP's data, dense, stage after stage (cogsym.control.mpc.stage_qp's
-        layout): the gaps c_k = F(x_k, u_k) - x_k+1 (nx, N), A_k = dF_k/dx (nx, nx N), B_k = dF_k/du
-        (nx, nu N), the safety rows S_k (m, N) and D_k = dS_k/dw_k (m, (nx + nu) N), the cost gradient."""
+    def stage_data(self, name: str, first: int = 0, last: int | None = None) -> cs.Function:
+        """(w, P) -> the stage-wise QP's data of stages first .. last - 1, dense, stage after stage
+        (cogsym.control.mpc.stage_qp's layout): the gaps c_k = F(x_k, u_k) - x_k+1 (nx per stage),
+        A_k = dF_k/dx (nx, nx per stage), B_k = dF_k/du (nx, nu per stage), the safety rows S_k (m per
+        stage), D_k = dS_k/dw_k (m, nx + nu per stage) and the cost gradient (the terminal's with the
+        last stage)."""
         pb, st, N = self.problem, self.problem.stages, self.N
+        last = N if last is None else last
         w, P = pb.symbols()
         X, U, pk, pN = pb.split(w, P)
         c, A, B, S, D, grad = [], [], [], [], [], []
-        for k in range(N):
+        for k in range(first, last):
             x_next, safety, dF, dS = st.stage_jac(X[k], U[k], pk[k])
             c.append(x_next - X[k + 1])
             A.append(dF[:, : self.nx])
@@ -159,7 +173,8 @@ class RtiMpc:
             S.append(safety)
             D.append(dS)
             grad.append(st.stage_grad(X[k], U[k], pk[k]))
-        grad.append(st.terminal_grad(X[N], pN))
+        if last == N:
+            grad.append(st.terminal_grad(X[N], pN))
         outs = [cs.densify(cs.horzcat(*v)) for v in (c, A, B, S, D)] + [cs.densify(cs.vertcat(*grad))]
         return cs.Function(name, [w, P], outs, ["w", "p"], ["c", "A", "B", "S", "D", "grad"])
 

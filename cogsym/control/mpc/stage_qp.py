@@ -37,14 +37,24 @@ int cogsym_ocp_qp_run(int N, int nx, int nu, int nc, const double *H, const doub
 long cogsym_ocp_qp_work_size(int N, int nx, int nu, int nc);
 long cogsym_ocp_qp_iwork_size(int N, int nx, int nu, int nc);
 typedef int (*cogsym_stage_data)(const double **arg, double **res, long long *iw, double *w, int mem);
-int cogsym_rti_step(cogsym_stage_data data, int N, int nx, int nu, int m, const double *w_bar, const double *p,
-                    const double *lbw, const double *ubw, const double *H, int max_iter, double tol, double *w_out,
-                    double *blocks, double *work, int *iwork, const double **arg, double **res,
-                    long long *casadi_iw, double *casadi_w, int *iterations, double *residuals, double *worst);
+typedef struct {
+  cogsym_stage_data f;
+  const double **arg;
+  double **res;
+  long long *iw;
+  double *w;
+  int status;
+} cogsym_stage_part;
+int cogsym_rti_step(cogsym_stage_part *parts, int half, int threads, int N, int nx, int nu, int m,
+                    const double *w_bar, const double *p, const double *lbw, const double *ubw, const double *H,
+                    int max_iter, double tol, double *w_out, double *blocks, double *work, int *iwork,
+                    int *iterations, double *residuals, double *worst);
 long cogsym_rti_blocks(int N, int nx, int nu, int m);
 """
 
-_SOURCE = """#include "cogsym_ocp_qp.h"
+_SOURCE = """#define _POSIX_C_SOURCE 200809L
+#include <pthread.h>
+#include "cogsym_ocp_qp.h"
 int cogsym_ocp_qp_run(int N, int nx, int nu, int nc, const double *H, const double *g, const double *A,
                       const double *B, const double *c, const double *D, const double *dlo, const double *dup,
                       const double *zlo, const double *zup, const double *x0, int warm, int max_iter, double tol,
@@ -61,24 +71,52 @@ long cogsym_ocp_qp_iwork_size(int N, int nx, int nu, int nc) { return (long)COGS
 
 typedef int (*cogsym_stage_data)(const double **arg, double **res, long long *iw, double *w, int mem);
 
-/* One real-time iteration: the stage data at w_bar (a CasADi Function (w, p) -> (c, A, B, S, D,
-   grad), dense), the QP in dw (dx_0 = 0, rows S + D dw >= 0, lbw - w_bar <= dw <= ubw - w_bar)
-   and w_out = w_bar + dw. worst: the largest violation of the linearised constraints at dw, each
+/* a CasADi Function of the stage data of some stages, with its own work (its sz_arg, sz_res, sz_iw
+   and sz_w entries), arg and res set by the caller */
+typedef struct {
+  cogsym_stage_data f;
+  const double **arg;
+  double **res;
+  long long *iw;
+  double *w;
+  int status;
+} cogsym_stage_part;
+
+static void *cogsym_stage_part_run(void *part) {
+  cogsym_stage_part *q = (cogsym_stage_part *)part;
+  q->status = q->f(q->arg, q->res, q->iw, q->w, 0);
+  return 0;
+}
+
+/* One real-time iteration: the stage data at w_bar (two CasADi Functions (w, p) -> (c, A, B, S, D,
+   grad), dense, of the stages before half and from half on; with threads = 2 the second on its own
+   thread), the QP in dw (dx_0 = 0, rows S + D dw >= 0, lbw - w_bar <= dw <= ubw - w_bar) and
+   w_out = w_bar + dw. worst: the largest violation of the linearised constraints at dw, each
    relative to 1 + |its constant| (gaps, rows) or 1 + |w_bar| (bounds). blocks: the data and the
-   bounds, cogsym_rti_blocks(N, nx, nu, m) doubles; arg, res, casadi_iw, casadi_w: the Function's
-   own work (its sz_arg, sz_res, sz_iw, sz_w entries). Returns the QP's status, or -1 if data failed. */
-int cogsym_rti_step(cogsym_stage_data data, int N, int nx, int nu, int m, const double *w_bar, const double *p,
-                    const double *lbw, const double *ubw, const double *H, int max_iter, double tol, double *w_out,
-                    double *blocks, double *work, int *iwork, const double **arg, double **res,
-                    long long *casadi_iw, double *casadi_w, int *iterations, double *residuals, double *worst) {
-  int nz = nx + nu, nw = N * nz + nx, k, i, l, status;
+   bounds, cogsym_rti_blocks(N, nx, nu, m) doubles. Returns the QP's status, or -1 if the data
+   failed. */
+int cogsym_rti_step(cogsym_stage_part *parts, int half, int threads, int N, int nx, int nu, int m,
+                    const double *w_bar, const double *p, const double *lbw, const double *ubw, const double *H,
+                    int max_iter, double tol, double *w_out, double *blocks, double *work, int *iwork,
+                    int *iterations, double *residuals, double *worst) {
+  int nz = nx + nu, nw = N * nz + nx, k, i, l, status, j;
   double *c = blocks, *A = c + N * nx, *B = A + N * nx * nx, *S = B + N * nx * nu, *D = S + N * m;
   double *g = D + N * m * nz, *dlo = g + nw, *dup = dlo + N * m, *zlo = dup + N * m, *zup = zlo + nw;
   double *x0 = zup + nw, *pi = x0 + nx, v = 0.0;
+  pthread_t second;
+  int spawned = 0;
   cogsym_ocp_qp qp;
-  arg[0] = w_bar; arg[1] = p;
-  res[0] = c; res[1] = A; res[2] = B; res[3] = S; res[4] = D; res[5] = g;
-  if (data(arg, res, casadi_iw, casadi_w, 0)) return -1;
+  for (j = 0; j < 2; ++j) {
+    int k0 = j ? half : 0;
+    parts[j].arg[0] = w_bar; parts[j].arg[1] = p;
+    parts[j].res[0] = c + k0 * nx; parts[j].res[1] = A + k0 * nx * nx; parts[j].res[2] = B + k0 * nx * nu;
+    parts[j].res[3] = S + k0 * m; parts[j].res[4] = D + k0 * m * nz; parts[j].res[5] = g + k0 * nz;
+  }
+  if (threads > 1) spawned = pthread_create(&second, 0, cogsym_stage_part_run, &parts[1]) == 0;
+  cogsym_stage_part_run(&parts[0]);
+  if (spawned) pthread_join(second, 0);
+  else cogsym_stage_part_run(&parts[1]);
+  if (parts[0].status || parts[1].status) return -1;
   for (i = 0; i < N * m; ++i) { dlo[i] = -S[i]; dup[i] = HUGE_VAL; }
   for (i = 0; i < nw; ++i) { zlo[i] = lbw[i] - w_bar[i]; zup[i] = ubw[i] - w_bar[i]; }
   for (i = 0; i < nx; ++i) x0[i] = 0.0;
@@ -150,7 +188,8 @@ def _library(build_dir: str | Path | None, toolchain: Toolchain | None):
     import cffi
 
     lib = ensure_shared_library("cogsym_ocp_qp", {"cogsym_ocp_qp.h": template("cogsym_ocp_qp.h"),
-                                                  "cogsym_ocp_qp.c": _SOURCE}, build_dir, toolchain or TOOLCHAIN)
+                                                  "cogsym_ocp_qp.c": _SOURCE}, build_dir, toolchain or TOOLCHAIN,
+                                libs=("-lm", "-lpthread"))
     key = str(lib.path)
     if key not in _LIBS:
         ffi = cffi.FFI()
@@ -214,49 +253,54 @@ class StageQp:
 
 class RtiKernel(StageQp):
     """One real-time iteration in one C call (``cogsym_rti_step``): the stage data by the compiled
-    CasADi Function ``data_name`` of the library at ``data_library`` ((w, p) -> (c, A, B, S, D, grad),
-    :meth:`cogsym.control.mpc.rti.RtiMpc.stage_data`), the QP in dw with the Hessian blocks ``H``,
-    and w_bar + dw with the largest violation of the linearised constraints. No Python between the
-    two and no allocation per call."""
+    CasADi Functions ``data_names`` of the library at ``data_library`` ((w, p) -> (c, A, B, S, D,
+    grad) of the stages before ``half`` and from it on, :meth:`cogsym.control.mpc.rti.RtiMpc.stage_data`),
+    the second on a thread of its own when ``threads`` is 2, then the QP in dw with the Hessian
+    blocks ``H``, and w_bar + dw with the largest violation of the linearised constraints. No
+    Python between them and no allocation per call."""
 
-    def __init__(self, N: int, nx: int, nu: int, m: int, data_library: str | Path, data_name: str, H: np.ndarray, *,
-                 max_iter: int = 50, tol: float = 1e-9, build_dir: str | Path | None = None,
-                 toolchain: Toolchain | None = None):
+    def __init__(self, N: int, nx: int, nu: int, m: int, data_library: str | Path, data_names: list[str], half: int,
+                 H: np.ndarray, *, threads: int = 2, max_iter: int = 50, tol: float = 1e-9,
+                 build_dir: str | Path | None = None, toolchain: Toolchain | None = None):
         import ctypes
 
         super().__init__(N, nx, nu, m, max_iter=max_iter, tol=tol, build_dir=build_dir, toolchain=toolchain)
+        if len(data_names) != 2 or not 0 < half <= N:
+            raise ParameterError(f"RtiKernel: two stage Functions split at 0 < half <= N = {N} expected, "
+                                 f"got {len(data_names)} at half = {half}")
+        self.half, self.threads = int(half), int(threads)
         self._H = self._ptr("H", H)
         self._data_lib = ctypes.CDLL(str(data_library))
-        fn = getattr(self._data_lib, data_name)
-        sizes = [ctypes.c_longlong() for _ in range(4)]  # arg, res, iw, w
-        if getattr(self._data_lib, f"{data_name}_work")(*(ctypes.byref(v) for v in sizes)):
-            raise ParameterError(f"{data_name}: its work sizes are not available (a cogsym bug)")
-        self._data = self.ffi.cast("cogsym_stage_data", ctypes.cast(fn, ctypes.c_void_p).value)
-        self._arg = self.ffi.new("double *[]", max(2, sizes[0].value))
-        self._res = self.ffi.new("double *[]", max(6, sizes[1].value))
-        self._casadi_iw = np.zeros(max(1, sizes[2].value), dtype=np.int64)
-        self._casadi_w = np.zeros(max(1, sizes[3].value))
+        f = self.ffi
+        self._parts = f.new("cogsym_stage_part[2]")
+        self._keep = []
+        for part, name in zip(self._parts, data_names):
+            sizes = [ctypes.c_longlong() for _ in range(4)]  # arg, res, iw, w
+            if getattr(self._data_lib, f"{name}_work")(*(ctypes.byref(v) for v in sizes)):
+                raise ParameterError(f"{name}: its work sizes are not available (a cogsym bug)")
+            arg, res = f.new("double *[]", max(2, sizes[0].value)), f.new("double *[]", max(6, sizes[1].value))
+            iw, w = np.zeros(max(1, sizes[2].value), dtype=np.int64), np.zeros(max(1, sizes[3].value))
+            part.f = f.cast("cogsym_stage_data", ctypes.cast(getattr(self._data_lib, name), ctypes.c_void_p).value)
+            part.arg, part.res = f.cast("const double **", arg), res
+            part.iw, part.w = f.cast("long long *", f.from_buffer(iw)), f.cast("double *", f.from_buffer(w))
+            self._keep += [arg, res, iw, w]
         self._blocks = np.zeros(self.lib.cogsym_rti_blocks(self.N, self.nx, self.nu, self.nc))
         self._w = np.zeros(self.nz)
         self._worst = np.zeros(1)
-        f = self.ffi
         ptr = lambda a: f.cast("double *", f.from_buffer(a))  # noqa: E731
-        self._fixed = (ptr(self._w), ptr(self._blocks), ptr(self._work), self._iwork,
-                       f.cast("const double **", self._arg), self._res,
-                       f.cast("long long *", f.from_buffer(self._casadi_iw)), ptr(self._casadi_w), self._iterations,
-                       ptr(self._residuals), ptr(self._worst))
+        self._out = (ptr(self._w), ptr(self._blocks), ptr(self._work), self._iwork, self._iterations,
+                     ptr(self._residuals), ptr(self._worst))
 
     def step(self, w_bar: np.ndarray, P: np.ndarray, lbw: np.ndarray, ubw: np.ndarray) -> tuple[np.ndarray, float, int]:
         """(w_bar + dw, the largest violation of its linearised constraints, the QP's status); a
         status other than :data:`SOLVED` returns violation inf and w_bar."""
         f = self.ffi
         bufs = [np.ascontiguousarray(a, dtype=float) for a in (w_bar, P, lbw, ubw)]
-        status = self.lib.cogsym_rti_step(self._data, self.N, self.nx, self.nu, self.nc,
+        status = self.lib.cogsym_rti_step(self._parts, self.half, self.threads, self.N, self.nx, self.nu, self.nc,
                                           *(f.cast("double *", f.from_buffer(b)) for b in bufs), self._H[1],
-                                          self.max_iter, self.tol, self._fixed[0], *self._fixed[1:])
+                                          self.max_iter, self.tol, *self._out)
         if status == -1:
             raise ParameterError("the RTI's stage data could not be evaluated (a cogsym bug)")
         if status != SOLVED:
             return bufs[0].copy(), float("inf"), int(status)
         return self._w.copy(), float(self._worst[0]), int(status)
-
