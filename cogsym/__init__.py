@@ -115,6 +115,7 @@ _HELPERS = {name: (module, attr or name) for name, module, attr in (
     ("METHODS", "cogsym.control.cbf_qp", None),
     ("Mpc", "cogsym.control.mpc.solver", None),
     ("RtiMpc", "cogsym.control.mpc.rti", None),
+    ("StageQp", "cogsym.control.mpc.stage_qp", None),
     ("horizon_reference", "cogsym.control.mpc.controller", None),
     ("robust_feasibility", "cogsym.certify.feasibility", None),
     ("compute_envelope", "cogsym.certify.envelope", None),

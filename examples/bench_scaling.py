@@ -41,7 +41,7 @@ import time
 
 import numpy as np
 
-from cogsym.declare.params import Params
+from cogsym import Params
 
 MODELS = ("paper_2link", "planar_3link", "ur5", "panda")
 

@@ -29,16 +29,18 @@
  *
  * It stops when the residuals of stationarity, of the dynamics and of the inequalities are each
  * <= tol (absolute) and the complementarity s' lam / m <= tol; otherwise it reports:
- *   COGSYM_OCP_QP_INFEASIBLE  a lower bound above its upper one (before any iteration), or a
- *                             multiplier exceeded COGSYM_OCP_QP_BIG: the scaled (lam, pi) is then
- *                             a Farkas certificate (no z meets every constraint);
+ *   COGSYM_OCP_QP_INFEASIBLE  a lower bound above its upper one (before any iteration: proved), or
+ *                             a multiplier beyond COGSYM_OCP_QP_BIG (diverging multipliers, whose
+ *                             scaled (lam, pi) approach a Farkas certificate; not checked as one);
  *   COGSYM_OCP_QP_UNBOUNDED   a diagonal entry of Rbar was <= 1e-12 (no curvature along an input
  *                             the constraints leave free: not strictly convex there) or |z| exceeded BIG;
  *   COGSYM_OCP_QP_NUMERICAL   a non-finite number, an Rbar made indefinite by round-off, or steps
  *                             of length < 1e-12 for 5 iterations;
  *   COGSYM_OCP_QP_MAX_ITER    max_iter iterations without convergence.
- * It never loops beyond max_iter. The caller passes z: its first nx entries must be x0 on entry
- * only if warm is set; the solver sets x_0 = x0 in every case.
+ * It never loops beyond max_iter. With warm set, z on entry is the start (its x_0 replaced by x0),
+ * else the start is z = 0 with x_0 = x0; s = max(h - G z, 1), lam = 1 in both cases. Two guards
+ * keep the last iterations well conditioned: the centring target sigma mu stays >= tol / 10, and a
+ * Cholesky pivot of Rbar that cancellation took below 1e-13 of its diagonal is raised to that.
  *
  * Memory: none is allocated; the caller passes COGSYM_OCP_QP_WORK(N, nx, nu, nc) doubles and
  * COGSYM_OCP_QP_IWORK(N, nx, nu, nc) ints.
@@ -71,7 +73,7 @@ typedef struct {
 #define COGSYM_OCP_QP_NZ(N, nx, nu) ((N) * ((nx) + (nu)) + (nx))
 #define COGSYM_OCP_QP_WORK(N, nx, nu, nc)                                                          \
   ((N) * ((nx) + (nu)) * ((nx) + (nu)) + (nx) * (nx) + 3 * COGSYM_OCP_QP_NZ(N, nx, nu) +            \
-   ((N) + 1) * ((nx) * (nx) + (nx)) + (N) * ((nu) * (nu) + (nu) * (nx) + (nu) + 2 * (nx)) +         \
+   ((N) + 1) * ((nx) * (nx) + (nx)) + (N) * ((nu) * (nu) + (nu) * (nx) + 2 * (nu) + 2 * (nx)) +     \
    (N) * ((nx) + (nu)) * (nc) + 2 * (nx) * ((nx) + (nu)) + (nx) + (nu) +                            \
    7 * COGSYM_OCP_QP_NI(N, nx, nu, nc))
 #define COGSYM_OCP_QP_IWORK(N, nx, nu, nc) (3 * COGSYM_OCP_QP_NI(N, nx, nu, nc))
@@ -80,7 +82,7 @@ typedef struct {
    stage[a], index[a] (an entry of z_k, or a row of D_k) and kind[a] (-1 / +1: z_k's lower / upper
    bound, -2 / +2: D_k's), h[a], and pos[a] its place in lam's layout. */
 typedef struct {
-  double *Ht, *qt, *rd0, *dz, *P, *p, *L, *K, *kff, *pin, *re, *DT, *PM, *MT, *v, *rbar;
+  double *Ht, *qt, *rd0, *dz, *P, *p, *L, *Ldinv, *K, *kff, *pin, *re, *DT, *PM, *MT, *v, *rbar;
   double *h, *s, *lam, *ds, *dlam, *rp, *rc;
   int *stage, *index, *kind;
   int m;
@@ -96,6 +98,7 @@ static void cogsym_ocp_qp_carve(const cogsym_ocp_qp *qp, double *w, int *iw, cog
   ws->P = w; w += (N + 1) * nx * nx;
   ws->p = w; w += (N + 1) * nx;
   ws->L = w; w += N * nu * nu;
+  ws->Ldinv = w; w += N * nu;
   ws->K = w; w += N * nu * nx;
   ws->kff = w; w += N * nu;
   ws->pin = w; w += N * nx;
@@ -201,16 +204,16 @@ static int cogsym_ocp_qp_chol(double *a, int n) {
   return 1;
 }
 
-/* x <- (L L')^-1 x */
-static void cogsym_ocp_qp_cholsolve(const double *L, int n, double *x) {
+/* x <- (L L')^-1 x, with dinv[i] = 1 / L_ii */
+static void cogsym_ocp_qp_cholsolve(const double *L, const double *dinv, int n, double *x) {
   int i, l;
   for (i = 0; i < n; ++i) {
     for (l = 0; l < i; ++l) x[i] -= L[i + l * n] * x[l];
-    x[i] /= L[i + i * n];
+    x[i] *= dinv[i];
   }
   for (i = n - 1; i >= 0; --i) {
     for (l = i + 1; l < n; ++l) x[i] -= L[l + i * n] * x[l];
-    x[i] /= L[i + i * n];
+    x[i] *= dinv[i];
   }
 }
 
@@ -221,7 +224,30 @@ static void cogsym_ocp_qp_cholsolve(const double *L, int n, double *x) {
 static void cogsym_ocp_qp_gemm_part(int m, int n, int kk, const double *restrict A, int lda, const double *restrict B,
                                     int ldb, double *restrict C, int ldc, int lower) {
   int i, j, l;
-  for (j = 0; j < n; ++j) {
+  /* four columns of C at a time (each column of A loaded once for the four), then the rest */
+  for (j = 0; j + 4 <= n; j += 4) {
+    double *c0 = C + (size_t)j * ldc, *c1 = c0 + ldc, *c2 = c1 + ldc, *c3 = c2 + ldc;
+    const double *b0 = B + (size_t)j * ldb, *b1 = b0 + ldb, *b2 = b1 + ldb, *b3 = b2 + ldb;
+    int i0 = lower ? j : 0;
+    for (l = 0; l < kk; ++l) {
+      const double *a = A + (size_t)l * lda, x0 = b0[l], x1 = b1[l], x2 = b2[l], x3 = b3[l];
+      if (x0 == 0.0 && x1 == 0.0 && x2 == 0.0 && x3 == 0.0) continue;
+      if (lower) {  /* rows j .. j+2 of the first columns lie above the diagonal of the later ones */
+        c0[j] += a[j] * x0;
+        c0[j + 1] += a[j + 1] * x0; c1[j + 1] += a[j + 1] * x1;
+        c0[j + 2] += a[j + 2] * x0; c1[j + 2] += a[j + 2] * x1; c2[j + 2] += a[j + 2] * x2;
+        i0 = j + 3;
+      }
+      for (i = i0; i < m; ++i) {
+        const double ai = a[i];
+        c0[i] += ai * x0;
+        c1[i] += ai * x1;
+        c2[i] += ai * x2;
+        c3[i] += ai * x3;
+      }
+    }
+  }
+  for (; j < n; ++j) {
     double *c = C + (size_t)j * ldc;
     int i0 = lower ? j : 0;
     for (l = 0; l < kk; ++l) {
@@ -278,11 +304,12 @@ static int cogsym_ocp_qp_factor(const cogsym_ocp_qp *qp, cogsym_ocp_qp_ws *ws) {
     for (j = 0; j < nu; ++j)
       for (i = j; i < nu; ++i) Lk[i + j * nu] = Hk[(nx + i) + (nx + j) * nz];
     if ((i = cogsym_ocp_qp_chol(Lk, nu)) != 1) return i;
+    for (i = 0; i < nu; ++i) ws->Ldinv[(size_t)k * nu + i] = 1.0 / Lk[i + i * nu];
     /* K = -Rbar^-1 Sbar */
     for (j = 0; j < nx; ++j) {
       double *col = Kk + j * nu;
       for (i = 0; i < nu; ++i) col[i] = -Hk[(nx + i) + j * nz];
-      cogsym_ocp_qp_cholsolve(Lk, nu, col);
+      cogsym_ocp_qp_cholsolve(Lk, ws->Ldinv + (size_t)k * nu, nu, col);
     }
     if (k > 0) {
       /* P_k = Qbar + Sbar' K (symmetric: the lower triangle, then mirrored) */
@@ -317,7 +344,7 @@ static void cogsym_ocp_qp_solve_kkt(const cogsym_ocp_qp *qp, cogsym_ocp_qp_ws *w
       ws->rbar[i] = t;
       kff[i] = -t;
     }
-    cogsym_ocp_qp_cholsolve(ws->L + (size_t)k * nu * nu, nu, kff);
+    cogsym_ocp_qp_cholsolve(ws->L + (size_t)k * nu * nu, ws->Ldinv + (size_t)k * nu, nu, kff);
     if (k > 0)
       for (i = 0; i < nx; ++i) {
         double t = qk[i];
