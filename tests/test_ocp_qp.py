@@ -234,3 +234,17 @@ def test_a_block_of_the_wrong_size_names_it(build_dir):
         qp.solve(**p)
     with pytest.raises(ParameterError, match="nx = 0"):
         StageQp(3, 0, 1, 1, build_dir=build_dir)
+
+
+def test_the_stage_qp_compiles_as_strict_c99(tmp_path):
+    """The header and its entry points compile with every warning an error (the export's flags)."""
+    import subprocess
+
+    from cogsym.codegen.step import template
+
+    for name in ("cogsym_ocp_qp.h", "cogsym_ocp_qp.c"):
+        (tmp_path / name).write_text(template(name))
+    cmd = ["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-c", str(tmp_path / "cogsym_ocp_qp.c"),
+           "-o", str(tmp_path / "cogsym_ocp_qp.o")]
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
