@@ -18,10 +18,10 @@ row a margin row, its linearisation at u_j sharing the row's slack,
 (the row and its earlier margin rows stay; the Jacobian is the ``hold_input_jacobian``
 Function; where with the overshoot the rows admit no input, without it) and solves again, at most
 MARGIN_SOLVES times: a cutting-plane iteration in
-which the QP sees that a smaller torque needs a smaller margin. For a margin convex in u
-(the mass margin always is; the sampled-data margin is for the paper's barriers at the
-states tested, not in general) every margin row is a valid cut; either way the final
-input is re-checked against its own margins. Where no solve meets them in MARGIN_SOLVES, the
+which the QP sees that a smaller torque needs a smaller margin. Both margins are convex in u
+(the mass margin, and the hold rows' margins: the speed row's second-order cone, the position
+rows' affine-plus-convex -Q(u); docs/theory/margins.md), so every margin row is a valid cut; the
+final input is re-checked against its own margins all the same. Where no solve meets them in MARGIN_SOLVES, the
 solution least short of them (largest shortfall relative to max(1, |b| + |A| |u|)) is moved toward
 an anchor that meets every hard row with its margins (:meth:`CbfQpController.solve`), to the
 nearest point of that segment that does (BLEND_STEPS halvings; ``Status.MARGIN_BLENDED``, not a
