@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from cogsym.control.mpc.stage_qp import INFEASIBLE, SOLVED, UNBOUNDED, StageQp
+from cogsym.control.mpc.stage_qp import INFEASIBLE, MAX_ITER, NUMERICAL, SOLVED, UNBOUNDED, StageQp
 from cogsym.errors import ParameterError
 
 
@@ -248,3 +248,20 @@ def test_the_stage_qp_compiles_as_strict_c99(tmp_path):
            "-o", str(tmp_path / "cogsym_ocp_qp.o")]
     run = subprocess.run(cmd, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
+
+
+@pytest.mark.parametrize("free_fraction", [1.0, 0.3])
+def test_data_that_is_not_a_number_is_a_numerical_failure_never_solved(build_dir, free_fraction):
+    """A NaN in the dynamics, with or without bounds (fmax would drop it from every residual's max)."""
+    N, nx, nu, nc = 4, 3, 2, 0
+    p = random_problem(np.random.default_rng(11), N, nx, nu, nc, free_fraction=free_fraction)
+    p["A"][5] = np.nan
+    res = StageQp(N, nx, nu, nc, build_dir=build_dir).solve(**p)
+    assert res.status == NUMERICAL, (res.message, res.residuals)
+
+
+def test_the_iteration_limit_is_reported_and_kept(build_dir):
+    N, nx, nu, nc = 6, 3, 2, 2
+    p = random_problem(np.random.default_rng(12), N, nx, nu, nc)
+    res = StageQp(N, nx, nu, nc, max_iter=2, build_dir=build_dir).solve(**p)
+    assert res.status == MAX_ITER and res.iterations == 2

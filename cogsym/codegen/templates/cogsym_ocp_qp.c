@@ -81,17 +81,17 @@ int cogsym_rti_step(cogsym_stage_part *parts, int half, int threads, int N, int 
       double t = c[k * nx + i] - dxn[i];
       for (l = 0; l < nx; ++l) t += A[k * nx * nx + i + l * nx] * dx[l];
       for (l = 0; l < nu; ++l) t += B[k * nx * nu + i + l * nx] * du[l];
-      v = fmax(v, fabs(t) / (1.0 + fabs(c[k * nx + i])));
+      v = cogsym_ocp_qp_max(v, fabs(t) / (1.0 + fabs(c[k * nx + i])));
     }
     for (i = 0; i < m; ++i) {
       double t = S[k * m + i];
       for (l = 0; l < nz; ++l) t += D[k * m * nz + i + l * m] * dx[l];
-      v = fmax(v, -t / (1.0 + fabs(S[k * m + i])));
+      v = cogsym_ocp_qp_max(v, -t / (1.0 + fabs(S[k * m + i])));
     }
   }
   for (i = 0; i < nw; ++i) {
     double scale = 1.0 + fabs(w_bar[i]);
-    v = fmax(v, fmax(zlo[i] - w_out[i], w_out[i] - zup[i]) / scale);
+    v = cogsym_ocp_qp_max(v, fmax(zlo[i] - w_out[i], w_out[i] - zup[i]) / scale);
     w_out[i] += w_bar[i];
   }
   *worst = v;

@@ -32,10 +32,11 @@
  *   COGSYM_OCP_QP_INFEASIBLE  a lower bound above its upper one (before any iteration: proved), or
  *                             a multiplier beyond COGSYM_OCP_QP_BIG (diverging multipliers, whose
  *                             scaled (lam, pi) approach a Farkas certificate; not checked as one);
- *   COGSYM_OCP_QP_UNBOUNDED   a diagonal entry of Rbar was <= 1e-12 (no curvature along an input
+ *   COGSYM_OCP_QP_UNBOUNDED   a diagonal entry of Rbar in [-1e-12, 1e-12] (no curvature along an input
  *                             the constraints leave free: not strictly convex there) or |z| exceeded BIG;
- *   COGSYM_OCP_QP_NUMERICAL   a non-finite number, an Rbar made indefinite by round-off, or steps
- *                             of length < 1e-12 for 5 iterations;
+ *   COGSYM_OCP_QP_NUMERICAL   a residual or an iterate that is not finite (from data that is not),
+ *                             an indefinite Rbar (a cost that is not convex, or the recursion's round-off),
+ *                             or steps of length < 1e-12 for 5 iterations;
  *   COGSYM_OCP_QP_MAX_ITER    max_iter iterations without convergence.
  * It never loops beyond max_iter. With warm set, z on entry is the start (its x_0 replaced by x0),
  * else the start is z = 0 with x_0 = x0; s = max(h - G z, 1), lam = 1 in both cases. Two guards
@@ -179,18 +180,25 @@ static void cogsym_ocp_qp_GTa(const cogsym_ocp_qp *qp, const cogsym_ocp_qp_ws *w
   for (i = 0; i < nz; ++i) ok[i] += t * d[i];
 }
 
+/* max(r, x) that keeps a NaN (fmax drops it): a residual or an iterate that is not a number stays
+   one, so that the solver reports it instead of converging on the other entries */
+static double cogsym_ocp_qp_max(double r, double x) { return (x > r || x != x) ? x : r; }
+
 /* lower Cholesky factor of the n x n column-major a (in place). 0 if a diagonal entry is <= 1e-12 (or
    not a number): no curvature along that input, the cost not strictly convex there. A pivot that
    cancellation has brought below 1e-13 of its diagonal (the lam / s of nearly active bounds reach
    1e12 and more near the optimum) is raised to that: the Newton step of a slightly regularised
-   system, which the next iteration corrects. -1 if a diagonal entry is < -1e-12: the recursion's P
-   lost its definiteness to round-off. */
+   system, which the next iteration corrects. -1 if the matrix is indefinite beyond round-off (a
+   diagonal entry < -1e-12, or a pivot below -1e-8 of its diagonal: a cost that is not convex, or a
+   recursion whose P lost its definiteness) or not a number. */
 static int cogsym_ocp_qp_chol(double *a, int n) {
   int i, j, l;
   for (j = 0; j < n; ++j) {
     double d = a[j + j * n], diag = d;
-    if (!(diag > 1e-12)) return diag < -1e-12 ? -1 : 0;
+    if (diag != diag || diag < -1e-12) return -1;
+    if (!(diag > 1e-12)) return 0;
     for (l = 0; l < j; ++l) d -= a[j + l * n] * a[j + l * n];
+    if (!(d > -1e-8 * diag)) return -1;
     if (!(d > 1e-13 * diag)) d = 1e-13 * diag;
     d = sqrt(d);
     a[j + j * n] = d;
@@ -406,7 +414,7 @@ static void cogsym_ocp_qp_residuals(const cogsym_ocp_qp *qp, cogsym_ocp_qp_ws *w
   for (a = 0; a < ws->m; ++a) {
     cogsym_ocp_qp_GTa(qp, ws, a, ws->lam[a], ws->rd0);
     ws->rp[a] = cogsym_ocp_qp_Gz(qp, ws, a, z) + ws->s[a] - ws->h[a];
-    rp = fmax(rp, fabs(ws->rp[a]));
+    rp = cogsym_ocp_qp_max(rp, fabs(ws->rp[a]));
     comp += ws->s[a] * ws->lam[a];
   }
   /* stationarity with the dynamics' multipliers (x_0 is fixed: no condition on it); qt as scratch */
@@ -428,14 +436,14 @@ static void cogsym_ocp_qp_residuals(const cogsym_ocp_qp *qp, cogsym_ocp_qp_ws *w
       r[nx + i] += t;
     }
   }
-  for (i = nx; i < COGSYM_OCP_QP_NZ(N, nx, nu); ++i) rd = fmax(rd, fabs(ws->qt[i]));
+  for (i = nx; i < COGSYM_OCP_QP_NZ(N, nx, nu); ++i) rd = cogsym_ocp_qp_max(rd, fabs(ws->qt[i]));
   for (k = 0; k < N; ++k) {
     const double *xk = z + (size_t)k * nz, *xn = xk + nz;
     double *ek = ws->re + (size_t)k * nx;
     for (i = 0; i < nx; ++i) ek[i] = qp->c[(size_t)k * nx + i] - xn[i];
     cogsym_ocp_qp_gemm(nx, 1, nx, qp->A + (size_t)k * nx * nx, nx, xk, nx, ek, nx);
     cogsym_ocp_qp_gemm(nx, 1, nu, qp->B + (size_t)k * nx * nu, nx, xk + nx, nu, ek, nx);
-    for (i = 0; i < nx; ++i) re = fmax(re, fabs(ek[i]));
+    for (i = 0; i < nx; ++i) re = cogsym_ocp_qp_max(re, fabs(ek[i]));
   }
   res[0] = rd;
   res[1] = re;
@@ -472,8 +480,8 @@ static int cogsym_ocp_qp_solve(const cogsym_ocp_qp *qp, int warm, int max_iter, 
     int j;
     cogsym_ocp_qp_residuals(qp, &ws, z, pi, res);
     mu = res[3];
-    for (j = 0; j < nzt; ++j) zmax = fmax(zmax, fabs(z[j]));
-    for (a = 0; a < ws.m; ++a) lmax = fmax(lmax, ws.lam[a]);
+    for (j = 0; j < nzt; ++j) zmax = cogsym_ocp_qp_max(zmax, fabs(z[j]));
+    for (a = 0; a < ws.m; ++a) lmax = cogsym_ocp_qp_max(lmax, ws.lam[a]);
     if (!isfinite(res[0] + res[1] + res[2] + mu + zmax + lmax)) { status = COGSYM_OCP_QP_NUMERICAL; break; }
     if (res[0] <= tol && res[1] <= tol && res[2] <= tol && mu <= tol) { status = COGSYM_OCP_QP_SOLVED; break; }
     if (lmax > COGSYM_OCP_QP_BIG) { status = COGSYM_OCP_QP_INFEASIBLE; break; }

@@ -59,8 +59,8 @@ from cogsym.symbolic.model import Model
 QP_SOLVERS = ("qrqp", "riccati", "daqp", "osqp", "piqp")
 #: the stage-wise interior point's stopping tolerance (absolute, on each KKT residual). The costs'
 #: weights go down to HESSIAN_REGULARISATION, so a stationarity residual r leaves the answer up to
-#: r / 1e-6 off the optimum: at 1e-10 the steps agree with qrqp's to about 1e-5 N m
-#: (tests/test_mpc.py)
+#: r / 1e-6 off the optimum: at 1e-10 the steps agree with qrqp's within the 1e-4 N m that
+#: tests/test_mpc.py holds them to
 RICCATI_TOL = 1e-10
 #: the second half of the stages' data is evaluated on a thread of its own when it has more
 #: instructions than this: a thread's start and join cost tens of microseconds, which only a large
@@ -123,7 +123,7 @@ class RtiMpc:
         if riccati:
             second = self.problem.stages.stage_jac.n_instructions() * (self.N - half)
             threads = 2 if second > THREADED_DATA_INSTRUCTIONS and (os.cpu_count() or 1) > 1 else 1
-            self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, self.library.path, [f.name() for f in functions],
+            self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, pb.npar, self.library.path, [f.name() for f in functions],
                                     half, self.hessian_blocks(), threads=threads, tol=RICCATI_TOL, build_dir=build_dir)
             self.step_function = self._riccati_step
         else:

@@ -154,13 +154,13 @@ class StageQp:
 class RtiKernel(StageQp):
     """One real-time iteration in one C call (``cogsym_rti_step``): the stage data by the compiled
     CasADi Functions ``data_names`` of the library at ``data_library`` ((w, p) -> (c, A, B, S, D,
-    grad) of the stages before ``half`` and from it on, :meth:`cogsym.control.mpc.rti.RtiMpc.stage_data`),
+    grad) of the stages before ``half`` and from it on, p of ``npar`` entries, :meth:`cogsym.control.mpc.rti.RtiMpc.stage_data`),
     the second on a thread of its own when ``threads`` is 2, then the QP in dw with the Hessian
     blocks ``H``, and w_bar + dw with the largest violation of the linearised constraints. No
     Python between them and no allocation per call."""
 
-    def __init__(self, N: int, nx: int, nu: int, m: int, data_library: str | Path, data_names: list[str], half: int,
-                 H: np.ndarray, *, threads: int = 2, max_iter: int = 50, tol: float = 1e-9,
+    def __init__(self, N: int, nx: int, nu: int, m: int, npar: int, data_library: str | Path, data_names: list[str],
+                 half: int, H: np.ndarray, *, threads: int = 2, max_iter: int = 50, tol: float = 1e-9,
                  build_dir: str | Path | None = None, toolchain: Toolchain | None = None):
         import ctypes
 
@@ -168,7 +168,7 @@ class RtiKernel(StageQp):
         if len(data_names) != 2 or not 0 < half <= N:
             raise ParameterError(f"RtiKernel: two stage Functions split at 0 < half <= N = {N} expected, "
                                  f"got {len(data_names)} at half = {half}")
-        self.half, self.threads = int(half), int(threads)
+        self.half, self.threads, self.npar = int(half), int(threads), int(npar)
         self._H = self._ptr("H", H)
         self._data_lib = ctypes.CDLL(str(data_library))
         f = self.ffi
@@ -195,7 +195,11 @@ class RtiKernel(StageQp):
         """(w_bar + dw, the largest violation of its linearised constraints, the QP's status); a
         status other than :data:`SOLVED` returns violation inf and w_bar."""
         f = self.ffi
-        bufs = [np.ascontiguousarray(a, dtype=float) for a in (w_bar, P, lbw, ubw)]
+        bufs = [np.ascontiguousarray(a, dtype=float).ravel() for a in (w_bar, P, lbw, ubw)]
+        for name, b, size in (("w_bar", bufs[0], self.nz), ("P", bufs[1], self.npar), ("lbw", bufs[2], self.nz),
+                              ("ubw", bufs[3], self.nz)):
+            if b.size != size:
+                raise ParameterError(f"RtiKernel.step: {name} has {b.size} entries, expected {size}")
         status = self.lib.cogsym_rti_step(self._parts, self.half, self.threads, self.N, self.nx, self.nu, self.nc,
                                           *(f.cast("double *", f.from_buffer(b)) for b in bufs), self._H[1],
                                           self.max_iter, self.tol, *self._out)
