@@ -241,8 +241,9 @@ def test_the_stage_qp_compiles_as_strict_c99(tmp_path):
     import subprocess
 
     from cogsym.codegen.step import template
+    from cogsym.control.mpc.stage_qp import SOURCES
 
-    for name in ("cogsym_ocp_qp.h", "cogsym_ocp_qp.c"):
+    for name in SOURCES:
         (tmp_path / name).write_text(template(name))
     cmd = ["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-c", str(tmp_path / "cogsym_ocp_qp.c"),
            "-o", str(tmp_path / "cogsym_ocp_qp.o")]

@@ -397,6 +397,23 @@ class SharedLibrary:
     repaired: str | None = None
 
 
+#: the shared libraries this process opened, by path: (ffi, lib)
+_LIBRARIES: dict[str, tuple] = {}
+
+
+def open_library(lib: SharedLibrary, cdef: str) -> tuple:
+    """(ffi, lib) of a compiled :class:`SharedLibrary` through cffi's ABI mode, its declarations
+    ``cdef``: opened once per path in a process."""
+    import cffi
+
+    key = str(lib.path.resolve())
+    if key not in _LIBRARIES:
+        ffi = cffi.FFI()
+        ffi.cdef(cdef)
+        _LIBRARIES[key] = (ffi, ffi.dlopen(key))
+    return _LIBRARIES[key]
+
+
 def _library_tag(name: str, files: dict[str, str], toolchain: Toolchain, includes: tuple[str, ...] = (),
                  libs: tuple[str, ...] = ("-lm",)) -> tuple[str, str]:
     """(``<name>-<hash16>``, the full content hash) of a shared library built from ``files`` (and,

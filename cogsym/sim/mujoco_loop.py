@@ -19,7 +19,7 @@ import numpy as np
 
 from cogsym.codegen.mujoco_loop import MODEL_CALLS, mujoco_link_flags, mujoco_loop_cdef, mujoco_loop_sources
 from cogsym.codegen.step import HUMAN_CODES, METHOD_CODES
-from cogsym.compile.builds import SharedLibrary, ensure_shared_library
+from cogsym.compile.builds import SharedLibrary, ensure_shared_library, open_library
 from cogsym.compile.runtime import LoadedModel
 from cogsym.compile.toolchain import Toolchain
 from cogsym.control.fast import CompiledModel
@@ -27,10 +27,6 @@ from cogsym.errors import ModelError, ParameterError
 from cogsym.sim.compiled_loop import compiled_log
 from cogsym.sim.humans import FEEDBACK_HUMANS
 from cogsym.sim.loop import LoopLog
-
-#: the loaded libraries of this process, by path: (ffi, lib)
-_LIBRARIES: dict[str, tuple] = {}
-
 
 def mujoco_loop_library(loaded: LoadedModel, toolchain: Toolchain | None = None) -> SharedLibrary:
     """The model's compiled MuJoCo loop under its build directory: reused when it verifies, else compiled."""
@@ -41,17 +37,6 @@ def mujoco_loop_library(loaded: LoadedModel, toolchain: Toolchain | None = None)
                          "(backend='c') with the step header it generates now")
     includes, libs = mujoco_link_flags()
     return ensure_shared_library(name, files, loaded.build_dir, toolchain, includes=includes, libs=libs)
-
-
-def _open_library(lib: SharedLibrary, cdef: str):
-    import cffi
-
-    key = str(lib.path.resolve())
-    if key not in _LIBRARIES:
-        ffi = cffi.FFI()
-        ffi.cdef(cdef)
-        _LIBRARIES[key] = (ffi, ffi.dlopen(key))
-    return _LIBRARIES[key]
 
 
 class MujocoLoop:
@@ -65,7 +50,7 @@ class MujocoLoop:
 
         self.compiled = c = CompiledModel(loaded)
         self.library = mujoco_loop_library(loaded, toolchain)
-        self.ffi, self.lib = _open_library(self.library, mujoco_loop_cdef(loaded.model))
+        self.ffi, self.lib = open_library(self.library, mujoco_loop_cdef(loaded.model))
         m, ffi = c.name, self.ffi
         if isinstance(plant, MujocoPlant):
             import mujoco

@@ -1,10 +1,13 @@
 /* cogsym_ocp_qp.c: the entry points of cogsym's stage-wise QP (cogsym_ocp_qp.h) for Python
- * (cogsym.control.mpc.stage_qp, through cffi): the solver on blocks passed in (cogsym_ocp_qp_run)
- * and one real-time iteration of the MPC, its stage data by two CasADi Functions and the QP in one
- * call (cogsym_rti_step). cogsym's own C, compiled once per build directory. */
+ * (cogsym.control.mpc.stage_qp, through cffi), declared in cogsym_ocp_qp_api.h: the solver on
+ * blocks passed in (cogsym_ocp_qp_run) and one real-time iteration of the MPC, its stage data by
+ * two CasADi Functions and the QP in one call (cogsym_rti_step). cogsym's own C, compiled once per
+ * build directory. */
 #define _POSIX_C_SOURCE 200809L
 #include <pthread.h>
 #include "cogsym_ocp_qp.h"
+#include "cogsym_ocp_qp_api.h"
+
 int cogsym_ocp_qp_run(int N, int nx, int nu, int nc, const double *H, const double *g, const double *A,
                       const double *B, const double *c, const double *D, const double *dlo, const double *dup,
                       const double *zlo, const double *zup, const double *x0, int warm, int max_iter, double tol,
@@ -18,19 +21,6 @@ int cogsym_ocp_qp_run(int N, int nx, int nu, int nc, const double *H, const doub
 }
 long cogsym_ocp_qp_work_size(int N, int nx, int nu, int nc) { return (long)COGSYM_OCP_QP_WORK(N, nx, nu, nc); }
 long cogsym_ocp_qp_iwork_size(int N, int nx, int nu, int nc) { return (long)COGSYM_OCP_QP_IWORK(N, nx, nu, nc); }
-
-typedef int (*cogsym_stage_data)(const double **arg, double **res, long long *iw, double *w, int mem);
-
-/* a CasADi Function of the stage data of some stages, with its own work (its sz_arg, sz_res, sz_iw
-   and sz_w entries), arg and res set by the caller */
-typedef struct {
-  cogsym_stage_data f;
-  const double **arg;
-  double **res;
-  long long *iw;
-  double *w;
-  int status;
-} cogsym_stage_part;
 
 static void *cogsym_stage_part_run(void *part) {
   cogsym_stage_part *q = (cogsym_stage_part *)part;

@@ -154,14 +154,13 @@ class RtiMpc:
         return cs.Function(name, [w, P], [cs.vertcat(*r), cs.vertcat(*rows), cs.vertcat(*grad)],
                            ["w", "p"], ["r", "J", "grad"])
 
-    def stage_data(self, name: str, first: int = 0, last: int | None = None) -> cs.Function:
+    def stage_data(self, name: str, first: int, last: int) -> cs.Function:
         """(w, P) -> the stage-wise QP's data of stages first .. last - 1, dense, stage after stage
         (cogsym.control.mpc.stage_qp's layout): the gaps c_k = F(x_k, u_k) - x_k+1 (nx per stage),
         A_k = dF_k/dx (nx, nx per stage), B_k = dF_k/du (nx, nu per stage), the safety rows S_k (m per
         stage), D_k = dS_k/dw_k (m, nx + nu per stage) and the cost gradient (the terminal's with the
         last stage)."""
         pb, st, N = self.problem, self.problem.stages, self.N
-        last = N if last is None else last
         w, P = pb.symbols()
         X, U, pk, pN = pb.split(w, P)
         c, A, B, S, D, grad = [], [], [], [], [], []

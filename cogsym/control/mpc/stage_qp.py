@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cogsym.codegen.step import template
-from cogsym.compile.builds import ensure_shared_library
+from cogsym.compile.builds import ensure_shared_library, open_library
 from cogsym.compile.toolchain import Toolchain
 from cogsym.errors import ParameterError
 
@@ -28,29 +28,6 @@ STATUS = {0: "solved", 1: "iteration limit", 2: "infeasible", 3: "unbounded or n
           4: "numerical failure"}
 SOLVED, MAX_ITER, INFEASIBLE, UNBOUNDED, NUMERICAL = range(5)
 
-_CDEF = """
-int cogsym_ocp_qp_run(int N, int nx, int nu, int nc, const double *H, const double *g, const double *A,
-                      const double *B, const double *c, const double *D, const double *dlo, const double *dup,
-                      const double *zlo, const double *zup, const double *x0, int warm, int max_iter, double tol,
-                      double *z, double *pi, double *lam, double *work, int *iwork, int *iterations,
-                      double *residuals);
-long cogsym_ocp_qp_work_size(int N, int nx, int nu, int nc);
-long cogsym_ocp_qp_iwork_size(int N, int nx, int nu, int nc);
-typedef int (*cogsym_stage_data)(const double **arg, double **res, long long *iw, double *w, int mem);
-typedef struct {
-  cogsym_stage_data f;
-  const double **arg;
-  double **res;
-  long long *iw;
-  double *w;
-  int status;
-} cogsym_stage_part;
-int cogsym_rti_step(cogsym_stage_part *parts, int half, int threads, int N, int nx, int nu, int m,
-                    const double *w_bar, const double *p, const double *lbw, const double *ubw, const double *H,
-                    int max_iter, double tol, double *w_out, double *blocks, double *work, int *iwork,
-                    int *iterations, double *residuals, double *worst);
-long cogsym_rti_blocks(int N, int nx, int nu, int m);
-"""
 
 
 
@@ -76,26 +53,19 @@ class StageQpResult:
         return STATUS.get(self.status, f"status {self.status}")
 
 
-_LIBS: dict[str, object] = {}
-
-
 #: -O3: its loops (columns of A times entries of B) are vectorised at -O3, not at -O2
 #: (``python examples/bench_scaling.py`` times the RTI with it)
 TOOLCHAIN = Toolchain().at_optimisation("3")
 
 
-def _library(build_dir: str | Path | None, toolchain: Toolchain | None):
-    import cffi
+#: the solver's C: the header, its entry points and their declarations (also cffi's cdef)
+SOURCES = ("cogsym_ocp_qp.h", "cogsym_ocp_qp_api.h", "cogsym_ocp_qp.c")
 
-    lib = ensure_shared_library("cogsym_ocp_qp", {"cogsym_ocp_qp.h": template("cogsym_ocp_qp.h"),
-                                                  "cogsym_ocp_qp.c": template("cogsym_ocp_qp.c")}, build_dir, toolchain or TOOLCHAIN,
-                                libs=("-lm", "-lpthread"))
-    key = str(lib.path)
-    if key not in _LIBS:
-        ffi = cffi.FFI()
-        ffi.cdef(_CDEF)
-        _LIBS[key] = (ffi, ffi.dlopen(key))
-    return _LIBS[key]
+
+def _library(build_dir: str | Path | None, toolchain: Toolchain | None):
+    lib = ensure_shared_library("cogsym_ocp_qp", {name: template(name) for name in SOURCES}, build_dir,
+                                toolchain or TOOLCHAIN, libs=("-lm", "-lpthread"))
+    return open_library(lib, template("cogsym_ocp_qp_api.h"))
 
 
 class StageQp:
