@@ -128,22 +128,20 @@ def affine_in(expr: cs.SX, u: cs.SX) -> cs.SX:
 
 @dataclass(frozen=True)
 class HoldDynamics:
-    """What every hold row of a model shares at the sample: the Cholesky factor R of M (M = R' R), M^-1,
-    the model acceleration a(u) and jerk j_m(u), Mdot, dn/dqd, the net torque tau - n and (order 3) the
-    snap's coefficients."""
+    """What every hold row of a model shares at the sample: M^-1 (by the Cholesky factor of M), the model
+    acceleration a(u) and jerk j_m(u), Mdot, dn/dqd, the two products M^-1 Mdot M^-1 and
+    M^-1 dn/dqd M^-1 that the human's share of the jerk goes through, the net torque tau - n and (order 3)
+    the snap's coefficients."""
 
-    R: cs.SX
     Minv: cs.SX
     a: cs.SX
     jerk: cs.SX
     Mdot: cs.SX
     dn_dqd: cs.SX
+    Minv_Mdot_Minv: cs.SX
+    Minv_dn_dqd_Minv: cs.SX
     net: cs.SX
     snap: tuple | None
-
-    def minv(self, y: cs.SX) -> cs.SX:
-        """M^-1 y (y: (n, k))."""
-        return chol_solve(self.R, y)
 
     @staticmethod
     def of(system: AugmentedSystem, order: int) -> "HoldDynamics":
@@ -156,8 +154,18 @@ class HoldDynamics:
 
         one Jacobian of the bias and one directional derivative, with no derivative of M (whose
         graph, a 7-joint arm's CRBA differentiated along qd, is larger than the rest together).
-        :func:`check_christoffel` holds the robot to that form."""
-        robot, q, qd = system.robot, system.q, system.qd
+        :func:`check_christoffel` holds the robot to that form.
+
+        The torque is affine in u, tau = tau_0 + B u (B = (1 - alpha) [I 0]), so with
+        a_0 = M^-1 (tau_0 - n) the acceleration and the jerk are, exactly,
+
+            a(u) = a_0 + M^-1 B u,
+            j_m(u) = -M^-1 (dn/dq qd + (Mdot + D) a_0) - (M^-1 Mdot M^-1 + M^-1 D M^-1) B u,
+
+        their coefficients of u read off the two products the human's jerk needs as well, where
+        differentiating the triangular solves in u would solve once per input. As M^-1 is symmetric,
+        M^-1 Mdot M^-1 = (P + P') / 2 with P = M^-1 D M^-1."""
+        robot, q, qd, u = system.robot, system.q, system.qd, system.u
         M = robot.mass_matrix(q)
         n_bias = robot.bias(q, qd)
         R = cs.chol(M)
@@ -167,13 +175,19 @@ class HoldDynamics:
         dn_dq_qd = cs.jtimes(n_bias, q, qd)
         K = Mdot + dn_dqd
         tau = (1 - system.alpha) * system.tau_r
+        B = cs.jacobian(tau, u)
+        tau_0 = cs.substitute(tau, u, cs.DM.zeros(u.shape))
         solve = lambda y: chol_solve(R, y)  # noqa: E731
         Minv = solve(cs.SX.eye(system.n))  # spd_inverse(M), sharing R
-        a = affine_in(solve(tau - n_bias), system.u)
-        jerk = affine_in(-solve(dn_dq_qd + K @ a), system.u)
-        net = affine_in(tau - n_bias, system.u)
+        Minv_dn_dqd_Minv = Minv @ dn_dqd @ Minv
+        Minv_Mdot_Minv = 0.5 * (Minv_dn_dqd_Minv + Minv_dn_dqd_Minv.T)  # M^-1 symmetric
+        a_0 = solve(tau_0 - n_bias)
+        a = a_0 + (Minv @ B) @ u
+        jerk = -solve(dn_dq_qd + K @ a_0) - ((Minv_Mdot_Minv + Minv_dn_dqd_Minv) @ B) @ u
+        net = affine_in(tau - n_bias, u)
+        parts = (Minv, a, jerk, Mdot, dn_dqd, Minv_Mdot_Minv, Minv_dn_dqd_Minv, net)
         if order == 2:
-            return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, net, None)
+            return HoldDynamics(*parts, None)
         # the snap along the model motion as a polynomial in the net torque Delta = tau - n: its
         # value, Jacobian and Hessians at Delta = 0 (the snap is quadratic in the torque)
         tau_s, delta = cs.SX.sym("tau", system.n), cs.SX.sym("delta", system.n)
@@ -185,7 +199,7 @@ class HoldDynamics:
         c0 = cs.substitute(snap_d, delta, zero)
         c1 = cs.substitute(cs.jacobian(snap_d, delta), delta, zero)
         c2 = [cs.hessian(snap_d[i], delta)[0] for i in range(system.n)]
-        return HoldDynamics(R, Minv, a, jerk, Mdot, dn_dqd, net, (c0, c1, c2))
+        return HoldDynamics(*parts, (c0, c1, c2))
 
 
 #: the states :func:`check_christoffel` compares Mdot at, and its relative tolerance (a few hundred
@@ -301,10 +315,11 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
         d2 = second_time_derivative(psi, q, qd, acc, jrk)
     Q_model = affine_in(cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk)), system.u)
     at = system.alpha * tau_h_max
-    c_jM = dyn.minv(c_j.T).T  # c_j M^-1
+    c_jM = c_j @ dyn.Minv
     built = F_qd - c_jM @ dyn.dn_dqd  # the row the built-up speed change acts on
-    instant = c_dot - c_jM @ dyn.Mdot  # the rate of c_j M^-1, times M
-    human = at * (floored_norm(dyn.minv(built.T).T) + floored_norm(dyn.minv(instant.T).T))
+    # built M^-1 and the rate of c_j M^-1 (dc_j/dq[qd] - c_j M^-1 Mdot) M^-1, from the shared products
+    human = at * (floored_norm(F_qd @ dyn.Minv - c_j @ dyn.Minv_dn_dqd_Minv)
+                  + floored_norm(c_dot @ dyn.Minv - c_j @ dyn.Minv_Mdot_Minv))
     mass = cs.SX(0.0)
     if box is not None:
         mass = (box.row_margin(built, system.alpha, tau_h_max)
@@ -327,10 +342,10 @@ def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSyste
     nv = floored_norm(Sv)
     vhat = Sv / nv
     at = system.alpha * tau_h_max
-    SMinv = dyn.minv(S.T).T  # S M^-1 (M symmetric)
+    SMinv = S @ dyn.Minv
     H_par = at * floored_norm(vhat.T @ SMinv)
     H_all = at * floored_norm(SMinv)
-    H_jerk = at * (floored_norm(SMinv @ dyn.Mdot @ dyn.Minv) + floored_norm(SMinv @ dyn.dn_dqd @ dyn.Minv))
+    H_jerk = at * (floored_norm(S @ dyn.Minv_Mdot_Minv) + floored_norm(S @ dyn.Minv_dn_dqd_Minv))
     E_par, E_all, J_mass = cs.SX(0.0), cs.SX(0.0), cs.SX(0.0)
     if box is not None:
         E_par = box.row_margin(vhat.T @ S, system.alpha, tau_h_max)
