@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import casadi as cs
 
+from cogsym.declare.robots import spd_inverse
 from cogsym.declare.system import AugmentedSystem
 from cogsym.integrate import rk4
 from cogsym.symbolic.model import Model
@@ -43,7 +44,9 @@ def xdot_jacobian(system: AugmentedSystem) -> tuple[cs.SX, cs.SX]:
     dID = cs.jtimes(robot.inverse_dynamics(q, qd, a), cs.vertcat(q, qd), cs.SX.eye(n), True).T
     dID = cs.substitute(dID, a, xdot[n : 2 * n])
     d_rest_dx = cs.jacobian(cs.vertcat(xdot[:n], xdot[2 * n :]), x)
-    dqdd_dx = cs.horzcat(-cs.inv(M) @ dID, cs.SX.zeros(n, system.nx - 2 * n))
+    # M^-1 by its Cholesky factor, the same expression as g's (cogsym.declare.system), which a Function
+    # with common subexpressions merged computes once
+    dqdd_dx = cs.horzcat(-spd_inverse(M) @ dID, cs.SX.zeros(n, system.nx - 2 * n))
     # xdot is affine in u: its Jacobian in u is g, whose qdd block is (1 - alpha) M^-1
     return cs.vertcat(d_rest_dx[:n, :], dqdd_dx, d_rest_dx[n:, :]), system.g
 
