@@ -8,9 +8,9 @@ import pytest
 
 from cogsym import cli
 from cogsym.compile.runtime import load
-from cogsym.certify.envelope import (RESOLUTION, TAU_CAP, _least_bounds, _States, _Stepper, compute_envelope,
-                                     envelope_for, inside_envelope, resolution, sample_operating_set,
-                                     why_no_envelope)
+from cogsym.certify.envelope import (RESOLUTION, TAU_CAP, _in_operating_set, _least_bounds, _perturb, _pieces, _polish,
+                                     _States, _Stepper, _strata, compute_envelope, envelope_for,
+                                     inside_envelope, resolution, sample_operating_set, why_no_envelope)
 from cogsym.declare.barriers import Barrier, ClassK
 from cogsym.declare.params import Params
 from cogsym.declare.registry import paper_2link
@@ -122,6 +122,32 @@ def test_the_bound_search_is_exact_for_the_least_of_each_stratum_and_a_lower_bou
     exact = np.concatenate([np.flatnonzero((strata == k) & below)[np.argsort(truth[(strata == k) & below])[:keep]]
                             for k in range(3)])
     assert np.all(truth[exact] - capped[exact] <= RESOLUTION)
+
+
+def test_the_polish_takes_each_valley_to_its_bottom_and_stays_in_the_operating_set(build_dir):
+    """From the least bounds of 4,000 sampled states of the paper's arm, the polish finds a state whose bound is
+    lower by more than the search's resolution; no state near it, by any move, lies lower by more than twice the
+    resolution (a valley's bottom, to the resolution its bounds are found to); and every state it visits lies in
+    the operating set."""
+    p = Params()
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    eps = p.authority.eps
+    pieces, stepper = _pieces(loaded), _Stepper(loaded)
+    states = sample_operating_set(loaded, 4000, np.random.default_rng(2))
+    strata = _strata(states.alpha, eps)
+    best = _least_bounds(stepper, states, strata, 30)
+    visited, found = _polish(loaded, pieces, stepper, states, best, strata, np.random.default_rng(1),
+                             lambda *a, **k: None)
+    k = int(np.argmin(found))
+    assert found[k] < best.min() - RESOLUTION, (found[k], best.min())
+    assert np.all(_in_operating_set(pieces, visited.x, visited.alpha))
+    bottom = visited.take(np.full(100, k))
+    rng = np.random.default_rng(2)
+    for move in ("q", "qd", "alpha"):
+        for sigma in (0.01, 0.002):
+            near_states, _ = _perturb(loaded, pieces, bottom, sigma, rng, move)
+            near = _least_bounds(stepper, near_states, _strata(near_states.alpha, eps), len(near_states))
+            assert near.min() >= found[k] - 2 * RESOLUTION, (move, sigma, near.min(), found[k])
 
 
 def test_the_envelope_is_kept_and_runs_record_it(robust, build_dir):

@@ -73,12 +73,15 @@ def test_qp_accuracy_runs_and_cogsym_formulation_is_accurate():
 
 
 def test_envelope_sweep_prints_a_line_per_box_and_seed(capsys, build_dir):
-    rows = _main("envelope_sweep.py")(["--masses-rel", "0", "0.1", "--seeds", "0", "--samples", "300", "--rounds", "1",
-                                       "--hold-states", "10", "--build-dir", str(build_dir)])
-    assert [r["masses_rel"] for r in rows] == [0.0, 0.1]
+    res = _main("envelope_sweep.py")(["--masses-rel", "0", "0.1", "--seeds", "0", "1", "--samples", "300",
+                                      "--rounds", "1", "--hold-states", "10", "--build-dir", str(build_dir)])
+    rows = res["rows"]
+    assert [r["masses_rel"] for r in rows] == [0.0, 0.0, 0.1, 0.1]
     assert all(r["valid"] and 0 <= r["tau_h_max_guaranteed"] < 20 for r in rows), rows
-    out = capsys.readouterr().out.strip().splitlines()
-    assert out[-1].startswith("[{") and len(out) == 4
+    for r, spread in res["spread"].items():
+        bounds = [row["tau_h_max_guaranteed"] for row in rows if row["masses_rel"] == float(r)]
+        assert spread == pytest.approx((max(bounds) - min(bounds)) / min(bounds)), (r, bounds)
+    assert _printed(capsys) == json.loads(json.dumps(res))
 
 
 def test_envelope_edge_steps_the_state_that_closes_the_envelope(capsys, build_dir):

@@ -24,8 +24,10 @@ The argument (docs/theory/safety.md):
 :func:`compute_envelope` checks 2 numerically: it samples C (uniformly, and on its boundary where
 rows bind: the speed bound, psi_1 = 0 of every position barrier, alpha at eps and 1 - eps, with
 random references so that the nominal input varies), finds each state's largest bound at which
-the compiled step succeeds (:func:`_least_bounds`: exactly where it may be among the least), then refines the worst states by a local search that
-stays in C (unless a state already fails at 0 N m: more states cannot lower a least bound of 0). The envelope is the least of those bounds; the worst state (the witness) is kept, with
+the compiled step succeeds (:func:`_least_bounds`: exactly where it may be among the least), then
+refines the worst states by a local search that stays in C and polishes each valley of the bound it
+found to its bottom (:func:`_polish`), unless a state already fails at 0 N m (more states cannot
+lower a least bound of 0). The envelope is the least of those bounds; the worst state (the witness) is kept, with
 the hard rows that conflict there and whether the torque limit binds
 (:func:`cogsym.certify.feasibility.robust_feasibility`). It then runs :func:`hold_certificate` at
 the envelope over the witness, the worst states and random ones, which checks 1 for the sampled-data
@@ -77,8 +79,17 @@ ALPHA_STRATUM = 0.05
 HOLD_WORST = 50
 #: a position row is one the state lies on when |psi_1| is below this (relative to 1 + the largest |psi_1|)
 ACTIVE_TOL = 1e-6
+#: the polish (:func:`_polish`): the valleys it searches per stratum of alpha (among the POLISH_SCAN least
+#: bounds, farther apart than POLISH_DISTINCT), the nearby states per move and round, the rounds, and each
+#: move's step (relative, as REFINE_SIGMA): its growth on a success, its shrinking otherwise, its least and
+#: its largest
+POLISH_STATES, POLISH_SCAN, POLISH_DISTINCT = 4, 2000, 0.1
+POLISH_CHILDREN, POLISH_ROUNDS = 4, 30
+POLISH_GROW, POLISH_SHRINK, POLISH_MIN, POLISH_MAX = 1.5, 0.5, 1e-4, 0.2
+#: the polish's moves: the joint angles alone, the joint speeds alone, alpha alone
+MOVES = ("q", "qd", "alpha")
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 12
+SEARCH_VERSION = 13
 
 
 def resolution(tau):
@@ -419,32 +430,104 @@ def _least_bounds(stepper: _Stepper, states: _States, strata: np.ndarray, keep: 
     return np.where(hi > 0.0, lo, 0.0)
 
 
-def _perturb(loaded: LoadedModel, pieces: _Pieces, base: _States, sigma: float, rng) -> _States:
-    """Nearby states of C: angles and speeds moved by ``sigma`` (relative to their ranges), alpha moved
-    by sigma / 2 within [eps, 1 - eps]; a state's speeds are put back onto the boundaries of C its base
-    state lies on (the speed bound, psi_1 = 0 of a position row), where bounds are least at such states."""
+def _perturb(loaded: LoadedModel, pieces: _Pieces, base: _States, sigma, rng,
+             move: str = "all") -> tuple[_States, np.ndarray]:
+    """Nearby states of C and the index of each one's base state: angles and speeds moved by ``sigma``
+    (relative to their ranges; a number or one per state), alpha moved by sigma / 2 within [eps, 1 - eps];
+    ``move`` "all", or one of MOVES alone. A state's speeds are put back onto the boundaries of C its base
+    state lies on (the speed bound, psi_1 = 0 of a position row), where bounds are least at such states;
+    a state that then lies outside C is dropped."""
     n = loaded.model.system.n
     eps = loaded.params.authority.eps
     lo, hi = _joint_box(loaded)
     x = base.x.copy()
     m = len(base)
-    x[:, :n] += rng.normal(0.0, sigma, (m, n)) * (hi - lo) / 2
+    sigma = np.broadcast_to(np.asarray(sigma, float), (m,))[:, None]
+    x[:, :n] += (move in ("all", "q")) * rng.normal(0.0, 1.0, (m, n)) * sigma * (hi - lo) / 2
     vmax = np.max(np.linalg.norm(base.x[:, n : 2 * n], axis=1)) + 1e-9
-    x[:, n : 2 * n] += rng.normal(0.0, sigma, (m, n)) * vmax
+    x[:, n : 2 * n] += (move in ("all", "qd")) * rng.normal(0.0, 1.0, (m, n)) * sigma * vmax
     d = x[:, n : 2 * n] / np.maximum(np.linalg.norm(x[:, n : 2 * n], axis=1, keepdims=True), 1e-12)
     bound = _speed_bound(pieces, d)
     speed = np.linalg.norm(x[:, n : 2 * n], axis=1)
     base_d = base.x[:, n : 2 * n] / np.maximum(np.linalg.norm(base.x[:, n : 2 * n], axis=1, keepdims=True), 1e-12)
     on_bound = np.linalg.norm(base.x[:, n : 2 * n], axis=1) >= (1.0 - ACTIVE_TOL) * _speed_bound(pieces, base_d)
     x[:, n : 2 * n] = d * np.where(on_bound, bound, np.minimum(speed, bound))[:, None]
-    alpha = np.clip(base.alpha + rng.normal(0.0, sigma / 2, m), eps, 1.0 - eps)
+    alpha = np.clip(base.alpha + (move in ("all", "alpha")) * rng.normal(0.0, 1.0, m) * sigma[:, 0] / 2,
+                    eps, 1.0 - eps)
     if pieces.position:  # back onto psi_1 = 0 of the rows the base state lies on, and the speed bound
         _, v0 = _psi1(pieces, base.x, base.alpha, n)
         rows = np.abs(v0) <= ACTIVE_TOL * (1.0 + np.abs(v0).max(axis=0))
         x = _onto_bound(pieces, _onto(pieces, x, alpha, rows, n), alpha, rows, on_bound, n, rng)
     keep = _in_operating_set(pieces, x, alpha)
-    moved = _with_references(rng, x[keep], alpha[keep], n)
-    return moved
+    return _with_references(rng, x[keep], alpha[keep], n), np.flatnonzero(keep)
+
+
+def _distinct_worst(loaded: LoadedModel, states: _States, best: np.ndarray, strata: np.ndarray) -> np.ndarray:
+    """Up to POLISH_STATES states per stratum of alpha, least bound first, each farther than POLISH_DISTINCT
+    from those picked before it (the largest difference of angles relative to the joints' ranges, speeds
+    relative to the largest speed, alpha relative to its range): the valleys of the bound, not one valley's
+    neighbours; among the POLISH_SCAN least of each stratum."""
+    n = loaded.model.system.n
+    eps = loaded.params.authority.eps
+    lo, hi = _joint_box(loaded)
+    vmax = np.max(np.linalg.norm(states.x[:, n : 2 * n], axis=1)) + 1e-9
+    z = np.concatenate([states.x[:, :n] / (hi - lo), states.x[:, n : 2 * n] / vmax,
+                        states.alpha[:, None] / (1.0 - 2.0 * eps)], axis=1)
+    picked = []
+    for k in range(3):
+        mine = []
+        for i in np.flatnonzero(strata == k)[np.argsort(best[strata == k])][:POLISH_SCAN]:
+            if all(np.max(np.abs(z[i] - z[j])) > POLISH_DISTINCT for j in mine):
+                mine.append(i)
+            if len(mine) == POLISH_STATES:
+                break
+        picked += mine
+    return np.array(picked, int)
+
+
+def _polish(loaded: LoadedModel, pieces: _Pieces, stepper: _Stepper, states: _States, best: np.ndarray,
+            strata: np.ndarray, rng, say: Callable[..., None],
+            rounds: int = POLISH_ROUNDS) -> tuple[_States, np.ndarray]:
+    """A local search to the bottom of each valley of :func:`_distinct_worst`'s states: per state and per move
+    of MOVES (the angles alone, the speeds alone, alpha alone), POLISH_CHILDREN nearby states (:func:`_perturb`)
+    per round; the least of them replaces the state when its bound is lower, and the move's step grows by
+    POLISH_GROW then, shrinks by POLISH_SHRINK otherwise, until every step is below POLISH_MIN (``rounds``
+    at most: POLISH_ROUNDS, or the search's refine_rounds where fewer). Returns every state it visited, with
+    its bound (exact where it is below the least bounds polished; a lower bound of its own elsewhere, as
+    :func:`_least_bounds` says)."""
+    eps = loaded.params.authority.eps
+    idx = _distinct_worst(loaded, states, best, strata)
+    visited, bounds = [], []
+    if not len(idx):
+        return states.take(idx), best[idx]
+    cur, cur_best = states.take(idx), best[idx].copy()
+    step = np.full((len(idx), len(MOVES)), REFINE_SIGMA)
+    for round_ in range(rounds):
+        if not (step >= POLISH_MIN).any():
+            break
+        for j, move in enumerate(MOVES):
+            who = np.flatnonzero(step[:, j] >= POLISH_MIN)
+            if not len(who):
+                continue
+            parents = np.repeat(who, POLISH_CHILDREN)
+            kids, kept = _perturb(loaded, pieces, cur.take(parents), step[parents, j], rng, move)
+            parents = parents[kept]
+            found = (_least_bounds(stepper, kids, _strata(kids.alpha, eps), len(kids), np.full(3, cur_best.max()))
+                     if len(kids) else np.zeros(0))
+            visited.append(kids)
+            bounds.append(found)
+            for p in who:
+                mine = np.flatnonzero(parents == p)
+                if len(mine) and found[mine].min() < cur_best[p]:
+                    k = mine[np.argmin(found[mine])]
+                    cur.x[p], cur.alpha[p], cur_best[p] = kids.x[k], kids.alpha[k], found[k]
+                    step[p, j] = min(POLISH_MAX, step[p, j] * POLISH_GROW)
+                else:
+                    step[p, j] *= POLISH_SHRINK
+        say(f"polishing {len(idx)} valleys: least bound {cur_best.min():.4f} N m", step=(round_ + 1, rounds))
+    if not visited:
+        return states.take(idx[:0]), best[idx[:0]]
+    return _States.concat(visited), np.concatenate(bounds)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -681,7 +764,7 @@ def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = N
             break
         order = [np.flatnonzero(strata == k)[np.argsort(best[strata == k])] for k in range(3)]
         worst = np.concatenate([o[: refine_states // 3 + 1] for o in order])
-        moved = _perturb(loaded, pieces, states.take(worst), sigma, rng)
+        moved, _ = _perturb(loaded, pieces, states.take(worst), sigma, rng)
         if len(moved):
             ceiling = np.array([best[o[keep - 1]] if len(o) >= keep else TAU_CAP for o in order])
             moved_strata = _strata(moved.alpha, eps)
@@ -691,6 +774,12 @@ def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = N
             visited += len(moved)
         say(f"refining the worst states: least bound {best.min():.3f} N m", step=(round_ + 1, refine_rounds))
         sigma *= REFINE_DECAY
+    if refine_rounds > 0 and best.min() > 0.0:
+        polished, found = _polish(loaded, pieces, stepper, states, best, strata, rng, say,
+                                  min(POLISH_ROUNDS, refine_rounds))
+        states, best = _States.concat([states, polished]), np.concatenate([best, found])
+        strata = np.concatenate([strata, _strata(polished.alpha, eps)])
+        visited += len(polished)
     tau_env = float(best.min())
     k = int(np.argmin(best))
     limited, witness = _diagnose(loaded, states, k, tau_env)
