@@ -498,7 +498,9 @@ static int cogsym_ocp_qp_solve(const cogsym_ocp_qp *qp, int warm, int max_iter, 
     mu_aff = 0.0;
     for (a = 0; a < ws.m; ++a) mu_aff += (ws.s[a] + step * ws.ds[a]) * (ws.lam[a] + step * ws.dlam[a]);
     mu_aff = ws.m ? mu_aff / ws.m : 0.0;
-    sigma = mu > 0.0 ? pow(mu_aff / mu, 3) : 0.0;
+    /* Mehrotra's centring, at most 1: the affine step can raise the complementarity (its ds' dlam term), and
+       a target above mu would centre away from the optimum */
+    sigma = mu > 0.0 ? fmin(1.0, pow(mu_aff / mu, 3)) : 0.0;
     /* corrector, with the same factorisation; the centring target stays >= tol / 10: a
        complementarity far below tol only makes lam / s, and so the Riccati factors, worse conditioned */
     for (a = 0; a < ws.m; ++a) ws.rc[a] = ws.s[a] * ws.lam[a] + ws.ds[a] * ws.dlam[a] - fmax(sigma * mu, 0.1 * tol);
