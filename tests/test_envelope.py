@@ -136,16 +136,18 @@ def test_the_polish_takes_each_valley_to_its_bottom_and_stays_in_the_operating_s
     states = sample_operating_set(loaded, 4000, np.random.default_rng(2))
     strata = _strata(states.alpha, eps)
     best = _least_bounds(stepper, states, strata, 30)
-    visited, found = _polish(loaded, pieces, stepper, states, best, strata, np.random.default_rng(1),
-                             lambda *a, **k: None)
+    visited, found, bottoms, least = _polish(loaded, pieces, stepper, states, best, strata, np.random.default_rng(1),
+                                            lambda *a, **k: None)
     k = int(np.argmin(found))
     assert found[k] < best.min() - RESOLUTION, (found[k], best.min())
-    assert np.all(_in_operating_set(pieces, visited.x, visited.alpha))
+    assert least.min() == found[k] and np.all(_in_operating_set(pieces, visited.x, visited.alpha))
     bottom = visited.take(np.full(100, k))
     rng = np.random.default_rng(2)
     for move in ("q", "qd", "alpha"):
         for sigma in (0.01, 0.002):
-            near_states, _ = _perturb(loaded, pieces, bottom, sigma, rng, move)
+            moved, kept = _perturb(loaded, pieces, bottom, sigma, rng, move)
+            own = bottom.take(kept)  # the bottom's references: a state's bound as a function of x and alpha
+            near_states = _States(moved.x, moved.alpha, own.q_d, own.qd_d, own.qdd_d, own.c_task, own.disturbed)
             near = _least_bounds(stepper, near_states, _strata(near_states.alpha, eps), len(near_states))
             assert near.min() >= found[k] - 2 * RESOLUTION, (move, sigma, near.min(), found[k])
 

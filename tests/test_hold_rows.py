@@ -40,23 +40,33 @@ def test_the_speed_form_is_read_off_the_ball_and_the_weighted_joints(paper_model
     assert speed_form(obstacle, system) is None
 
 
-@pytest.mark.parametrize("name", ["paper_2link", "planar_3link", "ur5"])
+@pytest.mark.parametrize("name", ["paper_2link", "planar_3link", "ur5", "panda"])
 def test_the_jerk_from_the_bias_is_the_jerk_from_the_mass_matrix(name, rng):
-    """HoldDynamics takes Mdot = (D + D') / 2 from D = dn/dqd; here the jerk -M^-1 (Mdot a + dn/dq qd + D a)
-    with Mdot = dM/dq[qd] differentiated from M itself, at random states and torques."""
+    """HoldDynamics takes Mdot = (D + D') / 2 from D = dn/dqd, and M^-1 Mdot M^-1 = (P + P') / 2 from
+    P = M^-1 D M^-1; here the jerk -M^-1 (Mdot a + dn/dq qd + D a) with Mdot = dM/dq[qd] differentiated from M
+    itself and a = M^-1 ((1 - alpha) tau_r - n) solved directly, and the two products by numpy's solves of M,
+    at random states and torques."""
     system = build_model(model_spec(name)).system
     dyn = HoldDynamics.of(system, 2)
     q, qd, M = system.q, system.qd, system.robot.mass_matrix(system.q)
     nb = system.robot.bias(q, qd)
-    direct = -cs.solve(M, cs.jtimes(M, q, qd) @ dyn.a + cs.jtimes(nb, q, qd) + cs.jacobian(nb, qd) @ dyn.a)
-    f = cs.Function("j", [system.x, system.u, system.alpha], [dyn.jerk, direct, dyn.Mdot, cs.jtimes(M, q, qd)])
+    a = cs.solve(M, (1 - system.alpha) * system.tau_r - nb)
+    direct = -cs.solve(M, cs.jtimes(M, q, qd) @ a + cs.jtimes(nb, q, qd) + cs.jacobian(nb, qd) @ a)
+    f = cs.Function("j", [system.x, system.u, system.alpha],
+                    [dyn.jerk, direct, dyn.Mdot, cs.jtimes(M, q, qd), dyn.a, a, M, cs.jacobian(nb, qd),
+                     dyn.Minv_Mdot_Minv, dyn.Minv_dn_dqd_Minv])
     n = system.n
     for _ in range(20):
         x = np.r_[rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), 0.5, 0.5]
-        jerk, jerk_direct, Mdot, Mdot_direct = (np.array(v, float) for v in f(x, rng.normal(0, 20, n + 1), 0.4))
+        (jerk, jerk_direct, Mdot, Mdot_direct, acc, acc_direct, Mv, D, MiMdotMi,
+         MiDMi) = (np.array(v, float) for v in f(x, rng.normal(0, 20, n + 1), 0.4))
         # the same quantity by two exact routes: round-off of the largest term
-        assert np.allclose(Mdot, Mdot_direct, rtol=1e-9, atol=1e-9 * np.abs(Mdot_direct).max())
+        for got, want in ((Mdot, Mdot_direct), (acc, acc_direct)):
+            assert np.allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
         assert np.allclose(jerk, jerk_direct, rtol=1e-8, atol=1e-8 * np.abs(jerk_direct).max())
+        for got, middle in ((MiMdotMi, Mdot_direct), (MiDMi, D)):
+            want = np.linalg.solve(Mv, np.linalg.solve(Mv, middle).T).T  # M^-1 middle M^-1, M symmetric
+            assert np.allclose(got, want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
 
 
 @pytest.mark.parametrize("name", ["paper_2link", "ur5"])

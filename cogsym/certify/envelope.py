@@ -89,7 +89,7 @@ POLISH_GROW, POLISH_SHRINK, POLISH_MIN, POLISH_MAX = 1.5, 0.5, 1e-4, 0.2
 #: the polish's moves: the joint angles alone, the joint speeds alone, alpha alone
 MOVES = ("q", "qd", "alpha")
 #: the version of the search: a cached envelope from another version is computed again
-SEARCH_VERSION = 13
+SEARCH_VERSION = 14
 
 
 def resolution(tau):
@@ -430,13 +430,14 @@ def _least_bounds(stepper: _Stepper, states: _States, strata: np.ndarray, keep: 
     return np.where(hi > 0.0, lo, 0.0)
 
 
-def _perturb(loaded: LoadedModel, pieces: _Pieces, base: _States, sigma, rng,
-             move: str = "all") -> tuple[_States, np.ndarray]:
+def _perturb(loaded: LoadedModel, pieces: _Pieces, base: _States, sigma, rng, move: str = "all",
+             speed_scale: float | None = None) -> tuple[_States, np.ndarray]:
     """Nearby states of C and the index of each one's base state: angles and speeds moved by ``sigma``
-    (relative to their ranges; a number or one per state), alpha moved by sigma / 2 within [eps, 1 - eps];
-    ``move`` "all", or one of MOVES alone. A state's speeds are put back onto the boundaries of C its base
-    state lies on (the speed bound, psi_1 = 0 of a position row), where bounds are least at such states;
-    a state that then lies outside C is dropped."""
+    (relative to the joints' ranges and to ``speed_scale``, by default the largest speed of ``base``; a
+    number or one per state), alpha moved by sigma / 2 within [eps, 1 - eps]; ``move`` "all", or one of
+    MOVES alone. A state's speeds are put back onto the boundaries of C its base state lies on (the speed
+    bound, psi_1 = 0 of a position row), where bounds are least at such states; a state that then lies
+    outside C is dropped. Each state gets references of its own (:func:`_with_references`)."""
     n = loaded.model.system.n
     eps = loaded.params.authority.eps
     lo, hi = _joint_box(loaded)
@@ -444,7 +445,7 @@ def _perturb(loaded: LoadedModel, pieces: _Pieces, base: _States, sigma, rng,
     m = len(base)
     sigma = np.broadcast_to(np.asarray(sigma, float), (m,))[:, None]
     x[:, :n] += (move in ("all", "q")) * rng.normal(0.0, 1.0, (m, n)) * sigma * (hi - lo) / 2
-    vmax = np.max(np.linalg.norm(base.x[:, n : 2 * n], axis=1)) + 1e-9
+    vmax = np.max(np.linalg.norm(base.x[:, n : 2 * n], axis=1)) + 1e-9 if speed_scale is None else speed_scale
     x[:, n : 2 * n] += (move in ("all", "qd")) * rng.normal(0.0, 1.0, (m, n)) * sigma * vmax
     d = x[:, n : 2 * n] / np.maximum(np.linalg.norm(x[:, n : 2 * n], axis=1, keepdims=True), 1e-12)
     bound = _speed_bound(pieces, d)
@@ -487,31 +488,36 @@ def _distinct_worst(loaded: LoadedModel, states: _States, best: np.ndarray, stra
 
 def _polish(loaded: LoadedModel, pieces: _Pieces, stepper: _Stepper, states: _States, best: np.ndarray,
             strata: np.ndarray, rng, say: Callable[..., None],
-            rounds: int = POLISH_ROUNDS) -> tuple[_States, np.ndarray]:
-    """A local search to the bottom of each valley of :func:`_distinct_worst`'s states: per state and per move
-    of MOVES (the angles alone, the speeds alone, alpha alone), POLISH_CHILDREN nearby states (:func:`_perturb`)
-    per round; the least of them replaces the state when its bound is lower, and the move's step grows by
-    POLISH_GROW then, shrinks by POLISH_SHRINK otherwise, until every step is below POLISH_MIN (``rounds``
-    at most: POLISH_ROUNDS, or the search's refine_rounds where fewer). Returns every state it visited, with
-    its bound (exact where it is below the least bounds polished; a lower bound of its own elsewhere, as
-    :func:`_least_bounds` says)."""
+            rounds: int = POLISH_ROUNDS) -> tuple[_States, np.ndarray, _States, np.ndarray]:
+    """A local search to the bottom of each valley of :func:`_distinct_worst`'s states, whose bounds it first
+    finds exactly: per state and per move of MOVES (the angles alone, the speeds alone, alpha alone),
+    POLISH_CHILDREN nearby states (:func:`_perturb`, with the state's own references, so that a state's bound
+    is a function of its x and alpha alone) per round; the least of them replaces the state when its bound is
+    lower, and the move's step grows by POLISH_GROW then, shrinks by POLISH_SHRINK otherwise, until every step
+    is below POLISH_MIN, a bound reaches 0, or ``rounds`` rounds (POLISH_ROUNDS, or the search's refine_rounds
+    where fewer). Returns every state it visited with its bound (exact where it is below the least bounds
+    polished, a lower bound of its own elsewhere, as :func:`_least_bounds` says), and the valleys' bottoms
+    with theirs."""
     eps = loaded.params.authority.eps
+    n = loaded.model.system.n
     idx = _distinct_worst(loaded, states, best, strata)
-    visited, bounds = [], []
-    if not len(idx):
-        return states.take(idx), best[idx]
-    cur, cur_best = states.take(idx), best[idx].copy()
+    cur = states.take(idx)
+    cur_best = _least_bounds(stepper, cur, strata[idx], len(idx)) if len(idx) else best[idx]
+    visited, bounds = [cur.take(np.arange(len(idx)))], [cur_best.copy()]
+    speed_scale = float(np.max(np.linalg.norm(states.x[:, n : 2 * n], axis=1))) + 1e-9
     step = np.full((len(idx), len(MOVES)), REFINE_SIGMA)
-    for round_ in range(rounds):
-        if not (step >= POLISH_MIN).any():
+    for round_ in range(rounds if len(idx) else 0):
+        if not (step >= POLISH_MIN).any() or cur_best.min() <= 0.0:
             break
         for j, move in enumerate(MOVES):
             who = np.flatnonzero(step[:, j] >= POLISH_MIN)
             if not len(who):
                 continue
             parents = np.repeat(who, POLISH_CHILDREN)
-            kids, kept = _perturb(loaded, pieces, cur.take(parents), step[parents, j], rng, move)
+            moved, kept = _perturb(loaded, pieces, cur.take(parents), step[parents, j], rng, move, speed_scale)
             parents = parents[kept]
+            own = cur.take(parents)
+            kids = _States(moved.x, moved.alpha, own.q_d, own.qd_d, own.qdd_d, own.c_task, own.disturbed)
             found = (_least_bounds(stepper, kids, _strata(kids.alpha, eps), len(kids), np.full(3, cur_best.max()))
                      if len(kids) else np.zeros(0))
             visited.append(kids)
@@ -525,9 +531,7 @@ def _polish(loaded: LoadedModel, pieces: _Pieces, stepper: _Stepper, states: _St
                 else:
                     step[p, j] *= POLISH_SHRINK
         say(f"polishing {len(idx)} valleys: least bound {cur_best.min():.4f} N m", step=(round_ + 1, rounds))
-    if not visited:
-        return states.take(idx[:0]), best[idx[:0]]
-    return _States.concat(visited), np.concatenate(bounds)
+    return _States.concat(visited), np.concatenate(bounds), cur, cur_best
 
 
 # ----------------------------------------------------------------------------------------------
@@ -774,12 +778,16 @@ def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = N
             visited += len(moved)
         say(f"refining the worst states: least bound {best.min():.3f} N m", step=(round_ + 1, refine_rounds))
         sigma *= REFINE_DECAY
+    # the hold certificate's worst states: those before the polish, and the valleys' bottoms (not the polish's
+    # crowd of near neighbours of a few states)
+    cert_states, cert_best = states, best
     if refine_rounds > 0 and best.min() > 0.0:
-        polished, found = _polish(loaded, pieces, stepper, states, best, strata, rng, say,
-                                  min(POLISH_ROUNDS, refine_rounds))
+        polished, found, bottoms, bottom_bounds = _polish(loaded, pieces, stepper, states, best, strata, rng, say,
+                                                          min(POLISH_ROUNDS, refine_rounds))
         states, best = _States.concat([states, polished]), np.concatenate([best, found])
         strata = np.concatenate([strata, _strata(polished.alpha, eps)])
         visited += len(polished)
+        cert_states, cert_best = _States.concat([cert_states, bottoms]), np.concatenate([cert_best, bottom_bounds])
     tau_env = float(best.min())
     k = int(np.argmin(best))
     limited, witness = _diagnose(loaded, states, k, tau_env)
@@ -790,10 +798,9 @@ def compute_envelope(loaded: LoadedModel, settings: Settings | Params | None = N
     witness["tau_star"] = tau_env
     physical = phys.to_dict()
     say(f"hold certificate at {tau_env:.3f} N m")
-    worst = np.argsort(best)[: min(len(best), HOLD_WORST)]
+    worst = cert_states.take(np.argsort(cert_best)[: min(len(cert_best), HOLD_WORST)])
     rand = rng.choice(len(best), size=min(len(best), int(search.hold_states)), replace=False)
-    cert = hold_certificate(loaded, states.take(np.unique(np.concatenate([worst, rand]))), tau_env,
-                            seed=int(search.seed))
+    cert = hold_certificate(loaded, _States.concat([worst, states.take(rand)]), tau_env, seed=int(search.seed))
     if not cert.holds:
         w = cert.worst
         rows = ("the hold rows" if params.safety.sampled_data_margin
