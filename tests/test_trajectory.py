@@ -3,6 +3,7 @@ written stays an interrupt."""
 
 from __future__ import annotations
 
+import gc
 
 import numpy as np
 import pytest
@@ -59,3 +60,4 @@ def test_an_interrupt_inside_the_npz_writer_stays_an_interrupt(tmp_path, monkeyp
     with pytest.raises(KeyboardInterrupt):
         tr.write(tmp_path / "run.npz")
     assert list(tmp_path.iterdir()) == []
+    gc.collect()  # the half-written ZipFile's __del__ here, under this test's filter, not in a later test
