@@ -28,6 +28,7 @@ from cogsym.sim.compiled_loop import compiled_log
 from cogsym.sim.humans import FEEDBACK_HUMANS
 from cogsym.sim.loop import LoopLog
 
+
 def mujoco_loop_library(loaded: LoadedModel, toolchain: Toolchain | None = None) -> SharedLibrary:
     """The model's compiled MuJoCo loop under its build directory: reused when it verifies, else compiled."""
     name, files = mujoco_loop_sources(loaded.model)

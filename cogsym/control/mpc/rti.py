@@ -123,8 +123,9 @@ class RtiMpc:
         if riccati:
             second = self.problem.stages.stage_jac.n_instructions() * (self.N - half)
             threads = 2 if second > THREADED_DATA_INSTRUCTIONS and (os.cpu_count() or 1) > 1 else 1
-            self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, pb.npar, self.library.path, [f.name() for f in functions],
-                                    half, self.hessian_blocks(), threads=threads, tol=RICCATI_TOL, build_dir=build_dir)
+            self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, pb.npar, self.library.path,
+                                    [f.name() for f in functions], half, self.hessian_blocks(), threads=threads,
+                                    tol=RICCATI_TOL, build_dir=build_dir)
             self.step_function = self._riccati_step
         else:
             self.data = cs.external(name, str(self.library.path))

@@ -7,8 +7,9 @@
 by a primal-dual interior point whose Newton systems are solved by a Riccati recursion, stage by
 stage (the header states the method, its stopping test and what it reports). :class:`StageQp`
 compiles the header and its entry points (``cogsym_ocp_qp.c``) once per build directory
-(content-hashed like every build) and solves from numpy arrays; :class:`~cogsym.control.mpc.rti.RtiMpc` uses it with ``mpc.rti_qp_solver =
-"riccati"``. Blocks are column-major, stage after stage, as CasADi's dense outputs are.
+(content-hashed like every build) and solves from numpy arrays; :class:`~cogsym.control.mpc.rti.RtiMpc`
+uses it with ``mpc.rti_qp_solver = "riccati"``. Blocks are column-major, stage after stage, as
+CasADi's dense outputs are.
 """
 
 from __future__ import annotations
@@ -27,8 +28,6 @@ from cogsym.errors import ParameterError
 STATUS = {0: "solved", 1: "iteration limit", 2: "infeasible", 3: "unbounded or not strictly convex",
           4: "numerical failure"}
 SOLVED, MAX_ITER, INFEASIBLE, UNBOUNDED, NUMERICAL = range(5)
-
-
 
 
 @dataclass(frozen=True)
@@ -124,8 +123,8 @@ class StageQp:
 class RtiKernel(StageQp):
     """One real-time iteration in one C call (``cogsym_rti_step``): the stage data by the compiled
     CasADi Functions ``data_names`` of the library at ``data_library`` ((w, p) -> (c, A, B, S, D,
-    grad) of the stages before ``half`` and from it on, p of ``npar`` entries, :meth:`cogsym.control.mpc.rti.RtiMpc.stage_data`),
-    the second on a thread of its own when ``threads`` is 2, then the QP in dw with the Hessian
+    grad) of the stages before ``half`` and from it on, p of ``npar`` entries,
+    :meth:`cogsym.control.mpc.rti.RtiMpc.stage_data`), the second on a thread of its own when ``threads`` is 2, then the QP in dw with the Hessian
     blocks ``H``, and w_bar + dw with the largest violation of the linearised constraints. No
     Python between them and no allocation per call."""
 
