@@ -17,8 +17,8 @@ install), recorded and renamed into place; an interrupted compile leaves nothing
 under the final name, and the temporary directories of dead builds are removed
 by the next build.
 
-Each C source is compiled to an object by ``cc -O2 -fPIC -shared -std=gnu11 -c`` (no
-``-ffast-math``: generated solver code relies on inf and NaN) with Python's include directory, up
+Each C source is compiled to an object with the toolchain's flags
+(:data:`cogsym.compile.toolchain.CFLAGS`) and ``-c``, with Python's include directory, up
 to one per core at a time (a large model's Functions come in several files,
 :func:`cogsym.codegen.functions.split_functions`, so that a large model's parts
 compiles in parallel), then linked; a missing

@@ -1,7 +1,10 @@
 """The C compiler cogsym builds with, and its identity (which enters every build hash).
 
-``cc -O2 -fPIC -shared -std=gnu11``: no ``-ffast-math`` (generated solver code relies
-on inf and NaN). A missing compiler raises :class:`~cogsym.errors.CompilerNotFoundError`
+``cc -O2 -fPIC -fno-semantic-interposition -fno-math-errno -shared -std=gnu11``: no ``-ffast-math``
+(generated solver code relies on inf and NaN). The two ``-fno-`` flags change no result: the first
+lets the compiler inline a library's own global functions (CasADi's ``casadi_sq``, ``casadi_fmax``,
+called through the PLT in a shared library without it), the second lets ``sqrt`` compile to one
+instruction (no C code reads ``errno``). A missing compiler raises :class:`~cogsym.errors.CompilerNotFoundError`
 naming the way out (install one, or the CasADi-interpreted backend).
 """
 
@@ -14,7 +17,7 @@ from functools import lru_cache
 
 from cogsym.errors import CompilerNotFoundError
 
-CFLAGS = ("-O2", "-fPIC", "-shared", "-std=gnu11")
+CFLAGS = ("-O2", "-fPIC", "-fno-semantic-interposition", "-fno-math-errno", "-shared", "-std=gnu11")
 
 
 @dataclass(frozen=True)
