@@ -69,6 +69,55 @@ def test_the_jerk_from_the_bias_is_the_jerk_from_the_mass_matrix(name, rng):
             assert np.allclose(got, want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
 
 
+@pytest.mark.parametrize("name, corners", [("paper_2link", True), ("ur5", True), ("panda", False)])
+def test_the_mass_boxs_share_of_the_jerk_bounds_the_true_arms_jerk(name, corners, rng):
+    """_JerkShare's bounds against the true arm's jerk by its definition: with a_t(q, qd, w) = M_s^-1
+    ((1 - alpha) tau_r + alpha w - n_s) of the arm whose links are scaled by s (Robot.scaled_dynamics, the
+    plant's own route), the first-order change of a_t(w1) along the motion whose speed moves at a_t(w2),
+    CasADi's directional derivative; against it the model's jerk j_m(u) plus its human terms
+    -M^-1 (Mdot M^-1 w1 + D M^-1 w2) alpha. ||L (true - model)|| <= size(L) (free + alpha tau_h_max gain) for
+    random left matrices L, and ||P (M_s^-1 - M^-1) alpha w|| <= size(P) inverse alpha ||w||, at the box's
+    corners (every one for the 2- and 6-joint arms; 24 drawn for the Panda) and arms drawn inside it, at
+    random states, torques, authorities and human torques on the ball's sphere."""
+    from cogsym.symbolic.margins import _MassBox
+
+    r, tau_h = 0.3, 1.0
+    system = build_model(model_spec(name)).system
+    n, q, qd, alpha = system.n, system.q, system.qd, system.alpha
+    dyn = HoldDynamics.of(system, 2)
+    box = _MassBox.of(system, dyn.Minv, cs.DM(tau_h), r)
+    share = box.jerk_share(system, dyn)
+    L, P = cs.SX.sym("L", 3, n), cs.SX.sym("P", 1, n)
+    s, w1, w2 = cs.SX.sym("s", n), cs.SX.sym("w1", n), cs.SX.sym("w2", n)
+    M_s, n_s = system.robot.scaled_dynamics(q, qd, s)
+    acc = lambda w: cs.solve(M_s, (1 - alpha) * system.tau_r[:n] + alpha * w - n_s)  # noqa: E731
+    true = cs.jtimes(acc(w1), cs.vertcat(q, qd), cs.vertcat(qd, acc(w2)))
+    model = dyn.jerk - (dyn.Minv_Mdot_Minv @ w1 + dyn.Minv_dn_dqd_Minv @ w2) * alpha
+    f = cs.Function("jerk_share", [system.x, system.u, alpha, s, w1, w2, L, P],
+                    [cs.norm_2(L @ (true - model)), share.size(L) * (share.free + alpha * tau_h * share.gain),
+                     cs.norm_2(P @ (cs.solve(M_s, w1) - dyn.Minv @ w1)) * alpha,
+                     share.size(P) * share.inverse * alpha * tau_h])
+    if corners:
+        plants = [np.array(c) for c in np.ndindex(*(2,) * n)]
+    else:
+        plants = [rng.integers(0, 2, n) for _ in range(24)]
+    plants = [1.0 + r * (2.0 * c - 1.0) for c in plants] + [rng.uniform(1 - r, 1 + r, n) for _ in range(8)]
+    worst = [0.0, 0.0]
+    for _ in range(12):
+        x = np.r_[rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), 0.5, 0.5]
+        u, a = rng.normal(0.0, 20.0, system.nu), rng.uniform(0.05, 0.95)
+        Lv, Pv = rng.normal(size=(3, n)), rng.normal(size=(1, n))
+        for sv in plants:
+            h1, h2 = rng.normal(size=n), rng.normal(size=n)
+            h1, h2 = tau_h * h1 / np.linalg.norm(h1), tau_h * h2 / np.linalg.norm(h2)
+            got, bound, got_inv, bound_inv = (float(v) for v in f(x, u, a, sv, h1, h2, Lv, Pv))
+            assert got <= bound, (sv, got, bound)
+            assert got_inv <= bound_inv, (sv, got_inv, bound_inv)
+            worst = [max(worst[0], got / bound), max(worst[1], got_inv / bound_inv)]
+    print(f"{name}: largest share of the jerk bound used {worst[0]:.3f}, of the inverse bound {worst[1]:.3f}")
+    assert worst[0] > 0.0 and worst[1] > 0.0
+
+
 @pytest.mark.parametrize("name", ["paper_2link", "ur5"])
 def test_the_second_time_derivative_of_psi_matches_central_differences(name, rng):
     """second_time_derivative (two derivatives in t) against (psi(h) - 2 psi(0) + psi(-h)) / h^2 along the

@@ -31,7 +31,8 @@ error e = eta + d + (dt/2) e_j:
     d:     the mass box's bounds of cogsym.symbolic.margins: the row bound with the row vhat' S (E_par) and
            the matrix bound with (I - vhat vhat') S (E_all)
     e_j:   alpha tau_h_max (||S M^-1 Mdot M^-1||_F + ||S M^-1 dn/dqd M^-1||_F)  (the human's jerk, both terms
-           with their own human torque), and for a mass box 2 r / (1 - r) ||S j_m|| (an estimate)
+           with their own human torque), and for a mass box the bound of cogsym.symbolic.margins._JerkShare
+           with L = S: the true arm's jerk against the model's, and its human jerk against the model's
 
 The row is the discrete-time CBF h(t_k + dt) >= max(0, h_k - dt class_k(h_k)), i.e.
 
@@ -51,11 +52,10 @@ With ``order`` 3 (``safety.hold_taylor_order``) the mean acceleration's next ter
 snap along the model motion, is added to both error bounds, by the norms of its coefficients in the net
 torque tau - n at the sample (the snap is quadratic in the torque).
 
-What this row rests on (docs/theory/margins.md): the convexity in s and the bounds of eta and d at the
-sample are proved; the model jerk is exact; the mass box's share of the jerk (2 r / (1 - r) ||S j_m||) is
-estimated; the rest of the mean acceleration beyond the expansion's order is not bounded. Both are checked
-by tests/test_hold_rows.py (dense holds against the worst human feedback on the model and the box's
-corners), not proved.
+What this row rests on (docs/theory/margins.md): the convexity in s and the bounds of eta, d and the mass
+box's share of the jerk at the sample are proved; the model jerk is exact; the rest of the mean
+acceleration beyond the expansion's order is not bounded: it is checked by tests/test_hold_rows.py (dense
+holds against the worst human feedback on the model and the box's corners), not proved.
 """
 
 from __future__ import annotations
@@ -208,10 +208,11 @@ CHRISTOFFEL_STATES = 4
 CHRISTOFFEL_RTOL = 1e-9
 
 
-def check_christoffel(robot, M: cs.SX, Mdot: cs.SX, q: cs.SX, qd: cs.SX) -> None:
+def check_christoffel(robot, M: cs.SX, Mdot: cs.SX, q: cs.SX, qd: cs.SX, *, part: str = "") -> None:
     """ModelError unless ``Mdot`` ((dn/dqd + dn/dqd') / 2) equals dM/dq[qd] at CHRISTOFFEL_STATES
     seeded random states: the hold rows' jerk takes Mdot from the bias, which holds when the bias is
-    C qd + G with C of M's Christoffel symbols (a rigid-body model; no friction or damping in it)."""
+    C qd + G with C of M's Christoffel symbols (a rigid-body model; no friction or damping in it).
+    ``part`` names a share of the dynamics (a link's) in the message."""
     f = cs.Function("christoffel_check", [q, qd], [cs.jtimes(M, q, qd), Mdot])
     rng = np.random.default_rng(0)
     for _ in range(CHRISTOFFEL_STATES):
@@ -220,7 +221,7 @@ def check_christoffel(robot, M: cs.SX, Mdot: cs.SX, q: cs.SX, qd: cs.SX) -> None
         scale = max(1.0, np.abs(direct).max())
         if not np.abs(direct - from_bias).max() <= CHRISTOFFEL_RTOL * scale:
             raise ModelError(
-                f"robot {robot.name!r}: its bias is not C(q, qd) qd + G(q) with C from M's Christoffel symbols "
+                f"robot {robot.name!r}: {part}its bias is not C(q, qd) qd + G(q) with C from M's Christoffel symbols "
                 f"(dM/dq[qd] differs from (dn/dqd + dn/dqd')/2 by {np.abs(direct - from_bias).max():.3g} at "
                 f"q = {np.round(qv, 3).tolist()}, qd = {np.round(qdv, 3).tolist()}); the hold rows need a rigid-body "
                 "bias (no friction or damping in Robot.bias), or safety.sampled_data_margin = false")
@@ -282,7 +283,7 @@ def second_time_derivative(psi: cs.SX, q: cs.SX, qd: cs.SX, acc: cs.SX, jrk: cs.
 
 
 def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDynamics, tau_h_max: cs.SX,
-                         dt: cs.SX, box=None) -> cs.SX:
+                         dt: cs.SX, box=None, jerk=None) -> cs.SX:
     """nu_sd(x, u) of a position row (:func:`is_position_form`): along the hold, with R(x, u) the row's
     slowest rate of psi at the sample (human and mass box included, :mod:`cogsym.symbolic.margins`),
 
@@ -299,9 +300,12 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
     psi'(s) >= R_k + s Q to first order in s, where the human acts through two channels, each with its own
     torque: the speed it has built up, through (F_qd - c_j M^-1 dn/dqd) M^-1, and its torque at the instant,
     whose term -||c_j M^-1 alpha|| tau_h_max of R_k changes at the rate of (dc_j/dq[qd] - c_j M^-1 Mdot) M^-1.
-    Q subtracts tau_h_max alpha times the norm of each. The mass box moves the first channel by its row bound
-    with the row F_qd - c_j M^-1 dn/dqd, and the model's rate psi''_m by 2 r / (1 - r) |c_j j_m| through the
-    jerk (an estimate). -Q is affine plus convex in u, so nu_sd is convex. The second-order rest is not
+    Q subtracts tau_h_max alpha times the norm of each. On the true arm (``box``, with ``jerk`` its
+    :class:`~cogsym.symbolic.margins._JerkShare`) psi'' = F_q qd + (F_qd + c_dot) a_t + c_j j_t differs from
+    the model's by (F_qd + c_dot) delta + c_j (j_t - j_m), delta = a_t - a: the first bounded by the box's row
+    bound with the row F_qd + c_dot, the second by the jerk share's bound with L = c_j; each human channel's
+    matrices are the true arm's, which adds the jerk share's gain bound (L = c_j) and its inverse bound for
+    the rows F_qd and c_dot. -Q is affine plus convex in u, so nu_sd is convex. The second-order rest is not
     bounded."""
     n, q, qd = system.n, system.q, system.qd
     psi = d.psi[-1]
@@ -315,15 +319,14 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
         d2 = second_time_derivative(psi, q, qd, acc, jrk)
     Q_model = affine_in(cs.substitute(d2, cs.vertcat(acc, jrk), cs.vertcat(dyn.a, dyn.jerk)), system.u)
     at = system.alpha * tau_h_max
-    c_jM = c_j @ dyn.Minv
-    built = F_qd - c_jM @ dyn.dn_dqd  # the row the built-up speed change acts on
-    # built M^-1 and the rate of c_j M^-1 (dc_j/dq[qd] - c_j M^-1 Mdot) M^-1, from the shared products
+    # the built-up speed's row (F_qd - c_j M^-1 dn/dqd) M^-1 and the rate of c_j M^-1,
+    # (dc_j/dq[qd] - c_j M^-1 Mdot) M^-1, from the shared products
     human = at * (floored_norm(F_qd @ dyn.Minv - c_j @ dyn.Minv_dn_dqd_Minv)
                   + floored_norm(c_dot @ dyn.Minv - c_j @ dyn.Minv_Mdot_Minv))
     mass = cs.SX(0.0)
     if box is not None:
-        mass = (box.row_margin(built, system.alpha, tau_h_max)
-                + 2.0 * box.r / (1.0 - box.r) * cs.fabs(affine_in(c_j @ dyn.jerk, system.u)))
+        mass = (box.row_margin(F_qd + c_dot, system.alpha, tau_h_max) + jerk.size(c_j) * (jerk.free + at * jerk.gain)
+                + at * jerk.inverse * (jerk.size(F_qd) + jerk.size(c_dot)))
     Q = Q_model - human - mass
     class_k = d.barrier.class_k_at(d.relative_degree - 1)
     psi_plus = cs.fmax(psi, 0.0)
@@ -331,9 +334,9 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
 
 
 def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSystem, dyn: HoldDynamics,
-                      tau_h_max: cs.SX, dt: cs.SX, u: cs.SX, box=None, *, second_order: bool = True) -> cs.SX:
+                      tau_h_max: cs.SX, dt: cs.SX, u: cs.SX, box=None, jerk=None, *, second_order: bool = True) -> cs.SX:
     """nu_v(x, u) of the module docstring for the speed barrier ``d`` (``box``: the mass box of
-    :mod:`cogsym.symbolic.margins`, None for an exact model). ``second_order = False`` drops the dt^2
+    :mod:`cogsym.symbolic.margins`, None for an exact model; ``jerk`` its share of the jerk). ``second_order = False`` drops the dt^2
     content of Phi (it linearises ||S (v + dt w)||^2 in dt), which only the tests that show it is needed use."""
     n = system.n
     S = cs.DM(form.S)
@@ -350,7 +353,7 @@ def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSyste
     if box is not None:
         E_par = box.row_margin(vhat.T @ S, system.alpha, tau_h_max)
         E_all = box.vector_margin((cs.SX.eye(n) - vhat @ vhat.T) @ S, system.alpha, tau_h_max)
-        J_mass = 2.0 * box.r / (1.0 - box.r) * floored_norm(S @ dyn.jerk)
+        J_mass = jerk.size(S) * (jerk.free + at * jerk.gain)
     rest = cs.SX(0.0)
     if dyn.snap is not None:
         c0, c1, c2 = dyn.snap

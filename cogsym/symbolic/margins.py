@@ -109,8 +109,8 @@ from cogsym.declare.robots import spd_inverse
 from cogsym.declare.system import AugmentedSystem
 from cogsym.errors import ModelError
 from cogsym.symbolic.hocbf import DerivedBarrier
-from cogsym.symbolic.hold_rows import (HoldDynamics, floored_norm, floored_root, is_position_form, position_hold_margin,
-                                      speed_form, speed_hold_margin)
+from cogsym.symbolic.hold_rows import (HoldDynamics, affine_in, check_christoffel, floored_norm, floored_root,
+                                      is_position_form, position_hold_margin, speed_form, speed_hold_margin)
 
 #: QP solves per step at most, the margins re-evaluated at each solution (both controllers)
 MARGIN_SOLVES = 12
@@ -136,6 +136,44 @@ def _linear_gain(k) -> float | None:
 def _mnorm(y: cs.SX, Minv: cs.SX) -> cs.SX:
     """||y||_{M^-1} = sqrt(y M^-1 y') of a row vector y, by :func:`~cogsym.symbolic.hold_rows.floored_root`."""
     return floored_root(y @ Minv @ y.T)
+
+
+@dataclass(frozen=True)
+class _JerkShare:
+    """What the mass box adds to the jerk terms of the hold rows (:mod:`cogsym.symbolic.hold_rows`), each
+    a bound for a left matrix L (k, n) in units of its size ||L M^-1/2||_F (:meth:`size`). With the true
+    arm's M_t = M + dM, dM = sum_i eps_i M_i (and so for every quantity linear in the masses: the bias
+    n, D = dn/dqd, Mdot = (D + D') / 2, K = Mdot + D, c = dn/dq qd), |eps_i| <= r, the true jerk of the
+    motion without human, j_t = -M_t^-1 (K_t a_t + c_t), differs from the model's j_m by
+
+        j_t - j_m = -M_t^-1 y,   y = sum_i eps_i (K_i a + c_i + M_i j_m) + (sum_i eps_i K_i + K) delta,
+
+    delta = a_t - a the true arm's acceleration error (||M^1/2 delta|| <= the box's K). With
+    M_t^-1 = M^-1/2 R M^-1/2, R = (I + E)^-1, ||R|| <= 1 / (1 - r), ||R - I|| <= r / (1 - r):
+
+        ||L (j_t - j_m)|| <= size(L) * free,   free = [r sum_i ||p_i||_M^-1 + (r sum_i |K_i| + |K|) K_box] / (1 - r),
+
+    p_i = K_i a + c_i + M_i j_m (affine in u), |A| = ||M^-1/2 A M^-1/2||_F. The human's jerk goes
+    through M_t^-1 X_t M_t^-1 (X = D: the speed it builds up; X = Mdot: its gain moving), and
+
+        M_t^-1 X_t M_t^-1 - M^-1 X M^-1 = M^-1/2 [(R - I) X~ R + X~ (R - I) + R dX~ R] M^-1/2,
+
+    X~ = M^-1/2 X M^-1/2, so per unit of ||w|| (||M^-1/2 w|| <= sqrt(tr M^-1) ||w||), summed over both X:
+
+        gain = sqrt(tr M^-1) sum_X [ (r / (1 - r)) (1 / (1 - r) + 1) |X| + r / (1 - r)^2 sum_i |X_i| ],
+
+    and a row P acting on the human's acceleration through M_t^-1 instead of M^-1 moves by at most
+    size(P) * inverse ||w||, inverse = r / (1 - r) sqrt(tr M^-1). Every step is a norm inequality: the
+    bounds hold at the sample for every arm in the box and every torque in the human's ball."""
+
+    Minv: cs.SX
+    free: cs.SX
+    gain: cs.SX
+    inverse: cs.SX
+
+    def size(self, L: cs.SX) -> cs.SX:
+        """||L M^-1/2||_F."""
+        return floored_root(cs.trace(L @ self.Minv @ L.T))
 
 
 @dataclass(frozen=True)
@@ -195,6 +233,33 @@ class _MassBox:
         second = sum(floored_norm(Zi @ wk) for Zi in Z for wk in w) + alpha * tau_h_max * JR * self.root_tr
         return r * first + r * r * second + r ** 3 / (1.0 - r) * JR * self.spread
 
+    def jerk_share(self, system: AugmentedSystem, dyn: HoldDynamics) -> _JerkShare:
+        """The bounds of :class:`_JerkShare` for this box at the sample, from each link's share of the
+        bias (its D_i = dn_i/dqd and c_i = dn_i/dq qd) and the hold dynamics' a(u), j_m(u), Mdot and D.
+        Mdot_i = (D_i + D_i') / 2 holds link by link as it does for the whole arm (each link's share is the
+        dynamics of that link alone), which :func:`~cogsym.symbolic.hold_rows.check_christoffel` checks."""
+        r, Minv, q, qd = self.r, self.Minv, system.q, system.qd
+        rho = r / (1.0 - r)
+
+        def tilde(A: cs.SX) -> cs.SX:  # ||M^-1/2 A M^-1/2||_F
+            return floored_root(cs.trace(Minv @ A @ Minv @ A.T))
+
+        p_sum = K_sum = D_sum = Mdot_sum = cs.SX(0.0)
+        for i, (Mi, ni) in enumerate(system.robot.link_dynamics(q, qd)):
+            Di = cs.jacobian(ni, qd)
+            Mdot_i = 0.5 * (Di + Di.T)
+            check_christoffel(system.robot, Mi, Mdot_i, q, qd, part=f"link {i}'s share of ")
+            Ki = Mdot_i + Di
+            p_i = affine_in(Ki @ dyn.a + cs.jtimes(ni, q, qd) + Mi @ dyn.jerk, system.u)
+            p_sum += _mnorm(p_i.T, Minv)
+            K_sum += tilde(Ki)
+            D_sum += tilde(Di)
+            Mdot_sum += tilde(Mdot_i)
+        free = (r * p_sum + (r * K_sum + tilde(dyn.Mdot + dyn.dn_dqd)) * self.K) / (1.0 - r)
+        gain = self.root_tr * sum(rho * (1.0 / (1.0 - r) + 1.0) * tilde(X) + r / (1.0 - r) ** 2 * X_sum
+                                  for X, X_sum in ((dyn.dn_dqd, D_sum), (dyn.Mdot, Mdot_sum)))
+        return _JerkShare(Minv, free, gain, rho * self.root_tr)
+
 
 def hold_margins(
     derived: tuple[DerivedBarrier, ...],
@@ -217,6 +282,7 @@ def hold_margins(
     dyn = HoldDynamics.of(system, order) if sampled and hard else None
     Minv = dyn.Minv if dyn is not None else spd_inverse(system.robot.mass_matrix(system.q))
     box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
+    jerk = box.jerk_share(system, dyn) if box is not None and dyn is not None else None
     nu_sd, nu_unc = [], []
     for d in derived:
         if not d.barrier.hard:
@@ -224,7 +290,7 @@ def hold_margins(
             nu_unc.append(cs.SX(0.0))
             continue
         if sampled and forms[d.name] is not None:
-            nu_sd.append(speed_hold_margin(d, forms[d.name], system, dyn, tau_h_max, dt, system.u, box))
+            nu_sd.append(speed_hold_margin(d, forms[d.name], system, dyn, tau_h_max, dt, system.u, box, jerk))
             nu_unc.append(cs.SX(0.0))
             continue
         if masses_rel > 0.0 and any(cs.depends_on(p, qd) for p in d.psi[:-1]):
@@ -245,5 +311,5 @@ def hold_margins(
                 "(cogsym.symbolic.hold_rows); make it soft, or set safety.sampled_data_margin = false for the "
                 "paper's rows alone"
             )
-        nu_sd.append(position_hold_margin(d, system, dyn, tau_h_max, dt, box))
+        nu_sd.append(position_hold_margin(d, system, dyn, tau_h_max, dt, box, jerk))
     return cs.vertcat(*nu_sd), cs.vertcat(*nu_unc)
