@@ -124,6 +124,32 @@ def test_ten_thousand_random_states_agree_with_clarabel(loaded, method):
         assert active > 500 and slack_needed > 100, (active, slack_needed)
 
 
+def test_the_c_filter_agrees_with_the_python_filter(loaded):
+    """FastStep.filter (the C step's method "filter": another controller's input in place of the nominal)
+    against CbfQpController.filter at random states, the input to filter the controller's own nominal plus a
+    push of a few N m, so that the rows cut it; the status alike, the answers to STEP_RTOL."""
+    p = Params()
+    fast = FastStep(loaded, tau_h_max=1.0, dt=p.sim.dt_s)
+    ref = CbfQpController(loaded, p, tau_h_max=1.0)
+    rng = np.random.default_rng(12)
+    moved = 0
+    for i in range(2000):
+        case = StepInputs(*_random_case(rng, 2))
+        u_in = ref.evaluate(case)[0] + rng.normal(0.0, 5.0, 3)
+        rf, rr = fast.filter(case, u_in), ref.filter(case, u_in)
+        assert not rf.fallback, f"state {i}: fallback"
+        assert np.array_equal(rf.u_nom, u_in)
+        if _no_guarantee(rf, rr, f"state {i}", ref, case):
+            continue
+        _agree(rf, rr, f"state {i}", rtol=10 * STEP_RTOL)
+        moved += bool(np.max(np.abs(rr.u - u_in)) > 1e-6)
+    assert moved > 200, moved
+    # the step's own method is back, and a filter input of the wrong shape is refused by name
+    assert np.array_equal(fast.step(case).u_nom, ref.step(case).u_nom)
+    with pytest.raises(ControlInputError, match="u_nom has shape"):
+        fast.filter(case, np.zeros(2))
+
+
 def test_inertia_metric_steps_agree_with_clarabel_and_change_the_answer(loaded, build_dir):
     """control.qp_metric = "inertia": the weights are min_k M_kk / M_jj at q = 0 (1 for u_A), the C
     step and clarabel (both solve in d~ = (u - u_nom) / QP_SCALE, Hessian 2 I) agree at 2,000 random states

@@ -127,6 +127,7 @@ def _sample_inputs(model: Model, params: Params, count: int) -> np.ndarray:
             "x": x, "alpha": rng.uniform(eps, 1.0 - eps), "c_task": rng.uniform(0.0, 1.0),
             "f_int": rng.uniform(0.0, 1.0), "disturbed": float(k % 2), "q_d": q_d, "qd_d": qd_d, "qdd_d": qdd_d,
             "tau_h_max": params.safety.tau_h_max_Nm, "dt": params.sim.dt_s, "method": METHOD_CODES["proposed"],
+            "u_ext": np.zeros(lay.nu),
         }
         v = np.zeros(lay.n_in)
         for name, (off, size) in lay.inputs.items():

@@ -51,7 +51,9 @@ from cogsym.status import C_STEP_BITS, Status
 from cogsym.symbolic.margins import BLEND_STEPS, MARGIN_OVERSHOOT, MARGIN_RTOL, MARGIN_SOLVES
 from cogsym.symbolic.model import Model
 
-METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2}
+#: the step's methods; "filter" is the proposed method with the nominal input given (``u_ext``) in place of
+#: (16)-(17): the safety filter of another controller (the MPC's, ``mpc.safety_filter``)
+METHOD_CODES = {"proposed": 0, "fixed-weight": 1, "no-cbf": 2, "filter": 3}
 #: how ``<m>_simulate`` gets the human torque: a given series, or the worst case computed in C
 HUMAN_CODES = {"series": 0, "worst-case": 1}
 STEP_FUNCTIONS = ("authority", "control", "nominal", "regulator", "hold_input", "hold_input_jacobian",
@@ -91,7 +93,7 @@ class StepLayout:
             return out
 
         ins = lay([("x", nx), ("alpha", 1), ("c_task", 1), ("f_int", 1), ("disturbed", 1), ("q_d", n), ("qd_d", n),
-                   ("qdd_d", n), ("tau_h_max", 1), ("dt", 1), ("method", 1)])
+                   ("qdd_d", n), ("tau_h_max", 1), ("dt", 1), ("method", 1), ("u_ext", nu)])
         outs = lay([("u", nu), ("u_nom", nu), ("slack", m), ("residual", m), ("h", m), ("delta", m), ("rows_A", m * nu),
                     ("rows_b", m), ("alpha_next", 1), ("alpha_d", 1), ("P", 1), ("sigma", 1), ("alpha_cog", 1),
                     ("status", 1), ("iterations", 1), ("margin_sd", m), ("margin_unc", m)])

@@ -224,6 +224,23 @@ class FastStep(CompiledModel, Controller):
             margin_sd=o["margin_sd"].copy(), margin_unc=o["margin_unc"].copy(),
         )
 
+    def filter(self, inp: StepInputs, u_nom) -> StepResult:
+        """:meth:`step` with the nominal input ``u_nom`` (nu,) of another controller in place of (16)-(17): the
+        input nearest it that meets every hard row with its margins, the C step's method "filter" (what
+        :meth:`CbfQpController.filter <cogsym.control.cbf_qp.CbfQpController.filter>` computes), logged as
+        the step's u_nom."""
+        u_nom = np.asarray(u_nom, dtype=float)
+        slot = self.inputs["u_ext"]
+        if u_nom.shape != slot.shape:
+            raise ControlInputError(f"u_nom has shape {u_nom.shape}: expected {slot.shape} ([tau_r, u_A])")
+        slot[:] = u_nom
+        self.inputs["method"][:] = METHOD_CODES["filter"]
+        try:
+            return self.step(inp)
+        finally:
+            self.inputs["method"][:] = METHOD_CODES[self.method]
+            slot[:] = 0.0
+
     def batch(self, x, alpha, c_task, f_int, disturbed, q_d, qd_d, qdd_d, *, tau_h_max=None,
               check_only: bool = False, threads: int = 1) -> StepBatch:
         """Many samples in one C call: x (count, nx), q_d, qd_d, qdd_d (count, n), the rest
@@ -305,7 +322,7 @@ class FastStep(CompiledModel, Controller):
         check_step_inputs(StepInputs(i["x"], float(i["alpha"][0]), float(i["c_task"][0]), float(i["f_int"][0]),
                                      bool(i["disturbed"][0]), i["q_d"], i["qd_d"], i["qdd_d"]),
                           n=self.layout.n, eps=self.model.spec.params.authority.eps)
-        bad = [k for k in ("disturbed", "tau_h_max", "dt", "method") if not np.all(np.isfinite(i[k]))]
+        bad = [k for k in ("disturbed", "tau_h_max", "dt", "method", "u_ext") if not np.all(np.isfinite(i[k]))]
         raise ControlInputError(
             f"the compiled step flagged its input ({Status(code).describe()})"
             + (f": {', '.join(bad)} not finite" if bad else ": tau_h_max < 0, dt <= 0 or an unknown method")
