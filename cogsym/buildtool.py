@@ -44,12 +44,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--harness", action="store_true",
                     help="with --export: also the real-time harness (the step in a fixed-rate loop against a MuJoCo "
                          "plant; URDF arms, needs cogsym[robots]) and a Makefile target for it")
+    ap.add_argument("--method", choices=("proposed", "mpc-rti"), default="proposed",
+                    help="with --harness: the harness's controller, the step (proposed) or the MPC's real-time "
+                         "iteration filtered by the step (mpc-rti; its C beside the step's)")
     args = ap.parse_args(argv)
     args.build_dir = default_build_dir(args.build_dir)
     if args.mpc and (args.export or args.sources_only):
         ap.error("--mpc builds or checks the MPC oracle; it cannot be combined with --export or --sources-only")
     if args.harness and not args.export:
         ap.error("--harness is part of an export: give --export DIR too")
+    if args.method != "proposed" and not args.harness:
+        ap.error(f"--method {args.method} is the harness's controller: give --export DIR --harness too")
     names = [*(args.model or []), *(str(u) for u in args.urdf)] or list(MODELS)
     return run_command("build.py", lambda: _each_model(args, names), out=args.build_dir,
                        where=lambda: "; a build is installed whole or not at all, so run the same command again "
@@ -73,7 +78,7 @@ def _each_model(args, names: list[str]) -> int:
             print(f"{source.tag}: {state.describe()}")
             status |= 0 if state.ok else 1
         elif args.export:
-            where = export(model, args.export / model.name, harness=args.harness)
+            where = export(model, args.export / model.name, harness=args.harness, method=args.method)
             print(f"{model.name}: standalone library written to {where}")
         elif args.sources_only:
             _, source = check_build(model, args.build_dir, toolchain)
@@ -87,11 +92,12 @@ def _each_model(args, names: list[str]) -> int:
     return status
 
 
-def export(model, directory, *, harness: bool = False, samples: int = 25) -> Path:
-    """``python build.py --export DIR [--harness]``: the standalone C library of ``model``'s fast loop
-    in ``directory`` (replaced whole; see its README) and, with ``harness``, the real-time harness
+def export(model, directory, *, harness: bool = False, samples: int = 25, method: str = "proposed") -> Path:
+    """``python build.py --export DIR [--harness [--method mpc-rti]]``: the standalone C library of ``model``'s
+    fast loop in ``directory`` (replaced whole; see its README) and, with ``harness``, the real-time harness
     with its MuJoCo plant ``<model>_plant.xml`` (the URDF arm as cogsym's MuJoCo plant makes it,
-    :func:`cogsym.save_mujoco_plant`). Returns the directory."""
+    :func:`cogsym.save_mujoco_plant`), its controller ``method`` (the step, or the MPC's real-time
+    iteration filtered by it). Returns the directory."""
     from cogsym.codegen.export import export as write_export, harness_toolchain_check
 
     plant_xml = None
@@ -100,7 +106,7 @@ def export(model, directory, *, harness: bool = False, samples: int = 25) -> Pat
         from cogsym.sim.mujoco_plant import mujoco_plant_xml
 
         plant_xml = mujoco_plant_xml(model.spec.robot)
-    return write_export(model, directory, samples=samples, harness=harness, plant_xml=plant_xml)
+    return write_export(model, directory, samples=samples, harness=harness, plant_xml=plant_xml, method=method)
 
 
 def _mpc(model, build_dir: Path, check: bool) -> int:

@@ -13,7 +13,12 @@ the harness's summary (``steps``, ``deadline_misses``, ``step_median_us``, ``ste
 
     python examples/bench_realtime.py [--model panda] [--steps 1000000] [--human worst-case]
         [--tau-h-max 1] [--mass-scale 1.2 ...] [--masses-rel 0.2] [--opt -O2] [--out DIR] [--compare-fifo] [--no-fifo]
-        [--max-misses-in-a-row 20]
+        [--max-misses-in-a-row 20] [--method proposed|mpc-rti] [--deadline-us US]
+
+With ``--method mpc-rti`` the callback is the MPC's real-time iteration filtered by the step
+(``python build.py --export DIR --harness --method mpc-rti``); a step slower than the period is
+measured by ``--deadline-us`` (its lateness is against the period's start, so it accumulates when the
+loop falls behind) and ``--max-misses-in-a-row 0``.
 
 A run that 20 missed deadlines in a row stop (exit 4) is a result: its summary says where
 (``stopped``, ``steps``); ``--max-misses-in-a-row 0`` measures the whole run.
@@ -32,10 +37,11 @@ from pathlib import Path
 from cogsym import Params, build_model, export, model_spec, save_mujoco_plant
 
 
-def build(model, out: Path, opt: str) -> tuple[Path, float]:
-    """Export ``model`` with its harness into ``out`` and build it; (the harness, seconds)."""
+def build(model, out: Path, opt: str, method: str = "proposed") -> tuple[Path, float]:
+    """Export ``model`` with its harness (its controller ``method``) into ``out`` and build it; (the harness,
+    seconds)."""
     start = time.perf_counter()
-    where = export(model, out / model.name, harness=True)
+    where = export(model, out / model.name, harness=True, method=method)
     subprocess.run(["make", "-j2", f"OPT={opt}", f"{model.name}_harness"], cwd=where, check=True,
                    capture_output=True, text=True)
     return where / f"{model.name}_harness", time.perf_counter() - start
@@ -48,6 +54,8 @@ def run(harness: Path, plant: Path, args, *, fifo: bool) -> dict:
         cmd += ["--tau-h-max", str(args.tau_h_max)]
     if args.rate is not None:
         cmd += ["--rate", str(args.rate)]
+    if args.deadline_us is not None:
+        cmd += ["--deadline-us", str(args.deadline_us)]
     if not fifo:
         cmd.append("--no-fifo")
     cmd += ["--max-misses-in-a-row", str(args.max_misses_in_a_row)]
@@ -73,6 +81,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--masses-rel", type=float, default=None,
                     help="the model-error box the controller declares (uncertainty.masses_rel; default the model's)")
     ap.add_argument("--opt", default="-O2", help="the compiler's optimisation flag")
+    ap.add_argument("--method", default="proposed", choices=["proposed", "mpc-rti"],
+                    help="the harness's controller: the step, or the MPC's real-time iteration filtered by it")
+    ap.add_argument("--deadline-us", type=float, default=None,
+                    help="the callback's deadline after each period's start (default: the period)")
     ap.add_argument("--out", type=Path, default=None, help="where the export goes (default: a temporary directory)")
     ap.add_argument("--no-fifo", action="store_true", help="do not ask for SCHED_FIFO")
     ap.add_argument("--max-misses-in-a-row", type=int, default=20,
@@ -83,7 +95,7 @@ def main(argv: list[str] | None = None) -> dict:
         out = args.out or Path(tmp)
         base = None if args.masses_rel is None else Params().override(uncertainty={"masses_rel": args.masses_rel})
         model = build_model(model_spec(args.model, base))
-        harness, build_s = build(model, out, args.opt)
+        harness, build_s = build(model, out, args.opt, args.method)
         plant = harness.parent / f"{args.model}_plant.xml"
         if args.mass_scale is not None:
             plant = save_mujoco_plant(model.spec.robot, harness.parent / f"{args.model}_plant_scaled.xml",

@@ -15,6 +15,7 @@ import subprocess
 import pytest
 
 from cogsym import Status, build_model, export, model_spec, save_mujoco_plant
+from cogsym.errors import ParameterError
 
 pytest.importorskip("mujoco", reason="mujoco is not installed (pip install 'cogsym[robots]')")
 
@@ -72,6 +73,25 @@ def test_the_harness_runs_the_worst_case_human_without_allocating_or_violating(p
     assert s["fallbacks"] == 0 and s["hard_relaxed"] == 0
     assert 0 < s["step_median_us"] <= s["step_p99_us"] <= s["step_p999_us"] <= s["step_max_us"]
     assert s["period_jitter_p99_us"] >= 0
+
+
+def test_the_mpc_rti_harness_runs_the_filtered_iteration_without_allocating(tmp_path):
+    """``--method mpc-rti``: the harness's callback is the MPC's real-time iteration (its C beside the step's,
+    -Wall -Wextra -Werror) filtered by the step; on the UR5 under the worst-case human every iteration
+    solves, nothing is allocated in the loop and no hard barrier goes below zero."""
+    from cogsym.buildtool import export as build_export
+
+    where = build_export(build_model(model_spec("ur5")), tmp_path / "ur5", harness=True, method="mpc-rti")
+    subprocess.run(["make", "-j2", FAST], cwd=where, check=True, capture_output=True, text=True)
+    proc = subprocess.run([str(where / "ur5_harness"), "--no-fifo", "--deadline-us", "1e6", "--model", "ur5_plant.xml",
+                           "--steps", "300", "--human", "worst-case", "--max-misses-in-a-row", "0"], cwd=where, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    s = _summary(proc)
+    assert s["controller"] == "mpc-rti" and s["mpc_failed"] == 0 and s["steps"] == 300, s
+    assert s["allocations_counted"] and s["allocations_in_loop"] == 0
+    assert s["h_min"] >= 0.0 and s["h_min_between_samples"] >= 0.0 and not s["hard_violation"], s
+    with pytest.raises(ParameterError, match="--harness too"):
+        export(build_model(model_spec("ur5")), tmp_path / "plain", method="mpc-rti")
 
 
 def test_the_allocation_count_sees_an_allocation(panda_export):

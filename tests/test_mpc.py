@@ -512,3 +512,51 @@ def test_the_rti_input_is_filtered_by_the_cbf_rows_with_their_margins(build_dir)
             moved += 1
             assert np.max(short(rn.u)) > 0, f"step {k}: the filter moved an input that met its rows"
     assert solved > steps // 2 and moved > 0, (solved, moved)
+
+
+def test_the_exported_rti_takes_the_python_rtis_steps(build_dir, tmp_path):
+    """The export's real-time iteration (cogsym.codegen.rti: its C driver, the generated stage data and the
+    stage-wise QP, compiled with -Wall -Wextra -Werror into one library) against RtiMpc with the same QP,
+    along a closed-loop run of the RTI: each from the same state with its own warm start (the C one shifts
+    its own answers), the same input. Then a state the QP cannot solve for is reported, not looped on."""
+    import ctypes
+    import subprocess
+
+    from cogsym import export
+    from cogsym.codegen.rti import rti_files
+
+    p = Params().override(mpc={"horizon": 10})
+    loaded = load(paper_2link(p), build_dir=build_dir)
+    q = own_budget(p.override(sim={"T_total_s": 1.0}))
+    tr = simulate(loaded, q, RunSpec("fault", "mpc-rti", 1.0, 0, human="worst-case"), loop="python")
+    model = loaded.model
+    where = export(model, tmp_path / "paper_2link")
+    for name, text in rti_files(model).items():
+        (where / name).write_text(text)
+    sources = ["paper_2link_step.c", "paper_2link_casadi.c", "paper_2link_rti.c", "paper_2link_rti_data_casadi.c",
+               "cogsym_ocp_qp.c"]
+    subprocess.run(["cc", "-std=c99", "-O1", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC", "-o", "librti.so",
+                    *sources, "-lm", "-lpthread"], cwd=where, check=True, capture_output=True, text=True)
+    lib = ctypes.CDLL(str(where / "librti.so"))
+    dp, d = ctypes.POINTER(ctypes.c_double), ctypes.c_double
+    lib.paper_2link_rti_solve.argtypes = [dp, d, d, d, dp, dp]
+    assert lib.paper_2link_rti_init() == 0
+    rti = RtiMpc(model, q, qp_solver="riccati", build_dir=build_dir)
+    ref = reference_for(loaded.with_settings(q), np.arange(len(tr["t"]) + 11 * 10) * q.sim.dt_s)
+    ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731
+    u_c = np.zeros(model.system.nu)
+    worst = 0.0
+    for k in range(len(tr["t"])):
+        inp = tr.step_inputs(k)
+        r = np.ascontiguousarray(horizon_reference(ref, k, 10, 10), dtype=float)
+        x = np.ascontiguousarray(inp.x, dtype=float)
+        sol = rti.solve(x, inp.alpha, inp.c_task, inp.f_int, r)
+        code = lib.paper_2link_rti_solve(ptr(x), inp.alpha, inp.c_task, inp.f_int, ptr(np.asfortranarray(r).ravel(order="F")),
+                                         ptr(u_c))
+        assert sol.ok and code == 0, (k, sol.message, code)
+        worst = max(worst, float(np.max(np.abs(u_c - sol.u)) / max(1.0, float(np.max(np.abs(sol.u))))))
+    # the same QPs from the same points, compiled apart (-O1 here, the solver at -O3 there): a compiler may
+    # reorder the interior point's sums, which its stopping tolerance 1e-10 bounds (measured: 0, bit for bit)
+    assert worst <= 1e-9, worst
+    x_bad = np.full(model.system.nx, np.nan)
+    assert lib.paper_2link_rti_solve(ptr(x_bad), 0.5, 0.5, 0.0, ptr(np.zeros(4 * 11)), ptr(u_c)) != 0

@@ -22,6 +22,9 @@ With ``--harness`` (a URDF arm, and ``mujoco`` installed), also:
     <m>_plant.xml    the MuJoCo model of the plant: cogsym's MuJoCo plant of the URDF
                      (cogsym.sim.mujoco_plant), saved as MJCF
 
+and with ``--method mpc-rti`` the MPC's real-time iteration, the harness's controller filtered by the
+step (:mod:`cogsym.codegen.rti` lists its files).
+
 The library is written into a temporary directory beside ``DIR/<model>`` and
 renamed into place when complete; an existing export of the model is replaced.
 """
@@ -48,10 +51,14 @@ MUJOCO_LIB ?= {mujoco_lib}
 """
 
 HARNESS_RULE = """
-{m}_harness: harness.c {m}_step.h $(OBJECTS)
-	$(CC) $(CFLAGS) -I$(MUJOCO_DIR)/include -o $@ harness.c $(OBJECTS) $(MUJOCO_DIR)/$(MUJOCO_LIB) \\
-	  -Wl,-rpath,$(MUJOCO_DIR) -lm
+{m}_harness: harness.c {m}_step.h $(OBJECTS) $(RTI_OBJECTS)
+	$(CC) $(CFLAGS) -I$(MUJOCO_DIR)/include -o $@ harness.c $(OBJECTS) $(RTI_OBJECTS) $(MUJOCO_DIR)/$(MUJOCO_LIB) \\
+	  -Wl,-rpath,$(MUJOCO_DIR) -lm{pthread}
 """
+
+#: the methods an export's harness runs: the step (the CBF-QP, proposed) or the MPC's real-time
+#: iteration filtered by it (cogsym.codegen.rti)
+EXPORT_METHODS = ("proposed", "mpc-rti")
 
 
 def _mujoco_library() -> tuple[str, str]:
@@ -81,8 +88,9 @@ def harness_toolchain_check(model: Model) -> tuple[str, str]:
     return _mujoco_library()
 
 
-def _harness_files(model: Model, params: Params, plant_xml: str | None) -> dict[str, str]:
-    """harness.c of ``model`` (a URDF arm) and, when given, its MuJoCo plant <m>_plant.xml."""
+def _harness_files(model: Model, params: Params, plant_xml: str | None, rti: bool) -> dict[str, str]:
+    """harness.c of ``model`` (a URDF arm; ``rti``: its controller the real-time iteration filtered by the
+    step) and, when given, its MuJoCo plant <m>_plant.xml."""
     robot = model.spec.robot
     # ASSUMPTION: the harness's run (not the paper's study): the scenario's joint-space reference
     # q_home + a sin(w t), task complexity C = 0.5 and no interruption (F_int = 0, not disturbed) unless
@@ -99,6 +107,7 @@ def _harness_files(model: Model, params: Params, plant_xml: str | None) -> dict[
         "ref_amplitude": c(s.ref_joint_amplitude_rad), "ref_omega": c(2.0 * np.pi / s.ref_period_s),
         "a_init": c(s.A_init), "t_init": c(s.T_init),
         "rate": c(1.0 / params.sim.dt_s), "tau_h_max": c(params.safety.tau_h_max_Nm),
+        "rti": int(rti), "controller": "mpc-rti" if rti else "proposed",
     }
     files = {"harness.c": Template(template("harness.c.in")).substitute(subs)}
     if plant_xml is not None:
@@ -137,10 +146,16 @@ def _sample_inputs(model: Model, params: Params, count: int) -> np.ndarray:
 
 
 def export(model: Model, directory: str | Path, *, samples: int = 25, harness: bool = False,
-           plant_xml: str | None = None) -> Path:
+           plant_xml: str | None = None, method: str = "proposed") -> Path:
     """Write the standalone library of ``model`` into ``directory`` (replaced whole); returns it.
     ``harness``: also the real-time harness, and ``plant_xml`` (MJCF text) as its MuJoCo plant
-    ``<m>_plant.xml`` (:func:`cogsym.buildtool.export` makes it from the URDF)."""
+    ``<m>_plant.xml`` (:func:`cogsym.buildtool.export` makes it from the URDF); ``method`` "mpc-rti":
+    the harness runs the MPC's real-time iteration (:mod:`cogsym.codegen.rti`), each input filtered by
+    the step (its method "filter"), the step alone where an iteration fails."""
+    if method not in EXPORT_METHODS:
+        raise ParameterError(f"method = {method!r} (--method): an export runs one of {', '.join(EXPORT_METHODS)}")
+    if method != "proposed" and not harness:
+        raise ParameterError(f"--method {method} is the harness's controller: give --harness too")
     require_fast_loop(model)
     mujoco_dir, mujoco_lib = harness_toolchain_check(model) if harness else ("", "")
     out = Path(directory)
@@ -170,13 +185,22 @@ def export(model: Model, directory: str | Path, *, samples: int = 25, harness: b
         files[f"{stem}_casadi.c"] = Template(template("export_casadi.c.in")).substitute(subs | {"stem": stem})
     objects = " ".join(f"{stem}_casadi.o" for stem in stems)
     targets = f"{m}_example" + (f" {m}_harness" if harness else "")
+    deps = [f"{stem}_casadi.o: {stem}_casadi.c {stem}_casadi.inc" for stem in stems]
+    rti = method == "mpc-rti"
+    harness_vars = HARNESS_VARS.format(mujoco_dir=mujoco_dir, mujoco_lib=mujoco_lib) if harness else ""
+    if rti:
+        from cogsym.codegen.rti import rti_files
+
+        files.update(rti_files(model))
+        harness_vars += f"RTI_OBJECTS = {m}_rti.o {m}_rti_data_casadi.o cogsym_ocp_qp.o\n"
+        deps += [f"{m}_rti.o: {m}_rti.c {m}_rti.h {m}_step.h cogsym_ocp_qp.h cogsym_ocp_qp_api.h",
+                 f"{m}_rti_data_casadi.o: {m}_rti_data_casadi.c {m}_rti_data_casadi.inc",
+                 "cogsym_ocp_qp.o: cogsym_ocp_qp.c cogsym_ocp_qp.h cogsym_ocp_qp_api.h"]
     files["Makefile"] = Template(template("Makefile.in")).substitute(
-        m=m, objects=objects, targets=targets,
-        deps="\n".join(f"{stem}_casadi.o: {stem}_casadi.c {stem}_casadi.inc" for stem in stems),
-        harness_vars=HARNESS_VARS.format(mujoco_dir=mujoco_dir, mujoco_lib=mujoco_lib) if harness else "",
-        harness_rule=HARNESS_RULE.format(m=m) if harness else "")
+        m=m, objects=objects, targets=targets, deps="\n".join(deps), harness_vars=harness_vars,
+        harness_rule=HARNESS_RULE.format(m=m, pthread=" -lpthread" if rti else "") if harness else "")
     if harness:
-        files.update(_harness_files(model, model.spec.params, plant_xml))
+        files.update(_harness_files(model, model.spec.params, plant_xml, rti))
     inputs = _sample_inputs(model, model.spec.params, samples)
     data = [f"/* {samples} step inputs at seeded states near a joint-space reference; generated by cogsym. */",
             f"#define EXAMPLE_COUNT {samples}",

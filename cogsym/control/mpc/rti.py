@@ -91,11 +91,14 @@ class RtiMpc:
     """Real-time iteration of the MPC of (15) for one model and parameter set (module docstring).
 
     ``solve(x, alpha, c_task, f_int, ref)`` has :class:`~cogsym.control.mpc.solver.Mpc`'s form and
-    returns an :class:`~cogsym.control.mpc.solver.MpcSolution` (``iterations`` is 1: one QP)."""
+    returns an :class:`~cogsym.control.mpc.solver.MpcSolution` (``iterations`` is 1: one QP). With
+    ``compiled=False`` nothing is compiled: the object holds the generated C (``source``, its Functions
+    ``functions`` split at stage ``half``) and the Hessian, which :mod:`cogsym.codegen.rti` exports, and
+    does not solve."""
 
     def __init__(self, model: Model, params: Params, transcription: MultipleShooting | None = None,
                  qp_solver: str | None = None, *, build_dir: str | Path | None = None,
-                 toolchain: Toolchain | None = None):
+                 toolchain: Toolchain | None = None, compiled: bool = True):
         mp = params.mpc
         self.solver_name = qp_solver or mp.rti_qp_solver
         if self.solver_name not in QP_SOLVERS:
@@ -118,8 +121,12 @@ class RtiMpc:
         src = cg.dump()
         if "#error" in src:
             raise BuildError(f"CasADi could not generate the RTI functions of {model.name!r}")
-        self.library = ensure_shared_library(lib_name, {f"{lib_name}.c": src}, build_dir, toolchain or ORACLE_TOOLCHAIN)
+        self.functions, self.half, self.source = functions, (half if riccati else None), src
         self.H = self.hessian()
+        if not compiled:  # the C alone, for an export (cogsym.codegen.rti)
+            self.build_s = time.perf_counter() - t0
+            return
+        self.library = ensure_shared_library(lib_name, {f"{lib_name}.c": src}, build_dir, toolchain or ORACLE_TOOLCHAIN)
         if riccati:
             second = self.problem.stages.stage_jac.n_instructions() * (self.N - half)
             threads = 2 if second > THREADED_DATA_INSTRUCTIONS and (os.cpu_count() or 1) > 1 else 1
