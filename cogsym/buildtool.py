@@ -21,7 +21,7 @@ from cogsym.compile.builds import (
 from cogsym.compile.toolchain import Toolchain
 from cogsym.declare.registry import MODELS, model_spec
 from cogsym.commands import run_command
-from cogsym.errors import CompilerNotFoundError
+from cogsym.errors import CompilerNotFoundError, ParameterError
 from cogsym.symbolic.model import build_model
 
 
@@ -106,7 +106,14 @@ def export(model, directory, *, harness: bool = False, samples: int = 25, method
         from cogsym.sim.mujoco_plant import mujoco_plant_xml
 
         plant_xml = mujoco_plant_xml(model.spec.robot)
-    return write_export(model, directory, samples=samples, harness=harness, plant_xml=plant_xml, method=method)
+    rti = None
+    if method == "mpc-rti":
+        from cogsym.control.mpc.rti_export import rti_files
+
+        rti = rti_files(model)
+    elif method != "proposed":
+        raise ParameterError(f"method = {method!r} (--method): an export's harness runs proposed or mpc-rti")
+    return write_export(model, directory, samples=samples, harness=harness, plant_xml=plant_xml, rti=rti)
 
 
 def _mpc(model, build_dir: Path, check: bool) -> int:

@@ -79,9 +79,7 @@ def test_the_mpc_rti_harness_runs_the_filtered_iteration_without_allocating(tmp_
     """``--method mpc-rti``: the harness's callback is the MPC's real-time iteration (its C beside the step's,
     -Wall -Wextra -Werror) filtered by the step; on the UR5 under the worst-case human every iteration
     solves, nothing is allocated in the loop and no hard barrier goes below zero."""
-    from cogsym.buildtool import export as build_export
-
-    where = build_export(build_model(model_spec("ur5")), tmp_path / "ur5", harness=True, method="mpc-rti")
+    where = export(build_model(model_spec("ur5")), tmp_path / "ur5", harness=True, method="mpc-rti")
     subprocess.run(["make", "-j2", FAST], cwd=where, check=True, capture_output=True, text=True)
     proc = subprocess.run([str(where / "ur5_harness"), "--no-fifo", "--deadline-us", "1e6", "--model", "ur5_plant.xml",
                            "--steps", "300", "--human", "worst-case", "--max-misses-in-a-row", "0"], cwd=where, capture_output=True, text=True)

@@ -515,15 +515,15 @@ def test_the_rti_input_is_filtered_by_the_cbf_rows_with_their_margins(build_dir)
 
 
 def test_the_exported_rti_takes_the_python_rtis_steps(build_dir, tmp_path):
-    """The export's real-time iteration (cogsym.codegen.rti: its C driver, the generated stage data and the
-    stage-wise QP, compiled with -Wall -Wextra -Werror into one library) against RtiMpc with the same QP,
+    """The export's real-time iteration (cogsym.control.mpc.rti_export: its C driver, the generated stage data
+    and the stage-wise QP, compiled with -Wall -Wextra -Werror into one library) against RtiMpc with the same QP,
     along a closed-loop run of the RTI: each from the same state with its own warm start (the C one shifts
     its own answers), the same input. Then a state the QP cannot solve for is reported, not looped on."""
     import ctypes
     import subprocess
 
     from cogsym import export
-    from cogsym.codegen.rti import rti_files
+    from cogsym.control.mpc.rti_export import rti_files
 
     p = Params().override(mpc={"horizon": 10})
     loaded = load(paper_2link(p), build_dir=build_dir)

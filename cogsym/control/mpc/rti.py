@@ -93,8 +93,8 @@ class RtiMpc:
     ``solve(x, alpha, c_task, f_int, ref)`` has :class:`~cogsym.control.mpc.solver.Mpc`'s form and
     returns an :class:`~cogsym.control.mpc.solver.MpcSolution` (``iterations`` is 1: one QP). With
     ``compiled=False`` nothing is compiled: the object holds the generated C (``source``, its Functions
-    ``functions`` split at stage ``half``) and the Hessian, which :mod:`cogsym.codegen.rti` exports, and
-    does not solve."""
+    ``functions`` split at stage ``half``) and the Hessian, which :mod:`cogsym.control.mpc.rti_export`
+    exports, and does not solve."""
 
     def __init__(self, model: Model, params: Params, transcription: MultipleShooting | None = None,
                  qp_solver: str | None = None, *, build_dir: str | Path | None = None,
@@ -123,7 +123,7 @@ class RtiMpc:
             raise BuildError(f"CasADi could not generate the RTI functions of {model.name!r}")
         self.functions, self.half, self.source = functions, (half if riccati else None), src
         self.H = self.hessian()
-        if not compiled:  # the C alone, for an export (cogsym.codegen.rti)
+        if not compiled:  # the C alone, for an export (cogsym.control.mpc.rti_export)
             self.build_s = time.perf_counter() - t0
             return
         self.library = ensure_shared_library(lib_name, {f"{lib_name}.c": src}, build_dir, toolchain or ORACLE_TOOLCHAIN)

@@ -1,4 +1,6 @@
-"""The MPC's real-time iteration as plain C, for an export with ``--method mpc-rti``.
+"""The MPC's real-time iteration as plain C, for an export with ``--method mpc-rti``
+(``python build.py --export DIR --harness --method mpc-rti``: :func:`cogsym.buildtool.export` passes these
+files to :func:`cogsym.codegen.export.export`).
 
 The files (:func:`rti_files`) are those of :class:`~cogsym.control.mpc.rti.RtiMpc` with the stage-wise
 interior point, the same generated stage data and the same QP, and a driver of their own
@@ -20,6 +22,7 @@ from string import Template
 import numpy as np
 
 from cogsym.codegen.step import template
+from cogsym.control.mpc.rti import QP_FEASIBILITY_TOL, RICCATI_TOL, RtiMpc
 from cogsym.errors import ParameterError
 from cogsym.symbolic.model import Model
 
@@ -32,8 +35,6 @@ def _c_list(values) -> str:
 def rti_files(model: Model) -> dict[str, str]:
     """The export's RTI files of ``model`` with its own parameters (``mpc.horizon``, ``mpc.dt_s``, the
     costs, ``mpc.tau_max_Nm``); the QP solver must be "riccati", the one written in C."""
-    from cogsym.control.mpc.rti import QP_FEASIBILITY_TOL, RICCATI_TOL, RtiMpc
-
     params = model.spec.params
     if params.mpc.rti_qp_solver != "riccati":
         raise ParameterError(f"mpc.rti_qp_solver = {params.mpc.rti_qp_solver!r}: an export's real-time iteration is "
