@@ -13,7 +13,9 @@ arms of ``examples/urdf_arms.py``), with its registered or derived settings:
 No compiling and no timing: the counts are the same on every machine. The last line is one JSON
 object (keys ``<model>_<key>``).
 
-    python examples/row_costs.py [--model panda | --urdf xarm7]
+    python examples/row_costs.py [--model panda | --urdf xarm7] [--masses-rel 0.2]
+
+``--masses-rel`` declares the model-error box (``uncertainty.masses_rel``) that the mass margins cover.
 """
 
 from __future__ import annotations
@@ -56,16 +58,19 @@ def main(argv: list[str] | None = None) -> dict:
     which = ap.add_mutually_exclusive_group()
     which.add_argument("--model", default=None, help="a registered model (default: panda)")
     which.add_argument("--urdf", default=None, help="an arm of examples/urdf_arms.py (xarm7, z1, kinova)")
+    ap.add_argument("--masses-rel", type=float, default=None,
+                    help="the link masses' box the controller declares (uncertainty.masses_rel; default the model's)")
     args = ap.parse_args(argv)
+    base = None if args.masses_rel is None else Params().override(uncertainty={"masses_rel": args.masses_rel})
     if args.urdf is not None:
         from urdf_arms import ARMS  # examples/ is the script's directory
 
         rel, ee = ARMS[args.urdf]
-        spec = model_spec(urdf_model_name({"urdf": str(example_robot_urdf(rel)), "end_effector": ee}), Params())
+        spec = model_spec(urdf_model_name({"urdf": str(example_robot_urdf(rel)), "end_effector": ee}), base or Params())
         name = args.urdf
     else:
         name = args.model or "panda"
-        spec = model_spec(name)
+        spec = model_spec(name, base)
     t0 = time.perf_counter()
     model = build_model(spec)
     derive_s = time.perf_counter() - t0

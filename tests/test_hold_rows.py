@@ -78,7 +78,9 @@ def test_the_mass_boxs_share_of_the_jerk_bounds_the_true_arms_jerk(name, corners
     -M^-1 (Mdot M^-1 w1 + D M^-1 w2) alpha. ||L (true - model)|| <= size(L) (free + alpha tau_h_max gain) for
     random left matrices L, and ||P (M_s^-1 - M^-1) alpha w|| <= size(P) inverse alpha ||w||, at the box's
     corners (every one for the 2- and 6-joint arms; 24 drawn for the Panda) and arms drawn inside it, at
-    random states, torques, authorities and human torques on the ball's sphere."""
+    random states, torques, authorities and human torques on the ball's sphere. The estimate the bound
+    replaced, 2 r / (1 - r) ||L j_m||, is exceeded by the human-free jerk's error somewhere among them, on
+    each arm: the reason for the bound."""
     from cogsym.symbolic.margins import _MassBox
 
     r, tau_h = 0.3, 1.0
@@ -93,16 +95,18 @@ def test_the_mass_boxs_share_of_the_jerk_bounds_the_true_arms_jerk(name, corners
     acc = lambda w: cs.solve(M_s, (1 - alpha) * system.tau_r[:n] + alpha * w - n_s)  # noqa: E731
     true = cs.jtimes(acc(w1), cs.vertcat(q, qd), cs.vertcat(qd, acc(w2)))
     model = dyn.jerk - (dyn.Minv_Mdot_Minv @ w1 + dyn.Minv_dn_dqd_Minv @ w2) * alpha
+    free = cs.jtimes(acc(cs.DM.zeros(n)), cs.vertcat(q, qd), cs.vertcat(qd, acc(cs.DM.zeros(n))))
     f = cs.Function("jerk_share", [system.x, system.u, alpha, s, w1, w2, L, P],
                     [cs.norm_2(L @ (true - model)), share.size(L) * (share.free + alpha * tau_h * share.gain),
                      cs.norm_2(P @ (cs.solve(M_s, w1) - dyn.Minv @ w1)) * alpha,
-                     share.size(P) * share.inverse * alpha * tau_h])
+                     share.size(P) * share.inverse * alpha * tau_h,
+                     cs.norm_2(L @ (free - dyn.jerk)) - 2.0 * r / (1.0 - r) * cs.norm_2(L @ dyn.jerk)])
     if corners:
         plants = [np.array(c) for c in np.ndindex(*(2,) * n)]
     else:
         plants = [rng.integers(0, 2, n) for _ in range(24)]
     plants = [1.0 + r * (2.0 * c - 1.0) for c in plants] + [rng.uniform(1 - r, 1 + r, n) for _ in range(8)]
-    worst = [0.0, 0.0]
+    worst, estimate_exceeded = [0.0, 0.0], 0
     for _ in range(12):
         x = np.r_[rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), 0.5, 0.5]
         u, a = rng.normal(0.0, 20.0, system.nu), rng.uniform(0.05, 0.95)
@@ -110,12 +114,14 @@ def test_the_mass_boxs_share_of_the_jerk_bounds_the_true_arms_jerk(name, corners
         for sv in plants:
             h1, h2 = rng.normal(size=n), rng.normal(size=n)
             h1, h2 = tau_h * h1 / np.linalg.norm(h1), tau_h * h2 / np.linalg.norm(h2)
-            got, bound, got_inv, bound_inv = (float(v) for v in f(x, u, a, sv, h1, h2, Lv, Pv))
+            got, bound, got_inv, bound_inv, over = (float(v) for v in f(x, u, a, sv, h1, h2, Lv, Pv))
+            estimate_exceeded += over > 0.0
             assert got <= bound, (sv, got, bound)
             assert got_inv <= bound_inv, (sv, got_inv, bound_inv)
             worst = [max(worst[0], got / bound), max(worst[1], got_inv / bound_inv)]
-    print(f"{name}: largest share of the jerk bound used {worst[0]:.3f}, of the inverse bound {worst[1]:.3f}")
-    assert worst[0] > 0.0 and worst[1] > 0.0
+    print(f"{name}: largest share of the jerk bound used {worst[0]:.3f}, of the inverse bound {worst[1]:.3f}; "
+          f"the old estimate exceeded at {estimate_exceeded} of {12 * len(plants)}")
+    assert worst[0] > 0.0 and worst[1] > 0.0 and estimate_exceeded > 0
 
 
 @pytest.mark.parametrize("name", ["paper_2link", "ur5"])
