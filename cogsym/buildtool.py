@@ -107,6 +107,8 @@ def export(model, directory, *, harness: bool = False, samples: int = 25, method
 
         plant_xml = mujoco_plant_xml(model.spec.robot)
     rti = None
+    if method != "proposed" and not harness:
+        raise ParameterError(f"--method {method} is the harness's controller: give --harness too")
     if method == "mpc-rti":
         from cogsym.control.mpc.rti_export import rti_files
 

@@ -517,8 +517,9 @@ def test_the_rti_input_is_filtered_by_the_cbf_rows_with_their_margins(build_dir)
 def test_the_exported_rti_takes_the_python_rtis_steps(build_dir, tmp_path):
     """The export's real-time iteration (cogsym.control.mpc.rti_export: its C driver, the generated stage data
     and the stage-wise QP, compiled with -Wall -Wextra -Werror into one library) against RtiMpc with the same QP,
-    along a closed-loop run of the RTI: each from the same state with its own warm start (the C one shifts
-    its own answers), the same input. Then a state the QP cannot solve for is reported, not looped on."""
+    along a closed-loop run of the RTI: each from the same state with its own warm start (the C one starts
+    from its own answers), shifted by a stage at every other sample, the same input. Then a state that is
+    not finite is reported, not looped on, and the next finite state solves again (from a cold start)."""
     import ctypes
     import subprocess
 
@@ -539,7 +540,7 @@ def test_the_exported_rti_takes_the_python_rtis_steps(build_dir, tmp_path):
                     *sources, "-lm", "-lpthread"], cwd=where, check=True, capture_output=True, text=True)
     lib = ctypes.CDLL(str(where / "librti.so"))
     dp, d = ctypes.POINTER(ctypes.c_double), ctypes.c_double
-    lib.paper_2link_rti_solve.argtypes = [dp, d, d, d, dp, dp]
+    lib.paper_2link_rti_solve.argtypes = [dp, d, d, d, dp, ctypes.c_int, dp]
     assert lib.paper_2link_rti_init() == 0
     rti = RtiMpc(model, q, qp_solver="riccati", build_dir=build_dir)
     ref = reference_for(loaded.with_settings(q), np.arange(len(tr["t"]) + 11 * 10) * q.sim.dt_s)
@@ -550,8 +551,9 @@ def test_the_exported_rti_takes_the_python_rtis_steps(build_dir, tmp_path):
         inp = tr.step_inputs(k)
         r = np.ascontiguousarray(horizon_reference(ref, k, 10, 10), dtype=float)
         x = np.ascontiguousarray(inp.x, dtype=float)
-        sol = rti.solve(x, inp.alpha, inp.c_task, inp.f_int, r)
-        code = lib.paper_2link_rti_solve(ptr(x), inp.alpha, inp.c_task, inp.f_int, ptr(np.asfortranarray(r).ravel(order="F")),
+        shift = k % 2 == 0
+        sol = rti.solve(x, inp.alpha, inp.c_task, inp.f_int, r, shift=shift)
+        code = lib.paper_2link_rti_solve(ptr(x), inp.alpha, inp.c_task, inp.f_int, ptr(r.ravel(order="F")), int(shift),
                                          ptr(u_c))
         assert sol.ok and code == 0, (k, sol.message, code)
         worst = max(worst, float(np.max(np.abs(u_c - sol.u)) / max(1.0, float(np.max(np.abs(sol.u))))))
@@ -559,4 +561,7 @@ def test_the_exported_rti_takes_the_python_rtis_steps(build_dir, tmp_path):
     # reorder the interior point's sums, which its stopping tolerance 1e-10 bounds (measured: 0, bit for bit)
     assert worst <= 1e-9, worst
     x_bad = np.full(model.system.nx, np.nan)
-    assert lib.paper_2link_rti_solve(ptr(x_bad), 0.5, 0.5, 0.0, ptr(np.zeros(4 * 11)), ptr(u_c)) != 0
+    assert lib.paper_2link_rti_solve(ptr(x_bad), 0.5, 0.5, 0.0, ptr(r.ravel(order="F")), 1, ptr(u_c)) != 0
+    assert lib.paper_2link_rti_solve(ptr(x), inp.alpha, inp.c_task, inp.f_int, ptr(r.ravel(order="F")), 1, ptr(u_c)) == 0
+    rti.solve(x_bad, 0.5, 0.5, 0.0, r)
+    assert rti.warm_start is None and rti.solve(x, inp.alpha, inp.c_task, inp.f_int, r).ok

@@ -226,9 +226,11 @@ class FastStep(CompiledModel, Controller):
 
     def filter(self, inp: StepInputs, u_nom) -> StepResult:
         """:meth:`step` with the nominal input ``u_nom`` (nu,) of another controller in place of (16)-(17): the
-        input nearest it that meets every hard row with its margins, the C step's method "filter" (what
-        :meth:`CbfQpController.filter <cogsym.control.cbf_qp.CbfQpController.filter>` computes), logged as
-        the step's u_nom."""
+        input nearest it that meets every hard row with its margins, the C step's method "filter", logged as
+        the step's u_nom. It is the proposed method's filter, what :meth:`CbfQpController.filter
+        <cogsym.control.cbf_qp.CbfQpController.filter>` of a proposed controller computes, whatever this
+        step's own method; a ``u_nom`` that is not finite is the ControlInputError of any input that is
+        not (the Python filter brakes instead)."""
         u_nom = np.asarray(u_nom, dtype=float)
         slot = self.inputs["u_ext"]
         if u_nom.shape != slot.shape:

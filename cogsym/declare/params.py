@@ -553,7 +553,7 @@ class MpcParams(Section):
 
     _section = "mpc"
     horizon: float = _num(20.0, lambda v: 1 <= v <= 500 and v == int(v), "an integer in [1, 500]")
-    # stage length; equal to sim.dt_s by default so the warm start shifts by exactly one stage
+    # stage length; equal to the paper's sim.dt_s, so that its warm start shifts by exactly one stage
     dt_s: float = _num(0.01, lambda v: 0 < v <= 1.0, "a number in (0, 1] s")
     # weights of (15): ||q - q_d||^2, ||qd - qd_d||^2, ||tau_r||^2, u_A^2, (A - A_d)^2
     w_q: float = _num(100.0, _nonneg, "a finite number >= 0")

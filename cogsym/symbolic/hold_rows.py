@@ -325,6 +325,7 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
                   + floored_norm(c_dot @ dyn.Minv - c_j @ dyn.Minv_Mdot_Minv))
     mass = cs.SX(0.0)
     if box is not None:
+        jerk = jerk if jerk is not None else box.jerk_share(system, dyn)
         mass = (box.row_margin(F_qd + c_dot, system.alpha, tau_h_max) + jerk.size(c_j) * (jerk.free + at * jerk.gain)
                 + at * jerk.inverse * (jerk.size(F_qd) + jerk.size(c_dot)))
     Q = Q_model - human - mass
@@ -351,6 +352,7 @@ def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSyste
     H_jerk = at * (floored_norm(S @ dyn.Minv_Mdot_Minv) + floored_norm(S @ dyn.Minv_dn_dqd_Minv))
     E_par, E_all, J_mass = cs.SX(0.0), cs.SX(0.0), cs.SX(0.0)
     if box is not None:
+        jerk = jerk if jerk is not None else box.jerk_share(system, dyn)
         E_par = box.row_margin(vhat.T @ S, system.alpha, tau_h_max)
         E_all = box.vector_margin((cs.SX.eye(n) - vhat @ vhat.T) @ S, system.alpha, tau_h_max)
         J_mass = jerk.size(S) * (jerk.free + at * jerk.gain)

@@ -66,6 +66,8 @@ RICCATI_TOL = 1e-10
 #: instructions than this: a thread's start and join cost tens of microseconds, which only a large
 #: arm's data (the Panda's at N = 20: 800k) repays
 THREADED_DATA_INSTRUCTIONS = 200_000
+#: the stage-wise interior point's iteration cap (RtiKernel's, and the export's: cogsym.control.mpc.rti_export)
+RICCATI_MAX_ITER = 50
 #: a QP solution whose linearised constraints are violated by more than this (relative to
 #: max(1, |bound|)) is not taken: the step falls back as a failed solve does
 QP_FEASIBILITY_TOL = 1e-6
@@ -132,7 +134,7 @@ class RtiMpc:
             threads = 2 if second > THREADED_DATA_INSTRUCTIONS and (os.cpu_count() or 1) > 1 else 1
             self.kernel = RtiKernel(self.N, self.nx, self.nu, self.m, pb.npar, self.library.path,
                                     [f.name() for f in functions], half, self.hessian_blocks(), threads=threads,
-                                    tol=RICCATI_TOL, build_dir=build_dir)
+                                    max_iter=RICCATI_MAX_ITER, tol=RICCATI_TOL, build_dir=build_dir)
             self.step_function = self._riccati_step
         else:
             self.data = cs.external(name, str(self.library.path))
@@ -274,9 +276,9 @@ class RtiMpc:
         w, worst = self.step_function(w_bar, P, lbw, ubw)
         w, worst = np.array(w).ravel(), float(worst)
         ok = worst <= QP_FEASIBILITY_TOL and bool(np.all(np.isfinite(w)))
-        # the next sample shifts from here: the QP's answer, or (a failed QP) the point it was
-        # linearised at, so that the warm start stays one stage behind whichever it is
-        self._w_prev = w if ok else w_bar
+        # the next sample starts from here: the QP's answer, or (a failed QP) the point it was
+        # linearised at, unless that is not finite (a state that was not): then cold
+        self._w_prev = w if ok else (w_bar if np.all(np.isfinite(w_bar)) else None)
         message = "solved" if ok else f"QP answer violates its constraints by {worst:.1e}"
         return MpcSolution(w[nx : nx + nu], ok, message, 1, time.perf_counter() - t0, False)
 

@@ -22,7 +22,7 @@ from string import Template
 import numpy as np
 
 from cogsym.codegen.step import template
-from cogsym.control.mpc.rti import QP_FEASIBILITY_TOL, RICCATI_TOL, RtiMpc
+from cogsym.control.mpc.rti import QP_FEASIBILITY_TOL, RICCATI_MAX_ITER, RICCATI_TOL, RtiMpc
 from cogsym.errors import ParameterError
 from cogsym.symbolic.model import Model
 
@@ -36,6 +36,9 @@ def rti_files(model: Model) -> dict[str, str]:
     """The export's RTI files of ``model`` with its own parameters (``mpc.horizon``, ``mpc.dt_s``, the
     costs, ``mpc.tau_max_Nm``); the QP solver must be "riccati", the one written in C."""
     params = model.spec.params
+    if params.mpc.safety_filter == "none":
+        raise ParameterError("mpc.safety_filter = \"none\": the export's harness filters every iteration's input by "
+                             "the step; set mpc.safety_filter = \"rti\" (the default) or \"all\"")
     if params.mpc.rti_qp_solver != "riccati":
         raise ParameterError(f"mpc.rti_qp_solver = {params.mpc.rti_qp_solver!r}: an export's real-time iteration is "
                              "cogsym's stage-wise QP in C; set mpc.rti_qp_solver = \"riccati\"")
@@ -54,7 +57,7 @@ def rti_files(model: Model) -> dict[str, str]:
         "half": rti.half, "stage0": f0.name(), "stage1": f1.name(),
         "h_size": H.size, "h_list": _c_list(H), "lbw_list": _c_list(pb.lbw), "ubw_list": _c_list(pb.ubw),
         "tau_index": ", ".join(str(int(i)) for i in pb.tau_index), "tau_default": repr(float(pb.tau_max_default)),
-        "max_iter": 50, "tol": repr(RICCATI_TOL),
+        "max_iter": RICCATI_MAX_ITER, "tol": repr(RICCATI_TOL),
         # cogsym_rti_blocks(N, nx, nu, m): the stage data, the gradient, the QP's bounds, x_0 and the multipliers
         "blocks": N * nx + N * nx * nx + N * nx * nu + N * m + N * m * nz + nw + 2 * N * m + 2 * nw + nx + N * nx,
         **sizes,
