@@ -57,7 +57,8 @@ class _Crocoddyl:
     w_qd ||qd - qd_d||^2 + w_tau ||tau||^2 per stage, the state terms at the end) and none of the
     barriers, which it cannot express. Crocoddyl's costs are 1/2 weight r^2 and a running stage's is
     multiplied by its dt, so the weights are doubled and the running ones divided by mpc.dt_s. FDDP
-    without bounds, BoxFDDP with the URDF's effort limits; warm-started from the shifted last solution."""
+    without bounds, BoxFDDP with the URDF's effort limits; warm-started from the last solution, shifted by a
+    stage when ``shift`` (the samples a stage apart), as the real-time iteration is."""
 
     def __init__(self, robot, params, N: int, box: bool):
         import crocoddyl
@@ -91,7 +92,7 @@ class _Crocoddyl:
         self.solver = (crocoddyl.SolverBoxFDDP if box else crocoddyl.SolverFDDP)(self.problem)
         self.xs = self.us = None
 
-    def solve(self, x, ref) -> tuple[float, int, bool]:
+    def solve(self, x, ref, shift: bool = True) -> tuple[float, int, bool]:
         """Solve from the arm's state x[:2n] for ref (2n, N+1); (seconds, iterations, converged)."""
         n = self.n
         t0 = time.perf_counter()
@@ -101,9 +102,11 @@ class _Crocoddyl:
             m.differential.costs.costs["state"].cost.residual.reference = ref[:, k]
         if self.xs is None:
             xs, us = [x0] * (self.N + 1), list(self.problem.quasiStatic([x0] * self.N))
-        else:
+        elif shift:
             xs, us = list(self.xs[1:]) + [self.xs[-1]], list(self.us[1:]) + [self.us[-1]]
             xs[0] = x0
+        else:
+            xs, us = [x0] + list(self.xs[1:]), list(self.us)
         ok = self.solver.solve(xs, us, 50, False)
         self.xs, self.us = list(self.solver.xs), list(self.solver.us)
         return time.perf_counter() - t0, int(self.solver.iter), bool(ok)
@@ -149,7 +152,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
         wall.append(sol.wall_s * 1e3)
         failed += not sol.ok
         for s, (rti, _) in rtis.items():
-            r = rti.solve(*args)
+            r = rti.solve(*args, shift=stride == 1)  # as the controller does (cogsym.control.mpc.controller)
             rti_wall[s].append(r.wall_s * 1e3)
             rti_failed[s] += not r.ok
             if sol.ok and r.ok:
@@ -157,7 +160,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
                 gap[s].append((rti.objective(rti.warm_start, *args[1:]) - j_conv) / max(abs(j_conv), 1e-12))
                 violation[s].append(rti.violation(rti.warm_start, *args[1:]))
         for a, anchor in anchors.items():
-            seconds, iters, ok = anchor.solve(inp.x, horizon)
+            seconds, iters, ok = anchor.solve(inp.x, horizon, shift=stride == 1)
             anchor_wall[a].append(seconds * 1e3)
             anchor_iters[a].append(iters)
             anchor_failed[a] += not ok
