@@ -9,7 +9,9 @@ controller) and flagged ``FALLBACK`` with ``MPC_FAILED`` or ``OVER_BUDGET``; a w
 start that failed and was solved again cold sets ``COLD_RESTART``.
 
 With ``mpc.safety_filter`` ("rti" by default: the real-time iteration's; "all"; "none") a solved
-step's input is filtered by the CBF-QP (:meth:`~cogsym.control.cbf_qp.CbfQpController.filter`): the
+step's input is filtered by the CBF-QP (the compiled step's method "filter", :meth:`FastStep.filter
+<cogsym.control.fast.FastStep.filter>`, for a compiled model; else
+:meth:`~cogsym.control.cbf_qp.CbfQpController.filter`): the
 input nearest it that meets every hard row with its margins, whatever the MPC's own constraints miss
 (the hold, the human between stages, the model box, a real-time iteration's linearisation). A step so
 filtered that reports no MARGIN_UNMET, HARD_RELAXED or FALLBACK meets the premise of the CBF-QP's hold
@@ -21,17 +23,19 @@ solve time the two together (the time budget is the MPC's alone).
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
 from cogsym.compile.runtime import LoadedModel
 from cogsym.control.base import Controller, StepInputs, StepResult
 from cogsym.control.cbf_qp import CbfQpController
+from cogsym.control.fast import FastStep
 from cogsym.control.mpc.rti import RtiMpc
 from cogsym.control.mpc.solver import Mpc
 from cogsym.control.mpc.transcription import MultipleShooting
 from cogsym.declare.params import Params, Settings
-from cogsym.errors import ParameterError
+from cogsym.errors import ControlInputError, ParameterError
 from cogsym.status import Status
 
 
@@ -71,9 +75,24 @@ class MpcController(Controller):
         self.budget = params.mpc.time_budget_s
         mode = params.mpc.safety_filter
         self.filtered = mode == "all" or (mode == "rti" and rti)
+        # the filter: the compiled step's, the same QP (tests/test_fastloop.py) in microseconds
+        self.fast = (FastStep(loaded, tau_h_max=tau_h_max, dt=params.sim.dt_s, strict=False)
+                     if self.filtered and loaded.backend == "c" else None)
 
     def reset(self) -> None:
         self.mpc.reset()
+
+    def _filter(self, inp: StepInputs, u: np.ndarray) -> StepResult:
+        """The CBF-QP's filter of ``u``, timed; the Python one for an input the compiled step refuses (outside
+        the model's domain), which it brakes from."""
+        if self.fast is None:
+            return self.cbf.filter(inp, u)
+        t0 = time.perf_counter()
+        try:
+            rep = self.fast.filter(inp, u)
+        except ControlInputError:
+            return self.cbf.filter(inp, u)
+        return dataclasses.replace(rep, solve_time_s=time.perf_counter() - t0)
 
     def step(self, inp: StepInputs) -> StepResult:
         ref = horizon_reference(self.ref, inp.k, self.mpc.N, self.stride)
@@ -84,7 +103,7 @@ class MpcController(Controller):
                              **shift)
         flags = Status.COLD_RESTART if sol.cold_restart else Status.OK
         if sol.ok and sol.wall_s <= self.budget and self.filtered:
-            rep = self.cbf.filter(inp, sol.u)
+            rep = self._filter(inp, sol.u)
             return dataclasses.replace(rep, status=flags | rep.status, message=f"{sol.message}; filter: {rep.message}",
                                        iterations=sol.iterations + rep.iterations,
                                        solve_time_s=sol.wall_s + rep.solve_time_s)
