@@ -148,7 +148,7 @@ def _mpc_child(name: str, build_dir: str, states: int, hessian: str | None, rti_
         inp = tr.step_inputs(k)
         horizon = horizon_reference(ref, k, mpc.N, stride)
         args = (inp.x, inp.alpha, inp.c_task, inp.f_int, horizon)
-        sol = mpc.solve(*args)
+        sol = mpc.solve(*args, shift=stride == 1)
         wall.append(sol.wall_s * 1e3)
         failed += not sol.ok
         for s, (rti, _) in rtis.items():

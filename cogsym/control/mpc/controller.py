@@ -96,11 +96,10 @@ class MpcController(Controller):
 
     def step(self, inp: StepInputs) -> StepResult:
         ref = horizon_reference(self.ref, inp.k, self.mpc.N, self.stride)
-        # the real-time iteration's start shifted by a stage only when samples are a stage apart: for samples
-        # closer than half a stage the last answer, unshifted, lies nearer the new horizon's stages
-        shift = {"shift": self.stride == 1} if self.method == "mpc-rti" else {}
+        # the start shifted by a stage only when samples are a stage apart: for samples closer than half a
+        # stage the last answer, unshifted, lies nearer the new horizon's stages
         sol = self.mpc.solve(np.asarray(inp.x, float), float(inp.alpha), float(inp.c_task), float(inp.f_int), ref,
-                             **shift)
+                             shift=self.stride == 1)
         flags = Status.COLD_RESTART if sol.cold_restart else Status.OK
         if sol.ok and sol.wall_s <= self.budget and self.filtered:
             rep = self._filter(inp, sol.u)

@@ -115,11 +115,13 @@ class Mpc:
         """The previous solution (a copy), or None before the first successful solve."""
         return None if self._w_prev is None else self._w_prev.copy()
 
-    def solve(self, x: np.ndarray, alpha: float, c_task: float, f_int: float, ref: np.ndarray) -> MpcSolution:
+    def solve(self, x: np.ndarray, alpha: float, c_task: float, f_int: float, ref: np.ndarray, *,
+              shift: bool = True) -> MpcSolution:
         """Solve from state ``x`` with reference ``ref`` (2n, N+1) = [q_d; qd_d] per stage.
 
-        Warm-started from the previous solution shifted by one stage (barrier parameter
-        ``mpc.mu_init``); if that solve fails, once more from the cold start (x held over the
+        Warm-started from the previous solution, its first state x, shifted by one stage unless ``shift``
+        is false (samples closer than half a stage: the unshifted one is the nearer start), with the
+        barrier parameter ``mpc.mu_init``; if that solve fails, once more from the cold start (x held over the
         horizon, u = 0, ``mpc.mu_init_cold``), which is also the first solve's start: near a
         change of the active set (the end effector leaving the obstacle) a warm start with
         the small mu_init can stall where a cold start converges.
@@ -137,7 +139,8 @@ class Mpc:
         if self._w_prev is None:
             starts = [("", cold, self.cold_solver)]
         else:
-            starts = [("", pb.shifted(self._w_prev, x), self.solver), ("cold restart: ", cold, self.cold_solver)]
+            warm = pb.shifted(self._w_prev, x) if shift else np.r_[x, self._w_prev[nx:]]
+            starts = [("", warm, self.solver), ("cold restart: ", cold, self.cold_solver)]
         iterations, wall, status, ok, wopt, cold_restart = 0, 0.0, "", False, cold, False
         for label, w0, solver in starts:
             cold_restart = bool(label)
