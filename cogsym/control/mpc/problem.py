@@ -214,10 +214,11 @@ class MpcProblem:
         """w with x held over the horizon and u = 0."""
         return np.concatenate([np.concatenate([x, np.zeros(self.nu)])] * self.N + [x])
 
-    def shifted(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """w shifted by one stage (its last stage repeated), x_0 = x: the next solve's start."""
+    def shifted(self, w: np.ndarray, x: np.ndarray, shift: bool = True) -> np.ndarray:
+        """The next solve's start from the last solution w: shifted by one stage (its last stage repeated),
+        or with ``shift=False`` as it is (the nearer start for samples closer than half a stage), x_0 = x."""
         nx, stage = self.nx, self.nx + self.nu
-        out = np.concatenate([w[stage:-nx], w[-nx - stage : -nx], w[-nx:]])
+        out = np.concatenate([w[stage:-nx], w[-nx - stage : -nx], w[-nx:]]) if shift else np.array(w, dtype=float)
         out[:nx] = x
         return out
 

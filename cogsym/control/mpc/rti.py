@@ -256,11 +256,7 @@ class RtiMpc:
         pb = self.problem
         if self._w_prev is None:
             return pb.cold_start(x)
-        if shift:
-            return pb.shifted(self._w_prev, x)
-        w = self._w_prev.copy()
-        w[: self.nx] = x
-        return w
+        return pb.shifted(self._w_prev, x, shift)
 
     def solve(self, x: np.ndarray, alpha: float, c_task: float, f_int: float, ref: np.ndarray, *,
               shift: bool = True) -> MpcSolution:

@@ -139,8 +139,7 @@ class Mpc:
         if self._w_prev is None:
             starts = [("", cold, self.cold_solver)]
         else:
-            warm = pb.shifted(self._w_prev, x) if shift else np.r_[x, self._w_prev[nx:]]
-            starts = [("", warm, self.solver), ("cold restart: ", cold, self.cold_solver)]
+            starts = [("", pb.shifted(self._w_prev, x, shift), self.solver), ("cold restart: ", cold, self.cold_solver)]
         iterations, wall, status, ok, wopt, cold_restart = 0, 0.0, "", False, cold, False
         for label, w0, solver in starts:
             cold_restart = bool(label)
