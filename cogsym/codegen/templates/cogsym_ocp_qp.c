@@ -87,7 +87,4 @@ int cogsym_rti_step(cogsym_stage_part *parts, int half, int threads, int N, int 
   *worst = v;
   return status;
 }
-long cogsym_rti_blocks(int N, int nx, int nu, int m) {
-  long nz = nx + nu, nw = N * nz + nx;
-  return N * nx + N * nx * nx + N * nx * nu + N * m + N * m * nz + nw + 2L * N * m + 2 * nw + nx + N * nx;
-}
+long cogsym_rti_blocks(int N, int nx, int nu, int m) { return (long)COGSYM_RTI_BLOCKS(N, nx, nu, m); }

@@ -72,6 +72,11 @@ typedef struct {
    row upper (nc)]; then the terminal [x lower (nx), x upper (nx)] */
 #define COGSYM_OCP_QP_NI(N, nx, nu, nc) ((N) * (2 * ((nx) + (nu)) + 2 * (nc)) + 2 * (nx))
 #define COGSYM_OCP_QP_NZ(N, nx, nu) ((N) * ((nx) + (nu)) + (nx))
+/* the blocks of one real-time iteration (cogsym_ocp_qp.c's cogsym_rti_step, m rows per stage): the stage
+   data c, A, B, S, D, the gradient, the rows' and the variables' bounds, x_0 and the multipliers pi */
+#define COGSYM_RTI_BLOCKS(N, nx, nu, m)                                                                \
+  ((N) * (nx) + (N) * (nx) * (nx) + (N) * (nx) * (nu) + (N) * (m) + (N) * (m) * ((nx) + (nu)) +         \
+   3 * COGSYM_OCP_QP_NZ(N, nx, nu) + 2 * (N) * (m) + (nx) + (N) * (nx))
 #define COGSYM_OCP_QP_WORK(N, nx, nu, nc)                                                          \
   ((N) * ((nx) + (nu)) * ((nx) + (nu)) + (nx) * (nx) + 3 * COGSYM_OCP_QP_NZ(N, nx, nu) +            \
    ((N) + 1) * ((nx) * (nx) + (nx)) + (N) * ((nu) * (nu) + (nu) * (nx) + 2 * (nu) + 2 * (nx)) +     \

@@ -45,7 +45,7 @@ def rti_files(model: Model) -> dict[str, str]:
     rti = RtiMpc(model, params, compiled=False)
     pb, (f0, f1) = rti.problem, rti.functions
     N, nx, nu, m = rti.N, rti.nx, rti.nu, rti.m
-    nz, nw = nx + nu, pb.nw
+    nw = pb.nw
     sizes = {}
     for i, f in enumerate((f0, f1)):
         sizes |= {f"sz_arg{i}": max(2, f.sz_arg()), f"sz_res{i}": max(6, f.sz_res()), f"sz_iw{i}": max(1, f.sz_iw()),
@@ -57,10 +57,7 @@ def rti_files(model: Model) -> dict[str, str]:
         "half": rti.half, "stage0": f0.name(), "stage1": f1.name(),
         "h_size": H.size, "h_list": _c_list(H), "lbw_list": _c_list(pb.lbw), "ubw_list": _c_list(pb.ubw),
         "tau_index": ", ".join(str(int(i)) for i in pb.tau_index), "tau_default": repr(float(pb.tau_max_default)),
-        "max_iter": RICCATI_MAX_ITER, "tol": repr(RICCATI_TOL),
-        # cogsym_rti_blocks(N, nx, nu, m): the stage data, the gradient, the QP's bounds, x_0 and the multipliers
-        "blocks": N * nx + N * nx * nx + N * nx * nu + N * m + N * m * nz + nw + 2 * N * m + 2 * nw + nx + N * nx,
-        **sizes,
+        "max_iter": RICCATI_MAX_ITER, "tol": repr(RICCATI_TOL), **sizes,
     }
     m_ = model.name
     stem = f"{m_}_rti_data"
