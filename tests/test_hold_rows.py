@@ -87,8 +87,7 @@ def test_the_mass_boxs_share_of_the_jerk_bounds_the_true_arms_jerk(name, corners
     system = build_model(model_spec(name)).system
     n, q, qd, alpha = system.n, system.q, system.qd, system.alpha
     dyn = HoldDynamics.of(system, 2)
-    box = _MassBox.of(system, dyn.Minv, cs.DM(tau_h), r)
-    share = box.jerk_share(system, dyn)
+    share = _MassBox.of(system, dyn.Minv, cs.DM(tau_h), r, dyn).jerk
     L, P = cs.SX.sym("L", 3, n), cs.SX.sym("P", 1, n)
     s, w1, w2 = cs.SX.sym("s", n), cs.SX.sym("w1", n), cs.SX.sym("w2", n)
     M_s, n_s = system.robot.scaled_dynamics(q, qd, s)

@@ -283,7 +283,7 @@ def second_time_derivative(psi: cs.SX, q: cs.SX, qd: cs.SX, acc: cs.SX, jrk: cs.
 
 
 def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDynamics, tau_h_max: cs.SX,
-                         dt: cs.SX, box=None, jerk=None) -> cs.SX:
+                         dt: cs.SX, box=None) -> cs.SX:
     """nu_sd(x, u) of a position row (:func:`is_position_form`): along the hold, with R(x, u) the row's
     slowest rate of psi at the sample (human and mass box included, :mod:`cogsym.symbolic.margins`),
 
@@ -300,7 +300,7 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
     psi'(s) >= R_k + s Q to first order in s, where the human acts through two channels, each with its own
     torque: the speed it has built up, through (F_qd - c_j M^-1 dn/dqd) M^-1, and its torque at the instant,
     whose term -||c_j M^-1 alpha|| tau_h_max of R_k changes at the rate of (dc_j/dq[qd] - c_j M^-1 Mdot) M^-1.
-    Q subtracts tau_h_max alpha times the norm of each. On the true arm (``box``, with ``jerk`` its
+    Q subtracts tau_h_max alpha times the norm of each. On the true arm (``box``, with ``box.jerk`` its
     :class:`~cogsym.symbolic.margins._JerkShare`) psi'' = F_q qd + (F_qd + c_dot) a_t + c_j j_t differs from
     the model's by (F_qd + c_dot) delta + c_j (j_t - j_m), delta = a_t - a: the first bounded by the box's row
     bound with the row F_qd + c_dot, the second by the jerk share's bound with L = c_j; each human channel's
@@ -325,7 +325,7 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
                   + floored_norm(c_dot @ dyn.Minv - c_j @ dyn.Minv_Mdot_Minv))
     mass = cs.SX(0.0)
     if box is not None:
-        jerk = jerk if jerk is not None else box.jerk_share(system, dyn)
+        jerk = box.jerk
         mass = (box.row_margin(F_qd + c_dot, system.alpha, tau_h_max) + jerk.size(c_j) * (jerk.free + at * jerk.gain)
                 + at * jerk.inverse * (jerk.size(F_qd) + jerk.size(c_dot)))
     Q = Q_model - human - mass
@@ -335,10 +335,11 @@ def position_hold_margin(d: DerivedBarrier, system: AugmentedSystem, dyn: HoldDy
 
 
 def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSystem, dyn: HoldDynamics,
-                      tau_h_max: cs.SX, dt: cs.SX, u: cs.SX, box=None, jerk=None, *, second_order: bool = True) -> cs.SX:
+                      tau_h_max: cs.SX, dt: cs.SX, u: cs.SX, box=None, *, second_order: bool = True) -> cs.SX:
     """nu_v(x, u) of the module docstring for the speed barrier ``d`` (``box``: the mass box of
-    :mod:`cogsym.symbolic.margins`, None for an exact model; ``jerk`` its share of the jerk). ``second_order = False`` drops the dt^2
-    content of Phi (it linearises ||S (v + dt w)||^2 in dt), which only the tests that show it is needed use."""
+    :mod:`cogsym.symbolic.margins` made with ``dyn``, None for an exact model). ``second_order = False``
+    drops the dt^2 content of Phi (it linearises ||S (v + dt w)||^2 in dt), which only the tests that show
+    it is needed use."""
     n = system.n
     S = cs.DM(form.S)
     v = system.qd
@@ -352,7 +353,7 @@ def speed_hold_margin(d: DerivedBarrier, form: SpeedForm, system: AugmentedSyste
     H_jerk = at * (floored_norm(S @ dyn.Minv_Mdot_Minv) + floored_norm(S @ dyn.Minv_dn_dqd_Minv))
     E_par, E_all, J_mass = cs.SX(0.0), cs.SX(0.0), cs.SX(0.0)
     if box is not None:
-        jerk = jerk if jerk is not None else box.jerk_share(system, dyn)
+        jerk = box.jerk
         E_par = box.row_margin(vhat.T @ S, system.alpha, tau_h_max)
         E_all = box.vector_margin((cs.SX.eye(n) - vhat @ vhat.T) @ S, system.alpha, tau_h_max)
         J_mass = jerk.size(S) * (jerk.free + at * jerk.gain)

@@ -101,7 +101,7 @@ Soft rows get none.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as cs
 
@@ -180,16 +180,19 @@ class _JerkShare:
 class _MassBox:
     """What every row's mass bound shares (module docstring): per link (Q_i, w_i^u), with Q_i =
     M_i M^-1 and w_i^u = c_i + Q_i (1 - alpha) tau_r, c_i = n_i - M_i M^-1 n, and the spread
-    S = W + alpha tau_h_max sqrt(tr M^-1), convex in u."""
+    S = W + alpha tau_h_max sqrt(tr M^-1), convex in u; with the hold rows' dynamics, its share of
+    their jerk terms (``jerk``, :meth:`jerk_share`)."""
 
     r: float
     Minv: cs.SX
     links: tuple
     spread: cs.SX
     root_tr: cs.SX
+    jerk: "_JerkShare | None" = None
 
     @staticmethod
-    def of(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, r: float) -> "_MassBox":
+    def of(system: AugmentedSystem, Minv: cs.SX, tau_h_max: cs.SX, r: float,
+           dyn: HoldDynamics | None = None) -> "_MassBox":
         pairs = system.robot.link_dynamics(system.q, system.qd)
         n_all = sum((ni for _, ni in pairs), cs.SX.zeros(system.n))
         tau_r = (1 - system.alpha) * system.tau_r
@@ -198,7 +201,8 @@ class _MassBox:
         links = tuple((Qi, ci + Qi @ tau_r) for Qi, ci in zip(Q, c))
         W = sum(_mnorm(ci.T, Minv) for ci in c) + _mnorm(tau_r.T, Minv)
         root_tr = cs.sqrt(cs.fmax(cs.trace(Minv), 0.0))
-        return _MassBox(r, Minv, links, W + system.alpha * tau_h_max * root_tr, root_tr)
+        box = _MassBox(r, Minv, links, W + system.alpha * tau_h_max * root_tr, root_tr)
+        return box if dyn is None else replace(box, jerk=box.jerk_share(system, dyn))
 
     @property
     def K(self) -> cs.SX:
@@ -281,8 +285,7 @@ def hold_margins(
     forms = {d.name: speed_form(d, system) for d in hard} if sampled else {}
     dyn = HoldDynamics.of(system, order) if sampled and hard else None
     Minv = dyn.Minv if dyn is not None else spd_inverse(system.robot.mass_matrix(system.q))
-    box = _MassBox.of(system, Minv, tau_h_max, masses_rel) if masses_rel > 0.0 else None
-    jerk = box.jerk_share(system, dyn) if box is not None and dyn is not None else None
+    box = _MassBox.of(system, Minv, tau_h_max, masses_rel, dyn) if masses_rel > 0.0 else None
     nu_sd, nu_unc = [], []
     for d in derived:
         if not d.barrier.hard:
@@ -290,7 +293,7 @@ def hold_margins(
             nu_unc.append(cs.SX(0.0))
             continue
         if sampled and forms[d.name] is not None:
-            nu_sd.append(speed_hold_margin(d, forms[d.name], system, dyn, tau_h_max, dt, system.u, box, jerk))
+            nu_sd.append(speed_hold_margin(d, forms[d.name], system, dyn, tau_h_max, dt, system.u, box))
             nu_unc.append(cs.SX(0.0))
             continue
         if masses_rel > 0.0 and any(cs.depends_on(p, qd) for p in d.psi[:-1]):
@@ -311,5 +314,5 @@ def hold_margins(
                 "(cogsym.symbolic.hold_rows); make it soft, or set safety.sampled_data_margin = false for the "
                 "paper's rows alone"
             )
-        nu_sd.append(position_hold_margin(d, system, dyn, tau_h_max, dt, box, jerk))
+        nu_sd.append(position_hold_margin(d, system, dyn, tau_h_max, dt, box))
     return cs.vertcat(*nu_sd), cs.vertcat(*nu_unc)
