@@ -100,6 +100,10 @@ def export(model, directory, *, harness: bool = False, samples: int = 25, method
     iteration filtered by it). Returns the directory."""
     from cogsym.codegen.export import export as write_export, harness_toolchain_check
 
+    if method not in ("proposed", "mpc-rti"):
+        raise ParameterError(f"method = {method!r} (--method): an export's harness runs proposed or mpc-rti")
+    if method != "proposed" and not harness:  # before the iteration's C is generated
+        raise ParameterError(f"--method {method} is the harness's controller: give --harness too")
     plant_xml = None
     if harness:
         harness_toolchain_check(model)  # its message before the plant's
@@ -107,14 +111,10 @@ def export(model, directory, *, harness: bool = False, samples: int = 25, method
 
         plant_xml = mujoco_plant_xml(model.spec.robot)
     rti = None
-    if method != "proposed" and not harness:
-        raise ParameterError(f"--method {method} is the harness's controller: give --harness too")
     if method == "mpc-rti":
         from cogsym.control.mpc.rti_export import rti_files
 
         rti = rti_files(model)
-    elif method != "proposed":
-        raise ParameterError(f"method = {method!r} (--method): an export's harness runs proposed or mpc-rti")
     return write_export(model, directory, samples=samples, harness=harness, plant_xml=plant_xml, rti=rti)
 
 

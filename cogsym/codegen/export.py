@@ -57,7 +57,6 @@ HARNESS_RULE = """
 """
 
 
-
 def _mujoco_library() -> tuple[str, str]:
     """(the directory of the installed mujoco wheel, its libmujoco file name): the harness links them."""
     try:
