@@ -558,7 +558,7 @@ def test_the_exported_rti_takes_the_python_rtis_steps(build_dir, tmp_path):
         assert sol.ok and code == 0, (k, sol.message, code)
         worst = max(worst, float(np.max(np.abs(u_c - sol.u)) / max(1.0, float(np.max(np.abs(sol.u))))))
     # the same QPs from the same points, compiled apart (-O1 here, the solver at -O3 there): a compiler may
-    # reorder the interior point's sums, which its stopping tolerance 1e-10 bounds (measured: 0, bit for bit)
+    # reorder the interior point's sums, which its stopping tolerance 1e-10 bounds
     assert worst <= 1e-9, worst
     x_bad = np.full(model.system.nx, np.nan)
     assert lib.paper_2link_rti_solve(ptr(x_bad), 0.5, 0.5, 0.0, ptr(r.ravel(order="F")), 1, ptr(u_c)) != 0
